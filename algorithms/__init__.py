@@ -1,0 +1,9 @@
+"""Processing algorithms of rpcblock: thin translators between QGIS layers and
+parameters and the numerical core."""
+
+
+def all_algorithms():
+    """A new instance of every algorithm the provider offers."""
+    from .raytrace import RayTraceAlgorithm
+
+    return [RayTraceAlgorithm()]

@@ -1,0 +1,119 @@
+"""Shared base of the rpcblock algorithms: translation, icon, common parameters
+and the conversion of core errors into Processing errors."""
+
+import os
+
+from qgis.core import (QgsProcessingAlgorithm, QgsProcessingException,
+                       QgsProcessingParameterEnum, QgsProcessingParameterFeatureSource,
+                       QgsProcessingParameterField, QgsProcessingParameterMultipleLayers,
+                       QgsProcessingParameterRasterLayer)
+from qgis.PyQt.QtCore import QCoreApplication
+from qgis.PyQt.QtGui import QIcon
+
+from ..core.errors import CancelledError, RpcBlockError
+from .compat import FIELD_ANY, FLAG_ADVANCED, SOURCE_RASTER, SOURCE_VECTOR_ANY
+
+ICON = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                    "icons", "rpcblock.svg")
+
+PIXEL_HELP = ("Pixel coordinates: by default the centre of the first pixel is (0, 0), the RPC's "
+              "own convention (and OpenCV's). Choose the corner convention for coordinates "
+              "measured in GDAL or QGIS, where the centre of the first pixel is (0.5, 0.5).")
+
+
+class RpcBlockAlgorithm(QgsProcessingAlgorithm):
+    """Base class: subclasses set ``NAME``, ``GROUP_ID`` and implement the rest."""
+
+    NAME = ""
+    GROUP_ID = "adjustment"
+    GROUPS = {"adjustment": "Block adjustment", "tools": "Tools", "simulation": "Simulation"}
+
+    IMAGES = "IMAGES"
+    MEASUREMENTS = "MEASUREMENTS"
+    POINT_ID_FIELD = "POINT_ID_FIELD"
+    IMAGE_ID_FIELD = "IMAGE_ID_FIELD"
+    SAMPLE_FIELD = "SAMPLE_FIELD"
+    LINE_FIELD = "LINE_FIELD"
+    PIXEL_CONVENTION = "PIXEL_CONVENTION"
+    DEM = "DEM"
+    DEM_VERTICAL = "DEM_VERTICAL"
+
+    def tr(self, text):
+        return QCoreApplication.translate("rpcblock", text)
+
+    def createInstance(self):  # noqa: N802 (QGIS API)
+        return type(self)()
+
+    def name(self):
+        return self.NAME
+
+    def group(self):
+        return self.tr(self.GROUPS[self.GROUP_ID])
+
+    def groupId(self):  # noqa: N802 (QGIS API)
+        return self.GROUP_ID
+
+    def icon(self):
+        return QIcon(ICON)
+
+    # ------------------------------------------------------- common inputs
+    def add_image_parameters(self):
+        p = QgsProcessingParameterMultipleLayers(
+            self.IMAGES, self.tr("Images with RPCs"), layerType=SOURCE_RASTER)
+        p.setHelp(self.tr("Raster layers carrying RPCs (TIFF tags, _RPC.TXT or .RPB sidecar, "
+                          "DIMAP, VRT). The image id is the file's base name without extension."))
+        self.addParameter(p)
+
+    def add_measurement_parameters(self):
+        p = QgsProcessingParameterFeatureSource(
+            self.MEASUREMENTS, self.tr("Image measurements"), types=[SOURCE_VECTOR_ANY])
+        p.setHelp(self.tr("A table (CSV, GeoPackage table, any vector layer; geometry ignored) "
+                          "with one row per point measured in an image."))
+        self.addParameter(p)
+        for key, label, default, kind in (
+                (self.POINT_ID_FIELD, "Point id field", "point_id", FIELD_ANY),
+                (self.IMAGE_ID_FIELD, "Image id field", "image_id", FIELD_ANY),
+                (self.SAMPLE_FIELD, "Sample (column) field, pixels", "sample", FIELD_ANY),
+                (self.LINE_FIELD, "Line (row) field, pixels", "line", FIELD_ANY)):
+            self.addParameter(QgsProcessingParameterField(
+                key, self.tr(label), defaultValue=default,
+                parentLayerParameterName=self.MEASUREMENTS, type=kind))
+        conv = QgsProcessingParameterEnum(
+            self.PIXEL_CONVENTION, self.tr("Pixel convention of the measurements"),
+            options=[self.tr("Centre of first pixel = (0, 0) (RPC, OpenCV)"),
+                     self.tr("Corner of first pixel = (0, 0), centre (0.5, 0.5) (GDAL, QGIS)")],
+            defaultValue=0)
+        conv.setHelp(self.tr(PIXEL_HELP))
+        conv.setFlags(conv.flags() | FLAG_ADVANCED)
+        self.addParameter(conv)
+
+    def add_dem_parameters(self):
+        dem = QgsProcessingParameterRasterLayer(self.DEM, self.tr("DEM"))
+        dem.setHelp(self.tr("Elevation model in any CRS; first band; nodata respected."))
+        self.addParameter(dem)
+        vert = QgsProcessingParameterEnum(
+            self.DEM_VERTICAL, self.tr("DEM heights are referenced to"),
+            options=[self.tr("WGS84 ellipsoid"), self.tr("EGM96 geoid (SRTM, ASTER GDEM)"),
+                     self.tr("EGM2008 geoid (Copernicus DEM)")],
+            defaultValue=0)
+        vert.setHelp(self.tr("Geoid heights are converted to ellipsoidal heights through PROJ; "
+                             "the run fails if the geoid grid is missing."))
+        self.addParameter(vert)
+
+    # ------------------------------------------------------------ helpers
+    @staticmethod
+    def progress_callback(feedback, start=0.0, span=100.0):
+        """A core progress callback: sets progress, returns True on cancel."""
+        def callback(fraction):
+            feedback.setProgress(start + span * float(fraction))
+            return feedback.isCanceled()
+        return callback
+
+    def run_core(self, fn, *args, **kwargs):
+        """Call a core function, turning its typed errors into Processing errors."""
+        try:
+            return fn(*args, **kwargs)
+        except CancelledError as exc:
+            raise QgsProcessingException(self.tr("Cancelled: {}").format(exc)) from None
+        except RpcBlockError as exc:
+            raise QgsProcessingException(str(exc)) from None

@@ -1,0 +1,116 @@
+"""Translation between QGIS layers and the core's arrays and dataclasses."""
+
+from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature,
+                       QgsField, QgsFields, QgsGeometry, QgsPoint, QgsProcessingException)
+
+from ..core.dem import Dem, VerticalReference
+from ..core.errors import RpcBlockError
+from ..core.measurements import Measurements
+from ..core.rpc import PixelConvention, image_id_from_path, read_rpc, to_rpc_pixels
+from .compat import FIELD_DOUBLE, FIELD_INT, FIELD_STRING
+
+WGS84 = "EPSG:4326"
+
+
+def read_images(layers):
+    """RPC models of raster layers, keyed by image id (file base name).
+
+    Raises QgsProcessingException on a raster without RPCs or two layers with
+    the same image id.
+    """
+    models = {}
+    for layer in layers:
+        source = layer.source()
+        image_id = image_id_from_path(source)
+        if image_id in models:
+            raise QgsProcessingException(
+                f"Two input rasters have the image id '{image_id}' ({models[image_id].source} and "
+                f"{source}); image ids are file base names and must be unique.")
+        try:
+            models[image_id] = read_rpc(source, image_id)
+        except RpcBlockError as exc:
+            raise QgsProcessingException(str(exc)) from None
+    if not models:
+        raise QgsProcessingException("No image given.")
+    return models
+
+
+def read_measurements(source, point_field, image_field, sample_field, line_field,
+                      convention=PixelConvention.CENTER, feedback=None):
+    """Measurements from a feature source (geometry ignored), in the RPC pixel
+    convention."""
+    names = source.fields().names()
+    for label, field in (("point id", point_field), ("image id", image_field),
+                         ("sample", sample_field), ("line", line_field)):
+        if field not in names:
+            raise QgsProcessingException(
+                f"The measurements layer has no field '{field}' (the {label} field); it has: "
+                f"{', '.join(names)}.")
+    pid, iid, s, l, rows = [], [], [], [], []
+    for k, f in enumerate(source.getFeatures()):
+        if feedback is not None and feedback.isCanceled():
+            raise QgsProcessingException("Cancelled while reading the measurements.")
+        pid.append(_text(f[point_field]))
+        iid.append(_text(f[image_field]))
+        s.append(_value(f[sample_field]))
+        l.append(_value(f[line_field]))
+        rows.append(k + 1)
+    try:
+        meas = Measurements.from_rows(pid, iid, s, l, rows, source="measurements")
+    except RpcBlockError as exc:
+        raise QgsProcessingException(str(exc)) from None
+    rs, rl = to_rpc_pixels(meas.sample, meas.line, convention)
+    return Measurements(point_id=meas.point_id, image_id=meas.image_id, sample=rs, line=rl,
+                        row=meas.row)
+
+
+def read_dem(layer, vertical_index):
+    """Core DEM of a raster layer; ``vertical_index`` as in the DEM_VERTICAL enum."""
+    try:
+        return Dem.open(layer.source(), VerticalReference(int(vertical_index)))
+    except RpcBlockError as exc:
+        raise QgsProcessingException(str(exc)) from None
+
+
+def _text(v):
+    """Field value as an id string (integers stay integers: 7.0 -> '7')."""
+    if v is None:
+        return ""
+    if isinstance(v, float) and v.is_integer():
+        return str(int(v))
+    text = str(v)
+    return "" if text == "NULL" else text
+
+
+def _value(v):
+    """Field value for a numeric column; NULL becomes None (rejected later)."""
+    if v is None or str(v) == "NULL":
+        return None
+    return v
+
+
+def make_fields(spec):
+    """QgsFields from (name, kind) pairs, kind one of 'str', 'float', 'int'."""
+    kinds = {"str": FIELD_STRING, "float": FIELD_DOUBLE, "int": FIELD_INT}
+    fields = QgsFields()
+    for name, kind in spec:
+        fields.append(QgsField(name, kinds[kind]))
+    return fields
+
+
+def point_feature(fields, lon, lat, h, attributes):
+    """A PointZ feature in EPSG:4326 (Z in metres above the WGS84 ellipsoid)."""
+    f = QgsFeature(fields)
+    if all(v == v for v in (lon, lat, h)):  # skip NaN geometries
+        f.setGeometry(QgsGeometry(QgsPoint(float(lon), float(lat), float(h))))
+    f.setAttributes(attributes)
+    return f
+
+
+def wgs84():
+    return QgsCoordinateReferenceSystem(WGS84)
+
+
+def transform_to_wgs84(crs, context):
+    """A transform from ``crs`` to EPSG:4326 in the project's transform context."""
+    return QgsCoordinateTransform(crs, wgs84(), context.transformContext())

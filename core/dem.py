@@ -1,0 +1,272 @@
+"""Digital elevation models: sampling in the DEM's own CRS and vertical datums.
+
+Every height leaving this module is in metres above the WGS84 ellipsoid, the
+reference of RPC heights. A DEM referenced to a geoid (EGM96, EGM2008: SRTM,
+ASTER GDEM, Copernicus DEM) is converted on loading through PROJ; when PROJ's
+geoid grid is missing the load fails instead of applying a silent zero shift.
+
+Queries are in ``lon, lat`` (degrees, WGS84); they are transformed into the
+DEM's horizontal CRS with pyproj, so DEMs in projected CRSs work too.
+"""
+
+from __future__ import annotations
+
+import enum
+import os
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+import numpy as np
+
+from .errors import DemError
+
+
+class VerticalReference(enum.Enum):
+    """Vertical reference of the heights stored in a DEM file."""
+
+    ELLIPSOID = 0
+    EGM96 = 1
+    EGM2008 = 2
+
+
+#: Vertical CRS codes of the geoids (EPSG).
+GEOID_EPSG = {VerticalReference.EGM96: 5773, VerticalReference.EGM2008: 3855}
+
+
+def geoid_undulation(lon, lat, reference: VerticalReference) -> np.ndarray:
+    """Geoid undulation N (metres) at ``lon, lat`` (degrees), so that
+    ellipsoidal height = geoid height + N.
+
+    Raises
+    ------
+    DemError
+        When PROJ does not have the grid of the geoid (it would otherwise
+        silently return a zero shift).
+    """
+    lon = np.asarray(lon, dtype=float)
+    lat = np.asarray(lat, dtype=float)
+    if reference is VerticalReference.ELLIPSOID:
+        return np.zeros(np.broadcast(lon, lat).shape)
+    from pyproj import transformer as _tr
+
+    code = GEOID_EPSG[reference]
+    group = _tr.TransformerGroup(f"EPSG:4326+{code}", "EPSG:4979", always_xy=True)
+    if not group.best_available or not group.transformers:
+        missing = ", ".join(
+            op.grids[0].short_name for op in group.unavailable_operations if op.grids) or "unknown"
+        raise DemError(
+            f"The {reference.name} geoid grid is not available to PROJ (missing: {missing}); "
+            "install it (Debian package proj-data, or `projsync --file NAME`) or choose another "
+            "vertical reference. rpcblock never applies a silent zero shift.")
+    t = group.transformers[0]
+    _, _, z = t.transform(lon, lat, np.zeros(np.broadcast(lon, lat).shape))
+    z = np.asarray(z, dtype=float)
+    if z.size and np.all(z == 0.0):
+        raise DemError(f"PROJ returned a zero {reference.name} geoid undulation everywhere; "
+                       "its geoid grid is probably missing.")
+    return z
+
+
+@dataclass(eq=False)
+class Dem:
+    """A DEM held in memory, heights in metres above the WGS84 ellipsoid.
+
+    Attributes
+    ----------
+    heights : ndarray, shape (rows, cols)
+        Ellipsoidal heights (metres) at the cell centres; NaN at nodata.
+    geotransform : tuple of 6 floats
+        GDAL geotransform (corner of the first cell), north-up.
+    crs_wkt : str
+        Horizontal CRS of the grid.
+    path : str
+        Source file, for messages.
+    vertical : VerticalReference
+        Reference of the heights in the file (already converted here).
+    interpolation : str
+        ``"bilinear"`` (default) or ``"nearest"``.
+    """
+
+    heights: np.ndarray
+    geotransform: Tuple[float, ...]
+    crs_wkt: str
+    path: str = ""
+    vertical: VerticalReference = VerticalReference.ELLIPSOID
+    interpolation: str = "bilinear"
+
+    def __post_init__(self):
+        gt = self.geotransform
+        if gt[2] != 0 or gt[4] != 0:
+            raise DemError(f"DEM {self.path}: rotated geotransforms are not supported.")
+        if self.interpolation not in ("bilinear", "nearest"):
+            raise DemError(f"DEM interpolation {self.interpolation!r} unknown "
+                           "(bilinear or nearest).")
+        from pyproj import CRS, Transformer
+
+        crs = CRS.from_wkt(self.crs_wkt) if self.crs_wkt else CRS.from_epsg(4326)
+        horizontal = crs.sub_crs_list[0] if crs.is_compound else crs
+        self._geographic = horizontal.is_geographic and horizontal.equals(CRS.from_epsg(4326),
+                                                                          ignore_axis_order=True)
+        self._to_dem = None if self._geographic else Transformer.from_crs(
+            "EPSG:4326", horizontal, always_xy=True)
+        self._to_lonlat = None if self._geographic else Transformer.from_crs(
+            horizontal, "EPSG:4326", always_xy=True)
+        valid = self.heights[np.isfinite(self.heights)]
+        if valid.size == 0:
+            raise DemError(f"DEM {self.path} holds no valid height (all nodata).")
+        self.h_min = float(valid.min())
+        self.h_max = float(valid.max())
+        rows, cols = self.heights.shape
+        xs = gt[0] + np.array([0, cols, cols, 0]) * gt[1]
+        ys = gt[3] + np.array([0, 0, rows, rows]) * gt[5]
+        lon, lat = self.to_lonlat(xs, ys)
+        #: Bounding box of the DEM, (lon_min, lat_min, lon_max, lat_max), degrees.
+        self.bounds_lonlat = (float(np.min(lon)), float(np.min(lat)),
+                              float(np.max(lon)), float(np.max(lat)))
+
+    # ---------------------------------------------------------------- loading
+    @classmethod
+    def open(cls, path: str, vertical: VerticalReference = VerticalReference.ELLIPSOID,
+             band: int = 1, interpolation: str = "bilinear") -> "Dem":
+        """Read a DEM raster with GDAL and convert its heights to ellipsoidal.
+
+        Raises
+        ------
+        DemError
+            When the file cannot be read, has no CRS, or the geoid grid needed
+            by ``vertical`` is missing.
+        """
+        from osgeo import gdal
+
+        gdal.UseExceptions()
+        source = path.split("|")[0]
+        if not os.path.exists(source) and not source.startswith("/vsi"):
+            raise DemError(f"DEM file {source} does not exist.")
+        try:
+            ds = gdal.Open(source)
+        except RuntimeError as exc:
+            raise DemError(f"GDAL cannot open the DEM {source}: {exc}") from None
+        if ds is None:
+            raise DemError(f"GDAL cannot open the DEM {source}.")
+        wkt = ds.GetProjection()
+        if not wkt:
+            raise DemError(f"DEM {source} has no coordinate reference system.")
+        b = ds.GetRasterBand(band)
+        heights = b.ReadAsArray().astype(np.float64)
+        nodata = b.GetNoDataValue()
+        if nodata is not None:
+            heights[heights == nodata] = np.nan
+        heights[~np.isfinite(heights)] = np.nan
+        dem = cls(heights=heights, geotransform=tuple(ds.GetGeoTransform()), crs_wkt=wkt,
+                  path=source, vertical=VerticalReference.ELLIPSOID, interpolation=interpolation)
+        if vertical is not VerticalReference.ELLIPSOID:
+            dem.heights = dem.heights + dem._undulation_grid(vertical)
+            dem.vertical = vertical
+            dem.__post_init__()
+        return dem
+
+    def _undulation_grid(self, vertical: VerticalReference) -> np.ndarray:
+        """Geoid undulation (metres) at every cell centre."""
+        rows, cols = self.heights.shape
+        gt = self.geotransform
+        x = gt[0] + (np.arange(cols) + 0.5) * gt[1]
+        y = gt[3] + (np.arange(rows) + 0.5) * gt[5]
+        X, Y = np.meshgrid(x, y)
+        lon, lat = self.to_lonlat(X.ravel(), Y.ravel())
+        return geoid_undulation(lon, lat, vertical).reshape(rows, cols)
+
+    # ------------------------------------------------------------- transforms
+    def to_lonlat(self, x, y):
+        """DEM CRS coordinates to lon, lat (degrees)."""
+        if self._to_lonlat is None:
+            return np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        lon, lat = self._to_lonlat.transform(np.asarray(x, float), np.asarray(y, float))
+        return np.asarray(lon), np.asarray(lat)
+
+    def to_dem_xy(self, lon, lat):
+        """lon, lat (degrees) to DEM CRS coordinates."""
+        if self._to_dem is None:
+            return np.asarray(lon, dtype=float), np.asarray(lat, dtype=float)
+        x, y = self._to_dem.transform(np.asarray(lon, float), np.asarray(lat, float))
+        return np.asarray(x), np.asarray(y)
+
+    @property
+    def cell_size_degrees(self) -> float:
+        """Approximate cell size in degrees of latitude (for step sizes)."""
+        gt = self.geotransform
+        if self._geographic:
+            return float(min(abs(gt[1]), abs(gt[5])))
+        return float(min(abs(gt[1]), abs(gt[5]))) / 111_000.0
+
+    # --------------------------------------------------------------- sampling
+    def sample(self, lon, lat) -> np.ndarray:
+        """Ellipsoidal height (metres) at ``lon, lat`` (degrees).
+
+        Bilinear between cell centres (or nearest cell). NaN outside the DEM
+        and wherever an interpolation neighbour is nodata: a height is never
+        made up.
+        """
+        lon = np.asarray(lon, dtype=float)
+        shape = lon.shape
+        x, y = self.to_dem_xy(lon.ravel(), np.asarray(lat, dtype=float).ravel())
+        gt = self.geotransform
+        rows, cols = self.heights.shape
+        col = (x - gt[0]) / gt[1]
+        row = (y - gt[3]) / gt[5]
+        inside = (col >= 0) & (col <= cols) & (row >= 0) & (row <= rows)
+        out = np.full(col.shape, np.nan)
+        if self.interpolation == "nearest":
+            c = np.clip(np.floor(col).astype(np.int64), 0, cols - 1)
+            r = np.clip(np.floor(row).astype(np.int64), 0, rows - 1)
+            out[inside] = self.heights[r[inside], c[inside]]
+            return out.reshape(shape)
+        # Bilinear between cell centres; in the outer half cell the value is
+        # held constant (clamped weights) instead of extrapolated.
+        cc = np.clip(col - 0.5, 0.0, cols - 1.0)
+        rr = np.clip(row - 0.5, 0.0, rows - 1.0)
+        c0 = np.minimum(np.floor(cc).astype(np.int64), max(cols - 2, 0))
+        r0 = np.minimum(np.floor(rr).astype(np.int64), max(rows - 2, 0))
+        c1 = np.minimum(c0 + 1, cols - 1)
+        r1 = np.minimum(r0 + 1, rows - 1)
+        fx = cc - c0
+        fy = rr - r0
+        H = self.heights
+        v = ((1 - fx) * (1 - fy) * H[r0, c0] + fx * (1 - fy) * H[r0, c1]
+             + (1 - fx) * fy * H[r1, c0] + fx * fy * H[r1, c1])
+        out[inside] = v[inside]
+        return out.reshape(shape)
+
+    def sample_with_gradient(self, lon, lat, step_deg: Optional[float] = None):
+        """Height (metres) and its slope by lon and lat (metres per degree).
+
+        The slope is a central difference over ``step_deg`` (default a fifth
+        of a cell), valid in any DEM CRS.
+        """
+        lon = np.asarray(lon, dtype=float)
+        lat = np.asarray(lat, dtype=float)
+        d = step_deg or self.cell_size_degrees / 5.0
+        h = self.sample(lon, lat)
+        dlon = (self.sample(lon + d, lat) - self.sample(lon - d, lat)) / (2 * d)
+        dlat = (self.sample(lon, lat + d) - self.sample(lon, lat - d)) / (2 * d)
+        return h, dlon, dlat
+
+
+def write_geotiff(path: str, heights: np.ndarray, geotransform, epsg: int = 4326,
+                  nodata: float = -32768.0) -> None:
+    """Write a float32 DEM GeoTIFF (heights in metres; NaN written as nodata)."""
+    from osgeo import gdal, osr
+
+    gdal.UseExceptions()
+    rows, cols = heights.shape
+    ds = gdal.GetDriverByName("GTiff").Create(path, cols, rows, 1, gdal.GDT_Float32,
+                                              options=["COMPRESS=DEFLATE", "PREDICTOR=3",
+                                                       "TILED=YES"])
+    ds.SetGeoTransform(tuple(geotransform))
+    srs = osr.SpatialReference()
+    srs.ImportFromEPSG(epsg)
+    ds.SetProjection(srs.ExportToWkt())
+    band = ds.GetRasterBand(1)
+    band.SetNoDataValue(nodata)
+    band.WriteArray(np.where(np.isfinite(heights), heights, nodata).astype(np.float32))
+    ds.FlushCache()
+    ds = None

@@ -1,0 +1,330 @@
+"""Ray tracing of image points onto a DEM.
+
+For each image point the height is iterated: height -> planimetric position
+(RPC localisation at that height) -> DEM height at that position, starting from
+the RPC's HEIGHT_OFF, until the height change is below a threshold. In steep
+terrain seen obliquely this fixed-point iteration can oscillate or diverge; such
+points fall back to a bracketing search along the ray (scan from above the
+highest DEM height down to below the lowest, first crossing, then bisection), so
+the visible (first) intersection is found.
+
+Points that leave the DEM, land on nodata or do not converge are reported with
+a status code; their coordinates are NaN, never made-up numbers.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Callable, Dict, Optional
+
+import numpy as np
+
+from .dem import Dem
+from .errors import CancelledError, MeasurementError
+from .rpc import DOMAIN_LIMIT, RpcModel
+
+
+class TraceStatus(enum.IntEnum):
+    """Outcome of tracing one image point."""
+
+    OK = 0
+    OFF_DEM = 1          #: the ray meets no valid DEM cell (outside or nodata)
+    NOT_CONVERGED = 2    #: no intersection found within the iteration limits
+    LOCALIZATION_FAILED = 3  #: the RPC could not be inverted at this point
+
+
+@dataclass(frozen=True)
+class RayTraceSettings:
+    """Settings of the ray tracing.
+
+    Attributes
+    ----------
+    height_tolerance : float
+        Stop when the height changes by less than this (metres).
+    max_iterations : int
+        Fixed-point iterations before a point goes to the bracketing search.
+    scan_levels : int
+        Height levels of the bracketing scan (between DEM min and max).
+    """
+
+    height_tolerance: float = 0.01
+    max_iterations: int = 30
+    scan_levels: int = 64
+
+
+@dataclass(frozen=True)
+class RayTraceResult:
+    """Ground intersections of image points with the DEM.
+
+    Attributes
+    ----------
+    lon, lat : ndarray, shape (N,)
+        Degrees, WGS84; NaN where ``status`` is not OK.
+    h : ndarray, shape (N,)
+        Metres above the WGS84 ellipsoid; NaN where ``status`` is not OK.
+    status : ndarray of int, shape (N,)
+        :class:`TraceStatus` codes.
+    iterations : ndarray of int, shape (N,)
+        Fixed-point iterations used (0 for points solved by the bracketing
+        search only).
+    bracketed : ndarray of bool, shape (N,)
+        True where the bracketing fallback was used.
+    outside_domain : ndarray of bool, shape (N,)
+        True where the intersection lies far outside the RPC's normalised
+        domain (extrapolated model).
+    """
+
+    lon: np.ndarray
+    lat: np.ndarray
+    h: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    bracketed: np.ndarray
+    outside_domain: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == TraceStatus.OK
+
+
+def trace(rpc: RpcModel, sample, line, dem: Dem,
+          settings: RayTraceSettings = RayTraceSettings()) -> RayTraceResult:
+    """Intersect the lines of sight of image points of one image with a DEM.
+
+    Parameters
+    ----------
+    rpc : RpcModel
+        Model of the image.
+    sample, line : array_like, shape (N,)
+        Pixels, RPC convention (centre of the first pixel = (0, 0)).
+    dem : Dem
+        Heights in metres above the WGS84 ellipsoid.
+    """
+    sample = np.asarray(sample, dtype=float).ravel()
+    line = np.asarray(line, dtype=float).ravel()
+    n = sample.size
+    lon = np.full(n, rpc.lon_off)
+    lat = np.full(n, rpc.lat_off)
+    h = np.full(n, rpc.height_off)
+    status = np.full(n, TraceStatus.NOT_CONVERGED, dtype=np.int8)
+    iterations = np.zeros(n, dtype=np.int32)
+    active = np.ones(n, dtype=bool)
+    prev_dh = np.full(n, np.inf)
+    to_scan = np.zeros(n, dtype=bool)
+    tol = settings.height_tolerance
+
+    first = True
+    for it in range(1, settings.max_iterations + 1):
+        idx = np.nonzero(active)[0]
+        if idx.size == 0:
+            break
+        loc = rpc.localize(sample[idx], line[idx], h[idx],
+                           lon0=None if first else lon[idx], lat0=None if first else lat[idx])
+        first = False
+        lon[idx] = loc.lon
+        lat[idx] = loc.lat
+        failed = ~loc.converged
+        hd = dem.sample(loc.lon, loc.lat)
+        dh = hd - h[idx]
+        iterations[idx] = it
+        done = ~failed & np.isfinite(dh) & (np.abs(dh) < tol)
+        # Not contracting (oscillation or divergence) or off the DEM at the
+        # current height: the bracketing search decides.
+        stuck = ~failed & ~done & (~np.isfinite(dh) | ((it > 3) & (np.abs(dh) > 0.9 * prev_dh[idx])))
+        status[idx[failed]] = TraceStatus.LOCALIZATION_FAILED
+        status[idx[done]] = TraceStatus.OK
+        h[idx[done]] = hd[done]
+        to_scan[idx[stuck]] = True
+        keep = ~(failed | done | stuck)
+        h[idx[keep]] = hd[keep]
+        prev_dh[idx] = np.abs(dh)
+        active[idx[~keep]] = False
+    to_scan |= active
+    bracketed = to_scan.copy()
+    if to_scan.any():
+        _bracket(rpc, sample, line, dem, settings, to_scan, lon, lat, h, status)
+    # A final localisation at the final height keeps lon/lat and h consistent.
+    ok = status == TraceStatus.OK
+    if ok.any():
+        loc = rpc.localize(sample[ok], line[ok], h[ok], lon0=lon[ok], lat0=lat[ok])
+        lon[ok] = loc.lon
+        lat[ok] = loc.lat
+        # h stays the height the ray was localised at, so (lon, lat, h) projects
+        # exactly onto the measurement; the DEM there is within the tolerance.
+        gap = np.abs(dem.sample(loc.lon, loc.lat) - h[ok])
+        bad = ~loc.converged | ~(gap < max(10 * tol, 1e-3))
+        status[np.nonzero(ok)[0][bad]] = TraceStatus.NOT_CONVERGED
+        ok = status == TraceStatus.OK
+    lon[~ok] = np.nan
+    lat[~ok] = np.nan
+    h[~ok] = np.nan
+    outside = np.zeros(n, dtype=bool)
+    if ok.any():
+        outside[ok] = rpc.domain_excess(lon[ok], lat[ok], h[ok]) > DOMAIN_LIMIT
+    return RayTraceResult(lon=lon, lat=lat, h=h, status=status, iterations=iterations,
+                          bracketed=bracketed, outside_domain=outside)
+
+
+def _bracket(rpc, sample, line, dem, settings, mask, lon, lat, h, status):
+    """Bracketing search along the ray for the points in ``mask`` (in place)."""
+    idx = np.nonzero(mask)[0]
+    top = dem.h_max + 1.0
+    bottom = dem.h_min - 1.0
+    levels = np.linspace(top, bottom, max(settings.scan_levels, 2))
+    m = idx.size
+    f_prev = np.full(m, np.nan)
+    h_prev = np.full(m, np.nan)
+    lo = np.full(m, np.nan)   # height above terrain (f < 0)
+    hi = np.full(m, np.nan)   # height below terrain (f >= 0)
+    found = np.zeros(m, dtype=bool)
+    glon = np.full(m, rpc.lon_off)
+    glat = np.full(m, rpc.lat_off)
+    for level in levels:
+        todo = ~found
+        if not todo.any():
+            break
+        loc = rpc.localize(sample[idx[todo]], line[idx[todo]], level,
+                           lon0=glon[todo], lat0=glat[todo])
+        glon[todo] = np.where(loc.converged, loc.lon, glon[todo])
+        glat[todo] = np.where(loc.converged, loc.lat, glat[todo])
+        f = np.where(loc.converged, dem.sample(loc.lon, loc.lat) - level, np.nan)
+        t = np.nonzero(todo)[0]
+        cross = (f >= 0) & (f_prev[t] < 0)
+        lo[t[cross]] = h_prev[t[cross]]
+        hi[t[cross]] = level
+        found[t[cross]] = True
+        f_prev[t] = f
+        h_prev[t] = level
+    ok = found
+    for _ in range(60):
+        if not ok.any():
+            break
+        mid = 0.5 * (lo + hi)
+        k = np.nonzero(ok)[0]
+        loc = rpc.localize(sample[idx[k]], line[idx[k]], mid[k], lon0=glon[k], lat0=glat[k])
+        f = dem.sample(loc.lon, loc.lat) - mid[k]
+        below = f >= 0
+        hi[k[below]] = mid[k[below]]
+        lo[k[~below & np.isfinite(f)]] = mid[k[~below & np.isfinite(f)]]
+        glon[k] = loc.lon
+        glat[k] = loc.lat
+        if np.all(np.abs(hi[k] - lo[k]) < 0.1 * settings.height_tolerance):
+            break
+    hh = 0.5 * (lo + hi)
+    status[idx[found]] = TraceStatus.OK
+    status[idx[~found]] = TraceStatus.OFF_DEM
+    h[idx[found]] = hh[found]
+    lon[idx] = glon
+    lat[idx] = glat
+
+
+# ---------------------------------------------------------------------------
+# Points seen in several images
+
+@dataclass(frozen=True)
+class PointEstimate:
+    """Initial ground positions of points from the rays of all their images.
+
+    Attributes
+    ----------
+    point_id : ndarray of str, shape (P,)
+    lon, lat : ndarray, shape (P,)
+        Mean of the intersections of the point's rays with the DEM (degrees).
+    h : ndarray, shape (P,)
+        DEM height at the mean position (metres above the WGS84 ellipsoid).
+    n_images : ndarray of int, shape (P,)
+        Images whose ray reached the DEM.
+    spread : ndarray, shape (P,)
+        Largest horizontal distance (metres) between an image's intersection
+        and the mean: the disagreement of the images before adjustment.
+    per_measurement : RayTraceResult
+        The intersection of every measurement, in the order given.
+    """
+
+    point_id: np.ndarray
+    lon: np.ndarray
+    lat: np.ndarray
+    h: np.ndarray
+    n_images: np.ndarray
+    spread: np.ndarray
+    per_measurement: RayTraceResult
+
+
+#: Metres per degree of latitude and of longitude at the equator (WGS84, mean).
+_M_PER_DEG = 111_319.49079327357
+
+
+def metres_per_degree(lat):
+    """Metres per degree of (lon, lat) at latitude ``lat`` (degrees), WGS84
+    radii of curvature."""
+    a = 6378137.0
+    e2 = 6.69437999014e-3
+    phi = np.radians(np.asarray(lat, dtype=float))
+    w = np.sqrt(1 - e2 * np.sin(phi) ** 2)
+    n_radius = a / w
+    m_radius = a * (1 - e2) / w ** 3
+    return np.radians(1.0) * n_radius * np.cos(phi), np.radians(1.0) * m_radius
+
+
+def trace_points(models: Dict[str, RpcModel], point_id, image_id, sample, line, dem: Dem,
+                 settings: RayTraceSettings = RayTraceSettings(),
+                 progress: Optional[Callable[[float], bool]] = None) -> PointEstimate:
+    """Trace every measurement onto the DEM and average per point.
+
+    Parameters
+    ----------
+    models : dict image_id -> RpcModel
+    point_id, image_id : array_like of str, shape (M,)
+    sample, line : array_like, shape (M,)
+        Pixels, RPC convention.
+    progress : callable, optional
+        Called with the fraction done (0..1); returning True cancels the run
+        (:class:`CancelledError`).
+
+    Raises
+    ------
+    MeasurementError
+        When a measurement refers to an image that has no model.
+    """
+    point_id = np.asarray(point_id).astype(str)
+    image_id = np.asarray(image_id).astype(str)
+    sample = np.asarray(sample, dtype=float)
+    line = np.asarray(line, dtype=float)
+    m = point_id.size
+    lon = np.full(m, np.nan)
+    lat = np.full(m, np.nan)
+    h = np.full(m, np.nan)
+    status = np.full(m, TraceStatus.NOT_CONVERGED, dtype=np.int8)
+    iters = np.zeros(m, dtype=np.int32)
+    bracketed = np.zeros(m, dtype=bool)
+    outside = np.zeros(m, dtype=bool)
+    images = sorted(set(image_id.tolist()))
+    missing = [i for i in images if i not in models]
+    if missing:
+        raise MeasurementError(f"Measurements refer to image(s) {', '.join(missing)} that were "
+                               "not given as input rasters.")
+    for k, img in enumerate(images):
+        sel = np.nonzero(image_id == img)[0]
+        r = trace(models[img], sample[sel], line[sel], dem, settings)
+        lon[sel], lat[sel], h[sel] = r.lon, r.lat, r.h
+        status[sel], iters[sel] = r.status, r.iterations
+        bracketed[sel], outside[sel] = r.bracketed, r.outside_domain
+        if progress is not None and progress((k + 1) / len(images)):
+            raise CancelledError("Ray tracing cancelled.")
+    per = RayTraceResult(lon=lon, lat=lat, h=h, status=status, iterations=iters,
+                         bracketed=bracketed, outside_domain=outside)
+    uid, inv = np.unique(point_id, return_inverse=True)
+    ok = status == TraceStatus.OK
+    cnt = np.bincount(inv[ok], minlength=uid.size)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mlon = np.bincount(inv[ok], weights=lon[ok], minlength=uid.size) / cnt
+        mlat = np.bincount(inv[ok], weights=lat[ok], minlength=uid.size) / cnt
+    mx, my = metres_per_degree(mlat[inv])
+    dist = np.hypot((lon - mlon[inv]) * mx, (lat - mlat[inv]) * my)
+    spread = np.zeros(uid.size)
+    np.maximum.at(spread, inv[ok], dist[ok])
+    spread[cnt == 0] = np.nan
+    mh = dem.sample(mlon, mlat)
+    return PointEstimate(point_id=uid, lon=mlon, lat=mlat, h=mh, n_images=cnt, spread=spread,
+                         per_measurement=per)

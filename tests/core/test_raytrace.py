@@ -1,0 +1,190 @@
+"""Ray tracing onto DEMs against GDAL's RPC_DEM transformer, on every real RPC
+file in ../shared/data (with a synthetic DEM over its footprint) and on the real
+DEMs that come with RPCs there."""
+
+import numpy as np
+import pytest
+from osgeo import gdal
+
+from rpcblock.core.dem import Dem, write_geotiff
+from rpcblock.core.raytrace import RayTraceSettings, TraceStatus, trace, trace_points
+from rpcblock.core.rpc import read_rpc
+
+gdal.UseExceptions()
+
+
+def _synthetic_dem(path, m, relief):
+    """A smooth DEM (EPSG:4326, ellipsoidal) over the RPC's ground domain."""
+    lon0, lon1 = m.lon_off - 1.2 * abs(m.lon_scale), m.lon_off + 1.2 * abs(m.lon_scale)
+    lat0, lat1 = m.lat_off - 1.2 * abs(m.lat_scale), m.lat_off + 1.2 * abs(m.lat_scale)
+    n = 160
+    x = np.linspace(0, 1, n)
+    X, Y = np.meshgrid(x, x)
+    z = m.height_off + relief * (np.sin(2 * np.pi * (1.3 * X + 0.2)) * np.cos(2 * np.pi * 0.9 * Y)
+                                 + 0.3 * np.sin(2 * np.pi * 3.1 * (X + Y)))
+    gt = (lon0, (lon1 - lon0) / n, 0, lat1, 0, -(lat1 - lat0) / n)
+    write_geotiff(path, z, gt)
+    return path
+
+
+def _gdal_trace(raster, dem_path, s, l):
+    t = gdal.Transformer(gdal.Open(raster), None, [
+        "METHOD=RPC", f"RPC_DEM={dem_path}", "RPC_DEMINTERPOLATION=bilinear",
+        "RPC_PIXEL_ERROR_THRESHOLD=1e-6", "RPC_MAX_ITERATIONS=100"])
+    # GDAL pixels are the RPC's plus 0.5.
+    out, ok = t.TransformPoints(0, list(zip((s + 0.5).tolist(), (l + 0.5).tolist(), [0.0] * s.size)))
+    out = np.array(out)
+    return out[:, 0], out[:, 1], np.array(ok, dtype=bool)
+
+
+def _pixel_distance(m, lon_a, lat_a, lon_b, lat_b, h):
+    """Distance between two ground points expressed in image pixels."""
+    _, _, J = m.project_with_partials(lon_a, lat_a, h)
+    d = np.stack([lon_b - lon_a, lat_b - lat_a], axis=1)
+    px = np.einsum("nij,nj->ni", J[:, :, :2], d)
+    return np.hypot(px[:, 0], px[:, 1])
+
+
+def _image_points_on_dem(m, dem, n, rng):
+    """Image points (RPC pixels) of random ground points on the DEM inside the
+    image footprint (image domain localised at HEIGHT_OFF)."""
+    cs = m.samp_off + np.array([-1, 1, 1, -1, 0]) * abs(m.samp_scale)
+    cl = m.line_off + np.array([-1, -1, 1, 1, 0]) * abs(m.line_scale)
+    foot = m.localize(cs, cl, m.height_off)
+    lon0, lat0, lon1, lat1 = dem.bounds_lonlat
+    lon0, lon1 = max(lon0, foot.lon.min()), min(lon1, foot.lon.max())
+    lat0, lat1 = max(lat0, foot.lat.min()), min(lat1, foot.lat.max())
+    lon = lon0 + rng.uniform(0.05, 0.95, n) * (lon1 - lon0)
+    lat = lat0 + rng.uniform(0.05, 0.95, n) * (lat1 - lat0)
+    return m.project(lon, lat, dem.sample(lon, lat))
+
+
+def _compare(raster, dem_path, n=400, seed=3):
+    m = read_rpc(raster)
+    rng = np.random.default_rng(seed)
+    dem = Dem.open(dem_path)
+    s, l = _image_points_on_dem(m, dem, n, rng)
+    r = trace(m, s, l, dem, RayTraceSettings(height_tolerance=1e-4))
+    glon, glat, gok = _gdal_trace(raster, dem_path, s, l)
+    both = r.ok & gok
+    d = _pixel_distance(m, r.lon[both], r.lat[both], glon[both], glat[both], r.h[both])
+    # Our intersection really is on the ray and on the DEM.
+    ps, pl = m.project(r.lon[r.ok], r.lat[r.ok], r.h[r.ok])
+    assert np.abs(ps - s[r.ok]).max() < 1e-5 and np.abs(pl - l[r.ok]).max() < 1e-5
+    assert np.abs(dem.sample(r.lon[r.ok], r.lat[r.ok]) - r.h[r.ok]).max() < 1e-3
+    return d, both, r, gok
+
+
+def test_raytrace_matches_gdal_on_every_rpc_file(rpc_rasters, tmp_path):
+    worst = {}
+    for label, raster in rpc_rasters.items():
+        m = read_rpc(raster)
+        if m.width is not None and m.width <= 1:
+            continue  # rpc_5395.vrt is a 1x1 image: its domain is what GDAL's test needs
+        # Relief small against the ground extent, so that every ray meets the
+        # terrain once and GDAL and we must find the same intersection.
+        extent_m = 111_000.0 * min(abs(m.lat_scale), abs(m.lon_scale))
+        relief = min(0.2 * abs(m.height_scale), 300.0, 0.02 * extent_m)
+        dem_path = _synthetic_dem(str(tmp_path / f"{label}_dem.tif"), m, relief)
+        d, both, r, gok = _compare(raster, dem_path)
+        assert both.sum() > 0.9 * both.size, (label, r.status, gok.sum())
+        worst[label] = float(d.max())
+    bad = {k: v for k, v in worst.items() if v > 0.01}
+    assert not bad, bad
+    assert len(worst) >= 20
+
+
+@pytest.mark.parametrize("label,dem_rel", [
+    ("oracle_test_transformer_13", "gcore/transformer_13_dem.tif"),
+    ("oracle_test_gdalwarp_lib_128", "utilities/test_gdalwarp_lib_128_dem.tif"),
+])
+def test_raytrace_matches_gdal_on_real_dems(rpc_rasters, label, dem_rel):
+    from conftest import shared
+    d, both, r, _ = _compare(rpc_rasters[label], shared("gdal_autotest", dem_rel))
+    assert both.sum() > 50
+    assert d.max() < 0.01
+
+
+def test_oscillating_case_is_solved_by_bracketing(rpc_rasters):
+    """GDAL's test_transformer_14: a DEM on which the plain fixed-point iteration
+    oscillates. We must still land on a true ray/DEM intersection."""
+    from conftest import shared
+    raster = rpc_rasters["oracle_test_transformer_14"]
+    m = read_rpc(raster)
+    dem = Dem.open(shared("gdal_autotest", "gcore/transformer_14_dem.tif"))
+    rng = np.random.default_rng(5)
+    s, l = _image_points_on_dem(m, dem, 2000, rng)
+    s = np.r_[s, 0.0, 2 * m.samp_off]   # two rays far off the DEM
+    l = np.r_[l, 0.0, 2 * m.line_off]
+    r = trace(m, s, l, dem)
+    ok = r.ok
+    assert ok.sum() > 1900 and r.bracketed.sum() > 0
+    assert not ok[-2:].any()
+    ps, pl = m.project(r.lon[ok], r.lat[ok], r.h[ok])
+    assert np.abs(ps - s[ok]).max() < 1e-4 and np.abs(pl - l[ok]).max() < 1e-4
+    assert np.abs(dem.sample(r.lon[ok], r.lat[ok]) - r.h[ok]).max() < 0.05
+    # Points whose ray misses the DEM carry NaN coordinates and a status.
+    assert np.all(np.isnan(r.lon[~ok]))
+    assert set(np.unique(r.status[~ok])) <= {TraceStatus.OFF_DEM, TraceStatus.NOT_CONVERGED,
+                                             TraceStatus.LOCALIZATION_FAILED}
+
+
+def test_bracketing_finds_first_intersection(tmp_path, rpc_rasters):
+    """A wall-like DEM forces the bracketing search; the result must be the
+    visible (highest) intersection along the ray."""
+    m = read_rpc(rpc_rasters["qb_vrt"])
+    path = _synthetic_dem(str(tmp_path / "steep.tif"), m, 0.0)
+    ds = gdal.Open(path, gdal.GA_Update)
+    z = ds.GetRasterBand(1).ReadAsArray().astype(float)
+    cols = np.arange(z.shape[1])
+    z[:] = m.height_off + 400.0 * ((cols // 3) % 2)  # 400 m steps every 3 cells
+    ds.GetRasterBand(1).WriteArray(z)
+    ds = None
+    dem = Dem.open(path)
+    rng = np.random.default_rng(1)
+    s = m.samp_off + rng.uniform(-0.5, 0.5, 300) * m.samp_scale
+    l = m.line_off + rng.uniform(-0.5, 0.5, 300) * m.line_scale
+    r = trace(m, s, l, dem)
+    ok = r.ok
+    assert ok.mean() > 0.9
+    # Between the found height and the top of the DEM the ray stays above terrain.
+    for frac in (0.25, 0.5, 0.75):
+        hh = r.h[ok] + frac * (dem.h_max + 1 - r.h[ok])
+        loc = m.localize(s[ok], l[ok], hh)
+        assert np.all(dem.sample(loc.lon, loc.lat) <= hh + 1e-6)
+
+
+def test_off_dem_points_are_reported(tmp_path, rpc_rasters):
+    m = read_rpc(rpc_rasters["qb_vrt"])
+    path = str(tmp_path / "small.tif")
+    write_geotiff(path, np.full((10, 10), 100.0),
+                  (m.lon_off - 0.001, 0.0002, 0, m.lat_off + 0.001, 0, -0.0002))
+    dem = Dem.open(path)
+    s = np.array([m.samp_off, m.samp_off + 0.9 * m.samp_scale])
+    l = np.array([m.line_off, m.line_off + 0.9 * m.line_scale])
+    r = trace(m, s, l, dem)
+    assert r.status[1] == TraceStatus.OFF_DEM and np.isnan(r.lon[1])
+
+
+def test_points_average_over_images(tmp_path, rpc_rasters):
+    m = read_rpc(rpc_rasters["wv3_rpb"])
+    path = _synthetic_dem(str(tmp_path / "d.tif"), m, 20.0)
+    dem = Dem.open(path)
+    # The same ground points seen by two "images" with the same RPC, one
+    # measured 2 pixels off in sample: the mean lies between.
+    s = m.samp_off + np.array([-100.0, 50.0])
+    l = m.line_off + np.array([30.0, -40.0])
+    models = {"a": m, "b": m}
+    est = trace_points(models, ["p1", "p2", "p1", "p2"], ["a", "a", "b", "b"],
+                       np.r_[s, s + 2.0], np.r_[l, l], dem)
+    assert list(est.point_id) == ["p1", "p2"]
+    assert list(est.n_images) == [2, 2]
+    ra = trace(m, s, l, dem)
+    rb = trace(m, s + 2.0, l, dem)
+    assert np.allclose(est.lon, 0.5 * (ra.lon + rb.lon))
+    from rpcblock.core.raytrace import metres_per_degree
+    mx, my = metres_per_degree(ra.lat)
+    half = 0.5 * np.hypot((ra.lon - rb.lon) * mx, (ra.lat - rb.lat) * my)
+    assert np.allclose(est.spread, half, rtol=1e-3)
+    assert np.all(half > 0.5)  # 2 multispectral pixels of WorldView-3 are metres
+    assert np.allclose(est.h, dem.sample(est.lon, est.lat))

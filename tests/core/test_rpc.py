@@ -1,0 +1,146 @@
+"""RPC model against GDAL's RPC transformer on every real RPC file in ../shared/data."""
+
+import numpy as np
+import pytest
+from osgeo import gdal
+
+from rpcblock.core.errors import RpcError
+from rpcblock.core.rpc import (PixelConvention, RpcModel, from_rpc_pixels, read_rpc,
+                               to_rpc_pixels)
+
+gdal.UseExceptions()
+
+
+def _domain_points(model, n, rng, extent=1.0):
+    lon = model.lon_off + rng.uniform(-extent, extent, n) * abs(model.lon_scale)
+    lat = model.lat_off + rng.uniform(-extent, extent, n) * abs(model.lat_scale)
+    h = model.height_off + rng.uniform(-extent, extent, n) * abs(model.height_scale)
+    return lon, lat, h
+
+
+def test_every_shared_format_is_read(rpc_rasters):
+    # 17 sidecar/embedded formats and 7 inline oracle RPCs: all must parse.
+    assert len(rpc_rasters) >= 24
+    for label, path in rpc_rasters.items():
+        m = read_rpc(path)
+        assert m.line_num.shape == (20,), label
+        assert m.samp_den[0] != 0, label
+
+
+def test_projection_matches_gdal(rpc_rasters, rng):
+    """Ground to image equals GDAL's RPC transformer within 1e-6 pixel, after
+    GDAL's +0.5 corner convention, at 3000 random points across each RPC domain."""
+    worst = {}
+    for label, path in rpc_rasters.items():
+        m = read_rpc(path)
+        lon, lat, h = _domain_points(m, 3000, rng)
+        s, l = m.project(lon, lat, h)
+        t = gdal.Transformer(gdal.Open(path), None, ["METHOD=RPC"])
+        out, ok = t.TransformPoints(1, list(zip(lon.tolist(), lat.tolist(), h.tolist())))
+        out = np.array(out)
+        ok = np.array(ok, dtype=bool)
+        assert ok.all(), label
+        err = np.maximum(np.abs(out[:, 0] - 0.5 - s), np.abs(out[:, 1] - 0.5 - l))
+        worst[label] = err.max()
+    bad = {k: v for k, v in worst.items() if v > 1e-6}
+    assert not bad, bad
+
+
+def test_partials_match_finite_differences(rpc_rasters, rng):
+    for label, path in rpc_rasters.items():
+        m = read_rpc(path)
+        lon, lat, h = _domain_points(m, 200, rng)
+        _, _, J = m.project_with_partials(lon, lat, h)
+        steps = (abs(m.lon_scale) * 1e-6, abs(m.lat_scale) * 1e-6, abs(m.height_scale) * 1e-6)
+        for k, d in enumerate(steps):
+            delta = [0.0, 0.0, 0.0]
+            delta[k] = d
+            sp, lp = m.project(lon + delta[0], lat + delta[1], h + delta[2])
+            sm, lm = m.project(lon - delta[0], lat - delta[1], h - delta[2])
+            for row, (p, q) in enumerate(((sp, sm), (lp, lm))):
+                fd = (p - q) / (2 * d)
+                # In pixels per normalised unit all three columns are comparable;
+                # rounding in the difference quotient is ~1e-16 * 1e4 px / 1e-6.
+                norm = np.abs(J[:, row, :] * np.array([abs(m.lon_scale), abs(m.lat_scale),
+                                                       abs(m.height_scale)])).max()
+                err = np.abs(J[:, row, k] - fd) * steps[k] / 1e-6
+                assert err.max() < 1e-6 * norm + 1e-6, (label, row, k, err.max(), norm)
+
+
+def test_localize_inverts_projection(rpc_rasters, rng):
+    """Image points across the image domain, at heights across the height
+    domain, localised and projected back."""
+    for label, path in rpc_rasters.items():
+        m = read_rpc(path)
+        s = m.samp_off + rng.uniform(-0.9, 0.9, 500) * abs(m.samp_scale)
+        l = m.line_off + rng.uniform(-0.9, 0.9, 500) * abs(m.line_scale)
+        h = m.height_off + rng.uniform(-0.9, 0.9, 500) * abs(m.height_scale)
+        r = m.localize(s, l, h)
+        assert r.converged.all(), label
+        s2, l2 = m.project(r.lon, r.lat, h)
+        assert np.abs(s2 - s).max() < 1e-6 and np.abs(l2 - l).max() < 1e-6, label
+
+
+def test_localize_matches_gdal_oracle(oracle):
+    """GDAL's own expected image-to-ground values for the QuickBird RPC (no DEM)."""
+    from rpcblock.core.rpc import RpcModel as Model
+    entry = oracle["rpc_definitions"]["rpc.vrt (QuickBird QB02 2006-10-20, Pyongyang)"]["rpc"]
+    m = Model.from_metadata(entry, "qb")
+    for case in oracle["cases"]:
+        if case["rpc"].startswith("rpc.vrt") and case["direction"] == "image_to_ground" \
+                and "dem" not in case and case["options"] in ([], ["RPC_PIXEL_ERROR_THRESHOLD=0.05"]):
+            px, ln, h = case["input"]
+            s, l = to_rpc_pixels(px, ln, PixelConvention.CORNER)
+            r = m.localize([s], [l], h)
+            # GDAL stops at 0.05 pixel; 0.05 px of this QuickBird image is ~3e-7 degree.
+            assert abs(r.lon[0] - case["expected"][0]) < 5e-7
+            assert abs(r.lat[0] - case["expected"][1]) < 5e-7
+
+
+def test_pixel_conventions_round_trip():
+    s, l = to_rpc_pixels([0.5, 10.5], [0.5, 3.5], PixelConvention.CORNER)
+    assert np.allclose(s, [0, 10]) and np.allclose(l, [0, 3])
+    s2, l2 = from_rpc_pixels(s, l, PixelConvention.CORNER)
+    assert np.allclose(s2, [0.5, 10.5]) and np.allclose(l2, [0.5, 3.5])
+    s3, _ = to_rpc_pixels([4.0], [4.0])
+    assert s3[0] == 4.0
+
+
+def test_domain_excess_flags_extrapolation(rpc_rasters):
+    m = read_rpc(rpc_rasters["qb_vrt"])
+    inside = m.domain_excess(m.lon_off, m.lat_off, m.height_off)
+    outside = m.domain_excess(m.lon_off + 3 * m.lon_scale, m.lat_off, m.height_off)
+    assert inside == 0 and outside == pytest.approx(3.0)
+
+
+def test_metadata_round_trip(rpc_rasters, rng):
+    m = read_rpc(rpc_rasters["wv3_rpb"])
+    m2 = RpcModel.from_metadata(m.to_metadata(), "copy")
+    lon, lat, h = _domain_points(m, 50, rng)
+    assert np.array_equal(np.stack(m.project(lon, lat, h)), np.stack(m2.project(lon, lat, h)))
+
+
+@pytest.mark.parametrize("key,value,words", [
+    ("LINE_OFF", None, "LINE_OFF is missing"),
+    ("SAMP_SCALE", "abc", "SAMP_SCALE = 'abc' is not a number"),
+    ("LINE_NUM_COEFF", "1 2 3", "holds 3 coefficients"),
+    ("LAT_SCALE", "0", "LAT_SCALE is zero"),
+])
+def test_malformed_metadata_is_named(rpc_rasters, key, value, words):
+    from osgeo import gdal as g
+    md = dict(g.Open(rpc_rasters["qb_vrt"]).GetMetadata("RPC"))
+    if value is None:
+        del md[key]
+    else:
+        md[key] = value
+    with pytest.raises(RpcError, match=words) as info:
+        RpcModel.from_metadata(md, "scene_7")
+    assert "scene_7" in str(info.value)
+
+
+def test_raster_without_rpc_is_refused(tmp_path):
+    from osgeo import gdal as g
+    path = str(tmp_path / "plain.tif")
+    g.GetDriverByName("GTiff").Create(path, 4, 4, 1)
+    with pytest.raises(RpcError, match="carries no RPCs"):
+        read_rpc(path)
