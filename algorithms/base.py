@@ -75,9 +75,12 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
                 (self.IMAGE_ID_FIELD, "Image id field", "image_id", FIELD_ANY),
                 (self.SAMPLE_FIELD, "Sample (column) field, pixels", "sample", FIELD_ANY),
                 (self.LINE_FIELD, "Line (row) field, pixels", "line", FIELD_ANY)):
+            # Optional so that a script may leave the default name out: in
+            # QGIS 3.22 a mandatory field parameter rejects a missing value even
+            # when it has a default.
             self.addParameter(QgsProcessingParameterField(
                 key, self.tr(label), defaultValue=default,
-                parentLayerParameterName=self.MEASUREMENTS, type=kind))
+                parentLayerParameterName=self.MEASUREMENTS, type=kind, optional=True))
         conv = QgsProcessingParameterEnum(
             self.PIXEL_CONVENTION, self.tr("Pixel convention of the measurements"),
             options=[self.tr("Centre of first pixel = (0, 0) (RPC, OpenCV)"),
@@ -101,6 +104,11 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         self.addParameter(vert)
 
     # ------------------------------------------------------------ helpers
+    def field_name(self, parameters, key, context):
+        """Value of a field parameter, or its default name when left empty."""
+        value = self.parameterAsString(parameters, key, context)
+        return value or self.parameterDefinition(key).defaultValue()
+
     @staticmethod
     def progress_callback(feedback, start=0.0, span=100.0):
         """A core progress callback: sets progress, returns True on cancel."""

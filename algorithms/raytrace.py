@@ -61,10 +61,10 @@ class RayTraceAlgorithm(RpcBlockAlgorithm):
                                                           context))
         meas = read_measurements(
             source,
-            self.parameterAsString(parameters, self.POINT_ID_FIELD, context),
-            self.parameterAsString(parameters, self.IMAGE_ID_FIELD, context),
-            self.parameterAsString(parameters, self.SAMPLE_FIELD, context),
-            self.parameterAsString(parameters, self.LINE_FIELD, context),
+            self.field_name(parameters, self.POINT_ID_FIELD, context),
+            self.field_name(parameters, self.IMAGE_ID_FIELD, context),
+            self.field_name(parameters, self.SAMPLE_FIELD, context),
+            self.field_name(parameters, self.LINE_FIELD, context),
             convention, feedback)
         dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),
                        self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 import os
+import warnings
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
@@ -50,14 +51,18 @@ def geoid_undulation(lon, lat, reference: VerticalReference) -> np.ndarray:
     from pyproj import transformer as _tr
 
     code = GEOID_EPSG[reference]
-    group = _tr.TransformerGroup(f"EPSG:4326+{code}", "EPSG:4979", always_xy=True)
+    with warnings.catch_warnings():
+        # pyproj warns about the missing grid; we raise instead.
+        warnings.simplefilter("ignore", UserWarning)
+        group = _tr.TransformerGroup(f"EPSG:4326+{code}", "EPSG:4979", always_xy=True)
     if not group.best_available or not group.transformers:
         missing = ", ".join(
             op.grids[0].short_name for op in group.unavailable_operations if op.grids) or "unknown"
         raise DemError(
             f"The {reference.name} geoid grid is not available to PROJ (missing: {missing}); "
-            "install it (Debian package proj-data, or `projsync --file NAME`) or choose another "
-            "vertical reference. rpcblock never applies a silent zero shift.")
+            "copy that file into PROJ's data directory (PROJ_DATA, or ~/.local/share/proj; "
+            "`projsync --file NAME` fetches it where there is network) or choose another vertical "
+            "reference. rpcblock never applies a silent zero shift.")
     t = group.transformers[0]
     _, _, z = t.transform(lon, lat, np.zeros(np.broadcast(lon, lat).shape))
     z = np.asarray(z, dtype=float)
@@ -231,8 +236,11 @@ class Dem:
         fx = cc - c0
         fy = rr - r0
         H = self.heights
-        v = ((1 - fx) * (1 - fy) * H[r0, c0] + fx * (1 - fy) * H[r0, c1]
-             + (1 - fx) * fy * H[r1, c0] + fx * fy * H[r1, c1])
+        v = np.zeros(col.shape)
+        for w, r, c in (((1 - fx) * (1 - fy), r0, c0), (fx * (1 - fy), r0, c1),
+                        ((1 - fx) * fy, r1, c0), (fx * fy, r1, c1)):
+            # A neighbour of zero weight does not count, even when it is nodata.
+            v += np.where(w > 0, w * H[r, c], 0.0)
         out[inside] = v[inside]
         return out.reshape(shape)
 

@@ -1,104 +1,14 @@
-"""Shared fixtures: the real RPC material in ../shared/data, turned into rasters
-that GDAL opens in each of its RPC formats."""
+"""Shared fixtures (helpers live in helpers.py, importable from every test)."""
 
 import json
 import os
-import shutil
 
 import numpy as np
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SHARED = os.environ.get("RPCBLOCK_SHARED_DATA", os.path.join(os.path.dirname(ROOT), "shared", "data"))
-GDAL_AT = os.path.join(SHARED, "gdal_autotest")
-RPCM = os.path.join(SHARED, "rpcm")
+from helpers import _build_catalogue, shared
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
-
-
-def shared(*parts):
-    path = os.path.join(SHARED, *parts)
-    if not os.path.exists(path):
-        raise FileNotFoundError(
-            f"Shared test data {path} is missing; the tests read the real RPC files from "
-            "../shared/data (or $RPCBLOCK_SHARED_DATA).")
-    return path
-
-
-def _tiny_tif(path, size=(10, 10)):
-    from osgeo import gdal
-
-    gdal.UseExceptions()
-    gdal.GetDriverByName("GTiff").Create(path, size[0], size[1], 1)
-
-
-def write_rpc_vrt(path, metadata, size):
-    """An RPC-only VRT 'image' of the given size carrying ``metadata``."""
-    items = "".join(f'    <MDI key="{k}">{v}</MDI>\n' for k, v in metadata.items())
-    with open(path, "w") as f:
-        f.write(f'<VRTDataset rasterXSize="{size[0]}" rasterYSize="{size[1]}">\n'
-                f'  <Metadata domain="RPC">\n{items}  </Metadata>\n'
-                '  <VRTRasterBand dataType="Byte" band="1"/>\n</VRTDataset>\n')
-
-
-def _build_catalogue(folder):
-    """label -> path of a raster carrying the RPC, one per file and format."""
-    cat = {}
-    g = os.path.join(GDAL_AT, "gcore")
-    for label, rel in (("qb_vrt", "gcore/rpc.vrt"), ("gdal5395_vrt", "gcore/rpc_5395.vrt"),
-                       ("ikonos_tif_tags", "gcore/byte_rpc.tif"),
-                       ("bug2460_tif_tags", "alg/test_rpc_with_gt_bug_2460.tif")):
-        cat[label] = shared("gdal_autotest", rel)
-    sidecars = {
-        "wv3_rpb": ("md_dg.tif", [(os.path.join(g, "md_dg.RPB"), "md_dg.RPB"),
-                                  (os.path.join(g, "md_dg.IMD"), "md_dg.IMD")]),
-        "wv3_dgxml": ("md_dg_2.tif", [(os.path.join(g, "md_dg_2.XML"), "md_dg_2.XML")]),
-        "ikonos_rpc_txt": ("md_ge_rgb_0010000.tif",
-                           [(os.path.join(g, "md_ge_rgb_0010000_rpc.txt"), "md_ge_rgb_0010000_rpc.txt")]),
-        "hobart_rpc_txt": ("test.tif", [(os.path.join(g, "test_rpc.txt"), "test_rpc.txt")]),
-        "orbview_rpc_txt": ("md_ov.tif", [(os.path.join(g, "md_ov_rpc.txt"), "md_ov_rpc.txt"),
-                                          (os.path.join(g, "md_ov.pvl"), "md_ov.pvl")]),
-        "kompsat_rpc": ("md_kompsat.tif", [(os.path.join(g, "md_kompsat.rpc"), "md_kompsat.rpc"),
-                                           (os.path.join(g, "md_kompsat.txt"), "md_kompsat.txt")]),
-        "alos_rpc": ("IMG-md_alos.tif", [(os.path.join(g, "alos", "RPC-md_alos.txt"), "RPC-md_alos.txt"),
-                                         (os.path.join(g, "alos", "summary.txt"), "summary.txt")]),
-        "pleiades_dimap_v2": ("IMG_md_ple_R1C1.tif", [
-            (os.path.join(GDAL_AT, "gdrivers", "DIM_md_ple.XML"), "DIM_md_ple.XML"),
-            (os.path.join(GDAL_AT, "gdrivers", "RPC_md_ple.XML"), "RPC_md_ple.XML")]),
-        "pneo_dimap_v3": ("IMG_md_pneo_R1C1.tif", [
-            (os.path.join(GDAL_AT, "gdrivers", "DIM_md_pneo.XML"), "DIM_md_pneo.XML"),
-            (os.path.join(GDAL_AT, "gdrivers", "RPC_md_pneo.XML"), "RPC_md_pneo.XML")]),
-        "rpcm_ikonos": ("img.tif", [(os.path.join(RPCM, "rpc_IKONOS.txt"), "img_rpc.txt")]),
-        "rpcm_planet_l1a": ("img.tif", [(os.path.join(RPCM, "rpc_PLANET_L1A.txt"), "img_rpc.txt")]),
-        "rpcm_planet_l1b": ("img.tif", [(os.path.join(RPCM, "rpc_PLANET_L1B.txt"), "img_rpc.txt")]),
-        "rpcm_wv1": ("img.tif", [(os.path.join(RPCM, "rpc_WV1.xml"), "img.XML")]),
-        "rpcm_wv2": ("img.tif", [(os.path.join(RPCM, "rpc_WV2.xml"), "img.XML")]),
-        "rpcm_wv3": ("img.tif", [(os.path.join(RPCM, "rpc_WV3.xml"), "img.XML")]),
-        "rpcm_skysat": ("20191015_073816_ssc1d3_0011_basic_l1a_panchromatic_dn.tif", [
-            (os.path.join(RPCM, "20191015_073816_ssc1d3_0011_basic_l1a_panchromatic_dn_RPC.TXT"),
-             "20191015_073816_ssc1d3_0011_basic_l1a_panchromatic_dn_RPC.TXT")]),
-    }
-    for label, (image, files) in sidecars.items():
-        d = os.path.join(folder, label)
-        os.makedirs(d, exist_ok=True)
-        for src, name in files:
-            if not os.path.exists(src):
-                raise FileNotFoundError(f"Shared test data {src} is missing.")
-            shutil.copy(src, os.path.join(d, name))
-        _tiny_tif(os.path.join(d, image))
-        cat[label] = os.path.join(d, image)
-    oracle = json.load(open(shared("gdal_autotest", "gdal_rpc_oracle_cases.json")))
-    for key, entry in oracle["rpc_definitions"].items():
-        if not key.startswith(("transformer.py", "warp.py", "test_gdalwarp_lib.py")):
-            continue
-        label = "oracle_" + key.split("::")[1].replace("#0", "")
-        md = entry["rpc"]
-        size = tuple(max(1, int(abs(float(md[o].split()[0])) + abs(float(md[c].split()[0]))))
-                     for o, c in (("SAMP_OFF", "SAMP_SCALE"), ("LINE_OFF", "LINE_SCALE")))
-        path = os.path.join(folder, label + ".vrt")
-        write_rpc_vrt(path, {k: v for k, v in md.items()}, size)
-        cat[label] = path
-    return cat
 
 
 @pytest.fixture(scope="session")

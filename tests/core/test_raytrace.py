@@ -99,7 +99,7 @@ def test_raytrace_matches_gdal_on_every_rpc_file(rpc_rasters, tmp_path):
     ("oracle_test_gdalwarp_lib_128", "utilities/test_gdalwarp_lib_128_dem.tif"),
 ])
 def test_raytrace_matches_gdal_on_real_dems(rpc_rasters, label, dem_rel):
-    from conftest import shared
+    from helpers import shared
     d, both, r, _ = _compare(rpc_rasters[label], shared("gdal_autotest", dem_rel))
     assert both.sum() > 50
     assert d.max() < 0.01
@@ -108,7 +108,7 @@ def test_raytrace_matches_gdal_on_real_dems(rpc_rasters, label, dem_rel):
 def test_oscillating_case_is_solved_by_bracketing(rpc_rasters):
     """GDAL's test_transformer_14: a DEM on which the plain fixed-point iteration
     oscillates. We must still land on a true ray/DEM intersection."""
-    from conftest import shared
+    from helpers import shared
     raster = rpc_rasters["oracle_test_transformer_14"]
     m = read_rpc(raster)
     dem = Dem.open(shared("gdal_autotest", "gcore/transformer_14_dem.tif"))

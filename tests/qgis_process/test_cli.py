@@ -1,0 +1,86 @@
+"""End to end through qgis_process.bin, from fresh profiles: the development
+link the README describes, and the packaged zip."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+QGIS_PROCESS = shutil.which("qgis_process.bin") or "/usr/bin/qgis_process.bin"
+
+
+def _env(profile):
+    env = dict(os.environ)
+    env["QT_QPA_PLATFORM"] = "offscreen"
+    env["QGIS_CUSTOM_CONFIG_PATH"] = str(profile)
+    env["PATH"] = os.path.dirname(sys.executable) + os.pathsep + env.get("PATH", "")
+    return env
+
+
+def _fresh_profile(tmp_path, plugin_source, copy=False):
+    profile = tmp_path / "qgis-profile"
+    plugins = profile / "profiles" / "default" / "python" / "plugins"
+    plugins.mkdir(parents=True)
+    if copy:
+        shutil.copytree(plugin_source, plugins / "rpcblock")
+    else:
+        os.symlink(plugin_source, plugins / "rpcblock")
+    out = subprocess.run([QGIS_PROCESS, "plugins", "enable", "rpcblock"], env=_env(profile),
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return profile
+
+
+def qgis_process_json(profile, *args):
+    out = subprocess.run([QGIS_PROCESS, "--json", *args], env=_env(profile),
+                         capture_output=True, text=True, timeout=600)
+    if out.returncode != 0:
+        raise AssertionError(f"qgis_process failed ({out.returncode}): {out.stderr[-3000:]}")
+    return json.loads(out.stdout)
+
+
+def test_raytrace_from_a_fresh_profile(tmp_path, small_block_cli):
+    profile = _fresh_profile(tmp_path, ROOT)
+    out = str(tmp_path / "points.gpkg")
+    args = ["run", "rpcblock:raytrace", "--"]
+    args += [f"IMAGES={p}" for p in small_block_cli["images"]]
+    args += [f"MEASUREMENTS={small_block_cli['measurements']}", f"DEM={small_block_cli['dem']}",
+             "DEM_VERTICAL=0", f"OUTPUT={out}"]
+    res = qgis_process_json(profile, *args)
+    assert res["results"]["N_POINTS"] == 25
+    assert res["results"]["N_FAILED"] == 0
+    assert os.path.exists(out)
+
+
+def test_packaged_zip_installs_and_loads(tmp_path, small_block_cli):
+    zpath = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "package.py"),
+                            "--output", str(tmp_path / "dist")], capture_output=True, text=True,
+                           check=True).stdout.strip()
+    names = zipfile.ZipFile(zpath).namelist()
+    assert "rpcblock/metadata.txt" in names and "rpcblock/core/rpc.py" in names
+    assert not any(n.startswith(("rpcblock/tests", "rpcblock/bench", "rpcblock/.ci",
+                                 "rpcblock/scripts", "rpcblock/.venv")) for n in names)
+    assert not any("__pycache__" in n for n in names)
+    unpacked = tmp_path / "unpacked"
+    zipfile.ZipFile(zpath).extractall(unpacked)
+    profile = _fresh_profile(tmp_path, unpacked / "rpcblock", copy=True)
+    listing = qgis_process_json(profile, "list")
+    algs = listing["providers"]["rpcblock"]["algorithms"]
+    assert "rpcblock:raytrace" in algs
+    out = str(tmp_path / "zip_points.gpkg")
+    res = qgis_process_json(profile, "run", "rpcblock:raytrace", "--",
+                            *[f"IMAGES={p}" for p in small_block_cli["images"]],
+                            f"MEASUREMENTS={small_block_cli['measurements']}",
+                            f"DEM={small_block_cli['dem']}", f"OUTPUT={out}")
+    assert res["results"]["N_POINTS"] == 25
+
+
+@pytest.fixture(scope="module")
+def small_block_cli(tmp_path_factory):
+    from helpers import make_small_block
+    return make_small_block(str(tmp_path_factory.mktemp("cli_block")))
