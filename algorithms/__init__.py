@@ -5,5 +5,6 @@ parameters and the numerical core."""
 def all_algorithms():
     """A new instance of every algorithm the provider offers."""
     from .raytrace import RayTraceAlgorithm
+    from .simulate import SimulateBlockAlgorithm
 
-    return [RayTraceAlgorithm()]
+    return [RayTraceAlgorithm(), SimulateBlockAlgorithm()]

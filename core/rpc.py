@@ -79,6 +79,19 @@ def _terms(L, P, H):
     ], axis=-1)
 
 
+def _dot(T, c):
+    """T @ c for T of shape (N, 20), summed term by term in a fixed order.
+
+    numpy's matmul takes a BLAS or a plain loop depending on memory alignment,
+    whose roundings differ; a fixed elementwise order keeps every evaluation
+    bitwise reproducible from run to run.
+    """
+    acc = T[:, 0] * c[0]
+    for k in range(1, T.shape[1]):
+        acc = acc + T[:, k] * c[k]
+    return acc
+
+
 def _term_partials(L, P, H):
     """Partial derivatives of the 20 terms by L, P and H, each of shape (N, 20)."""
     z = np.zeros_like(L)
@@ -268,8 +281,8 @@ class RpcModel:
         """
         L, P, H = self.normalize(lon, lat, h)
         T = _terms(L.ravel(), P.ravel(), H.ravel())
-        s = (T @ self.samp_num) / (T @ self.samp_den) * self.samp_scale + self.samp_off
-        l = (T @ self.line_num) / (T @ self.line_den) * self.line_scale + self.line_off
+        s = _dot(T, self.samp_num) / _dot(T, self.samp_den) * self.samp_scale + self.samp_off
+        l = _dot(T, self.line_num) / _dot(T, self.line_den) * self.line_scale + self.line_off
         return s.reshape(L.shape), l.reshape(L.shape)
 
     def project_with_partials(self, lon, lat, h):
@@ -292,12 +305,12 @@ class RpcModel:
         for row, (num, den, scale, off) in enumerate((
                 (self.samp_num, self.samp_den, self.samp_scale, self.samp_off),
                 (self.line_num, self.line_den, self.line_scale, self.line_off))):
-            n = T @ num
-            d = T @ den
+            n = _dot(T, num)
+            d = _dot(T, den)
             out_.append(n / d * scale + off)
             for col, (dT, gscale) in enumerate(((dL, self.lon_scale), (dP, self.lat_scale),
                                                 (dH, self.height_scale))):
-                jac[:, row, col] = (dT @ num * d - n * (dT @ den)) / (d * d) * scale / gscale
+                jac[:, row, col] = (_dot(dT, num) * d - n * _dot(dT, den)) / (d * d) * scale / gscale
         return out_[0], out_[1], jac
 
     def domain_excess(self, lon, lat, h) -> np.ndarray:

@@ -1,0 +1,193 @@
+"""Writing a simulated block in the project's own input formats.
+
+Layout of the output folder:
+
+* ``images/<image_id>.vrt``: RPC-only VRT "images" (empty band, real size);
+* ``dems/<name>.tif``: reference DEMs (EPSG:4326, metres above the ellipsoid);
+* ``measurements.csv``: point_id, image_id, sample, line (RPC pixels);
+* ``gcps.gpkg``: the default control points (point_id, height; PointZ);
+* ``checkpoints.gpkg``: the other surveyed points; ``surveyed.gpkg``: all;
+* ``truth.gpkg``: every point's true position and role;
+* ``block.json``: the spec, RPC fit errors, vendor errors at GCPs, DEM errors.
+
+Everything is written into a temporary folder first and moved into place at
+the end, so a failed run leaves no partial block behind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import tempfile
+
+import numpy as np
+
+from ..dem import write_geotiff
+from .block import SimulatedBlock
+
+
+def _rpc_vrt(path, rpc, width, height):
+    md = rpc.to_metadata()
+    items = "".join(f'    <MDI key="{k}">{v}</MDI>\n' for k, v in md.items())
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(f'<VRTDataset rasterXSize="{width}" rasterYSize="{height}">\n'
+                f'  <Metadata domain="RPC">\n{items}  </Metadata>\n'
+                '  <VRTRasterBand dataType="Byte" band="1"/>\n</VRTDataset>\n')
+
+
+def write_points(path, layer_name, point_id, lon, lat, h, extra=None):
+    """A GeoPackage PointZ layer in EPSG:4326 (Z and ``height``: metres above
+    the WGS84 ellipsoid) with point_id, height and optional extra fields."""
+    from osgeo import ogr, osr
+
+    ogr.UseExceptions()
+    drv = ogr.GetDriverByName("GPKG")
+    ds = drv.CreateDataSource(path)
+    srs = osr.SpatialReference()
+    srs.ImportFromEPSG(4326)
+    srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+    layer = ds.CreateLayer(layer_name, srs, ogr.wkbPoint25D)
+    layer.CreateField(ogr.FieldDefn("point_id", ogr.OFTString))
+    layer.CreateField(ogr.FieldDefn("height", ogr.OFTReal))
+    extra = extra or {}
+    for name, values in extra.items():
+        kind = ogr.OFTString if np.asarray(values).dtype.kind in "US" else ogr.OFTReal
+        layer.CreateField(ogr.FieldDefn(name, kind))
+    ds.StartTransaction()
+    for k in range(len(point_id)):
+        f = ogr.Feature(layer.GetLayerDefn())
+        f.SetField("point_id", str(point_id[k]))
+        f.SetField("height", float(h[k]))
+        for name, values in extra.items():
+            v = values[k]
+            f.SetField(name, str(v) if isinstance(v, (str, np.str_)) else float(v))
+        g = ogr.Geometry(ogr.wkbPoint25D)
+        g.AddPoint(float(lon[k]), float(lat[k]), float(h[k]))
+        f.SetGeometry(g)
+        layer.CreateFeature(f)
+    ds.CommitTransaction()
+    ds = None
+
+
+def summary(block: SimulatedBlock) -> dict:
+    """Figures that describe the block: RPC fit errors, vendor errors at the
+    surveyed points (pixels and metres), DEM errors (metres)."""
+    from ..dem import Dem
+
+    m = block.measurements
+    index = {p: k for k, p in enumerate(block.point_id.tolist())}
+    pidx = np.array([index[p] for p in m.point_id.tolist()])
+    surveyed = block.role[pidx] == "surveyed"
+    images = []
+    for im in block.images:
+        sel = (m.image_id == im.image_id) & surveyed
+        k = pidx[sel]
+        s, l = im.rpc.project(block.true_lon[k], block.true_lat[k], block.true_h[k])
+        err = np.hypot(s - block.true_sample[sel], l - block.true_line[sel])
+        gsd = float(np.mean([c.gsd for c in block.spec.cameras if c.name == im.camera]))
+        images.append({
+            "image_id": im.image_id, "pass": im.pass_name, "camera": im.camera, "scene": im.scene,
+            "width": im.true_camera.width, "height": im.true_camera.height,
+            "tilt_deg": im.true_camera.tilt, "pointing_deg": im.true_camera.pointing,
+            "rpc_fit_max_px": im.fit_max_error, "rpc_fit_rms_px": im.fit_rms_error,
+            "vendor_error_rms_px": float(np.sqrt(np.mean(err ** 2))) if err.size else None,
+            "vendor_error_rms_m": float(np.sqrt(np.mean(err ** 2)) * gsd) if err.size else None,
+            "n_measurements": int((m.image_id == im.image_id).sum()),
+        })
+    dems = {}
+    for name, (z, gt, spec) in block.dems.items():
+        dem = Dem(heights=z, geotransform=gt, crs_wkt="", path=name)
+        at_pts = dem.sample(block.true_lon, block.true_lat) - block.true_h
+        rng = np.random.default_rng(0)
+        rows = rng.integers(0, z.shape[0], 100_000)
+        cols = rng.integers(0, z.shape[1], 100_000)
+        lon = gt[0] + (cols + 0.5) * gt[1]
+        lat = gt[3] + (rows + 0.5) * gt[5]
+        grid = z[rows, cols] - block.terrain.height(lon, lat)
+        dems[name] = {"spacing_arcsec": spec.spacing_arcsec, "shape": list(z.shape),
+                      "rms_error_at_points_m": float(np.sqrt(np.nanmean(at_pts ** 2))),
+                      "rms_error_grid_m": float(np.sqrt(np.mean(grid ** 2))),
+                      "bias_m": spec.bias, "noise_sigma_m": spec.noise_sigma}
+    spec = dataclasses.asdict(block.spec)
+    return {"spec": spec, "images": images, "dems": dems,
+            "n_points": int(block.point_id.size), "n_measurements": len(m),
+            "height_range_m": [float(block.true_h.min()), float(block.true_h.max())],
+            "timings_s": block.timings}
+
+
+def write_block(block: SimulatedBlock, folder: str) -> dict:
+    """Write ``block`` into ``folder`` (created); returns the paths written.
+
+    Files are written to a temporary sibling folder and moved into ``folder``
+    only when all of them are complete.
+    """
+    folder = os.path.abspath(folder)
+    parent = os.path.dirname(folder)
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".rpcblock-sim-", dir=parent)
+    try:
+        paths = _write_all(block, tmp)
+        os.makedirs(folder, exist_ok=True)
+        final = {}
+        for key, rel in paths.items():
+            if isinstance(rel, dict):
+                final[key] = {}
+                for k2, r2 in rel.items():
+                    final[key][k2] = _move(tmp, folder, r2)
+            else:
+                final[key] = _move(tmp, folder, rel)
+        return final
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _move(tmp, folder, rel):
+    dst = os.path.join(folder, rel)
+    os.makedirs(os.path.dirname(dst), exist_ok=True)
+    os.replace(os.path.join(tmp, rel), dst)
+    return dst
+
+
+def _write_all(block, root):
+    paths = {"images": {}, "dems": {}}
+    os.makedirs(os.path.join(root, "images"))
+    os.makedirs(os.path.join(root, "dems"))
+    for im in block.images:
+        rel = os.path.join("images", im.image_id + ".vrt")
+        _rpc_vrt(os.path.join(root, rel), im.rpc, im.true_camera.width, im.true_camera.height)
+        paths["images"][im.image_id] = rel
+    for name, (z, gt, _) in block.dems.items():
+        rel = os.path.join("dems", name + ".tif")
+        write_geotiff(os.path.join(root, rel), z, gt)
+        paths["dems"][name] = rel
+    m = block.measurements
+    with open(os.path.join(root, "measurements.csv"), "w", encoding="utf-8") as f:
+        f.write("point_id,image_id,sample,line\n")
+        for p, i, s, l in zip(m.point_id, m.image_id, m.sample, m.line):
+            f.write(f"{p},{i},{s:.4f},{l:.4f}\n")
+    paths["measurements"] = "measurements.csv"
+    surveyed = block.role == "surveyed"
+    for name, mask in (("gcps", surveyed & block.control), ("checkpoints", surveyed & ~block.control),
+                       ("surveyed", surveyed)):
+        rel = name + ".gpkg"
+        write_points(os.path.join(root, rel), name, block.point_id[mask], block.survey_lon[mask],
+                     block.survey_lat[mask], block.survey_h[mask])
+        paths[name] = rel
+    write_points(os.path.join(root, "truth.gpkg"), "truth", block.point_id, block.true_lon,
+                 block.true_lat, block.true_h, extra={"role": block.role.astype(str),
+                                                      "control": block.control.astype(float)})
+    paths["truth"] = "truth.gpkg"
+    with open(os.path.join(root, "block.json"), "w", encoding="utf-8") as f:
+        json.dump(summary(block), f, indent=1, default=_jsonable)
+    paths["summary"] = "block.json"
+    return paths
+
+
+def _jsonable(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return str(v)

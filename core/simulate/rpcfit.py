@@ -1,0 +1,99 @@
+"""Terrain-independent fitting of RPC00B models to a physical camera.
+
+The camera's image is covered by a 3D grid: image points on a regular grid,
+each localised at several heights spanning the height range. The rational
+functions are fitted to the grid by linearised least squares, re-weighted by
+the denominator (so the fit minimises image-space errors), and checked on an
+independent grid at the midpoints of the fitting grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..rpc import RpcModel, _terms
+
+
+@dataclass(frozen=True)
+class RpcFit:
+    """A fitted RPC model and its fit errors (pixels) on the check grid."""
+
+    model: RpcModel
+    max_error: float
+    rms_error: float
+
+
+def _grid(camera, h_min, h_max, n_xy, n_h, offset=0.0):
+    s = np.linspace(0, camera.width - 1, n_xy)
+    l = np.linspace(0, camera.height - 1, n_xy)
+    h = np.linspace(h_min, h_max, n_h)
+    if offset:
+        s = 0.5 * (s[:-1] + s[1:])
+        l = 0.5 * (l[:-1] + l[1:])
+        h = 0.5 * (h[:-1] + h[1:])
+    S, L, H = np.meshgrid(s, l, h, indexing="ij")
+    S, L, H = S.ravel(), L.ravel(), H.ravel()
+    lon, lat = camera.image_to_ground(S, L, H)
+    return S, L, lon, lat, H
+
+
+def _solve(T, r, iterations=3):
+    """Numerator (20) and denominator (20, first = 1) with r ~ num.T / den.T."""
+    den = np.zeros(20)
+    den[0] = 1.0
+    coef = None
+    for _ in range(iterations):
+        w = 1.0 / (T @ den)
+        A = np.hstack([T, -r[:, None] * T[:, 1:]]) * w[:, None]
+        b = r * w
+        # Column scaling and a tiny ridge keep the normal equations well posed
+        # when the height range is small (high-order height terms vanish).
+        scale = np.sqrt(np.sum(A * A, axis=0))
+        scale[scale == 0] = 1.0
+        As = A / scale
+        # A tiny ridge (appended rows) keeps the problem well posed when the
+        # height range is small; lstsq goes through LAPACK on a copy, whose
+        # result does not depend on the arrays' memory alignment.
+        k = As.shape[1]
+        coef = np.linalg.lstsq(np.vstack([As, 1e-6 * np.eye(k)]), np.r_[b, np.zeros(k)],
+                               rcond=None)[0] / scale
+        den = np.r_[1.0, coef[20:]]
+    return coef[:20], den
+
+
+def fit_rpc(camera, image_id, h_min, h_max, n_xy=21, n_h=7) -> RpcFit:
+    """Fit an RPC00B model to ``camera`` over heights ``h_min..h_max`` (metres
+    above the WGS84 ellipsoid).
+
+    Returns
+    -------
+    RpcFit
+        The model (pixels in the RPC convention, centre of first pixel = 0) and
+        its maximum and RMS error on an independent check grid, in pixels.
+    """
+    h_lo, h_hi = float(h_min), float(h_max)
+    if h_hi - h_lo < 100.0:
+        mid = 0.5 * (h_lo + h_hi)
+        h_lo, h_hi = mid - 50.0, mid + 50.0
+    S, L, lon, lat, H = _grid(camera, h_lo, h_hi, n_xy, n_h)
+    lon_off, lat_off = float(np.mean(lon)), float(np.mean(lat))
+    lon_scale = float(np.max(np.abs(lon - lon_off)))
+    lat_scale = float(np.max(np.abs(lat - lat_off)))
+    h_off = 0.5 * (h_lo + h_hi)
+    h_scale = 0.5 * (h_hi - h_lo)
+    samp_off, samp_scale = (camera.width - 1) / 2.0, camera.width / 2.0
+    line_off, line_scale = (camera.height - 1) / 2.0, camera.height / 2.0
+    T = _terms((lon - lon_off) / lon_scale, (lat - lat_off) / lat_scale, (H - h_off) / h_scale)
+    sn, sd = _solve(T, (S - samp_off) / samp_scale)
+    ln, ld = _solve(T, (L - line_off) / line_scale)
+    model = RpcModel(image_id=image_id, line_off=line_off, samp_off=samp_off, lat_off=lat_off,
+                     lon_off=lon_off, height_off=h_off, line_scale=line_scale,
+                     samp_scale=samp_scale, lat_scale=lat_scale, lon_scale=lon_scale,
+                     height_scale=h_scale, line_num=ln, line_den=ld, samp_num=sn, samp_den=sd,
+                     width=camera.width, height=camera.height, source="simulated")
+    cS, cL, clon, clat, cH = _grid(camera, h_lo, h_hi, n_xy, n_h, offset=True)
+    ps, pl = model.project(clon, clat, cH)
+    err = np.hypot(ps - cS, pl - cL)
+    return RpcFit(model=model, max_error=float(err.max()), rms_error=float(np.sqrt(np.mean(err ** 2))))
