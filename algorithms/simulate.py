@@ -5,7 +5,7 @@ import json
 
 from qgis.core import (QgsProcessingException, QgsProcessingOutputFile,
                        QgsProcessingOutputFolder, QgsProcessingOutputNumber,
-                       QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
+                       QgsProcessingParameterEnum,
                        QgsProcessingParameterFolderDestination, QgsProcessingParameterNumber,
                        QgsProcessingParameterString)
 
@@ -15,6 +15,8 @@ from .base import RpcBlockAlgorithm
 from .compat import FLAG_ADVANCED, NUMBER_INTEGER
 
 PRESET_NAMES = ["TH-1-like", "ZY-3-like"]
+DEM_NAMES = ["fine", "srtm_like", "aster_like"]
+DEM_LABELS = ["fine (1/3 arc second)", "SRTM-like (3 arc seconds)", "ASTER-like (1 arc second)"]
 CAMERAS = ["FWD", "NAD", "BWD"]
 
 
@@ -24,7 +26,7 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
     PRESET = "PRESET"
     CAMERAS = "CAMERAS"
     SEED = "SEED"
-    WITH_DEMS = "WITH_DEMS"
+    DEMS = "DEMS"
     OVERRIDES = "OVERRIDES"
     OUTPUT_FOLDER = "OUTPUT_FOLDER"
     SUMMARY = "SUMMARY"
@@ -60,8 +62,13 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
             self.CAMERAS, self.tr("Cameras"), options=[self.tr("Forward"), self.tr("Nadir"),
                                                       self.tr("Backward")],
             allowMultiple=True, defaultValue=[0, 1, 2]))
-        self.addParameter(QgsProcessingParameterBoolean(
-            self.WITH_DEMS, self.tr("Write the reference DEMs"), defaultValue=True))
+        dems = QgsProcessingParameterEnum(
+            self.DEMS, self.tr("Reference DEMs to write"), options=DEM_LABELS, allowMultiple=True,
+            defaultValue=[0, 1, 2], optional=True)
+        dems.setHelp(self.tr("fine: 1/3\" (~10 m) grid, 0.5 m noise; SRTM-like: 3\" (~90 m), "
+                             "bias, tilt and 3.5 m correlated noise; ASTER-like: 1\" (~30 m), "
+                             "6 m noise. All heights above the WGS84 ellipsoid."))
+        self.addParameter(dems)
         seed = QgsProcessingParameterNumber(self.SEED, self.tr("Random seed (empty: preset's)"),
                                             type=NUMBER_INTEGER, optional=True)
         seed.setFlags(seed.flags() | FLAG_ADVANCED)
@@ -101,9 +108,10 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
         if not cams:
             raise QgsProcessingException("Choose at least one camera.")
         folder = self.parameterAsString(parameters, self.OUTPUT_FOLDER, context)
-        with_dems = self.parameterAsBool(parameters, self.WITH_DEMS, context)
+        wanted = [DEM_NAMES[i] for i in self.parameterAsEnums(parameters, self.DEMS, context)]
+        spec = replace(spec, dems=tuple(d for d in spec.dems if d.name in wanted))
         feedback.pushInfo(self.tr("Simulating the {} block").format(preset))
-        block = self.run_core(generate, spec, with_dems=with_dems,
+        block = self.run_core(generate, spec, with_dems=bool(wanted),
                               progress=self.progress_callback(feedback, 0, 80))
         if set(cams) != {c.name for c in spec.cameras}:
             block = subset(block, cameras=cams)
