@@ -247,16 +247,52 @@ class Dem:
     def sample_with_gradient(self, lon, lat, step_deg: Optional[float] = None):
         """Height (metres) and its slope by lon and lat (metres per degree).
 
-        The slope is a central difference over ``step_deg`` (default a fifth
-        of a cell), valid in any DEM CRS.
+        Geographic DEMs with bilinear interpolation: the exact slope of the
+        bilinear surface of the cell. Otherwise a central difference over
+        ``step_deg`` (default a fifth of a cell), valid in any DEM CRS.
         """
         lon = np.asarray(lon, dtype=float)
         lat = np.asarray(lat, dtype=float)
+        if self._geographic and self.interpolation == "bilinear" and step_deg is None:
+            return self._bilinear_with_gradient(lon, lat)
         d = step_deg or self.cell_size_degrees / 5.0
         h = self.sample(lon, lat)
         dlon = (self.sample(lon + d, lat) - self.sample(lon - d, lat)) / (2 * d)
         dlat = (self.sample(lon, lat + d) - self.sample(lon, lat - d)) / (2 * d)
         return h, dlon, dlat
+
+    def _bilinear_with_gradient(self, lon, lat):
+        gt = self.geotransform
+        rows, cols = self.heights.shape
+        shape = lon.shape
+        col = (lon.ravel() - gt[0]) / gt[1]
+        row = (lat.ravel() - gt[3]) / gt[5]
+        inside = (col >= 0) & (col <= cols) & (row >= 0) & (row <= rows)
+        cc = np.clip(col - 0.5, 0.0, cols - 1.0)
+        rr = np.clip(row - 0.5, 0.0, rows - 1.0)
+        c0 = np.minimum(cc.astype(np.int64), max(cols - 2, 0))
+        r0 = np.minimum(rr.astype(np.int64), max(rows - 2, 0))
+        c1 = np.minimum(c0 + 1, cols - 1)
+        r1 = np.minimum(r0 + 1, rows - 1)
+        fx = cc - c0
+        fy = rr - r0
+        H = self.heights
+        h00, h01, h10, h11 = H[r0, c0], H[r0, c1], H[r1, c0], H[r1, c1]
+        # Zero-weight neighbours do not count, even when they are nodata.
+        h01 = np.where(fx > 0, h01, np.where(np.isnan(h01), h00, h01))
+        h10 = np.where(fy > 0, h10, np.where(np.isnan(h10), h00, h10))
+        h11 = np.where((fx > 0) & (fy > 0), h11,
+                       np.where(np.isnan(h11), np.where(fx > 0, h01, h10), h11))
+        top = h00 + fx * (h01 - h00)
+        bottom = h10 + fx * (h11 - h10)
+        h = top + fy * (bottom - top)
+        # Inside the outer half cell the surface is held flat (clamped weights).
+        flat_x = (col - 0.5 < 0) | (col - 0.5 > cols - 1)
+        flat_y = (row - 0.5 < 0) | (row - 0.5 > rows - 1)
+        dhdx = np.where(flat_x, 0.0, (1 - fy) * (h01 - h00) + fy * (h11 - h10))
+        dhdy = np.where(flat_y, 0.0, (bottom - top))
+        h = np.where(inside, h, np.nan)
+        return (h.reshape(shape), (dhdx / gt[1]).reshape(shape), (dhdy / gt[5]).reshape(shape))
 
 
 def write_geotiff(path: str, heights: np.ndarray, geotransform, epsg: int = 4326,

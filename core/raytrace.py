@@ -2,8 +2,11 @@
 
 For each image point the height is iterated: height -> planimetric position
 (RPC localisation at that height) -> DEM height at that position, starting from
-the RPC's HEIGHT_OFF, until the height change is below a threshold. In steep
-terrain seen obliquely this fixed-point iteration can oscillate or diverge; such
+the RPC's HEIGHT_OFF, until the height change and the image residual are below
+thresholds. Each position step is a Newton step on the RPC that accounts for the
+DEM slope (the position's effect on the height it will be given), which makes
+the iteration converge in a few steps instead of the plain fixed point's many.
+In steep terrain seen obliquely the iteration can oscillate or diverge; such
 points fall back to a bracketing search along the ray (scan from above the
 highest DEM height down to below the lowest, first crossing, then bisection), so
 the visible (first) intersection is found.
@@ -41,16 +44,22 @@ class RayTraceSettings:
     Attributes
     ----------
     height_tolerance : float
-        Stop when the height changes by less than this (metres).
+        Converged when the height changes by less than this (metres) ...
+    pixel_tolerance : float
+        ... and the point projects within this many pixels of the measurement.
     max_iterations : int
-        Fixed-point iterations before a point goes to the bracketing search.
+        Iterations before a point goes to the bracketing search.
     scan_levels : int
         Height levels of the bracketing scan (between DEM min and max).
+    chunk : int
+        Points processed together (keeps the working arrays in cache).
     """
 
     height_tolerance: float = 0.01
-    max_iterations: int = 30
+    pixel_tolerance: float = 1e-4
+    max_iterations: int = 20
     scan_levels: int = 64
+    chunk: int = 32768
 
 
 @dataclass(frozen=True)
@@ -66,8 +75,7 @@ class RayTraceResult:
     status : ndarray of int, shape (N,)
         :class:`TraceStatus` codes.
     iterations : ndarray of int, shape (N,)
-        Fixed-point iterations used (0 for points solved by the bracketing
-        search only).
+        Iterations used (0 for points solved by the bracketing search only).
     bracketed : ndarray of bool, shape (N,)
         True where the bracketing fallback was used.
     outside_domain : ndarray of bool, shape (N,)
@@ -104,58 +112,28 @@ def trace(rpc: RpcModel, sample, line, dem: Dem,
     sample = np.asarray(sample, dtype=float).ravel()
     line = np.asarray(line, dtype=float).ravel()
     n = sample.size
-    lon = np.full(n, rpc.lon_off)
-    lat = np.full(n, rpc.lat_off)
-    h = np.full(n, rpc.height_off)
+    lon = np.full(n, np.nan)
+    lat = np.full(n, np.nan)
+    h = np.full(n, np.nan)
     status = np.full(n, TraceStatus.NOT_CONVERGED, dtype=np.int8)
     iterations = np.zeros(n, dtype=np.int32)
-    active = np.ones(n, dtype=bool)
-    prev_dh = np.full(n, np.inf)
     to_scan = np.zeros(n, dtype=bool)
-    tol = settings.height_tolerance
-
-    first = True
-    for it in range(1, settings.max_iterations + 1):
-        idx = np.nonzero(active)[0]
-        if idx.size == 0:
-            break
-        loc = rpc.localize(sample[idx], line[idx], h[idx],
-                           lon0=None if first else lon[idx], lat0=None if first else lat[idx])
-        first = False
-        lon[idx] = loc.lon
-        lat[idx] = loc.lat
-        failed = ~loc.converged
-        hd = dem.sample(loc.lon, loc.lat)
-        dh = hd - h[idx]
-        iterations[idx] = it
-        done = ~failed & np.isfinite(dh) & (np.abs(dh) < tol)
-        # Not contracting (oscillation or divergence) or off the DEM at the
-        # current height: the bracketing search decides.
-        stuck = ~failed & ~done & (~np.isfinite(dh) | ((it > 3) & (np.abs(dh) > 0.9 * prev_dh[idx])))
-        status[idx[failed]] = TraceStatus.LOCALIZATION_FAILED
-        status[idx[done]] = TraceStatus.OK
-        h[idx[done]] = hd[done]
-        to_scan[idx[stuck]] = True
-        keep = ~(failed | done | stuck)
-        h[idx[keep]] = hd[keep]
-        prev_dh[idx] = np.abs(dh)
-        active[idx[~keep]] = False
-    to_scan |= active
+    for a in range(0, n, settings.chunk):
+        sl = slice(a, min(n, a + settings.chunk))
+        _iterate(rpc, sample[sl], line[sl], dem, settings, lon[sl], lat[sl], h[sl],
+                 status[sl], iterations[sl], to_scan[sl])
     bracketed = to_scan.copy()
     if to_scan.any():
         _bracket(rpc, sample, line, dem, settings, to_scan, lon, lat, h, status)
-    # A final localisation at the final height keeps lon/lat and h consistent.
+        # Polish the bracketed heights with an exact localisation.
+        idx = np.nonzero(to_scan & (status == TraceStatus.OK))[0]
+        if idx.size:
+            loc = rpc.localize(sample[idx], line[idx], h[idx], lon0=lon[idx], lat0=lat[idx])
+            lon[idx], lat[idx] = loc.lon, loc.lat
+            gap = np.abs(dem.sample(loc.lon, loc.lat) - h[idx])
+            bad = ~loc.converged | ~(gap < max(10 * settings.height_tolerance, 1e-3))
+            status[idx[bad]] = TraceStatus.NOT_CONVERGED
     ok = status == TraceStatus.OK
-    if ok.any():
-        loc = rpc.localize(sample[ok], line[ok], h[ok], lon0=lon[ok], lat0=lat[ok])
-        lon[ok] = loc.lon
-        lat[ok] = loc.lat
-        # h stays the height the ray was localised at, so (lon, lat, h) projects
-        # exactly onto the measurement; the DEM there is within the tolerance.
-        gap = np.abs(dem.sample(loc.lon, loc.lat) - h[ok])
-        bad = ~loc.converged | ~(gap < max(10 * tol, 1e-3))
-        status[np.nonzero(ok)[0][bad]] = TraceStatus.NOT_CONVERGED
-        ok = status == TraceStatus.OK
     lon[~ok] = np.nan
     lat[~ok] = np.nan
     h[~ok] = np.nan
@@ -164,6 +142,89 @@ def trace(rpc: RpcModel, sample, line, dem: Dem,
         outside[ok] = rpc.domain_excess(lon[ok], lat[ok], h[ok]) > DOMAIN_LIMIT
     return RayTraceResult(lon=lon, lat=lat, h=h, status=status, iterations=iterations,
                           bracketed=bracketed, outside_domain=outside)
+
+
+def _affine_start(rpc, sample, line):
+    """Starting ground positions at HEIGHT_OFF from an affine fit of the image
+    to ground mapping on a 3 x 3 grid (degrees): a few pixels from the ray, for
+    a tenth of the cost of localising every point."""
+    gs = rpc.samp_off + np.array([-1.0, 0.0, 1.0]) * abs(rpc.samp_scale)
+    gl = rpc.line_off + np.array([-1.0, 0.0, 1.0]) * abs(rpc.line_scale)
+    S, L = np.meshgrid(gs, gl)
+    loc = rpc.localize(S.ravel(), L.ravel(), rpc.height_off)
+    if loc.converged.sum() < 3:
+        loc = rpc.localize(sample, line, rpc.height_off, tol=1e-2)
+        return loc.lon, loc.lat, loc.converged
+    ok = loc.converged
+    A = np.stack([np.ones(ok.sum()), S.ravel()[ok], L.ravel()[ok]], axis=1)
+    coef = np.linalg.lstsq(A, np.stack([loc.lon[ok], loc.lat[ok]], axis=1), rcond=None)[0]
+    lon = coef[0, 0] + coef[1, 0] * sample + coef[2, 0] * line
+    lat = coef[0, 1] + coef[1, 1] * sample + coef[2, 1] * line
+    return lon, lat, np.ones(sample.size, dtype=bool)
+
+
+def _iterate(rpc, sample, line, dem, settings, lon, lat, h, status, iterations, to_scan):
+    """Slope-aware height iteration for one chunk (all outputs in place).
+
+    The working arrays hold the active points only and shrink as points
+    converge, so no iteration gathers or scatters the whole chunk.
+    """
+    lon[:], lat[:], ok = _affine_start(rpc, sample, line)
+    hh, gx, gy = dem.sample_with_gradient(lon, lat)
+    h[:] = hh
+    active = ok & np.isfinite(hh)
+    # Off the DEM at HEIGHT_OFF, or not invertible there: let the scan decide.
+    to_scan[~active] = True
+    tol_h, tol_px = settings.height_tolerance, settings.pixel_tolerance
+    ids = np.nonzero(active)[0]
+    x, y, z = lon[ids], lat[ids], h[ids]
+    gx, gy = gx[ids], gy[ids]
+    s_obs, l_obs = sample[ids], line[ids]
+    prev_r = np.full(ids.size, np.inf)
+    dh = np.full(ids.size, np.inf)
+    J = None
+    for it in range(1, settings.max_iterations + 1):
+        if ids.size == 0:
+            break
+        # Projection first: most points end on a check that needs no partials.
+        ps, pl = rpc.project(x, y, z)
+        rs = s_obs - ps
+        rl = l_obs - pl
+        r = rs * rs + rl * rl
+        iterations[ids] = it
+        done = (r < tol_px * tol_px) & (np.abs(dh) < tol_h)
+        # Diverging or oscillating: the residual does not shrink.
+        stuck = ~done & (((it > 4) & (r > 0.25 * prev_r)) | ~np.isfinite(r))
+        finished = done | stuck
+        if finished.any():
+            status[ids[done]] = TraceStatus.OK
+            to_scan[ids[stuck]] = True
+            lon[ids[done]], lat[ids[done]], h[ids[done]] = x[done], y[done], z[done]
+            go = ~finished
+            ids, x, y, z, gx, gy = ids[go], x[go], y[go], z[go], gx[go], gy[go]
+            s_obs, l_obs, rs, rl, r = s_obs[go], l_obs[go], rs[go], rl[go], r[go]
+            if J is not None:
+                J = J[go]
+        prev_r = r
+        if ids.size == 0:
+            break
+        # The RPC's partials barely change over the few pixels of the later
+        # steps: reuse them (a chord step) except on the first and on slow
+        # iterations, and fold in the DEM slope of the current cell each time.
+        if J is None or it > 3:
+            J = rpc.project_with_partials(x, y, z)[2]
+        a = J[:, 0, 0] + J[:, 0, 2] * gx
+        b = J[:, 0, 1] + J[:, 0, 2] * gy
+        c = J[:, 1, 0] + J[:, 1, 2] * gx
+        d = J[:, 1, 1] + J[:, 1, 2] * gy
+        det = a * d - b * c
+        det = np.where(det == 0, np.nan, det)
+        x = x + (d * rs - b * rl) / det
+        y = y + (a * rl - c * rs) / det
+        hn, gx, gy = dem.sample_with_gradient(x, y)
+        dh = hn - z
+        z = hn
+    to_scan[ids] = True
 
 
 def _bracket(rpc, sample, line, dem, settings, mask, lon, lat, h, status):

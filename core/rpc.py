@@ -79,38 +79,40 @@ def _terms(L, P, H):
     ], axis=-1)
 
 
-def _dot(T, c):
-    """T @ c for T of shape (N, 20), summed term by term in a fixed order.
+def _monomials(L, P, H):
+    """The 20 RPC00B terms as a list of arrays (shape of L), in term order."""
+    LL, PP, HH = L * L, P * P, H * H
+    LP, LH, PH = L * P, L * H, P * H
+    return [None, L, P, H, LP, LH, PH, LL, PP, HH, LP * H, LL * L, L * PP, L * HH, LL * P,
+            PP * P, P * HH, LL * H, PP * H, HH * H]
 
-    numpy's matmul takes a BLAS or a plain loop depending on memory alignment,
-    whose roundings differ; a fixed elementwise order keeps every evaluation
-    bitwise reproducible from run to run.
+
+def _poly(c, m):
+    """Sum of c[k] * m[k] in term order (m[0] is the constant 1).
+
+    Written out elementwise rather than as a matrix product: numpy's matmul
+    takes a BLAS or a plain loop depending on memory alignment, whose roundings
+    differ, and a fixed order keeps every evaluation reproducible. It is also
+    faster than building an (N, 20) term matrix.
     """
-    acc = T[:, 0] * c[0]
-    for k in range(1, T.shape[1]):
-        acc = acc + T[:, k] * c[k]
+    acc = m[1] * c[1]
+    acc += c[0]
+    tmp = np.empty_like(acc)
+    for k in range(2, 20):
+        if c[k] != 0.0:
+            np.multiply(m[k], c[k], out=tmp)
+            acc += tmp
     return acc
 
 
-def _term_partials(L, P, H):
-    """Partial derivatives of the 20 terms by L, P and H, each of shape (N, 20)."""
-    z = np.zeros_like(L)
-    one = np.ones_like(L)
-    dL = np.stack([
-        z, one, z, z, P, H, z, 2 * L, z, z,
-        P * H, 3 * L * L, P * P, H * H, 2 * L * P, z,
-        z, 2 * L * H, z, z,
-    ], axis=-1)
-    dP = np.stack([
-        z, z, one, z, L, z, H, z, 2 * P, z,
-        L * H, z, 2 * L * P, z, L * L, 3 * P * P,
-        H * H, z, 2 * P * H, z,
-    ], axis=-1)
-    dH = np.stack([
-        z, z, z, one, z, L, P, z, z, 2 * H,
-        L * P, z, z, 2 * L * H, z, z,
-        2 * P * H, L * L, P * P, 3 * H * H,
-    ], axis=-1)
+def _poly_partials(c, L, P, H, m):
+    """Partial derivatives of the polynomial by L, P and H (see the term list)."""
+    dL = c[1] + c[4] * P + c[5] * H + (2 * c[7]) * L + c[10] * m[6] + (3 * c[11]) * m[7] \
+        + c[12] * m[8] + c[13] * m[9] + (2 * c[14]) * m[4] + (2 * c[17]) * m[5]
+    dP = c[2] + c[4] * L + c[6] * H + (2 * c[8]) * P + c[10] * m[5] + (2 * c[12]) * m[4] \
+        + c[14] * m[7] + (3 * c[15]) * m[8] + c[16] * m[9] + (2 * c[18]) * m[6]
+    dH = c[3] + c[5] * L + c[6] * P + (2 * c[9]) * H + c[10] * m[4] + (2 * c[13]) * m[5] \
+        + (2 * c[16]) * m[6] + c[17] * m[7] + c[18] * m[8] + (3 * c[19]) * m[9]
     return dL, dP, dH
 
 
@@ -280,9 +282,9 @@ class RpcModel:
             Pixels, RPC convention (centre of first pixel = (0, 0)).
         """
         L, P, H = self.normalize(lon, lat, h)
-        T = _terms(L.ravel(), P.ravel(), H.ravel())
-        s = _dot(T, self.samp_num) / _dot(T, self.samp_den) * self.samp_scale + self.samp_off
-        l = _dot(T, self.line_num) / _dot(T, self.line_den) * self.line_scale + self.line_off
+        m = _monomials(L.ravel(), P.ravel(), H.ravel())
+        s = _poly(self.samp_num, m) / _poly(self.samp_den, m) * self.samp_scale + self.samp_off
+        l = _poly(self.line_num, m) / _poly(self.line_den, m) * self.line_scale + self.line_off
         return s.reshape(L.shape), l.reshape(L.shape)
 
     def project_with_partials(self, lon, lat, h):
@@ -298,19 +300,21 @@ class RpcModel:
         """
         L, P, H = self.normalize(lon, lat, h)
         L, P, H = L.ravel(), P.ravel(), H.ravel()
-        T = _terms(L, P, H)
-        dL, dP, dH = _term_partials(L, P, H)
+        m = _monomials(L, P, H)
         out_ = []
         jac = np.empty((L.size, 2, 3))
+        gscale = (self.lon_scale, self.lat_scale, self.height_scale)
         for row, (num, den, scale, off) in enumerate((
                 (self.samp_num, self.samp_den, self.samp_scale, self.samp_off),
                 (self.line_num, self.line_den, self.line_scale, self.line_off))):
-            n = _dot(T, num)
-            d = _dot(T, den)
-            out_.append(n / d * scale + off)
-            for col, (dT, gscale) in enumerate(((dL, self.lon_scale), (dP, self.lat_scale),
-                                                (dH, self.height_scale))):
-                jac[:, row, col] = (_dot(dT, num) * d - n * _dot(dT, den)) / (d * d) * scale / gscale
+            n = _poly(num, m)
+            d = _poly(den, m)
+            q = n / d
+            out_.append(q * scale + off)
+            f = scale / d
+            for col, (dn, dd) in enumerate(zip(_poly_partials(num, L, P, H, m),
+                                               _poly_partials(den, L, P, H, m))):
+                jac[:, row, col] = (dn - q * dd) * f / gscale[col]
         return out_[0], out_[1], jac
 
     def domain_excess(self, lon, lat, h) -> np.ndarray:

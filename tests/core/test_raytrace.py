@@ -64,7 +64,7 @@ def _compare(raster, dem_path, n=400, seed=3):
     rng = np.random.default_rng(seed)
     dem = Dem.open(dem_path)
     s, l = _image_points_on_dem(m, dem, n, rng)
-    r = trace(m, s, l, dem, RayTraceSettings(height_tolerance=1e-4))
+    r = trace(m, s, l, dem, RayTraceSettings(height_tolerance=1e-4, pixel_tolerance=1e-6))
     glon, glat, gok = _gdal_trace(raster, dem_path, s, l)
     both = r.ok & gok
     d = _pixel_distance(m, r.lon[both], r.lat[both], glon[both], glat[both], r.h[both])
