@@ -17,12 +17,18 @@ echo "== simulating the TH-1-like sample block into $BLOCK"
   > "$OUT/simulate.json"
 images=()
 for f in "$BLOCK"/images/*.vrt; do images+=("IMAGES=$f"); done
-echo "== ray tracing the nadir images' measurements onto the SRTM-like DEM"
-"$QP" --json run rpcblock:raytrace -- "${images[@]}" MEASUREMENTS="$BLOCK/measurements.csv" \
-  DEM="$BLOCK/dems/srtm_like.tif" DEM_VERTICAL=0 OUTPUT="$OUT/raytraced_points.gpkg" > "$OUT/raytrace.json"
-.venv/bin/python - "$OUT/raytrace.json" <<'PY'
+echo "== geo-positioning the weak-convergence block: planar + L1, 8 GCPs, SRTM-like DEM"
+"$QP" --json run rpcblock:geoposition -- "${images[@]}" MEASUREMENTS="$BLOCK/measurements.csv" \
+  GCPS="$BLOCK/gcps.gpkg" CHECKPOINTS="$BLOCK/checkpoints.gpkg" DEM="$BLOCK/dems/srtm_like.tif" \
+  DEM_VERTICAL=0 DEM_SIGMA=4.5 METHOD=1 OUTPUT_POINTS="$OUT/points.gpkg" \
+  OUTPUT_IMAGES="$OUT/images.csv" OUTPUT_RESIDUALS="$OUT/residuals.csv" > "$OUT/geoposition.json"
+.venv/bin/python - "$OUT/geoposition.json" "$BLOCK/block.json" <<'PY'
 import json, sys
 r = json.load(open(sys.argv[1]))["results"]
-print("points written:", r["N_POINTS"], " rays that missed the DEM:", r["N_FAILED"])
-print("output:", r["OUTPUT"])
+b = json.load(open(sys.argv[2]))
+print(f"check points: {r['N_CHECK']}   converged: {bool(r['CONVERGED'])} after {r['ITERATIONS']} L1 iterations")
+print(f"RMS X {r['RMS_X']:.2f} m   Y {r['RMS_Y']:.2f} m   plane {r['RMS_PLANE']:.2f} m   height {r['RMS_Z']:.2f} m")
+print(f"(nadir GSD 5 m; SRTM-like DEM RMS error at the block's points {b['dems']['srtm_like']['rms_error_at_points_m']:.2f} m; "
+      f"image residual RMS {r['RMS_PX']:.2f} px; sigma0 {r['SIGMA0']:.2f})")
+print("outputs:", r["OUTPUT_POINTS"], r["OUTPUT_IMAGES"], r["OUTPUT_RESIDUALS"])
 PY

@@ -9,6 +9,7 @@ heights in metres above the WGS84 ellipsoid; pixels in the RPC convention
 from __future__ import annotations
 
 import time
+import zlib
 from dataclasses import dataclass, field, replace
 from typing import Dict, List, Optional, Tuple
 
@@ -215,6 +216,11 @@ class SimulatedBlock:
     @property
     def rpcs(self) -> Dict[str, RpcModel]:
         return {im.image_id: im.rpc for im in self.images}
+
+    def rpcs_of(self, image_ids) -> Dict[str, RpcModel]:
+        """Vendor RPCs of the given images."""
+        wanted = set(image_ids)
+        return {im.image_id: im.rpc for im in self.images if im.image_id in wanted}
 
     def image(self, image_id) -> SimulatedImage:
         for im in self.images:
@@ -424,7 +430,9 @@ def generate(spec: BlockSpec, with_dems: bool = True,
             np.array([across_range[0], across_range[1], across_range[0], across_range[1]]) * 1.6)
         bounds = (lon_all.min(), lat_all.min(), lon_all.max(), lat_all.max())
         for j, d in enumerate(spec.dems):
-            z, gt = sample_dem(terrain, d, bounds, spec.seed + 100 + j)
+            # The noise seed follows the DEM's name, so a DEM is the same
+            # whichever other DEMs are generated with it.
+            z, gt = sample_dem(terrain, d, bounds, spec.seed + 100 + zlib.crc32(d.name.encode()) % 9973)
             dems[d.name] = (z, gt, d)
             tick(0.8 + 0.2 * (j + 1) / len(spec.dems))
         timings["dems"] = time.perf_counter() - t0

@@ -1,0 +1,311 @@
+"""Shared parts of the adjustment algorithms: inputs (GCPs, check points,
+sigmas, thresholds), the problem, and the three output layers."""
+
+import numpy as np
+from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature,
+                       QgsFeatureSink, QgsProcessingException, QgsProcessingOutputNumber,
+                       QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
+                       QgsProcessingParameterFeatureSink, QgsProcessingParameterFeatureSource,
+                       QgsProcessingParameterField, QgsProcessingParameterNumber)
+
+from ..core.accuracy import check_accuracy, per_image_rms, per_point_rms
+from ..core.block import PARAM_NAMES, BiasModel, Role, Sigmas, build_problem, to_pixel_params
+from ..core.rpc import PixelConvention
+from .base import RpcBlockAlgorithm
+from .compat import (FIELD_ANY, FLAG_ADVANCED, NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_VECTOR_POINT,
+                     WKB_NOGEOMETRY, WKB_POINTZ)
+from .layers import make_fields, point_feature, read_dem, read_images, read_measurements, wgs84
+
+ROLE_NAMES = {Role.CONTROL: "control", Role.CHECK: "check", Role.TIE: "tie"}
+BIAS_MODELS = [BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE]
+
+POINT_FIELDS = (("point_id", "str"), ("role", "str"), ("lon", "float"), ("lat", "float"),
+                ("h", "float"), ("n_images", "int"), ("rms_px", "float"),
+                ("sigma_e_m", "float"), ("sigma_n_m", "float"), ("sigma_h_m", "float"),
+                ("dx_m", "float"), ("dy_m", "float"), ("dh_m", "float"))
+IMAGE_FIELDS = (("image_id", "str"),) + tuple((n, "float") for n in PARAM_NAMES) + tuple(
+    (f"sigma_{n}", "float") for n in PARAM_NAMES) + (("rms_px", "float"), ("n_measurements", "int"))
+RESIDUAL_FIELDS = (("point_id", "str"), ("image_id", "str"), ("role", "str"), ("sample", "float"),
+                   ("line", "float"), ("v_sample_px", "float"), ("v_line_px", "float"),
+                   ("std_residual", "float"), ("flagged", "int"))
+
+
+class AdjustmentAlgorithm(RpcBlockAlgorithm):
+    """Base of planar, L1, bundle and geoposition."""
+
+    GCPS = "GCPS"
+    GCP_ID_FIELD = "GCP_ID_FIELD"
+    GCP_HEIGHT_FIELD = "GCP_HEIGHT_FIELD"
+    CHECKPOINTS = "CHECKPOINTS"
+    CHECK_ID_FIELD = "CHECK_ID_FIELD"
+    CHECK_HEIGHT_FIELD = "CHECK_HEIGHT_FIELD"
+    DEM_SIGMA = "DEM_SIGMA"
+    BIAS_MODEL = "BIAS_MODEL"
+    SIGMA_TP = "SIGMA_TP"
+    SIGMA_GCP_IMAGE = "SIGMA_GCP_IMAGE"
+    SIGMA_GCP_PLANE = "SIGMA_GCP_PLANE"
+    SIGMA_GCP_HEIGHT = "SIGMA_GCP_HEIGHT"
+    SIGMA_BIAS = "SIGMA_BIAS"
+    SIGMA_BIAS_LINEAR = "SIGMA_BIAS_LINEAR"
+    MAX_ITERATIONS = "MAX_ITERATIONS"
+    TOL_PLANE = "TOL_PLANE"
+    TOL_HEIGHT = "TOL_HEIGHT"
+    PRECISION = "PRECISION"
+    OUTPUT_POINTS = "OUTPUT_POINTS"
+    OUTPUT_IMAGES = "OUTPUT_IMAGES"
+    OUTPUT_RESIDUALS = "OUTPUT_RESIDUALS"
+    RESULT_KEYS = ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "MAX_PLANE", "MAX_Z", "N_CHECK",
+                   "ITERATIONS", "CONVERGED", "RMS_PX", "SIGMA0", "N_FLAGGED", "DEM_BIAS_M")
+
+    # ------------------------------------------------------------- inputs
+    def add_point_layers(self):
+        for layer, id_key, h_key, label in (
+                (self.GCPS, self.GCP_ID_FIELD, self.GCP_HEIGHT_FIELD, "Ground control points"),
+                (self.CHECKPOINTS, self.CHECK_ID_FIELD, self.CHECK_HEIGHT_FIELD, "Check points")):
+            p = QgsProcessingParameterFeatureSource(layer, self.tr(label),
+                                                    types=[SOURCE_VECTOR_POINT], optional=True)
+            p.setHelp(self.tr("Point layer in any CRS; heights in metres above the WGS84 "
+                              "ellipsoid, from the height field or, when it is empty, the "
+                              "geometry's Z."))
+            self.addParameter(p)
+            self.addParameter(QgsProcessingParameterField(
+                id_key, self.tr(label + ": point id field"), defaultValue="point_id",
+                parentLayerParameterName=layer, type=FIELD_ANY, optional=True))
+            self.addParameter(QgsProcessingParameterField(
+                h_key, self.tr(label + ": height field (empty: geometry Z)"),
+                defaultValue="height", parentLayerParameterName=layer, type=FIELD_ANY,
+                optional=True))
+
+    def add_model_parameters(self, with_dem_sigma=True):
+        self.addParameter(QgsProcessingParameterEnum(
+            self.BIAS_MODEL, self.tr("Bias model per image"),
+            options=[self.tr("Shift (e0, f0)"), self.tr("Shift and drift (e0, e2, f0, f2)"),
+                     self.tr("Affine (e0, e1, e2, f0, f1, f2)")], defaultValue=2))
+        if with_dem_sigma:
+            self.addParameter(QgsProcessingParameterNumber(
+                self.DEM_SIGMA, self.tr("DEM height sigma (metres)"), type=NUMBER_DOUBLE,
+                defaultValue=5.0, minValue=1e-3))
+        for key, label, default in (
+                (self.SIGMA_TP, "Tie point measurement sigma (pixels)", 0.5),
+                (self.SIGMA_GCP_IMAGE, "GCP and check point measurement sigma (pixels)", 0.5),
+                (self.SIGMA_GCP_PLANE, "GCP planimetric sigma (metres)", 0.1),
+                (self.SIGMA_GCP_HEIGHT, "GCP height sigma (metres)", 0.2),
+                (self.SIGMA_BIAS, "Prior sigma of the shifts e0, f0 (pixels)", 10.0),
+                (self.SIGMA_BIAS_LINEAR,
+                 "Prior sigma of the linear terms (pixels at the image edge)", 2.0)):
+            p = QgsProcessingParameterNumber(key, self.tr(label), type=NUMBER_DOUBLE,
+                                             defaultValue=default, minValue=1e-6)
+            p.setFlags(p.flags() | FLAG_ADVANCED)
+            self.addParameter(p)
+        for key, label, default, kind in (
+                (self.MAX_ITERATIONS, "Maximum iterations", 30, NUMBER_INTEGER),
+                (self.TOL_PLANE, "Convergence threshold, point corrections (metres)", 1e-3,
+                 NUMBER_DOUBLE),
+                (self.TOL_HEIGHT, "Convergence threshold, height changes (metres)", 1e-3,
+                 NUMBER_DOUBLE)):
+            p = QgsProcessingParameterNumber(key, self.tr(label), type=kind, defaultValue=default,
+                                             minValue=1e-9 if kind == NUMBER_DOUBLE else 1)
+            p.setFlags(p.flags() | FLAG_ADVANCED)
+            self.addParameter(p)
+        p = QgsProcessingParameterBoolean(self.PRECISION, self.tr(
+            "Compute a-posteriori precision (sigmas of parameters and points)"), defaultValue=True)
+        p.setFlags(p.flags() | FLAG_ADVANCED)
+        self.addParameter(p)
+
+    def add_outputs(self):
+        self.addParameter(QgsProcessingParameterFeatureSink(
+            self.OUTPUT_POINTS, self.tr("Adjusted points")))
+        self.addParameter(QgsProcessingParameterFeatureSink(
+            self.OUTPUT_IMAGES, self.tr("Image parameters"), optional=True))
+        self.addParameter(QgsProcessingParameterFeatureSink(
+            self.OUTPUT_RESIDUALS, self.tr("Residuals per measurement"), optional=True))
+        for key in self.RESULT_KEYS:
+            self.addOutput(QgsProcessingOutputNumber(key, key))
+
+    # ---------------------------------------------------------- reading
+    def read_surveyed(self, parameters, layer_key, id_key, h_key, context):
+        """point_id -> (lon, lat, h) of a GCP or check point layer (EPSG:4326,
+        metres above the ellipsoid)."""
+        source = self.parameterAsSource(parameters, layer_key, context)
+        if source is None:
+            return {}
+        id_field = self.parameterAsString(parameters, id_key, context) or "point_id"
+        h_field = self.parameterAsString(parameters, h_key, context)
+        names = source.fields().names()
+        if id_field not in names:
+            raise QgsProcessingException(f"The {layer_key} layer has no field '{id_field}' "
+                                         f"(point id); it has: {', '.join(names)}.")
+        if h_field and h_field not in names:
+            if parameters.get(h_key) in (None, ""):
+                h_field = ""     # default name absent: use the geometry's Z
+            else:
+                raise QgsProcessingException(f"The {layer_key} layer has no field '{h_field}' "
+                                             f"(height); it has: {', '.join(names)}.")
+        crs = source.sourceCrs()
+        if not crs.isValid():
+            raise QgsProcessingException(f"The {layer_key} layer has no valid CRS.")
+        xform = QgsCoordinateTransform(crs, wgs84(), context.transformContext())
+        out = {}
+        for f in source.getFeatures():
+            pid = str(f[id_field])
+            if pid in ("", "NULL", "None"):
+                raise QgsProcessingException(f"{layer_key}: feature {f.id()} has an empty point id.")
+            if pid in out:
+                raise QgsProcessingException(f"{layer_key}: point id '{pid}' appears twice.")
+            g = f.geometry()
+            if g is None or g.isEmpty():
+                raise QgsProcessingException(f"{layer_key}: point '{pid}' has no geometry.")
+            pt = g.constGet()
+            try:
+                p = xform.transform(pt.x(), pt.y())
+            except Exception as exc:  # QgsCsException
+                raise QgsProcessingException(f"{layer_key}: point '{pid}' cannot be transformed "
+                                             f"to EPSG:4326: {exc}") from None
+            if h_field:
+                hv = f[h_field]
+                try:
+                    h = float(hv)
+                except (TypeError, ValueError):
+                    raise QgsProcessingException(f"{layer_key}: point '{pid}' has height "
+                                                 f"{hv!r}, not a number.") from None
+            else:
+                h = pt.z() if pt.is3D() else float("nan")
+            if not np.isfinite(h):
+                raise QgsProcessingException(
+                    f"{layer_key}: point '{pid}' has no height (field '{h_field}' empty and no "
+                    "Z in the geometry).")
+            out[pid] = (p.x(), p.y(), h)
+        return out
+
+    def sigmas(self, parameters, context, dem_sigma=None):
+        d = self.parameterAsDouble
+        return Sigmas(image_tp=d(parameters, self.SIGMA_TP, context),
+                      image_gcp=d(parameters, self.SIGMA_GCP_IMAGE, context),
+                      gcp_plane=d(parameters, self.SIGMA_GCP_PLANE, context),
+                      gcp_height=d(parameters, self.SIGMA_GCP_HEIGHT, context),
+                      bias=d(parameters, self.SIGMA_BIAS, context),
+                      bias_linear=d(parameters, self.SIGMA_BIAS_LINEAR, context),
+                      dem=dem_sigma if dem_sigma is not None else
+                      d(parameters, self.DEM_SIGMA, context))
+
+    def read_problem(self, parameters, context, feedback):
+        """Problem and DEM from the common inputs."""
+        models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
+        source = self.parameterAsSource(parameters, self.MEASUREMENTS, context)
+        if source is None:
+            raise QgsProcessingException("No measurements layer given.")
+        meas = read_measurements(
+            source, self.field_name(parameters, self.POINT_ID_FIELD, context),
+            self.field_name(parameters, self.IMAGE_ID_FIELD, context),
+            self.field_name(parameters, self.SAMPLE_FIELD, context),
+            self.field_name(parameters, self.LINE_FIELD, context),
+            PixelConvention(self.parameterAsEnum(parameters, self.PIXEL_CONVENTION, context)),
+            feedback)
+        control = self.read_surveyed(parameters, self.GCPS, self.GCP_ID_FIELD,
+                                     self.GCP_HEIGHT_FIELD, context)
+        check = self.read_surveyed(parameters, self.CHECKPOINTS, self.CHECK_ID_FIELD,
+                                   self.CHECK_HEIGHT_FIELD, context)
+        dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),
+                       self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
+        model = BIAS_MODELS[self.parameterAsEnum(parameters, self.BIAS_MODEL, context)]
+        problem = self.run_core(build_problem, models, meas, control, check, model,
+                                self.sigmas(parameters, context))
+        feedback.pushInfo(self.tr(
+            "{} images, {} points ({} GCPs, {} check points), {} measurements").format(
+                problem.n_images, problem.n_points, len(control), len(check), problem.n_obs))
+        return problem, dem
+
+    # ---------------------------------------------------------- writing
+    def write_outputs(self, parameters, context, feedback, problem, result):
+        """Fill the three sinks and return the results dictionary."""
+        state = result.state
+        acc = check_accuracy(problem, state)
+        chk_index = {p: k for k, p in enumerate(acc.point_ids.tolist())}
+        prms = per_point_rms(problem, result.residuals)
+        n_img = problem.images_of_point()
+        fields = make_fields(POINT_FIELDS)
+        sink, dest_points = self.parameterAsSink(parameters, self.OUTPUT_POINTS, context, fields,
+                                                 WKB_POINTZ, wgs84())
+        sig = result.point_sigma
+        for k, pid in enumerate(problem.point_ids.tolist()):
+            c = chk_index.get(pid)
+            vals = [pid, ROLE_NAMES[Role(problem.role[k])], float(state.lon[k]),
+                    float(state.lat[k]), float(state.h[k]), int(n_img[k]), float(prms[k])]
+            vals += [float(sig[k, i]) if sig is not None else None for i in range(3)]
+            vals += [float(acc.dx[c]), float(acc.dy[c]), float(acc.dh[c])] if c is not None \
+                else [None, None, None]
+            sink.addFeature(point_feature(fields, state.lon[k], state.lat[k], state.h[k], vals),
+                            QgsFeatureSink.Flag.FastInsert)
+        out = {self.OUTPUT_POINTS: dest_points}
+        img_rms, img_n = per_image_rms(problem, result.residuals)
+        params = to_pixel_params(problem, state.bias)
+        if self.OUTPUT_IMAGES in parameters and parameters[self.OUTPUT_IMAGES] is not None:
+            fields = make_fields(IMAGE_FIELDS)
+            sink, dest = self.parameterAsSink(parameters, self.OUTPUT_IMAGES, context, fields,
+                                              WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
+            if sink is not None:
+                bs = result.bias_sigma
+                for j, iid in enumerate(problem.image_ids):
+                    f = QgsFeature(fields)
+                    sig_px = _sigma_pixels(problem, j, bs) if bs is not None else [None] * 6
+                    f.setAttributes([iid] + [float(v) for v in params[j]] + sig_px
+                                    + [float(img_rms[j]), int(img_n[j])])
+                    sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+                out[self.OUTPUT_IMAGES] = dest
+        if self.OUTPUT_RESIDUALS in parameters and parameters[self.OUTPUT_RESIDUALS] is not None:
+            fields = make_fields(RESIDUAL_FIELDS)
+            sink, dest = self.parameterAsSink(parameters, self.OUTPUT_RESIDUALS, context, fields,
+                                              WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
+            if sink is not None:
+                r = result.residuals
+                for i in range(problem.n_obs):
+                    f = QgsFeature(fields)
+                    p = problem.obs_point[i]
+                    f.setAttributes([str(problem.point_ids[p]),
+                                     problem.image_ids[problem.obs_image[i]],
+                                     ROLE_NAMES[Role(problem.role[p])],
+                                     float(problem.sample[i]), float(problem.line[i]),
+                                     float(r[i, 0]), float(r[i, 1]),
+                                     float(result.std_residual[i]), int(result.flagged[i])])
+                    sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+                out[self.OUTPUT_RESIDUALS] = dest
+        for i in np.nonzero(result.flagged)[0][:50]:
+            p = problem.obs_point[i]
+            feedback.pushWarning(self.tr(
+                "Possible blunder: point '{}' in image '{}' (row {}), residual {:.1f} px").format(
+                    problem.point_ids[p], problem.image_ids[problem.obs_image[i]],
+                    problem.obs_row[i], float(np.hypot(*result.residuals[i]))))
+        for w in result.warnings:
+            feedback.pushWarning(w)
+        feedback.pushInfo(self.tr("{}: {} after {} iterations; sigma0 {:.3f}").format(
+            result.method, result.reason, result.iterations, result.sigma0))
+        if acc.n:
+            feedback.pushInfo(self.tr(
+                "Check points ({}): RMS X {:.3f} m, Y {:.3f} m, plane {:.3f} m, height {:.3f} m "
+                "(UTM EPSG:{})").format(acc.n, acc.rms_x, acc.rms_y, acc.rms_plane, acc.rms_z,
+                                        acc.epsg))
+
+        def num(v):
+            return float(v) if np.isfinite(v) else None
+        out.update({"RMS_X": num(acc.rms_x), "RMS_Y": num(acc.rms_y),
+                    "RMS_PLANE": num(acc.rms_plane), "RMS_Z": num(acc.rms_z),
+                    "MAX_PLANE": num(acc.max_plane), "MAX_Z": num(acc.max_z), "N_CHECK": acc.n,
+                    "ITERATIONS": result.iterations, "CONVERGED": int(result.converged),
+                    "RMS_PX": float(np.sqrt(np.mean(result.residuals[~result.flagged] ** 2)))
+                    if (~result.flagged).any() else None,
+                    "SIGMA0": float(result.sigma0), "N_FLAGGED": int(result.flagged.sum()),
+                    "DEM_BIAS_M": float(state.dem_bias[0])})
+        return out
+
+
+def _sigma_pixels(problem, j, bias_sigma):
+    """Sigmas of e0..f2 in pixels and pixels per pixel (linear terms scaled;
+    the shift sigma is that of the image centre)."""
+    rpc = problem.rpcs[j]
+    s = bias_sigma[j]
+    out = []
+    for k0 in (0, 3):
+        out += [float(s[k0]), float(s[k0 + 1] / rpc.samp_scale),
+                float(s[k0 + 2] / rpc.line_scale)]
+    return [None if not np.isfinite(v) else v for v in out]
+

@@ -1,0 +1,70 @@
+"""rpcblock:intersectionangles — mean intersection angle of every pair of
+overlapping images (the seed paper's Table 1)."""
+
+import numpy as np
+from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
+                       QgsProcessingOutputNumber, QgsProcessingParameterFeatureSink)
+
+from ..core.angles import intersection_angles
+from ..core.rpc import PixelConvention
+from .base import RpcBlockAlgorithm
+from .compat import WKB_NOGEOMETRY
+from .layers import make_fields, read_images, read_measurements
+
+FIELDS = (("image_a", "str"), ("image_b", "str"), ("angle_deg", "float"), ("n_points", "int"))
+
+
+class IntersectionAnglesAlgorithm(RpcBlockAlgorithm):
+    NAME = "intersectionangles"
+    GROUP_ID = "tools"
+    OUTPUT = "OUTPUT"
+    MIN_ANGLE = "MIN_ANGLE"
+    MAX_ANGLE = "MAX_ANGLE"
+    N_PAIRS = "N_PAIRS"
+
+    def displayName(self):  # noqa: N802 (QGIS API)
+        return self.tr("Intersection angles between images")
+
+    def tags(self):
+        return self.tr("convergence,geometry,stereo,base to height").split(",")
+
+    def shortHelpString(self):  # noqa: N802 (QGIS API)
+        return self.tr(
+            "For every pair of images that share measured points: the mean angle (degrees) "
+            "between their lines of sight at the common points, each line taken from the RPC at "
+            "two heights (HEIGHT_OFF ± HEIGHT_SCALE/2) in ECEF. Small angles (below a few "
+            "degrees) mean weak convergence: use the planar or planar + L1 method.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
+        self.add_image_parameters()
+        self.add_measurement_parameters()
+        self.addParameter(QgsProcessingParameterFeatureSink(self.OUTPUT, self.tr("Angles")))
+        for key, label in ((self.MIN_ANGLE, "Smallest angle (degrees)"),
+                           (self.MAX_ANGLE, "Largest angle (degrees)"),
+                           (self.N_PAIRS, "Overlapping pairs")):
+            self.addOutput(QgsProcessingOutputNumber(key, self.tr(label)))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+        models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
+        meas = read_measurements(
+            self.parameterAsSource(parameters, self.MEASUREMENTS, context),
+            self.field_name(parameters, self.POINT_ID_FIELD, context),
+            self.field_name(parameters, self.IMAGE_ID_FIELD, context),
+            self.field_name(parameters, self.SAMPLE_FIELD, context),
+            self.field_name(parameters, self.LINE_FIELD, context),
+            PixelConvention(self.parameterAsEnum(parameters, self.PIXEL_CONVENTION, context)),
+            feedback)
+        table = self.run_core(intersection_angles, models, meas.point_id, meas.image_id,
+                              meas.sample, meas.line)
+        fields = make_fields(FIELDS)
+        sink, dest = self.parameterAsSink(parameters, self.OUTPUT, context, fields,
+                                          WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
+        pairs = table.pairs()
+        for a, b, ang, n in pairs:
+            f = QgsFeature(fields)
+            f.setAttributes([a, b, float(ang), int(n)])
+            sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+            feedback.pushInfo(f"{a} - {b}: {ang:.4f} degrees ({n} points)")
+        angles = np.array([p[2] for p in pairs]) if pairs else np.array([np.nan])
+        return {self.OUTPUT: dest, self.MIN_ANGLE: float(np.nanmin(angles)),
+                self.MAX_ANGLE: float(np.nanmax(angles)), self.N_PAIRS: len(pairs)}

@@ -1,0 +1,137 @@
+"""rpcblock:planaradjustment, rpcblock:l1refinement and rpcblock:bundleadjustment:
+the estimators of rpcblock:geoposition as separate steps for the modeler."""
+
+import numpy as np
+from qgis.core import (QgsCoordinateTransform, QgsProcessingException,
+                       QgsProcessingParameterFeatureSource, QgsProcessingParameterNumber)
+
+from ..core.block import from_pixel_params
+from ..core.l1 import L1Settings, l1_refinement
+from ..core.planar import initial_state, planar_adjustment
+from .compat import FLAG_ADVANCED, NUMBER_DOUBLE, SOURCE_VECTOR_ANY, SOURCE_VECTOR_POINT
+from .geoposition import GeopositionAlgorithm
+from .layers import wgs84
+
+
+class _FixedMethod(GeopositionAlgorithm):
+    """geoposition with the method fixed (no METHOD parameter)."""
+
+    FIXED = 0
+
+    def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
+        super().initAlgorithm(config)
+        self.removeParameter(self.METHOD)
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+        parameters = dict(parameters)
+        parameters[self.METHOD] = self.FIXED
+        return super().processAlgorithm(parameters, context, feedback)
+
+    def parameterAsEnum(self, parameters, name, context):  # noqa: N802 (QGIS API)
+        if name == self.METHOD:
+            return self.FIXED
+        return super().parameterAsEnum(parameters, name, context)
+
+
+class PlanarAlgorithm(_FixedMethod):
+    NAME = "planaradjustment"
+    FIXED = 0
+
+    def displayName(self):  # noqa: N802 (QGIS API)
+        return self.tr("Planar block adjustment")
+
+    def shortHelpString(self):  # noqa: N802 (QGIS API)
+        return self.tr(
+            "Planar block adjustment: per image an affine (or shift, shift + drift) bias "
+            "correction in image space; unknowns are the bias parameters and the planimetric "
+            "coordinates of the points, whose heights are re-read from the DEM after every "
+            "iteration, with the DEM slope in the linearisation. Stops when corrections and height "
+            "changes are below the thresholds. Its OUTPUT_POINTS and OUTPUT_IMAGES are the "
+            "starting point of rpcblock:l1refinement in the modeler.")
+
+
+class BundleAlgorithm(_FixedMethod):
+    NAME = "bundleadjustment"
+    FIXED = 2
+
+    def displayName(self):  # noqa: N802 (QGIS API)
+        return self.tr("3D bundle adjustment")
+
+    def shortHelpString(self):  # noqa: N802 (QGIS API)
+        return self.tr(
+            "Conventional 3D least-squares bundle adjustment (sparse Gauss-Newton) for "
+            "well-converging blocks, e.g. forward + nadir + backward views. On weak-convergence "
+            "blocks (intersection angles below MIN_ANGLE) it stops with a message and names the "
+            "remedy (planar or planar + L1) instead of returning unobservable heights.")
+
+
+class L1Algorithm(_FixedMethod):
+    NAME = "l1refinement"
+    FIXED = 1
+    START_POINTS = "START_POINTS"
+    START_IMAGES = "START_IMAGES"
+
+    def displayName(self):  # noqa: N802 (QGIS API)
+        return self.tr("L1 refinement")
+
+    def shortHelpString(self):  # noqa: N802 (QGIS API)
+        return self.tr(
+            "L1 refinement of bias parameters and 3D points: minimises the sum of absolute "
+            "weighted residuals of the image measurements, of every point's DEM height (with a "
+            "DEM offset estimated from 6 or more GCP heights) and of the GCP coordinates, by "
+            "sequential linear programs solved with HiGHS inside a shrinking trust region; then a "
+            "least-squares polish on the measurements it did not flag. Start values: the "
+            "OUTPUT_POINTS and OUTPUT_IMAGES of rpcblock:planaradjustment (START_POINTS, "
+            "START_IMAGES); without them the planar adjustment is run first.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
+        super().initAlgorithm(config)
+        self.addParameter(QgsProcessingParameterFeatureSource(
+            self.START_POINTS, self.tr("Start points (planar OUTPUT_POINTS)"),
+            types=[SOURCE_VECTOR_POINT], optional=True))
+        self.addParameter(QgsProcessingParameterFeatureSource(
+            self.START_IMAGES, self.tr("Start image parameters (planar OUTPUT_IMAGES)"),
+            types=[SOURCE_VECTOR_ANY], optional=True))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+        pts = self.parameterAsSource(parameters, self.START_POINTS, context)
+        imgs = self.parameterAsSource(parameters, self.START_IMAGES, context)
+        if pts is None and imgs is None:
+            return super().processAlgorithm(parameters, context, feedback)
+        problem, dem = self.read_problem(parameters, context, feedback)
+        state, _ = self.run_core(initial_state, problem, dem)
+        if pts is not None:
+            xform = QgsCoordinateTransform(pts.sourceCrs(), wgs84(), context.transformContext())
+            index = {p: k for k, p in enumerate(problem.point_ids.tolist())}
+            for f in pts.getFeatures():
+                k = index.get(str(f["point_id"]))
+                if k is None:
+                    continue
+                g = f.geometry().constGet()
+                p = xform.transform(g.x(), g.y())
+                state.lon[k], state.lat[k] = p.x(), p.y()
+                state.h[k] = g.z() if g.is3D() else float(f["h"])
+        if imgs is not None:
+            names = imgs.fields().names()
+            need = ["image_id", "e0", "e1", "e2", "f0", "f1", "f2"]
+            if not set(need) <= set(names):
+                raise QgsProcessingException("START_IMAGES needs fields " + ", ".join(need))
+            params = np.zeros((problem.n_images, 6))
+            index = {i: j for j, i in enumerate(problem.image_ids)}
+            for f in imgs.getFeatures():
+                j = index.get(str(f["image_id"]))
+                if j is not None:
+                    params[j] = [float(f[n]) for n in need[1:]]
+            state.bias = from_pixel_params(problem, params)
+        d = self.parameterAsDouble
+        l1 = L1Settings(
+            max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
+            bound_plane=d(parameters, self.L1_BOUND_PLANE, context),
+            bound_height=d(parameters, self.L1_BOUND_HEIGHT, context),
+            bound_bias=d(parameters, self.L1_BOUND_BIAS, context),
+            tol_plane=d(parameters, self.TOL_PLANE, context),
+            tol_height=d(parameters, self.TOL_HEIGHT, context),
+            precision=self.parameterAsBool(parameters, self.PRECISION, context))
+        result = self.run_core(l1_refinement, problem, dem, state, l1,
+                               progress=self.progress_callback(feedback))
+        return self.write_outputs(parameters, context, feedback, problem, result)

@@ -1,0 +1,106 @@
+"""Check-point accuracy in the UTM zone of the block (metres), and residual
+statistics per image."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .block import Problem, Role
+
+
+def utm_epsg(lon, lat) -> int:
+    """EPSG code of the WGS84 UTM zone containing (lon, lat) degrees."""
+    zone = int(np.floor((lon + 180.0) / 6.0)) % 60 + 1
+    return (32600 if lat >= 0 else 32700) + zone
+
+
+@dataclass(frozen=True)
+class CheckAccuracy:
+    """Differences adjusted minus surveyed at check points, in UTM metres.
+
+    Attributes
+    ----------
+    point_ids : ndarray of str, shape (C,)
+    dx, dy, dh : ndarray, shape (C,)
+        Easting, northing, height differences (m).
+    rms_x, rms_y, rms_plane, rms_z, max_x, max_y, max_plane, max_z : float
+    epsg : int
+        The UTM zone used.
+    """
+
+    point_ids: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    dh: np.ndarray
+    rms_x: float
+    rms_y: float
+    rms_plane: float
+    rms_z: float
+    max_x: float
+    max_y: float
+    max_plane: float
+    max_z: float
+    epsg: int
+
+    @property
+    def n(self) -> int:
+        return int(self.point_ids.size)
+
+    def as_dict(self):
+        return {"n_check": self.n, "rms_x": self.rms_x, "rms_y": self.rms_y,
+                "rms_plane": self.rms_plane, "rms_z": self.rms_z, "max_x": self.max_x,
+                "max_y": self.max_y, "max_plane": self.max_plane, "max_z": self.max_z,
+                "epsg": self.epsg}
+
+
+def differences(point_ids, lon, lat, h, ref_lon, ref_lat, ref_h, epsg=None) -> CheckAccuracy:
+    """Accuracy of (lon, lat, h) against reference coordinates (degrees,
+    metres above the ellipsoid), in UTM metres."""
+    from pyproj import Transformer
+
+    lon, lat, h = (np.asarray(v, float) for v in (lon, lat, h))
+    ref_lon, ref_lat, ref_h = (np.asarray(v, float) for v in (ref_lon, ref_lat, ref_h))
+    if epsg is None:
+        epsg = utm_epsg(float(np.mean(ref_lon)), float(np.mean(ref_lat))) if ref_lon.size else 32631
+    t = Transformer.from_crs(4326, epsg, always_xy=True)
+    x, y = t.transform(lon, lat)
+    xr, yr = t.transform(ref_lon, ref_lat)
+    dx, dy, dh = np.asarray(x) - xr, np.asarray(y) - yr, h - ref_h
+
+    def rms(v):
+        return float(np.sqrt(np.mean(v ** 2))) if v.size else float("nan")
+
+    def mx(v):
+        return float(np.max(np.abs(v))) if v.size else float("nan")
+
+    plane = np.hypot(dx, dy)
+    return CheckAccuracy(point_ids=np.asarray(point_ids), dx=dx, dy=dy, dh=dh, rms_x=rms(dx),
+                         rms_y=rms(dy), rms_plane=rms(plane), rms_z=rms(dh), max_x=mx(dx),
+                         max_y=mx(dy), max_plane=mx(plane), max_z=mx(dh), epsg=epsg)
+
+
+def check_accuracy(problem: Problem, state) -> CheckAccuracy:
+    """Accuracy of the adjusted check points of ``problem`` (role CHECK)."""
+    chk = problem.role == Role.CHECK
+    return differences(problem.point_ids[chk], state.lon[chk], state.lat[chk], state.h[chk],
+                       problem.survey[chk, 0], problem.survey[chk, 1], problem.survey[chk, 2])
+
+
+def per_image_rms(problem: Problem, residuals: np.ndarray):
+    """RMS residual (pixels, sample and line together) and measurement count
+    per image, shape (I,) each."""
+    sq = np.sum(residuals ** 2, axis=1)
+    n = np.bincount(problem.obs_image, minlength=problem.n_images)
+    s = np.bincount(problem.obs_image, weights=sq, minlength=problem.n_images)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(s / (2 * np.maximum(n, 1))), n
+
+
+def per_point_rms(problem: Problem, residuals: np.ndarray):
+    """RMS residual (pixels) per point, shape (P,)."""
+    sq = np.sum(residuals ** 2, axis=1)
+    n = np.bincount(problem.obs_point, minlength=problem.n_points)
+    s = np.bincount(problem.obs_point, weights=sq, minlength=problem.n_points)
+    return np.sqrt(s / (2 * np.maximum(n, 1)))

@@ -1,0 +1,366 @@
+"""The block: images, points, measurements and the observation model.
+
+Observation model of a measurement of point p in image j (pixels, RPC
+convention, centre of the first pixel = (0, 0)):
+
+    sample = RPC_j,s(lon_p, lat_p, h_p) + e0 + e1 * sample + e2 * line
+    line   = RPC_j,l(lon_p, lat_p, h_p) + f0 + f1 * sample + f2 * line
+
+with the affine bias correction evaluated at the measured coordinates. Inside
+the solvers the correction is written on normalised image coordinates,
+``E0 + E1 * (s - SAMP_OFF) / SAMP_SCALE + E2 * (l - LINE_OFF) / LINE_SCALE``,
+so that all six parameters are in pixels and comparable (:func:`to_pixel_params`
+converts back to pixels and pixels per pixel). The simpler models keep the
+shift only (e0, f0) or shift and drift along the lines (e0, e2, f0, f2).
+
+Point corrections are in a local metric frame (east, north, up, metres) and
+applied to lon, lat (degrees) and h (metres above the WGS84 ellipsoid).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field, replace
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from .errors import MeasurementError
+from .measurements import Measurements
+from .raytrace import metres_per_degree
+from .rpc import RpcModel
+
+
+class BiasModel(enum.Enum):
+    """Image-space bias correction per image."""
+
+    SHIFT = 0          #: e0, f0
+    SHIFT_DRIFT = 1    #: e0, e2, f0, f2 (drift along the lines, i.e. in time)
+    AFFINE = 2         #: e0, e1, e2, f0, f1, f2
+
+    @property
+    def active(self):
+        """Indices of the estimated parameters among (e0, e1, e2, f0, f1, f2)."""
+        return {BiasModel.SHIFT: (0, 3), BiasModel.SHIFT_DRIFT: (0, 2, 3, 5),
+                BiasModel.AFFINE: (0, 1, 2, 3, 4, 5)}[self]
+
+    @property
+    def min_gcps(self):
+        """GCPs a block needs to fix this model without priors (per image, in
+        the worst case of a single image)."""
+        return {BiasModel.SHIFT: 1, BiasModel.SHIFT_DRIFT: 2, BiasModel.AFFINE: 3}[self]
+
+
+PARAM_NAMES = ("e0", "e1", "e2", "f0", "f1", "f2")
+
+
+class Role(enum.IntEnum):
+    """Role of a point in the adjustment."""
+
+    CONTROL = 0   #: GCP: surveyed coordinates enter as weighted observations
+    CHECK = 1     #: surveyed but adjusted as a tie point, for accuracy only
+    TIE = 2
+
+
+@dataclass(frozen=True)
+class Sigmas:
+    """A-priori standard deviations.
+
+    Attributes
+    ----------
+    image_tp, image_gcp : float
+        Image measurements of tie points and of surveyed points (GCPs and
+        check points, measured by hand) (pixels).
+    gcp_plane, gcp_height : float
+        Surveyed GCP coordinates (metres).
+    bias : float
+        Shift parameters e0, f0 (pixels).
+    bias_linear : float
+        Linear parameters (pixels at the image edge: E1, E2, F1, F2 of the
+        normalised model). These priors make a free network (no GCP)
+        solvable: a block-wide scale or rotation is otherwise only weakly
+        determined by tie points, and vendor RPCs rarely carry one.
+    dem : float
+        DEM heights (metres).
+    """
+
+    image_tp: float = 0.5
+    image_gcp: float = 0.5
+    gcp_plane: float = 0.1
+    gcp_height: float = 0.2
+    bias: float = 10.0
+    bias_linear: float = 2.0
+    dem: float = 5.0
+
+    def bias_vector(self):
+        """A-priori sigmas of the six normalised parameters (pixels)."""
+        return np.array([self.bias, self.bias_linear, self.bias_linear,
+                         self.bias, self.bias_linear, self.bias_linear])
+
+
+@dataclass(eq=False)
+class Problem:
+    """A block ready for adjustment.
+
+    Attributes
+    ----------
+    image_ids : list of str, length I
+    rpcs : list of RpcModel, length I
+    point_ids : ndarray of str, shape (P,)
+    role : ndarray of int, shape (P,)
+        :class:`Role`.
+    survey : ndarray, shape (P, 3)
+        Surveyed lon, lat (degrees), h (metres above the ellipsoid) of
+        control and check points; NaN for tie points.
+    obs_point, obs_image : ndarray of int, shape (M,)
+        Point and image index of every measurement.
+    sample, line : ndarray, shape (M,)
+        Measured pixels (RPC convention).
+    obs_row : ndarray of int, shape (M,)
+        Row of the measurement in the user's table (for messages).
+    """
+
+    image_ids: List[str]
+    rpcs: List[RpcModel]
+    point_ids: np.ndarray
+    role: np.ndarray
+    survey: np.ndarray
+    obs_point: np.ndarray
+    obs_image: np.ndarray
+    sample: np.ndarray
+    line: np.ndarray
+    obs_row: np.ndarray
+    bias_model: BiasModel = BiasModel.AFFINE
+    sigmas: Sigmas = field(default_factory=Sigmas)
+
+    @property
+    def n_images(self):
+        return len(self.image_ids)
+
+    @property
+    def n_points(self):
+        return int(self.point_ids.size)
+
+    @property
+    def n_obs(self):
+        return int(self.sample.size)
+
+    def obs_sigma(self) -> np.ndarray:
+        """A-priori sigma (pixels) of every measurement, shape (M,): surveyed
+        points (GCPs and check points, measured by hand) get ``image_gcp``,
+        tie points (matched) ``image_tp``."""
+        surveyed = self.role[self.obs_point] != Role.TIE
+        return np.where(surveyed, self.sigmas.image_gcp, self.sigmas.image_tp)
+
+    def normalised_image_coords(self):
+        """(s - SAMP_OFF) / SAMP_SCALE and (l - LINE_OFF) / LINE_SCALE of every
+        measurement, shape (M,) each."""
+        so = np.array([r.samp_off for r in self.rpcs])[self.obs_image]
+        ss = np.array([r.samp_scale for r in self.rpcs])[self.obs_image]
+        lo = np.array([r.line_off for r in self.rpcs])[self.obs_image]
+        ls = np.array([r.line_scale for r in self.rpcs])[self.obs_image]
+        return (self.sample - so) / ss, (self.line - lo) / ls
+
+    def images_of_point(self):
+        """For every point, the number of images measuring it, shape (P,)."""
+        return np.bincount(self.obs_point, minlength=self.n_points)
+
+
+def build_problem(models: Dict[str, RpcModel], meas: Measurements, control: Optional[dict] = None,
+                  check: Optional[dict] = None, bias_model: BiasModel = BiasModel.AFFINE,
+                  sigmas: Sigmas = Sigmas()) -> Problem:
+    """Assemble a :class:`Problem` and check its consistency.
+
+    Parameters
+    ----------
+    models : dict image_id -> RpcModel
+    meas : Measurements
+        Pixels in the RPC convention.
+    control, check : dict point_id -> (lon, lat, h), optional
+        Surveyed GCPs and check points (degrees, metres above the ellipsoid).
+
+    Raises
+    ------
+    MeasurementError
+        On a measurement of an image not given, an image given without any
+        measurement, a GCP or check point without any measurement, a point
+        that is both GCP and check point, or a tie point seen in one image only
+        (a GCP or check point may be seen in one image).
+    """
+    control = control or {}
+    check = check or {}
+    both = sorted(set(control) & set(check))
+    if both:
+        raise MeasurementError(f"Point '{both[0]}' is both a GCP and a check point.")
+    images = meas.images
+    missing = [i for i in images if i not in models]
+    if missing:
+        raise MeasurementError(f"Measurements refer to image(s) {', '.join(missing)} that were "
+                               "not given as input rasters.")
+    unused = sorted(set(models) - set(images))
+    if unused:
+        raise MeasurementError(f"Image(s) {', '.join(unused)} have no measurement; remove them "
+                               "from the input or measure points in them.")
+    pids, inv = np.unique(meas.point_id, return_inverse=True)
+    known = set(pids.tolist())
+    for label, table in (("GCP", control), ("check point", check)):
+        lost = sorted(set(table) - known)
+        if lost:
+            raise MeasurementError(f"{label} '{lost[0]}' has no image measurement"
+                                   + (f" (and {len(lost) - 1} more)" if len(lost) > 1 else "")
+                                   + "; measure it in at least one image or remove it.")
+    role = np.full(pids.size, Role.TIE, dtype=np.int8)
+    survey = np.full((pids.size, 3), np.nan)
+    for k, p in enumerate(pids.tolist()):
+        if p in control:
+            role[k] = Role.CONTROL
+            survey[k] = control[p]
+        elif p in check:
+            role[k] = Role.CHECK
+            survey[k] = check[p]
+    bad = ~np.all(np.isfinite(survey[role != Role.TIE]), axis=1)
+    if bad.any():
+        p = pids[role != Role.TIE][bad][0]
+        raise MeasurementError(f"Surveyed point '{p}' has a missing or non-finite coordinate "
+                               "or height.")
+    counts = np.bincount(inv, minlength=pids.size)
+    # A GCP or a check point may be seen in one image (its position then comes
+    # from the DEM); a tie point in one image ties nothing.
+    lonely = np.nonzero((counts < 2) & (role == Role.TIE))[0]
+    if lonely.size:
+        p = pids[lonely[0]]
+        raise MeasurementError(
+            f"Tie point '{p}' is measured in one image only ({meas.image_id[inv == lonely[0]][0]}); "
+            "a tie point needs two images (a GCP may have one). Remove it or measure it in "
+            "another image." + (f" {lonely.size - 1} more such points." if lonely.size > 1 else ""))
+    order = {i: k for k, i in enumerate(images)}
+    return Problem(image_ids=images, rpcs=[models[i] for i in images], point_ids=pids, role=role,
+                   survey=survey, obs_point=inv.astype(np.int64),
+                   obs_image=np.array([order[i] for i in meas.image_id.tolist()], dtype=np.int64),
+                   sample=meas.sample.astype(float), line=meas.line.astype(float),
+                   obs_row=meas.row, bias_model=bias_model, sigmas=sigmas)
+
+
+@dataclass(eq=False)
+class State:
+    """Current estimate.
+
+    Attributes
+    ----------
+    bias : ndarray, shape (I, 6)
+        Normalised bias parameters E0, E1, E2, F0, F1, F2 (pixels).
+    lon, lat : ndarray, shape (P,)
+        Degrees.
+    h : ndarray, shape (P,)
+        Metres above the WGS84 ellipsoid.
+    dem_bias : ndarray, shape (3,)
+        Estimated DEM correction: offset (m) and tilt east/north (m per km)
+        about the block centre; zeros unless estimated.
+    """
+
+    bias: np.ndarray
+    lon: np.ndarray
+    lat: np.ndarray
+    h: np.ndarray
+    dem_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def copy(self) -> "State":
+        return State(self.bias.copy(), self.lon.copy(), self.lat.copy(), self.h.copy(),
+                     self.dem_bias.copy())
+
+
+@dataclass(frozen=True)
+class Linearisation:
+    """Residuals and Jacobians of all measurements at a state.
+
+    Attributes
+    ----------
+    r : ndarray, shape (M, 2)
+        Observed minus computed (pixels): sample, line.
+    A : ndarray, shape (M, 2, 6)
+        Partials of the computed coordinates by the normalised bias
+        parameters (pixels per pixel).
+    B : ndarray, shape (M, 2, 3)
+        Partials by the point corrections east, north, up (pixels per metre).
+    """
+
+    r: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+
+
+def linearise(problem: Problem, state: State, jacobians: bool = True) -> Linearisation:
+    """Residuals (and Jacobians) of every measurement, vectorised per image."""
+    m = problem.n_obs
+    r = np.empty((m, 2))
+    B = np.empty((m, 2, 3)) if jacobians else None
+    sn, ln = problem.normalised_image_coords()
+    corr_s = state.bias[problem.obs_image, 0] + state.bias[problem.obs_image, 1] * sn \
+        + state.bias[problem.obs_image, 2] * ln
+    corr_l = state.bias[problem.obs_image, 3] + state.bias[problem.obs_image, 4] * sn \
+        + state.bias[problem.obs_image, 5] * ln
+    order = np.argsort(problem.obs_image, kind="stable")
+    bounds = np.searchsorted(problem.obs_image[order], np.arange(problem.n_images + 1))
+    for j, rpc in enumerate(problem.rpcs):
+        sel = order[bounds[j]:bounds[j + 1]]
+        p = problem.obs_point[sel]
+        if jacobians:
+            s, l, J = rpc.project_with_partials(state.lon[p], state.lat[p], state.h[p])
+            mx, my = metres_per_degree(state.lat[p])
+            B[sel, :, 0] = J[:, :, 0] / mx[:, None]
+            B[sel, :, 1] = J[:, :, 1] / my[:, None]
+            B[sel, :, 2] = J[:, :, 2]
+        else:
+            s, l = rpc.project(state.lon[p], state.lat[p], state.h[p])
+        r[sel, 0] = problem.sample[sel] - s - corr_s[sel]
+        r[sel, 1] = problem.line[sel] - l - corr_l[sel]
+    A = None
+    if jacobians:
+        A = np.zeros((m, 2, 6))
+        A[:, 0, 0] = 1.0
+        A[:, 0, 1] = sn
+        A[:, 0, 2] = ln
+        A[:, 1, 3] = 1.0
+        A[:, 1, 4] = sn
+        A[:, 1, 5] = ln
+    return Linearisation(r=r, A=A, B=B)
+
+
+def to_pixel_params(problem: Problem, bias: np.ndarray) -> np.ndarray:
+    """Normalised parameters (I, 6) to e0, e1, e2, f0, f1, f2 in pixels and
+    pixels per pixel, for coordinates in the RPC convention."""
+    out = np.empty_like(bias)
+    for j, rpc in enumerate(problem.rpcs):
+        for k0 in (0, 3):
+            e1 = bias[j, k0 + 1] / rpc.samp_scale
+            e2 = bias[j, k0 + 2] / rpc.line_scale
+            out[j, k0] = bias[j, k0] - e1 * rpc.samp_off - e2 * rpc.line_off
+            out[j, k0 + 1] = e1
+            out[j, k0 + 2] = e2
+    return out
+
+
+def from_pixel_params(problem: Problem, params: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`to_pixel_params`."""
+    out = np.empty_like(params)
+    for j, rpc in enumerate(problem.rpcs):
+        for k0 in (0, 3):
+            out[j, k0 + 1] = params[j, k0 + 1] * rpc.samp_scale
+            out[j, k0 + 2] = params[j, k0 + 2] * rpc.line_scale
+            out[j, k0] = params[j, k0] + params[j, k0 + 1] * rpc.samp_off \
+                + params[j, k0 + 2] * rpc.line_off
+    return out
+
+
+def apply_point_step(state: State, d_east, d_north, d_up=None, mask=None) -> None:
+    """Move points by local metric corrections (metres), in place."""
+    mx, my = metres_per_degree(state.lat)
+    sel = slice(None) if mask is None else mask
+    state.lon[sel] = state.lon[sel] + d_east / mx[sel]
+    state.lat[sel] = state.lat[sel] + d_north / my[sel]
+    if d_up is not None:
+        state.h[sel] = state.h[sel] + d_up
+
+
+def with_bias_model(problem: Problem, model: BiasModel) -> Problem:
+    return replace(problem, bias_model=model)

@@ -1,0 +1,344 @@
+"""L1 refinement (the seed paper's second estimator).
+
+Starting from the planar result, the bias parameters and the 3D coordinates of
+every point are refined by minimising the sum of absolute weighted residuals of
+
+* every image measurement (weight 1 / sigma, pixels),
+* a DEM height pseudo-observation for every point: h = DEM(lon, lat) + c, with
+  c the block's DEM correction (offset, optionally tilt) estimated from the
+  GCP heights, weight 1 / sigma_DEM. Heights are nearly unobservable under
+  weak convergence; without this term an L1 solution lets them drift by tens
+  of metres,
+* the surveyed coordinates of the GCPs, and the priors of the bias parameters.
+
+The problem is solved by sequential linearisation: each step is a linear
+program (HiGHS) whose corrections are bounded by a trust region that starts at
+the user's range and shrinks as the iteration converges; a step that does not
+lower the true (non-linear) objective is rejected and the region shrunk.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, List, Optional
+
+import numpy as np
+import scipy.sparse as sp
+
+from .block import Problem, Role, State, apply_point_step, linearise
+from .dem import Dem
+from .errors import CancelledError
+from .lp import solve_l1
+from .normal import covariances, solve_step
+from .planar import AdjustmentResult, _bias_priors, _finish, standardised
+from .raytrace import metres_per_degree
+
+
+@dataclass(frozen=True)
+class L1Settings:
+    """Settings of the L1 refinement.
+
+    Attributes
+    ----------
+    max_iterations : int
+    bound_bias : float
+        Initial trust region of the bias corrections (pixels).
+    bound_plane, bound_height : float
+        Initial trust region of the point corrections (metres).
+    shrink : float
+        Factor applied to the trust region after each accepted step.
+    tol_plane, tol_height, tol_bias : float
+        Convergence thresholds on the step (metres, metres, pixels).
+    estimate_dem_bias : bool
+        Estimate a DEM height offset from the GCP heights.
+    estimate_dem_tilt : bool
+        Also estimate a DEM tilt (needs >= 3 GCPs).
+    time_limit : float
+        Seconds allowed to each linear program.
+    solver : str
+        "highspy" (falls back to SciPy's HiGHS when highspy is missing) or
+        "scipy".
+    min_gcps_dem_bias : int
+        GCPs needed before the DEM offset is estimated (with fewer, the DEM's
+        own correlated errors make the estimate worse than none).
+    polish : bool
+        After the L1 iterations, re-estimate by least squares on the
+        measurements the L1 solution did not flag (blunders out), with the L1
+        DEM correction held: L1 is robust but, with two or three images per
+        point, less efficient than least squares on clean data.
+    precision : bool
+        Covariances from the least-squares normal equations at the solution.
+    """
+
+    max_iterations: int = 25
+    bound_bias: float = 2.0
+    bound_plane: float = 5.0
+    bound_height: float = 20.0
+    shrink: float = 0.6
+    tol_plane: float = 1e-3
+    tol_height: float = 1e-3
+    tol_bias: float = 1e-4
+    estimate_dem_bias: bool = True
+    estimate_dem_tilt: bool = False
+    time_limit: float = 600.0
+    solver: str = "highspy"
+    min_gcps_dem_bias: int = 6
+    polish: bool = True
+    precision: bool = True
+
+
+class _Frame:
+    """Block-centred metric frame (km) for the DEM tilt."""
+
+    def __init__(self, lon, lat):
+        self.lon0, self.lat0 = float(np.mean(lon)), float(np.mean(lat))
+        self.mx, self.my = metres_per_degree(self.lat0)
+
+    def km(self, lon, lat):
+        return (lon - self.lon0) * self.mx / 1000.0, (lat - self.lat0) * self.my / 1000.0
+
+
+def _dem_terms(frame, state, n_dem):
+    """Design of the DEM correction for every point, shape (P, n_dem)."""
+    e, n = frame.km(state.lon, state.lat)
+    cols = [np.ones_like(e), e, n][:n_dem]
+    return np.stack(cols, axis=1) if cols else np.zeros((e.size, 0))
+
+
+def _dem_correction(Phi, state, n_dem):
+    """DEM correction (metres) at every point, fixed summation order."""
+    out = np.zeros(Phi.shape[0])
+    for c in range(n_dem):
+        out += Phi[:, c] * state.dem_bias[c]
+    return out
+
+
+def _objective(problem, dem, state, frame, n_dem, sigma):
+    """True weighted L1 objective and its parts at ``state``."""
+    lin = linearise(problem, state, jacobians=False)
+    img = float(np.sum(np.abs(lin.r) / sigma[:, None]))
+    Phi = _dem_terms(frame, state, n_dem)
+    corr = _dem_correction(Phi, state, n_dem)
+    hd = dem.sample(state.lon, state.lat) + corr
+    dem_part = float(np.nansum(np.abs(hd - state.h))) / problem.sigmas.dem
+    ctl = problem.role == Role.CONTROL
+    mx, my = metres_per_degree(state.lat[ctl])
+    gcp = float(np.sum(np.abs((problem.survey[ctl, 0] - state.lon[ctl]) * mx)
+                       + np.abs((problem.survey[ctl, 1] - state.lat[ctl]) * my))
+                / problem.sigmas.gcp_plane
+                + np.sum(np.abs(problem.survey[ctl, 2] - state.h[ctl])) / problem.sigmas.gcp_height)
+    active = list(problem.bias_model.active)
+    prior = float(np.sum(np.abs(state.bias[:, active]) / problem.sigmas.bias_vector()[active]))
+    return img + dem_part + gcp + prior
+
+
+def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings = L1Settings(),
+                  progress: Optional[Callable[[float], bool]] = None) -> AdjustmentResult:
+    """Refine ``start`` (normally the planar result) in the L1 sense.
+
+    Returns
+    -------
+    AdjustmentResult
+        ``state.dem_bias`` holds the estimated DEM offset (m) and tilt (m/km).
+    """
+    t_start = time.perf_counter()
+    state = start.copy()
+    P, I = problem.n_points, problem.n_images
+    active = list(problem.bias_model.active)
+    k = len(active)
+    ctl = problem.role == Role.CONTROL
+    n_gcp = int(ctl.sum())
+    n_dem = 0
+    if settings.estimate_dem_bias and n_gcp >= settings.min_gcps_dem_bias:
+        n_dem = 3 if (settings.estimate_dem_tilt and n_gcp >= max(3, settings.min_gcps_dem_bias)) else 1
+    frame = _Frame(state.lon, state.lat)
+    sigma = problem.obs_sigma()
+    nb, npnt = I * k, 3 * P
+    nz = nb + npnt + n_dem
+    bounds = np.r_[np.full(nb, settings.bound_bias),
+                   np.tile([settings.bound_plane, settings.bound_plane, settings.bound_height], P),
+                   np.full(n_dem, settings.bound_height)]
+    floor = np.r_[np.full(nb, settings.tol_bias), np.tile([settings.tol_plane, settings.tol_plane,
+                                                            settings.tol_height], P),
+                  np.full(n_dem, settings.tol_height)] * 0.1
+    history: List[dict] = []
+    warnings: List[str] = []
+    f_cur = _objective(problem, dem, state, frame, n_dem, sigma)
+    converged = False
+    reason = "iteration limit reached"
+    lp_seconds = 0.0
+    solver_used = ""
+    for it in range(1, settings.max_iterations + 1):
+        G, b = _program(problem, dem, state, frame, n_dem, sigma, active)
+        lp = solve_l1(G, b, -bounds, bounds, settings.time_limit, settings.solver)
+        lp_seconds += lp.seconds
+        solver_used = lp.solver
+        z = lp.z
+        trial = state.copy()
+        trial.bias[:, active] += z[:nb].reshape(I, k)
+        dp = z[nb:nb + npnt].reshape(P, 3)
+        apply_point_step(trial, dp[:, 0], dp[:, 1], dp[:, 2])
+        trial.dem_bias[:n_dem] += z[nb + npnt:]
+        f_new = _objective(problem, dem, trial, frame, n_dem, sigma)
+        step_plane = float(np.max(np.hypot(dp[:, 0], dp[:, 1])))
+        step_h = float(np.max(np.abs(dp[:, 2])))
+        step_b = float(np.max(np.abs(z[:nb]))) if nb else 0.0
+        accepted = np.isfinite(f_new) and f_new <= f_cur * (1 + 1e-12)
+        history.append({"iteration": it, "objective": f_new if accepted else f_cur,
+                        "lp_objective": lp.objective, "accepted": bool(accepted),
+                        "max_point_step_m": step_plane, "max_dh_m": step_h,
+                        "max_bias_step_px": step_b, "bound_plane_m": float(bounds[nb])
+                        if npnt else 0.0, "lp_seconds": lp.seconds})
+        if accepted:
+            state, f_cur = trial, f_new
+            bounds = np.maximum(bounds * settings.shrink, floor)
+        else:
+            bounds = np.maximum(bounds * 0.25, floor)
+        if progress is not None and progress(it / settings.max_iterations):
+            raise CancelledError("L1 refinement cancelled.")
+        if accepted and step_plane < settings.tol_plane and step_h < settings.tol_height \
+                and step_b < settings.tol_bias:
+            converged = True
+            reason = (f"converged: steps below {settings.tol_plane} m (plane), "
+                      f"{settings.tol_height} m (height), {settings.tol_bias} px (bias)")
+            break
+        if np.all(bounds <= floor * 1.0000001):
+            converged = True
+            reason = "converged: the trust region shrank to the thresholds"
+            break
+    timings = {"lp_s": lp_seconds, "solver": solver_used,
+               "iterations_s": time.perf_counter() - t_start}
+    timings["per_iteration_s"] = timings["iterations_s"] / max(len(history), 1)
+    sol = None
+    if settings.polish:
+        sol = _polish(problem, dem, state, frame, n_dem, active)
+        reason += "; least-squares polish on the L1 inliers"
+    elif settings.precision:
+        sol = _ls_normals(problem, dem, state, frame, n_dem, active)
+    return _finish("planar+L1", problem, dem, state, sol, history, converged, reason, warnings,
+                   timings, settings.precision, dims=3)
+
+
+def _program(problem, dem, state, frame, n_dem, sigma, active):
+    """Weighted partials G and residuals b of the linearised L1 problem."""
+    P, I = problem.n_points, problem.n_images
+    k = len(active)
+    nb, npnt = I * k, 3 * P
+    nz = nb + npnt + n_dem
+    lin = linearise(problem, state)
+    M = problem.n_obs
+    w = 1.0 / sigma
+    rows, cols, vals, rhs = [], [], [], []
+    # Image measurements: 2 rows each; bias columns then point columns.
+    r_idx = np.arange(2 * M).reshape(M, 2)
+    for axis in range(2):
+        rr = r_idx[:, axis]
+        for c, a in enumerate(active):
+            v = lin.A[:, axis, a] * w
+            nzm = v != 0
+            rows.append(rr[nzm])
+            cols.append(problem.obs_image[nzm] * k + c)
+            vals.append(v[nzm])
+        for d in range(3):
+            rows.append(rr)
+            cols.append(nb + problem.obs_point * 3 + d)
+            vals.append(lin.B[:, axis, d] * w)
+    rhs.append((lin.r * w[:, None]).ravel())
+    row0 = 2 * M
+    # DEM pseudo-observations: v = DEM + c - h ; G = (-gE, -gN, 1, -Phi).
+    hd, gx, gy = dem.sample_with_gradient(state.lon, state.lat)
+    mx, my = metres_per_degree(state.lat)
+    Phi = _dem_terms(frame, state, n_dem)
+    corr = _dem_correction(Phi, state, n_dem)
+    ok = np.isfinite(hd)
+    pts = np.nonzero(ok)[0]
+    wd = 1.0 / problem.sigmas.dem
+    rr = row0 + np.arange(pts.size)
+    for d, v in ((0, -gx[pts] / mx[pts]), (1, -gy[pts] / my[pts]), (2, np.ones(pts.size))):
+        v = np.where(np.isfinite(v), v, 0.0)
+        rows.append(rr)
+        cols.append(nb + pts * 3 + d)
+        vals.append(v * wd)
+    for c in range(n_dem):
+        rows.append(rr)
+        cols.append(np.full(pts.size, nb + npnt + c))
+        vals.append(-Phi[pts, c] * wd)
+    rhs.append(((hd + corr - state.h)[pts]) * wd)
+    row0 += pts.size
+    # GCP coordinates.
+    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
+    if ctl.size:
+        mxc, myc = metres_per_degree(state.lat[ctl])
+        resid = np.stack([(problem.survey[ctl, 0] - state.lon[ctl]) * mxc,
+                          (problem.survey[ctl, 1] - state.lat[ctl]) * myc,
+                          problem.survey[ctl, 2] - state.h[ctl]], axis=1)
+        wg = np.array([1 / problem.sigmas.gcp_plane, 1 / problem.sigmas.gcp_plane,
+                       1 / problem.sigmas.gcp_height])
+        rr = row0 + np.arange(3 * ctl.size)
+        rows.append(rr)
+        cols.append((nb + ctl[:, None] * 3 + np.arange(3)[None, :]).ravel())
+        vals.append(np.tile(wg, ctl.size))
+        rhs.append((resid * wg).ravel())
+        row0 += 3 * ctl.size
+    # Bias priors.
+    wb = 1.0 / problem.sigmas.bias_vector()[active]
+    rr = row0 + np.arange(nb)
+    rows.append(rr)
+    cols.append(np.arange(nb))
+    vals.append(np.tile(wb, I))
+    rhs.append((-state.bias[:, active] * wb).ravel())
+    row0 += nb
+    G = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(row0, nz))
+    return G, np.concatenate(rhs)
+
+
+def _ls_normals(problem, dem, state, frame, n_dem, active):
+    """Least-squares normal equations at ``state``: image measurements not
+    flagged as blunders, each point's DEM height (with the block's DEM
+    correction held fixed) and the GCP coordinates as weighted observations.
+    Used for the final polish and for the precision of the result."""
+    lin = linearise(problem, state)
+    z, _ = standardised(problem, lin.r)
+    sigma = problem.obs_sigma()
+    w = np.repeat((1.0 / sigma ** 2)[:, None], 2, axis=1)
+    w[z > 4.0] = 0.0
+    P = problem.n_points
+    hd, gx, gy = dem.sample_with_gradient(state.lon, state.lat)
+    mx, my = metres_per_degree(state.lat)
+    g = np.stack([-gx / mx, -gy / my, np.ones(P)], axis=1)
+    g = np.where(np.isfinite(g), g, 0.0)
+    r_dem = hd + _dem_correction(_dem_terms(frame, state, n_dem), state, n_dem) - state.h
+    r_dem = np.where(np.isfinite(r_dem), r_dem, 0.0)
+    wd = 1.0 / problem.sigmas.dem ** 2
+    Npp = wd * g[:, :, None] * g[:, None, :]
+    bpp = wd * g * r_dem[:, None]
+    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
+    if ctl.size:
+        wpl, wh = 1 / problem.sigmas.gcp_plane ** 2, 1 / problem.sigmas.gcp_height ** 2
+        mxc, myc = metres_per_degree(state.lat[ctl])
+        Npp[ctl, 0, 0] += wpl
+        Npp[ctl, 1, 1] += wpl
+        Npp[ctl, 2, 2] += wh
+        bpp[ctl, 0] += wpl * (problem.survey[ctl, 0] - state.lon[ctl]) * mxc
+        bpp[ctl, 1] += wpl * (problem.survey[ctl, 1] - state.lat[ctl]) * myc
+        bpp[ctl, 2] += wh * (problem.survey[ctl, 2] - state.h[ctl])
+    # A point whose every measurement is flagged keeps a (huge) finite sigma.
+    Npp += 1e-8 * np.eye(3)[None]
+    Nee, bee = _bias_priors(problem, state, active)
+    return solve_step(lin.r, w, lin.A[:, :, active], lin.B, problem.obs_image, problem.obs_point,
+                      problem.n_images, P, Nee, bee, Npp, bpp)
+
+
+def _polish(problem, dem, state, frame, n_dem, active, iterations=3):
+    """Least-squares re-estimate on the L1 inliers (in place); returns the last
+    normal equations."""
+    sol = None
+    for _ in range(iterations):
+        sol = _ls_normals(problem, dem, state, frame, n_dem, active)
+        state.bias[:, active] += sol.d_bias
+        apply_point_step(state, sol.d_point[:, 0], sol.d_point[:, 1], sol.d_point[:, 2])
+        if np.max(np.abs(sol.d_point)) < 1e-4:
+            break
+    return _ls_normals(problem, dem, state, frame, n_dem, active)

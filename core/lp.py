@@ -1,0 +1,139 @@
+"""Linear programs for the L1 refinement: HiGHS through highspy, or SciPy's
+bundled HiGHS when highspy is not installed.
+
+Every program has the form: minimise sum(p + n) subject to G z + p - n = b,
+lower <= z <= upper, p, n >= 0 (the split residuals of weighted L1).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import ConvergenceError
+
+
+def highspy_available() -> bool:
+    try:
+        import highspy  # noqa: F401
+        return True
+    except ImportError:
+        return False
+
+
+@dataclass(frozen=True)
+class LpResult:
+    """Solution of one L1 program: ``z`` and the objective (sum of absolute
+    weighted residuals), the solver used and its wall time (s)."""
+
+    z: np.ndarray
+    objective: float
+    solver: str
+    seconds: float
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence C-level stdout (HiGHS's banner) so that qgis_process --json stays
+    pure JSON."""
+    try:
+        fd = os.dup(1)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            try:
+                yield
+            finally:
+                os.dup2(fd, 1)
+    finally:
+        os.close(fd)
+
+
+def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "highspy") -> LpResult:
+    """Minimise ||b - G z||_1 subject to lower <= z <= upper.
+
+    Parameters
+    ----------
+    G : scipy.sparse matrix, shape (R, Z)
+        Weighted partials.
+    b : ndarray, shape (R,)
+        Weighted residuals.
+    lower, upper : ndarray, shape (Z,)
+        Bounds on the corrections (the trust region).
+
+    Raises
+    ------
+    ConvergenceError
+        When the program is not solved to optimality (infeasible, time limit);
+        the message says which.
+    """
+    G = sp.csc_matrix(G)
+    R, Z = G.shape
+    t0 = time.perf_counter()
+    if prefer == "highspy" and highspy_available():
+        z, obj = _solve_highspy(G, b, lower, upper, time_limit)
+        return LpResult(z, obj, "highspy", time.perf_counter() - t0)
+    z, obj = _solve_scipy(G, b, lower, upper, time_limit)
+    return LpResult(z, obj, "scipy-highs", time.perf_counter() - t0)
+
+
+def _full_matrix(G):
+    R = G.shape[0]
+    eye = sp.identity(R, format="csc")
+    return sp.hstack([G, eye, -eye], format="csc")
+
+
+def _solve_highspy(G, b, lower, upper, time_limit):
+    import highspy
+
+    R, Z = G.shape
+    M = _full_matrix(G)
+    with _quiet_stdout():
+        h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        h.setOptionValue("time_limit", float(time_limit))
+        lp = highspy.HighsLp()
+        lp.num_col_ = Z + 2 * R
+        lp.num_row_ = R
+        lp.col_cost_ = np.r_[np.zeros(Z), np.ones(2 * R)]
+        lp.col_lower_ = np.r_[lower, np.zeros(2 * R)]
+        lp.col_upper_ = np.r_[upper, np.full(2 * R, highspy.kHighsInf)]
+        lp.row_lower_ = np.asarray(b, float)
+        lp.row_upper_ = np.asarray(b, float)
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = M.indptr.astype(np.int32)
+        lp.a_matrix_.index_ = M.indices.astype(np.int32)
+        lp.a_matrix_.value_ = M.data.astype(float)
+        lp.a_matrix_.num_col_ = Z + 2 * R
+        lp.a_matrix_.num_row_ = R
+        h.passModel(lp)
+        h.run()
+        status = h.getModelStatus()
+    if status != highspy.HighsModelStatus.kOptimal:
+        raise ConvergenceError(f"The L1 linear program was not solved: HiGHS reports "
+                               f"{h.modelStatusToString(status)}.")
+    sol = h.getSolution()
+    x = np.asarray(sol.col_value)
+    return x[:Z], float(h.getInfo().objective_function_value)
+
+
+def _solve_scipy(G, b, lower, upper, time_limit):
+    from scipy.optimize import linprog
+
+    R, Z = G.shape
+    M = _full_matrix(G)
+    c = np.r_[np.zeros(Z), np.ones(2 * R)]
+    bounds = np.c_[np.r_[lower, np.zeros(2 * R)], np.r_[upper, np.full(2 * R, np.inf)]]
+    res = linprog(c, A_eq=M, b_eq=b, bounds=bounds, method="highs",
+                  options={"time_limit": float(time_limit)})
+    if res.status != 0:
+        raise ConvergenceError(f"The L1 linear program was not solved: {res.message}")
+    return res.x[:Z], float(res.fun)

@@ -1,0 +1,184 @@
+"""Sparse normal equations with the point unknowns eliminated (Schur complement).
+
+The unknowns are the bias parameters of every image (k per image) and the
+corrections of every point (d = 2 planimetric or d = 3 in 3D, metres). Points
+are independent given the images, so their d x d blocks are inverted in closed
+form and eliminated; the reduced camera system (I*k unknowns) is sparse (two
+images couple only through shared points) and solved with a sparse LU.
+No dense matrix larger than the reduced camera system is ever formed.
+
+Every small product is written out elementwise and summed with ``bincount``,
+so results do not depend on BLAS code paths and are reproducible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+
+def _outer_sum(X, w, Y):
+    """sum_r X[:, r, :, None] * w[:, r] * Y[:, r, None, :] -> (M, a, b)."""
+    out = X[:, 0, :, None] * (w[:, 0, None, None] * Y[:, 0, None, :])
+    for r in range(1, X.shape[1]):
+        out = out + X[:, r, :, None] * (w[:, r, None, None] * Y[:, r, None, :])
+    return out
+
+
+def _vec_sum(X, w, v):
+    """sum_r X[:, r, :] * w[:, r] * v[:, r] -> (M, a)."""
+    out = X[:, 0, :] * (w[:, 0] * v[:, 0])[:, None]
+    for r in range(1, X.shape[1]):
+        out = out + X[:, r, :] * (w[:, r] * v[:, r])[:, None]
+    return out
+
+
+def _accumulate(index, values, n):
+    """Sum (M, ...) values into (n, ...) groups by index, in a fixed order."""
+    flat = values.reshape(values.shape[0], -1)
+    out = np.empty((n, flat.shape[1]))
+    for c in range(flat.shape[1]):
+        out[:, c] = np.bincount(index, weights=flat[:, c], minlength=n)
+    return out.reshape((n,) + values.shape[1:])
+
+
+def invert_small(N):
+    """Inverses of a stack of 2 x 2 or 3 x 3 symmetric matrices (closed form);
+    NaN where singular."""
+    d = N.shape[-1]
+    if d == 1:
+        return 1.0 / N
+    if d == 2:
+        a, b, c = N[:, 0, 0], N[:, 0, 1], N[:, 1, 1]
+        det = a * c - b * b
+        inv = np.empty_like(N)
+        inv[:, 0, 0] = c / det
+        inv[:, 1, 1] = a / det
+        inv[:, 0, 1] = inv[:, 1, 0] = -b / det
+        return inv
+    a, b, c = N[:, 0, 0], N[:, 0, 1], N[:, 0, 2]
+    e, f, i = N[:, 1, 1], N[:, 1, 2], N[:, 2, 2]
+    A = e * i - f * f
+    B = -(b * i - c * f)
+    C = b * f - c * e
+    E = a * i - c * c
+    F = -(a * f - b * c)
+    I_ = a * e - b * b
+    det = a * A + b * B + c * C
+    inv = np.empty_like(N)
+    inv[:, 0, 0], inv[:, 0, 1], inv[:, 0, 2] = A, B, C
+    inv[:, 1, 0], inv[:, 1, 1], inv[:, 1, 2] = B, E, F
+    inv[:, 2, 0], inv[:, 2, 1], inv[:, 2, 2] = C, F, I_
+    return inv / det[:, None, None]
+
+
+@dataclass(eq=False)
+class SchurSolution:
+    """Solution of one Gauss-Newton step.
+
+    Attributes
+    ----------
+    d_bias : ndarray, shape (I, k)
+    d_point : ndarray, shape (P, d)
+        Metres (east, north[, up]).
+    S : scipy.sparse matrix, shape (I*k, I*k)
+        Reduced camera system.
+    Npp_inv : ndarray, shape (P, d, d)
+        Inverses of the point blocks.
+    Nep : scipy.sparse matrix, shape (I*k, P*d)
+    lu : object
+        Sparse LU factor of S (for covariances).
+    """
+
+    d_bias: np.ndarray
+    d_point: np.ndarray
+    S: object
+    Npp: np.ndarray
+    Npp_inv: np.ndarray
+    Nep: object
+    lu: object
+
+
+def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
+               Nee_prior, bee_prior, Npp_prior, bpp_prior) -> SchurSolution:
+    """Solve the normal equations of weighted least squares for one step.
+
+    Parameters
+    ----------
+    r : ndarray, shape (M, 2)
+        Residuals (pixels).
+    w : ndarray, shape (M, 2)
+        Weights (1 / pixels^2).
+    A : ndarray, shape (M, 2, k)
+        Partials by the bias parameters.
+    B : ndarray, shape (M, 2, d)
+        Partials by the point corrections (pixels per metre).
+    Nee_prior, bee_prior : ndarray, shapes (I, k, k), (I, k)
+        Prior normal matrix and right-hand side of the bias parameters.
+    Npp_prior, bpp_prior : ndarray, shapes (P, d, d), (P, d)
+        Prior normal matrix and right-hand side of the points (GCPs, DEM).
+    """
+    k = A.shape[2]
+    d = B.shape[2]
+    Nee = _accumulate(obs_image, _outer_sum(A, w, A), n_images) + Nee_prior
+    be = _accumulate(obs_image, _vec_sum(A, w, r), n_images) + bee_prior
+    Npp = _accumulate(obs_point, _outer_sum(B, w, B), n_points) + Npp_prior
+    bp = _accumulate(obs_point, _vec_sum(B, w, r), n_points) + bpp_prior
+    Nab = _outer_sum(A, w, B)                                    # (M, k, d)
+    Npp_inv = invert_small(Npp)
+    rows = (obs_image[:, None, None] * k + np.arange(k)[None, :, None]) * np.ones((1, 1, d), int)
+    cols = (obs_point[:, None, None] * d + np.arange(d)[None, None, :]) * np.ones((1, k, 1), int)
+    Nep = sp.csr_matrix((Nab.ravel(), (rows.ravel(), cols.ravel())),
+                        shape=(n_images * k, n_points * d))
+    Dinv = _block_diag(Npp_inv)
+    Dee = _block_diag(Nee)
+    G = Nep @ Dinv
+    S = (Dee - G @ Nep.T).tocsc()
+    rhs = be.ravel() - G @ bp.ravel()
+    lu = spla.splu(S)
+    de = lu.solve(rhs)
+    dp = Dinv @ (bp.ravel() - Nep.T @ de)
+    return SchurSolution(d_bias=de.reshape(n_images, k), d_point=dp.reshape(n_points, d), S=S,
+                         Npp=Npp, Npp_inv=Npp_inv, Nep=Nep, lu=lu)
+
+
+def _block_diag(blocks):
+    """Sparse block-diagonal matrix of a stack of square blocks (n, b, b)."""
+    n, b, _ = blocks.shape
+    base = np.arange(n)[:, None, None] * b
+    rows = base + np.arange(b)[None, :, None] + np.zeros((1, 1, b), int)
+    cols = base + np.arange(b)[None, None, :] + np.zeros((1, b, 1), int)
+    return sp.csr_matrix((blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(n * b, n * b))
+
+
+def covariances(sol: SchurSolution, sigma0_sq: float, chunk: int = 400):
+    """A-posteriori covariances of the bias parameters and of every point.
+
+    Returns
+    -------
+    C_bias : ndarray, shape (I*k, I*k)
+        sigma0^2 S^-1 (dense: the size of the reduced camera system).
+    C_point : ndarray, shape (P, d, d)
+        sigma0^2 (Npp^-1 + G S^-1 G^T) with G = Npp^-1 Npe, by chunks of points.
+    """
+    n = sol.S.shape[0]
+    Sinv = sol.lu.solve(np.eye(n))
+    Sinv = 0.5 * (Sinv + Sinv.T)
+    P, d, _ = sol.Npp_inv.shape
+    G = (_block_diag(sol.Npp_inv) @ sol.Nep.T).tocsr()          # (P*d, n)
+    C_point = sol.Npp_inv.copy()
+    for a in range(0, P, chunk):
+        b = min(P, a + chunk)
+        c = b - a
+        Gc = G[a * d:b * d]
+        T = Gc @ Sinv                                             # dense (c*d, n)
+        M_ = np.asarray(Gc @ T.T)                                 # dense (c*d, c*d)
+        base = np.arange(c)[:, None, None] * d
+        rows = base + np.arange(d)[None, :, None] + np.zeros((1, 1, d), int)
+        cols = base + np.arange(d)[None, None, :] + np.zeros((1, d, 1), int)
+        C_point[a:b] += M_[rows, cols]
+    return sigma0_sq * Sinv, sigma0_sq * C_point
