@@ -295,6 +295,38 @@ class Dem:
         return (h.reshape(shape), (dhdx / gt[1]).reshape(shape), (dhdy / gt[5]).reshape(shape))
 
 
+class CorrectedDem:
+    """A DEM plus a planar correction c0 + c1 * east_km + c2 * north_km about
+    (lon0, lat0): the block's DEM offset and tilt estimated from GCP heights.
+    Offers the sampling interface of :class:`Dem` (metres above the ellipsoid)."""
+
+    def __init__(self, dem, lon0, lat0, coeffs):
+        from .raytrace import metres_per_degree
+
+        self.dem = dem
+        self.lon0, self.lat0 = float(lon0), float(lat0)
+        self.coeffs = np.zeros(3)
+        self.coeffs[:len(coeffs)] = coeffs
+        mx, my = metres_per_degree(self.lat0)
+        self._kx, self._ky = float(mx) / 1000.0, float(my) / 1000.0
+
+    def correction(self, lon, lat):
+        e = (np.asarray(lon, float) - self.lon0) * self._kx
+        n = (np.asarray(lat, float) - self.lat0) * self._ky
+        return self.coeffs[0] + self.coeffs[1] * e + self.coeffs[2] * n
+
+    def sample(self, lon, lat):
+        return self.dem.sample(lon, lat) + self.correction(lon, lat)
+
+    def sample_with_gradient(self, lon, lat, step_deg=None):
+        h, gx, gy = self.dem.sample_with_gradient(lon, lat, step_deg)
+        return (h + self.correction(lon, lat), gx + self.coeffs[1] * self._kx,
+                gy + self.coeffs[2] * self._ky)
+
+    def __getattr__(self, name):
+        return getattr(self.dem, name)
+
+
 def write_geotiff(path: str, heights: np.ndarray, geotransform, epsg: int = 4326,
                   nodata: float = -32768.0) -> None:
     """Write a float32 DEM GeoTIFF (heights in metres; NaN written as nodata)."""

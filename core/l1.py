@@ -15,6 +15,10 @@ The problem is solved by sequential linearisation: each step is a linear
 program (HiGHS) whose corrections are bounded by a trust region that starts at
 the user's range and shrinks as the iteration converges; a step that does not
 lower the true (non-linear) objective is rejected and the region shrunk.
+
+By default the L1 solution then serves to flag blunders and to correct the
+DEM, and a final planar adjustment on the unflagged measurements and the
+corrected DEM gives the reported coordinates (``L1Settings.polish``).
 """
 
 from __future__ import annotations
@@ -31,7 +35,9 @@ from .dem import Dem
 from .errors import CancelledError
 from .lp import solve_l1
 from .normal import covariances, solve_step
-from .planar import AdjustmentResult, _bias_priors, _finish, standardised
+from .dem import CorrectedDem
+from .planar import (AdjustmentResult, PlanarSettings, _bias_priors, _finish, planar_adjustment,
+                     standardised)
 from .raytrace import metres_per_degree
 
 
@@ -63,10 +69,13 @@ class L1Settings:
         GCPs needed before the DEM offset is estimated (with fewer, the DEM's
         own correlated errors make the estimate worse than none).
     polish : bool
-        After the L1 iterations, re-estimate by least squares on the
-        measurements the L1 solution did not flag (blunders out), with the L1
-        DEM correction held: L1 is robust but, with two or three images per
-        point, less efficient than least squares on clean data.
+        After the L1 iterations, run the planar adjustment again on the
+        measurements the L1 solution did not flag (its blunders out) and on
+        the DEM corrected by the L1 estimate of its offset. L1 is robust, but
+        with two to four images per point it is less efficient than least
+        squares on clean data (measured: about 15 % worse planimetry on the
+        presets without blunders); the polish keeps its robustness and its
+        DEM correction and gives least squares' efficiency.
     precision : bool
         Covariances from the least-squares normal equations at the solution.
     """
@@ -210,14 +219,28 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     timings = {"lp_s": lp_seconds, "solver": solver_used,
                "iterations_s": time.perf_counter() - t_start}
     timings["per_iteration_s"] = timings["iterations_s"] / max(len(history), 1)
-    sol = None
-    if settings.polish:
-        sol = _polish(problem, dem, state, frame, n_dem, active)
-        reason += "; least-squares polish on the L1 inliers"
-    elif settings.precision:
-        sol = _ls_normals(problem, dem, state, frame, n_dem, active)
-    return _finish("planar+L1", problem, dem, state, sol, history, converged, reason, warnings,
-                   timings, settings.precision, dims=3)
+    if not settings.polish:
+        sol = _ls_normals(problem, dem, state, frame, n_dem, active) if settings.precision else None
+        return _finish("planar+L1", problem, dem, state, sol, history, converged, reason,
+                       warnings, timings, settings.precision, dims=3)
+    # Polish: the planar adjustment again, on the measurements the L1 solution
+    # did not flag and on the DEM corrected by the L1 estimate of its offset.
+    # L1 concentrates misfit in few residuals, so exclusion asks for more
+    # (8 sigma) than the final flags of the polished residuals (4 sigma).
+    flags = standardised(problem, linearise(problem, state, jacobians=False).r)[0] > 8.0
+    corrected = CorrectedDem(dem, frame.lon0, frame.lat0, state.dem_bias[:n_dem]) if n_dem else dem
+    polished = planar_adjustment(problem, corrected, PlanarSettings(precision=settings.precision),
+                                 state=state, exclude=flags)
+    polished.state.dem_bias = state.dem_bias.copy()
+    polished.method = "planar+L1"
+    polished.reason = (f"L1 {reason} after {len(history)} linear programs; planar polish on "
+                       f"{int((~flags).sum())} unflagged measurements: {polished.reason}")
+    polished.converged = converged and polished.converged
+    polished.flagged = polished.flagged | flags
+    polished.history = history + [dict(h, stage="polish") for h in polished.history]
+    polished.iterations = len(history)
+    polished.timings = dict(timings, polish_s=polished.timings.get("iterations_s", 0.0))
+    return polished
 
 
 def _program(problem, dem, state, frame, n_dem, sigma, active):
@@ -298,7 +321,7 @@ def _ls_normals(problem, dem, state, frame, n_dem, active):
     """Least-squares normal equations at ``state``: image measurements not
     flagged as blunders, each point's DEM height (with the block's DEM
     correction held fixed) and the GCP coordinates as weighted observations.
-    Used for the final polish and for the precision of the result."""
+    Gives the precision of an unpolished L1 result."""
     lin = linearise(problem, state)
     z, _ = standardised(problem, lin.r)
     sigma = problem.obs_sigma()
@@ -329,16 +352,3 @@ def _ls_normals(problem, dem, state, frame, n_dem, active):
     Nee, bee = _bias_priors(problem, state, active)
     return solve_step(lin.r, w, lin.A[:, :, active], lin.B, problem.obs_image, problem.obs_point,
                       problem.n_images, P, Nee, bee, Npp, bpp)
-
-
-def _polish(problem, dem, state, frame, n_dem, active, iterations=3):
-    """Least-squares re-estimate on the L1 inliers (in place); returns the last
-    normal equations."""
-    sol = None
-    for _ in range(iterations):
-        sol = _ls_normals(problem, dem, state, frame, n_dem, active)
-        state.bias[:, active] += sol.d_bias
-        apply_point_step(state, sol.d_point[:, 0], sol.d_point[:, 1], sol.d_point[:, 2])
-        if np.max(np.abs(sol.d_point)) < 1e-4:
-            break
-    return _ls_normals(problem, dem, state, frame, n_dem, active)

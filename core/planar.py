@@ -160,7 +160,8 @@ def standardised(problem: Problem, r: np.ndarray):
 
 def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = PlanarSettings(),
                       state: Optional[State] = None,
-                      progress: Optional[Callable[[float], bool]] = None) -> AdjustmentResult:
+                      progress: Optional[Callable[[float], bool]] = None,
+                      exclude: Optional[np.ndarray] = None) -> AdjustmentResult:
     """Planar block adjustment; see the module docstring.
 
     Parameters
@@ -172,6 +173,8 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = Pla
         Start values (default: :func:`initial_state`).
     progress : callable(fraction) -> bool, optional
         Returning True cancels (:class:`CancelledError`).
+    exclude : ndarray of bool, shape (M,), optional
+        Measurements left out (flagged blunders).
     """
     t0 = time.perf_counter()
     timings = {}
@@ -204,13 +207,17 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = Pla
         B2 = lin.B[:, :, :2] + lin.B[:, :, 2:3] * np.stack([ge[p], gn[p]], axis=1)[:, None, :]
         A = lin.A[:, :, active]
         w = _weights(problem, lin, sigma, settings.huber_k if it > 1 else None)
+        if exclude is not None:
+            w[exclude] = 0.0
         Nee_prior, bee_prior = _bias_priors(problem, state, active)
-        Npp_prior = np.zeros((problem.n_points, 2, 2))
+        # A vanishing ridge keeps a point whose measurements are all excluded
+        # solvable (it then stays where it is) without biasing any other.
+        Npp_prior = np.tile(1e-9 * np.eye(2)[None], (problem.n_points, 1, 1))
         bpp_prior = np.zeros((problem.n_points, 2))
         if ctl.any():
             wp = 1.0 / problem.sigmas.gcp_plane ** 2
-            Npp_prior[ctl, 0, 0] = wp
-            Npp_prior[ctl, 1, 1] = wp
+            Npp_prior[ctl, 0, 0] += wp
+            Npp_prior[ctl, 1, 1] += wp
             mxc, myc = metres_per_degree(state.lat[ctl])
             bpp_prior[ctl, 0] = wp * (problem.survey[ctl, 0] - state.lon[ctl]) * mxc
             bpp_prior[ctl, 1] = wp * (problem.survey[ctl, 1] - state.lat[ctl]) * myc

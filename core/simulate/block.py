@@ -113,9 +113,12 @@ class BlockSpec:
 
 STANDARD_DEMS = (
     DemSpec("fine", spacing_arcsec=1 / 3, bias=0.0, noise_sigma=0.5, noise_corr=100.0),
-    DemSpec("srtm_like", spacing_arcsec=3.0, bias=1.5, tilt=(0.02, -0.01), noise_sigma=3.5,
+    # SRTM: regional offsets of a few metres (radar penetration, vegetation)
+    # over a smooth correlated error; ASTER GDEM: a negative offset and a
+    # noisier, shorter-range error. RMS errors ~4 m and ~7 m.
+    DemSpec("srtm_like", spacing_arcsec=3.0, bias=3.0, tilt=(0.02, -0.01), noise_sigma=3.0,
             noise_corr=900.0),
-    DemSpec("aster_like", spacing_arcsec=1.0, bias=-2.5, tilt=(-0.03, 0.02), noise_sigma=6.0,
+    DemSpec("aster_like", spacing_arcsec=1.0, bias=-4.0, tilt=(-0.03, 0.02), noise_sigma=6.0,
             noise_corr=400.0),
 )
 

@@ -1,0 +1,196 @@
+"""The estimators on the simulator's presets (issue: adjustment engine)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rpcblock.core.accuracy import check_accuracy
+from rpcblock.core.block import BiasModel, Sigmas, build_problem
+from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
+from rpcblock.core.errors import MeasurementError
+from rpcblock.core.l1 import L1Settings, l1_refinement
+from rpcblock.core.normal import solve_step
+from rpcblock.core.planar import planar_adjustment
+from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
+from rpcblock.core.simulate.scenario import make_scenario
+
+
+def _spec(f, **kw):
+    s = f()
+    return replace(s, dems=tuple(d for d in s.dems if d.name != "fine"), **kw)
+
+
+@pytest.fixture(scope="module")
+def th1():
+    return generate(_spec(th1_like))
+
+
+@pytest.fixture(scope="module")
+def zy3():
+    return generate(_spec(zy3_like))
+
+
+def _predicted(result, problem):
+    chk = problem.role == 1
+    s = result.point_sigma[chk]
+    return float(np.sqrt(np.mean(s[:, 0] ** 2 + s[:, 1] ** 2))), float(np.sqrt(np.mean(s[:, 2] ** 2)))
+
+
+@pytest.mark.parametrize("name", ["th1", "zy3"])
+def test_bundle_on_well_converging_block_reaches_the_noise_bound(name, request):
+    """All three views, 8 GCPs: check-point RMS close to what the measurement
+    noise allows (the propagated a-posteriori sigmas)."""
+    sc = make_scenario(request.getfixturevalue(name), 8, "srtm_like")
+    r = bundle_adjustment(sc.problem, sc.dem)
+    a = check_accuracy(sc.problem, r.state)
+    pred_plane, pred_h = _predicted(r, sc.problem)
+    assert r.converged and a.n >= 18
+    assert 0.6 < a.rms_plane / pred_plane < 1.6, (a.rms_plane, pred_plane)
+    assert 0.6 < a.rms_z / pred_h < 1.6, (a.rms_z, pred_h)
+
+
+@pytest.mark.parametrize("name", ["th1", "zy3"])
+def test_bundle_refuses_weak_convergence_and_names_the_remedy(name, request):
+    sc = make_scenario(subset(request.getfixturevalue(name), cameras=("NAD",)), 8, "srtm_like")
+    with pytest.raises(IllConditionedError, match="planar") as info:
+        bundle_adjustment(sc.problem, sc.dem)
+    assert "intersection angles below" in str(info.value)
+
+
+def test_th1_nadir_8_gcps_srtm(th1):
+    """Plane RMS within 1.5 nadir GSD; height RMS below the DEM's own RMS error
+    at the check points."""
+    sc = make_scenario(subset(th1, cameras=("NAD",)), 8, "srtm_like")
+    planar = planar_adjustment(sc.problem, sc.dem)
+    r = l1_refinement(sc.problem, sc.dem, planar.state)
+    a = check_accuracy(sc.problem, r.state)
+    chk = sc.problem.role == 1
+    dem_rms = float(np.sqrt(np.mean((sc.dem.sample(sc.truth[chk, 0], sc.truth[chk, 1])
+                                     - sc.truth[chk, 2]) ** 2)))
+    assert planar.converged and r.converged
+    assert a.rms_plane < 1.5 * 5.0
+    assert a.rms_z < dem_rms, (a.rms_z, dem_rms)
+
+
+@pytest.mark.parametrize("name", ["th1", "zy3"])
+@pytest.mark.parametrize("dem", ["srtm_like", "aster_like"])
+def test_l1_never_worse_than_planar(name, dem, request):
+    """Over the paper's GCP layouts. Tolerance: 1 % + 2 cm, the run-to-run
+    scatter of the polish on identical data is far below that."""
+    block = subset(request.getfixturevalue(name), cameras=("NAD",))
+    for n in (0, 2, 4, 8):
+        sc = make_scenario(block, n, dem)
+        p = planar_adjustment(sc.problem, sc.dem)
+        r = l1_refinement(sc.problem, sc.dem, p.state)
+        a, b = check_accuracy(sc.problem, p.state), check_accuracy(sc.problem, r.state)
+        assert b.rms_plane <= a.rms_plane * 1.01 + 0.02, (n, a.rms_plane, b.rms_plane)
+        assert b.rms_z <= a.rms_z * 1.01 + 0.02, (n, a.rms_z, b.rms_z)
+
+
+def test_pure_l1_keeps_heights_on_the_dem(th1):
+    """Without the DEM pseudo-observations heights would drift; with them
+    (and no polish) the L1 heights stay within the DEM error."""
+    sc = make_scenario(subset(th1, cameras=("NAD",)), 8, "srtm_like")
+    p = planar_adjustment(sc.problem, sc.dem)
+    r = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(polish=False))
+    gap = r.state.h - (sc.dem.sample(r.state.lon, r.state.lat) + r.state.dem_bias[0])
+    free = sc.problem.role != 0      # GCP heights follow their survey, not the DEM
+    assert np.max(np.abs(gap[free])) < 1.0
+    assert r.history and all("lp_seconds" in h for h in r.history)
+
+
+def test_blunders_are_flagged_and_do_not_spoil_the_result(th1):
+    block = subset(th1, cameras=("NAD",))
+    sc = make_scenario(block, 8, "srtm_like")
+    clean = l1_refinement(sc.problem, sc.dem, planar_adjustment(sc.problem, sc.dem).state)
+    a_clean = check_accuracy(sc.problem, clean.state)
+    rng = np.random.default_rng(42)
+    prob = sc.problem
+    tp = np.nonzero(prob.role[prob.obs_point] == 2)[0]
+    bad = rng.choice(tp, max(1, int(round(0.05 * tp.size))), replace=False)
+    size = rng.uniform(20, 100, bad.size) * rng.choice([-1, 1], bad.size)
+    angle = rng.uniform(0, 2 * np.pi, bad.size)
+    dirty = replace(prob, sample=prob.sample.copy(), line=prob.line.copy())
+    dirty.sample[bad] += size * np.cos(angle)
+    dirty.line[bad] += size * np.sin(angle)
+    r = l1_refinement(dirty, sc.dem, planar_adjustment(dirty, sc.dem).state)
+    a = check_accuracy(dirty, r.state)
+    assert a.rms_plane <= 1.10 * a_clean.rms_plane, (a.rms_plane, a_clean.rms_plane)
+    assert set(bad.tolist()) <= set(np.nonzero(r.flagged)[0].tolist())
+
+
+def test_predicted_sigmas_match_observed_errors():
+    """Many check points (200 surveyed points), nadir block, 8 GCPs: the ratio
+    of observed to predicted check-point RMS is within 0.7-1.4, planimetric for
+    the planar adjustment and 3D for the bundle adjustment."""
+    block = generate(_spec(th1_like, n_gcp=200, n_tp=60))
+    sc = make_scenario(subset(block, cameras=("NAD",)), 8, "srtm_like")
+    r = planar_adjustment(sc.problem, sc.dem)
+    a = check_accuracy(sc.problem, r.state)
+    pred, _ = _predicted(r, sc.problem)
+    assert a.n > 150
+    assert 0.7 < a.rms_plane / pred < 1.4, (a.rms_plane, pred)
+    sc3 = make_scenario(block, 8, "srtm_like")
+    b = bundle_adjustment(sc3.problem, sc3.dem)
+    a3 = check_accuracy(sc3.problem, b.state)
+    p_plane, p_h = _predicted(b, sc3.problem)
+    assert 0.7 < a3.rms_plane / p_plane < 1.4, (a3.rms_plane, p_plane)
+    assert 0.7 < a3.rms_z / p_h < 1.4, (a3.rms_z, p_h)
+
+
+def test_free_network_is_solved_but_not_moved(th1):
+    """No GCP: the priors hold the datum; the block is made consistent (small
+    residuals) and stays near the vendor position (error of the vendor RPCs)."""
+    sc = make_scenario(subset(th1, cameras=("NAD",)), 0, "srtm_like")
+    r = planar_adjustment(sc.problem, sc.dem)
+    a = check_accuracy(sc.problem, r.state)
+    assert r.converged and r.sigma0 < 1.5
+    assert a.rms_plane < 15.0       # vendor biases of TH-1-like images: a few metres
+
+
+def test_bias_models(th1):
+    sc = make_scenario(subset(th1, cameras=("NAD",)), 8, "srtm_like")
+    for model in BiasModel:
+        prob = replace(sc.problem, bias_model=model)
+        r = planar_adjustment(prob, sc.dem)
+        inactive = [k for k in range(6) if k not in model.active]
+        assert r.converged and np.all(r.state.bias[:, inactive] == 0)
+        assert check_accuracy(prob, r.state).rms_plane < 10.0
+
+
+def test_schur_solution_equals_dense_least_squares():
+    rng = np.random.default_rng(3)
+    I, P, k, d = 3, 7, 3, 2
+    obs_i = np.repeat(np.arange(I), P)
+    obs_p = np.tile(np.arange(P), I)
+    M = obs_i.size
+    A = rng.normal(size=(M, 2, k))
+    B = rng.normal(size=(M, 2, d))
+    r = rng.normal(size=(M, 2))
+    w = rng.uniform(0.5, 2, size=(M, 2))
+    Nee = np.tile(np.eye(k)[None] * 0.1, (I, 1, 1))
+    Npp = np.tile(np.eye(d)[None] * 0.01, (P, 1, 1))
+    sol = solve_step(r, w, A, B, obs_i, obs_p, I, P, Nee, np.zeros((I, k)), Npp, np.zeros((P, d)))
+    J = np.zeros((2 * M, I * k + P * d))
+    for m in range(M):
+        for a in range(2):
+            J[2 * m + a, obs_i[m] * k:(obs_i[m] + 1) * k] = A[m, a]
+            J[2 * m + a, I * k + obs_p[m] * d:I * k + (obs_p[m] + 1) * d] = B[m, a]
+    W = np.diag(w.ravel())
+    N = J.T @ W @ J
+    N[:I * k, :I * k] += np.kron(np.eye(I), np.eye(k) * 0.1)
+    N[I * k:, I * k:] += np.kron(np.eye(P), np.eye(d) * 0.01)
+    x = np.linalg.solve(N, J.T @ W @ r.ravel())
+    assert np.allclose(sol.d_bias.ravel(), x[:I * k], atol=1e-10)
+    assert np.allclose(sol.d_point.ravel(), x[I * k:], atol=1e-10)
+
+
+def test_problem_inputs_are_checked(th1):
+    m = th1.measurements
+    with pytest.raises(MeasurementError, match="not given"):
+        build_problem({k: v for k, v in th1.rpcs.items() if k != "P1_S01_NAD"}, m)
+    with pytest.raises(MeasurementError, match="no image measurement"):
+        build_problem(th1.rpcs, m, {"NOPE": (116.0, 38.0, 10.0)})
+    with pytest.raises(MeasurementError, match="both a GCP and a check point"):
+        build_problem(th1.rpcs, m, {"G001": (1, 2, 3)}, {"G001": (1, 2, 3)})
