@@ -84,3 +84,26 @@ def test_packaged_zip_installs_and_loads(tmp_path, small_block_cli):
 def small_block_cli(tmp_path_factory):
     from helpers import make_small_block
     return make_small_block(str(tmp_path_factory.mktemp("cli_block")))
+
+
+def test_main_job_through_qgis_process(tmp_path):
+    """The README's main job: simulate the TH-1-like weak block, then
+    rpcblock:geoposition; every documented result is in the JSON."""
+    profile = _fresh_profile(tmp_path, ROOT)
+    block = tmp_path / "block"
+    sim = qgis_process_json(profile, "run", "rpcblock:simulateblock", "--", "PRESET=0",
+                            "CAMERAS=1", "DEMS=1", f"OUTPUT_FOLDER={block}")
+    assert sim["results"]["N_IMAGES"] == 4
+    images = sorted((block / "images").iterdir())
+    res = qgis_process_json(
+        profile, "run", "rpcblock:geoposition", "--", *[f"IMAGES={p}" for p in images],
+        f"MEASUREMENTS={block / 'measurements.csv'}", f"GCPS={block / 'gcps.gpkg'}",
+        f"CHECKPOINTS={block / 'checkpoints.gpkg'}", f"DEM={block / 'dems' / 'srtm_like.tif'}",
+        "DEM_VERTICAL=0", "DEM_SIGMA=4.5", "METHOD=1", f"OUTPUT_POINTS={tmp_path / 'p.gpkg'}",
+        f"OUTPUT_IMAGES={tmp_path / 'i.csv'}", f"OUTPUT_RESIDUALS={tmp_path / 'r.csv'}")["results"]
+    for key in ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "N_CHECK", "ITERATIONS", "CONVERGED",
+                "RMS_PX"):
+        assert key in res, key
+    assert res["N_CHECK"] == 18 and res["CONVERGED"] == 1
+    assert res["RMS_PLANE"] < 7.5 and res["RMS_PX"] < 1.0
+    assert (tmp_path / "i.csv").exists() and (tmp_path / "r.csv").exists()

@@ -1,0 +1,50 @@
+"""L1 programs: highspy and the SciPy fallback give the same answers; the
+fallback is used when highspy is missing."""
+
+import sys
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from rpcblock.core import lp
+from rpcblock.core.errors import ConvergenceError
+
+
+def _problem():
+    rng = np.random.default_rng(0)
+    G = sp.csr_matrix(rng.normal(size=(80, 4)))
+    z0 = np.array([1.0, -2.0, 0.5, 3.0])
+    b = G @ z0 + rng.normal(0, 0.01, 80)
+    b[[3, 17, 40]] += [50.0, -80.0, 30.0]          # outliers L1 ignores
+    return G, b, z0
+
+
+def test_l1_solution_ignores_outliers_with_both_solvers():
+    G, b, z0 = _problem()
+    lo, hi = np.full(4, -10.0), np.full(4, 10.0)
+    a = lp.solve_l1(G, b, lo, hi, prefer="highspy")
+    c = lp.solve_l1(G, b, lo, hi, prefer="scipy")
+    assert a.solver == "highspy" and c.solver == "scipy-highs"
+    assert np.allclose(a.z, z0, atol=0.01) and np.allclose(c.z, a.z, atol=1e-6)
+    assert a.objective == pytest.approx(c.objective, rel=1e-6)
+
+
+def test_bounds_are_respected():
+    G, b, _ = _problem()
+    r = lp.solve_l1(G, b, np.full(4, -0.5), np.full(4, 0.5))
+    assert np.all(np.abs(r.z) <= 0.5 + 1e-9)
+
+
+def test_fallback_when_highspy_is_missing(monkeypatch):
+    monkeypatch.setitem(sys.modules, "highspy", None)     # import highspy -> ImportError
+    assert not lp.highspy_available()
+    G, b, z0 = _problem()
+    r = lp.solve_l1(G, b, np.full(4, -10.0), np.full(4, 10.0))
+    assert r.solver == "scipy-highs" and np.allclose(r.z, z0, atol=0.01)
+
+
+def test_unsolvable_program_is_reported():
+    G = sp.csr_matrix(np.ones((2, 1)))
+    with pytest.raises(ConvergenceError, match="not solved"):
+        lp.solve_l1(G, np.array([1.0, 2.0]), np.array([1.0]), np.array([0.0]))

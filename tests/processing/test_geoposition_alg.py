@@ -1,0 +1,112 @@
+"""rpcblock:geoposition and its step algorithms in process, on a simulated
+weak-convergence block written by rpcblock:simulateblock."""
+
+import os
+
+import numpy as np
+import pytest
+
+KEYS = ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "N_CHECK", "ITERATIONS", "CONVERGED", "RMS_PX")
+
+
+@pytest.fixture(scope="module")
+def nadir_block(provider, tmp_path_factory):
+    import processing
+    folder = str(tmp_path_factory.mktemp("geo") / "th1_nadir")
+    processing.run("rpcblock:simulateblock", {"PRESET": 0, "CAMERAS": [1], "DEMS": [1],
+                                              "OUTPUT_FOLDER": folder})
+    images = sorted(os.path.join(folder, "images", n) for n in os.listdir(os.path.join(folder, "images")))
+    return {"folder": folder, "images": images,
+            "measurements": os.path.join(folder, "measurements.csv"),
+            "gcps": os.path.join(folder, "gcps.gpkg"),
+            "checkpoints": os.path.join(folder, "checkpoints.gpkg"),
+            "dem": os.path.join(folder, "dems", "srtm_like.tif")}
+
+
+def _params(b, tmp_path, **extra):
+    p = {"IMAGES": b["images"], "MEASUREMENTS": b["measurements"], "GCPS": b["gcps"],
+         "CHECKPOINTS": b["checkpoints"], "DEM": b["dem"], "DEM_SIGMA": 4.5,
+         "OUTPUT_POINTS": str(tmp_path / "points.gpkg"),
+         "OUTPUT_IMAGES": str(tmp_path / "images.gpkg"),
+         "OUTPUT_RESIDUALS": str(tmp_path / "residuals.gpkg")}
+    p.update(extra)
+    return p
+
+
+@pytest.mark.parametrize("method", [0, 1])
+def test_geoposition_weak_block(provider, nadir_block, tmp_path, method):
+    import processing
+    from qgis.core import QgsVectorLayer
+    res = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=method))
+    for k in KEYS:
+        assert res[k] is not None, k
+    assert res["CONVERGED"] == 1 and res["N_CHECK"] == 18
+    assert res["RMS_PLANE"] < 7.5             # 1.5 x the 5 m nadir GSD
+    pts = QgsVectorLayer(res["OUTPUT_POINTS"])
+    names = pts.fields().names()
+    for f in ("point_id", "role", "lon", "lat", "h", "n_images", "rms_px", "dx_m", "dy_m", "dh_m"):
+        assert f in names
+    roles = {f["role"] for f in pts.getFeatures()}
+    assert roles == {"control", "check", "tie"}
+    checks = [f for f in pts.getFeatures() if f["role"] == "check"]
+    rms = np.sqrt(np.mean([f["dx_m"] ** 2 + f["dy_m"] ** 2 for f in checks]))
+    assert rms == pytest.approx(res["RMS_PLANE"], rel=1e-6)
+    imgs = QgsVectorLayer(res["OUTPUT_IMAGES"])
+    assert imgs.featureCount() == 4
+    assert {"e0", "e1", "e2", "f0", "f1", "f2", "rms_px"} <= set(imgs.fields().names())
+    resid = QgsVectorLayer(res["OUTPUT_RESIDUALS"])
+    assert {"v_sample_px", "v_line_px", "flagged"} <= set(resid.fields().names())
+
+
+def test_bundle_refuses_the_weak_block(provider, nadir_block, tmp_path):
+    import processing
+    from qgis.core import QgsProcessingException
+    with pytest.raises(QgsProcessingException, match="Weak convergence geometry"):
+        processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=2))
+
+
+def test_planar_then_l1_chain_like_the_modeler(provider, nadir_block, tmp_path):
+    import processing
+    for sub in ("a", "b", "c"):
+        (tmp_path / sub).mkdir()
+    a = processing.run("rpcblock:planaradjustment", _params(nadir_block, tmp_path / "a"))
+    b = processing.run("rpcblock:l1refinement", dict(
+        _params(nadir_block, tmp_path / "b"), START_POINTS=a["OUTPUT_POINTS"],
+        START_IMAGES=a["OUTPUT_IMAGES"]))
+    direct = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "c", METHOD=1))
+    assert b["RMS_PLANE"] == pytest.approx(direct["RMS_PLANE"], abs=0.02)
+    assert b["RMS_Z"] == pytest.approx(direct["RMS_Z"], abs=0.05)
+
+
+def test_blunders_are_flagged_in_the_residuals(provider, nadir_block, tmp_path):
+    import processing
+    from qgis.core import QgsVectorLayer
+    lines = open(nadir_block["measurements"]).read().splitlines()
+    rng = np.random.default_rng(9)
+    tie_rows = [i for i, r in enumerate(lines) if r.startswith("T")]
+    bad = set(rng.choice(tie_rows, max(1, len(tie_rows) // 20), replace=False).tolist())
+    out = [lines[0]]
+    for i, r in enumerate(lines[1:], start=1):
+        if i in bad:
+            p, img, s, l = r.split(",")
+            r = f"{p},{img},{float(s) + rng.uniform(20, 100):.4f},{l}"
+        out.append(r)
+    path = str(tmp_path / "dirty.csv")
+    open(path, "w").write("\n".join(out) + "\n")
+    clean = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=1))
+    os.makedirs(tmp_path / "d")
+    dirty = processing.run("rpcblock:geoposition", _params(
+        dict(nadir_block, measurements=path), tmp_path / "d", METHOD=1))
+    assert dirty["RMS_PLANE"] <= 1.10 * clean["RMS_PLANE"]
+    flagged = {(f["point_id"], f["image_id"]) for f in QgsVectorLayer(
+        dirty["OUTPUT_RESIDUALS"]).getFeatures() if f["flagged"]}
+    expected = {tuple(lines[i].split(",")[:2]) for i in bad}
+    assert expected <= flagged
+
+
+def test_intersection_angles_table(provider, nadir_block, tmp_path):
+    import processing
+    res = processing.run("rpcblock:intersectionangles", {
+        "IMAGES": nadir_block["images"], "MEASUREMENTS": nadir_block["measurements"],
+        "OUTPUT": str(tmp_path / "angles.gpkg")})
+    assert 0.002 < res["MIN_ANGLE"] < 0.01 and 2.0 < res["MAX_ANGLE"] < 3.0
