@@ -42,11 +42,14 @@ class CameraSpec:
 
 @dataclass(frozen=True)
 class PassSpec:
-    """One pass (orbit) over the block: ``cross_offset`` metres to the right of
-    the block centre line; the cameras point back at the centre line."""
+    """One pass (orbit) over the block. The ground track runs ``cross_offset``
+    metres to the right of the block's centre line and the cameras point
+    across track at the line ``look_offset`` metres to the right of it (0:
+    every pass images the same strip, as in the presets)."""
 
     name: str
     cross_offset: float = 0.0
+    look_offset: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,7 @@ class BlockSpec:
     image_sigma_tp, image_sigma_gcp : image measurement noise (pixels).
     gcp_sigma_plane, gcp_sigma_height : survey noise of GCPs (m).
     n_control : how many surveyed points the default selection uses as GCPs.
+    rpc_grid : image grid points per side and height layers of the RPC fit.
     seed : seed of every random draw.
     """
 
@@ -108,6 +112,7 @@ class BlockSpec:
     gcp_sigma_plane: float = 0.05
     gcp_sigma_height: float = 0.1
     n_control: int = 8
+    rpc_grid: Tuple[int, int] = (21, 7)
     seed: int = 2018
 
 
@@ -293,13 +298,42 @@ def _jittered_grid(rng, n, along_range, across_range, jitter=0.35):
 
 
 def block_extent(spec: BlockSpec):
-    """Along- and across-track ranges (metres, track frame) imaged by every pass."""
+    """Along- and across-track ranges (metres, track frame) of the block: the
+    scenes along track, the union of the passes' imaged strips across."""
     step = spec.scene_length * (1 - spec.scene_overlap)
     half_along = 0.5 * ((spec.n_scenes - 1) * step + spec.scene_length)
     swath = min(c.width * c.gsd for c in spec.cameras)
-    offsets = [p.cross_offset for p in spec.passes]
-    # Every pass points back at the centre line, so all swaths are centred there.
-    return (-half_along, half_along), (-0.5 * swath, 0.5 * swath), offsets
+    looks = [p.look_offset for p in spec.passes]
+    across = (min(looks) - 0.5 * swath, max(looks) + 0.5 * swath)
+    return (-half_along, half_along), across, [p.cross_offset for p in spec.passes]
+
+
+def large_block(n_images: int = 1000, n_points: int = 100_000, seed: int = 6,
+                image_size: int = 2000, gsd: float = 5.0) -> BlockSpec:
+    """A large block for benchmarks: a three-line camera (±25°, ``gsd`` m,
+    ``image_size``-pixel square scenes) on parallel passes with 40 % sidelap
+    and consecutive scenes with 10 % overlap, about ``n_images`` images and
+    ``n_points`` tie points (each seen in 3 to 12 images), 50 surveyed points,
+    an SRTM-like DEM only and a lighter RPC fit grid."""
+    n_strips = max(1, int(round(np.sqrt(n_images / 3 / 2.5))))
+    n_scenes = max(1, int(round(n_images / 3 / n_strips)))
+    swath = image_size * gsd
+    spacing = 0.6 * swath
+    looks = (np.arange(n_strips) - (n_strips - 1) / 2) * spacing
+    passes = tuple(PassSpec(f"P{k + 1:02d}", cross_offset=float(x + (-1) ** k * 8000.0),
+                            look_offset=float(x)) for k, x in enumerate(looks))
+    return BlockSpec(
+        name=f"large-{3 * n_strips * n_scenes}", lon=110.0, lat=34.0, heading=192.0,
+        altitude=500e3,
+        cameras=(CameraSpec("FWD", 25.0, gsd, image_size), CameraSpec("NAD", 0.0, gsd, image_size),
+                 CameraSpec("BWD", -25.0, gsd, image_size)),
+        passes=passes, n_scenes=n_scenes, scene_length=swath, scene_overlap=0.1,
+        attitude_sigma_arcsec=1.0, drift_sigma_arcsec_s=0.004, ephemeris_sigma=2.0,
+        relief=300.0, base_height=200.0, min_wavelength=2000.0,
+        dems=(STANDARD_DEMS[1],), n_gcp=50, n_tp=int(n_points), rpc_grid=(11, 5), seed=seed)
+
+
+PRESETS_LARGE = {"large": large_block}
 
 
 def generate(spec: BlockSpec, with_dems: bool = True,
@@ -343,7 +377,7 @@ def generate(spec: BlockSpec, with_dems: bool = True,
     for p in spec.passes:
         orbit = Orbit(spec.lon, spec.lat, spec.heading, spec.altitude, p.cross_offset)
         omega = orbit.angular_rate
-        pointing = _pointing_for_offset(spec.altitude, p.cross_offset, spec.lat)
+        pointing = _pointing_for_offset(spec.altitude, p.cross_offset - p.look_offset, spec.lat)
         pass_err = _draw_attitude(rng, spec.attitude_sigma_arcsec, spec.drift_sigma_arcsec_s,
                                   spec.ephemeris_sigma)
         for cam in spec.cameras:
@@ -361,7 +395,7 @@ def generate(spec: BlockSpec, with_dems: bool = True,
                 scene_err = _draw_attitude(rng, spec.scene_sigma_arcsec, 0.0, 0.0)
                 vendor = true_cam.with_errors(pass_err.combined(cam_err).combined(scene_err))
                 image_id = f"{p.name}_S{k + 1:02d}_{cam.name}"
-                fit = fit_rpc(vendor, image_id, h_lo, h_hi)
+                fit = fit_rpc(vendor, image_id, h_lo, h_hi, *spec.rpc_grid)
                 images.append(SimulatedImage(image_id, p.name, cam.name, k + 1, true_cam, vendor,
                                              fit.model, fit.max_error, fit.rms_error))
                 k_done += 1
@@ -402,15 +436,28 @@ def generate(spec: BlockSpec, with_dems: bool = True,
                                                  spec.n_control)]] = True
 
     pidx, iid, ts, tl = [], [], [], []
+    pa, pc = frame.from_lonlat(lon, lat)
     for k, im in enumerate(images):
-        s, l = im.true_camera.ground_to_image(lon, lat, h)
-        inside = (s >= 5) & (s <= im.true_camera.width - 6) & (l >= 5) & \
-            (l <= im.true_camera.height - 6) & np.isfinite(s) & np.isfinite(l)
-        idx = np.nonzero(inside)[0]
+        cam = im.true_camera
+        # Candidates from the footprint's box in the track frame, so that each
+        # image projects only the points near it.
+        cs = np.array([0, cam.width - 1, cam.width - 1, 0, 0, cam.width - 1, cam.width - 1, 0.0])
+        cl = np.array([0, 0, cam.height - 1, cam.height - 1] * 2, dtype=float)
+        ch = np.r_[np.full(4, h_lo), np.full(4, h_hi)]
+        flon, flat = cam.image_to_ground(cs, cl, ch)
+        fa, fc = frame.from_lonlat(flon, flat)
+        margin = 500.0
+        cand = np.nonzero((pa >= fa.min() - margin) & (pa <= fa.max() + margin)
+                          & (pc >= fc.min() - margin) & (pc <= fc.max() + margin))[0]
+        s, l = cam.ground_to_image(lon[cand], lat[cand], h[cand])
+        inside = (s >= 5) & (s <= cam.width - 6) & (l >= 5) & \
+            (l <= cam.height - 6) & np.isfinite(s) & np.isfinite(l)
+        idx = cand[inside]
+        s, l = s[inside], l[inside]
         pidx.append(idx)
         iid.append(np.full(idx.size, im.image_id))
-        ts.append(s[idx])
-        tl.append(l[idx])
+        ts.append(s)
+        tl.append(l)
         tick(0.5 + 0.3 * (k + 1) / len(images))
     pidx = np.concatenate(pidx)
     pid = point_id[pidx]

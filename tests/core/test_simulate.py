@@ -197,3 +197,21 @@ def test_dem_errors_are_as_configured(tmp_path):
     for d, spec_d in ((srtm, spec.dems[0]), (aster, spec.dems[1])):
         expected = np.hypot(spec_d.bias, spec_d.noise_sigma)
         assert 0.7 * expected < d["rms_error_grid_m"] < 1.6 * expected
+
+
+def test_large_block_mode():
+    """Hundreds of images and tens of thousands of tie points come from the
+    same physics; here a small instance (the benchmarks use 1,000 images and
+    10^5 points, generated in about 20 s)."""
+    from rpcblock.core.simulate.block import large_block
+    block = generate(large_block(n_images=60, n_points=3000), with_dems=False)
+    m = block.measurements
+    _, inv = np.unique(m.point_id, return_inverse=True)
+    per_point = np.bincount(inv)
+    assert 50 <= len(block.images) <= 70
+    assert np.median(per_point) >= 4 and per_point.size > 0.95 * block.point_id.size
+    assert max(im.fit_max_error for im in block.images) < 0.01
+    # Strips side by side: the block is wider than one swath.
+    from rpcblock.core.simulate.block import block_extent
+    _, across, _ = block_extent(block.spec)
+    assert across[1] - across[0] > 2 * 2000 * 5.0
