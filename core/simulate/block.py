@@ -311,14 +311,14 @@ def block_extent(spec: BlockSpec):
 def large_block(n_images: int = 1000, n_points: int = 100_000, seed: int = 6,
                 image_size: int = 2000, gsd: float = 5.0) -> BlockSpec:
     """A large block for benchmarks: a three-line camera (±25°, ``gsd`` m,
-    ``image_size``-pixel square scenes) on parallel passes with 40 % sidelap
+    ``image_size``-pixel square scenes) on parallel passes with 55 % sidelap
     and consecutive scenes with 10 % overlap, about ``n_images`` images and
     ``n_points`` tie points (each seen in 3 to 12 images), 50 surveyed points,
     an SRTM-like DEM only and a lighter RPC fit grid."""
     n_strips = max(1, int(round(np.sqrt(n_images / 3 / 2.5))))
     n_scenes = max(1, int(round(n_images / 3 / n_strips)))
     swath = image_size * gsd
-    spacing = 0.6 * swath
+    spacing = 0.45 * swath
     looks = (np.arange(n_strips) - (n_strips - 1) / 2) * spacing
     passes = tuple(PassSpec(f"P{k + 1:02d}", cross_offset=float(x + (-1) ** k * 8000.0),
                             look_offset=float(x)) for k, x in enumerate(looks))
