@@ -204,11 +204,11 @@ def test_large_block_mode():
     same physics; here a small instance (the benchmarks use 1,000 images and
     10^5 points, generated in about 20 s)."""
     from rpcblock.core.simulate.block import large_block
-    block = generate(large_block(n_images=60, n_points=3000), with_dems=False)
+    block = generate(large_block(n_images=150, n_points=5000), with_dems=False)
     m = block.measurements
     _, inv = np.unique(m.point_id, return_inverse=True)
     per_point = np.bincount(inv)
-    assert 50 <= len(block.images) <= 70
+    assert 130 <= len(block.images) <= 170
     assert np.median(per_point) >= 4 and per_point.size > 0.95 * block.point_id.size
     assert max(im.fit_max_error for im in block.images) < 0.01
     # Strips side by side: the block is wider than one swath.
