@@ -215,6 +215,16 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                 problem.n_images, problem.n_points, len(control), len(check), problem.n_obs))
         return problem, dem
 
+    def report_domain(self, problem, estimate, feedback):
+        """Warn about measurements whose ray meets the DEM far outside the
+        RPC's normalised domain (the model extrapolates there)."""
+        per = estimate.per_measurement
+        for i in np.nonzero(per.outside_domain)[0][:20]:
+            feedback.pushWarning(self.tr(
+                "Point '{}' in image '{}' lies far outside the RPC's domain (extrapolated "
+                "model).").format(problem.point_ids[problem.obs_point[i]],
+                                  problem.image_ids[problem.obs_image[i]]))
+
     # ---------------------------------------------------------- writing
     def write_outputs(self, parameters, context, feedback, problem, result):
         """Fill the three sinks and return the results dictionary."""

@@ -75,7 +75,8 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
         problem, dem = self.read_problem(parameters, context, feedback)
         steps.setCurrentStep(1)
         steps.pushInfo(self.tr("Ray tracing onto the DEM"))
-        state, _ = self.run_core(initial_state, problem, dem)
+        state, est = self.run_core(initial_state, problem, dem)
+        self.report_domain(problem, est, steps)
         if steps.isCanceled():
             raise QgsProcessingException(self.tr("Cancelled."))
         d = self.parameterAsDouble

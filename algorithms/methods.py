@@ -99,7 +99,8 @@ class L1Algorithm(_FixedMethod):
         if pts is None and imgs is None:
             return super().processAlgorithm(parameters, context, feedback)
         problem, dem = self.read_problem(parameters, context, feedback)
-        state, _ = self.run_core(initial_state, problem, dem)
+        state, est = self.run_core(initial_state, problem, dem)
+        self.report_domain(problem, est, feedback)
         if pts is not None:
             xform = QgsCoordinateTransform(pts.sourceCrs(), wgs84(), context.transformContext())
             index = {p: k for k, p in enumerate(problem.point_ids.tolist())}

@@ -188,3 +188,23 @@ def test_points_average_over_images(tmp_path, rpc_rasters):
     assert np.allclose(est.spread, half, rtol=1e-3)
     assert np.all(half > 0.5)  # 2 multispectral pixels of WorldView-3 are metres
     assert np.allclose(est.h, dem.sample(est.lon, est.lat))
+
+
+def test_raytrace_matches_gdal_on_a_projected_dem(rpc_rasters, tmp_path):
+    """The QuickBird RPC over a smooth DEM in UTM 52N (EPSG:32652), as in GDAL's
+    own oracle cases: sampling in the DEM's CRS agrees with GDAL's RPC_DEM."""
+    from pyproj import Transformer
+    raster = rpc_rasters["qb_vrt"]
+    m = read_rpc(raster)
+    t = Transformer.from_crs(4326, 32652, always_xy=True)
+    x0, y0 = t.transform(m.lon_off - 1.1 * m.lon_scale, m.lat_off - 1.1 * m.lat_scale)
+    x1, y1 = t.transform(m.lon_off + 1.1 * m.lon_scale, m.lat_off + 1.1 * m.lat_scale)
+    n = 200
+    cell = max(x1 - x0, y1 - y0) / n
+    X = (np.arange(n) + 0.5) / n
+    XX, YY = np.meshgrid(X, X)
+    z = m.height_off + 40 * np.sin(2 * np.pi * 1.7 * XX) * np.cos(2 * np.pi * 1.2 * YY)
+    path = str(tmp_path / "utm_dem.tif")
+    write_geotiff(path, z, (x0, cell, 0, y0 + n * cell, 0, -cell), epsg=32652)
+    d, both, r, _ = _compare(raster, path)
+    assert both.sum() > 300 and d.max() < 0.01

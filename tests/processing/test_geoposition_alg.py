@@ -110,3 +110,13 @@ def test_intersection_angles_table(provider, nadir_block, tmp_path):
         "IMAGES": nadir_block["images"], "MEASUREMENTS": nadir_block["measurements"],
         "OUTPUT": str(tmp_path / "angles.gpkg")})
     assert 0.002 < res["MIN_ANGLE"] < 0.01 and 2.0 < res["MAX_ANGLE"] < 3.0
+
+
+def test_cancellation_stops_the_run(provider, nadir_block, tmp_path):
+    import processing
+    from qgis.core import QgsProcessingException, QgsProcessingFeedback
+    feedback = QgsProcessingFeedback()
+    feedback.cancel()
+    with pytest.raises(QgsProcessingException, match="[Cc]ancel"):
+        processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=1),
+                       feedback=feedback)
