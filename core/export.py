@@ -1,0 +1,230 @@
+"""Bias-compensated (refined) RPCs that other tools use.
+
+The adjusted model of an image is the RPC plus the affine correction evaluated
+at the image coordinates (pixels, RPC convention):
+
+    s = RPC_s(X) + e0 + e1 s + e2 l,    l = RPC_l(X) + f0 + f1 s + f2 l
+
+Solving the two equations for (s, l) gives (s, l) = Minv (RPC(X) + (e0, f0))
+with M = [[1 - e1, -e2], [-f1, 1 - f2]]. The refined RPC is folded in exactly
+where RPC00B can express it:
+
+* no cross terms (e2 = f1 = 0: shift, or shift with same-axis scale): new
+  SAMP_OFF/SAMP_SCALE and LINE_OFF/LINE_SCALE;
+* cross terms with equal sample and line denominators: new numerators, the
+  same denominator;
+* otherwise the model is re-fitted on a 3D grid over the image and its height
+  range, and the fit error is reported.
+
+Writers: a GDAL ``_RPC.TXT`` sidecar and a VRT that points at the original
+raster and carries the refined RPCs in its RPC metadata domain.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass, replace
+from typing import Optional
+
+import numpy as np
+
+from .errors import RpcError
+from .rpc import COEFF_KEYS, RpcModel, _terms
+
+
+@dataclass(frozen=True)
+class RefinedRpc:
+    """A refined RPC and how it was made.
+
+    Attributes
+    ----------
+    model : RpcModel
+    method : str
+        "offsets" or "numerators" (exact) or "refit".
+    max_error, rms_error : float
+        Pixels, over a check grid spanning the image and height range.
+    """
+
+    model: RpcModel
+    method: str
+    max_error: float
+    rms_error: float
+
+
+def corrected_projection(rpc: RpcModel, params):
+    """A function (lon, lat, h) -> (sample, line) of the adjusted model; params
+    are e0, e1, e2, f0, f1, f2 in pixels and pixels per pixel."""
+    e0, e1, e2, f0, f1, f2 = (float(v) for v in params)
+    M = np.array([[1 - e1, -e2], [-f1, 1 - f2]])
+    Minv = np.linalg.inv(M)
+
+    def project(lon, lat, h):
+        s, l = rpc.project(lon, lat, h)
+        a, b = s + e0, l + f0
+        return Minv[0, 0] * a + Minv[0, 1] * b, Minv[1, 0] * a + Minv[1, 1] * b
+    return project
+
+
+def _grid(rpc, n_xy=15, n_h=7, offset=False, h_range=None):
+    """Ground points (lon, lat, h) covering the image and height range, from the
+    original RPC's localisation."""
+    w = rpc.width if rpc.width else 2 * rpc.samp_off + 1
+    ht = rpc.height if rpc.height else 2 * rpc.line_off + 1
+    s = np.linspace(0, w - 1, n_xy)
+    l = np.linspace(0, ht - 1, n_xy)
+    lo, hi = h_range if h_range else (rpc.height_off - abs(rpc.height_scale),
+                                      rpc.height_off + abs(rpc.height_scale))
+    h = np.linspace(lo, hi, n_h)
+    if offset:
+        s, l, h = 0.5 * (s[:-1] + s[1:]), 0.5 * (l[:-1] + l[1:]), 0.5 * (h[:-1] + h[1:])
+    S, L, H = (v.ravel() for v in np.meshgrid(s, l, h, indexing="ij"))
+    loc = rpc.localize(S, L, H)
+    ok = loc.converged
+    return loc.lon[ok], loc.lat[ok], H[ok]
+
+
+def _solve(T, r):
+    """Rational fit r ~ (T num) / (T den), den[0] = 1 (linearised, re-weighted)."""
+    den = np.zeros(20)
+    den[0] = 1.0
+    coef = None
+    for _ in range(3):
+        w = 1.0 / _rowdot(T, den)
+        A = np.hstack([T, -r[:, None] * T[:, 1:]]) * w[:, None]
+        b = r * w
+        scale = np.sqrt(np.sum(A * A, axis=0))
+        scale[scale == 0] = 1.0
+        As = A / scale
+        k = As.shape[1]
+        coef = np.linalg.lstsq(np.vstack([As, 1e-9 * np.eye(k)]), np.r_[b, np.zeros(k)],
+                               rcond=None)[0] / scale
+        den = np.r_[1.0, coef[20:]]
+    return coef[:20], den
+
+
+def _rowdot(T, c):
+    acc = T[:, 0] * c[0]
+    for k in range(1, T.shape[1]):
+        acc = acc + T[:, k] * c[k]
+    return acc
+
+
+def refine_rpc(rpc: RpcModel, params, h_range=None) -> RefinedRpc:
+    """Fold the affine correction ``params`` (e0..f2, pixels and pixels per
+    pixel) into ``rpc``; see the module docstring."""
+    e0, e1, e2, f0, f1, f2 = (float(v) for v in params)
+    M = np.array([[1 - e1, -e2], [-f1, 1 - f2]])
+    if abs(np.linalg.det(M)) < 1e-6:
+        raise RpcError(f"Image '{rpc.image_id}': the bias correction is singular "
+                       "(1 - e1)(1 - f2) - e2 f1 = 0; it cannot be folded into RPCs.")
+    Minv = np.linalg.inv(M)
+    target = corrected_projection(rpc, params)
+    if e2 == 0.0 and f1 == 0.0:
+        model = replace(rpc, samp_off=(rpc.samp_off + e0) / (1 - e1),
+                        samp_scale=rpc.samp_scale / (1 - e1),
+                        line_off=(rpc.line_off + f0) / (1 - f2),
+                        line_scale=rpc.line_scale / (1 - f2))
+        method = "offsets"
+    elif np.array_equal(rpc.samp_den, rpc.line_den):
+        # s' = a (SS ns/d + SO + e0) + b (LS nl/d + LO + f0) = (num')/d with the
+        # same denominator; then renormalise with new offsets and scales.
+        d = rpc.samp_den
+        rows = []
+        for a, b in (Minv[0], Minv[1]):
+            const = a * (rpc.samp_off + e0) + b * (rpc.line_off + f0)
+            rows.append((a * rpc.samp_scale * rpc.samp_num + b * rpc.line_scale * rpc.line_num
+                         + const * d))
+        s_scale, l_scale = rpc.samp_scale, rpc.line_scale
+        s_off = Minv[0, 0] * (rpc.samp_off + e0) + Minv[0, 1] * (rpc.line_off + f0)
+        l_off = Minv[1, 0] * (rpc.samp_off + e0) + Minv[1, 1] * (rpc.line_off + f0)
+        sn = (rows[0] - s_off * d) / s_scale
+        ln = (rows[1] - l_off * d) / l_scale
+        model = replace(rpc, samp_off=s_off, line_off=l_off, samp_num=sn, line_num=ln,
+                        samp_den=d.copy(), line_den=d.copy())
+        method = "numerators"
+    else:
+        lon, lat, h = _grid(rpc, 21, 9, h_range=h_range)
+        s, l = target(lon, lat, h)
+        T = _terms((lon - rpc.lon_off) / rpc.lon_scale, (lat - rpc.lat_off) / rpc.lat_scale,
+                   (h - rpc.height_off) / rpc.height_scale)
+        s_off, l_off = rpc.samp_off + e0, rpc.line_off + f0
+        sn, sd = _solve(T, (s - s_off) / rpc.samp_scale)
+        ln, ld = _solve(T, (l - l_off) / rpc.line_scale)
+        model = replace(rpc, samp_off=s_off, line_off=l_off, samp_num=sn, samp_den=sd,
+                        line_num=ln, line_den=ld)
+        method = "refit"
+    lon, lat, h = _grid(rpc, 16, 8, offset=True, h_range=h_range)
+    ts, tl = target(lon, lat, h)
+    ms, ml = model.project(lon, lat, h)
+    err = np.hypot(ms - ts, ml - tl)
+    return RefinedRpc(model=model, method=method, max_error=float(err.max()),
+                      rms_error=float(np.sqrt(np.mean(err ** 2))))
+
+
+def write_rpc_txt(path: str, rpc: RpcModel) -> None:
+    """GDAL's ``_RPC.TXT`` sidecar format (``KEY: value`` lines, coefficients
+    ``LINE_NUM_COEFF_1`` ... ``_20``), full precision."""
+    md = rpc.to_metadata()
+    lines = [f"{k}: {md[k]}" for k in ("LINE_OFF", "SAMP_OFF", "LAT_OFF", "LONG_OFF", "HEIGHT_OFF",
+                                          "LINE_SCALE", "SAMP_SCALE", "LAT_SCALE", "LONG_SCALE",
+                                          "HEIGHT_SCALE")]
+    for key, arr in zip(COEFF_KEYS, (rpc.line_num, rpc.line_den, rpc.samp_num, rpc.samp_den)):
+        lines += [f"{key}_{i + 1}: {float(v)!r}" for i, v in enumerate(arr)]
+    _atomic_write(path, "\n".join(lines) + "\n")
+
+
+def write_vrt(path: str, rpc: RpcModel, source: str) -> None:
+    """A VRT over ``source`` (every band, same size) carrying ``rpc`` in its RPC
+    metadata domain; GDAL, QGIS and ``gdalwarp -rpc`` read it."""
+    from osgeo import gdal
+
+    gdal.UseExceptions()
+    src = gdal.Open(source)
+    if src is None:
+        raise RpcError(f"Cannot open the original raster {source}.")
+    tmp = path + ".part.vrt"
+    vrt = gdal.Translate(tmp, src, format="VRT")
+    vrt.SetMetadata(rpc.to_metadata(), "RPC")
+    vrt.FlushCache()
+    vrt = None
+    src = None
+    text = open(tmp, encoding="utf-8").read()
+    os.remove(tmp)
+    # Absolute source paths: the output folder is usually not next to the
+    # originals, and the VRT must keep working when moved.
+    base = os.path.dirname(os.path.abspath(tmp))
+
+    def absolute(match):
+        name = match.group(1)
+        return f'<SourceFilename relativeToVRT="0">{os.path.normpath(os.path.join(base, name))}<'
+    text = re.sub(r'<SourceFilename relativeToVRT="1">([^<]*)<', absolute, text)
+    _atomic_write(path, text)
+
+
+def _atomic_write(path, text):
+    tmp = path + ".part"
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def export_refined(models: dict, params: dict, folder: str, sources: Optional[dict] = None,
+                   h_range=None) -> dict:
+    """Refine and write every image: ``<id>_RPC.TXT`` and ``<id>.vrt`` in
+    ``folder``. ``params``: image_id -> (e0..f2); ``sources``: image_id ->
+    original raster path (defaults to the model's source). Returns image_id ->
+    (RefinedRpc, vrt path, txt path)."""
+    os.makedirs(folder, exist_ok=True)
+    out = {}
+    for image_id, p in params.items():
+        if image_id not in models:
+            raise RpcError(f"Image '{image_id}' has parameters but no RPC model.")
+        ref = refine_rpc(models[image_id], p, h_range)
+        src = (sources or {}).get(image_id, models[image_id].source)
+        vrt = os.path.join(folder, image_id + ".vrt")
+        txt = os.path.join(folder, image_id + "_RPC.TXT")
+        write_vrt(vrt, ref.model, src)
+        write_rpc_txt(txt, ref.model)
+        out[image_id] = (ref, vrt, txt)
+    return out
