@@ -80,11 +80,15 @@ def test_second_adjustment_on_refined_rpcs_finds_no_correction(tmp_path):
     refined = [read_rpc(out[i][1]) for i in sc.problem.image_ids]
     second = planar_adjustment(replace(sc.problem, rpcs=refined), sc.dem)
     p2 = to_pixel_params(replace(sc.problem, rpcs=refined), second.state.bias)
-    # Corrections near zero: under 0.05 pixel anywhere in the image. Not exactly
-    # zero: the bias priors are now centred on the refined RPCs, so the second
-    # run moves by what they held back in the first (here about 0.01 px).
-    for j, rpc in enumerate(refined):
-        e0, e1, e2, f0, f1, f2 = p2[j]
+    # Corrections near zero: under 0.1 pixel anywhere in the image and under a
+    # tenth of the first run's. Not exactly zero: the bias priors are now
+    # centred on the refined RPCs, so the second run moves by what they held
+    # back in the first, and the weakly determined linear terms of a nadir-only
+    # block follow the ~1e-3 pixel re-fit differences.
+    def largest(p, rpc):
         corners = [(0, 0), (rpc.width, 0), (0, rpc.height), (rpc.width, rpc.height)]
-        for s, l in corners:
-            assert abs(e0 + e1 * s + e2 * l) < 0.05 and abs(f0 + f1 * s + f2 * l) < 0.05
+        return max(max(abs(p[0] + p[1] * s + p[2] * l), abs(p[3] + p[4] * s + p[5] * l))
+                   for s, l in corners)
+    for j, rpc in enumerate(refined):
+        second_max, first_max = largest(p2[j], rpc), largest(params[j], rpc)
+        assert second_max < 0.1 and second_max < 0.1 * first_max, (second_max, first_max)
