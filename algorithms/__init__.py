@@ -5,10 +5,12 @@ parameters and the numerical core."""
 def all_algorithms():
     """A new instance of every algorithm the provider offers."""
     from .angles import IntersectionAnglesAlgorithm
+    from .exportrpc import ExportRpcAlgorithm
     from .geoposition import GeopositionAlgorithm
     from .methods import BundleAlgorithm, L1Algorithm, PlanarAlgorithm
     from .raytrace import RayTraceAlgorithm
     from .simulate import SimulateBlockAlgorithm
 
     return [RayTraceAlgorithm(), SimulateBlockAlgorithm(), IntersectionAnglesAlgorithm(),
-            GeopositionAlgorithm(), PlanarAlgorithm(), L1Algorithm(), BundleAlgorithm()]
+            GeopositionAlgorithm(), PlanarAlgorithm(), L1Algorithm(), BundleAlgorithm(),
+            ExportRpcAlgorithm()]

@@ -6,7 +6,8 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, Qgs
                        QgsFeatureSink, QgsProcessingException, QgsProcessingOutputNumber,
                        QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
                        QgsProcessingParameterFeatureSink, QgsProcessingParameterFeatureSource,
-                       QgsProcessingParameterField, QgsProcessingParameterNumber)
+                       QgsProcessingParameterField, QgsProcessingParameterFolderDestination,
+                       QgsProcessingParameterNumber)
 
 from ..core.accuracy import check_accuracy, per_image_rms, per_point_rms
 from ..core.block import PARAM_NAMES, BiasModel, Role, Sigmas, build_problem, to_pixel_params
@@ -54,6 +55,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
     OUTPUT_POINTS = "OUTPUT_POINTS"
     OUTPUT_IMAGES = "OUTPUT_IMAGES"
     OUTPUT_RESIDUALS = "OUTPUT_RESIDUALS"
+    OUTPUT_RPC_FOLDER = "OUTPUT_RPC_FOLDER"
     RESULT_KEYS = ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "MAX_PLANE", "MAX_Z", "N_CHECK",
                    "ITERATIONS", "CONVERGED", "RMS_PX", "SIGMA0", "N_FLAGGED", "DEM_BIAS_M")
 
@@ -119,6 +121,10 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             self.OUTPUT_IMAGES, self.tr("Image parameters"), optional=True))
         self.addParameter(QgsProcessingParameterFeatureSink(
             self.OUTPUT_RESIDUALS, self.tr("Residuals per measurement"), optional=True))
+        rpc = QgsProcessingParameterFolderDestination(
+            self.OUTPUT_RPC_FOLDER, self.tr("Folder for refined RPCs (VRT and _RPC.TXT)"),
+            optional=True, createByDefault=False)
+        self.addParameter(rpc)
         for key in self.RESULT_KEYS:
             self.addOutput(QgsProcessingOutputNumber(key, key))
 
@@ -294,6 +300,17 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                 "Check points ({}): RMS X {:.3f} m, Y {:.3f} m, plane {:.3f} m, height {:.3f} m "
                 "(UTM EPSG:{})").format(acc.n, acc.rms_x, acc.rms_y, acc.rms_plane, acc.rms_z,
                                         acc.epsg))
+
+        rpc_folder = self.parameterAsString(parameters, self.OUTPUT_RPC_FOLDER, context) \
+            if parameters.get(self.OUTPUT_RPC_FOLDER) not in (None, "") else ""
+        if rpc_folder:
+            import os
+
+            from .exportrpc import write_refined
+            os.makedirs(rpc_folder, exist_ok=True)
+            write_refined(self, dict(zip(problem.image_ids, problem.rpcs)),
+                          dict(zip(problem.image_ids, params.tolist())), rpc_folder, feedback)
+            out[self.OUTPUT_RPC_FOLDER] = rpc_folder
 
         def num(v):
             return float(v) if np.isfinite(v) else None

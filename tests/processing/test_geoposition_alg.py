@@ -120,3 +120,29 @@ def test_cancellation_stops_the_run(provider, nadir_block, tmp_path):
     with pytest.raises(QgsProcessingException, match="[Cc]ancel"):
         processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=1),
                        feedback=feedback)
+
+
+def test_refined_rpcs_from_geoposition_and_exportrpc(provider, nadir_block, tmp_path):
+    import processing
+    from osgeo import gdal
+    res = processing.run("rpcblock:geoposition", _params(
+        nadir_block, tmp_path, METHOD=0, OUTPUT_RPC_FOLDER=str(tmp_path / "rpc")))
+    written = sorted(os.listdir(tmp_path / "rpc"))
+    assert len([n for n in written if n.endswith(".vrt")]) == 4
+    assert len([n for n in written if n.endswith("_RPC.TXT")]) == 4
+    for n in written:
+        if n.endswith(".vrt"):
+            assert len(gdal.Open(str(tmp_path / "rpc" / n)).GetMetadata("RPC")) >= 14
+    ex = processing.run("rpcblock:exportrpc", {
+        "IMAGES": nadir_block["images"], "IMAGE_PARAMS": res["OUTPUT_IMAGES"],
+        "OUTPUT_RPC_FOLDER": str(tmp_path / "rpc2")})
+    assert ex["N_IMAGES"] == 4 and ex["MAX_FIT_ERROR_PX"] < 0.01
+    a = open(tmp_path / "rpc" / written[0]).read()
+    b = open(tmp_path / "rpc2" / written[0]).read()
+    assert a == b
+    # A second run on the refined images finds (almost) nothing left to correct.
+    images2 = sorted(str(tmp_path / "rpc" / n) for n in written if n.endswith(".vrt"))
+    res2 = processing.run("rpcblock:geoposition", _params(
+        dict(nadir_block, images=images2), tmp_path / "second" if (tmp_path / "second").mkdir()
+        is None else tmp_path, METHOD=0))
+    assert res2["RMS_PLANE"] == pytest.approx(res["RMS_PLANE"], abs=0.1)
