@@ -6,7 +6,8 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, Qgs
                        QgsFeatureSink, QgsProcessingException, QgsProcessingOutputNumber,
                        QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
                        QgsProcessingParameterFeatureSink, QgsProcessingParameterFeatureSource,
-                       QgsProcessingParameterField, QgsProcessingParameterFolderDestination,
+                       QgsProcessingParameterField, QgsProcessingParameterFileDestination,
+                       QgsProcessingParameterFolderDestination,
                        QgsProcessingParameterNumber)
 
 from ..core.accuracy import check_accuracy, per_image_rms, per_point_rms
@@ -56,6 +57,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
     OUTPUT_IMAGES = "OUTPUT_IMAGES"
     OUTPUT_RESIDUALS = "OUTPUT_RESIDUALS"
     OUTPUT_RPC_FOLDER = "OUTPUT_RPC_FOLDER"
+    OUTPUT_REPORT = "OUTPUT_REPORT"
     RESULT_KEYS = ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "MAX_PLANE", "MAX_Z", "N_CHECK",
                    "ITERATIONS", "CONVERGED", "RMS_PX", "SIGMA0", "N_FLAGGED", "DEM_BIAS_M")
 
@@ -125,6 +127,9 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             self.OUTPUT_RPC_FOLDER, self.tr("Folder for refined RPCs (VRT and _RPC.TXT)"),
             optional=True, createByDefault=False)
         self.addParameter(rpc)
+        self.addParameter(QgsProcessingParameterFileDestination(
+            self.OUTPUT_REPORT, self.tr("HTML report"), fileFilter="HTML files (*.html)",
+            optional=True, createByDefault=False))
         for key in self.RESULT_KEYS:
             self.addOutput(QgsProcessingOutputNumber(key, key))
 
@@ -253,7 +258,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             sink.addFeature(point_feature(fields, state.lon[k], state.lat[k], state.h[k], vals),
                             QgsFeatureSink.Flag.FastInsert)
         out = {self.OUTPUT_POINTS: dest_points}
-        img_rms, img_n = per_image_rms(problem, result.residuals)
+        img_rms, img_n = per_image_rms(problem, result.residuals, ~result.flagged)
         params = to_pixel_params(problem, state.bias)
         if self.OUTPUT_IMAGES in parameters and parameters[self.OUTPUT_IMAGES] is not None:
             fields = make_fields(IMAGE_FIELDS)
@@ -311,6 +316,21 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             write_refined(self, dict(zip(problem.image_ids, problem.rpcs)),
                           dict(zip(problem.image_ids, params.tolist())), rpc_folder, feedback)
             out[self.OUTPUT_RPC_FOLDER] = rpc_folder
+
+        report = self.parameterAsFileOutput(parameters, self.OUTPUT_REPORT, context) \
+            if parameters.get(self.OUTPUT_REPORT) not in (None, "") else ""
+        if report:
+            from ..core.angles import intersection_angles
+            from ..core.report import write_report
+            angles = intersection_angles(dict(zip(problem.image_ids, problem.rpcs)),
+                                         problem.point_ids[problem.obs_point],
+                                         np.array(problem.image_ids)[problem.obs_image],
+                                         problem.sample, problem.line)
+            dem_layer = self.parameterAsRasterLayer(parameters, self.DEM, context)
+            self.run_core(write_report, report, problem, result, angles,
+                          title=self.tr("Block adjustment report: {}").format(result.method),
+                          dem_name=dem_layer.source() if dem_layer else "")
+            out[self.OUTPUT_REPORT] = report
 
         def num(v):
             return float(v) if np.isfinite(v) else None

@@ -88,12 +88,14 @@ def check_accuracy(problem: Problem, state) -> CheckAccuracy:
                        problem.survey[chk, 0], problem.survey[chk, 1], problem.survey[chk, 2])
 
 
-def per_image_rms(problem: Problem, residuals: np.ndarray):
+def per_image_rms(problem: Problem, residuals: np.ndarray, mask=None):
     """RMS residual (pixels, sample and line together) and measurement count
-    per image, shape (I,) each."""
+    per image, shape (I,) each, over the measurements in ``mask`` (all by
+    default)."""
+    keep = np.ones(problem.n_obs, dtype=bool) if mask is None else np.asarray(mask, bool)
     sq = np.sum(residuals ** 2, axis=1)
-    n = np.bincount(problem.obs_image, minlength=problem.n_images)
-    s = np.bincount(problem.obs_image, weights=sq, minlength=problem.n_images)
+    n = np.bincount(problem.obs_image[keep], minlength=problem.n_images)
+    s = np.bincount(problem.obs_image[keep], weights=sq[keep], minlength=problem.n_images)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.sqrt(s / (2 * np.maximum(n, 1))), n
 

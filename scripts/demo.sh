@@ -21,7 +21,8 @@ echo "== geo-positioning the weak-convergence block: planar + L1, 8 GCPs, SRTM-l
 "$QP" --json run rpcblock:geoposition -- "${images[@]}" MEASUREMENTS="$BLOCK/measurements.csv" \
   GCPS="$BLOCK/gcps.gpkg" CHECKPOINTS="$BLOCK/checkpoints.gpkg" DEM="$BLOCK/dems/srtm_like.tif" \
   DEM_VERTICAL=0 DEM_SIGMA=4.5 METHOD=1 OUTPUT_POINTS="$OUT/points.gpkg" \
-  OUTPUT_IMAGES="$OUT/images.csv" OUTPUT_RESIDUALS="$OUT/residuals.csv" > "$OUT/geoposition.json"
+  OUTPUT_IMAGES="$OUT/images.csv" OUTPUT_RESIDUALS="$OUT/residuals.csv" \
+  OUTPUT_RPC_FOLDER="$OUT/refined_rpc" OUTPUT_REPORT="$OUT/report.html" > "$OUT/geoposition.json"
 .venv/bin/python - "$OUT/geoposition.json" "$BLOCK/block.json" <<'PY'
 import json, sys
 r = json.load(open(sys.argv[1]))["results"]
@@ -31,4 +32,5 @@ print(f"RMS X {r['RMS_X']:.2f} m   Y {r['RMS_Y']:.2f} m   plane {r['RMS_PLANE']:
 print(f"(nadir GSD 5 m; SRTM-like DEM RMS error at the block's points {b['dems']['srtm_like']['rms_error_at_points_m']:.2f} m; "
       f"image residual RMS {r['RMS_PX']:.2f} px; sigma0 {r['SIGMA0']:.2f})")
 print("outputs:", r["OUTPUT_POINTS"], r["OUTPUT_IMAGES"], r["OUTPUT_RESIDUALS"])
+print("refined RPCs:", r["OUTPUT_RPC_FOLDER"], " report:", r["OUTPUT_REPORT"])
 PY

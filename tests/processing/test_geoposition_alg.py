@@ -146,3 +146,16 @@ def test_refined_rpcs_from_geoposition_and_exportrpc(provider, nadir_block, tmp_
         dict(nadir_block, images=images2), tmp_path / "second" if (tmp_path / "second").mkdir()
         is None else tmp_path, METHOD=0))
     assert res2["RMS_PLANE"] == pytest.approx(res["RMS_PLANE"], abs=0.1)
+
+
+def test_html_report(provider, nadir_block, tmp_path):
+    import processing
+    path = str(tmp_path / "report.html")
+    res = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=1,
+                                                         OUTPUT_REPORT=path))
+    text = open(res["OUTPUT_REPORT"], encoding="utf-8").read()
+    for words in ("Check-point accuracy", "Intersection angles", "Image parameters",
+                  "Convergence", "Flagged measurements", "Warnings", "data:image/png;base64"):
+        assert words in text, words
+    assert text.count("data:image/png;base64") >= 3     # vectors, boxes, convergence
+    assert f"{res['RMS_PLANE']:.2f}" in text

@@ -1,0 +1,236 @@
+"""A self-contained HTML report of an adjustment (plots embedded as PNG).
+
+Sections: block summary, intersection angles (the seed paper's Table 1),
+check-point accuracy (Tables 2 and 4), residual vectors of the check points
+over the block (Figures 3-6), box plots of the check-point errors (Figure 7),
+image parameters and residuals, convergence history, flagged blunders and
+warnings. Rendered with matplotlib's Agg backend (no display needed).
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime
+import html
+import io
+import os
+from typing import List, Optional
+
+import numpy as np
+
+from .accuracy import check_accuracy, per_image_rms
+from .angles import AngleTable
+from .block import PARAM_NAMES, Problem, Role, to_pixel_params
+from .raytrace import metres_per_degree
+
+CSS = """
+body{font-family:'DejaVu Sans',Arial,sans-serif;margin:2em auto;max-width:1100px;color:#222;
+line-height:1.4}
+h1{font-size:1.6em;border-bottom:3px solid #2b6cb0;padding-bottom:.2em}
+h2{font-size:1.2em;color:#2b6cb0;margin-top:1.8em;border-bottom:1px solid #ddd}
+table{border-collapse:collapse;margin:.6em 0;font-size:.88em}
+th,td{border:1px solid #ccc;padding:.25em .55em;text-align:right}
+th{background:#edf2f7} td.l,th.l{text-align:left}
+.warn{background:#fff5e6;border-left:4px solid #dd8800;padding:.4em .8em;margin:.3em 0}
+.ok{background:#e9f7ef;border-left:4px solid #2f855a;padding:.4em .8em;margin:.3em 0}
+.kv td{text-align:left} .small{color:#666;font-size:.85em}
+img{max-width:100%;border:1px solid #eee;margin:.4em 0}
+.grid{display:flex;flex-wrap:wrap;gap:1em} .grid>div{flex:1 1 480px}
+"""
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    return "<img alt='plot' src='data:image/png;base64," + \
+        base64.b64encode(buf.getvalue()).decode("ascii") + "'>"
+
+
+def _fmt(v, digits=2):
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "–"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{v:.{digits}f}"
+
+
+def _table(header, rows, left=1):
+    h = "".join(f"<th class='{'l' if i < left else ''}'>{html.escape(str(c))}</th>"
+                for i, c in enumerate(header))
+    body = "".join("<tr>" + "".join(f"<td class='{'l' if i < left else ''}'>{c}</td>"
+                                    for i, c in enumerate(r)) + "</tr>" for r in rows)
+    return f"<table><tr>{h}</tr>{body}</table>"
+
+
+def write_report(path: str, problem: Problem, result, angles: Optional[AngleTable] = None,
+                 title: str = "Block adjustment report", dem_name: str = "",
+                 exaggeration: Optional[float] = None, notes: Optional[List[str]] = None) -> str:
+    """Write the HTML report to ``path`` (atomically) and return the path."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    state = result.state
+    acc = check_accuracy(problem, state)
+    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+             f"</title><style>{CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
+    n_ctl = int((problem.role == Role.CONTROL).sum())
+    n_chk = int((problem.role == Role.CHECK).sum())
+    n_tie = int((problem.role == Role.TIE).sum())
+    parts.append("<table class='kv'>" + "".join(
+        f"<tr><th class='l'>{k}</th><td>{html.escape(str(v))}</td></tr>" for k, v in (
+            ("Method", result.method), ("Bias model", problem.bias_model.name.lower()),
+            ("Images", problem.n_images), ("Measurements", problem.n_obs),
+            ("GCPs / check points / tie points", f"{n_ctl} / {n_chk} / {n_tie}"),
+            ("DEM", dem_name or "–"), ("Converged", "yes" if result.converged else "NO"),
+            ("Stopped because", result.reason), ("Iterations", result.iterations),
+            ("Sigma naught", _fmt(result.sigma0, 3)),
+            ("DEM offset estimated (m)", _fmt(float(state.dem_bias[0]), 2)),
+            ("Written", datetime.datetime.now().strftime("%Y-%m-%d %H:%M")))) + "</table>")
+    # Warnings first: they are what a user must not miss.
+    warnings = list(result.warnings) + list(notes or [])
+    if not result.converged:
+        warnings.insert(0, "The adjustment did not converge: " + result.reason)
+    if result.flagged.any():
+        warnings.append(f"{int(result.flagged.sum())} measurement(s) flagged as possible "
+                        "blunders (see below).")
+    if angles is not None and angles.pairs():
+        small = [p for p in angles.pairs() if p[2] < 5.0]
+        if small and len(small) == len(angles.pairs()):
+            warnings.append("Weak convergence geometry: every image pair intersects under less "
+                            "than 5 degrees; heights come from the DEM.")
+    parts.append("<h2>Warnings</h2>" + ("".join(f"<div class='warn'>{html.escape(w)}</div>"
+                                                for w in warnings) or
+                                        "<div class='ok'>None.</div>"))
+    # Accuracy.
+    parts.append("<h2>Check-point accuracy (UTM metres)</h2>")
+    if acc.n:
+        parts.append(_table(["", "X", "Y", "plane", "height"], [
+            ["RMS", _fmt(acc.rms_x), _fmt(acc.rms_y), _fmt(acc.rms_plane), _fmt(acc.rms_z)],
+            ["max", _fmt(acc.max_x), _fmt(acc.max_y), _fmt(acc.max_plane), _fmt(acc.max_z)]]))
+        parts.append(f"<p class='small'>{acc.n} check points, EPSG:{acc.epsg}; differences are "
+                     "adjusted minus surveyed coordinates.</p>")
+        parts.append("<div class='grid'><div>" + _vectors(plt, problem, state, acc, exaggeration)
+                     + "</div><div>" + _boxes(plt, acc) + "</div></div>")
+    else:
+        parts.append("<p>No check points were given.</p>")
+    # Angles.
+    if angles is not None and angles.image_ids:
+        parts.append("<h2>Intersection angles (degrees)</h2>")
+        ids = angles.image_ids
+        rows = []
+        for i, a in enumerate(ids):
+            cells = [html.escape(a)]
+            for j in range(len(ids)):
+                if j <= i:
+                    cells.append("")
+                elif angles.counts[i, j]:
+                    v = angles.angles[i, j]
+                    cells.append(f"{v:.3f}" if v >= 0.1 else f"{v:.4f}")
+                else:
+                    cells.append("–")
+            rows.append(cells)
+        parts.append(_table(["image"] + [html.escape(i) for i in ids], rows))
+    # Images.
+    parts.append("<h2>Image parameters and residuals</h2>")
+    params = to_pixel_params(problem, state.bias)
+    rms, n = per_image_rms(problem, result.residuals, ~result.flagged)
+    rows = []
+    for j, iid in enumerate(problem.image_ids):
+        rows.append([html.escape(iid)] + [f"{params[j, k]:.4g}" for k in range(6)]
+                    + [_fmt(float(rms[j]), 3), str(int(n[j]))])
+    parts.append(_table(["image"] + list(PARAM_NAMES) + ["RMS (px)", "measurements"], rows))
+    parts.append("<p class='small'>RMS over the measurements not flagged as blunders.</p>")
+    parts.append("<p class='small'>Sample correction e0 + e1·sample + e2·line, line correction "
+                 "f0 + f1·sample + f2·line (pixels, centre of the first pixel = 0).</p>")
+    # Convergence.
+    parts.append("<h2>Convergence</h2>" + _history(plt, result.history))
+    # Blunders.
+    parts.append("<h2>Flagged measurements</h2>")
+    idx = np.nonzero(result.flagged)[0]
+    if idx.size:
+        rows = []
+        for i in idx[np.argsort(-result.std_residual[idx])][:200]:
+            p = problem.obs_point[i]
+            rows.append([html.escape(str(problem.point_ids[p])),
+                         html.escape(problem.image_ids[problem.obs_image[i]]),
+                         str(int(problem.obs_row[i])), _fmt(float(result.residuals[i, 0])),
+                         _fmt(float(result.residuals[i, 1])),
+                         _fmt(float(result.std_residual[i]), 1)])
+        parts.append(_table(["point", "image", "row", "v sample (px)", "v line (px)",
+                             "standardised"], rows, left=2))
+    else:
+        parts.append("<div class='ok'>No measurement has a standardised residual above 4.</div>")
+    parts.append("</body></html>")
+    tmp = path + ".part"
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write("".join(parts))
+    os.replace(tmp, path)
+    return path
+
+
+def _vectors(plt, problem, state, acc, exaggeration):
+    chk = np.nonzero(problem.role == Role.CHECK)[0]
+    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
+    lon0, lat0 = float(np.mean(state.lon)), float(np.mean(state.lat))
+    mx, my = metres_per_degree(lat0)
+    x = (state.lon - lon0) * mx / 1000.0
+    y = (state.lat - lat0) * my / 1000.0
+    plane = np.hypot(acc.dx, acc.dy)
+    span = max(np.ptp(x), np.ptp(y), 1e-3)
+    if not exaggeration:
+        # The longest vector about 8 % of the block, on a 1-2-5 scale.
+        raw = max(1.0, 0.08 * span * 1000.0 / max(float(plane.max()), 1e-6))
+        k = 10 ** np.floor(np.log10(raw))
+        exaggeration = float(max(m * k for m in (1, 2, 5) if m * k <= raw))
+    fig, ax = plt.subplots(figsize=(6.2, 5.2))
+    ax.scatter(x[problem.role == Role.TIE], y[problem.role == Role.TIE], s=6, c="#999",
+               label="tie points")
+    ax.scatter(x[ctl], y[ctl], marker="^", s=60, c="#c53030", label="GCPs")
+    ax.quiver(x[chk], y[chk], acc.dx, acc.dy, angles="xy", scale_units="xy",
+              scale=1000.0 / exaggeration, color="#2b6cb0", width=0.004, label="plane error")
+    ax.scatter(x[chk], y[chk], s=14, c="#2b6cb0")
+    ax.set_xlabel("east (km)")
+    ax.set_ylabel("north (km)")
+    ax.set_aspect("equal")
+    ax.set_title(f"Check-point plane errors (vectors x{exaggeration:g})")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def _boxes(plt, acc):
+    fig, ax = plt.subplots(figsize=(4.8, 5.2))
+    ax.boxplot([acc.dx, acc.dy, acc.dh], labels=["X", "Y", "height"])
+    ax.axhline(0, color="#888", lw=0.8)
+    ax.set_ylabel("adjusted minus surveyed (m)")
+    ax.set_title("Check-point errors")
+    ax.grid(alpha=0.3, axis="y")
+    return _png(fig)
+
+
+def _history(plt, history):
+    if not history:
+        return "<p>No iteration.</p>"
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    it = np.arange(1, len(history) + 1)
+    for key, label in (("max_point_step_m", "largest point step (m)"),
+                       ("max_dh_m", "largest height change (m)"),
+                       ("max_bias_step_px", "largest bias step (px)"),
+                       ("rms_px", "residual RMS (px)")):
+        vals = [h.get(key) for h in history]
+        if any(v is not None for v in vals):
+            ax.semilogy(it, [max(v, 1e-9) if v is not None else np.nan for v in vals],
+                        marker="o", ms=3, label=label)
+    stages = [h.get("stage", "") for h in history]
+    if "polish" in stages:
+        k = stages.index("polish")
+        ax.axvline(k + 0.5, color="#888", ls="--", lw=0.8)
+        ax.text(k + 0.6, ax.get_ylim()[1], "planar polish", va="top", fontsize=8, color="#555")
+    ax.set_xlabel("iteration")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title("Convergence")
+    return _png(fig)
