@@ -8,9 +8,10 @@ def all_algorithms():
     from .exportrpc import ExportRpcAlgorithm
     from .geoposition import GeopositionAlgorithm
     from .methods import BundleAlgorithm, L1Algorithm, PlanarAlgorithm
+    from .orthorectify import OrthorectifyAlgorithm
     from .raytrace import RayTraceAlgorithm
     from .simulate import SimulateBlockAlgorithm
 
     return [RayTraceAlgorithm(), SimulateBlockAlgorithm(), IntersectionAnglesAlgorithm(),
             GeopositionAlgorithm(), PlanarAlgorithm(), L1Algorithm(), BundleAlgorithm(),
-            ExportRpcAlgorithm()]
+            ExportRpcAlgorithm(), OrthorectifyAlgorithm()]

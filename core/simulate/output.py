@@ -37,6 +37,22 @@ def _rpc_vrt(path, rpc, width, height):
                 '  <VRTRasterBand dataType="Byte" band="1"/>\n</VRTDataset>\n')
 
 
+def _rpc_tif(path, im, terrain, texture):
+    """A GeoTIFF image of rendered pixels with the vendor RPCs in TIFF tags."""
+    from osgeo import gdal
+
+    from .render import render
+
+    gdal.UseExceptions()
+    pixels = render(im.true_camera, terrain, texture)
+    ds = gdal.GetDriverByName("GTiff").Create(path, pixels.shape[1], pixels.shape[0], 1,
+                                              gdal.GDT_Byte, options=["COMPRESS=DEFLATE"])
+    ds.SetMetadata(im.rpc.to_metadata(), "RPC")
+    ds.GetRasterBand(1).WriteArray(pixels)
+    ds.FlushCache()
+    ds = None
+
+
 def write_points(path, layer_name, point_id, lon, lat, h, extra=None):
     """A GeoPackage PointZ layer in EPSG:4326 (Z and ``height``: metres above
     the WGS84 ellipsoid) with point_id, height and optional extra fields."""
@@ -117,9 +133,11 @@ def summary(block: SimulatedBlock) -> dict:
             "timings_s": block.timings}
 
 
-def write_block(block: SimulatedBlock, folder: str) -> dict:
+def write_block(block: SimulatedBlock, folder: str, render_pixels: bool = False) -> dict:
     """Write ``block`` into ``folder`` (created); returns the paths written.
 
+    With ``render_pixels`` the images are GeoTIFFs (RPCs in TIFF tags) holding
+    a textured ground seen by the true camera, instead of RPC-only VRTs.
     Files are written to a temporary sibling folder and moved into ``folder``
     only when all of them are complete.
     """
@@ -128,7 +146,7 @@ def write_block(block: SimulatedBlock, folder: str) -> dict:
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".rpcblock-sim-", dir=parent)
     try:
-        paths = _write_all(block, tmp)
+        paths = _write_all(block, tmp, render_pixels)
         os.makedirs(folder, exist_ok=True)
         final = {}
         for key, rel in paths.items():
@@ -150,13 +168,21 @@ def _move(tmp, folder, rel):
     return dst
 
 
-def _write_all(block, root):
+def _write_all(block, root, render_pixels=False):
     paths = {"images": {}, "dems": {}}
     os.makedirs(os.path.join(root, "images"))
     os.makedirs(os.path.join(root, "dems"))
+    texture = None
+    if render_pixels:
+        from .render import Texture
+        texture = Texture(block.spec.lon, block.spec.lat, block.spec.seed + 7)
     for im in block.images:
-        rel = os.path.join("images", im.image_id + ".vrt")
-        _rpc_vrt(os.path.join(root, rel), im.rpc, im.true_camera.width, im.true_camera.height)
+        if texture is None:
+            rel = os.path.join("images", im.image_id + ".vrt")
+            _rpc_vrt(os.path.join(root, rel), im.rpc, im.true_camera.width, im.true_camera.height)
+        else:
+            rel = os.path.join("images", im.image_id + ".tif")
+            _rpc_tif(os.path.join(root, rel), im, block.terrain, texture)
         paths["images"][im.image_id] = rel
     for name, (z, gt, _) in block.dems.items():
         rel = os.path.join("dems", name + ".tif")

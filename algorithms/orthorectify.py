@@ -1,0 +1,79 @@
+"""rpcblock:orthorectify — orthoimages from images with (refined) RPCs and a DEM."""
+
+import os
+
+from qgis.core import (QgsProcessingOutputNumber, QgsProcessingParameterCrs,
+                       QgsProcessingParameterEnum, QgsProcessingParameterFolderDestination,
+                       QgsProcessingParameterNumber)
+
+from ..core.accuracy import utm_epsg
+from ..core.dem import VerticalReference
+from ..core.ortho import orthorectify
+from .base import RpcBlockAlgorithm
+from .compat import NUMBER_DOUBLE
+from .layers import read_images
+
+RESAMPLING = ["near", "bilinear", "cubic"]
+
+
+class OrthorectifyAlgorithm(RpcBlockAlgorithm):
+    NAME = "orthorectify"
+    GROUP_ID = "tools"
+    RESOLUTION = "RESOLUTION"
+    TARGET_CRS = "TARGET_CRS"
+    RESAMPLING = "RESAMPLING"
+    OUTPUT_FOLDER = "OUTPUT_FOLDER"
+    N_IMAGES = "N_IMAGES"
+
+    def displayName(self):  # noqa: N802 (QGIS API)
+        return self.tr("Orthorectify images")
+
+    def tags(self):
+        return self.tr("ortho,orthoimage,gdalwarp,rpc,dem").split(",")
+
+    def shortHelpString(self):  # noqa: N802 (QGIS API)
+        return self.tr(
+            "Warps every image onto the DEM with its RPCs through GDAL's warper: give the refined "
+            "images (OUTPUT_RPC_FOLDER of an adjustment, or rpcblock:exportrpc) to get orthoimages "
+            "that agree with each other and with the GCPs. DEM heights referenced to EGM96 or "
+            "EGM2008 are handled (the run fails when the geoid grid is missing). One GeoTIFF per "
+            "image, <image_id>_ortho.tif, in the target CRS (default: the UTM zone of the first "
+            "image) at the given resolution.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
+        self.add_image_parameters()
+        self.add_dem_parameters()
+        self.addParameter(QgsProcessingParameterNumber(
+            self.RESOLUTION, self.tr("Resolution (target CRS units, metres for UTM)"),
+            type=NUMBER_DOUBLE, defaultValue=5.0, minValue=1e-9))
+        self.addParameter(QgsProcessingParameterCrs(
+            self.TARGET_CRS, self.tr("Target CRS (empty: UTM zone of the block)"), optional=True))
+        self.addParameter(QgsProcessingParameterEnum(
+            self.RESAMPLING, self.tr("Resampling"), options=RESAMPLING, defaultValue=1))
+        self.addParameter(QgsProcessingParameterFolderDestination(
+            self.OUTPUT_FOLDER, self.tr("Output folder")))
+        self.addOutput(QgsProcessingOutputNumber(self.N_IMAGES, self.tr("Orthoimages written")))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+        models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
+        dem = self.parameterAsRasterLayer(parameters, self.DEM, context)
+        vertical = VerticalReference(self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
+        crs = self.parameterAsCrs(parameters, self.TARGET_CRS, context)
+        if crs.isValid() and crs.authid().upper().startswith("EPSG:"):
+            epsg = int(crs.authid().split(":")[1])
+        else:
+            first = next(iter(models.values()))
+            epsg = utm_epsg(first.lon_off, first.lat_off)
+        folder = self.parameterAsString(parameters, self.OUTPUT_FOLDER, context)
+        os.makedirs(folder, exist_ok=True)
+        res = self.parameterAsDouble(parameters, self.RESOLUTION, context)
+        resampling = RESAMPLING[self.parameterAsEnum(parameters, self.RESAMPLING, context)]
+        for k, (image_id, m) in enumerate(sorted(models.items())):
+            if feedback.isCanceled():
+                break
+            out = os.path.join(folder, image_id + "_ortho.tif")
+            self.run_core(orthorectify, m.source, dem.source(), out, res, epsg, vertical,
+                          resampling=resampling)
+            feedback.pushInfo(self.tr("{} -> {}").format(image_id, out))
+            feedback.setProgress(100.0 * (k + 1) / len(models))
+        return {self.OUTPUT_FOLDER: folder, self.N_IMAGES: len(models)}
