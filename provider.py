@@ -3,7 +3,7 @@
 import configparser
 import os
 
-from qgis.core import QgsProcessingProvider
+from qgis.core import QgsProcessingModelAlgorithm, QgsProcessingProvider
 from qgis.PyQt.QtGui import QIcon
 
 PROVIDER_ID = "rpcblock"
@@ -15,6 +15,20 @@ def plugin_version() -> str:
     parser = configparser.ConfigParser(interpolation=None)
     parser.read(os.path.join(PLUGIN_DIR, "metadata.txt"), encoding="utf-8")
     return parser.get("general", "version", fallback="unknown")
+
+
+class ShippedModel(QgsProcessingModelAlgorithm):
+    """A model file of the plugin, listed under the id ``rpcblock:<file name>``."""
+
+    def __init__(self, model_id):
+        super().__init__()
+        self._model_id = model_id
+
+    def name(self):
+        return self._model_id
+
+    def displayName(self):  # noqa: N802 (QGIS API)
+        return super().name()
 
 
 class RpcBlockProvider(QgsProcessingProvider):
@@ -40,3 +54,14 @@ class RpcBlockProvider(QgsProcessingProvider):
 
         for alg in all_algorithms():
             self.addAlgorithm(alg)
+        # Models shipped in models/ appear in the toolbox like the algorithms,
+        # with a stable lowercase id: the file's base name.
+        # The Python objects are kept: their overrides must outlive this call.
+        self._models = []
+        folder = os.path.join(PLUGIN_DIR, "models")
+        for name in sorted(os.listdir(folder)) if os.path.isdir(folder) else []:
+            if name.endswith(".model3"):
+                model = ShippedModel(os.path.splitext(name)[0])
+                if model.fromFile(os.path.join(folder, name)):
+                    self._models.append(model)
+                    self.addAlgorithm(model)

@@ -36,6 +36,10 @@ FLAG_ADVANCED = _pick(Qgis, "ProcessingParameterFlag", "Advanced",
                       lambda: __import__("qgis.core", fromlist=["QgsProcessingParameterDefinition"])
                       .QgsProcessingParameterDefinition.Flag.FlagAdvanced)
 
+FILE_FOLDER = _pick(Qgis, "ProcessingFileParameterBehavior", "Folder",
+                    lambda: __import__("qgis.core", fromlist=["QgsProcessingParameterFile"])
+                    .QgsProcessingParameterFile.Behavior.Folder)
+
 if Qgis.versionInt() >= 33800:
     from qgis.PyQt.QtCore import QMetaType
 

@@ -2,7 +2,8 @@
 
 import os
 
-from qgis.core import (QgsProcessingOutputNumber, QgsProcessingParameterCrs,
+from qgis.core import (QgsProcessingException, QgsProcessingOutputNumber,
+                       QgsProcessingParameterCrs, QgsProcessingParameterFile,
                        QgsProcessingParameterEnum, QgsProcessingParameterFolderDestination,
                        QgsProcessingParameterNumber)
 
@@ -10,7 +11,7 @@ from ..core.accuracy import utm_epsg
 from ..core.dem import VerticalReference
 from ..core.ortho import orthorectify
 from .base import RpcBlockAlgorithm
-from .compat import NUMBER_DOUBLE
+from .compat import FILE_FOLDER, NUMBER_DOUBLE
 from .layers import read_images
 
 RESAMPLING = ["near", "bilinear", "cubic"]
@@ -22,6 +23,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
     RESOLUTION = "RESOLUTION"
     TARGET_CRS = "TARGET_CRS"
     RESAMPLING = "RESAMPLING"
+    RPC_FOLDER = "RPC_FOLDER"
     OUTPUT_FOLDER = "OUTPUT_FOLDER"
     N_IMAGES = "N_IMAGES"
 
@@ -50,12 +52,27 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
             self.TARGET_CRS, self.tr("Target CRS (empty: UTM zone of the block)"), optional=True))
         self.addParameter(QgsProcessingParameterEnum(
             self.RESAMPLING, self.tr("Resampling"), options=RESAMPLING, defaultValue=1))
+        rpc = QgsProcessingParameterFile(
+            self.RPC_FOLDER, self.tr("Refined RPC folder (use <image_id>.vrt from it)"),
+            behavior=FILE_FOLDER, optional=True)
+        rpc.setHelp(self.tr("OUTPUT_RPC_FOLDER of an adjustment or of rpcblock:exportrpc: each "
+                            "image is then replaced by its refined VRT there."))
+        self.addParameter(rpc)
         self.addParameter(QgsProcessingParameterFolderDestination(
             self.OUTPUT_FOLDER, self.tr("Output folder")))
         self.addOutput(QgsProcessingOutputNumber(self.N_IMAGES, self.tr("Orthoimages written")))
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
         models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
+        rpc_folder = self.parameterAsFile(parameters, self.RPC_FOLDER, context)
+        if rpc_folder:
+            from ..core.rpc import read_rpc
+            for image_id in list(models):
+                path = os.path.join(rpc_folder, image_id + ".vrt")
+                if not os.path.exists(path):
+                    raise QgsProcessingException(
+                        f"The refined RPC folder has no {image_id}.vrt for image '{image_id}'.")
+                models[image_id] = self.run_core(read_rpc, path, image_id)
         dem = self.parameterAsRasterLayer(parameters, self.DEM, context)
         vertical = VerticalReference(self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
         crs = self.parameterAsCrs(parameters, self.TARGET_CRS, context)

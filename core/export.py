@@ -189,7 +189,8 @@ def write_vrt(path: str, rpc: RpcModel, source: str) -> None:
     vrt.FlushCache()
     vrt = None
     src = None
-    text = open(tmp, encoding="utf-8").read()
+    with open(tmp, encoding="utf-8") as f:
+        text = f.read()
     os.remove(tmp)
     # Absolute source paths: the output folder is usually not next to the
     # originals, and the VRT must keep working when moved.

@@ -107,3 +107,30 @@ def test_main_job_through_qgis_process(tmp_path):
     assert res["N_CHECK"] == 18 and res["CONVERGED"] == 1
     assert res["RMS_PLANE"] < 7.5 and res["RMS_PX"] < 1.0
     assert (tmp_path / "i.csv").exists() and (tmp_path / "r.csv").exists()
+
+
+def test_shipped_model_runs_headless(tmp_path):
+    """models/rpcblock_workflow.model3 through `qgis_process.bin run <model file>`:
+    geoposition -> exportrpc -> orthorectify on a simulated block."""
+    profile = _fresh_profile(tmp_path, ROOT)
+    block = tmp_path / "block"
+    qgis_process_json(profile, "run", "rpcblock:simulateblock", "--", "PRESET=0", "CAMERAS=1",
+                      "DEMS=1", f"OUTPUT_FOLDER={block}")
+    images = sorted((block / "images").iterdir())
+    out = tmp_path / "out"
+    out.mkdir()
+    res = qgis_process_json(
+        profile, "run", os.path.join(ROOT, "models", "rpcblock_workflow.model3"), "--",
+        *[f"IMAGES={p}" for p in images], f"MEASUREMENTS={block / 'measurements.csv'}",
+        f"GCPS={block / 'gcps.gpkg'}", f"CHECKPOINTS={block / 'checkpoints.gpkg'}",
+        f"DEM={block / 'dems' / 'srtm_like.tif'}", "DEM_VERTICAL=0", "DEM_SIGMA=4.5", "METHOD=1",
+        "RESOLUTION=40", f"geoposition:POINTS={out / 'points.gpkg'}",
+        f"geoposition:IMAGE_PARAMETERS={out / 'images.csv'}",
+        f"geoposition:RESIDUALS={out / 'residuals.csv'}",
+        f"geoposition:REPORT={out / 'report.html'}", f"exportrpc:RPC_FOLDER={out / 'rpc'}",
+        f"orthorectify:ORTHO_FOLDER={out / 'ortho'}")["results"]
+    assert len(list((out / "ortho").glob("*_ortho.tif"))) == 4
+    assert len(list((out / "rpc").glob("*.vrt"))) == 4
+    assert (out / "report.html").exists()
+    listing = qgis_process_json(profile, "list")
+    assert "rpcblock:rpcblock_workflow" in listing["providers"]["rpcblock"]["algorithms"]
