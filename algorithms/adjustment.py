@@ -258,6 +258,16 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             sink.addFeature(point_feature(fields, state.lon[k], state.lat[k], state.h[k], vals),
                             QgsFeatureSink.Flag.FastInsert)
         out = {self.OUTPUT_POINTS: dest_points}
+        if context.willLoadLayerOnCompletion(dest_points):
+            from .styles import PointsStyler
+            plane = np.hypot(acc.dx, acc.dy)
+            span_m = 111_000.0 * max(float(np.ptp(state.lat)), 1e-6)
+            exaggeration = 0.05 * span_m / max(float(plane.max()) if plane.size else 1.0, 1e-3)
+            exaggeration = float(10 ** np.floor(np.log10(max(exaggeration, 1.0))))
+            # The styler must outlive this call: QGIS runs it after the algorithm.
+            AdjustmentAlgorithm._styler = PointsStyler(exaggeration)
+            context.layerToLoadOnCompletionDetails(dest_points).setPostProcessor(
+                AdjustmentAlgorithm._styler)
         img_rms, img_n = per_image_rms(problem, result.residuals, ~result.flagged)
         params = to_pixel_params(problem, state.bias)
         if self.OUTPUT_IMAGES in parameters and parameters[self.OUTPUT_IMAGES] is not None:

@@ -159,3 +159,22 @@ def test_html_report(provider, nadir_block, tmp_path):
         assert words in text, words
     assert text.count("data:image/png;base64") >= 3     # vectors, boxes, convergence
     assert f"{res['RMS_PLANE']:.2f}" in text
+
+
+def test_points_style_colours_roles_and_draws_error_arrows(provider, nadir_block, tmp_path):
+    import processing
+    from qgis.core import QgsExpression, QgsVectorLayer
+    from rpcblock.algorithms.styles import error_arrow_expression, points_renderer
+    res = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=0))
+    layer = QgsVectorLayer(res["OUTPUT_POINTS"])
+    layer.setRenderer(points_renderer(200.0))
+    r = layer.renderer()
+    assert r.classAttribute() == "role"
+    cats = r.categories()      # keep the copies alive: symbol() points into them
+    assert [c.value() for c in cats] == ["control", "check", "tie"]
+    check = cats[1].symbol()
+    assert check.symbolLayerCount() == 2
+    assert "dx_m" in check.symbolLayer(1).geometryExpression()
+    assert not QgsExpression(error_arrow_expression(200.0)).hasParserError()
+    assert os.path.exists(os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
+        os.path.abspath(__file__)))), "styles", "adjusted_points.qml"))
