@@ -227,14 +227,17 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         return problem, dem
 
     def report_domain(self, problem, estimate, feedback):
-        """Warn about measurements whose ray meets the DEM far outside the
-        RPC's normalised domain (the model extrapolates there)."""
+        """Warnings (returned; shown and reported with the result's) about
+        measurements whose ray meets the DEM far outside the RPC's normalised
+        domain (the model extrapolates there)."""
         per = estimate.per_measurement
+        messages = []
         for i in np.nonzero(per.outside_domain)[0][:20]:
-            feedback.pushWarning(self.tr(
+            messages.append(self.tr(
                 "Point '{}' in image '{}' lies far outside the RPC's domain (extrapolated "
                 "model).").format(problem.point_ids[problem.obs_point[i]],
                                   problem.image_ids[problem.obs_image[i]]))
+        return messages
 
     # ---------------------------------------------------------- writing
     def write_outputs(self, parameters, context, feedback, problem, result):

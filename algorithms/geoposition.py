@@ -76,7 +76,7 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
         steps.setCurrentStep(1)
         steps.pushInfo(self.tr("Ray tracing onto the DEM"))
         state, est = self.run_core(initial_state, problem, dem)
-        self.report_domain(problem, est, steps)
+        domain_warnings = self.report_domain(problem, est, steps)
         if steps.isCanceled():
             raise QgsProcessingException(self.tr("Cancelled."))
         d = self.parameterAsDouble
@@ -116,5 +116,6 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                     tol_height=d(parameters, self.TOL_HEIGHT, context), precision=precision)
                 result = self.run_core(l1_refinement, problem, dem, result.state, l1,
                                        progress=self.progress_callback(steps))
+        result.warnings = domain_warnings + list(result.warnings)
         steps.setCurrentStep(4)
         return self.write_outputs(parameters, context, feedback, problem, result)

@@ -100,7 +100,7 @@ class L1Algorithm(_FixedMethod):
             return super().processAlgorithm(parameters, context, feedback)
         problem, dem = self.read_problem(parameters, context, feedback)
         state, est = self.run_core(initial_state, problem, dem)
-        self.report_domain(problem, est, feedback)
+        domain_warnings = self.report_domain(problem, est, feedback)
         if pts is not None:
             xform = QgsCoordinateTransform(pts.sourceCrs(), wgs84(), context.transformContext())
             index = {p: k for k, p in enumerate(problem.point_ids.tolist())}
@@ -135,4 +135,5 @@ class L1Algorithm(_FixedMethod):
             precision=self.parameterAsBool(parameters, self.PRECISION, context))
         result = self.run_core(l1_refinement, problem, dem, state, l1,
                                progress=self.progress_callback(feedback))
+        result.warnings = domain_warnings + list(result.warnings)
         return self.write_outputs(parameters, context, feedback, problem, result)
