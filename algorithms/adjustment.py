@@ -11,7 +11,8 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, Qgs
                        QgsProcessingParameterNumber)
 
 from ..core.accuracy import check_accuracy, per_image_rms, per_point_rms
-from ..core.block import PARAM_NAMES, BiasModel, Role, Sigmas, build_problem, to_pixel_params
+from ..core.block import (PARAM_NAMES, BiasModel, Role, Sigmas, build_problem,
+                          supported_bias_model, to_pixel_params)
 from ..core.rpc import PixelConvention
 from .base import RpcBlockAlgorithm
 from .compat import (FIELD_ANY, FLAG_ADVANCED, NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_VECTOR_POINT,
@@ -219,6 +220,13 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),
                        self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
         model = BIAS_MODELS[self.parameterAsEnum(parameters, self.BIAS_MODEL, context)]
+        n_gcp = len(control)
+        model, message = supported_bias_model(model, n_gcp)
+        if message:
+            feedback.pushWarning(message)
+            self.model_warnings = [message]
+        else:
+            self.model_warnings = []
         problem = self.run_core(build_problem, models, meas, control, check, model,
                                 self.sigmas(parameters, context))
         feedback.pushInfo(self.tr(
@@ -309,6 +317,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                 "Possible blunder: point '{}' in image '{}' (row {}), residual {:.1f} px").format(
                     problem.point_ids[p], problem.image_ids[problem.obs_image[i]],
                     problem.obs_row[i], float(np.hypot(*result.residuals[i]))))
+        result.warnings = list(getattr(self, "model_warnings", [])) + list(result.warnings)
         for w in result.warnings:
             feedback.pushWarning(w)
         feedback.pushInfo(self.tr("{}: {} after {} iterations; sigma0 {:.3f}").format(

@@ -54,6 +54,20 @@ class BiasModel(enum.Enum):
 PARAM_NAMES = ("e0", "e1", "e2", "f0", "f1", "f2")
 
 
+def supported_bias_model(model: BiasModel, n_gcp: int):
+    """The bias model to use with ``n_gcp`` GCPs, and a message when it differs.
+
+    One or two GCPs cannot fix drift or affine terms (measured on the presets:
+    with two GCPs the affine model gives 3.3 m instead of 2.0 m for the shift
+    model on the ZY-3-like nadir block), so they fall back to the shift model.
+    Without GCPs (free network) the requested model is kept: its priors hold it.
+    """
+    if 0 < n_gcp < 3 and model is not BiasModel.SHIFT:
+        return BiasModel.SHIFT, (f"The {model.name.lower()} bias model needs 3 GCPs or more; with "
+                                 f"{n_gcp} the shift model (e0, f0) is used.")
+    return model, None
+
+
 class Role(enum.IntEnum):
     """Role of a point in the adjustment."""
 

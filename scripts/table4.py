@@ -2,7 +2,8 @@
 """Check-point accuracy of weak-convergence blocks in the layout of the seed
 paper's Table 4: nadir images only, free network and 2, 4, 8 GCPs (paper
 layout), fine, SRTM-like and ASTER-like DEMs, planar and planar + L1, and the
-3D bundle adjustment reported as failing where it must.
+3D bundle adjustment reported as failing where it must. Affine bias model,
+shift only with one or two GCPs (as rpcblock:geoposition does).
 
 Usage: .venv/bin/python scripts/table4.py [--preset TH-1-like ZY-3-like] [--json out.json]
 Prints a Markdown table per preset (RMS in metres, UTM) and one JSON line.
@@ -18,6 +19,7 @@ import numpy as np
 
 def main(argv=None):
     from rpcblock.core.accuracy import check_accuracy
+    from rpcblock.core.block import BiasModel, supported_bias_model
     from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
     from rpcblock.core.l1 import l1_refinement
     from rpcblock.core.planar import planar_adjustment
@@ -42,7 +44,8 @@ def main(argv=None):
         print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for dem_name in ("fine", "srtm_like", "aster_like"):
             for n in args.gcps:
-                sc = make_scenario(nadir, n, dem_name)
+                model, _ = supported_bias_model(BiasModel.AFFINE, n)
+                sc = make_scenario(nadir, n, dem_name, bias_model=model)
                 chk = sc.problem.role == 1
                 dem_rms = float(np.sqrt(np.mean((sc.dem.sample(sc.truth[chk, 0], sc.truth[chk, 1])
                                                  - sc.truth[chk, 2]) ** 2)))
