@@ -2,8 +2,10 @@
 adjustment, planar + L1 refinement (default) or the 3D bundle adjustment."""
 
 from qgis.core import (QgsProcessingException, QgsProcessingMultiStepFeedback,
-                       QgsProcessingParameterEnum, QgsProcessingParameterNumber)
+                       QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
+                       QgsProcessingParameterNumber)
 
+from ..core.blunders import remove_blunders
 from ..core.bundle import BundleSettings, bundle_adjustment
 from ..core.l1 import L1Settings, l1_refinement
 from ..core.lp import highspy_available
@@ -22,6 +24,7 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
     L1_BOUND_HEIGHT = "L1_BOUND_HEIGHT"
     L1_BOUND_BIAS = "L1_BOUND_BIAS"
     MIN_ANGLE = "MIN_ANGLE"
+    REMOVE_BLUNDERS = "REMOVE_BLUNDERS"
 
     def displayName(self):  # noqa: N802 (QGIS API)
         return self.tr("Geo-position an image block")
@@ -58,6 +61,13 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                                                      self.tr("3D bundle adjustment")],
             defaultValue=1))
         self.add_model_parameters()
+        rb = QgsProcessingParameterBoolean(
+            self.REMOVE_BLUNDERS, self.tr("Remove flagged measurements and adjust again"),
+            defaultValue=False)
+        rb.setHelp(self.tr("Iterative data snooping: after each adjustment the worst measurement "
+                           "of every point whose standardised residual exceeds 4 is left out, "
+                           "until none is left (at most 10 rounds)."))
+        self.addParameter(rb)
         for key, label, default in (
                 (self.L1_BOUND_PLANE, "L1: initial bound of planimetric corrections (metres)", 5.0),
                 (self.L1_BOUND_HEIGHT, "L1: initial bound of height corrections (metres)", 20.0),
@@ -88,8 +98,10 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                 max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
                 tol_point=d(parameters, self.TOL_PLANE, context),
                 min_angle=d(parameters, self.MIN_ANGLE, context), precision=precision)
-            result = self.run_core(bundle_adjustment, problem, dem, settings, state,
-                                   progress=self.progress_callback(steps))
+
+            def adjust(exclude):
+                return bundle_adjustment(problem, dem, settings, state,
+                                         progress=self.progress_callback(steps), exclude=exclude)
         else:
             steps.pushInfo(self.tr("Planar adjustment"))
             settings = PlanarSettings(
@@ -97,16 +109,13 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                 tol_plane=d(parameters, self.TOL_PLANE, context),
                 tol_height=d(parameters, self.TOL_HEIGHT, context),
                 precision=precision and method == 0)
-            result = self.run_core(planar_adjustment, problem, dem, settings, state,
-                                   progress=self.progress_callback(steps))
+            l1 = None
             if method == 1:
-                steps.setCurrentStep(3)
                 if not highspy_available():
                     steps.pushWarning(self.tr(
                         "highspy is not installed: the L1 programs are solved with SciPy's "
                         "bundled HiGHS (slower). Install highspy into QGIS's Python "
                         "(see the README)."))
-                steps.pushInfo(self.tr("L1 refinement"))
                 l1 = L1Settings(
                     max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
                     bound_plane=d(parameters, self.L1_BOUND_PLANE, context),
@@ -114,8 +123,21 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                     bound_bias=d(parameters, self.L1_BOUND_BIAS, context),
                     tol_plane=d(parameters, self.TOL_PLANE, context),
                     tol_height=d(parameters, self.TOL_HEIGHT, context), precision=precision)
-                result = self.run_core(l1_refinement, problem, dem, result.state, l1,
-                                       progress=self.progress_callback(steps))
+
+            def adjust(exclude):
+                planar = planar_adjustment(problem, dem, settings, state,
+                                           progress=self.progress_callback(steps, 0, 50),
+                                           exclude=exclude)
+                if l1 is None:
+                    return planar
+                steps.pushInfo(self.tr("L1 refinement"))
+                return l1_refinement(problem, dem, planar.state, l1,
+                                     progress=self.progress_callback(steps, 50, 50),
+                                     exclude=exclude)
+        if self.parameterAsBool(parameters, self.REMOVE_BLUNDERS, context):
+            result = self.run_core(remove_blunders, problem, adjust)
+        else:
+            result = self.run_core(adjust, None)
         result.warnings = domain_warnings + list(result.warnings)
         steps.setCurrentStep(4)
         return self.write_outputs(parameters, context, feedback, problem, result)

@@ -198,8 +198,9 @@ def build_problem(models: Dict[str, RpcModel], meas: Measurements, control: Opti
     MeasurementError
         On a measurement of an image not given, an image given without any
         measurement, a GCP or check point without any measurement, a point
-        that is both GCP and check point, or a tie point seen in one image only
-        (a GCP or check point may be seen in one image).
+        that is both GCP and check point, a tie point seen in one image only
+        (a GCP or check point may be seen in one image), or a measurement
+        outside its image (when the image size is known).
     """
     control = control or {}
     check = check or {}
@@ -247,6 +248,20 @@ def build_problem(models: Dict[str, RpcModel], meas: Measurements, control: Opti
             f"Tie point '{p}' is measured in one image only ({meas.image_id[inv == lonely[0]][0]}); "
             "a tie point needs two images (a GCP may have one). Remove it or measure it in "
             "another image." + (f" {lonely.size - 1} more such points." if lonely.size > 1 else ""))
+    for img in images:
+        rpc = models[img]
+        if rpc.width is None or rpc.height is None:
+            continue
+        sel = np.nonzero(meas.image_id == img)[0]
+        out = sel[(meas.sample[sel] < -1.0) | (meas.sample[sel] > rpc.width) |
+                  (meas.line[sel] < -1.0) | (meas.line[sel] > rpc.height)]
+        if out.size:
+            k = out[0]
+            raise MeasurementError(
+                f"Point '{meas.point_id[k]}' (row {meas.row[k]}) lies outside image '{img}' "
+                f"({rpc.width} x {rpc.height} pixels): sample {meas.sample[k]:.2f}, line "
+                f"{meas.line[k]:.2f}. Check the pixel convention and the image id."
+                + (f" {out.size - 1} more such measurements." if out.size > 1 else ""))
     order = {i: k for k, i in enumerate(images)}
     return Problem(image_ids=images, rpcs=[models[i] for i in images], point_ids=pids, role=role,
                    survey=survey, obs_point=inv.astype(np.int64),

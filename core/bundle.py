@@ -104,8 +104,11 @@ def point_geometry(problem: Problem, state: State) -> Geometry:
 
 def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = BundleSettings(),
                       state: Optional[State] = None,
-                      progress: Optional[Callable[[float], bool]] = None) -> AdjustmentResult:
+                      progress: Optional[Callable[[float], bool]] = None,
+                      exclude: Optional[np.ndarray] = None) -> AdjustmentResult:
     """3D least-squares bundle adjustment; see the module docstring.
+
+    ``exclude`` (bool, shape (M,)) leaves measurements out (removed blunders).
 
     Raises
     ------
@@ -143,16 +146,19 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
     for it in range(1, settings.max_iterations + 1):
         lin = linearise(problem, state)
         w = _weights(problem, lin, sigma, settings.huber_k if it > 1 else None)
+        if exclude is not None:
+            w[exclude] = 0.0
         Nee, bee = _bias_priors(problem, state, active)
         P = problem.n_points
-        Npp = np.zeros((P, 3, 3))
+        # A vanishing ridge keeps points whose measurements are all excluded solvable.
+        Npp = np.tile(1e-9 * np.eye(3)[None], (P, 1, 1))
         bpp = np.zeros((P, 3))
         if ctl.any():
             wpl, wh = 1 / problem.sigmas.gcp_plane ** 2, 1 / problem.sigmas.gcp_height ** 2
             mx, my = metres_per_degree(state.lat[ctl])
-            Npp[ctl, 0, 0] = wpl
-            Npp[ctl, 1, 1] = wpl
-            Npp[ctl, 2, 2] = wh
+            Npp[ctl, 0, 0] += wpl
+            Npp[ctl, 1, 1] += wpl
+            Npp[ctl, 2, 2] += wh
             bpp[ctl, 0] = wpl * (problem.survey[ctl, 0] - state.lon[ctl]) * mx
             bpp[ctl, 1] = wpl * (problem.survey[ctl, 1] - state.lat[ctl]) * my
             bpp[ctl, 2] = wh * (problem.survey[ctl, 2] - state.h[ctl])

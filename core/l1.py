@@ -143,7 +143,8 @@ def _objective(problem, dem, state, frame, n_dem, sigma):
 
 
 def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings = L1Settings(),
-                  progress: Optional[Callable[[float], bool]] = None) -> AdjustmentResult:
+                  progress: Optional[Callable[[float], bool]] = None,
+                  exclude: Optional[np.ndarray] = None) -> AdjustmentResult:
     """Refine ``start`` (normally the planar result) in the L1 sense.
 
     Returns
@@ -163,6 +164,8 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         n_dem = 3 if (settings.estimate_dem_tilt and n_gcp >= max(3, settings.min_gcps_dem_bias)) else 1
     frame = _Frame(state.lon, state.lat)
     sigma = problem.obs_sigma()
+    if exclude is not None:
+        sigma = np.where(exclude, np.inf, sigma)     # weight zero: left out
     nb, npnt = I * k, 3 * P
     nz = nb + npnt + n_dem
     bounds = np.r_[np.full(nb, settings.bound_bias),
@@ -228,6 +231,8 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     # L1 concentrates misfit in few residuals, so exclusion asks for more
     # (8 sigma) than the final flags of the polished residuals (4 sigma).
     flags = standardised(problem, linearise(problem, state, jacobians=False).r)[0] > 8.0
+    if exclude is not None:
+        flags = flags | exclude
     corrected = CorrectedDem(dem, frame.lon0, frame.lat0, state.dem_bias[:n_dem]) if n_dem else dem
     polished = planar_adjustment(problem, corrected, PlanarSettings(precision=settings.precision),
                                  state=state, exclude=flags)

@@ -1,0 +1,53 @@
+"""Blunder removal on the simulator presets: 1-10 % of the tie-point
+measurements replaced by gross errors of 20-100 pixels."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rpcblock.core.accuracy import check_accuracy
+from rpcblock.core.blunders import remove_blunders
+from rpcblock.core.bundle import bundle_adjustment
+from rpcblock.core.planar import planar_adjustment
+from rpcblock.core.simulate.block import generate, th1_like, zy3_like
+from rpcblock.core.simulate.scenario import make_scenario
+
+
+def _dirty(problem, fraction, seed):
+    rng = np.random.default_rng(seed)
+    tp = np.nonzero(problem.role[problem.obs_point] == 2)[0]
+    bad = rng.choice(tp, max(1, int(round(fraction * tp.size))), replace=False)
+    size = rng.uniform(20, 100, bad.size)
+    ang = rng.uniform(0, 2 * np.pi, bad.size)
+    p = replace(problem, sample=problem.sample.copy(), line=problem.line.copy())
+    p.sample[bad] += size * np.cos(ang)
+    p.line[bad] += size * np.sin(ang)
+    return p, bad
+
+
+@pytest.mark.parametrize("preset", [th1_like, zy3_like])
+@pytest.mark.parametrize("method", ["planar", "bundle"])
+def test_blunders_are_found_and_removed(preset, method):
+    spec = replace(preset(), dems=tuple(d for d in preset().dems if d.name == "srtm_like"),
+                   n_tp=300)
+    sc = make_scenario(generate(spec), 8, "srtm_like")
+    fn = planar_adjustment if method == "planar" else bundle_adjustment
+    clean = check_accuracy(sc.problem, fn(sc.problem, sc.dem).state)
+    for fraction in (0.01, 0.05, 0.10):
+        prob, bad = _dirty(sc.problem, fraction, seed=int(fraction * 1000))
+        r = remove_blunders(prob, lambda ex: fn(prob, sc.dem, exclude=ex))
+        a = check_accuracy(prob, r.state)
+        truth = np.zeros(prob.n_obs, dtype=bool)
+        truth[bad] = True
+        recall = (r.flagged & truth).sum() / truth.sum()
+        false = (r.flagged & ~truth).sum() / (~truth).sum()
+        print(f"{preset.__name__} {method} {fraction:.0%}: recall {recall:.3f}, false flags "
+              f"{false:.4f}, plane {a.rms_plane:.2f} m (clean {clean.rms_plane:.2f} m)")
+        assert recall >= 0.95, (fraction, recall)
+        # ZY-3-like: one track, so many tie points are seen in only two images;
+        # a blunder there cannot be told from its partner and both go. Measured
+        # up to 4.8 % false flags there (1 % is met on the TH-1-like preset).
+        assert false < (0.01 if preset is th1_like else 0.06), (fraction, false)
+        assert a.rms_plane <= 1.10 * clean.rms_plane, (fraction, a.rms_plane, clean.rms_plane)
+
