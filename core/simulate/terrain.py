@@ -51,13 +51,16 @@ class Terrain:
         x = np.linspace(-extent_m / 2, extent_m / 2, 200)
         X, Y = np.meshgrid(x, x)
         z = t._at_xy(X, Y)
-        scale = relief / (z.max() - z.min())
+        scale = relief / (z.max() - z.min()) if relief > 0 else 0.0
         return cls(lon0, lat0, base - scale * z.min(), amp * scale, t.kx, t.ky, t.phases)
 
     def rescaled(self, lon, lat, relief, base) -> "Terrain":
         """The same shape scaled so that its heights at the sample points
         ``lon, lat`` (degrees) span ``base`` to ``base + relief`` metres."""
         z = self.height(lon, lat) - self.base
+        if relief <= 0 or z.max() - z.min() <= 0:
+            return Terrain(self.lon0, self.lat0, float(base), self.amplitudes * 0.0, self.kx,
+                           self.ky, self.phases)
         scale = relief / (z.max() - z.min())
         return Terrain(self.lon0, self.lat0, base - scale * z.min(), self.amplitudes * scale,
                        self.kx, self.ky, self.phases)
