@@ -219,6 +219,9 @@ class Dem:
         col = (x - gt[0]) / gt[1]
         row = (y - gt[3]) / gt[5]
         inside = (col >= 0) & (col <= cols) & (row >= 0) & (row <= rows)
+        # NaN coordinates (points without a position) are simply outside.
+        col = np.where(inside, col, 0.0)
+        row = np.where(inside, row, 0.0)
         out = np.full(col.shape, np.nan)
         if self.interpolation == "nearest":
             c = np.clip(np.floor(col).astype(np.int64), 0, cols - 1)
@@ -268,6 +271,8 @@ class Dem:
         col = (lon.ravel() - gt[0]) / gt[1]
         row = (lat.ravel() - gt[3]) / gt[5]
         inside = (col >= 0) & (col <= cols) & (row >= 0) & (row <= rows)
+        col = np.where(inside, col, 0.5)
+        row = np.where(inside, row, 0.5)
         cc = np.clip(col - 0.5, 0.0, cols - 1.0)
         rr = np.clip(row - 0.5, 0.0, rows - 1.0)
         c0 = np.minimum(cc.astype(np.int64), max(cols - 2, 0))

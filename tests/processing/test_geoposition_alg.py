@@ -178,3 +178,47 @@ def test_points_style_colours_roles_and_draws_error_arrows(provider, nadir_block
     assert not QgsExpression(error_arrow_expression(200.0)).hasParserError()
     assert os.path.exists(os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
         os.path.abspath(__file__)))), "styles", "adjusted_points.qml"))
+
+
+def _gcp_layer(path, rows, with_z=True):
+    from osgeo import ogr, osr
+    ds = ogr.GetDriverByName("GPKG").CreateDataSource(path)
+    srs = osr.SpatialReference()
+    srs.ImportFromEPSG(4326)
+    srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+    lyr = ds.CreateLayer("g", srs, ogr.wkbPoint25D if with_z else ogr.wkbPoint)
+    lyr.CreateField(ogr.FieldDefn("point_id", ogr.OFTString))
+    for pid, lon, lat, h in rows:
+        f = ogr.Feature(lyr.GetLayerDefn())
+        f.SetField("point_id", pid)
+        g = ogr.Geometry(ogr.wkbPoint25D if with_z else ogr.wkbPoint)
+        if with_z:
+            g.AddPoint(lon, lat, h)
+        else:
+            g.AddPoint_2D(lon, lat)
+        f.SetGeometry(g)
+        lyr.CreateFeature(f)
+    ds = None
+    return path
+
+
+@pytest.mark.parametrize("case,words", [
+    ("duplicate", "appears twice"), ("no_height", "has no height"), ("unmeasured", "no image measurement")])
+def test_bad_gcp_layers_are_named(provider, nadir_block, tmp_path, case, words):
+    import processing
+    from qgis.core import QgsProcessingException, QgsVectorLayer
+    src = {f["point_id"]: f.geometry().constGet() for f in QgsVectorLayer(
+        nadir_block["gcps"]).getFeatures()}
+    rows = [(k, p.x(), p.y(), p.z()) for k, p in src.items()]
+    with_z = True
+    if case == "duplicate":
+        rows.append(rows[0])
+    elif case == "no_height":
+        with_z = False
+    else:
+        rows.append(("NOWHERE", rows[0][1], rows[0][2], rows[0][3]))
+    path = _gcp_layer(str(tmp_path / "g.gpkg"), rows, with_z)
+    with pytest.raises(QgsProcessingException, match=words):
+        processing.run("rpcblock:geoposition", _params(dict(nadir_block, gcps=path), tmp_path,
+                                                       GCP_HEIGHT_FIELD=""))
+    assert not os.path.exists(tmp_path / "points.gpkg")

@@ -1,0 +1,85 @@
+"""Bad inputs get errors that name the point, image or field at fault."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rpcblock.core.block import BiasModel, build_problem, supported_bias_model
+from rpcblock.core.errors import MeasurementError
+from rpcblock.core.measurements import Measurements
+from rpcblock.core.planar import PlanarSettings, planar_adjustment
+from rpcblock.core.simulate.block import generate, subset, th1_like
+from rpcblock.core.simulate.scenario import make_scenario
+
+
+@pytest.fixture(scope="module")
+def block():
+    return subset(generate(replace(th1_like(), dems=tuple(d for d in th1_like().dems
+                                                          if d.name == "srtm_like"))),
+                  cameras=("NAD",))
+
+
+def _meas(rows):
+    return Measurements.from_rows(*zip(*rows))
+
+
+def test_duplicated_pair_is_named():
+    with pytest.raises(MeasurementError, match="point 'P1' is measured twice in image 'a'"):
+        _meas([("P1", "a", 1, 2), ("P1", "a", 3, 4)])
+
+
+def test_nan_and_text_coordinates_are_named():
+    with pytest.raises(MeasurementError, match=r"row 2 \(point 'P2', image 'a'\): line"):
+        _meas([("P1", "a", 1, 2), ("P2", "a", 3, float("nan"))])
+    with pytest.raises(MeasurementError, match="sample = 'x12' is not a number"):
+        _meas([("P1", "a", "x12", 2)])
+
+
+def test_measurement_outside_its_image(block):
+    m = block.measurements
+    s = m.sample.copy()
+    s[3] = -50.0
+    bad = Measurements(m.point_id, m.image_id, s, m.line, m.row)
+    with pytest.raises(MeasurementError, match=f"'{m.point_id[3]}'.*outside image "
+                                               f"'{m.image_id[3]}'"):
+        build_problem(block.rpcs, bad)
+
+
+def test_tie_point_in_one_image_is_refused(block):
+    m = block.measurements
+    keep = ~((m.point_id == "T0001") & (np.arange(len(m)) != np.nonzero(m.point_id == "T0001")[0][0]))
+    one = Measurements(m.point_id[keep], m.image_id[keep], m.sample[keep], m.line[keep],
+                       m.row[keep])
+    with pytest.raises(MeasurementError, match="Tie point 'T0001' is measured in one image only"):
+        build_problem(block.rpcs, one)
+
+
+def test_image_without_measurement_is_named(block):
+    models = dict(block.rpcs)
+    models["EXTRA"] = next(iter(models.values()))
+    with pytest.raises(MeasurementError, match="EXTRA"):
+        build_problem(models, block.measurements)
+
+
+def test_few_gcps_fall_back_to_shift():
+    assert supported_bias_model(BiasModel.AFFINE, 2)[0] is BiasModel.SHIFT
+    assert "needs 3 GCPs" in supported_bias_model(BiasModel.SHIFT_DRIFT, 1)[1]
+    assert supported_bias_model(BiasModel.AFFINE, 0) == (BiasModel.AFFINE, None)
+    assert supported_bias_model(BiasModel.AFFINE, 3) == (BiasModel.AFFINE, None)
+
+
+def test_iteration_limit_is_reported_not_hidden(block):
+    sc = make_scenario(block, 8, "srtm_like")
+    r = planar_adjustment(sc.problem, sc.dem, PlanarSettings(max_iterations=1))
+    assert not r.converged and r.reason == "iteration limit reached" and r.iterations == 1
+
+
+def test_point_off_the_dem_is_named(block):
+    from rpcblock.core.dem import Dem
+    sc = make_scenario(block, 8, "srtm_like")
+    z = sc.dem.heights.copy()
+    z[:, : z.shape[1] // 2] = np.nan          # half the DEM is nodata
+    half = Dem(heights=z, geotransform=sc.dem.geotransform, crs_wkt="")
+    with pytest.raises(MeasurementError, match="reaches the DEM"):
+        planar_adjustment(sc.problem, half)
