@@ -3,8 +3,7 @@ parameter table of an earlier run."""
 
 import os
 
-from qgis.core import (QgsProcessingException, QgsProcessingOutputFolder,
-                       QgsProcessingOutputNumber, QgsProcessingParameterFeatureSource,
+from qgis.core import (QgsProcessingException, QgsProcessingOutputNumber, QgsProcessingParameterFeatureSource,
                        QgsProcessingParameterFolderDestination)
 
 from ..core.export import export_refined

@@ -79,6 +79,17 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
             self.addParameter(p)
         self.add_outputs()
 
+    def l1_settings(self, parameters, context):
+        d = self.parameterAsDouble
+        return L1Settings(
+            max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
+            bound_plane=d(parameters, self.L1_BOUND_PLANE, context),
+            bound_height=d(parameters, self.L1_BOUND_HEIGHT, context),
+            bound_bias=d(parameters, self.L1_BOUND_BIAS, context),
+            tol_plane=d(parameters, self.TOL_PLANE, context),
+            tol_height=d(parameters, self.TOL_HEIGHT, context),
+            precision=self.parameterAsBool(parameters, self.PRECISION, context))
+
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
         method = self.parameterAsEnum(parameters, self.METHOD, context)
         steps = QgsProcessingMultiStepFeedback(4, feedback)
@@ -116,13 +127,7 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                         "highspy is not installed: the L1 programs are solved with SciPy's "
                         "bundled HiGHS (slower). Install highspy into QGIS's Python "
                         "(see the README)."))
-                l1 = L1Settings(
-                    max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
-                    bound_plane=d(parameters, self.L1_BOUND_PLANE, context),
-                    bound_height=d(parameters, self.L1_BOUND_HEIGHT, context),
-                    bound_bias=d(parameters, self.L1_BOUND_BIAS, context),
-                    tol_plane=d(parameters, self.TOL_PLANE, context),
-                    tol_height=d(parameters, self.TOL_HEIGHT, context), precision=precision)
+                l1 = self.l1_settings(parameters, context)
 
             def adjust(exclude):
                 planar = planar_adjustment(problem, dem, settings, state,

@@ -3,12 +3,12 @@ the estimators of rpcblock:geoposition as separate steps for the modeler."""
 
 import numpy as np
 from qgis.core import (QgsCoordinateTransform, QgsProcessingException,
-                       QgsProcessingParameterFeatureSource, QgsProcessingParameterNumber)
+                       QgsProcessingParameterFeatureSource)
 
 from ..core.block import from_pixel_params
-from ..core.l1 import L1Settings, l1_refinement
-from ..core.planar import initial_state, planar_adjustment
-from .compat import FLAG_ADVANCED, NUMBER_DOUBLE, SOURCE_VECTOR_ANY, SOURCE_VECTOR_POINT
+from ..core.l1 import l1_refinement
+from ..core.planar import initial_state
+from .compat import SOURCE_VECTOR_ANY, SOURCE_VECTOR_POINT
 from .geoposition import GeopositionAlgorithm
 from .layers import wgs84
 
@@ -124,15 +124,7 @@ class L1Algorithm(_FixedMethod):
                 if j is not None:
                     params[j] = [float(f[n]) for n in need[1:]]
             state.bias = from_pixel_params(problem, params)
-        d = self.parameterAsDouble
-        l1 = L1Settings(
-            max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
-            bound_plane=d(parameters, self.L1_BOUND_PLANE, context),
-            bound_height=d(parameters, self.L1_BOUND_HEIGHT, context),
-            bound_bias=d(parameters, self.L1_BOUND_BIAS, context),
-            tol_plane=d(parameters, self.TOL_PLANE, context),
-            tol_height=d(parameters, self.TOL_HEIGHT, context),
-            precision=self.parameterAsBool(parameters, self.PRECISION, context))
+        l1 = self.l1_settings(parameters, context)
         result = self.run_core(l1_refinement, problem, dem, state, l1,
                                progress=self.progress_callback(feedback))
         result.warnings = domain_warnings + list(result.warnings)

@@ -23,8 +23,8 @@ from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
 from .errors import CancelledError, ConvergenceError, RpcBlockError
 from .normal import _accumulate, _outer_sum, solve_step
-from .planar import AdjustmentResult, _bias_priors, _finish, _weights, initial_state
-from .raytrace import metres_per_degree
+from .planar import (AdjustmentResult, _bias_priors, _finish, _weights, initial_state,
+                     point_priors)
 
 
 class IllConditionedError(RpcBlockError):
@@ -136,7 +136,6 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
             "heights are not observable and a 3D bundle adjustment would return nonsense. Use the "
             "planar or planar + L1 method (METHOD 0 or 1), which take heights from the DEM.")
     active = list(problem.bias_model.active)
-    ctl = problem.role == Role.CONTROL
     sigma = problem.obs_sigma()
     history: List[dict] = []
     converged = False
@@ -150,18 +149,7 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
             w[exclude] = 0.0
         Nee, bee = _bias_priors(problem, state, active)
         P = problem.n_points
-        # A vanishing ridge keeps points whose measurements are all excluded solvable.
-        Npp = np.tile(1e-9 * np.eye(3)[None], (P, 1, 1))
-        bpp = np.zeros((P, 3))
-        if ctl.any():
-            wpl, wh = 1 / problem.sigmas.gcp_plane ** 2, 1 / problem.sigmas.gcp_height ** 2
-            mx, my = metres_per_degree(state.lat[ctl])
-            Npp[ctl, 0, 0] += wpl
-            Npp[ctl, 1, 1] += wpl
-            Npp[ctl, 2, 2] += wh
-            bpp[ctl, 0] = wpl * (problem.survey[ctl, 0] - state.lon[ctl]) * mx
-            bpp[ctl, 1] = wpl * (problem.survey[ctl, 1] - state.lat[ctl]) * my
-            bpp[ctl, 2] = wh * (problem.survey[ctl, 2] - state.h[ctl])
+        Npp, bpp = point_priors(problem, state, 3)
         sol = solve_step(lin.r, w, lin.A[:, :, active], lin.B, problem.obs_image,
                          problem.obs_point, problem.n_images, P, Nee, bee, Npp, bpp)
         if not (np.all(np.isfinite(sol.d_point)) and np.all(np.isfinite(sol.d_bias))):

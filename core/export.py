@@ -30,7 +30,7 @@ from typing import Optional
 import numpy as np
 
 from .errors import RpcError
-from .rpc import COEFF_KEYS, RpcModel, _terms
+from .rpc import COEFF_KEYS, RpcModel, _terms, fit_rational
 
 
 @dataclass(frozen=True)
@@ -84,32 +84,6 @@ def _grid(rpc, n_xy=15, n_h=7, offset=False, h_range=None):
     return loc.lon[ok], loc.lat[ok], H[ok]
 
 
-def _solve(T, r):
-    """Rational fit r ~ (T num) / (T den), den[0] = 1 (linearised, re-weighted)."""
-    den = np.zeros(20)
-    den[0] = 1.0
-    coef = None
-    for _ in range(3):
-        w = 1.0 / _rowdot(T, den)
-        A = np.hstack([T, -r[:, None] * T[:, 1:]]) * w[:, None]
-        b = r * w
-        scale = np.sqrt(np.sum(A * A, axis=0))
-        scale[scale == 0] = 1.0
-        As = A / scale
-        k = As.shape[1]
-        coef = np.linalg.lstsq(np.vstack([As, 1e-9 * np.eye(k)]), np.r_[b, np.zeros(k)],
-                               rcond=None)[0] / scale
-        den = np.r_[1.0, coef[20:]]
-    return coef[:20], den
-
-
-def _rowdot(T, c):
-    acc = T[:, 0] * c[0]
-    for k in range(1, T.shape[1]):
-        acc = acc + T[:, k] * c[k]
-    return acc
-
-
 def refine_rpc(rpc: RpcModel, params, h_range=None) -> RefinedRpc:
     """Fold the affine correction ``params`` (e0..f2, pixels and pixels per
     pixel) into ``rpc``; see the module docstring."""
@@ -149,8 +123,8 @@ def refine_rpc(rpc: RpcModel, params, h_range=None) -> RefinedRpc:
         T = _terms((lon - rpc.lon_off) / rpc.lon_scale, (lat - rpc.lat_off) / rpc.lat_scale,
                    (h - rpc.height_off) / rpc.height_scale)
         s_off, l_off = rpc.samp_off + e0, rpc.line_off + f0
-        sn, sd = _solve(T, (s - s_off) / rpc.samp_scale)
-        ln, ld = _solve(T, (l - l_off) / rpc.line_scale)
+        sn, sd = fit_rational(T, (s - s_off) / rpc.samp_scale, ridge=1e-9)
+        ln, ld = fit_rational(T, (l - l_off) / rpc.line_scale, ridge=1e-9)
         model = replace(rpc, samp_off=s_off, line_off=l_off, samp_num=sn, samp_den=sd,
                         line_num=ln, line_den=ld)
         method = "refit"

@@ -34,10 +34,10 @@ from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
 from .errors import CancelledError
 from .lp import solve_l1
-from .normal import covariances, solve_step
+from .normal import solve_step
 from .dem import CorrectedDem
 from .planar import (AdjustmentResult, PlanarSettings, _bias_priors, _finish, planar_adjustment,
-                     standardised)
+                     point_priors, standardised)
 from .raytrace import metres_per_degree
 
 
@@ -167,7 +167,6 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     if exclude is not None:
         sigma = np.where(exclude, np.inf, sigma)     # weight zero: left out
     nb, npnt = I * k, 3 * P
-    nz = nb + npnt + n_dem
     bounds = np.r_[np.full(nb, settings.bound_bias),
                    np.tile([settings.bound_plane, settings.bound_plane, settings.bound_height], P),
                    np.full(n_dem, settings.bound_height)]
@@ -340,20 +339,9 @@ def _ls_normals(problem, dem, state, frame, n_dem, active):
     r_dem = hd + _dem_correction(_dem_terms(frame, state, n_dem), state, n_dem) - state.h
     r_dem = np.where(np.isfinite(r_dem), r_dem, 0.0)
     wd = 1.0 / problem.sigmas.dem ** 2
-    Npp = wd * g[:, :, None] * g[:, None, :]
-    bpp = wd * g * r_dem[:, None]
-    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
-    if ctl.size:
-        wpl, wh = 1 / problem.sigmas.gcp_plane ** 2, 1 / problem.sigmas.gcp_height ** 2
-        mxc, myc = metres_per_degree(state.lat[ctl])
-        Npp[ctl, 0, 0] += wpl
-        Npp[ctl, 1, 1] += wpl
-        Npp[ctl, 2, 2] += wh
-        bpp[ctl, 0] += wpl * (problem.survey[ctl, 0] - state.lon[ctl]) * mxc
-        bpp[ctl, 1] += wpl * (problem.survey[ctl, 1] - state.lat[ctl]) * myc
-        bpp[ctl, 2] += wh * (problem.survey[ctl, 2] - state.h[ctl])
-    # A point whose every measurement is flagged keeps a (huge) finite sigma.
-    Npp += 1e-8 * np.eye(3)[None]
+    Npp, bpp = point_priors(problem, state, 3)
+    Npp += wd * g[:, :, None] * g[:, None, :]
+    bpp += wd * g * r_dem[:, None]
     Nee, bee = _bias_priors(problem, state, active)
     return solve_step(lin.r, w, lin.A[:, :, active], lin.B, problem.obs_image, problem.obs_point,
                       problem.n_images, P, Nee, bee, Npp, bpp)

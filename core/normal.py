@@ -14,8 +14,6 @@ so results do not depend on BLAS code paths and are reproducible.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
-
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla

@@ -62,8 +62,7 @@ def orthorectify(image_path: str, dem_path: str, out_path: str, resolution: floa
                             resampleAlg=resampling, outputBounds=bounds, dstNodata=0,
                             creationOptions=["COMPRESS=DEFLATE", "TILED=YES"])
     try:
-        ds = gdal.Warp(tmp, src, options=opts)
-        ds = None
+        gdal.Warp(tmp, src, options=opts).FlushCache()
     except RuntimeError as exc:
         if os.path.exists(tmp):
             os.remove(tmp)

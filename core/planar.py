@@ -20,7 +20,7 @@ from typing import Callable, List, Optional
 
 import numpy as np
 
-from .block import Linearisation, Problem, Role, State, apply_point_step, linearise
+from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
 from .errors import CancelledError, ConvergenceError, MeasurementError
 from .normal import covariances, solve_step
@@ -148,6 +148,27 @@ def _bias_priors(problem, state, active):
     return Nee, bee
 
 
+def point_priors(problem: Problem, state: State, dims: int):
+    """Prior normal blocks and right-hand sides of the points, shapes (P, d, d)
+    and (P, d), d = 2 (planimetry) or 3: the GCPs' surveyed coordinates as
+    weighted observations, and a vanishing ridge that keeps a point whose
+    measurements are all excluded solvable (it then stays where it is)."""
+    P = problem.n_points
+    Npp = np.tile(1e-9 * np.eye(dims)[None], (P, 1, 1))
+    bpp = np.zeros((P, dims))
+    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
+    if ctl.size:
+        mx, my = metres_per_degree(state.lat[ctl])
+        resid = [(problem.survey[ctl, 0] - state.lon[ctl]) * mx,
+                 (problem.survey[ctl, 1] - state.lat[ctl]) * my,
+                 problem.survey[ctl, 2] - state.h[ctl]]
+        w = [1 / problem.sigmas.gcp_plane ** 2] * 2 + [1 / problem.sigmas.gcp_height ** 2]
+        for d in range(dims):
+            Npp[ctl, d, d] += w[d]
+            bpp[ctl, d] += w[d] * resid[d]
+    return Npp, bpp
+
+
 def standardised(problem: Problem, r: np.ndarray):
     """Standardised residuals (|v| / sigma / s0) and s0, the robust sigma0
     (median absolute deviation of the normalised residuals), at least 1."""
@@ -210,17 +231,7 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = Pla
         if exclude is not None:
             w[exclude] = 0.0
         Nee_prior, bee_prior = _bias_priors(problem, state, active)
-        # A vanishing ridge keeps a point whose measurements are all excluded
-        # solvable (it then stays where it is) without biasing any other.
-        Npp_prior = np.tile(1e-9 * np.eye(2)[None], (problem.n_points, 1, 1))
-        bpp_prior = np.zeros((problem.n_points, 2))
-        if ctl.any():
-            wp = 1.0 / problem.sigmas.gcp_plane ** 2
-            Npp_prior[ctl, 0, 0] += wp
-            Npp_prior[ctl, 1, 1] += wp
-            mxc, myc = metres_per_degree(state.lat[ctl])
-            bpp_prior[ctl, 0] = wp * (problem.survey[ctl, 0] - state.lon[ctl]) * mxc
-            bpp_prior[ctl, 1] = wp * (problem.survey[ctl, 1] - state.lat[ctl]) * myc
+        Npp_prior, bpp_prior = point_priors(problem, state, 2)
         sol = solve_step(lin.r, w, A, B2, problem.obs_image, p, problem.n_images,
                          problem.n_points, Nee_prior, bee_prior, Npp_prior, bpp_prior)
         if not np.all(np.isfinite(sol.d_point)) or not np.all(np.isfinite(sol.d_bias)):

@@ -116,6 +116,43 @@ def _poly_partials(c, L, P, H, m):
     return dL, dP, dH
 
 
+def fit_rational(T, r, ridge=1e-6, iterations=3):
+    """Least-squares fit of r ~ (T num) / (T den) with den[0] = 1.
+
+    Linearised (r * den - num = 0) and re-weighted by 1 / den so that the
+    misfit is that of r itself. Columns are scaled and a small ridge is
+    appended as extra rows, which keeps the problem well posed when a term
+    barely varies (small height ranges); lstsq runs LAPACK on a copy, whose
+    result does not depend on memory alignment.
+
+    Parameters
+    ----------
+    T : ndarray, shape (N, 20)
+        RPC00B terms of the normalised ground coordinates.
+    r : ndarray, shape (N,)
+        Normalised image coordinate.
+
+    Returns
+    -------
+    num, den : ndarray, shape (20,) each
+    """
+    den = np.zeros(20)
+    den[0] = 1.0
+    coef = None
+    for _ in range(iterations):
+        w = 1.0 / _poly(den, [None] + [T[:, k] for k in range(1, 20)])
+        A = np.hstack([T, -r[:, None] * T[:, 1:]]) * w[:, None]
+        b = r * w
+        scale = np.sqrt(np.sum(A * A, axis=0))
+        scale[scale == 0] = 1.0
+        As = A / scale
+        k = As.shape[1]
+        coef = np.linalg.lstsq(np.vstack([As, ridge * np.eye(k)]), np.r_[b, np.zeros(k)],
+                               rcond=None)[0] / scale
+        den = np.r_[1.0, coef[20:]]
+    return coef[:20], den
+
+
 @dataclass(frozen=True)
 class LocalizeResult:
     """Ground positions of image points at given heights.

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rpc import RpcModel, _terms
+from ..rpc import RpcModel, _terms, fit_rational
 
 
 @dataclass(frozen=True)
@@ -39,30 +39,6 @@ def _grid(camera, h_min, h_max, n_xy, n_h, offset=0.0):
     return S, L, lon, lat, H
 
 
-def _solve(T, r, iterations=3):
-    """Numerator (20) and denominator (20, first = 1) with r ~ num.T / den.T."""
-    den = np.zeros(20)
-    den[0] = 1.0
-    coef = None
-    for _ in range(iterations):
-        w = 1.0 / (T @ den)
-        A = np.hstack([T, -r[:, None] * T[:, 1:]]) * w[:, None]
-        b = r * w
-        # Column scaling and a tiny ridge keep the normal equations well posed
-        # when the height range is small (high-order height terms vanish).
-        scale = np.sqrt(np.sum(A * A, axis=0))
-        scale[scale == 0] = 1.0
-        As = A / scale
-        # A tiny ridge (appended rows) keeps the problem well posed when the
-        # height range is small; lstsq goes through LAPACK on a copy, whose
-        # result does not depend on the arrays' memory alignment.
-        k = As.shape[1]
-        coef = np.linalg.lstsq(np.vstack([As, 1e-6 * np.eye(k)]), np.r_[b, np.zeros(k)],
-                               rcond=None)[0] / scale
-        den = np.r_[1.0, coef[20:]]
-    return coef[:20], den
-
-
 def fit_rpc(camera, image_id, h_min, h_max, n_xy=21, n_h=7) -> RpcFit:
     """Fit an RPC00B model to ``camera`` over heights ``h_min..h_max`` (metres
     above the WGS84 ellipsoid).
@@ -86,8 +62,8 @@ def fit_rpc(camera, image_id, h_min, h_max, n_xy=21, n_h=7) -> RpcFit:
     samp_off, samp_scale = (camera.width - 1) / 2.0, camera.width / 2.0
     line_off, line_scale = (camera.height - 1) / 2.0, camera.height / 2.0
     T = _terms((lon - lon_off) / lon_scale, (lat - lat_off) / lat_scale, (H - h_off) / h_scale)
-    sn, sd = _solve(T, (S - samp_off) / samp_scale)
-    ln, ld = _solve(T, (L - line_off) / line_scale)
+    sn, sd = fit_rational(T, (S - samp_off) / samp_scale)
+    ln, ld = fit_rational(T, (L - line_off) / line_scale)
     model = RpcModel(image_id=image_id, line_off=line_off, samp_off=samp_off, lat_off=lat_off,
                      lon_off=lon_off, height_off=h_off, line_scale=line_scale,
                      samp_scale=samp_scale, lat_scale=lat_scale, lon_scale=lon_scale,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rpcblock.core.accuracy import check_accuracy
-from rpcblock.core.block import BiasModel, Sigmas, build_problem
+from rpcblock.core.block import BiasModel, build_problem
 from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
 from rpcblock.core.errors import MeasurementError
 from rpcblock.core.l1 import L1Settings, l1_refinement

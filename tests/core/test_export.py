@@ -9,7 +9,7 @@ import pytest
 from osgeo import gdal
 
 from rpcblock.core.block import BiasModel, to_pixel_params
-from rpcblock.core.export import corrected_projection, export_refined, refine_rpc
+from rpcblock.core.export import corrected_projection, export_refined
 from rpcblock.core.planar import planar_adjustment
 from rpcblock.core.rpc import read_rpc
 from rpcblock.core.simulate.block import generate, subset, th1_like

@@ -10,7 +10,7 @@ def _run(params):
 
 
 def test_raytrace_writes_one_feature_per_point(provider, small_block, tmp_path):
-    from qgis.core import QgsRasterLayer, QgsVectorLayer
+    from qgis.core import QgsVectorLayer
     out = str(tmp_path / "points.gpkg")
     res = _run({"IMAGES": small_block["images"], "MEASUREMENTS": small_block["measurements"],
                 "DEM": small_block["dem"], "OUTPUT": out})

@@ -129,6 +129,7 @@ def test_shipped_model_runs_headless(tmp_path):
         f"geoposition:RESIDUALS={out / 'residuals.csv'}",
         f"geoposition:REPORT={out / 'report.html'}", f"exportrpc:RPC_FOLDER={out / 'rpc'}",
         f"orthorectify:ORTHO_FOLDER={out / 'ortho'}")["results"]
+    assert res["orthorectify:ORTHO_FOLDER"] == str(out / "ortho")
     assert len(list((out / "ortho").glob("*_ortho.tif"))) == 4
     assert len(list((out / "rpc").glob("*.vrt"))) == 4
     assert (out / "report.html").exists()
