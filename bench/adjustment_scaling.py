@@ -243,8 +243,14 @@ def main(argv=None):
             cmd = [sys.executable, __file__, "--images", n, "--points", p]
             cmd += ["--baselines"] if args.baselines else []
             cmd += ["--l1"] if args.l1 else []
-            out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
-            rows.append(json.loads(out.strip().splitlines()[-1]))
+            run = subprocess.run(cmd, capture_output=True, text=True)
+            if run.returncode != 0:
+                print(f"{n} images, {p} points: failed: {run.stderr.strip().splitlines()[-1]}")
+                continue
+            rows.append(json.loads(run.stdout.strip().splitlines()[-1]))
+        if not rows:
+            print(json.dumps({"benchmark": "adjustment_scaling", "runs": []}))
+            return
         m = np.array([r["measurements"] for r in rows], float)
         fits = {}
         for stage in ("ray_tracing", "planar", "l1_one_step"):
