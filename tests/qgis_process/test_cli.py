@@ -63,6 +63,8 @@ def test_packaged_zip_installs_and_loads(tmp_path, small_block_cli):
                            check=True).stdout.strip()
     names = zipfile.ZipFile(zpath).namelist()
     assert "rpcblock/metadata.txt" in names and "rpcblock/core/rpc.py" in names
+    assert "rpcblock/models/rpcblock_workflow.model3" in names
+    assert "rpcblock/styles/adjusted_points.qml" in names
     assert not any(n.startswith(("rpcblock/tests", "rpcblock/bench", "rpcblock/.ci",
                                  "rpcblock/scripts", "rpcblock/.venv")) for n in names)
     assert not any("__pycache__" in n for n in names)
@@ -71,7 +73,7 @@ def test_packaged_zip_installs_and_loads(tmp_path, small_block_cli):
     profile = _fresh_profile(tmp_path, unpacked / "rpcblock", copy=True)
     listing = qgis_process_json(profile, "list")
     algs = listing["providers"]["rpcblock"]["algorithms"]
-    assert "rpcblock:raytrace" in algs
+    assert "rpcblock:raytrace" in algs and "rpcblock:rpcblock_workflow" in algs
     out = str(tmp_path / "zip_points.gpkg")
     res = qgis_process_json(profile, "run", "rpcblock:raytrace", "--",
                             *[f"IMAGES={p}" for p in small_block_cli["images"]],
