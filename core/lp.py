@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import ConvergenceError
+from .errors import CancelledError, ConvergenceError
 
 
 def highspy_available() -> bool:
@@ -57,7 +57,8 @@ def _quiet_stdout():
         os.close(fd)
 
 
-def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "highspy") -> LpResult:
+def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "highspy",
+             should_stop=None) -> LpResult:
     """Minimise ||b - G z||_1 subject to lower <= z <= upper.
 
     Parameters
@@ -69,17 +70,23 @@ def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "highs
     lower, upper : ndarray, shape (Z,)
         Bounds on the corrections (the trust region).
 
+    should_stop : callable() -> bool, optional
+        Polled by HiGHS during the solve (highspy only); True interrupts it
+        and raises CancelledError.
+
     Raises
     ------
     ConvergenceError
         When the program is not solved to optimality (infeasible, time limit);
         the message says which.
+    CancelledError
+        When ``should_stop`` asked to stop.
     """
     G = sp.csc_matrix(G)
     R, Z = G.shape
     t0 = time.perf_counter()
     if prefer == "highspy" and highspy_available():
-        z, obj = _solve_highspy(G, b, lower, upper, time_limit)
+        z, obj = _solve_highspy(G, b, lower, upper, time_limit, should_stop)
         return LpResult(z, obj, "highspy", time.perf_counter() - t0)
     z, obj = _solve_scipy(G, b, lower, upper, time_limit)
     return LpResult(z, obj, "scipy-highs", time.perf_counter() - t0)
@@ -91,7 +98,7 @@ def _full_matrix(G):
     return sp.hstack([G, eye, -eye], format="csc")
 
 
-def _solve_highspy(G, b, lower, upper, time_limit):
+def _solve_highspy(G, b, lower, upper, time_limit, should_stop=None):
     import highspy
 
     R, Z = G.shape
@@ -120,8 +127,17 @@ def _solve_highspy(G, b, lower, upper, time_limit):
         lp.a_matrix_.num_col_ = Z + 2 * R
         lp.a_matrix_.num_row_ = R
         h.passModel(lp)
+        if should_stop is not None:
+            def interrupt(kind, message, data_out, data_in, user_data):
+                if should_stop():
+                    data_in.user_interrupt = True
+            h.setCallback(interrupt, None)
+            h.startCallback(highspy.cb.HighsCallbackType.kCallbackIpmInterrupt)
+            h.startCallback(highspy.cb.HighsCallbackType.kCallbackSimplexInterrupt)
         h.run()
         status = h.getModelStatus()
+        if should_stop is not None and status == highspy.HighsModelStatus.kInterrupt:
+            raise CancelledError("The L1 linear program was interrupted (cancelled).")
         if status != highspy.HighsModelStatus.kOptimal:
             # The interior point method without crossover may stop short on a
             # degenerate program: the simplex method settles it.

@@ -1,7 +1,6 @@
-"""Cancellation through the progress callback stops ray tracing and the
-planar adjustment within a second of the request, with the project's
-CancelledError. (The L1 refinement checks between linear programs only: a
-request during a program waits for it; see the issue notes.)"""
+"""Cancellation through the progress callback stops ray tracing, the planar
+adjustment and the L1 refinement (inside a linear program too) within a second
+of the request, with the project's CancelledError."""
 
 import time
 
@@ -47,3 +46,22 @@ def test_ray_tracing_and_planar_stop_within_a_second(scenario):
                                             progress=cb)) < 1.0
     state, _ = initial_state(p, dem)
     assert _latency(lambda cb: planar_adjustment(p, dem, state=state, progress=cb)) < 1.0
+
+
+def test_l1_stops_within_a_second_even_inside_a_linear_program(scenario):
+    """The request comes while the first (several-second) program runs; HiGHS
+    is interrupted through its callback."""
+    from rpcblock.core.l1 import l1_refinement
+    p, dem = scenario.problem, scenario.dem
+    state, _ = initial_state(p, dem)
+    start = time.perf_counter()
+    asked = []
+
+    def cancel_after_half_a_second(fraction):
+        if time.perf_counter() - start > 0.5:
+            asked.append(asked[0] if asked else time.perf_counter())
+            return True
+        return False
+    with pytest.raises(CancelledError):
+        l1_refinement(p, dem, state, progress=cancel_after_half_a_second)
+    assert asked and time.perf_counter() - asked[0] < 1.0
