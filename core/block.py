@@ -20,7 +20,7 @@ applied to lon, lat (degrees) and h (metres above the WGS84 ellipsoid).
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Dict, List, Optional
 
 import numpy as np
@@ -389,7 +389,3 @@ def apply_point_step(state: State, d_east, d_north, d_up=None, mask=None) -> Non
     state.lat[sel] = state.lat[sel] + d_north / my[sel]
     if d_up is not None:
         state.h[sel] = state.h[sel] + d_up
-
-
-def with_bias_model(problem: Problem, model: BiasModel) -> Problem:
-    return replace(problem, bias_model=model)

@@ -182,12 +182,8 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     solver_used = ""
     for it in range(1, settings.max_iterations + 1):
         G, b = _program(problem, dem, state, frame, n_dem, sigma, active)
-        stop = None
-        if progress is not None:
-            frac = (it - 1) / settings.max_iterations
-
-            def stop(frac=frac):
-                return bool(progress(frac))
+        frac = (it - 1) / settings.max_iterations
+        stop = (lambda: bool(progress(frac))) if progress is not None else None
         lp = solve_l1(G, b, -bounds, bounds, settings.time_limit, settings.solver, stop)
         lp_seconds += lp.seconds
         solver_used = lp.solver

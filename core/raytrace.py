@@ -312,10 +312,6 @@ class PointEstimate:
     per_measurement: RayTraceResult
 
 
-#: Metres per degree of latitude and of longitude at the equator (WGS84, mean).
-_M_PER_DEG = 111_319.49079327357
-
-
 def metres_per_degree(lat):
     """Metres per degree of (lon, lat) at latitude ``lat`` (degrees), WGS84
     radii of curvature."""

@@ -333,9 +333,6 @@ def large_block(n_images: int = 1000, n_points: int = 100_000, seed: int = 6,
         dems=(STANDARD_DEMS[1],), n_gcp=50, n_tp=int(n_points), rpc_grid=(11, 5), seed=seed)
 
 
-PRESETS_LARGE = {"large": large_block}
-
-
 def generate(spec: BlockSpec, with_dems: bool = True,
              progress=None) -> SimulatedBlock:
     """Generate a block (in memory). Deterministic for a given ``spec``.
