@@ -13,11 +13,10 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, Qgs
 from ..core.accuracy import check_accuracy, per_image_rms, per_point_rms
 from ..core.block import (PARAM_NAMES, BiasModel, Role, Sigmas, build_problem,
                           supported_bias_model, to_pixel_params)
-from ..core.rpc import PixelConvention
 from .base import RpcBlockAlgorithm
 from .compat import (FIELD_ANY, FLAG_ADVANCED, NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_VECTOR_POINT,
                      WKB_NOGEOMETRY, WKB_POINTZ)
-from .layers import make_fields, point_feature, read_dem, read_images, read_measurements, wgs84
+from .layers import make_fields, point_feature, read_dem, read_images, wgs84
 
 ROLE_NAMES = {Role.CONTROL: "control", Role.CHECK: "check", Role.TIE: "tie"}
 BIAS_MODELS = [BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE]
@@ -203,16 +202,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
     def read_problem(self, parameters, context, feedback):
         """Problem and DEM from the common inputs."""
         models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
-        source = self.parameterAsSource(parameters, self.MEASUREMENTS, context)
-        if source is None:
-            raise QgsProcessingException("No measurements layer given.")
-        meas = read_measurements(
-            source, self.field_name(parameters, self.POINT_ID_FIELD, context),
-            self.field_name(parameters, self.IMAGE_ID_FIELD, context),
-            self.field_name(parameters, self.SAMPLE_FIELD, context),
-            self.field_name(parameters, self.LINE_FIELD, context),
-            PixelConvention(self.parameterAsEnum(parameters, self.PIXEL_CONVENTION, context)),
-            feedback)
+        meas = self.read_measurements(parameters, context, feedback)
         control = self.read_surveyed(parameters, self.GCPS, self.GCP_ID_FIELD,
                                      self.GCP_HEIGHT_FIELD, context)
         check = self.read_surveyed(parameters, self.CHECKPOINTS, self.CHECK_ID_FIELD,

@@ -6,10 +6,9 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
                        QgsProcessingOutputNumber, QgsProcessingParameterFeatureSink)
 
 from ..core.angles import intersection_angles
-from ..core.rpc import PixelConvention
 from .base import RpcBlockAlgorithm
 from .compat import WKB_NOGEOMETRY
-from .layers import make_fields, read_images, read_measurements
+from .layers import make_fields, read_images
 
 FIELDS = (("image_a", "str"), ("image_b", "str"), ("angle_deg", "float"), ("n_points", "int"))
 
@@ -46,14 +45,7 @@ class IntersectionAnglesAlgorithm(RpcBlockAlgorithm):
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
         models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
-        meas = read_measurements(
-            self.parameterAsSource(parameters, self.MEASUREMENTS, context),
-            self.field_name(parameters, self.POINT_ID_FIELD, context),
-            self.field_name(parameters, self.IMAGE_ID_FIELD, context),
-            self.field_name(parameters, self.SAMPLE_FIELD, context),
-            self.field_name(parameters, self.LINE_FIELD, context),
-            PixelConvention(self.parameterAsEnum(parameters, self.PIXEL_CONVENTION, context)),
-            feedback)
+        meas = self.read_measurements(parameters, context, feedback)
         table = self.run_core(intersection_angles, models, meas.point_id, meas.image_id,
                               meas.sample, meas.line)
         fields = make_fields(FIELDS)

@@ -104,6 +104,25 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         self.addParameter(vert)
 
     # ------------------------------------------------------------ helpers
+    def read_measurements(self, parameters, context, feedback):
+        """The MEASUREMENTS layer with its field and pixel-convention parameters,
+        as core Measurements in the RPC pixel convention."""
+        from qgis.core import QgsProcessingException
+
+        from ..core.rpc import PixelConvention
+        from .layers import read_measurements
+
+        source = self.parameterAsSource(parameters, self.MEASUREMENTS, context)
+        if source is None:
+            raise QgsProcessingException("No measurements layer given.")
+        return read_measurements(
+            source, self.field_name(parameters, self.POINT_ID_FIELD, context),
+            self.field_name(parameters, self.IMAGE_ID_FIELD, context),
+            self.field_name(parameters, self.SAMPLE_FIELD, context),
+            self.field_name(parameters, self.LINE_FIELD, context),
+            PixelConvention(self.parameterAsEnum(parameters, self.PIXEL_CONVENTION, context)),
+            feedback)
+
     def field_name(self, parameters, key, context):
         """Value of a field parameter, or its default name when left empty."""
         value = self.parameterAsString(parameters, key, context)

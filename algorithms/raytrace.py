@@ -4,10 +4,9 @@ from qgis.core import (QgsFeatureSink, QgsProcessingOutputNumber, QgsProcessingP
                        QgsProcessingParameterNumber)
 
 from ..core.raytrace import RayTraceSettings, TraceStatus, trace_points
-from ..core.rpc import PixelConvention
 from .base import PIXEL_HELP, RpcBlockAlgorithm
 from .compat import FLAG_ADVANCED, NUMBER_DOUBLE, WKB_POINTZ
-from .layers import make_fields, point_feature, read_dem, read_images, read_measurements, wgs84
+from .layers import make_fields, point_feature, read_dem, read_images, wgs84
 
 FIELDS = (("point_id", "str"), ("lon", "float"), ("lat", "float"), ("h", "float"),
           ("n_images", "int"), ("spread_m", "float"))
@@ -56,16 +55,7 @@ class RayTraceAlgorithm(RpcBlockAlgorithm):
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
         models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
-        source = self.parameterAsSource(parameters, self.MEASUREMENTS, context)
-        convention = PixelConvention(self.parameterAsEnum(parameters, self.PIXEL_CONVENTION,
-                                                          context))
-        meas = read_measurements(
-            source,
-            self.field_name(parameters, self.POINT_ID_FIELD, context),
-            self.field_name(parameters, self.IMAGE_ID_FIELD, context),
-            self.field_name(parameters, self.SAMPLE_FIELD, context),
-            self.field_name(parameters, self.LINE_FIELD, context),
-            convention, feedback)
+        meas = self.read_measurements(parameters, context, feedback)
         dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),
                        self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
         settings = RayTraceSettings(

@@ -18,6 +18,7 @@ Image coordinates are pixels in the RPC convention (centre of the first pixel
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -64,6 +65,7 @@ class Orbit:
         """Metres per second of the sub-satellite point (equatorial radius)."""
         return self.angular_rate * A
 
+    @functools.cached_property
     def _basis(self):
         e, n, up = enu_basis(np.float64(self.lon), np.float64(self.lat))
         # Direction from the geocentre to a point on the ellipsoid normal of
@@ -85,7 +87,7 @@ class Orbit:
 
     def state(self, t):
         """Position and unit velocity (ECEF) at times ``t`` (s), shape (N, 3) each."""
-        u, v = self._basis()
+        u, v = self._basis
         w = self.angular_rate * np.asarray(t, dtype=float)[..., None]
         pos = self.radius * (np.cos(w) * u + np.sin(w) * v)
         vel = -np.sin(w) * u + np.cos(w) * v
