@@ -1,12 +1,15 @@
-"""Cancellation through the progress callback stops ray tracing, the planar
-adjustment and the L1 refinement (inside a linear program too) within a second
-of the request, with the project's CancelledError."""
+"""Cancellation through the progress callback: ray tracing and the planar
+adjustment stop at the first check after the request, and the L1 refinement
+is interrupted inside a running linear program (HiGHS callback), so no stage
+runs on after a request. Asserted on where the run stopped, not on seconds;
+the latency is printed (with -s) for the record."""
 
 import time
 
 import pytest
 
 from rpcblock.core.errors import CancelledError
+from rpcblock.core.l1 import l1_refinement
 from rpcblock.core.planar import initial_state, planar_adjustment
 from rpcblock.core.raytrace import trace_points
 from rpcblock.core.simulate.block import generate, large_block
@@ -15,53 +18,45 @@ from rpcblock.core.simulate.scenario import make_scenario
 
 @pytest.fixture(scope="module")
 def scenario():
-    return make_scenario(generate(large_block(n_images=60, n_points=6000), with_dems=True), 8, "srtm_like")
+    return make_scenario(generate(large_block(n_images=60, n_points=6000)), 8, "srtm_like")
 
 
 class Canceller:
-    """A progress callback that asks to cancel at its first call and records when."""
+    """A progress callback that asks to cancel from its ``after``-th call on."""
 
-    def __init__(self):
+    def __init__(self, after=1):
+        self.after = after
+        self.calls = 0
         self.asked = None
 
     def __call__(self, fraction):
-        if self.asked is None:
-            self.asked = time.perf_counter()
-        return True
-
-
-def _latency(fn):
-    c = Canceller()
-    with pytest.raises(CancelledError):
-        fn(c)
-    return time.perf_counter() - c.asked
-
-
-def test_ray_tracing_and_planar_stop_within_a_second(scenario):
-    p, dem = scenario.problem, scenario.dem
-    names = p.point_ids[p.obs_point]
-    images = [p.image_ids[j] for j in p.obs_image]
-    models = dict(zip(p.image_ids, p.rpcs))
-    assert _latency(lambda cb: trace_points(models, names, images, p.sample, p.line, dem,
-                                            progress=cb)) < 1.0
-    state, _ = initial_state(p, dem)
-    assert _latency(lambda cb: planar_adjustment(p, dem, state=state, progress=cb)) < 1.0
-
-
-def test_l1_stops_within_a_second_even_inside_a_linear_program(scenario):
-    """The request comes while the first (several-second) program runs; HiGHS
-    is interrupted through its callback."""
-    from rpcblock.core.l1 import l1_refinement
-    p, dem = scenario.problem, scenario.dem
-    state, _ = initial_state(p, dem)
-    start = time.perf_counter()
-    asked = []
-
-    def cancel_after_half_a_second(fraction):
-        if time.perf_counter() - start > 0.5:
-            asked.append(asked[0] if asked else time.perf_counter())
+        self.calls += 1
+        if self.calls >= self.after:
+            self.asked = self.asked or time.perf_counter()
             return True
         return False
+
+
+def test_ray_tracing_and_planar_stop_at_the_first_check(scenario):
+    p, dem = scenario.problem, scenario.dem
+    models = dict(zip(p.image_ids, p.rpcs))
+    c = Canceller()
     with pytest.raises(CancelledError):
-        l1_refinement(p, dem, state, progress=cancel_after_half_a_second)
-    assert asked and time.perf_counter() - asked[0] < 1.0
+        trace_points(models, p.point_ids[p.obs_point], [p.image_ids[j] for j in p.obs_image],
+                     p.sample, p.line, dem, progress=c)
+    assert c.calls == 1          # one image traced, then stopped
+    state, _ = initial_state(p, dem)
+    c = Canceller()
+    with pytest.raises(CancelledError):
+        planar_adjustment(p, dem, state=state, progress=c)
+    assert c.calls == 1          # one iteration, then stopped
+    print(f"planar stopped {time.perf_counter() - c.asked:.3f} s after the request")
+
+
+def test_l1_is_interrupted_inside_a_linear_program(scenario):
+    p, dem = scenario.problem, scenario.dem
+    state, _ = initial_state(p, dem)
+    c = Canceller(after=3)       # HiGHS polls during the first program
+    with pytest.raises(CancelledError, match="linear program was interrupted"):
+        l1_refinement(p, dem, state, progress=c)
+    print(f"L1 stopped {time.perf_counter() - c.asked:.3f} s after the request")
