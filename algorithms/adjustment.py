@@ -2,7 +2,8 @@
 sigmas, thresholds), the problem, and the three output layers."""
 
 import numpy as np
-from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature,
+from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsCsException,
+                       QgsFeature,
                        QgsFeatureSink, QgsProcessingException, QgsProcessingOutputNumber,
                        QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
                        QgsProcessingParameterFeatureSink, QgsProcessingParameterFeatureSource,
@@ -169,7 +170,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             pt = g.constGet()
             try:
                 p = xform.transform(pt.x(), pt.y())
-            except Exception as exc:  # QgsCsException
+            except QgsCsException as exc:
                 raise QgsProcessingException(f"{layer_key}: point '{pid}' cannot be transformed "
                                              f"to EPSG:4326: {exc}") from None
             if h_field:

@@ -32,12 +32,10 @@ def _tiny_tif(path, size=(10, 10)):
 
 
 def write_rpc_vrt(path, metadata, size):
-    """An RPC-only VRT 'image' of the given size carrying ``metadata``."""
-    items = "".join(f'    <MDI key="{k}">{v}</MDI>\n' for k, v in metadata.items())
-    with open(path, "w") as f:
-        f.write(f'<VRTDataset rasterXSize="{size[0]}" rasterYSize="{size[1]}">\n'
-                f'  <Metadata domain="RPC">\n{items}  </Metadata>\n'
-                '  <VRTRasterBand dataType="Byte" band="1"/>\n</VRTDataset>\n')
+    """An RPC-only VRT 'image' of the given size (width, height) carrying
+    ``metadata``."""
+    from rpcblock.core.simulate.output import write_rpc_only_vrt
+    write_rpc_only_vrt(path, metadata, size[0], size[1])
 
 
 def _build_catalogue(folder):

@@ -28,9 +28,10 @@ from ..dem import write_geotiff
 from .block import SimulatedBlock
 
 
-def _rpc_vrt(path, rpc, width, height):
-    md = rpc.to_metadata()
-    items = "".join(f'    <MDI key="{k}">{v}</MDI>\n' for k, v in md.items())
+def write_rpc_only_vrt(path, metadata, width, height):
+    """An RPC-only VRT "image": an empty band of ``width`` x ``height`` pixels
+    and ``metadata`` (GDAL RPC domain strings). GDAL and QGIS open it."""
+    items = "".join(f'    <MDI key="{k}">{v}</MDI>\n' for k, v in metadata.items())
     with open(path, "w", encoding="utf-8") as f:
         f.write(f'<VRTDataset rasterXSize="{width}" rasterYSize="{height}">\n'
                 f'  <Metadata domain="RPC">\n{items}  </Metadata>\n'
@@ -179,7 +180,8 @@ def _write_all(block, root, render_pixels=False):
     for im in block.images:
         if texture is None:
             rel = os.path.join("images", im.image_id + ".vrt")
-            _rpc_vrt(os.path.join(root, rel), im.rpc, im.true_camera.width, im.true_camera.height)
+            write_rpc_only_vrt(os.path.join(root, rel), im.rpc.to_metadata(), im.true_camera.width,
+                               im.true_camera.height)
         else:
             rel = os.path.join("images", im.image_id + ".tif")
             _rpc_tif(os.path.join(root, rel), im, block.terrain, texture)
