@@ -33,6 +33,7 @@ import scipy.sparse as sp
 from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
 from .errors import CancelledError
+from .ipm import PointColumns
 from .lp import solve_l1
 from .normal import solve_step
 from .dem import CorrectedDem
@@ -63,8 +64,10 @@ class L1Settings:
     time_limit : float
         Seconds allowed to each linear program.
     solver : str
-        "highspy" (falls back to SciPy's HiGHS when highspy is missing) or
-        "scipy".
+        "auto" (HiGHS; the structured interior point method of ``ipm`` for
+        programs of more than ``lp.STRUCTURED_MIN_ROWS`` rows), "highspy",
+        "structured" or "scipy". HiGHS falls back to SciPy's HiGHS when
+        highspy is missing.
     min_gcps_dem_bias : int
         GCPs needed before the DEM offset is estimated (with fewer, the DEM's
         own correlated errors make the estimate worse than none).
@@ -91,7 +94,7 @@ class L1Settings:
     estimate_dem_bias: bool = True
     estimate_dem_tilt: bool = False
     time_limit: float = 600.0
-    solver: str = "highspy"
+    solver: str = "auto"
     min_gcps_dem_bias: int = 6
     polish: bool = True
     precision: bool = True
@@ -184,7 +187,8 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         G, b = _program(problem, dem, state, frame, n_dem, sigma, active)
         frac = (it - 1) / settings.max_iterations
         stop = (lambda: bool(progress(frac))) if progress is not None else None
-        lp = solve_l1(G, b, -bounds, bounds, settings.time_limit, settings.solver, stop)
+        lp = solve_l1(G, b, -bounds, bounds, settings.time_limit, settings.solver, stop,
+                      points=PointColumns(nb, P, 3))
         lp_seconds += lp.seconds
         solver_used = lp.solver
         z = lp.z

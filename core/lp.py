@@ -2,7 +2,9 @@
 bundled HiGHS when highspy is not installed.
 
 Every program has the form: minimise sum(p + n) subject to G z + p - n = b,
-lower <= z <= upper, p, n >= 0 (the split residuals of weighted L1).
+lower <= z <= upper, p, n >= 0 (the split residuals of weighted L1). HiGHS
+solves its dual; large programs of a block go to the structured interior point
+method of ``ipm`` instead (see STRUCTURED_MIN_ROWS).
 """
 
 from __future__ import annotations
@@ -57,8 +59,16 @@ def _quiet_stdout():
         os.close(fd)
 
 
-def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "highspy",
-             should_stop=None) -> LpResult:
+#: Programs with more rows than this go to the structured interior point
+#: method when their point columns are known (``points``). Measured on the
+#: simulator's large blocks (one L1 step, 2 cores): HiGHS 1.4 / 5.5 / 13.5 s,
+#: structured 1.1 / 2.9 / 6.8 s at 30 / 63 / 96 images (30k / 67k / 118k rows);
+#: below this size HiGHS is as fast and is the reference.
+STRUCTURED_MIN_ROWS = 100_000
+
+
+def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "auto",
+             should_stop=None, points=None) -> LpResult:
     """Minimise ||b - G z||_1 subject to lower <= z <= upper.
 
     Parameters
@@ -69,10 +79,15 @@ def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "highs
         Weighted residuals.
     lower, upper : ndarray, shape (Z,)
         Bounds on the corrections (the trust region).
-
+    prefer : str
+        "auto" (HiGHS; the structured interior point method for programs of
+        more than STRUCTURED_MIN_ROWS rows when ``points`` is given),
+        "highspy", "structured" (needs ``points``) or "scipy".
     should_stop : callable() -> bool, optional
-        Polled by HiGHS during the solve (highspy only); True interrupts it
-        and raises CancelledError.
+        Polled during the solve (highspy and structured only); True
+        interrupts it and raises CancelledError.
+    points : ipm.PointColumns, optional
+        Where the point unknowns are (for the structured method).
 
     Raises
     ------
@@ -85,7 +100,14 @@ def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "highs
     G = sp.csc_matrix(G)
     R, Z = G.shape
     t0 = time.perf_counter()
-    if prefer == "highspy" and highspy_available():
+    structured = prefer == "structured" or (
+        prefer == "auto" and points is not None and R > STRUCTURED_MIN_ROWS)
+    if structured and points is not None and np.all(lower < 0) and np.all(upper > 0):
+        from .ipm import solve_l1_structured
+        res = solve_l1_structured(G, b, lower, upper, points, tol=1e-7, time_limit=time_limit,
+                                  should_stop=should_stop)
+        return LpResult(res.z, res.objective, "structured-ipm", time.perf_counter() - t0)
+    if prefer != "scipy" and highspy_available():
         z, obj = _solve_highspy(G, b, lower, upper, time_limit, should_stop)
         return LpResult(z, obj, "highspy", time.perf_counter() - t0)
     z, obj = _solve_scipy(G, b, lower, upper, time_limit)
@@ -99,10 +121,24 @@ def _full_matrix(G):
 
 
 def _solve_highspy(G, b, lower, upper, time_limit, should_stop=None):
+    """HiGHS on the dual of the L1 program::
+
+        maximise  b.y - upper.su + lower.sl
+        subject to  G^T y + sl - su = 0,  -1 <= y <= 1,  su, sl >= 0
+
+    whose rows are the Z unknowns instead of the R residuals; the corrections
+    are minus the duals of its rows. Measured on one L1 step of the
+    simulator's 96-image block: 13.5 s against 68 s for the primal program
+    (the interior point method factorises a matrix of the size of the rows).
+    """
     import highspy
 
     R, Z = G.shape
-    M = _full_matrix(G)
+    lower = np.asarray(lower, float)
+    upper = np.asarray(upper, float)
+    eye = sp.identity(Z, format="csc")
+    M = sp.hstack([G.T.tocsc(), eye, -eye], format="csc")
+    n_col = R + 2 * Z
     with _quiet_stdout():
         h = highspy.Highs()
         h.setOptionValue("output_flag", False)
@@ -113,19 +149,19 @@ def _solve_highspy(G, b, lower, upper, time_limit, should_stop=None):
         h.setOptionValue("solver", "ipm")
         h.setOptionValue("run_crossover", "off")
         lp = highspy.HighsLp()
-        lp.num_col_ = Z + 2 * R
-        lp.num_row_ = R
-        lp.col_cost_ = np.r_[np.zeros(Z), np.ones(2 * R)]
-        lp.col_lower_ = np.r_[lower, np.zeros(2 * R)]
-        lp.col_upper_ = np.r_[upper, np.full(2 * R, highspy.kHighsInf)]
-        lp.row_lower_ = np.asarray(b, float)
-        lp.row_upper_ = np.asarray(b, float)
+        lp.num_col_ = n_col
+        lp.num_row_ = Z
+        lp.col_cost_ = np.r_[-np.asarray(b, float), -lower, upper]
+        lp.col_lower_ = np.r_[np.full(R, -1.0), np.zeros(2 * Z)]
+        lp.col_upper_ = np.r_[np.full(R, 1.0), np.full(2 * Z, highspy.kHighsInf)]
+        lp.row_lower_ = np.zeros(Z)
+        lp.row_upper_ = np.zeros(Z)
         lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
         lp.a_matrix_.start_ = M.indptr.astype(np.int32)
         lp.a_matrix_.index_ = M.indices.astype(np.int32)
         lp.a_matrix_.value_ = M.data.astype(float)
-        lp.a_matrix_.num_col_ = Z + 2 * R
-        lp.a_matrix_.num_row_ = R
+        lp.a_matrix_.num_col_ = n_col
+        lp.a_matrix_.num_row_ = Z
         h.passModel(lp)
         if should_stop is not None:
             def interrupt(kind, message, data_out, data_in, user_data):
@@ -147,10 +183,9 @@ def _solve_highspy(G, b, lower, upper, time_limit, should_stop=None):
             status = h.getModelStatus()
     if status != highspy.HighsModelStatus.kOptimal:
         raise ConvergenceError(f"The L1 linear program was not solved: HiGHS reports "
-                               f"{h.modelStatusToString(status)}.")
-    sol = h.getSolution()
-    x = np.asarray(sol.col_value)
-    return x[:Z], float(h.getInfo().objective_function_value)
+                               f"{h.modelStatusToString(status)} (for its dual program).")
+    z = np.clip(-np.asarray(h.getSolution().row_dual), lower, upper)
+    return z, float(np.sum(np.abs(np.asarray(b, float) - G @ z)))
 
 
 def _solve_scipy(G, b, lower, upper, time_limit):

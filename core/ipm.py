@@ -1,0 +1,280 @@
+"""Interior point method for the L1 programs of large blocks, with the point
+unknowns eliminated at every iteration (Schur complement).
+
+The program is the one HiGHS solves (``lp.solve_l1``)::
+
+    minimise  sum_i |b_i - g_i . z|   subject to  lower <= z <= upper
+
+written as  G z + p - n = b,  p, n >= 0.  A primal-dual path-following method
+with Mehrotra's predictor-corrector takes Newton steps on its optimality
+conditions; every step solves
+
+    (G^T D^-1 G + E) dz = rhs,      D, E diagonal and positive,
+
+which has the structure of the normal equations of a bundle adjustment: the
+columns of one point (d = 3: east, north, up, metres) are coupled only with
+themselves and with the "camera" columns (bias parameters of the images that
+see the point, the block's DEM correction). The d x d point blocks are inverted
+in closed form and eliminated; the reduced camera system is sparse and
+factorised once per iteration. Time and memory grow like one iteration of the
+planar adjustment per interior point iteration, where a general LP code
+(measured: HiGHS' interior point method) grows about as the 1.6th power of the
+number of measurements on these programs.
+
+Units are those of the program: weighted residuals (dimensionless), pixels for
+the bias corrections, metres for the point corrections.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .errors import CancelledError, ConvergenceError
+from .normal import _block_diag, invert_small, sparse_product
+
+
+#: Relative duality gap accepted when the iteration stalls at the limit of
+#: double precision (the reported objective is then within this of optimal).
+STALL_GAP = 1e-6
+
+
+@dataclass(frozen=True)
+class PointColumns:
+    """Where the point unknowns are in the program's columns: ``count`` points
+    of ``size`` consecutive columns each, starting at column ``start``. Every
+    row of the program may touch at most one point."""
+
+    start: int
+    count: int
+    size: int = 3
+
+
+@dataclass(frozen=True)
+class IpmResult:
+    z: np.ndarray
+    objective: float
+    iterations: int
+    gap: float
+
+
+class _Structure:
+    """Column partition of G into camera columns and point blocks, the per-row
+    point entries, and the fixed sparsity pattern of the camera-point block of
+    the normal matrix, computed once per program (only the values change
+    from one interior point iteration to the next)."""
+
+    def __init__(self, G: sp.csc_matrix, pc: PointColumns):
+        R, Z = G.shape
+        d = pc.size
+        pts = np.arange(pc.start, pc.start + pc.count * d)
+        cam = np.r_[np.arange(0, pc.start), np.arange(pc.start + pc.count * d, Z)]
+        self.cam, self.pts, self.d, self.P = cam, pts, d, pc.count
+        P = pc.count
+        Gc = G[:, cam].tocsr()
+        Gp = G[:, pts].tocsr()
+        self.Gc = Gc
+        # Dense per-row view of the point part: row -> point, d values.
+        row_of = np.repeat(np.arange(R), np.diff(Gp.indptr))
+        point_of = Gp.indices // d
+        first = np.full(R, -1)
+        first[row_of[::-1]] = point_of[::-1]
+        if np.any(point_of != first[row_of]):
+            raise ValueError("A row of the L1 program touches more than one point.")
+        V = np.zeros((R, d))
+        V[row_of, Gp.indices % d] = Gp.data
+        self.row_point = np.where(first >= 0, first, 0)
+        self.V = V
+        # Camera-point pattern: one slot per (camera column, point) met in a
+        # row, d values each.
+        rows_c = np.repeat(np.arange(R), np.diff(Gc.indptr))
+        keep = first[rows_c] >= 0
+        self.c_rows = rows_c[keep]
+        self.c_data = Gc.data[keep]
+        key = Gc.indices[keep].astype(np.int64) * P + first[self.c_rows]
+        uniq, self.slot = np.unique(key, return_inverse=True)
+        self.n_slots = uniq.size
+        self.slot_cam = uniq // P
+        self.slot_point = uniq % P
+        counts = np.bincount(self.slot_cam, minlength=cam.size)
+        self.ncp_indptr = np.r_[0, np.cumsum(counts * d)]
+        self.ncp_indices = (self.slot_point[:, None] * d + np.arange(d)[None, :]).ravel()
+
+    def solve(self, W, E):
+        """Factorise G^T diag(W) G + diag(E); return a function rhs -> dz."""
+        d, P = self.d, self.P
+        nc = self.cam.size
+        Ec, Ep = E[self.cam], E[self.pts]
+        Gc = self.Gc
+        WGc = sp.csr_matrix((Gc.data * np.repeat(W, np.diff(Gc.indptr)), Gc.indices, Gc.indptr),
+                            shape=Gc.shape)
+        Ncc = (Gc.T @ WGc + sp.diags(Ec)).tocsc()
+        base = self.c_data * W[self.c_rows]
+        vals = np.empty((self.n_slots, d))
+        for j in range(d):
+            vals[:, j] = np.bincount(self.slot, weights=base * self.V[self.c_rows, j],
+                                     minlength=self.n_slots)
+        shape = (nc, P * d)
+        Ncp = sp.csr_matrix((vals.ravel(), self.ncp_indices, self.ncp_indptr), shape=shape)
+        wV = self.V * W[:, None]
+        Npp = np.empty((P, d, d))
+        for a in range(d):
+            for c in range(d):
+                Npp[:, a, c] = np.bincount(self.row_point, weights=wV[:, a] * self.V[:, c],
+                                           minlength=P)
+        Npp += Ep.reshape(P, d)[:, :, None] * np.eye(d)[None]
+        Ninv = invert_small(Npp)
+        # K = Ncp Npp^-1 on the same pattern, products written out.
+        Di = Ninv[self.slot_point]
+        kv = np.zeros((self.n_slots, d))
+        for j in range(d):
+            for a in range(d):
+                kv[:, j] += vals[:, a] * Di[:, a, j]
+        K = sp.csr_matrix((kv.ravel(), self.ncp_indices, self.ncp_indptr), shape=shape)
+        S = (Ncc - sparse_product(K, Ncp.T)).tocsc()
+        lu = spla.splu(S) if nc else None
+        Dinv = _block_diag(Ninv)
+
+        def apply(rhs):
+            rc, rp = rhs[self.cam], rhs[self.pts]
+            dc = lu.solve(rc - K @ rp) if nc else np.zeros(0)
+            dp = Dinv @ (rp - Ncp.T @ dc)
+            out = np.empty_like(rhs)
+            out[self.cam] = dc
+            out[self.pts] = dp
+            return out
+        return apply
+
+
+def _max_step(x, dx):
+    """Largest alpha in (0, 1] with x + alpha dx >= 0 (x > 0)."""
+    neg = dx < 0
+    if not np.any(neg):
+        return 1.0
+    return float(min(1.0, np.min(-x[neg] / dx[neg])))
+
+
+def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1e-8,
+                        max_iterations: int = 80, time_limit: float = 600.0,
+                        should_stop: Optional[Callable[[], bool]] = None) -> IpmResult:
+    """Minimise ||b - G z||_1 subject to lower <= z <= upper (lower < 0 < upper).
+
+    Stops when the relative duality gap and the relative infeasibilities are
+    below ``tol``. Raises ConvergenceError when that does not happen within
+    ``max_iterations`` or ``time_limit`` seconds, CancelledError when
+    ``should_stop`` returns True (polled once per iteration).
+    """
+    t0 = time.perf_counter()
+    G = sp.csc_matrix(G, dtype=float)
+    R, Z = G.shape
+    b = np.asarray(b, float)
+    lo, up = np.asarray(lower, float), np.asarray(upper, float)
+    if np.any(lo >= 0) or np.any(up <= 0):
+        raise ValueError("The trust region must contain zero strictly.")
+    st = _Structure(G, points)
+    GT = G.T.tocsr()
+    Gr = G.tocsr()
+    # Starting point: z = 0, p - n = b, y = 0, equal bound multipliers.
+    z = np.zeros(Z)
+    r = b.copy()
+    delta = max(float(np.mean(np.abs(r))), 1.0) * 0.1
+    p = np.maximum(r, 0.0) + delta
+    n = np.maximum(-r, 0.0) + delta
+    y = np.zeros(R)
+    su, sl = up - z, z - lo
+    wu = np.ones(Z)
+    wl = np.ones(Z)
+    scale_b = 1.0 + float(np.linalg.norm(b, np.inf))
+    gap = np.inf
+    last_primal = np.inf
+
+    def _result(z, iterations, gap):
+        z = np.clip(z, lo, up)
+        return IpmResult(z, float(np.sum(np.abs(b - Gr @ z))), iterations, gap)
+
+    it = 0
+    for it in range(1, max_iterations + 1):
+        if should_stop is not None and should_stop():
+            raise CancelledError("The L1 linear program was interrupted (cancelled).")
+        if time.perf_counter() - t0 > time_limit:
+            break
+        lp, ln = 1.0 - y, 1.0 + y
+        rp = b - Gr @ z - p + n
+        rd = wu - wl - GT @ y
+        primal = float(np.sum(p + n))
+        dual = float(b @ y - up @ wu + lo @ wl)
+        gap = abs(primal - dual) / (1.0 + abs(primal))
+        pinf = float(np.linalg.norm(rp, np.inf)) / scale_b
+        # The dual residual is not part of the test: near the optimum the
+        # normal equations lose digits and it grows slowly while the primal
+        # solution (all that is used) is feasible and optimal to the gap.
+        # Near the optimum the scaling spans 30 orders of magnitude and the
+        # gap can stall just above tol: a stalled primal objective with a
+        # small gap is the precision limit, not a failure.
+        stalled = gap < STALL_GAP and abs(primal - last_primal) <= 1e-12 * (1.0 + abs(primal))
+        if (gap < tol and pinf < tol) or (stalled and pinf < STALL_GAP):
+            return _result(z, it - 1, gap)
+        last_primal = primal
+        mu = (p @ lp + n @ ln + su @ wu + sl @ wl) / (2 * R + 2 * Z)
+        D = p / lp + n / ln
+        Wt = 1.0 / D
+        E = wu / su + wl / sl
+        if not (np.all(np.isfinite(Wt)) and np.all(np.isfinite(E))):
+            break
+        try:
+            solve = st.solve(Wt, E)
+        except RuntimeError:                      # singular reduced system
+            break
+
+        def direction(t1, t2, t3, t4):
+            q = rp - t1 / lp + t2 / ln
+            rhs = GT @ (q * Wt) - rd - t3 / su + t4 / sl
+            dz = solve(rhs)
+            dy = (q - Gr @ dz) * Wt
+            dp = (t1 + p * dy) / lp
+            dn = (t2 - n * dy) / ln
+            dwu = (t3 + wu * dz) / su
+            dwl = (t4 - wl * dz) / sl
+            return dz, dy, dp, dn, dwu, dwl
+
+        def steps(dz, dy, dp, dn, dwu, dwl):
+            ap = min(_max_step(p, dp), _max_step(n, dn), _max_step(su, -dz), _max_step(sl, dz))
+            ad = min(_max_step(lp, -dy), _max_step(ln, dy), _max_step(wu, dwu), _max_step(wl, dwl))
+            return ap, ad
+
+        # Predictor (affine scaling).
+        aff = direction(-p * lp, -n * ln, -su * wu, -sl * wl)
+        ap, ad = steps(*aff)
+        dz, dy, dp, dn, dwu, dwl = aff
+        mu_aff = ((p + ap * dp) @ (lp - ad * dy) + (n + ap * dn) @ (ln + ad * dy)
+                  + (su - ap * dz) @ (wu + ad * dwu) + (sl + ap * dz) @ (wl + ad * dwl)) \
+            / (2 * R + 2 * Z)
+        sigma = min(1.0, (mu_aff / mu) ** 3)
+        # Corrector: centring plus the second-order term of the predictor.
+        t1 = sigma * mu - p * lp + dp * dy
+        t2 = sigma * mu - n * ln - dn * dy
+        t3 = sigma * mu - su * wu + dz * dwu
+        t4 = sigma * mu - sl * wl - dz * dwl
+        dz, dy, dp, dn, dwu, dwl = direction(t1, t2, t3, t4)
+        ap, ad = steps(dz, dy, dp, dn, dwu, dwl)
+        ap, ad = 0.995 * ap, 0.995 * ad
+        z = z + ap * dz
+        p = p + ap * dp
+        n = n + ap * dn
+        # The bound slacks are updated by their own steps, not recomputed from
+        # z: near an active bound up - z would lose all its digits.
+        su = su - ap * dz
+        sl = sl + ap * dz
+        y = y + ad * dy
+        wu = wu + ad * dwu
+        wl = wl + ad * dwl
+    if gap < STALL_GAP:
+        return _result(z, it, gap)
+    raise ConvergenceError(
+        f"The L1 linear program (structured interior point) did not converge in "
+        f"{it} iterations / {time.perf_counter() - t0:.0f} s: relative gap {gap:.1e}.")

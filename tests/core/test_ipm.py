@@ -1,0 +1,80 @@
+"""The structured interior point method for large L1 programs: same optimum
+as HiGHS on the programs of a simulated block, same L1 refinement."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from rpcblock.core import lp
+from rpcblock.core.ipm import PointColumns, solve_l1_structured
+from rpcblock.core.errors import CancelledError
+from rpcblock.core.l1 import L1Settings, _Frame, _program, l1_refinement
+from rpcblock.core.planar import PlanarSettings, planar_adjustment
+from rpcblock.core.simulate.block import generate, large_block
+from rpcblock.core.simulate.scenario import make_scenario
+
+
+@pytest.fixture(scope="module")
+def block_program():
+    sc = make_scenario(generate(large_block(12, 800)), 8, "srtm_like")
+    p = planar_adjustment(sc.problem, sc.dem, PlanarSettings(precision=False))
+    active = list(sc.problem.bias_model.active)
+    G, b = _program(sc.problem, sc.dem, p.state, _Frame(p.state.lon, p.state.lat), 1,
+                    sc.problem.obs_sigma(), active)
+    nb = sc.problem.n_images * len(active)
+    return sc, p, G, b, PointColumns(nb, sc.problem.n_points, 3)
+
+
+@pytest.mark.parametrize("bound", [0.05, 2.0])
+def test_same_optimum_as_highspy(block_program, bound):
+    """Tight bounds (many active) and loose ones (few)."""
+    _, _, G, b, pc = block_program
+    lo, hi = np.full(G.shape[1], -bound), np.full(G.shape[1], bound)
+    a = lp.solve_l1(G, b, lo, hi, prefer="highspy")
+    s = lp.solve_l1(G, b, lo, hi, prefer="structured", points=pc)
+    assert a.solver == "highspy" and s.solver == "structured-ipm"
+    assert np.all(s.z >= lo - 1e-12) and np.all(s.z <= hi + 1e-12)
+    assert s.objective == pytest.approx(a.objective, rel=1e-7)
+    # Both are optimal; the objective is what an L1 solution is unique in, and
+    # the start (z = 0) is far worse.
+    assert s.objective < 0.99 * np.abs(b).sum()
+
+
+def test_auto_picks_the_structured_method_for_large_programs(block_program, monkeypatch):
+    _, _, G, b, pc = block_program
+    lo, hi = np.full(G.shape[1], -1.0), np.full(G.shape[1], 1.0)
+    assert lp.solve_l1(G, b, lo, hi, points=pc).solver == "highspy"
+    monkeypatch.setattr(lp, "STRUCTURED_MIN_ROWS", G.shape[0] - 1)
+    assert lp.solve_l1(G, b, lo, hi, points=pc).solver == "structured-ipm"
+    assert lp.solve_l1(G, b, lo, hi).solver == "highspy"      # structure unknown
+
+
+def test_l1_refinement_is_the_same_with_either_solver(block_program):
+    sc, p, *_ = block_program
+    ra = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="highspy", precision=False))
+    rs = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="structured",
+                                                                 precision=False))
+    assert rs.timings["solver"] == "structured-ipm"
+    d = np.hypot((ra.state.lon - rs.state.lon) * 85e3, (ra.state.lat - rs.state.lat) * 111e3)
+    assert np.max(d) < 0.05                                       # metres
+    assert np.array_equal(ra.flagged, rs.flagged)
+    assert ra.state.dem_bias[0] == pytest.approx(rs.state.dem_bias[0], abs=0.05)
+
+
+def test_rows_touching_two_points_are_refused():
+    G = sp.csr_matrix(np.array([[1.0, 0, 0, 1.0, 0, 0], [0, 1.0, 0, 0, 0, 0]]))
+    with pytest.raises(ValueError, match="more than one point"):
+        solve_l1_structured(G, np.ones(2), -np.ones(6), np.ones(6), PointColumns(0, 2, 3))
+
+
+def test_cancellation_stops_the_structured_method(block_program):
+    _, _, G, b, pc = block_program
+    calls = []
+
+    def stop():
+        calls.append(1)
+        return len(calls) >= 3
+    with pytest.raises(CancelledError):
+        solve_l1_structured(G, b, -np.ones(G.shape[1]), np.ones(G.shape[1]), pc,
+                            should_stop=stop)
+    assert len(calls) == 3
