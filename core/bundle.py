@@ -23,8 +23,8 @@ from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
 from .errors import CancelledError, ConvergenceError, RpcBlockError
 from .normal import _accumulate, _outer_sum, solve_step
-from .planar import (AdjustmentResult, _bias_priors, _finish, _weights, initial_state,
-                     point_priors)
+from .planar import (AdjustmentResult, _bias_priors, _finish, _weights, huber_outliers,
+                     initial_state, newton_ready, point_priors)
 
 
 class IllConditionedError(RpcBlockError):
@@ -141,16 +141,21 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
     converged = False
     reason = "iteration limit reached"
     sol = None
+    last_out = None
     t_it = time.perf_counter()
     for it in range(1, settings.max_iterations + 1):
         lin = linearise(problem, state)
-        w = _weights(problem, lin, sigma, settings.huber_k if it > 1 else None)
+        k_it = settings.huber_k if it > 1 else None
+        out = huber_outliers(lin, sigma, k_it)
+        newton = newton_ready(out, last_out)
+        last_out = out
+        r, w = _weights(problem, lin, sigma, k_it, newton, min_inside=2)
         if exclude is not None:
             w[exclude] = 0.0
         Nee, bee = _bias_priors(problem, state, active)
         P = problem.n_points
         Npp, bpp = point_priors(problem, state, 3)
-        sol = solve_step(lin.r, w, lin.A[:, :, active], lin.B, problem.obs_image,
+        sol = solve_step(r, w, lin.A[:, :, active], lin.B, problem.obs_image,
                          problem.obs_point, problem.n_images, P, Nee, bee, Npp, bpp)
         if not (np.all(np.isfinite(sol.d_point)) and np.all(np.isfinite(sol.d_bias))):
             raise ConvergenceError("The bundle adjustment became singular; the block geometry "

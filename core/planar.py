@@ -131,12 +131,66 @@ def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTr
     return State(bias=np.zeros((problem.n_images, 6)), lon=lon, lat=lat, h=h), est
 
 
-def _weights(problem, lin, sigma, huber_k):
+#: Curvature kept for residuals beyond the Huber threshold in a Newton step
+#: (their exact curvature is 0; see ``_weights``).
+HUBER_CURVATURE_FLOOR = 0.01
+
+
+#: Newton steps on the Huber loss start once fewer than this fraction of the
+#: down-weighted residuals changed side of the threshold since the last
+#: iteration. Chosen by measurement: every step at once diverged with 5 %
+#: blunders of 20-100 px; an exact repeat waited 8 iterations on a clean
+#: 96-image block, this rule 6 (re-weighting alone: 14), same solution.
+NEWTON_SWITCH = 0.02
+
+
+def newton_ready(out, last):
+    """True when the Huber outlier masks ``out`` and ``last`` (M, 2) differ in
+    fewer than NEWTON_SWITCH of the outliers."""
+    if out is None or last is None:
+        return False
+    return np.count_nonzero(out != last) <= NEWTON_SWITCH * max(np.count_nonzero(out), 1)
+
+
+def huber_outliers(lin, sigma, huber_k):
+    """Residuals beyond ``huber_k`` sigmas, shape (M, 2) (None: no Huber)."""
+    if huber_k is None:
+        return None
+    return np.abs(lin.r) / sigma[:, None] > huber_k
+
+
+def _weights(problem, lin, sigma, huber_k, newton=False, min_inside=1):
+    """Residuals and weights of one step, shapes (M, 2), for ``solve_step``.
+
+    Least squares: the residuals (pixels) and 1 / sigma^2. With ``huber_k``,
+    residuals beyond ``huber_k`` sigmas are down-weighted by huber_k / |z|
+    (iteratively re-weighted least squares). That converges linearly: on the
+    simulator's 1,000-image block 13 iterations, each step about half the
+    last. With ``newton`` (the caller sets it once the set of down-weighted
+    residuals repeats), those residuals instead keep their clipped gradient
+    (huber_k / sigma) with almost no curvature, passed as a residual and a
+    weight whose product is that gradient: a Newton step on the Huber loss,
+    same fixed point (the same M-estimate), a few steps instead of many.
+    Residuals of a point with fewer than ``min_inside`` measurements inside
+    the threshold (enough to fix the point: 1 in planimetry, 2 in 3D) keep
+    the re-weighting (a Newton step would have no curvature to stop it).
+    """
     w = np.repeat((1.0 / sigma ** 2)[:, None], 2, axis=1)
-    if huber_k is not None:
-        z = np.abs(lin.r) / sigma[:, None]
-        w = np.where(z > huber_k, w * huber_k / np.maximum(z, 1e-300), w)
-    return w
+    r = lin.r
+    if huber_k is None:
+        return r, w
+    z = np.abs(r) / sigma[:, None]
+    out = z > huber_k
+    irls = huber_k / np.maximum(z, 1e-300)
+    if not newton:
+        return r, np.where(out, w * irls, w)
+    inside = np.bincount(problem.obs_point, weights=(~out.any(axis=1)).astype(float),
+                         minlength=problem.n_points)
+    steady = (inside >= min_inside)[problem.obs_point][:, None] & out
+    eps = HUBER_CURVATURE_FLOOR
+    r_eff = np.where(steady, np.sign(r) * huber_k * sigma[:, None] / eps, r)
+    w_eff = np.where(steady, w * eps, np.where(out, w * irls, w))
+    return r_eff, w_eff
 
 
 def _bias_priors(problem, state, active):
@@ -215,6 +269,7 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = Pla
     converged = False
     reason = "iteration limit reached"
     sol = None
+    last_out = None
     t_it = time.perf_counter()
     for it in range(1, settings.max_iterations + 1):
         lin = linearise(problem, state)
@@ -227,12 +282,16 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = Pla
         p = problem.obs_point
         B2 = lin.B[:, :, :2] + lin.B[:, :, 2:3] * np.stack([ge[p], gn[p]], axis=1)[:, None, :]
         A = lin.A[:, :, active]
-        w = _weights(problem, lin, sigma, settings.huber_k if it > 1 else None)
+        k_it = settings.huber_k if it > 1 else None
+        out = huber_outliers(lin, sigma, k_it)
+        newton = newton_ready(out, last_out)
+        last_out = out
+        r, w = _weights(problem, lin, sigma, k_it, newton)
         if exclude is not None:
             w[exclude] = 0.0
         Nee_prior, bee_prior = _bias_priors(problem, state, active)
         Npp_prior, bpp_prior = point_priors(problem, state, 2)
-        sol = solve_step(lin.r, w, A, B2, problem.obs_image, p, problem.n_images,
+        sol = solve_step(r, w, A, B2, problem.obs_image, p, problem.n_images,
                          problem.n_points, Nee_prior, bee_prior, Npp_prior, bpp_prior)
         if not np.all(np.isfinite(sol.d_point)) or not np.all(np.isfinite(sol.d_bias)):
             raise ConvergenceError("The planar adjustment became singular (a point or image "
