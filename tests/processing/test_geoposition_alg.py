@@ -112,14 +112,26 @@ def test_intersection_angles_table(provider, nadir_block, tmp_path):
     assert 0.002 < res["MIN_ANGLE"] < 0.01 and 2.0 < res["MAX_ANGLE"] < 3.0
 
 
-def test_cancellation_stops_the_run(provider, nadir_block, tmp_path):
+OUTPUT_FILES = ("points.gpkg", "images.gpkg", "residuals.gpkg", "report.html", "rpc")
+
+
+@pytest.mark.parametrize("at", [0.0, 30.0, 60.0])
+def test_cancellation_stops_the_run_and_writes_nothing(provider, nadir_block, tmp_path, at):
+    """Cancelled before the start, during the planar adjustment, during the
+    L1 refinement (progress in percent): the run reports the cancellation and
+    no output file exists."""
     import processing
     from qgis.core import QgsProcessingException, QgsProcessingFeedback
     feedback = QgsProcessingFeedback()
-    feedback.cancel()
+    if at == 0.0:
+        feedback.cancel()
+    else:
+        feedback.progressChanged.connect(lambda v: feedback.cancel() if v >= at else None)
     with pytest.raises(QgsProcessingException, match="[Cc]ancel"):
-        processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=1),
-                       feedback=feedback)
+        processing.run("rpcblock:geoposition", _params(
+            nadir_block, tmp_path, METHOD=1, OUTPUT_REPORT=str(tmp_path / "report.html"),
+            OUTPUT_RPC_FOLDER=str(tmp_path / "rpc")), feedback=feedback)
+    assert not [f for f in OUTPUT_FILES if os.path.exists(tmp_path / f)]
 
 
 def test_refined_rpcs_from_geoposition_and_exportrpc(provider, nadir_block, tmp_path):
@@ -221,4 +233,87 @@ def test_bad_gcp_layers_are_named(provider, nadir_block, tmp_path, case, words):
     with pytest.raises(QgsProcessingException, match=words):
         processing.run("rpcblock:geoposition", _params(dict(nadir_block, gcps=path), tmp_path,
                                                        GCP_HEIGHT_FIELD=""))
+    assert not os.path.exists(tmp_path / "points.gpkg")
+
+
+def _layer_in(path, rows, srs_def):
+    """A GCP layer with the points of ``rows`` (lon, lat, h) re-projected to
+    ``srs_def``."""
+    from osgeo import ogr, osr
+    wgs = osr.SpatialReference()
+    wgs.ImportFromEPSG(4326)
+    wgs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+    srs = None
+    if srs_def is not None:
+        srs = osr.SpatialReference()
+        srs.SetFromUserInput(srs_def)
+        srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+    ds = ogr.GetDriverByName("GPKG").CreateDataSource(path)
+    lyr = ds.CreateLayer("g", srs, ogr.wkbPoint25D)
+    lyr.CreateField(ogr.FieldDefn("point_id", ogr.OFTString))
+    to = osr.CoordinateTransformation(wgs, srs) if srs_def and srs.IsProjected() else None
+    for pid, lon, lat, h in rows:
+        x, y = (to.TransformPoint(lon, lat)[:2]) if to else (lon, lat)
+        f = ogr.Feature(lyr.GetLayerDefn())
+        f.SetField("point_id", pid)
+        g = ogr.Geometry(ogr.wkbPoint25D)
+        g.AddPoint(x, y, h)
+        f.SetGeometry(g)
+        lyr.CreateFeature(f)
+    ds = None
+    return path
+
+
+def _gcp_rows(nadir_block):
+    from qgis.core import QgsVectorLayer
+    return [(f["point_id"], f.geometry().constGet().x(), f.geometry().constGet().y(),
+             f.geometry().constGet().z()) for f in QgsVectorLayer(nadir_block["gcps"]).getFeatures()]
+
+
+def test_gcps_in_a_projected_crs_are_transformed(provider, nadir_block, tmp_path):
+    """The same GCPs in UTM give the same adjustment as in EPSG:4326."""
+    import processing
+    rows = _gcp_rows(nadir_block)
+    zone = int((rows[0][1] + 180) // 6) + 1
+    utm = _layer_in(str(tmp_path / "utm.gpkg"), rows, f"EPSG:{32600 + zone}")
+    os.makedirs(tmp_path / "a")
+    os.makedirs(tmp_path / "b")
+    a = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "a", METHOD=0))
+    b = processing.run("rpcblock:geoposition", _params(dict(nadir_block, gcps=utm),
+                                                       tmp_path / "b", METHOD=0))
+    assert b["RMS_PLANE"] == pytest.approx(a["RMS_PLANE"], abs=1e-3)
+
+
+def _memory_layer(rows, crs):
+    """A GCP memory layer (coordinates in degrees as given) with ``crs``, a
+    QgsCoordinateReferenceSystem (invalid: a layer without CRS)."""
+    from qgis.core import QgsFeature, QgsGeometry, QgsPoint, QgsVectorLayer
+    layer = QgsVectorLayer("PointZ?field=point_id:string", "gcps", "memory")
+    layer.setCrs(crs)
+    feats = []
+    for pid, lon, lat, h in rows:
+        f = QgsFeature(layer.fields())
+        f.setAttributes([pid])
+        f.setGeometry(QgsGeometry(QgsPoint(lon, lat, h)))
+        feats.append(f)
+    layer.dataProvider().addFeatures(feats)
+    return layer
+
+
+@pytest.mark.parametrize("proj,words", [
+    (None, "has no valid CRS"),
+    ("+proj=longlat +ellps=GRS80 +nadgrids=rpcblock_missing_grid.gsb +no_defs",
+     "cannot be transformed to EPSG:4326")])
+def test_gcps_in_a_crs_without_transform_are_refused(provider, nadir_block, tmp_path, proj, words):
+    """A layer without CRS, and one whose datum shift needs a grid that is not
+    installed: a clear error naming the layer (and the point), no output."""
+    import processing
+    from qgis.core import QgsCoordinateReferenceSystem, QgsProcessingException
+    crs = QgsCoordinateReferenceSystem.fromProj(proj) if proj else QgsCoordinateReferenceSystem()
+    assert crs.isValid() == (proj is not None)
+    layer = _memory_layer(_gcp_rows(nadir_block), crs)
+    with pytest.raises(QgsProcessingException, match=words) as err:
+        processing.run("rpcblock:geoposition", _params(dict(nadir_block, gcps=layer), tmp_path,
+                                                       METHOD=0))
+    assert "GCPS" in str(err.value)
     assert not os.path.exists(tmp_path / "points.gpkg")
