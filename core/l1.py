@@ -57,6 +57,13 @@ class L1Settings:
         Factor applied to the trust region after each accepted step.
     tol_plane, tol_height, tol_bias : float
         Convergence thresholds on the step (metres, metres, pixels).
+    tol_objective : float
+        Convergence threshold on the relative decrease of the objective in
+        one step. L1 optima are seldom unique (a point in two images may
+        move along a segment at equal cost), so the steps of successive
+        programs may wander inside the optimal set while the objective no
+        longer changes: measured on the TH-1-like block, 12 programs to the
+        step thresholds, the objective equal to 1e-9 after the second.
     estimate_dem_bias : bool
         Estimate a DEM height offset from the GCP heights.
     estimate_dem_tilt : bool
@@ -91,6 +98,7 @@ class L1Settings:
     tol_plane: float = 1e-3
     tol_height: float = 1e-3
     tol_bias: float = 1e-4
+    tol_objective: float = 1e-6
     estimate_dem_bias: bool = True
     estimate_dem_tilt: bool = False
     time_limit: float = 600.0
@@ -207,6 +215,10 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
                         "max_point_step_m": step_plane, "max_dh_m": step_h,
                         "max_bias_step_px": step_b, "bound_plane_m": float(bounds[nb])
                         if npnt else 0.0, "lp_seconds": lp.seconds})
+        # Gain of the step: realised when accepted, predicted by the program
+        # when not (then the program sees nothing to gain either).
+        gain = (f_cur - f_new) if accepted else (f_cur - lp.objective)
+        flat = gain <= settings.tol_objective * max(f_cur, 1e-300)
         if accepted:
             state, f_cur = trial, f_new
             bounds = np.maximum(bounds * settings.shrink, floor)
@@ -219,6 +231,11 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
             converged = True
             reason = (f"converged: steps below {settings.tol_plane} m (plane), "
                       f"{settings.tol_height} m (height), {settings.tol_bias} px (bias)")
+            break
+        if flat and it > 1:
+            converged = True
+            reason = (f"converged: the objective changed by less than "
+                      f"{settings.tol_objective:g} (relative) in the last step")
             break
         if np.all(bounds <= floor * 1.0000001):
             converged = True
