@@ -140,6 +140,7 @@ def one_size(args):
     from rpcblock.core.accuracy import check_accuracy
     from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
     from rpcblock.core.export import export_refined
+    from rpcblock.core.ipm import PointColumns
     from rpcblock.core.l1 import L1Settings, _Frame, _program, l1_refinement
     from rpcblock.core.lp import solve_l1
     from rpcblock.core.measurements import Measurements
@@ -189,19 +190,32 @@ def one_size(args):
     frame = _Frame(planar.state.lon, planar.state.lat)
     G, b = _program(prob, dem, planar.state, frame, 1, prob.obs_sigma(), active)
     bound = 2.0
-    lp = S.run("l1_one_step", solve_l1, G, b, np.full(G.shape[1], -bound),
-               np.full(G.shape[1], bound))
+    points = PointColumns(prob.n_images * len(active), prob.n_points, 3)
+    lo, hi = np.full(G.shape[1], -bound), np.full(G.shape[1], bound)
+    lp = S.run("l1_one_step", solve_l1, G, b, lo, hi, points=points)
     S.rows["l1_one_step"].update({"rows": int(G.shape[0]), "columns": int(G.shape[1]),
-                                  "objective": round(lp.objective, 3)})
+                                  "objective": round(lp.objective, 3), "solver": lp.solver})
+    if args.compare_lp:
+        # The same program through each solver (HiGHS on its dual, the
+        # structured interior point method).
+        for name in ("highspy", "structured"):
+            other = S.run(f"l1_one_step_{name}", solve_l1, G, b, lo, hi, prefer=name,
+                          points=points)
+            S.rows[f"l1_one_step_{name}"]["objective"] = round(other.objective, 3)
     result = {"images": len(block.images), "points": int(prob.n_points), "measurements": M,
               "stages": S.rows, "planar_rms_plane_m": acc.rms_plane}
     if args.l1:
         l1 = S.run("l1_refinement", l1_refinement, prob, dem, planar.state,
                    L1Settings(precision=False))
-        S.rows["l1_refinement"]["iterations"] = l1.iterations
+        S.rows["l1_refinement"].update({
+            "iterations": l1.iterations, "solver": l1.timings.get("solver"),
+            "lp_s": round(l1.timings.get("lp_s", 0.0), 2),
+            "polish_s": round(l1.timings.get("polish_s", 0.0), 2),
+            "rms_plane_m": round(check_accuracy(prob, l1.state).rms_plane, 3)})
     try:
-        bundle = S.run("bundle", bundle_adjustment, prob, dem, state=state0)
-        S.rows["bundle"]["iterations"] = bundle.iterations
+        if not args.no_bundle:
+            bundle = S.run("bundle", bundle_adjustment, prob, dem, state=state0)
+            S.rows["bundle"]["iterations"] = bundle.iterations
     except IllConditionedError as exc:
         S.rows["bundle"] = {"refused": str(exc)[:80]}
     params = to_pixel_params(prob, planar.state.bias)
@@ -234,6 +248,9 @@ def main(argv=None):
     ap.add_argument("--points", type=int, default=10_000)
     ap.add_argument("--l1", action="store_true", help="also run the whole L1 refinement")
     ap.add_argument("--baselines", action="store_true", help="also run the scipy baselines")
+    ap.add_argument("--compare-lp", action="store_true",
+                    help="also solve the one L1 step with each solver (HiGHS, structured)")
+    ap.add_argument("--no-bundle", action="store_true", help="skip the bundle adjustment")
     ap.add_argument("--sizes", nargs="+", help="IMAGES:POINTS pairs, each in a fresh process")
     args = ap.parse_args(argv)
     if args.sizes:
@@ -243,6 +260,8 @@ def main(argv=None):
             cmd = [sys.executable, __file__, "--images", n, "--points", p]
             cmd += ["--baselines"] if args.baselines else []
             cmd += ["--l1"] if args.l1 else []
+            cmd += ["--compare-lp"] if args.compare_lp else []
+            cmd += ["--no-bundle"] if args.no_bundle else []
             run = subprocess.run(cmd, capture_output=True, text=True)
             if run.returncode != 0:
                 print(f"{n} images, {p} points: failed: {run.stderr.strip().splitlines()[-1]}")
@@ -253,7 +272,10 @@ def main(argv=None):
             return
         m = np.array([r["measurements"] for r in rows], float)
         fits = {}
-        for stage in ("ray_tracing", "planar", "l1_one_step"):
+        for stage in ("ray_tracing", "planar", "l1_one_step", "l1_one_step_highspy",
+                      "l1_refinement"):
+            if not all(stage in r["stages"] for r in rows):
+                continue
             t = np.array([r["stages"][stage]["seconds"] for r in rows])
             if len(rows) > 1:
                 fits[stage] = round(float(np.polyfit(np.log(m), np.log(t), 1)[0]), 2)
@@ -263,7 +285,13 @@ def main(argv=None):
                   f"ray tracing {s['ray_tracing']['seconds']:.2f} s, planar "
                   f"{s['planar']['seconds']:.2f} s ({s['planar']['iterations']} it, "
                   f"{s['planar']['iteration_over_evaluation']}x evaluation), L1 step "
-                  f"{s['l1_one_step']['seconds']:.2f} s, peak {s['write_refined_rpcs']['peak_mb']:.0f} MB")
+                  f"{s['l1_one_step']['seconds']:.2f} s ({s['l1_one_step']['solver']})"
+                  + (f", L1 refinement {s['l1_refinement']['seconds']:.1f} s "
+                     f"({s['l1_refinement']['iterations']} programs)" if "l1_refinement" in s else "")
+                  + (f", one step HiGHS {s['l1_one_step_highspy']['seconds']:.2f} s / structured "
+                     f"{s['l1_one_step_structured']['seconds']:.2f} s"
+                     if "l1_one_step_highspy" in s else "")
+                  + f", peak {s['write_refined_rpcs']['peak_mb']:.0f} MB")
         print("growth exponents (time ~ measurements^k):", fits)
         print(json.dumps({"benchmark": "adjustment_scaling", "runs": rows, "exponents": fits}))
         return
