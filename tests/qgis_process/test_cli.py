@@ -110,6 +110,42 @@ def test_main_job_through_qgis_process(tmp_path):
     assert res["RMS_PLANE"] < 7.5 and res["RMS_PX"] < 1.0
     assert (tmp_path / "i.csv").exists() and (tmp_path / "r.csv").exists()
 
+    # Determinism: a second simulation and a second adjustment, in fresh
+    # processes, write the same files.
+    block2 = tmp_path / "block2"
+    qgis_process_json(profile, "run", "rpcblock:simulateblock", "--", "PRESET=0", "CAMERAS=1",
+                      "DEMS=1", f"OUTPUT_FOLDER={block2}")
+    for rel in ["measurements.csv", "dems/srtm_like.tif"] + [f"images/{p.name}" for p in images]:
+        assert (block / rel).read_bytes() == (block2 / rel).read_bytes(), rel
+    assert _features(block / "gcps.gpkg") == _features(block2 / "gcps.gpkg")
+    out2 = tmp_path / "again"
+    out2.mkdir()
+    res2 = qgis_process_json(
+        profile, "run", "rpcblock:geoposition", "--", *[f"IMAGES={p}" for p in images],
+        f"MEASUREMENTS={block / 'measurements.csv'}", f"GCPS={block / 'gcps.gpkg'}",
+        f"CHECKPOINTS={block / 'checkpoints.gpkg'}", f"DEM={block / 'dems' / 'srtm_like.tif'}",
+        "DEM_VERTICAL=0", "DEM_SIGMA=4.5", "METHOD=1", f"OUTPUT_POINTS={out2 / 'p.gpkg'}",
+        f"OUTPUT_IMAGES={out2 / 'i.csv'}", f"OUTPUT_RESIDUALS={out2 / 'r.csv'}")["results"]
+    assert {k: v for k, v in res.items() if not k.startswith("OUTPUT")} == \
+        {k: v for k, v in res2.items() if not k.startswith("OUTPUT")}
+    for name in ("i.csv", "r.csv"):
+        assert (tmp_path / name).read_bytes() == (out2 / name).read_bytes(), name
+    assert _features(tmp_path / "p.gpkg") == _features(out2 / "p.gpkg")
+
+
+def _features(path):
+    """Every attribute and coordinate of a vector file at full precision
+    (GeoPackages also hold a write time, so their bytes differ)."""
+    from osgeo import ogr
+    ds = ogr.Open(str(path))
+    lyr = ds.GetLayer(0)
+    rows = []
+    for f in lyr:
+        g = f.GetGeometryRef()
+        rows.append((tuple(f.GetField(i) for i in range(f.GetFieldCount())),
+                     g.ExportToIsoWkb() if g is not None else None))
+    return rows
+
 
 def test_shipped_model_runs_headless(tmp_path):
     """models/rpcblock_workflow.model3 through `qgis_process.bin run <model file>`:
