@@ -57,10 +57,16 @@ class PointColumns:
 
 @dataclass(frozen=True)
 class IpmResult:
+    """``z`` and its objective; with ``above_target`` the program was stopped
+    as soon as it was proven that no z reaches the target: then ``z`` is zero
+    and ``objective`` that lower bound."""
+
     z: np.ndarray
     objective: float
     iterations: int
     gap: float
+    above_target: bool = False
+    trace: tuple = ()           # (relative gap, primal step, dual step) per iteration
 
 
 class _Structure:
@@ -161,11 +167,13 @@ def _max_step(x, dx):
 
 def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1e-8,
                         max_iterations: int = 80, time_limit: float = 600.0,
-                        should_stop: Optional[Callable[[], bool]] = None) -> IpmResult:
+                        should_stop: Optional[Callable[[], bool]] = None,
+                        target: Optional[float] = None) -> IpmResult:
     """Minimise ||b - G z||_1 subject to lower <= z <= upper (lower < 0 < upper).
 
-    Stops when the relative duality gap and the relative infeasibilities are
-    below ``tol``. Raises ConvergenceError when that does not happen within
+    Stops when the relative gap between the objective and a proven lower
+    bound is below ``tol``, or, with ``target``, as soon as the lower bound
+    reaches it (nothing better than ``target`` exists). Raises ConvergenceError when that does not happen within
     ``max_iterations`` or ``time_limit`` seconds, CancelledError when
     ``should_stop`` returns True (polled once per iteration).
     """
@@ -189,14 +197,17 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
     su, sl = up - z, z - lo
     wu = np.ones(Z)
     wl = np.ones(Z)
-    scale_b = 1.0 + float(np.linalg.norm(b, np.inf))
     gap = np.inf
     last_primal = np.inf
 
+    trace = []
+
     def _result(z, iterations, gap):
         z = np.clip(z, lo, up)
-        return IpmResult(z, float(np.sum(np.abs(b - Gr @ z))), iterations, gap)
+        return IpmResult(z, float(np.sum(np.abs(b - Gr @ z))), iterations, gap,
+                         trace=tuple(trace))
 
+    best = (z, np.inf)          # best iterate by its proven gap
     it = 0
     for it in range(1, max_iterations + 1):
         if should_stop is not None and should_stop():
@@ -204,20 +215,27 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         if time.perf_counter() - t0 > time_limit:
             break
         lp, ln = 1.0 - y, 1.0 + y
-        rp = b - Gr @ z - p + n
-        rd = wu - wl - GT @ y
-        primal = float(np.sum(p + n))
-        dual = float(b @ y - up @ wu + lo @ wl)
-        gap = abs(primal - dual) / (1.0 + abs(primal))
-        pinf = float(np.linalg.norm(rp, np.inf)) / scale_b
-        # The dual residual is not part of the test: near the optimum the
-        # normal equations lose digits and it grows slowly while the primal
-        # solution (all that is used) is feasible and optimal to the gap.
+        res = b - Gr @ z
+        rp = res - p + n
+        c = GT @ y
+        rd = wu - wl - c
+        # Both ends of the gap are exact, whatever the accuracy of the
+        # Newton steps: z is inside the bounds, so primal is the objective
+        # of a feasible point; |y| <= 1, so for every z in the bounds
+        # ||b - G z||_1 >= y.(b - G z) >= b.y - sum(max(upper c, lower c)).
+        primal = float(np.sum(np.abs(res)))
+        bound = float(b @ y - np.sum(np.maximum(up * c, lo * c)))
+        gap = (primal - bound) / (1.0 + abs(primal))
+        if target is not None and bound >= target:
+            return IpmResult(np.zeros(Z), bound, it - 1, gap, above_target=True,
+                             trace=tuple(trace))
         # Near the optimum the scaling spans 30 orders of magnitude and the
         # gap can stall just above tol: a stalled primal objective with a
         # small gap is the precision limit, not a failure.
         stalled = gap < STALL_GAP and abs(primal - last_primal) <= 1e-12 * (1.0 + abs(primal))
-        if (gap < tol and pinf < tol) or (stalled and pinf < STALL_GAP):
+        if gap < best[1]:
+            best = (z.copy(), gap)
+        if gap < tol or stalled:
             return _result(z, it - 1, gap)
         last_primal = primal
         mu = (p @ lp + n @ ln + su @ wu + sl @ wl) / (2 * R + 2 * Z)
@@ -262,6 +280,7 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         t4 = sigma * mu - sl * wl - dz * dwl
         dz, dy, dp, dn, dwu, dwl = direction(t1, t2, t3, t4)
         ap, ad = steps(dz, dy, dp, dn, dwu, dwl)
+        trace.append((gap, ap, ad))
         ap, ad = 0.995 * ap, 0.995 * ad
         z = z + ap * dz
         p = p + ap * dp
@@ -273,6 +292,10 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         y = y + ad * dy
         wu = wu + ad * dwu
         wl = wl + ad * dwl
+    # Stopped by a breakdown of the Newton system at the limit of precision,
+    # the iteration limit or the time limit: the best iterate if its proven
+    # gap is small enough.
+    z, gap = best
     if gap < STALL_GAP:
         return _result(z, it, gap)
     raise ConvergenceError(

@@ -195,10 +195,22 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         G, b = _program(problem, dem, state, frame, n_dem, sigma, active)
         frac = (it - 1) / settings.max_iterations
         stop = (lambda: bool(progress(frac))) if progress is not None else None
+        # After the first program, one that cannot lower the objective by
+        # tol_objective is not solved to the end (structured method only).
+        target = f_cur * (1.0 - settings.tol_objective) if it > 1 else None
         lp = solve_l1(G, b, -bounds, bounds, settings.time_limit, settings.solver, stop,
-                      points=PointColumns(nb, P, 3))
+                      points=PointColumns(nb, P, 3), target=target)
         lp_seconds += lp.seconds
         solver_used = lp.solver
+        if lp.above_target:
+            history.append({"iteration": it, "objective": f_cur, "lp_objective": lp.objective,
+                            "accepted": False, "max_point_step_m": 0.0, "max_dh_m": 0.0,
+                            "max_bias_step_px": 0.0, "bound_plane_m": float(bounds[nb])
+                            if npnt else 0.0, "lp_seconds": lp.seconds})
+            converged = True
+            reason = (f"converged: the linear program proved that no step lowers the objective "
+                      f"by {settings.tol_objective:g} (relative)")
+            break
         z = lp.z
         trial = state.copy()
         trial.bias[:, active] += z[:nb].reshape(I, k)

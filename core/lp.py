@@ -37,6 +37,7 @@ class LpResult:
     objective: float
     solver: str
     seconds: float
+    above_target: bool = False
 
 
 @contextlib.contextmanager
@@ -68,7 +69,7 @@ STRUCTURED_MIN_ROWS = 100_000
 
 
 def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "auto",
-             should_stop=None, points=None) -> LpResult:
+             should_stop=None, points=None, target=None) -> LpResult:
     """Minimise ||b - G z||_1 subject to lower <= z <= upper.
 
     Parameters
@@ -88,6 +89,10 @@ def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "auto"
         interrupts it and raises CancelledError.
     points : ipm.PointColumns, optional
         Where the point unknowns are (for the structured method).
+    target : float, optional
+        The structured method stops as soon as it proves that no z has an
+        objective below ``target`` (``above_target`` is then True and ``z``
+        zero); HiGHS ignores it.
 
     Raises
     ------
@@ -104,9 +109,10 @@ def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "auto"
         prefer == "auto" and points is not None and R > STRUCTURED_MIN_ROWS)
     if structured and points is not None and np.all(lower < 0) and np.all(upper > 0):
         from .ipm import solve_l1_structured
-        res = solve_l1_structured(G, b, lower, upper, points, tol=1e-7, time_limit=time_limit,
-                                  should_stop=should_stop)
-        return LpResult(res.z, res.objective, "structured-ipm", time.perf_counter() - t0)
+        res = solve_l1_structured(G, b, lower, upper, points, tol=1e-6, time_limit=time_limit,
+                                  should_stop=should_stop, target=target)
+        return LpResult(res.z, res.objective, "structured-ipm", time.perf_counter() - t0,
+                        res.above_target)
     if prefer != "scipy" and highspy_available():
         z, obj = _solve_highspy(G, b, lower, upper, time_limit, should_stop)
         return LpResult(z, obj, "highspy", time.perf_counter() - t0)

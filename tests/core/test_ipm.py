@@ -78,3 +78,28 @@ def test_cancellation_stops_the_structured_method(block_program):
         solve_l1_structured(G, b, -np.ones(G.shape[1]), np.ones(G.shape[1]), pc,
                             should_stop=stop)
     assert len(calls) == 3
+
+
+def test_target_stops_early_with_a_proven_bound(block_program):
+    """Asked to beat a target below the optimum, the method stops with a lower
+    bound above the target; asked to beat one above it, it solves."""
+    _, _, G, b, pc = block_program
+    lo, hi = np.full(G.shape[1], -1.0), np.full(G.shape[1], 1.0)
+    full = solve_l1_structured(G, b, lo, hi, pc, tol=1e-6)
+    early = solve_l1_structured(G, b, lo, hi, pc, tol=1e-6, target=0.999 * full.objective)
+    assert early.above_target and not np.any(early.z)
+    assert 0.999 * full.objective <= early.objective <= full.objective
+    assert early.iterations < full.iterations
+    solved = solve_l1_structured(G, b, lo, hi, pc, tol=1e-6, target=1.001 * full.objective)
+    assert not solved.above_target
+    assert solved.objective == pytest.approx(full.objective, rel=1e-6)
+
+
+def test_l1_refinement_large_program_path(block_program, monkeypatch):
+    """With the structured method chosen by size, the refinement converges
+    and every program after the first is stopped by its bound or its gain."""
+    sc, p, *_ = block_program
+    monkeypatch.setattr(lp, "STRUCTURED_MIN_ROWS", 0)
+    r = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(precision=False))
+    assert r.timings["solver"] == "structured-ipm" and r.converged
+    assert "objective" in r.reason
