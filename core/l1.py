@@ -32,7 +32,7 @@ import scipy.sparse as sp
 
 from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
-from .errors import CancelledError
+from .errors import CancelledError, ConvergenceError
 from .ipm import PointColumns
 from .lp import solve_l1
 from .normal import solve_step
@@ -198,8 +198,16 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         # After the first program, one that cannot lower the objective by
         # tol_objective is not solved to the end (structured method only).
         target = f_cur * (1.0 - settings.tol_objective) if it > 1 else None
-        lp = solve_l1(G, b, -bounds, bounds, settings.time_limit, settings.solver, stop,
-                      points=PointColumns(nb, P, 3), target=target)
+        try:
+            lp = solve_l1(G, b, -bounds, bounds, settings.time_limit, settings.solver, stop,
+                          points=PointColumns(nb, P, 3), target=target)
+        except ConvergenceError as exc:
+            # Infeasible, time limit, no convergence: stop here with the last
+            # accepted state (the start if this was the first program).
+            reason = (f"stopped: linear program {it} was not solved ({exc}); the last accepted "
+                      f"state (after {it - 1} programs) is kept")
+            warnings.append(f"L1 refinement {reason}.")
+            break
         lp_seconds += lp.seconds
         solver_used = lp.solver
         if lp.above_target:
@@ -275,6 +283,7 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     polished.reason = (f"L1 {reason} after {len(history)} linear programs; planar polish on "
                        f"{int((~flags).sum())} unflagged measurements: {polished.reason}")
     polished.converged = converged and polished.converged
+    polished.warnings = list(warnings) + list(polished.warnings)
     polished.flagged = polished.flagged | flags
     polished.history = history + [dict(h, stage="polish") for h in polished.history]
     polished.iterations = len(history)

@@ -103,3 +103,18 @@ def test_l1_refinement_large_program_path(block_program, monkeypatch):
     r = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(precision=False))
     assert r.timings["solver"] == "structured-ipm" and r.converged
     assert "objective" in r.reason
+
+
+@pytest.mark.parametrize("solver", ["highspy", "structured"])
+def test_unsolved_program_stops_with_the_last_good_state(block_program, solver):
+    """A linear program that hits its time limit ends the L1 refinement with
+    the reason, a warning and the last accepted state (here: the start)."""
+    sc, p, *_ = block_program
+    r = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(
+        solver=solver, time_limit=1e-9, polish=False, precision=False))
+    assert not r.converged and "was not solved" in r.reason
+    assert any("was not solved" in w for w in r.warnings)
+    assert np.array_equal(r.state.lon, p.state.lon) and np.array_equal(r.state.bias, p.state.bias)
+    polished = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(
+        solver=solver, time_limit=1e-9, precision=False))
+    assert not polished.converged and any("was not solved" in w for w in polished.warnings)
