@@ -30,7 +30,7 @@ IMAGE_FIELDS = (("image_id", "str"),) + tuple((n, "float") for n in PARAM_NAMES)
     (f"sigma_{n}", "float") for n in PARAM_NAMES) + (("rms_px", "float"), ("n_measurements", "int"))
 RESIDUAL_FIELDS = (("point_id", "str"), ("image_id", "str"), ("role", "str"), ("sample", "float"),
                    ("line", "float"), ("v_sample_px", "float"), ("v_line_px", "float"),
-                   ("std_residual", "float"), ("flagged", "int"))
+                   ("std_residual", "float"), ("flagged", "int"), ("unresolved", "int"))
 
 
 class AdjustmentAlgorithm(RpcBlockAlgorithm):
@@ -291,6 +291,8 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                                               WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
             if sink is not None:
                 r = result.residuals
+                amb = result.ambiguous if result.ambiguous is not None else \
+                    np.zeros(problem.n_obs, dtype=bool)
                 for i in range(problem.n_obs):
                     f = QgsFeature(fields)
                     p = problem.obs_point[i]
@@ -299,7 +301,8 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                                      ROLE_NAMES[Role(problem.role[p])],
                                      float(problem.sample[i]), float(problem.line[i]),
                                      float(r[i, 0]), float(r[i, 1]),
-                                     float(result.std_residual[i]), int(result.flagged[i])])
+                                     float(result.std_residual[i]), int(result.flagged[i]),
+                                     int(amb[i])])
                     sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
                 out[self.OUTPUT_RESIDUALS] = dest
         for i in np.nonzero(result.flagged)[0][:50]:

@@ -29,8 +29,9 @@ def remove_blunders(problem: Problem, adjust: Callable, threshold: float = 4.0,
     -------
     AdjustmentResult
         The last adjustment; ``flagged`` holds the removed measurements and
-        any suspect left; a warning says how many were removed in how many
-        rounds.
+        any suspect left, ``ambiguous`` those of them that belong to a
+        two-image tie point removed whole; a warning says how many were
+        removed in how many rounds.
     """
     excluded = np.zeros(problem.n_obs, dtype=bool)
     result = adjust(excluded.copy())
@@ -58,6 +59,9 @@ def remove_blunders(problem: Problem, adjust: Callable, threshold: float = 4.0,
         excluded |= undecided
         result = adjust(excluded.copy())
     result.flagged = excluded | (np.where(excluded, 0.0, result.std_residual) > threshold)
+    # Both measurements of such a point are removed, neither is named the
+    # blunder: ``ambiguous`` marks them (a subset of ``flagged``).
+    result.ambiguous = ambiguous[problem.obs_point] & result.flagged
     result.warnings.append(f"Blunder removal: {int(excluded.sum())} measurement(s) removed in "
                            f"{rounds} round(s) and the block adjusted again without them"
                            + (f"; {int(ambiguous.sum())} two-image tie point(s) removed whole "

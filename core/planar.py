@@ -85,6 +85,9 @@ class AdjustmentResult:
         Largest standardised residual of each measurement.
     warnings : list of str
     timings : dict
+    ambiguous : ndarray of bool, shape (M,) or None
+        Flagged measurements of tie points that blunder removal left without
+        redundancy and removed whole: which of them is wrong cannot be told.
     """
 
     method: str
@@ -101,6 +104,7 @@ class AdjustmentResult:
     std_residual: np.ndarray
     warnings: List[str] = field(default_factory=list)
     timings: dict = field(default_factory=dict)
+    ambiguous: Optional[np.ndarray] = None
 
 
 def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTraceSettings()):
