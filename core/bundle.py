@@ -23,8 +23,8 @@ from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
 from .errors import CancelledError, ConvergenceError, RpcBlockError
 from .normal import _accumulate, _outer_sum, solve_step
-from .planar import (AdjustmentResult, _bias_priors, _finish, _weights, huber_outliers,
-                     initial_state, newton_ready, point_priors)
+from .planar import (AdjustmentResult, _bias_priors, _finish, initial_state, point_priors,
+                     robust_step)
 
 
 class IllConditionedError(RpcBlockError):
@@ -145,11 +145,8 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
     t_it = time.perf_counter()
     for it in range(1, settings.max_iterations + 1):
         lin = linearise(problem, state)
-        k_it = settings.huber_k if it > 1 else None
-        out = huber_outliers(lin, sigma, k_it)
-        newton = newton_ready(out, last_out)
-        last_out = out
-        r, w = _weights(problem, lin, sigma, k_it, newton, min_inside=2)
+        r, w, last_out = robust_step(problem, lin, sigma, settings.huber_k, it, last_out,
+                                     min_inside=2)
         if exclude is not None:
             w[exclude] = 0.0
         Nee, bee = _bias_priors(problem, state, active)

@@ -197,6 +197,15 @@ def _weights(problem, lin, sigma, huber_k, newton=False, min_inside=1):
     return r_eff, w_eff
 
 
+def robust_step(problem, lin, sigma, huber_k, it, last_out, min_inside=1):
+    """Residuals, weights (see ``_weights``) and the Huber outlier mask of
+    iteration ``it`` (1: plain least squares), given the last mask."""
+    k_it = huber_k if it > 1 else None
+    out = huber_outliers(lin, sigma, k_it)
+    r, w = _weights(problem, lin, sigma, k_it, newton_ready(out, last_out), min_inside)
+    return r, w, out
+
+
 def _bias_priors(problem, state, active):
     k = len(active)
     wb = 1.0 / problem.sigmas.bias_vector()[active] ** 2
@@ -286,11 +295,7 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = Pla
         p = problem.obs_point
         B2 = lin.B[:, :, :2] + lin.B[:, :, 2:3] * np.stack([ge[p], gn[p]], axis=1)[:, None, :]
         A = lin.A[:, :, active]
-        k_it = settings.huber_k if it > 1 else None
-        out = huber_outliers(lin, sigma, k_it)
-        newton = newton_ready(out, last_out)
-        last_out = out
-        r, w = _weights(problem, lin, sigma, k_it, newton)
+        r, w, last_out = robust_step(problem, lin, sigma, settings.huber_k, it, last_out)
         if exclude is not None:
             w[exclude] = 0.0
         Nee_prior, bee_prior = _bias_priors(problem, state, active)
