@@ -54,7 +54,14 @@ class L1Settings:
     bound_plane, bound_height : float
         Initial trust region of the point corrections (metres).
     shrink : float
-        Factor applied to the trust region after each accepted step.
+        Factor applied to the trust region after an accepted step whose
+        realised gain is below ``keep_region`` times the gain the linear
+        program predicted (after a rejected step: 0.25).
+    keep_region : float
+        Agreement of realised and predicted gain above which an accepted
+        step keeps the trust region: measured on the 1,000-image block, one
+        program after another was limited by the region while the linear
+        model was exact to 1e-5 (gains 73, 30, ... with a shrinking region).
     tol_plane, tol_height, tol_bias : float
         Convergence thresholds on the step (metres, metres, pixels).
     tol_objective : float
@@ -99,6 +106,7 @@ class L1Settings:
     tol_height: float = 1e-3
     tol_bias: float = 1e-4
     tol_objective: float = 1e-6
+    keep_region: float = 0.75
     estimate_dem_bias: bool = True
     estimate_dem_tilt: bool = False
     time_limit: float = 600.0
@@ -239,9 +247,14 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         # when not (then the program sees nothing to gain either).
         gain = (f_cur - f_new) if accepted else (f_cur - lp.objective)
         flat = gain <= settings.tol_objective * max(f_cur, 1e-300)
+        predicted = f_cur - lp.objective
+        agreement = (f_cur - f_new) / predicted if predicted > 0 else 0.0
         if accepted:
             state, f_cur = trial, f_new
-            bounds = np.maximum(bounds * settings.shrink, floor)
+            # The region shrinks unless the linear program predicted the gain
+            # well (then a region that limited the step is still right).
+            if agreement < settings.keep_region:
+                bounds = np.maximum(bounds * settings.shrink, floor)
         else:
             bounds = np.maximum(bounds * 0.25, floor)
         if progress is not None and progress(it / settings.max_iterations):
