@@ -46,10 +46,11 @@ class Stages:
         return out
 
 
-def planar_baseline(problem, dem, state0, max_nfev=50):
+def planar_baseline(problem, dem, state0, max_nfev=200):
     """The planar adjustment as scipy.optimize.least_squares sees it: the same
     residuals, priors and analytic sparse Jacobian, heights re-read from the DEM
-    in every evaluation."""
+    in every evaluation, the same Huber loss (threshold 3 sigma: scipy's
+    "huber" with f_scale 3 on residuals in sigmas)."""
     import scipy.sparse as sp
     from scipy.optimize import least_squares
 
@@ -118,8 +119,8 @@ def planar_baseline(problem, dem, state0, max_nfev=50):
 
     x0 = np.zeros(I * k + 2 * P)
     res = least_squares(fun, x0, jac=jac, method="trf", x_scale="jac", max_nfev=max_nfev,
-                        xtol=1e-10, ftol=1e-10)
-    return state_of(res.x), res.nfev
+                        xtol=1e-10, ftol=1e-10, loss="huber", f_scale=3.0)
+    return state_of(res.x), res.nfev, res.status > 0
 
 
 def l1_split_baseline(G, b, bound):
@@ -224,12 +225,12 @@ def one_size(args):
           dict(zip(prob.image_ids, params)), tempfile.mkdtemp(prefix="rpcblock-rpc-"), sources)
     if args.baselines:
         t0 = time.perf_counter()
-        base_state, nfev = planar_baseline(prob, dem, state0)
+        base_state, nfev, base_converged = planar_baseline(prob, dem, state0)
         t_base = time.perf_counter() - t0
         d = np.hypot((base_state.lon - planar.state.lon) * 85_000,
                      (base_state.lat - planar.state.lat) * 111_000)
         result["baseline_least_squares"] = {
-            "seconds": round(t_base, 2), "nfev": int(nfev),
+            "seconds": round(t_base, 2), "nfev": int(nfev), "converged": bool(base_converged),
             "max_point_difference_m": round(float(d.max()), 4),
             "ratio": round(t_base / S.rows["planar"]["seconds"], 1)}
         t0 = time.perf_counter()
@@ -292,6 +293,12 @@ def main(argv=None):
                      f"{s['l1_one_step_structured']['seconds']:.2f} s"
                      if "l1_one_step_highspy" in s else "")
                   + f", peak {s['write_refined_rpcs']['peak_mb']:.0f} MB")
+            for key, label in (("baseline_least_squares", "scipy least_squares (planar)"),
+                               ("baseline_linprog_split", "split-variable linprog (one L1 step)")):
+                if key in r:
+                    print(f"      {label}: {r[key]['seconds']:.2f} s, ratio {r[key]['ratio']}x, "
+                          + ", ".join(f"{k} {v}" for k, v in r[key].items()
+                                      if k not in ("seconds", "ratio")))
         print("growth exponents (time ~ measurements^k):", fits)
         print(json.dumps({"benchmark": "adjustment_scaling", "runs": rows, "exponents": fits}))
         return
