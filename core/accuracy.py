@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import detmath as dm
 from .block import Problem, Role
 
 
@@ -75,7 +76,7 @@ def differences(point_ids, lon, lat, h, ref_lon, ref_lat, ref_h, epsg=None) -> C
     def mx(v):
         return float(np.max(np.abs(v))) if v.size else float("nan")
 
-    plane = np.hypot(dx, dy)
+    plane = dm.hypot(dx, dy)
     return CheckAccuracy(point_ids=np.asarray(point_ids), dx=dx, dy=dy, dh=dh, rms_x=rms(dx),
                          rms_y=rms(dy), rms_plane=rms(plane), rms_z=rms(dh), max_x=mx(dx),
                          max_y=mx(dy), max_plane=mx(plane), max_z=mx(dh), epsg=epsg)

@@ -13,6 +13,7 @@ from typing import Dict, List
 
 import numpy as np
 
+from . import detmath as dm
 from .geodesy import geodetic_to_ecef, unit3
 from .rpc import RpcModel
 
@@ -99,7 +100,7 @@ def intersection_angles(models: Dict[str, RpcModel], point_id, image_id, sample,
             continue
         v = d[rows]
         cos = np.clip(np.abs(v @ v.T), 0.0, 1.0)
-        ang = np.degrees(np.arccos(cos))
+        ang = np.degrees(dm.arccos(cos))
         ii = img_idx[rows]
         ok = np.isfinite(ang)
         np.add.at(total, (ii[:, None].repeat(len(ii), 1)[ok], ii[None, :].repeat(len(ii), 0)[ok]),

@@ -18,6 +18,7 @@ from typing import Callable, List, Optional
 
 import numpy as np
 
+from . import detmath as dm
 from .angles import lines_of_sight
 from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
@@ -90,7 +91,7 @@ def point_geometry(problem: Problem, state: State) -> Geometry:
     first = np.searchsorted(problem.obs_point[order], np.arange(P))
     far = order[np.minimum(first, order.size - 1)]
     cos_far = np.clip(np.sum(d * d[far[problem.obs_point]], axis=1), -1, 1)
-    ang = np.degrees(np.arccos(cos_far))
+    ang = np.degrees(dm.arccos(cos_far))
     max_angle = np.zeros(P)
     np.maximum.at(max_angle, problem.obs_point, np.where(np.isfinite(ang), ang, 0.0))
     lin = linearise(problem, state)

@@ -29,6 +29,7 @@ from typing import Optional
 
 import numpy as np
 
+from . import detmath as dm
 from .errors import RpcError
 from .rpc import COEFF_KEYS, RpcModel, _terms, fit_rational
 
@@ -131,7 +132,7 @@ def refine_rpc(rpc: RpcModel, params, h_range=None) -> RefinedRpc:
     lon, lat, h = _grid(rpc, 16, 8, offset=True, h_range=h_range)
     ts, tl = target(lon, lat, h)
     ms, ml = model.project(lon, lat, h)
-    err = np.hypot(ms - ts, ml - tl)
+    err = dm.hypot(ms - ts, ml - tl)
     return RefinedRpc(model=model, method=method, max_error=float(err.max()),
                       rms_error=float(np.sqrt(np.mean(err ** 2))))
 

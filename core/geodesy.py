@@ -2,6 +2,8 @@
 
 import numpy as np
 
+from . import detmath as dm
+
 A = 6378137.0                      #: WGS84 semi-major axis (m)
 F = 1 / 298.257223563              #: WGS84 flattening
 B = A * (1 - F)                    #: semi-minor axis (m)
@@ -24,10 +26,10 @@ def geodetic_to_ecef(lon, lat, h):
     """lon, lat (degrees), h (metres above the ellipsoid) -> ECEF x, y, z (m)."""
     lam = np.radians(lon)
     phi = np.radians(lat)
-    n = A / np.sqrt(1 - E2 * np.sin(phi) ** 2)
-    x = (n + h) * np.cos(phi) * np.cos(lam)
-    y = (n + h) * np.cos(phi) * np.sin(lam)
-    z = (n * (1 - E2) + h) * np.sin(phi)
+    n = A / np.sqrt(1 - E2 * dm.sin(phi) ** 2)
+    x = (n + h) * dm.cos(phi) * dm.cos(lam)
+    y = (n + h) * dm.cos(phi) * dm.sin(lam)
+    z = (n * (1 - E2) + h) * dm.sin(phi)
     return np.stack(np.broadcast_arrays(x, y, z), axis=-1)
 
 
@@ -39,18 +41,18 @@ def ecef_to_geodetic(xyz):
     """
     xyz = np.asarray(xyz, dtype=float)
     x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
-    p = np.hypot(x, y)
-    lon = np.degrees(np.arctan2(y, x))
-    theta = np.arctan2(z * A, p * B)
+    p = dm.hypot(x, y)
+    lon = np.degrees(dm.arctan2(y, x))
+    theta = dm.arctan2(z * A, p * B)
     ep2 = (A * A - B * B) / (B * B)
-    phi = np.arctan2(z + ep2 * B * np.sin(theta) ** 3, p - E2 * A * np.cos(theta) ** 3)
+    phi = dm.arctan2(z + ep2 * B * dm.sin(theta) ** 3, p - E2 * A * dm.cos(theta) ** 3)
     for _ in range(3):
-        n = A / np.sqrt(1 - E2 * np.sin(phi) ** 2)
-        h = p / np.cos(phi) - n
-        phi = np.arctan2(z, p * (1 - E2 * n / (n + h)))
-    n = A / np.sqrt(1 - E2 * np.sin(phi) ** 2)
+        n = A / np.sqrt(1 - E2 * dm.sin(phi) ** 2)
+        h = p / dm.cos(phi) - n
+        phi = dm.arctan2(z, p * (1 - E2 * n / (n + h)))
+    n = A / np.sqrt(1 - E2 * dm.sin(phi) ** 2)
     # Height formula stable at all latitudes.
-    h = p * np.cos(phi) + z * np.sin(phi) - A * A / n
+    h = p * dm.cos(phi) + z * dm.sin(phi) - A * A / n
     return lon, np.degrees(phi), h
 
 
@@ -58,9 +60,9 @@ def enu_basis(lon, lat):
     """East, north, up unit vectors (ECEF) at lon, lat (degrees); shape (..., 3) each."""
     lam = np.radians(lon)
     phi = np.radians(lat)
-    e = np.stack([-np.sin(lam), np.cos(lam), np.zeros_like(lam)], axis=-1)
-    n = np.stack([-np.sin(phi) * np.cos(lam), -np.sin(phi) * np.sin(lam), np.cos(phi)], axis=-1)
-    u = np.stack([np.cos(phi) * np.cos(lam), np.cos(phi) * np.sin(lam), np.sin(phi)], axis=-1)
+    e = np.stack([-dm.sin(lam), dm.cos(lam), np.zeros_like(lam)], axis=-1)
+    n = np.stack([-dm.sin(phi) * dm.cos(lam), -dm.sin(phi) * dm.sin(lam), dm.cos(phi)], axis=-1)
+    u = np.stack([dm.cos(phi) * dm.cos(lam), dm.cos(phi) * dm.sin(lam), dm.sin(phi)], axis=-1)
     return e, n, u
 
 

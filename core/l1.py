@@ -30,6 +30,7 @@ from typing import Callable, List, Optional
 import numpy as np
 import scipy.sparse as sp
 
+from . import detmath as dm
 from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
 from .errors import CancelledError, ConvergenceError
@@ -234,7 +235,7 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         apply_point_step(trial, dp[:, 0], dp[:, 1], dp[:, 2])
         trial.dem_bias[:n_dem] += z[nb + npnt:]
         f_new = _objective(problem, dem, trial, frame, n_dem, sigma)
-        step_plane = float(np.max(np.hypot(dp[:, 0], dp[:, 1])))
+        step_plane = float(np.max(dm.hypot(dp[:, 0], dp[:, 1])))
         step_h = float(np.max(np.abs(dp[:, 2])))
         step_b = float(np.max(np.abs(z[:nb]))) if nb else 0.0
         accepted = np.isfinite(f_new) and f_new <= f_cur * (1 + 1e-12)

@@ -20,6 +20,7 @@ from typing import Callable, List, Optional
 
 import numpy as np
 
+from . import detmath as dm
 from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
 from .errors import CancelledError, ConvergenceError, MeasurementError
@@ -316,7 +317,7 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = Pla
             h_new = np.where(off, state.h[free], h_new)
         dh = h_new - state.h[free]
         state.h[free] = h_new
-        step = float(np.max(np.hypot(sol.d_point[:, 0], sol.d_point[:, 1])))
+        step = float(np.max(dm.hypot(sol.d_point[:, 0], sol.d_point[:, 1])))
         max_dh = float(np.max(np.abs(dh))) if dh.size else 0.0
         bias_step = float(np.max(np.abs(sol.d_bias))) if sol.d_bias.size else 0.0
         rms = float(np.sqrt(np.mean(lin.r ** 2)))

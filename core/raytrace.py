@@ -23,6 +23,7 @@ from typing import Callable, Dict, Optional
 
 import numpy as np
 
+from . import detmath as dm
 from .dem import Dem
 from .errors import CancelledError, MeasurementError
 from .rpc import DOMAIN_LIMIT, RpcModel
@@ -318,10 +319,10 @@ def metres_per_degree(lat):
     a = 6378137.0
     e2 = 6.69437999014e-3
     phi = np.radians(np.asarray(lat, dtype=float))
-    w = np.sqrt(1 - e2 * np.sin(phi) ** 2)
+    w = np.sqrt(1 - e2 * dm.sin(phi) ** 2)
     n_radius = a / w
     m_radius = a * (1 - e2) / w ** 3
-    return np.radians(1.0) * n_radius * np.cos(phi), np.radians(1.0) * m_radius
+    return np.radians(1.0) * n_radius * dm.cos(phi), np.radians(1.0) * m_radius
 
 
 def trace_points(models: Dict[str, RpcModel], point_id, image_id, sample, line, dem: Dem,
@@ -378,7 +379,7 @@ def trace_points(models: Dict[str, RpcModel], point_id, image_id, sample, line, 
         mlon = np.bincount(inv[ok], weights=lon[ok], minlength=uid.size) / cnt
         mlat = np.bincount(inv[ok], weights=lat[ok], minlength=uid.size) / cnt
     mx, my = metres_per_degree(mlat[inv])
-    dist = np.hypot((lon - mlon[inv]) * mx, (lat - mlat[inv]) * my)
+    dist = dm.hypot((lon - mlon[inv]) * mx, (lat - mlat[inv]) * my)
     spread = np.zeros(uid.size)
     np.maximum.at(spread, inv[ok], dist[ok])
     spread[cnt == 0] = np.nan

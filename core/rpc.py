@@ -24,6 +24,7 @@ from typing import Mapping, Optional, Tuple
 
 import numpy as np
 
+from . import detmath as dm
 from .errors import RpcError
 
 #: Keys of GDAL's ``RPC`` metadata domain holding one number each.
@@ -411,7 +412,7 @@ class RpcModel:
             dlat = np.clip(dlat, -abs(self.lat_scale), abs(self.lat_scale))
             lon[idx] += dlon
             lat[idx] += dlat
-            step_px = np.hypot(rs, rl)
+            step_px = dm.hypot(rs, rl)
             done = (step_px < tol) & ~bad
             converged[idx[done]] = True
             active[idx[done | bad | ~np.isfinite(step_px)]] = False

@@ -15,6 +15,7 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
+from .. import detmath as dm
 from ..measurements import Measurements
 from ..raytrace import metres_per_degree
 from ..rpc import RpcModel
@@ -246,8 +247,8 @@ class _TrackFrame:
         self.lon, self.lat = lon, lat
         self.mx, self.my = metres_per_degree(lat)
         psi = np.radians(heading)
-        self.t = np.array([np.sin(psi), np.cos(psi)])      # east, north of "along"
-        self.r = np.array([np.cos(psi), -np.sin(psi)])     # east, north of "across"
+        self.t = np.array([dm.sin(psi), dm.cos(psi)])      # east, north of "along"
+        self.r = np.array([dm.cos(psi), -dm.sin(psi)])     # east, north of "across"
 
     def to_lonlat(self, along, across):
         e = along * self.t[0] + across * self.r[0]
@@ -506,11 +507,11 @@ def paper_layout(along, across, along_range, across_range, n):
         targets = [(along_range[0], across_range[0]), (along_range[0], across_range[1]),
                    (along_range[1], across_range[0]), (along_range[1], across_range[1])]
     for ta, tc in targets:
-        d = np.hypot(along - ta, across - tc)
+        d = dm.hypot(along - ta, across - tc)
         d[chosen] = np.inf
         chosen.append(int(np.argmin(d)))
     while len(chosen) < min(n, along.size):
-        d = np.min(np.hypot(along[:, None] - along[chosen][None, :],
+        d = np.min(dm.hypot(along[:, None] - along[chosen][None, :],
                             across[:, None] - across[chosen][None, :]), axis=1)
         d[chosen] = -1
         chosen.append(int(np.argmax(d)))

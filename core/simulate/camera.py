@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .. import detmath as dm
 from ..geodesy import (A, GM, dot3, ecef_to_geodetic, enu_basis, geodetic_to_ecef,
                        intersect_ellipsoid, unit3)
 
@@ -74,13 +75,13 @@ class Orbit:
         u = q + self.altitude * up
         u /= np.linalg.norm(u)
         psi = np.radians(self.heading)
-        t = np.sin(psi) * e + np.cos(psi) * n
+        t = dm.sin(psi) * e + dm.cos(psi) * n
         t -= np.dot(t, u) * u
         t /= np.linalg.norm(t)
         right = np.cross(t, u)
         # Shift the orbit plane sideways: rotate u about t by the offset angle.
         delta = self.cross_offset / A
-        u2 = np.cos(delta) * u + np.sin(delta) * right
+        u2 = dm.cos(delta) * u + dm.sin(delta) * right
         v = np.cross(u2, np.cross(t, u2))
         v /= np.linalg.norm(v)
         return u2 / np.linalg.norm(u2), v
@@ -89,8 +90,8 @@ class Orbit:
         """Position and unit velocity (ECEF) at times ``t`` (s), shape (N, 3) each."""
         u, v = self._basis
         w = self.angular_rate * np.asarray(t, dtype=float)[..., None]
-        pos = self.radius * (np.cos(w) * u + np.sin(w) * v)
-        vel = -np.sin(w) * u + np.cos(w) * v
+        pos = self.radius * (dm.cos(w) * u + dm.sin(w) * v)
+        vel = -dm.sin(w) * u + dm.cos(w) * v
         return pos, vel
 
 
@@ -145,9 +146,9 @@ def _matmul(A_, B_):
 def _rotation(roll, pitch, yaw):
     """Body-to-orbit rotation matrices, shape (N, 3, 3): Rz(yaw) Ry(pitch) Rx(roll)."""
     roll, pitch, yaw = np.broadcast_arrays(roll, pitch, yaw)
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
+    cr, sr = dm.cos(roll), dm.sin(roll)
+    cp, sp = dm.cos(pitch), dm.sin(pitch)
+    cy, sy = dm.cos(yaw), dm.sin(yaw)
     R = np.empty(roll.shape + (3, 3))
     R[..., 0, 0] = cy * cp
     R[..., 0, 1] = cy * sp * sr - sy * cr
@@ -235,8 +236,8 @@ class PushbroomCamera:
         line = np.asarray(line, dtype=float).ravel()
         t = self.t0 + line * self.line_period
         pos, R = self._frame(t)
-        d_body = np.stack([np.full_like(sample, np.tan(np.radians(self.tilt))),
-                           np.tan(np.radians(self.pointing)) + (sample - self.c0) * self.ifov,
+        d_body = np.stack([np.full_like(sample, dm.tan(np.radians(self.tilt))),
+                           dm.tan(np.radians(self.pointing)) + (sample - self.c0) * self.ifov,
                            np.ones_like(sample)], axis=-1)
         d = _matvec(R, d_body)
         xyz = intersect_ellipsoid(pos, d, np.broadcast_to(np.asarray(h, float), sample.shape))
@@ -261,7 +262,7 @@ class PushbroomCamera:
         lon = np.asarray(lon, float).ravel()
         X = geodetic_to_ecef(lon, np.asarray(lat, float).ravel(),
                              np.broadcast_to(np.asarray(h, float), lon.shape))
-        tan_tilt = np.tan(np.radians(self.tilt))
+        tan_tilt = dm.tan(np.radians(self.tilt))
 
         def f(t, idx):
             pos, R = self._frame(t)
@@ -291,7 +292,7 @@ class PushbroomCamera:
             active[idx[np.abs(step) < tol * self.line_period]] = False
         _, b = f(tb, every)
         line = (tb - self.t0) / self.line_period
-        sample = self.c0 + (b[:, 1] / b[:, 2] - np.tan(np.radians(self.pointing))) / self.ifov
+        sample = self.c0 + (b[:, 1] / b[:, 2] - dm.tan(np.radians(self.pointing))) / self.ifov
         return sample, line
 
     def view_vector(self, sample, line):
@@ -299,8 +300,8 @@ class PushbroomCamera:
         sample = np.asarray(sample, dtype=float).ravel()
         line = np.asarray(line, dtype=float).ravel()
         pos, R = self._frame(self.t0 + line * self.line_period)
-        d_body = np.stack([np.full_like(sample, np.tan(np.radians(self.tilt))),
-                           np.tan(np.radians(self.pointing)) + (sample - self.c0) * self.ifov,
+        d_body = np.stack([np.full_like(sample, dm.tan(np.radians(self.tilt))),
+                           dm.tan(np.radians(self.pointing)) + (sample - self.c0) * self.ifov,
                            np.ones_like(sample)], axis=-1)
         d = _matvec(R, d_body)
         return unit3(d), pos
@@ -311,7 +312,7 @@ def local_radius(lat_deg):
     ``lat_deg``: the distance from the Earth's centre to the surface there."""
     from ..geodesy import B
     phi = np.radians(lat_deg)
-    c, s = np.cos(phi), np.sin(phi)
+    c, s = dm.cos(phi), dm.sin(phi)
     return np.sqrt(((A * A * c) ** 2 + (B * B * s) ** 2) / ((A * c) ** 2 + (B * s) ** 2))
 
 
@@ -322,7 +323,7 @@ def slant_range(altitude, off_nadir_deg, lat_deg=0.0):
     r = local_radius(lat_deg)
     R = A + altitude
     th = np.radians(off_nadir_deg)
-    return R * np.cos(th) - np.sqrt(r ** 2 - (R * np.sin(th)) ** 2)
+    return R * dm.cos(th) - np.sqrt(r ** 2 - (R * dm.sin(th)) ** 2)
 
 
 def ground_angle(altitude, off_nadir_deg, lat_deg=0.0):
@@ -331,7 +332,7 @@ def ground_angle(altitude, off_nadir_deg, lat_deg=0.0):
     r = local_radius(lat_deg)
     R = A + altitude
     th = np.radians(off_nadir_deg)
-    return np.arcsin(R * np.sin(th) / r) - th
+    return dm.arcsin(R * dm.sin(th) / r) - th
 
 
 def ifov_for_gsd(altitude, tilt_deg, pointing_deg, gsd, lat_deg=0.0):
@@ -342,5 +343,5 @@ def ifov_for_gsd(altitude, tilt_deg, pointing_deg, gsd, lat_deg=0.0):
     longer by 1/cos(tilt), hence the cosine. Cross-track pointing of a few
     degrees changes the result by well under 1 % and is only used for the range.
     """
-    off = np.degrees(np.arccos(np.cos(np.radians(tilt_deg)) * np.cos(np.radians(pointing_deg))))
-    return gsd / (slant_range(altitude, off, lat_deg) * np.cos(np.radians(tilt_deg)))
+    off = np.degrees(dm.arccos(dm.cos(np.radians(tilt_deg)) * dm.cos(np.radians(pointing_deg))))
+    return gsd / (slant_range(altitude, off, lat_deg) * dm.cos(np.radians(tilt_deg)))

@@ -24,6 +24,7 @@ import tempfile
 
 import numpy as np
 
+from .. import detmath as dm
 from ..dem import write_geotiff
 from .block import SimulatedBlock
 
@@ -102,7 +103,7 @@ def summary(block: SimulatedBlock) -> dict:
         sel = (m.image_id == im.image_id) & surveyed
         k = pidx[sel]
         s, l = im.rpc.project(block.true_lon[k], block.true_lat[k], block.true_h[k])
-        err = np.hypot(s - block.true_sample[sel], l - block.true_line[sel])
+        err = dm.hypot(s - block.true_sample[sel], l - block.true_line[sel])
         gsd = float(np.mean([c.gsd for c in block.spec.cameras if c.name == im.camera]))
         images.append({
             "image_id": im.image_id, "pass": im.pass_name, "camera": im.camera, "scene": im.scene,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import detmath as dm
 from ..raytrace import metres_per_degree
 
 
@@ -22,10 +23,10 @@ class Texture:
         rng = np.random.default_rng(seed)
         self.lon0, self.lat0 = lon0, lat0
         self.mx, self.my = metres_per_degree(lat0)
-        wl = np.exp(rng.uniform(np.log(12.0), np.log(400.0), n_waves))
+        wl = dm.exp(rng.uniform(dm.log(12.0), dm.log(400.0), n_waves))
         ang = rng.uniform(0, 2 * np.pi, n_waves)
-        self.kx = 2 * np.pi / wl * np.cos(ang)
-        self.ky = 2 * np.pi / wl * np.sin(ang)
+        self.kx = 2 * np.pi / wl * dm.cos(ang)
+        self.ky = 2 * np.pi / wl * dm.sin(ang)
         self.ph = rng.uniform(0, 2 * np.pi, n_waves)
         self.amp = rng.uniform(0.5, 1.0, n_waves)
 
@@ -34,7 +35,7 @@ class Texture:
         y = (np.asarray(lat) - self.lat0) * self.my
         v = np.zeros(np.shape(x))
         for a, kx, ky, ph in zip(self.amp, self.kx, self.ky, self.ph):
-            v += a * np.sin(kx * x + ky * y + ph)
+            v += a * dm.sin(kx * x + ky * y + ph)
         v /= np.sqrt(0.5 * np.sum(self.amp ** 2))
         return np.clip(128 + 45 * v, 0, 255)
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import detmath as dm
 from ..rpc import RpcModel, _terms, fit_rational
 
 
@@ -71,5 +72,5 @@ def fit_rpc(camera, image_id, h_min, h_max, n_xy=21, n_h=7) -> RpcFit:
                      width=camera.width, height=camera.height, source="simulated")
     cS, cL, clon, clat, cH = _grid(camera, h_lo, h_hi, n_xy, n_h, offset=True)
     ps, pl = model.project(clon, clat, cH)
-    err = np.hypot(ps - cS, pl - cL)
+    err = dm.hypot(ps - cS, pl - cL)
     return RpcFit(model=model, max_error=float(err.max()), rms_error=float(np.sqrt(np.mean(err ** 2))))

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import detmath as dm
+
 
 @dataclass(frozen=True)
 class Terrain:
@@ -41,12 +43,12 @@ class Terrain:
         """A seeded terrain whose range over a square of ``extent_m`` metres
         around (lon0, lat0) is ``relief`` metres, lowest at ``base`` metres."""
         rng = np.random.default_rng(seed)
-        wl = np.exp(rng.uniform(np.log(min_wavelength), np.log(max(2 * extent_m, 2 * min_wavelength)),
+        wl = dm.exp(rng.uniform(dm.log(min_wavelength), dm.log(max(2 * extent_m, 2 * min_wavelength)),
                                 n_waves))
         ang = rng.uniform(0, 2 * np.pi, n_waves)
         k = 2 * np.pi / wl
         amp = wl ** 1.1
-        t = cls(lon0, lat0, 0.0, amp, k * np.cos(ang), k * np.sin(ang),
+        t = cls(lon0, lat0, 0.0, amp, k * dm.cos(ang), k * dm.sin(ang),
                 rng.uniform(0, 2 * np.pi, n_waves))
         x = np.linspace(-extent_m / 2, extent_m / 2, 200)
         X, Y = np.meshgrid(x, x)
@@ -75,7 +77,7 @@ class Terrain:
         y = np.asarray(y, dtype=float)
         out = np.zeros(np.broadcast(x, y).shape)
         for a, kx, ky, ph in zip(self.amplitudes, self.kx, self.ky, self.phases):
-            out += a * np.sin(kx * x + ky * y + ph)
+            out += a * dm.sin(kx * x + ky * y + ph)
         return out
 
     def height(self, lon, lat):
