@@ -69,7 +69,7 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                            "until none is left (at most 10 rounds)."))
         self.addParameter(rb)
         for key, label, default in (
-                (self.L1_BOUND_PLANE, "L1: initial bound of planimetric corrections (metres)", 5.0),
+                (self.L1_BOUND_PLANE, "L1: initial bound of planimetric corrections (metres)", 20.0),
                 (self.L1_BOUND_HEIGHT, "L1: initial bound of height corrections (metres)", 20.0),
                 (self.L1_BOUND_BIAS, "L1: initial bound of bias corrections (pixels)", 2.0),
                 (self.MIN_ANGLE, "Bundle: smallest acceptable intersection angle (degrees)", 5.0)):

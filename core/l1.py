@@ -53,7 +53,10 @@ class L1Settings:
     bound_bias : float
         Initial trust region of the bias corrections (pixels).
     bound_plane, bound_height : float
-        Initial trust region of the point corrections (metres).
+        Initial trust region of the point corrections (metres). 20 m in
+        planimetry: L1 moves some points well beyond a few metres from their
+        planar positions; measured on the 306-image block, 4 programs and
+        125 s with 5 m, 3 programs and 60 s with 20 m, same solution.
     shrink : float
         Factor applied to the trust region after an accepted step whose
         realised gain is below ``keep_region`` times the gain the linear
@@ -100,7 +103,7 @@ class L1Settings:
 
     max_iterations: int = 25
     bound_bias: float = 2.0
-    bound_plane: float = 5.0
+    bound_plane: float = 20.0
     bound_height: float = 20.0
     shrink: float = 0.6
     tol_plane: float = 1e-3
