@@ -110,6 +110,13 @@ class _Structure:
         counts = np.bincount(self.slot_cam, minlength=cam.size)
         self.ncp_indptr = np.r_[0, np.cumsum(counts * d)]
         self.ncp_indices = (self.slot_point[:, None] * d + np.arange(d)[None, :]).ravel()
+        # The transpose (CSR of Ncp^T) on the same fixed pattern: its values
+        # are a permutation of Ncp's, found once.
+        nnz = self.ncp_indices.size
+        T = sp.csr_matrix((np.arange(nnz, dtype=float), self.ncp_indices, self.ncp_indptr),
+                          shape=(cam.size, P * d)).T.tocsr()
+        self.t_perm = T.data.astype(np.int64)
+        self.t_indices, self.t_indptr = T.indices, T.indptr
 
     def solve(self, W, E):
         """Factorise G^T diag(W) G + diag(E); return a function rhs -> dz."""
@@ -136,13 +143,14 @@ class _Structure:
         Npp += Ep.reshape(P, d)[:, :, None] * np.eye(d)[None]
         Ninv = invert_small(Npp)
         # K = Ncp Npp^-1 on the same pattern, products written out.
-        Di = Ninv[self.slot_point]
         kv = np.zeros((self.n_slots, d))
         for j in range(d):
             for a in range(d):
-                kv[:, j] += vals[:, a] * Di[:, a, j]
+                kv[:, j] += vals[:, a] * np.ascontiguousarray(Ninv[:, a, j])[self.slot_point]
         K = sp.csr_matrix((kv.ravel(), self.ncp_indices, self.ncp_indptr), shape=shape)
-        S = (Ncc - sparse_product(K, Ncp.T)).tocsc()
+        NcpT = sp.csr_matrix((vals.ravel()[self.t_perm], self.t_indices, self.t_indptr),
+                             shape=(P * d, nc))
+        S = (Ncc - sparse_product(K, NcpT)).tocsc()
         lu = spla.splu(S) if nc else None
         Dinv = _block_diag(Ninv)
 
