@@ -16,10 +16,11 @@ columns of one point (d = 3: east, north, up, metres) are coupled only with
 themselves and with the "camera" columns (bias parameters of the images that
 see the point, the block's DEM correction). The d x d point blocks are inverted
 in closed form and eliminated; the reduced camera system is sparse and
-factorised once per iteration. Time and memory grow like one iteration of the
-planar adjustment per interior point iteration, where a general LP code
-(measured: HiGHS' interior point method) grows about as the 1.6th power of the
-number of measurements on these programs.
+factorised once per iteration. Time and memory of an iteration grow like one
+iteration of the planar adjustment. Measured on one L1 step of the simulator's
+blocks (30 to 306 images): time grows as the 1.27th power of the number of
+measurements, HiGHS' interior point method (on the dual) as the 1.95th; 19.9 s
+against 136 s at 306 images.
 
 Units are those of the program: weighted residuals (dimensionless), pixels for
 the bias corrections, metres for the point corrections.
@@ -174,16 +175,18 @@ def _max_step(x, dx):
 
 
 def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1e-8,
-                        max_iterations: int = 80, time_limit: float = 600.0,
+                        max_iterations: int = 200, time_limit: float = 600.0,
                         should_stop: Optional[Callable[[], bool]] = None,
                         target: Optional[float] = None) -> IpmResult:
     """Minimise ||b - G z||_1 subject to lower <= z <= upper (lower < 0 < upper).
 
     Stops when the relative gap between the objective and a proven lower
     bound is below ``tol``, or, with ``target``, as soon as the lower bound
-    reaches it (nothing better than ``target`` exists). Raises ConvergenceError when that does not happen within
-    ``max_iterations`` or ``time_limit`` seconds, CancelledError when
-    ``should_stop`` returns True (polled once per iteration).
+    reaches it (nothing better than ``target`` exists). Raises
+    ConvergenceError when that does not happen within ``max_iterations`` or
+    ``time_limit`` seconds, CancelledError when ``should_stop`` returns True
+    (polled once per iteration). Programs of the 1,008-image benchmark block
+    took 20-80 iterations.
     """
     t0 = time.perf_counter()
     G = sp.csc_matrix(G, dtype=float)
