@@ -146,6 +146,8 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
     t_it = time.perf_counter()
     for it in range(1, settings.max_iterations + 1):
         lin = linearise(problem, state)
+        if progress is not None and progress((it - 1) / settings.max_iterations):
+            raise CancelledError("Bundle adjustment cancelled.")
         r, w, last_out = robust_step(problem, lin, sigma, settings.huber_k, it, last_out,
                                      min_inside=2)
         if exclude is not None:
@@ -153,8 +155,10 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
         Nee, bee = _bias_priors(problem, state, active)
         P = problem.n_points
         Npp, bpp = point_priors(problem, state, 3)
+        frac = (it - 1) / settings.max_iterations
+        stop = (lambda: bool(progress(frac))) if progress is not None else None
         sol = solve_step(r, w, lin.A[:, :, active], lin.B, problem.obs_image,
-                         problem.obs_point, problem.n_images, P, Nee, bee, Npp, bpp)
+                         problem.obs_point, problem.n_images, P, Nee, bee, Npp, bpp, stop)
         if not (np.all(np.isfinite(sol.d_point)) and np.all(np.isfinite(sol.d_bias))):
             raise ConvergenceError("The bundle adjustment became singular; the block geometry "
                                    "does not determine every point. Use the planar method.")

@@ -37,7 +37,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .errors import CancelledError, ConvergenceError
-from .normal import _block_diag, invert_small, sparse_product
+from .normal import _block_diag, _poll, invert_small, sparse_product
 
 
 #: Relative duality gap accepted when the iteration stalls at the limit of
@@ -119,8 +119,9 @@ class _Structure:
         self.t_perm = T.data.astype(np.int64)
         self.t_indices, self.t_indptr = T.indices, T.indptr
 
-    def solve(self, W, E):
-        """Factorise G^T diag(W) G + diag(E); return a function rhs -> dz."""
+    def solve(self, W, E, should_stop=None):
+        """Factorise G^T diag(W) G + diag(E); return a function rhs -> dz.
+        ``should_stop`` is polled between the stages (CancelledError)."""
         d, P = self.d, self.P
         nc = self.cam.size
         Ec, Ep = E[self.cam], E[self.pts]
@@ -151,7 +152,9 @@ class _Structure:
         K = sp.csr_matrix((kv.ravel(), self.ncp_indices, self.ncp_indptr), shape=shape)
         NcpT = sp.csr_matrix((vals.ravel()[self.t_perm], self.t_indices, self.t_indptr),
                              shape=(P * d, nc))
+        _poll(should_stop)
         S = (Ncc - sparse_product(K, NcpT)).tocsc()
+        _poll(should_stop)
         lu = spla.splu(S) if nc else None
         Dinv = _block_diag(Ninv)
 
@@ -256,7 +259,7 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         if not (np.all(np.isfinite(Wt)) and np.all(np.isfinite(E))):
             break
         try:
-            solve = st.solve(Wt, E)
+            solve = st.solve(Wt, E, should_stop)
         except RuntimeError:                      # singular reduced system
             break
 

@@ -105,7 +105,7 @@ class SchurSolution:
 
 
 def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
-               Nee_prior, bee_prior, Npp_prior, bpp_prior) -> SchurSolution:
+               Nee_prior, bee_prior, Npp_prior, bpp_prior, should_stop=None) -> SchurSolution:
     """Solve the normal equations of weighted least squares for one step.
 
     Parameters
@@ -122,13 +122,18 @@ def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
         Prior normal matrix and right-hand side of the bias parameters.
     Npp_prior, bpp_prior : ndarray, shapes (P, d, d), (P, d)
         Prior normal matrix and right-hand side of the points (GCPs, DEM).
+    should_stop : callable() -> bool, optional
+        Polled between the stages of the solve (on a 1,000-image block one
+        step takes about 2 s); True raises CancelledError.
     """
     k = A.shape[2]
     d = B.shape[2]
+    _poll(should_stop)
     Nee = _accumulate(obs_image, _outer_sum(A, w, A), n_images) + Nee_prior
     be = _accumulate(obs_image, _vec_sum(A, w, r), n_images) + bee_prior
     Npp = _accumulate(obs_point, _outer_sum(B, w, B), n_points) + Npp_prior
     bp = _accumulate(obs_point, _vec_sum(B, w, r), n_points) + bpp_prior
+    _poll(should_stop)
     Nab = _outer_sum(A, w, B)                                    # (M, k, d)
     Npp_inv = invert_small(Npp)
     rows = (obs_image[:, None, None] * k + np.arange(k)[None, :, None]) * np.ones((1, 1, d), int)
@@ -138,13 +143,21 @@ def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
     Dinv = _block_diag(Npp_inv)
     Dee = _block_diag(Nee)
     G = Nep @ Dinv
+    _poll(should_stop)
     S = (Dee - sparse_product(G, Nep.T)).tocsc()
+    _poll(should_stop)
     rhs = be.ravel() - G @ bp.ravel()
     lu = spla.splu(S)
     de = lu.solve(rhs)
     dp = Dinv @ (bp.ravel() - Nep.T @ de)
     return SchurSolution(d_bias=de.reshape(n_images, k), d_point=dp.reshape(n_points, d), S=S,
                          Npp=Npp, Npp_inv=Npp_inv, Nep=Nep, lu=lu)
+
+
+def _poll(should_stop):
+    if should_stop is not None and should_stop():
+        from .errors import CancelledError
+        raise CancelledError("Cancelled while solving the normal equations.")
 
 
 def sparse_product(A, B, min_rows: int = 2000):

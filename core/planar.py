@@ -287,6 +287,8 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = Pla
     t_it = time.perf_counter()
     for it in range(1, settings.max_iterations + 1):
         lin = linearise(problem, state)
+        if progress is not None and progress((it - 1) / settings.max_iterations):
+            raise CancelledError("Planar adjustment cancelled.")
         _, gx, gy = dem.sample_with_gradient(state.lon, state.lat)
         mx, my = metres_per_degree(state.lat)
         ge = np.where(free, gx / mx, 0.0)   # metres of height per metre east
@@ -301,8 +303,10 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = Pla
             w[exclude] = 0.0
         Nee_prior, bee_prior = _bias_priors(problem, state, active)
         Npp_prior, bpp_prior = point_priors(problem, state, 2)
+        frac = (it - 1) / settings.max_iterations
+        stop = (lambda: bool(progress(frac))) if progress is not None else None
         sol = solve_step(r, w, A, B2, problem.obs_image, p, problem.n_images,
-                         problem.n_points, Nee_prior, bee_prior, Npp_prior, bpp_prior)
+                         problem.n_points, Nee_prior, bee_prior, Npp_prior, bpp_prior, stop)
         if not np.all(np.isfinite(sol.d_point)) or not np.all(np.isfinite(sol.d_bias)):
             raise ConvergenceError("The planar adjustment became singular (a point or image "
                                    "without enough observations); check the measurements.")

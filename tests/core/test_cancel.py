@@ -1,13 +1,16 @@
-"""Cancellation through the progress callback: ray tracing and the planar
-adjustment stop at the first check after the request, and the L1 refinement
-is interrupted inside a running linear program (HiGHS callback), so no stage
-runs on after a request. Asserted on where the run stopped, not on seconds;
+"""Cancellation through the progress callback: ray tracing, the planar and
+the bundle adjustments stop at the first check after the request (checks sit
+between the stages of every normal-equation solve, not only between
+iterations), and the L1 refinement is interrupted inside a running linear
+program (HiGHS callback; the structured method polls like the normal
+equations), so no stage runs on after a request. Asserted on where the run stopped, not on seconds;
 the latency is printed (with -s) for the record."""
 
 import time
 
 import pytest
 
+from rpcblock.core.bundle import bundle_adjustment
 from rpcblock.core.errors import CancelledError
 from rpcblock.core.l1 import l1_refinement
 from rpcblock.core.planar import initial_state, planar_adjustment
@@ -49,8 +52,23 @@ def test_ray_tracing_and_planar_stop_at_the_first_check(scenario):
     c = Canceller()
     with pytest.raises(CancelledError):
         planar_adjustment(p, dem, state=state, progress=c)
-    assert c.calls == 1          # one iteration, then stopped
+    assert c.calls == 1          # stopped at the first check, inside the first step
     print(f"planar stopped {time.perf_counter() - c.asked:.3f} s after the request")
+
+
+def test_bundle_stops_inside_its_first_step(scenario):
+    """The block has all three views (well-converging): the bundle runs, and
+    the first poll (between the stages of the normal equations) stops it."""
+    p, dem = scenario.problem, scenario.dem
+    state, _ = initial_state(p, dem)
+    c = Canceller()
+    with pytest.raises(CancelledError):
+        bundle_adjustment(p, dem, state=state, progress=c)
+    assert c.calls == 1
+    c = Canceller(after=3)
+    with pytest.raises(CancelledError):
+        bundle_adjustment(p, dem, state=state, progress=c)
+    assert c.calls == 3          # two checks passed, the third stops it: all in the first iteration
 
 
 def test_l1_is_interrupted_inside_a_linear_program(scenario):
