@@ -23,9 +23,8 @@ from .angles import lines_of_sight
 from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
 from .errors import CancelledError, ConvergenceError, RpcBlockError
-from .normal import _accumulate, _outer_sum, solve_step
-from .planar import (AdjustmentResult, _bias_priors, _finish, initial_state, point_priors,
-                     robust_step)
+from .normal import _accumulate, _outer_sum
+from .planar import AdjustmentResult, _finish, initial_state, robust_step
 
 
 class IllConditionedError(RpcBlockError):
@@ -145,20 +144,13 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
     last_out = None
     t_it = time.perf_counter()
     for it in range(1, settings.max_iterations + 1):
-        lin = linearise(problem, state)
-        if progress is not None and progress((it - 1) / settings.max_iterations):
-            raise CancelledError("Bundle adjustment cancelled.")
-        r, w, last_out = robust_step(problem, lin, sigma, settings.huber_k, it, last_out,
-                                     min_inside=2)
-        if exclude is not None:
-            w[exclude] = 0.0
-        Nee, bee = _bias_priors(problem, state, active)
-        P = problem.n_points
-        Npp, bpp = point_priors(problem, state, 3)
         frac = (it - 1) / settings.max_iterations
         stop = (lambda: bool(progress(frac))) if progress is not None else None
-        sol = solve_step(r, w, lin.A[:, :, active], lin.B, problem.obs_image,
-                         problem.obs_point, problem.n_images, P, Nee, bee, Npp, bpp, stop)
+        lin = linearise(problem, state)
+        if stop is not None and stop():
+            raise CancelledError("Bundle adjustment cancelled.")
+        sol, last_out = robust_step(problem, state, lin, lin.A[:, :, active], lin.B, sigma,
+                                    settings.huber_k, it, last_out, exclude, stop, min_inside=2)
         if not (np.all(np.isfinite(sol.d_point)) and np.all(np.isfinite(sol.d_bias))):
             raise ConvergenceError("The bundle adjustment became singular; the block geometry "
                                    "does not determine every point. Use the planar method.")

@@ -137,7 +137,7 @@ def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTr
 
 
 #: Curvature kept for residuals beyond the Huber threshold in a Newton step
-#: (their exact curvature is 0; see ``_weights``).
+#: (their exact curvature is 0; see ``robust_step``).
 HUBER_CURVATURE_FLOOR = 0.01
 
 
@@ -157,54 +157,55 @@ def newton_ready(out, last):
     return np.count_nonzero(out != last) <= NEWTON_SWITCH * max(np.count_nonzero(out), 1)
 
 
-def huber_outliers(lin, sigma, huber_k):
-    """Residuals beyond ``huber_k`` sigmas, shape (M, 2) (None: no Huber)."""
-    if huber_k is None:
-        return None
-    return np.abs(lin.r) / sigma[:, None] > huber_k
+def robust_step(problem, state, lin, A, B, sigma, huber_k, it, last_out, exclude=None,
+                should_stop=None, min_inside=1):
+    """Solve one step of the planar or bundle adjustment: weights, priors and
+    the Schur-reduced normal equations (``solve_step``).
 
+    Iteration ``it`` = 1 is plain least squares: residuals (pixels), weights
+    1 / sigma^2. After it, residuals beyond ``huber_k`` sigmas are
+    down-weighted by huber_k / |z| (iteratively re-weighted least squares),
+    which converges linearly: on the simulator's 1,000-image block 13
+    iterations, each step about half the last. Once the mask of those
+    residuals settles (``newton_ready`` against ``last_out``), they instead
+    keep their clipped gradient (huber_k / sigma) with almost no curvature,
+    passed as a residual and a weight whose product is that gradient: a
+    Newton step on the Huber loss, same fixed point (the same M-estimate), a
+    few steps instead of many. Residuals of a point with fewer than
+    ``min_inside`` measurements inside the threshold (enough to fix the
+    point: 1 in planimetry, 2 in 3D) keep the re-weighting (a Newton step
+    would have no curvature to stop it). ``exclude`` (M,) leaves
+    measurements out; ``B`` has d = 2 or 3 point columns.
 
-def _weights(problem, lin, sigma, huber_k, newton=False, min_inside=1):
-    """Residuals and weights of one step, shapes (M, 2), for ``solve_step``.
-
-    Least squares: the residuals (pixels) and 1 / sigma^2. With ``huber_k``,
-    residuals beyond ``huber_k`` sigmas are down-weighted by huber_k / |z|
-    (iteratively re-weighted least squares). That converges linearly: on the
-    simulator's 1,000-image block 13 iterations, each step about half the
-    last. With ``newton`` (the caller sets it once the set of down-weighted
-    residuals repeats), those residuals instead keep their clipped gradient
-    (huber_k / sigma) with almost no curvature, passed as a residual and a
-    weight whose product is that gradient: a Newton step on the Huber loss,
-    same fixed point (the same M-estimate), a few steps instead of many.
-    Residuals of a point with fewer than ``min_inside`` measurements inside
-    the threshold (enough to fix the point: 1 in planimetry, 2 in 3D) keep
-    the re-weighting (a Newton step would have no curvature to stop it).
+    Returns
+    -------
+    sol : SchurSolution
+    out : ndarray of bool, shape (M, 2), or None
+        The Huber mask of this iteration (None in the first).
     """
     w = np.repeat((1.0 / sigma ** 2)[:, None], 2, axis=1)
     r = lin.r
-    if huber_k is None:
-        return r, w
-    z = np.abs(r) / sigma[:, None]
-    out = z > huber_k
-    irls = huber_k / np.maximum(z, 1e-300)
-    if not newton:
-        return r, np.where(out, w * irls, w)
-    inside = np.bincount(problem.obs_point, weights=(~out.any(axis=1)).astype(float),
-                         minlength=problem.n_points)
-    steady = (inside >= min_inside)[problem.obs_point][:, None] & out
-    eps = HUBER_CURVATURE_FLOOR
-    r_eff = np.where(steady, np.sign(r) * huber_k * sigma[:, None] / eps, r)
-    w_eff = np.where(steady, w * eps, np.where(out, w * irls, w))
-    return r_eff, w_eff
-
-
-def robust_step(problem, lin, sigma, huber_k, it, last_out, min_inside=1):
-    """Residuals, weights (see ``_weights``) and the Huber outlier mask of
-    iteration ``it`` (1: plain least squares), given the last mask."""
-    k_it = huber_k if it > 1 else None
-    out = huber_outliers(lin, sigma, k_it)
-    r, w = _weights(problem, lin, sigma, k_it, newton_ready(out, last_out), min_inside)
-    return r, w, out
+    out = None
+    if huber_k is not None and it > 1:
+        z = np.abs(r) / sigma[:, None]
+        out = z > huber_k
+        irls = huber_k / np.maximum(z, 1e-300)
+        if not newton_ready(out, last_out):
+            w = np.where(out, w * irls, w)
+        else:
+            inside = np.bincount(problem.obs_point, weights=(~out.any(axis=1)).astype(float),
+                                 minlength=problem.n_points)
+            steady = (inside >= min_inside)[problem.obs_point][:, None] & out
+            eps = HUBER_CURVATURE_FLOOR
+            r = np.where(steady, np.sign(r) * huber_k * sigma[:, None] / eps, r)
+            w = np.where(steady, w * eps, np.where(out, w * irls, w))
+    if exclude is not None:
+        w[exclude] = 0.0
+    Nee, bee = _bias_priors(problem, state, list(problem.bias_model.active))
+    Npp, bpp = point_priors(problem, state, B.shape[2])
+    sol = solve_step(r, w, A, B, problem.obs_image, problem.obs_point, problem.n_images,
+                     problem.n_points, Nee, bee, Npp, bpp, should_stop)
+    return sol, out
 
 
 def _bias_priors(problem, state, active):
@@ -286,8 +287,10 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = Pla
     last_out = None
     t_it = time.perf_counter()
     for it in range(1, settings.max_iterations + 1):
+        frac = (it - 1) / settings.max_iterations
+        stop = (lambda: bool(progress(frac))) if progress is not None else None
         lin = linearise(problem, state)
-        if progress is not None and progress((it - 1) / settings.max_iterations):
+        if stop is not None and stop():
             raise CancelledError("Planar adjustment cancelled.")
         _, gx, gy = dem.sample_with_gradient(state.lon, state.lat)
         mx, my = metres_per_degree(state.lat)
@@ -297,16 +300,8 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = Pla
         gn = np.where(np.isfinite(gn), gn, 0.0)
         p = problem.obs_point
         B2 = lin.B[:, :, :2] + lin.B[:, :, 2:3] * np.stack([ge[p], gn[p]], axis=1)[:, None, :]
-        A = lin.A[:, :, active]
-        r, w, last_out = robust_step(problem, lin, sigma, settings.huber_k, it, last_out)
-        if exclude is not None:
-            w[exclude] = 0.0
-        Nee_prior, bee_prior = _bias_priors(problem, state, active)
-        Npp_prior, bpp_prior = point_priors(problem, state, 2)
-        frac = (it - 1) / settings.max_iterations
-        stop = (lambda: bool(progress(frac))) if progress is not None else None
-        sol = solve_step(r, w, A, B2, problem.obs_image, p, problem.n_images,
-                         problem.n_points, Nee_prior, bee_prior, Npp_prior, bpp_prior, stop)
+        sol, last_out = robust_step(problem, state, lin, lin.A[:, :, active], B2, sigma,
+                                    settings.huber_k, it, last_out, exclude, stop)
         if not np.all(np.isfinite(sol.d_point)) or not np.all(np.isfinite(sol.d_bias)):
             raise ConvergenceError("The planar adjustment became singular (a point or image "
                                    "without enough observations); check the measurements.")
