@@ -103,6 +103,7 @@ class _Structure:
         keep = first[rows_c] >= 0
         self.c_rows = rows_c[keep]
         self.c_data = Gc.data[keep]
+        self.c_V = V[self.c_rows]                 # point values of those rows, (n, d)
         key = Gc.indices[keep].astype(np.int64) * P + first[self.c_rows]
         uniq, self.slot = np.unique(key, return_inverse=True)
         self.n_slots = uniq.size
@@ -132,7 +133,7 @@ class _Structure:
         base = self.c_data * W[self.c_rows]
         vals = np.empty((self.n_slots, d))
         for j in range(d):
-            vals[:, j] = np.bincount(self.slot, weights=base * self.V[self.c_rows, j],
+            vals[:, j] = np.bincount(self.slot, weights=base * self.c_V[:, j],
                                      minlength=self.n_slots)
         shape = (nc, P * d)
         Ncp = sp.csr_matrix((vals.ravel(), self.ncp_indices, self.ncp_indptr), shape=shape)

@@ -21,6 +21,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from .errors import CancelledError
+
 
 def _outer_sum(X, w, Y):
     """sum_r X[:, r, :, None] * w[:, r] * Y[:, r, None, :] -> (M, a, b)."""
@@ -156,7 +158,6 @@ def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
 
 def _poll(should_stop):
     if should_stop is not None and should_stop():
-        from .errors import CancelledError
         raise CancelledError("Cancelled while solving the normal equations.")
 
 
