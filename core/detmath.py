@@ -21,49 +21,23 @@ def _c(x):
     return x
 
 
-def sin(x):
-    return np.sin(_c(x))
+def _contiguous(ufunc):
+    def f(*args):
+        return ufunc(*(_c(a) for a in args))
+    f.__name__ = ufunc.__name__
+    f.__doc__ = f"numpy.{ufunc.__name__} with contiguous inputs (same bits on every run)."
+    return f
 
 
-def cos(x):
-    return np.cos(_c(x))
-
-
-def tan(x):
-    return np.tan(_c(x))
-
-
-def arcsin(x):
-    return np.arcsin(_c(x))
-
-
-def arccos(x):
-    return np.arccos(_c(x))
-
-
-def arctan(x):
-    return np.arctan(_c(x))
-
-
-def arctan2(y, x):
-    return np.arctan2(_c(y), _c(x))
-
-
-def hypot(x, y):
-    return np.hypot(_c(x), _c(y))
-
-
-def log(x):
-    return np.log(_c(x))
-
-
-def log10(x):
-    return np.log10(_c(x))
-
-
-def exp(x):
-    return np.exp(_c(x))
-
-
-def cbrt(x):
-    return np.cbrt(_c(x))
+sin = _contiguous(np.sin)
+cos = _contiguous(np.cos)
+tan = _contiguous(np.tan)
+arcsin = _contiguous(np.arcsin)
+arccos = _contiguous(np.arccos)
+arctan = _contiguous(np.arctan)
+arctan2 = _contiguous(np.arctan2)
+hypot = _contiguous(np.hypot)
+log = _contiguous(np.log)
+log10 = _contiguous(np.log10)
+exp = _contiguous(np.exp)
+cbrt = _contiguous(np.cbrt)

@@ -222,11 +222,9 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
             break
         lp_seconds += lp.seconds
         solver_used = lp.solver
+        bound_plane = float(bounds[nb]) if npnt else 0.0
         if lp.above_target:
-            history.append({"iteration": it, "objective": f_cur, "lp_objective": lp.objective,
-                            "accepted": False, "max_point_step_m": 0.0, "max_dh_m": 0.0,
-                            "max_bias_step_px": 0.0, "bound_plane_m": float(bounds[nb])
-                            if npnt else 0.0, "lp_seconds": lp.seconds})
+            history.append(_history_row(it, f_cur, lp, False, bound_plane))
             converged = True
             reason = (f"converged: the linear program proved that no step lowers the objective "
                       f"by {settings.tol_objective:g} (relative)")
@@ -242,16 +240,13 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         step_h = float(np.max(np.abs(dp[:, 2])))
         step_b = float(np.max(np.abs(z[:nb]))) if nb else 0.0
         accepted = np.isfinite(f_new) and f_new <= f_cur * (1 + 1e-12)
-        history.append({"iteration": it, "objective": f_new if accepted else f_cur,
-                        "lp_objective": lp.objective, "accepted": bool(accepted),
-                        "max_point_step_m": step_plane, "max_dh_m": step_h,
-                        "max_bias_step_px": step_b, "bound_plane_m": float(bounds[nb])
-                        if npnt else 0.0, "lp_seconds": lp.seconds})
+        history.append(_history_row(it, f_new if accepted else f_cur, lp, accepted, bound_plane,
+                                    step_plane, step_h, step_b))
         # Gain of the step: realised when accepted, predicted by the program
         # when not (then the program sees nothing to gain either).
-        gain = (f_cur - f_new) if accepted else (f_cur - lp.objective)
-        flat = gain <= settings.tol_objective * max(f_cur, 1e-300)
         predicted = f_cur - lp.objective
+        gain = (f_cur - f_new) if accepted else predicted
+        flat = gain <= settings.tol_objective * max(f_cur, 1e-300)
         agreement = (f_cur - f_new) / predicted if predicted > 0 else 0.0
         if accepted:
             state, f_cur = trial, f_new
@@ -306,6 +301,14 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     polished.iterations = len(history)
     polished.timings = dict(timings, polish_s=polished.timings.get("iterations_s", 0.0))
     return polished
+
+
+def _history_row(it, objective, lp, accepted, bound_plane, plane=0.0, dh=0.0, bias=0.0):
+    """One linear program in the refinement's history: objectives, largest
+    steps (metres, metres, pixels), trust region, solve time (s)."""
+    return {"iteration": it, "objective": objective, "lp_objective": lp.objective,
+            "accepted": bool(accepted), "max_point_step_m": plane, "max_dh_m": dh,
+            "max_bias_step_px": bias, "bound_plane_m": bound_plane, "lp_seconds": lp.seconds}
 
 
 def _program(problem, dem, state, frame, n_dem, sigma, active):
