@@ -239,6 +239,16 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         return messages
 
     # ---------------------------------------------------------- writing
+    def table_sink(self, parameters, key, context, spec):
+        """The optional table output ``key`` (no geometry) with the fields of
+        ``spec``: (fields, sink, destination), all None when not asked for."""
+        if parameters.get(key) is None:
+            return None, None, None
+        fields = make_fields(spec)
+        sink, dest = self.parameterAsSink(parameters, key, context, fields, WKB_NOGEOMETRY,
+                                          QgsCoordinateReferenceSystem())
+        return fields, sink, dest
+
     def write_outputs(self, parameters, context, feedback, problem, result):
         """Fill the three sinks and return the results dictionary."""
         state = result.state
@@ -272,39 +282,35 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                 AdjustmentAlgorithm._styler)
         img_rms, img_n = per_image_rms(problem, result.residuals, ~result.flagged)
         params = to_pixel_params(problem, state.bias)
-        if self.OUTPUT_IMAGES in parameters and parameters[self.OUTPUT_IMAGES] is not None:
-            fields = make_fields(IMAGE_FIELDS)
-            sink, dest = self.parameterAsSink(parameters, self.OUTPUT_IMAGES, context, fields,
-                                              WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
-            if sink is not None:
-                bs = result.bias_sigma
-                for j, iid in enumerate(problem.image_ids):
-                    f = QgsFeature(fields)
-                    sig_px = _sigma_pixels(problem, j, bs) if bs is not None else [None] * 6
-                    f.setAttributes([iid] + [float(v) for v in params[j]] + sig_px
-                                    + [float(img_rms[j]), int(img_n[j])])
-                    sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
-                out[self.OUTPUT_IMAGES] = dest
-        if self.OUTPUT_RESIDUALS in parameters and parameters[self.OUTPUT_RESIDUALS] is not None:
-            fields = make_fields(RESIDUAL_FIELDS)
-            sink, dest = self.parameterAsSink(parameters, self.OUTPUT_RESIDUALS, context, fields,
-                                              WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
-            if sink is not None:
-                r = result.residuals
-                amb = result.ambiguous if result.ambiguous is not None else \
-                    np.zeros(problem.n_obs, dtype=bool)
-                for i in range(problem.n_obs):
-                    f = QgsFeature(fields)
-                    p = problem.obs_point[i]
-                    f.setAttributes([str(problem.point_ids[p]),
-                                     problem.image_ids[problem.obs_image[i]],
-                                     ROLE_NAMES[Role(problem.role[p])],
-                                     float(problem.sample[i]), float(problem.line[i]),
-                                     float(r[i, 0]), float(r[i, 1]),
-                                     float(result.std_residual[i]), int(result.flagged[i]),
-                                     int(amb[i])])
-                    sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
-                out[self.OUTPUT_RESIDUALS] = dest
+        fields, sink, dest = self.table_sink(parameters, self.OUTPUT_IMAGES, context,
+                                             IMAGE_FIELDS)
+        if sink is not None:
+            bs = result.bias_sigma
+            for j, iid in enumerate(problem.image_ids):
+                f = QgsFeature(fields)
+                sig_px = _sigma_pixels(problem, j, bs) if bs is not None else [None] * 6
+                f.setAttributes([iid] + [float(v) for v in params[j]] + sig_px
+                                + [float(img_rms[j]), int(img_n[j])])
+                sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+            out[self.OUTPUT_IMAGES] = dest
+        fields, sink, dest = self.table_sink(parameters, self.OUTPUT_RESIDUALS, context,
+                                             RESIDUAL_FIELDS)
+        if sink is not None:
+            r = result.residuals
+            amb = result.ambiguous if result.ambiguous is not None else \
+                np.zeros(problem.n_obs, dtype=bool)
+            for i in range(problem.n_obs):
+                f = QgsFeature(fields)
+                p = problem.obs_point[i]
+                f.setAttributes([str(problem.point_ids[p]),
+                                 problem.image_ids[problem.obs_image[i]],
+                                 ROLE_NAMES[Role(problem.role[p])],
+                                 float(problem.sample[i]), float(problem.line[i]),
+                                 float(r[i, 0]), float(r[i, 1]),
+                                 float(result.std_residual[i]), int(result.flagged[i]),
+                                 int(amb[i])])
+                sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+            out[self.OUTPUT_RESIDUALS] = dest
         for i in np.nonzero(result.flagged)[0][:50]:
             p = problem.obs_point[i]
             feedback.pushWarning(self.tr(
