@@ -192,22 +192,29 @@ def test_points_style_colours_roles_and_draws_error_arrows(provider, nadir_block
         os.path.abspath(__file__)))), "styles", "adjusted_points.qml"))
 
 
-def _gcp_layer(path, rows, with_z=True):
+def _gcp_layer(path, rows, with_z=True, epsg=4326):
+    """A GCP GeoPackage of ``rows`` (point_id, lon, lat, h; degrees, metres),
+    the points re-projected to ``epsg``."""
     from osgeo import ogr, osr
     ds = ogr.GetDriverByName("GPKG").CreateDataSource(path)
     srs = osr.SpatialReference()
-    srs.ImportFromEPSG(4326)
+    srs.ImportFromEPSG(epsg)
     srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+    wgs = osr.SpatialReference()
+    wgs.ImportFromEPSG(4326)
+    wgs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+    to = osr.CoordinateTransformation(wgs, srs) if epsg != 4326 else None
     lyr = ds.CreateLayer("g", srs, ogr.wkbPoint25D if with_z else ogr.wkbPoint)
     lyr.CreateField(ogr.FieldDefn("point_id", ogr.OFTString))
     for pid, lon, lat, h in rows:
+        x, y = to.TransformPoint(lon, lat)[:2] if to else (lon, lat)
         f = ogr.Feature(lyr.GetLayerDefn())
         f.SetField("point_id", pid)
         g = ogr.Geometry(ogr.wkbPoint25D if with_z else ogr.wkbPoint)
         if with_z:
-            g.AddPoint(lon, lat, h)
+            g.AddPoint(x, y, h)
         else:
-            g.AddPoint_2D(lon, lat)
+            g.AddPoint_2D(x, y)
         f.SetGeometry(g)
         lyr.CreateFeature(f)
     ds = None
@@ -236,34 +243,6 @@ def test_bad_gcp_layers_are_named(provider, nadir_block, tmp_path, case, words):
     assert not os.path.exists(tmp_path / "points.gpkg")
 
 
-def _layer_in(path, rows, srs_def):
-    """A GCP layer with the points of ``rows`` (lon, lat, h) re-projected to
-    ``srs_def``."""
-    from osgeo import ogr, osr
-    wgs = osr.SpatialReference()
-    wgs.ImportFromEPSG(4326)
-    wgs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
-    srs = None
-    if srs_def is not None:
-        srs = osr.SpatialReference()
-        srs.SetFromUserInput(srs_def)
-        srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
-    ds = ogr.GetDriverByName("GPKG").CreateDataSource(path)
-    lyr = ds.CreateLayer("g", srs, ogr.wkbPoint25D)
-    lyr.CreateField(ogr.FieldDefn("point_id", ogr.OFTString))
-    to = osr.CoordinateTransformation(wgs, srs) if srs_def and srs.IsProjected() else None
-    for pid, lon, lat, h in rows:
-        x, y = (to.TransformPoint(lon, lat)[:2]) if to else (lon, lat)
-        f = ogr.Feature(lyr.GetLayerDefn())
-        f.SetField("point_id", pid)
-        g = ogr.Geometry(ogr.wkbPoint25D)
-        g.AddPoint(x, y, h)
-        f.SetGeometry(g)
-        lyr.CreateFeature(f)
-    ds = None
-    return path
-
-
 def _gcp_rows(nadir_block):
     from qgis.core import QgsVectorLayer
     return [(f["point_id"], f.geometry().constGet().x(), f.geometry().constGet().y(),
@@ -275,7 +254,7 @@ def test_gcps_in_a_projected_crs_are_transformed(provider, nadir_block, tmp_path
     import processing
     rows = _gcp_rows(nadir_block)
     zone = int((rows[0][1] + 180) // 6) + 1
-    utm = _layer_in(str(tmp_path / "utm.gpkg"), rows, f"EPSG:{32600 + zone}")
+    utm = _gcp_layer(str(tmp_path / "utm.gpkg"), rows, epsg=32600 + zone)
     os.makedirs(tmp_path / "a")
     os.makedirs(tmp_path / "b")
     a = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "a", METHOD=0))

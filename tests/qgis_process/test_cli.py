@@ -93,16 +93,10 @@ def test_main_job_through_qgis_process(tmp_path):
     rpcblock:geoposition; every documented result is in the JSON."""
     profile = _fresh_profile(tmp_path, ROOT)
     block = tmp_path / "block"
-    sim = qgis_process_json(profile, "run", "rpcblock:simulateblock", "--", "PRESET=0",
-                            "CAMERAS=1", "DEMS=1", f"OUTPUT_FOLDER={block}")
+    sim = _simulate(profile, block)
     assert sim["results"]["N_IMAGES"] == 4
     images = sorted((block / "images").iterdir())
-    res = qgis_process_json(
-        profile, "run", "rpcblock:geoposition", "--", *[f"IMAGES={p}" for p in images],
-        f"MEASUREMENTS={block / 'measurements.csv'}", f"GCPS={block / 'gcps.gpkg'}",
-        f"CHECKPOINTS={block / 'checkpoints.gpkg'}", f"DEM={block / 'dems' / 'srtm_like.tif'}",
-        "DEM_VERTICAL=0", "DEM_SIGMA=4.5", "METHOD=1", f"OUTPUT_POINTS={tmp_path / 'p.gpkg'}",
-        f"OUTPUT_IMAGES={tmp_path / 'i.csv'}", f"OUTPUT_RESIDUALS={tmp_path / 'r.csv'}")["results"]
+    res = _geoposition(profile, block, images, tmp_path)
     for key in ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "N_CHECK", "ITERATIONS", "CONVERGED",
                 "RMS_PX"):
         assert key in res, key
@@ -113,24 +107,36 @@ def test_main_job_through_qgis_process(tmp_path):
     # Determinism: a second simulation and a second adjustment, in fresh
     # processes, write the same files.
     block2 = tmp_path / "block2"
-    qgis_process_json(profile, "run", "rpcblock:simulateblock", "--", "PRESET=0", "CAMERAS=1",
-                      "DEMS=1", f"OUTPUT_FOLDER={block2}")
+    _simulate(profile, block2)
     for rel in ["measurements.csv", "dems/srtm_like.tif"] + [f"images/{p.name}" for p in images]:
         assert (block / rel).read_bytes() == (block2 / rel).read_bytes(), rel
     assert _features(block / "gcps.gpkg") == _features(block2 / "gcps.gpkg")
     out2 = tmp_path / "again"
     out2.mkdir()
-    res2 = qgis_process_json(
-        profile, "run", "rpcblock:geoposition", "--", *[f"IMAGES={p}" for p in images],
-        f"MEASUREMENTS={block / 'measurements.csv'}", f"GCPS={block / 'gcps.gpkg'}",
-        f"CHECKPOINTS={block / 'checkpoints.gpkg'}", f"DEM={block / 'dems' / 'srtm_like.tif'}",
-        "DEM_VERTICAL=0", "DEM_SIGMA=4.5", "METHOD=1", f"OUTPUT_POINTS={out2 / 'p.gpkg'}",
-        f"OUTPUT_IMAGES={out2 / 'i.csv'}", f"OUTPUT_RESIDUALS={out2 / 'r.csv'}")["results"]
+    res2 = _geoposition(profile, block, images, out2)
     assert {k: v for k, v in res.items() if not k.startswith("OUTPUT")} == \
         {k: v for k, v in res2.items() if not k.startswith("OUTPUT")}
     for name in ("i.csv", "r.csv"):
         assert (tmp_path / name).read_bytes() == (out2 / name).read_bytes(), name
     assert _features(tmp_path / "p.gpkg") == _features(out2 / "p.gpkg")
+
+
+def _simulate(profile, folder):
+    """rpcblock:simulateblock as the README's main job runs it (TH-1-like,
+    nadir images, SRTM-like DEM)."""
+    return qgis_process_json(profile, "run", "rpcblock:simulateblock", "--", "PRESET=0",
+                             "CAMERAS=1", "DEMS=1", f"OUTPUT_FOLDER={folder}")
+
+
+def _geoposition(profile, block, images, out):
+    """rpcblock:geoposition (planar + L1) on a simulated block; outputs p.gpkg,
+    i.csv, r.csv in ``out``; returns the results."""
+    return qgis_process_json(
+        profile, "run", "rpcblock:geoposition", "--", *[f"IMAGES={p}" for p in images],
+        f"MEASUREMENTS={block / 'measurements.csv'}", f"GCPS={block / 'gcps.gpkg'}",
+        f"CHECKPOINTS={block / 'checkpoints.gpkg'}", f"DEM={block / 'dems' / 'srtm_like.tif'}",
+        "DEM_VERTICAL=0", "DEM_SIGMA=4.5", "METHOD=1", f"OUTPUT_POINTS={out / 'p.gpkg'}",
+        f"OUTPUT_IMAGES={out / 'i.csv'}", f"OUTPUT_RESIDUALS={out / 'r.csv'}")["results"]
 
 
 def _features(path):
