@@ -124,9 +124,9 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
             if method == 1:
                 if not highspy_available():
                     steps.pushWarning(self.tr(
-                        "highspy is not installed: the L1 programs are solved with SciPy's "
-                        "bundled HiGHS (slower). Install highspy into QGIS's Python "
-                        "(see the README)."))
+                        "highspy is not installed: the L1 programs are solved with "
+                        "rpcblock's own interior point method (HiGHS is the reference at "
+                        "small sizes). Install highspy into QGIS's Python (see the README)."))
                 l1 = self.l1_settings(parameters, context)
 
             def adjust(exclude):

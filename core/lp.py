@@ -1,5 +1,8 @@
-"""Linear programs for the L1 refinement: HiGHS through highspy, or SciPy's
-bundled HiGHS when highspy is not installed.
+"""Linear programs for the L1 refinement: HiGHS through highspy; the
+structured interior point method of ``ipm`` for large programs, and for every
+program of a block when highspy is not installed; SciPy's bundled HiGHS for
+programs without point columns when highspy is missing (it cannot be
+interrupted).
 
 Every program has the form: minimise sum(p + n) subject to G z + p - n = b,
 lower <= z <= upper, p, n >= 0 (the split residuals of weighted L1). HiGHS
@@ -82,11 +85,13 @@ def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "auto"
         Bounds on the corrections (the trust region).
     prefer : str
         "auto" (HiGHS; the structured interior point method for programs of
-        more than STRUCTURED_MIN_ROWS rows when ``points`` is given),
-        "highspy", "structured" (needs ``points``) or "scipy".
+        more than STRUCTURED_MIN_ROWS rows when ``points`` is given, and for
+        every program with ``points`` when highspy is missing; SciPy's HiGHS
+        otherwise), "highspy", "structured" (needs ``points``) or "scipy".
     should_stop : callable() -> bool, optional
-        Polled during the solve (highspy and structured only); True
-        interrupts it and raises CancelledError.
+        Polled during the solve (highspy and structured); True interrupts it
+        and raises CancelledError. SciPy's HiGHS cannot be interrupted: it is
+        polled before and after the program.
     points : ipm.PointColumns, optional
         Where the point unknowns are (for the structured method).
     target : float, optional
@@ -105,8 +110,11 @@ def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "auto"
     G = sp.csc_matrix(G)
     R, Z = G.shape
     t0 = time.perf_counter()
+    # Without highspy, the structured method takes every program whose point
+    # columns are known: unlike SciPy's HiGHS it can be interrupted.
     structured = prefer == "structured" or (
-        prefer == "auto" and points is not None and R > STRUCTURED_MIN_ROWS)
+        prefer == "auto" and points is not None
+        and (R > STRUCTURED_MIN_ROWS or not highspy_available()))
     if structured and points is not None and np.all(lower < 0) and np.all(upper > 0):
         from .ipm import solve_l1_structured
         res = solve_l1_structured(G, b, lower, upper, points, tol=1e-6, time_limit=time_limit,
@@ -116,7 +124,11 @@ def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "auto"
     if prefer != "scipy" and highspy_available():
         z, obj = _solve_highspy(G, b, lower, upper, time_limit, should_stop)
         return LpResult(z, obj, "highspy", time.perf_counter() - t0)
+    if should_stop is not None and should_stop():
+        raise CancelledError("The L1 linear program was interrupted (cancelled).")
     z, obj = _solve_scipy(G, b, lower, upper, time_limit)
+    if should_stop is not None and should_stop():
+        raise CancelledError("The L1 linear program was interrupted (cancelled).")
     return LpResult(z, obj, "scipy-highs", time.perf_counter() - t0)
 
 

@@ -6,6 +6,7 @@ program (HiGHS callback; the structured method polls like the normal
 equations), so no stage runs on after a request. Asserted on where the run stopped, not on seconds;
 the latency is printed (with -s) for the record."""
 
+import sys
 import time
 
 import pytest
@@ -78,3 +79,15 @@ def test_l1_is_interrupted_inside_a_linear_program(scenario):
     with pytest.raises(CancelledError, match="linear program was interrupted"):
         l1_refinement(p, dem, state, progress=c)
     print(f"L1 stopped {time.perf_counter() - c.asked:.3f} s after the request")
+
+
+def test_l1_without_highspy_is_interrupted_inside_a_linear_program(scenario, monkeypatch):
+    """Without highspy the programs go to the structured method, which polls
+    once per interior point iteration and between the stages of its solve."""
+    monkeypatch.setitem(sys.modules, "highspy", None)     # import highspy -> ImportError
+    p, dem = scenario.problem, scenario.dem
+    state, _ = initial_state(p, dem)
+    c = Canceller(after=3)
+    with pytest.raises(CancelledError, match="interrupted|normal equations"):
+        l1_refinement(p, dem, state, progress=c)
+    assert c.calls == 3          # the third poll, inside the first program, stopped it

@@ -1,5 +1,5 @@
-"""L1 programs: highspy and the SciPy fallback give the same answers; the
-fallback is used when highspy is missing."""
+"""L1 programs: highspy and the SciPy fallback give the same answers; without
+highspy, programs with point columns go to the structured method."""
 
 import sys
 
@@ -8,7 +8,8 @@ import pytest
 import scipy.sparse as sp
 
 from rpcblock.core import lp
-from rpcblock.core.errors import ConvergenceError
+from rpcblock.core.errors import CancelledError, ConvergenceError
+from rpcblock.core.ipm import PointColumns
 
 
 def _problem():
@@ -37,11 +38,24 @@ def test_bounds_are_respected():
 
 
 def test_fallback_when_highspy_is_missing(monkeypatch):
+    """Without highspy: SciPy's HiGHS for a program without point columns,
+    the structured method (same optimum) for one with them."""
     monkeypatch.setitem(sys.modules, "highspy", None)     # import highspy -> ImportError
     assert not lp.highspy_available()
     G, b, z0 = _problem()
     r = lp.solve_l1(G, b, np.full(4, -10.0), np.full(4, 10.0))
     assert r.solver == "scipy-highs" and np.allclose(r.z, z0, atol=0.01)
+    # The same unknowns read as one "point" of 3 columns after one camera column.
+    s = lp.solve_l1(G, b, np.full(4, -10.0), np.full(4, 10.0), points=PointColumns(1, 1, 3))
+    assert s.solver == "structured-ipm" and np.allclose(s.z, r.z, atol=1e-3)
+    assert s.objective == pytest.approx(r.objective, rel=1e-6)
+
+
+def test_scipy_fallback_is_polled_around_the_program():
+    G, b, _ = _problem()
+    with pytest.raises(CancelledError):
+        lp.solve_l1(G, b, np.full(4, -10.0), np.full(4, 10.0), prefer="scipy",
+                    should_stop=lambda: True)
 
 
 def test_unsolvable_program_is_reported():
