@@ -191,7 +191,7 @@ def one_size(args):
     frame = _Frame(planar.state.lon, planar.state.lat)
     G, b = _program(prob, dem, planar.state, frame, 1, prob.obs_sigma(), active)
     bound = 2.0
-    points = PointColumns(prob.n_images * len(active), prob.n_points, 3)
+    points = PointColumns(prob.n_images * len(active), prob.n_points, 3, len(active))
     lo, hi = np.full(G.shape[1], -bound), np.full(G.shape[1], bound)
     lp = S.run("l1_one_step", solve_l1, G, b, lo, hi, points=points)
     S.rows["l1_one_step"].update({"rows": int(G.shape[0]), "columns": int(G.shape[1]),

@@ -46,7 +46,7 @@ def main(argv=None):
     active = list(prob.bias_model.active)
     G, b = _program(prob, dem, planar.state, _Frame(planar.state.lon, planar.state.lat), 1,
                     prob.obs_sigma(), active)
-    points = PointColumns(prob.n_images * len(active), prob.n_points, 3)
+    points = PointColumns(prob.n_images * len(active), prob.n_points, 3, len(active))
     bound = np.full(G.shape[1], 2.0)
     t0 = time.perf_counter()
     solve_l1_structured(G, b, -bound, bound, points, tol=1e-6)

@@ -37,7 +37,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .errors import CancelledError, ConvergenceError
-from .normal import _block_diag, _poll, invert_small, sparse_product
+from .normal import BlockPattern, _block_diag, _poll, block_times, invert_small
 
 
 #: Relative duality gap accepted when the iteration stalls at the limit of
@@ -49,11 +49,15 @@ STALL_GAP = 1e-6
 class PointColumns:
     """Where the point unknowns are in the program's columns: ``count`` points
     of ``size`` consecutive columns each, starting at column ``start``. Every
-    row of the program may touch at most one point."""
+    row of the program may touch at most one point. The ``start`` columns
+    before the points are the images' bias parameters, ``camera_block``
+    consecutive columns per image; columns after the points (the DEM
+    correction) couple with every point."""
 
     start: int
     count: int
     size: int = 3
+    camera_block: int = 1
 
 
 @dataclass(frozen=True)
@@ -74,15 +78,22 @@ class _Structure:
     """Column partition of G into camera columns and point blocks, the per-row
     point entries, and the fixed sparsity pattern of the camera-point block of
     the normal matrix, computed once per program (only the values change
-    from one interior point iteration to the next)."""
+    from one interior point iteration to the next).
+
+    The camera columns are the images' bias parameters (``camera_block`` per
+    image: their coupling with a point is one dense block, handled by
+    ``normal.BlockPattern``) and a few extra columns (the DEM correction:
+    each couples with every point, kept in CSR)."""
 
     def __init__(self, G: sp.csc_matrix, pc: PointColumns):
         R, Z = G.shape
         d = pc.size
-        pts = np.arange(pc.start, pc.start + pc.count * d)
-        cam = np.r_[np.arange(0, pc.start), np.arange(pc.start + pc.count * d, Z)]
-        self.cam, self.pts, self.d, self.P = cam, pts, d, pc.count
         P = pc.count
+        kb = pc.camera_block if pc.camera_block > 0 and pc.start % pc.camera_block == 0 else 1
+        nm = pc.start                                  # bias columns
+        pts = np.arange(pc.start, pc.start + P * d)
+        cam = np.r_[np.arange(0, nm), np.arange(pc.start + P * d, Z)]
+        self.cam, self.pts, self.d, self.P, self.nm = cam, pts, d, P, nm
         Gc = G[:, cam].tocsr()
         Gp = G[:, pts].tocsr()
         self.Gc = Gc
@@ -97,46 +108,79 @@ class _Structure:
         V[row_of, Gp.indices % d] = Gp.data
         self.row_point = np.where(first >= 0, first, 0)
         self.V = V
-        # Camera-point pattern: one slot per (camera column, point) met in a
-        # row, d values each.
         rows_c = np.repeat(np.arange(R), np.diff(Gc.indptr))
         keep = first[rows_c] >= 0
-        self.c_rows = rows_c[keep]
-        self.c_data = Gc.data[keep]
-        self.c_V = V[self.c_rows]                 # point values of those rows, (n, d)
-        key = Gc.indices[keep].astype(np.int64) * P + first[self.c_rows]
-        uniq, self.slot = np.unique(key, return_inverse=True)
-        self.n_slots = uniq.size
-        self.slot_cam = uniq // P
-        self.slot_point = uniq % P
-        counts = np.bincount(self.slot_cam, minlength=cam.size)
-        self.ncp_indptr = np.r_[0, np.cumsum(counts * d)]
-        self.ncp_indices = (self.slot_point[:, None] * d + np.arange(d)[None, :]).ravel()
-        # The transpose (CSR of Ncp^T) on the same fixed pattern: its values
-        # are a permutation of Ncp's, found once.
-        nnz = self.ncp_indices.size
-        T = sp.csr_matrix((np.arange(nnz, dtype=float), self.ncp_indices, self.ncp_indptr),
-                          shape=(cam.size, P * d)).T.tocsr()
-        self.t_perm = T.data.astype(np.int64)
-        self.t_indices, self.t_indptr = T.indices, T.indptr
+        c_rows, c_cols, c_data = rows_c[keep], Gc.indices[keep], Gc.data[keep]
+        # Bias columns: one (camera_block x d) block per (image, point), each
+        # entry from the rows that carry it.
+        main = c_cols < nm
+        m_rows, m_cols = c_rows[main], c_cols[main]
+        key = (m_cols // kb).astype(np.int64) * P + first[m_rows]
+        uniq, blk = np.unique(key, return_inverse=True)
+        self.pattern = BlockPattern(uniq // P, uniq % P, nm // kb, P, kb, d)
+        self.n_blk = uniq.size
+        m_pos = blk * kb + m_cols % kb                   # row of the (n_blk * kb, d) values
+        m_data = c_data[main]
+        # Usually every block row comes from exactly one row of G (a bias
+        # parameter of one image axis): the values are then a product of
+        # arrays stored in block order, nothing to scatter or sum.
+        self.m_full = bool(m_pos.size == self.n_blk * kb and
+                           np.array_equal(np.sort(m_pos), np.arange(m_pos.size)))
+        if self.m_full:
+            order = np.argsort(m_pos)
+            m_rows, m_data, m_pos = m_rows[order], m_data[order], m_pos[order]
+        self.m_pos, self.m_rows, self.m_data, self.m_V = m_pos, m_rows, m_data, V[m_rows]
+        # Extra columns: one slot per (column, point), d values each (CSR).
+        e_rows = c_rows[~main]
+        self.e_rows, self.e_data, self.e_V = e_rows, c_data[~main], V[e_rows]
+        self.ne = cam.size - nm
+        ekey = (c_cols[~main] - nm).astype(np.int64) * P + first[e_rows]
+        euniq, self.e_slot = np.unique(ekey, return_inverse=True)
+        self.e_slots = euniq.size
+        self.e_slot_point = euniq % P
+        counts = np.bincount(euniq // P, minlength=self.ne)
+        self.e_indptr = np.r_[0, np.cumsum(counts * d)]
+        self.e_indices = (self.e_slot_point[:, None] * d + np.arange(d)[None, :]).ravel()
+
+    def _bias_blocks(self, W):
+        """Values of the bias-point blocks of G^T W G, shape (n_blk, kb, d)."""
+        kb, d = self.pattern.kb, self.d
+        base = self.m_data * W[self.m_rows]
+        if self.m_full:
+            vals = base[:, None] * self.m_V
+        else:
+            vals = np.empty((self.n_blk * kb, d))
+            for j in range(d):
+                vals[:, j] = np.bincount(self.m_pos, weights=base * self.m_V[:, j],
+                                         minlength=self.n_blk * kb)
+        return vals.reshape(self.n_blk, kb, d)
+
+    def _extra_rows(self, W, Ninv):
+        """Extra columns' rows of Ncp and of K = Ncp Npp^-1 (CSR, ne x P*d)."""
+        d = self.d
+        base = self.e_data * W[self.e_rows]
+        vals = np.empty((self.e_slots, d))
+        for j in range(d):
+            vals[:, j] = np.bincount(self.e_slot, weights=base * self.e_V[:, j],
+                                     minlength=self.e_slots)
+        kv = np.zeros((self.e_slots, d))
+        for j in range(d):
+            for a in range(d):
+                kv[:, j] += vals[:, a] * np.ascontiguousarray(Ninv[:, a, j])[self.e_slot_point]
+        shape = (self.ne, self.P * d)
+        return (sp.csr_matrix((vals.ravel(), self.e_indices, self.e_indptr), shape=shape),
+                sp.csr_matrix((kv.ravel(), self.e_indices, self.e_indptr), shape=shape))
 
     def solve(self, W, E, should_stop=None):
         """Factorise G^T diag(W) G + diag(E); return a function rhs -> dz.
         ``should_stop`` is polled between the stages (CancelledError)."""
-        d, P = self.d, self.P
+        d, P, nm = self.d, self.P, self.nm
         nc = self.cam.size
         Ec, Ep = E[self.cam], E[self.pts]
         Gc = self.Gc
         WGc = sp.csr_matrix((Gc.data * np.repeat(W, np.diff(Gc.indptr)), Gc.indices, Gc.indptr),
                             shape=Gc.shape)
-        Ncc = (Gc.T @ WGc + sp.diags(Ec)).tocsc()
-        base = self.c_data * W[self.c_rows]
-        vals = np.empty((self.n_slots, d))
-        for j in range(d):
-            vals[:, j] = np.bincount(self.slot, weights=base * self.c_V[:, j],
-                                     minlength=self.n_slots)
-        shape = (nc, P * d)
-        Ncp = sp.csr_matrix((vals.ravel(), self.ncp_indices, self.ncp_indptr), shape=shape)
+        Ncc = (Gc.T @ WGc + sp.diags(Ec)).tocsr()
         wV = self.V * W[:, None]
         Npp = np.empty((P, d, d))
         for a in range(d):
@@ -145,37 +189,65 @@ class _Structure:
                                            minlength=P)
         Npp += Ep.reshape(P, d)[:, :, None] * np.eye(d)[None]
         Ninv = invert_small(Npp)
-        # K = Ncp Npp^-1 on the same pattern, products written out.
-        kv = np.zeros((self.n_slots, d))
-        for j in range(d):
-            for a in range(d):
-                kv[:, j] += vals[:, a] * np.ascontiguousarray(Ninv[:, a, j])[self.slot_point]
-        K = sp.csr_matrix((kv.ravel(), self.ncp_indices, self.ncp_indptr), shape=shape)
-        NcpT = sp.csr_matrix((vals.ravel()[self.t_perm], self.t_indices, self.t_indptr),
-                             shape=(P * d, nc))
+        # Bias-point blocks and K = Ncp Npp^-1 on the same blocks, products
+        # written out.
+        Nm = self._bias_blocks(W)
+        Ng = Ninv[self.pattern.col]
+        Km = block_times(Nm, Ng)
         _poll(should_stop)
-        S = (Ncc - sparse_product(K, NcpT)).tocsc()
+        NcpT_m = self.pattern.transposed(Nm)
+        Smm = self.pattern.product(Km, NcpT_m) if nm else sp.csr_matrix((0, 0))
+        _poll(should_stop)
+        Ncp_m = self.pattern.matrix(Nm)
+        K_m = self.pattern.matrix(Km)
+        if self.ne:
+            Ncp_e, K_e = self._extra_rows(W, Ninv)
+            Sme = Ncp_m @ K_e.T.toarray()               # (nm, ne), dense
+            See = (K_e @ Ncp_e.T).toarray()
+            KN = sp.bmat([[Smm, sp.csr_matrix(Sme)], [sp.csr_matrix(Sme.T), See]])
+            NcpT_e = Ncp_e.T.tocsr()
+        else:
+            KN = Smm
+        S = (Ncc - KN).tocsc()
         _poll(should_stop)
         lu = spla.splu(S) if nc else None
         Dinv = _block_diag(Ninv)
 
         def apply(rhs):
             rc, rp = rhs[self.cam], rhs[self.pts]
-            dc = lu.solve(rc - K @ rp) if nc else np.zeros(0)
-            dp = Dinv @ (rp - Ncp.T @ dc)
+            dc = np.zeros(0)
+            back = np.zeros_like(rp)
+            if nc:
+                Krp = K_m @ rp
+                if self.ne:
+                    Krp = np.r_[Krp, K_e @ rp]
+                dc = lu.solve(rc - Krp)
+                back = NcpT_m @ dc[:nm]
+                if self.ne:
+                    back = back + NcpT_e @ dc[nm:]
             out = np.empty_like(rhs)
             out[self.cam] = dc
-            out[self.pts] = dp
+            out[self.pts] = Dinv @ (rp - back)
             return out
         return apply
 
 
+#: Centrality correctors per iteration at most (each costs one solve with the
+#: factorisation already made).
+CORRECTORS = 2
+
+
+def _centring(v, target):
+    """Corrector target for complementarity products ``v``: the distance to
+    the box [0.1, 10] * target, large negative parts clipped."""
+    t = np.clip(v, 0.1 * target, 10.0 * target) - v
+    return np.maximum(t, -10.0 * target)
+
+
 def _max_step(x, dx):
     """Largest alpha in (0, 1] with x + alpha dx >= 0 (x > 0)."""
-    neg = dx < 0
-    if not np.any(neg):
-        return 1.0
-    return float(min(1.0, np.min(-x[neg] / dx[neg])))
+    worst = float(np.max(-dx / x)) if x.size else 0.0
+    return 1.0 if worst <= 1.0 else 1.0 / worst
 
 
 def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1e-8,
@@ -264,9 +336,12 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         except RuntimeError:                      # singular reduced system
             break
 
-        def direction(t1, t2, t3, t4):
-            q = rp - t1 / lp + t2 / ln
-            rhs = GT @ (q * Wt) - rd - t3 / su + t4 / sl
+        def direction(t1, t2, t3, t4, residuals=True):
+            # Newton direction for complementarity targets t1..t4; without
+            # ``residuals`` the primal and dual residuals are left out (a
+            # corrector added to a direction that already carries them).
+            q = (rp if residuals else 0.0) - t1 / lp + t2 / ln
+            rhs = GT @ (q * Wt) - (rd if residuals else 0.0) - t3 / su + t4 / sl
             dz = solve(rhs)
             dy = (q - Gr @ dz) * Wt
             dp = (t1 + p * dy) / lp
@@ -293,8 +368,27 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         t2 = sigma * mu - n * ln - dn * dy
         t3 = sigma * mu - su * wu + dz * dwu
         t4 = sigma * mu - sl * wl - dz * dwl
-        dz, dy, dp, dn, dwu, dwl = direction(t1, t2, t3, t4)
-        ap, ad = steps(dz, dy, dp, dn, dwu, dwl)
+        step = direction(t1, t2, t3, t4)
+        ap, ad = steps(*step)
+        # Multiple centrality correctors: aim the complementarity products
+        # of a longer trial step at a box around sigma mu; keep a corrector
+        # while it lengthens the step enough.
+        target_mu = sigma * mu
+        for _ in range(CORRECTORS):
+            if min(ap, ad) >= 1.0:
+                break
+            tp, td = min(1.0, 1.5 * ap + 0.2), min(1.0, 1.5 * ad + 0.2)
+            dz, dy, dp, dn, dwu, dwl = step
+            ts = [_centring(v, target_mu) for v in (
+                (p + tp * dp) * (lp - td * dy), (n + tp * dn) * (ln + td * dy),
+                (su - tp * dz) * (wu + td * dwu), (sl + tp * dz) * (wl + td * dwl))]
+            corr = direction(*ts, residuals=False)
+            trial = tuple(a + c for a, c in zip(step, corr))
+            ap2, ad2 = steps(*trial)
+            if min(ap2, ad2) < min(ap, ad) + 0.1 * (min(tp, td) - min(ap, ad)):
+                break
+            step, ap, ad = trial, ap2, ad2
+        dz, dy, dp, dn, dwu, dwl = step
         trace.append((gap, ap, ad))
         ap, ad = 0.995 * ap, 0.995 * ad
         z = z + ap * dz

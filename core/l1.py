@@ -84,8 +84,9 @@ class L1Settings:
     solver : str
         "auto" (HiGHS; the structured interior point method of ``ipm`` for
         programs of more than ``lp.STRUCTURED_MIN_ROWS`` rows), "highspy",
-        "structured" or "scipy". HiGHS falls back to SciPy's HiGHS when
-        highspy is missing.
+        "structured" or "scipy". When highspy is missing, "auto" solves
+        every program with the structured method (it can be interrupted;
+        SciPy's HiGHS cannot).
     min_gcps_dem_bias : int
         GCPs needed before the DEM offset is estimated (with fewer, the DEM's
         own correlated errors make the estimate worse than none).
@@ -212,7 +213,7 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         target = f_cur * (1.0 - settings.tol_objective) if it > 1 else None
         try:
             lp = solve_l1(G, b, -bounds, bounds, settings.time_limit, settings.solver, stop,
-                          points=PointColumns(nb, P, 3), target=target)
+                          points=PointColumns(nb, P, 3, k), target=target)
         except ConvergenceError as exc:
             # Infeasible, time limit, no convergence: stop here with the last
             # accepted state (the start if this was the first program).

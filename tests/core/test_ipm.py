@@ -22,7 +22,7 @@ def block_program():
     G, b = _program(sc.problem, sc.dem, p.state, _Frame(p.state.lon, p.state.lat), 1,
                     sc.problem.obs_sigma(), active)
     nb = sc.problem.n_images * len(active)
-    return sc, p, G, b, PointColumns(nb, sc.problem.n_points, 3)
+    return sc, p, G, b, PointColumns(nb, sc.problem.n_points, 3, len(active))
 
 
 @pytest.mark.parametrize("bound", [0.05, 2.0])
@@ -34,7 +34,13 @@ def test_same_optimum_as_highspy(block_program, bound):
     s = lp.solve_l1(G, b, lo, hi, prefer="structured", points=pc)
     assert a.solver == "highspy" and s.solver == "structured-ipm"
     assert np.all(s.z >= lo - 1e-12) and np.all(s.z <= hi + 1e-12)
-    assert s.objective == pytest.approx(a.objective, rel=1e-7)
+    # Within the tolerance the L1 refinement asks for (a relative gap of
+    # 1e-6, proven by the method's own lower bound), never below the optimum;
+    # asked for more, it gets more.
+    assert s.objective == pytest.approx(a.objective, rel=1e-6)
+    assert s.objective >= a.objective * (1 - 1e-9)
+    tight = solve_l1_structured(G, b, lo, hi, pc, tol=1e-9)
+    assert tight.objective == pytest.approx(a.objective, rel=1e-8)
     # Both are optimal; the objective is what an L1 solution is unique in, and
     # the start (z = 0) is far worse.
     assert s.objective < 0.99 * np.abs(b).sum()
