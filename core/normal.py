@@ -8,7 +8,8 @@ images couple only through shared points) and solved with a sparse LU.
 No dense matrix larger than the reduced camera system is ever formed.
 
 Every small product is written out elementwise and summed with ``bincount``,
-so results do not depend on BLAS code paths and are reproducible.
+and the block products run on SciPy's block sparse (BSR) kernels in a fixed
+order, so results do not depend on BLAS code paths and are reproducible.
 """
 
 from __future__ import annotations
@@ -160,23 +161,6 @@ def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
 def _poll(should_stop):
     if should_stop is not None and should_stop():
         raise CancelledError("Cancelled while solving the normal equations.")
-
-
-def sparse_product(A, B, min_rows: int = 2000):
-    """A @ B for sparse matrices, by blocks of rows of A in threads (SciPy
-    releases the GIL in its sparse product: measured 2.3 s -> 1.1 s on two
-    cores for a 6,000 x 300,000 by 300,000 x 6,000 product). Every row is
-    computed as in the single product, so the result does not depend on the
-    number of threads."""
-    A = sp.csr_matrix(A)
-    B = sp.csr_matrix(B)                 # once, not in every thread
-    n = min(os.cpu_count() or 1, 4)
-    if n < 2 or A.shape[0] < min_rows:
-        return A @ B
-    cuts = np.linspace(0, A.shape[0], n + 1).astype(int)
-    with ThreadPoolExecutor(n) as ex:
-        parts = list(ex.map(lambda k: A[cuts[k]:cuts[k + 1]] @ B, range(n)))
-    return sp.vstack(parts, format="csr")
 
 
 def block_times(X, Y):
