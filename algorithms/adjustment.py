@@ -307,11 +307,12 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                                  ROLE_NAMES[Role(problem.role[p])],
                                  float(problem.sample[i]), float(problem.line[i]),
                                  float(r[i, 0]), float(r[i, 1]),
-                                 float(result.std_residual[i]), int(result.flagged[i]),
-                                 int(amb[i])])
+                                 float(result.std_residual[i]),
+                                 int(result.flagged[i] and not amb[i]), int(amb[i])])
                 sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
             out[self.OUTPUT_RESIDUALS] = dest
-        for i in np.nonzero(result.flagged)[0][:50]:
+        named = result.flagged if result.ambiguous is None else result.flagged & ~result.ambiguous
+        for i in np.nonzero(named)[0][:50]:
             p = problem.obs_point[i]
             feedback.pushWarning(self.tr(
                 "Possible blunder: point '{}' in image '{}' (row {}), residual {:.1f} px").format(

@@ -93,9 +93,15 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
     warnings = list(result.warnings) + list(notes or [])
     if not result.converged:
         warnings.insert(0, "The adjustment did not converge: " + result.reason)
-    if result.flagged.any():
-        warnings.append(f"{int(result.flagged.sum())} measurement(s) flagged as possible "
+    unresolved = result.ambiguous if result.ambiguous is not None else \
+        np.zeros(result.flagged.shape, dtype=bool)
+    named = result.flagged & ~unresolved
+    if named.any():
+        warnings.append(f"{int(named.sum())} measurement(s) flagged as possible "
                         "blunders (see below).")
+    if unresolved.any():
+        warnings.append(f"{int(unresolved.sum())} measurement(s) left out unresolved: their tie "
+                        "points had no redundancy left to tell which one is wrong (see below).")
     if angles is not None and angles.pairs():
         small = [p for p in angles.pairs() if p[2] < 5.0]
         if small and len(small) == len(angles.pairs()):
@@ -158,9 +164,10 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
                          html.escape(problem.image_ids[problem.obs_image[i]]),
                          str(int(problem.obs_row[i])), _fmt(float(result.residuals[i, 0])),
                          _fmt(float(result.residuals[i, 1])),
-                         _fmt(float(result.std_residual[i]), 1)])
+                         _fmt(float(result.std_residual[i]), 1),
+                         "unresolved" if unresolved[i] else "possible blunder"])
         parts.append(_table(["point", "image", "row", "v sample (px)", "v line (px)",
-                             "standardised"], rows, left=2))
+                             "standardised", "status"], rows, left=2))
     else:
         parts.append("<div class='ok'>No measurement has a standardised residual above 4.</div>")
     parts.append("</body></html>")

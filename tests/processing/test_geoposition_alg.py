@@ -98,10 +98,15 @@ def test_blunders_are_flagged_in_the_residuals(provider, nadir_block, tmp_path):
     dirty = processing.run("rpcblock:geoposition", _params(
         dict(nadir_block, measurements=path), tmp_path / "d", METHOD=1))
     assert dirty["RMS_PLANE"] <= 1.10 * clean["RMS_PLANE"]
-    flagged = {(f["point_id"], f["image_id"]) for f in QgsVectorLayer(
-        dirty["OUTPUT_RESIDUALS"]).getFeatures() if f["flagged"]}
+    rows = list(QgsVectorLayer(dirty["OUTPUT_RESIDUALS"]).getFeatures())
+    flagged = {(f["point_id"], f["image_id"]) for f in rows if f["flagged"]}
+    unresolved = {(f["point_id"], f["image_id"]) for f in rows if f["unresolved"]}
     expected = {tuple(lines[i].split(",")[:2]) for i in bad}
-    assert expected <= flagged
+    # Every blunder is named (without removal, both measurements of a
+    # two-image tie point are: either may be the wrong one), or left out with
+    # a point that cannot tell which of its measurements is wrong; a row is
+    # never both.
+    assert expected <= flagged | unresolved and not flagged & unresolved
 
 
 def test_intersection_angles_table(provider, nadir_block, tmp_path):
