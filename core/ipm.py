@@ -141,13 +141,23 @@ class _Structure:
         counts = np.bincount(euniq // P, minlength=self.ne)
         self.e_indptr = np.r_[0, np.cumsum(counts * d)]
         self.e_indices = (self.e_slot_point[:, None] * d + np.arange(d)[None, :]).ravel()
+        self._buffers = {}
+
+    def _buffer(self, name, shape):
+        """A work array kept from one iteration to the next (arrays of this
+        size are fresh pages from the system every time otherwise)."""
+        buf = self._buffers.get(name)
+        if buf is None or buf.shape != shape:
+            buf = self._buffers[name] = np.empty(shape)
+        return buf
 
     def _bias_blocks(self, W):
         """Values of the bias-point blocks of G^T W G, shape (n_blk, kb, d)."""
         kb, d = self.pattern.kb, self.d
-        base = self.m_data * W[self.m_rows]
+        base = np.take(W, self.m_rows, out=self._buffer("base", self.m_rows.shape))
+        base *= self.m_data
         if self.m_full:
-            vals = base[:, None] * self.m_V
+            vals = np.multiply(base[:, None], self.m_V, out=self._buffer("Nm", self.m_V.shape))
         else:
             vals = np.empty((self.n_blk * kb, d))
             for j in range(d):
@@ -184,18 +194,22 @@ class _Structure:
         wV = self.V * W[:, None]
         Npp = np.empty((P, d, d))
         for a in range(d):
-            for c in range(d):
+            for c in range(a, d):
                 Npp[:, a, c] = np.bincount(self.row_point, weights=wV[:, a] * self.V[:, c],
                                            minlength=P)
+                Npp[:, c, a] = Npp[:, a, c]
         Npp += Ep.reshape(P, d)[:, :, None] * np.eye(d)[None]
         Ninv = invert_small(Npp)
         # Bias-point blocks and K = Ncp Npp^-1 on the same blocks, products
         # written out.
+        # Work arrays are reused: the function returned by the previous call
+        # must not be used after this one.
         Nm = self._bias_blocks(W)
-        Ng = Ninv[self.pattern.col]
-        Km = block_times(Nm, Ng)
+        Ng = np.take(Ninv, self.pattern.col, axis=0,
+                     out=self._buffer("Ng", (self.n_blk, d, d)))
+        Km = block_times(Nm, Ng, out=self._buffer("Km", Nm.shape))
         _poll(should_stop)
-        NcpT_m = self.pattern.transposed(Nm)
+        NcpT_m = self.pattern.transposed(Nm, out=self._buffer("NT", (Nm.size,)))
         Smm = self.pattern.product(Km, NcpT_m) if nm else sp.csr_matrix((0, 0))
         _poll(should_stop)
         Ncp_m = self.pattern.matrix(Nm)

@@ -163,14 +163,20 @@ def _poll(should_stop):
         raise CancelledError("Cancelled while solving the normal equations.")
 
 
-def block_times(X, Y):
+def block_times(X, Y, out=None):
     """X[b] @ Y[b] for stacks (n, a, c) and (n, c, e), products written out
-    (the same order of operations for every block, no BLAS)."""
-    out = np.empty((X.shape[0], X.shape[1], Y.shape[2]))
+    (the same order of operations for every block, no BLAS); ``out`` may
+    be given (n, a, e) to reuse memory."""
+    n, a_, c_ = X.shape
+    if out is None:
+        out = np.empty((n, a_, Y.shape[2]))
+    acc = np.empty((n, a_))
+    tmp = np.empty((n, a_))
     for j in range(Y.shape[2]):
-        acc = X[:, :, 0] * Y[:, 0, j][:, None]
-        for a in range(1, X.shape[2]):
-            acc += X[:, :, a] * Y[:, a, j][:, None]
+        np.multiply(X[:, :, 0], Y[:, 0, j][:, None], out=acc)
+        for a in range(1, c_):
+            np.multiply(X[:, :, a], Y[:, a, j][:, None], out=tmp)
+            acc += tmp
         out[:, :, j] = acc
     return out
 
@@ -239,9 +245,10 @@ class BlockPattern:
         return sp.bsr_matrix((data[a:b], self.col[a:b], self.indptr[first:last + 1] - a),
                              shape=((last - first) * self.kb, self.n_col * self.d))
 
-    def transposed(self, data):
-        """BSR matrix of the transpose (d*n_col, kb*n_row)."""
-        values = np.ascontiguousarray(data).ravel()[self.t_take]
+    def transposed(self, data, out=None):
+        """BSR matrix of the transpose (d*n_col, kb*n_row); its values go to
+        ``out`` (flat, n_blk*kb*d) when given."""
+        values = np.take(np.ascontiguousarray(data).ravel(), self.t_take, out=out)
         return sp.bsr_matrix((values.reshape(-1, self.d, self.kb), self.t_indices,
                               self.t_indptr), shape=(self.n_col * self.d, self.n_row * self.kb))
 
