@@ -249,6 +249,12 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         gain = (f_cur - f_new) if accepted else predicted
         flat = gain <= settings.tol_objective * max(f_cur, 1e-300)
         agreement = (f_cur - f_new) / predicted if predicted > 0 else 0.0
+        # A step inside the trust region whose gain the linear model predicted
+        # to within tol_objective: the program at the new point would only
+        # repeat that model (the next program of the 1,000-image benchmark
+        # block, 26 s, proved no gain of 1e-6 and was rejected).
+        exact = (accepted and np.all(np.abs(z) < 0.999 * bounds)
+                 and abs(f_new - lp.objective) <= settings.tol_objective * max(f_new, 1e-300))
         if accepted:
             state, f_cur = trial, f_new
             # The region shrinks unless the linear program predicted the gain
@@ -264,6 +270,11 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
             converged = True
             reason = (f"converged: steps below {settings.tol_plane} m (plane), "
                       f"{settings.tol_height} m (height), {settings.tol_bias} px (bias)")
+            break
+        if exact:
+            converged = True
+            reason = (f"converged: the last step stayed inside the trust region and the linear "
+                      f"model predicted its gain to {settings.tol_objective:g} of the objective")
             break
         if flat and it > 1:
             converged = True
