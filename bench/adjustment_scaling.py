@@ -46,7 +46,7 @@ class Stages:
         return out
 
 
-def planar_baseline(problem, dem, state0, max_nfev=200):
+def planar_baseline(problem, dem, state0, max_nfev=200, **options):
     """The planar adjustment as scipy.optimize.least_squares sees it: the same
     residuals, priors and analytic sparse Jacobian, heights re-read from the DEM
     in every evaluation, the same Huber loss (threshold 3 sigma: scipy's
@@ -118,8 +118,10 @@ def planar_baseline(problem, dem, state0, max_nfev=200):
                              shape=(n_rows, I * k + 2 * P))
 
     x0 = np.zeros(I * k + 2 * P)
-    res = least_squares(fun, x0, jac=jac, method="trf", x_scale="jac", max_nfev=max_nfev,
-                        xtol=1e-10, ftol=1e-10, loss="huber", f_scale=3.0)
+    kwargs = dict(method="trf", x_scale="jac", max_nfev=max_nfev, xtol=1e-10, ftol=1e-10,
+                  loss="huber", f_scale=3.0)
+    kwargs.update(options)
+    res = least_squares(fun, x0, jac=jac, **kwargs)
     return state_of(res.x), res.nfev, res.status > 0
 
 
