@@ -48,10 +48,11 @@ def remove_blunders(problem: Problem, adjust: Callable, threshold: float = 4.0,
         first = np.r_[True, pts[1:] != pts[:-1]]
         excluded[order[first]] = True
         result = adjust(excluded.copy())
+    tie = problem.role == 2
+    excluded = _settle_three_ray_points(problem, adjust, excluded, threshold, tie)
     # A tie point left with one measurement after its worst was removed had two:
     # which of them is the blunder cannot be told, so neither is trusted.
     left = np.bincount(problem.obs_point[~excluded], minlength=problem.n_points)
-    tie = problem.role == 2
     ambiguous = tie & (left == 1) & (np.bincount(problem.obs_point[excluded],
                                                  minlength=problem.n_points) > 0)
     undecided = ambiguous[problem.obs_point] & ~excluded
@@ -68,3 +69,40 @@ def remove_blunders(problem: Problem, adjust: Callable, threshold: float = 4.0,
                               "(which measurement was wrong cannot be told)"
                               if ambiguous.any() else "") + ".")
     return result
+
+
+def _settle_three_ray_points(problem: Problem, adjust: Callable, excluded: np.ndarray,
+                             threshold: float, tie: np.ndarray) -> np.ndarray:
+    """Tie points of three measurements that removal left with one: the
+    worst residual is not always the blunder (in a bundle adjustment of
+    forward, nadir and backward views, a blunder's along-track part moves the
+    point's height and shows on a good ray). Each of the three pairs is
+    adjusted (all such points at once: three more adjustments); a point keeps
+    the one pair whose residuals are all within ``threshold`` and only the
+    third measurement stays removed. With no such pair, or more than one, the
+    point is left as it was (unresolved)."""
+    n_obs = np.bincount(problem.obs_point, minlength=problem.n_points)
+    left = np.bincount(problem.obs_point[~excluded], minlength=problem.n_points)
+    cand = tie & (n_obs == 3) & (left == 1)
+    if not cand.any():
+        return excluded
+    rows = np.nonzero(cand[problem.obs_point])[0]
+    rows = rows[np.argsort(problem.obs_point[rows], kind="stable")]
+    trio = rows.reshape(-1, 3)                  # the three rows of each point
+    worst = np.empty((trio.shape[0], 3))
+    for j in range(3):
+        mask = excluded.copy()
+        mask[trio[:, j]] = True
+        keep = np.delete(trio, j, axis=1)
+        mask[keep.ravel()] = False
+        res = adjust(mask)
+        worst[:, j] = np.max(res.std_residual[keep], axis=1)
+    good = worst <= threshold
+    settled = good.sum(axis=1) == 1
+    out = excluded.copy()
+    if settled.any():
+        j = np.argmax(good[settled], axis=1)
+        t = trio[settled]
+        out[t.ravel()] = False
+        out[t[np.arange(t.shape[0]), j]] = True
+    return out

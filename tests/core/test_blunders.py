@@ -44,19 +44,23 @@ def test_blunders_are_found_and_removed(preset, method):
         false = (r.flagged & ~truth).sum() / (~truth).sum()
         named = r.flagged & ~r.ambiguous
         false_named = (named & ~truth).sum() / (~truth).sum()
-        print(f"{preset.__name__} {method} {fraction:.0%}: recall {recall:.3f}, false flags "
+        recall_named = (named & truth).sum() / truth.sum()
+        print(f"{preset.__name__} {method} {fraction:.0%}: recall {recall:.3f} (named "
+              f"{recall_named:.3f}), false flags "
               f"{false:.4f} (named blunders {false_named:.4f}, with unresolved points "
               f"{false - false_named:.4f}), plane {a.rms_plane:.2f} m "
               f"(clean {clean.rms_plane:.2f} m)")
         assert recall >= 0.95, (fraction, recall)
         assert not np.any(r.ambiguous & ~r.flagged)
         # Good measurements named as blunders: under 1 %. ZY-3-like (one
-        # track, tie points in three images): a point that loses two of its
-        # measurements (two blunders, or in 3D a blunder that spread) keeps
-        # one that nothing can check, and it is removed too as unresolved:
-        # measured 1.5 % (planar) and up to 4.8 % (bundle) false flags in all.
+        # track, tie points in three images): a point with two blunders keeps
+        # one measurement that nothing can check, and it is left out too as
+        # unresolved: measured 1.5 % (planar, 10 % blunders: about 1 % is that
+        # floor) and 1.0 % (bundle) good measurements left out in all. Before
+        # the three pairs of such points were tried, the bundle left up to
+        # 4.8 % out.
         assert false_named < 0.01, (fraction, false_named)
-        limit = 0.01 if preset is th1_like else (0.02 if method == "planar" else 0.06)
+        limit = 0.01 if preset is th1_like else (0.02 if method == "planar" else 0.015)
         assert false < limit, (fraction, false)
         assert a.rms_plane <= 1.10 * clean.rms_plane, (fraction, a.rms_plane, clean.rms_plane)
 
