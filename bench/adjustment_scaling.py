@@ -46,11 +46,30 @@ class Stages:
         return out
 
 
-def planar_baseline(problem, dem, state0, max_nfev=200, **options):
+#: The baseline's trust-region subproblems solved with LSMR to 1e-12 and
+#: without SciPy's regularisation: with SciPy's defaults it had not come
+#: closer than 2.9 m (median) to the planar solution after 3,000 evaluations
+#: (30 images); with these it converges (9 images: 451 evaluations, within
+#: 1.2 cm; 30 images: 3,567 evaluations, within 14 cm, 2.8 cm in the median).
+BASELINE_OPTIONS = {"tr_options": {"regularize": False, "atol": 1e-12, "btol": 1e-12,
+                                   "maxiter": 50_000}}
+
+
+class _OutOfTime(Exception):
+    pass
+
+
+def planar_baseline(problem, dem, state0, reference=None, tolerance_m=0.05, max_nfev=100_000,
+                    time_limit_s=600.0, **options):
     """The planar adjustment as scipy.optimize.least_squares sees it: the same
     residuals, priors and analytic sparse Jacobian, heights re-read from the DEM
     in every evaluation, the same Huber loss (threshold 3 sigma: scipy's
-    "huber" with f_scale 3 on residuals in sigmas)."""
+    Huber rho with f_scale 3 on residuals in sigmas, on the image residuals
+    only, as in the planar adjustment).
+
+    Stopped after ``time_limit_s`` (then not finished). With ``reference``
+    (the planar result), also returns when (seconds, evaluations) every point
+    first came within ``tolerance_m`` metres of it (None if never)."""
     import scipy.sparse as sp
     from scipy.optimize import least_squares
 
@@ -73,8 +92,22 @@ def planar_baseline(problem, dem, state0, max_nfev=200, **options):
         st.h[free] = np.where(np.isfinite(h), h, st.h[free])
         return st
 
+    t_start = time.perf_counter()
+    reached = {"seconds": None, "nfev": None}
+    count = [0]
+
+    last = {"x": None}
+
     def fun(x):
+        if time.perf_counter() - t_start > time_limit_s:
+            raise _OutOfTime()
+        last["x"] = x
         st = state_of(x)
+        count[0] += 1
+        if reference is not None and reached["seconds"] is None:
+            d = np.hypot((st.lon - reference.lon) * 85_000, (st.lat - reference.lat) * 111_000)
+            if float(d.max()) <= tolerance_m:
+                reached.update(seconds=time.perf_counter() - t_start, nfev=count[0])
         r = linearise(problem, st, jacobians=False).r / sigma[:, None]
         prior = -st.bias[:, active] / sb
         mx, my = metres_per_degree(st.lat[ctl])
@@ -117,12 +150,32 @@ def planar_baseline(problem, dem, state0, max_nfev=200, **options):
         return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                              shape=(n_rows, I * k + 2 * P))
 
+    n_image_rows = 2 * problem.n_obs
+
+    def huber_on_images(z):
+        """SciPy's Huber rho(z) (z: squared residuals over f_scale^2) on the
+        image residuals only: the priors and GCP coordinates stay quadratic,
+        as in the planar adjustment."""
+        rho = np.empty((3, z.size))
+        rho[0], rho[1], rho[2] = z, 1.0, 0.0
+        zi = z[:n_image_rows]
+        big = zi > 1.0
+        s = np.sqrt(zi[big])
+        idx = np.nonzero(big)[0]
+        rho[0, idx] = 2.0 * s - 1.0
+        rho[1, idx] = 1.0 / s
+        rho[2, idx] = -0.5 / (s * zi[big])
+        return rho
+
     x0 = np.zeros(I * k + 2 * P)
     kwargs = dict(method="trf", x_scale="jac", max_nfev=max_nfev, xtol=1e-10, ftol=1e-10,
-                  loss="huber", f_scale=3.0)
+                  loss=huber_on_images, f_scale=3.0, **BASELINE_OPTIONS)
     kwargs.update(options)
-    res = least_squares(fun, x0, jac=jac, **kwargs)
-    return state_of(res.x), res.nfev, res.status > 0
+    try:
+        res = least_squares(fun, x0, jac=jac, **kwargs)
+    except _OutOfTime:
+        return state_of(last["x"]), count[0], False, reached
+    return state_of(res.x), res.nfev, res.status > 0, reached
 
 
 def l1_split_baseline(G, b, bound):
@@ -227,14 +280,25 @@ def one_size(args):
           dict(zip(prob.image_ids, params)), tempfile.mkdtemp(prefix="rpcblock-rpc-"), sources)
     if args.baselines:
         t0 = time.perf_counter()
-        base_state, nfev, base_converged = planar_baseline(prob, dem, state0)
+        base_state, nfev, base_converged, reached = planar_baseline(
+            prob, dem, state0, reference=planar.state, tolerance_m=0.05)
         t_base = time.perf_counter() - t0
         d = np.hypot((base_state.lon - planar.state.lon) * 85_000,
                      (base_state.lat - planar.state.lat) * 111_000)
+        # The ratio: the baseline's time to its own convergence (xtol, ftol
+        # 1e-10) over the planar adjustment's; a lower bound when it did not
+        # finish in 10 minutes. Also when every point first came within 5 cm
+        # of the planar solution.
+        t_same = reached["seconds"]
         result["baseline_least_squares"] = {
-            "seconds": round(t_base, 2), "nfev": int(nfev), "converged": bool(base_converged),
+            "seconds": round(t_base, 2), "nfev": int(nfev), "finished": bool(base_converged),
             "max_point_difference_m": round(float(d.max()), 4),
-            "ratio": round(t_base / S.rows["planar"]["seconds"], 1)}
+            "median_point_difference_m": round(float(np.median(d)), 4),
+            "within_5cm_s": None if t_same is None else round(t_same, 2),
+            "within_5cm_nfev": reached["nfev"],
+            "ratio": round(t_base / S.rows["planar"]["seconds"], 1),
+            "ratio_is_lower_bound": not base_converged}
+    if args.baselines and not args.skip_linprog:
         t0 = time.perf_counter()
         obj, status = l1_split_baseline(G, b, bound)
         t_lp = time.perf_counter() - t0
@@ -251,6 +315,8 @@ def main(argv=None):
     ap.add_argument("--points", type=int, default=10_000)
     ap.add_argument("--l1", action="store_true", help="also run the whole L1 refinement")
     ap.add_argument("--baselines", action="store_true", help="also run the scipy baselines")
+    ap.add_argument("--skip-linprog", action="store_true",
+                    help="with --baselines, only the least_squares one")
     ap.add_argument("--compare-lp", action="store_true",
                     help="also solve the one L1 step with each solver (HiGHS, structured)")
     ap.add_argument("--no-bundle", action="store_true", help="skip the bundle adjustment")
@@ -262,6 +328,7 @@ def main(argv=None):
             n, p = pair.split(":")
             cmd = [sys.executable, __file__, "--images", n, "--points", p]
             cmd += ["--baselines"] if args.baselines else []
+            cmd += ["--skip-linprog"] if args.skip_linprog else []
             cmd += ["--l1"] if args.l1 else []
             cmd += ["--compare-lp"] if args.compare_lp else []
             cmd += ["--no-bundle"] if args.no_bundle else []
