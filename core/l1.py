@@ -75,6 +75,10 @@ class L1Settings:
         programs may wander inside the optimal set while the objective no
         longer changes: measured on the TH-1-like block, 12 programs to the
         step thresholds, the objective equal to 1e-9 after the second.
+        Also the accuracy asked of the linear model: a step inside the
+        trust region whose realised objective is within tol_objective of
+        the program's ends the refinement (on the 1,000-image block this
+        saves a last program of 26 s that only proved it).
     estimate_dem_bias : bool
         Estimate a DEM height offset from the GCP heights.
     estimate_dem_tilt : bool
