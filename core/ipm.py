@@ -17,10 +17,14 @@ themselves and with the "camera" columns (bias parameters of the images that
 see the point, the block's DEM correction). The d x d point blocks are inverted
 in closed form and eliminated; the reduced camera system is sparse and
 factorised once per iteration. Time and memory of an iteration grow like one
-iteration of the planar adjustment. Measured on one L1 step of the simulator's
-blocks (30 to 306 images): time grows as the 1.27th power of the number of
-measurements, HiGHS' interior point method (on the dual) as the 1.95th; 19.9 s
-against 136 s at 306 images.
+iteration of the planar adjustment. The camera-point blocks go through SciPy's
+block sparse (BSR) kernels, and up to two centrality correctors (Gondzio)
+follow each Mehrotra step: on the 1,000-image benchmark program, 38 iterations
+instead of 50, each of about 1.7 s instead of 2.1 s. Measured on one L1 step
+of the simulator's blocks (2 cores): 0.38 / 1.06 / 2.21 / 7.45 / 52 s at
+30 / 63 / 96 / 306 / 1,008 images, time growing as the 1.13th power of the
+number of measurements (96-306 images); HiGHS' interior point method (on the
+dual) 1.42 / 5.14 / 13.9 / 158 s, growing as the 2.06th power.
 
 Units are those of the program: weighted residuals (dimensionless), pixels for
 the bias corrections, metres for the point corrections.

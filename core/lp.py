@@ -65,9 +65,10 @@ def _quiet_stdout():
 
 #: Programs with more rows than this go to the structured interior point
 #: method when their point columns are known (``points``). Measured on the
-#: simulator's large blocks (one L1 step, 2 cores): HiGHS 1.4 / 5.5 / 13.5 s,
-#: structured 1.1 / 2.9 / 6.8 s at 30 / 63 / 96 images (30k / 67k / 118k rows);
-#: below this size HiGHS is as fast and is the reference.
+#: simulator's large blocks (one L1 step, 2 cores): HiGHS 1.42 / 5.14 / 13.9 s,
+#: structured 0.38 / 1.06 / 2.21 s at 30 / 63 / 96 images (30k / 67k / 118k
+#: rows). Below this size both take seconds, and HiGHS, the well-kept solver,
+#: stays the reference.
 STRUCTURED_MIN_ROWS = 100_000
 
 
