@@ -52,15 +52,18 @@ def test_blunders_are_found_and_removed(preset, method):
               f"(clean {clean.rms_plane:.2f} m)")
         assert recall >= 0.95, (fraction, recall)
         assert not np.any(r.ambiguous & ~r.flagged)
-        # Good measurements named as blunders: under 1 %. ZY-3-like (one
-        # track, tie points in three images): a point with two blunders keeps
-        # one measurement that nothing can check, and it is left out too as
-        # unresolved: measured 1.5 % (planar, 10 % blunders: about 1 % is that
-        # floor) and 1.0 % (bundle) good measurements left out in all. Before
-        # the three pairs of such points were tried, the bundle left up to
-        # 4.8 % out.
+        # Good measurements named as blunders: under 1 %. Good measurements
+        # left out unresolved: no more than those no method can check, the
+        # good ones of tie points where at most one good measurement stands
+        # against a blunder (ZY-3-like, tie points in three images: 0.19 % at
+        # 5 %, 0.99 % at 10 % blunders). Before the pairs of three-measurement
+        # points were tried, the bundle left up to 4.8 % out.
         assert false_named < 0.01, (fraction, false_named)
-        limit = 0.01 if preset is th1_like else (0.02 if method == "planar" else 0.015)
-        assert false < limit, (fraction, false)
+        n = np.bincount(prob.obs_point, minlength=prob.n_points)
+        nb = np.bincount(prob.obs_point[truth], minlength=prob.n_points)
+        hopeless = (prob.role == 2) & (nb > 0) & (n - nb <= 1)
+        floor = ((~truth) & hopeless[prob.obs_point]).sum() / (~truth).sum()
+        print(f"    good measurements no method can check: {floor:.4f}")
+        assert false - false_named <= floor + 1e-9, (fraction, false - false_named, floor)
         assert a.rms_plane <= 1.10 * clean.rms_plane, (fraction, a.rms_plane, clean.rms_plane)
 
