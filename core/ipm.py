@@ -41,7 +41,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .errors import CancelledError, ConvergenceError
-from .normal import BlockPattern, _block_diag, _poll, block_times, invert_small
+from .normal import (BlockPattern, _accumulate, _block_diag, _poll, block_times,
+                     invert_small)
 
 
 #: Relative duality gap accepted when the iteration stalls at the limit of
@@ -163,24 +164,15 @@ class _Structure:
         if self.m_full:
             vals = np.multiply(base[:, None], self.m_V, out=self._buffer("Nm", self.m_V.shape))
         else:
-            vals = np.empty((self.n_blk * kb, d))
-            for j in range(d):
-                vals[:, j] = np.bincount(self.m_pos, weights=base * self.m_V[:, j],
-                                         minlength=self.n_blk * kb)
+            vals = _accumulate(self.m_pos, base[:, None] * self.m_V, self.n_blk * kb)
         return vals.reshape(self.n_blk, kb, d)
 
     def _extra_rows(self, W, Ninv):
         """Extra columns' rows of Ncp and of K = Ncp Npp^-1 (CSR, ne x P*d)."""
         d = self.d
         base = self.e_data * W[self.e_rows]
-        vals = np.empty((self.e_slots, d))
-        for j in range(d):
-            vals[:, j] = np.bincount(self.e_slot, weights=base * self.e_V[:, j],
-                                     minlength=self.e_slots)
-        kv = np.zeros((self.e_slots, d))
-        for j in range(d):
-            for a in range(d):
-                kv[:, j] += vals[:, a] * np.ascontiguousarray(Ninv[:, a, j])[self.e_slot_point]
+        vals = _accumulate(self.e_slot, base[:, None] * self.e_V, self.e_slots)
+        kv = block_times(vals[:, None, :], Ninv[self.e_slot_point])[:, 0, :]
         shape = (self.ne, self.P * d)
         return (sp.csr_matrix((vals.ravel(), self.e_indices, self.e_indptr), shape=shape),
                 sp.csr_matrix((kv.ravel(), self.e_indices, self.e_indptr), shape=shape))
