@@ -297,8 +297,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                                              RESIDUAL_FIELDS)
         if sink is not None:
             r = result.residuals
-            amb = result.ambiguous if result.ambiguous is not None else \
-                np.zeros(problem.n_obs, dtype=bool)
+            named, amb = result.named(), result.unresolved()
             for i in range(problem.n_obs):
                 f = QgsFeature(fields)
                 p = problem.obs_point[i]
@@ -308,11 +307,10 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                                  float(problem.sample[i]), float(problem.line[i]),
                                  float(r[i, 0]), float(r[i, 1]),
                                  float(result.std_residual[i]),
-                                 int(result.flagged[i] and not amb[i]), int(amb[i])])
+                                 int(named[i]), int(amb[i])])
                 sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
             out[self.OUTPUT_RESIDUALS] = dest
-        named = result.flagged if result.ambiguous is None else result.flagged & ~result.ambiguous
-        for i in np.nonzero(named)[0][:50]:
+        for i in np.nonzero(result.named())[0][:50]:
             p = problem.obs_point[i]
             feedback.pushWarning(self.tr(
                 "Possible blunder: point '{}' in image '{}' (row {}), residual {:.1f} px").format(

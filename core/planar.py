@@ -107,6 +107,16 @@ class AdjustmentResult:
     timings: dict = field(default_factory=dict)
     ambiguous: Optional[np.ndarray] = None
 
+    def unresolved(self) -> np.ndarray:
+        """``ambiguous``, all False when blunder removal did not run."""
+        if self.ambiguous is None:
+            return np.zeros(self.flagged.shape, dtype=bool)
+        return self.ambiguous
+
+    def named(self) -> np.ndarray:
+        """Measurements named as possible blunders (flagged, not unresolved)."""
+        return self.flagged & ~self.unresolved()
+
 
 def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTraceSettings()):
     """Start values: bias zero, tie and check points ray-traced onto the DEM

@@ -93,9 +93,7 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
     warnings = list(result.warnings) + list(notes or [])
     if not result.converged:
         warnings.insert(0, "The adjustment did not converge: " + result.reason)
-    unresolved = result.ambiguous if result.ambiguous is not None else \
-        np.zeros(result.flagged.shape, dtype=bool)
-    named = result.flagged & ~unresolved
+    unresolved, named = result.unresolved(), result.named()
     if named.any():
         warnings.append(f"{int(named.sum())} measurement(s) flagged as possible "
                         "blunders (see below).")
