@@ -7,11 +7,11 @@ def all_algorithms():
     from .angles import IntersectionAnglesAlgorithm
     from .exportrpc import ExportRpcAlgorithm
     from .geoposition import GeopositionAlgorithm
-    from .methods import BundleAlgorithm, L1Algorithm, PlanarAlgorithm
+    from .methods import AdaptiveAlgorithm, BundleAlgorithm, L1Algorithm, PlanarAlgorithm
     from .orthorectify import OrthorectifyAlgorithm
     from .raytrace import RayTraceAlgorithm
     from .simulate import SimulateBlockAlgorithm
 
     return [RayTraceAlgorithm(), SimulateBlockAlgorithm(), IntersectionAnglesAlgorithm(),
-            GeopositionAlgorithm(), PlanarAlgorithm(), L1Algorithm(), BundleAlgorithm(),
+            GeopositionAlgorithm(), AdaptiveAlgorithm(), PlanarAlgorithm(), L1Algorithm(), BundleAlgorithm(),
             ExportRpcAlgorithm(), OrthorectifyAlgorithm()]

@@ -14,6 +14,7 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, Qgs
 from ..core.accuracy import check_accuracy, per_image_rms, per_point_rms
 from ..core.block import (PARAM_NAMES, BiasModel, Role, Sigmas, build_problem,
                           supported_bias_model, to_pixel_params)
+from ..core.lsq import height_source
 from .base import RpcBlockAlgorithm
 from .compat import (FIELD_ANY, FLAG_ADVANCED, NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_VECTOR_POINT,
                      WKB_NOGEOMETRY, WKB_POINTZ)
@@ -25,7 +26,8 @@ BIAS_MODELS = [BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE]
 POINT_FIELDS = (("point_id", "str"), ("role", "str"), ("lon", "float"), ("lat", "float"),
                 ("h", "float"), ("n_images", "int"), ("rms_px", "float"),
                 ("sigma_e_m", "float"), ("sigma_n_m", "float"), ("sigma_h_m", "float"),
-                ("dx_m", "float"), ("dy_m", "float"), ("dh_m", "float"))
+                ("dx_m", "float"), ("dy_m", "float"), ("dh_m", "float"),
+                ("height_source", "str"), ("dem_share", "float"))
 IMAGE_FIELDS = (("image_id", "str"),) + tuple((n, "float") for n in PARAM_NAMES) + tuple(
     (f"sigma_{n}", "float") for n in PARAM_NAMES) + (("rms_px", "float"), ("n_measurements", "int"))
 RESIDUAL_FIELDS = (("point_id", "str"), ("image_id", "str"), ("role", "str"), ("sample", "float"),
@@ -60,7 +62,8 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
     OUTPUT_RPC_FOLDER = "OUTPUT_RPC_FOLDER"
     OUTPUT_REPORT = "OUTPUT_REPORT"
     RESULT_KEYS = ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "MAX_PLANE", "MAX_Z", "N_CHECK",
-                   "ITERATIONS", "CONVERGED", "RMS_PX", "SIGMA0", "N_FLAGGED", "DEM_BIAS_M")
+                   "ITERATIONS", "CONVERGED", "RMS_PX", "SIGMA0", "N_FLAGGED", "DEM_BIAS_M",
+                   "SIGMA_PX", "SIGMA_DEM_M")
 
     # ------------------------------------------------------------- inputs
     def add_point_layers(self):
@@ -260,6 +263,8 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         sink, dest_points = self.parameterAsSink(parameters, self.OUTPUT_POINTS, context, fields,
                                                  WKB_POINTZ, wgs84())
         sig = result.point_sigma
+        source = height_source(problem, result)
+        share = result.dem_share
         for k, pid in enumerate(problem.point_ids.tolist()):
             c = chk_index.get(pid)
             vals = [pid, ROLE_NAMES[Role(problem.role[k])], float(state.lon[k]),
@@ -267,6 +272,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             vals += [float(sig[k, i]) if sig is not None else None for i in range(3)]
             vals += [float(acc.dx[c]), float(acc.dy[c]), float(acc.dh[c])] if c is not None \
                 else [None, None, None]
+            vals += [source[k], float(share[k]) if share is not None else None]
             sink.addFeature(point_feature(fields, state.lon[k], state.lat[k], state.h[k], vals),
                             QgsFeatureSink.Flag.FastInsert)
         out = {self.OUTPUT_POINTS: dest_points}
@@ -316,11 +322,20 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                 "Possible blunder: point '{}' in image '{}' (row {}), residual {:.1f} px").format(
                     problem.point_ids[p], problem.image_ids[problem.obs_image[i]],
                     problem.obs_row[i], float(np.hypot(*result.residuals[i]))))
-        result.warnings = list(getattr(self, "model_warnings", [])) + list(result.warnings)
+        result = result.with_warnings(first=getattr(self, "model_warnings", []))
         for w in result.warnings:
             feedback.pushWarning(w)
         feedback.pushInfo(self.tr("{}: {} after {} iterations; sigma0 {:.3f}").format(
             result.method, result.reason, result.iterations, result.sigma0))
+        if result.sigma_px is not None:
+            feedback.pushInfo(self.tr(
+                "Estimated sigmas: tie-point measurements {:.3f} px, DEM heights {:.2f} m").format(
+                    result.sigma_px, result.sigma_dem))
+        corr = result.dem_correction
+        if corr is not None:
+            feedback.pushInfo(self.tr(
+                "DEM correction from {} GCP heights: offset {:.2f} ± {:.2f} m, applied {:.2f} m"
+            ).format(corr.n_gcp, corr.estimate[0], corr.sigma[0], corr.applied[0]))
         if acc.n:
             feedback.pushInfo(self.tr(
                 "Check points ({}): RMS X {:.3f} m, Y {:.3f} m, plane {:.3f} m, height {:.3f} m "
@@ -362,7 +377,10 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                     "RMS_PX": float(np.sqrt(np.mean(result.residuals[~result.flagged] ** 2)))
                     if (~result.flagged).any() else None,
                     "SIGMA0": float(result.sigma0), "N_FLAGGED": int(result.flagged.sum()),
-                    "DEM_BIAS_M": float(state.dem_bias[0])})
+                    "DEM_BIAS_M": float(state.dem_bias[0]),
+                    "SIGMA_PX": result.sigma_px if result.sigma_px is not None
+                    else float(result.sigma0 * problem.sigmas.image_tp),
+                    "SIGMA_DEM_M": result.sigma_dem})
         return out
 
 

@@ -1,10 +1,12 @@
-"""rpcblock:geoposition — the end-to-end run: ray tracing, then the planar
-adjustment, planar + L1 refinement (default) or the 3D bundle adjustment."""
+"""rpcblock:geoposition — the end-to-end run: ray tracing, then the adaptive
+adjustment (default), the planar adjustment, planar + L1 refinement or the 3D
+bundle adjustment."""
 
 from qgis.core import (QgsProcessingException, QgsProcessingMultiStepFeedback,
                        QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
                        QgsProcessingParameterNumber)
 
+from ..core.adaptive import AdaptiveSettings, adaptive_adjustment
 from ..core.blunders import remove_blunders
 from ..core.bundle import BundleSettings, bundle_adjustment
 from ..core.l1 import L1Settings, l1_refinement
@@ -13,7 +15,10 @@ from ..core.planar import PlanarSettings, initial_state, planar_adjustment
 from .adjustment import AdjustmentAlgorithm
 from .compat import FLAG_ADVANCED, NUMBER_DOUBLE
 
-METHODS = ["planar", "planar + L1", "bundle"]
+METHODS = ["planar", "planar + L1", "bundle", "adaptive"]
+#: METHOD indices; scripts rely on them, so new methods are appended.
+PLANAR, PLANAR_L1, BUNDLE, ADAPTIVE = range(4)
+ROBUST_STAGES = ["huber", "l1", "none"]
 
 
 class GeopositionAlgorithm(AdjustmentAlgorithm):
@@ -25,6 +30,9 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
     L1_BOUND_BIAS = "L1_BOUND_BIAS"
     MIN_ANGLE = "MIN_ANGLE"
     REMOVE_BLUNDERS = "REMOVE_BLUNDERS"
+    L1_POLISH = "L1_POLISH"
+    ROBUST = "ROBUST"
+    ESTIMATE_SIGMAS = "ESTIMATE_SIGMAS"
 
     def displayName(self):  # noqa: N802 (QGIS API)
         return self.tr("Geo-position an image block")
@@ -36,15 +44,26 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
     def shortHelpString(self):  # noqa: N802 (QGIS API)
         return self.tr(
             "Adjusts the RPC biases of a block of satellite images with tie points and GCPs.\n\n"
-            "METHOD planar: per image an affine bias correction in image space; unknowns are the "
+            "Adaptive (default, for any block: nadir-only, stereo or mixed): every point has 3D "
+            "coordinates and its DEM height is one more observation, weighted by the DEM sigma; "
+            "the rays decide a point's height where they intersect well, the DEM where they do "
+            "not. The DEM sigma and the tie-point sigma are estimated from the data (the values "
+            "given are the start); the DEM is corrected by an offset (and a tilt where the GCPs "
+            "span the block) fitted to the GCP heights, applied as far as it is significant. "
+            "Blunders are found by Huber iterations, then least squares runs on the accepted "
+            "measurements.\n\n"
+            "Planar: per image an affine bias correction in image space; unknowns are the "
             "six parameters per image and the planimetric coordinates of the points, whose "
             "heights are re-read from the DEM after every iteration (the method for nearly "
-            "parallel images). planar + L1 (default): then refines biases and 3D points by "
+            "parallel images). Planar + L1: then refines biases and 3D points by "
             "minimising the sum of absolute weighted residuals (linear programs solved with "
             "HiGHS), with each point's DEM height as an observation and a DEM offset estimated "
-            "from the GCP heights (6 GCPs or more); a least-squares polish on the measurements "
-            "L1 did not flag follows. bundle: conventional 3D least squares for well-converging "
-            "blocks; it stops with a message on weak geometry.\n\n"
+            "from the GCP heights (6 GCPs or more); this L1 solution is the result (the seed "
+            "paper's estimator), or, with the L1 polish option, a least-squares planar "
+            "adjustment on the measurements L1 did not flag. 3D bundle adjustment: "
+            "conventional 3D least squares for well-converging blocks; points its rays cannot "
+            "intersect are placed on the DEM, and it stops with a message only when too few "
+            "points can be intersected.\n\n"
             "Check points are adjusted like tie points; their differences to the surveyed "
             "coordinates are reported in UTM metres (RMS_X, RMS_Y, RMS_PLANE, RMS_Z). Outputs: "
             "adjusted points (PointZ, EPSG:4326, Z above the WGS84 ellipsoid), image parameters "
@@ -57,9 +76,10 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
         self.add_point_layers()
         self.add_dem_parameters()
         self.addParameter(QgsProcessingParameterEnum(
-            self.METHOD, self.tr("Method"), options=[self.tr("Planar"), self.tr("Planar + L1"),
-                                                     self.tr("3D bundle adjustment")],
-            defaultValue=1))
+            self.METHOD, self.tr("Method"), options=[
+                self.tr("Planar"), self.tr("Planar + L1"), self.tr("3D bundle adjustment"),
+                self.tr("Adaptive: 3D points with DEM heights as observations")],
+            defaultValue=ADAPTIVE))
         self.add_model_parameters()
         rb = QgsProcessingParameterBoolean(
             self.REMOVE_BLUNDERS, self.tr("Remove flagged measurements and adjust again"),
@@ -77,7 +97,27 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                                              defaultValue=default, minValue=0.0)
             p.setFlags(p.flags() | FLAG_ADVANCED)
             self.addParameter(p)
+        self.add_method_options()
         self.add_outputs()
+
+    def add_method_options(self):
+        """Advanced options of the L1 and the adaptive methods."""
+        p = QgsProcessingParameterBoolean(
+            self.L1_POLISH, self.tr("L1: least-squares planar polish on the measurements L1 "
+                                    "did not flag"), defaultValue=False)
+        p.setFlags(p.flags() | FLAG_ADVANCED)
+        self.addParameter(p)
+        p = QgsProcessingParameterEnum(
+            self.ROBUST, self.tr("Adaptive: blunder search before least squares"),
+            options=[self.tr("Huber iterations"), self.tr("Huber iterations, then L1 programs"),
+                     self.tr("None")], defaultValue=0)
+        p.setFlags(p.flags() | FLAG_ADVANCED)
+        self.addParameter(p)
+        p = QgsProcessingParameterBoolean(
+            self.ESTIMATE_SIGMAS, self.tr("Adaptive: estimate the DEM and tie-point sigmas from "
+                                          "the data"), defaultValue=True)
+        p.setFlags(p.flags() | FLAG_ADVANCED)
+        self.addParameter(p)
 
     def l1_settings(self, parameters, context):
         d = self.parameterAsDouble
@@ -88,7 +128,18 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
             bound_bias=d(parameters, self.L1_BOUND_BIAS, context),
             tol_plane=d(parameters, self.TOL_PLANE, context),
             tol_height=d(parameters, self.TOL_HEIGHT, context),
+            polish=self.parameterAsBool(parameters, self.L1_POLISH, context),
             precision=self.parameterAsBool(parameters, self.PRECISION, context))
+
+    def adaptive_settings(self, parameters, context):
+        d = self.parameterAsDouble
+        return AdaptiveSettings(
+            max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
+            tol_plane=d(parameters, self.TOL_PLANE, context),
+            tol_height=d(parameters, self.TOL_HEIGHT, context),
+            precision=self.parameterAsBool(parameters, self.PRECISION, context),
+            robust=ROBUST_STAGES[self.parameterAsEnum(parameters, self.ROBUST, context)],
+            estimate_sigmas=self.parameterAsBool(parameters, self.ESTIMATE_SIGMAS, context))
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
         method = self.parameterAsEnum(parameters, self.METHOD, context)
@@ -103,7 +154,18 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
         d = self.parameterAsDouble
         precision = self.parameterAsBool(parameters, self.PRECISION, context)
         steps.setCurrentStep(2)
-        if method == 2:
+        if method == ADAPTIVE:
+            steps.pushInfo(self.tr("Adaptive adjustment: 3D points with DEM heights as "
+                                   "observations"))
+            settings = self.adaptive_settings(parameters, context)
+            if settings.robust == "l1":
+                self.warn_without_highspy(steps)
+
+            def adjust(exclude):
+                return adaptive_adjustment(problem, dem, settings, state,
+                                           progress=self.progress_callback(steps),
+                                           exclude=exclude)
+        elif method == BUNDLE:
             steps.pushInfo(self.tr("3D bundle adjustment"))
             settings = BundleSettings(
                 max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
@@ -119,14 +181,10 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                 max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
                 tol_plane=d(parameters, self.TOL_PLANE, context),
                 tol_height=d(parameters, self.TOL_HEIGHT, context),
-                precision=precision and method == 0)
+                precision=precision and method == PLANAR)
             l1 = None
-            if method == 1:
-                if not highspy_available():
-                    steps.pushWarning(self.tr(
-                        "highspy is not installed: the L1 programs are solved with "
-                        "rpcblock's own interior point method (HiGHS is the reference at "
-                        "small sizes). Install highspy into QGIS's Python (see the README)."))
+            if method == PLANAR_L1:
+                self.warn_without_highspy(steps)
                 l1 = self.l1_settings(parameters, context)
 
             def adjust(exclude):
@@ -143,6 +201,13 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
             result = self.run_core(remove_blunders, problem, adjust)
         else:
             result = self.run_core(adjust, None)
-        result.warnings = domain_warnings + list(result.warnings)
+        result = result.with_warnings(first=domain_warnings)
         steps.setCurrentStep(4)
         return self.write_outputs(parameters, context, feedback, problem, result)
+
+    def warn_without_highspy(self, feedback):
+        if not highspy_available():
+            feedback.pushWarning(self.tr(
+                "highspy is not installed: the L1 programs are solved with rpcblock's own "
+                "interior point method (HiGHS is the reference at small sizes). Install "
+                "highspy into QGIS's Python (see the README)."))

@@ -1,5 +1,6 @@
-"""rpcblock:planaradjustment, rpcblock:l1refinement and rpcblock:bundleadjustment:
-the estimators of rpcblock:geoposition as separate steps for the modeler."""
+"""rpcblock:planaradjustment, rpcblock:l1refinement, rpcblock:bundleadjustment and
+rpcblock:adaptiveadjustment: the estimators of rpcblock:geoposition as separate
+steps for the modeler."""
 
 import numpy as np
 from qgis.core import (QgsCoordinateTransform, QgsProcessingException,
@@ -9,7 +10,7 @@ from ..core.block import from_pixel_params
 from ..core.l1 import l1_refinement
 from ..core.planar import initial_state
 from .compat import SOURCE_VECTOR_ANY, SOURCE_VECTOR_POINT
-from .geoposition import GeopositionAlgorithm
+from .geoposition import ADAPTIVE, BUNDLE, GeopositionAlgorithm
 from .layers import wgs84
 
 
@@ -50,9 +51,28 @@ class PlanarAlgorithm(_FixedMethod):
             "starting point of rpcblock:l1refinement in the modeler.")
 
 
+class AdaptiveAlgorithm(_FixedMethod):
+    NAME = "adaptiveadjustment"
+    FIXED = ADAPTIVE
+
+    def displayName(self):  # noqa: N802 (QGIS API)
+        return self.tr("Adaptive block adjustment (3D points, DEM heights as observations)")
+
+    def shortHelpString(self):  # noqa: N802 (QGIS API)
+        return self.tr(
+            "Block adjustment for any geometry: nadir-only blocks, stereo pairs and mixed "
+            "blocks. Every point has 3D coordinates and its DEM height is one more "
+            "observation; the rays decide a point's height where they intersect well, the DEM "
+            "where they do not. The DEM sigma and the tie-point sigma are estimated from the "
+            "data by variance component estimation, the DEM is corrected by a fit to the GCP "
+            "heights as far as it is significant, blunders are found by Huber iterations and "
+            "least squares runs on the accepted measurements. The adjusted points say where "
+            "each height came from (height_source: rays, dem or survey).")
+
+
 class BundleAlgorithm(_FixedMethod):
     NAME = "bundleadjustment"
-    FIXED = 2
+    FIXED = BUNDLE
 
     def displayName(self):  # noqa: N802 (QGIS API)
         return self.tr("3D bundle adjustment")
@@ -60,9 +80,11 @@ class BundleAlgorithm(_FixedMethod):
     def shortHelpString(self):  # noqa: N802 (QGIS API)
         return self.tr(
             "Conventional 3D least-squares bundle adjustment (sparse Gauss-Newton) for "
-            "well-converging blocks, e.g. forward + nadir + backward views. On weak-convergence "
-            "blocks (intersection angles below MIN_ANGLE) it stops with a message and names the "
-            "remedy (planar or planar + L1) instead of returning unobservable heights.")
+            "well-converging blocks, e.g. forward + nadir + backward views. Points whose rays "
+            "meet under less than the smallest acceptable angle (or that one image sees) are "
+            "placed on the DEM and the run says how many; when fewer than 10 % of the points "
+            "can be intersected it stops with a message that names the remedy (the adaptive "
+            "method) instead of returning unobservable heights.")
 
 
 class L1Algorithm(_FixedMethod):
@@ -127,5 +149,5 @@ class L1Algorithm(_FixedMethod):
         l1 = self.l1_settings(parameters, context)
         result = self.run_core(l1_refinement, problem, dem, state, l1,
                                progress=self.progress_callback(feedback))
-        result.warnings = domain_warnings + list(result.warnings)
+        result = result.with_warnings(first=domain_warnings)
         return self.write_outputs(parameters, context, feedback, problem, result)

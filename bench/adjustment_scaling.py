@@ -74,7 +74,7 @@ def planar_baseline(problem, dem, state0, reference=None, tolerance_m=0.05, max_
     from scipy.optimize import least_squares
 
     from rpcblock.core.block import Role, apply_point_step, linearise
-    from rpcblock.core.raytrace import metres_per_degree
+    from rpcblock.core.geodesy import metres_per_degree
 
     active = list(problem.bias_model.active)
     k, I, P = len(active), problem.n_images, problem.n_points

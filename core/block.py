@@ -27,7 +27,7 @@ import numpy as np
 
 from .errors import MeasurementError
 from .measurements import Measurements
-from .raytrace import metres_per_degree
+from .geodesy import metres_per_degree
 from .rpc import RpcModel
 
 

@@ -8,14 +8,16 @@ adjusts again, until no suspect is left (or the round limit is reached).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
 
-from .block import Problem
+from .block import Problem, Role
+from .lsq import FLAG_K
 
 
-def remove_blunders(problem: Problem, adjust: Callable, threshold: float = 4.0,
+def remove_blunders(problem: Problem, adjust: Callable, threshold: float = FLAG_K,
                     max_rounds: int = 10):
     """Adjust, remove the worst suspect per point, repeat.
 
@@ -28,7 +30,7 @@ def remove_blunders(problem: Problem, adjust: Callable, threshold: float = 4.0,
     Returns
     -------
     AdjustmentResult
-        The last adjustment; ``flagged`` holds the removed measurements and
+        A new result from the last adjustment; ``flagged`` holds the removed measurements and
         any suspect left, ``ambiguous`` those of them that belong to a
         two-image tie point removed whole; a warning says how many were
         removed in how many rounds.
@@ -48,7 +50,7 @@ def remove_blunders(problem: Problem, adjust: Callable, threshold: float = 4.0,
         first = np.r_[True, pts[1:] != pts[:-1]]
         excluded[order[first]] = True
         result = adjust(excluded.copy())
-    tie = problem.role == 2
+    tie = problem.role == Role.TIE
     excluded = _settle_three_ray_points(problem, adjust, excluded, threshold, tie)
     # A tie point left with one measurement after its worst was removed had two:
     # which of them is the blunder cannot be told, so neither is trusted.
@@ -59,16 +61,15 @@ def remove_blunders(problem: Problem, adjust: Callable, threshold: float = 4.0,
     if undecided.any():
         excluded |= undecided
         result = adjust(excluded.copy())
-    result.flagged = excluded | (np.where(excluded, 0.0, result.std_residual) > threshold)
+    flagged = excluded | (np.where(excluded, 0.0, result.std_residual) > threshold)
     # Both measurements of such a point are removed, neither is named the
     # blunder: ``ambiguous`` marks them (a subset of ``flagged``).
-    result.ambiguous = ambiguous[problem.obs_point] & result.flagged
-    result.warnings.append(f"Blunder removal: {int(excluded.sum())} measurement(s) removed in "
-                           f"{rounds} round(s) and the block adjusted again without them"
-                           + (f"; {int(ambiguous.sum())} two-image tie point(s) removed whole "
-                              "(which measurement was wrong cannot be told)"
-                              if ambiguous.any() else "") + ".")
-    return result
+    note = (f"Blunder removal: {int(excluded.sum())} measurement(s) removed in {rounds} round(s) "
+            "and the block adjusted again without them"
+            + (f"; {int(ambiguous.sum())} two-image tie point(s) removed whole (which "
+               "measurement was wrong cannot be told)" if ambiguous.any() else "") + ".")
+    return replace(result, flagged=flagged, ambiguous=ambiguous[problem.obs_point] & flagged,
+                   warnings=tuple(result.warnings) + (note,))
 
 
 def _settle_three_ray_points(problem: Problem, adjust: Callable, excluded: np.ndarray,

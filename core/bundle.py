@@ -1,30 +1,40 @@
 """Conventional 3D bundle adjustment (least squares, Gauss-Newton, sparse).
 
 Unknowns: the bias parameters of every image and the 3D coordinates of every
-point; GCP coordinates and the bias priors enter as weighted observations. No
-DEM is used except for the start values. This is the right method for
-well-converging blocks (forward + nadir + backward views). On weak-convergence
-blocks heights are unobservable: before solving, the geometry of every point is
-checked (its largest intersection angle and the condition of its 3 x 3 normal
-block) and the run stops with a message naming the remedy instead of
-returning nonsense.
+point; GCP coordinates and the bias priors enter as weighted observations.
+This is the right method for well-converging blocks (forward + nadir +
+backward views). Before solving, the geometry of every point is checked (its
+largest intersection angle and the condition of its 3 x 3 normal block).
+Points the rays cannot intersect (weak convergence, a single image) are
+placed on the DEM, as in the planar adjustment, and the others are
+intersected: a mixed block (a stereo pair beside same-camera scenes) is
+adjusted in one run. Only when too few points can be intersected to fix the
+images (``MIN_INTERSECTED``) does the run stop and name the remedy.
+
+A configuration of the least-squares kernel (``lsq.iterate``): intersected
+points ``PointModel.FREE``, the others ``PointModel.ON_DEM``.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable, List, Optional
+from typing import Callable, Optional
 
 import numpy as np
 
 from . import detmath as dm
 from .angles import lines_of_sight
-from .block import Problem, Role, State, apply_point_step, linearise
+from .block import Problem, Role, State, linearise
 from .dem import Dem
-from .errors import CancelledError, ConvergenceError, RpcBlockError
+from .errors import RpcBlockError
+from .lsq import AdjustmentResult, LsqSettings, PointModel, initial_state, iterate
 from .normal import _accumulate, _outer_sum
-from .planar import AdjustmentResult, _finish, initial_state, robust_step
+
+#: Smallest share of the tie and check points that must be intersected by
+#: their rays: below it the images are fixed by points on the DEM, which is
+#: the adaptive method's job, not a bundle adjustment's.
+MIN_INTERSECTED = 0.10
 
 
 class IllConditionedError(RpcBlockError):
@@ -113,65 +123,39 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
     Raises
     ------
     IllConditionedError
-        When tie or check points are seen under too small intersection angles
-        or their normal blocks are ill-conditioned; the message gives the
-        figures and the remedy (the planar or planar + L1 method).
+        When fewer than MIN_INTERSECTED of the tie and check points are seen
+        under the smallest acceptable intersection angle with a
+        well-conditioned normal block; the message gives the figures and the
+        remedy (the adaptive method).
     """
-    t0 = time.perf_counter()
     if state is None:
         state, _ = initial_state(problem, dem)
-    state = state.copy()
     geo = point_geometry(problem, state)
     free = problem.role != Role.CONTROL
     weak = free & ((geo.max_angle < settings.min_angle) | (geo.condition > settings.max_condition))
-    if weak.any():
-        n = int(weak.sum())
-        worst = float(np.min(geo.max_angle[free])) if free.any() else 0.0
-        median = float(np.median(geo.max_angle[free])) if free.any() else 0.0
-        cond = float(np.max(geo.condition[free])) if free.any() else 0.0
-        raise IllConditionedError(
-            f"Weak convergence geometry: {n} of {int(free.sum())} tie/check points are seen under "
-            f"intersection angles below {settings.min_angle:g} degrees (smallest {worst:.4f}, "
-            f"median {median:.4f} degrees; largest point condition number {cond:.3g}). Their "
-            "heights are not observable and a 3D bundle adjustment would return nonsense. Use the "
-            "planar or planar + L1 method (METHOD 0 or 1), which take heights from the DEM.")
-    active = list(problem.bias_model.active)
-    sigma = problem.obs_sigma()
-    history: List[dict] = []
-    converged = False
-    reason = "iteration limit reached"
-    sol = None
-    last_out = None
-    t_it = time.perf_counter()
-    for it in range(1, settings.max_iterations + 1):
-        frac = (it - 1) / settings.max_iterations
-        stop = (lambda: bool(progress(frac))) if progress is not None else None
-        lin = linearise(problem, state)
-        if stop is not None and stop():
-            raise CancelledError("Bundle adjustment cancelled.")
-        sol, last_out = robust_step(problem, state, lin, lin.A[:, :, active], lin.B, sigma,
-                                    settings.huber_k, it, last_out, exclude, stop, min_inside=2)
-        if not (np.all(np.isfinite(sol.d_point)) and np.all(np.isfinite(sol.d_bias))):
-            raise ConvergenceError("The bundle adjustment became singular; the block geometry "
-                                   "does not determine every point. Use the planar method.")
-        state.bias[:, active] += sol.d_bias
-        apply_point_step(state, sol.d_point[:, 0], sol.d_point[:, 1], sol.d_point[:, 2])
-        step = float(np.max(np.linalg.norm(sol.d_point, axis=1)))
-        bias_step = float(np.max(np.abs(sol.d_bias))) if sol.d_bias.size else 0.0
-        rms = float(np.sqrt(np.mean(lin.r ** 2)))
-        history.append({"iteration": it, "rms_px": rms, "max_point_step_m": step,
-                        "max_bias_step_px": bias_step})
-        if progress is not None and progress(it / settings.max_iterations):
-            raise CancelledError("Bundle adjustment cancelled.")
-        if step < settings.tol_point and bias_step < settings.tol_bias:
-            converged = True
-            reason = (f"converged: point corrections < {settings.tol_point} m, bias corrections "
-                      f"< {settings.tol_bias} px")
-            break
-        if it > 5 and rms > 10 * history[0]["rms_px"]:
-            reason = "diverging: the residuals grow"
-            break
-    timings = {"initial_values_s": t_it - t0, "iterations_s": time.perf_counter() - t_it}
-    timings["per_iteration_s"] = timings["iterations_s"] / max(len(history), 1)
-    return _finish("bundle", problem, dem, state, sol, history, converged, reason, [], timings,
-                   settings.precision, dims=3)
+    n_free, n_weak = int(free.sum()), int(weak.sum())
+    warnings = []
+    if n_weak:
+        worst = float(np.min(geo.max_angle[free]))
+        median = float(np.median(geo.max_angle[free]))
+        if n_free - n_weak < MIN_INTERSECTED * n_free:
+            raise IllConditionedError(
+                f"Weak convergence geometry: {n_weak} of {n_free} tie/check points are seen "
+                f"under intersection angles below {settings.min_angle:g} degrees (smallest "
+                f"{worst:.4f}, median {median:.4f} degrees) or with an ill-conditioned normal "
+                f"block; fewer than {MIN_INTERSECTED:.0%} can be intersected, too few to fix the "
+                "images. Their heights are not observable: use the adaptive method (METHOD 3, "
+                "3D points with DEM heights as observations), or the planar methods, which "
+                "take heights from the DEM.")
+        ids = problem.point_ids[weak]
+        warnings.append(
+            f"{n_weak} of {n_free} tie/check points are seen under intersection angles below "
+            f"{settings.min_angle:g} degrees or by one image (e.g. {', '.join(ids[:5].tolist())}"
+            f"{' ...' if ids.size > 5 else ''}); they are placed on the DEM, the other "
+            f"{n_free - n_weak} are intersected.")
+    models = np.where(weak, PointModel.ON_DEM, PointModel.FREE)
+    lsq = LsqSettings(max_iterations=settings.max_iterations, tol_plane=settings.tol_point,
+                      tol_height=settings.tol_point, tol_bias=settings.tol_bias,
+                      huber_k=settings.huber_k, precision=settings.precision)
+    return iterate(problem, dem, models, lsq, state, "bundle", progress, exclude,
+                   warnings=warnings)

@@ -20,6 +20,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from .errors import DemError
+from .geodesy import metres_per_degree
 
 
 class VerticalReference(enum.Enum):
@@ -306,8 +307,6 @@ class CorrectedDem:
     Offers the sampling interface of :class:`Dem` (metres above the ellipsoid)."""
 
     def __init__(self, dem, lon0, lat0, coeffs):
-        from .raytrace import metres_per_degree
-
         self.dem = dem
         self.lon0, self.lat0 = float(lon0), float(lat0)
         self.coeffs = np.zeros(3)

@@ -11,6 +11,16 @@ E2 = F * (2 - F)                   #: first eccentricity squared
 GM = 3.986004418e14                #: Earth's gravitational constant (m^3/s^2)
 
 
+def metres_per_degree(lat):
+    """Metres per degree of longitude and of latitude at latitude ``lat``
+    (degrees): the WGS84 radii of curvature (prime vertical, meridian)."""
+    phi = np.radians(np.asarray(lat, dtype=float))
+    w = np.sqrt(1 - E2 * dm.sin(phi) ** 2)
+    n_radius = A / w
+    m_radius = A * (1 - E2) / w ** 3
+    return np.radians(1.0) * n_radius * dm.cos(phi), np.radians(1.0) * m_radius
+
+
 def dot3(a, b):
     """Row-wise dot product of (..., 3) arrays, in a fixed order (numpy's
     reductions may change their summation order with memory alignment)."""

@@ -16,15 +16,16 @@ program (HiGHS) whose corrections are bounded by a trust region that starts at
 the user's range and shrinks as the iteration converges; a step that does not
 lower the true (non-linear) objective is rejected and the region shrunk.
 
-By default the L1 solution then serves to flag blunders and to correct the
-DEM, and a final planar adjustment on the unflagged measurements and the
-corrected DEM gives the reported coordinates (``L1Settings.polish``).
+The L1 solution is the result (the paper's estimator). As an option
+(``L1Settings.polish``) it serves to flag blunders and to correct the DEM,
+and a final planar adjustment on the unflagged measurements and the
+corrected DEM gives the reported coordinates.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, List, Optional
 
 import numpy as np
@@ -34,13 +35,14 @@ from . import detmath as dm
 from .block import Problem, Role, State, apply_point_step, linearise
 from .dem import Dem
 from .errors import CancelledError, ConvergenceError
+from .dem import CorrectedDem
+from .geodesy import metres_per_degree
 from .ipm import PointColumns
 from .lp import solve_l1
+from .lsq import (FLAG_K, L1_FLAG_K, AdjustmentResult, LsqSettings, PointModel, Status,
+                  bias_priors, finish, point_priors, standardised)
 from .normal import solve_step
-from .dem import CorrectedDem
-from .planar import (AdjustmentResult, PlanarSettings, _bias_priors, _finish, planar_adjustment,
-                     point_priors, standardised)
-from .raytrace import metres_per_degree
+from .planar import planar_adjustment
 
 
 @dataclass(frozen=True)
@@ -99,9 +101,9 @@ class L1Settings:
         measurements the L1 solution did not flag (its blunders out) and on
         the DEM corrected by the L1 estimate of its offset. L1 is robust, but
         with two to four images per point it is less efficient than least
-        squares on clean data (measured: about 15 % worse planimetry on the
-        presets without blunders); the polish keeps its robustness and its
-        DEM correction and gives least squares' efficiency.
+        squares on clean data; the polish keeps its robustness and its DEM
+        correction and gives least squares' efficiency. Off by default: the
+        L1 solution is the seed paper's estimator.
     precision : bool
         Covariances from the least-squares normal equations at the solution.
     """
@@ -121,7 +123,7 @@ class L1Settings:
     time_limit: float = 600.0
     solver: str = "auto"
     min_gcps_dem_bias: int = 6
-    polish: bool = True
+    polish: bool = False
     precision: bool = True
 
 
@@ -292,31 +294,35 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     timings = {"lp_s": lp_seconds, "solver": solver_used,
                "iterations_s": time.perf_counter() - t_start}
     timings["per_iteration_s"] = timings["iterations_s"] / max(len(history), 1)
+    status = Status.CONVERGED if converged else (
+        Status.STOPPED if reason.startswith("stopped") else Status.ITERATION_LIMIT)
+    models = np.full(P, PointModel.DEM_WEIGHTED)
     if not settings.polish:
         sol = _ls_normals(problem, dem, state, frame, n_dem, active) if settings.precision else None
-        return _finish("planar+L1", problem, dem, state, sol, history, converged, reason,
-                       warnings, timings, settings.precision, dims=3)
+        return finish("planar+L1", problem, dem, state, sol, history, status, reason,
+                      warnings, timings, settings.precision, models, problem.sigmas.dem)
     # Polish: the planar adjustment again, on the measurements the L1 solution
     # did not flag and on the DEM corrected by the L1 estimate of its offset.
     # L1 concentrates misfit in few residuals, so exclusion asks for more
-    # (8 sigma) than the final flags of the polished residuals (4 sigma).
-    flags = standardised(problem, linearise(problem, state, jacobians=False).r)[0] > 8.0
+    # (L1_FLAG_K) than the final flags of the polished residuals (FLAG_K).
+    flags = standardised(problem, linearise(problem, state, jacobians=False).r)[0] > L1_FLAG_K
     if exclude is not None:
         flags = flags | exclude
     corrected = CorrectedDem(dem, frame.lon0, frame.lat0, state.dem_bias[:n_dem]) if n_dem else dem
-    polished = planar_adjustment(problem, corrected, PlanarSettings(precision=settings.precision),
+    polished = planar_adjustment(problem, corrected, LsqSettings(precision=settings.precision),
                                  state=state, exclude=flags)
-    polished.state.dem_bias = state.dem_bias.copy()
-    polished.method = "planar+L1"
-    polished.reason = (f"L1 {reason} after {len(history)} linear programs; planar polish on "
-                       f"{int((~flags).sum())} unflagged measurements: {polished.reason}")
-    polished.converged = converged and polished.converged
-    polished.warnings = list(warnings) + list(polished.warnings)
-    polished.flagged = polished.flagged | flags
-    polished.history = history + [dict(h, stage="polish") for h in polished.history]
-    polished.iterations = len(history)
-    polished.timings = dict(timings, polish_s=polished.timings.get("iterations_s", 0.0))
-    return polished
+    final = polished.state.copy()
+    final.dem_bias = state.dem_bias.copy()
+    if converged and polished.status != Status.CONVERGED:
+        status = polished.status
+    return replace(
+        polished, method="planar+L1", state=final, status=status,
+        reason=(f"L1 {reason} after {len(history)} linear programs; planar polish on "
+                f"{int((~flags).sum())} unflagged measurements: {polished.reason}"),
+        warnings=tuple(warnings) + tuple(polished.warnings), flagged=polished.flagged | flags,
+        history=tuple(history) + tuple(dict(h, stage="polish") for h in polished.history),
+        iterations=len(history),
+        timings=dict(timings, polish_s=polished.timings.get("iterations_s", 0.0)))
 
 
 def _history_row(it, objective, lp, accepted, bound_plane, plane=0.0, dh=0.0, bias=0.0):
@@ -410,7 +416,7 @@ def _ls_normals(problem, dem, state, frame, n_dem, active):
     z, _ = standardised(problem, lin.r)
     sigma = problem.obs_sigma()
     w = np.repeat((1.0 / sigma ** 2)[:, None], 2, axis=1)
-    w[z > 4.0] = 0.0
+    w[z > FLAG_K] = 0.0
     P = problem.n_points
     hd, gx, gy = dem.sample_with_gradient(state.lon, state.lat)
     mx, my = metres_per_degree(state.lat)
@@ -422,6 +428,6 @@ def _ls_normals(problem, dem, state, frame, n_dem, active):
     Npp, bpp = point_priors(problem, state, 3)
     Npp += wd * g[:, :, None] * g[:, None, :]
     bpp += wd * g * r_dem[:, None]
-    Nee, bee = _bias_priors(problem, state, active)
+    Nee, bee = bias_priors(problem, state)
     return solve_step(lin.r, w, lin.A[:, :, active], lin.B, problem.obs_image, problem.obs_point,
                       problem.n_images, P, Nee, bee, Npp, bpp)

@@ -25,6 +25,7 @@ import numpy as np
 
 from . import detmath as dm
 from .dem import Dem
+from .geodesy import metres_per_degree
 from .errors import CancelledError, MeasurementError
 from .rpc import DOMAIN_LIMIT, RpcModel
 
@@ -311,18 +312,6 @@ class PointEstimate:
     n_images: np.ndarray
     spread: np.ndarray
     per_measurement: RayTraceResult
-
-
-def metres_per_degree(lat):
-    """Metres per degree of (lon, lat) at latitude ``lat`` (degrees), WGS84
-    radii of curvature."""
-    a = 6378137.0
-    e2 = 6.69437999014e-3
-    phi = np.radians(np.asarray(lat, dtype=float))
-    w = np.sqrt(1 - e2 * dm.sin(phi) ** 2)
-    n_radius = a / w
-    m_radius = a * (1 - e2) / w ** 3
-    return np.radians(1.0) * n_radius * dm.cos(phi), np.radians(1.0) * m_radius
 
 
 def trace_points(models: Dict[str, RpcModel], point_id, image_id, sample, line, dem: Dem,

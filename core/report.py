@@ -21,7 +21,7 @@ import numpy as np
 from .accuracy import check_accuracy, per_image_rms
 from .angles import AngleTable
 from .block import PARAM_NAMES, Problem, Role, to_pixel_params
-from .raytrace import metres_per_degree
+from .geodesy import metres_per_degree
 
 CSS = """
 body{font-family:'DejaVu Sans',Arial,sans-serif;margin:2em auto;max-width:1100px;color:#222;
@@ -64,6 +64,25 @@ def _table(header, rows, left=1):
     return f"<table><tr>{h}</tr>{body}</table>"
 
 
+def _estimates(result):
+    """Report rows of the variance components and the DEM correction."""
+    rows = ()
+    if result.sigma_px is not None:
+        rows += (("Tie-point measurement sigma, estimated (px)", _fmt(result.sigma_px, 3)),)
+    if result.sigma_dem is not None:
+        rows += (("DEM height sigma, estimated (m)", _fmt(result.sigma_dem, 2)),)
+    c = result.dem_correction
+    if c is not None:
+        names = ("offset (m)", "tilt east (m/km)", "tilt north (m/km)")
+        for k, name in enumerate(names):
+            if np.isfinite(c.estimate[k]):
+                rows += ((f"DEM correction {name}: estimate ± sigma, applied",
+                          f"{c.estimate[k]:.2f} ± {c.sigma[k]:.2f}, {c.applied[k]:.2f}"),)
+        rows += (("GCP height minus corrected DEM, RMS (m)", f"{c.residual_rms:.2f} "
+                  f"({c.n_gcp} GCPs)"),)
+    return rows
+
+
 def write_report(path: str, problem: Problem, result, angles: Optional[AngleTable] = None,
                  title: str = "Block adjustment report", dem_name: str = "",
                  exaggeration: Optional[float] = None, notes: Optional[List[str]] = None) -> str:
@@ -87,8 +106,9 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
             ("DEM", dem_name or "–"), ("Converged", "yes" if result.converged else "NO"),
             ("Stopped because", result.reason), ("Iterations", result.iterations),
             ("Sigma naught", _fmt(result.sigma0, 3)),
-            ("DEM offset estimated (m)", _fmt(float(state.dem_bias[0]), 2)),
-            ("Written", datetime.datetime.now().strftime("%Y-%m-%d %H:%M")))) + "</table>")
+            ("DEM offset estimated (m)", _fmt(float(state.dem_bias[0]), 2)))
+            + _estimates(result) + (
+            ("Written", datetime.datetime.now().strftime("%Y-%m-%d %H:%M")),)) + "</table>")
     # Warnings first: they are what a user must not miss.
     warnings = list(result.warnings) + list(notes or [])
     if not result.converged:

@@ -17,7 +17,7 @@ import numpy as np
 
 from .. import detmath as dm
 from ..measurements import Measurements
-from ..raytrace import metres_per_degree
+from ..geodesy import metres_per_degree
 from ..rpc import RpcModel
 from .camera import (Attitude, Orbit, PushbroomCamera, ground_angle, ifov_for_gsd,
                      local_radius)

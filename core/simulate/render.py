@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import detmath as dm
-from ..raytrace import metres_per_degree
+from ..geodesy import metres_per_degree
 
 
 class Texture:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import detmath as dm
+from ..geodesy import metres_per_degree
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,6 @@ class Terrain:
                        self.kx, self.ky, self.phases)
 
     def _xy(self, lon, lat):
-        from ..raytrace import metres_per_degree
         mx, my = metres_per_degree(self.lat0)
         return (np.asarray(lon) - self.lon0) * mx, (np.asarray(lat) - self.lat0) * my
 
@@ -125,8 +125,6 @@ def sample_dem(terrain: Terrain, spec: DemSpec, bounds, seed):
         GDAL geotransform in EPSG:4326.
     """
     from scipy.ndimage import gaussian_filter
-
-    from ..raytrace import metres_per_degree
 
     d = spec.spacing_arcsec / 3600.0
     lon0, lat0, lon1, lat1 = bounds

@@ -63,7 +63,7 @@ def test_th1_nadir_8_gcps_srtm(th1):
     at the check points."""
     sc = make_scenario(subset(th1, cameras=("NAD",)), 8, "srtm_like")
     planar = planar_adjustment(sc.problem, sc.dem)
-    r = l1_refinement(sc.problem, sc.dem, planar.state)
+    r = l1_refinement(sc.problem, sc.dem, planar.state, L1Settings(polish=True))
     a = check_accuracy(sc.problem, r.state)
     chk = sc.problem.role == 1
     dem_rms = float(np.sqrt(np.mean((sc.dem.sample(sc.truth[chk, 0], sc.truth[chk, 1])
@@ -82,7 +82,7 @@ def test_l1_never_worse_than_planar(name, dem, request):
     for n in (0, 2, 4, 8):
         sc = make_scenario(block, n, dem)
         p = planar_adjustment(sc.problem, sc.dem)
-        r = l1_refinement(sc.problem, sc.dem, p.state)
+        r = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(polish=True))
         a, b = check_accuracy(sc.problem, p.state), check_accuracy(sc.problem, r.state)
         assert b.rms_plane <= a.rms_plane * 1.01 + 0.02, (n, a.rms_plane, b.rms_plane)
         assert b.rms_z <= a.rms_z * 1.01 + 0.02, (n, a.rms_z, b.rms_z)

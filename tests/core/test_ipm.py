@@ -56,11 +56,19 @@ def test_auto_picks_the_structured_method_for_large_programs(block_program, monk
 
 
 def test_l1_refinement_is_the_same_with_either_solver(block_program):
+    """The L1 solution itself is not unique (a point may slide along a
+    segment at equal cost), so the two solvers must reach the same
+    objective; with the polish, which is least squares, the same points."""
     sc, p, *_ = block_program
     ra = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="highspy", precision=False))
     rs = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="structured",
                                                                  precision=False))
     assert rs.timings["solver"] == "structured-ipm"
+    assert ra.history[-1]["objective"] == pytest.approx(rs.history[-1]["objective"], rel=1e-6)
+    ra = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="highspy", precision=False,
+                                                                 polish=True))
+    rs = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="structured",
+                                                                 precision=False, polish=True))
     d = np.hypot((ra.state.lon - rs.state.lon) * 85e3, (ra.state.lat - rs.state.lat) * 111e3)
     assert np.max(d) < 0.05                                       # metres
     assert np.array_equal(ra.flagged, rs.flagged)

@@ -182,7 +182,7 @@ def test_points_average_over_images(tmp_path, rpc_rasters):
     ra = trace(m, s, l, dem)
     rb = trace(m, s + 2.0, l, dem)
     assert np.allclose(est.lon, 0.5 * (ra.lon + rb.lon))
-    from rpcblock.core.raytrace import metres_per_degree
+    from rpcblock.core.geodesy import metres_per_degree
     mx, my = metres_per_degree(ra.lat)
     half = 0.5 * np.hypot((ra.lon - rb.lon) * mx, (ra.lat - rb.lat) * my)
     assert np.allclose(est.spread, half, rtol=1e-3)

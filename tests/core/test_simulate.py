@@ -7,7 +7,7 @@ import pytest
 
 from rpcblock.core.angles import intersection_angles
 from rpcblock.core.geodesy import ecef_to_geodetic, enu_basis
-from rpcblock.core.raytrace import metres_per_degree
+from rpcblock.core.geodesy import metres_per_degree
 from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
 
 

@@ -1,0 +1,646 @@
+"""The least-squares kernel of every adjustment method.
+
+One Gauss-Newton driver (:func:`iterate`) over the bias parameters of every
+image and the corrections of every point. It does not know the method: a
+method is a choice of parametrisation per point (:class:`PointModel`) and of
+observations.
+
+* ``ON_DEM``: two unknowns (east, north, metres); the height is read from the
+  DEM after every step and the DEM slope enters the linearisation (the
+  planar adjustment).
+* ``FREE``: three unknowns (east, north, up) fixed by the rays alone (the
+  bundle adjustment).
+* ``DEM_WEIGHTED``: three unknowns, and the DEM height is one more
+  observation ``h = DEM(lon, lat) + c`` with weight 1 / sigma_DEM^2 (the
+  adaptive method). Under weak convergence the rays barely see the height
+  and the DEM observation holds it; under strong convergence the rays
+  outweigh it and it only damps the weakest points.
+
+GCPs always have their surveyed coordinates as weighted observations (in the
+planimetric parametrisation their height is the surveyed one). The image
+measurements have weights 1 / sigma_px^2 (``Problem.obs_sigma``), the bias
+parameters their priors (``Sigmas.bias_vector``).
+
+Results are immutable (:class:`AdjustmentResult`, with a :class:`Status`
+code); a later stage (L1 refinement, blunder removal, variance components)
+returns a new result.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable, Optional, Tuple
+
+import numpy as np
+
+from . import detmath as dm
+from .block import Problem, Role, State, apply_point_step, linearise
+from .dem import Dem
+from .errors import CancelledError, ConvergenceError, MeasurementError
+from .geodesy import metres_per_degree
+from .normal import covariances, solve_step
+from .raytrace import RayTraceSettings, trace_points
+
+#: Final blunder flags: standardised residual (robust sigma0) above this.
+FLAG_K = 4.0
+#: Measurements an L1 solution leaves out before least squares: L1
+#: concentrates the misfit in few residuals, so it asks for more.
+L1_FLAG_K = 8.0
+#: Huber threshold of the robust iterations (sigmas).
+HUBER_K = 3.0
+#: Divergence: after DIVERGENCE_AFTER iterations the RMS residual exceeds
+#: DIVERGENCE_FACTOR times that of the first iteration.
+DIVERGENCE_FACTOR = 10.0
+DIVERGENCE_AFTER = 5
+#: Curvature kept for residuals beyond the Huber threshold in a Newton step
+#: (their exact curvature is 0; see ``robust_step``).
+HUBER_CURVATURE_FLOOR = 0.01
+#: Newton steps on the Huber loss start once fewer than this fraction of the
+#: down-weighted residuals changed side of the threshold since the last
+#: iteration. Chosen by measurement: every step at once diverged with 5 %
+#: blunders of 20-100 px; an exact repeat waited 8 iterations on a clean
+#: 96-image block, this rule 6 (re-weighting alone: 14), same solution.
+NEWTON_SWITCH = 0.02
+#: MAD to standard deviation of a normal distribution.
+MAD_TO_SIGMA = 1.4826
+
+
+class PointModel(enum.IntEnum):
+    """Parametrisation of a point (see the module docstring)."""
+
+    FREE = 0
+    ON_DEM = 1
+    DEM_WEIGHTED = 2
+
+
+class Status(enum.IntEnum):
+    """Why an adjustment stopped."""
+
+    CONVERGED = 0
+    ITERATION_LIMIT = 1
+    DIVERGED = 2
+    STOPPED = 3        #: a stage could not go on (e.g. an unsolved linear program)
+
+
+@dataclass(frozen=True)
+class LsqSettings:
+    """Settings of the iteration.
+
+    Attributes
+    ----------
+    max_iterations : int
+    tol_plane : float
+        Largest planimetric point correction (metres) for convergence.
+    tol_height : float
+        Largest height change (metres): DEM re-reading or up correction.
+    tol_bias : float
+        Largest bias correction (pixels).
+    huber_k : float or None
+        Residuals beyond this many sigmas get Huber weights (None: plain
+        least squares).
+    precision : bool
+        Compute the covariances of parameters and points at the end.
+    """
+
+    max_iterations: int = 30
+    tol_plane: float = 1e-3
+    tol_height: float = 1e-3
+    tol_bias: float = 1e-4
+    huber_k: Optional[float] = HUBER_K
+    precision: bool = True
+
+
+@dataclass(frozen=True)
+class DemCorrection:
+    """Planar DEM correction c0 + c1 * east_km + c2 * north_km about
+    (lon0, lat0) (metres, metres per km), estimated from the GCP heights.
+
+    Attributes
+    ----------
+    estimate, sigma : ndarray, shape (3,)
+        Least-squares estimate and its standard deviation (NaN: not
+        estimated).
+    applied : ndarray, shape (3,)
+        What is applied: the estimate shrunk by its significance,
+        ``c * c^2 / (c^2 + sigma^2)`` (zero where not estimated).
+    n_gcp : int
+    residual_rms : float
+        RMS of the GCP height minus corrected DEM (metres).
+    """
+
+    lon0: float
+    lat0: float
+    estimate: np.ndarray
+    sigma: np.ndarray
+    applied: np.ndarray
+    n_gcp: int
+    residual_rms: float
+
+
+@dataclass(frozen=True)
+class VarianceComponents:
+    """Weighted squares and redundancies of the observation groups at a
+    least-squares solution (Foerstner's variance component estimation).
+
+    Attributes
+    ----------
+    omega_img, omega_dem : float
+        Sum of squared normalised residuals of the image measurements used
+        and of the DEM height observations.
+    r_img, r_dem : float
+        Their redundancies (sum of redundancy numbers). Computed with each
+        point's covariance taken as the inverse of its own normal block (the
+        camera part of its uncertainty left out) and the bias covariance as
+        the inverse of the diagonal of the reduced camera system: both
+        approximations are small where every image has many points.
+    n_img, n_dem : int
+        Number of observations of each group.
+    """
+
+    omega_img: float
+    r_img: float
+    omega_dem: float
+    r_dem: float
+    n_img: int
+    n_dem: int
+
+
+@dataclass(frozen=True, eq=False)
+class AdjustmentResult:
+    """Outcome of an adjustment (immutable: later stages return new ones).
+
+    Attributes
+    ----------
+    method : str
+    state : State
+        Final estimate (bias parameters normalised, see block.py).
+    status : Status
+    iterations : int
+    reason : str
+        Why the iteration stopped, in words.
+    history : tuple of dict
+        Per iteration: rms_px, max_point_step_m, max_dh_m, max_bias_step_px.
+    residuals : ndarray, shape (M, 2)
+        Pixels (observed minus adjusted).
+    sigma0 : float
+        A-posteriori standard deviation of unit weight.
+    bias_sigma : ndarray, shape (I, 6) or None
+        Standard deviations of the normalised bias parameters (pixels).
+    point_sigma : ndarray, shape (P, 3) or None
+        Standard deviations east, north, up (metres).
+    flagged : ndarray of bool, shape (M,)
+        Measurements flagged as blunders (standardised residual above
+        FLAG_K) or left out.
+    std_residual : ndarray, shape (M,)
+        Largest standardised residual of each measurement.
+    warnings : tuple of str
+    timings : dict
+    ambiguous : ndarray of bool, shape (M,) or None
+        Flagged measurements of tie points that blunder removal left without
+        redundancy and removed whole: which of them is wrong cannot be told.
+    dem_share : ndarray, shape (P,) or None
+        Share of each point's height that comes from the DEM: 1 for heights
+        read from the DEM, 0 for heights from the rays or the survey, the
+        influence of the DEM observation (1 minus its redundancy number)
+        for DEM-weighted points.
+    sigma_px : float or None
+        Estimated sigma of the tie-point image measurements (pixels), when
+        variance components were estimated.
+    sigma_dem : float or None
+        Estimated sigma of the DEM heights (metres), likewise.
+    dem_correction : DemCorrection or None
+    components : VarianceComponents or None
+        At the solution, for the DEM-weighted parametrisation.
+    """
+
+    method: str
+    state: State
+    status: Status
+    iterations: int
+    reason: str
+    history: Tuple[dict, ...]
+    residuals: np.ndarray
+    sigma0: float
+    bias_sigma: Optional[np.ndarray]
+    point_sigma: Optional[np.ndarray]
+    flagged: np.ndarray
+    std_residual: np.ndarray
+    warnings: Tuple[str, ...] = ()
+    timings: dict = field(default_factory=dict)
+    ambiguous: Optional[np.ndarray] = None
+    dem_share: Optional[np.ndarray] = None
+    sigma_px: Optional[float] = None
+    sigma_dem: Optional[float] = None
+    dem_correction: Optional[DemCorrection] = None
+    components: Optional[VarianceComponents] = None
+
+    @property
+    def converged(self) -> bool:
+        return self.status == Status.CONVERGED
+
+    def unresolved(self) -> np.ndarray:
+        """``ambiguous``, all False when blunder removal did not run."""
+        if self.ambiguous is None:
+            return np.zeros(self.flagged.shape, dtype=bool)
+        return self.ambiguous
+
+    def named(self) -> np.ndarray:
+        """Measurements named as possible blunders (flagged, not unresolved)."""
+        return self.flagged & ~self.unresolved()
+
+    def with_warnings(self, first=(), last=()) -> "AdjustmentResult":
+        """The same result with warnings put before and after its own."""
+        return replace(self, warnings=tuple(first) + tuple(self.warnings) + tuple(last))
+
+
+def height_source(problem: Problem, result: AdjustmentResult) -> np.ndarray:
+    """Where each point's height came from, shape (P,) of str: "survey"
+    (GCPs), "dem" (at least half of it from the DEM) or "rays"."""
+    share = result.dem_share if result.dem_share is not None else np.ones(problem.n_points)
+    out = np.where(share >= 0.5, "dem", "rays").astype(object)
+    out[problem.role == Role.CONTROL] = "survey"
+    return out
+
+
+def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTraceSettings()):
+    """Start values: bias zero, tie and check points ray-traced onto the DEM
+    (mean over their images), GCPs at their surveyed coordinates.
+
+    Raises
+    ------
+    MeasurementError
+        When no ray of a tie or check point reaches the DEM (the message names
+        the point).
+    """
+    est = trace_points(dict(zip(problem.image_ids, problem.rpcs)),
+                       problem.point_ids[problem.obs_point],
+                       np.array(problem.image_ids)[problem.obs_image],
+                       problem.sample, problem.line, dem, settings)
+    index = {p: k for k, p in enumerate(est.point_id.tolist())}
+    order = np.array([index[p] for p in problem.point_ids.tolist()])
+    lon, lat, h = est.lon[order].copy(), est.lat[order].copy(), est.h[order].copy()
+    ctl = problem.role == Role.CONTROL
+    lon[ctl], lat[ctl], h[ctl] = problem.survey[ctl, 0], problem.survey[ctl, 1], problem.survey[ctl, 2]
+    bad = np.nonzero(~ctl & ~(np.isfinite(lon) & np.isfinite(h)))[0]
+    if bad.size:
+        names = ", ".join(problem.point_ids[bad[:5]].tolist())
+        raise MeasurementError(
+            f"No ray of point(s) {names}{' ...' if bad.size > 5 else ''} reaches the DEM (outside "
+            "it or on nodata): give a DEM that covers them or remove them.")
+    return State(bias=np.zeros((problem.n_images, 6)), lon=lon, lat=lat, h=h), est
+
+
+def newton_ready(out, last):
+    """True when the Huber outlier masks ``out`` and ``last`` (M, 2) differ in
+    fewer than NEWTON_SWITCH of the outliers."""
+    if out is None or last is None:
+        return False
+    return np.count_nonzero(out != last) <= NEWTON_SWITCH * max(np.count_nonzero(out), 1)
+
+
+def robust_step(problem, state, lin, A, B, sigma, huber_k, it, last_out, exclude=None,
+                should_stop=None, min_inside=1, Npp_extra=None, bpp_extra=None):
+    """Solve one step: weights, priors and the Schur-reduced normal equations
+    (``solve_step``).
+
+    Iteration ``it`` = 1 is plain least squares: residuals (pixels), weights
+    1 / sigma^2. After it, residuals beyond ``huber_k`` sigmas are
+    down-weighted by huber_k / |z| (iteratively re-weighted least squares),
+    which converges linearly: on the simulator's 1,000-image block 13
+    iterations, each step about half the last. Once the mask of those
+    residuals settles (``newton_ready`` against ``last_out``), they instead
+    keep their clipped gradient (huber_k / sigma) with almost no curvature,
+    passed as a residual and a weight whose product is that gradient: a
+    Newton step on the Huber loss, same fixed point (the same M-estimate), a
+    few steps instead of many. Residuals of a point with fewer than
+    ``min_inside`` measurements inside the threshold (enough to fix the
+    point: 1 in planimetry, 2 in 3D) keep the re-weighting (a Newton step
+    would have no curvature to stop it). ``exclude`` (M,) leaves
+    measurements out; ``B`` has d = 2 or 3 point columns; ``Npp_extra``
+    (P, d, d) and ``bpp_extra`` (P, d) are further point observations (the
+    DEM heights).
+
+    Returns
+    -------
+    sol : SchurSolution
+    out : ndarray of bool, shape (M, 2), or None
+        The Huber mask of this iteration (None in the first).
+    """
+    w = np.repeat((1.0 / sigma ** 2)[:, None], 2, axis=1)
+    r = lin.r
+    out = None
+    if huber_k is not None and it > 1:
+        z = np.abs(r) / sigma[:, None]
+        out = z > huber_k
+        irls = huber_k / np.maximum(z, 1e-300)
+        if not newton_ready(out, last_out):
+            w = np.where(out, w * irls, w)
+        else:
+            inside = np.bincount(problem.obs_point, weights=(~out.any(axis=1)).astype(float),
+                                 minlength=problem.n_points)
+            steady = (inside >= min_inside)[problem.obs_point][:, None] & out
+            eps = HUBER_CURVATURE_FLOOR
+            r = np.where(steady, np.sign(r) * huber_k * sigma[:, None] / eps, r)
+            w = np.where(steady, w * eps, np.where(out, w * irls, w))
+    if exclude is not None:
+        w[exclude] = 0.0
+    Nee, bee = bias_priors(problem, state)
+    Npp, bpp = point_priors(problem, state, B.shape[2])
+    if Npp_extra is not None:
+        Npp = Npp + Npp_extra
+        bpp = bpp + bpp_extra
+    sol = solve_step(r, w, A, B, problem.obs_image, problem.obs_point, problem.n_images,
+                     problem.n_points, Nee, bee, Npp, bpp, should_stop)
+    return sol, out
+
+
+def bias_priors(problem: Problem, state: State):
+    """Prior normal blocks (I, k, k) and right-hand sides (I, k) of the active
+    bias parameters: zero with the sigmas of ``Sigmas.bias_vector``."""
+    active = list(problem.bias_model.active)
+    k = len(active)
+    wb = 1.0 / problem.sigmas.bias_vector()[active] ** 2
+    Nee = np.zeros((problem.n_images, k, k))
+    Nee[:, np.arange(k), np.arange(k)] = wb
+    bee = -wb * state.bias[:, active]
+    return Nee, bee
+
+
+def point_priors(problem: Problem, state: State, dims: int):
+    """Prior normal blocks and right-hand sides of the points, shapes (P, d, d)
+    and (P, d), d = 2 (planimetry) or 3: the GCPs' surveyed coordinates as
+    weighted observations, and a vanishing ridge that keeps a point whose
+    measurements are all excluded solvable (it then stays where it is)."""
+    P = problem.n_points
+    Npp = np.tile(1e-9 * np.eye(dims)[None], (P, 1, 1))
+    bpp = np.zeros((P, dims))
+    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
+    if ctl.size:
+        mx, my = metres_per_degree(state.lat[ctl])
+        resid = [(problem.survey[ctl, 0] - state.lon[ctl]) * mx,
+                 (problem.survey[ctl, 1] - state.lat[ctl]) * my,
+                 problem.survey[ctl, 2] - state.h[ctl]]
+        w = [1 / problem.sigmas.gcp_plane ** 2] * 2 + [1 / problem.sigmas.gcp_height ** 2]
+        for d in range(dims):
+            Npp[ctl, d, d] += w[d]
+            bpp[ctl, d] += w[d] * resid[d]
+    return Npp, bpp
+
+
+def standardised(problem: Problem, r: np.ndarray):
+    """Standardised residuals (|v| / sigma / s0) and s0, the robust sigma0
+    (median absolute deviation of the normalised residuals), at least 1."""
+    z = np.max(np.abs(r), axis=1) / problem.obs_sigma()
+    # Never below 1: L1 solutions have many exact zeros, and a-priori sigmas
+    # that are too pessimistic must not make flags more eager.
+    s0 = max(MAD_TO_SIGMA * float(np.median(np.abs(r) / problem.obs_sigma()[:, None])), 1.0)
+    return z / s0, s0
+
+
+def _dem_slopes(dem, state):
+    """DEM height (m), and slopes east and north (metres per metre) at the
+    points; slopes 0 where the DEM has none."""
+    hd, gx, gy = dem.sample_with_gradient(state.lon, state.lat)
+    mx, my = metres_per_degree(state.lat)
+    ge, gn = gx / mx, gy / my
+    return hd, np.where(np.isfinite(ge), ge, 0.0), np.where(np.isfinite(gn), gn, 0.0)
+
+
+def dem_observations(problem, dem, state, weighted, sigma_dem):
+    """Normal blocks (P, 3, 3), right-hand sides (P, 3) and residuals (P,) of
+    the DEM height observations ``h = DEM(lon, lat)`` of the points in
+    ``weighted`` (metres; zero elsewhere and where the DEM has no value).
+
+    The DEM is read at the point's current position and observes its height
+    only: its slope does not enter the linearisation, so the iteration
+    converges to the least-squares solution with the heights observed at
+    the adjusted positions. Letting the slope of a coarse DEM steer the
+    planimetry moves points along the errors of that slope: on the
+    ZY-3-like three-view block (SRTM-like DEM, 1,500 m relief) the
+    check-point plane RMS was 2.07 m with the slope and 1.89 m without, the
+    height RMS 2.10 m either way; on the nadir-only blocks it makes no
+    difference (the rays fix planimetry there).
+
+    Returns N, b, v (DEM minus h), g (dv / d(east, north, up)) and the mask
+    of points with a DEM value.
+    """
+    hd = dem.sample(state.lon, state.lat)
+    ok = weighted & np.isfinite(hd)
+    v = np.where(ok, hd - state.h, 0.0)
+    g = np.zeros((problem.n_points, 3))
+    g[:, 2] = -1.0
+    w = np.where(ok, 1.0 / sigma_dem ** 2, 0.0)
+    N = w[:, None, None] * g[:, :, None] * g[:, None, :]
+    b = -(w * v)[:, None] * g
+    return N, b, v, g, ok
+
+
+def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSettings,
+            state: State, method: str, progress: Optional[Callable[[float], bool]] = None,
+            exclude: Optional[np.ndarray] = None, sigma_dem: Optional[float] = None,
+            warnings=()) -> AdjustmentResult:
+    """Gauss-Newton iterations to convergence for the point parametrisation
+    ``models`` (PointModel per point, shape (P,)).
+
+    Parameters
+    ----------
+    problem : Problem
+    dem : Dem
+        Heights in metres above the WGS84 ellipsoid (a corrected DEM for the
+        DEM-weighted points when the block's DEM correction is applied).
+    state : State
+        Start values (not changed).
+    method : str
+        Name written into the result.
+    progress : callable(fraction) -> bool, optional
+        Returning True cancels (:class:`CancelledError`).
+    exclude : ndarray of bool, shape (M,), optional
+        Measurements left out (flagged blunders).
+    sigma_dem : float, optional
+        Sigma of the DEM heights (metres); default ``problem.sigmas.dem``.
+
+    Raises
+    ------
+    ConvergenceError
+        When the normal equations become singular.
+    CancelledError
+    """
+    t0 = time.perf_counter()
+    sigma_dem = problem.sigmas.dem if sigma_dem is None else sigma_dem
+    state = state.copy()
+    models = np.asarray(models)
+    ctl = problem.role == Role.CONTROL
+    on_dem = (models == PointModel.ON_DEM) & ~ctl
+    weighted = (models == PointModel.DEM_WEIGHTED) & ~ctl
+    dims = 2 if np.all(on_dem | ctl) else 3
+    active = list(problem.bias_model.active)
+    sigma = problem.obs_sigma()
+    warn = list(warnings)
+    h0 = dem.sample(state.lon[on_dem], state.lat[on_dem])
+    state.h[on_dem] = np.where(np.isfinite(h0), h0, state.h[on_dem])
+    history = []
+    status, reason = Status.ITERATION_LIMIT, "iteration limit reached"
+    sol = None
+    last_out = None
+    p = problem.obs_point
+    min_inside = 1 if dims == 2 else 2
+    for it in range(1, settings.max_iterations + 1):
+        frac = (it - 1) / settings.max_iterations
+        stop = (lambda: bool(progress(frac))) if progress is not None else None
+        lin = linearise(problem, state)
+        if stop is not None and stop():
+            raise CancelledError(f"{method.capitalize()} adjustment cancelled.")
+        _, ge, gn = _dem_slopes(dem, state)
+        ge, gn = np.where(on_dem, ge, 0.0), np.where(on_dem, gn, 0.0)
+        slope = np.stack([ge[p], gn[p]], axis=1)[:, None, :]
+        if dims == 2:
+            B = lin.B[:, :, :2] + lin.B[:, :, 2:3] * slope
+            Nx = bx = None
+        else:
+            # A point on the DEM keeps its third unknown at zero (unit ridge,
+            # no measurement sees it): its height follows the DEM instead.
+            B = lin.B.copy()
+            B[:, :, :2] += lin.B[:, :, 2:3] * slope
+            B[:, :, 2] = np.where(on_dem[p][:, None], 0.0, B[:, :, 2])
+            Nx, bx, _, _, _ = dem_observations(problem, dem, state, weighted, sigma_dem)
+            Nx[on_dem, 2, 2] += 1.0
+        sol, last_out = robust_step(problem, state, lin, lin.A[:, :, active], B, sigma,
+                                    settings.huber_k, it, last_out, exclude, stop, min_inside,
+                                    Nx, bx)
+        if not (np.all(np.isfinite(sol.d_point)) and np.all(np.isfinite(sol.d_bias))):
+            raise ConvergenceError(
+                f"The {method} adjustment became singular (a point or an image without enough "
+                "observations to fix it); check the measurements.")
+        state.bias[:, active] += sol.d_bias
+        d_up = sol.d_point[:, 2] if dims == 3 else None
+        apply_point_step(state, sol.d_point[:, 0], sol.d_point[:, 1], d_up)
+        dh = np.zeros(problem.n_points)
+        if dims == 3:
+            dh = np.where(on_dem, 0.0, sol.d_point[:, 2])
+        h_new = dem.sample(state.lon[on_dem], state.lat[on_dem])
+        off = ~np.isfinite(h_new)
+        if off.any():
+            names = problem.point_ids[on_dem][off]
+            msg = (f"Point(s) {', '.join(names[:5].tolist())} moved off the DEM; their last "
+                   "height is kept.")
+            if msg not in warn:
+                warn.append(msg)
+            h_new = np.where(off, state.h[on_dem], h_new)
+        dh[on_dem] = h_new - state.h[on_dem]
+        state.h[on_dem] = h_new
+        step = float(np.max(dm.hypot(sol.d_point[:, 0], sol.d_point[:, 1])))
+        max_dh = float(np.max(np.abs(dh))) if dh.size else 0.0
+        bias_step = float(np.max(np.abs(sol.d_bias))) if sol.d_bias.size else 0.0
+        rms = float(np.sqrt(np.mean(lin.r ** 2)))
+        history.append({"iteration": it, "rms_px": rms, "max_point_step_m": step,
+                        "max_dh_m": max_dh, "max_bias_step_px": bias_step})
+        if progress is not None and progress(it / settings.max_iterations):
+            raise CancelledError(f"{method.capitalize()} adjustment cancelled.")
+        if step < settings.tol_plane and max_dh < settings.tol_height and \
+                bias_step < settings.tol_bias:
+            status = Status.CONVERGED
+            reason = (f"converged: point corrections below {settings.tol_plane:g} m, height "
+                      f"changes below {settings.tol_height:g} m, bias corrections below "
+                      f"{settings.tol_bias:g} px")
+            break
+        if it > DIVERGENCE_AFTER and rms > DIVERGENCE_FACTOR * history[0]["rms_px"]:
+            status = Status.DIVERGED
+            reason = "diverging: the residuals grow; check the measurements and the DEM"
+            break
+    t_it = time.perf_counter() - t0
+    timings = {"iterations_s": t_it, "per_iteration_s": t_it / max(len(history), 1)}
+    return finish(method, problem, dem, state, sol, history, status, reason, warn, timings,
+                  settings.precision, models, sigma_dem, exclude)
+
+
+def finish(method, problem, dem, state, sol, history, status, reason, warnings, timings,
+           precision, models, sigma_dem, exclude=None) -> AdjustmentResult:
+    """Residuals, flags, sigma0, precision and DEM shares at ``state``, with
+    ``sol`` the normal equations of the last step."""
+    lin = linearise(problem, state, jacobians=False)
+    r = lin.r
+    z, _ = standardised(problem, r)
+    flagged = z > FLAG_K
+    if exclude is not None:
+        flagged = flagged | exclude
+    sigma = problem.obs_sigma()
+    inl = ~flagged
+    k = len(problem.bias_model.active)
+    ctl = problem.role == Role.CONTROL
+    models = np.asarray(models)
+    on_dem = (models == PointModel.ON_DEM) & ~ctl
+    weighted = (models == PointModel.DEM_WEIGHTED) & ~ctl
+    dims = 2 if np.all(on_dem | ctl) else 3
+    n_dem_obs = 0
+    vtpv_dem = 0.0
+    if weighted.any():
+        hd = dem.sample(state.lon[weighted], state.lat[weighted])
+        ok = np.isfinite(hd)
+        n_dem_obs = int(ok.sum())
+        vtpv_dem = float(np.sum(((hd - state.h[weighted])[ok] / sigma_dem) ** 2))
+    n_eq = 2 * int(inl.sum()) + problem.n_images * k + dims * int(ctl.sum()) + n_dem_obs
+    n_unk = problem.n_images * k + 3 * problem.n_points - int(on_dem.sum()) \
+        - (int(ctl.sum()) if dims == 2 else 0)
+    dof = max(n_eq - n_unk, 1)
+    vtpv = float(np.sum((r[inl] / sigma[inl, None]) ** 2)) + vtpv_dem
+    sigma0 = float(np.sqrt(vtpv / dof))
+    share = np.where(on_dem, 1.0, 0.0)
+    components = None
+    if sol is not None and weighted.any():
+        used = np.ones(problem.n_obs, bool) if exclude is None else ~exclude
+        components = _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem)
+        _, _, _, g, ok = dem_observations(problem, dem, state, weighted, sigma_dem)
+        infl = np.einsum("pi,pij,pj->p", g, sol.Npp_inv, g) / sigma_dem ** 2
+        share = np.where(weighted & ok, np.clip(infl, 0.0, 1.0), share)
+    bias_sigma = point_sigma = None
+    t0 = time.perf_counter()
+    if precision and sol is not None:
+        C_bias, C_point = covariances(sol, sigma0 ** 2)
+        bs = np.full((problem.n_images, 6), np.nan)
+        bs[:, list(problem.bias_model.active)] = np.sqrt(np.diag(C_bias)).reshape(problem.n_images, k)
+        bias_sigma = bs
+        point_sigma = np.full((problem.n_points, 3), np.nan)
+        point_sigma[:, 0] = np.sqrt(C_point[:, 0, 0])
+        point_sigma[:, 1] = np.sqrt(C_point[:, 1, 1])
+        if dims == 3:
+            point_sigma[:, 2] = np.sqrt(C_point[:, 2, 2])
+        if on_dem.any() or dims == 2:
+            # Heights read from the DEM: its error plus the slope times the
+            # planimetric uncertainty.
+            _, ge, gn = _dem_slopes(dem, state)
+            g = np.stack([ge, gn], axis=1)
+            var = sigma_dem ** 2 + np.einsum("pi,pij,pj->p", g, C_point[:, :2, :2], g)
+            point_sigma[on_dem, 2] = np.sqrt(var[on_dem])
+            if dims == 2:
+                point_sigma[ctl, 2] = problem.sigmas.gcp_height
+    timings = dict(timings, precision_s=time.perf_counter() - t0)
+    return AdjustmentResult(method=method, state=state, status=status,
+                            iterations=len(history), reason=reason, history=tuple(history),
+                            residuals=r, sigma0=sigma0, bias_sigma=bias_sigma,
+                            point_sigma=point_sigma, flagged=flagged, std_residual=z,
+                            warnings=tuple(warnings), timings=timings, dem_share=share,
+                            components=components)
+
+
+def _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem):
+    """:class:`VarianceComponents` of a 3D solution ``sol`` at ``state``."""
+    sigma = problem.obs_sigma()
+    omega_img = float(np.sum((r[used] / sigma[used, None]) ** 2))
+    N_dem, _, v, g, ok = dem_observations(problem, dem, state, weighted, sigma_dem)
+    omega_dem = float(np.sum((v[ok] / sigma_dem) ** 2))
+    Nprior, _ = point_priors(problem, state, 3)
+    Nprior = Nprior + N_dem
+    Nprior[on_dem, 2, 2] += 1.0
+    Qpp = sol.Npp_inv
+    t_points = float(np.einsum("pij,pji->", Qpp, Nprior))
+    t_dem = float(np.einsum("pij,pji->", Qpp, N_dem))
+    active = list(problem.bias_model.active)
+    wb = np.tile(1.0 / problem.sigmas.bias_vector()[active] ** 2, problem.n_images)
+    t_bias = float(np.sum(wb / sol.S.diagonal()))
+    n_unknowns = sol.S.shape[0] + 3 * problem.n_points
+    n_img = 2 * int(used.sum())
+    n_dem = int(ok.sum())
+    return VarianceComponents(omega_img=omega_img, r_img=n_img - (n_unknowns - t_points - t_bias),
+                              omega_dem=omega_dem, r_dem=n_dem - t_dem, n_img=n_img, n_dem=n_dem)

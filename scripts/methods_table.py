@@ -1,0 +1,96 @@
+"""Check-point accuracy of the four geoposition methods on the simulator's
+presets in nadir-only (N), mixed (N + F: a stereo pair beside adjacent nadir
+scenes) and three-view (N + F + B) blocks, with SRTM-like and ASTER-like DEMs.
+
+Prints one row per block: check-point RMS plane / height (metres) of no
+adjustment (ray-traced start, zero bias), METHOD 0 planar, 1 planar + L1,
+2 bundle, 3 adaptive; the adaptive method's estimated sigma_DEM next to the
+DEM's true RMS error at the points; and ends with one JSON line.
+
+    .venv/bin/python scripts/methods_table.py [--quick]
+"""
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+
+VIEWS = {"N": ("NAD",), "N+F": ("NAD", "FWD"), "N+F+B": ("NAD", "FWD", "BWD")}
+GCPS = {"TH-1-like": 8, "ZY-3-like": 4}
+
+
+def run_methods(block, n_gcp, dem_name):
+    """Accuracy of each method on one block: dict name -> (plane, height) in
+    metres, or None where the method refuses the block."""
+    from rpcblock.core.accuracy import check_accuracy
+    from rpcblock.core.adaptive import adaptive_adjustment
+    from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
+    from rpcblock.core.l1 import L1Settings, l1_refinement
+    from rpcblock.core.lsq import initial_state
+    from rpcblock.core.planar import planar_adjustment
+    from rpcblock.core.simulate.scenario import make_scenario
+
+    sc = make_scenario(block, n_gcp, dem_name)
+    prob, dem = sc.problem, sc.dem
+    out = {}
+    start, _ = initial_state(prob, dem)
+    acc = check_accuracy(prob, start)
+    out["none"] = (acc.rms_plane, acc.rms_z)
+    p = planar_adjustment(prob, dem, state=start)
+    acc = check_accuracy(prob, p.state)
+    out["planar"] = (acc.rms_plane, acc.rms_z)
+    r = l1_refinement(prob, dem, p.state, L1Settings(precision=False))
+    acc = check_accuracy(prob, r.state)
+    out["planar+L1"] = (acc.rms_plane, acc.rms_z)
+    try:
+        r = bundle_adjustment(prob, dem, state=start)
+        acc = check_accuracy(prob, r.state)
+        out["bundle"] = (acc.rms_plane, acc.rms_z)
+    except IllConditionedError:
+        out["bundle"] = None
+    r = adaptive_adjustment(prob, dem, state=start)
+    acc = check_accuracy(prob, r.state)
+    out["adaptive"] = (acc.rms_plane, acc.rms_z)
+    free = prob.role != 0
+    true_dem = float(np.sqrt(np.nanmean((dem.sample(sc.truth[free, 0], sc.truth[free, 1])
+                                         - sc.truth[free, 2]) ** 2)))
+    out["sigma_dem"] = (r.sigma_dem, true_dem)
+    out["sigma_px"] = (r.sigma_px, block.spec.image_sigma_tp)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="SRTM-like DEM only")
+    args = ap.parse_args(argv)
+    from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
+
+    rows = []
+    names = ("none", "planar", "planar+L1", "bundle", "adaptive")
+    print(f"{'block':<22}{'DEM':<12}" + "".join(f"{n:>16}" for n in names)
+          + f"{'sigma_DEM est/true':>22}")
+    t0 = time.perf_counter()
+    for preset in (th1_like, zy3_like):
+        spec = preset()
+        spec = replace(spec, dems=tuple(d for d in spec.dems if d.name != "fine"))
+        full = generate(spec)
+        for view, cams in VIEWS.items():
+            block = subset(full, cameras=cams)
+            for dem_name in (("srtm_like",) if args.quick else ("srtm_like", "aster_like")):
+                res = run_methods(block, GCPS[spec.name], dem_name)
+                cells = "".join(f"{'refuses':>16}" if res[n] is None else
+                                f"{res[n][0]:>8.2f}/{res[n][1]:<7.2f}" for n in names)
+                print(f"{spec.name + ' ' + view:<22}{dem_name:<12}{cells}"
+                      f"{res['sigma_dem'][0]:>12.2f}/{res['sigma_dem'][1]:<8.2f}")
+                sys.stdout.flush()
+                rows.append({"block": spec.name, "views": view, "dem": dem_name,
+                             **{n: res[n] for n in names}, "sigma_dem": res["sigma_dem"],
+                             "sigma_px": res["sigma_px"]})
+    print(json.dumps({"rows": rows, "seconds": round(time.perf_counter() - t0, 1)}))
+
+
+if __name__ == "__main__":
+    main()
