@@ -268,6 +268,19 @@ def one_size(args):
             "lp_s": round(l1.timings.get("lp_s", 0.0), 2),
             "polish_s": round(l1.timings.get("polish_s", 0.0), 2),
             "rms_plane_m": round(check_accuracy(prob, l1.state).rms_plane, 3)})
+    if not args.no_adaptive:
+        from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
+        for name, robust in (("adaptive", "huber"), ("adaptive_l1", "l1")):
+            if robust == "l1" and not args.l1:
+                continue
+            ad = S.run(name, adaptive_adjustment, prob, dem,
+                       AdaptiveSettings(precision=False, robust=robust), state0)
+            S.rows[name].update({
+                "iterations": ad.iterations, "sigma_px": round(ad.sigma_px, 4),
+                "sigma_dem_m": round(ad.sigma_dem, 3),
+                "robust_s": round(ad.timings.get("robust_s", 0.0), 2),
+                "rms_plane_m": round(check_accuracy(prob, ad.state).rms_plane, 3),
+                "rms_height_m": round(check_accuracy(prob, ad.state).rms_z, 3)})
     try:
         if not args.no_bundle:
             bundle = S.run("bundle", bundle_adjustment, prob, dem, state=state0)
@@ -320,6 +333,8 @@ def main(argv=None):
     ap.add_argument("--compare-lp", action="store_true",
                     help="also solve the one L1 step with each solver (HiGHS, structured)")
     ap.add_argument("--no-bundle", action="store_true", help="skip the bundle adjustment")
+    ap.add_argument("--no-adaptive", action="store_true",
+                    help="skip the adaptive adjustment (with --l1 also its L1 variant)")
     ap.add_argument("--sizes", nargs="+", help="IMAGES:POINTS pairs, each in a fresh process")
     args = ap.parse_args(argv)
     if args.sizes:
@@ -332,6 +347,7 @@ def main(argv=None):
             cmd += ["--l1"] if args.l1 else []
             cmd += ["--compare-lp"] if args.compare_lp else []
             cmd += ["--no-bundle"] if args.no_bundle else []
+            cmd += ["--no-adaptive"] if args.no_adaptive else []
             run = subprocess.run(cmd, capture_output=True, text=True)
             if run.returncode != 0:
                 print(f"{n} images, {p} points: failed: {run.stderr.strip().splitlines()[-1]}")

@@ -21,11 +21,12 @@ Steps:
 2. A robust stage that finds blunders: Huber iterations (and, with
    ``robust="l1"``, L1 programs from their result); measurements with
    standardised residuals above the flag threshold are left out.
-3. Least squares on the accepted measurements, with sigma_px and sigma_DEM
-   estimated from the data by variance component estimation (the settings'
-   values are only the start): the image residuals and the DEM residuals of
-   the points and of the GCPs give their group's sigma, each weighted
-   square divided by its group's redundancy, repeated to a fixed point.
+3. Least squares on the accepted measurements, with sigma_px, sigma_DEM and
+   the prior sigma of the linear bias terms estimated from the data by
+   variance component estimation (the problem's values are only the
+   start): the image residuals, the DEM residuals of the points and of the
+   GCPs, and the linear bias terms give their group's sigma, each weighted
+   square divided by its group's redundancy, to a fixed point.
 """
 
 from __future__ import annotations
@@ -49,17 +50,16 @@ TILT_SPAN = 0.5
 #: Prior degrees of freedom of sigma_DEM in the scatter of the GCP height
 #: differences: with few GCPs their scatter alone is no estimate.
 PRIOR_DOF = 2.0
-#: Prior degrees of freedom of the start values in the variance component
-#: estimation: a group's sigma^2 is (omega * sigma^2 + nu * start^2) /
-#: (r + nu). A small block (the ZY-3-like nadir block: redundancy 4.5 in 122
-#: image observations) cannot estimate its sigmas alone; a large one is not
-#: held back by the start values.
-VCE_PRIOR_DOF = 10.0
-#: Smallest redundancy of the DEM observations (points and GCPs together)
-#: for sigma_DEM to be estimated; with less it keeps its start value.
-MIN_DEM_REDUNDANCY = 3.0
+#: Smallest redundancy of a group of observations for its sigma to be
+#: estimated; with less it keeps its start value. (A prior weight of the
+#: start values, as degrees of freedom, was tried: two of them made the
+#: check points worse on every row of scripts/methods_table.py --seeds 5,
+#: by up to 20 % in planimetry.)
+MIN_REDUNDANCY = 3.0
 #: Sigmas are limited to this factor of their start values (either way).
 MAX_SIGMA_FACTOR = 20.0
+#: The robust stage converges to this multiple of the thresholds.
+ROBUST_TOLERANCE = 10.0
 
 
 @dataclass(frozen=True)
@@ -75,9 +75,11 @@ class AdaptiveSettings:
         "huber" (Huber iterations find the blunders), "l1" (then L1 programs
         from the Huber solution) or "none".
     estimate_sigmas : bool
-        Estimate sigma_px and sigma_DEM by variance component estimation.
+        Estimate sigma_px, sigma_DEM and the prior sigma of the linear bias
+        terms by variance component estimation.
     max_rounds : int
-        Rounds of variance component estimation.
+        Estimates of the variance components (one per iteration) after which
+        they are taken as settled.
     tol_sigma : float
         Relative change of both sigmas below which the estimation stops.
     dem_correction : bool
@@ -164,10 +166,88 @@ def _gcp_dem_residuals(problem, dem):
     return d[np.isfinite(d)]
 
 
-def _with_sigmas(problem: Problem, f_img: float, sigma_dem: float) -> Problem:
-    s = problem.sigmas
-    return replace(problem, sigmas=replace(s, image_tp=s.image_tp * f_img,
-                                           image_gcp=s.image_gcp * f_img, dem=sigma_dem))
+def _with_sigmas_from(problem: Problem, start, f_tie: float, f_surveyed: float,
+                      sigma_dem: float, sigma_linear: float) -> Problem:
+    """``problem`` with the image sigmas of tie and surveyed points ``f_tie``
+    and ``f_surveyed`` times ``start``'s, the DEM sigma ``sigma_dem``
+    (metres) and the prior sigma of the linear bias terms ``sigma_linear``
+    (pixels at the image edge)."""
+    return replace(problem, sigmas=replace(start, image_tp=start.image_tp * f_tie,
+                                           image_gcp=start.image_gcp * f_surveyed,
+                                           dem=sigma_dem, bias_linear=sigma_linear))
+
+
+def _component(omega, r, sigma, start):
+    """New sigma of a group from its weighted square ``omega`` (at
+    ``sigma``) and redundancy ``r``: sigma * sqrt(omega / r), within
+    MAX_SIGMA_FACTOR of the start value; ``sigma`` where r < MIN_REDUNDANCY."""
+    if r < MIN_REDUNDANCY:
+        return float(sigma)
+    new = sigma * np.sqrt(omega / r)
+    return float(np.clip(new, start / MAX_SIGMA_FACTOR, start * MAX_SIGMA_FACTOR))
+
+
+class _VarianceEstimator:
+    """The ``reweigh`` hook of ``lsq.iterate``: new sigmas of the image
+    measurements of tie points and of surveyed points, of the DEM
+    heights and of the priors of the linear bias terms, from the weighted
+    squares and redundancies of their groups, the DEM group including the
+    GCP height differences to the corrected DEM (each a DEM observation at a
+    known height). Each sigma^2 is omega * sigma^2 / r (``_component``).
+    The linear terms' group makes the bias model adapt: where
+    the data show no scale or rotation per image, their sigma shrinks and
+    the affine model acts as a shift; where they do, it grows (measured on
+    the ZY-3-like three-view block with 4 GCPs over five seeds: check-point
+    plane RMS 1.27 m on average instead of 2.6 m with the fixed 2 px).
+    Settled when every sigma changes by less than ``tol`` (relative) in one
+    estimate, or after ``max_rounds``."""
+
+    def __init__(self, problem, dem, corr, tol, max_rounds):
+        self.start = problem.sigmas
+        self.gcp = _gcp_dem_residuals(problem, dem)
+        self.n_par = 0.0
+        if corr is not None:
+            # Effective parameters of the shrunk DEM correction.
+            est = np.where(np.isfinite(corr.estimate), corr.estimate, 0.0)
+            self.n_par = float(np.sum(np.where(est != 0, corr.applied / np.where(
+                est != 0, est, 1.0), 0.0)))
+        self.tol, self.max_rounds = tol, max_rounds
+        self.rounds, self.settled, self.dem_fixed = 0, False, False
+
+    def __call__(self, problem, c):
+        # Once settled the sigmas are kept: the iteration then converges as
+        # plain Gauss-Newton instead of following every last change of the
+        # sigmas (linearly, each step a third of the last on the benchmark
+        # blocks).
+        if self.settled:
+            return problem, True
+        self.rounds += 1
+        s = problem.sigmas
+        f_img = s.image_tp / self.start.image_tp
+        f_srv = s.image_gcp / self.start.image_gcp
+        # Tie points and surveyed points (measured by hand) are two groups
+        # when the surveyed group has redundancy of its own; else one.
+        if c.n_srv and c.r_srv >= MIN_REDUNDANCY and c.r_img - c.r_srv >= MIN_REDUNDANCY:
+            f_new = _component(c.omega_img - c.omega_srv, c.r_img - c.r_srv, f_img, 1.0)
+            f_srv_new = _component(c.omega_srv, c.r_srv, f_srv, 1.0)
+        else:
+            f_new = _component(c.omega_img, c.r_img, f_img, 1.0)
+            f_srv_new = f_new * f_srv / f_img
+        r_dem = c.r_dem + max(self.gcp.size - self.n_par, 0.0)
+        s_dem = s.dem
+        if r_dem >= MIN_REDUNDANCY:
+            omega = c.omega_dem + float(np.sum((self.gcp / s_dem) ** 2))
+            s_new = _component(omega, r_dem, s_dem, self.start.dem)
+        else:
+            s_new, self.dem_fixed = s_dem, True
+        s_lin = s.bias_linear
+        lin_new = _component(c.omega_lin, c.r_lin, s_lin, self.start.bias_linear) \
+            if c.n_lin else s_lin
+        self.settled = all(abs(a / b - 1) < self.tol for a, b in (
+            (f_new, f_img), (f_srv_new, f_srv), (s_new, s_dem), (lin_new, s_lin))) \
+            or self.rounds >= self.max_rounds
+        return _with_sigmas_from(problem, self.start, f_new, f_srv_new, s_new, lin_new), \
+            self.settled
 
 
 def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings = AdaptiveSettings(),
@@ -211,21 +291,23 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
 
-    def stage(prob, huber_k, st, ex, precision, frac0, frac1):
-        ls = LsqSettings(max_iterations=settings.max_iterations, tol_plane=settings.tol_plane,
-                         tol_height=settings.tol_height, tol_bias=settings.tol_bias,
-                         huber_k=huber_k, precision=precision)
+    def stage(prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None):
+        ls = LsqSettings(max_iterations=settings.max_iterations,
+                         tol_plane=settings.tol_plane * tol, tol_height=settings.tol_height * tol,
+                         tol_bias=settings.tol_bias * tol, huber_k=huber_k, precision=precision)
         cb = None
         if progress is not None:
             def cb(f):
                 return progress(frac0 + (frac1 - frac0) * f)
-        return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex)
+        return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, reweigh=reweigh)
 
     timings = {}
     history = []
     robust_flags = np.zeros(problem.n_obs, bool)
     if settings.robust in ("huber", "l1"):
-        rob = stage(problem, HUBER_K, state, excl, False, 0.0, 0.3)
+        # The robust stage only has to tell blunders from good measurements:
+        # a loose convergence (ROBUST_TOLERANCE times the thresholds) does.
+        rob = stage(problem, HUBER_K, state, excl, False, 0.0, 0.3, ROBUST_TOLERANCE)
         history += [dict(h, stage="huber") for h in rob.history]
         state = rob.state
         robust_flags = rob.std_residual > FLAG_K
@@ -235,6 +317,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
                 polish=False, precision=False, estimate_dem_bias=False),
                 progress=None if progress is None else (lambda f: progress(0.3 + 0.3 * f)),
                 exclude=excl)
+            history += [dict(h, stage="l1") for h in l1.history]
             state = l1.state.copy()
             state.dem_bias = np.zeros(3)
             robust_flags = standardised(problem, l1.residuals)[0] > L1_FLAG_K
@@ -244,67 +327,37 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     elif settings.robust != "none":
         raise ValueError(f"robust must be 'huber', 'l1' or 'none', not {settings.robust!r}")
     excl = excl | robust_flags
-    # Least squares on the accepted measurements, with the variance
-    # components re-estimated between runs (each run starts from the last).
-    f_img, s_dem = 1.0, problem.sigmas.dem
-    rounds = 0
-    dem_fixed = False
+    # Least squares on the accepted measurements; with the variance
+    # components re-estimated at every iteration (from the second on), and
+    # convergence only once they have settled.
+    estimator = _VarianceEstimator(problem, work_dem, corr, settings.tol_sigma,
+                                   settings.max_rounds) if settings.estimate_sigmas else None
     t_ls = time.perf_counter()
-    for rounds in range(1, (settings.max_rounds if settings.estimate_sigmas else 1) + 1):
-        prob = _with_sigmas(problem, f_img, s_dem)
-        res = stage(prob, None, state, excl, False, 0.6, 0.95)
-        history += [dict(h, stage=f"least squares {rounds}") for h in res.history]
-        state = res.state
-        if not settings.estimate_sigmas:
-            break
-        c = res.components
-        g = _gcp_dem_residuals(problem, work_dem)
-        n_par = 0.0
-        if corr is not None:
-            n_par = float(np.sum(np.where(np.isfinite(corr.estimate),
-                                          corr.applied / np.where(corr.estimate != 0,
-                                                                  corr.estimate, 1.0), 0.0)))
-        r_dem = c.r_dem + max(g.size - n_par, 0.0)
-        nu = VCE_PRIOR_DOF
-        f_new = np.sqrt((c.omega_img * f_img ** 2 + nu) / (max(c.r_img, 0.0) + nu))
-        f_new = float(np.clip(f_new, 1 / MAX_SIGMA_FACTOR, MAX_SIGMA_FACTOR))
-        if r_dem >= MIN_DEM_REDUNDANCY:
-            omega = c.omega_dem + float(np.sum((g / s_dem) ** 2))
-            s_new = np.sqrt((omega * s_dem ** 2 + nu * problem.sigmas.dem ** 2) / (r_dem + nu))
-            s_new = float(np.clip(s_new, problem.sigmas.dem / MAX_SIGMA_FACTOR,
-                                  problem.sigmas.dem * MAX_SIGMA_FACTOR))
-        else:
-            s_new, dem_fixed = s_dem, True
-        done = abs(f_new / f_img - 1) < settings.tol_sigma and abs(s_new / s_dem - 1) < \
-            settings.tol_sigma
-        f_img, s_dem = f_new, s_new
-        if done:
-            break
-    prob = _with_sigmas(problem, f_img, s_dem)
-    final = stage(prob, None, state, excl, settings.precision, 0.95, 1.0)
+    final = stage(problem, None, state, excl, settings.precision, 0.6, 1.0,
+                  reweigh=estimator)
+    history += [dict(h, stage="least squares") for h in final.history]
     timings.update(final.timings)
     timings["least_squares_s"] = time.perf_counter() - t_ls
     timings["iterations_s"] = time.perf_counter() - t0
-    if settings.estimate_sigmas:
-        if dem_fixed:
+    if estimator is not None:
+        if estimator.dem_fixed:
             warnings.append(
-                f"sigma_DEM kept at its start value {s_dem:.2f} m: the block's rays hardly "
-                "see heights and too few GCPs measure the DEM error.")
-        if rounds == settings.max_rounds:
-            warnings.append(f"Variance components not settled after {rounds} rounds.")
+                f"sigma_DEM kept at its start value {problem.sigmas.dem:.2f} m: the block's rays "
+                "hardly see heights and too few GCPs measure the DEM error.")
+        if not estimator.settled:
+            warnings.append(f"Variance components not settled after {estimator.rounds} "
+                            "estimates; the last ones are used.")
     state = final.state.copy()
     if corr is not None:
         state.dem_bias = corr.applied.copy()
     n_robust = int(robust_flags.sum())
     reason = final.reason
-    if settings.estimate_sigmas:
-        reason += (f"; variance components after {rounds} round(s): sigma_px "
-                   f"{prob.sigmas.image_tp:.3f} px, sigma_DEM {s_dem:.2f} m")
+    if estimator is not None:
+        reason += (f"; variance components after {estimator.rounds} estimate(s): sigma_px "
+                   f"{final.sigma_px:.3f} px, sigma_DEM {final.sigma_dem:.2f} m, linear bias "
+                   f"terms {final.sigmas.bias_linear:.3f} px")
     if n_robust:
         reason += f"; {n_robust} measurement(s) left out by the robust stage"
-    history += [dict(h, stage="final") for h in final.history]
     return replace(final, state=state, reason=reason, warnings=tuple(warnings) + final.warnings,
                    timings=timings, history=tuple(history), iterations=len(history),
-                   sigma_px=float(prob.sigmas.image_tp) if settings.estimate_sigmas else None,
-                   sigma_dem=float(s_dem) if settings.estimate_sigmas else None,
                    dem_correction=corr)

@@ -36,11 +36,11 @@ from typing import Callable, Optional, Tuple
 import numpy as np
 
 from . import detmath as dm
-from .block import Problem, Role, State, apply_point_step, linearise
+from .block import Problem, Role, Sigmas, State, apply_point_step, linearise
 from .dem import Dem
 from .errors import CancelledError, ConvergenceError, MeasurementError
 from .geodesy import metres_per_degree
-from .normal import covariances, solve_step
+from .normal import _block_diag, covariances, solve_step
 from .raytrace import RayTraceSettings, trace_points
 
 #: Final blunder flags: standardised residual (robust sigma0) above this.
@@ -146,16 +146,19 @@ class VarianceComponents:
 
     Attributes
     ----------
-    omega_img, omega_dem : float
-        Sum of squared normalised residuals of the image measurements used
-        and of the DEM height observations.
-    r_img, r_dem : float
-        Their redundancies (sum of redundancy numbers). Computed with each
-        point's covariance taken as the inverse of its own normal block (the
-        camera part of its uncertainty left out) and the bias covariance as
-        the inverse of the diagonal of the reduced camera system: both
-        approximations are small where every image has many points.
-    n_img, n_dem : int
+    omega_img, omega_dem, omega_lin, omega_srv : float
+        Sum of squared normalised residuals of the image measurements used,
+        of the DEM height observations, of the priors of the linear bias
+        terms (E1, E2, F1, F2) and of the image measurements of surveyed
+        points (GCPs and check points; a part of the first group, zero when
+        not split off).
+    r_img, r_dem, r_lin, r_srv : float
+        Their redundancies (sums of redundancy numbers). Each point's
+        covariance is taken as the inverse of its own normal block (the
+        camera part of its uncertainty left out: small where every image
+        has many points); the bias covariances are the diagonal of the
+        inverse reduced camera system (``prior_traces``).
+    n_img, n_dem, n_lin, n_srv : int
         Number of observations of each group.
     """
 
@@ -165,6 +168,12 @@ class VarianceComponents:
     r_dem: float
     n_img: int
     n_dem: int
+    omega_lin: float = 0.0
+    r_lin: float = 0.0
+    n_lin: int = 0
+    omega_srv: float = 0.0
+    r_srv: float = 0.0
+    n_srv: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -213,6 +222,8 @@ class AdjustmentResult:
     dem_correction : DemCorrection or None
     components : VarianceComponents or None
         At the solution, for the DEM-weighted parametrisation.
+    sigmas : Sigmas or None
+        The a-priori sigmas in force at the end, when they were estimated.
     """
 
     method: str
@@ -235,6 +246,7 @@ class AdjustmentResult:
     sigma_dem: Optional[float] = None
     dem_correction: Optional[DemCorrection] = None
     components: Optional[VarianceComponents] = None
+    sigmas: Optional[Sigmas] = None
 
     @property
     def converged(self) -> bool:
@@ -439,8 +451,8 @@ def dem_observations(problem, dem, state, weighted, sigma_dem):
 
 def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSettings,
             state: State, method: str, progress: Optional[Callable[[float], bool]] = None,
-            exclude: Optional[np.ndarray] = None, sigma_dem: Optional[float] = None,
-            warnings=()) -> AdjustmentResult:
+            exclude: Optional[np.ndarray] = None, warnings=(),
+            reweigh: Optional[Callable] = None) -> AdjustmentResult:
     """Gauss-Newton iterations to convergence for the point parametrisation
     ``models`` (PointModel per point, shape (P,)).
 
@@ -458,8 +470,14 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         Returning True cancels (:class:`CancelledError`).
     exclude : ndarray of bool, shape (M,), optional
         Measurements left out (flagged blunders).
-    sigma_dem : float, optional
-        Sigma of the DEM heights (metres); default ``problem.sigmas.dem``.
+    reweigh : callable(problem, components) -> (problem, settled), optional
+        Called from the second iteration on with the
+        :class:`VarianceComponents` of the last step at the current state;
+        returns the problem with new a-priori sigmas (image measurements,
+        DEM) and whether they have settled. The iteration converges only
+        once they have; the result then carries the final sigmas
+        (``sigma_px``, ``sigma_dem``). Sigmas of the DEM heights are
+        ``problem.sigmas.dem`` (metres).
 
     Raises
     ------
@@ -468,7 +486,6 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
     CancelledError
     """
     t0 = time.perf_counter()
-    sigma_dem = problem.sigmas.dem if sigma_dem is None else sigma_dem
     state = state.copy()
     models = np.asarray(models)
     ctl = problem.role == Role.CONTROL
@@ -486,6 +503,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
     last_out = None
     p = problem.obs_point
     min_inside = 1 if dims == 2 else 2
+    settled = reweigh is None
+    used = np.ones(problem.n_obs, bool) if exclude is None else ~exclude
     for it in range(1, settings.max_iterations + 1):
         frac = (it - 1) / settings.max_iterations
         stop = (lambda: bool(progress(frac))) if progress is not None else None
@@ -497,13 +516,20 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         slope = np.stack([ge[p], gn[p]], axis=1)[:, None, :]
         if dims == 2:
             B = lin.B[:, :, :2] + lin.B[:, :, 2:3] * slope
-            Nx = bx = None
         else:
             # A point on the DEM keeps its third unknown at zero (unit ridge,
             # no measurement sees it): its height follows the DEM instead.
             B = lin.B.copy()
             B[:, :, :2] += lin.B[:, :, 2:3] * slope
             B[:, :, 2] = np.where(on_dem[p][:, None], 0.0, B[:, :, 2])
+        if reweigh is not None and sol is not None:
+            comp = _components(problem, dem, state, sol, lin.r, used, on_dem, weighted,
+                               problem.sigmas.dem, B)
+            problem, settled = reweigh(problem, comp)
+            sigma = problem.obs_sigma()
+        sigma_dem = problem.sigmas.dem
+        Nx = bx = None
+        if dims == 3:
             Nx, bx, _, _, _ = dem_observations(problem, dem, state, weighted, sigma_dem)
             Nx[on_dem, 2, 2] += 1.0
         sol, last_out = robust_step(problem, state, lin, lin.A[:, :, active], B, sigma,
@@ -539,7 +565,7 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         if progress is not None and progress(it / settings.max_iterations):
             raise CancelledError(f"{method.capitalize()} adjustment cancelled.")
         if step < settings.tol_plane and max_dh < settings.tol_height and \
-                bias_step < settings.tol_bias:
+                bias_step < settings.tol_bias and settled:
             status = Status.CONVERGED
             reason = (f"converged: point corrections below {settings.tol_plane:g} m, height "
                       f"changes below {settings.tol_height:g} m, bias corrections below "
@@ -551,8 +577,12 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             break
     t_it = time.perf_counter() - t0
     timings = {"iterations_s": t_it, "per_iteration_s": t_it / max(len(history), 1)}
-    return finish(method, problem, dem, state, sol, history, status, reason, warn, timings,
-                  settings.precision, models, sigma_dem, exclude)
+    result = finish(method, problem, dem, state, sol, history, status, reason, warn, timings,
+                    settings.precision, models, problem.sigmas.dem, exclude)
+    if reweigh is not None:
+        result = replace(result, sigma_px=float(problem.sigmas.image_tp),
+                         sigma_dem=float(problem.sigmas.dem), sigmas=problem.sigmas)
+    return result
 
 
 def finish(method, problem, dem, state, sol, history, status, reason, warnings, timings,
@@ -624,23 +654,120 @@ def finish(method, problem, dem, state, sol, history, status, reason, warnings, 
                             components=components)
 
 
-def _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem):
-    """:class:`VarianceComponents` of a 3D solution ``sol`` at ``state``."""
+def _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem, B=None):
+    """:class:`VarianceComponents` of a 3D solution ``sol`` at ``state``;
+    with the point Jacobians ``B`` (M, 2, 3) the surveyed points' image
+    measurements get a group of their own.
+
+    Redundancies are n - tr(Q N_g) per group g (Q the inverse normal
+    matrix). Where the camera system and the points are small enough
+    (``_exact_cofactors``) Q is exact; else each point's covariance is the
+    inverse of its own normal block and the bias variances are the
+    diagonal of S^-1 (``bias_variances``), the image group getting the
+    remainder of the unknowns."""
     sigma = problem.obs_sigma()
     omega_img = float(np.sum((r[used] / sigma[used, None]) ** 2))
+    surveyed = (problem.role[problem.obs_point] != Role.TIE) & used
     N_dem, _, v, g, ok = dem_observations(problem, dem, state, weighted, sigma_dem)
     omega_dem = float(np.sum((v[ok] / sigma_dem) ** 2))
     Nprior, _ = point_priors(problem, state, 3)
     Nprior = Nprior + N_dem
     Nprior[on_dem, 2, 2] += 1.0
-    Qpp = sol.Npp_inv
+    active = list(problem.bias_model.active)
+    k = len(active)
+    exact = _exact_cofactors(sol) if B is not None else None
+    if exact is not None:
+        Sinv, Qpp, T = exact
+        q = np.diag(Sinv).copy()
+    else:
+        Qpp, q = sol.Npp_inv, bias_variances(sol)
     t_points = float(np.einsum("pij,pji->", Qpp, Nprior))
     t_dem = float(np.einsum("pij,pji->", Qpp, N_dem))
-    active = list(problem.bias_model.active)
-    wb = np.tile(1.0 / problem.sigmas.bias_vector()[active] ** 2, problem.n_images)
-    t_bias = float(np.sum(wb / sol.S.diagonal()))
+    sb = problem.sigmas.bias_vector()[active]
+    wb = np.tile(1.0 / sb ** 2, problem.n_images)
+    linear = np.tile(np.isin(active, (1, 2, 4, 5)), problem.n_images)
+    t_bias = float(np.sum(wb * q))
+    t_lin = float(np.sum((wb * q)[linear]))
+    b = state.bias[:, active].ravel()
+    omega_lin = float(np.sum((b ** 2 * wb)[linear]))
+    n_lin = int(linear.sum())
     n_unknowns = sol.S.shape[0] + 3 * problem.n_points
     n_img = 2 * int(used.sum())
     n_dem = int(ok.sum())
-    return VarianceComponents(omega_img=omega_img, r_img=n_img - (n_unknowns - t_points - t_bias),
-                              omega_dem=omega_dem, r_dem=n_dem - t_dem, n_img=n_img, n_dem=n_dem)
+    r_img = n_img - (n_unknowns - t_points - t_bias)
+    omega_srv = r_srv = 0.0
+    n_srv = 0
+    if B is not None:
+        pt, im = problem.obs_point, problem.obs_image
+        w = 1.0 / sigma ** 2
+        lev = np.zeros(problem.n_obs)
+        for row in range(2):
+            b_r = B[:, row]
+            lev += w * np.einsum("mi,mij,mj->m", b_r, Qpp[pt], b_r)
+            if exact is not None:
+                # Partials of this row by the active bias parameters: 1, s, l
+                # (normalised) for its own axis' three, zero for the others.
+                sn, ln = problem.normalised_image_coords()
+                a_r = np.zeros((problem.n_obs, k))
+                for c, par in enumerate(active):
+                    if (par >= 3) == (row == 1):
+                        a_r[:, c] = (1.0, sn, ln)[par % 3]
+                S_jj = Sinv.reshape(problem.n_images, k, problem.n_images, k)[im, :, im, :]
+                T_pj = T.reshape(problem.n_points, 3, problem.n_images, k)[pt, :, im, :]
+                lev += w * (np.einsum("mi,mij,mj->m", a_r, S_jj, a_r)
+                            - 2.0 * np.einsum("mi,mij,mj->m", b_r, T_pj, a_r))
+        if exact is not None:
+            r_img = n_img - float(np.sum(lev[used]))
+        if surveyed.any():
+            n_srv = 2 * int(surveyed.sum())
+            omega_srv = float(np.sum((r[surveyed] / sigma[surveyed, None]) ** 2))
+            r_srv = n_srv - float(np.sum(lev[surveyed]))
+    return VarianceComponents(omega_img=omega_img, r_img=r_img,
+                              omega_dem=omega_dem, r_dem=n_dem - t_dem, n_img=n_img, n_dem=n_dem,
+                              omega_lin=omega_lin, r_lin=n_lin - t_lin, n_lin=n_lin,
+                              omega_srv=omega_srv, r_srv=r_srv, n_srv=n_srv)
+
+
+#: Largest product (camera unknowns) x (point unknowns) for which the
+#: redundancies use the exact inverse normal matrix (a dense camera-point
+#: block of that many values, 160 MB at the limit).
+EXACT_COFACTORS_MAX = 20_000_000
+
+
+def _exact_cofactors(sol):
+    """Exact cofactor blocks of a 3D solution, or None when too large:
+    S^-1 (n, n), the point blocks Q_pp (P, 3, 3) and T = G S^-1 (3P, n),
+    with G = Npp^-1 Npe, so that the camera-point cofactors are -T^T."""
+    n = sol.S.shape[0]
+    P, d, _ = sol.Npp_inv.shape
+    if d != 3 or n > EXACT_INVERSE_MAX or n * P * d > EXACT_COFACTORS_MAX:
+        return None
+    Sinv, Qpp = covariances(sol, 1.0)
+    G = (_block_diag(sol.Npp_inv) @ sol.Nep.T).tocsr()
+    T = np.asarray(G @ Sinv)
+    return Sinv, Qpp, T
+
+
+#: Reduced camera systems up to this size get the exact diagonal of their
+#: inverse; larger ones a stochastic estimate.
+EXACT_INVERSE_MAX = 1500
+#: Probes of the stochastic estimate (seeded: the same figures every run).
+DIAGONAL_PROBES = 64
+
+
+def bias_variances(sol) -> np.ndarray:
+    """Diagonal of the inverse reduced camera system S^-1 (cofactors of the
+    bias parameters, pixels^2 per unit weight), shape (I*k,).
+
+    Exact (one solve per unknown) up to EXACT_INVERSE_MAX unknowns; above,
+    the unbiased estimate mean(z * S^-1 z) over DIAGONAL_PROBES seeded
+    Rademacher vectors z (about 0.2 s for the 6,048 unknowns of the
+    1,000-image benchmark block). Only its weighted sums over many
+    parameters are used (the redundancies), where the estimate's scatter
+    averages out."""
+    n = sol.S.shape[0]
+    if n <= EXACT_INVERSE_MAX:
+        return np.diag(sol.lu.solve(np.eye(n))).copy()
+    rng = np.random.default_rng(0)
+    Z = rng.choice([-1.0, 1.0], size=(n, DIAGONAL_PROBES))
+    return np.mean(Z * sol.lu.solve(Z), axis=1)

@@ -71,6 +71,9 @@ def _estimates(result):
         rows += (("Tie-point measurement sigma, estimated (px)", _fmt(result.sigma_px, 3)),)
     if result.sigma_dem is not None:
         rows += (("DEM height sigma, estimated (m)", _fmt(result.sigma_dem, 2)),)
+    if result.sigmas is not None:
+        rows += (("Linear bias terms sigma, estimated (px at the image edge)",
+                  _fmt(result.sigmas.bias_linear, 3)),)
     c = result.dem_correction
     if c is not None:
         names = ("offset (m)", "tilt east (m/km)", "tilt north (m/km)")

@@ -1,13 +1,19 @@
 """Check-point accuracy of the four geoposition methods on the simulator's
-presets in nadir-only (N), mixed (N + F: a stereo pair beside adjacent nadir
-scenes) and three-view (N + F + B) blocks, with SRTM-like and ASTER-like DEMs.
+presets in nadir-only (N), nadir + forward (N + F: every point in stereo),
+mixed (a stereo pair beside adjacent nadir scenes: ``stereo_beside_nadir``)
+and three-view (N + F + B) blocks, with SRTM-like and ASTER-like DEMs.
 
 Prints one row per block: check-point RMS plane / height (metres) of no
 adjustment (ray-traced start, zero bias), METHOD 0 planar, 1 planar + L1,
 2 bundle, 3 adaptive; the adaptive method's estimated sigma_DEM next to the
-DEM's true RMS error at the points; and ends with one JSON line.
+DEM's true RMS error at the tie and check points after the DEM correction it
+applied; and ends with one JSON line.
 
-    .venv/bin/python scripts/methods_table.py [--quick]
+    .venv/bin/python scripts/methods_table.py [--quick] [--seeds N] [--views N+F ...]
+        [--presets ZY-3-like ...]
+
+``--seeds N`` repeats every block with N seeds (the preset's and the next
+ones: new errors, points and noise) and prints the mean RMS over them.
 """
 
 import argparse
@@ -18,7 +24,7 @@ from dataclasses import replace
 
 import numpy as np
 
-VIEWS = {"N": ("NAD",), "N+F": ("NAD", "FWD"), "N+F+B": ("NAD", "FWD", "BWD")}
+VIEWS = {"N": ("NAD",), "N+F": ("NAD", "FWD"), "mixed": None, "N+F+B": ("NAD", "FWD", "BWD")}
 GCPS = {"TH-1-like": 8, "ZY-3-like": 4}
 
 
@@ -28,6 +34,7 @@ def run_methods(block, n_gcp, dem_name):
     from rpcblock.core.accuracy import check_accuracy
     from rpcblock.core.adaptive import adaptive_adjustment
     from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
+    from rpcblock.core.dem import CorrectedDem
     from rpcblock.core.l1 import L1Settings, l1_refinement
     from rpcblock.core.lsq import initial_state
     from rpcblock.core.planar import planar_adjustment
@@ -54,39 +61,65 @@ def run_methods(block, n_gcp, dem_name):
     r = adaptive_adjustment(prob, dem, state=start)
     acc = check_accuracy(prob, r.state)
     out["adaptive"] = (acc.rms_plane, acc.rms_z)
+    # The DEM's true error at the tie and check points, after the correction
+    # the adaptive method applied (what its DEM observations carry).
     free = prob.role != 0
-    true_dem = float(np.sqrt(np.nanmean((dem.sample(sc.truth[free, 0], sc.truth[free, 1])
-                                         - sc.truth[free, 2]) ** 2)))
-    out["sigma_dem"] = (r.sigma_dem, true_dem)
+    err = dem.sample(sc.truth[free, 0], sc.truth[free, 1]) - sc.truth[free, 2]
+    c = r.dem_correction
+    if c is not None:
+        err = err + CorrectedDem(dem, c.lon0, c.lat0, c.applied).correction(
+            sc.truth[free, 0], sc.truth[free, 1])
+    out["sigma_dem"] = (r.sigma_dem, float(np.sqrt(np.nanmean(err ** 2))))
     out["sigma_px"] = (r.sigma_px, block.spec.image_sigma_tp)
+    return out
+
+
+def _mean(runs):
+    """Mean of each figure over the seeds (None where a method refused any)."""
+    out = {}
+    for key in runs[0]:
+        vals = [r[key] for r in runs]
+        if any(v is None for v in vals):
+            out[key] = None
+        else:
+            out[key] = tuple(float(np.mean([v[i] for v in vals])) for i in range(2))
     return out
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="SRTM-like DEM only")
+    ap.add_argument("--seeds", type=int, default=1, help="seeds per block (mean RMS)")
+    ap.add_argument("--views", nargs="+", default=list(VIEWS), choices=list(VIEWS))
+    ap.add_argument("--presets", nargs="+", default=list(GCPS), choices=list(GCPS))
     args = ap.parse_args(argv)
-    from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
+    from rpcblock.core.simulate.block import PRESETS, generate, stereo_beside_nadir, subset
+
+    def views(full, name):
+        return stereo_beside_nadir(full) if VIEWS[name] is None else \
+            subset(full, cameras=VIEWS[name])
 
     rows = []
     names = ("none", "planar", "planar+L1", "bundle", "adaptive")
     print(f"{'block':<22}{'DEM':<12}" + "".join(f"{n:>16}" for n in names)
           + f"{'sigma_DEM est/true':>22}")
     t0 = time.perf_counter()
-    for preset in (th1_like, zy3_like):
-        spec = preset()
+    for name in args.presets:
+        spec = PRESETS[name]()
         spec = replace(spec, dems=tuple(d for d in spec.dems if d.name != "fine"))
-        full = generate(spec)
-        for view, cams in VIEWS.items():
-            block = subset(full, cameras=cams)
+        fulls = [generate(replace(spec, seed=spec.seed + k)) for k in range(args.seeds)]
+        for view in args.views:
             for dem_name in (("srtm_like",) if args.quick else ("srtm_like", "aster_like")):
-                res = run_methods(block, GCPS[spec.name], dem_name)
+                runs = [run_methods(views(full, view), GCPS[spec.name], dem_name)
+                        for full in fulls]
+                res = _mean(runs)
                 cells = "".join(f"{'refuses':>16}" if res[n] is None else
                                 f"{res[n][0]:>8.2f}/{res[n][1]:<7.2f}" for n in names)
                 print(f"{spec.name + ' ' + view:<22}{dem_name:<12}{cells}"
                       f"{res['sigma_dem'][0]:>12.2f}/{res['sigma_dem'][1]:<8.2f}")
                 sys.stdout.flush()
                 rows.append({"block": spec.name, "views": view, "dem": dem_name,
+                             "seeds": args.seeds,
                              **{n: res[n] for n in names}, "sigma_dem": res["sigma_dem"],
                              "sigma_px": res["sigma_px"]})
     print(json.dumps({"rows": rows, "seconds": round(time.perf_counter() - t0, 1)}))

@@ -25,3 +25,21 @@ def oracle():
 @pytest.fixture
 def rng():
     return np.random.default_rng(20181)
+
+
+def pytest_addoption(parser):
+    parser.addoption("--full", action="store_true", default=False,
+                     help="also run the slow checks (marked 'slow'; scripts/test.sh --full)")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: slower checks, run with --full")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--full"):
+        return
+    skip = pytest.mark.skip(reason="slow check: run scripts/test.sh --full")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)

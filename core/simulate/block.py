@@ -533,12 +533,13 @@ def select_control(block: SimulatedBlock, n: int) -> np.ndarray:
     return mask
 
 
-def subset(block: SimulatedBlock, cameras=None, passes=None) -> SimulatedBlock:
+def subset(block: SimulatedBlock, cameras=None, passes=None, image_ids=None) -> SimulatedBlock:
     """The same block (same errors, points and noise) restricted to some
     cameras and/or passes, e.g. ``cameras=("NAD",)`` for a weak-convergence
-    block made of one view."""
+    block made of one view, and/or to the images named in ``image_ids``."""
     keep = [im for im in block.images
-            if (cameras is None or im.camera in cameras) and (passes is None or im.pass_name in passes)]
+            if (cameras is None or im.camera in cameras) and (passes is None or im.pass_name in passes)
+            and (image_ids is None or im.image_id in image_ids)]
     ids = {im.image_id for im in keep}
     m = block.measurements
     sel = np.array([i in ids for i in m.image_id.tolist()], dtype=bool)
@@ -546,3 +547,15 @@ def subset(block: SimulatedBlock, cameras=None, passes=None) -> SimulatedBlock:
                         line=m.line[sel], row=np.arange(1, int(sel.sum()) + 1))
     return replace(block, images=keep, measurements=meas, true_sample=block.true_sample[sel],
                    true_line=block.true_line[sel])
+
+
+def stereo_beside_nadir(block: SimulatedBlock) -> SimulatedBlock:
+    """A mixed block: the nadir scenes of every pass, and the forward scene
+    of the first nadir scene only. That scene's points are seen in stereo;
+    the points of the other scenes only by nadir scenes of one camera (the
+    seed paper's weak geometry)."""
+    nadir = [im for im in block.images if im.camera == "NAD"]
+    first = min(nadir, key=lambda im: im.image_id)
+    forward = [im for im in block.images if im.camera == "FWD"
+               and im.image_id == first.image_id.replace("_NAD", "_FWD")]
+    return subset(block, image_ids={im.image_id for im in nadir + forward})

@@ -53,7 +53,7 @@ def test_bundle_on_well_converging_block_reaches_the_noise_bound(name, request):
 @pytest.mark.parametrize("name", ["th1", "zy3"])
 def test_bundle_refuses_weak_convergence_and_names_the_remedy(name, request):
     sc = make_scenario(subset(request.getfixturevalue(name), cameras=("NAD",)), 8, "srtm_like")
-    with pytest.raises(IllConditionedError, match="planar") as info:
+    with pytest.raises(IllConditionedError, match="METHOD 3") as info:
         bundle_adjustment(sc.problem, sc.dem)
     assert "intersection angles below" in str(info.value)
 

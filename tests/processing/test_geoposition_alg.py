@@ -44,7 +44,8 @@ def test_geoposition_weak_block(provider, nadir_block, tmp_path, method):
     assert res["RMS_PLANE"] < 7.5             # 1.5 x the 5 m nadir GSD
     pts = QgsVectorLayer(res["OUTPUT_POINTS"])
     names = pts.fields().names()
-    for f in ("point_id", "role", "lon", "lat", "h", "n_images", "rms_px", "dx_m", "dy_m", "dh_m"):
+    for f in ("point_id", "role", "lon", "lat", "h", "n_images", "rms_px", "dx_m", "dy_m", "dh_m",
+              "height_source", "dem_share"):
         assert f in names
     roles = {f["role"] for f in pts.getFeatures()}
     assert roles == {"control", "check", "tie"}
@@ -61,8 +62,34 @@ def test_geoposition_weak_block(provider, nadir_block, tmp_path, method):
 def test_bundle_refuses_the_weak_block(provider, nadir_block, tmp_path):
     import processing
     from qgis.core import QgsProcessingException
-    with pytest.raises(QgsProcessingException, match="Weak convergence geometry"):
+    with pytest.raises(QgsProcessingException, match="Weak convergence geometry.*METHOD 3"):
         processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=2))
+
+
+def test_default_is_the_adaptive_method(provider, nadir_block, tmp_path):
+    """Without METHOD: the adaptive method (3), with its estimated sigmas and
+    where each height came from; on this nadir-only block the heights of the
+    tie and check points come from the DEM, the GCPs' from their survey, and
+    the planimetry is at least as good as the planar adjustment's (its
+    weak-geometry limit; better here, 2.97 against 3.07 m, by the estimated
+    prior of the linear bias terms)."""
+    import processing
+    from qgis.core import QgsVectorLayer
+    res = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path))
+    (tmp_path / "p").mkdir()
+    planar = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "p",
+                                                            METHOD=0))
+    (tmp_path / "a").mkdir()
+    fixed = processing.run("rpcblock:adaptiveadjustment", _params(nadir_block, tmp_path / "a"))
+    assert res["CONVERGED"] == 1
+    assert res["RMS_PLANE"] == pytest.approx(fixed["RMS_PLANE"], rel=1e-9)
+    assert res["RMS_PLANE"] <= planar["RMS_PLANE"]
+    assert 0.1 < res["SIGMA_PX"] < 1.0 and 0.5 < res["SIGMA_DEM_M"] < 20.0
+    assert planar["SIGMA_DEM_M"] is None
+    pts = list(QgsVectorLayer(res["OUTPUT_POINTS"]).getFeatures())
+    source = {(f["role"], f["height_source"]) for f in pts}
+    assert source == {("control", "survey"), ("check", "dem"), ("tie", "dem")}
+    assert all(f["dem_share"] > 0.95 for f in pts if f["role"] != "control")
 
 
 def test_planar_then_l1_chain_like_the_modeler(provider, nadir_block, tmp_path):

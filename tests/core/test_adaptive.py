@@ -1,0 +1,221 @@
+"""The adaptive method (3D points with DEM heights as observations) against the
+explicit methods on the simulator's presets, its variance components, its DEM
+correction and the bundle adjustment of mixed blocks."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rpcblock.core.accuracy import check_accuracy
+from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment, estimate_dem_correction
+from rpcblock.core.block import Role
+from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
+from rpcblock.core.dem import Dem
+from rpcblock.core.l1 import L1Settings, l1_refinement
+from rpcblock.core.lsq import height_source, initial_state
+from rpcblock.core.planar import planar_adjustment
+from rpcblock.core.simulate.block import (generate, stereo_beside_nadir, subset, th1_like,
+                                          zy3_like)
+from rpcblock.core.simulate.scenario import make_scenario
+
+VIEWS = {"N": ("NAD",), "N+F": ("NAD", "FWD"), "N+F+B": ("NAD", "FWD", "BWD")}
+#: GCPs of each preset, as in the issue's table: the ZY-3-like block with 4
+#: (its biases are tens of metres), the TH-1-like block with 8.
+GCPS = {"th1": 8, "zy3": 4}
+
+
+def _spec(f):
+    s = f()
+    return replace(s, dems=tuple(d for d in s.dems if d.name != "fine"))
+
+
+@pytest.fixture(scope="module")
+def blocks():
+    return {"th1": generate(_spec(th1_like)), "zy3": generate(_spec(zy3_like))}
+
+
+def _accuracy(problem, state):
+    a = check_accuracy(problem, state)
+    return np.array([a.rms_plane, a.rms_z])
+
+
+def _all_methods(block, n_gcp, dem_name):
+    """Check-point RMS (plane, height) of no adjustment, the three explicit
+    methods (None where the bundle refuses) and the adaptive method."""
+    sc = make_scenario(block, n_gcp, dem_name)
+    prob, dem = sc.problem, sc.dem
+    start, _ = initial_state(prob, dem)
+    out = {"none": _accuracy(prob, start)}
+    p = planar_adjustment(prob, dem, state=start)
+    out["planar"] = _accuracy(prob, p.state)
+    out["planar+L1"] = _accuracy(prob, l1_refinement(prob, dem, p.state,
+                                                     L1Settings(precision=False)).state)
+    try:
+        out["bundle"] = _accuracy(prob, bundle_adjustment(prob, dem, state=start).state)
+    except IllConditionedError:
+        out["bundle"] = None
+    out["adaptive"] = _accuracy(prob, adaptive_adjustment(prob, dem, state=start).state)
+    return out
+
+
+def _check_row(out, factor):
+    """The adaptive method within ``factor`` of the best explicit method, in
+    plane and in height; and its 3D RMS at most 0.9 of no adjustment's."""
+    explicit = np.array([v for k, v in out.items() if k not in ("none", "adaptive")
+                         and v is not None])
+    best = explicit.min(axis=0)
+    got = out["adaptive"]
+    assert got[0] <= factor * best[0], (got, best, out)
+    assert got[1] <= factor * best[1], (got, best, out)
+    assert np.hypot(*got) <= 0.9 * np.hypot(*out["none"]), out
+
+
+def _views(block, name):
+    return stereo_beside_nadir(block) if name == "mixed" else subset(block, cameras=VIEWS[name])
+
+
+ROWS = [(p, v, d) for p in ("th1", "zy3") for v in ("N", "N+F", "mixed", "N+F+B")
+        for d in ("srtm_like", "aster_like")]
+#: In the quick suite: a weak, a stereo and a mixed block of each preset.
+FAST_ROWS = [("th1", "N", "srtm_like"), ("th1", "mixed", "srtm_like"),
+             ("zy3", "N+F", "srtm_like"), ("zy3", "N+F+B", "aster_like")]
+
+
+@pytest.mark.parametrize("preset,views,dem", FAST_ROWS)
+def test_adaptive_is_as_good_as_the_best_method(blocks, preset, views, dem):
+    """Within 5 % of the best explicit method in plane and in height (the
+    issue's criterion; figures of every row: scripts/methods_table.py)."""
+    _check_row(_all_methods(_views(blocks[preset], views), GCPS[preset], dem), 1.05)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset,views,dem", [r for r in ROWS if r not in FAST_ROWS])
+def test_adaptive_is_as_good_as_the_best_method_full(blocks, preset, views, dem):
+    _check_row(_all_methods(_views(blocks[preset], views), GCPS[preset], dem), 1.05)
+
+
+def test_bundle_adjusts_a_mixed_block_and_places_weak_points_on_the_dem(blocks):
+    """ZY-3-like stereo pair beside adjacent nadir scenes: points seen only by
+    nadir scenes are placed on the DEM (and counted in a warning), the
+    others intersected; the result beats no adjustment by far."""
+    sc = make_scenario(stereo_beside_nadir(blocks["zy3"]), 4, "srtm_like")
+    start, _ = initial_state(sc.problem, sc.dem)
+    r = bundle_adjustment(sc.problem, sc.dem, state=start)
+    assert r.converged
+    placed = [w for w in r.warnings if "placed on the DEM" in w]
+    assert len(placed) == 1
+    n_on_dem = int(np.sum(r.dem_share == 1.0))
+    free = sc.problem.role != Role.CONTROL
+    assert placed[0].startswith(f"{n_on_dem} of {int(free.sum())} ") and n_on_dem > 0
+    assert np.sum(r.dem_share[free] == 0.0) == free.sum() - n_on_dem > 0
+    on = r.dem_share == 1.0
+    assert np.allclose(r.state.h[on], sc.dem.sample(r.state.lon[on], r.state.lat[on]))
+    assert _accuracy(sc.problem, r.state)[0] < 0.2 * _accuracy(sc.problem, start)[0]
+
+
+def test_bundle_refuses_a_nadir_block_and_names_the_adaptive_method(blocks):
+    sc = make_scenario(subset(blocks["th1"], cameras=("NAD",)), 8, "srtm_like")
+    with pytest.raises(IllConditionedError, match="METHOD 3"):
+        bundle_adjustment(sc.problem, sc.dem)
+
+
+def test_heights_come_from_the_dem_or_the_rays_as_the_geometry_says(blocks):
+    weak = make_scenario(subset(blocks["th1"], cameras=("NAD",)), 8, "srtm_like")
+    strong = make_scenario(blocks["th1"], 8, "srtm_like")
+    r_weak = adaptive_adjustment(weak.problem, weak.dem)
+    r_strong = adaptive_adjustment(strong.problem, strong.dem)
+    tie_w = weak.problem.role != Role.CONTROL
+    tie_s = strong.problem.role != Role.CONTROL
+    assert np.all(height_source(weak.problem, r_weak)[tie_w] == "dem")
+    assert np.min(r_weak.dem_share[tie_w]) > 0.95
+    src = height_source(strong.problem, r_strong)
+    assert np.mean(src[tie_s] == "rays") > 0.9
+    assert set(src[~tie_s]) == {"survey"}
+
+
+def test_variance_components_recover_the_simulated_sigmas(blocks):
+    """Three-view TH-1-like block, start values far off (1 px for the 0.3 px
+    of simulated tie-point noise and the 0.5 px of the surveyed points, 20 m
+    for a DEM whose error is about 4.6 m): the estimates come close to the
+    truth, the two image sigmas within 10 %, the
+    DEM sigma between 0.7 times the DEM's error about its mean and its RMS
+    error at the points (its mean is mostly removed by the correction and
+    shared by all points, not random)."""
+    sc = make_scenario(blocks["th1"], 8, "srtm_like")
+    prob = replace(sc.problem, sigmas=replace(sc.problem.sigmas, image_tp=1.0, image_gcp=1.0,
+                                              dem=20.0))
+    r = adaptive_adjustment(prob, sc.dem)
+    assert r.sigma_px == pytest.approx(blocks["th1"].spec.image_sigma_tp, rel=0.10)
+    assert r.sigmas.image_gcp == pytest.approx(blocks["th1"].spec.image_sigma_gcp, rel=0.10)
+    free = prob.role != Role.CONTROL
+    err = sc.dem.sample(sc.truth[free, 0], sc.truth[free, 1]) - sc.truth[free, 2]
+    raw = float(np.sqrt(np.mean(err ** 2)))
+    centred = float(np.std(err))
+    assert 0.7 * centred < r.sigma_dem < raw, (r.sigma_dem, centred, raw)
+    fixed = adaptive_adjustment(prob, sc.dem, AdaptiveSettings(estimate_sigmas=False))
+    assert fixed.sigma_px is None and fixed.sigma_dem is None
+
+
+def _flat_problem(n_gcp, offset, noise, rng):
+    """A stand-in problem of GCPs over a flat DEM at 100 m: GCP heights
+    100 + offset + noise (metres)."""
+    from rpcblock.core.block import Problem
+    lon = 116.0 + rng.uniform(0, 0.2, n_gcp)
+    lat = 38.0 + rng.uniform(0, 0.2, n_gcp)
+    h = 100.0 + offset + noise * rng.standard_normal(n_gcp)
+    z = np.full((40, 40), 100.0)
+    dem = Dem(heights=z, geotransform=(115.9, 0.01, 0.0, 38.3, 0.0, -0.01), crs_wkt="",
+              path="flat")
+    prob = Problem(image_ids=[], rpcs=[], point_ids=np.array([f"G{k}" for k in range(n_gcp)]),
+                   role=np.full(n_gcp, Role.CONTROL), survey=np.stack([lon, lat, h], axis=1),
+                   obs_point=np.zeros(0, int), obs_image=np.zeros(0, int), sample=np.zeros(0),
+                   line=np.zeros(0), obs_row=np.zeros(0, int))
+    return prob, dem, h - 100.0
+
+
+def test_dem_correction_is_the_least_squares_offset_applied_as_far_as_significant(rng):
+    prob, dem, d = _flat_problem(8, 5.0, 1.0, rng)
+    c = estimate_dem_correction(prob, dem, sigma_dem=1.0)
+    assert c.estimate[0] == pytest.approx(np.mean(d), abs=1e-9)     # least squares, not L1
+    # sigma from the scatter (7 degrees of freedom) and the prior (2).
+    s2 = (np.sum((d - d.mean()) ** 2) + 2 * 1.0) / (7 + 2)
+    assert c.sigma[0] == pytest.approx(np.sqrt(s2 / 8), rel=1e-9)
+    assert c.applied[0] == pytest.approx(c.estimate[0] ** 3 / (c.estimate[0] ** 2
+                                                               + c.sigma[0] ** 2))
+    assert c.applied[0] > 0.95 * c.estimate[0]
+    assert np.isnan(c.estimate[1]) or c.applied[1] != 0.0
+    # Few GCPs on a rough DEM (3 GCPs, a 1 m offset under 5 m of scatter):
+    # over 400 draws the shrunk correction errs less than the plain
+    # estimate, and never gets a tilt from 3 GCPs.
+    err_est, err_applied = [], []
+    for k in range(400):
+        prob, dem, d = _flat_problem(3, 1.0, 5.0, np.random.default_rng(100 + k))
+        c = estimate_dem_correction(prob, dem, sigma_dem=5.0)
+        err_est.append(c.estimate[0] - 1.0)
+        err_applied.append(c.applied[0] - 1.0)
+        assert np.isnan(c.estimate[1]) and c.applied[1] == 0.0
+    mse_est = np.mean(np.square(err_est))
+    mse_applied = np.mean(np.square(err_applied))
+    assert mse_applied < 0.6 * mse_est, (mse_applied, mse_est)
+
+
+def test_adaptive_finds_blunders(blocks):
+    """5 % of the tie-point measurements moved by 20-100 px: the robust stage
+    leaves every one of them out, and the check points stay within 10 % of
+    the clean run."""
+    sc = make_scenario(subset(blocks["th1"], cameras=VIEWS["N+F"]), 8, "srtm_like")
+    prob = sc.problem
+    clean = _accuracy(prob, adaptive_adjustment(prob, sc.dem).state)
+    rng = np.random.default_rng(42)
+    tp = np.nonzero(prob.role[prob.obs_point] == Role.TIE)[0]
+    bad = rng.choice(tp, max(1, int(round(0.05 * tp.size))), replace=False)
+    size = rng.uniform(20, 100, bad.size)
+    angle = rng.uniform(0, 2 * np.pi, bad.size)
+    dirty = replace(prob, sample=prob.sample.copy(), line=prob.line.copy())
+    dirty.sample[bad] += size * np.cos(angle)
+    dirty.line[bad] += size * np.sin(angle)
+    r = adaptive_adjustment(dirty, sc.dem)
+    assert set(bad.tolist()) <= set(np.nonzero(r.flagged)[0].tolist())
+    got = _accuracy(dirty, r.state)
+    assert got[0] <= 1.10 * clean[0] and got[1] <= 1.10 * clean[1], (got, clean)

@@ -1,0 +1,190 @@
+"""The least-squares kernel against independent references: each configuration
+(planar, mixed bundle, DEM-weighted) against scipy.optimize.least_squares on
+the same objective, and its covariances against a dense inverse."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+from scipy.optimize._numdiff import approx_derivative
+
+from rpcblock.core.block import Role
+from rpcblock.core.geodesy import metres_per_degree
+from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, iterate
+from rpcblock.core.simulate.block import generate, subset, th1_like
+from rpcblock.core.simulate.scenario import make_scenario
+
+TIGHT = LsqSettings(max_iterations=60, tol_plane=1e-8, tol_height=1e-8, tol_bias=1e-8,
+                    huber_k=None, precision=True)
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    """TH-1-like forward + nadir with 8 GCPs: points of the stereo pair and
+    points seen only by nadir scenes (weak), small enough for a dense
+    reference."""
+    spec = replace(th1_like(), dems=tuple(d for d in th1_like().dems if d.name == "srtm_like"),
+                   n_gcp=14, n_tp=16)
+    block = subset(generate(spec), cameras=("NAD", "FWD"))
+    sc = make_scenario(block, 8, "srtm_like")
+    state, _ = initial_state(sc.problem, sc.dem)
+    return sc.problem, sc.dem, state
+
+
+def _reference(problem, dem, state, models, dem_at=None):
+    """Minimise the configuration's objective with scipy (numerical Jacobian).
+
+    Unknowns: the active normalised bias parameters and, per point, east /
+    north (metres, at that point's start latitude) and up, or east / north
+    only for points on the DEM and for GCPs of the planar configuration.
+    ``dem_at`` (P, 2): lon, lat where the DEM height observations of the
+    DEM-weighted points are read (the kernel's fixed point: the DEM observes
+    the height at the adjusted position)."""
+    I, P = problem.n_images, problem.n_points
+    active = list(problem.bias_model.active)
+    k = len(active)
+    ctl = problem.role == Role.CONTROL
+    on_dem = (models == PointModel.ON_DEM) & ~ctl
+    weighted = (models == PointModel.DEM_WEIGHTED) & ~ctl
+    planar = bool(np.all(on_dem | ctl))
+    has_up = ~on_dem & ~(ctl & planar)
+    mx0, my0 = metres_per_degree(state.lat)
+    sigma = problem.obs_sigma()
+    sn, ln = problem.normalised_image_coords()
+    wb = 1.0 / problem.sigmas.bias_vector()[active]
+    up_index = np.cumsum(has_up) - 1
+    n_up = int(has_up.sum())
+
+    def unpack(x):
+        bias = np.zeros((I, 6))
+        bias[:, active] = x[:I * k].reshape(I, k)
+        en = x[I * k:I * k + 2 * P].reshape(P, 2)
+        up = np.zeros(P)
+        up[has_up] = x[I * k + 2 * P:]
+        lon = state.lon + en[:, 0] / mx0
+        lat = state.lat + en[:, 1] / my0
+        h = state.h + up
+        h = np.where(on_dem, dem.sample(lon, lat), h)
+        return bias, lon, lat, h
+
+    def fun(x):
+        bias, lon, lat, h = unpack(x)
+        res = []
+        for axis, k0, coord in ((0, 0, problem.sample), (1, 3, problem.line)):
+            comp = np.empty(problem.n_obs)
+            for j, rpc in enumerate(problem.rpcs):
+                sel = problem.obs_image == j
+                p = problem.obs_point[sel]
+                s, l = rpc.project(lon[p], lat[p], h[p])
+                comp[sel] = (s, l)[axis]
+            b = bias[problem.obs_image]
+            corr = b[:, k0] + b[:, k0 + 1] * sn + b[:, k0 + 2] * ln
+            res.append((coord - comp - corr) / sigma)
+        res.append(-x[:I * k] * np.tile(wb, I))
+        mx, my = metres_per_degree(lat[ctl])
+        res.append((problem.survey[ctl, 0] - lon[ctl]) * mx / problem.sigmas.gcp_plane)
+        res.append((problem.survey[ctl, 1] - lat[ctl]) * my / problem.sigmas.gcp_plane)
+        if not planar:
+            res.append((problem.survey[ctl, 2] - h[ctl]) / problem.sigmas.gcp_height)
+        if weighted.any():
+            hd = dem.sample(dem_at[weighted, 0], dem_at[weighted, 1])
+            res.append((hd - h[weighted]) / problem.sigmas.dem)
+        return np.concatenate(res)
+
+    x0 = np.zeros(I * k + 2 * P + n_up)
+    # Central differences: with forward differences the block's flat
+    # directions (DEM-held heights) are resolved to 1e-4 m only.
+    sol = least_squares(fun, x0, jac="3-point", method="trf", x_scale="jac", xtol=1e-15,
+                        ftol=1e-15, gtol=1e-15, max_nfev=500)
+    sol.objective = fun
+
+    def pack(st):
+        en = np.stack([(st.lon - state.lon) * mx0, (st.lat - state.lat) * my0], axis=1)
+        return np.concatenate([st.bias[:, active].ravel(), en.ravel(),
+                               (st.h - state.h)[has_up]])
+    sol.pack = pack
+    return unpack(sol.x), sol, up_index, has_up
+
+
+def _compare(problem, result, ref):
+    """Within 5e-6 m and 1e-6 px of the reference's solution, at the same
+    objective value (1e-12 relative). Not closer: along the block's flattest
+    direction (the DEM-weighted heights) the two solutions, 2e-6 m apart,
+    have objectives equal to 2e-14 relative, the rounding of the sum."""
+    (bias, lon, lat, h), sol, _, _ = ref
+    cost = 0.5 * float(np.sum(sol.objective(sol.pack(result.state)) ** 2))
+    assert cost == pytest.approx(sol.cost, rel=1e-12)
+    mx, my = metres_per_degree(lat)
+    de = (result.state.lon - lon) * mx
+    dn = (result.state.lat - lat) * my
+    dh = result.state.h - h
+    assert np.max(np.abs(de)) < 5e-6 and np.max(np.abs(dn)) < 5e-6, (de, dn)
+    assert np.max(np.abs(dh)) < 5e-6, dh
+    assert np.max(np.abs(result.state.bias - bias)) < 1e-6
+
+
+def _models(problem, kind):
+    free = problem.role != Role.CONTROL
+    if kind == "planar":
+        return np.full(problem.n_points, PointModel.ON_DEM)
+    if kind == "dem_weighted":
+        return np.full(problem.n_points, PointModel.DEM_WEIGHTED)
+    # The bundle's mixed configuration: every third tie or check point on
+    # the DEM, the others intersected.
+    on = free & (np.arange(problem.n_points) % 3 == 0)
+    return np.where(on, PointModel.ON_DEM, PointModel.FREE)
+
+
+@pytest.mark.parametrize("kind", ["planar", "bundle", "dem_weighted"])
+def test_kernel_reaches_the_least_squares_optimum(mixed, kind):
+    """Same objective and solution as an independent solver on the same
+    observations (see ``_compare`` for the tolerance)."""
+    problem, dem, state = mixed
+    models = _models(problem, kind)
+    if kind == "bundle":
+        on = models == PointModel.ON_DEM
+        assert on.any() and (models == PointModel.FREE).any()     # really mixed
+    result = iterate(problem, dem, models, TIGHT, state, kind)
+    assert result.converged
+    dem_at = np.stack([result.state.lon, result.state.lat], axis=1)
+    ref = _reference(problem, dem, state, models, dem_at)
+    assert ref[1].success
+    _compare(problem, result, ref)
+    # The reference started from the kernel's start: a kernel that did not
+    # move would fail (the biases are metres to tens of metres).
+    assert np.max(np.abs(result.state.bias)) > 0.1
+
+
+@pytest.mark.parametrize("kind", ["planar", "dem_weighted"])
+def test_covariances_equal_a_dense_inverse(mixed, kind):
+    """Cofactors of the bias parameters and of the points from the Schur
+    solver against the inverse of the dense normal matrix J^T J, J the
+    central-difference Jacobian of the reference's normalised residuals at
+    the kernel's solution. Tolerance 1e-4 relative: the central differences
+    straddle DEM cell edges, where the bilinear surface bends (measured
+    7e-6 at the kernel's solution, 1e-4 at the reference's, 3e-8 at a
+    solution iterated to 1e-10 m); dropping the camera term of the point
+    covariance changes the sigmas by percents. Not trf's returned Jacobian:
+    that is of its last step (off by up to 7 %)."""
+    problem, dem, state = mixed
+    models = _models(problem, kind)
+    result = iterate(problem, dem, models, TIGHT, state, kind)
+    dem_at = np.stack([result.state.lon, result.state.lat], axis=1)
+    ref = _reference(problem, dem, state, models, dem_at)
+    _, sol, up_index, has_up = ref
+    J = approx_derivative(sol.objective, sol.pack(result.state), method="3-point")
+    Q = np.linalg.inv(J.T @ J)
+    I, P = problem.n_images, problem.n_points
+    k = len(problem.bias_model.active)
+    s0 = result.sigma0
+    q_bias = np.sqrt(np.diag(Q)[:I * k]).reshape(I, k)
+    got = result.bias_sigma[:, list(problem.bias_model.active)] / s0
+    assert np.allclose(got, q_bias, rtol=1e-4), np.max(np.abs(got / q_bias - 1))
+    q_e = np.sqrt(np.diag(Q)[I * k:I * k + 2 * P:2])
+    q_n = np.sqrt(np.diag(Q)[I * k + 1:I * k + 2 * P:2])
+    assert np.allclose(result.point_sigma[:, 0] / s0, q_e, rtol=1e-4)
+    assert np.allclose(result.point_sigma[:, 1] / s0, q_n, rtol=1e-4)
+    if kind == "dem_weighted":
+        q_u = np.sqrt(np.diag(Q)[I * k + 2 * P:])
+        assert np.allclose(result.point_sigma[has_up, 2] / s0, q_u, rtol=1e-4)
