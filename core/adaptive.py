@@ -56,6 +56,12 @@ PRIOR_DOF = 2.0
 #: check points worse on every row of scripts/methods_table.py --seeds 5,
 #: by up to 20 % in planimetry.)
 MIN_REDUNDANCY = 3.0
+#: GCPs needed for a DEM correction: with two, the DEM's local error at
+#: them passes for a block offset (measured on the TH-1-like nadir block,
+#: ASTER-like DEM: the two GCPs sit where the DEM is 16 and 12 m low, the
+#: block's mean error is 4 m; corrected by their 14 m the check-point height
+#: RMS was 10.4 m against the DEM's own 7.0 m).
+MIN_GCPS_DEM_CORRECTION = 3
 #: Sigmas are limited to this factor of their start values (either way).
 MAX_SIGMA_FACTOR = 20.0
 #: The robust stage converges to this multiple of the thresholds.
@@ -112,16 +118,17 @@ def estimate_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     clear one kept, so that a few GCPs on a rough DEM cannot make heights
     worse than no correction.
 
-    Returns None without GCPs (or without DEM values at them).
+    Returns None with fewer than MIN_GCPS_DEM_CORRECTION GCPs (with a DEM
+    value).
     """
     ctl = problem.role == Role.CONTROL
     lon, lat = frame_lonlat if frame_lonlat is not None else (None, None)
-    if not ctl.any():
+    if ctl.sum() < MIN_GCPS_DEM_CORRECTION:
         return None
     g_lon, g_lat, g_h = problem.survey[ctl, 0], problem.survey[ctl, 1], problem.survey[ctl, 2]
     d = g_h - dem.sample(g_lon, g_lat)
     ok = np.isfinite(d)
-    if not ok.any():
+    if ok.sum() < MIN_GCPS_DEM_CORRECTION:
         return None
     g_lon, g_lat, d = g_lon[ok], g_lat[ok], d[ok]
     if lon is None:
@@ -233,10 +240,14 @@ class _VarianceEstimator:
         else:
             f_new = _component(c.omega_img, c.r_img, f_img, 1.0)
             f_srv_new = f_new * f_srv / f_img
-        r_dem = c.r_dem + max(self.gcp.size - self.n_par, 0.0)
+        # The GCP height differences join the DEM group when they have
+        # redundancy of their own (two GCPs' local DEM errors are no sigma).
+        r_gcp = self.gcp.size - self.n_par
+        gcp = self.gcp if r_gcp >= MIN_REDUNDANCY else self.gcp[:0]
+        r_dem = c.r_dem + (r_gcp if gcp.size else 0.0)
         s_dem = s.dem
         if r_dem >= MIN_REDUNDANCY:
-            omega = c.omega_dem + float(np.sum((self.gcp / s_dem) ** 2))
+            omega = c.omega_dem + float(np.sum((gcp / s_dem) ** 2))
             s_new = _component(omega, r_dem, s_dem, self.start.dem)
         else:
             s_new, self.dem_fixed = s_dem, True

@@ -43,8 +43,10 @@ def build(path):
         QgsProcessingParameterNumber("DEM_SIGMA", "DEM height sigma (metres)", type=NUMBER_DOUBLE,
                                      defaultValue=5.0),
         QgsProcessingParameterEnum("METHOD", "Method",
-                                   options=["Planar", "Planar + L1", "3D bundle adjustment"],
-                                   defaultValue=1),
+                                   options=["Planar", "Planar + L1", "3D bundle adjustment",
+                                            "Adaptive: 3D points with DEM heights as "
+                                            "observations"],
+                                   defaultValue=3),
         QgsProcessingParameterNumber("RESOLUTION", "Orthoimage resolution (metres)",
                                      type=NUMBER_DOUBLE, defaultValue=5.0),
     ]

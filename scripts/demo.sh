@@ -17,20 +17,22 @@ echo "== simulating the TH-1-like sample block into $BLOCK"
   > "$OUT/simulate.json"
 images=()
 for f in "$BLOCK"/images/*.vrt; do images+=("IMAGES=$f"); done
-echo "== geo-positioning the weak-convergence block: planar + L1, 8 GCPs, SRTM-like DEM"
+echo "== geo-positioning the weak-convergence block: adaptive method (default), 8 GCPs, SRTM-like DEM"
 "$QP" --json run rpcblock:geoposition -- "${images[@]}" MEASUREMENTS="$BLOCK/measurements.csv" \
   GCPS="$BLOCK/gcps.gpkg" CHECKPOINTS="$BLOCK/checkpoints.gpkg" DEM="$BLOCK/dems/srtm_like.tif" \
-  DEM_VERTICAL=0 DEM_SIGMA=4.5 METHOD=1 OUTPUT_POINTS="$OUT/points.gpkg" \
+  DEM_VERTICAL=0 DEM_SIGMA=5 OUTPUT_POINTS="$OUT/points.gpkg" \
   OUTPUT_IMAGES="$OUT/images.csv" OUTPUT_RESIDUALS="$OUT/residuals.csv" \
   OUTPUT_RPC_FOLDER="$OUT/refined_rpc" OUTPUT_REPORT="$OUT/report.html" > "$OUT/geoposition.json"
 .venv/bin/python - "$OUT/geoposition.json" "$BLOCK/block.json" <<'PY'
 import json, sys
 r = json.load(open(sys.argv[1]))["results"]
 b = json.load(open(sys.argv[2]))
-print(f"check points: {r['N_CHECK']}   converged: {bool(r['CONVERGED'])} after {r['ITERATIONS']} L1 iterations")
+print(f"check points: {r['N_CHECK']}   converged: {bool(r['CONVERGED'])} after {r['ITERATIONS']} iterations")
 print(f"RMS X {r['RMS_X']:.2f} m   Y {r['RMS_Y']:.2f} m   plane {r['RMS_PLANE']:.2f} m   height {r['RMS_Z']:.2f} m")
 print(f"(nadir GSD 5 m; SRTM-like DEM RMS error at the block's points {b['dems']['srtm_like']['rms_error_at_points_m']:.2f} m; "
       f"image residual RMS {r['RMS_PX']:.2f} px; sigma0 {r['SIGMA0']:.2f})")
+print(f"estimated sigmas: tie points {r['SIGMA_PX']:.3f} px, DEM heights {r['SIGMA_DEM_M']:.2f} m; "
+      f"DEM correction applied {r['DEM_BIAS_M']:.2f} m")
 print("outputs:", r["OUTPUT_POINTS"], r["OUTPUT_IMAGES"], r["OUTPUT_RESIDUALS"])
 print("refined RPCs:", r["OUTPUT_RPC_FOLDER"], " report:", r["OUTPUT_REPORT"])
 PY

@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Check-point accuracy of weak-convergence blocks in the layout of the seed
 paper's Table 4: nadir images only, free network and 2, 4, 8 GCPs (paper
-layout), fine, SRTM-like and ASTER-like DEMs, planar and planar + L1, and the
-3D bundle adjustment reported as failing where it must. Affine bias model,
+layout), fine, SRTM-like and ASTER-like DEMs, planar and planar + L1 (the L1
+solution, the paper's estimator), the adaptive method, and the 3D bundle
+adjustment reported as failing where it must. Affine bias model,
 shift only with one or two GCPs (as rpcblock:geoposition does).
 
 Usage: .venv/bin/python scripts/table4.py [--preset TH-1-like ZY-3-like] [--json out.json]
@@ -19,6 +20,7 @@ import numpy as np
 
 def main(argv=None):
     from rpcblock.core.accuracy import check_accuracy
+    from rpcblock.core.adaptive import adaptive_adjustment
     from rpcblock.core.block import BiasModel, supported_bias_model
     from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
     from rpcblock.core.l1 import l1_refinement
@@ -40,8 +42,8 @@ def main(argv=None):
         print(f"\n### {preset}: {len(nadir.images)} nadir images, nadir GSD {gsd} m "
               f"(block generated in {time.perf_counter() - t0:.1f} s)\n")
         print("| DEM | GCPs | DEM RMS at check pts | planar X | Y | plane | Z | planar+L1 X | Y | "
-              "plane | Z | DEM offset | bundle |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+              "plane | Z | DEM offset | adaptive plane | Z | bundle |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for dem_name in ("fine", "srtm_like", "aster_like"):
             for n in args.gcps:
                 model, _ = supported_bias_model(BiasModel.AFFINE, n)
@@ -53,6 +55,7 @@ def main(argv=None):
                 a = check_accuracy(sc.problem, p.state)
                 r = l1_refinement(sc.problem, sc.dem, p.state)
                 b = check_accuracy(sc.problem, r.state)
+                c = check_accuracy(sc.problem, adaptive_adjustment(sc.problem, sc.dem).state)
                 try:
                     bundle_adjustment(sc.problem, sc.dem)
                     bundle = "ran (should have refused)"
@@ -62,13 +65,16 @@ def main(argv=None):
                        "dem_rms_check_m": dem_rms,
                        "planar": {k: getattr(a, k) for k in ("rms_x", "rms_y", "rms_plane", "rms_z")},
                        "l1": {k: getattr(b, k) for k in ("rms_x", "rms_y", "rms_plane", "rms_z")},
+                       "adaptive": {k: getattr(c, k) for k in ("rms_x", "rms_y", "rms_plane",
+                                                               "rms_z")},
                        "dem_offset_m": float(r.state.dem_bias[0]), "bundle": bundle,
                        "planar_converged": p.converged, "l1_converged": r.converged}
                 rows.append(row)
                 f = lambda v: f"{v:.2f}"  # noqa: E731
                 print(f"| {dem_name} | {n} | {f(dem_rms)} | {f(a.rms_x)} | {f(a.rms_y)} | "
                       f"{f(a.rms_plane)} | {f(a.rms_z)} | {f(b.rms_x)} | {f(b.rms_y)} | "
-                      f"{f(b.rms_plane)} | {f(b.rms_z)} | {f(row['dem_offset_m'])} | {bundle} |")
+                      f"{f(b.rms_plane)} | {f(b.rms_z)} | {f(row['dem_offset_m'])} | "
+                      f"{f(c.rms_plane)} | {f(c.rms_z)} | {bundle} |")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1)

@@ -90,7 +90,10 @@ def small_block_cli(tmp_path_factory):
 
 def test_main_job_through_qgis_process(tmp_path):
     """The README's main job: simulate the TH-1-like weak block, then
-    rpcblock:geoposition; every documented result is in the JSON."""
+    rpcblock:geoposition with its default method (adaptive); every
+    documented result is in the JSON, and the check points are at least as
+    good as the planar adjustment's on the same block (METHOD 0, the
+    adaptive method's weak-geometry limit)."""
     profile = _fresh_profile(tmp_path, ROOT)
     block = tmp_path / "block"
     sim = _simulate(profile, block)
@@ -98,10 +101,13 @@ def test_main_job_through_qgis_process(tmp_path):
     images = sorted((block / "images").iterdir())
     res = _geoposition(profile, block, images, tmp_path)
     for key in ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "N_CHECK", "ITERATIONS", "CONVERGED",
-                "RMS_PX"):
+                "RMS_PX", "SIGMA_PX", "SIGMA_DEM_M"):
         assert key in res, key
     assert res["N_CHECK"] == 18 and res["CONVERGED"] == 1
-    assert res["RMS_PLANE"] < 7.5 and res["RMS_PX"] < 1.0
+    (tmp_path / "planar").mkdir()
+    planar = _geoposition(profile, block, images, tmp_path / "planar", "METHOD=0")
+    assert res["RMS_PLANE"] <= planar["RMS_PLANE"] and res["RMS_Z"] <= planar["RMS_Z"]
+    assert res["RMS_PX"] < 1.0
     assert (tmp_path / "i.csv").exists() and (tmp_path / "r.csv").exists()
 
     # Determinism: a second simulation and a second adjustment, in fresh
@@ -128,14 +134,15 @@ def _simulate(profile, folder):
                              "CAMERAS=1", "DEMS=1", f"OUTPUT_FOLDER={folder}")
 
 
-def _geoposition(profile, block, images, out):
-    """rpcblock:geoposition (planar + L1) on a simulated block; outputs p.gpkg,
+def _geoposition(profile, block, images, out, *extra):
+    """rpcblock:geoposition (default method unless ``extra`` says otherwise)
+    on a simulated block, as the README's main job runs it; outputs p.gpkg,
     i.csv, r.csv in ``out``; returns the results."""
     return qgis_process_json(
         profile, "run", "rpcblock:geoposition", "--", *[f"IMAGES={p}" for p in images],
         f"MEASUREMENTS={block / 'measurements.csv'}", f"GCPS={block / 'gcps.gpkg'}",
         f"CHECKPOINTS={block / 'checkpoints.gpkg'}", f"DEM={block / 'dems' / 'srtm_like.tif'}",
-        "DEM_VERTICAL=0", "DEM_SIGMA=4.5", "METHOD=1", f"OUTPUT_POINTS={out / 'p.gpkg'}",
+        "DEM_VERTICAL=0", "DEM_SIGMA=5", *extra, f"OUTPUT_POINTS={out / 'p.gpkg'}",
         f"OUTPUT_IMAGES={out / 'i.csv'}", f"OUTPUT_RESIDUALS={out / 'r.csv'}")["results"]
 
 
