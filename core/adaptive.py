@@ -87,7 +87,7 @@ class AdaptiveSettings:
         Estimates of the variance components (one per iteration) after which
         they are taken as settled.
     tol_sigma : float
-        Relative change of both sigmas below which the estimation stops.
+        Relative change of every sigma below which the estimation stops.
     dem_correction : bool
         Estimate and apply the DEM correction from the GCP heights.
     """
@@ -306,10 +306,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         ls = LsqSettings(max_iterations=settings.max_iterations,
                          tol_plane=settings.tol_plane * tol, tol_height=settings.tol_height * tol,
                          tol_bias=settings.tol_bias * tol, huber_k=huber_k, precision=precision)
-        cb = None
-        if progress is not None:
-            def cb(f):
-                return progress(frac0 + (frac1 - frac0) * f)
+        cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
         return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, reweigh=reweigh)
 
     timings = {}

@@ -17,7 +17,6 @@ points ``PointModel.FREE``, the others ``PointModel.ON_DEM``.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -28,7 +27,7 @@ from .angles import lines_of_sight
 from .block import Problem, Role, State, linearise
 from .dem import Dem
 from .errors import RpcBlockError
-from .lsq import AdjustmentResult, LsqSettings, PointModel, initial_state, iterate
+from .lsq import HUBER_K, AdjustmentResult, LsqSettings, PointModel, initial_state, iterate
 from .normal import _accumulate, _outer_sum
 
 #: Smallest share of the tie and check points that must be intersected by
@@ -67,7 +66,7 @@ class BundleSettings:
     tol_bias: float = 1e-4
     min_angle: float = 5.0
     max_condition: float = 1e5
-    huber_k: Optional[float] = 3.0
+    huber_k: Optional[float] = HUBER_K
     precision: bool = True
 
 

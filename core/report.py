@@ -22,6 +22,7 @@ from .accuracy import check_accuracy, per_image_rms
 from .angles import AngleTable
 from .block import PARAM_NAMES, Problem, Role, to_pixel_params
 from .geodesy import metres_per_degree
+from .lsq import FLAG_K
 
 CSS = """
 body{font-family:'DejaVu Sans',Arial,sans-serif;margin:2em auto;max-width:1100px;color:#222;
@@ -190,7 +191,8 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
         parts.append(_table(["point", "image", "row", "v sample (px)", "v line (px)",
                              "standardised", "status"], rows, left=2))
     else:
-        parts.append("<div class='ok'>No measurement has a standardised residual above 4.</div>")
+        parts.append("<div class='ok'>No measurement has a standardised residual above "
+                     f"{FLAG_K:g}.</div>")
     parts.append("</body></html>")
     tmp = path + ".part"
     with open(tmp, "w", encoding="utf-8") as f:

@@ -72,6 +72,29 @@ def test_bundle_stops_inside_its_first_step(scenario):
     assert c.calls == 3          # two checks passed, the third stops it: all in the first iteration
 
 
+@pytest.mark.parametrize("stage", ["huber", "least squares"])
+def test_adaptive_stops_in_its_robust_and_its_least_squares_stage(scenario, stage):
+    """A request honoured at the next poll: in the first step of the Huber
+    stage (progress 0-30 %), and in the least-squares stage (60-100 %)."""
+    from rpcblock.core.adaptive import adaptive_adjustment
+    p, dem = scenario.problem, scenario.dem
+    state, _ = initial_state(p, dem)
+    seen = []
+    adaptive_adjustment(p, dem, state=state, progress=lambda f: seen.append(f) and False)
+    first_ls = next(k for k, f in enumerate(seen) if f >= 0.6)
+    after = 1 if stage == "huber" else first_ls + 2
+    c = Canceller(after=after)
+    fractions = []
+
+    def progress(f):
+        fractions.append(f)
+        return c(f)
+    with pytest.raises(CancelledError):
+        adaptive_adjustment(p, dem, state=state, progress=progress)
+    assert c.calls == after
+    assert (fractions[-1] <= 0.3) if stage == "huber" else (fractions[-1] >= 0.6)
+
+
 def test_l1_is_interrupted_inside_a_linear_program(scenario):
     p, dem = scenario.problem, scenario.dem
     state, _ = initial_state(p, dem)
