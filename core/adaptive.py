@@ -15,9 +15,11 @@ geometry without the user choosing:
 
 Steps:
 
-1. The DEM correction ``c`` (offset, and a tilt where the GCPs span the
-   block) from the GCP heights by least squares, each coefficient shrunk by
-   its significance (:func:`estimate_dem_correction`).
+1. The DEM correction ``c`` is estimated with the adjustment, by least
+   squares, from the GCP heights and from the points whose rays see their
+   heights (an offset; a tilt where the GCPs alone find one significant,
+   :func:`fit_dem_correction`), under a weak zero-mean prior. With fewer
+   than three GCPs the DEM is the height datum and is not corrected.
 2. A robust stage that finds blunders: Huber iterations (and, with
    ``robust="l1"``, L1 programs from their result); measurements with
    standardised residuals above the flag threshold are left out.
@@ -38,10 +40,11 @@ from typing import Callable, Optional
 import numpy as np
 
 from .block import Problem, Role, State
-from .dem import CorrectedDem, Dem
+from .dem import Dem
 from .geodesy import metres_per_degree
-from .lsq import (FLAG_K, L1_FLAG_K, HUBER_K, AdjustmentResult, DemCorrection, LsqSettings,
-                  PointModel, initial_state, iterate, standardised)
+from .lsq import (FLAG_K, L1_FLAG_K, HUBER_K, AdjustmentResult, DemCorrection,
+                  DemCorrectionModel, LsqSettings, PointModel, initial_state, iterate,
+                  standardised)
 
 #: A coefficient of the DEM tilt is estimated only when the GCPs span at
 #: least this share of the block's extent along its axis (else the tilt is
@@ -89,7 +92,7 @@ class AdaptiveSettings:
     tol_sigma : float
         Relative change of every sigma below which the estimation stops.
     dem_correction : bool
-        Estimate and apply the DEM correction from the GCP heights.
+        Estimate the DEM correction with the adjustment (3 GCPs or more).
     """
 
     max_iterations: int = 30
@@ -104,19 +107,29 @@ class AdaptiveSettings:
     dem_correction: bool = True
 
 
-def estimate_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
-                            frame_lonlat=None) -> Optional[DemCorrection]:
-    """DEM correction from the GCP heights by least squares.
+#: Prior sigma of the DEM offset, in DEM sigmas; the tilts' is that over
+#: the block's half extent.
+CORRECTION_PRIOR = 2.0
+#: A tilt of the DEM is estimated where the GCPs alone find it this many
+#: sigmas from zero.
+TILT_SIGNIFICANCE = 2.0
+
+
+def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
+                       frame_lonlat=None) -> Optional[DemCorrection]:
+    """DEM correction from the GCP heights alone, by least squares: the
+    choice of the terms the adjustment estimates.
 
     The differences ``h_GCP - DEM(lon, lat)`` (metres, ellipsoidal heights)
-    give an offset, and a tilt east and north (metres per km about the block
-    centre) where at least 5 GCPs span TILT_SPAN of the block along that
-    axis. Their sigma combines the scatter of the differences (n - p degrees
-    of freedom) with the a-priori ``sigma_dem`` (PRIOR_DOF degrees of
-    freedom). Each coefficient is applied shrunk by its significance,
-    ``c * c^2 / (c^2 + sigma_c^2)``: an offset of one sigma is halved, a
-    clear one kept, so that a few GCPs on a rough DEM cannot make heights
-    worse than no correction.
+    give an offset, and a tilt east and north (metres per km about the
+    centre of ``frame_lonlat``, the points' lon, lat, or of the GCPs) where
+    at least 5 GCPs span TILT_SPAN of the block along that axis. Their sigma
+    combines the scatter of the differences (n - p degrees of freedom) with
+    the a-priori ``sigma_dem`` (PRIOR_DOF degrees of freedom). ``applied``
+    holds the terms worth estimating: the offset, and a tilt only where it
+    is TILT_SIGNIFICANCE sigmas or more (the tilts a few GCPs suggest are
+    mostly their local DEM errors: on the TH-1-like nadir block, 8 GCPs,
+    five seeds, estimating them cost 0.5 m of check-point height RMS).
 
     Returns None with fewer than MIN_GCPS_DEM_CORRECTION GCPs (with a DEM
     value).
@@ -159,18 +172,31 @@ def estimate_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     sig = np.full(3, np.nan)
     est[which] = coef
     sig[which] = np.sqrt(np.diag(cov))
-    applied = np.zeros(3)
-    applied[which] = coef * coef ** 2 / (coef ** 2 + sig[which] ** 2)
-    after = d - X @ applied[which]
+    keep = np.zeros(3, bool)
+    keep[0] = True
+    keep[1:] = np.isfinite(est[1:]) & (np.abs(np.nan_to_num(est[1:]))
+                                       >= TILT_SIGNIFICANCE * np.nan_to_num(sig[1:]))
+    applied = np.where(keep, np.nan_to_num(est), 0.0)
     return DemCorrection(lon0=lon0, lat0=lat0, estimate=est, sigma=sig, applied=applied,
-                         n_gcp=int(d.size), residual_rms=float(np.sqrt(np.mean(after ** 2))))
+                         n_gcp=int(d.size), residual_rms=float(np.sqrt(np.mean(res ** 2))))
 
 
-def _gcp_dem_residuals(problem, dem):
-    """Surveyed GCP height minus (corrected) DEM height (metres)."""
-    ctl = problem.role == Role.CONTROL
-    d = problem.survey[ctl, 2] - dem.sample(problem.survey[ctl, 0], problem.survey[ctl, 1])
-    return d[np.isfinite(d)]
+def correction_model(problem: Problem, dem: Dem, state: State) -> Optional[DemCorrectionModel]:
+    """The DEM correction to estimate with the adjustment, about the block
+    centre: the terms ``fit_dem_correction`` keeps, with zero-mean priors
+    (CORRECTION_PRIOR DEM sigmas for the offset, that over the block's half
+    extent for a tilt). None with fewer than MIN_GCPS_DEM_CORRECTION GCPs:
+    without GCPs the DEM is the height datum."""
+    fit = fit_dem_correction(problem, dem, problem.sigmas.dem, (state.lon, state.lat))
+    if fit is None:
+        return None
+    mx, my = metres_per_degree(fit.lat0)
+    half_e = max(float(np.ptp(state.lon)) * mx / 2000.0, 1e-3)
+    half_n = max(float(np.ptp(state.lat)) * my / 2000.0, 1e-3)
+    tau = CORRECTION_PRIOR * problem.sigmas.dem
+    terms = tuple(t for t in range(3) if t == 0 or fit.applied[t] != 0.0)
+    return DemCorrectionModel(lon0=fit.lon0, lat0=fit.lat0, terms=terms,
+                              prior_sigma=np.array([tau, tau / half_e, tau / half_n]))
 
 
 def _with_sigmas_from(problem: Problem, start, f_tie: float, f_surveyed: float,
@@ -209,15 +235,8 @@ class _VarianceEstimator:
     Settled when every sigma changes by less than ``tol`` (relative) in one
     estimate, or after ``max_rounds``."""
 
-    def __init__(self, problem, dem, corr, tol, max_rounds):
+    def __init__(self, problem, tol, max_rounds):
         self.start = problem.sigmas
-        self.gcp = _gcp_dem_residuals(problem, dem)
-        self.n_par = 0.0
-        if corr is not None:
-            # Effective parameters of the shrunk DEM correction.
-            est = np.where(np.isfinite(corr.estimate), corr.estimate, 0.0)
-            self.n_par = float(np.sum(np.where(est != 0, corr.applied / np.where(
-                est != 0, est, 1.0), 0.0)))
         self.tol, self.max_rounds = tol, max_rounds
         self.rounds, self.settled, self.dem_fixed = 0, False, False
 
@@ -240,15 +259,9 @@ class _VarianceEstimator:
         else:
             f_new = _component(c.omega_img, c.r_img, f_img, 1.0)
             f_srv_new = f_new * f_srv / f_img
-        # The GCP height differences join the DEM group when they have
-        # redundancy of their own (two GCPs' local DEM errors are no sigma).
-        r_gcp = self.gcp.size - self.n_par
-        gcp = self.gcp if r_gcp >= MIN_REDUNDANCY else self.gcp[:0]
-        r_dem = c.r_dem + (r_gcp if gcp.size else 0.0)
         s_dem = s.dem
-        if r_dem >= MIN_REDUNDANCY:
-            omega = c.omega_dem + float(np.sum((gcp / s_dem) ** 2))
-            s_new = _component(omega, r_dem, s_dem, self.start.dem)
+        if c.r_dem >= MIN_REDUNDANCY:
+            s_new = _component(c.omega_dem, c.r_dem, s_dem, self.start.dem)
         else:
             s_new, self.dem_fixed = s_dem, True
         s_lin = s.bias_linear
@@ -286,19 +299,15 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     AdjustmentResult
         method "adaptive"; ``sigma_px`` (tie-point measurements, pixels) and
         ``sigma_dem`` (metres) are the estimates, ``dem_correction`` the DEM
-        correction, also in ``state.dem_bias`` (as applied).
+        correction with its sigmas, also in ``state.dem_bias``.
     """
     t0 = time.perf_counter()
     if state is None:
         state, _ = initial_state(problem, dem)
+    state = state.copy()
+    state.dem_bias = np.zeros(3)
     warnings = []
-    corr = None
-    work_dem = dem
-    if settings.dem_correction:
-        corr = estimate_dem_correction(problem, dem, problem.sigmas.dem,
-                                       (state.lon, state.lat))
-        if corr is not None and np.any(corr.applied != 0):
-            work_dem = CorrectedDem(dem, corr.lon0, corr.lat0, corr.applied)
+    model = correction_model(problem, dem, state) if settings.dem_correction else None
     models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
 
@@ -307,7 +316,8 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
                          tol_plane=settings.tol_plane * tol, tol_height=settings.tol_height * tol,
                          tol_bias=settings.tol_bias * tol, huber_k=huber_k, precision=precision)
         cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
-        return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, reweigh=reweigh)
+        return iterate(prob, dem, models, ls, st, "adaptive", cb, ex, reweigh=reweigh,
+                       dem_correction=model)
 
     timings = {}
     history = []
@@ -321,13 +331,15 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         robust_flags = rob.std_residual > FLAG_K
         if settings.robust == "l1":
             from .l1 import L1Settings, l1_refinement
+            work_dem = dem if model is None else model.corrected(dem, state.dem_bias)
             l1 = l1_refinement(problem, work_dem, state, L1Settings(
                 polish=False, precision=False, estimate_dem_bias=False),
                 progress=None if progress is None else (lambda f: progress(0.3 + 0.3 * f)),
                 exclude=excl)
             history += [dict(h, stage="l1") for h in l1.history]
+            dem_bias = state.dem_bias.copy()
             state = l1.state.copy()
-            state.dem_bias = np.zeros(3)
+            state.dem_bias = dem_bias
             robust_flags = standardised(problem, l1.residuals)[0] > L1_FLAG_K
             warnings.extend(l1.warnings)
         robust_flags &= ~excl
@@ -338,8 +350,8 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     # Least squares on the accepted measurements; with the variance
     # components re-estimated at every iteration (from the second on), and
     # convergence only once they have settled.
-    estimator = _VarianceEstimator(problem, work_dem, corr, settings.tol_sigma,
-                                   settings.max_rounds) if settings.estimate_sigmas else None
+    estimator = _VarianceEstimator(problem, settings.tol_sigma, settings.max_rounds) \
+        if settings.estimate_sigmas else None
     t_ls = time.perf_counter()
     final = stage(problem, None, state, excl, settings.precision, 0.6, 1.0,
                   reweigh=estimator)
@@ -355,9 +367,6 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         if not estimator.settled:
             warnings.append(f"Variance components not settled after {estimator.rounds} "
                             "estimates; the last ones are used.")
-    state = final.state.copy()
-    if corr is not None:
-        state.dem_bias = corr.applied.copy()
     n_robust = int(robust_flags.sum())
     reason = final.reason
     if estimator is not None:
@@ -366,6 +375,5 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
                    f"terms {final.sigmas.bias_linear:.3f} px")
     if n_robust:
         reason += f"; {n_robust} measurement(s) left out by the robust stage"
-    return replace(final, state=state, reason=reason, warnings=tuple(warnings) + final.warnings,
-                   timings=timings, history=tuple(history), iterations=len(history),
-                   dem_correction=corr)
+    return replace(final, reason=reason, warnings=tuple(warnings) + final.warnings,
+                   timings=timings, history=tuple(history), iterations=len(history))

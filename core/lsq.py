@@ -37,7 +37,7 @@ import numpy as np
 
 from . import detmath as dm
 from .block import Problem, Role, Sigmas, State, apply_point_step, linearise
-from .dem import Dem
+from .dem import CorrectedDem, Dem
 from .errors import CancelledError, ConvergenceError, MeasurementError
 from .geodesy import metres_per_degree
 from .normal import _block_diag, covariances, solve_step
@@ -137,6 +137,39 @@ class DemCorrection:
     applied: np.ndarray
     n_gcp: int
     residual_rms: float
+
+
+@dataclass(frozen=True)
+class DemCorrectionModel:
+    """The block's DEM correction as unknowns of the adjustment:
+    ``c0 + c1 * east_km + c2 * north_km`` about (lon0, lat0) (metres, metres
+    per km), added to the DEM height of every DEM-weighted point and
+    observed at every GCP (its surveyed height minus the DEM).
+
+    Attributes
+    ----------
+    terms : tuple of int
+        The estimated coefficients among (0, 1, 2).
+    prior_sigma : ndarray, shape (3,)
+        Sigma of the zero-mean prior of each coefficient.
+    """
+
+    lon0: float
+    lat0: float
+    terms: Tuple[int, ...]
+    prior_sigma: np.ndarray
+
+    def design(self, lon, lat) -> np.ndarray:
+        """Partials of the correction by the estimated terms, shape (N, g)."""
+        mx, my = metres_per_degree(self.lat0)
+        e = (np.asarray(lon, float) - self.lon0) * mx / 1000.0
+        n = (np.asarray(lat, float) - self.lat0) * my / 1000.0
+        cols = (np.ones_like(e), e, n)
+        return np.stack([cols[t] for t in self.terms], axis=1)
+
+    def corrected(self, dem, coeffs):
+        """``dem`` plus the correction with coefficients ``coeffs`` (3,)."""
+        return CorrectedDem(dem, self.lon0, self.lat0, coeffs)
 
 
 @dataclass(frozen=True)
@@ -313,7 +346,7 @@ def newton_ready(out, last):
 
 
 def robust_step(problem, state, lin, A, B, sigma, huber_k, it, last_out, exclude=None,
-                should_stop=None, min_inside=1, Npp_extra=None, bpp_extra=None):
+                should_stop=None, min_inside=1, Npp_extra=None, bpp_extra=None, globals_=None):
     """Solve one step: weights, priors and the Schur-reduced normal equations
     (``solve_step``).
 
@@ -332,7 +365,7 @@ def robust_step(problem, state, lin, A, B, sigma, huber_k, it, last_out, exclude
     would have no curvature to stop it). ``exclude`` (M,) leaves
     measurements out; ``B`` has d = 2 or 3 point columns; ``Npp_extra``
     (P, d, d) and ``bpp_extra`` (P, d) are further point observations (the
-    DEM heights).
+    DEM heights); ``globals_`` global unknowns (see ``solve_step``).
 
     Returns
     -------
@@ -364,7 +397,7 @@ def robust_step(problem, state, lin, A, B, sigma, huber_k, it, last_out, exclude
         Npp = Npp + Npp_extra
         bpp = bpp + bpp_extra
     sol = solve_step(r, w, A, B, problem.obs_image, problem.obs_point, problem.n_images,
-                     problem.n_points, Nee, bee, Npp, bpp, should_stop)
+                     problem.n_points, Nee, bee, Npp, bpp, should_stop, globals_)
     return sol, out
 
 
@@ -452,7 +485,8 @@ def dem_observations(problem, dem, state, weighted, sigma_dem):
 def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSettings,
             state: State, method: str, progress: Optional[Callable[[float], bool]] = None,
             exclude: Optional[np.ndarray] = None, warnings=(),
-            reweigh: Optional[Callable] = None) -> AdjustmentResult:
+            reweigh: Optional[Callable] = None,
+            dem_correction: Optional[DemCorrectionModel] = None) -> AdjustmentResult:
     """Gauss-Newton iterations to convergence for the point parametrisation
     ``models`` (PointModel per point, shape (P,)).
 
@@ -478,6 +512,10 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         once they have; the result then carries the final sigmas
         (``sigma_px``, ``sigma_dem``). Sigmas of the DEM heights are
         ``problem.sigmas.dem`` (metres).
+    dem_correction : DemCorrectionModel, optional
+        Estimate the block's DEM correction with the adjustment (3D
+        parametrisations only); its coefficients are ``state.dem_bias``
+        (start: the given state's) and the result's ``dem_correction``.
 
     Raises
     ------
@@ -504,6 +542,7 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
     p = problem.obs_point
     min_inside = 1 if dims == 2 else 2
     settled = reweigh is None
+    corr = dem_correction if dims == 3 and weighted.any() else None
     used = np.ones(problem.n_obs, bool) if exclude is None else ~exclude
     for it in range(1, settings.max_iterations + 1):
         frac = (it - 1) / settings.max_iterations
@@ -522,24 +561,30 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             B = lin.B.copy()
             B[:, :, :2] += lin.B[:, :, 2:3] * slope
             B[:, :, 2] = np.where(on_dem[p][:, None], 0.0, B[:, :, 2])
+        obs_dem = dem if corr is None else corr.corrected(dem, state.dem_bias)
         if reweigh is not None and sol is not None:
-            comp = _components(problem, dem, state, sol, lin.r, used, on_dem, weighted,
-                               problem.sigmas.dem, B)
+            comp = _components(problem, obs_dem, state, sol, lin.r, used, on_dem, weighted,
+                               problem.sigmas.dem, B, _correction_terms(
+                                   problem, dem, state, corr, weighted, sol))
             problem, settled = reweigh(problem, comp)
             sigma = problem.obs_sigma()
         sigma_dem = problem.sigmas.dem
-        Nx = bx = None
+        Nx = bx = glob = None
         if dims == 3:
-            Nx, bx, _, _, _ = dem_observations(problem, dem, state, weighted, sigma_dem)
+            Nx, bx, v, _, ok = dem_observations(problem, obs_dem, state, weighted, sigma_dem)
             Nx[on_dem, 2, 2] += 1.0
+            if corr is not None:
+                glob = _correction_normals(problem, dem, state, corr, v, ok, sigma_dem)
         sol, last_out = robust_step(problem, state, lin, lin.A[:, :, active], B, sigma,
                                     settings.huber_k, it, last_out, exclude, stop, min_inside,
-                                    Nx, bx)
+                                    Nx, bx, glob)
         if not (np.all(np.isfinite(sol.d_point)) and np.all(np.isfinite(sol.d_bias))):
             raise ConvergenceError(
                 f"The {method} adjustment became singular (a point or an image without enough "
                 "observations to fix it); check the measurements.")
         state.bias[:, active] += sol.d_bias
+        if corr is not None:
+            state.dem_bias[list(corr.terms)] += sol.d_global
         d_up = sol.d_point[:, 2] if dims == 3 else None
         apply_point_step(state, sol.d_point[:, 0], sol.d_point[:, 1], d_up)
         dh = np.zeros(problem.n_points)
@@ -558,6 +603,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         state.h[on_dem] = h_new
         step = float(np.max(dm.hypot(sol.d_point[:, 0], sol.d_point[:, 1])))
         max_dh = float(np.max(np.abs(dh))) if dh.size else 0.0
+        if sol.d_global.size:
+            max_dh = max(max_dh, float(np.max(np.abs(sol.d_global))))
         bias_step = float(np.max(np.abs(sol.d_bias))) if sol.d_bias.size else 0.0
         rms = float(np.sqrt(np.mean(lin.r ** 2)))
         history.append({"iteration": it, "rms_px": rms, "max_point_step_m": step,
@@ -577,12 +624,85 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             break
     t_it = time.perf_counter() - t0
     timings = {"iterations_s": t_it, "per_iteration_s": t_it / max(len(history), 1)}
-    result = finish(method, problem, dem, state, sol, history, status, reason, warn, timings,
+    obs_dem = dem if corr is None else corr.corrected(dem, state.dem_bias)
+    result = finish(method, problem, obs_dem, state, sol, history, status, reason, warn, timings,
                     settings.precision, models, problem.sigmas.dem, exclude)
+    if corr is not None and sol is not None:
+        result = replace(result, dem_correction=_correction_result(
+            problem, dem, state, corr, sol, result.sigma0))
     if reweigh is not None:
         result = replace(result, sigma_px=float(problem.sigmas.image_tp),
                          sigma_dem=float(problem.sigmas.dem), sigmas=problem.sigmas)
     return result
+
+
+def _gcp_dem(problem, dem, corr):
+    """Design (n, g) and DEM height (n,) at the GCPs with a DEM value, and
+    their surveyed heights (n,) (metres)."""
+    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
+    hd = dem.sample(problem.survey[ctl, 0], problem.survey[ctl, 1])
+    ok = np.isfinite(hd)
+    ctl = ctl[ok]
+    return corr.design(problem.survey[ctl, 0], problem.survey[ctl, 1]), hd[ok], \
+        problem.survey[ctl, 2]
+
+
+def _correction_normals(problem, dem, state, corr, v, ok, sigma_dem):
+    """Normal equations of the DEM correction for ``solve_step``'s
+    ``globals_``: the DEM observations of the points (residuals ``v`` with
+    the current correction, DEM minus h), the GCPs' surveyed heights against
+    the DEM, and the zero-mean prior of every coefficient."""
+    terms = list(corr.terms)
+    w = np.where(ok, 1.0 / sigma_dem ** 2, 0.0)
+    phi = corr.design(state.lon, state.lat)
+    Npg = np.zeros((problem.n_points, 3, len(terms)))
+    Npg[:, 2, :] = -w[:, None] * phi
+    Ngg = (phi * w[:, None]).T @ phi
+    bg = -(phi * (w * v)[:, None]).sum(axis=0)
+    phig, hd, hs = _gcp_dem(problem, dem, corr)
+    rg = hd + phig @ state.dem_bias[terms] - hs
+    Ngg = Ngg + phig.T @ phig / sigma_dem ** 2
+    bg = bg - phig.T @ rg / sigma_dem ** 2
+    wp = 1.0 / corr.prior_sigma[terms] ** 2
+    Ngg = Ngg + np.diag(wp)
+    bg = bg - wp * state.dem_bias[terms]
+    return Npg, Ngg, bg
+
+
+def _correction_terms(problem, dem, state, corr, weighted, sol):
+    """For the variance components: the GCP height differences to the
+    corrected DEM (metres) and the traces by which the estimated correction
+    takes redundancy from the DEM group (the camera part left out, as for
+    the points), or None without a correction."""
+    if corr is None or not sol.d_global.size:
+        return None
+    terms = list(corr.terms)
+    phig, hd, hs = _gcp_dem(problem, dem, corr)
+    d = hs - (hd + phig @ state.dem_bias[terms])
+    Q = sol.global_cofactor
+    w = 1.0 / problem.sigmas.dem ** 2
+    phi = corr.design(state.lon, state.lat)[weighted]
+    # A point's DEM observation has leverage s on its own height (s = w
+    # times the height cofactor of the point block) and (1 - s)^2 w phi' Q phi
+    # more through the correction: a height the DEM holds (s near 1, weak
+    # geometry) leaves the correction nothing to take.
+    lev = w * sol.Npp_inv[weighted, 2, 2]
+    t_points = float(w * np.sum((1.0 - lev) ** 2 * np.einsum("pi,ij,pj->p", phi, Q, phi)))
+    t_gcp = float(w * np.einsum("pi,ij,pj->", phig, Q, phig))
+    return d, t_points, t_gcp
+
+
+def _correction_result(problem, dem, state, corr, sol, sigma0) -> DemCorrection:
+    terms = list(corr.terms)
+    est = np.full(3, np.nan)
+    sig = np.full(3, np.nan)
+    est[terms] = state.dem_bias[terms]
+    sig[terms] = sigma0 * np.sqrt(np.diag(sol.global_cofactor))
+    phig, hd, hs = _gcp_dem(problem, dem, corr)
+    after = hs - (hd + phig @ state.dem_bias[terms])
+    return DemCorrection(lon0=corr.lon0, lat0=corr.lat0, estimate=est, sigma=sig,
+                         applied=np.where(np.isfinite(est), est, 0.0), n_gcp=int(hs.size),
+                         residual_rms=float(np.sqrt(np.mean(after ** 2))) if hs.size else np.nan)
 
 
 def finish(method, problem, dem, state, sol, history, status, reason, warnings, timings,
@@ -654,10 +774,13 @@ def finish(method, problem, dem, state, sol, history, status, reason, warnings, 
                             components=components)
 
 
-def _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem, B=None):
+def _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem, B=None,
+                correction=None):
     """:class:`VarianceComponents` of a 3D solution ``sol`` at ``state``;
     with the point Jacobians ``B`` (M, 2, 3) the surveyed points' image
-    measurements get a group of their own.
+    measurements get a group of their own. ``correction`` (from
+    ``_correction_terms``) adds the GCP height differences to the DEM group
+    and takes the correction's share of its redundancy.
 
     Redundancies are n - tr(Q N_g) per group g (Q the inverse normal
     matrix). Where the camera system and the points are small enough
@@ -722,8 +845,14 @@ def _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem, 
             n_srv = 2 * int(surveyed.sum())
             omega_srv = float(np.sum((r[surveyed] / sigma[surveyed, None]) ** 2))
             r_srv = n_srv - float(np.sum(lev[surveyed]))
+    r_dem = n_dem - t_dem
+    if correction is not None:
+        d, t_pc, t_gcp = correction
+        omega_dem += float(np.sum((d / sigma_dem) ** 2))
+        r_dem += d.size - t_pc - t_gcp
+        n_dem += d.size
     return VarianceComponents(omega_img=omega_img, r_img=r_img,
-                              omega_dem=omega_dem, r_dem=n_dem - t_dem, n_img=n_img, n_dem=n_dem,
+                              omega_dem=omega_dem, r_dem=r_dem, n_img=n_img, n_dem=n_dem,
                               omega_lin=omega_lin, r_lin=n_lin - t_lin, n_lin=n_lin,
                               omega_srv=omega_srv, r_srv=r_srv, n_srv=n_srv)
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -96,6 +96,10 @@ class SchurSolution:
     Nep : scipy.sparse matrix, shape (I*k, P*d)
     lu : object
         Sparse LU factor of S (for covariances).
+    d_global : ndarray, shape (g,)
+        Corrections of the global unknowns (empty without them).
+    global_cofactor : ndarray, shape (g, g)
+        Their cofactor matrix (inverse of their Schur complement).
     """
 
     d_bias: np.ndarray
@@ -105,10 +109,13 @@ class SchurSolution:
     Npp_inv: np.ndarray
     Nep: object
     lu: object
+    d_global: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    global_cofactor: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
-               Nee_prior, bee_prior, Npp_prior, bpp_prior, should_stop=None) -> SchurSolution:
+               Nee_prior, bee_prior, Npp_prior, bpp_prior, should_stop=None,
+               globals_=None) -> SchurSolution:
     """Solve the normal equations of weighted least squares for one step.
 
     Parameters
@@ -128,6 +135,12 @@ def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
     should_stop : callable() -> bool, optional
         Polled between the stages of the solve (on a 1,000-image block one
         step takes about 2 s); True raises CancelledError.
+    globals_ : tuple (Npg, Ngg, bg), optional
+        A few global unknowns (g of them, e.g. a DEM correction) coupled
+        with the points only: Npg (P, d, g), their normal matrix Ngg (g, g)
+        and right-hand side bg (g,). The points are eliminated from them as
+        from the cameras; the cameras' system is then bordered by the g
+        columns and solved through its LU factor (g more solves).
     """
     k = A.shape[2]
     d = B.shape[2]
@@ -149,13 +162,30 @@ def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
     _poll(should_stop)
     S = (Dee - pattern.product(K, NepT)).tocsc()
     _poll(should_stop)
-    rhs = be.ravel() - pattern.matrix(K) @ bp.ravel()
+    Kmat = pattern.matrix(K)
+    rhs = be.ravel() - Kmat @ bp.ravel()
     lu = spla.splu(S)
     de = lu.solve(rhs)
-    dp = Dinv @ (bp.ravel() - NepT @ de)
+    dg = np.zeros(0)
+    Qgg = np.zeros((0, 0))
+    if globals_ is not None:
+        Npg, Ngg, bg = globals_
+        g = Ngg.shape[0]
+        W = np.einsum("pij,pjg->pig", Npp_inv, Npg)                # Npp^-1 Npg
+        Seg = -(Kmat @ Npg.reshape(n_points * d, g))               # (I*k, g)
+        Sgg = Ngg - np.einsum("pig,pih->gh", Npg, W)
+        rg = bg - np.einsum("pig,pi->g", W, bp)
+        X = lu.solve(np.asarray(Seg))
+        Qgg = np.linalg.inv(Sgg - Seg.T @ X)
+        dg = Qgg @ (rg - Seg.T @ de)
+        de = de - X @ dg
+        dp = Dinv @ (bp.ravel() - NepT @ de) - (W @ dg).ravel()
+    else:
+        dp = Dinv @ (bp.ravel() - NepT @ de)
     Nep = pattern.matrix(blocks)
     return SchurSolution(d_bias=de.reshape(n_images, k), d_point=dp.reshape(n_points, d), S=S,
-                         Npp=Npp, Npp_inv=Npp_inv, Nep=Nep, lu=lu)
+                         Npp=Npp, Npp_inv=Npp_inv, Nep=Nep, lu=lu, d_global=dg,
+                         global_cofactor=Qgg)
 
 
 def _poll(should_stop):

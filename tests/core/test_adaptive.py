@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rpcblock.core.accuracy import check_accuracy
-from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment, estimate_dem_correction
+from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment, fit_dem_correction
 from rpcblock.core.block import Role
 from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
 from rpcblock.core.dem import Dem
@@ -174,30 +174,48 @@ def _flat_problem(n_gcp, offset, noise, rng):
     return prob, dem, h - 100.0
 
 
-def test_dem_correction_is_the_least_squares_offset_applied_as_far_as_significant(rng):
+def test_dem_correction_terms_from_the_gcps(rng):
+    """The GCP-only fit that chooses the correction's terms: its offset is
+    the least-squares one (the mean difference), its sigma combines the
+    scatter with the prior DEM sigma; a tilt is kept only where it is
+    significant, and never from fewer than 5 GCPs."""
     prob, dem, d = _flat_problem(8, 5.0, 1.0, rng)
-    c = estimate_dem_correction(prob, dem, sigma_dem=1.0)
+    c = fit_dem_correction(prob, dem, sigma_dem=1.0)
     assert c.estimate[0] == pytest.approx(np.mean(d), abs=1e-9)     # least squares, not L1
-    # sigma from the scatter (7 degrees of freedom) and the prior (2).
-    s2 = (np.sum((d - d.mean()) ** 2) + 2 * 1.0) / (7 + 2)
+    s2 = (np.sum((d - d.mean()) ** 2) + 2 * 1.0) / (7 + 2)           # 7 + 2 degrees of freedom
     assert c.sigma[0] == pytest.approx(np.sqrt(s2 / 8), rel=1e-9)
-    assert c.applied[0] == pytest.approx(c.estimate[0] ** 3 / (c.estimate[0] ** 2
-                                                               + c.sigma[0] ** 2))
-    assert c.applied[0] > 0.95 * c.estimate[0]
-    assert np.isnan(c.estimate[1]) or c.applied[1] != 0.0
-    # Few GCPs on a rough DEM (3 GCPs, a 1 m offset under 5 m of scatter):
-    # over 400 draws the shrunk correction errs less than the plain
-    # estimate, and never gets a tilt from 3 GCPs.
-    err_est, err_applied = [], []
-    for k in range(400):
-        prob, dem, d = _flat_problem(3, 1.0, 5.0, np.random.default_rng(100 + k))
-        c = estimate_dem_correction(prob, dem, sigma_dem=5.0)
-        err_est.append(c.estimate[0] - 1.0)
-        err_applied.append(c.applied[0] - 1.0)
-        assert np.isnan(c.estimate[1]) and c.applied[1] == 0.0
-    mse_est = np.mean(np.square(err_est))
-    mse_applied = np.mean(np.square(err_applied))
-    assert mse_applied < 0.6 * mse_est, (mse_applied, mse_est)
+    assert c.applied[0] == c.estimate[0]
+    prob, dem, d = _flat_problem(3, 1.0, 5.0, np.random.default_rng(3))
+    c = fit_dem_correction(prob, dem, sigma_dem=5.0)
+    assert np.isnan(c.estimate[1]) and c.applied[1] == 0.0
+    assert fit_dem_correction(_flat_problem(2, 1.0, 1.0, rng)[0], dem, 1.0) is None
+    # 12 GCPs over the block: a real tilt of 0.5 m/km north is kept, noise
+    # alone gives none.
+    prob, dem, d = _flat_problem(12, 0.0, 0.3, np.random.default_rng(5))
+    lonlat = (prob.survey[:, 0], prob.survey[:, 1])
+    assert np.all(fit_dem_correction(prob, dem, 0.3, lonlat).applied[1:] == 0.0)
+    north_km = (prob.survey[:, 1] - prob.survey[:, 1].mean()) * 111.0
+    tilted = replace(prob, survey=prob.survey + np.stack(
+        [0 * north_km, 0 * north_km, 0.5 * north_km], axis=1))
+    c = fit_dem_correction(tilted, dem, 0.3, lonlat)
+    assert c.applied[2] == pytest.approx(0.5, abs=0.05) and c.applied[1] == 0.0
+
+
+def test_dem_correction_is_estimated_with_the_adjustment(blocks):
+    """ZY-3-like stereo pair beside nadir scenes, ASTER-like DEM, 4 GCPs:
+    the joint estimate of the DEM offset comes within 0.5 m (and its sigma)
+    of the DEM's true mean error at the points, where the GCPs alone are
+    more than 2 m off (0.6 m for a true 3.0 m)."""
+    sc = make_scenario(stereo_beside_nadir(blocks["zy3"]), 4, "aster_like")
+    r = adaptive_adjustment(sc.problem, sc.dem)
+    free = sc.problem.role != Role.CONTROL
+    true = -float(np.mean(sc.dem.sample(sc.truth[free, 0], sc.truth[free, 1])
+                          - sc.truth[free, 2]))
+    c = r.dem_correction
+    assert abs(c.estimate[0] - true) < min(0.5, c.sigma[0])
+    assert np.array_equal(r.state.dem_bias, c.applied)
+    gcp_only = fit_dem_correction(sc.problem, sc.dem, sc.problem.sigmas.dem)
+    assert abs(gcp_only.estimate[0] - true) > 2.0
 
 
 def test_adaptive_finds_blunders(blocks):

@@ -188,3 +188,46 @@ def test_covariances_equal_a_dense_inverse(mixed, kind):
     if kind == "dem_weighted":
         q_u = np.sqrt(np.diag(Q)[I * k + 2 * P:])
         assert np.allclose(result.point_sigma[has_up, 2] / s0, q_u, rtol=1e-4)
+
+
+def test_variance_components_equal_dense_redundancies(mixed):
+    """The redundancies of the observation groups (tie and surveyed image
+    measurements, DEM heights, priors of the linear bias terms) and their
+    weighted squares, from the kernel's block-wise cofactors, against
+    n - sum of the leverages J_i (J^T J)^-1 J_i^T of the reference's dense
+    Jacobian at the same solution."""
+    from rpcblock.core.block import linearise
+    problem, dem, state = mixed
+    models = _models(problem, "dem_weighted")
+    seen = []
+
+    def spy(prob, comp):
+        seen.append(comp)
+        return prob, True
+    result = iterate(problem, dem, models, TIGHT, state, "dem_weighted", reweigh=spy)
+    dem_at = np.stack([result.state.lon, result.state.lat], axis=1)
+    _, sol, _, _ = _reference(problem, dem, state, models, dem_at)
+    # The hook's last call saw the state before the final step; the
+    # reference is evaluated there too.
+    x = sol.pack(result.state)
+    J = approx_derivative(sol.objective, x, method="3-point")
+    lev = np.einsum("ij,jk,ik->i", J, np.linalg.inv(J.T @ J), J)
+    M, I = problem.n_obs, problem.n_images
+    active = list(problem.bias_model.active)
+    k = len(active)
+    surveyed = np.tile(problem.role[problem.obs_point] != Role.TIE, 2)
+    img = lev[:2 * M]
+    prior = lev[2 * M:2 * M + I * k].reshape(I, k)
+    linear = np.isin(active, (1, 2, 4, 5))
+    n_ctl = int(np.sum(problem.role == Role.CONTROL))
+    dem_lev = lev[2 * M + I * k + 3 * n_ctl:]
+    c = seen[-1]
+    assert c.n_img == 2 * M and c.n_srv == int(surveyed.sum()) and c.n_lin == I * int(linear.sum())
+    assert c.r_img == pytest.approx(2 * M - img.sum(), rel=1e-4)
+    assert c.r_srv == pytest.approx(surveyed.sum() - img[surveyed].sum(), rel=1e-4)
+    assert c.r_lin == pytest.approx(c.n_lin - prior[:, linear].sum(), rel=1e-4)
+    assert c.r_dem == pytest.approx(dem_lev.size - dem_lev.sum(), rel=1e-4)
+    r = linearise(problem, result.state, jacobians=False).r / problem.obs_sigma()[:, None]
+    assert c.omega_img == pytest.approx(float(np.sum(r ** 2)), rel=1e-3)
+    b = result.state.bias[:, active][:, linear] / problem.sigmas.bias_vector()[active][linear]
+    assert c.omega_lin == pytest.approx(float(np.sum(b ** 2)), rel=1e-3)

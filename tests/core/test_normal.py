@@ -57,3 +57,68 @@ def test_repeated_measurement_pairs_are_summed():
     assert inverse[0] == inverse[2] == 2
     again = measurement_blocks(img, pnt, 2, 3, 2, 2)
     assert again[0] is pat                            # kept for the next iteration
+
+
+def _dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0, globals_=None):
+    """The same normal equations written out densely: cameras, points, globals."""
+    k, d = A.shape[2], B.shape[2]
+    g = 0 if globals_ is None else globals_[1].shape[0]
+    n = I * k + P * d + g
+    N = np.zeros((n, n))
+    b = np.zeros(n)
+    for m in range(r.shape[0]):
+        for row in range(2):
+            j = np.zeros(n)
+            j[obs_image[m] * k:(obs_image[m] + 1) * k] = A[m, row]
+            j[I * k + obs_point[m] * d:I * k + (obs_point[m] + 1) * d] = B[m, row]
+            N += w[m, row] * np.outer(j, j)
+            b += w[m, row] * j * r[m, row]
+    for i in range(I):
+        N[i * k:(i + 1) * k, i * k:(i + 1) * k] += Nee0[i]
+        b[i * k:(i + 1) * k] += bee0[i]
+    for p in range(P):
+        s = I * k + p * d
+        N[s:s + d, s:s + d] += Npp0[p]
+        b[s:s + d] += bpp0[p]
+        if globals_ is not None:
+            N[s:s + d, I * k + P * d:] += globals_[0][p]
+            N[I * k + P * d:, s:s + d] += globals_[0][p].T
+    if globals_ is not None:
+        N[I * k + P * d:, I * k + P * d:] += globals_[1]
+        b[I * k + P * d:] += globals_[2]
+    return np.linalg.solve(N, b), N
+
+
+@pytest.mark.parametrize("with_globals", [False, True])
+def test_schur_step_equals_the_dense_solution(with_globals):
+    """Cameras, points and (optionally) two global unknowns coupled with the
+    points: the Schur solve gives the dense solution, and its global
+    cofactors the corresponding block of the dense inverse."""
+    rng = np.random.default_rng(7)
+    I, P, k, d, M = 4, 12, 6, 3, 40
+    obs_image = np.concatenate([np.arange(M // 2) % I, (np.arange(M // 2) + 1) % I])
+    obs_point = np.concatenate([np.arange(M // 2) % P, np.arange(M // 2) % P])
+    r = rng.normal(size=(M, 2))
+    w = rng.uniform(0.5, 2.0, size=(M, 2))
+    A = rng.normal(size=(M, 2, k))
+    B = rng.normal(size=(M, 2, d))
+    Nee0 = np.tile(np.eye(k)[None] * 0.5, (I, 1, 1))
+    bee0 = rng.normal(size=(I, k)) * 0.1
+    Npp0 = np.tile(np.eye(d)[None] * 0.3, (P, 1, 1))
+    bpp0 = rng.normal(size=(P, d)) * 0.1
+    glob = None
+    if with_globals:
+        Npg = rng.normal(size=(P, d, 2)) * 0.1
+        glob = (Npg, np.eye(2) * 3.0 + 0.1, rng.normal(size=2))
+    normal._measurement_cache.clear()
+    sol = normal.solve_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0,
+                            globals_=glob)
+    x, N = _dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0, glob)
+    assert np.allclose(sol.d_bias.ravel(), x[:I * k], rtol=1e-10, atol=1e-12)
+    assert np.allclose(sol.d_point.ravel(), x[I * k:I * k + P * d], rtol=1e-10, atol=1e-12)
+    if with_globals:
+        assert np.allclose(sol.d_global, x[I * k + P * d:], rtol=1e-10, atol=1e-12)
+        Q = np.linalg.inv(N)[I * k + P * d:, I * k + P * d:]
+        assert np.allclose(sol.global_cofactor, Q, rtol=1e-10, atol=1e-12)
+    else:
+        assert sol.d_global.size == 0
