@@ -91,7 +91,8 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                      self.tr("Affine (e0, e1, e2, f0, f1, f2)")], defaultValue=2))
         if with_dem_sigma:
             self.addParameter(QgsProcessingParameterNumber(
-                self.DEM_SIGMA, self.tr("DEM height sigma (metres)"), type=NUMBER_DOUBLE,
+                self.DEM_SIGMA, self.tr("DEM height sigma (metres; the adaptive method's start "
+                                        "value)"), type=NUMBER_DOUBLE,
                 defaultValue=5.0, minValue=1e-3))
         for key, label, default in (
                 (self.SIGMA_TP, "Tie point measurement sigma (pixels)", 0.5),

@@ -19,6 +19,7 @@ METHODS = ["planar", "planar + L1", "bundle", "adaptive"]
 #: METHOD indices; scripts rely on them, so new methods are appended.
 PLANAR, PLANAR_L1, BUNDLE, ADAPTIVE = range(4)
 ROBUST_STAGES = ["huber", "l1", "none"]
+DEM_CORRECTIONS = ["gcps", "joint", "none"]
 
 
 class GeopositionAlgorithm(AdjustmentAlgorithm):
@@ -33,6 +34,7 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
     L1_POLISH = "L1_POLISH"
     ROBUST = "ROBUST"
     ESTIMATE_SIGMAS = "ESTIMATE_SIGMAS"
+    DEM_CORRECTION = "DEM_CORRECTION"
 
     def displayName(self):  # noqa: N802 (QGIS API)
         return self.tr("Geo-position an image block")
@@ -47,11 +49,14 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
             "Adaptive (default, for any block: nadir-only, stereo or mixed): every point has 3D "
             "coordinates and its DEM height is one more observation, weighted by the DEM sigma; "
             "the rays decide a point's height where they intersect well, the DEM where they do "
-            "not. The DEM sigma and the tie-point sigma are estimated from the data (the values "
-            "given are the start); the DEM is corrected by an offset (and a tilt where the GCPs "
-            "span the block) fitted to the GCP heights, applied as far as it is significant. "
-            "Blunders are found by Huber iterations, then least squares runs on the accepted "
-            "measurements.\n\n"
+            "not. The sigmas of the tie-point and GCP measurements, of the DEM and of the "
+            "linear bias terms are estimated from the data (the values given are the start), "
+            "so the affine bias model acts as a shift where the images show no scale or "
+            "rotation error. With 3 GCPs or more the DEM is corrected by an offset (and a tilt "
+            "where the GCPs find one significant) fitted to the GCP heights, applied as far as "
+            "it is significant. Blunders are found by Huber iterations, then least squares runs "
+            "on the accepted measurements. The adjusted points say where each height came from "
+            "(height_source, dem_share).\n\n"
             "Planar: per image an affine bias correction in image space; unknowns are the "
             "six parameters per image and the planimetric coordinates of the points, whose "
             "heights are re-read from the DEM after every iteration (the method for nearly "
@@ -118,6 +123,18 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                                           "the data"), defaultValue=True)
         p.setFlags(p.flags() | FLAG_ADVANCED)
         self.addParameter(p)
+        p = QgsProcessingParameterEnum(
+            self.DEM_CORRECTION, self.tr("Adaptive: DEM correction (3 GCPs or more)"),
+            options=[self.tr("From the GCP heights"),
+                     self.tr("Estimated with the adjustment (GCPs and stereo points)"),
+                     self.tr("None")], defaultValue=0)
+        p.setHelp(self.tr("An offset (and a tilt where the GCPs find one significant) of the DEM "
+                          "against the GCP heights. Estimating it with the adjustment also uses "
+                          "the points whose rays see their heights: better on small stereo "
+                          "blocks, but on large blocks with few GCPs it follows the rays' own "
+                          "height datum."))
+        p.setFlags(p.flags() | FLAG_ADVANCED)
+        self.addParameter(p)
 
     def l1_settings(self, parameters, context):
         d = self.parameterAsDouble
@@ -139,7 +156,9 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
             tol_height=d(parameters, self.TOL_HEIGHT, context),
             precision=self.parameterAsBool(parameters, self.PRECISION, context),
             robust=ROBUST_STAGES[self.parameterAsEnum(parameters, self.ROBUST, context)],
-            estimate_sigmas=self.parameterAsBool(parameters, self.ESTIMATE_SIGMAS, context))
+            estimate_sigmas=self.parameterAsBool(parameters, self.ESTIMATE_SIGMAS, context),
+            dem_correction=DEM_CORRECTIONS[self.parameterAsEnum(parameters, self.DEM_CORRECTION,
+                                                                context)])
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
         method = self.parameterAsEnum(parameters, self.METHOD, context)

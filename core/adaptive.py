@@ -15,11 +15,12 @@ geometry without the user choosing:
 
 Steps:
 
-1. The DEM correction ``c`` is estimated with the adjustment, by least
-   squares, from the GCP heights and from the points whose rays see their
-   heights (an offset; a tilt where the GCPs alone find one significant,
-   :func:`fit_dem_correction`), under a weak zero-mean prior. With fewer
-   than three GCPs the DEM is the height datum and is not corrected.
+1. The DEM correction ``c``: an offset, and a tilt where the GCPs find one
+   significant, from the GCP heights by least squares and applied as far
+   as significant (:func:`fit_dem_correction`); or (``dem_correction=
+   "joint"``) estimated with the adjustment, from the GCP heights and the
+   points whose rays see their heights, under a weak zero-mean prior. With
+   fewer than three GCPs the DEM is the height datum and is not corrected.
 2. A robust stage that finds blunders: Huber iterations (and, with
    ``robust="l1"``, L1 programs from their result); measurements with
    standardised residuals above the flag threshold are left out.
@@ -40,7 +41,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .block import Problem, Role, State
-from .dem import Dem
+from .dem import CorrectedDem, Dem
 from .geodesy import metres_per_degree
 from .lsq import (FLAG_K, L1_FLAG_K, HUBER_K, AdjustmentResult, DemCorrection,
                   DemCorrectionModel, LsqSettings, PointModel, initial_state, iterate,
@@ -91,8 +92,11 @@ class AdaptiveSettings:
         they are taken as settled.
     tol_sigma : float
         Relative change of every sigma below which the estimation stops.
-    dem_correction : bool
-        Estimate the DEM correction with the adjustment (3 GCPs or more).
+    dem_correction : str
+        The block's DEM correction (3 GCPs or more): "gcps" (from the GCP
+        heights alone, by least squares, applied as far as significant),
+        "joint" (estimated with the adjustment, from the GCPs and from the
+        points whose rays see their heights) or "none".
     """
 
     max_iterations: int = 30
@@ -104,7 +108,7 @@ class AdaptiveSettings:
     estimate_sigmas: bool = True
     max_rounds: int = 10
     tol_sigma: float = 0.01
-    dem_correction: bool = True
+    dem_correction: str = "gcps"
 
 
 #: Prior sigma of the DEM offset, in DEM sigmas; the tilts' is that over
@@ -125,11 +129,13 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     centre of ``frame_lonlat``, the points' lon, lat, or of the GCPs) where
     at least 5 GCPs span TILT_SPAN of the block along that axis. Their sigma
     combines the scatter of the differences (n - p degrees of freedom) with
-    the a-priori ``sigma_dem`` (PRIOR_DOF degrees of freedom). ``applied``
-    holds the terms worth estimating: the offset, and a tilt only where it
-    is TILT_SIGNIFICANCE sigmas or more (the tilts a few GCPs suggest are
-    mostly their local DEM errors: on the TH-1-like nadir block, 8 GCPs,
-    five seeds, estimating them cost 0.5 m of check-point height RMS).
+    the a-priori ``sigma_dem`` (PRIOR_DOF degrees of freedom). Kept are the
+    offset, and a tilt only where it is TILT_SIGNIFICANCE sigmas or more
+    (the tilts a few GCPs suggest are mostly their local DEM errors: on the
+    TH-1-like nadir block, 8 GCPs, five seeds, estimating them cost 0.5 m of
+    check-point height RMS). ``applied`` holds the kept terms shrunk by their
+    significance, ``c * c^2 / (c^2 + sigma^2)``: a clear offset is kept, one
+    within its noise mostly held back.
 
     Returns None with fewer than MIN_GCPS_DEM_CORRECTION GCPs (with a DEM
     value).
@@ -176,27 +182,30 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     keep[0] = True
     keep[1:] = np.isfinite(est[1:]) & (np.abs(np.nan_to_num(est[1:]))
                                        >= TILT_SIGNIFICANCE * np.nan_to_num(sig[1:]))
-    applied = np.where(keep, np.nan_to_num(est), 0.0)
+    c = np.nan_to_num(est)
+    s2c = np.nan_to_num(sig) ** 2
+    applied = np.where(keep, c * c ** 2 / np.maximum(c ** 2 + s2c, 1e-300), 0.0)
     return DemCorrection(lon0=lon0, lat0=lat0, estimate=est, sigma=sig, applied=applied,
                          n_gcp=int(d.size), residual_rms=float(np.sqrt(np.mean(res ** 2))))
 
 
-def correction_model(problem: Problem, dem: Dem, state: State) -> Optional[DemCorrectionModel]:
-    """The DEM correction to estimate with the adjustment, about the block
-    centre: the terms ``fit_dem_correction`` keeps, with zero-mean priors
-    (CORRECTION_PRIOR DEM sigmas for the offset, that over the block's half
-    extent for a tilt). None with fewer than MIN_GCPS_DEM_CORRECTION GCPs:
-    without GCPs the DEM is the height datum."""
+def correction_model(problem: Problem, dem: Dem, state: State):
+    """The GCP-only fit (``fit_dem_correction``) and the DEM correction to
+    estimate with the adjustment, about the block centre: the terms the fit
+    keeps, with zero-mean priors (CORRECTION_PRIOR DEM sigmas for the
+    offset, that over the block's half extent for a tilt). (None, None) with
+    fewer than MIN_GCPS_DEM_CORRECTION GCPs: without GCPs the DEM is the
+    height datum."""
     fit = fit_dem_correction(problem, dem, problem.sigmas.dem, (state.lon, state.lat))
     if fit is None:
-        return None
+        return None, None
     mx, my = metres_per_degree(fit.lat0)
     half_e = max(float(np.ptp(state.lon)) * mx / 2000.0, 1e-3)
     half_n = max(float(np.ptp(state.lat)) * my / 2000.0, 1e-3)
     tau = CORRECTION_PRIOR * problem.sigmas.dem
     terms = tuple(t for t in range(3) if t == 0 or fit.applied[t] != 0.0)
-    return DemCorrectionModel(lon0=fit.lon0, lat0=fit.lat0, terms=terms,
-                              prior_sigma=np.array([tau, tau / half_e, tau / half_n]))
+    return fit, DemCorrectionModel(lon0=fit.lon0, lat0=fit.lat0, terms=terms,
+                                   prior_sigma=np.array([tau, tau / half_e, tau / half_n]))
 
 
 def _with_sigmas_from(problem: Problem, start, f_tie: float, f_surveyed: float,
@@ -235,9 +244,24 @@ class _VarianceEstimator:
     Settled when every sigma changes by less than ``tol`` (relative) in one
     estimate, or after ``max_rounds``."""
 
-    def __init__(self, problem, tol, max_rounds):
+    def __init__(self, problem, tol, max_rounds, gcp_fit=None, dem=None):
         self.start = problem.sigmas
         self.tol, self.max_rounds = tol, max_rounds
+        # With a DEM correction fixed from the GCPs, their height
+        # differences to the corrected DEM join the DEM group, with the
+        # correction's effective parameters taken from its redundancy.
+        self.gcp = np.zeros(0)
+        self.r_gcp = 0.0
+        if gcp_fit is not None:
+            ctl = problem.role == Role.CONTROL
+            d = problem.survey[ctl, 2] - dem.sample(problem.survey[ctl, 0],
+                                                    problem.survey[ctl, 1])
+            d = d[np.isfinite(d)]
+            est = np.nan_to_num(gcp_fit.estimate)
+            n_par = float(np.sum(np.where(est != 0, gcp_fit.applied / np.where(
+                est != 0, est, 1.0), 0.0)))
+            if d.size - n_par >= MIN_REDUNDANCY:
+                self.gcp, self.r_gcp = d, d.size - n_par
         self.rounds, self.settled, self.dem_fixed = 0, False, False
 
     def __call__(self, problem, c):
@@ -260,8 +284,10 @@ class _VarianceEstimator:
             f_new = _component(c.omega_img, c.r_img, f_img, 1.0)
             f_srv_new = f_new * f_srv / f_img
         s_dem = s.dem
-        if c.r_dem >= MIN_REDUNDANCY:
-            s_new = _component(c.omega_dem, c.r_dem, s_dem, self.start.dem)
+        omega = c.omega_dem + float(np.sum((self.gcp / s_dem) ** 2))
+        r_dem = c.r_dem + self.r_gcp
+        if r_dem >= MIN_REDUNDANCY:
+            s_new = _component(omega, r_dem, s_dem, self.start.dem)
         else:
             s_new, self.dem_fixed = s_dem, True
         s_lin = s.bias_linear
@@ -307,7 +333,17 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     state = state.copy()
     state.dem_bias = np.zeros(3)
     warnings = []
-    model = correction_model(problem, dem, state) if settings.dem_correction else None
+    if settings.dem_correction not in ("gcps", "joint", "none"):
+        raise ValueError("dem_correction must be 'gcps', 'joint' or 'none', not "
+                         f"{settings.dem_correction!r}")
+    fit, model = correction_model(problem, dem, state) if settings.dem_correction != "none" \
+        else (None, None)
+    work_dem = dem
+    if settings.dem_correction == "gcps":
+        model = None
+        if fit is not None:
+            state.dem_bias = fit.applied.copy()
+            work_dem = CorrectedDem(dem, fit.lon0, fit.lat0, fit.applied)
     models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
 
@@ -316,7 +352,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
                          tol_plane=settings.tol_plane * tol, tol_height=settings.tol_height * tol,
                          tol_bias=settings.tol_bias * tol, huber_k=huber_k, precision=precision)
         cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
-        return iterate(prob, dem, models, ls, st, "adaptive", cb, ex, reweigh=reweigh,
+        return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, reweigh=reweigh,
                        dem_correction=model)
 
     timings = {}
@@ -331,8 +367,8 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         robust_flags = rob.std_residual > FLAG_K
         if settings.robust == "l1":
             from .l1 import L1Settings, l1_refinement
-            work_dem = dem if model is None else model.corrected(dem, state.dem_bias)
-            l1 = l1_refinement(problem, work_dem, state, L1Settings(
+            l1_dem = work_dem if model is None else model.corrected(dem, state.dem_bias)
+            l1 = l1_refinement(problem, l1_dem, state, L1Settings(
                 polish=False, precision=False, estimate_dem_bias=False),
                 progress=None if progress is None else (lambda f: progress(0.3 + 0.3 * f)),
                 exclude=excl)
@@ -350,8 +386,9 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     # Least squares on the accepted measurements; with the variance
     # components re-estimated at every iteration (from the second on), and
     # convergence only once they have settled.
-    estimator = _VarianceEstimator(problem, settings.tol_sigma, settings.max_rounds) \
-        if settings.estimate_sigmas else None
+    gcp_group = fit if settings.dem_correction == "gcps" else None
+    estimator = _VarianceEstimator(problem, settings.tol_sigma, settings.max_rounds, gcp_group,
+                                   work_dem) if settings.estimate_sigmas else None
     t_ls = time.perf_counter()
     final = stage(problem, None, state, excl, settings.precision, 0.6, 1.0,
                   reweigh=estimator)
@@ -375,5 +412,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
                    f"terms {final.sigmas.bias_linear:.3f} px")
     if n_robust:
         reason += f"; {n_robust} measurement(s) left out by the robust stage"
+    if settings.dem_correction == "gcps":
+        final = replace(final, dem_correction=fit)
     return replace(final, reason=reason, warnings=tuple(warnings) + final.warnings,
                    timings=timings, history=tuple(history), iterations=len(history))

@@ -175,16 +175,19 @@ def _flat_problem(n_gcp, offset, noise, rng):
 
 
 def test_dem_correction_terms_from_the_gcps(rng):
-    """The GCP-only fit that chooses the correction's terms: its offset is
-    the least-squares one (the mean difference), its sigma combines the
-    scatter with the prior DEM sigma; a tilt is kept only where it is
-    significant, and never from fewer than 5 GCPs."""
+    """The DEM correction from the GCPs: its offset is the least-squares one
+    (the mean difference), its sigma combines the scatter with the prior DEM
+    sigma, it is applied shrunk by its significance; a tilt is kept only
+    where it is significant, and never from fewer than 5 GCPs."""
     prob, dem, d = _flat_problem(8, 5.0, 1.0, rng)
     c = fit_dem_correction(prob, dem, sigma_dem=1.0)
     assert c.estimate[0] == pytest.approx(np.mean(d), abs=1e-9)     # least squares, not L1
     s2 = (np.sum((d - d.mean()) ** 2) + 2 * 1.0) / (7 + 2)           # 7 + 2 degrees of freedom
     assert c.sigma[0] == pytest.approx(np.sqrt(s2 / 8), rel=1e-9)
-    assert c.applied[0] == c.estimate[0]
+    # A clear offset (5 m, sigma 0.4 m) is applied nearly whole.
+    assert c.applied[0] == pytest.approx(c.estimate[0] ** 3 / (c.estimate[0] ** 2
+                                                               + c.sigma[0] ** 2))
+    assert c.applied[0] > 0.99 * c.estimate[0]
     prob, dem, d = _flat_problem(3, 1.0, 5.0, np.random.default_rng(3))
     c = fit_dem_correction(prob, dem, sigma_dem=5.0)
     assert np.isnan(c.estimate[1]) and c.applied[1] == 0.0
@@ -199,6 +202,15 @@ def test_dem_correction_terms_from_the_gcps(rng):
         [0 * north_km, 0 * north_km, 0.5 * north_km], axis=1))
     c = fit_dem_correction(tilted, dem, 0.3, lonlat)
     assert c.applied[2] == pytest.approx(0.5, abs=0.05) and c.applied[1] == 0.0
+    # Few GCPs on a rough DEM (3 GCPs, a 1 m offset under 5 m of scatter):
+    # over 400 draws the shrunk offset errs less than the plain estimate.
+    err_est, err_applied = [], []
+    for k in range(400):
+        prob, dem, d = _flat_problem(3, 1.0, 5.0, np.random.default_rng(100 + k))
+        c = fit_dem_correction(prob, dem, sigma_dem=5.0)
+        err_est.append(c.estimate[0] - 1.0)
+        err_applied.append(c.applied[0] - 1.0)
+    assert np.mean(np.square(err_applied)) < 0.6 * np.mean(np.square(err_est))
 
 
 def test_dem_correction_is_estimated_with_the_adjustment(blocks):
@@ -207,7 +219,7 @@ def test_dem_correction_is_estimated_with_the_adjustment(blocks):
     of the DEM's true mean error at the points, where the GCPs alone are
     more than 2 m off (0.6 m for a true 3.0 m)."""
     sc = make_scenario(stereo_beside_nadir(blocks["zy3"]), 4, "aster_like")
-    r = adaptive_adjustment(sc.problem, sc.dem)
+    r = adaptive_adjustment(sc.problem, sc.dem, AdaptiveSettings(dem_correction="joint"))
     free = sc.problem.role != Role.CONTROL
     true = -float(np.mean(sc.dem.sample(sc.truth[free, 0], sc.truth[free, 1])
                           - sc.truth[free, 2]))
