@@ -90,6 +90,12 @@ def test_default_is_the_adaptive_method(provider, nadir_block, tmp_path):
     source = {(f["role"], f["height_source"]) for f in pts}
     assert source == {("control", "survey"), ("check", "dem"), ("tie", "dem")}
     assert all(f["dem_share"] > 0.95 for f in pts if f["role"] != "control")
+    # The DEM correction from the 8 GCPs; none when asked for none.
+    assert abs(res["DEM_BIAS_M"]) > 0.5
+    (tmp_path / "n").mkdir()
+    none = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "n",
+                                                          DEM_CORRECTION=2))
+    assert none["DEM_BIAS_M"] == 0.0 and none["RMS_Z"] != res["RMS_Z"]
 
 
 def test_planar_then_l1_chain_like_the_modeler(provider, nadir_block, tmp_path):
