@@ -57,6 +57,11 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         return QIcon(ICON)
 
     # ------------------------------------------------------- common inputs
+    def add_advanced(self, parameter):
+        """Add ``parameter`` flagged advanced (shown under Advanced Parameters)."""
+        parameter.setFlags(parameter.flags() | FLAG_ADVANCED)
+        self.addParameter(parameter)
+
     def add_image_parameters(self):
         p = QgsProcessingParameterMultipleLayers(
             self.IMAGES, self.tr("Images with RPCs"), layerType=SOURCE_RASTER)

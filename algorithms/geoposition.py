@@ -13,7 +13,7 @@ from ..core.l1 import L1Settings, l1_refinement
 from ..core.lp import highspy_available
 from ..core.planar import PlanarSettings, initial_state, planar_adjustment
 from .adjustment import AdjustmentAlgorithm
-from .compat import FLAG_ADVANCED, NUMBER_DOUBLE
+from .compat import NUMBER_DOUBLE
 
 METHODS = ["planar", "planar + L1", "bundle", "adaptive"]
 #: METHOD indices; scripts rely on them, so new methods are appended.
@@ -98,31 +98,24 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                 (self.L1_BOUND_HEIGHT, "L1: initial bound of height corrections (metres)", 20.0),
                 (self.L1_BOUND_BIAS, "L1: initial bound of bias corrections (pixels)", 2.0),
                 (self.MIN_ANGLE, "Bundle: smallest acceptable intersection angle (degrees)", 5.0)):
-            p = QgsProcessingParameterNumber(key, self.tr(label), type=NUMBER_DOUBLE,
-                                             defaultValue=default, minValue=0.0)
-            p.setFlags(p.flags() | FLAG_ADVANCED)
-            self.addParameter(p)
+            self.add_advanced(QgsProcessingParameterNumber(
+                key, self.tr(label), type=NUMBER_DOUBLE, defaultValue=default, minValue=0.0))
         self.add_method_options()
         self.add_outputs()
 
     def add_method_options(self):
         """Advanced options of the L1 and the adaptive methods."""
-        p = QgsProcessingParameterBoolean(
+        self.add_advanced(QgsProcessingParameterBoolean(
             self.L1_POLISH, self.tr("L1: least-squares planar polish on the measurements L1 "
-                                    "did not flag"), defaultValue=False)
-        p.setFlags(p.flags() | FLAG_ADVANCED)
-        self.addParameter(p)
-        p = QgsProcessingParameterEnum(
+                                    "did not flag"), defaultValue=False))
+        self.add_advanced(QgsProcessingParameterEnum(
             self.ROBUST, self.tr("Adaptive: blunder search before least squares"),
             options=[self.tr("Huber iterations"), self.tr("Huber iterations, then L1 programs"),
-                     self.tr("None")], defaultValue=0)
-        p.setFlags(p.flags() | FLAG_ADVANCED)
-        self.addParameter(p)
-        p = QgsProcessingParameterBoolean(
-            self.ESTIMATE_SIGMAS, self.tr("Adaptive: estimate the DEM and tie-point sigmas from "
-                                          "the data"), defaultValue=True)
-        p.setFlags(p.flags() | FLAG_ADVANCED)
-        self.addParameter(p)
+                     self.tr("None")], defaultValue=0))
+        self.add_advanced(QgsProcessingParameterBoolean(
+            self.ESTIMATE_SIGMAS, self.tr("Adaptive: estimate the sigmas of the measurements, "
+                                          "the DEM and the linear bias terms from the data"),
+            defaultValue=True))
         p = QgsProcessingParameterEnum(
             self.DEM_CORRECTION, self.tr("Adaptive: DEM correction (3 GCPs or more)"),
             options=[self.tr("From the GCP heights"),
@@ -133,8 +126,7 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                           "the points whose rays see their heights: better on small stereo "
                           "blocks, but on large blocks with few GCPs it follows the rays' own "
                           "height datum."))
-        p.setFlags(p.flags() | FLAG_ADVANCED)
-        self.addParameter(p)
+        self.add_advanced(p)
 
     def l1_settings(self, parameters, context):
         d = self.parameterAsDouble
