@@ -185,8 +185,9 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     c = np.nan_to_num(est)
     s2c = np.nan_to_num(sig) ** 2
     applied = np.where(keep, c * c ** 2 / np.maximum(c ** 2 + s2c, 1e-300), 0.0)
+    after = d - X @ applied[which]
     return DemCorrection(lon0=lon0, lat0=lat0, estimate=est, sigma=sig, applied=applied,
-                         n_gcp=int(d.size), residual_rms=float(np.sqrt(np.mean(res ** 2))))
+                         n_gcp=int(d.size), residual_rms=float(np.sqrt(np.mean(after ** 2))))
 
 
 def correction_model(problem: Problem, dem: Dem, state: State):

@@ -110,7 +110,7 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
             ("DEM", dem_name or "–"), ("Converged", "yes" if result.converged else "NO"),
             ("Stopped because", result.reason), ("Iterations", result.iterations),
             ("Sigma naught", _fmt(result.sigma0, 3)),
-            ("DEM offset estimated (m)", _fmt(float(state.dem_bias[0]), 2)))
+            ("DEM offset applied (m)", _fmt(float(state.dem_bias[0]), 2)))
             + _estimates(result) + (
             ("Written", datetime.datetime.now().strftime("%Y-%m-%d %H:%M")),)) + "</table>")
     # Warnings first: they are what a user must not miss.
