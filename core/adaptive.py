@@ -66,6 +66,9 @@ MIN_REDUNDANCY = 3.0
 #: block's mean error is 4 m; corrected by their 14 m the check-point height
 #: RMS was 10.4 m against the DEM's own 7.0 m).
 MIN_GCPS_DEM_CORRECTION = 3
+#: GCPs from which the prior of the linear bias terms is a variance
+#: component (fewer cannot fix the block's scale and rotation).
+MIN_GCPS_DATUM = 3
 #: Sigmas are limited to this factor of their start values (either way).
 MAX_SIGMA_FACTOR = 20.0
 #: The robust stage converges to this multiple of the thresholds.
@@ -248,6 +251,11 @@ class _VarianceEstimator:
     def __init__(self, problem, tol, max_rounds, gcp_fit=None, dem=None):
         self.start = problem.sigmas
         self.tol, self.max_rounds = tol, max_rounds
+        # Without GCPs to fix scale and rotation, the priors of the linear
+        # terms hold the block's datum: their sigma is not estimated (on the
+        # SPOT-7 pair, a free network of 115k tie points, it grew to its
+        # limit and the block diverged).
+        self.gcps_fix_datum = int(np.sum(problem.role == Role.CONTROL)) >= MIN_GCPS_DATUM
         # With a DEM correction fixed from the GCPs, their height
         # differences to the corrected DEM join the DEM group, with the
         # correction's effective parameters taken from its redundancy.
@@ -293,7 +301,7 @@ class _VarianceEstimator:
             s_new, self.dem_fixed = s_dem, True
         s_lin = s.bias_linear
         lin_new = _component(c.omega_lin, c.r_lin, s_lin, self.start.bias_linear) \
-            if c.n_lin else s_lin
+            if c.n_lin and self.gcps_fix_datum else s_lin
         self.settled = all(abs(a / b - 1) < self.tol for a, b in (
             (f_new, f_img), (f_srv_new, f_srv), (s_new, s_dem), (lin_new, s_lin))) \
             or self.rounds >= self.max_rounds
