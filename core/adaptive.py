@@ -71,8 +71,12 @@ MIN_GCPS_DEM_CORRECTION = 3
 MIN_GCPS_DATUM = 3
 #: Sigmas are limited to this factor of their start values (either way).
 MAX_SIGMA_FACTOR = 20.0
-#: The robust stage converges to this multiple of the thresholds.
+#: The robust stage converges to this multiple of the thresholds, in at
+#: most ROBUST_MAX_ITERATIONS: it only has to tell blunders from good
+#: measurements (on the SPOT-7 pair a few down-weighted points kept moving
+#: 0.28 m per iteration to the limit of 30 while no flag changed).
 ROBUST_TOLERANCE = 10.0
+ROBUST_MAX_ITERATIONS = 10
 
 
 @dataclass(frozen=True)
@@ -356,8 +360,9 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
 
-    def stage(prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None):
-        ls = LsqSettings(max_iterations=settings.max_iterations,
+    def stage(prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None,
+              max_iterations=settings.max_iterations):
+        ls = LsqSettings(max_iterations=max_iterations,
                          tol_plane=settings.tol_plane * tol, tol_height=settings.tol_height * tol,
                          tol_bias=settings.tol_bias * tol, huber_k=huber_k, precision=precision)
         cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
@@ -370,7 +375,8 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     if settings.robust in ("huber", "l1"):
         # The robust stage only has to tell blunders from good measurements:
         # a loose convergence (ROBUST_TOLERANCE times the thresholds) does.
-        rob = stage(problem, HUBER_K, state, excl, False, 0.0, 0.3, ROBUST_TOLERANCE)
+        rob = stage(problem, HUBER_K, state, excl, False, 0.0, 0.3, ROBUST_TOLERANCE,
+                    max_iterations=min(settings.max_iterations, ROBUST_MAX_ITERATIONS))
         history += [dict(h, stage="huber") for h in rob.history]
         state = rob.state
         robust_flags = rob.std_residual > FLAG_K

@@ -249,3 +249,18 @@ def test_adaptive_finds_blunders(blocks):
     assert set(bad.tolist()) <= set(np.nonzero(r.flagged)[0].tolist())
     got = _accuracy(dirty, r.state)
     assert got[0] <= 1.10 * clean[0] and got[1] <= 1.10 * clean[1], (got, clean)
+
+
+def test_free_network_keeps_the_priors_that_hold_its_datum(blocks):
+    """Without GCPs the priors of the linear bias terms hold the block's
+    scale and rotation: their sigma is not estimated (the other sigmas
+    are), there is no DEM correction, and the run converges."""
+    sc = make_scenario(subset(blocks["th1"], cameras=VIEWS["N+F"]), 0, "srtm_like")
+    r = adaptive_adjustment(sc.problem, sc.dem)
+    assert r.converged
+    assert r.sigmas.bias_linear == sc.problem.sigmas.bias_linear
+    assert r.sigma_px != sc.problem.sigmas.image_tp
+    assert r.dem_correction is None and np.all(r.state.dem_bias == 0.0)
+    with8 = adaptive_adjustment(make_scenario(subset(blocks["th1"], cameras=VIEWS["N+F"]), 8,
+                                              "srtm_like").problem, sc.dem)
+    assert with8.sigmas.bias_linear != sc.problem.sigmas.bias_linear
