@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from rpcblock.core.dem import Dem
-from rpcblock.core.errors import RpcBlockError
+from rpcblock.core.errors import MeasurementError, RpcBlockError
 from rpcblock.core.measurements import Measurements
 from rpcblock.core.raytrace import TraceStatus, trace
 from rpcblock.core.rpc import RpcModel
@@ -101,11 +101,31 @@ def test_invalid_rpc_metadata_raises_project_errors(key, value):
 @SETTINGS
 @given(rows=st.lists(st.tuples(GARBAGE, GARBAGE, GARBAGE, GARBAGE), min_size=0, max_size=6))
 def test_invalid_measurements_raise_project_errors(rows):
+    """Garbage rows raise a MeasurementError naming the table (never another
+    exception), exactly when an independent check finds a row unusable; the
+    rows accepted come back as given."""
+    def text(v):
+        return str(v).strip() if v is not None else ""
+
+    def number(v):
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            return None
+    ids = [(text(r[0]), text(r[1])) for r in rows]
+    coords = [(number(r[2]), number(r[3])) for r in rows]
+    usable = bool(rows) and len(set(ids)) == len(ids) and all(
+        p not in ("", "NULL", "None") and i not in ("", "NULL", "None") for p, i in ids) and all(
+        s is not None and l is not None and np.isfinite(s) and np.isfinite(l) for s, l in coords)
     try:
-        Measurements.from_rows([r[0] for r in rows], [r[1] for r in rows],
-                               [r[2] for r in rows], [r[3] for r in rows])
-    except RpcBlockError:
-        pass
+        m = Measurements.from_rows([r[0] for r in rows], [r[1] for r in rows],
+                                   [r[2] for r in rows], [r[3] for r in rows])
+    except MeasurementError as exc:
+        assert not usable and "measurements" in str(exc)
+    else:
+        assert usable
+        assert m.point_id.tolist() == [p for p, _ in ids]
+        assert m.sample.tolist() == [s for s, _ in coords]
 
 
 @settings(max_examples=6, deadline=None, derandomize=True, phases=[Phase.explicit, Phase.generate],

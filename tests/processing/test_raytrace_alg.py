@@ -39,10 +39,29 @@ def test_corner_convention_shifts_by_half_a_pixel(provider, small_block, tmp_pat
               "DEM": small_block["dem"], "OUTPUT": str(tmp_path / "a.gpkg")})
     b = _run({"IMAGES": small_block["images"][:1], "MEASUREMENTS": only_a,
               "DEM": small_block["dem"], "PIXEL_CONVENTION": 1, "OUTPUT": str(tmp_path / "b.gpkg")})
-    la = {f["point_id"]: f["lon"] for f in QgsVectorLayer(a["OUTPUT"]).getFeatures()}
-    lb = {f["point_id"]: f["lon"] for f in QgsVectorLayer(b["OUTPUT"]).getFeatures()}
-    d = np.array([la[k] - lb[k] for k in la])
-    assert np.all(np.abs(d) > 1e-7)
+    la = {f["point_id"]: (f["lon"], f["lat"]) for f in QgsVectorLayer(a["OUTPUT"]).getFeatures()}
+    lb = {f["point_id"]: (f["lon"], f["lat"]) for f in QgsVectorLayer(b["OUTPUT"]).getFeatures()}
+    # The reference: the core's ray tracing of the same measurements, moved
+    # by half a pixel up and left (the corner convention's centre of the
+    # first pixel is (0.5, 0.5)).
+    from rpcblock.core.dem import Dem
+    from rpcblock.core.raytrace import trace_points
+    from rpcblock.core.rpc import read_rpc
+    rows = [r.split(",") for r in open(only_a).read().splitlines()[1:]]
+    rpc = read_rpc(small_block["images"][0])
+    sample = np.array([float(r[2]) for r in rows])
+    line = np.array([float(r[3]) for r in rows])
+    ref = trace_points({rpc.image_id: rpc}, np.array([r[0] for r in rows]),
+                       np.array([rpc.image_id] * len(rows)), sample - 0.5, line - 0.5,
+                       Dem.open(small_block["dem"]))
+    index = {p: k for k, p in enumerate(ref.point_id.tolist())}
+    for pid, (lon, lat) in lb.items():
+        k = index[pid]
+        assert lon == pytest.approx(ref.lon[k], abs=1e-9) and lat == pytest.approx(ref.lat[k],
+                                                                                  abs=1e-9)
+        # Half a pixel of this QuickBird-like image is about 0.3 m on the ground.
+        shift = np.hypot((la[pid][0] - lon) * 85e3, (la[pid][1] - lat) * 111e3)
+        assert 0.1 < shift < 1.0
 
 
 def test_missing_field_is_named(provider, small_block, tmp_path):
