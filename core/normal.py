@@ -52,32 +52,36 @@ def _accumulate(index, values, n):
 
 def invert_small(N):
     """Inverses of a stack of 2 x 2 or 3 x 3 symmetric matrices (closed form);
-    NaN where singular."""
+    NaN where singular (without a floating-point warning: the callers test
+    for it)."""
     d = N.shape[-1]
-    if d == 1:
-        return 1.0 / N
-    if d == 2:
-        a, b, c = N[:, 0, 0], N[:, 0, 1], N[:, 1, 1]
-        det = a * c - b * b
-        inv = np.empty_like(N)
-        inv[:, 0, 0] = c / det
-        inv[:, 1, 1] = a / det
-        inv[:, 0, 1] = inv[:, 1, 0] = -b / det
-        return inv
-    a, b, c = N[:, 0, 0], N[:, 0, 1], N[:, 0, 2]
-    e, f, i = N[:, 1, 1], N[:, 1, 2], N[:, 2, 2]
-    A = e * i - f * f
-    B = -(b * i - c * f)
-    C = b * f - c * e
-    E = a * i - c * c
-    F = -(a * f - b * c)
-    I_ = a * e - b * b
-    det = a * A + b * B + c * C
-    inv = np.empty_like(N)
-    inv[:, 0, 0], inv[:, 0, 1], inv[:, 0, 2] = A, B, C
-    inv[:, 1, 0], inv[:, 1, 1], inv[:, 1, 2] = B, E, F
-    inv[:, 2, 0], inv[:, 2, 1], inv[:, 2, 2] = C, F, I_
-    return inv / det[:, None, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if d == 1:
+            return np.where(N != 0, 1.0 / np.where(N != 0, N, 1.0), np.nan)
+        if d == 2:
+            a, b, c = N[:, 0, 0], N[:, 0, 1], N[:, 1, 1]
+            det = a * c - b * b
+            inv = np.empty_like(N)
+            inv[:, 0, 0] = c / det
+            inv[:, 1, 1] = a / det
+            inv[:, 0, 1] = inv[:, 1, 0] = -b / det
+        else:
+            a, b, c = N[:, 0, 0], N[:, 0, 1], N[:, 0, 2]
+            e, f, i = N[:, 1, 1], N[:, 1, 2], N[:, 2, 2]
+            A = e * i - f * f
+            B = -(b * i - c * f)
+            C = b * f - c * e
+            E = a * i - c * c
+            F = -(a * f - b * c)
+            I_ = a * e - b * b
+            det = a * A + b * B + c * C
+            inv = np.empty_like(N)
+            inv[:, 0, 0], inv[:, 0, 1], inv[:, 0, 2] = A, B, C
+            inv[:, 1, 0], inv[:, 1, 1], inv[:, 1, 2] = B, E, F
+            inv[:, 2, 0], inv[:, 2, 1], inv[:, 2, 2] = C, F, I_
+            inv = inv / det[:, None, None]
+    inv[det == 0] = np.nan
+    return inv
 
 
 @dataclass(eq=False)
