@@ -291,10 +291,6 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
     p = np.maximum(r, 0.0) + delta
     n = np.maximum(-r, 0.0) + delta
     y = np.zeros(R)
-    # The slacks of |y| <= 1 are kept by their own steps, like those of the
-    # bounds: recomputed as 1 - y they became exactly 0 where y came within
-    # rounding of 1, and p / lp divided by zero (seen with EGM96 DEM heights).
-    lp, ln = np.ones(R), np.ones(R)
     su, sl = up - z, z - lo
     wu = np.ones(Z)
     wl = np.ones(Z)
@@ -315,6 +311,7 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
             raise CancelledError("The L1 linear program was interrupted (cancelled).")
         if time.perf_counter() - t0 > time_limit:
             break
+        lp, ln = 1.0 - y, 1.0 + y
         res = b - Gr @ z
         rp = res - p + n
         c = GT @ y
@@ -324,11 +321,7 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         # of a feasible point; |y| <= 1, so for every z in the bounds
         # ||b - G z||_1 >= y.(b - G z) >= b.y - sum(max(upper c, lower c)).
         primal = float(np.sum(np.abs(res)))
-        yb, cb = y, c
-        if np.any(np.abs(y) > 1.0):            # rounding: the bound needs |y| <= 1
-            yb = np.clip(y, -1.0, 1.0)
-            cb = GT @ yb
-        bound = float(b @ yb - np.sum(np.maximum(up * cb, lo * cb)))
+        bound = float(b @ y - np.sum(np.maximum(up * c, lo * c)))
         gap = (primal - bound) / (1.0 + abs(primal))
         if target is not None and bound >= target:
             return IpmResult(np.zeros(Z), bound, it - 1, gap, above_target=True,
@@ -416,8 +409,6 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         su = su - ap * dz
         sl = sl + ap * dz
         y = y + ad * dy
-        lp = lp - ad * dy
-        ln = ln + ad * dy
         wu = wu + ad * dwu
         wl = wl + ad * dwl
     # Stopped by a breakdown of the Newton system at the limit of precision,
