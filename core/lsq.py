@@ -550,9 +550,12 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         lin = linearise(problem, state)
         if stop is not None and stop():
             raise CancelledError(f"{method.capitalize()} adjustment cancelled.")
-        _, ge, gn = _dem_slopes(dem, state)
-        ge, gn = np.where(on_dem, ge, 0.0), np.where(on_dem, gn, 0.0)
-        slope = np.stack([ge[p], gn[p]], axis=1)[:, None, :]
+        if on_dem.any():
+            _, ge, gn = _dem_slopes(dem, state)
+            ge, gn = np.where(on_dem, ge, 0.0), np.where(on_dem, gn, 0.0)
+            slope = np.stack([ge[p], gn[p]], axis=1)[:, None, :]
+        else:
+            slope = np.zeros((problem.n_obs, 1, 2))
         if dims == 2:
             B = lin.B[:, :, :2] + lin.B[:, :, 2:3] * slope
         else:
@@ -726,10 +729,9 @@ def finish(method, problem, dem, state, sol, history, status, reason, warnings, 
     n_dem_obs = 0
     vtpv_dem = 0.0
     if weighted.any():
-        hd = dem.sample(state.lon[weighted], state.lat[weighted])
-        ok = np.isfinite(hd)
+        _, _, v, g, ok = dem_observations(problem, dem, state, weighted, sigma_dem)
         n_dem_obs = int(ok.sum())
-        vtpv_dem = float(np.sum(((hd - state.h[weighted])[ok] / sigma_dem) ** 2))
+        vtpv_dem = float(np.sum((v[ok] / sigma_dem) ** 2))
     n_eq = 2 * int(inl.sum()) + problem.n_images * k + dims * int(ctl.sum()) + n_dem_obs
     n_unk = problem.n_images * k + 3 * problem.n_points - int(on_dem.sum()) \
         - (int(ctl.sum()) if dims == 2 else 0)
@@ -741,7 +743,6 @@ def finish(method, problem, dem, state, sol, history, status, reason, warnings, 
     if sol is not None and weighted.any():
         used = np.ones(problem.n_obs, bool) if exclude is None else ~exclude
         components = _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem)
-        _, _, _, g, ok = dem_observations(problem, dem, state, weighted, sigma_dem)
         infl = np.einsum("pi,pij,pj->p", g, sol.Npp_inv, g) / sigma_dem ** 2
         share = np.where(weighted & ok, np.clip(infl, 0.0, 1.0), share)
     bias_sigma = point_sigma = None
@@ -824,19 +825,21 @@ def _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem, 
         pt, im = problem.obs_point, problem.obs_image
         w = 1.0 / sigma ** 2
         lev = np.zeros(problem.n_obs)
+        Q_obs = Qpp[pt]
+        if exact is not None:
+            sn, ln = problem.normalised_image_coords()
+            S_jj = Sinv.reshape(problem.n_images, k, problem.n_images, k)[im, :, im, :]
+            T_pj = T.reshape(problem.n_points, 3, problem.n_images, k)[pt, :, im, :]
         for row in range(2):
             b_r = B[:, row]
-            lev += w * np.einsum("mi,mij,mj->m", b_r, Qpp[pt], b_r)
+            lev += w * np.einsum("mi,mij,mj->m", b_r, Q_obs, b_r)
             if exact is not None:
                 # Partials of this row by the active bias parameters: 1, s, l
                 # (normalised) for its own axis' three, zero for the others.
-                sn, ln = problem.normalised_image_coords()
                 a_r = np.zeros((problem.n_obs, k))
                 for c, par in enumerate(active):
                     if (par >= 3) == (row == 1):
                         a_r[:, c] = (1.0, sn, ln)[par % 3]
-                S_jj = Sinv.reshape(problem.n_images, k, problem.n_images, k)[im, :, im, :]
-                T_pj = T.reshape(problem.n_points, 3, problem.n_images, k)[pt, :, im, :]
                 lev += w * (np.einsum("mi,mij,mj->m", a_r, S_jj, a_r)
                             - 2.0 * np.einsum("mi,mij,mj->m", b_r, T_pj, a_r))
         if exact is not None:
