@@ -44,8 +44,8 @@ from .block import Problem, Role, State
 from .dem import CorrectedDem, Dem
 from .geodesy import metres_per_degree
 from .lsq import (FLAG_K, L1_FLAG_K, HUBER_K, AdjustmentResult, DemCorrection,
-                  DemCorrectionModel, LsqSettings, PointModel, initial_state, iterate,
-                  standardised)
+                  DemCorrectionModel, LsqSettings, PointModel, gcp_dem_heights,
+                  initial_state, iterate, standardised)
 
 #: A coefficient of the DEM tilt is estimated only when the GCPs span at
 #: least this share of the block's extent along its axis (else the tilt is
@@ -147,16 +147,11 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     Returns None with fewer than MIN_GCPS_DEM_CORRECTION GCPs (with a DEM
     value).
     """
-    ctl = problem.role == Role.CONTROL
     lon, lat = frame_lonlat if frame_lonlat is not None else (None, None)
-    if ctl.sum() < MIN_GCPS_DEM_CORRECTION:
+    g_lon, g_lat, g_h, g_dem = gcp_dem_heights(problem, dem)
+    if g_h.size < MIN_GCPS_DEM_CORRECTION:
         return None
-    g_lon, g_lat, g_h = problem.survey[ctl, 0], problem.survey[ctl, 1], problem.survey[ctl, 2]
-    d = g_h - dem.sample(g_lon, g_lat)
-    ok = np.isfinite(d)
-    if ok.sum() < MIN_GCPS_DEM_CORRECTION:
-        return None
-    g_lon, g_lat, d = g_lon[ok], g_lat[ok], d[ok]
+    d = g_h - g_dem
     if lon is None:
         lon0, lat0 = float(np.mean(g_lon)), float(np.mean(g_lat))
         ext_e = ext_n = None
@@ -266,10 +261,8 @@ class _VarianceEstimator:
         self.gcp = np.zeros(0)
         self.r_gcp = 0.0
         if gcp_fit is not None:
-            ctl = problem.role == Role.CONTROL
-            d = problem.survey[ctl, 2] - dem.sample(problem.survey[ctl, 0],
-                                                    problem.survey[ctl, 1])
-            d = d[np.isfinite(d)]
+            _, _, g_h, g_dem = gcp_dem_heights(problem, dem)
+            d = g_h - g_dem
             est = np.nan_to_num(gcp_fit.estimate)
             n_par = float(np.sum(np.where(est != 0, gcp_fit.applied / np.where(
                 est != 0, est, 1.0), 0.0)))

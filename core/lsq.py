@@ -639,15 +639,21 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
     return result
 
 
-def _gcp_dem(problem, dem, corr):
-    """Design (n, g) and DEM height (n,) at the GCPs with a DEM value, and
-    their surveyed heights (n,) (metres)."""
+def gcp_dem_heights(problem: Problem, dem: Dem):
+    """lon, lat (degrees), surveyed height and DEM height (metres above the
+    ellipsoid) of the GCPs where the DEM has a value, shape (n,) each."""
     ctl = np.nonzero(problem.role == Role.CONTROL)[0]
     hd = dem.sample(problem.survey[ctl, 0], problem.survey[ctl, 1])
     ok = np.isfinite(hd)
     ctl = ctl[ok]
-    return corr.design(problem.survey[ctl, 0], problem.survey[ctl, 1]), hd[ok], \
-        problem.survey[ctl, 2]
+    return problem.survey[ctl, 0], problem.survey[ctl, 1], problem.survey[ctl, 2], hd[ok]
+
+
+def _gcp_dem(problem, dem, corr):
+    """Design (n, g) and DEM height (n,) at the GCPs with a DEM value, and
+    their surveyed heights (n,) (metres)."""
+    lon, lat, hs, hd = gcp_dem_heights(problem, dem)
+    return corr.design(lon, lat), hd, hs
 
 
 def _correction_normals(problem, dem, state, corr, v, ok, sigma_dem):
