@@ -55,16 +55,13 @@ TILT_SPAN = 0.5
 #: differences: with few GCPs their scatter alone is no estimate.
 PRIOR_DOF = 2.0
 #: Smallest redundancy of a group of observations for its sigma to be
-#: estimated; with less it keeps its start value. (A prior weight of the
-#: start values, as degrees of freedom, was tried: two of them made the
-#: check points worse on every row of scripts/methods_table.py --seeds 5,
-#: by up to 20 % in planimetry.)
+#: estimated; with less it keeps its start value. The start values get no
+#: prior weight beyond that: a few degrees of freedom for them pulled the
+#: estimates towards often wrong starts and made the check points worse.
 MIN_REDUNDANCY = 3.0
 #: GCPs needed for a DEM correction: with two, the DEM's local error at
-#: them passes for a block offset (measured on the TH-1-like nadir block,
-#: ASTER-like DEM: the two GCPs sit where the DEM is 16 and 12 m low, the
-#: block's mean error is 4 m; corrected by their 14 m the check-point height
-#: RMS was 10.4 m against the DEM's own 7.0 m).
+#: them passes for a block offset, and the correction can make heights
+#: worse than the DEM's own (figures in the README).
 MIN_GCPS_DEM_CORRECTION = 3
 #: GCPs from which the prior of the linear bias terms is a variance
 #: component (fewer cannot fix the block's scale and rotation).
@@ -73,8 +70,8 @@ MIN_GCPS_DATUM = 3
 MAX_SIGMA_FACTOR = 20.0
 #: The robust stage converges to this multiple of the thresholds, in at
 #: most ROBUST_MAX_ITERATIONS: it only has to tell blunders from good
-#: measurements (on the SPOT-7 pair a few down-weighted points kept moving
-#: 0.28 m per iteration to the limit of 30 while no flag changed).
+#: measurements, and on real blocks a few down-weighted points can creep on
+#: for many iterations while no flag changes.
 ROBUST_TOLERANCE = 10.0
 ROBUST_MAX_ITERATIONS = 10
 
@@ -138,9 +135,8 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     combines the scatter of the differences (n - p degrees of freedom) with
     the a-priori ``sigma_dem`` (PRIOR_DOF degrees of freedom). Kept are the
     offset, and a tilt only where it is TILT_SIGNIFICANCE sigmas or more
-    (the tilts a few GCPs suggest are mostly their local DEM errors: on the
-    TH-1-like nadir block, 8 GCPs, five seeds, estimating them cost 0.5 m of
-    check-point height RMS). ``applied`` holds the kept terms shrunk by their
+    (the tilts a few GCPs suggest are mostly their local DEM errors, and
+    applying them costs height accuracy; see the README). ``applied`` holds the kept terms shrunk by their
     significance, ``c * c^2 / (c^2 + sigma^2)``: a clear offset is kept, one
     within its noise mostly held back.
 
@@ -241,9 +237,8 @@ class _VarianceEstimator:
     known height). Each sigma^2 is omega * sigma^2 / r (``_component``).
     The linear terms' group makes the bias model adapt: where
     the data show no scale or rotation per image, their sigma shrinks and
-    the affine model acts as a shift; where they do, it grows (measured on
-    the ZY-3-like three-view block with 4 GCPs over five seeds: check-point
-    plane RMS 1.27 m on average instead of 2.6 m with the fixed 2 px).
+    the affine model acts as a shift; where they do, it grows (it is most of
+    the method's planimetric gain on blocks with few GCPs; see the README).
     Settled when every sigma changes by less than ``tol`` (relative) in one
     estimate, or after ``max_rounds``."""
 

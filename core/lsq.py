@@ -462,11 +462,10 @@ def dem_observations(problem, dem, state, weighted, sigma_dem):
     only: its slope does not enter the linearisation, so the iteration
     converges to the least-squares solution with the heights observed at
     the adjusted positions. Letting the slope of a coarse DEM steer the
-    planimetry moves points along the errors of that slope: on the
-    ZY-3-like three-view block (SRTM-like DEM, 1,500 m relief) the
-    check-point plane RMS was 2.07 m with the slope and 1.89 m without, the
-    height RMS 2.10 m either way; on the nadir-only blocks it makes no
-    difference (the rays fix planimetry there).
+    planimetry moves points along the errors of that slope, in steep
+    terrain at the cost of check-point planimetry (not of heights; figures
+    in the README); on nadir-only blocks it makes no difference (the rays
+    fix planimetry there).
 
     Returns N, b, v (DEM minus h), g (dv / d(east, north, up)) and the mask
     of points with a DEM value.
@@ -899,8 +898,7 @@ def bias_variances(sol) -> np.ndarray:
 
     Exact (one solve per unknown) up to EXACT_INVERSE_MAX unknowns; above,
     the unbiased estimate mean(z * S^-1 z) over DIAGONAL_PROBES seeded
-    Rademacher vectors z (about 0.2 s for the 6,048 unknowns of the
-    1,000-image benchmark block). Only its weighted sums over many
+    Rademacher vectors z (one solve per probe). Only its weighted sums over many
     parameters are used (the redundancies), where the estimate's scatter
     averages out."""
     n = sol.S.shape[0]
