@@ -14,11 +14,13 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, Qgs
 from ..core.accuracy import check_accuracy, per_image_rms, per_point_rms
 from ..core.block import (PARAM_NAMES, BiasModel, Role, Sigmas, build_problem,
                           supported_bias_model, to_pixel_params)
+from ..core.intake import (ADJUSTED, EXCLUDED_ONE_VIEW, ONE_VIEW_ON_DEM, USED, USED_OUTSIDE,
+                           admit)
 from ..core.lsq import height_source
 from .base import RpcBlockAlgorithm
 from .compat import (FIELD_ANY, FLAG_ADVANCED, NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_VECTOR_POINT,
                      WKB_NOGEOMETRY, WKB_POINTZ)
-from .layers import make_fields, point_feature, read_dem, read_images, wgs84
+from .layers import id_text, find_field, make_fields, point_feature, read_dem, read_images, wgs84
 
 ROLE_NAMES = {Role.CONTROL: "control", Role.CHECK: "check", Role.TIE: "tie"}
 BIAS_MODELS = [BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE]
@@ -27,12 +29,13 @@ POINT_FIELDS = (("point_id", "str"), ("role", "str"), ("lon", "float"), ("lat", 
                 ("h", "float"), ("n_images", "int"), ("rms_px", "float"),
                 ("sigma_e_m", "float"), ("sigma_n_m", "float"), ("sigma_h_m", "float"),
                 ("dx_m", "float"), ("dy_m", "float"), ("dh_m", "float"),
-                ("height_source", "str"), ("dem_share", "float"))
+                ("height_source", "str"), ("dem_share", "float"), ("status", "str"))
 IMAGE_FIELDS = (("image_id", "str"),) + tuple((n, "float") for n in PARAM_NAMES) + tuple(
     (f"sigma_{n}", "float") for n in PARAM_NAMES) + (("rms_px", "float"), ("n_measurements", "int"))
 RESIDUAL_FIELDS = (("point_id", "str"), ("image_id", "str"), ("role", "str"), ("sample", "float"),
                    ("line", "float"), ("v_sample_px", "float"), ("v_line_px", "float"),
-                   ("std_residual", "float"), ("flagged", "int"), ("unresolved", "int"))
+                   ("std_residual", "float"), ("flagged", "int"), ("unresolved", "int"),
+                   ("status", "str"))
 
 
 class AdjustmentAlgorithm(RpcBlockAlgorithm):
@@ -61,9 +64,10 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
     OUTPUT_RESIDUALS = "OUTPUT_RESIDUALS"
     OUTPUT_RPC_FOLDER = "OUTPUT_RPC_FOLDER"
     OUTPUT_REPORT = "OUTPUT_REPORT"
+    STRICT = "STRICT"
     RESULT_KEYS = ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "MAX_PLANE", "MAX_Z", "N_CHECK",
-                   "ITERATIONS", "CONVERGED", "RMS_PX", "SIGMA0", "N_FLAGGED", "DEM_BIAS_M",
-                   "SIGMA_PX", "SIGMA_DEM_M")
+                   "ITERATIONS", "CONVERGED", "RMS_PX", "RMS_PX_ALL", "SIGMA0", "N_FLAGGED",
+                   "DEM_BIAS_M", "SIGMA_PX", "SIGMA_DEM_M", "N_ANOMALIES")
 
     # ------------------------------------------------------------- inputs
     def add_point_layers(self):
@@ -120,6 +124,12 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             "Compute a-posteriori precision (sigmas of parameters and points)"), defaultValue=True)
         p.setFlags(p.flags() | FLAG_ADVANCED)
         self.addParameter(p)
+        p = QgsProcessingParameterBoolean(self.STRICT, self.tr(
+            "Strict: stop on any data anomaly (duplicates, one-image tie points, unmeasured "
+            "GCPs, images without measurements...) instead of warning and going on"),
+            defaultValue=False)
+        p.setFlags(p.flags() | FLAG_ADVANCED)
+        self.addParameter(p)
 
     def add_outputs(self):
         self.addParameter(QgsProcessingParameterFeatureSink(
@@ -139,7 +149,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             self.addOutput(QgsProcessingOutputNumber(key, key))
 
     # ---------------------------------------------------------- reading
-    def read_surveyed(self, parameters, layer_key, id_key, h_key, context):
+    def read_surveyed(self, parameters, layer_key, id_key, h_key, context, feedback=None):
         """point_id -> (lon, lat, h) of a GCP or check point layer (EPSG:4326,
         metres above the ellipsoid)."""
         source = self.parameterAsSource(parameters, layer_key, context)
@@ -148,26 +158,23 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         id_field = self.parameterAsString(parameters, id_key, context) or "point_id"
         h_field = self.parameterAsString(parameters, h_key, context)
         names = source.fields().names()
-        if id_field not in names:
-            raise QgsProcessingException(f"The {layer_key} layer has no field '{id_field}' "
-                                         f"(point id); it has: {', '.join(names)}.")
-        if h_field and h_field not in names:
-            if parameters.get(h_key) in (None, ""):
+        id_field = find_field(names, id_field, "point id", layer_key, feedback)
+        if h_field:
+            if parameters.get(h_key) in (None, "") and \
+                    h_field.lower() not in [n.lower() for n in names]:
                 h_field = ""     # default name absent: use the geometry's Z
             else:
-                raise QgsProcessingException(f"The {layer_key} layer has no field '{h_field}' "
-                                             f"(height); it has: {', '.join(names)}.")
+                h_field = find_field(names, h_field, "height", layer_key, feedback)
         crs = source.sourceCrs()
         if not crs.isValid():
             raise QgsProcessingException(f"The {layer_key} layer has no valid CRS.")
         xform = QgsCoordinateTransform(crs, wgs84(), context.transformContext())
         out = {}
+        twice = []
         for f in source.getFeatures():
-            pid = str(f[id_field])
+            pid = id_text(f[id_field])
             if pid in ("", "NULL", "None"):
                 raise QgsProcessingException(f"{layer_key}: feature {f.id()} has an empty point id.")
-            if pid in out:
-                raise QgsProcessingException(f"{layer_key}: point id '{pid}' appears twice.")
             g = f.geometry()
             if g is None or g.isEmpty():
                 raise QgsProcessingException(f"{layer_key}: point '{pid}' has no geometry.")
@@ -190,7 +197,16 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                 raise QgsProcessingException(
                     f"{layer_key}: point '{pid}' has no height (field '{h_field}' empty and no "
                     "Z in the geometry).")
+            if pid in out:
+                if np.allclose(out[pid], (p.x(), p.y(), h), rtol=0.0, atol=1e-9):
+                    twice.append(pid)
+                    continue
+                raise QgsProcessingException(f"{layer_key}: point id '{pid}' appears twice with "
+                                             "different coordinates.")
             out[pid] = (p.x(), p.y(), h)
+        if twice and feedback is not None:
+            feedback.pushWarning(f"{layer_key}: {len(twice)} point(s) given twice with the same "
+                                 f"coordinates ({', '.join(twice[:5])}); each is used once.")
         return out
 
     def sigmas(self, parameters, context, dem_sigma=None):
@@ -205,13 +221,22 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                       d(parameters, self.DEM_SIGMA, context))
 
     def read_problem(self, parameters, context, feedback):
-        """Problem and DEM from the common inputs."""
-        models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
-        meas = self.read_measurements(parameters, context, feedback)
+        """Problem and DEM from the common inputs, through the intake policy
+        (``self.intake`` keeps what it left out)."""
+        models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context),
+                             feedback)
+        meas = self.read_measurements(parameters, context, feedback, allow_duplicates=True)
         control = self.read_surveyed(parameters, self.GCPS, self.GCP_ID_FIELD,
-                                     self.GCP_HEIGHT_FIELD, context)
+                                     self.GCP_HEIGHT_FIELD, context, feedback)
         check = self.read_surveyed(parameters, self.CHECKPOINTS, self.CHECK_ID_FIELD,
-                                   self.CHECK_HEIGHT_FIELD, context)
+                                   self.CHECK_HEIGHT_FIELD, context, feedback)
+        strict = self.parameterAsBool(parameters, self.STRICT, context) \
+            if self.parameterDefinition(self.STRICT) is not None else False
+        intake = self.run_core(admit, models, meas, control, check, strict)
+        self.intake = intake
+        for message in intake.warnings():
+            feedback.pushWarning(message)
+        models, meas, control, check = intake.models, intake.meas, intake.control, intake.check
         dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),
                        self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
         model = BIAS_MODELS[self.parameterAsEnum(parameters, self.BIAS_MODEL, context)]
@@ -223,7 +248,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         else:
             self.model_warnings = []
         problem = self.run_core(build_problem, models, meas, control, check, model,
-                                self.sigmas(parameters, context))
+                                self.sigmas(parameters, context), allow_outside=True)
         feedback.pushInfo(self.tr(
             "{} images, {} points ({} GCPs, {} check points), {} measurements").format(
                 problem.n_images, problem.n_points, len(control), len(check), problem.n_obs))
@@ -243,6 +268,20 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         return messages
 
     # ---------------------------------------------------------- writing
+    def left_out_points(self):
+        """(point_id, role, (lon, lat, h), status) of the points the intake
+        left out: surveyed points without a measurement (at their surveyed
+        position) and tie points seen in one image (no position)."""
+        intake = getattr(self, "intake", None)
+        if intake is None:
+            return []
+        out = [(p, role, xyz, status)
+               for p, (role, xyz, status) in sorted(intake.ignored_points.items())]
+        lonely = intake.source.point_id[intake.status == EXCLUDED_ONE_VIEW]
+        nan = (float("nan"),) * 3
+        out += [(p, "tie", nan, EXCLUDED_ONE_VIEW) for p in sorted(set(lonely.tolist()))]
+        return out
+
     def table_sink(self, parameters, key, context, spec):
         """The optional table output ``key`` (no geometry) with the fields of
         ``spec``: (fields, sink, destination), all None when not asked for."""
@@ -264,6 +303,8 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         sink, dest_points = self.parameterAsSink(parameters, self.OUTPUT_POINTS, context, fields,
                                                  WKB_POINTZ, wgs84())
         sig = result.point_sigma
+        intake = getattr(self, "intake", None)
+        one_view = set(intake.one_view_checks) if intake is not None else set()
         source = height_source(problem, result)
         share = result.dem_share
         for k, pid in enumerate(problem.point_ids.tolist()):
@@ -273,10 +314,19 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             vals += [float(sig[k, i]) if sig is not None else None for i in range(3)]
             vals += [float(acc.dx[c]), float(acc.dy[c]), float(acc.dh[c])] if c is not None \
                 else [None, None, None]
-            vals += [source[k], float(share[k]) if share is not None else None]
+            vals += [source[k], float(share[k]) if share is not None else None,
+                     ONE_VIEW_ON_DEM if pid in one_view else ADJUSTED]
             sink.addFeature(point_feature(fields, state.lon[k], state.lat[k], state.h[k], vals),
                             QgsFeatureSink.Flag.FastInsert)
+        for pid, role, xyz, status in self.left_out_points():
+            vals = [pid, role] + [float(v) if np.isfinite(v) else None for v in xyz] + [0] \
+                + [None] * 9 + [status]
+            sink.addFeature(point_feature(fields, *xyz, vals), QgsFeatureSink.Flag.FastInsert)
         out = {self.OUTPUT_POINTS: dest_points}
+        # A sink's file is complete only once the sink is released: release
+        # each one before the next output (a GeoPackage otherwise stays
+        # without its table when the report takes long enough).
+        del sink
         if context.willLoadLayerOnCompletion(dest_points):
             from .styles import PointsStyler
             plane = np.hypot(acc.dx, acc.dy)
@@ -300,11 +350,13 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                                 + [float(img_rms[j]), int(img_n[j])])
                 sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
             out[self.OUTPUT_IMAGES] = dest
+            del sink
         fields, sink, dest = self.table_sink(parameters, self.OUTPUT_RESIDUALS, context,
                                              RESIDUAL_FIELDS)
         if sink is not None:
             r = result.residuals
             named, amb = result.named(), result.unresolved()
+            row_status = intake.row_status() if intake is not None else {}
             for i in range(problem.n_obs):
                 f = QgsFeature(fields)
                 p = problem.obs_point[i]
@@ -314,9 +366,23 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                                  float(problem.sample[i]), float(problem.line[i]),
                                  float(r[i, 0]), float(r[i, 1]),
                                  float(result.std_residual[i]),
-                                 int(named[i]), int(amb[i])])
+                                 int(named[i]), int(amb[i]),
+                                 row_status.get(int(problem.obs_row[i]), USED)])
                 sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+            if intake is not None:
+                roles = {p: "control" for p in intake.control}
+                roles.update({p: "check" for p in intake.check})
+                roles.update({p: v[0] for p, v in intake.ignored_points.items()})
+                src = intake.source
+                for k in np.nonzero(~np.isin(intake.status, list(KEPT)))[0]:
+                    f = QgsFeature(fields)
+                    pid = str(src.point_id[k])
+                    f.setAttributes([pid, str(src.image_id[k]), roles.get(pid, "tie"),
+                                     float(src.sample[k]), float(src.line[k]), None, None, None,
+                                     None, None, str(intake.status[k])])
+                    sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
             out[self.OUTPUT_RESIDUALS] = dest
+            del sink
         for i in np.nonzero(result.named())[0][:50]:
             p = problem.obs_point[i]
             feedback.pushWarning(self.tr(
@@ -366,7 +432,8 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             dem_layer = self.parameterAsRasterLayer(parameters, self.DEM, context)
             self.run_core(write_report, report, problem, result, angles,
                           title=self.tr("Block adjustment report: {}").format(result.method),
-                          dem_name=dem_layer.source() if dem_layer else "")
+                          dem_name=dem_layer.source() if dem_layer else "",
+                          data=intake.anomalies if intake is not None else ())
             out[self.OUTPUT_REPORT] = report
 
         def num(v):
@@ -377,12 +444,18 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                     "ITERATIONS": result.iterations, "CONVERGED": int(result.converged),
                     "RMS_PX": float(np.sqrt(np.mean(result.residuals[~result.flagged] ** 2)))
                     if (~result.flagged).any() else None,
+                    "RMS_PX_ALL": float(np.sqrt(np.mean(result.residuals ** 2))),
+                    "N_ANOMALIES": len(intake.anomalies) if intake is not None else 0,
                     "SIGMA0": float(result.sigma0), "N_FLAGGED": int(result.flagged.sum()),
                     "DEM_BIAS_M": float(state.dem_bias[0]),
                     "SIGMA_PX": result.sigma_px if result.sigma_px is not None
                     else float(result.sigma0 * problem.sigmas.image_tp),
                     "SIGMA_DEM_M": result.sigma_dem})
         return out
+
+
+#: Intake statuses of the measurements that enter the adjustment.
+KEPT = (USED, USED_OUTSIDE)
 
 
 def _sigma_pixels(problem, j, bias_sigma):

@@ -109,7 +109,7 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         self.addParameter(vert)
 
     # ------------------------------------------------------------ helpers
-    def read_measurements(self, parameters, context, feedback):
+    def read_measurements(self, parameters, context, feedback, allow_duplicates=False):
         """The MEASUREMENTS layer with its field and pixel-convention parameters,
         as core Measurements in the RPC pixel convention."""
         from qgis.core import QgsProcessingException
@@ -126,7 +126,7 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
             self.field_name(parameters, self.SAMPLE_FIELD, context),
             self.field_name(parameters, self.LINE_FIELD, context),
             PixelConvention(self.parameterAsEnum(parameters, self.PIXEL_CONVENTION, context)),
-            feedback)
+            feedback, allow_duplicates)
 
     def field_name(self, parameters, key, context):
         """Value of a field parameter, or its default name when left empty."""

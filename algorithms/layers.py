@@ -1,10 +1,13 @@
 """Translation between QGIS layers and the core's arrays and dataclasses."""
 
+import os
+
 from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature,
                        QgsField, QgsFields, QgsGeometry, QgsPoint, QgsProcessingException)
 
 from ..core.dem import Dem, VerticalReference
 from ..core.errors import RpcBlockError
+from ..core.intake import canonical_id
 from ..core.measurements import Measurements
 from ..core.rpc import PixelConvention, image_id_from_path, read_rpc, to_rpc_pixels
 from .compat import FIELD_DOUBLE, FIELD_INT, FIELD_STRING
@@ -12,17 +15,24 @@ from .compat import FIELD_DOUBLE, FIELD_INT, FIELD_STRING
 WGS84 = "EPSG:4326"
 
 
-def read_images(layers):
+def read_images(layers, feedback=None):
     """RPC models of raster layers, keyed by image id (file base name).
 
-    Raises QgsProcessingException on a raster without RPCs or two layers with
-    the same image id.
+    The same file given twice is used once (a warning when ``feedback`` is
+    given).
+
+    Raises QgsProcessingException on a raster without RPCs or two different
+    files with the same image id.
     """
     models = {}
+    twice = []
     for layer in layers:
         source = layer.source()
         image_id = image_id_from_path(source)
         if image_id in models:
+            if os.path.realpath(models[image_id].source) == os.path.realpath(source.split("|")[0]):
+                twice.append(image_id)
+                continue
             raise QgsProcessingException(
                 f"Two input rasters have the image id '{image_id}' ({models[image_id].source} and "
                 f"{source}); image ids are file base names and must be unique.")
@@ -32,31 +42,52 @@ def read_images(layers):
             raise QgsProcessingException(str(exc)) from None
     if not models:
         raise QgsProcessingException("No image given.")
+    if twice and feedback is not None:
+        feedback.pushWarning(f"Image(s) {', '.join(twice[:5])} given more than once; each file "
+                             "is used once.")
     return models
 
 
+def find_field(names, field, what, layer="measurements", feedback=None):
+    """The name of ``field`` among ``names``, matched without regard to case
+    when no exact match exists (with a warning).
+
+    Raises QgsProcessingException naming the layer and the fields it has."""
+    if field in names:
+        return field
+    folded = [n for n in names if n.lower() == str(field).lower()]
+    if len(folded) == 1:
+        if feedback is not None:
+            feedback.pushWarning(f"The {layer} layer has no field '{field}'; '{folded[0]}' (the "
+                                 f"same name in another case) is used as the {what}.")
+        return folded[0]
+    raise QgsProcessingException(
+        f"The {layer} layer has no field '{field}' (the {what} field); it has: "
+        f"{', '.join(names)}.")
+
+
 def read_measurements(source, point_field, image_field, sample_field, line_field,
-                      convention=PixelConvention.CENTER, feedback=None):
+                      convention=PixelConvention.CENTER, feedback=None, allow_duplicates=False):
     """Measurements from a feature source (geometry ignored), in the RPC pixel
-    convention."""
+    convention. ``allow_duplicates`` leaves pairs given twice to the intake
+    policy."""
     names = source.fields().names()
-    for label, field in (("point id", point_field), ("image id", image_field),
-                         ("sample", sample_field), ("line", line_field)):
-        if field not in names:
-            raise QgsProcessingException(
-                f"The measurements layer has no field '{field}' (the {label} field); it has: "
-                f"{', '.join(names)}.")
+    point_field, image_field, sample_field, line_field = (
+        find_field(names, field, label, feedback=feedback) for label, field in (
+            ("point id", point_field), ("image id", image_field), ("sample", sample_field),
+            ("line", line_field)))
     pid, iid, s, l, rows = [], [], [], [], []
     for k, f in enumerate(source.getFeatures()):
         if feedback is not None and feedback.isCanceled():
             raise QgsProcessingException("Cancelled while reading the measurements.")
-        pid.append(_text(f[point_field]))
-        iid.append(_text(f[image_field]))
+        pid.append(id_text(f[point_field]))
+        iid.append(id_text(f[image_field]))
         s.append(_value(f[sample_field]))
         l.append(_value(f[line_field]))
         rows.append(k + 1)
     try:
-        meas = Measurements.from_rows(pid, iid, s, l, rows, source="measurements")
+        meas = Measurements.from_rows(pid, iid, s, l, rows, source="measurements",
+                                      allow_duplicates=allow_duplicates)
     except RpcBlockError as exc:
         raise QgsProcessingException(str(exc)) from None
     rs, rl = to_rpc_pixels(meas.sample, meas.line, convention)
@@ -72,13 +103,12 @@ def read_dem(layer, vertical_index):
         raise QgsProcessingException(str(exc)) from None
 
 
-def _text(v):
-    """Field value as an id string (integers stay integers: 7.0 -> '7')."""
+def id_text(v):
+    """Field value as an id string (integers stay integers: 7.0 and '7.0' ->
+    '7')."""
     if v is None:
         return ""
-    if isinstance(v, float) and v.is_integer():
-        return str(int(v))
-    text = str(v)
+    text = canonical_id(v)
     return "" if text == "NULL" else text
 
 

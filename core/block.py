@@ -182,8 +182,12 @@ class Problem:
 
 def build_problem(models: Dict[str, RpcModel], meas: Measurements, control: Optional[dict] = None,
                   check: Optional[dict] = None, bias_model: BiasModel = BiasModel.AFFINE,
-                  sigmas: Sigmas = Sigmas()) -> Problem:
+                  sigmas: Sigmas = Sigmas(), allow_outside: bool = False) -> Problem:
     """Assemble a :class:`Problem` and check its consistency.
+
+    The checks refuse what :func:`intake.admit` resolves: pass its result
+    for data as delivered, with ``allow_outside`` for the measurements it
+    keeps outside the raster.
 
     Parameters
     ----------
@@ -250,7 +254,7 @@ def build_problem(models: Dict[str, RpcModel], meas: Measurements, control: Opti
             "another image." + (f" {lonely.size - 1} more such points." if lonely.size > 1 else ""))
     for img in images:
         rpc = models[img]
-        if rpc.width is None or rpc.height is None:
+        if allow_outside or rpc.width is None or rpc.height is None:
             continue
         sel = np.nonzero(meas.image_id == img)[0]
         out = sel[(meas.sample[sel] < -1.0) | (meas.sample[sel] > rpc.width) |

@@ -34,15 +34,19 @@ class Measurements:
 
     @classmethod
     def from_rows(cls, point_id, image_id, sample, line, row=None,
-                  source: str = "measurements") -> "Measurements":
+                  source: str = "measurements", allow_duplicates: bool = False
+                  ) -> "Measurements":
         """Validate and build measurements.
+
+        ``allow_duplicates`` keeps (point, image) pairs given twice, for the
+        intake policy (:func:`intake.admit`) to resolve.
 
         Raises
         ------
         MeasurementError
             On an empty table, an empty id, a non-numeric or non-finite
-            coordinate, or a (point, image) pair given twice; the message names
-            the row, the point and the image.
+            coordinate, or (unless ``allow_duplicates``) a (point, image) pair
+            given twice; the message names the row, the point and the image.
         """
         point_id = np.asarray([str(p).strip() if p is not None else "" for p in point_id])
         image_id = np.asarray([str(i).strip() if i is not None else "" for i in image_id])
@@ -56,6 +60,8 @@ class Measurements:
             empty = np.nonzero((ids == "") | (ids == "NULL") | (ids == "None"))[0]
             if empty.size:
                 raise MeasurementError(f"{source}: row {row[empty[0]]} has an empty {name}.")
+        if allow_duplicates:
+            return cls(point_id=point_id, image_id=image_id, sample=s, line=l, row=row)
         key = np.char.add(np.char.add(point_id, "\x00"), image_id)
         _, first, counts = np.unique(key, return_index=True, return_counts=True)
         if np.any(counts > 1):

@@ -89,8 +89,12 @@ def _estimates(result):
 
 def write_report(path: str, problem: Problem, result, angles: Optional[AngleTable] = None,
                  title: str = "Block adjustment report", dem_name: str = "",
-                 exaggeration: Optional[float] = None, notes: Optional[List[str]] = None) -> str:
-    """Write the HTML report to ``path`` (atomically) and return the path."""
+                 exaggeration: Optional[float] = None, notes: Optional[List[str]] = None,
+                 data=()) -> str:
+    """Write the HTML report to ``path`` (atomically) and return the path.
+
+    ``data`` holds the intake's :class:`intake.Anomaly` records, listed in
+    the report's "Data" section."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -132,6 +136,11 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
     parts.append("<h2>Warnings</h2>" + ("".join(f"<div class='warn'>{html.escape(w)}</div>"
                                                 for w in warnings) or
                                         "<div class='ok'>None.</div>"))
+    parts.append("<h2>Data</h2>" + (_table(
+        ["case", "action", "count", "first ids"],
+        [[html.escape(a.case), html.escape(a.action), str(a.count),
+          html.escape(", ".join(a.first))] for a in data], left=4) if data else
+        "<div class='ok'>No anomaly: every row, point and image was used as given.</div>"))
     # Accuracy.
     parts.append("<h2>Check-point accuracy (UTM metres)</h2>")
     if acc.n:

@@ -260,7 +260,7 @@ def _gcp_layer(path, rows, with_z=True, epsg=4326):
 
 
 @pytest.mark.parametrize("case,words", [
-    ("duplicate", "appears twice"), ("no_height", "has no height"), ("unmeasured", "no image measurement")])
+    ("conflicting", "appears twice with different coordinates"), ("no_height", "has no height")])
 def test_bad_gcp_layers_are_named(provider, nadir_block, tmp_path, case, words):
     import processing
     from qgis.core import QgsProcessingException, QgsVectorLayer
@@ -268,12 +268,10 @@ def test_bad_gcp_layers_are_named(provider, nadir_block, tmp_path, case, words):
         nadir_block["gcps"]).getFeatures()}
     rows = [(k, p.x(), p.y(), p.z()) for k, p in src.items()]
     with_z = True
-    if case == "duplicate":
-        rows.append(rows[0])
-    elif case == "no_height":
-        with_z = False
+    if case == "conflicting":
+        rows.append((rows[0][0], rows[0][1] + 1e-4, rows[0][2], rows[0][3]))
     else:
-        rows.append(("NOWHERE", rows[0][1], rows[0][2], rows[0][3]))
+        with_z = False
     path = _gcp_layer(str(tmp_path / "g.gpkg"), rows, with_z)
     with pytest.raises(QgsProcessingException, match=words):
         processing.run("rpcblock:geoposition", _params(dict(nadir_block, gcps=path), tmp_path,
@@ -334,3 +332,63 @@ def test_gcps_in_a_crs_without_transform_are_refused(provider, nadir_block, tmp_
                                                        METHOD=0))
     assert "GCPS" in str(err.value)
     assert not os.path.exists(tmp_path / "points.gpkg")
+
+
+def test_data_as_delivered_warn_and_adjust_like_the_clean_data(provider, nadir_block, tmp_path):
+    """Rows written twice, a tie point seen once, a row of an image not given
+    and a GCP nobody measured: the run goes on, gives the clean run's result
+    (none of them carries information), lists every row with its status and
+    the anomalies in the report's Data section; STRICT stops instead. The
+    residuals go to a GeoPackage next to the report (once written without
+    its table)."""
+    import csv
+
+    import processing
+    from qgis.core import QgsProcessingException, QgsVectorLayer
+    rows = list(csv.reader(open(nadir_block["measurements"])))
+    body = rows[1:]
+    messy = str(tmp_path / "messy.csv")
+    with open(messy, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(rows[0])
+        w.writerows(body + body[:30] + [["LONE", body[0][1], "100", "100"],
+                                        [body[0][0], "NOT_GIVEN", "10", "10"]])
+    gcps = _gcp_rows(nadir_block) + [("NOWHERE", 116.2, 38.6, 10.0)]
+    gcp_path = _gcp_layer(str(tmp_path / "g.gpkg"), gcps)
+    (tmp_path / "clean").mkdir()
+    clean = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "clean",
+                                                           METHOD=0))
+    report = str(tmp_path / "report.html")
+    res = processing.run("rpcblock:geoposition", _params(
+        dict(nadir_block, measurements=messy, gcps=gcp_path), tmp_path, METHOD=0,
+        GCP_HEIGHT_FIELD="", OUTPUT_REPORT=report))
+    for k in ("RMS_PLANE", "RMS_Z", "RMS_PX", "ITERATIONS"):
+        assert res[k] == pytest.approx(clean[k], rel=1e-9, abs=1e-12), k
+    assert res["N_ANOMALIES"] == 4 and clean["N_ANOMALIES"] == 0
+    assert res["RMS_PX_ALL"] >= res["RMS_PX"]
+    resid = QgsVectorLayer(res["OUTPUT_RESIDUALS"])
+    assert resid.isValid() and resid.featureCount() == len(body) + 32
+    status = [f["status"] for f in resid.getFeatures()]
+    assert status.count("used") == len(body) - _lone_rows(body)
+    assert status.count("dropped: identical duplicate") == 30
+    assert status.count("ignored: image not given") == 1
+    pts = {f["point_id"]: f["status"] for f in QgsVectorLayer(res["OUTPUT_POINTS"]).getFeatures()}
+    assert pts["NOWHERE"] == "ignored: no measurement" and pts["LONE"].startswith("excluded")
+    html = open(report).read()
+    data = html[html.index("<h2>Data</h2>"):html.index("<h2>Check-point")]
+    for words in ("identical duplicate rows", "NOT_GIVEN", "LONE", "NOWHERE"):
+        assert words in data, words
+    (tmp_path / "strict").mkdir()
+    with pytest.raises(QgsProcessingException, match="Strict intake"):
+        processing.run("rpcblock:geoposition", _params(
+            dict(nadir_block, measurements=messy), tmp_path / "strict", STRICT=True))
+    assert not os.path.exists(tmp_path / "strict" / "points.gpkg")
+
+
+def _lone_rows(body):
+    """Rows of the simulated table whose tie point is seen in one image (the
+    simulator writes them; the intake excludes them)."""
+    count = {}
+    for r in body:
+        count[r[0]] = count.get(r[0], 0) + 1
+    return sum(1 for r in body if count[r[0]] == 1 and r[0].startswith("T"))
