@@ -7,11 +7,14 @@ def all_algorithms():
     from .angles import IntersectionAnglesAlgorithm
     from .exportrpc import ExportRpcAlgorithm
     from .geoposition import GeopositionAlgorithm
+    from .importmeasurements import ImportMeasurementsAlgorithm
     from .methods import AdaptiveAlgorithm, BundleAlgorithm, L1Algorithm, PlanarAlgorithm
     from .orthorectify import OrthorectifyAlgorithm
     from .raytrace import RayTraceAlgorithm
+    from .rpcraster import RpcRasterAlgorithm
     from .simulate import SimulateBlockAlgorithm
 
     return [RayTraceAlgorithm(), SimulateBlockAlgorithm(), IntersectionAnglesAlgorithm(),
             GeopositionAlgorithm(), AdaptiveAlgorithm(), PlanarAlgorithm(), L1Algorithm(), BundleAlgorithm(),
-            ExportRpcAlgorithm(), OrthorectifyAlgorithm()]
+            ExportRpcAlgorithm(), OrthorectifyAlgorithm(), ImportMeasurementsAlgorithm(),
+            RpcRasterAlgorithm()]

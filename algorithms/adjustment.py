@@ -12,7 +12,7 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, Qgs
                        QgsProcessingParameterNumber)
 
 from ..core.accuracy import check_accuracy, per_image_rms, per_point_rms
-from ..core.block import (PARAM_NAMES, BiasModel, Role, Sigmas, build_problem,
+from ..core.block import (PARAM_NAMES, BiasModel, Role, Sigmas, bias_frame, build_problem,
                           supported_bias_model, to_pixel_params)
 from ..core.intake import (ADJUSTED, EXCLUDED_ONE_VIEW, ONE_VIEW_ON_DEM, USED, USED_OUTSIDE,
                            admit)
@@ -461,11 +461,10 @@ KEPT = (USED, USED_OUTSIDE)
 def _sigma_pixels(problem, j, bias_sigma):
     """Sigmas of e0..f2 in pixels and pixels per pixel (linear terms scaled;
     the shift sigma is that of the image centre)."""
-    rpc = problem.rpcs[j]
+    _, s_h, _, l_h = bias_frame(problem.rpcs[j])
     s = bias_sigma[j]
     out = []
     for k0 in (0, 3):
-        out += [float(s[k0]), float(s[k0 + 1] / rpc.samp_scale),
-                float(s[k0 + 2] / rpc.line_scale)]
+        out += [float(s[k0]), float(s[k0 + 1] / s_h), float(s[k0 + 2] / l_h)]
     return [None if not np.isfinite(v) else v for v in out]
 

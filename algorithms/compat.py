@@ -17,6 +17,8 @@ def _pick(new_owner, new_enum, member, old):
 
 SOURCE_RASTER = _pick(Qgis, "ProcessingSourceType", "Raster",
                       lambda: QgsProcessing.SourceType.TypeRaster)
+SOURCE_FILE = _pick(Qgis, "ProcessingSourceType", "File",
+                    lambda: QgsProcessing.SourceType.TypeFile)
 SOURCE_VECTOR_ANY = _pick(Qgis, "ProcessingSourceType", "Vector",
                           lambda: QgsProcessing.SourceType.TypeVector)
 SOURCE_VECTOR_POINT = _pick(Qgis, "ProcessingSourceType", "VectorPoint",

@@ -107,3 +107,25 @@ def per_point_rms(problem: Problem, residuals: np.ndarray):
     n = np.bincount(problem.obs_point, minlength=problem.n_points)
     s = np.bincount(problem.obs_point, weights=sq, minlength=problem.n_points)
     return np.sqrt(s / (2 * np.maximum(n, 1)))
+
+
+def ground_shift(rpc, pixel_params, lon, lat, h):
+    """How far an image's bias correction moves its ground positions.
+
+    For ground points ``lon, lat`` (degrees), ``h`` (metres above the WGS84
+    ellipsoid), the pixel the vendor's RPC sees them at is, under the model
+    corrected by ``pixel_params`` (e0, e1, e2, f0, f1, f2 in pixels and pixels
+    per pixel, RPC convention), the image of another ground point at the
+    same height. Returns its offset east and north (metres), shape (N, 2):
+    the datum shift of the refined model there (first order: the inverse of
+    the RPC's ground-to-image Jacobian applied to minus the correction).
+    """
+    from .geodesy import metres_per_degree
+
+    lon, lat, h = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (lon, lat, h))
+    s, l, J = rpc.project_with_partials(lon, lat, h)
+    e = np.asarray(pixel_params, dtype=float)
+    corr = np.stack([e[0] + e[1] * s + e[2] * l, e[3] + e[4] * s + e[5] * l], axis=1)
+    mx, my = metres_per_degree(lat)
+    Jm = np.stack([J[:, :, 0] / mx[:, None], J[:, :, 1] / my[:, None]], axis=2)   # px per m
+    return -np.linalg.solve(Jm, corr[:, :, None])[:, :, 0]

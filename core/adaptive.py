@@ -43,9 +43,9 @@ import numpy as np
 from .block import Problem, Role, State
 from .dem import CorrectedDem, Dem
 from .geodesy import metres_per_degree
-from .lsq import (FLAG_K, L1_FLAG_K, HUBER_K, AdjustmentResult, DemCorrection,
-                  DemCorrectionModel, LsqSettings, PointModel, gcp_dem_heights,
-                  initial_state, iterate, standardised)
+from .lsq import (FLAG_K, FREE_NETWORK_NOTE, L1_FLAG_K, HUBER_K, AdjustmentResult,
+                  DemCorrection, DemCorrectionModel, LsqSettings, PointModel, free_network,
+                  gcp_dem_heights, initial_state, iterate, standardised, vendor_reference)
 
 #: A coefficient of the DEM tilt is estimated only when the GCPs span at
 #: least this share of the block's extent along its axis (else the tilt is
@@ -101,6 +101,8 @@ class AdaptiveSettings:
         heights alone, by least squares, applied as far as significant),
         "joint" (estimated with the adjustment, from the GCPs and from the
         points whose rays see their heights) or "none".
+    datum : bool
+        Hold a free network in the vendor's datum (``LsqSettings.datum``).
     """
 
     max_iterations: int = 30
@@ -113,6 +115,7 @@ class AdaptiveSettings:
     max_rounds: int = 10
     tol_sigma: float = 0.01
     dem_correction: str = "gcps"
+    datum: bool = True
 
 
 #: Prior sigma of the DEM offset, in DEM sigmas; the tilts' is that over
@@ -355,7 +358,13 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
                          tol_bias=settings.tol_bias * tol, huber_k=huber_k, precision=precision)
         cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
         return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, reweigh=reweigh,
-                       dem_correction=model)
+                       dem_correction=model, datum=datum)
+
+    datum = vendor_reference(problem, work_dem, models, state, LsqSettings(
+        max_iterations=settings.max_iterations, tol_plane=settings.tol_plane,
+        tol_height=settings.tol_height, datum=settings.datum))
+    if datum is not None:
+        warnings.append(FREE_NETWORK_NOTE)
 
     timings = {}
     history = []

@@ -7,10 +7,15 @@ convention, centre of the first pixel = (0, 0)):
     line   = RPC_j,l(lon_p, lat_p, h_p) + f0 + f1 * sample + f2 * line
 
 with the affine bias correction evaluated at the measured coordinates. Inside
-the solvers the correction is written on normalised image coordinates,
-``E0 + E1 * (s - SAMP_OFF) / SAMP_SCALE + E2 * (l - LINE_OFF) / LINE_SCALE``,
-so that all six parameters are in pixels and comparable (:func:`to_pixel_params`
-converts back to pixels and pixels per pixel). The simpler models keep the
+the solvers the correction is written on image coordinates centred and scaled
+on the raster, ``E0 + E1 * (s - s_c) / s_h + E2 * (l - l_c) / l_h`` with
+s_c = (width - 1) / 2 the centre column and s_h = width / 2 half the width
+(likewise for lines; :func:`bias_frame`), so that all six parameters are in
+pixels at the image edge and comparable, and the shift is the correction at
+the image centre. The RPC's own normalisation (SAMP_OFF, SAMP_SCALE) is used
+only when the raster size is unknown: for the RPC of a crop it describes the
+full scene, and there the shift and linear terms would be nearly collinear.
+:func:`to_pixel_params` converts to pixels and pixels per pixel. The simpler models keep the
 shift only (e0, f0) or shift and drift along the lines (e0, e2, f0, f2).
 
 Point corrections are in a local metric frame (east, north, up, metres) and
@@ -167,13 +172,11 @@ class Problem:
         return np.where(surveyed, self.sigmas.image_gcp, self.sigmas.image_tp)
 
     def normalised_image_coords(self):
-        """(s - SAMP_OFF) / SAMP_SCALE and (l - LINE_OFF) / LINE_SCALE of every
-        measurement, shape (M,) each."""
-        so = np.array([r.samp_off for r in self.rpcs])[self.obs_image]
-        ss = np.array([r.samp_scale for r in self.rpcs])[self.obs_image]
-        lo = np.array([r.line_off for r in self.rpcs])[self.obs_image]
-        ls = np.array([r.line_scale for r in self.rpcs])[self.obs_image]
-        return (self.sample - so) / ss, (self.line - lo) / ls
+        """(s - s_c) / s_h and (l - l_c) / l_h of every measurement in the
+        image's bias frame (:func:`bias_frame`), shape (M,) each."""
+        frames = np.array([bias_frame(r) for r in self.rpcs])[self.obs_image]
+        return (self.sample - frames[:, 0]) / frames[:, 1], \
+            (self.line - frames[:, 2]) / frames[:, 3]
 
     def images_of_point(self):
         """For every point, the number of images measuring it, shape (P,)."""
@@ -359,15 +362,25 @@ def linearise(problem: Problem, state: State, jacobians: bool = True) -> Lineari
     return Linearisation(r=r, A=A, B=B)
 
 
+def bias_frame(rpc: RpcModel):
+    """Centre and half size (s_c, s_h, l_c, l_h) of the image coordinates the
+    bias is written on (pixels, RPC convention): the raster's when its size
+    is known, else the RPC's normalisation."""
+    if rpc.width is not None and rpc.height is not None:
+        return ((rpc.width - 1) / 2.0, rpc.width / 2.0, (rpc.height - 1) / 2.0, rpc.height / 2.0)
+    return (rpc.samp_off, abs(rpc.samp_scale), rpc.line_off, abs(rpc.line_scale))
+
+
 def to_pixel_params(problem: Problem, bias: np.ndarray) -> np.ndarray:
     """Normalised parameters (I, 6) to e0, e1, e2, f0, f1, f2 in pixels and
     pixels per pixel, for coordinates in the RPC convention."""
     out = np.empty_like(bias)
     for j, rpc in enumerate(problem.rpcs):
+        s_c, s_h, l_c, l_h = bias_frame(rpc)
         for k0 in (0, 3):
-            e1 = bias[j, k0 + 1] / rpc.samp_scale
-            e2 = bias[j, k0 + 2] / rpc.line_scale
-            out[j, k0] = bias[j, k0] - e1 * rpc.samp_off - e2 * rpc.line_off
+            e1 = bias[j, k0 + 1] / s_h
+            e2 = bias[j, k0 + 2] / l_h
+            out[j, k0] = bias[j, k0] - e1 * s_c - e2 * l_c
             out[j, k0 + 1] = e1
             out[j, k0 + 2] = e2
     return out
@@ -377,11 +390,11 @@ def from_pixel_params(problem: Problem, params: np.ndarray) -> np.ndarray:
     """Inverse of :func:`to_pixel_params`."""
     out = np.empty_like(params)
     for j, rpc in enumerate(problem.rpcs):
+        s_c, s_h, l_c, l_h = bias_frame(rpc)
         for k0 in (0, 3):
-            out[j, k0 + 1] = params[j, k0 + 1] * rpc.samp_scale
-            out[j, k0 + 2] = params[j, k0 + 2] * rpc.line_scale
-            out[j, k0] = params[j, k0] + params[j, k0 + 1] * rpc.samp_off \
-                + params[j, k0 + 2] * rpc.line_off
+            out[j, k0 + 1] = params[j, k0 + 1] * s_h
+            out[j, k0 + 2] = params[j, k0 + 2] * l_h
+            out[j, k0] = params[j, k0] + params[j, k0 + 1] * s_c + params[j, k0 + 2] * l_c
     return out
 
 

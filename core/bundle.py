@@ -27,7 +27,8 @@ from .angles import lines_of_sight
 from .block import Problem, Role, State, linearise
 from .dem import Dem
 from .errors import RpcBlockError
-from .lsq import HUBER_K, AdjustmentResult, LsqSettings, PointModel, initial_state, iterate
+from .lsq import (FREE_NETWORK_NOTE, HUBER_K, AdjustmentResult, LsqSettings, PointModel,
+                  free_network, initial_state, iterate, vendor_reference)
 from .normal import _accumulate, _outer_sum
 
 #: Smallest share of the tie and check points that must be intersected by
@@ -58,6 +59,8 @@ class BundleSettings:
         Largest acceptable condition number of a point's 3 x 3 normal block
         (image measurements only, in metres).
     huber_k : float or None
+    datum : bool
+        Hold a free network in the vendor's datum (``LsqSettings.datum``).
     precision : bool
     """
 
@@ -68,6 +71,7 @@ class BundleSettings:
     max_condition: float = 1e5
     huber_k: Optional[float] = HUBER_K
     precision: bool = True
+    datum: bool = True
 
 
 @dataclass(frozen=True)
@@ -155,6 +159,10 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
     models = np.where(weak, PointModel.ON_DEM, PointModel.FREE)
     lsq = LsqSettings(max_iterations=settings.max_iterations, tol_plane=settings.tol_point,
                       tol_height=settings.tol_point, tol_bias=settings.tol_bias,
-                      huber_k=settings.huber_k, precision=settings.precision)
+                      huber_k=settings.huber_k, precision=settings.precision,
+                      datum=settings.datum)
+    datum = vendor_reference(problem, dem, models, state, lsq)
+    if datum is not None:
+        warnings.append(FREE_NETWORK_NOTE)
     return iterate(problem, dem, models, lsq, state, "bundle", progress, exclude,
-                   warnings=warnings)
+                   warnings=warnings, datum=datum)

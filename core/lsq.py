@@ -54,6 +54,30 @@ HUBER_K = 3.0
 #: DIVERGENCE_FACTOR times that of the first iteration.
 DIVERGENCE_FACTOR = 10.0
 DIVERGENCE_AFTER = 5
+#: Convergence of the objective: for OBJECTIVE_STALL iterations in a row
+#: it falls by less than OBJECTIVE_TOL times its own standard deviation
+#: under the model (sqrt(m / 2) for m standardised residual coordinates: a
+#: change nobody could tell from noise). On a large real block single gross
+#: blunders keep creeping (tens of cm per iteration) long after the fit
+#: stopped improving; this ends the iteration there.
+OBJECTIVE_TOL = 1e-3
+OBJECTIVE_STALL = 2
+
+
+def objective(r, sigma, used, huber_k, dem_v=None, sigma_dem=None):
+    """The function the iteration minimises, at residuals ``r`` (M, 2)
+    (pixels) with sigmas ``sigma`` (M,): the sum over the ``used``
+    measurements of the Huber loss (``huber_k``; squares when None) of the
+    standardised residuals, plus the squared standardised DEM residuals
+    ``dem_v`` (metres) when given."""
+    z = np.abs(r[used] / sigma[used, None])
+    if huber_k is None:
+        f = 0.5 * float(np.sum(z * z))
+    else:
+        f = float(np.sum(np.where(z <= huber_k, 0.5 * z * z, huber_k * z - 0.5 * huber_k ** 2)))
+    if dem_v is not None:
+        f += 0.5 * float(np.sum((dem_v / sigma_dem) ** 2))
+    return f
 #: Curvature kept for residuals beyond the Huber threshold in a Newton step
 #: (their exact curvature is 0; see ``robust_step``).
 HUBER_CURVATURE_FLOOR = 0.01
@@ -102,6 +126,10 @@ class LsqSettings:
         least squares).
     precision : bool
         Compute the covariances of parameters and points at the end.
+    datum : bool
+        Hold a free network (no GCP) in the vendor's datum by inner
+        constraints (:func:`datum_constraints`); False leaves it to the
+        bias priors.
     """
 
     max_iterations: int = 30
@@ -110,6 +138,7 @@ class LsqSettings:
     tol_bias: float = 1e-4
     huber_k: Optional[float] = HUBER_K
     precision: bool = True
+    datum: bool = True
 
 
 @dataclass(frozen=True)
@@ -485,9 +514,15 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             state: State, method: str, progress: Optional[Callable[[float], bool]] = None,
             exclude: Optional[np.ndarray] = None, warnings=(),
             reweigh: Optional[Callable] = None,
-            dem_correction: Optional[DemCorrectionModel] = None) -> AdjustmentResult:
+            dem_correction: Optional[DemCorrectionModel] = None,
+            datum: Optional[np.ndarray] = None) -> AdjustmentResult:
     """Gauss-Newton iterations to convergence for the point parametrisation
     ``models`` (PointModel per point, shape (P,)).
+
+    ``datum`` (P, 3: lon, lat in degrees, h in metres above the ellipsoid)
+    fixes the datum of a free network: the adjusted points keep the
+    centroid, orientation and scale of these reference points (inner
+    constraints, :func:`datum_constraints`); see :func:`vendor_reference`.
 
     Parameters
     ----------
@@ -535,7 +570,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
     h0 = dem.sample(state.lon[on_dem], state.lat[on_dem])
     state.h[on_dem] = np.where(np.isfinite(h0), h0, state.h[on_dem])
     history = []
-    status, reason = Status.ITERATION_LIMIT, "iteration limit reached"
+    status, reason = Status.ITERATION_LIMIT, \
+        f"iteration limit of {settings.max_iterations} reached"
     sol = None
     last_out = None
     p = problem.obs_point
@@ -543,6 +579,7 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
     settled = reweigh is None
     corr = dem_correction if dims == 3 and weighted.any() else None
     used = np.ones(problem.n_obs, bool) if exclude is None else ~exclude
+    stalled = 0
     for it in range(1, settings.max_iterations + 1):
         frac = (it - 1) / settings.max_iterations
         stop = (lambda: bool(progress(frac))) if progress is not None else None
@@ -564,6 +601,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             B[:, :, :2] += lin.B[:, :, 2:3] * slope
             B[:, :, 2] = np.where(on_dem[p][:, None], 0.0, B[:, :, 2])
         obs_dem = dem if corr is None else corr.corrected(dem, state.dem_bias)
+        if datum is not None and corr is not None:
+            raise ValueError("A DEM correction needs GCPs; a datum is for free networks.")
         if reweigh is not None and sol is not None:
             comp = _components(problem, obs_dem, state, sol, lin.r, used, on_dem, weighted,
                                problem.sigmas.dem, B, _correction_terms(
@@ -572,11 +611,18 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             sigma = problem.obs_sigma()
         sigma_dem = problem.sigmas.dem
         Nx = bx = glob = None
+        dem_v = None
         if dims == 3:
             Nx, bx, v, _, ok = dem_observations(problem, obs_dem, state, weighted, sigma_dem)
+            dem_v = v[ok]
             Nx[on_dem, 2, 2] += 1.0
             if corr is not None:
                 glob = _correction_normals(problem, dem, state, corr, v, ok, sigma_dem)
+        if datum is not None:
+            # Points seen by one accepted ray are soft along it: the
+            # conditions would move them instead of the block.
+            views = np.bincount(p[used], minlength=problem.n_points)
+            glob = datum_constraints(state, datum, dims, on_dem | ctl, views < 2)
         sol, last_out = robust_step(problem, state, lin, lin.A[:, :, active], B, sigma,
                                     settings.huber_k, it, last_out, exclude, stop, min_inside,
                                     Nx, bx, glob)
@@ -605,12 +651,21 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         state.h[on_dem] = h_new
         step = float(np.max(dm.hypot(sol.d_point[:, 0], sol.d_point[:, 1])))
         max_dh = float(np.max(np.abs(dh))) if dh.size else 0.0
-        if sol.d_global.size:
+        if corr is not None and sol.d_global.size:
             max_dh = max(max_dh, float(np.max(np.abs(sol.d_global))))
         bias_step = float(np.max(np.abs(sol.d_bias))) if sol.d_bias.size else 0.0
         rms = float(np.sqrt(np.mean(lin.r ** 2)))
+        # The loss the step was computed for: Huber from the second
+        # iteration on, as in robust_step.
+        f = objective(lin.r, sigma, used, settings.huber_k if it > 1 else None, dem_v,
+                      sigma_dem)
         history.append({"iteration": it, "rms_px": rms, "max_point_step_m": step,
-                        "max_dh_m": max_dh, "max_bias_step_px": bias_step})
+                        "max_dh_m": max_dh, "max_bias_step_px": bias_step, "objective": f})
+        if len(history) >= 3 and \
+                history[-2]["objective"] - f < OBJECTIVE_TOL * np.sqrt(used.sum()):
+            stalled += 1
+        else:
+            stalled = 0
         if progress is not None and progress(it / settings.max_iterations):
             raise CancelledError(f"{method.capitalize()} adjustment cancelled.")
         if step < settings.tol_plane and max_dh < settings.tol_height and \
@@ -619,6 +674,13 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             reason = (f"converged: point corrections below {settings.tol_plane:g} m, height "
                       f"changes below {settings.tol_height:g} m, bias corrections below "
                       f"{settings.tol_bias:g} px")
+            break
+        if stalled >= OBJECTIVE_STALL and settled and step < 1e3 * settings.tol_plane:
+            status = Status.CONVERGED
+            reason = (f"converged: the objective fell by less than {OBJECTIVE_TOL:g} of its "
+                      f"standard deviation in {OBJECTIVE_STALL} iterations; the largest point "
+                      f"correction was still {step:.3g} m (single points creeping, e.g. "
+                      "blunders)")
             break
         if it > DIVERGENCE_AFTER and rms > DIVERGENCE_FACTOR * history[0]["rms_px"]:
             status = Status.DIVERGED
@@ -636,6 +698,91 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         result = replace(result, sigma_px=float(problem.sigmas.image_tp),
                          sigma_dem=float(problem.sigmas.dem), sigmas=problem.sigmas)
     return result
+
+
+def datum_constraints(state: State, reference: np.ndarray, dims: int, fixed: np.ndarray,
+                      left_out: Optional[np.ndarray] = None):
+    """Inner constraints of a free network as bordered unknowns for
+    ``solve_step`` (Lagrange multipliers): the corrections of the points
+    (east, north, up, metres) from ``reference`` (P, 3: lon, lat in
+    degrees, h in metres) have no component along an affine deformation of
+    the block (a shift, and a linear function of the reference's east,
+    north and height about its centroid), so that tie points, whatever
+    their number, move the images only relative to one another, never the
+    block. A similarity would not do: the affine bias of every image moved
+    alike deforms the block affinely, and tie points see that only through
+    the RPCs' small non-linearity.
+
+    In 3D twelve conditions (each coordinate's correction orthogonal to 1,
+    east, north, height); in 2D (heights on the DEM) six. Points in
+    ``fixed`` (P,) (GCPs, heights held on the DEM in 3D) enter only through
+    the coordinates they adjust; points in ``left_out`` (P,) not at all.
+
+    Returns (Npg, Ngg, bg): Npg (P, dims, c) the condition coefficients, Ngg
+    (c, c) zero, bg (c,) minus the conditions' current values, so that the
+    step restores them.
+    """
+    lon0, lat0, h0 = reference[:, 0], reference[:, 1], reference[:, 2]
+    mx, my = metres_per_degree(lat0)
+    x = (lon0 - lon0.mean()) * mx
+    y = (lat0 - lat0.mean()) * my
+    z = h0 - h0.mean()
+    radius = max(float(np.sqrt(np.mean(x * x + y * y))), 1.0)
+    basis = [np.ones_like(x), x / radius, y / radius]
+    if dims == 3 and np.ptp(z) > 1e-3 * radius:
+        # Heights spread enough to tell a height-dependent deformation.
+        basis.append(z / max(float(np.std(z)), 1e-9))
+    c = dims * len(basis)
+    Npg = np.zeros((x.size, dims, c))
+    for axis in range(dims):
+        for k, f in enumerate(basis):
+            Npg[:, axis, axis * len(basis) + k] = f
+    if dims == 3:
+        Npg[fixed, 2, :] = 0.0
+    if left_out is not None:
+        Npg[left_out] = 0.0
+    Npg /= np.sqrt(x.size)
+    u = np.stack([(state.lon - lon0) * mx, (state.lat - lat0) * my, state.h - h0],
+                 axis=1)[:, :dims]
+    bg = -np.einsum("pdc,pd->c", Npg, u)
+    return Npg, np.zeros((c, c)), bg
+
+
+def vendor_solution(problem: Problem, dem: Dem, models: np.ndarray, state: State,
+                    settings: "LsqSettings") -> AdjustmentResult:
+    """The points where the vendor's RPCs put them: the same point
+    parametrisation with the biases held at zero (priors of 1e-4 px), from
+    ``state``; its residuals are those of the unadjusted block."""
+    held = replace(problem, sigmas=replace(problem.sigmas, bias=1e-4, bias_linear=1e-4))
+    ls = LsqSettings(max_iterations=min(settings.max_iterations, 10),
+                     tol_plane=max(settings.tol_plane, 1e-2),
+                     tol_height=max(settings.tol_height, 1e-2), tol_bias=1.0,
+                     huber_k=settings.huber_k, precision=False)
+    return iterate(held, dem, models, ls, state, "vendor")
+
+
+def vendor_reference(problem: Problem, dem: Dem, models: np.ndarray, state: State,
+                     settings: "LsqSettings") -> Optional[np.ndarray]:
+    """The datum of a free network (:func:`datum_constraints`): the points
+    of :func:`vendor_solution`, (P, 3) lon, lat (degrees), h (metres above
+    the ellipsoid); None when the block has GCPs or ``settings.datum`` is
+    off."""
+    if not settings.datum or not free_network(problem):
+        return None
+    r = vendor_solution(problem, dem, models, state, settings)
+    return np.stack([r.state.lon, r.state.lat, r.state.h], axis=1)
+
+
+def free_network(problem: Problem) -> bool:
+    """True when the block has no GCP (its datum is the vendor's)."""
+    return not np.any(problem.role == Role.CONTROL)
+
+
+#: Warning of every free-network adjustment.
+FREE_NETWORK_NOTE = ("No GCP: a free network. The block keeps the vendor RPCs' absolute "
+                     "position (the adjusted points keep the position, orientation, scale and "
+                     "shape of their intersection with the vendor's RPCs); only the images' "
+                     "relative biases are adjusted.")
 
 
 def gcp_dem_heights(problem: Problem, dem: Dem):

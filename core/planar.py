@@ -20,7 +20,8 @@ import numpy as np
 
 from .block import Problem, State
 from .dem import Dem
-from .lsq import AdjustmentResult, LsqSettings, PointModel, initial_state, iterate
+from .lsq import (FREE_NETWORK_NOTE, AdjustmentResult, LsqSettings, PointModel, free_network,
+                  initial_state, iterate, vendor_reference)
 
 #: The planar adjustment's settings are the kernel's.
 PlanarSettings = LsqSettings
@@ -49,4 +50,7 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: LsqSettings = LsqSet
     if state is None:
         state, _ = initial_state(problem, dem)
     models = np.full(problem.n_points, PointModel.ON_DEM)
-    return iterate(problem, dem, models, settings, state, "planar", progress, exclude)
+    datum = vendor_reference(problem, dem, models, state, settings)
+    notes = (FREE_NETWORK_NOTE,) if datum is not None else ()
+    return iterate(problem, dem, models, settings, state, "planar", progress, exclude,
+                   warnings=notes, datum=datum)

@@ -140,13 +140,26 @@ def test_predicted_sigmas_match_observed_errors():
 
 
 def test_free_network_is_solved_but_not_moved(th1):
-    """No GCP: the priors hold the datum; the block is made consistent (small
-    residuals) and stays near the vendor position (error of the vendor RPCs)."""
+    """No GCP: the block is made consistent (its residuals fall below the
+    unadjusted block's) and keeps the vendor's position: the mean error of
+    the check points equals that of the vendor's RPCs (biases zero, the
+    baseline) within 5 cm, where the vendor biases put it metres off."""
+    from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, vendor_solution
     sc = make_scenario(subset(th1, cameras=("NAD",)), 0, "srtm_like")
     r = planar_adjustment(sc.problem, sc.dem)
-    a = check_accuracy(sc.problem, r.state)
+    start, _ = initial_state(sc.problem, sc.dem)
+    before = vendor_solution(sc.problem, sc.dem, np.full(sc.problem.n_points, PointModel.ON_DEM),
+                             start, LsqSettings())
+    a, v = check_accuracy(sc.problem, r.state), check_accuracy(sc.problem, before.state)
     assert r.converged and r.sigma0 < 1.5
-    assert a.rms_plane < 15.0       # vendor biases of TH-1-like images: a few metres
+    # The relative biases (0.5 px RMS of residuals before) removed down to
+    # the simulated measurement noise (0.3 px).
+    rms = np.sqrt(np.mean(r.residuals ** 2))
+    assert rms < 0.7 * np.sqrt(np.mean(before.residuals ** 2))
+    assert rms < 1.1 * th1.spec.image_sigma_tp
+    assert np.hypot(v.dx.mean(), v.dy.mean()) > 1.0
+    assert abs(a.dx.mean() - v.dx.mean()) < 0.05 and abs(a.dy.mean() - v.dy.mean()) < 0.05
+    assert "free network" in " ".join(r.warnings)
 
 
 def test_bias_models(th1):

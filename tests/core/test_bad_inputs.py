@@ -72,7 +72,7 @@ def test_few_gcps_fall_back_to_shift():
 def test_iteration_limit_is_reported_not_hidden(block):
     sc = make_scenario(block, 8, "srtm_like")
     r = planar_adjustment(sc.problem, sc.dem, PlanarSettings(max_iterations=1))
-    assert not r.converged and r.reason == "iteration limit reached" and r.iterations == 1
+    assert not r.converged and r.reason == "iteration limit of 1 reached" and r.iterations == 1
 
 
 def test_point_off_the_dem_is_named(block):

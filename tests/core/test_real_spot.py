@@ -1,84 +1,123 @@
-"""The adaptive method on a real block: the SPOT-7 same-orbit pair of
-../shared/data/spot_tibesti (115,109 two-image tie points, a 39 degree
-intersection, no GCPs), with a flat DEM at the block's mean height, the
-weakest DEM a user could give. Slow (about a minute): run with --full."""
-
-import os
-import re
+"""The real SPOT-7 same-orbit pair of ../shared/data/spot_tibesti: DIMAP RPCs
+read without pixels, 115,109 tie points imported from MicMac MMVII files, the
+vendor's conversion points, no GCP. The free network must converge and keep
+the vendor's absolute position. The adjustments are slow (about 30 s each):
+run with --full; bench/spot_tibesti.py prints the figures."""
 
 import numpy as np
 import pytest
 
 from helpers import shared
 
-SIZES = {"1A": (26917, 15189), "1B": (27117, 16181)}
+IMAGES = ("PMUL-SPOT_1A", "PMUL-SPOT_1B")
 
 
-def _rpc_vrt(folder, key):
-    """An RPC-only VRT of the DIMAP file's Inverse_Model (ground to image),
-    offsets shifted by one pixel (DIMAP counts from 1; the README checks the
-    convention against the vendor's conversion points)."""
-    from rpcblock.core.simulate.output import write_rpc_only_vrt
-    text = open(shared("spot_tibesti", f"RPC_{key}.xml")).read()
-    inv = text[text.index("<Inverse_Model>"):text.index("</Inverse_Model>")]
-    md = {}
-    for name in ("SAMP_NUM", "SAMP_DEN", "LINE_NUM", "LINE_DEN"):
-        md[name + "_COEFF"] = " ".join(re.search(f"<{name}_COEFF_{i}>([^<]+)<", inv).group(1)
-                                       for i in range(1, 21))
-    for tag in ("LONG_SCALE", "LONG_OFF", "LAT_SCALE", "LAT_OFF", "HEIGHT_SCALE", "HEIGHT_OFF",
-                "SAMP_SCALE", "SAMP_OFF", "LINE_SCALE", "LINE_OFF"):
-        v = float(re.search(f"<{tag}>([^<]+)<", text).group(1))
-        md[tag] = repr(v - 1.0 if tag in ("SAMP_OFF", "LINE_OFF") else v)
-    path = os.path.join(folder, key + ".vrt")
-    write_rpc_only_vrt(path, md, *SIZES[key])
-    return path
+def conversion_points(image_id):
+    """The vendor's conversion points: line, column (DIMAP, 1-based pixel
+    centres), lon, lat (degrees), h (metres), shape (18, 5)."""
+    path = shared("spot_tibesti", f"verif_{image_id[-2:]}.txt")
+    return np.array([[float(v) for v in row.split()[1:6]] for row in open(path)
+                     if row.startswith("<Pt>")])
 
 
 @pytest.fixture(scope="module")
-def spot(tmp_path_factory):
+def spot():
     from rpcblock.core.block import BiasModel, Sigmas, build_problem
     from rpcblock.core.dem import Dem
+    from rpcblock.core.importers import read_multiple_points
+    from rpcblock.core.intake import admit
     from rpcblock.core.measurements import Measurements
     from rpcblock.core.rpc import read_rpc
-    folder = str(tmp_path_factory.mktemp("spot"))
-    models = {k: read_rpc(_rpc_vrt(folder, k), image_id=k) for k in SIZES}
-    cols = [[], [], [], []]
-    for k in SIZES:
-        a = np.genfromtxt(shared("spot_tibesti", f"PMUL-SPOT_{k}.tif.csv"), delimiter=",",
-                          names=True)
-        cols[0] += [f"T{int(i)}" for i in a["Id"]]
-        cols[1] += [k] * a.size
-        cols[2] += list(a["Ptx"])
-        cols[3] += list(a["Pty"])
-    meas = Measurements.from_rows(*[np.array(c) for c in cols])
-    problem = build_problem(models, meas, {}, {}, BiasModel.AFFINE, Sigmas(dem=50.0))
-    m = models["1A"]
+    models = {i: read_rpc(shared("spot_tibesti", f"RPC_{i[-2:]}.xml"), i) for i in IMAGES}
+    imp = read_multiple_points([shared("spot_tibesti", f"{i}.tif.csv") for i in IMAGES])
+    meas = Measurements.from_rows(imp.point_id, imp.image_id, imp.sample, imp.line)
+    intake = admit(models, meas)
+    problem = build_problem(intake.models, intake.meas, {}, {}, BiasModel.AFFINE,
+                            Sigmas(dem=50.0))
+    m = models[IMAGES[0]]
+    # No DEM comes with the pair: a flat one at the block's mean height, the
+    # weakest a user could give (the bundle needs it for start values only).
     dem = Dem(heights=np.full((200, 200), 1340.0), crs_wkt="", path="flat",
               geotransform=(m.lon_off - 1.0, 0.01, 0.0, m.lat_off + 1.0, 0.0, -0.01))
-    return problem, dem
+    return problem, dem, imp, intake
+
+
+def test_the_dimap_rpc_without_pixels_reproduces_the_vendor_conversion(spot):
+    """Read from the XML alone (its size from the validity domain), the
+    model puts the vendor's 18 conversion points of each image at their
+    pixel, 1-based there, 0-based here, within 1e-3 px."""
+    problem = spot[0]
+    for j, image_id in enumerate(problem.image_ids):
+        rpc = problem.rpcs[j]
+        v = conversion_points(image_id)
+        s, l = rpc.project(v[:, 2], v[:, 3], v[:, 4])
+        assert np.max(np.abs(s - (v[:, 1] - 1.0))) < 1e-3
+        assert np.max(np.abs(l - (v[:, 0] - 1.0))) < 1e-3
+    assert (problem.rpcs[0].width, problem.rpcs[0].height) == (26917, 15189)
+
+
+def test_the_mmvii_tie_points_import_as_two_image_tracks(spot):
+    problem, _, imp, intake = spot
+    assert imp.point_id.size == 230218 and list(imp.track_lengths) == [0, 0, 115109]
+    assert intake.anomalies == () and problem.n_points == 115109
+    assert set(imp.image_id.tolist()) == set(IMAGES)
+
+
+def _datum_shift(problem, result):
+    """Per image, the largest ground shift (metres) of the adjusted model at
+    the vendor's conversion points, and the block's: the largest shift of
+    the two images' mean."""
+    from rpcblock.core.accuracy import ground_shift
+    from rpcblock.core.block import to_pixel_params
+    params = to_pixel_params(problem, result.state.bias)
+    shifts = []
+    for j, image_id in enumerate(problem.image_ids):
+        v = conversion_points(image_id)
+        shifts.append(ground_shift(problem.rpcs[j], params[j], v[:, 2], v[:, 3], v[:, 4]))
+    per_image = [float(np.max(np.hypot(*d.T))) for d in shifts]
+    block = float(np.max(np.hypot(*(0.5 * (shifts[0] + shifts[1])).T)))
+    return per_image, block
+
+
+def _tie_rms(result):
+    return float(np.sqrt(np.mean(result.residuals[~result.flagged] ** 2)))
+
+
+@pytest.fixture(scope="module")
+def vendor(spot):
+    """The vendor's intersection: biases held at zero."""
+    from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, vendor_solution
+    problem, dem = spot[:2]
+    start, _ = initial_state(problem, dem)
+    return start, vendor_solution(problem, dem, np.full(problem.n_points, PointModel.FREE),
+                                  start, LsqSettings())
 
 
 @pytest.mark.slow
-def test_adaptive_converges_on_the_real_free_pair_like_a_bundle(spot):
-    """Strong geometry, flat DEM: the adaptive method must behave like the
-    bundle adjustment (the DEM a weak prior). It converges (the bundle stops
-    at its iteration limit, blunders creeping), its accepted residuals are
-    no worse than the bundle's, its tie-point sigma is that of the image
-    measurements (0.3-0.45 px: the raw RPCs reproject at 0.19 px median
-    with one redundancy per four coordinates), and its DEM sigma says the
-    flat DEM is off by the terrain's relief (the heights span 900-1,700 m)."""
-    from rpcblock.core.adaptive import adaptive_adjustment
-    from rpcblock.core.bundle import bundle_adjustment
-    from rpcblock.core.lsq import initial_state
-    problem, dem = spot
-    start, _ = initial_state(problem, dem)
-    bundle = bundle_adjustment(problem, dem, state=start)
-    r = adaptive_adjustment(problem, dem, state=start)
-
-    def accepted_rms(res):
-        return float(np.sqrt(np.mean(res.residuals[~res.flagged] ** 2)))
-    assert r.converged and not bundle.converged
-    assert accepted_rms(r) <= 1.05 * accepted_rms(bundle)
-    assert 0.3 < r.sigma_px < 0.45
-    assert 100.0 < r.sigma_dem < 300.0
-    assert np.percentile(r.state.h, 95) - np.percentile(r.state.h, 5) > 400.0
+@pytest.mark.parametrize("method", ["bundle", "adaptive"])
+def test_the_free_pair_converges_and_keeps_the_vendor_datum(spot, vendor, method):
+    """Both methods converge within the iteration limit (the bundle by its
+    objective: single blunders keep creeping 0.2 m per iteration); the tie
+    residuals fall from the vendor intersection's (0.28 px) to 0.2 px or less (the
+    real relative bias, 0.3 px, is removed); each image moves by at most
+    1 m at the vendor's conversion points (half the relative bias each),
+    the block's mean by less than 0.1 m. Without the inner constraints
+    (priors only, the earlier behaviour) the same run moves the images by
+    more than 5 m: the constraints are what keeps the datum."""
+    from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
+    from rpcblock.core.bundle import BundleSettings, bundle_adjustment
+    problem, dem = spot[:2]
+    start, before = vendor
+    if method == "bundle":
+        def run(datum=True):
+            return bundle_adjustment(problem, dem, BundleSettings(datum=datum), state=start)
+    else:
+        def run(datum=True):
+            return adaptive_adjustment(problem, dem, AdaptiveSettings(datum=datum), state=start)
+    r = run()
+    assert r.converged, r.reason
+    assert r.iterations <= 30
+    assert _tie_rms(before) > 0.25 and _tie_rms(r) <= min(0.2, 0.75 * _tie_rms(before))
+    per_image, block = _datum_shift(problem, r)
+    assert max(per_image) < 1.0 and block < 0.1, (per_image, block)
+    assert max(_datum_shift(problem, run(datum=False))[0]) > 5.0

@@ -1,0 +1,121 @@
+"""rpcblock:importmeasurements — measurement tables of other tools (MicMac
+MMVII multiple points, OTB homologous points, match lists) as rpcblock's
+measurement table."""
+
+from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
+                       QgsProcessingException, QgsProcessingOutputNumber,
+                       QgsProcessingParameterEnum, QgsProcessingParameterFeatureSink,
+                       QgsProcessingParameterMultipleLayers, QgsProcessingParameterString)
+
+from ..core.importers import link_pairs, pair_of_file, read_multiple_points, read_pairs
+from ..core.rpc import PixelConvention, to_rpc_pixels
+from .base import PIXEL_HELP, RpcBlockAlgorithm
+from .compat import SOURCE_FILE, WKB_NOGEOMETRY
+from .layers import make_fields
+
+FORMATS = ["multiple points", "otb pairs", "match list"]
+#: Pixel convention of each format's files: MMVII writes pixel centres at
+#: integer coordinates; OTB writes physical coordinates, which for an image
+#: without a geotransform put the first pixel's centre at (0.5, 0.5).
+FORMAT_CONVENTION = [PixelConvention.CENTER, PixelConvention.CORNER, PixelConvention.CENTER]
+FIELDS = (("point_id", "str"), ("image_id", "str"), ("sample", "float"), ("line", "float"))
+
+
+class ImportMeasurementsAlgorithm(RpcBlockAlgorithm):
+    NAME = "importmeasurements"
+    GROUP_ID = "tools"
+    FORMAT = "FORMAT"
+    FILES = "FILES"
+    FIRST_IMAGE = "FIRST_IMAGE"
+    SECOND_IMAGE = "SECOND_IMAGE"
+    CONVENTION = "CONVENTION"
+    OUTPUT = "OUTPUT"
+    N_MEASUREMENTS = "N_MEASUREMENTS"
+    N_POINTS = "N_POINTS"
+
+    def displayName(self):  # noqa: N802 (QGIS API)
+        return self.tr("Import image measurements")
+
+    def tags(self):
+        return self.tr("tie points,micmac,mmvii,otb,homologous points,matches,import").split(",")
+
+    def shortHelpString(self):  # noqa: N802 (QGIS API)
+        return self.tr(
+            "Reads tie points measured by other tools and writes rpcblock's measurement table "
+            "(point_id, image_id, sample, line in the RPC pixel convention: centre of the first "
+            "pixel = (0, 0)), the input of the block adjustment.\n\n"
+            "Multiple points (MicMac MMVII): one CSV per image with the columns Pt.x, Pt.y, Id; "
+            "the image id is the file name without .csv and the image's extension "
+            "(PMUL-SPOT_1A.tif.csv is image PMUL-SPOT_1A).\n"
+            "OTB pairs (HomologousPointsExtraction's text output) and match lists: one file per "
+            "image pair, one match per line as x1 y1 x2 y2. Name the files "
+            "<image1>__<image2>.txt, or give the two image ids for a single file. Matches of "
+            "all pairs that share a pixel are linked into one multi-image point; a point that "
+            "would land twice in one image is dropped.\n\n"
+            "Pixel convention of the files: by default the format's own (MMVII: pixel centres; "
+            "OTB: the first pixel's centre at (0.5, 0.5)). " + PIXEL_HELP)
+
+    def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
+        self.addParameter(QgsProcessingParameterEnum(
+            self.FORMAT, self.tr("Format"), options=[
+                self.tr("Multiple points, one CSV per image (MicMac MMVII)"),
+                self.tr("Homologous points, one file per pair (OTB)"),
+                self.tr("Match list x1 y1 x2 y2, one file per pair")], defaultValue=0))
+        self.addParameter(QgsProcessingParameterMultipleLayers(
+            self.FILES, self.tr("Measurement files"), layerType=SOURCE_FILE))
+        for key, label in ((self.FIRST_IMAGE, "Pairs: first image id (single file)"),
+                           (self.SECOND_IMAGE, "Pairs: second image id (single file)")):
+            self.addParameter(QgsProcessingParameterString(key, self.tr(label), optional=True))
+        self.add_advanced(QgsProcessingParameterEnum(
+            self.CONVENTION, self.tr("Pixel convention of the files"), options=[
+                self.tr("The format's own"), self.tr("Centre of first pixel = (0, 0)"),
+                self.tr("Corner of first pixel = (0, 0), centre (0.5, 0.5)")], defaultValue=0))
+        self.addParameter(QgsProcessingParameterFeatureSink(
+            self.OUTPUT, self.tr("Measurements")))
+        self.addOutput(QgsProcessingOutputNumber(self.N_MEASUREMENTS, self.tr("Measurements")))
+        self.addOutput(QgsProcessingOutputNumber(self.N_POINTS, self.tr("Points")))
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+        fmt = self.parameterAsEnum(parameters, self.FORMAT, context)
+        files = self.parameterAsFileList(parameters, self.FILES, context)
+        if not files:
+            raise QgsProcessingException(self.tr("No measurement file given."))
+        if fmt == 0:
+            imported = self.run_core(read_multiple_points, files)
+        else:
+            first = self.parameterAsString(parameters, self.FIRST_IMAGE, context).strip()
+            second = self.parameterAsString(parameters, self.SECOND_IMAGE, context).strip()
+            if (first or second) and len(files) > 1:
+                raise QgsProcessingException(self.tr(
+                    "Image ids can be given for a single pairs file only; name several files "
+                    "<image1>__<image2>.txt instead."))
+            pairs = []
+            for k, path in enumerate(files):
+                if feedback.isCanceled():
+                    raise QgsProcessingException(self.tr("Cancelled."))
+                a, b = self.run_core(pair_of_file, path, first, second)
+                m = self.run_core(read_pairs, path)
+                feedback.pushInfo(self.tr("{} and {}: {} matches").format(a, b, len(m)))
+                pairs.append((a, b, m))
+                feedback.setProgress(80.0 * (k + 1) / len(files))
+            imported = self.run_core(link_pairs, pairs)
+        for note in imported.notes:
+            feedback.pushWarning(note)
+        choice = self.parameterAsEnum(parameters, self.CONVENTION, context)
+        convention = FORMAT_CONVENTION[fmt] if choice == 0 else PixelConvention(choice - 1)
+        s, l = to_rpc_pixels(imported.sample, imported.line, convention)
+        fields = make_fields(FIELDS)
+        sink, dest = self.parameterAsSink(parameters, self.OUTPUT, context, fields,
+                                          WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
+        for k in range(imported.point_id.size):
+            f = QgsFeature(fields)
+            f.setAttributes([str(imported.point_id[k]), str(imported.image_id[k]), float(s[k]),
+                             float(l[k])])
+            sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+        del sink
+        hist = imported.track_lengths
+        feedback.pushInfo(self.tr("Points by number of images: {}").format(
+            ", ".join(f"{n}: {int(c)}" for n, c in enumerate(hist) if c)))
+        feedback.setProgress(100)
+        return {self.OUTPUT: dest, self.N_MEASUREMENTS: int(imported.point_id.size),
+                self.N_POINTS: int(sum(hist))}
