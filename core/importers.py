@@ -198,10 +198,9 @@ def link_pairs(pairs: List[Tuple[str, str, np.ndarray]], prefix: str = "M") -> I
     rank = np.empty(n_tracks, dtype=int)
     rank[np.argsort(first, kind="stable")] = np.arange(n_tracks)
     label = rank[label]
-    per_image = np.unique(np.char.add(np.char.add(label.astype(str), "\x00"), imgs),
-                          return_counts=True)
-    bad_keys = per_image[0][per_image[1] > 1]
-    ambiguous = np.unique(np.array([int(k.split("\x00")[0]) for k in bad_keys], dtype=int))
+    names, code = np.unique(imgs, return_inverse=True)
+    keys, counts = np.unique(label.astype(np.int64) * names.size + code, return_counts=True)
+    ambiguous = np.unique(keys[counts > 1] // names.size)
     keep = ~np.isin(label, ambiguous)
     notes = []
     if ambiguous.size:
