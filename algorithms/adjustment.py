@@ -242,11 +242,14 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         model = BIAS_MODELS[self.parameterAsEnum(parameters, self.BIAS_MODEL, context)]
         n_gcp = len(control)
         model, message = supported_bias_model(model, n_gcp)
-        if message:
-            feedback.pushWarning(message)
-            self.model_warnings = [message]
-        else:
-            self.model_warnings = []
+        self.model_warnings = [message] if message else []
+        if dem.filled_cells:
+            self.model_warnings.append(
+                f"The DEM has holes: {dem.filled_cells} nodata cells enclosed by valid heights "
+                "were interpolated (GDAL's fill from their rim); nodata at its edges is missing "
+                "cover and stays so.")
+        for m in self.model_warnings:
+            feedback.pushWarning(m)
         problem = self.run_core(build_problem, models, meas, control, check, model,
                                 self.sigmas(parameters, context), allow_outside=True)
         feedback.pushInfo(self.tr(
@@ -259,7 +262,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         measurements whose ray meets the DEM far outside the RPC's normalised
         domain (the model extrapolates there)."""
         per = estimate.per_measurement
-        messages = []
+        messages = list(estimate.notes)
         for i in np.nonzero(per.outside_domain)[0][:20]:
             messages.append(self.tr(
                 "Point '{}' in image '{}' lies far outside the RPC's domain (extrapolated "

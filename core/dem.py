@@ -23,6 +23,11 @@ from .errors import DemError
 from .geodesy import metres_per_degree
 
 
+#: Smallest sigma (metres) of the fallback height of points outside the
+#: DEM's cover: a height nobody measured, only kept from drifting.
+FALLBACK_SIGMA = 50.0
+
+
 class VerticalReference(enum.Enum):
     """Vertical reference of the heights stored in a DEM file."""
 
@@ -122,6 +127,14 @@ class Dem:
             raise DemError(f"DEM {self.path} holds no valid height (all nodata).")
         self.h_min = float(valid.min())
         self.h_max = float(valid.max())
+        #: Height (metres above the ellipsoid) and sigma (metres) a point
+        #: gets where the DEM has no value (outside its cover): the median of
+        #: the DEM and the spread of its heights, at least FALLBACK_SIGMA.
+        self.fallback_height = float(np.median(valid))
+        self.fallback_sigma = max(float(np.std(valid)), FALLBACK_SIGMA)
+        if not hasattr(self, "filled_cells"):
+            #: Nodata cells filled by interpolation (:meth:`fill_holes`).
+            self.filled_cells = 0
         rows, cols = self.heights.shape
         xs = gt[0] + np.array([0, cols, cols, 0]) * gt[1]
         ys = gt[3] + np.array([0, 0, rows, rows]) * gt[5]
@@ -163,8 +176,10 @@ class Dem:
         if nodata is not None:
             heights[heights == nodata] = np.nan
         heights[~np.isfinite(heights)] = np.nan
+        filled = _fill_holes(heights)
         dem = cls(heights=heights, geotransform=tuple(ds.GetGeoTransform()), crs_wkt=wkt,
                   path=source, vertical=VerticalReference.ELLIPSOID, interpolation=interpolation)
+        dem.filled_cells = filled
         if vertical is not VerticalReference.ELLIPSOID:
             dem.heights = dem.heights + dem._undulation_grid(vertical)
             dem.vertical = vertical
@@ -329,6 +344,38 @@ class CorrectedDem:
 
     def __getattr__(self, name):
         return getattr(self.dem, name)
+
+
+def _fill_holes(heights: np.ndarray) -> int:
+    """Fill the holes of a DEM grid in place: nodata (NaN) regions enclosed
+    by valid heights, interpolated by GDAL's inverse-distance fill from
+    their rim. Nodata that reaches the grid's edge is missing cover, not a
+    hole: it stays NaN (points there get the fallback height). Returns the
+    number of cells filled."""
+    from scipy import ndimage
+
+    void = ~np.isfinite(heights)
+    if not void.any() or void.all():
+        return 0
+    labels, n = ndimage.label(void)
+    edge = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    holes = void & ~np.isin(labels, edge)
+    if not holes.any():
+        return 0
+    from osgeo import gdal
+
+    gdal.UseExceptions()
+    rows, cols = heights.shape
+    ds = gdal.GetDriverByName("MEM").Create("", cols, rows, 1, gdal.GDT_Float64)
+    band = ds.GetRasterBand(1)
+    band.WriteArray(np.where(void, 0.0, heights))
+    mask = gdal.GetDriverByName("MEM").Create("", cols, rows, 1, gdal.GDT_Byte)
+    mask.GetRasterBand(1).WriteArray((~holes).astype(np.uint8))
+    distance = int(max(rows, cols))
+    gdal.FillNodata(band, mask.GetRasterBand(1), distance, 0)
+    filled = band.ReadAsArray()
+    heights[holes] = filled[holes]
+    return int(holes.sum())
 
 
 def write_geotiff(path: str, heights: np.ndarray, geotransform, epsg: int = 4326,

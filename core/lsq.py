@@ -342,14 +342,17 @@ def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTr
     """Start values: bias zero, tie and check points ray-traced onto the DEM
     (mean over their images), GCPs at their surveyed coordinates.
 
+    A point none of whose rays reaches the DEM (outside its cover, on
+    nodata) starts where its rays meet the DEM's fallback height (its
+    median); the returned estimate's ``notes`` say how many.
+
     Raises
     ------
     MeasurementError
-        When no ray of a tie or check point reaches the DEM (the message names
-        the point).
+        When not even that places a point (its rays cannot be inverted).
     """
-    est = trace_points(dict(zip(problem.image_ids, problem.rpcs)),
-                       problem.point_ids[problem.obs_point],
+    models = dict(zip(problem.image_ids, problem.rpcs))
+    est = trace_points(models, problem.point_ids[problem.obs_point],
                        np.array(problem.image_ids)[problem.obs_image],
                        problem.sample, problem.line, dem, settings)
     index = {p: k for k, p in enumerate(est.point_id.tolist())}
@@ -357,12 +360,36 @@ def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTr
     lon, lat, h = est.lon[order].copy(), est.lat[order].copy(), est.h[order].copy()
     ctl = problem.role == Role.CONTROL
     lon[ctl], lat[ctl], h[ctl] = problem.survey[ctl, 0], problem.survey[ctl, 1], problem.survey[ctl, 2]
-    bad = np.nonzero(~ctl & ~(np.isfinite(lon) & np.isfinite(h)))[0]
+    bad = np.nonzero(~ctl & ~(np.isfinite(lon) & np.isfinite(lat) & np.isfinite(h)))[0]
+    notes = ()
     if bad.size:
-        names = ", ".join(problem.point_ids[bad[:5]].tolist())
-        raise MeasurementError(
-            f"No ray of point(s) {names}{' ...' if bad.size > 5 else ''} reaches the DEM (outside "
-            "it or on nodata): give a DEM that covers them or remove them.")
+        h0 = float(getattr(dem, "fallback_height", np.nan))
+        for k in bad:
+            sel = np.nonzero(problem.obs_point == k)[0]
+            ll = []
+            for i in sel:
+                rpc = problem.rpcs[problem.obs_image[i]]
+                hk = h0 if np.isfinite(h0) else rpc.height_off
+                loc = rpc.localize(problem.sample[i:i + 1], problem.line[i:i + 1],
+                                   np.array([hk]))
+                if loc.converged[0]:
+                    ll.append((loc.lon[0], loc.lat[0], hk))
+            if ll:
+                lon[k], lat[k], h[k] = np.mean(ll, axis=0)
+        still = bad[~(np.isfinite(lon[bad]) & np.isfinite(lat[bad]) & np.isfinite(h[bad]))]
+        if still.size:
+            names = ", ".join(problem.point_ids[still[:5]].tolist())
+            raise MeasurementError(
+                f"Point(s) {names}{' ...' if still.size > 5 else ''} cannot be placed: their "
+                "rays reach neither the DEM nor its median height (RPC inversion failed).")
+        ids = problem.point_ids[bad]
+        notes = (f"{bad.size} of {problem.n_points} points have no DEM height under their rays "
+                 f"(outside the DEM's cover or on nodata; e.g. {', '.join(ids[:5].tolist())}): "
+                 f"they start at the DEM's median height ({h0:.1f} m), and their heights come "
+                 "from their rays with a weak pull to it (sigma "
+                 f"{getattr(dem, 'fallback_sigma', float('nan')):.0f} m) in the 3D methods; the "
+                 "planar methods keep them at that height.",)
+    est = replace(est, notes=notes)
     return State(bias=np.zeros((problem.n_images, 6)), lon=lon, lat=lat, h=h), est
 
 
@@ -501,10 +528,17 @@ def dem_observations(problem, dem, state, weighted, sigma_dem):
     """
     hd = dem.sample(state.lon, state.lat)
     ok = weighted & np.isfinite(hd)
-    v = np.where(ok, hd - state.h, 0.0)
+    # Outside the DEM's cover a point keeps a weak pull towards the DEM's
+    # fallback height: the rays alone may not fix its height.
+    off = weighted & ~ok
+    hd = np.where(off, getattr(dem, "fallback_height", np.nan), hd)
+    v = np.where(ok | off, hd - state.h, 0.0)
     g = np.zeros((problem.n_points, 3))
     g[:, 2] = -1.0
     w = np.where(ok, 1.0 / sigma_dem ** 2, 0.0)
+    if off.any():
+        w = np.where(off, 1.0 / max(getattr(dem, "fallback_sigma", np.inf), sigma_dem) ** 2, w)
+        v = np.where(np.isfinite(v), v, 0.0)
     N = w[:, None, None] * g[:, :, None] * g[:, None, :]
     b = -(w * v)[:, None] * g
     return N, b, v, g, ok

@@ -303,6 +303,8 @@ class PointEstimate:
         and the mean: the disagreement of the images before adjustment.
     per_measurement : RayTraceResult
         The intersection of every measurement, in the order given.
+    notes : tuple of str
+        What the caller did about points without a DEM height.
     """
 
     point_id: np.ndarray
@@ -312,6 +314,7 @@ class PointEstimate:
     n_images: np.ndarray
     spread: np.ndarray
     per_measurement: RayTraceResult
+    notes: tuple = ()
 
 
 def trace_points(models: Dict[str, RpcModel], point_id, image_id, sample, line, dem: Dem,

@@ -75,11 +75,48 @@ def test_iteration_limit_is_reported_not_hidden(block):
     assert not r.converged and r.reason == "iteration limit of 1 reached" and r.iterations == 1
 
 
-def test_point_off_the_dem_is_named(block):
+def test_points_off_the_dem_cover_start_at_its_median_height(block):
+    """Half the DEM is nodata up to its edge (partial cover): the run goes
+    on, the points there start at the DEM's median height and the note says
+    how many; the other half is adjusted as with the full DEM."""
     from rpcblock.core.dem import Dem
+    from rpcblock.core.lsq import initial_state
     sc = make_scenario(block, 8, "srtm_like")
     z = sc.dem.heights.copy()
-    z[:, : z.shape[1] // 2] = np.nan          # half the DEM is nodata
+    z[:, : z.shape[1] // 2] = np.nan
     half = Dem(heights=z, geotransform=sc.dem.geotransform, crs_wkt="")
-    with pytest.raises(MeasurementError, match="reaches the DEM"):
-        planar_adjustment(sc.problem, half)
+    state, est = initial_state(sc.problem, half)
+    at_median = (state.h == half.fallback_height) & (sc.problem.role != 0)
+    assert at_median.sum() > 10
+    assert f"{at_median.sum()} of {sc.problem.n_points} points" in est.notes[0]
+    assert np.all(np.isfinite(state.lon))
+    r = planar_adjustment(sc.problem, half, state=state)
+    assert np.all(np.isfinite(r.state.lon)) and r.converged
+
+
+@pytest.mark.parametrize("views", [("NAD",), ("NAD", "FWD")])
+def test_adaptive_goes_on_over_missing_dem_cover(views):
+    """The 3D method with half the DEM missing: points there keep a weak
+    pull to the DEM's median height and the block still converges; the
+    check points on the covered half are about as good as with the full
+    DEM (the baseline), within 25 %."""
+    from rpcblock.core.accuracy import check_accuracy
+    from rpcblock.core.adaptive import adaptive_adjustment
+    from rpcblock.core.dem import Dem
+    th1 = generate(replace(th1_like(), dems=tuple(d for d in th1_like().dems
+                                                  if d.name == "srtm_like")))
+    sc = make_scenario(subset(th1, cameras=views), 8, "srtm_like")
+    z = sc.dem.heights.copy()
+    z[:, : z.shape[1] // 2] = np.nan
+    half = Dem(heights=z, geotransform=sc.dem.geotransform, crs_wkt="")
+    full = adaptive_adjustment(sc.problem, sc.dem)
+    r = adaptive_adjustment(sc.problem, half)
+    assert r.converged
+    acc, base = check_accuracy(sc.problem, r.state), check_accuracy(sc.problem, full.state)
+    covered = np.isfinite(half.sample(*[sc.problem.survey[np.isin(sc.problem.point_ids,
+                                                                  acc.point_ids), i]
+                                        for i in (0, 1)]))
+    assert covered.sum() >= 5
+    plane = np.hypot(acc.dx, acc.dy)[covered]
+    plane0 = np.hypot(base.dx, base.dy)[covered]
+    assert np.sqrt(np.mean(plane ** 2)) < 1.25 * np.sqrt(np.mean(plane0 ** 2))

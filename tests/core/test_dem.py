@@ -49,10 +49,14 @@ def test_bilinear_between_cell_centres(tmp_path):
     assert dlon[0] == pytest.approx(10.0) and dlat[0] == pytest.approx(-20.0)
 
 
-def test_nodata_is_never_interpolated(tmp_path):
+def test_nodata_is_never_interpolated_by_the_sampler(tmp_path):
+    """Sampling makes no height up next to nodata (missing cover); holes
+    are filled once, on loading, and counted."""
     z = np.array([[0.0, 10.0, 10.0], [20.0, np.nan, 30.0], [5.0, 5.0, 5.0]])
+    grid = Dem(heights=z.copy(), geotransform=(0.0, 1.0, 0, 3.0, 0, -1.0), crs_wkt="")
+    assert np.isnan(grid.sample([1.0], [2.0])[0])      # neighbour is nodata
     dem = Dem.open(_grid(tmp_path, "n.tif", z, (0.0, 1.0, 0, 3.0, 0, -1.0)))
-    assert np.isnan(dem.sample([1.0], [2.0])[0])      # neighbour is nodata
+    assert dem.filled_cells == 1 and 5.0 < dem.heights[1, 1] < 30.0
     assert np.isfinite(dem.sample([0.5], [2.5])[0])   # exact centre of a valid cell
     near = Dem.open(dem.path, interpolation="nearest")
     assert near.sample([0.2], [2.8])[0] == 0.0
@@ -90,3 +94,30 @@ def test_bad_dem_inputs(tmp_path):
     path = _grid(tmp_path, "all_nodata.tif", np.full((3, 3), np.nan), (0, 1, 0, 3, 0, -1))
     with pytest.raises(DemError, match="no valid height"):
         Dem.open(path)
+
+
+def test_holes_are_interpolated_and_missing_cover_is_left(tmp_path):
+    """A plane with an enclosed hole and nodata along one edge: the hole
+    is filled close to the plane (the interpolation's error on a plane,
+    against 50 m of relief across the hole), the edge stays nodata."""
+    from rpcblock.core.dem import Dem, write_geotiff
+    rows, cols = np.mgrid[0:60, 0:80]
+    plane = 100.0 + 2.0 * cols + 1.0 * rows
+    z = plane.copy()
+    z[20:30, 30:45] = np.nan          # a hole
+    z[:, :5] = np.nan                 # missing cover at the west edge
+    path = str(tmp_path / "holes.tif")
+    write_geotiff(path, z, (10.0, 0.001, 0.0, 45.0, 0.0, -0.001))
+    dem = Dem.open(path)
+    assert dem.filled_cells == 150
+    filled = dem.heights[20:30, 30:45]
+    # Baseline: the nearest valid height, 6.5 m off the plane at worst here.
+    from scipy import ndimage
+    hole = np.zeros_like(z, bool)
+    hole[20:30, 30:45] = True
+    _, (ri, ci) = ndimage.distance_transform_edt(hole, return_indices=True)
+    nearest = np.max(np.abs(plane[ri, ci] - plane)[hole])
+    err = np.max(np.abs(filled - plane[20:30, 30:45]))
+    assert np.all(np.isfinite(filled)) and err < nearest, (err, nearest)
+    assert np.all(np.isnan(dem.heights[:, :5]))
+    assert dem.fallback_height == pytest.approx(np.nanmedian(dem.heights), abs=1e-9)
