@@ -243,6 +243,10 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         n_gcp = len(control)
         model, message = supported_bias_model(model, n_gcp)
         self.model_warnings = [message] if message else []
+        if dem.vertical_note.startswith("DEM heights: the DEM has no vertical CRS"):
+            self.model_warnings.append(dem.vertical_note)
+        elif dem.vertical_note:
+            feedback.pushInfo(dem.vertical_note)
         if dem.filled_cells:
             self.model_warnings.append(
                 f"The DEM has holes: {dem.filled_cells} nodata cells enclosed by valid heights "

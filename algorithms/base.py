@@ -102,10 +102,13 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         vert = QgsProcessingParameterEnum(
             self.DEM_VERTICAL, self.tr("DEM heights are referenced to"),
             options=[self.tr("WGS84 ellipsoid"), self.tr("EGM96 geoid (SRTM, ASTER GDEM)"),
-                     self.tr("EGM2008 geoid (Copernicus DEM)")],
-            defaultValue=0)
+                     self.tr("EGM2008 geoid (Copernicus DEM)"),
+                     self.tr("Auto: the DEM's vertical CRS (ellipsoid when it has none)")],
+            defaultValue=3)
         vert.setHelp(self.tr("Geoid heights are converted to ellipsoidal heights through PROJ; "
-                             "the run fails if the geoid grid is missing."))
+                             "the run fails if the geoid grid is missing. Auto reads the DEM's "
+                             "vertical CRS (SRTM .hgt tiles are EGM96); a DEM without one is "
+                             "taken as ellipsoidal, and the log and the report say so."))
         self.addParameter(vert)
 
     # ------------------------------------------------------------ helpers

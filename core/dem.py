@@ -34,6 +34,8 @@ class VerticalReference(enum.Enum):
     ELLIPSOID = 0
     EGM96 = 1
     EGM2008 = 2
+    #: The file's own vertical CRS (:func:`detect_vertical`).
+    AUTO = 3
 
 
 #: Vertical CRS codes of the geoids (EPSG).
@@ -54,8 +56,11 @@ def geoid_undulation(lon, lat, reference: VerticalReference) -> np.ndarray:
     lat = np.asarray(lat, dtype=float)
     if reference is VerticalReference.ELLIPSOID:
         return np.zeros(np.broadcast(lon, lat).shape)
+    from pyproj import network
     from pyproj import transformer as _tr
 
+    if os.environ.get("PROJ_NETWORK", "").upper() == "ON":
+        network.set_network_enabled(True)
     code = GEOID_EPSG[reference]
     with warnings.catch_warnings():
         # pyproj warns about the missing grid; we raise instead.
@@ -64,11 +69,14 @@ def geoid_undulation(lon, lat, reference: VerticalReference) -> np.ndarray:
     if not group.best_available or not group.transformers:
         missing = ", ".join(
             op.grids[0].short_name for op in group.unavailable_operations if op.grids) or "unknown"
+        name = missing.split(",")[0] if missing != "unknown" else "NAME"
         raise DemError(
-            f"The {reference.name} geoid grid is not available to PROJ (missing: {missing}); "
-            "copy that file into PROJ's data directory (PROJ_DATA, or ~/.local/share/proj; "
-            "`projsync --file NAME` fetches it where there is network) or choose another vertical "
-            "reference. rpcblock never applies a silent zero shift.")
+            f"The {reference.name} geoid grid is not available to PROJ (missing: {missing}). "
+            f"Get it with `projsync --file {name}` (into ~/.local/share/proj), copy the file "
+            "into PROJ's data directory (PROJ_DATA), or let PROJ fetch grids from its network: "
+            "set PROJ_NETWORK=ON, or in QGIS enable Settings > Options > Network so that PROJ "
+            "may download. Or choose another vertical reference. rpcblock never applies a "
+            "silent zero shift.")
     t = group.transformers[0]
     _, _, z = t.transform(lon, lat, np.zeros(np.broadcast(lon, lat).shape))
     z = np.asarray(z, dtype=float)
@@ -133,8 +141,10 @@ class Dem:
         self.fallback_height = float(np.median(valid))
         self.fallback_sigma = max(float(np.std(valid)), FALLBACK_SIGMA)
         if not hasattr(self, "filled_cells"):
-            #: Nodata cells filled by interpolation (:meth:`fill_holes`).
+            #: Nodata cells filled by interpolation on loading.
             self.filled_cells = 0
+            #: How the vertical reference was found ("auto"), else "".
+            self.vertical_note = ""
         rows, cols = self.heights.shape
         xs = gt[0] + np.array([0, cols, cols, 0]) * gt[1]
         ys = gt[3] + np.array([0, 0, rows, rows]) * gt[5]
@@ -176,10 +186,14 @@ class Dem:
         if nodata is not None:
             heights[heights == nodata] = np.nan
         heights[~np.isfinite(heights)] = np.nan
+        note = ""
+        if vertical is VerticalReference.AUTO:
+            vertical, note = detect_vertical(ds)
         filled = _fill_holes(heights)
         dem = cls(heights=heights, geotransform=tuple(ds.GetGeoTransform()), crs_wkt=wkt,
                   path=source, vertical=VerticalReference.ELLIPSOID, interpolation=interpolation)
         dem.filled_cells = filled
+        dem.vertical_note = note
         if vertical is not VerticalReference.ELLIPSOID:
             dem.heights = dem.heights + dem._undulation_grid(vertical)
             dem.vertical = vertical
@@ -344,6 +358,42 @@ class CorrectedDem:
 
     def __getattr__(self, name):
         return getattr(self.dem, name)
+
+
+def detect_vertical(ds):
+    """The vertical reference of an open GDAL DEM, and a sentence saying how
+    it was found: its compound CRS's vertical part (EGM96, EGM2008), an
+    ellipsoidal 3D CRS, the SRTM .hgt format (EGM96 by definition), or,
+    without any, the ellipsoid (assumed, and said so).
+
+    Raises
+    ------
+    DemError
+        For a vertical CRS other than the two geoids (named).
+    """
+    from pyproj import CRS
+
+    srs = ds.GetSpatialRef()
+    wkt = srs.ExportToWkt(["FORMAT=WKT2_2018"]) if srs is not None else ""
+    crs = CRS.from_wkt(wkt) if wkt else None
+    if crs is not None and crs.is_compound and len(crs.sub_crs_list) > 1:
+        vert = crs.sub_crs_list[1]
+        code = vert.to_epsg()
+        for ref, epsg in GEOID_EPSG.items():
+            if code == epsg or ref.name in vert.name.replace(" ", "").upper():
+                return ref, f"DEM heights: {ref.name} (the DEM's vertical CRS, {vert.name})."
+        raise DemError(f"The DEM's vertical CRS {vert.name} (EPSG:{code}) is not supported: "
+                       "choose the ellipsoid, EGM96 or EGM2008 explicitly.")
+    if crs is not None and crs.is_geographic and len(crs.axis_info) == 3:
+        return VerticalReference.ELLIPSOID, ("DEM heights: WGS84 ellipsoid (the DEM's CRS is "
+                                             f"ellipsoidal 3D, {crs.name}).")
+    if ds.GetDriver().ShortName == "SRTMHGT":
+        return VerticalReference.EGM96, ("DEM heights: EGM96 (an SRTM .hgt tile: the format's "
+                                         "heights are above the EGM96 geoid).")
+    return VerticalReference.ELLIPSOID, (
+        "DEM heights: the DEM has no vertical CRS, so its heights are taken as above the WGS84 "
+        "ellipsoid. SRTM, ASTER GDEM and Copernicus DEM heights are above a geoid (EGM96, "
+        "EGM2008): choose it if this is one of them.")
 
 
 def _fill_holes(heights: np.ndarray) -> int:

@@ -20,6 +20,12 @@ def dem_srs_option(dem_path: str, vertical: VerticalReference) -> list:
     from osgeo import gdal, osr
 
     opts = [f"RPC_DEM={dem_path}", "RPC_DEMINTERPOLATION=bilinear"]
+    if vertical is VerticalReference.AUTO:
+        from osgeo import gdal
+
+        from .dem import detect_vertical
+        gdal.UseExceptions()
+        vertical, _ = detect_vertical(gdal.Open(dem_path))
     if vertical is VerticalReference.ELLIPSOID:
         return opts
     geoid_undulation([0.0], [0.0], vertical)          # raises if the grid is missing

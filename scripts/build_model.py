@@ -38,8 +38,10 @@ def build(path):
                                             types=[SOURCE_VECTOR_POINT], optional=True),
         QgsProcessingParameterRasterLayer("DEM", "DEM"),
         QgsProcessingParameterEnum("DEM_VERTICAL", "DEM heights are referenced to",
-                                   options=["WGS84 ellipsoid", "EGM96 geoid", "EGM2008 geoid"],
-                                   defaultValue=0),
+                                   options=["WGS84 ellipsoid", "EGM96 geoid", "EGM2008 geoid",
+                                            "Auto: the DEM's vertical CRS (ellipsoid when it "
+                                            "has none)"],
+                                   defaultValue=3),
         QgsProcessingParameterNumber("DEM_SIGMA", "DEM height sigma (metres)", type=NUMBER_DOUBLE,
                                      defaultValue=5.0),
         QgsProcessingParameterEnum("METHOD", "Method",

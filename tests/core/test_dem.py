@@ -121,3 +121,28 @@ def test_holes_are_interpolated_and_missing_cover_is_left(tmp_path):
     assert np.all(np.isfinite(filled)) and err < nearest, (err, nearest)
     assert np.all(np.isnan(dem.heights[:, :5]))
     assert dem.fallback_height == pytest.approx(np.nanmedian(dem.heights), abs=1e-9)
+
+
+def test_auto_vertical_reference(tmp_path):
+    """Auto reads the DEM's vertical CRS: an SRTM .hgt tile is EGM96 (its
+    heights become ellipsoidal: +50.6 m at Ventoux, the undulation there),
+    a DEM with a compound EGM2008 CRS is EGM2008, one without any is taken
+    as ellipsoidal and the note says so."""
+    from osgeo import gdal, osr
+
+    from helpers import shared
+    from rpcblock.core.dem import detect_vertical
+    hgt = shared("shareloc", "dem_srtm_N44E005", "N44E005.hgt")
+    auto = Dem.open(hgt, VerticalReference.AUTO)
+    raw = Dem.open(hgt, VerticalReference.ELLIPSOID)
+    assert auto.vertical is VerticalReference.EGM96 and "SRTM" in auto.vertical_note
+    assert np.nanmean(auto.heights - raw.heights) == pytest.approx(50.6, abs=1.0)
+    plain = _grid(tmp_path, "plain.tif", np.full((3, 3), 10.0), (0.0, 1.0, 0, 3.0, 0, -1.0))
+    ref, note = detect_vertical(gdal.Open(plain))
+    assert ref is VerticalReference.ELLIPSOID and "no vertical CRS" in note
+    ds = gdal.Open(plain, gdal.GA_Update)
+    srs = osr.SpatialReference()
+    srs.SetFromUserInput("EPSG:4326+3855")
+    ds.SetSpatialRef(srs)
+    ds = None
+    assert detect_vertical(gdal.Open(plain))[0] is VerticalReference.EGM2008
