@@ -399,7 +399,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         result = result.with_warnings(first=getattr(self, "model_warnings", []))
         for w in result.warnings:
             feedback.pushWarning(w)
-        feedback.pushInfo(self.tr("{}: {} after {} iterations; sigma0 {:.3f}").format(
+        feedback.pushInfo(self.tr("{}: {}; {} iterations in all; sigma0 {:.3f}").format(
             result.method, result.reason, result.iterations, result.sigma0))
         if result.sigma_px is not None:
             feedback.pushInfo(self.tr(

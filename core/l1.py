@@ -207,7 +207,7 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     warnings: List[str] = []
     f_cur = _objective(problem, dem, state, frame, n_dem, sigma)
     converged = False
-    reason = "iteration limit reached"
+    reason = f"iteration limit of {settings.max_iterations} linear programs reached"
     lp_seconds = 0.0
     solver_used = ""
     for it in range(1, settings.max_iterations + 1):
@@ -321,7 +321,7 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
                 f"{int((~flags).sum())} unflagged measurements: {polished.reason}"),
         warnings=tuple(warnings) + tuple(polished.warnings), flagged=polished.flagged | flags,
         history=tuple(history) + tuple(dict(h, stage="polish") for h in polished.history),
-        iterations=len(history),
+        iterations=len(history) + polished.iterations,
         timings=dict(timings, polish_s=polished.timings.get("iterations_s", 0.0)))
 
 

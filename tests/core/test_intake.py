@@ -160,3 +160,40 @@ def test_identical_duplicates_change_nothing(block, scenario):
     a = planar_adjustment(sc.problem, sc.dem)
     b = planar_adjustment(again, sc.dem)
     assert np.array_equal(a.state.bias, b.state.bias)
+
+
+def test_a_check_point_seen_once_is_placed_on_the_dem_in_every_method():
+    """On a stereo block (TH-1-like N+F) a check point measured in one image
+    only: the intake keeps it and says so, and each method, the bundle
+    included, takes its height from the DEM (height_source "dem"): wholly
+    in the adaptive method (its DEM share above every stereo point's),
+    where the bundle intersects the stereo points."""
+    from rpcblock.core.adaptive import adaptive_adjustment
+    from rpcblock.core.bundle import bundle_adjustment
+    from rpcblock.core.lsq import height_source
+    from rpcblock.core.planar import planar_adjustment
+    from rpcblock.core.simulate.scenario import make_scenario
+    full = generate(replace(th1_like(), dems=tuple(d for d in th1_like().dems
+                                                   if d.name == "srtm_like")))
+    sc = make_scenario(subset(full, cameras=("NAD", "FWD")), 8, "srtm_like")
+    gcp, chk = _surveyed(sc)
+    m = _clean(sc)
+    one = next(iter(chk))
+    drop = np.nonzero(m.point_id == one)[0][1:]
+    keep = ~np.isin(np.arange(len(m)), drop)
+    cut = Measurements(m.point_id[keep], m.image_id[keep], m.sample[keep], m.line[keep],
+                       m.row[keep])
+    r = it.admit(full.rpcs, cut, gcp, chk)
+    assert r.one_view_checks == (one,)
+    problem = build_problem(r.models, r.meas, r.control, r.check, sc.problem.bias_model,
+                            sc.problem.sigmas)
+    k = int(np.nonzero(problem.point_ids == one)[0][0])
+    stereo = (problem.role == 1) & (problem.images_of_point() >= 2)
+    for run in (bundle_adjustment, adaptive_adjustment, planar_adjustment):
+        res = run(problem, sc.dem)
+        source = height_source(problem, res)
+        assert source[k] == "dem", run.__name__
+        if run is bundle_adjustment:
+            assert np.all(source[stereo] == "rays")
+        if run is adaptive_adjustment:
+            assert res.dem_share[k] > 0.999 > np.max(res.dem_share[stereo])

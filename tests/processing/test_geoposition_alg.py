@@ -230,9 +230,10 @@ def test_points_style_colours_roles_and_draws_error_arrows(provider, nadir_block
         os.path.abspath(__file__)))), "styles", "adjusted_points.qml"))
 
 
-def _gcp_layer(path, rows, with_z=True, epsg=4326):
+def _gcp_layer(path, rows, with_z=True, epsg=4326, id_type="str"):
     """A GCP GeoPackage of ``rows`` (point_id, lon, lat, h; degrees, metres),
-    the points re-projected to ``epsg``."""
+    the points re-projected to ``epsg``; ``id_type`` "real" writes the ids
+    as a Real field."""
     from osgeo import ogr, osr
     ds = ogr.GetDriverByName("GPKG").CreateDataSource(path)
     srs = osr.SpatialReference()
@@ -243,7 +244,8 @@ def _gcp_layer(path, rows, with_z=True, epsg=4326):
     wgs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
     to = osr.CoordinateTransformation(wgs, srs) if epsg != 4326 else None
     lyr = ds.CreateLayer("g", srs, ogr.wkbPoint25D if with_z else ogr.wkbPoint)
-    lyr.CreateField(ogr.FieldDefn("point_id", ogr.OFTString))
+    lyr.CreateField(ogr.FieldDefn("point_id", ogr.OFTReal if id_type == "real" else
+                                  ogr.OFTString))
     for pid, lon, lat, h in rows:
         x, y = to.TransformPoint(lon, lat)[:2] if to else (lon, lat)
         f = ogr.Feature(lyr.GetLayerDefn())
@@ -359,12 +361,19 @@ def test_data_as_delivered_warn_and_adjust_like_the_clean_data(provider, nadir_b
     clean = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "clean",
                                                            METHOD=0))
     report = str(tmp_path / "report.html")
+    # An image without measurements (a copy of one, RPC-only, under another
+    # name) and one image given twice.
+    import shutil
+    extra = str(tmp_path / "EXTRA.vrt")
+    shutil.copy(nadir_block["images"][0], extra)
+    images = nadir_block["images"] + [nadir_block["images"][0], extra]
     res = processing.run("rpcblock:geoposition", _params(
-        dict(nadir_block, measurements=messy, gcps=gcp_path), tmp_path, METHOD=0,
-        GCP_HEIGHT_FIELD="", OUTPUT_REPORT=report))
+        dict(nadir_block, measurements=messy, gcps=gcp_path, images=images), tmp_path,
+        METHOD=0, GCP_HEIGHT_FIELD="", OUTPUT_REPORT=report,
+        OUTPUT_RPC_FOLDER=str(tmp_path / "rpc")))
     for k in ("RMS_PLANE", "RMS_Z", "RMS_PX", "ITERATIONS"):
         assert res[k] == pytest.approx(clean[k], rel=1e-9, abs=1e-12), k
-    assert res["N_ANOMALIES"] == 4 and clean["N_ANOMALIES"] == 0
+    assert res["N_ANOMALIES"] == 5 and clean["N_ANOMALIES"] == 0
     assert res["RMS_PX_ALL"] >= res["RMS_PX"]
     resid = QgsVectorLayer(res["OUTPUT_RESIDUALS"])
     assert resid.isValid() and resid.featureCount() == len(body) + 32
@@ -376,8 +385,12 @@ def test_data_as_delivered_warn_and_adjust_like_the_clean_data(provider, nadir_b
     assert pts["NOWHERE"] == "ignored: no measurement" and pts["LONE"].startswith("excluded")
     html = open(report).read()
     data = html[html.index("<h2>Data</h2>"):html.index("<h2>Check-point")]
-    for words in ("identical duplicate rows", "NOT_GIVEN", "LONE", "NOWHERE"):
+    for words in ("identical duplicate rows", "NOT_GIVEN", "LONE", "NOWHERE", "EXTRA"):
         assert words in data, words
+    # The refined RPCs of the images with measurements only.
+    assert sorted(os.listdir(tmp_path / "rpc")) == sorted(
+        os.path.basename(i)[:-4] + ext for i in nadir_block["images"]
+        for ext in ("_RPC.TXT", ".vrt"))
     (tmp_path / "strict").mkdir()
     with pytest.raises(QgsProcessingException, match="Strict intake"):
         processing.run("rpcblock:geoposition", _params(
@@ -392,3 +405,29 @@ def _lone_rows(body):
     for r in body:
         count[r[0]] = count.get(r[0], 0) + 1
     return sum(1 for r in body if count[r[0]] == 1 and r[0].startswith("T"))
+
+
+def test_ids_and_fields_as_other_tools_write_them(provider, nadir_block, tmp_path):
+    """GCP ids in a Real field (1.0) match the measurements' "1"; field
+    names that differ only in case are found: the run equals the one on the
+    tidy inputs."""
+    import csv
+
+    import processing
+    rows = list(csv.reader(open(nadir_block["measurements"])))
+    gcps = _gcp_rows(nadir_block)
+    number = {pid: str(k + 1) for k, (pid, *_rest) in enumerate(gcps)}
+    out = str(tmp_path / "m.csv")
+    with open(out, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow([h.upper() for h in rows[0]])
+        w.writerows([[number.get(r[0], r[0])] + r[1:] for r in rows[1:]])
+    real = _gcp_layer(str(tmp_path / "g.gpkg"),
+                      [(float(number[p]), x, y, z) for p, x, y, z in gcps], id_type="real")
+    (tmp_path / "a").mkdir()
+    tidy = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "a", METHOD=0))
+    res = processing.run("rpcblock:geoposition", _params(
+        dict(nadir_block, measurements=out, gcps=real), tmp_path, METHOD=0, GCP_HEIGHT_FIELD=""))
+    for k in ("RMS_PLANE", "RMS_Z", "RMS_PX"):
+        assert res[k] == pytest.approx(tidy[k], rel=1e-9), k
+    assert res["N_ANOMALIES"] == 0
