@@ -73,7 +73,14 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
             "coordinates are reported in UTM metres (RMS_X, RMS_Y, RMS_PLANE, RMS_Z). Outputs: "
             "adjusted points (PointZ, EPSG:4326, Z above the WGS84 ellipsoid), image parameters "
             "e0..f2 in pixels and pixels per pixel for coordinates in the RPC convention, and "
-            "residuals per measurement with blunder flags (standardised residual above 4).")
+            "residuals per measurement with blunder flags (standardised residual above 4).\n\n"
+            "Data as delivered: identical duplicate rows are kept once, conflicting ones left "
+            "out; tie points seen in one image, GCPs nobody measured, measurements of images not "
+            "given and images without measurements are left out; check points seen once are "
+            "placed on the DEM; DEM holes are interpolated. Each case is a warning with counts "
+            "and the first ids, a 'status' in the residuals and points, and a line of the "
+            "report's Data section; the Strict option stops on them instead. Without GCPs the "
+            "block keeps the vendor RPCs' absolute position (free network).")
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
         self.add_image_parameters()
