@@ -16,7 +16,7 @@ from ..core.block import (PARAM_NAMES, BiasModel, Role, Sigmas, bias_frame, buil
                           supported_bias_model, to_pixel_params)
 from ..core.intake import (ADJUSTED, EXCLUDED_ONE_VIEW, ONE_VIEW_ON_DEM, USED, USED_OUTSIDE,
                            admit)
-from ..core.lsq import height_source
+from ..core.lsq import Status, height_source
 from .base import RpcBlockAlgorithm
 from .compat import (FIELD_ANY, FLAG_ADVANCED, NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_VECTOR_POINT,
                      WKB_NOGEOMETRY, WKB_POINTZ)
@@ -31,7 +31,8 @@ POINT_FIELDS = (("point_id", "str"), ("role", "str"), ("lon", "float"), ("lat", 
                 ("dx_m", "float"), ("dy_m", "float"), ("dh_m", "float"),
                 ("height_source", "str"), ("dem_share", "float"), ("status", "str"))
 IMAGE_FIELDS = (("image_id", "str"),) + tuple((n, "float") for n in PARAM_NAMES) + tuple(
-    (f"sigma_{n}", "float") for n in PARAM_NAMES) + (("rms_px", "float"), ("n_measurements", "int"))
+    (f"sigma_{n}", "float") for n in PARAM_NAMES) + (("rms_px", "float"), ("n_measurements", "int"),
+                                                      ("converged", "int"))
 RESIDUAL_FIELDS = (("point_id", "str"), ("image_id", "str"), ("role", "str"), ("sample", "float"),
                    ("line", "float"), ("v_sample_px", "float"), ("v_line_px", "float"),
                    ("std_residual", "float"), ("flagged", "int"), ("unresolved", "int"),
@@ -63,8 +64,10 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
     OUTPUT_IMAGES = "OUTPUT_IMAGES"
     OUTPUT_RESIDUALS = "OUTPUT_RESIDUALS"
     OUTPUT_RPC_FOLDER = "OUTPUT_RPC_FOLDER"
+    RPC_FOLDERS = ("OUTPUT_RPC_FOLDER",)
     OUTPUT_REPORT = "OUTPUT_REPORT"
     STRICT = "STRICT"
+    FORCE_OUTPUT = "FORCE_OUTPUT"
     RESULT_KEYS = ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "MAX_PLANE", "MAX_Z", "N_CHECK",
                    "ITERATIONS", "CONVERGED", "RMS_PX", "RMS_PX_ALL", "SIGMA0", "N_FLAGGED",
                    "DEM_BIAS_M", "SIGMA_PX", "SIGMA_DEM_M", "N_ANOMALIES")
@@ -122,6 +125,11 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             self.addParameter(p)
         p = QgsProcessingParameterBoolean(self.PRECISION, self.tr(
             "Compute a-posteriori precision (sigmas of parameters and points)"), defaultValue=True)
+        p.setFlags(p.flags() | FLAG_ADVANCED)
+        self.addParameter(p)
+        p = QgsProcessingParameterBoolean(self.FORCE_OUTPUT, self.tr(
+            "Write the outputs of a run that diverged or did not converge (refined RPCs "
+            "included)"), defaultValue=False)
         p.setFlags(p.flags() | FLAG_ADVANCED)
         self.addParameter(p)
         p = QgsProcessingParameterBoolean(self.STRICT, self.tr(
@@ -300,7 +308,27 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         return fields, sink, dest
 
     def write_outputs(self, parameters, context, feedback, problem, result):
-        """Fill the three sinks and return the results dictionary."""
+        """Fill the three sinks and return the results dictionary.
+
+        A diverged run stops with an error naming the likely cause and the
+        remedy; a run that did not converge gets a loud warning and writes
+        no refined RPCs; FORCE_OUTPUT writes everything anyway."""
+        force = self.parameterDefinition(self.FORCE_OUTPUT) is not None and \
+            self.parameterAsBool(parameters, self.FORCE_OUTPUT, context)
+        if result.status == Status.DIVERGED and not force:
+            raise QgsProcessingException(self.tr(
+                "The {} adjustment diverged ({}); nothing was written. Likely causes: a flat or "
+                "poor DEM under a block whose rays converge (the planar methods take every "
+                "height from the DEM), or gross errors in the measurements or GCPs. Remedy: the "
+                "adaptive method (Method: Adaptive), which weighs the DEM against the rays; "
+                "check the DEM and the measurements. Write the outputs anyway with "
+                "FORCE_OUTPUT.").format(result.method, result.reason))
+        if not result.converged:
+            feedback.reportError(self.tr(
+                "The {} adjustment did NOT converge: {}. Its results are not a solution{}.").format(
+                    result.method, result.reason,
+                    "" if force else "; no refined RPCs are written (FORCE_OUTPUT writes them)"),
+                False)
         state = result.state
         acc = check_accuracy(problem, state)
         chk_index = {p: k for k, p in enumerate(acc.point_ids.tolist())}
@@ -354,7 +382,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                 f = QgsFeature(fields)
                 sig_px = _sigma_pixels(problem, j, bs) if bs is not None else [None] * 6
                 f.setAttributes([iid] + [float(v) for v in params[j]] + sig_px
-                                + [float(img_rms[j]), int(img_n[j])])
+                                + [float(img_rms[j]), int(img_n[j]), int(result.converged)])
                 sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
             out[self.OUTPUT_IMAGES] = dest
             del sink
@@ -418,7 +446,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
 
         rpc_folder = self.parameterAsString(parameters, self.OUTPUT_RPC_FOLDER, context) \
             if parameters.get(self.OUTPUT_RPC_FOLDER) not in (None, "") else ""
-        if rpc_folder:
+        if rpc_folder and (result.converged or force):
             import os
 
             from .exportrpc import write_refined

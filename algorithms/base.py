@@ -1,6 +1,7 @@
 """Shared base of the rpcblock algorithms: translation, icon, common parameters
 and the conversion of core errors into Processing errors."""
 
+import math
 import os
 
 from qgis.core import (QgsProcessingAlgorithm, QgsProcessingException,
@@ -11,7 +12,12 @@ from qgis.PyQt.QtCore import QCoreApplication
 from qgis.PyQt.QtGui import QIcon
 
 from ..core.errors import CancelledError, RpcBlockError
-from .compat import FIELD_ANY, FLAG_ADVANCED, SOURCE_RASTER, SOURCE_VECTOR_ANY
+from .compat import FIELD_ANY, FLAG_ADVANCED, SOURCE_FILE, SOURCE_RASTER, SOURCE_VECTOR_ANY
+
+#: Files that travel with an input file and that rpcblock or GDAL write or
+#: read beside it (suffixes added to its path without extension, or to its
+#: whole path for ``.aux.xml``).
+SIDECARS = ("_RPC.TXT", "_rpc.txt", ".RPB", ".rpb", ".geom", ".vrt", ".VRT")
 
 ICON = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                     "icons", "rpcblock.svg")
@@ -110,6 +116,140 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
                              "vertical CRS (SRTM .hgt tiles are EGM96); a DEM without one is "
                              "taken as ellipsoidal, and the log and the report say so."))
         self.addParameter(vert)
+
+    # ------------------------------------------------------- guards
+    #: Folder outputs that receive <image id>.vrt and _RPC.TXT files: they
+    #: must not be a folder of the input images.
+    RPC_FOLDERS = ()
+
+    def checkParameterValues(self, parameters, context):  # noqa: N802 (QGIS API)
+        """QGIS's own checks, then rpcblock's: numbers finite, every output
+        path writable and none an input, before any work starts."""
+        ok, message = super().checkParameterValues(parameters, context)
+        if not ok:
+            return ok, message
+        try:
+            self.check_numbers(parameters, context)
+            self.check_output_paths(parameters, context)
+        except QgsProcessingException as exc:
+            return False, str(exc)
+        return True, ""
+
+    def check_numbers(self, parameters, context):
+        """Every number parameter finite (NaN and infinity pass QGIS's range
+        checks)."""
+        for d in self.parameterDefinitions():
+            if d.type() != "number" or parameters.get(d.name()) in (None, ""):
+                continue
+            v = self.parameterAsDouble(parameters, d.name(), context)
+            if not math.isfinite(v):
+                raise QgsProcessingException(self.tr(
+                    "{} ({}) must be a finite number, not {}.").format(
+                        d.description(), d.name(), parameters.get(d.name())))
+
+    def input_files(self, parameters, context):
+        """(real path -> parameter name) of every input file and of the
+        sidecars beside it, and the set of the input images' folders."""
+        files, image_folders = {}, set()
+        for d in self.parameterDefinitions():
+            if d.isDestination() or parameters.get(d.name()) in (None, "", []):
+                continue
+            kind = d.type()
+            sources = []
+            try:
+                if kind == "multilayer":
+                    sources = [layer.source() for layer in
+                               self.parameterAsLayerList(parameters, d.name(), context)]
+                    if d.layerType() == SOURCE_FILE:
+                        sources = self.parameterAsFileList(parameters, d.name(), context)
+                elif kind in ("raster", "vector", "source"):
+                    layer = self.parameterAsLayer(parameters, d.name(), context)
+                    sources = [layer.source()] if layer is not None else \
+                        [str(parameters.get(d.name()))]
+                elif kind == "file":
+                    sources = [self.parameterAsFile(parameters, d.name(), context)]
+            except Exception:     # an unreadable input is reported by the run itself
+                continue
+            for src in sources:
+                path = str(src).split("|")[0]
+                if not path or not os.path.exists(path):
+                    continue
+                real = os.path.realpath(path)
+                files.setdefault(real, d.name())
+                base = os.path.splitext(real)[0]
+                for suffix in SIDECARS:
+                    files.setdefault(base + suffix, d.name() + " (sidecar)")
+                files.setdefault(real + ".aux.xml", d.name() + " (sidecar)")
+                if kind == "multilayer" and d.name() == self.IMAGES:
+                    image_folders.add(os.path.dirname(real))
+        return files, image_folders
+
+    def check_output_paths(self, parameters, context):
+        """Refuse, before any work, an output that is an input (or its
+        sidecar), a file output that is a folder or whose folder is missing
+        or read-only, a folder output under a file or (``RPC_FOLDERS``) one
+        of the images' folders, and two outputs on one path."""
+        inputs, image_folders = self.input_files(parameters, context)
+        seen = {}
+        for d in self.destinationParameterDefinitions():
+            value = parameters.get(d.name())
+            if value in (None, ""):
+                continue
+            folder_output = d.type() == "folderDestination"
+            if folder_output:
+                path = self.parameterAsString(parameters, d.name(), context)
+            elif d.type() == "fileDestination":
+                path = self.parameterAsFileOutput(parameters, d.name(), context)
+            else:
+                path = self.parameterAsOutputLayer(parameters, d.name(), context)
+            path = str(path or "").split("|")[0]
+            if not path or path.startswith(("memory:", "TEMPORARY_OUTPUT")) or \
+                    "://" in path or path.startswith(("postgres", "dbname")):
+                continue
+            real = os.path.realpath(path)
+            label = f"{d.description()} ({d.name()})"
+            if real in inputs:
+                raise QgsProcessingException(self.tr(
+                    "{} would overwrite the input {}: {}. Choose another file.").format(
+                        label, inputs[real], path))
+            if real in seen:
+                raise QgsProcessingException(self.tr("{} and {} are the same file: {}.").format(
+                    seen[real], label, path))
+            seen[real] = label
+            if folder_output:
+                if os.path.exists(real) and not os.path.isdir(real):
+                    raise QgsProcessingException(self.tr(
+                        "{}: {} is a file, not a folder.").format(label, path))
+                if d.name() in self.RPC_FOLDERS and real in image_folders:
+                    raise QgsProcessingException(self.tr(
+                        "{}: {} is the folder of the input images; the refined RPCs would "
+                        "replace their RPCs or sidecars. Choose another folder.").format(
+                            label, path))
+                self._check_creatable(real, label, path)
+            else:
+                if os.path.isdir(real):
+                    raise QgsProcessingException(self.tr(
+                        "{}: {} is a folder; give a file name.").format(label, path))
+                parent = os.path.dirname(real)
+                if not os.path.isdir(parent):
+                    raise QgsProcessingException(self.tr(
+                        "{}: the folder {} does not exist.").format(label, parent))
+                if not os.access(parent, os.W_OK):
+                    raise QgsProcessingException(self.tr(
+                        "{}: the folder {} cannot be written.").format(label, parent))
+
+    def _check_creatable(self, real, label, path):
+        """A folder that exists and can be written, or can be created: its
+        nearest existing ancestor is a writable folder."""
+        probe = real
+        while not os.path.exists(probe):
+            probe = os.path.dirname(probe)
+        if not os.path.isdir(probe):
+            raise QgsProcessingException(self.tr(
+                "{}: {} lies under the file {}.").format(label, path, probe))
+        if not os.access(probe, os.W_OK):
+            raise QgsProcessingException(self.tr(
+                "{}: the folder {} cannot be written.").format(label, probe))
 
     # ------------------------------------------------------------ helpers
     def read_measurements(self, parameters, context, feedback, allow_duplicates=False):

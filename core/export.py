@@ -191,16 +191,35 @@ def export_refined(models: dict, params: dict, folder: str, sources: Optional[di
     ``folder``. ``params``: image_id -> (e0..f2); ``sources``: image_id ->
     original raster path (defaults to the model's source). Returns image_id ->
     (RefinedRpc, vrt path, txt path)."""
-    os.makedirs(folder, exist_ok=True)
-    out = {}
+    refined = {}
     for image_id, p in params.items():
         if image_id not in models:
             raise RpcError(f"Image '{image_id}' has parameters but no RPC model.")
-        ref = refine_rpc(models[image_id], p, h_range)
-        src = (sources or {}).get(image_id, models[image_id].source)
-        vrt = os.path.join(folder, image_id + ".vrt")
-        txt = os.path.join(folder, image_id + "_RPC.TXT")
-        write_vrt(vrt, ref.model, src)
-        write_rpc_txt(txt, ref.model)
-        out[image_id] = (ref, vrt, txt)
+        if not np.all(np.isfinite(np.asarray(p, dtype=float))):
+            raise RpcError(f"Image '{image_id}': a bias parameter is not finite.")
+        try:
+            refined[image_id] = refine_rpc(models[image_id], p, h_range)
+        except np.linalg.LinAlgError as exc:
+            raise RpcError(f"Image '{image_id}': the refined RPC cannot be fitted ({exc}).") \
+                from None
+    # Everything is written into a scratch folder first and moved in at the
+    # end: a failure leaves no file behind.
+    import shutil
+    import tempfile
+    os.makedirs(folder, exist_ok=True)
+    scratch = tempfile.mkdtemp(prefix=".rpcblock-", dir=folder)
+    out = {}
+    try:
+        for image_id, ref in refined.items():
+            src = (sources or {}).get(image_id, models[image_id].source)
+            write_vrt(os.path.join(scratch, image_id + ".vrt"), ref.model, src)
+            write_rpc_txt(os.path.join(scratch, image_id + "_RPC.TXT"), ref.model)
+        for image_id, ref in refined.items():
+            vrt = os.path.join(folder, image_id + ".vrt")
+            txt = os.path.join(folder, image_id + "_RPC.TXT")
+            os.replace(os.path.join(scratch, image_id + ".vrt"), vrt)
+            os.replace(os.path.join(scratch, image_id + "_RPC.TXT"), txt)
+            out[image_id] = (ref, vrt, txt)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
     return out
