@@ -120,7 +120,8 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                 (self.TOL_HEIGHT, "Convergence threshold, height changes (metres)", 1e-3,
                  NUMBER_DOUBLE)):
             p = QgsProcessingParameterNumber(key, self.tr(label), type=kind, defaultValue=default,
-                                             minValue=1e-9 if kind == NUMBER_DOUBLE else 1)
+                                             minValue=1e-9 if kind == NUMBER_DOUBLE else 1,
+                                             maxValue=1e9 if kind == NUMBER_DOUBLE else 10000)
             p.setFlags(p.flags() | FLAG_ADVANCED)
             self.addParameter(p)
         p = QgsProcessingParameterBoolean(self.PRECISION, self.tr(
@@ -255,6 +256,9 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             self.model_warnings.append(dem.vertical_note)
         elif dem.vertical_note:
             feedback.pushInfo(dem.vertical_note)
+        self.model_warnings += list(dem.notes)
+        self.model_warnings += gcp_dem_warnings(control, dem, problem_sigma_dem(
+            self, parameters, context))
         if dem.filled_cells:
             self.model_warnings.append(
                 f"The DEM has holes: {dem.filled_cells} nodata cells enclosed by valid heights "
@@ -487,6 +491,49 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                     else float(result.sigma0 * problem.sigmas.image_tp),
                     "SIGMA_DEM_M": result.sigma_dem})
         return out
+
+
+def problem_sigma_dem(alg, parameters, context):
+    """DEM_SIGMA (metres) of an algorithm, or 5 m when it has none."""
+    if alg.parameterDefinition(alg.DEM_SIGMA) is None:
+        return 5.0
+    return alg.parameterAsDouble(parameters, alg.DEM_SIGMA, context)
+
+
+#: GCP heights that differ from the DEM by more than this many DEM sigmas
+#: (and GCP_DEM_MIN metres) in the median point to units or the datum.
+GCP_DEM_SIGMAS = 5.0
+GCP_DEM_MIN = 10.0
+
+
+def gcp_dem_warnings(control, dem, sigma_dem):
+    """A loud warning when the GCP heights and the DEM (both metres above the
+    ellipsoid) disagree far beyond DEM_SIGMA, naming the likely cause."""
+    if not control:
+        return []
+    xyz = np.array(list(control.values()), dtype=float)
+    hd = dem.sample(xyz[:, 0], xyz[:, 1])
+    ok = np.isfinite(hd)
+    if ok.sum() < 1:
+        return []
+    d = xyz[ok, 2] - hd[ok]
+    med = float(np.median(d))
+    if abs(med) <= max(GCP_DEM_SIGMAS * sigma_dem, GCP_DEM_MIN):
+        return []
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = float(np.nanmedian(xyz[ok, 2] / np.where(hd[ok] != 0, hd[ok], np.nan)))
+    feet = 1.0 / 0.3048
+    if np.isfinite(ratio) and abs(ratio - feet) < 0.1:
+        cause = "the GCP heights look like feet (3.28 times the DEM's)"
+    elif np.isfinite(ratio) and ratio > 0 and abs(1.0 / ratio - feet) < 0.1:
+        cause = "the DEM looks like feet (3.28 times the GCP heights)"
+    elif abs(med) < 120.0:
+        cause = ("a vertical datum mix-up: a geoid DEM read as ellipsoidal (choose DEM_VERTICAL) "
+                 "or GCP heights above a geoid (they must be above the WGS84 ellipsoid)")
+    else:
+        cause = "the units or the height field of the GCPs, or the DEM itself"
+    return [f"The GCP heights differ from the DEM by a median {med:+.1f} m over {int(ok.sum())} "
+            f"GCPs, far beyond DEM_SIGMA ({sigma_dem:g} m). Likely cause: {cause}."]
 
 
 #: Intake statuses of the measurements that enter the adjustment.

@@ -76,6 +76,10 @@ def read_measurements(source, point_field, image_field, sample_field, line_field
         find_field(names, field, label, feedback=feedback) for label, field in (
             ("point id", point_field), ("image id", image_field), ("sample", sample_field),
             ("line", line_field)))
+    if sample_field == line_field:
+        raise QgsProcessingException(
+            f"The sample and line fields are the same field, '{sample_field}'; give the column "
+            "and the row fields.")
     pid, iid, s, l, rows = [], [], [], [], []
     for k, f in enumerate(source.getFeatures()):
         if feedback is not None and feedback.isCanceled():

@@ -145,6 +145,8 @@ class Dem:
             self.filled_cells = 0
             #: How the vertical reference was found ("auto"), else "".
             self.vertical_note = ""
+            #: Plausibility warnings of the file's heights.
+            self.notes = []
         rows, cols = self.heights.shape
         xs = gt[0] + np.array([0, cols, cols, 0]) * gt[1]
         ys = gt[3] + np.array([0, 0, rows, rows]) * gt[5]
@@ -186,6 +188,7 @@ class Dem:
         if nodata is not None:
             heights[heights == nodata] = np.nan
         heights[~np.isfinite(heights)] = np.nan
+        notes = plausible_heights(heights, source, nodata is not None)
         note = ""
         if vertical is VerticalReference.AUTO:
             vertical, note = detect_vertical(ds)
@@ -194,6 +197,7 @@ class Dem:
                   path=source, vertical=VerticalReference.ELLIPSOID, interpolation=interpolation)
         dem.filled_cells = filled
         dem.vertical_note = note
+        dem.notes = notes
         if vertical is not VerticalReference.ELLIPSOID:
             dem.heights = dem.heights + dem._undulation_grid(vertical)
             dem.vertical = vertical
@@ -358,6 +362,54 @@ class CorrectedDem:
 
     def __getattr__(self, name):
         return getattr(self.dem, name)
+
+
+#: Heights a DEM of the Earth can hold (metres): the Dead Sea shore is at
+#: -430 m, Everest at 8,849 m.
+PLAUSIBLE_HEIGHTS = (-500.0, 9000.0)
+#: Values that producers write into voids.
+VOID_VALUES = (-32768.0, -32767.0, -9999.0, -99999.0, -3.4028234663852886e38)
+
+
+def plausible_heights(heights: np.ndarray, path: str, has_nodata: bool) -> list:
+    """Check a DEM grid's heights (metres) in place and return warnings.
+
+    Void values (``VOID_VALUES``) in a file without a nodata flag are masked
+    (a warning with the count); heights outside ``PLAUSIBLE_HEIGHTS`` after
+    that are an error; a grid that is 0 m everywhere, or in large part,
+    gets a warning.
+
+    Raises
+    ------
+    DemError
+        Heights outside the plausible range, named with their range and count.
+    """
+    notes = []
+    if not has_nodata:
+        void = np.isin(heights, VOID_VALUES)
+        if void.any():
+            values = ", ".join(f"{v:g}" for v in np.unique(heights[void]))
+            heights[void] = np.nan
+            notes.append(f"DEM {path} declares no nodata value, but {int(void.sum())} cells hold "
+                         f"{values}, a void value: they are taken as nodata.")
+    valid = heights[np.isfinite(heights)]
+    if not valid.size:
+        return notes
+    lo, hi = PLAUSIBLE_HEIGHTS
+    out = (valid < lo) | (valid > hi)
+    if out.any():
+        raise DemError(
+            f"DEM {path}: {int(out.sum())} cells hold heights from {valid[out].min():g} to "
+            f"{valid[out].max():g}, outside {lo:g} to {hi:g} m. Is it in metres (not feet or "
+            "scaled integers), and its voids flagged as nodata?")
+    zero = np.count_nonzero(valid == 0.0)
+    if zero == valid.size:
+        notes.append(f"DEM {path} is 0 m everywhere: a placeholder, not terrain; heights come "
+                     "from it alone on weak blocks.")
+    elif zero > 0.2 * valid.size:
+        notes.append(f"{100.0 * zero / valid.size:.0f} % of DEM {path} is exactly 0 m: sea, or "
+                     "voids without a nodata flag?")
+    return notes
 
 
 def detect_vertical(ds):

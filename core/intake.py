@@ -146,6 +146,74 @@ def canonical_id(value) -> str:
     return m.group(1) if m else text
 
 
+#: Surveyed points whose projection lies this far outside the RPC's
+#: normalised domain are not where the image is: wrong CRS or coordinates.
+FAR_OUTSIDE = 3.0
+#: Columns are taken as swapped when the swapped pixels lie this many times
+#: closer to the surveyed points' projections than the given ones, and the
+#: given ones lie at least SWAP_MIN_PX off.
+SWAP_RATIO = 10.0
+SWAP_MIN_PX = 50.0
+
+
+def check_coordinates(label, table):
+    """Refuse surveyed coordinates outside the globe (degrees): latitudes
+    beyond ±90 (lon and lat swapped, or a projected CRS read as degrees),
+    longitudes beyond ±360, non-finite values; the message names the point."""
+    for p, (lon, lat, h) in table.items():
+        if not (np.isfinite(lon) and np.isfinite(lat) and np.isfinite(h)):
+            raise MeasurementError(f"{label} '{p}' has a non-finite coordinate or height "
+                                   f"({lon}, {lat}, {h}).")
+        if abs(lat) > 90.0:
+            raise MeasurementError(
+                f"{label} '{p}': latitude {lat:.6g} is outside ±90 degrees. Are longitude and "
+                "latitude swapped, or is the layer's CRS not the one its coordinates are in?")
+        if abs(lon) > 360.0:
+            raise MeasurementError(f"{label} '{p}': longitude {lon:.6g} is outside ±360 degrees; "
+                                   "check the layer's CRS.")
+
+
+def check_surveyed_projections(models, meas, status, control, check):
+    """Compare the measurements of GCPs and check points with their surveyed
+    positions projected through the RPCs (pixels, RPC convention).
+
+    Raises MeasurementError when a surveyed point projects far outside the
+    RPC domain of an image that measures it (FAR_OUTSIDE), or when the sample
+    and line columns look swapped (SWAP_RATIO): the given pixels far off,
+    the same pixels with sample and line exchanged close.
+    """
+    surveyed = dict(control, **check)
+    usable = (status == USED) | (status == USED_OUTSIDE)
+    rows = np.nonzero(usable & np.isin(meas.point_id, list(surveyed)))[0]
+    if not rows.size:
+        return
+    d_given, d_swapped = [], []
+    for img in sorted(set(meas.image_id[rows].tolist())):
+        rpc = models[img]
+        sel = rows[meas.image_id[rows] == img]
+        xyz = np.array([surveyed[p] for p in meas.point_id[sel].tolist()], dtype=float)
+        excess = rpc.domain_excess(xyz[:, 0], xyz[:, 1], xyz[:, 2])
+        far = np.nonzero(excess > FAR_OUTSIDE)[0]
+        if far.size:
+            k = sel[far[0]]
+            raise MeasurementError(
+                f"Surveyed point '{meas.point_id[k]}' ({xyz[far[0], 0]:.6f}, "
+                f"{xyz[far[0], 1]:.6f}) is far outside image '{img}', which measures it: check "
+                "its coordinates and the layer's CRS" + (f" ({far.size - 1} more such points)"
+                                                         if far.size > 1 else "") + ".")
+        s, l = rpc.project(xyz[:, 0], xyz[:, 1], xyz[:, 2])
+        d_given += np.hypot(meas.sample[sel] - s, meas.line[sel] - l).tolist()
+        d_swapped += np.hypot(meas.line[sel] - s, meas.sample[sel] - l).tolist()
+    if len(d_given) >= 3:
+        given, swapped = float(np.median(d_given)), float(np.median(d_swapped))
+        if given > SWAP_MIN_PX and swapped * SWAP_RATIO < given:
+            raise MeasurementError(
+                f"The sample and line columns look swapped: the GCPs and check points lie a "
+                f"median {given:.0f} px from where their surveyed positions project, and "
+                f"{swapped:.1f} px with sample and line exchanged. Check SAMPLE_FIELD and "
+                "LINE_FIELD.")
+
+
 def admit(models: Dict[str, RpcModel], meas: Measurements, control=None, check=None,
           strict: bool = False) -> Intake:
     """Apply the intake policy (module docstring) to the inputs.
@@ -169,6 +237,8 @@ def admit(models: Dict[str, RpcModel], meas: Measurements, control=None, check=N
     """
     control = {canonical_id(k): v for k, v in (control or {}).items()}
     check = {canonical_id(k): v for k, v in (check or {}).items()}
+    for label, table in (("GCP", control), ("Check point", check)):
+        check_coordinates(label, table)
     both = sorted(set(control) & set(check))
     if both:
         raise MeasurementError(f"Point '{both[0]}' is both a GCP and a check point"
@@ -271,6 +341,7 @@ def admit(models: Dict[str, RpcModel], meas: Measurements, control=None, check=N
     left_out = sorted(i for i in models if i not in kept_images)
     note("images without a usable measurement", "left out (no refined RPC written)", left_out)
 
+    check_surveyed_projections(models, source, status, control, check)
     if strict and anomalies:
         raise MeasurementError("Strict intake: " + " ".join(a.message() for a in anomalies))
     if not usable.any():
