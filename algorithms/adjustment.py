@@ -429,8 +429,12 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                     problem.point_ids[p], problem.image_ids[problem.obs_image[i]],
                     problem.obs_row[i], float(np.hypot(*result.residuals[i]))))
         result = result.with_warnings(first=getattr(self, "model_warnings", []))
+        # Each warning once, with its count.
+        counts = {}
         for w in result.warnings:
-            feedback.pushWarning(w)
+            counts[w] = counts.get(w, 0) + 1
+        for w, n in counts.items():
+            feedback.pushWarning(w if n == 1 else f"{w} ({n} times)")
         feedback.pushInfo(self.tr("{}: {}; {} iterations in all; sigma0 {:.3f}").format(
             result.method, result.reason, result.iterations, result.sigma0))
         if result.sigma_px is not None:
@@ -520,12 +524,17 @@ def gcp_dem_warnings(control, dem, sigma_dem):
     med = float(np.median(d))
     if abs(med) <= max(GCP_DEM_SIGMAS * sigma_dem, GCP_DEM_MIN):
         return []
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = float(np.nanmedian(xyz[ok, 2] / np.where(hd[ok] != 0, hd[ok], np.nan)))
+    hg, hdem = xyz[ok, 2], hd[ok]
     feet = 1.0 / 0.3048
-    if np.isfinite(ratio) and abs(ratio - feet) < 0.1:
+    spread = float(np.median(np.abs(d - med))) + 1e-9
+
+    def fits(a, b_):
+        # Heights a and b_ agree (median absolute difference) much better
+        # than GCPs and DEM do as given.
+        return float(np.median(np.abs(a - b_))) < 0.5 * spread
+    if hg.size >= 3 and fits(hg / feet, hdem):
         cause = "the GCP heights look like feet (3.28 times the DEM's)"
-    elif np.isfinite(ratio) and ratio > 0 and abs(1.0 / ratio - feet) < 0.1:
+    elif hg.size >= 3 and fits(hg, hdem / feet):
         cause = "the DEM looks like feet (3.28 times the GCP heights)"
     elif abs(med) < 120.0:
         cause = ("a vertical datum mix-up: a geoid DEM read as ellipsoidal (choose DEM_VERTICAL) "

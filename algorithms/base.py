@@ -125,6 +125,10 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
     def checkParameterValues(self, parameters, context):  # noqa: N802 (QGIS API)
         """QGIS's own checks, then rpcblock's: numbers finite, every output
         path writable and none an input, before any work starts."""
+        try:
+            self.check_input_files(parameters)
+        except QgsProcessingException as exc:
+            return False, str(exc)
         ok, message = super().checkParameterValues(parameters, context)
         if not ok:
             return ok, message
@@ -134,6 +138,45 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         except QgsProcessingException as exc:
             return False, str(exc)
         return True, ""
+
+    def check_input_files(self, parameters):
+        """Input files given by path that are missing, empty or (rasters)
+        unreadable, named with their parameter, before QGIS's generic
+        "incorrect parameter value"."""
+        for d in self.parameterDefinitions():
+            if d.isDestination() or d.type() not in ("multilayer", "raster", "source", "vector",
+                                                     "file"):
+                continue
+            value = parameters.get(d.name())
+            values = value if isinstance(value, (list, tuple)) else [value]
+            for v in values:
+                if not isinstance(v, str) or not v or "|" in v or "://" in v or \
+                        v.startswith(("memory:", "dbname", "postgres")):
+                    continue
+                looks_like_path = os.sep in v or os.path.splitext(v)[1] != ""
+                if not looks_like_path:
+                    continue          # a layer id or name of the project
+                if not os.path.exists(v):
+                    raise QgsProcessingException(self.tr("{} ({}): the file {} does not exist."
+                                                         ).format(d.description(), d.name(), v))
+                if os.path.isfile(v) and os.path.getsize(v) == 0:
+                    raise QgsProcessingException(self.tr("{} ({}): the file {} is empty (0 "
+                                                         "bytes).").format(d.description(),
+                                                                           d.name(), v))
+                raster = d.type() == "raster" or (d.type() == "multilayer" and
+                                                  d.layerType() == SOURCE_RASTER)
+                if raster and os.path.isfile(v):
+                    from osgeo import gdal
+                    gdal.UseExceptions()
+                    try:
+                        ok = gdal.Open(v) is not None
+                    except RuntimeError as exc:
+                        raise QgsProcessingException(self.tr(
+                            "{} ({}): GDAL cannot read {}: {}").format(
+                                d.description(), d.name(), v, exc)) from None
+                    if not ok:
+                        raise QgsProcessingException(self.tr(
+                            "{} ({}): GDAL cannot read {}.").format(d.description(), d.name(), v))
 
     def check_numbers(self, parameters, context):
         """Every number parameter finite (NaN and infinity pass QGIS's range
@@ -285,9 +328,16 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         return callback
 
     def run_core(self, fn, *args, **kwargs):
-        """Call a core function, turning its typed errors into Processing errors."""
+        """Call a core function, turning its typed errors into Processing
+        errors. numpy's floating-point warnings stay out of the user's log:
+        the core checks its results itself."""
+        import warnings
+
+        import numpy as np
         try:
-            return fn(*args, **kwargs)
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                return fn(*args, **kwargs)
         except CancelledError as exc:
             raise QgsProcessingException(self.tr("Cancelled: {}").format(exc)) from None
         except RpcBlockError as exc:

@@ -9,10 +9,10 @@ from qgis.core import (QgsProcessingException, QgsProcessingOutputNumber,
 
 from ..core.accuracy import utm_epsg
 from ..core.dem import VerticalReference
-from ..core.ortho import orthorectify
+from ..core.ortho import dem_cover, orthorectify
 from .base import RpcBlockAlgorithm
 from .compat import FILE_FOLDER, NUMBER_DOUBLE
-from .layers import read_images
+from .layers import read_dem, read_images
 
 RESAMPLING = ["near", "bilinear", "cubic"]
 
@@ -77,20 +77,46 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
         vertical = VerticalReference(self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
         crs = self.parameterAsCrs(parameters, self.TARGET_CRS, context)
         if crs.isValid() and crs.authid().upper().startswith("EPSG:"):
-            epsg = int(crs.authid().split(":")[1])
+            target = int(crs.authid().split(":")[1])
+        elif crs.isValid():
+            target = crs.toWkt()         # any CRS QGIS accepts, e.g. a PROJ string
         else:
             first = next(iter(models.values()))
-            epsg = utm_epsg(first.lon_off, first.lat_off)
+            target = utm_epsg(first.lon_off, first.lat_off)
+        # Every image is checked against the DEM before anything is written.
+        core_dem = read_dem(dem, int(vertical.value))
+        for image_id, m in sorted(models.items()):
+            cover = self.run_core(dem_cover, m, core_dem)
+            if cover == 0.0:
+                raise QgsProcessingException(self.tr(
+                    "The DEM {} does not cover image '{}': no height under its footprint. Give a "
+                    "DEM that covers the images.").format(dem.source(), image_id))
+            if cover < 1.0:
+                feedback.pushWarning(self.tr(
+                    "The DEM covers about {:.0f} % of image '{}'; the rest of its orthoimage is "
+                    "nodata.").format(100.0 * cover, image_id))
         folder = self.parameterAsString(parameters, self.OUTPUT_FOLDER, context)
         os.makedirs(folder, exist_ok=True)
         res = self.parameterAsDouble(parameters, self.RESOLUTION, context)
         resampling = RESAMPLING[self.parameterAsEnum(parameters, self.RESAMPLING, context)]
-        for k, (image_id, m) in enumerate(sorted(models.items())):
-            if feedback.isCanceled():
-                break
-            out = os.path.join(folder, image_id + "_ortho.tif")
-            self.run_core(orthorectify, m.source, dem.source(), out, res, epsg, vertical,
-                          resampling=resampling)
-            feedback.pushInfo(self.tr("{} -> {}").format(image_id, out))
-            feedback.setProgress(100.0 * (k + 1) / len(models))
-        return {self.OUTPUT_FOLDER: folder, self.N_IMAGES: len(models)}
+        # Written into a scratch folder and moved in together: a failure or a
+        # cancel leaves no orthoimage behind.
+        import shutil
+        import tempfile
+        scratch = tempfile.mkdtemp(prefix=".rpcblock-", dir=folder)
+        done = []
+        try:
+            for k, (image_id, m) in enumerate(sorted(models.items())):
+                if feedback.isCanceled():
+                    raise QgsProcessingException(self.tr("Cancelled; no orthoimage written."))
+                name = image_id + "_ortho.tif"
+                self.run_core(orthorectify, m.source, dem.source(), os.path.join(scratch, name),
+                              res, target, vertical, resampling=resampling)
+                done.append(name)
+                feedback.setProgress(100.0 * (k + 1) / len(models))
+            for name in done:
+                os.replace(os.path.join(scratch, name), os.path.join(folder, name))
+                feedback.pushInfo(self.tr("-> {}").format(os.path.join(folder, name)))
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+        return {self.OUTPUT_FOLDER: folder, self.N_IMAGES: len(done)}

@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 from typing import Optional, Sequence
 
+import numpy as np
+
 from .dem import GEOID_EPSG, VerticalReference, geoid_undulation
 from .errors import DemError, RpcError
 
@@ -39,8 +41,20 @@ def dem_srs_option(dem_path: str, vertical: VerticalReference) -> list:
     return opts + [f"RPC_DEM_SRS=EPSG:{code}+{GEOID_EPSG[vertical]}"]
 
 
+def dem_cover(rpc, dem, n: int = 9) -> float:
+    """Share (0-1) of an image's footprint the DEM covers: an n x n grid of
+    its pixels put at the DEM's median height (metres above the ellipsoid)
+    and sampled on the DEM."""
+    w = rpc.width or 2 * abs(rpc.samp_scale)
+    h = rpc.height or 2 * abs(rpc.line_scale)
+    s, l = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+    loc = rpc.localize(s.ravel(), l.ravel(), np.full(s.size, dem.fallback_height))
+    ok = loc.converged & np.isfinite(dem.sample(loc.lon, loc.lat))
+    return float(np.mean(ok))
+
+
 def orthorectify(image_path: str, dem_path: str, out_path: str, resolution: float,
-                 epsg: int, vertical: VerticalReference = VerticalReference.ELLIPSOID,
+                 epsg, vertical: VerticalReference = VerticalReference.ELLIPSOID,
                  bounds: Optional[Sequence[float]] = None, resampling: str = "bilinear") -> str:
     """Warp one image (raster with RPCs) onto the DEM into a GeoTIFF.
 
@@ -48,8 +62,9 @@ def orthorectify(image_path: str, dem_path: str, out_path: str, resolution: floa
     ----------
     resolution : float
         Output pixel size in units of the target CRS (metres for UTM).
-    epsg : int
-        Target CRS.
+    epsg : int or str
+        Target CRS: an EPSG code, or any definition GDAL reads (WKT, PROJ
+        string, "EPSG:n").
     bounds : (xmin, ymin, xmax, ymax), optional
         Output extent in the target CRS (default: the image's footprint).
 
@@ -62,7 +77,8 @@ def orthorectify(image_path: str, dem_path: str, out_path: str, resolution: floa
     if src is None or not src.GetMetadata("RPC"):
         raise RpcError(f"{image_path} carries no RPCs; it cannot be orthorectified.")
     tmp = out_path + ".part.tif"
-    opts = gdal.WarpOptions(format="GTiff", dstSRS=f"EPSG:{epsg}", xRes=resolution,
+    dst = f"EPSG:{epsg}" if isinstance(epsg, (int, np.integer)) else str(epsg)
+    opts = gdal.WarpOptions(format="GTiff", dstSRS=dst, xRes=resolution,
                             yRes=resolution, rpc=True,
                             transformerOptions=dem_srs_option(dem_path, vertical),
                             resampleAlg=resampling, outputBounds=bounds, dstNodata=0,
@@ -73,5 +89,16 @@ def orthorectify(image_path: str, dem_path: str, out_path: str, resolution: floa
         if os.path.exists(tmp):
             os.remove(tmp)
         raise RpcError(f"GDAL could not orthorectify {image_path}: {exc}") from None
+    check = gdal.Open(tmp)
+    try:
+        # Nodata is 0: no valid pixel makes GDAL fail (or return 0).
+        empty = check.GetRasterBand(1).ComputeRasterMinMax(False)[1] == 0
+    except RuntimeError:
+        empty = True
+    check = None
+    if empty:
+        os.remove(tmp)
+        raise RpcError(f"The orthoimage of {image_path} would be empty (every pixel nodata): the "
+                       "DEM has no height under the image, or the image holds no data.")
     os.replace(tmp, out_path)
     return out_path
