@@ -43,7 +43,7 @@ class IntersectionAnglesAlgorithm(RpcBlockAlgorithm):
                            (self.N_PAIRS, "Overlapping pairs")):
             self.addOutput(QgsProcessingOutputNumber(key, self.tr(label)))
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+    def process(self, parameters, context, feedback):
         models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
         meas = self.read_measurements(parameters, context, feedback)
         table = self.run_core(intersection_angles, models, meas.point_id, meas.image_id,

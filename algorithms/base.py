@@ -117,6 +117,28 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
                              "taken as ellipsoidal, and the log and the report say so."))
         self.addParameter(vert)
 
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+        """Run :meth:`process`; an unexpected exception (a bug, a full disk)
+        becomes a Processing error that says what failed, its traceback goes
+        to the "rpcblock" tab of the message log, not to the user."""
+        try:
+            return self.process(parameters, context, feedback)
+        except QgsProcessingException:
+            raise
+        except Exception as exc:  # noqa: BLE001 (the last line of defence)
+            import traceback
+
+            from qgis.core import Qgis, QgsMessageLog
+            QgsMessageLog.logMessage(traceback.format_exc(), "rpcblock", Qgis.MessageLevel.Critical)
+            raise QgsProcessingException(self.tr(
+                "{} failed: {}: {}. If the inputs are right, this is a fault of rpcblock: please "
+                "report it (the details are in the 'rpcblock' tab of the log messages).").format(
+                    self.displayName(), type(exc).__name__, exc)) from None
+
+    def process(self, parameters, context, feedback):
+        """The algorithm's work (subclasses)."""
+        raise NotImplementedError
+
     # ------------------------------------------------------- guards
     #: Folder outputs that receive <image id>.vrt and _RPC.TXT files: they
     #: must not be a folder of the input images.

@@ -96,7 +96,7 @@ class ExportRpcAlgorithm(RpcBlockAlgorithm):
         self.addOutput(QgsProcessingOutputNumber(self.MAX_FIT_ERROR_PX,
                                                  self.tr("Largest fit error (pixels)")))
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+    def process(self, parameters, context, feedback):
         models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
         table = self.parameterAsSource(parameters, self.IMAGE_PARAMS, context)
         names = table.fields().names()

@@ -159,7 +159,7 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
             dem_correction=DEM_CORRECTIONS[self.parameterAsEnum(parameters, self.DEM_CORRECTION,
                                                                 context)])
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+    def process(self, parameters, context, feedback):
         method = self.parameterAsEnum(parameters, self.METHOD, context)
         steps = QgsProcessingMultiStepFeedback(4, feedback)
         problem, dem = self.read_problem(parameters, context, feedback)

@@ -76,7 +76,7 @@ class ImportMeasurementsAlgorithm(RpcBlockAlgorithm):
         self.addOutput(QgsProcessingOutputNumber(self.N_MEASUREMENTS, self.tr("Measurements")))
         self.addOutput(QgsProcessingOutputNumber(self.N_POINTS, self.tr("Points")))
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+    def process(self, parameters, context, feedback):
         fmt = self.parameterAsEnum(parameters, self.FORMAT, context)
         files = self.parameterAsFileList(parameters, self.FILES, context)
         if not files:

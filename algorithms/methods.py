@@ -23,7 +23,7 @@ class _FixedMethod(GeopositionAlgorithm):
         super().initAlgorithm(config)
         self.removeParameter(self.METHOD)
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+    def process(self, parameters, context, feedback):
         parameters = dict(parameters)
         parameters[self.METHOD] = self.FIXED
         return super().processAlgorithm(parameters, context, feedback)
@@ -115,7 +115,7 @@ class L1Algorithm(_FixedMethod):
             self.START_IMAGES, self.tr("Start image parameters (planar OUTPUT_IMAGES)"),
             types=[SOURCE_VECTOR_ANY], optional=True))
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+    def process(self, parameters, context, feedback):
         pts = self.parameterAsSource(parameters, self.START_POINTS, context)
         imgs = self.parameterAsSource(parameters, self.START_IMAGES, context)
         if pts is None and imgs is None:

@@ -62,7 +62,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
             self.OUTPUT_FOLDER, self.tr("Output folder")))
         self.addOutput(QgsProcessingOutputNumber(self.N_IMAGES, self.tr("Orthoimages written")))
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+    def process(self, parameters, context, feedback):
         models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
         rpc_folder = self.parameterAsFile(parameters, self.RPC_FOLDER, context)
         if rpc_folder:

@@ -53,7 +53,7 @@ class RayTraceAlgorithm(RpcBlockAlgorithm):
         self.addOutput(QgsProcessingOutputNumber(
             self.N_FAILED, self.tr("Measurements whose ray missed the DEM")))
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+    def process(self, parameters, context, feedback):
         models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
         meas = self.read_measurements(parameters, context, feedback)
         dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),

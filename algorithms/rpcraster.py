@@ -51,7 +51,7 @@ class RpcRasterAlgorithm(RpcBlockAlgorithm):
             self.OUTPUT_FOLDER, self.tr("Folder for the VRTs")))
         self.addOutput(QgsProcessingOutputMultipleLayers(self.OUTPUT_LAYERS, self.tr("VRTs")))
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+    def process(self, parameters, context, feedback):
         files = self.parameterAsFileList(parameters, self.FILES, context)
         if not files:
             raise QgsProcessingException(self.tr("No file given."))

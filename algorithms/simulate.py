@@ -84,7 +84,7 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
         self.addOutput(QgsProcessingOutputNumber(self.N_IMAGES, self.tr("Images")))
         self.addOutput(QgsProcessingOutputNumber(self.N_MEASUREMENTS, self.tr("Measurements")))
 
-    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+    def process(self, parameters, context, feedback):
         from dataclasses import fields, replace
 
         preset = PRESET_NAMES[self.parameterAsEnum(parameters, self.PRESET, context)]

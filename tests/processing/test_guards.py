@@ -284,3 +284,23 @@ def test_a_diverged_run_writes_nothing_unless_forced(provider, block, tmp_path, 
     assert os.listdir(tmp_path) == []
     res = processing.run("rpcblock:geoposition", dict(params, FORCE_OUTPUT=True))
     assert res["CONVERGED"] == 0 and len(os.listdir(tmp_path / "rpc")) == 2 * len(block["images"])
+
+
+def test_a_fault_inside_becomes_a_message(provider, block, tmp_path, monkeypatch, capfd):
+    """An unexpected exception (here a simulated fault of the ray tracing)
+    reaches the user as a message naming the algorithm and the fault, not as
+    a traceback; nothing is written."""
+    import processing
+    from qgis.core import QgsProcessingException
+
+    import rpcblock.algorithms.geoposition as geo
+
+    def broken(*args, **kwargs):
+        raise ValueError("simulated fault")
+    monkeypatch.setattr(geo, "initial_state", broken)
+    with pytest.raises(QgsProcessingException,
+                       match="Geo-position an image block failed: ValueError: simulated fault"):
+        processing.run("rpcblock:geoposition", _geo(block, tmp_path))
+    assert os.listdir(tmp_path) == []
+    err = capfd.readouterr()
+    assert "Traceback" not in err.out + err.err
