@@ -26,7 +26,7 @@ class _FixedMethod(GeopositionAlgorithm):
     def process(self, parameters, context, feedback):
         parameters = dict(parameters)
         parameters[self.METHOD] = self.FIXED
-        return super().processAlgorithm(parameters, context, feedback)
+        return super().process(parameters, context, feedback)
 
     def parameterAsEnum(self, parameters, name, context):  # noqa: N802 (QGIS API)
         if name == self.METHOD:
@@ -119,7 +119,7 @@ class L1Algorithm(_FixedMethod):
         pts = self.parameterAsSource(parameters, self.START_POINTS, context)
         imgs = self.parameterAsSource(parameters, self.START_IMAGES, context)
         if pts is None and imgs is None:
-            return super().processAlgorithm(parameters, context, feedback)
+            return super().process(parameters, context, feedback)
         problem, dem = self.read_problem(parameters, context, feedback)
         state, est = self.run_core(initial_state, problem, dem)
         domain_warnings = self.report_domain(problem, est, feedback)
