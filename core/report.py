@@ -40,11 +40,23 @@ img{max-width:100%;border:1px solid #eee;margin:.4em 0}
 """
 
 
+class _Figures:
+    """Figures drawn by matplotlib's Agg canvas without pyplot: no global
+    figure registry and no backend switch inside a QGIS process (pyplot
+    picks a Qt backend there, and its figures outlived the run)."""
+
+    @staticmethod
+    def subplots(*args, figsize=None, **kwargs):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        fig = Figure(figsize=figsize)
+        FigureCanvasAgg(fig)
+        return fig, fig.subplots(*args, **kwargs)
+
+
 def _png(fig) -> str:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    import matplotlib.pyplot as plt
-    plt.close(fig)
     return "<img alt='plot' src='data:image/png;base64," + \
         base64.b64encode(buf.getvalue()).decode("ascii") + "'>"
 
@@ -95,9 +107,7 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
 
     ``data`` holds the intake's :class:`intake.Anomaly` records, listed in
     the report's "Data" section."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _Figures()
 
     state = result.state
     acc = check_accuracy(problem, state)

@@ -43,3 +43,25 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+_EXIT = {"status": 0}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT["status"] = int(exitstatus)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_unconfigure(config):
+    """End the test process here, with pytest's exit status, once the
+    results are reported. After pytest-qgis has shut QGIS down, Python's
+    final garbage collection can still meet QGIS objects held by the
+    tracebacks of errors raised inside algorithms, and crashes (exit 139)
+    although every test passed; qgis_process and the desktop exit cleanly
+    on the same runs (checked), so this is a teardown matter of the test
+    process alone."""
+    import sys
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(_EXIT["status"])

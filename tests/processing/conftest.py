@@ -21,3 +21,16 @@ def small_block(tmp_path_factory):
     from helpers import make_small_block
 
     return make_small_block(str(tmp_path_factory.mktemp("small_block")))
+
+
+@pytest.fixture(autouse=True)
+def collect_garbage():
+    """Free each test's cyclic garbage while QGIS still runs: QGIS objects
+    held in reference cycles (a report's figures, a run's context) crashed
+    the process when pytest collected them after QGIS had exited."""
+    yield
+    import gc
+
+    from rpcblock.algorithms.adjustment import AdjustmentAlgorithm
+    AdjustmentAlgorithm._styler = None     # the last run's layer styler
+    gc.collect()
