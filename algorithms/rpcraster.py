@@ -6,12 +6,13 @@ import os
 
 from qgis.core import (QgsProcessingException, QgsProcessingOutputMultipleLayers,
                        QgsProcessingParameterFolderDestination,
-                       QgsProcessingParameterMultipleLayers, QgsProcessingParameterString)
+                       QgsProcessingParameterMultipleLayers, QgsProcessingParameterNumber,
+                       QgsProcessingParameterString)
 
 from ..core.rpc import image_id_from_path, read_rpc
 from ..core.rpcformats import write_rpc_vrt
 from .base import RpcBlockAlgorithm
-from .compat import SOURCE_FILE
+from .compat import NUMBER_INTEGER, SOURCE_FILE
 
 
 class RpcRasterAlgorithm(RpcBlockAlgorithm):
@@ -19,6 +20,8 @@ class RpcRasterAlgorithm(RpcBlockAlgorithm):
     GROUP_ID = "tools"
     FILES = "FILES"
     IMAGE_IDS = "IMAGE_IDS"
+    WIDTH = "WIDTH"
+    HEIGHT = "HEIGHT"
     OUTPUT_FOLDER = "OUTPUT_FOLDER"
     OUTPUT_LAYERS = "OUTPUT_LAYERS"
 
@@ -47,6 +50,12 @@ class RpcRasterAlgorithm(RpcBlockAlgorithm):
         self.addParameter(QgsProcessingParameterString(
             self.IMAGE_IDS, self.tr("Image ids (comma separated; empty: the file names)"),
             optional=True))
+        for key, label in ((self.WIDTH, "Image width in pixels, for RPC files that do not state "
+                                        "it (0: from the file)"),
+                           (self.HEIGHT, "Image height in pixels, likewise")):
+            self.addParameter(QgsProcessingParameterNumber(
+                key, self.tr(label), type=NUMBER_INTEGER, defaultValue=0, minValue=0,
+                maxValue=10_000_000))
         self.addParameter(QgsProcessingParameterFolderDestination(
             self.OUTPUT_FOLDER, self.tr("Folder for the VRTs")))
         self.addOutput(QgsProcessingOutputMultipleLayers(self.OUTPUT_LAYERS, self.tr("VRTs")))
@@ -68,13 +77,21 @@ class RpcRasterAlgorithm(RpcBlockAlgorithm):
         folder = self.parameterAsString(parameters, self.OUTPUT_FOLDER, context)
         # Everything is read before anything is written.
         models = [self.run_core(read_rpc, f, i) for f, i in zip(files, ids)]
+        width = self.parameterAsInt(parameters, self.WIDTH, context)
+        height = self.parameterAsInt(parameters, self.HEIGHT, context)
+        for f, m in zip(files, models):
+            pixels = not m.source.lower().endswith((".geom", ".xml"))
+            if not pixels and (m.width is None or m.height is None) and not (width and height):
+                raise QgsProcessingException(self.tr(
+                    "{} does not state the image size (its validity domain overruns the image); "
+                    "give WIDTH and HEIGHT.").format(f))
         os.makedirs(folder, exist_ok=True)
         out = []
         for f, image_id, m in zip(files, ids, models):
             path = os.path.join(folder, image_id + ".vrt")
             md = m.to_metadata()
             pixels = None if m.source.lower().endswith((".geom", ".xml")) else m.source
-            self.run_core(write_rpc_vrt, path, md, m.width, m.height, pixels)
+            self.run_core(write_rpc_vrt, path, md, m.width or width, m.height or height, pixels)
             crop = m.extra.get("CROP_OFFSET")
             feedback.pushInfo(self.tr("{}: {} x {} pixels{}{} -> {}").format(
                 image_id, m.width, m.height, ", pixels of " + f if pixels else ", no pixels",

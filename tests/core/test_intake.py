@@ -197,3 +197,21 @@ def test_a_check_point_seen_once_is_placed_on_the_dem_in_every_method():
             assert np.all(source[stereo] == "rays")
         if run is adaptive_adjustment:
             assert res.dem_share[k] > 0.999 > np.max(res.dem_share[stereo])
+
+
+def test_ground_shift_is_where_the_refined_model_sees_the_vendor_pixel(block):
+    """The datum-shift measure: under a bias (e0, f0) = (1.5, -0.8) px the
+    vendor's pixel of a ground point shows the point ground_shift away; its
+    vendor projection is the pixel minus the correction (to 1e-3 px)."""
+    from rpcblock.core.accuracy import ground_shift
+    from rpcblock.core.geodesy import metres_per_degree
+    rpc = next(iter(block.rpcs.values()))
+    lon, lat, h = rpc.lon_off + 0.01, rpc.lat_off - 0.01, rpc.height_off
+    e = np.array([1.5, 0.0, 0.0, -0.8, 0.0, 0.0])
+    d = ground_shift(rpc, e, lon, lat, h)[0]
+    mx, my = metres_per_degree(np.array([lat]))
+    s0, l0 = rpc.project(np.array([lon]), np.array([lat]), np.array([h]))
+    s1, l1 = rpc.project(np.array([lon + d[0] / mx[0]]), np.array([lat + d[1] / my[0]]),
+                         np.array([h]))
+    assert abs((s1[0] + 1.5) - s0[0]) < 1e-3 and abs((l1[0] - 0.8) - l0[0]) < 1e-3
+    assert np.hypot(*d) > 1.0

@@ -47,6 +47,14 @@ def test_rpcraster_refuses_before_writing(provider, tmp_path):
             "FILES": [shared("spot_tibesti", "RPC_1A.xml"), shared("spot_tibesti", "README.md")],
             "OUTPUT_FOLDER": str(tmp_path / "out2")})
     assert not os.path.exists(tmp_path / "out2" / "RPC_1A.vrt")
+    phr = shared("shareloc", "phr_ventoux_2013", "RPC_PHR1B_P_201308051042194_SEN_690908101-001.XML")
+    with pytest.raises(QgsProcessingException, match="give WIDTH and HEIGHT"):
+        processing.run("rpcblock:rpcraster", {"FILES": [phr], "OUTPUT_FOLDER": str(tmp_path / "o3")})
+    res = processing.run("rpcblock:rpcraster", {"FILES": [phr], "WIDTH": 39182, "HEIGHT": 41801,
+                                                "OUTPUT_FOLDER": str(tmp_path / "o3")})
+    from osgeo import gdal
+    ds = gdal.Open(res["OUTPUT_LAYERS"][0])
+    assert (ds.RasterXSize, ds.RasterYSize) == (39182, 41801) and ds.GetMetadata("RPC")
 
 
 def test_import_pairs_into_the_measurement_contract(provider, tmp_path):
