@@ -380,8 +380,9 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         if settings.robust == "l1":
             from .l1 import L1Settings, l1_refinement
             l1_dem = work_dem if model is None else model.corrected(dem, state.dem_bias)
+            # The least squares that follow hold a free network's datum.
             l1 = l1_refinement(problem, l1_dem, state, L1Settings(
-                polish=False, precision=False, estimate_dem_bias=False),
+                polish=False, precision=False, estimate_dem_bias=False, datum=False),
                 progress=None if progress is None else (lambda f: progress(0.3 + 0.3 * f)),
                 exclude=excl)
             history += [dict(h, stage="l1") for h in l1.history]

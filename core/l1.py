@@ -40,7 +40,7 @@ from .geodesy import metres_per_degree
 from .ipm import PointColumns
 from .lp import solve_l1
 from .lsq import (FLAG_K, L1_FLAG_K, AdjustmentResult, LsqSettings, PointModel, Status,
-                  bias_priors, finish, point_priors, standardised)
+                  bias_priors, finish, free_network, point_priors, standardised)
 from .normal import solve_step
 from .planar import planar_adjustment
 
@@ -106,6 +106,11 @@ class L1Settings:
         L1 solution is the seed paper's estimator.
     precision : bool
         Covariances from the least-squares normal equations at the solution.
+    datum : bool
+        A free network (no GCP) keeps the vendor's datum: its programs do
+        not hold it (on the TH-1-like nadir block they moved the check points
+        by 2 m from the vendor's position), so the polish, whose planar
+        adjustment carries the inner constraints, always follows there.
     """
 
     max_iterations: int = 25
@@ -125,6 +130,7 @@ class L1Settings:
     min_gcps_dem_bias: int = 6
     polish: bool = False
     precision: bool = True
+    datum: bool = True
 
 
 class _Frame:
@@ -297,7 +303,12 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     status = Status.CONVERGED if converged else (
         Status.STOPPED if reason.startswith("stopped") else Status.ITERATION_LIMIT)
     models = np.full(P, PointModel.DEM_WEIGHTED)
-    if not settings.polish:
+    free = settings.datum and free_network(problem)
+    if free and not settings.polish:
+        warnings.append("No GCP: the L1 programs do not hold a free network's datum, so the "
+                        "planar polish (with its inner constraints) follows on the measurements "
+                        "L1 did not flag.")
+    if not settings.polish and not free:
         sol = _ls_normals(problem, dem, state, frame, n_dem, active) if settings.precision else None
         return finish("planar+L1", problem, dem, state, sol, history, status, reason,
                       warnings, timings, settings.precision, models, problem.sigmas.dem)

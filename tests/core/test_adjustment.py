@@ -162,6 +162,27 @@ def test_free_network_is_solved_but_not_moved(th1):
     assert "free network" in " ".join(r.warnings)
 
 
+def test_free_network_l1_keeps_the_vendor_position_through_its_polish(th1):
+    """Planar + L1 without GCPs: the linear programs alone moved the check
+    points' mean by more than 0.5 m from the vendor's position (the
+    baseline, datum=False); with the polish that free networks get, the
+    mean stays within 5 cm of the vendor's."""
+    from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, vendor_solution
+    sc = make_scenario(subset(th1, cameras=("NAD",)), 0, "srtm_like")
+    start, _ = initial_state(sc.problem, sc.dem)
+    vendor = check_accuracy(sc.problem, vendor_solution(
+        sc.problem, sc.dem, np.full(sc.problem.n_points, PointModel.ON_DEM), start,
+        LsqSettings()).state)
+    planar = planar_adjustment(sc.problem, sc.dem)
+
+    def shift(settings):
+        a = check_accuracy(sc.problem, l1_refinement(sc.problem, sc.dem, planar.state,
+                                                     settings).state)
+        return np.hypot(a.dx.mean() - vendor.dx.mean(), a.dy.mean() - vendor.dy.mean())
+    assert shift(L1Settings(datum=False)) > 0.5
+    assert shift(L1Settings()) < 0.05
+
+
 def test_bias_models(th1):
     sc = make_scenario(subset(th1, cameras=("NAD",)), 8, "srtm_like")
     for model in BiasModel:
