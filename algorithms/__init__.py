@@ -8,6 +8,7 @@ def all_algorithms():
     from .exportrpc import ExportRpcAlgorithm
     from .geoposition import GeopositionAlgorithm
     from .importmeasurements import ImportMeasurementsAlgorithm
+    from .matchtiepoints import MatchTiePointsAlgorithm
     from .methods import AdaptiveAlgorithm, BundleAlgorithm, L1Algorithm, PlanarAlgorithm
     from .orthorectify import OrthorectifyAlgorithm
     from .raytrace import RayTraceAlgorithm
@@ -17,4 +18,4 @@ def all_algorithms():
     return [RayTraceAlgorithm(), SimulateBlockAlgorithm(), IntersectionAnglesAlgorithm(),
             GeopositionAlgorithm(), AdaptiveAlgorithm(), PlanarAlgorithm(), L1Algorithm(), BundleAlgorithm(),
             ExportRpcAlgorithm(), OrthorectifyAlgorithm(), ImportMeasurementsAlgorithm(),
-            RpcRasterAlgorithm()]
+            RpcRasterAlgorithm(), MatchTiePointsAlgorithm()]

@@ -32,7 +32,8 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
 
     NAME = ""
     GROUP_ID = "adjustment"
-    GROUPS = {"adjustment": "Block adjustment", "tools": "Tools", "simulation": "Simulation"}
+    GROUPS = {"adjustment": "Block adjustment", "tools": "Tools", "simulation": "Simulation",
+              "tiepoints": "Tie points"}
 
     IMAGES = "IMAGES"
     MEASUREMENTS = "MEASUREMENTS"

@@ -8,7 +8,7 @@ ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$ROOT"
 
 PKGS="qgis python3-qgis qgis-providers gdal-bin python3-gdal python3-pyproj python3-scipy
-python3-numpy python3-matplotlib python3-venv python3-pip proj-data"
+python3-numpy python3-matplotlib python3-venv python3-pip proj-data python3-opencv"
 missing=""
 for p in $PKGS; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"

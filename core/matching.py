@@ -1,0 +1,335 @@
+"""Tie points from the pixels: RPC-guided matching of overlapping images.
+
+For every pair of images whose footprints overlap on the DEM, features are
+found with OpenCV's SIFT in cells of a grid over the first image's part of
+the overlap (a fixed grid of the image, so that the same feature serves all
+its pairs and tracks span more than two images), predicted in the second
+image through the RPCs and the DEM, and searched for there within
+``max_bias_px`` of the prediction. A match must pass Lowe's ratio test, be
+mutual, and agree with the pair's smooth bias: an affine map between the
+predicted and the found positions, fitted by RANSAC over the pair. It is
+then refined to sub-pixel by normalised cross-correlation of a patch around
+the first image's pixel, with a parabola through the peak.
+
+Pixels are in the RPC convention (centre of the first pixel = (0, 0)),
+which is also OpenCV's and numpy's (array element [r, c] is pixel (c, r)).
+Heights are metres above the WGS84 ellipsoid.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Dict, List, Optional, Tuple
+
+import numpy as np
+
+from .errors import CancelledError, MeasurementError
+from .importers import Imported, link_pairs
+from .raytrace import trace
+from .rpc import RpcModel
+
+
+@dataclass(frozen=True)
+class MatchSettings:
+    """Settings of the matching.
+
+    Attributes
+    ----------
+    max_bias_px : float
+        Search radius around the RPC prediction (pixels): the vendor biases.
+    points_per_pair : int
+        Target number of tie points per pair, one per grid cell at most.
+    min_track : int
+        Images a track must have to be kept.
+    window : int
+        Size of the first image's detection window in a cell (pixels).
+    ratio : float
+        Lowe's ratio test threshold.
+    ransac_px : float
+        Largest distance (pixels) to the pair's affine bias for an inlier.
+    patch : int
+        Half size of the correlation patch (pixels).
+    min_score : float
+        Smallest normalised cross-correlation accepted.
+    """
+
+    max_bias_px: float = 50.0
+    points_per_pair: int = 300
+    min_track: int = 2
+    window: int = 96
+    ratio: float = 0.8
+    ransac_px: float = 2.0
+    patch: int = 10
+    min_score: float = 0.7
+
+
+@dataclass(frozen=True)
+class PairReport:
+    """What matching one pair gave: the number of cells tried, the SIFT
+    matches that passed the ratio and mutual tests, and the matches kept
+    (geometric check and correlation)."""
+
+    first: str
+    second: str
+    cells: int
+    candidates: int
+    kept: int
+
+
+def _cv2():
+    try:
+        import cv2
+    except ImportError:
+        raise MeasurementError(
+            "Matching needs OpenCV: install python3-opencv (Debian) or opencv-python-headless "
+            "into QGIS's Python.") from None
+    return cv2
+
+
+class ImagePixels:
+    """Windows of one band of a raster as 8-bit, read through GDAL.
+
+    The stretch (2nd to 98th percentile of a decimated read of the whole
+    image) is fixed per image, so any radiometry (uint16 pan, float) maps
+    the same way in every window; the first band of multi-band rasters.
+    """
+
+    def __init__(self, path: str):
+        from osgeo import gdal
+        gdal.UseExceptions()
+        self.ds = gdal.Open(path)
+        self.band = self.ds.GetRasterBand(1)
+        self.width, self.height = self.ds.RasterXSize, self.ds.RasterYSize
+        scale = max(1, int(max(self.width, self.height) // 1024))
+        small = self.band.ReadAsArray(buf_xsize=max(1, self.width // scale),
+                                      buf_ysize=max(1, self.height // scale)).astype(float)
+        nodata = self.band.GetNoDataValue()
+        valid = small[np.isfinite(small)] if nodata is None else \
+            small[np.isfinite(small) & (small != nodata)]
+        lo, hi = (np.percentile(valid, [2.0, 98.0]) if valid.size else (0.0, 1.0))
+        self.lo, self.span = float(lo), float(max(hi - lo, 1e-9))
+
+    def window(self, x0: int, y0: int, w: int, h: int):
+        """uint8 pixels of the window (clipped to the image) and its origin
+        (column, row of its first pixel)."""
+        x0, y0 = max(0, int(x0)), max(0, int(y0))
+        w = int(min(w, self.width - x0))
+        h = int(min(h, self.height - y0))
+        if w <= 0 or h <= 0:
+            return None, (x0, y0)
+        a = self.band.ReadAsArray(x0, y0, w, h).astype(float)
+        u8 = np.clip((a - self.lo) / self.span * 255.0, 0, 255).astype(np.uint8)
+        return u8, (x0, y0)
+
+
+def footprint(rpc: RpcModel, dem, n: int = 5):
+    """Ground outline of an image on the DEM: lon, lat (degrees) of an n x n
+    grid of its pixels ray-traced onto it (at the DEM's median height where
+    a ray misses it)."""
+    w = rpc.width or 2 * abs(rpc.samp_scale)
+    h = rpc.height or 2 * abs(rpc.line_scale)
+    s, l = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+    s, l = s.ravel(), l.ravel()
+    t = trace(rpc, s, l, dem)
+    lon, lat = t.lon.copy(), t.lat.copy()
+    miss = ~t.ok
+    if miss.any():
+        loc = rpc.localize(s[miss], l[miss], np.full(int(miss.sum()), dem.fallback_height))
+        lon[miss] = np.where(loc.converged, loc.lon, np.nan)
+        lat[miss] = np.where(loc.converged, loc.lat, np.nan)
+    good = np.isfinite(lon) & np.isfinite(lat)
+    return lon[good], lat[good]
+
+
+def overlapping_pairs(models: Dict[str, RpcModel], dem) -> List[Tuple[str, str]]:
+    """Image pairs (ids in sorted order) whose footprints on the DEM overlap
+    (bounding boxes)."""
+    boxes = {}
+    for i, m in models.items():
+        lon, lat = footprint(m, dem)
+        if lon.size:
+            boxes[i] = (lon.min(), lat.min(), lon.max(), lat.max())
+    ids = sorted(boxes)
+    out = []
+    for k, a in enumerate(ids):
+        for b in ids[k + 1:]:
+            A, B = boxes[a], boxes[b]
+            if min(A[2], B[2]) > max(A[0], B[0]) and min(A[3], B[3]) > max(A[1], B[1]):
+                out.append((a, b))
+    return out
+
+
+def _refine(cv2, a_img, a_org, b_img, b_org, sa, la, sb, lb, half, radius=3):
+    """Sub-pixel position in B of the patch around the integer pixel (sa, la)
+    of A, searched within ``radius`` pixels of (sb, lb): (sb, lb, score) or
+    None at the window edges."""
+    ca, ra = int(sa) - a_org[0], int(la) - a_org[1]
+    tpl = a_img[ra - half:ra + half + 1, ca - half:ca + half + 1]
+    cb, rb = int(round(sb)) - b_org[0], int(round(lb)) - b_org[1]
+    r0, c0 = rb - half - radius, cb - half - radius
+    if ra - half < 0 or ca - half < 0 or tpl.shape != (2 * half + 1, 2 * half + 1) or \
+            r0 < 0 or c0 < 0:
+        return None
+    area = b_img[r0:rb + half + radius + 1, c0:cb + half + radius + 1]
+    if area.shape != (2 * (half + radius) + 1, 2 * (half + radius) + 1) or tpl.std() < 1.0:
+        return None
+    score = cv2.matchTemplate(area, tpl, cv2.TM_CCOEFF_NORMED)
+    y, x = np.unravel_index(int(np.argmax(score)), score.shape)
+    if not (0 < y < score.shape[0] - 1 and 0 < x < score.shape[1] - 1):
+        return None
+
+    def vertex(m, c, p):
+        d = m - 2 * c + p
+        return 0.0 if d >= 0 else 0.5 * (m - p) / d
+    dx = vertex(score[y, x - 1], score[y, x], score[y, x + 1])
+    dy = vertex(score[y - 1, x], score[y, x], score[y + 1, x])
+    return (c0 + x + half + dx + b_org[0], r0 + y + half + dy + b_org[1], float(score[y, x]))
+
+
+def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchSettings(),
+               should_stop: Optional[Callable[[], bool]] = None):
+    """Matches of one image pair: array (n, 5) of sa, la, sb, lb, score
+    (pixels, RPC convention) and a :class:`PairReport`."""
+    cv2 = _cv2()
+    ra, rb = models[a_id], models[b_id]
+    pa, pb = pixels[a_id], pixels[b_id]
+    sift = cv2.SIFT_create()
+    matcher = cv2.BFMatcher(cv2.NORM_L2)
+    # The fixed cell grid of A: about points_per_pair cells over the image;
+    # only the cells whose centre falls inside B are matched.
+    n = max(1, int(round(math.sqrt(settings.points_per_pair))))
+    cw, ch = pa.width / n, pa.height / n
+    cx = (np.arange(n) + 0.5) * cw
+    cy = (np.arange(n) + 0.5) * ch
+    CX, CY = np.meshgrid(cx, cy)
+    centres = trace(ra, CX.ravel(), CY.ravel(), dem)
+    ok = centres.ok
+    ps, pl = rb.project(centres.lon[ok], centres.lat[ok], centres.h[ok])
+    inside = (ps >= 0) & (ps < pb.width) & (pl >= 0) & (pl < pb.height)
+    cells = np.stack([CX.ravel()[ok][inside], CY.ravel()[ok][inside]], axis=1)
+    half_w = max(settings.window, int(max(cw, ch)) + 2 * settings.patch) // 2
+    cand = []
+    for k, (x, y) in enumerate(cells):
+        if should_stop is not None and should_stop():
+            raise CancelledError("Matching cancelled.")
+        a_img, a_org = pa.window(x - half_w, y - half_w, settings.window, settings.window)
+        if a_img is None:
+            continue
+        kpa, desa = sift.detectAndCompute(a_img, None)
+        if desa is None or len(kpa) < 1:
+            continue
+        # Only the features of this cell: the window overlaps its neighbours.
+        own = [i for i, p in enumerate(kpa)
+               if abs(p.pt[0] + a_org[0] - x) <= cw / 2 and abs(p.pt[1] + a_org[1] - y) <= ch / 2]
+        if not own:
+            continue
+        kpa = [kpa[i] for i in own]
+        desa = desa[own]
+        order = np.argsort([-p.response for p in kpa])[:8]
+        kpa = [kpa[i] for i in order]
+        desa = desa[order]
+        sa = np.array([p.pt[0] + a_org[0] for p in kpa])
+        la = np.array([p.pt[1] + a_org[1] for p in kpa])
+        g = trace(ra, sa, la, dem)
+        if not g.ok.any():
+            continue
+        qs, ql = rb.project(g.lon, g.lat, g.h)
+        qs = np.where(g.ok, qs, np.nan)
+        ql = np.where(g.ok, ql, np.nan)
+        mx, my = float(np.nanmean(qs)), float(np.nanmean(ql))
+        reach = half_w + settings.max_bias_px + settings.patch + 4
+        b_img, b_org = pb.window(mx - reach, my - reach, 2 * reach, 2 * reach)
+        if b_img is None:
+            continue
+        kpb, desb = sift.detectAndCompute(b_img, None)
+        if desb is None or len(kpb) < 2:
+            continue
+        fwd = matcher.knnMatch(desa, desb, k=2)
+        back = {m[0].queryIdx: m[0].trainIdx for m in matcher.knnMatch(desb, desa, k=1) if m}
+        for m in fwd:
+            if len(m) < 2 or m[0].distance > settings.ratio * m[1].distance:
+                continue
+            i, j = m[0].queryIdx, m[0].trainIdx
+            if back.get(j) != i or not g.ok[i]:
+                continue
+            fb = (kpb[j].pt[0] + b_org[0], kpb[j].pt[1] + b_org[1])
+            if math.hypot(fb[0] - qs[i], fb[1] - ql[i]) > settings.max_bias_px:
+                continue
+            cand.append((k, sa[i], la[i], fb[0], fb[1], qs[i], ql[i],
+                         m[1].distance - m[0].distance))
+    report = dict(first=a_id, second=b_id, cells=len(cells), candidates=len(cand))
+    if len(cand) < 3:
+        return np.zeros((0, 5)), PairReport(**report, kept=0)
+    c = np.array(cand)
+    # The pair's bias is smooth: the found positions follow the predicted
+    # ones by one affine map; RANSAC throws out what does not.
+    _, inl = cv2.estimateAffine2D(c[:, 5:7].astype(np.float32), c[:, 3:5].astype(np.float32),
+                                  method=cv2.RANSAC, ransacReprojThreshold=settings.ransac_px,
+                                  maxIters=4000, confidence=0.999, refineIters=10)
+    if inl is None:
+        return np.zeros((0, 5)), PairReport(**report, kept=0)
+    c = c[inl.ravel() == 1]
+    # One match per cell: the most distinctive.
+    best = {}
+    for row in c:
+        k = int(row[0])
+        if k not in best or row[7] > best[k][7]:
+            best[k] = row
+    out = []
+    half = settings.patch
+    for row in best.values():
+        _, sa_, la_, sb_, lb_ = row[:5]
+        sa_, la_ = float(round(sa_)), float(round(la_))
+        # The patch is centred on A's integer pixel; B's estimate moves with it.
+        sb_, lb_ = sb_ + (sa_ - row[1]), lb_ + (la_ - row[2])
+        a_img, a_org = pa.window(sa_ - half - 1, la_ - half - 1, 2 * half + 3, 2 * half + 3)
+        b_img, b_org = pb.window(sb_ - half - 6, lb_ - half - 6, 2 * half + 13, 2 * half + 13)
+        if a_img is None or b_img is None:
+            continue
+        r = _refine(cv2, a_img, a_org, b_img, b_org, sa_, la_, sb_, lb_, half)
+        if r is None or r[2] < settings.min_score:
+            continue
+        out.append((sa_, la_, r[0], r[1], r[2]))
+    arr = np.array(out) if out else np.zeros((0, 5))
+    return arr, PairReport(**report, kept=len(out))
+
+
+def match_block(models: Dict[str, RpcModel], sources: Dict[str, str], dem,
+                settings: MatchSettings = MatchSettings(),
+                progress: Optional[Callable[[float], bool]] = None):
+    """Tie points of a block: every overlapping pair matched and the matches
+    linked into tracks (:func:`importers.link_pairs`: the first image's
+    pixels are integers on a fixed grid, so a feature matched in several
+    pairs joins them). Returns (Imported, scores per measurement, list of
+    PairReport). ``sources``: image id -> raster path with pixels."""
+    pixels = {i: ImagePixels(sources[i]) for i in models}
+    pairs = overlapping_pairs(models, dem)
+    if not pairs:
+        raise MeasurementError("No two images overlap on the DEM: nothing to match.")
+    found, reports, scores = [], [], {}
+    for k, (a, b) in enumerate(pairs):
+        stop = None if progress is None else (lambda f=k / len(pairs): bool(progress(f)))
+        m, rep = match_pair(a, b, models, pixels, dem, settings, stop)
+        reports.append(rep)
+        if len(m):
+            found.append((a, b, m[:, :4]))
+            for row in m:
+                scores[(b, round(row[2], 6), round(row[3], 6))] = row[4]
+        if progress is not None and progress((k + 1) / len(pairs)):
+            raise CancelledError("Matching cancelled.")
+    if not found:
+        raise MeasurementError("No tie point was found in any overlapping pair: check the DEM, "
+                               "MAX_BIAS_PX and that the images hold pixels.")
+    imp = link_pairs(found, prefix="T")
+    counts = {}
+    for p in imp.point_id.tolist():
+        counts[p] = counts.get(p, 0) + 1
+    keep = np.array([counts[p] >= settings.min_track for p in imp.point_id.tolist()])
+    score = np.array([scores.get((i, round(s, 6), round(l, 6)), 1.0)
+                      for i, s, l in zip(imp.image_id.tolist(), imp.sample.tolist(),
+                                         imp.line.tolist())])
+    kept = Imported(imp.point_id[keep], imp.image_id[keep], imp.sample[keep], imp.line[keep],
+                    notes=imp.notes, track_lengths=np.bincount(
+                        np.unique(imp.point_id[keep], return_counts=True)[1]))
+    return kept, score[keep], reports

@@ -1,0 +1,58 @@
+"""rpcblock:matchtiepoints on the real Pleiades crops of ../shared/data/shareloc,
+then the free-network adjustment on the matched points (issue: tie points
+from the pixels)."""
+
+import numpy as np
+import pytest
+
+from helpers import shared
+
+pytest.importorskip("cv2", reason="OpenCV (python3-opencv) is not installed")
+
+
+@pytest.mark.parametrize("folder,names", [("phr_ventoux_2013", ("left_image", "right_image")),
+                                          ("phr_gizeh", ("img1", "img2"))])
+def test_matched_tie_points_adjust_to_a_fraction_of_a_pixel(provider, tmp_path, folder, names):
+    """The matches join into two-image tie points over the overlap and a
+    free network adjusts them to 0.3 px RMS or better (the correlation's
+    precision; the vendor's relative bias, several pixels, is what the
+    adjustment removes: the baseline is the RMS before it)."""
+    import processing
+    from qgis.core import QgsVectorLayer
+
+    from rpcblock.core.dem import write_geotiff
+    images = [shared("shareloc", folder, n + ".tif") for n in names]
+    if folder == "phr_gizeh":
+        # No DEM comes with the Giza crops: a flat one near the plateau's height.
+        dem = str(tmp_path / "flat.tif")
+        write_geotiff(dem, np.full((40, 40), 80.0), (30.9, 0.01, 0.0, 30.2, 0.0, -0.01))
+    else:
+        dem = shared("shareloc", "dem_srtm_N44E005", "N44E005.hgt")
+    m = processing.run("rpcblock:matchtiepoints", {
+        "IMAGES": images, "DEM": dem, "POINTS_PER_PAIR": 300,
+        "OUTPUT_MEASUREMENTS": str(tmp_path / "tie.csv"),
+        "OUTPUT_TIE_POINTS": str(tmp_path / "tie.gpkg")})
+    assert m["N_POINTS"] >= 40 and m["N_MEASUREMENTS"] == 2 * m["N_POINTS"]
+    pts = QgsVectorLayer(m["OUTPUT_TIE_POINTS"])
+    assert pts.featureCount() == m["N_POINTS"]
+    r = processing.run("rpcblock:geoposition", {
+        "IMAGES": images, "MEASUREMENTS": m["OUTPUT_MEASUREMENTS"], "DEM": dem,
+        "BIAS_MODEL": 0, "DEM_SIGMA": 10.0, "OUTPUT_POINTS": str(tmp_path / "points.gpkg"),
+        "OUTPUT_RESIDUALS": str(tmp_path / "res.csv")})
+    assert r["CONVERGED"] == 1 and r["RMS_PX_ALL"] <= 0.3
+    # The baseline: the same points before the adjustment (vendor RPCs).
+    from rpcblock.core.block import BiasModel, Sigmas, build_problem
+    from rpcblock.core.dem import Dem, VerticalReference
+    from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, vendor_solution
+    from rpcblock.core.measurements import Measurements
+    from rpcblock.core.rpc import read_rpc
+    rows = [(f["point_id"], f["image_id"], f["sample"], f["line"])
+            for f in QgsVectorLayer(m["OUTPUT_MEASUREMENTS"]).getFeatures()]
+    meas = Measurements.from_rows(*zip(*rows))
+    models = {n: read_rpc(p) for n, p in zip(names, images)}
+    problem = build_problem(models, meas, {}, {}, BiasModel.SHIFT, Sigmas(dem=10.0))
+    core_dem = Dem.open(dem, VerticalReference.AUTO)
+    start, _ = initial_state(problem, core_dem)
+    before = vendor_solution(problem, core_dem, np.full(problem.n_points, PointModel.FREE), start,
+                             LsqSettings())
+    assert np.sqrt(np.mean(before.residuals ** 2)) > 2.0 * r["RMS_PX_ALL"]
