@@ -4,6 +4,7 @@ GCPs, check points, measurements and truth) to a folder."""
 import json
 
 from qgis.core import (QgsProcessingException, QgsProcessingOutputFile,
+                       QgsProcessingParameterBoolean,
                        QgsProcessingOutputNumber,
                        QgsProcessingParameterEnum,
                        QgsProcessingParameterFolderDestination, QgsProcessingParameterNumber,
@@ -29,6 +30,7 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
     DEMS = "DEMS"
     OVERRIDES = "OVERRIDES"
     OUTPUT_FOLDER = "OUTPUT_FOLDER"
+    RENDER = "RENDER"
     SUMMARY = "SUMMARY"
     N_IMAGES = "N_IMAGES"
     N_MEASUREMENTS = "N_MEASUREMENTS"
@@ -78,6 +80,9 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
             optional=True)
         ov.setFlags(ov.flags() | FLAG_ADVANCED)
         self.addParameter(ov)
+        self.addParameter(QgsProcessingParameterBoolean(
+            self.RENDER, self.tr("Render pixels (GeoTIFF images of a textured ground, for "
+                                 "matching and orthoimages; slower)"), defaultValue=False))
         self.addParameter(QgsProcessingParameterFolderDestination(
             self.OUTPUT_FOLDER, self.tr("Output folder")))
         self.addOutput(QgsProcessingOutputFile(self.SUMMARY, self.tr("Block summary (JSON)")))
@@ -115,7 +120,8 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
                               progress=self.progress_callback(feedback, 0, 80))
         if set(cams) != {c.name for c in spec.cameras}:
             block = subset(block, cameras=cams)
-        paths = self.run_core(write_block, block, folder)
+        paths = self.run_core(write_block, block, folder,
+                              self.parameterAsBool(parameters, self.RENDER, context))
         for im in block.images:
             feedback.pushInfo(self.tr("{}: RPC fit error {:.2e} px (max)").format(
                 im.image_id, im.fit_max_error))

@@ -160,31 +160,58 @@ def overlapping_pairs(models: Dict[str, RpcModel], dem) -> List[Tuple[str, str]]
     return out
 
 
-def _refine(cv2, a_img, a_org, b_img, b_org, sa, la, sb, lb, half, radius=3):
+def _refine(cv2, pa, pb, sa, la, sb, lb, J, half, radius=3, passes=2):
     """Sub-pixel position in B of the patch around the integer pixel (sa, la)
-    of A, searched within ``radius`` pixels of (sb, lb): (sb, lb, score) or
-    None at the window edges."""
-    ca, ra = int(sa) - a_org[0], int(la) - a_org[1]
-    tpl = a_img[ra - half:ra + half + 1, ca - half:ca + half + 1]
-    cb, rb = int(round(sb)) - b_org[0], int(round(lb)) - b_org[1]
-    r0, c0 = rb - half - radius, cb - half - radius
-    if ra - half < 0 or ca - half < 0 or tpl.shape != (2 * half + 1, 2 * half + 1) or \
-            r0 < 0 or c0 < 0:
+    of A, near (sb, lb). B is resampled into A's geometry through the local
+    affine map ``J`` (2 x 2, B pixels per A pixel, from the RPCs and the
+    DEM), so that images of other view angles and scales correlate; the
+    correlation peak is refined by a parabola and mapped back through J.
+    Returns (sb, lb, score) or None at the image edges."""
+    a_img, a_org = pa.window(sa - half, la - half, 2 * half + 1, 2 * half + 1)
+    if a_img is None or a_img.shape != (2 * half + 1, 2 * half + 1) or a_img.std() < 1.0:
         return None
-    area = b_img[r0:rb + half + radius + 1, c0:cb + half + radius + 1]
-    if area.shape != (2 * (half + radius) + 1, 2 * (half + radius) + 1) or tpl.std() < 1.0:
-        return None
-    score = cv2.matchTemplate(area, tpl, cv2.TM_CCOEFF_NORMED)
-    y, x = np.unravel_index(int(np.argmax(score)), score.shape)
-    if not (0 < y < score.shape[0] - 1 and 0 < x < score.shape[1] - 1):
-        return None
+    tpl = a_img.astype(np.float32)
+    n = half + radius
+    u, v = np.meshgrid(np.arange(-n, n + 1, dtype=float), np.arange(-n, n + 1, dtype=float))
+    reach = int(np.ceil(np.abs(J).sum(axis=1).max() * n)) + 3
+    score = None
+    for _ in range(passes):
+        b_img, b_org = pb.window(sb - reach, lb - reach, 2 * reach + 1, 2 * reach + 1)
+        if b_img is None or b_img.shape != (2 * reach + 1, 2 * reach + 1):
+            return None
+        mx = (sb - b_org[0] + J[0, 0] * u + J[0, 1] * v).astype(np.float32)
+        my = (lb - b_org[1] + J[1, 0] * u + J[1, 1] * v).astype(np.float32)
+        area = cv2.remap(b_img.astype(np.float32), mx, my, cv2.INTER_LINEAR)
+        score = cv2.matchTemplate(area, tpl, cv2.TM_CCOEFF_NORMED)
+        y, x = np.unravel_index(int(np.argmax(score)), score.shape)
+        if not (0 < y < score.shape[0] - 1 and 0 < x < score.shape[1] - 1):
+            return None
 
-    def vertex(m, c, p):
-        d = m - 2 * c + p
-        return 0.0 if d >= 0 else 0.5 * (m - p) / d
-    dx = vertex(score[y, x - 1], score[y, x], score[y, x + 1])
-    dy = vertex(score[y - 1, x], score[y, x], score[y + 1, x])
-    return (c0 + x + half + dx + b_org[0], r0 + y + half + dy + b_org[1], float(score[y, x]))
+        def vertex(m, c, p):
+            d = m - 2 * c + p
+            return 0.0 if d >= 0 else 0.5 * (m - p) / d
+        du = x - radius + vertex(score[y, x - 1], score[y, x], score[y, x + 1])
+        dv = y - radius + vertex(score[y - 1, x], score[y, x], score[y + 1, x])
+        sb, lb = sb + J[0, 0] * du + J[0, 1] * dv, lb + J[1, 0] * du + J[1, 1] * dv
+    return sb, lb, float(score[y, x])
+
+
+def _local_maps(ra, rb, dem, sa, la, step=8.0):
+    """Local affine maps (n, 2, 2) from A pixels to B pixels at A pixels
+    (sa, la), through the DEM: B pixels per A pixel."""
+    s = np.concatenate([sa, sa + step, sa])
+    l = np.concatenate([la, la, la + step])
+    g = trace(ra, s, l, dem)
+    bs, bl = rb.project(g.lon, g.lat, g.h)
+    n = sa.size
+    J = np.empty((n, 2, 2))
+    J[:, 0, 0] = (bs[n:2 * n] - bs[:n]) / step
+    J[:, 1, 0] = (bl[n:2 * n] - bl[:n]) / step
+    J[:, 0, 1] = (bs[2 * n:] - bs[:n]) / step
+    J[:, 1, 1] = (bl[2 * n:] - bl[:n]) / step
+    bad = ~(g.ok[:n] & g.ok[n:2 * n] & g.ok[2 * n:]) | ~np.all(np.isfinite(J), axis=(1, 2))
+    J[bad] = np.eye(2)
+    return J
 
 
 def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchSettings(),
@@ -208,6 +235,8 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
     ps, pl = rb.project(centres.lon[ok], centres.lat[ok], centres.h[ok])
     inside = (ps >= 0) & (ps < pb.width) & (pl >= 0) & (pl < pb.height)
     cells = np.stack([CX.ravel()[ok][inside], CY.ravel()[ok][inside]], axis=1)
+    cell_pred = np.stack([ps[inside], pl[inside]], axis=1)
+    cell_maps = _local_maps(ra, rb, dem, cells[:, 0], cells[:, 1]) if len(cells) else []
     half_w = max(settings.window, int(max(cw, ch)) + 2 * settings.patch) // 2
     cand = []
     for k, (x, y) in enumerate(cells):
@@ -237,11 +266,25 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
         qs, ql = rb.project(g.lon, g.lat, g.h)
         qs = np.where(g.ok, qs, np.nan)
         ql = np.where(g.ok, ql, np.nan)
-        mx, my = float(np.nanmean(qs)), float(np.nanmean(ql))
-        reach = half_w + settings.max_bias_px + settings.patch + 4
-        b_img, b_org = pb.window(mx - reach, my - reach, 2 * reach, 2 * reach)
-        if b_img is None:
+        # B around the prediction, resampled into A's geometry through the
+        # local affine map of the RPCs and the DEM: images of other view
+        # angles and scales then look alike to SIFT.
+        J = cell_maps[k]
+        Jinv = np.linalg.inv(J)
+        bias_a = settings.max_bias_px * float(np.abs(Jinv).sum(axis=1).max())
+        reach = int(half_w + bias_a + settings.patch + 4)
+        u, v = np.meshgrid(np.arange(-reach, reach + 1, dtype=float),
+                           np.arange(-reach, reach + 1, dtype=float))
+        bx = cell_pred[k, 0] + J[0, 0] * u + J[0, 1] * v
+        by = cell_pred[k, 1] + J[1, 0] * u + J[1, 1] * v
+        x0, y0 = int(np.floor(bx.min())) - 1, int(np.floor(by.min())) - 1
+        b_raw, b_org = pb.window(x0, y0, int(np.ceil(bx.max())) - x0 + 3,
+                                 int(np.ceil(by.max())) - y0 + 3)
+        if b_raw is None:
             continue
+        b_img = cv2.remap(b_raw, (bx - b_org[0]).astype(np.float32),
+                          (by - b_org[1]).astype(np.float32), cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         kpb, desb = sift.detectAndCompute(b_img, None)
         if desb is None or len(kpb) < 2:
             continue
@@ -253,7 +296,9 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
             i, j = m[0].queryIdx, m[0].trainIdx
             if back.get(j) != i or not g.ok[i]:
                 continue
-            fb = (kpb[j].pt[0] + b_org[0], kpb[j].pt[1] + b_org[1])
+            du, dv = kpb[j].pt[0] - reach, kpb[j].pt[1] - reach
+            fb = (cell_pred[k, 0] + J[0, 0] * du + J[0, 1] * dv,
+                  cell_pred[k, 1] + J[1, 0] * du + J[1, 1] * dv)
             if math.hypot(fb[0] - qs[i], fb[1] - ql[i]) > settings.max_bias_px:
                 continue
             cand.append((k, sa[i], la[i], fb[0], fb[1], qs[i], ql[i],
@@ -278,16 +323,15 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
             best[k] = row
     out = []
     half = settings.patch
-    for row in best.values():
-        _, sa_, la_, sb_, lb_ = row[:5]
-        sa_, la_ = float(round(sa_)), float(round(la_))
+    rows = list(best.values())
+    sa_all = np.array([round(r[1]) for r in rows], dtype=float)
+    la_all = np.array([round(r[2]) for r in rows], dtype=float)
+    maps = _local_maps(ra, rb, dem, sa_all, la_all)
+    for row, sa_, la_, J in zip(rows, sa_all, la_all, maps):
         # The patch is centred on A's integer pixel; B's estimate moves with it.
-        sb_, lb_ = sb_ + (sa_ - row[1]), lb_ + (la_ - row[2])
-        a_img, a_org = pa.window(sa_ - half - 1, la_ - half - 1, 2 * half + 3, 2 * half + 3)
-        b_img, b_org = pb.window(sb_ - half - 6, lb_ - half - 6, 2 * half + 13, 2 * half + 13)
-        if a_img is None or b_img is None:
-            continue
-        r = _refine(cv2, a_img, a_org, b_img, b_org, sa_, la_, sb_, lb_, half)
+        sb_ = row[3] + J[0, 0] * (sa_ - row[1]) + J[0, 1] * (la_ - row[2])
+        lb_ = row[4] + J[1, 0] * (sa_ - row[1]) + J[1, 1] * (la_ - row[2])
+        r = _refine(cv2, pa, pb, int(sa_), int(la_), sb_, lb_, J, half)
         if r is None or r[2] < settings.min_score:
             continue
         out.append((sa_, la_, r[0], r[1], r[2]))
@@ -310,6 +354,14 @@ def match_block(models: Dict[str, RpcModel], sources: Dict[str, str], dem,
     found, reports, scores = [], [], {}
     for k, (a, b) in enumerate(pairs):
         stop = None if progress is None else (lambda f=k / len(pairs): bool(progress(f)))
+        ma = models[a]
+        centre = _local_maps(ma, models[b], dem, np.array([(ma.width or 2) / 2.0]),
+                             np.array([(ma.height or 2) / 2.0]))[0]
+        if abs(np.linalg.det(centre)) < 0.8:
+            # The coarser image leads: the finer one, resampled into its
+            # geometry, loses detail it does not have (the other way round
+            # SIFT finds features of the fine image that the coarse lacks).
+            a, b = b, a
         m, rep = match_pair(a, b, models, pixels, dem, settings, stop)
         reports.append(rep)
         if len(m):

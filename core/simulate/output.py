@@ -43,10 +43,11 @@ def _rpc_tif(path, im, terrain, texture):
     """A GeoTIFF image of rendered pixels with the vendor RPCs in TIFF tags."""
     from osgeo import gdal
 
-    from .render import render
+    from .render import radiometry, render
 
     gdal.UseExceptions()
-    pixels = render(im.true_camera, terrain, texture)
+    gain, offset = radiometry(im.image_id, im.pass_name, texture.seed)
+    pixels = render(im.true_camera, terrain, texture, gain=gain, offset=offset)
     ds = gdal.GetDriverByName("GTiff").Create(path, pixels.shape[1], pixels.shape[0], 1,
                                               gdal.GDT_Byte, options=["COMPRESS=DEFLATE"])
     ds.SetMetadata(im.rpc.to_metadata(), "RPC")

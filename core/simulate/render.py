@@ -15,29 +15,90 @@ from .. import detmath as dm
 from ..geodesy import metres_per_degree
 
 
+def _hash01(ix, iy, seed):
+    """Uniform values in [0, 1) hashed from integer lattice coordinates
+    (int64 arrays) and a seed: deterministic, no state, any extent."""
+    with np.errstate(over="ignore"):
+        h = (ix.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) ^ \
+            (iy.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)) ^ \
+            np.uint64((seed * 0x165667B19E3779F9) & 0xFFFFFFFFFFFFFFFF)
+        h ^= h >> np.uint64(33)
+        h *= np.uint64(0xFF51AFD7ED558CCD)
+        h ^= h >> np.uint64(33)
+        h *= np.uint64(0xC4CEB9FE1A85EC53)
+        h ^= h >> np.uint64(33)
+    return (h >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+
+
 class Texture:
     """A seeded ground texture, values 0-255, in local metres around
-    (lon0, lat0): plane waves of 12-400 m wavelength (fields, roads, roofs)."""
+    (lon0, lat0), in which features can be found and matched without
+    ambiguity: value noise in octaves from 8 m to 512 m (fields, soil,
+    relief shading), random rectangular objects of 6-40 m (buildings,
+    plots) on a 48 m lattice, and narrow dark lines (roads) on a 400 m
+    lattice. Nothing in it repeats."""
 
-    def __init__(self, lon0, lat0, seed, n_waves=24):
-        rng = np.random.default_rng(seed)
+    def __init__(self, lon0, lat0, seed, octaves=(8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 512.0)):
         self.lon0, self.lat0 = lon0, lat0
         self.mx, self.my = metres_per_degree(lat0)
-        wl = dm.exp(rng.uniform(dm.log(12.0), dm.log(400.0), n_waves))
-        ang = rng.uniform(0, 2 * np.pi, n_waves)
-        self.kx = 2 * np.pi / wl * dm.cos(ang)
-        self.ky = 2 * np.pi / wl * dm.sin(ang)
-        self.ph = rng.uniform(0, 2 * np.pi, n_waves)
-        self.amp = rng.uniform(0.5, 1.0, n_waves)
+        self.seed = int(seed)
+        self.octaves = tuple(octaves)
+
+    def _noise(self, x, y, d, k):
+        gx, gy = x / d, y / d
+        ix, iy = np.floor(gx), np.floor(gy)
+        fx, fy = gx - ix, gy - iy
+        fx = fx * fx * (3 - 2 * fx)
+        fy = fy * fy * (3 - 2 * fy)
+        ix, iy = ix.astype(np.int64), iy.astype(np.int64)
+        sd = self.seed * 131 + k
+        v00, v10 = _hash01(ix, iy, sd), _hash01(ix + 1, iy, sd)
+        v01, v11 = _hash01(ix, iy + 1, sd), _hash01(ix + 1, iy + 1, sd)
+        return (v00 * (1 - fx) + v10 * fx) * (1 - fy) + (v01 * (1 - fx) + v11 * fx) * fy - 0.5
 
     def value(self, lon, lat):
-        x = (np.asarray(lon) - self.lon0) * self.mx
-        y = (np.asarray(lat) - self.lat0) * self.my
+        x = (np.asarray(lon, dtype=float) - self.lon0) * self.mx
+        y = (np.asarray(lat, dtype=float) - self.lat0) * self.my
         v = np.zeros(np.shape(x))
-        for a, kx, ky, ph in zip(self.amp, self.kx, self.ky, self.ph):
-            v += a * dm.sin(kx * x + ky * y + ph)
-        v /= np.sqrt(0.5 * np.sum(self.amp ** 2))
-        return np.clip(128 + 45 * v, 0, 255)
+        norm = 0.0
+        for k, d in enumerate(self.octaves):
+            a = d ** 0.5
+            v += a * self._noise(x, y, d, k)
+            norm += a
+        v = 128.0 + 300.0 * v / norm
+        # Objects: a rectangle in some cells of a 48 m lattice.
+        cell = 48.0
+        cx, cy = np.floor(x / cell).astype(np.int64), np.floor(y / cell).astype(np.int64)
+        u = [_hash01(cx, cy, self.seed * 7 + j) for j in range(5)]
+        has = u[0] < 0.45
+        half_w, half_h = 3.0 + 17.0 * u[1], 3.0 + 17.0 * u[2]
+        ox = (cx + 0.5) * cell + (u[3] - 0.5) * (cell - 2 * half_w)
+        oy = (cy + 0.5) * cell + (u[4] - 0.5) * (cell - 2 * half_h)
+        inside = has & (np.abs(x - ox) < half_w) & (np.abs(y - oy) < half_h)
+        level = 40.0 + 180.0 * _hash01(cx, cy, self.seed * 7 + 9)
+        v = np.where(inside, level, v)
+        # Roads: dark lines along a 400 m lattice, offset per cell.
+        road = 400.0
+        rx = np.abs(((x + 37.0 * _hash01(np.floor(y / road).astype(np.int64), 0 * cx,
+                                         self.seed + 3)) % road) - road / 2)
+        v = np.where(rx > road / 2 - 4.0, 60.0, v)
+        return np.clip(v, 0, 255)
+
+
+def radiometry(image_id, pass_name, seed):
+    """Gain and offset of one acquisition (date): the same ground looks
+    different between passes (gain 0.8-1.25, offset -20..+20 grey levels)."""
+    u = _hash01(np.array([abs(hash_text(pass_name))]), np.array([1]), seed)[0]
+    w = _hash01(np.array([abs(hash_text(pass_name))]), np.array([2]), seed)[0]
+    return 0.8 + 0.45 * u, -20.0 + 40.0 * w
+
+
+def hash_text(text):
+    """A stable integer of a text (Python's hash() is salted per process)."""
+    h = 1469598103934665603
+    for ch in str(text).encode("utf-8"):
+        h = ((h ^ ch) * 1099511628211) & 0x7FFFFFFFFFFFFFFF
+    return h
 
 
 def trace_on_terrain(camera, terrain, sample, line, iterations=12):
@@ -51,8 +112,9 @@ def trace_on_terrain(camera, terrain, sample, line, iterations=12):
     return lon, lat
 
 
-def render(camera, terrain, texture, step=16):
-    """Pixels (uint8, shape (height, width)) of one image."""
+def render(camera, terrain, texture, step=16, gain=1.0, offset=0.0):
+    """Pixels (uint8, shape (height, width)) of one image; ``gain`` and
+    ``offset`` are the acquisition's radiometry."""
     from scipy.ndimage import map_coordinates
 
     w, ht = camera.width, camera.height
@@ -69,5 +131,6 @@ def render(camera, terrain, texture, step=16):
         R, C = np.meshgrid(rows, cols, indexing="ij")
         glon = map_coordinates(lon, [R.ravel(), C.ravel()], order=1)
         glat = map_coordinates(lat, [R.ravel(), C.ravel()], order=1)
-        out[r0:r0 + rows.size] = texture.value(glon, glat).reshape(R.shape).astype(np.uint8)
+        val = texture.value(glon, glat) * gain + offset
+        out[r0:r0 + rows.size] = np.clip(val, 0, 255).reshape(R.shape).astype(np.uint8)
     return out

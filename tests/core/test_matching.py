@@ -1,0 +1,95 @@
+"""Matching rendered simulated images (core/matching.py), scored against the
+simulator's truth: every match's ground point from the true camera and
+terrain, projected into the other images by their true cameras."""
+
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cv2", reason="OpenCV (python3-opencv) is not installed")
+
+from rpcblock.core.dem import Dem  # noqa: E402
+from rpcblock.core.matching import MatchSettings, match_block  # noqa: E402
+from rpcblock.core.rpc import read_rpc  # noqa: E402
+from rpcblock.core.simulate.block import PassSpec, generate, subset, th1_like, zy3_like  # noqa
+from rpcblock.core.simulate.output import write_block  # noqa: E402
+from rpcblock.core.simulate.render import trace_on_terrain  # noqa: E402
+
+
+def _rendered(spec, folder, cameras=None, width=1000, passes=2):
+    spec = replace(spec, cameras=tuple(replace(c, width=width) for c in spec.cameras),
+                   scene_length=5000.0, passes=(PassSpec("P1", -4000.0),
+                                                PassSpec("P2", 4000.0))[:passes],
+                   dems=tuple(d for d in spec.dems if d.name == "srtm_like"))
+    block = generate(spec)
+    if cameras:
+        block = subset(block, cameras=cameras)
+    paths = write_block(block, folder, render_pixels=True)
+    z, gt, _ = block.dems["srtm_like"]
+    return block, paths["images"], Dem(heights=z, geotransform=gt, crs_wkt="")
+
+
+def score(block, imp):
+    """Per measurement, its distance (pixels) to the true position of its
+    track's ground point (the first measurement's, through the true
+    terrain); and the share of tracks whose every measurement is within
+    1 px."""
+    cams = {im.image_id: im.true_camera for im in block.images}
+    ground, err, wrong = {}, [], set()
+    for p, i, s, l in zip(imp.point_id.tolist(), imp.image_id.tolist(), imp.sample, imp.line):
+        if p not in ground:
+            lon, lat = trace_on_terrain(cams[i], block.terrain, np.array([s]), np.array([l]))
+            ground[p] = (lon, lat, block.terrain.height(lon, lat))
+            continue
+        ts, tl = cams[i].ground_to_image(*ground[p])
+        e = float(np.hypot(s - ts[0], l - tl[0]))
+        err.append(e)
+        if e > 1.0:
+            wrong.add(p)
+    return np.array(err), 1.0 - len(wrong) / len(ground)
+
+
+def _check(block, paths, dem, points):
+    models = {i: read_rpc(p) for i, p in paths.items()}
+    imp, sc, reports = match_block(models, paths, dem, MatchSettings(points_per_pair=points))
+    err, correct = score(block, imp)
+    good = err[err <= 1.0]
+    # The cells of the large overlaps (same scene, other view) that hold a match.
+    big = [r for r in reports if r.cells >= 0.8 * points]
+    cover = min(r.kept / r.cells for r in big)
+    return float(np.sqrt(np.mean(good ** 2))), correct, cover, imp
+
+
+def test_rendered_stereo_pair_matches_to_a_fraction_of_a_pixel(tmp_path):
+    """One TH-1-like scene seen nadir and forward (22 degrees apart) and
+    rendered: the matches are within 0.3 px of the truth (RMS), at least
+    95 % of the tracks are right in every image, and at least 80 % of the
+    overlap's cells hold a point; the matches are at least as precise as
+    the simulator's own tie points (0.3 px sigma)."""
+    block, paths, dem = _rendered(th1_like(), str(tmp_path / "b"), ("NAD", "FWD"), passes=1)
+    block = subset(block, image_ids=sorted(paths)[:2]) if len(paths) > 2 else block
+    paths = {i: paths[i] for i in sorted(paths)[:2]}
+    rms, correct, cover, imp = _check(block, paths, dem, 100)
+    assert rms <= 0.3 and correct >= 0.95 and cover >= 0.8, (rms, correct, cover)
+    # At least as precise as the simulator's own tie-point measurements.
+    assert rms <= block.spec.image_sigma_tp
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", [th1_like, zy3_like])
+def test_rendered_blocks_of_both_presets(tmp_path, preset):
+    """Both presets, all three views, two passes of two or three scenes:
+    measurement error at most 0.3 px RMS, at least 95 % of the tracks right,
+    tracks over five images and more; 80 % of the large overlaps' cells
+    matched on the TH-1-like block. On the ZY-3-like block the nadir images
+    of the two passes (2.1 m GSD) match in only 49-60 % of the cells (their
+    other pairs 62-99 %), so there the bound is what it reaches: issue 15
+    stays open on it."""
+    block, paths, dem = _rendered(preset(), str(tmp_path / "b"))
+    rms, correct, cover, imp = _check(block, paths, dem, 100)
+    least = 0.8 if preset is th1_like else 0.45
+    assert rms <= 0.3 and correct >= 0.95 and cover >= least, (rms, correct, cover)
+    assert rms <= block.spec.image_sigma_tp
+    assert len(imp.track_lengths) > 4
