@@ -1,0 +1,86 @@
+#!/usr/bin/env python3
+"""Tie-point matching (rpcblock:matchtiepoints' core) on a rendered simulated
+block: pairs, megapixels, seconds, peak memory, and the ratio to OpenCV's bare
+SIFT detection and description over the same images in tiles of the
+matcher's window size.
+
+The block is TH-1-like, three views, two passes, 1,000-pixel-wide images
+(12 images); ``--images N`` keeps the first N, ``--points M`` is
+POINTS_PER_PAIR. Ends with one JSON line.
+
+Usage: .venv/bin/python bench/matching.py [--images 12] [--points 100]
+"""
+
+import argparse
+import json
+import os
+import resource
+import sys
+import tempfile
+import time
+from dataclasses import replace
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "tests"))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--images", type=int, default=12)
+    ap.add_argument("--points", type=int, default=100)
+    args = ap.parse_args(argv)
+    import cv2
+
+    from rpcblock.core.dem import Dem
+    from rpcblock.core.matching import ImagePixels, MatchSettings, match_block
+    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.simulate.block import PassSpec, generate, subset, th1_like
+    from rpcblock.core.simulate.output import write_block
+
+    s = th1_like()
+    spec = replace(s, cameras=tuple(replace(c, width=1000) for c in s.cameras),
+                   scene_length=5000.0, passes=(PassSpec("P1", -4000.0), PassSpec("P2", 4000.0)),
+                   dems=tuple(d for d in s.dems if d.name == "srtm_like"))
+    t0 = time.perf_counter()
+    block = generate(spec)
+    ids = sorted(im.image_id for im in block.images)[:args.images]
+    block = subset(block, image_ids=ids)
+    folder = tempfile.mkdtemp(prefix="rpcblock-bench-")
+    paths = write_block(block, os.path.join(folder, "b"), render_pixels=True)["images"]
+    t_render = time.perf_counter() - t0
+    models = {i: read_rpc(p) for i, p in paths.items()}
+    z, gt, _ = block.dems["srtm_like"]
+    dem = Dem(heights=z, geotransform=gt, crs_wkt="")
+    settings = MatchSettings(points_per_pair=args.points)
+    t0 = time.perf_counter()
+    imp, _, reports = match_block(models, paths, dem, settings)
+    t_match = time.perf_counter() - t0
+    # OpenCV alone: SIFT over every image in tiles of the matcher's window.
+    sift = cv2.SIFT_create()
+    t0 = time.perf_counter()
+    mp = 0.0
+    for i, p in paths.items():
+        px = ImagePixels(p)
+        mp += px.width * px.height / 1e6
+        w = settings.window
+        for y in range(0, px.height, w):
+            for x in range(0, px.width, w):
+                a, _ = px.window(x, y, w, w)
+                if a is not None:
+                    sift.detectAndCompute(a, None)
+    t_sift = time.perf_counter() - t0
+    out = {"bench": "matching", "images": len(paths), "points_per_pair": args.points,
+           "pairs": len(reports), "megapixels": round(mp, 2), "render_s": round(t_render, 1),
+           "match_s": round(t_match, 1), "opencv_sift_s": round(t_sift, 2),
+           "ratio_to_opencv": round(t_match / max(t_sift, 1e-9), 1),
+           "tracks": int(sum(imp.track_lengths)), "measurements": int(imp.point_id.size),
+           "peak_memory_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
+    print(f"{out['pairs']} pairs, {out['tracks']} tracks in {t_match:.1f} s; OpenCV SIFT alone "
+          f"{t_sift:.2f} s", file=sys.stderr)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
