@@ -30,6 +30,10 @@ from .raytrace import trace
 from .rpc import RpcModel
 
 
+#: Candidate matches after which a pair's search narrows to its bias.
+NARROW_AFTER = 12
+
+
 @dataclass(frozen=True)
 class MatchSettings:
     """Settings of the matching.
@@ -239,6 +243,7 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
     cell_maps = _local_maps(ra, rb, dem, cells[:, 0], cells[:, 1]) if len(cells) else []
     half_w = max(settings.window, int(max(cw, ch)) + 2 * settings.patch) // 2
     cand = []
+    offsets = []
     for k, (x, y) in enumerate(cells):
         if should_stop is not None and should_stop():
             raise CancelledError("Matching cancelled.")
@@ -269,14 +274,23 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
         # B around the prediction, resampled into A's geometry through the
         # local affine map of the RPCs and the DEM: images of other view
         # angles and scales then look alike to SIFT.
+        # Once the pair's bias shows in the first matches, the search narrows
+        # to it (their median offset, four robust spreads and 3 px around).
         J = cell_maps[k]
         Jinv = np.linalg.inv(J)
-        bias_a = settings.max_bias_px * float(np.abs(Jinv).sum(axis=1).max())
+        shift, radius = np.zeros(2), settings.max_bias_px
+        if len(offsets) >= NARROW_AFTER:
+            off = np.array(offsets)
+            shift = np.median(off, axis=0)
+            mad = float(np.median(np.hypot(*(off - shift).T)))
+            radius = min(settings.max_bias_px, 4.0 * 1.4826 * mad + 3.0)
+        centre = cell_pred[k] + shift
+        bias_a = radius * float(np.abs(Jinv).sum(axis=1).max())
         reach = int(half_w + bias_a + settings.patch + 4)
         u, v = np.meshgrid(np.arange(-reach, reach + 1, dtype=float),
                            np.arange(-reach, reach + 1, dtype=float))
-        bx = cell_pred[k, 0] + J[0, 0] * u + J[0, 1] * v
-        by = cell_pred[k, 1] + J[1, 0] * u + J[1, 1] * v
+        bx = centre[0] + J[0, 0] * u + J[0, 1] * v
+        by = centre[1] + J[1, 0] * u + J[1, 1] * v
         x0, y0 = int(np.floor(bx.min())) - 1, int(np.floor(by.min())) - 1
         b_raw, b_org = pb.window(x0, y0, int(np.ceil(bx.max())) - x0 + 3,
                                  int(np.ceil(by.max())) - y0 + 3)
@@ -297,10 +311,12 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
             if back.get(j) != i or not g.ok[i]:
                 continue
             du, dv = kpb[j].pt[0] - reach, kpb[j].pt[1] - reach
-            fb = (cell_pred[k, 0] + J[0, 0] * du + J[0, 1] * dv,
-                  cell_pred[k, 1] + J[1, 0] * du + J[1, 1] * dv)
-            if math.hypot(fb[0] - qs[i], fb[1] - ql[i]) > settings.max_bias_px:
+            fb = (centre[0] + J[0, 0] * du + J[0, 1] * dv,
+                  centre[1] + J[1, 0] * du + J[1, 1] * dv)
+            if math.hypot(fb[0] - qs[i], fb[1] - ql[i]) > settings.max_bias_px or \
+                    math.hypot(fb[0] - qs[i] - shift[0], fb[1] - ql[i] - shift[1]) > radius:
                 continue
+            offsets.append((fb[0] - qs[i], fb[1] - ql[i]))
             cand.append((k, sa[i], la[i], fb[0], fb[1], qs[i], ql[i],
                          m[1].distance - m[0].distance))
     report = dict(first=a_id, second=b_id, cells=len(cells), candidates=len(cand))

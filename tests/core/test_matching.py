@@ -84,7 +84,7 @@ def test_rendered_blocks_of_both_presets(tmp_path, preset):
     measurement error at most 0.3 px RMS, at least 95 % of the tracks right,
     tracks over five images and more; 80 % of the large overlaps' cells
     matched on the TH-1-like block. On the ZY-3-like block the nadir images
-    of the two passes (2.1 m GSD) match in only 49-60 % of the cells (their
+    of the two passes (2.1 m GSD) match in only 48-60 % of the cells (their
     other pairs 62-99 %), so there the bound is what it reaches: issue 15
     stays open on it."""
     block, paths, dem = _rendered(preset(), str(tmp_path / "b"))
