@@ -223,11 +223,11 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
             kind = d.type()
             sources = []
             try:
-                if kind == "multilayer":
+                if kind == "multilayer" and d.layerType() == SOURCE_FILE:
+                    sources = self.parameterAsFileList(parameters, d.name(), context)
+                elif kind == "multilayer":
                     sources = [layer.source() for layer in
                                self.parameterAsLayerList(parameters, d.name(), context)]
-                    if d.layerType() == SOURCE_FILE:
-                        sources = self.parameterAsFileList(parameters, d.name(), context)
                 elif kind in ("raster", "vector", "source"):
                     layer = self.parameterAsLayer(parameters, d.name(), context)
                     sources = [layer.source()] if layer is not None else \

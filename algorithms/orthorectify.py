@@ -9,6 +9,7 @@ from qgis.core import (QgsProcessingException, QgsProcessingOutputNumber,
 
 from ..core.accuracy import utm_epsg
 from ..core.dem import VerticalReference
+from ..core.export import Staging
 from ..core.ortho import dem_cover, orthorectify
 from .base import RpcBlockAlgorithm
 from .compat import FILE_FOLDER, NUMBER_DOUBLE
@@ -96,27 +97,19 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
                     "The DEM covers about {:.0f} % of image '{}'; the rest of its orthoimage is "
                     "nodata.").format(100.0 * cover, image_id))
         folder = self.parameterAsString(parameters, self.OUTPUT_FOLDER, context)
-        os.makedirs(folder, exist_ok=True)
         res = self.parameterAsDouble(parameters, self.RESOLUTION, context)
         resampling = RESAMPLING[self.parameterAsEnum(parameters, self.RESAMPLING, context)]
-        # Written into a scratch folder and moved in together: a failure or a
-        # cancel leaves no orthoimage behind.
-        import shutil
-        import tempfile
-        scratch = tempfile.mkdtemp(prefix=".rpcblock-", dir=folder)
+        # Moved in together: a failure or a cancel leaves no orthoimage behind.
         done = []
-        try:
+        with Staging(folder) as staging:
             for k, (image_id, m) in enumerate(sorted(models.items())):
                 if feedback.isCanceled():
                     raise QgsProcessingException(self.tr("Cancelled; no orthoimage written."))
                 name = image_id + "_ortho.tif"
-                self.run_core(orthorectify, m.source, dem.source(), os.path.join(scratch, name),
+                self.run_core(orthorectify, m.source, dem.source(), staging.path(name),
                               res, target, vertical, resampling=resampling)
                 done.append(name)
                 feedback.setProgress(100.0 * (k + 1) / len(models))
-            for name in done:
-                os.replace(os.path.join(scratch, name), os.path.join(folder, name))
-                feedback.pushInfo(self.tr("-> {}").format(os.path.join(folder, name)))
-        finally:
-            shutil.rmtree(scratch, ignore_errors=True)
+            for path in staging.commit(done):
+                feedback.pushInfo(self.tr("-> {}").format(path))
         return {self.OUTPUT_FOLDER: folder, self.N_IMAGES: len(done)}

@@ -178,6 +178,39 @@ def write_vrt(path: str, rpc: RpcModel, source: str) -> None:
     _atomic_write(path, text)
 
 
+class Staging:
+    """A scratch folder inside ``folder`` for files that must appear
+    together or not at all: write them to :meth:`path`, then :meth:`commit`
+    moves them in; leaving the ``with`` block removes the scratch folder and
+    whatever was not committed."""
+
+    def __init__(self, folder: str):
+        import tempfile
+        os.makedirs(folder, exist_ok=True)
+        self.folder = folder
+        self.scratch = tempfile.mkdtemp(prefix=".rpcblock-", dir=folder)
+
+    def path(self, name: str) -> str:
+        return os.path.join(self.scratch, name)
+
+    def commit(self, names) -> list:
+        """Move the files ``names`` into the folder; their final paths."""
+        out = []
+        for name in names:
+            final = os.path.join(self.folder, name)
+            os.replace(self.path(name), final)
+            out.append(final)
+        return out
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        import shutil
+        shutil.rmtree(self.scratch, ignore_errors=True)
+        return False
+
+
 def _atomic_write(path, text):
     tmp = path + ".part"
     with open(tmp, "w", encoding="utf-8") as f:
@@ -202,24 +235,14 @@ def export_refined(models: dict, params: dict, folder: str, sources: Optional[di
         except np.linalg.LinAlgError as exc:
             raise RpcError(f"Image '{image_id}': the refined RPC cannot be fitted ({exc}).") \
                 from None
-    # Everything is written into a scratch folder first and moved in at the
-    # end: a failure leaves no file behind.
-    import shutil
-    import tempfile
-    os.makedirs(folder, exist_ok=True)
-    scratch = tempfile.mkdtemp(prefix=".rpcblock-", dir=folder)
+    # A failure while writing leaves no file behind.
     out = {}
-    try:
+    with Staging(folder) as staging:
         for image_id, ref in refined.items():
             src = (sources or {}).get(image_id, models[image_id].source)
-            write_vrt(os.path.join(scratch, image_id + ".vrt"), ref.model, src)
-            write_rpc_txt(os.path.join(scratch, image_id + "_RPC.TXT"), ref.model)
+            write_vrt(staging.path(image_id + ".vrt"), ref.model, src)
+            write_rpc_txt(staging.path(image_id + "_RPC.TXT"), ref.model)
         for image_id, ref in refined.items():
-            vrt = os.path.join(folder, image_id + ".vrt")
-            txt = os.path.join(folder, image_id + "_RPC.TXT")
-            os.replace(os.path.join(scratch, image_id + ".vrt"), vrt)
-            os.replace(os.path.join(scratch, image_id + "_RPC.TXT"), txt)
+            vrt, txt = staging.commit([image_id + ".vrt", image_id + "_RPC.TXT"])
             out[image_id] = (ref, vrt, txt)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
     return out

@@ -364,18 +364,26 @@ def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTr
     notes = ()
     if bad.size:
         h0 = float(getattr(dem, "fallback_height", np.nan))
-        for k in bad:
-            sel = np.nonzero(problem.obs_point == k)[0]
-            ll = []
-            for i in sel:
-                rpc = problem.rpcs[problem.obs_image[i]]
-                hk = h0 if np.isfinite(h0) else rpc.height_off
-                loc = rpc.localize(problem.sample[i:i + 1], problem.line[i:i + 1],
-                                   np.array([hk]))
-                if loc.converged[0]:
-                    ll.append((loc.lon[0], loc.lat[0], hk))
-            if ll:
-                lon[k], lat[k], h[k] = np.mean(ll, axis=0)
+        # Every ray of those points localized at that height, one call per
+        # image, then averaged per point.
+        rows = np.nonzero(np.isin(problem.obs_point, bad))[0]
+        glon, glat, gh = (np.full(rows.size, np.nan) for _ in range(3))
+        for j, rpc in enumerate(problem.rpcs):
+            sel = np.nonzero(problem.obs_image[rows] == j)[0]
+            if not sel.size:
+                continue
+            hk = h0 if np.isfinite(h0) else rpc.height_off
+            loc = rpc.localize(problem.sample[rows[sel]], problem.line[rows[sel]],
+                               np.full(sel.size, hk))
+            ok = loc.converged
+            glon[sel[ok]], glat[sel[ok]], gh[sel[ok]] = loc.lon[ok], loc.lat[ok], hk
+        placed = np.isfinite(glon)
+        pts = problem.obs_point[rows[placed]]
+        n = np.bincount(pts, minlength=problem.n_points)
+        has = n > 0
+        for arr, vals in ((lon, glon), (lat, glat), (h, gh)):
+            arr[has] = (np.bincount(pts, weights=vals[placed], minlength=problem.n_points)
+                        [has] / n[has])
         still = bad[~(np.isfinite(lon[bad]) & np.isfinite(lat[bad]) & np.isfinite(h[bad]))]
         if still.size:
             names = ", ".join(problem.point_ids[still[:5]].tolist())
@@ -614,6 +622,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
     corr = dem_correction if dims == 3 and weighted.any() else None
     used = np.ones(problem.n_obs, bool) if exclude is None else ~exclude
     stalled = 0
+    if datum is not None and corr is not None:
+        raise ValueError("A DEM correction needs GCPs; a datum is for free networks.")
     for it in range(1, settings.max_iterations + 1):
         frac = (it - 1) / settings.max_iterations
         stop = (lambda: bool(progress(frac))) if progress is not None else None
@@ -635,8 +645,6 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             B[:, :, :2] += lin.B[:, :, 2:3] * slope
             B[:, :, 2] = np.where(on_dem[p][:, None], 0.0, B[:, :, 2])
         obs_dem = dem if corr is None else corr.corrected(dem, state.dem_bias)
-        if datum is not None and corr is not None:
-            raise ValueError("A DEM correction needs GCPs; a datum is for free networks.")
         if reweigh is not None and sol is not None:
             comp = _components(problem, obs_dem, state, sol, lin.r, used, on_dem, weighted,
                                problem.sigmas.dem, B, _correction_terms(

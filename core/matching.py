@@ -131,10 +131,7 @@ def footprint(rpc: RpcModel, dem, n: int = 5):
     """Ground outline of an image on the DEM: lon, lat (degrees) of an n x n
     grid of its pixels ray-traced onto it (at the DEM's median height where
     a ray misses it)."""
-    w = rpc.width or 2 * abs(rpc.samp_scale)
-    h = rpc.height or 2 * abs(rpc.line_scale)
-    s, l = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
-    s, l = s.ravel(), l.ravel()
+    s, l = rpc.pixel_grid(n)
     t = trace(rpc, s, l, dem)
     lon, lat = t.lon.copy(), t.lat.copy()
     miss = ~t.ok

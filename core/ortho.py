@@ -45,10 +45,8 @@ def dem_cover(rpc, dem, n: int = 9) -> float:
     """Share (0-1) of an image's footprint the DEM covers: an n x n grid of
     its pixels put at the DEM's median height (metres above the ellipsoid)
     and sampled on the DEM."""
-    w = rpc.width or 2 * abs(rpc.samp_scale)
-    h = rpc.height or 2 * abs(rpc.line_scale)
-    s, l = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
-    loc = rpc.localize(s.ravel(), l.ravel(), np.full(s.size, dem.fallback_height))
+    s, l = rpc.pixel_grid(n)
+    loc = rpc.localize(s, l, np.full(s.size, dem.fallback_height))
     ok = loc.converged & np.isfinite(dem.sample(loc.lon, loc.lat))
     return float(np.mean(ok))
 

@@ -364,6 +364,15 @@ class RpcModel:
         L, P, H = self.normalize(lon, lat, h)
         return np.maximum(np.maximum(np.abs(L), np.abs(P)), np.abs(H))
 
+    def pixel_grid(self, n: int):
+        """Sample and line (pixels, RPC convention) of an n x n grid spanning
+        the image (the raster when its size is known, else the RPC's image
+        normalisation), shape (n * n,) each."""
+        w = self.width or 2 * abs(self.samp_scale)
+        h = self.height or 2 * abs(self.line_scale)
+        s, l = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+        return s.ravel(), l.ravel()
+
     def localize(self, sample, line, h, tol: float = 1e-7, max_iter: int = 30,
                  lon0=None, lat0=None) -> LocalizeResult:
         """Image point and height to ground, by Newton's method on the projection.

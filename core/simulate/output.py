@@ -26,17 +26,14 @@ import numpy as np
 
 from .. import detmath as dm
 from ..dem import write_geotiff
+from ..rpcformats import write_rpc_vrt
 from .block import SimulatedBlock
 
 
 def write_rpc_only_vrt(path, metadata, width, height):
     """An RPC-only VRT "image": an empty band of ``width`` x ``height`` pixels
     and ``metadata`` (GDAL RPC domain strings). GDAL and QGIS open it."""
-    items = "".join(f'    <MDI key="{k}">{v}</MDI>\n' for k, v in metadata.items())
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(f'<VRTDataset rasterXSize="{width}" rasterYSize="{height}">\n'
-                f'  <Metadata domain="RPC">\n{items}  </Metadata>\n'
-                '  <VRTRasterBand dataType="Byte" band="1"/>\n</VRTDataset>\n')
+    write_rpc_vrt(path, metadata, width, height)
 
 
 def _rpc_tif(path, im, terrain, texture):

@@ -90,6 +90,13 @@ def test_points_off_the_dem_cover_start_at_its_median_height(block):
     assert at_median.sum() > 10
     assert f"{at_median.sum()} of {sc.problem.n_points} points" in est.notes[0]
     assert np.all(np.isfinite(state.lon))
+    # Their start is their rays at that height: within the height error
+    # times the (nadir) view angle of the start on the full DEM, not metres off.
+    full, _ = initial_state(sc.problem, sc.dem)
+    from rpcblock.core.geodesy import metres_per_degree
+    mx, my = metres_per_degree(full.lat[at_median])
+    gap = np.hypot((state.lon - full.lon)[at_median] * mx, (state.lat - full.lat)[at_median] * my)
+    assert np.max(gap) < 20.0, np.max(gap)
     r = planar_adjustment(sc.problem, half, state=state)
     assert np.all(np.isfinite(r.state.lon)) and r.converged
 
