@@ -38,9 +38,10 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
         return self.tr(
             "Finds tie points in the pixels of overlapping images with RPCs. The pairs come from "
             "the images' footprints on the DEM. In a grid of cells over each pair's overlap "
-            "(about Points per pair cells) OpenCV's SIFT features of the first image are "
-            "predicted in the second through the RPCs and the DEM and searched for within the "
-            "search radius (the vendor's bias); a match passes the ratio test, is mutual, "
+            "(about Points per pair cells) OpenCV's SIFT features of the coarser image are "
+            "predicted in the other through the RPCs and the DEM and searched for within the "
+            "search radius (the vendor's bias), in the other image resampled to the first's "
+            "geometry; a match passes the ratio test, is mutual, "
             "agrees with the pair's affine bias (RANSAC) and is refined to sub-pixel by "
             "normalised cross-correlation. Matches of several pairs that share a feature "
             "become one multi-image point.\n\n"
