@@ -242,6 +242,13 @@ class _Structure:
         return apply
 
 
+#: Iterative refinement of every Newton solve: at most this many extra solves
+#: (with the factorisation already made), while the residual of the normal
+#: equations exceeds REFINE_BELOW times the right-hand side.
+REFINEMENTS = 2
+REFINE_BELOW = 1e-12
+
+
 #: Centrality correctors per iteration at most (each costs one solve with the
 #: factorisation already made).
 CORRECTORS = 2
@@ -291,6 +298,10 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
     p = np.maximum(r, 0.0) + delta
     n = np.maximum(-r, 0.0) + delta
     y = np.zeros(R)
+    # The dual slacks 1 - y and 1 + y are kept as variables of their own and
+    # updated by their own steps, like the bound slacks: recomputed from y
+    # they lose every digit once |y| is within rounding of 1.
+    lp, ln = np.ones(R), np.ones(R)
     su, sl = up - z, z - lo
     wu = np.ones(Z)
     wl = np.ones(Z)
@@ -311,7 +322,6 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
             raise CancelledError("The L1 linear program was interrupted (cancelled).")
         if time.perf_counter() - t0 > time_limit:
             break
-        lp, ln = 1.0 - y, 1.0 + y
         res = b - Gr @ z
         rp = res - p + n
         c = GT @ y
@@ -321,7 +331,11 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         # of a feasible point; |y| <= 1, so for every z in the bounds
         # ||b - G z||_1 >= y.(b - G z) >= b.y - sum(max(upper c, lower c)).
         primal = float(np.sum(np.abs(res)))
-        bound = float(b @ y - np.sum(np.maximum(up * c, lo * c)))
+        yb, cb = y, c
+        if np.any(np.abs(y) > 1.0):             # rounding drift of y + lp = 1
+            yb = np.clip(y, -1.0, 1.0)
+            cb = GT @ yb
+        bound = float(b @ yb - np.sum(np.maximum(up * cb, lo * cb)))
         gap = (primal - bound) / (1.0 + abs(primal))
         if target is not None and bound >= target:
             return IpmResult(np.zeros(Z), bound, it - 1, gap, above_target=True,
@@ -353,6 +367,16 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
             q = (rp if residuals else 0.0) - t1 / lp + t2 / ln
             rhs = GT @ (q * Wt) - (rd if residuals else 0.0) - t3 / su + t4 / sl
             dz = solve(rhs)
+            # Iterative refinement: near the optimum Wt spans tens of orders
+            # of magnitude, and one solve can leave a residual of the normal
+            # equations that becomes dual infeasibility (the lower bound then
+            # stalls while the objective is already optimal).
+            scale = float(np.linalg.norm(rhs))
+            for _ in range(REFINEMENTS):
+                resid = rhs - GT @ (Wt * (Gr @ dz)) - E * dz
+                if not np.linalg.norm(resid) > REFINE_BELOW * scale:
+                    break
+                dz = dz + solve(resid)
             dy = (q - Gr @ dz) * Wt
             dp = (t1 + p * dy) / lp
             dn = (t2 - n * dy) / ln
@@ -409,6 +433,8 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         su = su - ap * dz
         sl = sl + ap * dz
         y = y + ad * dy
+        lp = lp - ad * dy
+        ln = ln + ad * dy
         wu = wu + ad * dwu
         wl = wl + ad * dwl
     # Stopped by a breakdown of the Newton system at the limit of precision,

@@ -2,6 +2,7 @@
 
 import json
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -30,13 +31,30 @@ def rng():
 def pytest_addoption(parser):
     parser.addoption("--full", action="store_true", default=False,
                      help="also run the slow checks (marked 'slow'; scripts/test.sh --full)")
+    parser.addoption("--hide-highspy", action="store_true", default=False,
+                     help="run as on a plain QGIS install: highspy cannot be imported, in "
+                          "this process and in the qgis_process runs it starts")
+
+
+HIDDEN_HIGHSPY = os.path.join(os.path.dirname(__file__), "no_highspy")
 
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: slower checks, run with --full")
+    config.addinivalue_line("markers", "highspy: needs highspy itself (skipped without it)")
+    if config.getoption("--hide-highspy"):
+        sys.modules["highspy"] = None                 # import highspy -> ImportError
+        os.environ["PYTHONPATH"] = os.pathsep.join(
+            p for p in (HIDDEN_HIGHSPY, os.environ.get("PYTHONPATH")) if p)
 
 
 def pytest_collection_modifyitems(config, items):
+    from rpcblock.core.lp import highspy_available
+    if not highspy_available():
+        no = pytest.mark.skip(reason="highspy is not installed (or hidden by --hide-highspy)")
+        for item in items:
+            if "highspy" in item.keywords:
+                item.add_marker(no)
     if config.getoption("--full"):
         return
     skip = pytest.mark.skip(reason="slow check: run scripts/test.sh --full")

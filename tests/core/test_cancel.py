@@ -95,6 +95,7 @@ def test_adaptive_stops_in_its_robust_and_its_least_squares_stage(scenario, stag
     assert (fractions[-1] <= 0.3) if stage == "huber" else (fractions[-1] >= 0.6)
 
 
+@pytest.mark.highspy
 def test_l1_is_interrupted_inside_a_linear_program(scenario):
     p, dem = scenario.problem, scenario.dem
     state, _ = initial_state(p, dem)

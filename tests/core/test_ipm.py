@@ -30,9 +30,10 @@ def test_same_optimum_as_highspy(block_program, bound):
     """Tight bounds (many active) and loose ones (few)."""
     _, _, G, b, pc = block_program
     lo, hi = np.full(G.shape[1], -bound), np.full(G.shape[1], bound)
-    a = lp.solve_l1(G, b, lo, hi, prefer="highspy")
+    # HiGHS is the reference: through highspy, or SciPy's copy without it.
+    a = lp.solve_l1(G, b, lo, hi, prefer="highspy" if lp.highspy_available() else "scipy")
     s = lp.solve_l1(G, b, lo, hi, prefer="structured", points=pc)
-    assert a.solver == "highspy" and s.solver == "structured-ipm"
+    assert a.solver in ("highspy", "scipy-highs") and s.solver == "structured-ipm"
     assert np.all(s.z >= lo - 1e-12) and np.all(s.z <= hi + 1e-12)
     # Within the tolerance the L1 refinement asks for (a relative gap of
     # 1e-6, proven by the method's own lower bound), never below the optimum;
@@ -46,6 +47,7 @@ def test_same_optimum_as_highspy(block_program, bound):
     assert s.objective < 0.99 * np.abs(b).sum()
 
 
+@pytest.mark.highspy
 def test_auto_picks_the_structured_method_for_large_programs(block_program, monkeypatch):
     _, _, G, b, pc = block_program
     lo, hi = np.full(G.shape[1], -1.0), np.full(G.shape[1], 1.0)
@@ -60,12 +62,13 @@ def test_l1_refinement_is_the_same_with_either_solver(block_program):
     segment at equal cost), so the two solvers must reach the same
     objective; with the polish, which is least squares, the same points."""
     sc, p, *_ = block_program
-    ra = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="highspy", precision=False))
+    ref = "highspy" if lp.highspy_available() else "scipy"
+    ra = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver=ref, precision=False))
     rs = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="structured",
                                                                  precision=False))
     assert rs.timings["solver"] == "structured-ipm"
     assert ra.history[-1]["objective"] == pytest.approx(rs.history[-1]["objective"], rel=1e-6)
-    ra = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="highspy", precision=False,
+    ra = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver=ref, precision=False,
                                                                  polish=True))
     rs = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="structured",
                                                                  precision=False, polish=True))

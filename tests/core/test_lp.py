@@ -21,6 +21,7 @@ def _problem():
     return G, b, z0
 
 
+@pytest.mark.highspy
 def test_l1_solution_ignores_outliers_with_both_solvers():
     G, b, z0 = _problem()
     lo, hi = np.full(4, -10.0), np.full(4, 10.0)

@@ -1,0 +1,83 @@
+"""A plain QGIS has no highspy: the L1 refinement then solves its programs
+with the structured interior point method (and SciPy's bundled HiGHS for the
+programs without point columns). On the L1 cases of the suite it must give
+HiGHS's results. The reference is HiGHS itself: through highspy when it is
+installed, through SciPy's copy of HiGHS otherwise."""
+
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rpcblock.core import lp
+from rpcblock.core.accuracy import check_accuracy
+from rpcblock.core.l1 import L1Settings, l1_refinement
+from rpcblock.core.planar import planar_adjustment
+from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
+from rpcblock.core.simulate.scenario import make_scenario
+
+
+def _spec(f):
+    s = f()
+    return replace(s, dems=tuple(d for d in s.dems if d.name != "fine"))
+
+
+@pytest.fixture(scope="module")
+def blocks():
+    return {"th1": generate(_spec(th1_like)), "zy3": generate(_spec(zy3_like))}
+
+
+REFERENCE = "highspy" if lp.highspy_available() else "scipy"
+
+
+def _blunders(prob, seed=42):
+    """5 % of the tie-point measurements moved by 20-100 px."""
+    rng = np.random.default_rng(seed)
+    tp = np.nonzero(prob.role[prob.obs_point] == 2)[0]
+    bad = rng.choice(tp, max(1, int(round(0.05 * tp.size))), replace=False)
+    size = rng.uniform(20, 100, bad.size) * rng.choice([-1, 1], bad.size)
+    angle = rng.uniform(0, 2 * np.pi, bad.size)
+    dirty = replace(prob, sample=prob.sample.copy(), line=prob.line.copy())
+    dirty.sample[bad] += size * np.cos(angle)
+    dirty.line[bad] += size * np.sin(angle)
+    return dirty
+
+
+# (block, GCPs, DEM, polish, blunders): the L1 cases of test_adjustment,
+# test_adaptive and the README's tables.
+CASES = [
+    ("th1", 8, "srtm_like", True, False),
+    ("th1", 8, "srtm_like", False, False),
+    ("th1", 0, "srtm_like", True, False),
+    ("th1", 8, "srtm_like", True, True),
+    ("zy3", 4, "aster_like", True, False),
+]
+
+
+@pytest.mark.parametrize("name,n_gcp,dem,polish,dirty", CASES)
+def test_without_highspy_the_l1_refinement_gives_highs_results(blocks, monkeypatch, name,
+                                                               n_gcp, dem, polish, dirty):
+    sc = make_scenario(subset(blocks[name], cameras=("NAD",)), n_gcp, dem)
+    prob = _blunders(sc.problem) if dirty else sc.problem
+    start = planar_adjustment(prob, sc.dem).state
+    ref = l1_refinement(prob, sc.dem, start, L1Settings(polish=polish, solver=REFERENCE))
+    monkeypatch.setitem(sys.modules, "highspy", None)          # import highspy -> ImportError
+    assert not lp.highspy_available()
+    got = l1_refinement(prob, sc.dem, start, L1Settings(polish=polish))
+    assert ref.converged and got.converged, (ref.reason, got.reason)
+    assert ref.timings["solver"] in ("highspy", "scipy-highs")
+    assert got.timings["solver"] == "structured-ipm"
+    # Every program's optimum is unique in its objective, not in its
+    # solution, so the sequences of programs may part slightly: the final
+    # objective agrees to 1e-4 and no program is refused by one solver only.
+    assert got.history[-1]["objective"] == pytest.approx(ref.history[-1]["objective"], rel=1e-4)
+    assert got.history[0]["lp_objective"] == pytest.approx(ref.history[0]["lp_objective"],
+                                                           rel=1e-6)
+    assert np.array_equal(got.flagged, ref.flagged)
+    a, b = check_accuracy(prob, ref.state), check_accuracy(prob, got.state)
+    # Same check-point accuracy: 1 % of it (the spread between two optimal
+    # L1 solutions of one program), or 3 cm after the least-squares polish.
+    tol = (lambda v: 0.03) if polish else (lambda v: 0.01 * v)
+    assert abs(b.rms_plane - a.rms_plane) <= tol(a.rms_plane), (a.rms_plane, b.rms_plane)
+    assert abs(b.rms_z - a.rms_z) <= tol(a.rms_z), (a.rms_z, b.rms_z)
