@@ -214,6 +214,17 @@ def check_surveyed_projections(models, meas, status, control, check):
                 "LINE_FIELD.")
 
 
+def _canonical_ids(values) -> np.ndarray:
+    """canonical_id of every value (a str array), computed once per distinct
+    value."""
+    values = np.asarray(values)
+    if values.dtype == object:
+        values = values.astype(str)
+    unique, inverse = np.unique(values, return_inverse=True)
+    canon = np.array([canonical_id(v) for v in unique.tolist()], dtype=object).astype(str)
+    return canon[inverse] if unique.size else np.array([], dtype=str)
+
+
 def admit(models: Dict[str, RpcModel], meas: Measurements, control=None, check=None,
           strict: bool = False) -> Intake:
     """Apply the intake policy (module docstring) to the inputs.
@@ -243,8 +254,8 @@ def admit(models: Dict[str, RpcModel], meas: Measurements, control=None, check=N
     if both:
         raise MeasurementError(f"Point '{both[0]}' is both a GCP and a check point"
                                + (f" (and {len(both) - 1} more)" if len(both) > 1 else "") + ".")
-    pid = np.array([canonical_id(p) for p in meas.point_id.tolist()], dtype=object).astype(str)
-    iid = np.array([canonical_id(i) for i in meas.image_id.tolist()], dtype=object).astype(str)
+    pid = _canonical_ids(meas.point_id)
+    iid = _canonical_ids(meas.image_id)
     source = Measurements(point_id=pid, image_id=iid, sample=meas.sample, line=meas.line,
                           row=meas.row)
     m = len(source)
@@ -274,7 +285,10 @@ def admit(models: Dict[str, RpcModel], meas: Measurements, control=None, check=N
             len(lost), tuple(lost[:FIRST])))
 
     # Duplicated (point, image) pairs.
-    key = np.char.add(np.char.add(pid, "\x00"), iid)
+    # One integer per (point, image) pair (np.unique codes), sorted.
+    _, pcode = np.unique(pid, return_inverse=True)
+    _, icode = np.unique(iid, return_inverse=True)
+    key = pcode.astype(np.int64) * (int(icode.max()) + 1 if m else 1) + icode
     order = np.argsort(key, kind="stable")
     ks = key[order]
     starts = np.nonzero(np.r_[True, ks[1:] != ks[:-1]])[0]
@@ -296,10 +310,20 @@ def admit(models: Dict[str, RpcModel], meas: Measurements, control=None, check=N
     note("conflicting duplicates (point@image measured twice at different pixels)",
          "all their rows excluded", conflicting)
 
-    # Outside the raster, outside the RPC's domain.
+    # Outside the raster, outside the RPC's domain. The rows of each image
+    # are found once (grouped by image), not by comparing every row with
+    # every image id.
     outside, beyond = [], []
-    for img, rpc in models.items():
-        sel = np.nonzero((iid == img) & (status == USED))[0]
+    codes, image_code = np.unique(iid, return_inverse=True)
+    by_image = np.argsort(image_code, kind="stable")
+    bounds = np.searchsorted(image_code[by_image], np.arange(codes.size + 1))
+    used_now = status == USED
+    for c, img in enumerate(codes.tolist()):
+        rpc = models.get(img)
+        if rpc is None:
+            continue
+        sel = by_image[bounds[c]:bounds[c + 1]]
+        sel = sel[used_now[sel]]
         if not sel.size:
             continue
         s, l = source.sample[sel], source.line[sel]
