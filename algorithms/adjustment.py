@@ -20,7 +20,7 @@ from ..core.lsq import Status, height_source
 from .base import RpcBlockAlgorithm
 from .compat import (FIELD_ANY, FLAG_ADVANCED, NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_VECTOR_POINT,
                      WKB_NOGEOMETRY, WKB_POINTZ)
-from .layers import id_text, find_field, make_fields, point_feature, read_dem, read_images, wgs84
+from .layers import id_text, find_field, make_fields, point_feature, read_dem, wgs84
 
 ROLE_NAMES = {Role.CONTROL: "control", Role.CHECK: "check", Role.TIE: "tie"}
 BIAS_MODELS = [BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE]
@@ -149,11 +149,11 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             self.OUTPUT_RESIDUALS, self.tr("Residuals per measurement"), optional=True))
         rpc = QgsProcessingParameterFolderDestination(
             self.OUTPUT_RPC_FOLDER, self.tr("Folder for refined RPCs (VRT and _RPC.TXT)"),
-            optional=True, createByDefault=False)
+            optional=True, createByDefault=True)
         self.addParameter(rpc)
         self.addParameter(QgsProcessingParameterFileDestination(
             self.OUTPUT_REPORT, self.tr("HTML report"), fileFilter="HTML files (*.html)",
-            optional=True, createByDefault=False))
+            optional=True, createByDefault=True))
         for key in self.RESULT_KEYS:
             self.addOutput(QgsProcessingOutputNumber(key, key))
 
@@ -232,22 +232,26 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
     def read_problem(self, parameters, context, feedback):
         """Problem and DEM from the common inputs, through the intake policy
         (``self.intake`` keeps what it left out)."""
-        models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context),
-                             feedback)
-        meas = self.read_measurements(parameters, context, feedback, allow_duplicates=True)
-        control = self.read_surveyed(parameters, self.GCPS, self.GCP_ID_FIELD,
-                                     self.GCP_HEIGHT_FIELD, context, feedback)
-        check = self.read_surveyed(parameters, self.CHECKPOINTS, self.CHECK_ID_FIELD,
-                                   self.CHECK_HEIGHT_FIELD, context, feedback)
+        with self.stage("reading the images"):
+            models = self.image_models(parameters, context, feedback)
+        with self.stage("reading the measurements"):
+            meas = self.read_measurements(parameters, context, feedback, allow_duplicates=True)
+        with self.stage("reading the GCPs and check points"):
+            control = self.read_surveyed(parameters, self.GCPS, self.GCP_ID_FIELD,
+                                         self.GCP_HEIGHT_FIELD, context, feedback)
+            check = self.read_surveyed(parameters, self.CHECKPOINTS, self.CHECK_ID_FIELD,
+                                       self.CHECK_HEIGHT_FIELD, context, feedback)
         strict = self.parameterAsBool(parameters, self.STRICT, context) \
             if self.parameterDefinition(self.STRICT) is not None else False
-        intake = self.run_core(admit, models, meas, control, check, strict)
+        with self.stage("intake"):
+            intake = self.run_core(admit, models, meas, control, check, strict)
         self.intake = intake
         for message in intake.warnings():
             feedback.pushWarning(message)
         models, meas, control, check = intake.models, intake.meas, intake.control, intake.check
-        dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),
-                       self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
+        with self.stage("reading the DEM"):
+            dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),
+                           self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
         model = BIAS_MODELS[self.parameterAsEnum(parameters, self.BIAS_MODEL, context)]
         n_gcp = len(control)
         model, message = supported_bias_model(model, n_gcp)
@@ -266,8 +270,9 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                 "cover and stays so.")
         for m in self.model_warnings:
             feedback.pushWarning(m)
-        problem = self.run_core(build_problem, models, meas, control, check, model,
-                                self.sigmas(parameters, context), allow_outside=True)
+        with self.stage("building the problem"):
+            problem = self.run_core(build_problem, models, meas, control, check, model,
+                                    self.sigmas(parameters, context), allow_outside=True)
         feedback.pushInfo(self.tr(
             "{} images, {} points ({} GCPs, {} check points), {} measurements").format(
                 problem.n_images, problem.n_points, len(control), len(check), problem.n_obs))
@@ -307,7 +312,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         if parameters.get(key) is None:
             return None, None, None
         fields = make_fields(spec)
-        sink, dest = self.parameterAsSink(parameters, key, context, fields, WKB_NOGEOMETRY,
+        sink, dest = self.output_sink(parameters, key, context, fields, WKB_NOGEOMETRY,
                                           QgsCoordinateReferenceSystem())
         return fields, sink, dest
 
@@ -339,24 +344,29 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         prms = per_point_rms(problem, result.residuals)
         n_img = problem.images_of_point()
         fields = make_fields(POINT_FIELDS)
-        sink, dest_points = self.parameterAsSink(parameters, self.OUTPUT_POINTS, context, fields,
+        sink, dest_points = self.output_sink(parameters, self.OUTPUT_POINTS, context, fields,
                                                  WKB_POINTZ, wgs84())
         sig = result.point_sigma
         intake = getattr(self, "intake", None)
         one_view = set(intake.one_view_checks) if intake is not None else set()
         source = height_source(problem, result)
         share = result.dem_share
+        batch = []
+        role_of = [ROLE_NAMES[Role(v)] for v in problem.role.tolist()]
         for k, pid in enumerate(problem.point_ids.tolist()):
             c = chk_index.get(pid)
-            vals = [pid, ROLE_NAMES[Role(problem.role[k])], float(state.lon[k]),
+            vals = [pid, role_of[k], float(state.lon[k]),
                     float(state.lat[k]), float(state.h[k]), int(n_img[k]), float(prms[k])]
             vals += [float(sig[k, i]) if sig is not None else None for i in range(3)]
             vals += [float(acc.dx[c]), float(acc.dy[c]), float(acc.dh[c])] if c is not None \
                 else [None, None, None]
             vals += [source[k], float(share[k]) if share is not None else None,
                      ONE_VIEW_ON_DEM if pid in one_view else ADJUSTED]
-            sink.addFeature(point_feature(fields, state.lon[k], state.lat[k], state.h[k], vals),
-                            QgsFeatureSink.Flag.FastInsert)
+            batch.append(point_feature(fields, state.lon[k], state.lat[k], state.h[k], vals))
+            if len(batch) == BATCH:
+                sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
+                batch = []
+        sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
         for pid, role, xyz, status in self.left_out_points():
             vals = [pid, role] + [float(v) if np.isfinite(v) else None for v in xyz] + [0] \
                 + [None] * 9 + [status]
@@ -396,18 +406,26 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             r = result.residuals
             named, amb = result.named(), result.unresolved()
             row_status = intake.row_status() if intake is not None else {}
-            for i in range(problem.n_obs):
+            # Whole columns converted at once, features added in batches:
+            # this table has one row per measurement (10^6 on large blocks).
+            role_of = [ROLE_NAMES[Role(v)] for v in problem.role.tolist()]
+            image_of = list(problem.image_ids)
+            pids = problem.point_ids.tolist()
+            columns = zip(problem.obs_point.tolist(), problem.obs_image.tolist(),
+                          problem.sample.tolist(), problem.line.tolist(), r[:, 0].tolist(),
+                          r[:, 1].tolist(), result.std_residual.tolist(),
+                          named.astype(int).tolist(), amb.astype(int).tolist(),
+                          problem.obs_row.tolist())
+            batch = []
+            for p, j, smp, lin, vs, vl, sr, nm, am, row in columns:
                 f = QgsFeature(fields)
-                p = problem.obs_point[i]
-                f.setAttributes([str(problem.point_ids[p]),
-                                 problem.image_ids[problem.obs_image[i]],
-                                 ROLE_NAMES[Role(problem.role[p])],
-                                 float(problem.sample[i]), float(problem.line[i]),
-                                 float(r[i, 0]), float(r[i, 1]),
-                                 float(result.std_residual[i]),
-                                 int(named[i]), int(amb[i]),
-                                 row_status.get(int(problem.obs_row[i]), USED)])
-                sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+                f.setAttributes([pids[p], image_of[j], role_of[p], smp, lin, vs, vl, sr, nm, am,
+                                 row_status.get(row, USED)])
+                batch.append(f)
+                if len(batch) == BATCH:
+                    sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
+                    batch = []
+            sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
             if intake is not None:
                 roles = {p: "control" for p in intake.control}
                 roles.update({p: "check" for p in intake.check})
@@ -495,6 +513,10 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                     else float(result.sigma0 * problem.sigmas.image_tp),
                     "SIGMA_DEM_M": result.sigma_dem})
         return out
+
+
+#: Features handed to a sink at once.
+BATCH = 20_000
 
 
 def problem_sigma_dem(alg, parameters, context):

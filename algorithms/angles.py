@@ -8,7 +8,7 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
 from ..core.angles import intersection_angles
 from .base import RpcBlockAlgorithm
 from .compat import WKB_NOGEOMETRY
-from .layers import make_fields, read_images
+from .layers import make_fields
 
 FIELDS = (("image_a", "str"), ("image_b", "str"), ("angle_deg", "float"), ("n_points", "int"))
 
@@ -44,12 +44,12 @@ class IntersectionAnglesAlgorithm(RpcBlockAlgorithm):
             self.addOutput(QgsProcessingOutputNumber(key, self.tr(label)))
 
     def process(self, parameters, context, feedback):
-        models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
+        models = self.image_models(parameters, context, feedback)
         meas = self.read_measurements(parameters, context, feedback)
         table = self.run_core(intersection_angles, models, meas.point_id, meas.image_id,
                               meas.sample, meas.line)
         fields = make_fields(FIELDS)
-        sink, dest = self.parameterAsSink(parameters, self.OUTPUT, context, fields,
+        sink, dest = self.output_sink(parameters, self.OUTPUT, context, fields,
                                           WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
         pairs = table.pairs()
         for a, b, ang, n in pairs:

@@ -1,18 +1,23 @@
 """Shared base of the rpcblock algorithms: translation, icon, common parameters
 and the conversion of core errors into Processing errors."""
 
+import contextlib
 import math
 import os
+import time
 
 from qgis.core import (QgsProcessingAlgorithm, QgsProcessingException,
                        QgsProcessingParameterEnum, QgsProcessingParameterFeatureSource,
-                       QgsProcessingParameterField, QgsProcessingParameterMultipleLayers,
-                       QgsProcessingParameterRasterLayer)
+                       QgsProcessingParameterField, QgsProcessingParameterFile,
+                       QgsProcessingParameterMultipleLayers, QgsProcessingParameterRasterLayer)
 from qgis.PyQt.QtCore import QCoreApplication
 from qgis.PyQt.QtGui import QIcon
 
 from ..core.errors import CancelledError, RpcBlockError
-from .compat import FIELD_ANY, FLAG_ADVANCED, SOURCE_FILE, SOURCE_RASTER, SOURCE_VECTOR_ANY
+from ..core.rpcformats import image_list
+from .compat import (FIELD_ANY, FILE_BEHAVIOR_FILE, FLAG_ADVANCED, SOURCE_FILE, SOURCE_RASTER,
+                     SOURCE_VECTOR_ANY)
+from .layers import read_images
 
 #: Files that travel with an input file and that rpcblock or GDAL write or
 #: read beside it (suffixes added to its path without extension, or to its
@@ -36,6 +41,7 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
               "tiepoints": "Tie points"}
 
     IMAGES = "IMAGES"
+    IMAGE_LIST = "IMAGE_LIST"
     MEASUREMENTS = "MEASUREMENTS"
     POINT_ID_FIELD = "POINT_ID_FIELD"
     IMAGE_ID_FIELD = "IMAGE_ID_FIELD"
@@ -71,10 +77,49 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
 
     def add_image_parameters(self):
         p = QgsProcessingParameterMultipleLayers(
-            self.IMAGES, self.tr("Images with RPCs"), layerType=SOURCE_RASTER)
+            self.IMAGES, self.tr("Images with RPCs"), layerType=SOURCE_RASTER, optional=True)
         p.setHelp(self.tr("Raster layers carrying RPCs (TIFF tags, _RPC.TXT or .RPB sidecar, "
                           "DIMAP, VRT). The image id is the file's base name without extension."))
         self.addParameter(p)
+        p = QgsProcessingParameterFile(
+            self.IMAGE_LIST, self.tr("Images from a list file or a folder (large blocks)"),
+            behavior=FILE_BEHAVIOR_FILE, optional=True,
+            fileFilter="Image lists (*.txt *.lst);;All files (*)")
+        p.setHelp(self.tr("Instead of, or besides, the image layers: a text file with one image "
+                          "path per line (relative to the file's folder), or a folder whose "
+                          "rasters are all taken. The RPCs are read through GDAL without "
+                          "loading QGIS layers, which is much faster for hundreds of images."))
+        self.add_advanced(p)
+
+    def image_sources(self, parameters, context):
+        """(paths, folder rasters): the image files of IMAGES and IMAGE_LIST,
+        and those of them found by listing a folder (which may hold other
+        rasters)."""
+        sources, from_folder = [], set()
+        if parameters.get(self.IMAGES) not in (None, "", []):
+            sources = [layer.source() for layer in
+                       self.parameterAsLayerList(parameters, self.IMAGES, context)]
+        listed = parameters.get(self.IMAGE_LIST) \
+            if self.parameterDefinition(self.IMAGE_LIST) is not None else None
+        if listed not in (None, ""):
+            path = self.parameterAsFile(parameters, self.IMAGE_LIST, context)
+            try:
+                paths, folder = image_list(path)
+            except RpcBlockError as exc:
+                raise QgsProcessingException(f"{self.IMAGE_LIST}: {exc}") from None
+            sources += paths
+            if folder:
+                from_folder.update(paths)
+        if not sources:
+            raise QgsProcessingException(self.tr(
+                "No image given: choose image layers (IMAGES) or a list file or folder of "
+                "images (IMAGE_LIST)."))
+        return sources, from_folder
+
+    def image_models(self, parameters, context, feedback=None):
+        """RPC models of the images of IMAGES and IMAGE_LIST, by image id."""
+        sources, from_folder = self.image_sources(parameters, context)
+        return read_images(sources, feedback, skip_without_rpc=from_folder)
 
     def add_measurement_parameters(self):
         p = QgsProcessingParameterFeatureSource(
@@ -99,7 +144,6 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
                      self.tr("Corner of first pixel = (0, 0), centre (0.5, 0.5) (GDAL, QGIS)")],
             defaultValue=0)
         conv.setHelp(self.tr(PIXEL_HELP))
-        conv.setFlags(conv.flags() | FLAG_ADVANCED)
         self.addParameter(conv)
 
     def add_dem_parameters(self):
@@ -122,6 +166,7 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         """Run :meth:`process`; an unexpected exception (a bug, a full disk)
         becomes a Processing error that says what failed, its traceback goes
         to the "rpcblock" tab of the message log, not to the user."""
+        self.timings = {}
         try:
             return self.process(parameters, context, feedback)
         except QgsProcessingException:
@@ -140,6 +185,38 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         """The algorithm's work (subclasses)."""
         raise NotImplementedError
 
+    def output_sink(self, parameters, name, context, fields, geometry_type, crs):
+        """parameterAsSink, with integers written as integers in CSV files
+        (GDAL's CSV driver quotes a number of an integer field by default,
+        and QGIS then reads the column as text)."""
+        options = []
+        dest = parameters.get(name)
+        target = getattr(dest, "sink", None)
+        target = target.staticValue() if target is not None else dest
+        if str(target or "").lower().endswith(".csv"):
+            options = ["STRING_QUOTING=IF_NEEDED"]
+        return self.parameterAsSink(parameters, name, context, fields, geometry_type, crs,
+                                    layerOptions=options)
+
+    @contextlib.contextmanager
+    def stage(self, name):
+        """Time the enclosed work as stage ``name`` (seconds, wall clock)."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            timings = getattr(self, "timings", None)
+            if timings is None:
+                timings = self.timings = {}
+            timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
+
+    def push_timings(self, feedback):
+        """One log line with the time of every stage, in their order."""
+        timings = getattr(self, "timings", None) or {}
+        if timings:
+            feedback.pushInfo("Timing: " + ", ".join(f"{k} {v:.2f} s"
+                                                     for k, v in timings.items()))
+
     # ------------------------------------------------------- guards
     #: Folder outputs that receive <image id>.vrt and _RPC.TXT files: they
     #: must not be a folder of the input images.
@@ -156,6 +233,8 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         if not ok:
             return ok, message
         try:
+            if self.parameterDefinition(self.IMAGE_LIST) is not None:
+                self.image_sources(parameters, context)        # some image given
             self.check_numbers(parameters, context)
             self.check_output_paths(parameters, context)
         except QgsProcessingException as exc:
@@ -225,6 +304,11 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
             try:
                 if kind == "multilayer" and d.layerType() == SOURCE_FILE:
                     sources = self.parameterAsFileList(parameters, d.name(), context)
+                elif d.name() in (self.IMAGES, self.IMAGE_LIST):
+                    if d.name() == self.IMAGE_LIST and parameters.get(self.IMAGES) not in \
+                            (None, "", []):
+                        continue                   # listed with IMAGES
+                    sources = self.image_sources(parameters, context)[0]
                 elif kind == "multilayer":
                     sources = [layer.source() for layer in
                                self.parameterAsLayerList(parameters, d.name(), context)]
@@ -246,7 +330,7 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
                 for suffix in SIDECARS:
                     files.setdefault(base + suffix, d.name() + " (sidecar)")
                 files.setdefault(real + ".aux.xml", d.name() + " (sidecar)")
-                if kind == "multilayer" and d.name() == self.IMAGES:
+                if d.name() in (self.IMAGES, self.IMAGE_LIST):
                     image_folders.add(os.path.dirname(real))
         return files, image_folders
 

@@ -32,6 +32,9 @@ FIELD_ANY = _pick(Qgis, "ProcessingFieldParameterDataType", "Any",
 FIELD_NUMERIC = _pick(Qgis, "ProcessingFieldParameterDataType", "Numeric",
                       lambda: QgsProcessingParameterField.DataType.Numeric)
 WKB_POINTZ = _pick(Qgis, "WkbType", "PointZ", lambda: QgsWkbTypes.Type.PointZ)
+REQUEST_NO_GEOMETRY = _pick(Qgis, "FeatureRequestFlag", "NoGeometry",
+                            lambda: __import__("qgis.core", fromlist=["QgsFeatureRequest"])
+                            .QgsFeatureRequest.Flag.NoGeometry)
 WKB_NOGEOMETRY = _pick(Qgis, "WkbType", "NoGeometry", lambda: QgsWkbTypes.Type.NoGeometry)
 WKB_LINESTRING = _pick(Qgis, "WkbType", "LineString", lambda: QgsWkbTypes.Type.LineString)
 FLAG_ADVANCED = _pick(Qgis, "ProcessingParameterFlag", "Advanced",
@@ -41,6 +44,10 @@ FLAG_ADVANCED = _pick(Qgis, "ProcessingParameterFlag", "Advanced",
 FILE_FOLDER = _pick(Qgis, "ProcessingFileParameterBehavior", "Folder",
                     lambda: __import__("qgis.core", fromlist=["QgsProcessingParameterFile"])
                     .QgsProcessingParameterFile.Behavior.Folder)
+FILE_BEHAVIOR_FILE = _pick(Qgis, "ProcessingFileParameterBehavior", "File",
+                           lambda: __import__("qgis.core",
+                                              fromlist=["QgsProcessingParameterFile"])
+                           .QgsProcessingParameterFile.Behavior.File)
 
 if Qgis.versionInt() >= 33800:
     from qgis.PyQt.QtCore import QMetaType

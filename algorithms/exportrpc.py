@@ -11,7 +11,7 @@ from qgis.core import (QgsProcessingException, QgsProcessingOutputNumber,
 from ..core.export import export_refined
 from .base import RpcBlockAlgorithm
 from .compat import SOURCE_VECTOR_ANY
-from .layers import id_text, read_images
+from .layers import id_text
 
 PARAM_FIELDS = ("e0", "e1", "e2", "f0", "f1", "f2")
 
@@ -97,7 +97,7 @@ class ExportRpcAlgorithm(RpcBlockAlgorithm):
                                                  self.tr("Largest fit error (pixels)")))
 
     def process(self, parameters, context, feedback):
-        models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
+        models = self.image_models(parameters, context, feedback)
         table = self.parameterAsSource(parameters, self.IMAGE_PARAMS, context)
         names = table.fields().names()
         missing = [f for f in ("image_id",) + PARAM_FIELDS if f not in names]

@@ -165,7 +165,8 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
         problem, dem = self.read_problem(parameters, context, feedback)
         steps.setCurrentStep(1)
         steps.pushInfo(self.tr("Ray tracing onto the DEM"))
-        state, est = self.run_core(initial_state, problem, dem)
+        with self.stage("ray tracing"):
+            state, est = self.run_core(initial_state, problem, dem)
         domain_warnings = self.report_domain(problem, est, steps)
         if steps.isCanceled():
             raise QgsProcessingException(self.tr("Cancelled."))
@@ -215,13 +216,17 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                 return l1_refinement(problem, dem, planar.state, l1,
                                      progress=self.progress_callback(steps, 50, 50),
                                      exclude=exclude)
-        if self.parameterAsBool(parameters, self.REMOVE_BLUNDERS, context):
-            result = self.run_core(remove_blunders, problem, adjust)
-        else:
-            result = self.run_core(adjust, None)
+        with self.stage("adjustment"):
+            if self.parameterAsBool(parameters, self.REMOVE_BLUNDERS, context):
+                result = self.run_core(remove_blunders, problem, adjust)
+            else:
+                result = self.run_core(adjust, None)
         result = result.with_warnings(first=domain_warnings)
         steps.setCurrentStep(4)
-        return self.write_outputs(parameters, context, feedback, problem, result)
+        with self.stage("writing the outputs"):
+            out = self.write_outputs(parameters, context, feedback, problem, result)
+        self.push_timings(feedback)
+        return out
 
     def warn_without_highspy(self, feedback):
         if not highspy_available():

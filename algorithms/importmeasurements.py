@@ -106,7 +106,7 @@ class ImportMeasurementsAlgorithm(RpcBlockAlgorithm):
         convention = FORMAT_CONVENTION[fmt] if choice == 0 else PixelConvention(choice - 1)
         s, l = to_rpc_pixels(imported.sample, imported.line, convention)
         fields = make_fields(FIELDS)
-        sink, dest = self.parameterAsSink(parameters, self.OUTPUT, context, fields,
+        sink, dest = self.output_sink(parameters, self.OUTPUT, context, fields,
                                           WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
         for k in range(imported.point_id.size):
             f = QgsFeature(fields)

@@ -2,32 +2,38 @@
 
 import os
 
+import numpy as np
 from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature,
-                       QgsField, QgsFields, QgsGeometry, QgsPoint, QgsProcessingException)
+                       QgsFeatureRequest, QgsField, QgsFields, QgsGeometry, QgsPoint,
+                       QgsProcessingException)
 
 from ..core.dem import Dem, VerticalReference
 from ..core.errors import RpcBlockError
 from ..core.intake import canonical_id
 from ..core.measurements import Measurements
 from ..core.rpc import PixelConvention, image_id_from_path, read_rpc, to_rpc_pixels
-from .compat import FIELD_DOUBLE, FIELD_INT, FIELD_STRING
+from .compat import FIELD_DOUBLE, FIELD_INT, FIELD_STRING, REQUEST_NO_GEOMETRY
 
 WGS84 = "EPSG:4326"
 
 
-def read_images(layers, feedback=None):
-    """RPC models of raster layers, keyed by image id (file base name).
+def read_images(layers, feedback=None, skip_without_rpc=()):
+    """RPC models of raster layers or files (paths), keyed by image id (file
+    base name), read through GDAL.
 
     The same file given twice is used once (a warning when ``feedback`` is
-    given).
+    given). Files in ``skip_without_rpc`` (the rasters found in an image
+    folder) that have no RPCs are skipped with a warning; any other raster
+    without RPCs is an error.
 
     Raises QgsProcessingException on a raster without RPCs or two different
     files with the same image id.
     """
     models = {}
     twice = []
+    skipped = []
     for layer in layers:
-        source = layer.source()
+        source = layer if isinstance(layer, str) else layer.source()
         image_id = image_id_from_path(source)
         if image_id in models:
             if os.path.realpath(models[image_id].source) == os.path.realpath(source.split("|")[0]):
@@ -39,7 +45,13 @@ def read_images(layers, feedback=None):
         try:
             models[image_id] = read_rpc(source, image_id)
         except RpcBlockError as exc:
+            if source in skip_without_rpc:
+                skipped.append(os.path.basename(source))
+                continue
             raise QgsProcessingException(str(exc)) from None
+    if skipped and feedback is not None:
+        feedback.pushWarning(f"{len(skipped)} raster(s) of the image folder without RPCs "
+                             f"skipped: {', '.join(skipped[:5])}")
     if not models:
         raise QgsProcessingException("No image given.")
     if twice and feedback is not None:
@@ -80,15 +92,32 @@ def read_measurements(source, point_field, image_field, sample_field, line_field
         raise QgsProcessingException(
             f"The sample and line fields are the same field, '{sample_field}'; give the column "
             "and the row fields.")
-    pid, iid, s, l, rows = [], [], [], [], []
-    for k, f in enumerate(source.getFeatures()):
-        if feedback is not None and feedback.isCanceled():
+    # Only the four columns, no geometry, ids converted once per distinct
+    # value: the loop runs once per row (10^6 rows for large blocks).
+    request = QgsFeatureRequest()
+    request.setFlags(REQUEST_NO_GEOMETRY)
+    columns = [names.index(f) for f in (point_field, image_field, sample_field, line_field)]
+    request.setSubsetOfAttributes(columns)
+    ip, ii, isa, il = columns
+    ids = {}
+    pid, iid, s, l = [], [], [], []
+    for k, f in enumerate(source.getFeatures(request)):
+        if k % 10000 == 0 and feedback is not None and feedback.isCanceled():
             raise QgsProcessingException("Cancelled while reading the measurements.")
-        pid.append(id_text(f[point_field]))
-        iid.append(id_text(f[image_field]))
-        s.append(_value(f[sample_field]))
-        l.append(_value(f[line_field]))
-        rows.append(k + 1)
+        a = f.attributes()
+        for value, out in ((a[ip], pid), (a[ii], iid)):
+            try:
+                text = ids[value]
+            except (KeyError, TypeError):
+                text = id_text(value)
+                try:
+                    ids[value] = text
+                except TypeError:         # an unhashable value
+                    pass
+            out.append(text)
+        s.append(_value(a[isa]))
+        l.append(_value(a[il]))
+    rows = np.arange(1, len(pid) + 1)
     try:
         meas = Measurements.from_rows(pid, iid, s, l, rows, source="measurements",
                                       allow_duplicates=allow_duplicates)

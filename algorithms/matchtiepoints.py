@@ -9,7 +9,7 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
 from ..core.matching import MatchSettings, match_block
 from .base import RpcBlockAlgorithm
 from .compat import NUMBER_DOUBLE, NUMBER_INTEGER, WKB_NOGEOMETRY, WKB_POINTZ
-from .layers import make_fields, point_feature, read_dem, read_images, wgs84
+from .layers import make_fields, point_feature, read_dem, wgs84
 
 MEASUREMENT_FIELDS = (("point_id", "str"), ("image_id", "str"), ("sample", "float"),
                       ("line", "float"), ("score", "float"))
@@ -70,7 +70,7 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
         self.addOutput(QgsProcessingOutputNumber(self.N_MEASUREMENTS, self.tr("Measurements")))
 
     def process(self, parameters, context, feedback):
-        models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context), feedback)
+        models = self.image_models(parameters, context, feedback)
         dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),
                        self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
         settings = MatchSettings(
@@ -89,7 +89,7 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
         feedback.pushInfo(self.tr("Tie points by number of images: {}").format(
             ", ".join(f"{n}: {int(c)}" for n, c in enumerate(hist) if c)))
         fields = make_fields(MEASUREMENT_FIELDS)
-        sink, dest = self.parameterAsSink(parameters, self.OUTPUT_MEASUREMENTS, context, fields,
+        sink, dest = self.output_sink(parameters, self.OUTPUT_MEASUREMENTS, context, fields,
                                           WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
         for k in range(imp.point_id.size):
             f = QgsFeature(fields)
@@ -104,7 +104,7 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
             est = self.run_core(trace_points, models, imp.point_id, imp.image_id, imp.sample,
                                 imp.line, dem)
             fields = make_fields(TRACK_FIELDS)
-            sink, tdest = self.parameterAsSink(parameters, self.OUTPUT_TIE_POINTS, context,
+            sink, tdest = self.output_sink(parameters, self.OUTPUT_TIE_POINTS, context,
                                                fields, WKB_POINTZ, wgs84())
             n_img = dict(zip(*np.unique(imp.point_id, return_counts=True)))
             for k, pid in enumerate(est.point_id.tolist()):

@@ -13,7 +13,7 @@ from ..core.export import Staging
 from ..core.ortho import dem_cover, orthorectify
 from .base import RpcBlockAlgorithm
 from .compat import FILE_FOLDER, NUMBER_DOUBLE
-from .layers import read_dem, read_images
+from .layers import read_dem
 
 RESAMPLING = ["near", "bilinear", "cubic"]
 
@@ -64,7 +64,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
         self.addOutput(QgsProcessingOutputNumber(self.N_IMAGES, self.tr("Orthoimages written")))
 
     def process(self, parameters, context, feedback):
-        models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
+        models = self.image_models(parameters, context, feedback)
         rpc_folder = self.parameterAsFile(parameters, self.RPC_FOLDER, context)
         if rpc_folder:
             from ..core.rpc import read_rpc

@@ -6,7 +6,7 @@ from qgis.core import (QgsFeatureSink, QgsProcessingOutputNumber, QgsProcessingP
 from ..core.raytrace import RayTraceSettings, TraceStatus, trace_points
 from .base import PIXEL_HELP, RpcBlockAlgorithm
 from .compat import FLAG_ADVANCED, NUMBER_DOUBLE, WKB_POINTZ
-from .layers import make_fields, point_feature, read_dem, read_images, wgs84
+from .layers import make_fields, point_feature, read_dem, wgs84
 
 FIELDS = (("point_id", "str"), ("lon", "float"), ("lat", "float"), ("h", "float"),
           ("n_images", "int"), ("spread_m", "float"))
@@ -54,7 +54,7 @@ class RayTraceAlgorithm(RpcBlockAlgorithm):
             self.N_FAILED, self.tr("Measurements whose ray missed the DEM")))
 
     def process(self, parameters, context, feedback):
-        models = read_images(self.parameterAsLayerList(parameters, self.IMAGES, context))
+        models = self.image_models(parameters, context, feedback)
         meas = self.read_measurements(parameters, context, feedback)
         dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),
                        self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
@@ -76,7 +76,7 @@ class RayTraceAlgorithm(RpcBlockAlgorithm):
                 "Point '{}' in image '{}' lies far outside the RPC's domain (extrapolated)").format(
                     meas.point_id[k], meas.image_id[k]))
         fields = make_fields(FIELDS)
-        sink, dest = self.parameterAsSink(parameters, self.OUTPUT, context, fields, WKB_POINTZ,
+        sink, dest = self.output_sink(parameters, self.OUTPUT, context, fields, WKB_POINTZ,
                                           wgs84())
         written = 0
         for k, pid in enumerate(est.point_id):

@@ -67,6 +67,10 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
         dems = QgsProcessingParameterEnum(
             self.DEMS, self.tr("Reference DEMs to write"), options=DEM_LABELS, allowMultiple=True,
             defaultValue=[0, 1, 2], optional=True)
+        # Check boxes, so that the dialog shows which are chosen (a combo box
+        # says only "3 options selected").
+        for p in (self.parameterDefinition(self.CAMERAS), dems):
+            p.setMetadata({"widget_wrapper": {"useCheckBoxes": True, "columns": 3}})
         dems.setHelp(self.tr("fine: 1/3\" (~10 m) grid, 0.5 m noise; SRTM-like: 3\" (~90 m), "
                              "bias, tilt and 3.5 m correlated noise; ASTER-like: 1\" (~30 m), "
                              "6 m noise. All heights above the WGS84 ellipsoid."))

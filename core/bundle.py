@@ -147,9 +147,9 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
                 f"under intersection angles below {settings.min_angle:g} degrees (smallest "
                 f"{worst:.4f}, median {median:.4f} degrees) or with an ill-conditioned normal "
                 f"block; fewer than {MIN_INTERSECTED:.0%} can be intersected, too few to fix the "
-                "images. Their heights are not observable: use the adaptive method (METHOD 3, "
-                "3D points with DEM heights as observations), or the planar methods, which "
-                "take heights from the DEM.")
+                "images. Their heights are not observable: use the adaptive method (Geo-position "
+                "with Method \"Adaptive\", METHOD 3 in scripts: 3D points with DEM heights as "
+                "observations), or the planar adjustment, which takes heights from the DEM.")
         ids = problem.point_ids[weak]
         warnings.append(
             f"{n_weak} of {n_free} tie/check points are seen under intersection angles below "

@@ -190,3 +190,42 @@ def write_rpc_vrt(path: str, metadata: dict, width: int, height: int,
                 f'  <Metadata domain="RPC">\n{items}  </Metadata>\n{bands}</VRTDataset>\n')
     os.replace(tmp, path)
     return path
+
+
+#: File name endings of rasters that may carry RPCs, looked for in an image
+#: folder (compared without regard to case). Sidecars (_RPC.TXT, .RPB,
+#: .geom, .aux.xml) belong to their raster and are not images of their own.
+IMAGE_ENDINGS = (".tif", ".tiff", ".vrt", ".ntf", ".nitf", ".jp2", ".img")
+
+
+def image_list(path: str) -> tuple:
+    """The image files named by ``path``: every raster of a folder (sorted by
+    name, not recursive), or the lines of a text file (one path per line;
+    blank lines and lines starting with '#' skipped; relative paths are
+    relative to the list file's folder).
+
+    Returns (paths, from_folder). Raises RpcError when the folder holds no
+    raster, or when a line of the list names no file (the message gives the
+    line number)."""
+    if os.path.isdir(path):
+        names = sorted(n for n in os.listdir(path)
+                       if n.lower().endswith(IMAGE_ENDINGS)
+                       and os.path.isfile(os.path.join(path, n)))
+        if not names:
+            raise RpcError(f"The image folder {path} holds no raster (looked for "
+                           f"{', '.join(IMAGE_ENDINGS)}).")
+        return [os.path.join(path, n) for n in names], True
+    base = os.path.dirname(os.path.abspath(path))
+    out = []
+    with open(path, encoding="utf-8-sig") as f:
+        for number, line in enumerate(f, 1):
+            line = line.strip()
+            if not line or line.startswith("#"):
+                continue
+            p = line if os.path.isabs(line) else os.path.join(base, line)
+            if not os.path.isfile(p):
+                raise RpcError(f"Image list {path}, line {number}: no file {line}.")
+            out.append(p)
+    if not out:
+        raise RpcError(f"The image list {path} names no image.")
+    return out, False

@@ -431,3 +431,67 @@ def test_ids_and_fields_as_other_tools_write_them(provider, nadir_block, tmp_pat
     for k in ("RMS_PLANE", "RMS_Z", "RMS_PX"):
         assert res[k] == pytest.approx(tidy[k], rel=1e-9), k
     assert res["N_ANOMALIES"] == 0
+
+
+def test_images_from_a_folder_or_a_list_file_give_the_layers_result(provider, nadir_block,
+                                                                     tmp_path):
+    """IMAGE_LIST (a folder, or a text file of relative paths) reads the RPCs
+    through GDAL without QGIS layers: the same run as with IMAGES. A raster
+    without RPCs in the folder is skipped with a warning; a list line naming
+    no file is an error with its line number."""
+    import shutil
+
+    import processing
+    from qgis.core import QgsProcessingException
+    base = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=0))
+    folder = tmp_path / "imgs"
+    shutil.copytree(os.path.join(nadir_block["folder"], "images"), folder)
+    shutil.copy(nadir_block["dem"], folder / "a_dem_without_rpc.tif")
+    listing = tmp_path / "list" / "images.txt"
+    listing.parent.mkdir()
+    listing.write_text("# the block\n\n" + "\n".join(
+        os.path.relpath(p, listing.parent) for p in nadir_block["images"]) + "\n")
+    for k, source in enumerate((str(folder), str(listing))):
+        out = tmp_path / f"run{k}"
+        out.mkdir()
+        p = _params(nadir_block, out, METHOD=0, IMAGE_LIST=source)
+        del p["IMAGES"]
+        res = processing.run("rpcblock:geoposition", p)
+        for k in ("RMS_PLANE", "RMS_Z", "RMS_PX", "ITERATIONS"):
+            assert res[k] == base[k], (source, k)
+    listing.write_text(listing.read_text() + "missing.tif\n")
+    p = _params(nadir_block, tmp_path, METHOD=0, IMAGE_LIST=str(listing))
+    del p["IMAGES"]
+    with pytest.raises(QgsProcessingException, match=r"line 7: no file missing\.tif"):
+        processing.run("rpcblock:geoposition", p)
+    p = _params(nadir_block, tmp_path, METHOD=0)
+    del p["IMAGES"]
+    with pytest.raises(QgsProcessingException, match="No image given"):
+        processing.run("rpcblock:geoposition", p)
+
+
+def test_csv_outputs_write_integers_as_integers(provider, nadir_block, tmp_path):
+    """GDAL's CSV driver quotes the numbers of integer fields unless told
+    otherwise, and QGIS then reads those columns back as text."""
+    import csv
+
+    import processing
+    from qgis.core import QgsVectorLayer
+    res = processing.run("rpcblock:geoposition", _params(
+        nadir_block, tmp_path, METHOD=0, OUTPUT_POINTS=str(tmp_path / "p.csv"),
+        OUTPUT_IMAGES=str(tmp_path / "i.csv"), OUTPUT_RESIDUALS=str(tmp_path / "r.csv")))
+    for key, name, ints in (("OUTPUT_IMAGES", "i.csv", ("n_measurements", "converged")),
+                            ("OUTPUT_RESIDUALS", "r.csv", ("flagged", "unresolved")),
+                            ("OUTPUT_POINTS", "p.csv", ("n_images",))):
+        text = (tmp_path / name).read_text()
+        header = next(csv.reader([text.splitlines()[0]]))
+        first = text.splitlines()[1].split(",")
+        for field in ints:
+            assert not first[header.index(field)].startswith('"'), (name, field)
+        layer = QgsVectorLayer(f"file://{tmp_path / name}?type=csv&detectTypes=yes"
+                               "&geomType=none", "t", "delimitedtext")
+        assert layer.isValid()
+        for field in ints:
+            f = layer.fields().field(field)
+            assert f.isNumeric() and f.typeName().lower().startswith("int"), (name, field,
+                                                                             f.typeName())

@@ -1,0 +1,142 @@
+#!/usr/bin/env python3
+"""The path users take on a large block: ``qgis_process.bin run
+rpcblock:geoposition`` with the images given as a folder (IMAGE_LIST), against
+the core-only time of the same job in this process.
+
+The job: read the RPCs of every image and the measurement table written by
+the simulator, admit them (intake), build the problem, adjust (METHOD, default
+0 planar) and compute the check-point accuracy. The core-only run reads the
+files with GDAL and numpy; the qgis_process run also starts QGIS, reads the
+table and the point layers through QGIS, and writes the adjusted points, the
+image parameters and the residuals (GeoPackage). Both must give the same
+check-point RMS.
+
+Usage:
+  .venv/bin/python bench/qgis_process_scale.py --images 1000 --points 100000
+  .venv/bin/python bench/qgis_process_scale.py --images 4 --points 250000 --views 4
+Ends with one JSON line: seconds of both, their ratio (the target is at most
+1.3), the measurements, and the stage times read from the qgis_process log.
+"""
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _surveyed(path):
+    """{point_id: (lon, lat, h)} of a simulator point layer (GPKG, EPSG:4326)."""
+    from osgeo import ogr
+    ds = ogr.Open(path)
+    out = {}
+    for f in ds.GetLayer(0):
+        g = f.GetGeometryRef()
+        out[str(f.GetField("point_id"))] = (g.GetX(), g.GetY(), float(f.GetField("height")))
+    return out
+
+
+def core_job(folder, method):
+    """The job without QGIS; returns (seconds, check-point RMS plane, RMS z)."""
+    from rpcblock.core.accuracy import check_accuracy
+    from rpcblock.core.block import BiasModel, Sigmas, build_problem
+    from rpcblock.core.dem import Dem, VerticalReference
+    from rpcblock.core.intake import admit
+    from rpcblock.core.measurements import Measurements
+    from rpcblock.core.planar import PlanarSettings, planar_adjustment
+    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.rpcformats import image_list
+
+    t0 = time.perf_counter()
+    paths, _ = image_list(os.path.join(folder, "images"))
+    models = {m.image_id: m for m in (read_rpc(p) for p in paths)}
+    data = np.genfromtxt(os.path.join(folder, "measurements.csv"), delimiter=",", names=True,
+                         dtype=None, encoding="utf-8")
+    meas = Measurements.from_rows([str(v) for v in data["point_id"]],
+                                  [str(v) for v in data["image_id"]], data["sample"],
+                                  data["line"], allow_duplicates=True)
+    control = _surveyed(os.path.join(folder, "gcps.gpkg"))
+    check = _surveyed(os.path.join(folder, "checkpoints.gpkg"))
+    intake = admit(models, meas, control, check, False)
+    dem = Dem.open(os.path.join(folder, "dems", "srtm_like.tif"), VerticalReference.ELLIPSOID)
+    problem = build_problem(intake.models, intake.meas, intake.control, intake.check,
+                            BiasModel.AFFINE, Sigmas(), allow_outside=True)
+    if method == 0:
+        result = planar_adjustment(problem, dem, PlanarSettings())
+    else:
+        from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
+        result = adaptive_adjustment(problem, dem, AdaptiveSettings(sigma_dem=5.0))
+    acc = check_accuracy(problem, result.state)
+    return time.perf_counter() - t0, acc.rms_plane, acc.rms_z, problem.n_obs
+
+
+def qgis_job(folder, method, out):
+    env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
+    cmd = ["/usr/bin/qgis_process.bin", "--json", "run", "rpcblock:geoposition", "--",
+           f"IMAGE_LIST={os.path.join(folder, 'images')}",
+           f"MEASUREMENTS={os.path.join(folder, 'measurements.csv')}",
+           f"GCPS={os.path.join(folder, 'gcps.gpkg')}",
+           f"CHECKPOINTS={os.path.join(folder, 'checkpoints.gpkg')}",
+           f"DEM={os.path.join(folder, 'dems', 'srtm_like.tif')}", "DEM_VERTICAL=0",
+           "DEM_SIGMA=5", f"METHOD={method}",
+           f"OUTPUT_POINTS={os.path.join(out, 'points.gpkg')}",
+           f"OUTPUT_IMAGES={os.path.join(out, 'images.gpkg')}",
+           f"OUTPUT_RESIDUALS={os.path.join(out, 'residuals.gpkg')}"]
+    t0 = time.perf_counter()
+    run = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if run.returncode != 0:
+        sys.exit(f"qgis_process failed ({run.returncode}):\n{run.stdout[-3000:]}\n"
+                 f"{run.stderr[-3000:]}")
+    doc = json.loads(run.stdout[run.stdout.index("{"):])
+    stages = {}
+    for line in doc.get("log", {}).get("info", []):
+        if line.startswith("Timing: "):
+            for part in line[len("Timing: "):].split(", "):
+                m = re.match(r"(.*) ([0-9.]+) s$", part)
+                if m:
+                    stages[m.group(1)] = float(m.group(2))
+    return seconds, doc["results"], stages
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--images", type=int, default=1000)
+    ap.add_argument("--points", type=int, default=100_000)
+    ap.add_argument("--method", type=int, default=0, choices=(0, 3),
+                    help="0 planar (default), 3 adaptive")
+    ap.add_argument("--keep", help="write the block into this folder and keep it")
+    args = ap.parse_args(argv)
+    from rpcblock.core.simulate.block import generate, large_block
+    from rpcblock.core.simulate.output import write_block
+
+    folder = args.keep or tempfile.mkdtemp(prefix="rpcblock-qp-")
+    t0 = time.perf_counter()
+    if not os.path.exists(os.path.join(folder, "measurements.csv")):
+        write_block(generate(large_block(args.images, args.points)), folder)
+    t_sim = time.perf_counter() - t0
+    t_core, rms_plane, rms_z, n_obs = core_job(folder, args.method)
+    out = tempfile.mkdtemp(prefix="rpcblock-qp-out-")
+    t_qgis, results, stages = qgis_job(folder, args.method, out)
+    n_images = len(os.listdir(os.path.join(folder, "images")))
+    print(f"{n_images} images, {n_obs} measurements: core {t_core:.1f} s, qgis_process "
+          f"{t_qgis:.1f} s (ratio {t_qgis / t_core:.2f}); check points plane {rms_plane:.3f} / "
+          f"{results['RMS_PLANE']:.3f} m")
+    print(json.dumps({"images": n_images, "measurements": int(n_obs), "method": args.method,
+                      "simulate_s": round(t_sim, 1), "core_s": round(t_core, 2),
+                      "qgis_process_s": round(t_qgis, 2), "ratio": round(t_qgis / t_core, 3),
+                      "rms_plane_core_m": round(rms_plane, 4),
+                      "rms_plane_qgis_m": round(results["RMS_PLANE"], 4),
+                      "rms_z_core_m": round(rms_z, 4), "rms_z_qgis_m": round(results["RMS_Z"], 4),
+                      "qgis_stages_s": stages}))
+
+
+if __name__ == "__main__":
+    main()
