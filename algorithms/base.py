@@ -69,6 +69,15 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
     def icon(self):
         return QIcon(ICON)
 
+    def helpUrl(self):  # noqa: N802 (QGIS API)
+        """The shipped HTML help page (help/<name>.html), opened by the
+        dialog's Help button."""
+        from qgis.PyQt.QtCore import QUrl
+
+        from .helppages import help_path
+        path = help_path(self.name())
+        return QUrl.fromLocalFile(path).toString() if os.path.exists(path) else ""
+
     # ------------------------------------------------------- common inputs
     def add_advanced(self, parameter):
         """Add ``parameter`` flagged advanced (shown under Advanced Parameters)."""

@@ -74,10 +74,10 @@ class ExportRpcAlgorithm(RpcBlockAlgorithm):
 
     def shortHelpString(self):  # noqa: N802 (QGIS API)
         return self.tr(
-            "Writes, for every image of an image parameter table (OUTPUT_IMAGES of an "
-            "adjustment), RPCs that include the bias correction: <image_id>.vrt, a VRT over the "
-            "original raster with the refined RPCs (open it in QGIS or give it to gdalwarp -rpc), "
-            "and <image_id>_RPC.TXT, GDAL's sidecar format. The correction is folded in exactly "
+            "Writes, for every image of an image parameter table (the image parameters written "
+            "by an adjustment), RPCs that include the bias correction: a VRT named after the "
+            "image id (image_id.vrt) over the original raster with the refined RPCs (open it in "
+            "QGIS or give it to gdalwarp -rpc), and image_id_RPC.TXT, GDAL's sidecar format. The correction is folded in exactly "
             "where RPC00B allows it (shifts and same-axis terms; cross terms when the sample and "
             "line denominators are equal) and re-fitted on a 3D grid over the image and its "
             "height range otherwise; the fit error is reported per image.")
@@ -85,7 +85,7 @@ class ExportRpcAlgorithm(RpcBlockAlgorithm):
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
         self.add_image_parameters()
         self.addParameter(QgsProcessingParameterFeatureSource(
-            self.IMAGE_PARAMS, self.tr("Image parameters (OUTPUT_IMAGES of an adjustment)"),
+            self.IMAGE_PARAMS, self.tr("Image parameters (written by an adjustment)"),
             types=[SOURCE_VECTOR_ANY]))
         self.addParameter(QgsProcessingParameterFolderDestination(
             self.OUTPUT_RPC_FOLDER, self.tr("Folder for the refined RPCs")))

@@ -70,7 +70,7 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
             "intersect are placed on the DEM, and it stops with a message only when too few "
             "points can be intersected.\n\n"
             "Check points are adjusted like tie points; their differences to the surveyed "
-            "coordinates are reported in UTM metres (RMS_X, RMS_Y, RMS_PLANE, RMS_Z). Outputs: "
+            "coordinates are reported in UTM metres (RMS in X, Y, plane and height). Outputs: "
             "adjusted points (PointZ, EPSG:4326, Z above the WGS84 ellipsoid), image parameters "
             "e0..f2 in pixels and pixels per pixel for coordinates in the RPC convention, and "
             "residuals per measurement with blunder flags (standardised residual above 4).\n\n"

@@ -47,8 +47,8 @@ class PlanarAlgorithm(_FixedMethod):
             "correction in image space; unknowns are the bias parameters and the planimetric "
             "coordinates of the points, whose heights are re-read from the DEM after every "
             "iteration, with the DEM slope in the linearisation. Stops when corrections and height "
-            "changes are below the thresholds. Its OUTPUT_POINTS and OUTPUT_IMAGES are the "
-            "starting point of rpcblock:l1refinement in the modeler.")
+            "changes are below the thresholds. Its adjusted points and image parameters are the "
+            "start values of the L1 refinement in the graphical modeler.")
 
 
 class AdaptiveAlgorithm(_FixedMethod):
@@ -103,16 +103,16 @@ class L1Algorithm(_FixedMethod):
             "DEM offset estimated from 6 or more GCP heights) and of the GCP coordinates, by "
             "sequential linear programs solved with HiGHS inside a shrinking trust region; then a "
             "least-squares polish on the measurements it did not flag. Start values: the "
-            "OUTPUT_POINTS and OUTPUT_IMAGES of rpcblock:planaradjustment (START_POINTS, "
-            "START_IMAGES); without them the planar adjustment is run first.")
+            "adjusted points and image parameters of the planar block adjustment; without them "
+            "the planar adjustment is run first.")
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
         super().initAlgorithm(config)
         self.addParameter(QgsProcessingParameterFeatureSource(
-            self.START_POINTS, self.tr("Start points (planar OUTPUT_POINTS)"),
+            self.START_POINTS, self.tr("Start points (adjusted points of the planar adjustment)"),
             types=[SOURCE_VECTOR_POINT], optional=True))
         self.addParameter(QgsProcessingParameterFeatureSource(
-            self.START_IMAGES, self.tr("Start image parameters (planar OUTPUT_IMAGES)"),
+            self.START_IMAGES, self.tr("Start image parameters (of the planar adjustment)"),
             types=[SOURCE_VECTOR_ANY], optional=True))
 
     def process(self, parameters, context, feedback):

@@ -37,10 +37,10 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
     def shortHelpString(self):  # noqa: N802 (QGIS API)
         return self.tr(
             "Warps every image onto the DEM with its RPCs through GDAL's warper: give the refined "
-            "images (OUTPUT_RPC_FOLDER of an adjustment, or rpcblock:exportrpc) to get orthoimages "
+            "images (the refined RPC folder of an adjustment, or of Export refined RPCs) to get orthoimages "
             "that agree with each other and with the GCPs. DEM heights referenced to EGM96 or "
             "EGM2008 are handled (the run fails when the geoid grid is missing). One GeoTIFF per "
-            "image, <image_id>_ortho.tif, in the target CRS (default: the UTM zone of the first "
+            "image, image_id_ortho.tif, in the target CRS (default: the UTM zone of the first "
             "image) at the given resolution.")
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
@@ -54,7 +54,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
         self.addParameter(QgsProcessingParameterEnum(
             self.RESAMPLING, self.tr("Resampling"), options=RESAMPLING, defaultValue=1))
         rpc = QgsProcessingParameterFile(
-            self.RPC_FOLDER, self.tr("Refined RPC folder (use <image_id>.vrt from it)"),
+            self.RPC_FOLDER, self.tr("Refined RPC folder (its image_id.vrt files are used)"),
             behavior=FILE_FOLDER, optional=True)
         rpc.setHelp(self.tr("OUTPUT_RPC_FOLDER of an adjustment or of rpcblock:exportrpc: each "
                             "image is then replaced by its refined VRT there."))

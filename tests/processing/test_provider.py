@@ -20,7 +20,33 @@ def test_algorithms_have_help_and_stable_lowercase_ids(provider):
         assert alg.shortHelpString().strip()
         assert alg.group() and alg.groupId()
         for p in alg.parameterDefinitions():
-            assert p.name() == p.name().upper(), (alg.id(), p.name())
+            name = p.name().split(":")[-1]       # model outputs: child id:NAME
+            assert name == name.upper(), (alg.id(), p.name())
+
+
+def test_every_algorithm_opens_its_shipped_help_page_and_the_page_is_current(provider):
+    """The dialog's Help button opens help/<name>.html; the page is what
+    scripts/build_help.py writes from the algorithm now (a stale page
+    fails). Help text is read as HTML: no angle brackets, and it speaks of
+    parameters by their labels, not their script ids."""
+    import re
+
+    from qgis.PyQt.QtCore import QUrl
+
+    from rpcblock.algorithms.helppages import help_html
+    for alg in provider.algorithms():
+        if alg.id().startswith("rpcblock:") and hasattr(alg, "NAME"):
+            path = QUrl(alg.helpUrl()).toLocalFile()
+            assert os.path.isfile(path), (alg.id(), alg.helpUrl())
+            with open(path, encoding="utf-8") as f:
+                assert f.read() == help_html(alg), (
+                    f"{path} is out of date: run scripts/build_help.py")
+            text = alg.shortHelpString()
+            assert not re.search(r"<[A-Za-z/]", text), alg.id()
+            ids = {p.name() for p in alg.parameterDefinitions()} | \
+                {o.name() for o in alg.outputDefinitions()}
+            used = sorted(i for i in ids if i != "DEM" and re.search(rf"\b{i}\b", text))
+            assert not used, (alg.id(), used)
 
 
 def test_plugin_entry_point_registers_provider(qgis_app, qgis_processing):
@@ -64,3 +90,29 @@ def test_metadata_declares_processing_and_qt6():
     assert g["hasProcessingProvider"] == "yes"
     assert g["qgisMinimumVersion"] == "3.22"
     assert g["supportsQt6"].lower() in ("yes", "true")
+
+
+def test_shipped_models_are_valid_in_the_designer_and_keep_their_ids(provider):
+    """What the designer's Validate checks, with the child algorithms found
+    (the provider reloads its models once it is registered), an id that
+    survives createInstance (the "Recently used" list), labelled outputs
+    and the inputs in the order of the work."""
+    from qgis.core import QgsApplication
+    registry = QgsApplication.processingRegistry()
+    for model_id, first, children in (
+            ("rpcblock_workflow", ["IMAGES", "MEASUREMENTS"],
+             {"geoposition", "exportrpc", "orthorectify"}),
+            ("rpcblock_matched_workflow", ["IMAGES", "POINTS_PER_PAIR"],
+             {"matchtiepoints", "merge", "geoposition", "exportrpc", "orthorectify"})):
+        model = registry.algorithmById(f"rpcblock:{model_id}")
+        assert model is not None, model_id
+        ok, errors = model.validate()
+        assert ok, (model_id, errors)
+        assert set(model.childAlgorithms()) == children
+        assert all(c.algorithm() is not None for c in model.childAlgorithms().values())
+        assert model.create().id() == f"rpcblock:{model_id}"
+        names = [d.name() for d in model.parameterDefinitions()]
+        assert names[:2] == first, names
+        outputs = model.destinationParameterDefinitions()
+        assert len(outputs) >= 6 and all(o.description() for o in outputs), \
+            [(o.name(), o.description()) for o in outputs]
