@@ -18,14 +18,28 @@ def plugin_version() -> str:
 
 
 class ShippedModel(QgsProcessingModelAlgorithm):
-    """A model file of the plugin, listed under the id ``rpcblock:<file name>``."""
+    """A model file of the plugin, listed under the id ``rpcblock:<file name>``.
 
-    def __init__(self, model_id):
+    Its child algorithms are rpcblock's own, which the registry knows only
+    once the provider is registered: the provider reloads the file then
+    (``reload``), and every instance QGIS creates to run or edit the model is
+    read afresh from the file (``createInstance``), keeping the id."""
+
+    def __init__(self, model_id, path=None):
         super().__init__()
         self._model_id = model_id
+        self._path = path
 
     def name(self):
         return self._model_id
+
+    def reload(self):
+        return self.fromFile(self._path) if self._path else False
+
+    def createInstance(self):  # noqa: N802 (QGIS API)
+        model = ShippedModel(self._model_id, self._path)
+        model.reload()
+        return model
 
     def displayName(self):  # noqa: N802 (QGIS API)
         return super().name()
@@ -61,7 +75,18 @@ class RpcBlockProvider(QgsProcessingProvider):
         folder = os.path.join(PLUGIN_DIR, "models")
         for name in sorted(os.listdir(folder)) if os.path.isdir(folder) else []:
             if name.endswith(".model3"):
-                model = ShippedModel(os.path.splitext(name)[0])
-                if model.fromFile(os.path.join(folder, name)):
+                model = ShippedModel(os.path.splitext(name)[0], os.path.join(folder, name))
+                if model.reload():
                     self._models.append(model)
                     self.addAlgorithm(model)
+        if not getattr(self, "_watching", False):
+            from qgis.core import QgsApplication
+            QgsApplication.processingRegistry().providerAdded.connect(self._attach_models)
+            self._watching = True
+
+    def _attach_models(self, provider_id):
+        """Read the models again once this provider is registered: their child
+        algorithms (rpcblock's) can be found from then on."""
+        if provider_id == self.id():
+            for model in getattr(self, "_models", []):
+                model.reload()

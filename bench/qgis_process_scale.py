@@ -15,13 +15,15 @@ Usage:
   .venv/bin/python bench/qgis_process_scale.py --images 1000 --points 100000
   .venv/bin/python bench/qgis_process_scale.py --images 4 --points 250000 --views 4
 Ends with one JSON line: seconds of both, their ratio (the target is at most
-1.3), the measurements, and the stage times read from the qgis_process log.
+1.3), the measurements, the peak resident memory of each (MB) and the stage
+times read from the qgis_process log.
 """
 
 import argparse
 import json
 import os
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -135,6 +137,10 @@ def main(argv=None):
                       "rms_plane_core_m": round(rms_plane, 4),
                       "rms_plane_qgis_m": round(results["RMS_PLANE"], 4),
                       "rms_z_core_m": round(rms_z, 4), "rms_z_qgis_m": round(results["RMS_Z"], 4),
+                      "core_peak_mb": round(resource.getrusage(
+                          resource.RUSAGE_SELF).ru_maxrss / 1024.0),
+                      "qgis_process_peak_mb": round(resource.getrusage(
+                          resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0),
                       "qgis_stages_s": stages}))
 
 

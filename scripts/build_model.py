@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
-"""Build models/rpcblock_workflow.model3, the graphical-modeler model shipped
-with the plugin: load a block -> rpcblock:geoposition -> rpcblock:exportrpc ->
-rpcblock:orthorectify. Run after changing an algorithm's parameters:
+"""Build the graphical-modeler models shipped with the plugin:
+models/rpcblock_workflow.model3 (geoposition -> exportrpc -> orthorectify) and
+models/rpcblock_matched_workflow.model3 (matchtiepoints, merged with the
+measurements of the surveyed points -> the same chain). Run after changing an
+algorithm's parameters:
 
     source scripts/env.sh && .venv/bin/python scripts/build_model.py
 """
@@ -12,26 +14,29 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def build(path):
-    from qgis.core import (QgsProcessingModelAlgorithm, QgsProcessingModelChildAlgorithm,
-                           QgsProcessingModelChildParameterSource as Src,
-                           QgsProcessingModelOutput, QgsProcessingModelParameter,
-                           QgsProcessingParameterEnum, QgsProcessingParameterFeatureSource,
+def _inputs(with_measurements=True, with_matching=False):
+    """The model's inputs, in the order the dialog shows them."""
+    from qgis.core import (QgsProcessingParameterEnum, QgsProcessingParameterFeatureSource,
                            QgsProcessingParameterMultipleLayers, QgsProcessingParameterNumber,
                            QgsProcessingParameterRasterLayer)
 
-    from rpcblock.algorithms.compat import (NUMBER_DOUBLE, SOURCE_RASTER, SOURCE_VECTOR_ANY,
-                                            SOURCE_VECTOR_POINT)
-
-    m = QgsProcessingModelAlgorithm("Geo-position, export RPCs and orthorectify", "RPC Block Adjustment")
-    m.setHelpContent({"ALG_DESC": (
-        "Geo-positions a block (planar + L1 by default), writes refined RPCs of every image and "
-        "orthorectifies the images with them. Simulate a block first with "
-        "rpcblock:simulateblock to try it.")})
-    inputs = [
-        QgsProcessingParameterMultipleLayers("IMAGES", "Images with RPCs", layerType=SOURCE_RASTER),
-        QgsProcessingParameterFeatureSource("MEASUREMENTS", "Image measurements",
-                                            types=[SOURCE_VECTOR_ANY]),
+    from rpcblock.algorithms.compat import (NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_RASTER,
+                                            SOURCE_VECTOR_ANY, SOURCE_VECTOR_POINT)
+    out = [QgsProcessingParameterMultipleLayers(
+        "IMAGES", "Images with RPCs" + (" and pixels" if with_matching else ""),
+        layerType=SOURCE_RASTER)]
+    if with_measurements:
+        out.append(QgsProcessingParameterFeatureSource(
+            "MEASUREMENTS", "Image measurements (tie points, GCPs, check points)",
+            types=[SOURCE_VECTOR_ANY]))
+    if with_matching:
+        out.append(QgsProcessingParameterNumber(
+            "POINTS_PER_PAIR", "Tie points per overlapping pair (target)",
+            type=NUMBER_INTEGER, defaultValue=300, minValue=10))
+        out.append(QgsProcessingParameterFeatureSource(
+            "MEASUREMENTS", "Measurements of the GCPs and check points (optional)",
+            types=[SOURCE_VECTOR_ANY], optional=True))
+    out += [
         QgsProcessingParameterFeatureSource("GCPS", "Ground control points",
                                             types=[SOURCE_VECTOR_POINT], optional=True),
         QgsProcessingParameterFeatureSource("CHECKPOINTS", "Check points",
@@ -43,55 +48,114 @@ def build(path):
                                             "has none)"],
                                    defaultValue=3),
         QgsProcessingParameterNumber("DEM_SIGMA", "DEM height sigma (metres)", type=NUMBER_DOUBLE,
-                                     defaultValue=5.0),
+                                     defaultValue=5.0, minValue=1e-3),
         QgsProcessingParameterEnum("METHOD", "Method",
                                    options=["Planar", "Planar + L1", "3D bundle adjustment",
                                             "Adaptive: 3D points with DEM heights as "
                                             "observations"],
                                    defaultValue=3),
         QgsProcessingParameterNumber("RESOLUTION", "Orthoimage resolution (metres)",
-                                     type=NUMBER_DOUBLE, defaultValue=5.0),
+                                     type=NUMBER_DOUBLE, defaultValue=5.0, minValue=1e-3),
     ]
+    return out
+
+
+def build(path, matching=False):
+    """Write one model: [matchtiepoints ->] geoposition -> exportrpc ->
+    orthorectify. Every child parameter the model does not connect gets the
+    child's default as a fixed value (the designer's validation asks for a
+    value of each), and every output a label."""
+    from qgis.core import (QgsApplication, QgsProcessingModelAlgorithm,
+                           QgsProcessingModelChildAlgorithm,
+                           QgsProcessingModelChildParameterSource as Src,
+                           QgsProcessingModelOutput, QgsProcessingModelParameter)
+    from qgis.PyQt.QtCore import QPointF
+
+    if matching:
+        m = QgsProcessingModelAlgorithm(
+            "Match tie points, geo-position, export RPCs and orthorectify",
+            "Block adjustment", "adjustment")
+        m.setHelpContent({"ALG_DESC": (
+            "Matches tie points in the pixels of every overlapping pair, geo-positions the block "
+            "with them (and with the GCPs and check points, when their measurements are given), "
+            "writes refined RPCs of every image and orthorectifies the images with them. Try it "
+            "on a block simulated with rendered images (Simulate a block, Render images).")})
+    else:
+        m = QgsProcessingModelAlgorithm("Geo-position, export RPCs and orthorectify",
+                                        "Block adjustment", "adjustment")
+        m.setHelpContent({"ALG_DESC": (
+            "Geo-positions a block (the adaptive method by default), writes refined RPCs of "
+            "every image and orthorectifies the images with them. Simulate a block first "
+            "(Simulate a block) to try it.")})
+    inputs = _inputs(with_measurements=not matching, with_matching=matching)
     for k, p in enumerate(inputs):
         mp = QgsProcessingModelParameter(p.name())
-        mp.setPosition(__import__("qgis.PyQt.QtCore", fromlist=["QPointF"]).QPointF(120, 60 + 70 * k))
+        mp.setPosition(QPointF(140, 60 + 80 * k))
         m.addModelParameter(p, mp)
+    m.setParameterOrder([p.name() for p in inputs])
+    registry = QgsApplication.processingRegistry()
 
-    def child(alg, cid, x, y, sources, outputs):
-        from qgis.PyQt.QtCore import QPointF
-        c = QgsProcessingModelChildAlgorithm(alg)
+    def child(alg_id, cid, label, x, y, sources, outputs):
+        alg = registry.algorithmById(alg_id)
+        c = QgsProcessingModelChildAlgorithm(alg_id)
         c.setChildId(cid)
-        c.setDescription(cid)
+        c.setDescription(label)
         c.setPosition(QPointF(x, y))
         for key, src in sources.items():
             c.addParameterSources(key, src if isinstance(src, list) else [src])
+        for d in alg.parameterDefinitions():
+            if d.isDestination() or d.name() in sources or d.defaultValue() is None:
+                continue
+            c.addParameterSources(d.name(), [Src.fromStaticValue(d.defaultValue())])
         outs = {}
-        for key, name in outputs.items():
-            o = QgsProcessingModelOutput(name)
+        for n, (key, name, description) in enumerate(outputs):
+            o = QgsProcessingModelOutput(name, description)
             o.setChildId(cid)
             o.setChildOutputName(key)
+            # Output boxes to the right of their algorithm, one under the
+            # other, not over the next algorithm.
+            o.setPosition(QPointF(x + 330, y - 60 + 50 * n))
             outs[name] = o
         c.setModelOutputs(outs)
         m.addChildAlgorithm(c)
         return c
 
     p = Src.fromModelParameter
-    child("rpcblock:geoposition", "geoposition", 500, 200, {
-        "IMAGES": p("IMAGES"), "MEASUREMENTS": p("MEASUREMENTS"), "GCPS": p("GCPS"),
+    measurements = p("MEASUREMENTS")
+    y0 = 120
+    if matching:
+        child("rpcblock:matchtiepoints", "matchtiepoints", "Match tie points", 520, y0, {
+            "IMAGES": p("IMAGES"), "DEM": p("DEM"), "DEM_VERTICAL": p("DEM_VERTICAL"),
+            "POINTS_PER_PAIR": p("POINTS_PER_PAIR")},
+            [("OUTPUT_TIE_POINTS", "MATCHED_TIE_POINTS", "Matched tie points on the ground")])
+        # The matched tie points and, when given, the measured GCPs and check
+        # points: geoposition reads one table, so the model merges them.
+        child("native:mergevectorlayers", "merge", "Tie points and surveyed points", 520,
+              y0 + 180, {"LAYERS": [Src.fromChildOutput("matchtiepoints", "OUTPUT_MEASUREMENTS"),
+                                    p("MEASUREMENTS")]}, [])
+        measurements = Src.fromChildOutput("merge", "OUTPUT")
+        y0 += 360
+    child("rpcblock:geoposition", "geoposition", "Geo-position the block", 520, y0, {
+        "IMAGES": p("IMAGES"), "MEASUREMENTS": measurements, "GCPS": p("GCPS"),
         "CHECKPOINTS": p("CHECKPOINTS"), "DEM": p("DEM"), "DEM_VERTICAL": p("DEM_VERTICAL"),
         "DEM_SIGMA": p("DEM_SIGMA"), "METHOD": p("METHOD")},
-        {"OUTPUT_POINTS": "POINTS", "OUTPUT_IMAGES": "IMAGE_PARAMETERS",
-         "OUTPUT_RESIDUALS": "RESIDUALS", "OUTPUT_REPORT": "REPORT"})
-    child("rpcblock:exportrpc", "exportrpc", 800, 300, {
-        "IMAGES": p("IMAGES"), "IMAGE_PARAMS": Src.fromChildOutput("geoposition", "OUTPUT_IMAGES")},
-        {"OUTPUT_RPC_FOLDER": "RPC_FOLDER"})
-    child("rpcblock:orthorectify", "orthorectify", 1100, 400, {
+        [("OUTPUT_POINTS", "ADJUSTED_POINTS", "Adjusted points"),
+         ("OUTPUT_IMAGES", "IMAGE_PARAMETERS", "Image parameters"),
+         ("OUTPUT_RESIDUALS", "RESIDUALS", "Residuals per measurement"),
+         ("OUTPUT_REPORT", "REPORT", "Block adjustment report")])
+    child("rpcblock:exportrpc", "exportrpc", "Export refined RPCs", 520, y0 + 260, {
+        "IMAGES": p("IMAGES"),
+        "IMAGE_PARAMS": Src.fromChildOutput("geoposition", "OUTPUT_IMAGES")},
+        [("OUTPUT_RPC_FOLDER", "REFINED_RPC_FOLDER", "Folder of refined RPCs")])
+    child("rpcblock:orthorectify", "orthorectify", "Orthorectify", 520, y0 + 420, {
         "IMAGES": p("IMAGES"), "DEM": p("DEM"), "DEM_VERTICAL": p("DEM_VERTICAL"),
         "RESOLUTION": p("RESOLUTION"),
         "RPC_FOLDER": Src.fromChildOutput("exportrpc", "OUTPUT_RPC_FOLDER")},
-        {"OUTPUT_FOLDER": "ORTHO_FOLDER"})
-    ok = m.toFile(path)
+        [("OUTPUT_FOLDER", "ORTHOIMAGE_FOLDER", "Folder of orthoimages")])
+    ok, errors = m.validate()
     if not ok:
+        raise SystemExit(f"{path}: the model does not validate: {errors}")
+    if not m.toFile(path):
         raise SystemExit(f"could not write {path}")
     return path
 
@@ -104,8 +168,10 @@ def main():
     from processing.core.Processing import Processing
     Processing.initialize()
     from rpcblock.provider import RpcBlockProvider
-    QgsApplication.processingRegistry().addProvider(RpcBlockProvider())
+    provider = RpcBlockProvider()
+    QgsApplication.processingRegistry().addProvider(provider)
     print(build(os.path.join(ROOT, "models", "rpcblock_workflow.model3")))
+    print(build(os.path.join(ROOT, "models", "rpcblock_matched_workflow.model3"), matching=True))
 
 
 if __name__ == "__main__":

@@ -175,12 +175,12 @@ def test_shipped_model_runs_headless(tmp_path):
         *[f"IMAGES={p}" for p in images], f"MEASUREMENTS={block / 'measurements.csv'}",
         f"GCPS={block / 'gcps.gpkg'}", f"CHECKPOINTS={block / 'checkpoints.gpkg'}",
         f"DEM={block / 'dems' / 'srtm_like.tif'}", "DEM_VERTICAL=0", "DEM_SIGMA=4.5", "METHOD=1",
-        "RESOLUTION=40", f"geoposition:POINTS={out / 'points.gpkg'}",
+        "RESOLUTION=40", f"geoposition:ADJUSTED_POINTS={out / 'points.gpkg'}",
         f"geoposition:IMAGE_PARAMETERS={out / 'images.csv'}",
         f"geoposition:RESIDUALS={out / 'residuals.csv'}",
-        f"geoposition:REPORT={out / 'report.html'}", f"exportrpc:RPC_FOLDER={out / 'rpc'}",
-        f"orthorectify:ORTHO_FOLDER={out / 'ortho'}")["results"]
-    assert res["orthorectify:ORTHO_FOLDER"] == str(out / "ortho")
+        f"geoposition:REPORT={out / 'report.html'}", f"exportrpc:REFINED_RPC_FOLDER={out / 'rpc'}",
+        f"orthorectify:ORTHOIMAGE_FOLDER={out / 'ortho'}")["results"]
+    assert res["orthorectify:ORTHOIMAGE_FOLDER"] == str(out / "ortho")
     assert len(list((out / "ortho").glob("*_ortho.tif"))) == 4
     assert len(list((out / "rpc").glob("*.vrt"))) == 4
     assert (out / "report.html").exists()
