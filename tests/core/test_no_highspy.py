@@ -23,9 +23,17 @@ def _spec(f):
     return replace(s, dems=tuple(d for d in s.dems if d.name != "fine"))
 
 
+class _Blocks(dict):
+    """The simulator's blocks, generated when first asked for."""
+
+    def __missing__(self, name):
+        self[name] = generate(_spec({"th1": th1_like, "zy3": zy3_like}[name]))
+        return self[name]
+
+
 @pytest.fixture(scope="module")
 def blocks():
-    return {"th1": generate(_spec(th1_like)), "zy3": generate(_spec(zy3_like))}
+    return _Blocks()
 
 
 REFERENCE = "highspy" if lp.highspy_available() else "scipy"
@@ -51,7 +59,7 @@ CASES = [
     ("th1", 8, "srtm_like", False, False),
     ("th1", 0, "srtm_like", True, False),
     ("th1", 8, "srtm_like", True, True),
-    ("zy3", 4, "aster_like", True, False),
+    pytest.param("zy3", 4, "aster_like", True, False, marks=pytest.mark.slow),
 ]
 
 
