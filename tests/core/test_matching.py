@@ -62,19 +62,49 @@ def _check(block, paths, dem, points):
     return float(np.sqrt(np.mean(good ** 2))), correct, cover, imp
 
 
-def test_rendered_stereo_pair_matches_to_a_fraction_of_a_pixel(tmp_path):
-    """One TH-1-like scene seen nadir and forward (22 degrees apart) and
-    rendered: the matches are within 0.3 px of the truth (RMS), at least
-    95 % of the tracks are right in every image, and at least 80 % of the
-    overlap's cells hold a point; the matches are at least as precise as
-    the simulator's own tie points (0.3 px sigma)."""
-    block, paths, dem = _rendered(th1_like(), str(tmp_path / "b"), ("NAD", "FWD"), passes=1)
+@pytest.fixture(scope="module")
+def stereo_pair(tmp_path_factory):
+    """One TH-1-like scene seen nadir and forward (22 degrees apart), rendered."""
+    folder = str(tmp_path_factory.mktemp("pair") / "b")
+    block, paths, dem = _rendered(th1_like(), folder, ("NAD", "FWD"), passes=1)
     block = subset(block, image_ids=sorted(paths)[:2]) if len(paths) > 2 else block
     paths = {i: paths[i] for i in sorted(paths)[:2]}
+    return block, paths, dem
+
+
+def test_rendered_stereo_pair_matches_to_a_fraction_of_a_pixel(stereo_pair):
+    """The matches are within 0.3 px of the truth (RMS), at least 95 % of
+    the tracks are right in every image, and at least 80 % of the overlap's
+    cells hold a point; the matches are at least as precise as the
+    simulator's own tie points (0.3 px sigma)."""
+    block, paths, dem = stereo_pair
     rms, correct, cover, imp = _check(block, paths, dem, 100)
     assert rms <= 0.3 and correct >= 0.95 and cover >= 0.8, (rms, correct, cover)
     # At least as precise as the simulator's own tie-point measurements.
     assert rms <= block.spec.image_sigma_tp
+
+
+def test_matching_stops_at_the_first_poll_after_a_cancel_request(stereo_pair):
+    """The progress callback is polled once per grid cell of a pair (a SIFT
+    window: milliseconds), so a request stops the matching at the next
+    cell, inside the pair; the latency is printed (bench figures in the
+    README)."""
+    import time
+
+    from rpcblock.core.errors import CancelledError
+    block, paths, dem = stereo_pair
+    models = {i: read_rpc(p) for i, p in paths.items()}
+    calls, asked = [], []
+
+    def progress(fraction):
+        calls.append(fraction)
+        if len(calls) == 20:
+            asked.append(time.perf_counter())
+        return len(calls) >= 20
+    with pytest.raises(CancelledError, match="cancelled"):
+        match_block(models, paths, dem, MatchSettings(points_per_pair=100), progress=progress)
+    assert len(calls) == 20 and calls[-1] < 1.0      # no poll after the request, inside the pair
+    print(f"matching stopped {time.perf_counter() - asked[0]:.4f} s after the request")
 
 
 @pytest.mark.slow

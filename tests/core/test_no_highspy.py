@@ -60,6 +60,9 @@ CASES = [
     ("th1", 0, "srtm_like", True, False),
     ("th1", 8, "srtm_like", True, True),
     pytest.param("zy3", 4, "aster_like", True, False, marks=pytest.mark.slow),
+    # A degenerate program: the interior point bound stops short (ipm.STALL_GAP).
+    pytest.param("zy3", 8, "srtm_like", False, False, marks=pytest.mark.slow),
+    pytest.param("zy3", 8, "aster_like", True, False, marks=pytest.mark.slow),
 ]
 
 
