@@ -74,9 +74,10 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
 
     # ------------------------------------------------------------- inputs
     def add_point_layers(self):
-        for layer, id_key, h_key, label in (
-                (self.GCPS, self.GCP_ID_FIELD, self.GCP_HEIGHT_FIELD, "Ground control points"),
-                (self.CHECKPOINTS, self.CHECK_ID_FIELD, self.CHECK_HEIGHT_FIELD, "Check points")):
+        for layer, id_key, h_key, label, short in (
+                (self.GCPS, self.GCP_ID_FIELD, self.GCP_HEIGHT_FIELD, "Ground control points", "GCP"),
+                (self.CHECKPOINTS, self.CHECK_ID_FIELD, self.CHECK_HEIGHT_FIELD, "Check points",
+                 "Check point")):
             p = QgsProcessingParameterFeatureSource(layer, self.tr(label),
                                                     types=[SOURCE_VECTOR_POINT], optional=True)
             p.setHelp(self.tr("Point layer in any CRS; heights in metres above the WGS84 "
@@ -84,23 +85,25 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                               "geometry's Z."))
             self.addParameter(p)
             self.addParameter(QgsProcessingParameterField(
-                id_key, self.tr(label + ": point id field"), defaultValue="point_id",
+                id_key, self.tr(short + " id field"), defaultValue="point_id",
                 parentLayerParameterName=layer, type=FIELD_ANY, optional=True))
             self.addParameter(QgsProcessingParameterField(
-                h_key, self.tr(label + ": height field (empty: geometry Z)"),
+                h_key, self.tr(short + " height field (empty: geometry Z)"),
                 defaultValue="height", parentLayerParameterName=layer, type=FIELD_ANY,
                 optional=True))
 
     def add_model_parameters(self, with_dem_sigma=True):
+        if with_dem_sigma:
+            sigma = QgsProcessingParameterNumber(
+                self.DEM_SIGMA, self.tr("DEM height sigma (metres)"), type=NUMBER_DOUBLE,
+                defaultValue=5.0, minValue=1e-3)
+            sigma.setHelp(self.tr("Standard deviation of the DEM's heights; the adaptive "
+                                  "method estimates it and starts from this value."))
+            self.addParameter(sigma)
         self.addParameter(QgsProcessingParameterEnum(
             self.BIAS_MODEL, self.tr("Bias model per image"),
             options=[self.tr("Shift (e0, f0)"), self.tr("Shift and drift (e0, e2, f0, f2)"),
                      self.tr("Affine (e0, e1, e2, f0, f1, f2)")], defaultValue=2))
-        if with_dem_sigma:
-            self.addParameter(QgsProcessingParameterNumber(
-                self.DEM_SIGMA, self.tr("DEM height sigma (metres; the adaptive method's start "
-                                        "value)"), type=NUMBER_DOUBLE,
-                defaultValue=5.0, minValue=1e-3))
         for key, label, default in (
                 (self.SIGMA_TP, "Tie point measurement sigma (pixels)", 0.5),
                 (self.SIGMA_GCP_IMAGE, "GCP and check point measurement sigma (pixels)", 0.5),
@@ -378,10 +381,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         del sink
         if context.willLoadLayerOnCompletion(dest_points):
             from .styles import PointsStyler
-            plane = np.hypot(acc.dx, acc.dy)
-            span_m = 111_000.0 * max(float(np.ptp(state.lat)), 1e-6)
-            exaggeration = 0.05 * span_m / max(float(plane.max()) if plane.size else 1.0, 1e-3)
-            exaggeration = float(10 ** np.floor(np.log10(max(exaggeration, 1.0))))
+            exaggeration = _arrow_scale(state, acc)
             # The styler must outlive this call: QGIS runs it after the algorithm.
             AdjustmentAlgorithm._styler = PointsStyler(exaggeration)
             context.layerToLoadOnCompletionDetails(dest_points).setPostProcessor(
@@ -494,6 +494,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             self.run_core(write_report, report, problem, result, angles,
                           title=self.tr("Block adjustment report: {}").format(result.method),
                           dem_name=dem_layer.source() if dem_layer else "",
+                          exaggeration=_arrow_scale(state, acc) if acc.n else None,
                           data=intake.anomalies if intake is not None else ())
             out[self.OUTPUT_REPORT] = report
 
@@ -517,6 +518,17 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
 
 #: Features handed to a sink at once.
 BATCH = 20_000
+
+
+def _arrow_scale(state, acc):
+    """The check-point arrows' exaggeration of the style and the report (the
+    same figure): the block's span and largest plane error, metres."""
+    from ..core.geodesy import metres_per_degree
+    from ..core.report import arrow_exaggeration
+    mx, my = metres_per_degree(float(np.mean(state.lat)))
+    span = max(float(np.ptp(state.lon)) * mx, float(np.ptp(state.lat)) * my, 1.0)
+    plane = np.hypot(acc.dx, acc.dy)
+    return arrow_exaggeration(span, float(plane.max()) if plane.size else 0.0)
 
 
 def problem_sigma_dem(alg, parameters, context):

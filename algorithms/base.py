@@ -149,8 +149,8 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
                 parentLayerParameterName=self.MEASUREMENTS, type=kind, optional=True))
         conv = QgsProcessingParameterEnum(
             self.PIXEL_CONVENTION, self.tr("Pixel convention of the measurements"),
-            options=[self.tr("Centre of first pixel = (0, 0) (RPC, OpenCV)"),
-                     self.tr("Corner of first pixel = (0, 0), centre (0.5, 0.5) (GDAL, QGIS)")],
+            options=[self.tr("Centre of first pixel = (0, 0): RPC, OpenCV"),
+                     self.tr("Corner of first pixel = (0, 0): GDAL, QGIS")],
             defaultValue=0)
         conv.setHelp(self.tr(PIXEL_HELP))
         self.addParameter(conv)
@@ -163,7 +163,7 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
             self.DEM_VERTICAL, self.tr("DEM heights are referenced to"),
             options=[self.tr("WGS84 ellipsoid"), self.tr("EGM96 geoid (SRTM, ASTER GDEM)"),
                      self.tr("EGM2008 geoid (Copernicus DEM)"),
-                     self.tr("Auto: the DEM's vertical CRS (ellipsoid when it has none)")],
+                     self.tr("Auto: the DEM's vertical CRS")],
             defaultValue=3)
         vert.setHelp(self.tr("Geoid heights are converted to ellipsoidal heights through PROJ; "
                              "the run fails if the geoid grid is missing. Auto reads the DEM's "

@@ -87,12 +87,12 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
         self.add_measurement_parameters()
         self.add_point_layers()
         self.add_dem_parameters()
+        self.add_model_parameters()
         self.addParameter(QgsProcessingParameterEnum(
             self.METHOD, self.tr("Method"), options=[
                 self.tr("Planar"), self.tr("Planar + L1"), self.tr("3D bundle adjustment"),
-                self.tr("Adaptive: 3D points with DEM heights as observations")],
+                self.tr("Adaptive (3D points, DEM heights observed)")],
             defaultValue=ADAPTIVE))
-        self.add_model_parameters()
         rb = QgsProcessingParameterBoolean(
             self.REMOVE_BLUNDERS, self.tr("Remove flagged measurements and adjust again"),
             defaultValue=False)

@@ -109,10 +109,10 @@ class L1Algorithm(_FixedMethod):
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
         super().initAlgorithm(config)
         self.addParameter(QgsProcessingParameterFeatureSource(
-            self.START_POINTS, self.tr("Start points (adjusted points of the planar adjustment)"),
+            self.START_POINTS, self.tr("Start points (from a planar adjustment)"),
             types=[SOURCE_VECTOR_POINT], optional=True))
         self.addParameter(QgsProcessingParameterFeatureSource(
-            self.START_IMAGES, self.tr("Start image parameters (of the planar adjustment)"),
+            self.START_IMAGES, self.tr("Start image parameters (planar)"),
             types=[SOURCE_VECTOR_ANY], optional=True))
 
     def process(self, parameters, context, feedback):

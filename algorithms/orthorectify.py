@@ -54,7 +54,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
         self.addParameter(QgsProcessingParameterEnum(
             self.RESAMPLING, self.tr("Resampling"), options=RESAMPLING, defaultValue=1))
         rpc = QgsProcessingParameterFile(
-            self.RPC_FOLDER, self.tr("Refined RPC folder (its image_id.vrt files are used)"),
+            self.RPC_FOLDER, self.tr("Folder of refined RPCs (image_id.vrt)"),
             behavior=FILE_FOLDER, optional=True)
         rpc.setHelp(self.tr("OUTPUT_RPC_FOLDER of an adjustment or of rpcblock:exportrpc: each "
                             "image is then replaced by its refined VRT there."))

@@ -48,11 +48,10 @@ class RpcRasterAlgorithm(RpcBlockAlgorithm):
         self.addParameter(QgsProcessingParameterMultipleLayers(
             self.FILES, self.tr("RPC files or rasters with a .geom"), layerType=SOURCE_FILE))
         self.addParameter(QgsProcessingParameterString(
-            self.IMAGE_IDS, self.tr("Image ids (comma separated; empty: the file names)"),
+            self.IMAGE_IDS, self.tr("Image ids (empty: the file names)"),
             optional=True))
-        for key, label in ((self.WIDTH, "Image width in pixels, for RPC files that do not state "
-                                        "it (0: from the file)"),
-                           (self.HEIGHT, "Image height in pixels, likewise")):
+        for key, label in ((self.WIDTH, "Image width, pixels (0: from the RPC file)"),
+                           (self.HEIGHT, "Image height, pixels (0: from the RPC file)")):
             self.addParameter(QgsProcessingParameterNumber(
                 key, self.tr(label), type=NUMBER_INTEGER, defaultValue=0, minValue=0,
                 maxValue=10_000_000))

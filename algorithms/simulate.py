@@ -17,7 +17,7 @@ from .compat import FLAG_ADVANCED, NUMBER_INTEGER
 
 PRESET_NAMES = ["TH-1-like", "ZY-3-like"]
 DEM_NAMES = ["fine", "srtm_like", "aster_like"]
-DEM_LABELS = ["fine (1/3 arc second)", "SRTM-like (3 arc seconds)", "ASTER-like (1 arc second)"]
+DEM_LABELS = ["fine (1/3\")", "SRTM-like (3\")", "ASTER-like (1\")"]
 CAMERAS = ["FWD", "NAD", "BWD"]
 
 
@@ -85,8 +85,7 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
         ov.setFlags(ov.flags() | FLAG_ADVANCED)
         self.addParameter(ov)
         self.addParameter(QgsProcessingParameterBoolean(
-            self.RENDER, self.tr("Render pixels (GeoTIFF images of a textured ground, for "
-                                 "matching and orthoimages; slower)"), defaultValue=False))
+            self.RENDER, self.tr("Render the images' pixels (slower)"), defaultValue=False))
         self.addParameter(QgsProcessingParameterFolderDestination(
             self.OUTPUT_FOLDER, self.tr("Output folder")))
         self.addOutput(QgsProcessingOutputFile(self.SUMMARY, self.tr("Block summary (JSON)")))

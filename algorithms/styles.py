@@ -35,7 +35,9 @@ def points_renderer(exaggeration: float = 500.0):
             line.changeSymbolLayer(0, arrow)
             gen.setSubSymbol(line)
             sym.appendSymbolLayer(gen)
-            label = f"check point (error x{exaggeration:g})"
+            # The scale in metres: each km of arrow on the map is this many
+            # metres of error (short: the layer panel is narrow).
+            label = f"check \u00d7{exaggeration:g}, {1000.0 / exaggeration:g} m/km"
         cats.append(QgsRendererCategory(value, sym, label))
     return QgsCategorizedSymbolRenderer("role", cats)
 

@@ -34,7 +34,7 @@ def _inputs(with_measurements=True, with_matching=False):
             "POINTS_PER_PAIR", "Tie points per overlapping pair (target)",
             type=NUMBER_INTEGER, defaultValue=300, minValue=10))
         out.append(QgsProcessingParameterFeatureSource(
-            "MEASUREMENTS", "Measurements of the GCPs and check points (optional)",
+            "MEASUREMENTS", "GCP and check point measurements",
             types=[SOURCE_VECTOR_ANY], optional=True))
     out += [
         QgsProcessingParameterFeatureSource("GCPS", "Ground control points",
@@ -44,15 +44,13 @@ def _inputs(with_measurements=True, with_matching=False):
         QgsProcessingParameterRasterLayer("DEM", "DEM"),
         QgsProcessingParameterEnum("DEM_VERTICAL", "DEM heights are referenced to",
                                    options=["WGS84 ellipsoid", "EGM96 geoid", "EGM2008 geoid",
-                                            "Auto: the DEM's vertical CRS (ellipsoid when it "
-                                            "has none)"],
+                                            "Auto: the DEM's vertical CRS"],
                                    defaultValue=3),
         QgsProcessingParameterNumber("DEM_SIGMA", "DEM height sigma (metres)", type=NUMBER_DOUBLE,
                                      defaultValue=5.0, minValue=1e-3),
         QgsProcessingParameterEnum("METHOD", "Method",
                                    options=["Planar", "Planar + L1", "3D bundle adjustment",
-                                            "Adaptive: 3D points with DEM heights as "
-                                            "observations"],
+                                            "Adaptive (3D points, DEM heights observed)"],
                                    defaultValue=3),
         QgsProcessingParameterNumber("RESOLUTION", "Orthoimage resolution (metres)",
                                      type=NUMBER_DOUBLE, defaultValue=5.0, minValue=1e-3),
