@@ -220,6 +220,15 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
     return path
 
 
+def arrow_exaggeration(span_m: float, max_error_m: float) -> float:
+    """The factor that draws the longest check-point error (metres) about
+    8 % as long as the block's span (metres), on a 1-2-5 scale, at least 1:
+    the same in the report and in the style QGIS applies."""
+    raw = max(1.0, 0.08 * span_m / max(float(max_error_m), 1e-6))
+    k = 10 ** np.floor(np.log10(raw))
+    return float(max(m * k for m in (1, 2, 5) if m * k <= raw))
+
+
 def _vectors(plt, problem, state, acc, exaggeration):
     chk = np.nonzero(problem.role == Role.CHECK)[0]
     ctl = np.nonzero(problem.role == Role.CONTROL)[0]
@@ -230,10 +239,7 @@ def _vectors(plt, problem, state, acc, exaggeration):
     plane = np.hypot(acc.dx, acc.dy)
     span = max(np.ptp(x), np.ptp(y), 1e-3)
     if not exaggeration:
-        # The longest vector about 8 % of the block, on a 1-2-5 scale.
-        raw = max(1.0, 0.08 * span * 1000.0 / max(float(plane.max()), 1e-6))
-        k = 10 ** np.floor(np.log10(raw))
-        exaggeration = float(max(m * k for m in (1, 2, 5) if m * k <= raw))
+        exaggeration = arrow_exaggeration(span * 1000.0, float(plane.max()) if plane.size else 0)
     fig, ax = plt.subplots(figsize=(6.2, 5.2))
     ax.scatter(x[problem.role == Role.TIE], y[problem.role == Role.TIE], s=6, c="#999",
                label="tie points")
