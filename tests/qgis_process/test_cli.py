@@ -65,6 +65,8 @@ def test_packaged_zip_installs_and_loads(tmp_path, small_block_cli):
     assert "rpcblock/metadata.txt" in names and "rpcblock/core/rpc.py" in names
     assert "rpcblock/models/rpcblock_workflow.model3" in names
     assert "rpcblock/styles/adjusted_points.qml" in names
+    assert "rpcblock/help/geoposition.html" in names         # the dialogs' Help button
+    assert "rpcblock/models/rpcblock_matched_workflow.model3" in names
     assert not any(n.startswith(("rpcblock/tests", "rpcblock/bench", "rpcblock/.ci",
                                  "rpcblock/scripts", "rpcblock/.venv")) for n in names)
     assert not any("__pycache__" in n for n in names)
@@ -74,6 +76,9 @@ def test_packaged_zip_installs_and_loads(tmp_path, small_block_cli):
     listing = qgis_process_json(profile, "list")
     algs = listing["providers"]["rpcblock"]["algorithms"]
     assert "rpcblock:raytrace" in algs and "rpcblock:rpcblock_workflow" in algs
+    # The models' outputs are there, so their child algorithms were found.
+    help_model = qgis_process_json(profile, "help", "rpcblock:rpcblock_workflow")
+    assert "geoposition:ADJUSTED_POINTS" in help_model["outputs"], help_model["outputs"].keys()
     out = str(tmp_path / "zip_points.gpkg")
     res = qgis_process_json(profile, "run", "rpcblock:raytrace", "--",
                             *[f"IMAGES={p}" for p in small_block_cli["images"]],
