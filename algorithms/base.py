@@ -79,6 +79,21 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         return QUrl.fromLocalFile(path).toString() if os.path.exists(path) else ""
 
     # ------------------------------------------------------- common inputs
+    def addParameter(self, parameter, createOutput=True):  # noqa: N802,N803 (QGIS API)
+        """QGIS's addParameter; real numbers show three decimals (six for
+        thresholds below 0.01, whose spin boxes must take smaller values)
+        instead of the spin box's fixed six."""
+        from .compat import NUMBER_DOUBLE
+        if parameter.type() == "number" and parameter.dataType() == NUMBER_DOUBLE and \
+                "decimals" not in (parameter.metadata().get("widget_wrapper") or {}):
+            default = parameter.defaultValue()
+            small = isinstance(default, (int, float)) and 0 < abs(float(default)) < 0.01
+            digits = 6 if small else 3
+            meta = dict(parameter.metadata())
+            meta["widget_wrapper"] = dict(meta.get("widget_wrapper") or {}, decimals=digits)
+            parameter.setMetadata(meta)
+        return super().addParameter(parameter, createOutput)
+
     def add_advanced(self, parameter):
         """Add ``parameter`` flagged advanced (shown under Advanced Parameters)."""
         parameter.setFlags(parameter.flags() | FLAG_ADVANCED)

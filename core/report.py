@@ -122,7 +122,9 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
             ("Images", problem.n_images), ("Measurements", problem.n_obs),
             ("GCPs / check points / tie points", f"{n_ctl} / {n_chk} / {n_tie}"),
             ("DEM", dem_name or "–"), ("Converged", "yes" if result.converged else "NO"),
-            ("Stopped because", result.reason), ("Iterations", result.iterations),
+            ("Stopped because", result.reason),
+            ("Iterations", f"{result.iterations} (every stage; the convergence plot shows "
+                           f"{len(result.history)} steps)"),
             ("Sigma naught", _fmt(result.sigma0, 3)),
             ("DEM offset applied (m)", _fmt(float(state.dem_bias[0]), 2)))
             + _estimates(result) + (
@@ -161,6 +163,11 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
                      "adjusted minus surveyed coordinates.</p>")
         parts.append("<div class='grid'><div>" + _vectors(plt, problem, state, acc, exaggeration)
                      + "</div><div>" + _boxes(plt, acc) + "</div></div>")
+        parts.append("<h3>Per check point</h3>" + _table(
+            ["point", "dX (m)", "dY (m)", "plane (m)", "dheight (m)"],
+            [[html.escape(str(p)), _fmt(float(x)), _fmt(float(y)), _fmt(float(np.hypot(x, y))),
+              _fmt(float(z))] for p, x, y, z in zip(acc.point_ids.tolist(), acc.dx, acc.dy,
+                                                     acc.dh)]))
     else:
         parts.append("<p>No check points were given.</p>")
     # Angles.
@@ -250,8 +257,10 @@ def _vectors(plt, problem, state, acc, exaggeration):
     ax.set_xlabel("east (km)")
     ax.set_ylabel("north (km)")
     ax.set_aspect("equal")
-    ax.set_title(f"Check-point plane errors (vectors x{exaggeration:g})")
-    ax.legend(loc="best", fontsize=8)
+    ax.set_title(f"Check-point plane errors (vectors x{exaggeration:g}: "
+                 f"{1000.0 / exaggeration:g} m per km)")
+    # The legend under the plot: inside it would cover points.
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=8)
     ax.grid(alpha=0.3)
     return _png(fig)
 
@@ -285,7 +294,10 @@ def _history(plt, history):
         ax.axvline(k + 0.5, color="#888", ls="--", lw=0.8)
         ax.text(k + 0.6, ax.get_ylim()[1], "planar polish", va="top", fontsize=8, color="#555")
     ax.set_xlabel("iteration")
-    ax.legend(fontsize=8)
+    from matplotlib.ticker import MaxNLocator
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    # The legend beside the plot: inside it hid a curve.
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.3)
     ax.set_title("Convergence")
     return _png(fig)
