@@ -369,6 +369,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             if len(batch) == BATCH:
                 sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
                 batch = []
+                self.stop_if_cancelled(feedback, "writing the adjusted points")
         sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
         for pid, role, xyz, status in self.left_out_points():
             vals = [pid, role] + [float(v) if np.isfinite(v) else None for v in xyz] + [0] \
@@ -425,6 +426,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                 if len(batch) == BATCH:
                     sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
                     batch = []
+                    self.stop_if_cancelled(feedback, "writing the residuals")
             sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
             if intake is not None:
                 roles = {p: "control" for p in intake.control}
@@ -473,6 +475,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         rpc_folder = self.parameterAsString(parameters, self.OUTPUT_RPC_FOLDER, context) \
             if parameters.get(self.OUTPUT_RPC_FOLDER) not in (None, "") else ""
         if rpc_folder and (result.converged or force):
+            self.stop_if_cancelled(feedback, "before the refined RPCs")
             import os
 
             from .exportrpc import write_refined
@@ -484,6 +487,7 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         report = self.parameterAsFileOutput(parameters, self.OUTPUT_REPORT, context) \
             if parameters.get(self.OUTPUT_REPORT) not in (None, "") else ""
         if report:
+            self.stop_if_cancelled(feedback, "before the report")
             from ..core.angles import intersection_angles
             from ..core.report import write_report
             angles = intersection_angles(dict(zip(problem.image_ids, problem.rpcs)),

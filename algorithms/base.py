@@ -450,6 +450,11 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         value = self.parameterAsString(parameters, key, context)
         return value or self.parameterDefinition(key).defaultValue()
 
+    def stop_if_cancelled(self, feedback, where):
+        """Raise the cancellation error when the user asked to cancel."""
+        if feedback is not None and feedback.isCanceled():
+            raise QgsProcessingException(self.tr("Cancelled ({}).").format(where))
+
     @staticmethod
     def progress_callback(feedback, start=0.0, span=100.0):
         """A core progress callback: sets progress, returns True on cancel."""

@@ -47,7 +47,8 @@ def check_parameters(image_id, values, rpc):
 def write_refined(alg, models, params, folder, feedback):
     """Export and report; returns (number written, worst fit error in pixels)."""
     sources = {i: m.source for i, m in models.items()}
-    out = alg.run_core(export_refined, models, params, folder, sources)
+    out = alg.run_core(export_refined, models, params, folder, sources,
+                       progress=alg.progress_callback(feedback))
     worst = 0.0
     for image_id, (ref, vrt, _) in sorted(out.items()):
         worst = max(worst, ref.max_error)

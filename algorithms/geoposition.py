@@ -166,7 +166,8 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
         steps.setCurrentStep(1)
         steps.pushInfo(self.tr("Ray tracing onto the DEM"))
         with self.stage("ray tracing"):
-            state, est = self.run_core(initial_state, problem, dem)
+            state, est = self.run_core(initial_state, problem, dem,
+                                       progress=self.progress_callback(steps))
         domain_warnings = self.report_domain(problem, est, steps)
         if steps.isCanceled():
             raise QgsProcessingException(self.tr("Cancelled."))

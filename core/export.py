@@ -219,13 +219,21 @@ def _atomic_write(path, text):
 
 
 def export_refined(models: dict, params: dict, folder: str, sources: Optional[dict] = None,
-                   h_range=None) -> dict:
+                   h_range=None, progress=None) -> dict:
     """Refine and write every image: ``<id>_RPC.TXT`` and ``<id>.vrt`` in
     ``folder``. ``params``: image_id -> (e0..f2); ``sources``: image_id ->
-    original raster path (defaults to the model's source). Returns image_id ->
-    (RefinedRpc, vrt path, txt path)."""
+    original raster path (defaults to the model's source). ``progress`` is
+    called with the fraction done after every image (refined, then
+    written); returning True stops with CancelledError and nothing written.
+    Returns image_id -> (RefinedRpc, vrt path, txt path)."""
+    from .errors import CancelledError
+
+    def step(k):
+        if progress is not None and progress(k / (2.0 * max(len(params), 1))):
+            raise CancelledError("Writing the refined RPCs was cancelled; nothing was written.")
     refined = {}
-    for image_id, p in params.items():
+    for k, (image_id, p) in enumerate(params.items()):
+        step(k)
         if image_id not in models:
             raise RpcError(f"Image '{image_id}' has parameters but no RPC model.")
         if not np.all(np.isfinite(np.asarray(p, dtype=float))):
@@ -238,7 +246,8 @@ def export_refined(models: dict, params: dict, folder: str, sources: Optional[di
     # A failure while writing leaves no file behind.
     out = {}
     with Staging(folder) as staging:
-        for image_id, ref in refined.items():
+        for k, (image_id, ref) in enumerate(refined.items()):
+            step(len(params) + k)
             src = (sources or {}).get(image_id, models[image_id].source)
             write_vrt(staging.path(image_id + ".vrt"), ref.model, src)
             write_rpc_txt(staging.path(image_id + "_RPC.TXT"), ref.model)

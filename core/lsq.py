@@ -338,9 +338,11 @@ def height_source(problem: Problem, result: AdjustmentResult) -> np.ndarray:
     return out
 
 
-def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTraceSettings()):
+def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTraceSettings(),
+                  progress=None):
     """Start values: bias zero, tie and check points ray-traced onto the DEM
     (mean over their images), GCPs at their surveyed coordinates.
+    ``progress`` (fraction done -> True to cancel) is polled once per image.
 
     A point none of whose rays reaches the DEM (outside its cover, on
     nodata) starts where its rays meet the DEM's fallback height (its
@@ -354,7 +356,7 @@ def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTr
     models = dict(zip(problem.image_ids, problem.rpcs))
     est = trace_points(models, problem.point_ids[problem.obs_point],
                        np.array(problem.image_ids)[problem.obs_image],
-                       problem.sample, problem.line, dem, settings)
+                       problem.sample, problem.line, dem, settings, progress)
     index = {p: k for k, p in enumerate(est.point_id.tolist())}
     order = np.array([index[p] for p in problem.point_ids.tolist()])
     lon, lat, h = est.lon[order].copy(), est.lat[order].copy(), est.h[order].copy()

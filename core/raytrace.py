@@ -349,13 +349,18 @@ def trace_points(models: Dict[str, RpcModel], point_id, image_id, sample, line, 
     iters = np.zeros(m, dtype=np.int32)
     bracketed = np.zeros(m, dtype=bool)
     outside = np.zeros(m, dtype=bool)
-    images = sorted(set(image_id.tolist()))
+    # The rows of each image found once (sorted by image), not by comparing
+    # every row with every image id.
+    codes, code = np.unique(image_id, return_inverse=True)
+    images = codes.tolist()
     missing = [i for i in images if i not in models]
     if missing:
         raise MeasurementError(f"Measurements refer to image(s) {', '.join(missing)} that were "
                                "not given as input rasters.")
+    by_image = np.argsort(code, kind="stable")
+    bounds = np.searchsorted(code[by_image], np.arange(len(images) + 1))
     for k, img in enumerate(images):
-        sel = np.nonzero(image_id == img)[0]
+        sel = by_image[bounds[k]:bounds[k + 1]]
         r = trace(models[img], sample[sel], line[sel], dem, settings)
         lon[sel], lat[sel], h[sel] = r.lon, r.lat, r.h
         status[sel], iters[sel] = r.status, r.iterations

@@ -92,3 +92,28 @@ def test_second_adjustment_on_refined_rpcs_finds_no_correction(tmp_path):
     for j, rpc in enumerate(refined):
         second_max, first_max = largest(p2[j], rpc), largest(params[j], rpc)
         assert second_max < 0.1 and second_max < 0.1 * first_max, (second_max, first_max)
+
+
+def test_export_can_be_cancelled_and_then_writes_nothing(tmp_path):
+    """Polled once per image refined and once per image written; a request
+    stops it with nothing in the folder (the files appear together)."""
+    import numpy as np
+    import pytest
+
+    from rpcblock.core.errors import CancelledError
+    from rpcblock.core.export import export_refined
+    from rpcblock.core.simulate.block import generate, th1_like
+    from dataclasses import replace
+    spec = th1_like()
+    block = generate(replace(spec, dems=tuple(d for d in spec.dems if d.name == "srtm_like")))
+    models = {im.image_id: im.rpc for im in block.images[:3]}
+    params = {i: np.array([0.5, 0.0, 0.0, -0.5, 0.0, 0.0]) for i in models}
+    calls = []
+
+    def progress(fraction):
+        calls.append(fraction)
+        return len(calls) == 4            # the first image written
+    with pytest.raises(CancelledError):
+        export_refined(models, params, str(tmp_path / "rpc"), progress=progress)
+    assert calls == [0.0, 1 / 6, 2 / 6, 3 / 6]
+    assert not (tmp_path / "rpc").exists() or not list((tmp_path / "rpc").iterdir())
