@@ -22,6 +22,19 @@ class _FixedMethod(GeopositionAlgorithm):
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
         super().initAlgorithm(config)
         self.removeParameter(self.METHOD)
+        # Options of the other methods have no effect here: not shown.
+        for name in self.OTHER_METHODS_OPTIONS.get(self.FIXED, ()):
+            self.removeParameter(name)
+
+    #: Per fixed method, the advanced options that belong to the others.
+    OTHER_METHODS_OPTIONS = {
+        0: ("L1_BOUND_PLANE", "L1_BOUND_HEIGHT", "L1_BOUND_BIAS", "L1_POLISH", "MIN_ANGLE",
+            "ROBUST", "ESTIMATE_SIGMAS", "DEM_CORRECTION"),
+        1: ("MIN_ANGLE", "ROBUST", "ESTIMATE_SIGMAS", "DEM_CORRECTION"),
+        2: ("L1_BOUND_PLANE", "L1_BOUND_HEIGHT", "L1_BOUND_BIAS", "L1_POLISH", "ROBUST",
+            "ESTIMATE_SIGMAS", "DEM_CORRECTION"),
+        3: ("L1_BOUND_PLANE", "L1_BOUND_HEIGHT", "L1_BOUND_BIAS", "L1_POLISH", "MIN_ANGLE"),
+    }
 
     def process(self, parameters, context, feedback):
         parameters = dict(parameters)

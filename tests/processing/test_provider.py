@@ -116,3 +116,15 @@ def test_shipped_models_are_valid_in_the_designer_and_keep_their_ids(provider):
         outputs = model.destinationParameterDefinitions()
         assert len(outputs) >= 6 and all(o.description() for o in outputs), \
             [(o.name(), o.description()) for o in outputs]
+
+
+def test_single_method_algorithms_show_only_their_own_options(provider):
+    names = {a.name(): {d.name() for d in a.parameterDefinitions()}
+             for a in provider.algorithms()}
+    assert "MIN_ANGLE" not in names["planaradjustment"] | names["adaptiveadjustment"]
+    assert "MIN_ANGLE" in names["bundleadjustment"] and "MIN_ANGLE" in names["geoposition"]
+    for alg in ("planaradjustment", "bundleadjustment", "adaptiveadjustment"):
+        assert not {"L1_BOUND_PLANE", "L1_POLISH"} & names[alg], alg
+    assert {"ROBUST", "DEM_CORRECTION"} <= names["adaptiveadjustment"]
+    assert not {"ROBUST", "DEM_CORRECTION"} & names["planaradjustment"]
+    assert "L1_BOUND_PLANE" in names["l1refinement"]
