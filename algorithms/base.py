@@ -434,7 +434,13 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         from ..core.rpc import PixelConvention
         from .layers import read_measurements
 
-        source = self.parameterAsSource(parameters, self.MEASUREMENTS, context)
+        raw = parameters.get(self.MEASUREMENTS)
+        if isinstance(raw, str) and raw.lower().endswith(".csv") and os.path.isfile(raw):
+            # A CSV file by its path (qgis_process, scripts): read directly,
+            # ten times faster than through a QGIS layer on large tables.
+            source = raw
+        else:
+            source = self.parameterAsSource(parameters, self.MEASUREMENTS, context)
         if source is None:
             raise QgsProcessingException("No measurements layer given.")
         return read_measurements(

@@ -80,43 +80,16 @@ def find_field(names, field, what, layer="measurements", feedback=None):
 
 def read_measurements(source, point_field, image_field, sample_field, line_field,
                       convention=PixelConvention.CENTER, feedback=None, allow_duplicates=False):
-    """Measurements from a feature source (geometry ignored), in the RPC pixel
-    convention. ``allow_duplicates`` leaves pairs given twice to the intake
-    policy."""
-    names = source.fields().names()
-    point_field, image_field, sample_field, line_field = (
-        find_field(names, field, label, feedback=feedback) for label, field in (
-            ("point id", point_field), ("image id", image_field), ("sample", sample_field),
-            ("line", line_field)))
-    if sample_field == line_field:
-        raise QgsProcessingException(
-            f"The sample and line fields are the same field, '{sample_field}'; give the column "
-            "and the row fields.")
-    # Only the four columns, no geometry, ids converted once per distinct
-    # value: the loop runs once per row (10^6 rows for large blocks).
-    request = QgsFeatureRequest()
-    request.setFlags(REQUEST_NO_GEOMETRY)
-    columns = [names.index(f) for f in (point_field, image_field, sample_field, line_field)]
-    request.setSubsetOfAttributes(columns)
-    ip, ii, isa, il = columns
-    ids = {}
-    pid, iid, s, l = [], [], [], []
-    for k, f in enumerate(source.getFeatures(request)):
-        if k % 10000 == 0 and feedback is not None and feedback.isCanceled():
-            raise QgsProcessingException("Cancelled while reading the measurements.")
-        a = f.attributes()
-        for value, out in ((a[ip], pid), (a[ii], iid)):
-            try:
-                text = ids[value]
-            except (KeyError, TypeError):
-                text = id_text(value)
-                try:
-                    ids[value] = text
-                except TypeError:         # an unhashable value
-                    pass
-            out.append(text)
-        s.append(_value(a[isa]))
-        l.append(_value(a[il]))
+    """Measurements from a feature source (geometry ignored), or from a CSV
+    file given by its path (read directly, as text columns: the way large
+    tables come from qgis_process), in the RPC pixel convention.
+    ``allow_duplicates`` leaves pairs given twice to the intake policy."""
+    if isinstance(source, str):
+        pid, iid, s, l = _csv_columns(source, (point_field, image_field, sample_field,
+                                               line_field), feedback)
+    else:
+        pid, iid, s, l = _layer_columns(source, (point_field, image_field, sample_field,
+                                                 line_field), feedback)
     rows = np.arange(1, len(pid) + 1)
     try:
         meas = Measurements.from_rows(pid, iid, s, l, rows, source="measurements",
@@ -126,6 +99,82 @@ def read_measurements(source, point_field, image_field, sample_field, line_field
     rs, rl = to_rpc_pixels(meas.sample, meas.line, convention)
     return Measurements(point_id=meas.point_id, image_id=meas.image_id, sample=rs, line=rl,
                         row=meas.row)
+
+
+def _four_fields(names, fields, feedback):
+    found = [find_field(names, field, label, feedback=feedback) for label, field in
+             zip(("point id", "image id", "sample", "line"), fields)]
+    if found[2] == found[3]:
+        raise QgsProcessingException(
+            f"The sample and line fields are the same field, '{found[2]}'; give the column "
+            "and the row fields.")
+    return found
+
+
+def _ids(values):
+    """id_text of each value, computed once per distinct value."""
+    cache = {}
+    out = []
+    for v in values:
+        try:
+            out.append(cache[v])
+        except (KeyError, TypeError):
+            text = id_text(v)
+            try:
+                cache[v] = text
+            except TypeError:             # an unhashable value
+                pass
+            out.append(text)
+    return out
+
+
+def _layer_columns(source, fields, feedback):
+    """The four columns of a feature source: only those attributes, no
+    geometry (the loop runs once per row: 10^6 rows for large blocks)."""
+    names = source.fields().names()
+    found = _four_fields(names, fields, feedback)
+    request = QgsFeatureRequest()
+    request.setFlags(REQUEST_NO_GEOMETRY)
+    columns = [names.index(f) for f in found]
+    request.setSubsetOfAttributes(columns)
+    ip, ii, isa, il = columns
+    pid, iid, s, l = [], [], [], []
+    for k, f in enumerate(source.getFeatures(request)):
+        if k % 10000 == 0 and feedback is not None and feedback.isCanceled():
+            raise QgsProcessingException("Cancelled while reading the measurements.")
+        a = f.attributes()
+        pid.append(a[ip])
+        iid.append(a[ii])
+        s.append(_value(a[isa]))
+        l.append(_value(a[il]))
+    return _ids(pid), _ids(iid), s, l
+
+
+def _csv_columns(path, fields, feedback):
+    """The four columns of a comma-separated file with a header row (UTF-8,
+    with or without BOM); empty cells are missing values."""
+    import csv
+
+    with open(path, newline="", encoding="utf-8-sig") as f:
+        reader = csv.reader(f)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise QgsProcessingException(f"The measurements file {path} is empty.") from None
+        found = _four_fields([h.strip() for h in header], fields, feedback)
+        columns = [[h.strip() for h in header].index(n) for n in found]
+        pid, iid, s, l = [], [], [], []
+        for k, row in enumerate(reader):
+            if k % 10000 == 0 and feedback is not None and feedback.isCanceled():
+                raise QgsProcessingException("Cancelled while reading the measurements.")
+            if not row:
+                continue
+            cells = [row[c] if c < len(row) else "" for c in columns]
+            pid.append(cells[0])
+            iid.append(cells[1])
+            s.append(cells[2] if cells[2].strip() else None)
+            l.append(cells[3] if cells[3].strip() else None)
+    return _ids(pid), _ids(iid), s, l
 
 
 def read_dem(layer, vertical_index):

@@ -495,3 +495,24 @@ def test_csv_outputs_write_integers_as_integers(provider, nadir_block, tmp_path)
             f = layer.fields().field(field)
             assert f.isNumeric() and f.typeName().lower().startswith("int"), (name, field,
                                                                              f.typeName())
+
+
+def test_measurements_read_from_a_csv_path_equal_those_read_from_a_layer(provider, nadir_block,
+                                                                         tmp_path):
+    """A CSV file given by its path is read directly (the fast path for large
+    tables); the same file as a QGIS layer goes through QGIS's features:
+    the same run. A GeoPackage table of the same rows too."""
+    import processing
+    from qgis.core import QgsVectorFileWriter, QgsVectorLayer
+    base = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=0))
+    layer = QgsVectorLayer(nadir_block["measurements"], "measurements", "ogr")
+    assert layer.isValid()
+    gpkg = str(tmp_path / "measurements.gpkg")
+    QgsVectorFileWriter.writeAsVectorFormat(layer, gpkg, "utf-8", layer.crs(), "GPKG")
+    for k, source in enumerate((layer, gpkg)):
+        out = tmp_path / f"layer{k}"
+        out.mkdir()
+        res = processing.run("rpcblock:geoposition", _params(nadir_block, out, METHOD=0,
+                                                             MEASUREMENTS=source))
+        for key in ("RMS_PLANE", "RMS_Z", "RMS_PX", "ITERATIONS", "N_CHECK"):
+            assert res[key] == base[key], (k, key)
