@@ -36,6 +36,11 @@ class ShippedModel(QgsProcessingModelAlgorithm):
     def reload(self):
         return self.fromFile(self._path) if self._path else False
 
+    def groupId(self):  # noqa: N802 (QGIS API)
+        # The toolbox groups by id: the same as the algorithms' main group
+        # (a model file keeps only the group's name).
+        return "adjustment"
+
     def createInstance(self):  # noqa: N802 (QGIS API)
         model = ShippedModel(self._model_id, self._path)
         model.reload()

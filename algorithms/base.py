@@ -37,7 +37,8 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
 
     NAME = ""
     GROUP_ID = "adjustment"
-    GROUPS = {"adjustment": "Block adjustment", "tools": "Tools", "simulation": "Simulation",
+    GROUPS = {"adjustment": "Block adjustment", "steps": "Block adjustment, one method",
+              "tools": "Tools", "simulation": "Simulation",
               "tiepoints": "Tie points"}
 
     IMAGES = "IMAGES"

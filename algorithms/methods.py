@@ -15,8 +15,10 @@ from .layers import wgs84
 
 
 class _FixedMethod(GeopositionAlgorithm):
-    """geoposition with the method fixed (no METHOD parameter)."""
+    """geoposition with the method fixed (no METHOD parameter), in a group of
+    its own so that Geo-position and the models lead the main group."""
 
+    GROUP_ID = "steps"
     FIXED = 0
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)

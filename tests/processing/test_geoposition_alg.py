@@ -503,12 +503,13 @@ def test_measurements_read_from_a_csv_path_equal_those_read_from_a_layer(provide
     tables); the same file as a QGIS layer goes through QGIS's features:
     the same run. A GeoPackage table of the same rows too."""
     import processing
-    from qgis.core import QgsVectorFileWriter, QgsVectorLayer
+    from osgeo import gdal
+    from qgis.core import QgsVectorLayer
     base = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=0))
     layer = QgsVectorLayer(nadir_block["measurements"], "measurements", "ogr")
     assert layer.isValid()
     gpkg = str(tmp_path / "measurements.gpkg")
-    QgsVectorFileWriter.writeAsVectorFormat(layer, gpkg, "utf-8", layer.crs(), "GPKG")
+    gdal.VectorTranslate(gpkg, nadir_block["measurements"], format="GPKG")
     for k, source in enumerate((layer, gpkg)):
         out = tmp_path / f"layer{k}"
         out.mkdir()

@@ -118,6 +118,17 @@ def test_shipped_models_are_valid_in_the_designer_and_keep_their_ids(provider):
             [(o.name(), o.description()) for o in outputs]
 
 
+def test_the_main_group_holds_geoposition_and_the_models(provider):
+    """The toolbox lists the end-to-end algorithm and the models in
+    "Block adjustment", the single methods in a group of their own."""
+    main = sorted(a.id() for a in provider.algorithms() if a.groupId() == "adjustment")
+    assert main == ["rpcblock:geoposition", "rpcblock:rpcblock_matched_workflow",
+                    "rpcblock:rpcblock_workflow"], main
+    steps = {a.name() for a in provider.algorithms() if a.groupId() == "steps"}
+    assert steps == {"planaradjustment", "l1refinement", "bundleadjustment",
+                     "adaptiveadjustment"}
+
+
 def test_single_method_algorithms_show_only_their_own_options(provider):
     names = {a.name(): {d.name() for d in a.parameterDefinitions()}
              for a in provider.algorithms()}
