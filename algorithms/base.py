@@ -32,6 +32,16 @@ PIXEL_HELP = ("Pixel coordinates: by default the centre of the first pixel is (0
               "measured in GDAL or QGIS, where the centre of the first pixel is (0.5, 0.5).")
 
 
+def _comma_separated(path):
+    """Whether a CSV file's header is comma-separated (other separators, which
+    GDAL detects, go through QGIS)."""
+    try:
+        with open(path, encoding="utf-8-sig", errors="replace") as f:
+            return "," in f.readline()
+    except OSError:
+        return False
+
+
 class RpcBlockAlgorithm(QgsProcessingAlgorithm):
     """Base class: subclasses set ``NAME``, ``GROUP_ID`` and implement the rest."""
 
@@ -436,7 +446,8 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         from .layers import read_measurements
 
         raw = parameters.get(self.MEASUREMENTS)
-        if isinstance(raw, str) and raw.lower().endswith(".csv") and os.path.isfile(raw):
+        if isinstance(raw, str) and raw.lower().endswith(".csv") and os.path.isfile(raw) \
+                and _comma_separated(raw):
             # A CSV file by its path (qgis_process, scripts): read directly,
             # ten times faster than through a QGIS layer on large tables.
             source = raw

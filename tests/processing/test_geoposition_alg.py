@@ -517,3 +517,18 @@ def test_measurements_read_from_a_csv_path_equal_those_read_from_a_layer(provide
                                                              MEASUREMENTS=source))
         for key in ("RMS_PLANE", "RMS_Z", "RMS_PX", "ITERATIONS", "N_CHECK"):
             assert res[key] == base[key], (k, key)
+
+
+def test_a_semicolon_separated_table_still_goes_through_qgis(provider, nadir_block, tmp_path):
+    """The direct CSV reader takes comma-separated files only; a file with
+    another separator (GDAL detects it) is read by QGIS as before."""
+    import processing
+    base = processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=0))
+    text = open(nadir_block["measurements"]).read().replace(",", ";")
+    path = tmp_path / "semicolon.csv"
+    path.write_text(text)
+    out = tmp_path / "semi"
+    out.mkdir()
+    res = processing.run("rpcblock:geoposition", _params(nadir_block, out, METHOD=0,
+                                                         MEASUREMENTS=str(path)))
+    assert res["RMS_PLANE"] == base["RMS_PLANE"] and res["ITERATIONS"] == base["ITERATIONS"]
