@@ -382,7 +382,8 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         del sink
         if context.willLoadLayerOnCompletion(dest_points):
             from .styles import PointsStyler
-            exaggeration = _arrow_scale(state, acc)
+            from ..core.report import block_arrow_exaggeration
+            exaggeration = block_arrow_exaggeration(state.lon, state.lat, acc.dx, acc.dy)
             # The styler must outlive this call: QGIS runs it after the algorithm.
             AdjustmentAlgorithm._styler = PointsStyler(exaggeration)
             context.layerToLoadOnCompletionDetails(dest_points).setPostProcessor(
@@ -498,7 +499,6 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             self.run_core(write_report, report, problem, result, angles,
                           title=self.tr("Block adjustment report: {}").format(result.method),
                           dem_name=dem_layer.source() if dem_layer else "",
-                          exaggeration=_arrow_scale(state, acc) if acc.n else None,
                           data=intake.anomalies if intake is not None else ())
             out[self.OUTPUT_REPORT] = report
 
@@ -522,17 +522,6 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
 
 #: Features handed to a sink at once.
 BATCH = 20_000
-
-
-def _arrow_scale(state, acc):
-    """The check-point arrows' exaggeration of the style and the report (the
-    same figure): the block's span and largest plane error, metres."""
-    from ..core.geodesy import metres_per_degree
-    from ..core.report import arrow_exaggeration
-    mx, my = metres_per_degree(float(np.mean(state.lat)))
-    span = max(float(np.ptp(state.lon)) * mx, float(np.ptp(state.lat)) * my, 1.0)
-    plane = np.hypot(acc.dx, acc.dy)
-    return arrow_exaggeration(span, float(plane.max()) if plane.size else 0.0)
 
 
 def problem_sigma_dem(alg, parameters, context):

@@ -449,7 +449,7 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         if isinstance(raw, str) and raw.lower().endswith(".csv") and os.path.isfile(raw) \
                 and _comma_separated(raw):
             # A CSV file by its path (qgis_process, scripts): read directly,
-            # ten times faster than through a QGIS layer on large tables.
+            # without a QGIS feature per row.
             source = raw
         else:
             source = self.parameterAsSource(parameters, self.MEASUREMENTS, context)

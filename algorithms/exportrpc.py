@@ -78,8 +78,8 @@ class ExportRpcAlgorithm(RpcBlockAlgorithm):
             "Writes, for every image of an image parameter table (the image parameters written "
             "by an adjustment), RPCs that include the bias correction: a VRT named after the "
             "image id (image_id.vrt) over the original raster with the refined RPCs (open it in "
-            "QGIS or give it to gdalwarp -rpc), and image_id_RPC.TXT, GDAL's sidecar format. The correction is folded in exactly "
-            "where RPC00B allows it (shifts and same-axis terms; cross terms when the sample and "
+            "QGIS or give it to gdalwarp -rpc), and image_id_RPC.TXT, GDAL's sidecar format. "
+            "The correction is folded in exactly where RPC00B allows it (shifts and same-axis terms; cross terms when the sample and "
             "line denominators are equal) and re-fitted on a 3D grid over the image and its "
             "height range otherwise; the fit error is reported per image.")
 

@@ -161,8 +161,8 @@ def _csv_columns(path, fields, feedback):
             header = next(reader)
         except StopIteration:
             raise QgsProcessingException(f"The measurements file {path} is empty.") from None
-        found = _four_fields([h.strip() for h in header], fields, feedback)
-        columns = [[h.strip() for h in header].index(n) for n in found]
+        header = [h.strip() for h in header]
+        columns = [header.index(n) for n in _four_fields(header, fields, feedback)]
         pid, iid, s, l = [], [], [], []
         for k, row in enumerate(reader):
             if k % 10000 == 0 and feedback is not None and feedback.isCanceled():

@@ -35,7 +35,7 @@ from typing import Dict, Tuple
 import numpy as np
 
 from .errors import MeasurementError
-from .measurements import Measurements
+from .measurements import Measurements, rows_by_value
 from .rpc import DOMAIN_LIMIT, RpcModel
 
 #: Pixel coordinates that differ by less than this are the same measurement
@@ -287,7 +287,7 @@ def admit(models: Dict[str, RpcModel], meas: Measurements, control=None, check=N
     # Duplicated (point, image) pairs.
     # One integer per (point, image) pair (np.unique codes), sorted.
     _, pcode = np.unique(pid, return_inverse=True)
-    _, icode = np.unique(iid, return_inverse=True)
+    image_codes, icode = np.unique(iid, return_inverse=True)
     key = pcode.astype(np.int64) * (int(icode.max()) + 1 if m else 1) + icode
     order = np.argsort(key, kind="stable")
     ks = key[order]
@@ -310,19 +310,13 @@ def admit(models: Dict[str, RpcModel], meas: Measurements, control=None, check=N
     note("conflicting duplicates (point@image measured twice at different pixels)",
          "all their rows excluded", conflicting)
 
-    # Outside the raster, outside the RPC's domain. The rows of each image
-    # are found once (grouped by image), not by comparing every row with
-    # every image id.
+    # Outside the raster, outside the RPC's domain.
     outside, beyond = [], []
-    codes, image_code = np.unique(iid, return_inverse=True)
-    by_image = np.argsort(image_code, kind="stable")
-    bounds = np.searchsorted(image_code[by_image], np.arange(codes.size + 1))
     used_now = status == USED
-    for c, img in enumerate(codes.tolist()):
+    for img, sel in zip(image_codes.tolist(), rows_by_value(icode, image_codes.size)):
         rpc = models.get(img)
         if rpc is None:
             continue
-        sel = by_image[bounds[c]:bounds[c + 1]]
         sel = sel[used_now[sel]]
         if not sel.size:
             continue

@@ -47,9 +47,9 @@ from .normal import (BlockPattern, _accumulate, _block_diag, _poll, block_times,
 
 #: Relative duality gap accepted when the iteration stalls at the limit of
 #: double precision (the reported objective is then within this of optimal).
-#: On degenerate programs (the ZY-3-like nadir block with 8 GCPs) the
-#: objective settles within 1e-7 of HiGHS's while the proven bound stops
-#: 2e-5 short: the Newton steps no longer reduce the dual residual.
+#: On degenerate programs the objective settles at the optimum while the
+#: proven bound stays short of it: the Newton steps no longer reduce the
+#: dual residual.
 STALL_GAP = 1e-4
 
 

@@ -93,3 +93,14 @@ def _as_float(values, name, point_id, image_id, row, source):
         raise MeasurementError(f"{source}: row {row[k]} (point '{point_id[k]}', image "
                                f"'{image_id[k]}'): {name} is not a finite number.")
     return out
+
+
+def rows_by_value(codes: np.ndarray, n: int):
+    """The row indices of each of ``n`` integer codes (``codes`` from
+    ``np.unique(..., return_inverse=True)``), found with one sort instead of
+    comparing every row with every value: a list of ``n`` index arrays, each
+    in row order."""
+    order = np.argsort(codes, kind="stable")
+    bounds = np.searchsorted(codes[order], np.arange(n + 1))
+    return [order[bounds[k]:bounds[k + 1]] for k in range(n)]
+

@@ -311,9 +311,9 @@ def _block_diag(blocks):
 
 def _dense_inverse(sol: SchurSolution) -> np.ndarray:
     """S^-1 (dense, symmetric) of the reduced camera system: LAPACK's
-    Cholesky inverse (about 5x faster than solving the sparse LU factor for
-    every column at 6,000 unknowns), the LU factor where S is not positive
-    definite."""
+    Cholesky inverse (dense BLAS, much faster than solving the sparse LU
+    factor for every column of a large system), the LU factor where S is
+    not positive definite."""
     from scipy.linalg import lapack
 
     n = sol.S.shape[0]

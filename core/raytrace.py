@@ -27,6 +27,7 @@ from . import detmath as dm
 from .dem import Dem
 from .geodesy import metres_per_degree
 from .errors import CancelledError, MeasurementError
+from .measurements import rows_by_value
 from .rpc import DOMAIN_LIMIT, RpcModel
 
 
@@ -349,18 +350,13 @@ def trace_points(models: Dict[str, RpcModel], point_id, image_id, sample, line, 
     iters = np.zeros(m, dtype=np.int32)
     bracketed = np.zeros(m, dtype=bool)
     outside = np.zeros(m, dtype=bool)
-    # The rows of each image found once (sorted by image), not by comparing
-    # every row with every image id.
     codes, code = np.unique(image_id, return_inverse=True)
     images = codes.tolist()
     missing = [i for i in images if i not in models]
     if missing:
         raise MeasurementError(f"Measurements refer to image(s) {', '.join(missing)} that were "
                                "not given as input rasters.")
-    by_image = np.argsort(code, kind="stable")
-    bounds = np.searchsorted(code[by_image], np.arange(len(images) + 1))
-    for k, img in enumerate(images):
-        sel = by_image[bounds[k]:bounds[k + 1]]
+    for k, (img, sel) in enumerate(zip(images, rows_by_value(code, len(images)))):
         r = trace(models[img], sample[sel], line[sel], dem, settings)
         lon[sel], lat[sel], h[sel] = r.lon, r.lat, r.h
         status[sel], iters[sel] = r.status, r.iterations

@@ -236,6 +236,16 @@ def arrow_exaggeration(span_m: float, max_error_m: float) -> float:
     return float(max(m * k for m in (1, 2, 5) if m * k <= raw))
 
 
+def block_arrow_exaggeration(lon, lat, dx, dy) -> float:
+    """:func:`arrow_exaggeration` of a block: its span from the points
+    (degrees, on a local plane at their mean latitude) and its largest
+    check-point plane error (dx, dy in metres)."""
+    mx, my = metres_per_degree(float(np.mean(lat)))
+    span = max(float(np.ptp(lon)) * mx, float(np.ptp(lat)) * my, 1.0)
+    plane = np.hypot(dx, dy)
+    return arrow_exaggeration(span, float(plane.max()) if plane.size else 0.0)
+
+
 def _vectors(plt, problem, state, acc, exaggeration):
     chk = np.nonzero(problem.role == Role.CHECK)[0]
     ctl = np.nonzero(problem.role == Role.CONTROL)[0]
@@ -243,10 +253,8 @@ def _vectors(plt, problem, state, acc, exaggeration):
     mx, my = metres_per_degree(lat0)
     x = (state.lon - lon0) * mx / 1000.0
     y = (state.lat - lat0) * my / 1000.0
-    plane = np.hypot(acc.dx, acc.dy)
-    span = max(np.ptp(x), np.ptp(y), 1e-3)
     if not exaggeration:
-        exaggeration = arrow_exaggeration(span * 1000.0, float(plane.max()) if plane.size else 0)
+        exaggeration = block_arrow_exaggeration(state.lon, state.lat, acc.dx, acc.dy)
     fig, ax = plt.subplots(figsize=(6.2, 5.2))
     ax.scatter(x[problem.role == Role.TIE], y[problem.role == Role.TIE], s=6, c="#999",
                label="tie points")

@@ -70,18 +70,18 @@ def _check():
 def _styled(points, report):
     """The adjusted points of a run, with the style rpcblock gives them, on
     the map canvas (the legend in its own picture)."""
-    from rpcblock.algorithms.styles import points_renderer
-    from qgis.core import QgsProject, QgsVectorLayer
     import numpy as np
+    from qgis.core import QgsProject, QgsVectorLayer
+    from rpcblock.algorithms.styles import points_renderer
+    from rpcblock.core.report import block_arrow_exaggeration
 
     layer = QgsVectorLayer(points, "Adjusted points", "ogr")
-    feats = [f for f in layer.getFeatures() if f["role"] == "check"]
-    from rpcblock.core.report import arrow_exaggeration
-    lat = [f.geometry().constGet().y() for f in layer.getFeatures()]
-    lon = [f.geometry().constGet().x() for f in layer.getFeatures()]
-    span = max(np.ptp(lat) * 111_000.0, np.ptp(lon) * 111_000.0 * np.cos(np.radians(np.mean(lat))))
-    err = max(np.hypot(f["dx_m"], f["dy_m"]) for f in feats) if feats else 0.0
-    e = arrow_exaggeration(span, err)
+    placed = [f for f in layer.getFeatures() if not f.geometry().isNull()]
+    feats = [f for f in placed if f["role"] == "check"]
+    e = block_arrow_exaggeration(np.array([f.geometry().constGet().x() for f in placed]),
+                                 np.array([f.geometry().constGet().y() for f in placed]),
+                                 np.array([f["dx_m"] for f in feats]),
+                                 np.array([f["dy_m"] for f in feats]))
     layer.setRenderer(points_renderer(e))
     QgsProject.instance().addMapLayer(layer)
     canvas = iface.mapCanvas()
