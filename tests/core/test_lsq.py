@@ -71,16 +71,15 @@ def _reference(problem, dem, state, models, dem_at=None):
     def fun(x):
         bias, lon, lat, h = unpack(x)
         res = []
+        comp = np.empty((2, problem.n_obs))
+        for j, rpc in enumerate(problem.rpcs):
+            sel = problem.obs_image == j
+            p = problem.obs_point[sel]
+            comp[:, sel] = rpc.project(lon[p], lat[p], h[p])
+        b = bias[problem.obs_image]
         for axis, k0, coord in ((0, 0, problem.sample), (1, 3, problem.line)):
-            comp = np.empty(problem.n_obs)
-            for j, rpc in enumerate(problem.rpcs):
-                sel = problem.obs_image == j
-                p = problem.obs_point[sel]
-                s, l = rpc.project(lon[p], lat[p], h[p])
-                comp[sel] = (s, l)[axis]
-            b = bias[problem.obs_image]
             corr = b[:, k0] + b[:, k0 + 1] * sn + b[:, k0 + 2] * ln
-            res.append((coord - comp - corr) / sigma)
+            res.append((coord - comp[axis] - corr) / sigma)
         res.append(-x[:I * k] * np.tile(wb, I))
         mx, my = metres_per_degree(lat[ctl])
         res.append((problem.survey[ctl, 0] - lon[ctl]) * mx / problem.sigmas.gcp_plane)
@@ -136,19 +135,33 @@ def _models(problem, kind):
     return np.where(on, PointModel.ON_DEM, PointModel.FREE)
 
 
+@pytest.fixture(scope="module")
+def solved(mixed):
+    """kind -> (models, kernel result, reference), each computed once: the
+    reference costs seconds, the kernel milliseconds."""
+    problem, dem, state = mixed
+    cache = {}
+
+    def get(kind):
+        if kind not in cache:
+            models = _models(problem, kind)
+            result = iterate(problem, dem, models, TIGHT, state, kind)
+            dem_at = np.stack([result.state.lon, result.state.lat], axis=1)
+            cache[kind] = models, result, _reference(problem, dem, state, models, dem_at)
+        return cache[kind]
+    return get
+
+
 @pytest.mark.parametrize("kind", ["planar", "bundle", "dem_weighted"])
-def test_kernel_reaches_the_least_squares_optimum(mixed, kind):
+def test_kernel_reaches_the_least_squares_optimum(mixed, solved, kind):
     """Same objective and solution as an independent solver on the same
     observations (see ``_compare`` for the tolerance)."""
     problem, dem, state = mixed
-    models = _models(problem, kind)
+    models, result, ref = solved(kind)
     if kind == "bundle":
         on = models == PointModel.ON_DEM
         assert on.any() and (models == PointModel.FREE).any()     # really mixed
-    result = iterate(problem, dem, models, TIGHT, state, kind)
     assert result.converged
-    dem_at = np.stack([result.state.lon, result.state.lat], axis=1)
-    ref = _reference(problem, dem, state, models, dem_at)
     assert ref[1].success
     _compare(problem, result, ref)
     # The reference started from the kernel's start: a kernel that did not
@@ -157,7 +170,7 @@ def test_kernel_reaches_the_least_squares_optimum(mixed, kind):
 
 
 @pytest.mark.parametrize("kind", ["planar", "dem_weighted"])
-def test_covariances_equal_a_dense_inverse(mixed, kind):
+def test_covariances_equal_a_dense_inverse(mixed, solved, kind):
     """Cofactors of the bias parameters and of the points from the Schur
     solver against the inverse of the dense normal matrix J^T J, J the
     central-difference Jacobian of the reference's normalised residuals at
@@ -168,10 +181,7 @@ def test_covariances_equal_a_dense_inverse(mixed, kind):
     covariance changes the sigmas by percents. Not trf's returned Jacobian:
     that is of its last step (off by up to 7 %)."""
     problem, dem, state = mixed
-    models = _models(problem, kind)
-    result = iterate(problem, dem, models, TIGHT, state, kind)
-    dem_at = np.stack([result.state.lon, result.state.lat], axis=1)
-    ref = _reference(problem, dem, state, models, dem_at)
+    models, result, ref = solved(kind)
     _, sol, up_index, has_up = ref
     J = approx_derivative(sol.objective, sol.pack(result.state), method="3-point")
     Q = np.linalg.inv(J.T @ J)
@@ -190,7 +200,7 @@ def test_covariances_equal_a_dense_inverse(mixed, kind):
         assert np.allclose(result.point_sigma[has_up, 2] / s0, q_u, rtol=1e-4)
 
 
-def test_variance_components_equal_dense_redundancies(mixed):
+def test_variance_components_equal_dense_redundancies(mixed, solved):
     """The redundancies of the observation groups (tie and surveyed image
     measurements, DEM heights, priors of the linear bias terms) and their
     weighted squares, from the kernel's block-wise cofactors, against
@@ -205,8 +215,11 @@ def test_variance_components_equal_dense_redundancies(mixed):
         seen.append(comp)
         return prob, True
     result = iterate(problem, dem, models, TIGHT, state, "dem_weighted", reweigh=spy)
-    dem_at = np.stack([result.state.lon, result.state.lat], axis=1)
-    _, sol, _, _ = _reference(problem, dem, state, models, dem_at)
+    # The hook leaves the sigmas as they are, so the run is the plain one and
+    # the plain run's reference applies.
+    _, plain, (_, sol, _, _) = solved("dem_weighted")
+    assert np.array_equal(result.state.lon, plain.state.lon)
+    assert np.array_equal(result.state.h, plain.state.h)
     # The hook's last call saw the state before the final step; the
     # reference is evaluated there too.
     x = sol.pack(result.state)
