@@ -26,7 +26,12 @@ def scenario():
 
 
 class Canceller:
-    """A progress callback that asks to cancel from its ``after``-th call on."""
+    """A progress callback that asks to cancel from its ``after``-th call on.
+
+    ``calls == after`` afterwards means the request was honoured at the first
+    poll that saw it; the polls' places are fixed by the code, not by timing
+    (the HiGHS test, whose polls come from the solver's clock, asserts no
+    count)."""
 
     def __init__(self, after=1):
         self.after = after

@@ -57,6 +57,19 @@ def test_repeated_measurement_pairs_are_summed():
     assert inverse[0] == inverse[2] == 2
     again = measurement_blocks(img, pnt, 2, 3, 2, 2)
     assert again[0] is pat                            # kept for the next iteration
+    # The step sums the two measurements' normal blocks: the dense normal
+    # equations, one row per measurement, give the same solution.
+    rng = np.random.default_rng(11)
+    M, k, d = img.size, 2, 2
+    r, w = rng.normal(size=(M, 2)), rng.uniform(0.5, 2.0, size=(M, 2))
+    A, B = rng.normal(size=(M, 2, k)), rng.normal(size=(M, 2, d))
+    Nee0, bee0 = np.tile(np.eye(k)[None], (2, 1, 1)), np.zeros((2, k))
+    Npp0, bpp0 = np.tile(np.eye(d)[None] * 0.5, (3, 1, 1)), np.zeros((3, d))
+    normal._measurement_cache.clear()
+    sol = normal.solve_step(r, w, A, B, img, pnt, 2, 3, Nee0, bee0, Npp0, bpp0)
+    x, _ = _dense_step(r, w, A, B, img, pnt, 2, 3, Nee0, bee0, Npp0, bpp0)
+    assert np.allclose(sol.d_bias.ravel(), x[:2 * k], rtol=1e-10, atol=1e-12)
+    assert np.allclose(sol.d_point.ravel(), x[2 * k:], rtol=1e-10, atol=1e-12)
 
 
 def _dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0, globals_=None):
@@ -98,6 +111,7 @@ def test_schur_step_equals_the_dense_solution(with_globals):
     I, P, k, d, M = 4, 12, 6, 3, 40
     obs_image = np.concatenate([np.arange(M // 2) % I, (np.arange(M // 2) + 1) % I])
     obs_point = np.concatenate([np.arange(M // 2) % P, np.arange(M // 2) % P])
+    assert len(set(zip(obs_image, obs_point))) < M        # some pairs measured twice
     r = rng.normal(size=(M, 2))
     w = rng.uniform(0.5, 2.0, size=(M, 2))
     A = rng.normal(size=(M, 2, k))

@@ -133,6 +133,9 @@ def test_invalid_measurements_raise_project_errors(rows):
 @given(seed=st.integers(0, 1000), n_gcp=st.integers(0, 8), n_tp=st.integers(5, 60),
        relief=st.floats(0, 800), cams=st.sampled_from([("NAD",), ("FWD", "NAD", "BWD")]))
 def test_adjustment_never_crashes_on_random_blocks(seed, n_gcp, n_tp, relief, cams):
+    """Random valid blocks (any GCP count, relief, one or three cameras)
+    adjust without an error, converge, and fit the measurements as well as
+    their noise allows."""
     from dataclasses import replace as dc_replace
 
     from rpcblock.core.planar import planar_adjustment
@@ -140,10 +143,12 @@ def test_adjustment_never_crashes_on_random_blocks(seed, n_gcp, n_tp, relief, ca
     from rpcblock.core.simulate.scenario import make_scenario
     spec = dc_replace(th1_like(), seed=seed, n_tp=n_tp, relief=relief, n_gcp=20,
                       dems=tuple(d for d in th1_like().dems if d.name == "srtm_like"))
-    try:
-        block = subset(generate(spec), cameras=cams)
-        sc = make_scenario(block, n_gcp, "srtm_like")
-        r = planar_adjustment(sc.problem, sc.dem)
-    except RpcBlockError:
-        return
-    assert np.all(np.isfinite(r.state.lon)) and np.isfinite(r.sigma0)
+    block = subset(generate(spec), cameras=cams)
+    sc = make_scenario(block, n_gcp, "srtm_like")
+    r = planar_adjustment(sc.problem, sc.dem)
+    assert r.converged
+    assert np.all(np.isfinite(r.state.lon)) and np.all(np.isfinite(r.state.lat))
+    # The a-priori sigmas are the simulator's noise, so sigma0 is near 1
+    # (0.72 to 1.12 on twelve such blocks; its spread at these redundancies
+    # is 0.07 to 0.16). A wrong model or weight moves it out of this range.
+    assert 0.5 < r.sigma0 < 1.6, r.sigma0

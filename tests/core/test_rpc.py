@@ -82,19 +82,38 @@ def test_localize_inverts_projection(rpc_rasters, rng):
 
 
 def test_localize_matches_gdal_oracle(oracle):
-    """GDAL's own expected image-to-ground values for the QuickBird RPC (no DEM)."""
+    """Every oracle case without a DEM (GDAL's expected values from its own
+    autotest): image to ground at a height (the input's, plus RPC_HEIGHT),
+    within the case's tolerance; ground to image within its tolerance; and
+    the case GDAL fails (a height far outside the RPC's domain) does not
+    converge here either. The DEM cases are in test_raytrace."""
     from rpcblock.core.rpc import RpcModel as Model
-    entry = oracle["rpc_definitions"]["rpc.vrt (QuickBird QB02 2006-10-20, Pyongyang)"]["rpc"]
-    m = Model.from_metadata(entry, "qb")
+    checked = []
     for case in oracle["cases"]:
-        if case["rpc"].startswith("rpc.vrt") and case["direction"] == "image_to_ground" \
-                and "dem" not in case and case["options"] in ([], ["RPC_PIXEL_ERROR_THRESHOLD=0.05"]):
+        if "dem" in case:
+            continue
+        md = dict(oracle["rpc_definitions"][case["rpc"]]["rpc"])
+        md.update(case.get("rpc_override", {}))
+        m = Model.from_metadata(md, case["id"])
+        extra = sum(float(o.split("=")[1]) for o in case["options"] if o.startswith("RPC_HEIGHT="))
+        if case["direction"] == "image_to_ground":
             px, ln, h = case["input"]
             s, l = to_rpc_pixels(px, ln, PixelConvention.CORNER)
-            r = m.localize([s], [l], h)
-            # GDAL stops at 0.05 pixel; 0.05 px of this QuickBird image is ~3e-7 degree.
-            assert abs(r.lon[0] - case["expected"][0]) < 5e-7
-            assert abs(r.lat[0] - case["expected"][1]) < 5e-7
+            r = m.localize(s, l, h + extra)
+            if case["expected"] == "failure":
+                assert not r.converged[0], case["id"]
+            else:
+                assert r.converged[0], case["id"]
+                assert abs(r.lon[0] - case["expected"][0]) < case["tol"], case["id"]
+                assert abs(r.lat[0] - case["expected"][1]) < case["tol"], case["id"]
+        else:
+            lon, lat, h = case["input"]
+            s, l = from_rpc_pixels(*m.project([lon], [lat], [h]), PixelConvention.CORNER)
+            assert abs(s[0] - case["expected"][0]) < case["tol"], case["id"]
+            assert abs(l[0] - case["expected"][1]) < case["tol"], case["id"]
+        checked.append(case["id"])
+    assert sorted(checked) == ["qb_fwd_h0", "qb_fwd_h30", "qb_inv_h30", "qb_rpc_height_30",
+                               "rpc5395_fwd", "t11_h1150", "t11_h4000_fails"]
 
 
 def test_pixel_conventions_round_trip():
