@@ -140,3 +140,78 @@ def make_small_block(folder):
             f.write(f"{r[0]},{r[1]},{r[2]:.6f},{r[3]:.6f}\n")
     return {"images": [paths["img_a"], paths["img_b"]], "dem": dem_path, "measurements": csv,
             "lon": lon, "lat": lat, "h": h}
+
+
+def oracle_problem(block, scenario):
+    """The scenario's problem with the true biases known: per image, the
+    affine correction (the problem's bias model's terms, in its normalised
+    image coordinates) that best maps the vendor RPC's projection of the true
+    ground points to their true pixels, least squares over the image's
+    measurements, is taken out of the measurements; their noise stays. The
+    bias priors are made tight (1e-6 px) so that an adjustment keeps the
+    biases at zero. Adjusting it gives the floor of the same estimator on the
+    same DEM and noise: what perfect bias knowledge would reach."""
+    from dataclasses import replace
+
+    from rpcblock.core.block import Sigmas
+
+    prob = scenario.problem
+    truth = {(p, i): (s, l) for p, i, s, l in zip(
+        block.measurements.point_id.tolist(), block.measurements.image_id.tolist(),
+        block.true_sample.tolist(), block.true_line.tolist())}
+    ids = prob.point_ids[prob.obs_point].tolist()
+    imgs = [prob.image_ids[j] for j in prob.obs_image]
+    true_px = np.array([truth[(p, i)] for p, i in zip(ids, imgs)])
+    vendor = np.empty((prob.n_obs, 2))
+    for j, rpc in enumerate(prob.rpcs):
+        sel = prob.obs_image == j
+        g = scenario.truth[prob.obs_point[sel]]
+        vendor[sel] = np.stack(rpc.project(g[:, 0], g[:, 1], g[:, 2]), axis=1)
+    d = true_px - vendor
+    sn, ln = prob.normalised_image_coords()
+    active = prob.bias_model.active
+    sample, line = prob.sample.copy(), prob.line.copy()
+    for j in range(prob.n_images):
+        sel = prob.obs_image == j
+        for axis, k0, out in ((0, 0, sample), (1, 3, line)):
+            cols = [c for c in (0, 1, 2) if k0 + c in active]
+            X = np.stack([np.ones(sel.sum()), sn[sel], ln[sel]], axis=1)[:, cols]
+            coef, *_ = np.linalg.lstsq(X, d[sel, axis], rcond=None)
+            out[sel] -= X @ coef
+    s = prob.sigmas
+    tight = Sigmas(image_tp=s.image_tp, image_gcp=s.image_gcp, gcp_plane=s.gcp_plane,
+                   gcp_height=s.gcp_height, bias=1e-6, bias_linear=1e-6, dem=s.dem)
+    return replace(prob, sample=sample, line=line, sigmas=tight)
+
+
+def unadjusted_check_accuracy(folder, dem_name="srtm_like"):
+    """The no-adjustment baseline of a block written by rpcblock:simulateblock
+    in ``folder``: every check point ray-traced onto the DEM through the
+    vendor RPCs of the images that measure it (positions averaged), against
+    its surveyed coordinates. Returns core.accuracy.CheckAccuracy (UTM
+    metres)."""
+    import csv
+
+    from osgeo import ogr
+
+    from rpcblock.core.accuracy import differences
+    from rpcblock.core.dem import Dem
+    from rpcblock.core.raytrace import trace_points
+    from rpcblock.core.rpc import read_rpc
+
+    images = os.path.join(folder, "images")
+    models = {}
+    for name in sorted(os.listdir(images)):
+        models[os.path.splitext(name)[0]] = read_rpc(os.path.join(images, name))
+    ds = ogr.Open(os.path.join(folder, "checkpoints.gpkg"))
+    check = {}
+    for f in ds.GetLayer(0):
+        g = f.GetGeometryRef()
+        check[f.GetField("point_id")] = (g.GetX(), g.GetY(), f.GetField("height"))
+    rows = [r for r in csv.DictReader(open(os.path.join(folder, "measurements.csv")))
+            if r["point_id"] in check]
+    est = trace_points(models, [r["point_id"] for r in rows], [r["image_id"] for r in rows],
+                       [float(r["sample"]) for r in rows], [float(r["line"]) for r in rows],
+                       Dem.open(os.path.join(folder, "dems", dem_name + ".tif")))
+    ref = np.array([check[p] for p in est.point_id.tolist()])
+    return differences(est.point_id, est.lon, est.lat, est.h, ref[:, 0], ref[:, 1], ref[:, 2])

@@ -10,10 +10,13 @@ from rpcblock.core.block import BiasModel, build_problem
 from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
 from rpcblock.core.errors import MeasurementError
 from rpcblock.core.l1 import L1Settings, l1_refinement
+from rpcblock.core.lsq import initial_state
 from rpcblock.core.normal import solve_step
 from rpcblock.core.planar import planar_adjustment
 from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
 from rpcblock.core.simulate.scenario import make_scenario
+
+from helpers import oracle_problem
 
 
 def _spec(f, **kw):
@@ -58,19 +61,35 @@ def test_bundle_refuses_weak_convergence_and_names_the_remedy(name, request):
     assert "intersection angles below" in str(info.value)
 
 
+def _baselines(block, sc):
+    """Check-point plane RMS (m) of no adjustment (ray-traced start, vendor
+    RPCs) and of the oracle (the planar adjustment with the true biases
+    known: helpers.oracle_problem)."""
+    start, _ = initial_state(sc.problem, sc.dem)
+    oracle = planar_adjustment(oracle_problem(block, sc), sc.dem)
+    return check_accuracy(sc.problem, start).rms_plane, \
+        check_accuracy(sc.problem, oracle.state).rms_plane
+
+
 def test_th1_nadir_8_gcps_srtm(th1):
-    """Plane RMS within 1.5 nadir GSD; height RMS below the DEM's own RMS error
-    at the check points."""
-    sc = make_scenario(subset(th1, cameras=("NAD",)), 8, "srtm_like")
+    """Planar and L1 plane RMS between no adjustment and the oracle floor:
+    below 0.75 x the unadjusted RMS and within 1.3 x the oracle's (measured
+    3.05 and 3.06 m against 4.83 m unadjusted and 2.57 m oracle: ratios
+    0.63 and 1.19). L1 heights below the DEM's own RMS error at the check
+    points (3.59 against 4.33 m; the planar heights are the DEM's)."""
+    block = subset(th1, cameras=("NAD",))
+    sc = make_scenario(block, 8, "srtm_like")
+    none, floor = _baselines(block, sc)
     planar = planar_adjustment(sc.problem, sc.dem)
     r = l1_refinement(sc.problem, sc.dem, planar.state, L1Settings(polish=True))
-    a = check_accuracy(sc.problem, r.state)
+    a, p = check_accuracy(sc.problem, r.state), check_accuracy(sc.problem, planar.state)
     chk = sc.problem.role == 1
     dem_rms = float(np.sqrt(np.mean((sc.dem.sample(sc.truth[chk, 0], sc.truth[chk, 1])
                                      - sc.truth[chk, 2]) ** 2)))
     assert planar.converged and r.converged
-    assert a.rms_plane < 1.5 * 5.0
-    assert a.rms_z < dem_rms, (a.rms_z, dem_rms)
+    for rms in (p.rms_plane, a.rms_plane):
+        assert rms < 0.75 * none and rms < 1.3 * floor, (rms, none, floor)
+    assert a.rms_z < 0.9 * dem_rms, (a.rms_z, dem_rms)
 
 
 @pytest.mark.parametrize("name", ["th1", "zy3"])
@@ -184,13 +203,21 @@ def test_free_network_l1_keeps_the_vendor_position_through_its_polish(th1):
 
 
 def test_bias_models(th1):
-    sc = make_scenario(subset(th1, cameras=("NAD",)), 8, "srtm_like")
+    """Each bias model estimates its terms only, and reaches a plane RMS
+    below 0.75 x no adjustment and within 1.3 x its oracle (measured: shift
+    2.93, shift and drift 3.15, affine 3.05 m against 4.83 m unadjusted and
+    2.57 m oracle)."""
+    block = subset(th1, cameras=("NAD",))
+    sc = make_scenario(block, 8, "srtm_like")
     for model in BiasModel:
-        prob = replace(sc.problem, bias_model=model)
-        r = planar_adjustment(prob, sc.dem)
+        msc = replace(sc, problem=replace(sc.problem, bias_model=model))
+        none, floor = _baselines(block, msc)
+        r = planar_adjustment(msc.problem, sc.dem)
         inactive = [k for k in range(6) if k not in model.active]
         assert r.converged and np.all(r.state.bias[:, inactive] == 0)
-        assert check_accuracy(prob, r.state).rms_plane < 10.0
+        assert np.all(np.abs(r.state.bias[:, list(model.active)]) > 0)
+        rms = check_accuracy(msc.problem, r.state).rms_plane
+        assert rms < 0.75 * none and rms < 1.3 * floor, (model, rms, none, floor)
 
 
 def test_schur_solution_equals_dense_least_squares():

@@ -41,7 +41,11 @@ def test_geoposition_weak_block(provider, nadir_block, tmp_path, method):
     for k in KEYS:
         assert res[k] is not None, k
     assert res["CONVERGED"] == 1 and res["N_CHECK"] == 18
-    assert res["RMS_PLANE"] < 7.5             # 1.5 x the 5 m nadir GSD
+    # Against no adjustment of the same block (the vendor RPCs, 4.83 m):
+    # planar 3.07 m, planar + L1 3.06 m (ratio 0.63).
+    from helpers import unadjusted_check_accuracy
+    none = unadjusted_check_accuracy(nadir_block["folder"])
+    assert none.n == 18 and res["RMS_PLANE"] < 0.75 * none.rms_plane, none.rms_plane
     pts = QgsVectorLayer(res["OUTPUT_POINTS"])
     names = pts.fields().names()
     for f in ("point_id", "role", "lon", "lat", "h", "n_images", "rms_px", "dx_m", "dy_m", "dh_m",

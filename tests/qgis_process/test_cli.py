@@ -112,6 +112,12 @@ def test_main_job_through_qgis_process(tmp_path):
     (tmp_path / "planar").mkdir()
     planar = _geoposition(profile, block, images, tmp_path / "planar", "METHOD=0")
     assert res["RMS_PLANE"] <= planar["RMS_PLANE"] and res["RMS_Z"] <= planar["RMS_Z"]
+    # ... and well below no adjustment (vendor RPCs: 4.83 m plane, 4.33 m
+    # height; the adaptive run gives 2.97 and 3.63 m).
+    from helpers import unadjusted_check_accuracy
+    none = unadjusted_check_accuracy(str(block))
+    assert res["RMS_PLANE"] < 0.75 * none.rms_plane and res["RMS_Z"] < 0.9 * none.rms_z, \
+        (none.rms_plane, none.rms_z)
     assert res["RMS_PX"] < 1.0
     assert (tmp_path / "i.csv").exists() and (tmp_path / "r.csv").exists()
 
