@@ -491,10 +491,12 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             self.stop_if_cancelled(feedback, "before the report")
             from ..core.angles import intersection_angles
             from ..core.report import write_report
-            angles = intersection_angles(dict(zip(problem.image_ids, problem.rpcs)),
-                                         problem.point_ids[problem.obs_point],
-                                         np.array(problem.image_ids)[problem.obs_image],
-                                         problem.sample, problem.line)
+            angles = self.run_core(intersection_angles,
+                                   dict(zip(problem.image_ids, problem.rpcs)),
+                                   problem.point_ids[problem.obs_point],
+                                   np.array(problem.image_ids)[problem.obs_image],
+                                   problem.sample, problem.line,
+                                   progress=lambda _: feedback is not None and feedback.isCanceled())
             dem_layer = self.parameterAsRasterLayer(parameters, self.DEM, context)
             self.run_core(write_report, report, problem, result, angles,
                           title=self.tr("Block adjustment report: {}").format(result.method),

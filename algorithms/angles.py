@@ -47,7 +47,7 @@ class IntersectionAnglesAlgorithm(RpcBlockAlgorithm):
         models = self.image_models(parameters, context, feedback)
         meas = self.read_measurements(parameters, context, feedback)
         table = self.run_core(intersection_angles, models, meas.point_id, meas.image_id,
-                              meas.sample, meas.line)
+                              meas.sample, meas.line, progress=self.progress_callback(feedback))
         fields = make_fields(FIELDS)
         sink, dest = self.output_sink(parameters, self.OUTPUT, context, fields,
                                           WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())

@@ -9,12 +9,14 @@ metric frame. The angle of an image pair is the mean over its common points.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List
+from typing import Callable, Dict, List, Optional
 
 import numpy as np
 
 from . import detmath as dm
-from .geodesy import geodetic_to_ecef, unit3
+from .errors import CancelledError
+from .geodesy import dot3, geodetic_to_ecef, unit3
+from .measurements import rows_by_value
 from .rpc import RpcModel
 
 
@@ -66,7 +68,8 @@ def lines_of_sight(rpc: RpcModel, sample, line, h_low=None, h_high=None):
     return d
 
 
-def intersection_angles(models: Dict[str, RpcModel], point_id, image_id, sample, line) -> AngleTable:
+def intersection_angles(models: Dict[str, RpcModel], point_id, image_id, sample, line,
+                        progress: Optional[Callable[[float], bool]] = None) -> AngleTable:
     """Mean intersection angle of every pair of images with common points.
 
     Parameters
@@ -75,39 +78,56 @@ def intersection_angles(models: Dict[str, RpcModel], point_id, image_id, sample,
     point_id, image_id : array_like of str, shape (M,)
     sample, line : array_like, shape (M,)
         Pixels, RPC convention.
+    progress : callable(fraction) -> bool, optional
+        Polled after every image's lines of sight and every pair offset;
+        returning True cancels (:class:`CancelledError`).
     """
     point_id = np.asarray(point_id).astype(str)
     image_id = np.asarray(image_id).astype(str)
     sample = np.asarray(sample, float)
     line = np.asarray(line, float)
     ids = sorted(set(image_id.tolist()) & set(models))
-    index = {k: i for i, k in enumerate(ids)}
-    d = np.full((point_id.size, 3), np.nan)
-    for img in ids:
-        sel = np.nonzero(image_id == img)[0]
-        d[sel] = lines_of_sight(models[img], sample[sel], line[sel])
     n = len(ids)
-    total = np.zeros((n, n))
-    counts = np.zeros((n, n), dtype=int)
-    uid, inv = np.unique(point_id, return_inverse=True)
-    order = np.argsort(inv, kind="stable")
-    bounds = np.searchsorted(inv[order], np.arange(uid.size + 1))
-    img_idx = np.array([index.get(i, -1) for i in image_id.tolist()])
-    for p in range(uid.size):
-        rows = order[bounds[p]:bounds[p + 1]]
-        rows = rows[img_idx[rows] >= 0]
-        if rows.size < 2:
-            continue
-        v = d[rows]
-        cos = np.clip(np.abs(v @ v.T), 0.0, 1.0)
+
+    def poll(fraction):
+        if progress is not None and progress(fraction):
+            raise CancelledError("Intersection angles cancelled.")
+    # Image index of every measurement; -1 (no part in the angles) for
+    # images without a model.
+    uniq, inv = np.unique(image_id, return_inverse=True)
+    pos = {k: i for i, k in enumerate(ids)}
+    img_idx = np.array([pos.get(u, -1) for u in uniq.tolist()], np.int64)[inv]
+    rows_of = rows_by_value(np.where(img_idx >= 0, img_idx, n), n + 1)
+    d = np.full((point_id.size, 3), np.nan)
+    for k, img in enumerate(ids):
+        sel = rows_of[k]
+        d[sel] = lines_of_sight(models[img], sample[sel], line[sel])
+        poll(0.8 * (k + 1) / max(n, 1))
+    keep = np.nonzero(img_idx >= 0)[0]
+    _, inv = np.unique(point_id[keep], return_inverse=True)
+    order = keep[np.argsort(inv, kind="stable")]
+    group = np.sort(inv, kind="stable")
+    # Every pair of measurements of one point: rows t apart in the point's
+    # run of the sorted order, for t = 1 .. (longest run - 1).
+    flat = np.zeros(n * n)
+    counts = np.zeros(n * n, np.int64)
+    longest = int(np.max(np.bincount(group))) if group.size else 0
+    for t in range(1, longest):
+        same = np.nonzero(group[t:] == group[:-t])[0]
+        a, b = order[same], order[same + t]
+        cos = np.clip(np.abs(dot3(d[a], d[b])), 0.0, 1.0)
         ang = np.degrees(dm.arccos(cos))
-        ii = img_idx[rows]
         ok = np.isfinite(ang)
-        np.add.at(total, (ii[:, None].repeat(len(ii), 1)[ok], ii[None, :].repeat(len(ii), 0)[ok]),
-                  ang[ok])
-        np.add.at(counts, (ii[:, None].repeat(len(ii), 1)[ok], ii[None, :].repeat(len(ii), 0)[ok]), 1)
+        ia, ib, ang = img_idx[a][ok], img_idx[b][ok], ang[ok]
+        for key in (ia * n + ib, ib * n + ia):
+            flat += np.bincount(key, weights=ang, minlength=n * n)
+            counts += np.bincount(key, minlength=n * n)
+        poll(0.8 + 0.2 * t / longest)
+    total, counts = flat.reshape(n, n), counts.reshape(n, n)
     with np.errstate(invalid="ignore"):
         angles = np.where(counts > 0, total / np.maximum(counts, 1), np.nan)
+    # A point measured twice in one image adds a pair of the image with
+    # itself; the diagonal is 0 by definition.
     np.fill_diagonal(angles, 0.0)
     np.fill_diagonal(counts, 0)
     return AngleTable(image_ids=ids, angles=angles, counts=counts)
