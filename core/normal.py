@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -113,8 +113,8 @@ class SchurSolution:
     Npp_inv: np.ndarray
     Nep: object
     lu: object
-    d_global: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    global_cofactor: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    d_global: np.ndarray
+    global_cofactor: np.ndarray
 
 
 def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,

@@ -57,6 +57,8 @@ def test_repeated_measurement_pairs_are_summed():
     assert inverse[0] == inverse[2] == 2
     again = measurement_blocks(img, pnt, 2, 3, 2, 2)
     assert again[0] is pat                            # kept for the next iteration
+    other = measurement_blocks(img, pnt, 2, 3, 6, 3)  # same arrays, other unknowns
+    assert other[0] is not pat and (other[0].kb, other[0].d) == (6, 3)
     # The step sums the two measurements' normal blocks: the dense normal
     # equations, one row per measurement, give the same solution.
     rng = np.random.default_rng(11)
@@ -136,3 +138,90 @@ def test_schur_step_equals_the_dense_solution(with_globals):
         assert np.allclose(sol.global_cofactor, Q, rtol=1e-10, atol=1e-12)
     else:
         assert sol.d_global.size == 0
+
+
+def _random_step(rng, I=4, P=12, k=6, d=3, M=40):
+    """A random step: every point seen twice, some (image, point) pairs
+    measured twice; priors make it regular."""
+    obs_image = np.concatenate([np.arange(M // 2) % I, (np.arange(M // 2) + 1) % I])
+    obs_point = np.concatenate([np.arange(M // 2) % P, np.arange(M // 2) % P])
+    args = dict(r=rng.normal(size=(M, 2)), w=rng.uniform(0.5, 2.0, size=(M, 2)),
+                A=rng.normal(size=(M, 2, k)), B=rng.normal(size=(M, 2, d)),
+                obs_image=obs_image, obs_point=obs_point, n_images=I, n_points=P,
+                Nee_prior=np.tile(np.eye(k)[None] * 0.5, (I, 1, 1)),
+                bee_prior=rng.normal(size=(I, k)) * 0.1,
+                Npp_prior=np.tile(np.eye(d)[None] * 0.3, (P, 1, 1)),
+                bpp_prior=rng.normal(size=(P, d)) * 0.1)
+    return args
+
+
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_invert_small_against_numpy(d):
+    """Closed-form inverses of symmetric blocks equal numpy's; a singular
+    block gives NaN without a floating-point warning."""
+    rng = np.random.default_rng(d)
+    X = rng.normal(size=(20, d, d))
+    N = X @ np.transpose(X, (0, 2, 1)) + 0.1 * np.eye(d)
+    N[3] = 0.0
+    if d > 1:
+        N[5] = np.outer(np.arange(1.0, d + 1), np.arange(1.0, d + 1))     # rank 1
+    with np.errstate(all="raise"):
+        inv = normal.invert_small(N)
+    good = np.ones(20, bool)
+    good[[3, 5] if d > 1 else [3]] = False
+    assert np.allclose(inv[good], np.linalg.inv(N[good]), rtol=1e-9, atol=1e-12)
+    assert np.all(np.isnan(inv[~good]))
+
+
+def test_covariances_equal_the_dense_inverse(monkeypatch):
+    """Bias and point covariances from the Schur solution against the
+    inverse of the dense normal matrix, scaled by sigma0^2; the same when
+    the points are gathered one at a time (chunk of one point); without
+    global unknowns the solution has none."""
+    rng = np.random.default_rng(12)
+    args = _random_step(rng)
+    I, P, k, d = 4, 12, 6, 3
+    normal._measurement_cache.clear()
+    sol = normal.solve_step(**args)
+    assert sol.d_global.shape == (0,) and sol.global_cofactor.shape == (0, 0)
+    _, N = _dense_step(args["r"], args["w"], args["A"], args["B"], args["obs_image"],
+                       args["obs_point"], I, P, args["Nee_prior"], args["bee_prior"],
+                       args["Npp_prior"], args["bpp_prior"])
+    Q = np.linalg.inv(N)
+    for chunk in (normal.COV_CHUNK, 1):
+        monkeypatch.setattr(normal, "COV_CHUNK", chunk)
+        C_bias, C_point = normal.covariances(sol, 2.5)
+        assert np.allclose(C_bias, 2.5 * Q[:I * k, :I * k], rtol=1e-9, atol=1e-12)
+        for p in range(P):
+            s = I * k + p * d
+            assert np.allclose(C_point[p], 2.5 * Q[s:s + d, s:s + d], rtol=1e-9, atol=1e-12), p
+
+
+def test_dense_inverse_of_an_indefinite_system():
+    """Where the reduced system is not positive definite (Cholesky fails),
+    the LU factor gives its inverse."""
+    import scipy.sparse.linalg as spla
+    from types import SimpleNamespace
+    M = np.array([[2.0, 3.0, 0.0], [3.0, 1.0, 0.5], [0.0, 0.5, -1.0]])
+    sol = SimpleNamespace(S=sp.csc_matrix(M), lu=spla.splu(sp.csc_matrix(M)))
+    assert np.allclose(normal._dense_inverse(sol), np.linalg.inv(M), rtol=1e-12)
+
+
+def test_solve_step_polls_between_its_stages():
+    """Four polls per step; a request at any of them stops the step."""
+    from rpcblock.core.errors import CancelledError
+    rng = np.random.default_rng(5)
+    args = _random_step(rng)
+    calls = []
+    normal._measurement_cache.clear()
+    normal.solve_step(**args, should_stop=lambda: calls.append(1) and False)
+    assert len(calls) == 4
+    for after in range(1, 5):
+        seen = []
+
+        def stop():
+            seen.append(1)
+            return len(seen) >= after
+        with pytest.raises(CancelledError):
+            normal.solve_step(**args, should_stop=stop)
+        assert len(seen) == after
