@@ -3,6 +3,10 @@
 Layout of the output folder:
 
 * ``images/<image_id>.vrt``: RPC-only VRT "images" (empty band, real size);
+  with rendered pixels ``images/<image_id>.tif`` (RPCs in TIFF tags) and
+  ``truth/<image_id>.tif``, the ground point of every pixel
+  (:class:`render.PixelTruth`: lon, lat at nodes every 16 pixels, bilinear
+  in between as rendered);
 * ``dems/<name>.tif``: reference DEMs (EPSG:4326, metres above the ellipsoid);
 * ``measurements.csv``: point_id, image_id, sample, line (RPC pixels);
 * ``gcps.gpkg``: the default control points (point_id, height; PointZ);
@@ -36,15 +40,18 @@ def write_rpc_only_vrt(path, metadata, width, height):
     write_rpc_vrt(path, metadata, width, height)
 
 
-def _rpc_tif(path, im, terrain, texture):
-    """A GeoTIFF image of rendered pixels with the vendor RPCs in TIFF tags."""
+def _rpc_tif(path, im, terrain, texture, truth_path):
+    """A GeoTIFF image of rendered pixels with the vendor RPCs in TIFF tags,
+    and the ground point of its pixels in ``truth_path`` (PixelTruth)."""
     from osgeo import gdal
 
     from .render import radiometry, render
 
     gdal.UseExceptions()
     gain, offset = radiometry(im.image_id, im.pass_name, texture.seed)
-    pixels = render(im.true_camera, terrain, texture, gain=gain, offset=offset)
+    pixels, truth = render(im.true_camera, terrain, texture, gain=gain, offset=offset,
+                           with_truth=True)
+    truth.write(truth_path, im.image_id)
     ds = gdal.GetDriverByName("GTiff").Create(path, pixels.shape[1], pixels.shape[0], 1,
                                               gdal.GDT_Byte, options=["COMPRESS=DEFLATE"])
     ds.SetMetadata(im.rpc.to_metadata(), "RPC")
@@ -176,6 +183,8 @@ def _write_all(block, root, render_pixels=False):
     if render_pixels:
         from .render import Texture
         texture = Texture(block.spec.lon, block.spec.lat, block.spec.seed + 7)
+        os.makedirs(os.path.join(root, "truth"))
+        paths["pixel_truth"] = {}
     for im in block.images:
         if texture is None:
             rel = os.path.join("images", im.image_id + ".vrt")
@@ -183,7 +192,10 @@ def _write_all(block, root, render_pixels=False):
                                im.true_camera.height)
         else:
             rel = os.path.join("images", im.image_id + ".tif")
-            _rpc_tif(os.path.join(root, rel), im, block.terrain, texture)
+            truth = os.path.join("truth", im.image_id + ".tif")
+            _rpc_tif(os.path.join(root, rel), im, block.terrain, texture,
+                     os.path.join(root, truth))
+            paths["pixel_truth"][im.image_id] = truth
         paths["images"][im.image_id] = rel
     for name, (z, gt, _) in block.dems.items():
         rel = os.path.join("dems", name + ".tif")

@@ -112,9 +112,14 @@ def trace_on_terrain(camera, terrain, sample, line, iterations=12):
     return lon, lat
 
 
-def render(camera, terrain, texture, step=16, gain=1.0, offset=0.0):
+def render(camera, terrain, texture, step=16, gain=1.0, offset=0.0, with_truth=False):
     """Pixels (uint8, shape (height, width)) of one image; ``gain`` and
-    ``offset`` are the acquisition's radiometry."""
+    ``offset`` are the acquisition's radiometry.
+
+    Every ``step`` pixels (and at the last column and row) the line of sight
+    is traced onto the true terrain; a pixel's ground point is the bilinear
+    interpolation of these nodes, and its value the texture there. With
+    ``with_truth`` also returns that truth as :class:`PixelTruth`."""
     from scipy.ndimage import map_coordinates
 
     w, ht = camera.width, camera.height
@@ -133,4 +138,71 @@ def render(camera, terrain, texture, step=16, gain=1.0, offset=0.0):
         glat = map_coordinates(lat, [R.ravel(), C.ravel()], order=1)
         val = texture.value(glon, glat) * gain + offset
         out[r0:r0 + rows.size] = np.clip(val, 0, 255).reshape(R.shape).astype(np.uint8)
+    if with_truth:
+        return out, PixelTruth(cs, rs, lon, lat)
     return out
+
+
+class PixelTruth:
+    """The ground point of every rendered pixel: lon, lat (degrees) at node
+    samples ``cs`` and lines ``rs`` (pixels, RPC convention), bilinear in
+    between, exactly as the pixels were rendered. Heights are not stored:
+    the ground point lies on the simulator's true terrain."""
+
+    def __init__(self, cs, rs, lon, lat):
+        self.cs, self.rs = np.asarray(cs, float), np.asarray(rs, float)
+        self.lon, self.lat = np.asarray(lon, float), np.asarray(lat, float)
+
+    def ground(self, sample, line):
+        """lon, lat (degrees) of image points (pixels, RPC convention)."""
+        from scipy.ndimage import map_coordinates
+        c = np.interp(np.ravel(sample), self.cs, np.arange(self.cs.size))
+        r = np.interp(np.ravel(line), self.rs, np.arange(self.rs.size))
+        return (map_coordinates(self.lon, [r, c], order=1),
+                map_coordinates(self.lat, [r, c], order=1))
+
+    def pixel(self, lon, lat, iterations=6):
+        """sample, line (pixels) whose ground point is (lon, lat): Newton
+        iterations on the bilinear mapping from the nearest node."""
+        lon, lat = np.ravel(lon).astype(float), np.ravel(lat).astype(float)
+        d = (self.lon.ravel()[None, :] - lon[:, None]) ** 2 + \
+            (self.lat.ravel()[None, :] - lat[:, None]) ** 2
+        k = np.argmin(d, axis=1)
+        s = self.cs[k % self.cs.size]
+        l = self.rs[k // self.cs.size]
+        h = 0.25
+        for _ in range(iterations):
+            g0 = np.stack(self.ground(s, l))
+            gs = (np.stack(self.ground(s + h, l)) - np.stack(self.ground(s - h, l))) / (2 * h)
+            gl = (np.stack(self.ground(s, l + h)) - np.stack(self.ground(s, l - h))) / (2 * h)
+            J = np.stack([gs, gl], axis=-1).transpose(1, 0, 2)           # (N, 2, 2)
+            f = (g0 - np.stack([lon, lat])).T[:, :, None]
+            step = np.linalg.solve(J, f)[:, :, 0]
+            s, l = s - step[:, 0], l - step[:, 1]
+        return s, l
+
+    def write(self, path, image_id):
+        """A two-band float64 GeoTIFF (lon, lat at the nodes) whose metadata
+        give the nodes' samples and lines (TRUTH_SAMPLES, TRUTH_LINES)."""
+        from osgeo import gdal
+        ds = gdal.GetDriverByName("GTiff").Create(path, self.cs.size, self.rs.size, 2,
+                                                  gdal.GDT_Float64, options=["COMPRESS=DEFLATE"])
+        ds.SetMetadata({"IMAGE_ID": image_id,
+                        "TRUTH_SAMPLES": " ".join(f"{v:g}" for v in self.cs),
+                        "TRUTH_LINES": " ".join(f"{v:g}" for v in self.rs),
+                        "CONTENT": "ground point of each rendered pixel on the true terrain: "
+                                   "band 1 longitude, band 2 latitude (degrees, WGS84) at the "
+                                   "node pixels (RPC convention), bilinear in between"})
+        for b, v in ((1, self.lon), (2, self.lat)):
+            ds.GetRasterBand(b).WriteArray(v)
+        ds.FlushCache()
+        ds = None
+
+    @classmethod
+    def read(cls, path):
+        from osgeo import gdal
+        ds = gdal.Open(path)
+        md = ds.GetMetadata()
+        return cls([float(v) for v in md["TRUTH_SAMPLES"].split()],
+                   [float(v) for v in md["TRUTH_LINES"].split()],
+                   ds.GetRasterBand(1).ReadAsArray(), ds.GetRasterBand(2).ReadAsArray())

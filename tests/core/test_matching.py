@@ -173,3 +173,40 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
         assert acc[1].rms_plane <= 1.05 * acc[0].rms_plane, (n_gcp, acc[0].rms_plane,
                                                              acc[1].rms_plane)
         assert acc[1].rms_z <= height_factor * acc[0].rms_z, (n_gcp, acc[0].rms_z, acc[1].rms_z)
+
+
+def score_with_truth_files(paths_truth, imp):
+    """score() from the written truth files alone (no camera, no terrain):
+    each track's ground point from its first measurement's pixel truth, and
+    its pixel in every other image from that image's truth."""
+    from rpcblock.core.simulate.render import PixelTruth
+    truth = {i: PixelTruth.read(p) for i, p in paths_truth.items()}
+    ground, err, wrong = {}, [], set()
+    for p, i, s, l in zip(imp.point_id.tolist(), imp.image_id.tolist(), imp.sample, imp.line):
+        if p not in ground:
+            ground[p] = truth[i].ground([s], [l])
+            continue
+        ts, tl = truth[i].pixel(*ground[p])
+        e = float(np.hypot(s - ts[0], l - tl[0]))
+        err.append(e)
+        if e > 1.0:
+            wrong.add(p)
+    return np.array(err), 1.0 - len(wrong) / len(ground)
+
+
+def test_the_pixel_truth_files_score_matches_as_the_cameras_do(stereo_pair, tmp_path):
+    """The truth written beside rendered images (truth/<image>.tif) gives
+    every match the same error as the true cameras and terrain, to 0.02 px
+    (measured up to 0.014 px: the pixels were rendered through the bilinear
+    nodes, which the exact rays of the cameras are not; the files hold
+    what was rendered)."""
+    block, paths, dem = stereo_pair
+    folder = os.path.dirname(os.path.dirname(next(iter(paths.values()))))
+    truth = {i: os.path.join(folder, "truth", i + ".tif") for i in paths}
+    models = {i: read_rpc(p) for i, p in paths.items()}
+    imp, _, _ = match_block(models, paths, dem, MatchSettings(points_per_pair=40))
+    by_camera, correct = score(block, imp)
+    by_file, correct_file = score_with_truth_files(truth, imp)
+    assert by_camera.size > 20
+    assert np.max(np.abs(by_file - by_camera)) < 0.02, np.max(np.abs(by_file - by_camera))
+    assert correct_file == correct
