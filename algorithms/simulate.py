@@ -55,7 +55,10 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
             "be overridden with a JSON object, e.g. {\"relief\": 300, \"n_tp\": 100}.\n\n"
             "Output folder: images/*.vrt (RPC-only images), dems/*.tif (metres above the WGS84 "
             "ellipsoid), measurements.csv (pixels, centre of first pixel = (0, 0)), gcps.gpkg, "
-            "checkpoints.gpkg, surveyed.gpkg, truth.gpkg and block.json (fit and error figures).")
+            "checkpoints.gpkg, surveyed.gpkg, truth.gpkg and block.json (fit and error figures). "
+            "With rendered pixels the images are images/*.tif, and truth/*.tif holds the ground "
+            "point of every pixel (longitude, latitude at nodes every 16 pixels, bilinear in "
+            "between) to score matches against.")
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
         self.addParameter(QgsProcessingParameterEnum(
