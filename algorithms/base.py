@@ -169,7 +169,9 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
                 (self.LINE_FIELD, "Line (row) field, pixels", "line", FIELD_ANY)):
             # Optional so that a script may leave the default name out: in
             # QGIS 3.22 a mandatory field parameter rejects a missing value even
-            # when it has a default.
+            # when it has a default, and qgis_process refuses to start without
+            # it (checked: it lists them as "mandatory parameters not
+            # specified"). The dialog therefore shows "[optional]".
             self.addParameter(QgsProcessingParameterField(
                 key, self.tr(label), defaultValue=default,
                 parentLayerParameterName=self.MEASUREMENTS, type=kind, optional=True))

@@ -26,18 +26,53 @@ fi
 source "$ROOT/scripts/env.sh"
 # The copy is the package `rpcblock` under WORK; PYTHONPATH puts it before the
 # development link, so the tests import the mutated code.
+# RPCBLOCK_MUTATION_DIR names a folder to keep: a run there resumes the
+# untested mutants of an earlier one.
 WORK=${RPCBLOCK_MUTATION_DIR:-$(mktemp -d /tmp/rpcblock-mutation.XXXXXX)}
-mkdir -p "$WORK/rpcblock"
-tar -C "$ROOT" --exclude=./.venv --exclude=./.git --exclude=./sample-output \
-    --exclude=./mutation-report -cf - . | tar -C "$WORK/rpcblock" -xf -
+if [ ! -f "$WORK/rpcblock/.mutmut-cache" ]; then
+  mkdir -p "$WORK/rpcblock"
+  tar -C "$ROOT" --exclude=./.venv --exclude=./.git --exclude=./sample-output \
+      --exclude=./mutation-report --exclude=./.qgis-settings -cf - . | tar -C "$WORK/rpcblock" -xf -
+fi
 export RPCBLOCK_SHARED_DATA=${RPCBLOCK_SHARED_DATA:-$(cd "$ROOT/.." && pwd)/shared/data}
 export PYTHONPATH="$WORK${PYTHONPATH:+:$PYTHONPATH}"
-runner="$ROOT/.venv/bin/python -m pytest -x -q -p no:cacheprovider $tests"
+# The core tests need no QGIS application: without pytest-qgis a run starts
+# in about 1.5 s instead of 2.5 s.
+runner="$ROOT/.venv/bin/python -m pytest -x -q -p no:cacheprovider -p no:pytest_qgis $tests"
 cd "$WORK/rpcblock"
+untested() {
+  "$ROOT/.venv/bin/python" -c 'import sqlite3, sys
+try:
+    print(sqlite3.connect(".mutmut-cache").execute(
+        "SELECT count(*) FROM Mutant WHERE status = ?", ("untested",)).fetchone()[0])
+except sqlite3.Error:
+    print(-1)'
+}
+# mutmut 2's worker process has been seen to die silently mid-run, leaving
+# mutmut waiting for ever: a run that makes no progress for STALL seconds is
+# stopped and resumed (the mutants already tested keep their results).
+STALL=${RPCBLOCK_MUTATION_STALL:-300}
 status=0
-"$ROOT/.venv/mutmut/bin/mutmut" run --paths-to-mutate "$MODULE" --runner "$runner" \
-    --tests-dir tests --simple-output --no-progress "$@" || status=$?
-if [ $((status & 1)) -ne 0 ]; then
+for attempt in 1 2 3 4 5; do
+  setsid "$ROOT/.venv/mutmut/bin/mutmut" run --paths-to-mutate "$MODULE" --runner "$runner" \
+      --tests-dir tests --simple-output --no-progress "$@" &
+  pid=$!
+  last=$(untested); since=$SECONDS
+  while kill -0 "$pid" 2>/dev/null; do
+    sleep 15
+    now=$(untested)
+    if [ "$now" != "$last" ]; then last=$now; since=$SECONDS; fi
+    if [ $((SECONDS - since)) -gt "$STALL" ] && [ "$now" -gt 0 ]; then
+      echo "mutation: no progress for $STALL s ($now untested); restarting mutmut" >&2
+      kill -- -"$pid" 2>/dev/null || true
+      break
+    fi
+  done
+  status=0
+  wait "$pid" || status=$?
+  [ "$(untested)" -gt 0 ] || break
+done
+if [ $((status & 1)) -ne 0 ] && [ "$(untested)" -ne 0 ]; then
   echo "mutation: mutmut failed (the tests must pass on the unmutated copy)" >&2
   exit 1
 fi
