@@ -39,6 +39,9 @@ def test_product_matches_sparse_algebra(kb, d):
 def test_unsorted_or_repeated_blocks_are_refused():
     with pytest.raises(ValueError, match="sorted"):
         BlockPattern(np.array([1, 0]), np.array([0, 0]), 2, 1, 1, 1)
+    with pytest.raises(ValueError, match="each pair once"):
+        BlockPattern(np.array([0, 0]), np.array([1, 1]), 1, 2, 1, 1)
+    BlockPattern(np.array([0, 0, 1]), np.array([0, 1, 0]), 2, 2, 1, 1)     # sorted, distinct
 
 
 def test_block_times_is_the_matrix_product():
@@ -102,6 +105,26 @@ def _dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0, 
         N[I * k + P * d:, I * k + P * d:] += globals_[1]
         b[I * k + P * d:] += globals_[2]
     return np.linalg.solve(N, b), N
+
+
+def test_a_step_without_repeated_pairs_equals_the_dense_solution():
+    """Every (image, point) pair measured once: the blocks are taken as
+    they are, not summed."""
+    rng = np.random.default_rng(8)
+    I, P, k, d = 3, 5, 3, 2
+    obs_image = np.repeat(np.arange(I), P)
+    obs_point = np.tile(np.arange(P), I)
+    M = obs_image.size
+    r, w = rng.normal(size=(M, 2)), rng.uniform(0.5, 2.0, size=(M, 2))
+    A, B = rng.normal(size=(M, 2, k)), rng.normal(size=(M, 2, d))
+    Nee0, bee0 = np.tile(np.eye(k)[None], (I, 1, 1)), np.zeros((I, k))
+    Npp0, bpp0 = np.tile(np.eye(d)[None] * 0.5, (P, 1, 1)), np.zeros((P, d))
+    normal._measurement_cache.clear()
+    assert measurement_blocks(obs_image, obs_point, I, P, k, d)[2] is None
+    sol = normal.solve_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0)
+    x, _ = _dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0)
+    assert np.allclose(sol.d_bias.ravel(), x[:I * k], rtol=1e-10, atol=1e-12)
+    assert np.allclose(sol.d_point.ravel(), x[I * k:], rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("with_globals", [False, True])
@@ -222,6 +245,6 @@ def test_solve_step_polls_between_its_stages():
         def stop():
             seen.append(1)
             return len(seen) >= after
-        with pytest.raises(CancelledError):
+        with pytest.raises(CancelledError, match="while solving the normal equations"):
             normal.solve_step(**args, should_stop=stop)
         assert len(seen) == after
