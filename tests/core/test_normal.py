@@ -39,7 +39,8 @@ def test_product_matches_sparse_algebra(kb, d):
 def test_unsorted_or_repeated_blocks_are_refused():
     with pytest.raises(ValueError, match="sorted"):
         BlockPattern(np.array([1, 0]), np.array([0, 0]), 2, 1, 1, 1)
-    with pytest.raises(ValueError, match="each pair once"):
+    whole = r"^Blocks must be sorted by \(row, column\), each pair once\.$"
+    with pytest.raises(ValueError, match=whole):
         BlockPattern(np.array([0, 0]), np.array([1, 1]), 1, 2, 1, 1)
     BlockPattern(np.array([0, 0, 1]), np.array([0, 1, 0]), 2, 2, 1, 1)     # sorted, distinct
 
@@ -245,6 +246,7 @@ def test_solve_step_polls_between_its_stages():
         def stop():
             seen.append(1)
             return len(seen) >= after
-        with pytest.raises(CancelledError, match="while solving the normal equations"):
+        whole = r"^Cancelled while solving the normal equations\.$"
+        with pytest.raises(CancelledError, match=whole):
             normal.solve_step(**args, should_stop=stop)
         assert len(seen) == after
