@@ -149,7 +149,8 @@ def test_ground_shift_against_the_inverted_rpc():
     correction at 0.7 m GSD is about half a metre; the first-order formula
     must agree to a millimetre."""
     from rpcblock.core.geodesy import metres_per_degree
-    rpc = read_rpc(shared("shareloc", "phr_ventoux_2013", "RPC_PHR1B_P_201308051042194_SEN_690908101-001.XML"))
+    rpc = read_rpc(shared("shareloc", "phr_ventoux_2013",
+                          "RPC_PHR1B_P_201308051042194_SEN_690908101-001.XML"))
     lon = rpc.lon_off + np.array([-0.3, 0.0, 0.4]) * abs(rpc.lon_scale)
     lat = rpc.lat_off + np.array([0.2, 0.0, -0.5]) * abs(rpc.lat_scale)
     h = np.full(3, rpc.height_off)
