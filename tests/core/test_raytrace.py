@@ -208,3 +208,44 @@ def test_raytrace_matches_gdal_on_a_projected_dem(rpc_rasters, tmp_path):
     write_geotiff(path, z, (x0, cell, 0, y0 + n * cell, 0, -cell), epsg=32652)
     d, both, r, _ = _compare(raster, path)
     assert both.sum() > 300 and d.max() < 0.01
+
+
+@pytest.mark.parametrize("label", ["qb_vrt", "wv3_rpb"])
+def test_traced_points_lie_on_the_ray_and_on_the_dem(rpc_rasters, tmp_path, label):
+    """Each traced point projects onto its measurement within the pixel
+    tolerance (1e-4 px) and its height is the DEM's there; the affine start
+    is pixels from the ray (QuickBird 16 px, WorldView-3 0.2 px measured),
+    so the iterations are few (3 measured; at most 6)."""
+    from rpcblock.core.raytrace import _affine_start
+    m = read_rpc(rpc_rasters[label])
+    dem = Dem.open(_synthetic_dem(str(tmp_path / "dem.tif"), m, 300.0))
+    rng = np.random.default_rng(1)
+    s = m.samp_off + rng.uniform(-0.9, 0.9, 500) * m.samp_scale
+    l = m.line_off + rng.uniform(-0.9, 0.9, 500) * m.line_scale
+    settings = RayTraceSettings()
+    r = trace(m, s, l, dem, settings)
+    assert r.ok.all() and not r.bracketed.any() and not r.outside_domain.any()
+    ps, pl = m.project(r.lon, r.lat, r.h)
+    assert np.max(np.hypot(ps - s, pl - l)) < settings.pixel_tolerance
+    assert np.max(np.abs(dem.sample(r.lon, r.lat) - r.h)) < 1e-6
+    assert np.median(r.iterations) <= 6
+    lon0, lat0, ok0 = _affine_start(m, s, l)
+    s0, l0 = m.project(lon0, lat0, np.full(s.size, m.height_off))
+    assert ok0.all() and np.max(np.hypot(s0 - s, l0 - l)) < 25.0
+
+
+def test_points_far_outside_the_rpc_domain_are_flagged(rpc_rasters, tmp_path):
+    """An intersection beyond 1.5 in normalised coordinates (an extrapolated
+    model) is traced but flagged; one inside is not."""
+    m = read_rpc(rpc_rasters["qb_vrt"])
+    path = str(tmp_path / "wide.tif")
+    lon0, lat1 = m.lon_off - 3 * abs(m.lon_scale), m.lat_off + 3 * abs(m.lat_scale)
+    step = 6 * abs(m.lon_scale) / 200
+    write_geotiff(path, np.full((200, 200), m.height_off), (lon0, step, 0, lat1, 0,
+                                                             -6 * abs(m.lat_scale) / 200))
+    s = np.array([m.samp_off, m.samp_off + 1.8 * m.samp_scale])
+    l = np.array([m.line_off, m.line_off])
+    r = trace(m, s, l, Dem.open(path))
+    assert r.ok.all()
+    assert m.domain_excess(r.lon[1], r.lat[1], r.h[1]) > 1.5
+    assert r.outside_domain.tolist() == [False, True]
