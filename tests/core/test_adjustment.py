@@ -86,7 +86,7 @@ def test_th1_nadir_8_gcps_srtm(th1):
     chk = sc.problem.role == 1
     dem_rms = float(np.sqrt(np.mean((sc.dem.sample(sc.truth[chk, 0], sc.truth[chk, 1])
                                      - sc.truth[chk, 2]) ** 2)))
-    assert planar.converged and r.converged
+    assert planar.converged and r.converged and planar.method == "planar"
     for rms in (p.rms_plane, a.rms_plane):
         assert rms < 0.75 * none and rms < 1.3 * floor, (rms, none, floor)
     assert a.rms_z < 0.9 * dem_rms, (a.rms_z, dem_rms)
