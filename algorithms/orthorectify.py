@@ -2,8 +2,9 @@
 
 import os
 
-from qgis.core import (QgsProcessingException, QgsProcessingOutputNumber,
-                       QgsProcessingParameterCrs, QgsProcessingParameterFile,
+from qgis.core import (QgsProcessingContext, QgsProcessingException,
+                       QgsProcessingOutputNumber, QgsProcessingParameterCrs,
+                       QgsProcessingParameterFile,
                        QgsProcessingParameterEnum, QgsProcessingParameterFolderDestination,
                        QgsProcessingParameterNumber)
 
@@ -110,6 +111,13 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
                               res, target, vertical, resampling=resampling)
                 done.append(name)
                 feedback.setProgress(100.0 * (k + 1) / len(models))
-            for path in staging.commit(done):
-                feedback.pushInfo(self.tr("-> {}").format(path))
+            written = staging.commit(done)
+        for path in written:
+            feedback.pushInfo(self.tr("-> {}").format(path))
+            # A folder output loads nothing by itself: the orthoimages are
+            # opened in the project once the run ends (desktop runs; a
+            # headless run has no project to load into).
+            if context.project() is not None:
+                context.addLayerToLoadOnCompletion(path, QgsProcessingContext.LayerDetails(
+                    os.path.splitext(os.path.basename(path))[0], context.project()))
         return {self.OUTPUT_FOLDER: folder, self.N_IMAGES: len(done)}

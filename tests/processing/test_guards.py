@@ -250,11 +250,16 @@ def test_orthorectify_refuses_what_would_be_empty(provider, block, tmp_path, cap
                                                  "OUTPUT_FOLDER": str(out)})
     assert not out.exists() or not os.listdir(out)
     proj = "+proj=utm +zone=50 +datum=WGS84 +units=m +no_defs +type=crs"
+    from qgis.core import QgsProcessingContext, QgsProject
+    ctx = QgsProcessingContext()
+    ctx.setProject(QgsProject.instance())
     res = processing.run("rpcblock:orthorectify", {
         "IMAGES": block["images"][:1], "DEM": block["dem"], "DEM_VERTICAL": 0,
-        "RESOLUTION": 50.0, "TARGET_CRS": proj, "OUTPUT_FOLDER": str(out)})
+        "RESOLUTION": 50.0, "TARGET_CRS": proj, "OUTPUT_FOLDER": str(out)}, context=ctx)
     written = [n for n in os.listdir(out) if n.endswith(".tif")]
     assert res["N_IMAGES"] == 1 and len(written) == 1
+    # The orthoimages are opened in the project when the run ends.
+    assert sorted(ctx.layersToLoadOnCompletion()) == [str(out / written[0])]
     srs = osr.SpatialReference(wkt=gdal.Open(str(out / written[0])).GetProjection())
     assert srs.GetUTMZone() == 50
     err = capfd.readouterr()
