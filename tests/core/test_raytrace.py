@@ -215,7 +215,9 @@ def test_traced_points_lie_on_the_ray_and_on_the_dem(rpc_rasters, tmp_path, labe
     """Each traced point projects onto its measurement within the pixel
     tolerance (1e-4 px) and its height is the DEM's there; the affine start
     is pixels from the ray (QuickBird 16 px, WorldView-3 0.2 px measured),
-    so the iterations are few (3 measured; at most 6)."""
+    and the slope-aware Newton steps converge in 3 or 4 iterations (QuickBird
+    487 and 12 of 500 points, WorldView-3 279 and 221), without the
+    bracketing fallback: a wrong step still converges, but slower."""
     from rpcblock.core.raytrace import _affine_start
     m = read_rpc(rpc_rasters[label])
     dem = Dem.open(_synthetic_dem(str(tmp_path / "dem.tif"), m, 300.0))
@@ -228,7 +230,7 @@ def test_traced_points_lie_on_the_ray_and_on_the_dem(rpc_rasters, tmp_path, labe
     ps, pl = m.project(r.lon, r.lat, r.h)
     assert np.max(np.hypot(ps - s, pl - l)) < settings.pixel_tolerance
     assert np.max(np.abs(dem.sample(r.lon, r.lat) - r.h)) < 1e-6
-    assert np.median(r.iterations) <= 6
+    assert r.iterations.max() <= 4
     lon0, lat0, ok0 = _affine_start(m, s, l)
     s0, l0 = m.project(lon0, lat0, np.full(s.size, m.height_off))
     assert ok0.all() and np.max(np.hypot(s0 - s, l0 - l)) < 25.0
