@@ -163,3 +163,42 @@ def test_raster_without_rpc_is_refused(tmp_path):
     g.GetDriverByName("GTiff").Create(path, 4, 4, 1)
     with pytest.raises(RpcError, match="carries no RPCs"):
         read_rpc(path)
+
+
+def test_terms_follow_the_rpc00b_order():
+    """The 20 terms of the RPC00B specification, in its order (written out
+    here), for the term matrix and for the polynomial evaluation."""
+    from rpcblock.core.rpc import _monomials, _poly, _terms
+    rng = np.random.default_rng(3)
+    L, P, H = rng.uniform(-1, 1, (3, 50))
+    spec = [np.ones(50), L, P, H, L * P, L * H, P * H, L * L, P * P, H * H, P * L * H, L ** 3,
+            L * P * P, L * H * H, L * L * P, P ** 3, P * H * H, L * L * H, P * P * H, H ** 3]
+    T = _terms(L, P, H)
+    assert T.shape == (50, 20)
+    m = _monomials(L, P, H)
+    for k in range(20):
+        assert np.allclose(T[:, k], spec[k], rtol=1e-15, atol=1e-15), k
+        if k:
+            assert np.allclose(m[k], spec[k], rtol=1e-15, atol=1e-15), k
+    c = rng.normal(size=20)
+    assert np.allclose(_poly(c, m), T @ c, rtol=1e-12, atol=1e-12)
+    c[[3, 9]] = 0.0                      # zero terms are skipped, not mis-summed
+    assert np.allclose(_poly(c, m), T @ c, rtol=1e-12, atol=1e-12)
+
+
+def test_fit_rational_recovers_a_known_rational_function():
+    """Noise-free samples of num/den (den[0] = 1, small higher terms, as in
+    real RPCs) on a 3D grid give back both polynomials; the ridge (1e-9 as
+    the refit uses) does not bias them beyond 1e-7."""
+    from rpcblock.core.rpc import _terms, fit_rational
+    rng = np.random.default_rng(5)
+    g = np.linspace(-1, 1, 7)
+    L, P, H = (a.ravel() for a in np.meshgrid(g, g, g, indexing="ij"))
+    T = _terms(L, P, H)
+    num = rng.normal(0, 0.3, 20)
+    den = np.r_[1.0, rng.normal(0, 0.01, 19)]
+    r = (T @ num) / (T @ den)
+    got_num, got_den = fit_rational(T, r, ridge=1e-9)
+    assert got_den[0] == 1.0
+    assert np.allclose(got_num, num, atol=1e-7) and np.allclose(got_den, den, atol=1e-7)
+    assert np.max(np.abs((T @ got_num) / (T @ got_den) - r)) < 1e-9
