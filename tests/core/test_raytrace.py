@@ -233,7 +233,16 @@ def test_traced_points_lie_on_the_ray_and_on_the_dem(rpc_rasters, tmp_path, labe
     assert r.iterations.max() <= 4
     lon0, lat0, ok0 = _affine_start(m, s, l)
     s0, l0 = m.project(lon0, lat0, np.full(s.size, m.height_off))
-    assert ok0.all() and np.max(np.hypot(s0 - s, l0 - l)) < 25.0
+    assert ok0.all() and np.max(np.hypot(s0 - s, l0 - l)) < {"qb_vrt": 20.0, "wv3_rpb": 0.5}[label]
+    # The start is the affine fit, not the per-point localisation it falls
+    # back to when the grid cannot be localised (which is not affine).
+    X = np.stack([np.ones_like(s), s, l], axis=1)
+    for v in (lon0, lat0):
+        coef = np.linalg.lstsq(X, v, rcond=None)[0]
+        assert np.max(np.abs(X @ coef - v)) < 1e-10
+    fallback = m.localize(s, l, m.height_off, tol=1e-2)
+    coef = np.linalg.lstsq(X, fallback.lon, rcond=None)[0]
+    assert np.max(np.abs(X @ coef - fallback.lon)) > 1e-9          # the check can tell
 
 
 def test_points_far_outside_the_rpc_domain_are_flagged(rpc_rasters, tmp_path):
