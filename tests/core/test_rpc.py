@@ -117,6 +117,9 @@ def test_localize_matches_gdal_oracle(oracle):
 
 
 def test_pixel_conventions_round_trip():
+    # The dialogs' option order: 0 centre (RPC), 1 corner (GDAL, QGIS).
+    assert PixelConvention(0) is PixelConvention.CENTER
+    assert PixelConvention(1) is PixelConvention.CORNER
     s, l = to_rpc_pixels([0.5, 10.5], [0.5, 3.5], PixelConvention.CORNER)
     assert np.allclose(s, [0, 10]) and np.allclose(l, [0, 3])
     s2, l2 = from_rpc_pixels(s, l, PixelConvention.CORNER)
@@ -183,6 +186,7 @@ def test_terms_follow_the_rpc00b_order():
     c = rng.normal(size=20)
     assert np.allclose(_poly(c, m), T @ c, rtol=1e-12, atol=1e-12)
     c[[3, 9]] = 0.0                      # zero terms are skipped, not mis-summed
+    c[[5, 12]] = 1.0                     # unit terms are summed
     assert np.allclose(_poly(c, m), T @ c, rtol=1e-12, atol=1e-12)
 
 
@@ -202,3 +206,10 @@ def test_fit_rational_recovers_a_known_rational_function():
     assert got_den[0] == 1.0
     assert np.allclose(got_num, num, atol=1e-7) and np.allclose(got_den, den, atol=1e-7)
     assert np.max(np.abs((T @ got_num) / (T @ got_den) - r)) < 1e-9
+    # A flat height range: the terms in H vanish; the fit stays finite and
+    # exact on the data (the scaling of a zero column is left at 1).
+    T0 = _terms(L, P, np.zeros_like(H))
+    r0 = (T0 @ num) / (T0 @ den)
+    n0, d0 = fit_rational(T0, r0, ridge=1e-9)
+    assert np.all(np.isfinite(n0)) and np.all(np.isfinite(d0))
+    assert np.max(np.abs((T0 @ n0) / (T0 @ d0) - r0)) < 1e-9
