@@ -56,8 +56,16 @@ def test_raytrace_runs_on_the_simulated_block(th1_folder, tmp_path):
         t = truth[f["point_id"]]
         err.append(np.hypot((f["lon"] - t.geometry().constGet().x()) * 87_000,
                             (f["lat"] - t.geometry().constGet().y()) * 111_000))
-    # Vendor biases of a few metres: the ray-traced mean lands within ~15 m.
-    assert np.median(err) < 15.0
+    # The error a ray-traced point is expected to have, from the block's own
+    # summary: the vendor RPCs' ground error (RMS over the images) and the
+    # DEM's error seen through the widest view (25 degrees off nadir).
+    summary = json.load(open(os.path.join(th1_folder, "block.json")))
+    vendor = np.sqrt(np.mean([im["vendor_error_rms_m"] ** 2 for im in summary["images"]]))
+    dem = summary["dems"]["srtm_like"]["rms_error_at_points_m"] * np.tan(np.radians(25.0))
+    expected = float(np.hypot(vendor, dem))
+    # Measured: a median of 4.40 m against 6.05 m expected (the DEM term
+    # takes the widest view for every image).
+    assert 0.3 * expected < np.median(err) < 1.5 * expected, (np.median(err), expected)
 
 
 def test_bad_overrides_are_named(provider, tmp_path):
