@@ -120,6 +120,10 @@ def test_oscillating_case_is_solved_by_bracketing(rpc_rasters):
     ok = r.ok
     assert ok.sum() > 1900 and r.bracketed.sum() > 0
     assert not ok[-2:].any()
+    # An oscillating or diverging point leaves the iteration for the scan
+    # as soon as its residual stops shrinking: within 7 iterations here
+    # (measured; the limit is 20), and no point takes more than 11.
+    assert r.iterations[r.bracketed].max() <= 7 and r.iterations.max() <= 11
     ps, pl = m.project(r.lon[ok], r.lat[ok], r.h[ok])
     assert np.abs(ps - s[ok]).max() < 1e-4 and np.abs(pl - l[ok]).max() < 1e-4
     assert np.abs(dem.sample(r.lon[ok], r.lat[ok]) - r.h[ok]).max() < 0.05
