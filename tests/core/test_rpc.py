@@ -147,8 +147,14 @@ def test_metadata_round_trip(rpc_rasters, rng):
     ("SAMP_SCALE", "abc", "SAMP_SCALE = 'abc' is not a number"),
     ("LINE_NUM_COEFF", "1 2 3", "holds 3 coefficients"),
     ("LAT_SCALE", "0", "LAT_SCALE is zero"),
+    ("LINE_SCALE", "0", "LINE_SCALE is zero"),
+    ("HEIGHT_SCALE", "0", "HEIGHT_SCALE is zero"),
+    ("HEIGHT_OFF", "inf", "HEIGHT_OFF is not finite"),
+    ("SAMP_DEN_COEFF", None, "SAMP_DEN_COEFF is missing"),
+    ("LINE_DEN_COEFF", "1 x 3", "holds a value that is not a number"),
 ])
 def test_malformed_metadata_is_named(rpc_rasters, key, value, words):
+    """The message names the image, the field and the source, whole."""
     from osgeo import gdal as g
     md = dict(g.Open(rpc_rasters["qb_vrt"]).GetMetadata("RPC"))
     if value is None:
@@ -156,8 +162,20 @@ def test_malformed_metadata_is_named(rpc_rasters, key, value, words):
     else:
         md[key] = value
     with pytest.raises(RpcError, match=words) as info:
+        RpcModel.from_metadata(md, "scene_7", source="scene_7.tif")
+    assert str(info.value).startswith(f"Image 'scene_7': RPC field {key} ")
+    assert str(info.value).endswith(" (scene_7.tif).")
+    with pytest.raises(RpcError, match=r"\(scene_7\)\.$"):       # no source: the image id
         RpcModel.from_metadata(md, "scene_7")
-    assert "scene_7" in str(info.value)
+
+
+def test_coefficients_separated_by_commas_or_spaces_read_the_same(rpc_rasters):
+    from osgeo import gdal as g
+    md = dict(g.Open(rpc_rasters["qb_vrt"]).GetMetadata("RPC"))
+    commas = {k: (",".join(v.split()) if k.endswith("_COEFF") else v) for k, v in md.items()}
+    a, b = RpcModel.from_metadata(md, "a"), RpcModel.from_metadata(commas, "a")
+    for key in ("line_num", "line_den", "samp_num", "samp_den"):
+        assert np.array_equal(getattr(a, key), getattr(b, key)), key
 
 
 def test_raster_without_rpc_is_refused(tmp_path):
