@@ -179,12 +179,15 @@ def test_points_average_over_images(tmp_path, rpc_rasters):
     s = m.samp_off + np.array([-100.0, 50.0])
     l = m.line_off + np.array([30.0, -40.0])
     models = {"a": m, "b": m}
+    seen = []
     est = trace_points(models, ["p1", "p2", "p1", "p2"], ["a", "a", "b", "b"],
-                       np.r_[s, s + 2.0], np.r_[l, l], dem)
+                       np.r_[s, s + 2.0], np.r_[l, l + 1.5], dem,
+                       progress=lambda f: seen.append(f) and False)
+    assert seen == [0.5, 1.0]                       # once per image
     assert list(est.point_id) == ["p1", "p2"]
     assert list(est.n_images) == [2, 2]
     ra = trace(m, s, l, dem)
-    rb = trace(m, s + 2.0, l, dem)
+    rb = trace(m, s + 2.0, l + 1.5, dem)
     assert np.allclose(est.lon, 0.5 * (ra.lon + rb.lon))
     from rpcblock.core.geodesy import metres_per_degree
     mx, my = metres_per_degree(ra.lat)
@@ -264,3 +267,16 @@ def test_points_far_outside_the_rpc_domain_are_flagged(rpc_rasters, tmp_path):
     assert r.ok.all()
     assert m.domain_excess(r.lon[1], r.lat[1], r.h[1]) > 1.5
     assert r.outside_domain.tolist() == [False, True]
+
+
+def test_points_of_unknown_images_and_cancellation_are_named(tmp_path, rpc_rasters):
+    from rpcblock.core.errors import CancelledError, MeasurementError
+    m = read_rpc(rpc_rasters["wv3_rpb"])
+    dem = Dem.open(_synthetic_dem(str(tmp_path / "d.tif"), m, 20.0))
+    s, l = np.array([m.samp_off] * 3), np.array([m.line_off] * 3)
+    with pytest.raises(MeasurementError, match=r"^Measurements refer to image\(s\) x, y that "
+                                               r"were not given as input rasters\.$"):
+        trace_points({"a": m}, ["p", "p", "q"], ["a", "x", "y"], s, l, dem)
+    with pytest.raises(CancelledError, match=r"^Ray tracing cancelled\.$"):
+        trace_points({"a": m, "b": m}, ["p", "p", "q"], ["a", "b", "a"], s, l, dem,
+                     progress=lambda f: True)
