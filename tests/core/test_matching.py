@@ -31,24 +31,32 @@ def _rendered(spec, folder, cameras=None, width=1000, passes=2):
     return block, paths["images"], Dem(heights=z, geotransform=gt, crs_wkt="")
 
 
-def score(block, imp):
-    """Per measurement, its distance (pixels) to the true position of its
-    track's ground point (the first measurement's, through the true
-    terrain); and the share of tracks whose every measurement is within
-    1 px."""
-    cams = {im.image_id: im.true_camera for im in block.images}
+def _score_tracks(imp, ground_of, pixel_of):
+    """Per measurement after a track's first, its distance (pixels) to
+    where the track's ground point (``ground_of(image, s, l)`` of its first
+    measurement) lies in its image (``pixel_of(image, ground)``); and the
+    share of tracks whose every measurement is within 1 px."""
     ground, err, wrong = {}, [], set()
     for p, i, s, l in zip(imp.point_id.tolist(), imp.image_id.tolist(), imp.sample, imp.line):
         if p not in ground:
-            lon, lat = trace_on_terrain(cams[i], block.terrain, np.array([s]), np.array([l]))
-            ground[p] = (lon, lat, block.terrain.height(lon, lat))
+            ground[p] = ground_of(i, s, l)
             continue
-        ts, tl = cams[i].ground_to_image(*ground[p])
+        ts, tl = pixel_of(i, ground[p])
         e = float(np.hypot(s - ts[0], l - tl[0]))
         err.append(e)
         if e > 1.0:
             wrong.add(p)
     return np.array(err), 1.0 - len(wrong) / len(ground)
+
+
+def score(block, imp):
+    """_score_tracks against the simulator's true cameras and terrain."""
+    cams = {im.image_id: im.true_camera for im in block.images}
+
+    def ground_of(i, s, l):
+        lon, lat = trace_on_terrain(cams[i], block.terrain, np.array([s]), np.array([l]))
+        return lon, lat, block.terrain.height(lon, lat)
+    return _score_tracks(imp, ground_of, lambda i, g: cams[i].ground_to_image(*g))
 
 
 def _check(block, paths, dem, points):
@@ -176,25 +184,16 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
 
 
 def score_with_truth_files(paths_truth, imp):
-    """score() from the written truth files alone (no camera, no terrain):
-    each track's ground point from its first measurement's pixel truth, and
-    its pixel in every other image from that image's truth."""
+    """_score_tracks from the written truth files alone (no camera, no
+    terrain): each track's ground point from its first measurement's pixel
+    truth, and its pixel in every other image from that image's truth."""
     from rpcblock.core.simulate.render import PixelTruth
     truth = {i: PixelTruth.read(p) for i, p in paths_truth.items()}
-    ground, err, wrong = {}, [], set()
-    for p, i, s, l in zip(imp.point_id.tolist(), imp.image_id.tolist(), imp.sample, imp.line):
-        if p not in ground:
-            ground[p] = truth[i].ground([s], [l])
-            continue
-        ts, tl = truth[i].pixel(*ground[p])
-        e = float(np.hypot(s - ts[0], l - tl[0]))
-        err.append(e)
-        if e > 1.0:
-            wrong.add(p)
-    return np.array(err), 1.0 - len(wrong) / len(ground)
+    return _score_tracks(imp, lambda i, s, l: truth[i].ground([s], [l]),
+                         lambda i, g: truth[i].pixel(*g))
 
 
-def test_the_pixel_truth_files_score_matches_as_the_cameras_do(stereo_pair, tmp_path):
+def test_the_pixel_truth_files_score_matches_as_the_cameras_do(stereo_pair):
     """The truth written beside rendered images (truth/<image>.tif) gives
     every match the same error as the true cameras and terrain, to 0.02 px
     (measured up to 0.014 px: the pixels were rendered through the bilinear
