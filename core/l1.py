@@ -309,9 +309,11 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
                         "planar polish (with its inner constraints) follows on the measurements "
                         "L1 did not flag.")
     if not settings.polish and not free:
-        sol = _ls_normals(problem, dem, state, frame, n_dem, active) if settings.precision else None
+        sol = (_ls_normals(problem, dem, state, frame, n_dem, active, exclude)
+               if settings.precision else None)
         return finish("planar+L1", problem, dem, state, sol, history, status, reason,
-                      warnings, timings, settings.precision, models, problem.sigmas.dem)
+                      warnings, timings, settings.precision, models, problem.sigmas.dem,
+                      exclude=exclude)
     # Polish: the planar adjustment again, on the measurements the L1 solution
     # did not flag and on the DEM corrected by the L1 estimate of its offset.
     # L1 concentrates misfit in few residuals, so exclusion asks for more
@@ -418,16 +420,18 @@ def _program(problem, dem, state, frame, n_dem, sigma, active):
     return G, np.concatenate(rhs)
 
 
-def _ls_normals(problem, dem, state, frame, n_dem, active):
+def _ls_normals(problem, dem, state, frame, n_dem, active, exclude=None):
     """Least-squares normal equations at ``state``: image measurements not
-    flagged as blunders, each point's DEM height (with the block's DEM
-    correction held fixed) and the GCP coordinates as weighted observations.
-    Gives the precision of an unpolished L1 result."""
+    flagged as blunders nor left out (``exclude``), each point's DEM height
+    (with the block's DEM correction held fixed) and the GCP coordinates as
+    weighted observations. Gives the precision of an unpolished L1 result."""
     lin = linearise(problem, state)
     z, _ = standardised(problem, lin.r)
     sigma = problem.obs_sigma()
     w = np.repeat((1.0 / sigma ** 2)[:, None], 2, axis=1)
     w[z > FLAG_K] = 0.0
+    if exclude is not None:
+        w[exclude] = 0.0
     P = problem.n_points
     hd, gx, gy = dem.sample_with_gradient(state.lon, state.lat)
     mx, my = metres_per_degree(state.lat)

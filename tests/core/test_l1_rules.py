@@ -1,0 +1,364 @@
+"""The L1 refinement piece by piece, fast, on a small TH-1-like nadir block
+(4 images, 30 points): its objective written out from the module's
+definition, the linear program against that objective, the solution against
+random moves, the DEM correction terms, the trust region's rule replayed
+from the history, every stopping reason, left-out measurements, the
+precision against a dense numerical Jacobian, cancellation, the free
+network and the polish."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.optimize._numdiff import approx_derivative
+
+import rpcblock.core.l1 as l1_mod
+from rpcblock.core.block import Role, apply_point_step, linearise
+from rpcblock.core.errors import CancelledError, ConvergenceError
+from rpcblock.core.geodesy import metres_per_degree
+from rpcblock.core.l1 import L1Settings, l1_refinement
+from rpcblock.core.lsq import Status
+from rpcblock.core.planar import planar_adjustment
+from rpcblock.core.simulate.block import generate, subset, th1_like
+from rpcblock.core.simulate.scenario import make_scenario
+
+#: HiGHS where installed, otherwise the structured method: both solve the
+#: programs to optimality, the stopping rules below do not depend on which.
+SOLVER = "auto"
+
+
+@pytest.fixture(scope="module")
+def block():
+    spec = replace(th1_like(), dems=tuple(d for d in th1_like().dems if d.name == "srtm_like"),
+                   n_gcp=14, n_tp=16)
+    return subset(generate(spec), cameras=("NAD",))
+
+
+@pytest.fixture(scope="module")
+def case(block):
+    """Problem, DEM and planar start with 8 GCPs."""
+    sc = make_scenario(block, 8, "srtm_like")
+    return sc.problem, sc.dem, planar_adjustment(sc.problem, sc.dem).state
+
+
+class Objective:
+    """The refinement's objective, from the module docstring: the sum of the
+    absolute weighted residuals of the image measurements (1 / sigma), of
+    h = DEM(lon, lat) + c for every point (1 / sigma_DEM; c an offset and
+    optionally a tilt in metres per km east and north of the start's mean
+    position), of the GCPs' surveyed coordinates and of the bias priors.
+
+    The unknowns z: the active bias parameters image by image, then east,
+    north, up (metres) point by point, then the DEM correction terms."""
+
+    def __init__(self, problem, dem, start, n_dem, exclude=None):
+        self.problem, self.dem, self.start, self.n_dem = problem, dem, start, n_dem
+        self.lon0, self.lat0 = float(np.mean(start.lon)), float(np.mean(start.lat))
+        self.active = list(problem.bias_model.active)
+        sigma = problem.obs_sigma()
+        self.w_img = np.where(exclude, 0.0, 1.0 / sigma) if exclude is not None else 1.0 / sigma
+        self.nb = problem.n_images * len(self.active)
+        self.size = self.nb + 3 * problem.n_points + n_dem
+
+    def moved(self, state, z):
+        s = state.copy()
+        s.bias[:, self.active] += z[:self.nb].reshape(self.problem.n_images, -1)
+        d = z[self.nb:self.nb + 3 * self.problem.n_points].reshape(-1, 3)
+        apply_point_step(s, d[:, 0], d[:, 1], d[:, 2])
+        s.dem_bias[:self.n_dem] += z[self.size - self.n_dem:]
+        return s
+
+    def residuals(self, state):
+        p, sg = self.problem, self.problem.sigmas
+        img = linearise(p, state, jacobians=False).r * self.w_img[:, None]
+        mx0, my0 = metres_per_degree(self.lat0)
+        e = (state.lon - self.lon0) * mx0 / 1000.0
+        n = (state.lat - self.lat0) * my0 / 1000.0
+        c = sum(state.dem_bias[t] * v for t, v in enumerate((1.0, e, n)[:self.n_dem]))
+        dem = (self.dem.sample(state.lon, state.lat) + c - state.h) / sg.dem
+        ctl = p.role == Role.CONTROL
+        mx, my = metres_per_degree(state.lat[ctl])
+        gcp = np.concatenate([(p.survey[ctl, 0] - state.lon[ctl]) * mx / sg.gcp_plane,
+                              (p.survey[ctl, 1] - state.lat[ctl]) * my / sg.gcp_plane,
+                              (p.survey[ctl, 2] - state.h[ctl]) / sg.gcp_height])
+        prior = (state.bias[:, self.active] / sg.bias_vector()[self.active]).ravel()
+        return np.concatenate([img.ravel(), dem[np.isfinite(dem)], gcp, prior])
+
+    def __call__(self, state):
+        return float(np.sum(np.abs(self.residuals(state))))
+
+
+def _n_dem(result):
+    return int(np.count_nonzero(result.state.dem_bias))
+
+
+def test_the_history_reports_the_weighted_l1_objective(case):
+    problem, dem, start = case
+    for tilt, n_dem in ((False, 1), (True, 3)):
+        r = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, estimate_dem_tilt=tilt,
+                                                          precision=False))
+        assert _n_dem(r) == n_dem
+        f = Objective(problem, dem, start, n_dem)
+        assert r.history[-1]["objective"] == pytest.approx(f(r.state), rel=1e-9)
+        assert r.history[-1]["objective"] < 0.99 * f(start)
+
+
+def test_the_solution_is_an_l1_minimum(case):
+    """No random move of every unknown (0.05 m, 0.01 px, 0.05 m of DEM
+    offset) lowers the objective: the L1 optimum, not a step towards it."""
+    problem, dem, start = case
+    r = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False))
+    f = Objective(problem, dem, start, 1)
+    best = f(r.state)
+    rng = np.random.default_rng(5)
+    scale = np.r_[np.full(f.nb, 0.01), np.full(3 * problem.n_points, 0.05), 0.05]
+    worse = [f(f.moved(r.state, scale * rng.standard_normal(f.size))) for _ in range(100)]
+    assert min(worse) > best * (1 - 1e-7)
+    # Moves of single points: each point is at its own optimum too.
+    for i in range(problem.n_points):
+        for d in range(3):
+            for sign in (-1, 1):
+                z = np.zeros(f.size)
+                z[f.nb + 3 * i + d] = 0.05 * sign
+                assert f(f.moved(r.state, z)) > best * (1 - 1e-7)
+
+
+def test_the_linear_program_is_the_objective_linearised(case):
+    """At the planar start: sum |b| is the objective, sum |b - G z| the
+    objective after a small step z, to second order in z."""
+    problem, dem, start = case
+    for n_dem in (0, 1, 3):
+        frame = l1_mod._Frame(start.lon, start.lat)
+        sigma = problem.obs_sigma()
+        G, b = l1_mod._program(problem, dem, start, frame, n_dem, sigma,
+                               list(problem.bias_model.active))
+        f = Objective(problem, dem, start, n_dem)
+        assert G.shape == (b.size, f.size)
+        assert np.sum(np.abs(b)) == pytest.approx(f(start), rel=1e-12)
+        rng = np.random.default_rng(n_dem)
+        scale = np.r_[np.full(f.nb, 0.01), np.full(3 * problem.n_points, 0.1), np.full(n_dem, 0.1)]
+        for _ in range(5):
+            z = scale * rng.standard_normal(f.size)
+            lin = np.sum(np.abs(b - G @ z))
+            assert lin == pytest.approx(f(f.moved(start, z)), rel=1e-6)
+            assert abs(lin - f(start)) > 1e-3 * f(start)    # the step is felt
+
+
+@pytest.mark.parametrize("settings, n_gcp, n_dem", [
+    (L1Settings(), 8, 1), (L1Settings(estimate_dem_tilt=True), 8, 3),
+    (L1Settings(estimate_dem_bias=False, estimate_dem_tilt=True), 8, 0),
+    (L1Settings(min_gcps_dem_bias=9), 8, 0), (L1Settings(min_gcps_dem_bias=8), 8, 1),
+    (L1Settings(min_gcps_dem_bias=2, estimate_dem_tilt=True), 2, 1),
+    (L1Settings(min_gcps_dem_bias=2, estimate_dem_tilt=True), 3, 3)])
+def test_the_dem_correction_terms_follow_the_gcps(block, settings, n_gcp, n_dem):
+    """An offset from min_gcps_dem_bias GCPs on, a tilt too when asked for
+    and at least 3 GCPs."""
+    sc = make_scenario(block, n_gcp, "srtm_like")
+    start = planar_adjustment(sc.problem, sc.dem, state=None).state
+    r = l1_refinement(sc.problem, sc.dem, start, replace(settings, solver=SOLVER, precision=False,
+                                                         max_iterations=2))
+    assert _n_dem(r) == n_dem
+
+
+def _replay(history, settings):
+    """The trust region of every program from the previous one's outcome:
+    kept when accepted with a realised gain of at least keep_region times the
+    predicted, shrunk by ``shrink`` when accepted with less, by 0.25 when
+    rejected; never below a tenth of the tolerance."""
+    bound = settings.bound_plane
+    floor = 0.1 * settings.tol_plane
+    out = [bound]
+    f_cur = None
+    for row in history:
+        f_prev = f_cur if f_cur is not None else row["objective_before"]
+        predicted = f_prev - row["lp_objective"]
+        if row["accepted"]:
+            agreement = (f_prev - row["objective"]) / predicted if predicted > 0 else 0.0
+            factor = 1.0 if agreement >= settings.keep_region else settings.shrink
+            f_cur = row["objective"]
+        else:
+            factor = 0.25
+            f_cur = f_prev
+        bound = max(bound * factor, floor)
+        out.append(bound)
+    return out
+
+
+@pytest.mark.parametrize("keep_region, changes", [(0.75, False), (1.5, True)])
+def test_the_trust_region_follows_the_gain_of_each_step(case, keep_region, changes):
+    """A region far too small for the planar start's corrections (5 cm, 0.01
+    px): every program is limited, and the region after each must be what
+    the rule gives from the programs' objectives. The linear model of this
+    block is nearly exact (gains agree to 1e-4), so with keep_region 0.75
+    the region is kept and with 1.5 (more than any gain can agree) it
+    shrinks after every program."""
+    problem, dem, start = case
+    s = L1Settings(solver=SOLVER, bound_plane=0.05, bound_height=0.05, bound_bias=0.01,
+                   max_iterations=8, precision=False, keep_region=keep_region, shrink=0.5)
+    r = l1_refinement(problem, dem, start, s)
+    f = Objective(problem, dem, start, 1)
+    rows = [dict(h) for h in r.history]
+    rows[0]["objective_before"] = f(start)
+    bounds = _replay(rows, s)
+    assert [h["bound_plane_m"] for h in r.history] == pytest.approx(bounds[:len(rows)], rel=1e-12)
+    assert len(rows) >= 3 and (len(set(np.round(bounds[:len(rows)], 9))) > 1) == changes
+    assert all(h["max_point_step_m"] <= h["bound_plane_m"] * np.sqrt(2) + 1e-9 for h in rows)
+
+
+def test_each_stop_is_named(case):
+    problem, dem, start = case
+    base = L1Settings(solver=SOLVER, precision=False)
+    r = l1_refinement(problem, dem, start, replace(base, max_iterations=1, bound_plane=0.01,
+                                                   bound_height=0.01, bound_bias=0.001))
+    assert r.status == Status.ITERATION_LIMIT and r.iterations == 1
+    assert r.reason == "iteration limit of 1 linear programs reached"
+    r = l1_refinement(problem, dem, start, replace(base, solver="scipy"))
+    assert r.converged and r.reason == ("converged: steps below 0.001 m (plane), 0.001 m "
+                                        "(height), 0.0001 px (bias)")
+    last = r.history[-1]
+    assert last["max_point_step_m"] < 1e-3 and last["max_dh_m"] < 1e-3
+    assert last["max_bias_step_px"] < 1e-4 and last["accepted"]
+    # Tolerances on the steps that no step meets: the objective decides.
+    r = l1_refinement(problem, dem, start, replace(base, solver="scipy", tol_plane=1e-12,
+                                                   tol_height=1e-12, tol_bias=1e-12,
+                                                   tol_objective=1e-6))
+    assert r.converged and r.reason in (
+        "converged: the last step stayed inside the trust region and the linear model "
+        "predicted its gain to 1e-06 of the objective",
+        "converged: the objective changed by less than 1e-06 (relative) in the last step")
+    assert r.iterations >= 2
+    r = l1_refinement(problem, dem, start, replace(base, bound_plane=1e-4, bound_height=1e-4,
+                                                   bound_bias=1e-5, tol_plane=1e-3,
+                                                   tol_height=1e-3, tol_bias=1e-4,
+                                                   shrink=0.01, keep_region=2.0,
+                                                   tol_objective=0.0))
+    assert r.converged
+
+
+def test_a_failed_program_keeps_the_last_accepted_state(case, monkeypatch):
+    problem, dem, start = case
+    s = L1Settings(solver=SOLVER, precision=False, bound_plane=0.05, bound_height=0.05,
+                   bound_bias=0.01)
+    one = l1_refinement(problem, dem, start, replace(s, max_iterations=1))
+    real = l1_mod.solve_l1
+    calls = []
+
+    def failing(*a, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise ConvergenceError("time limit reached")
+        return real(*a, **kw)
+    monkeypatch.setattr(l1_mod, "solve_l1", failing)
+    r = l1_refinement(problem, dem, start, s)
+    reason = ("stopped: linear program 2 was not solved (time limit reached); the last "
+              "accepted state (after 1 programs) is kept")
+    assert r.status == Status.STOPPED and r.reason == reason
+    assert r.warnings == (f"L1 refinement {reason}.",)
+    for name in ("bias", "lon", "lat", "h", "dem_bias"):
+        assert np.array_equal(getattr(r.state, name), getattr(one.state, name))
+
+
+def test_left_out_measurements_weigh_nothing(case):
+    """Leaving measurements out equals giving them weight zero in the
+    objective: the solution is a minimum of that objective."""
+    problem, dem, start = case
+    exclude = np.zeros(problem.n_obs, bool)
+    tie = np.nonzero(problem.role[problem.obs_point] == Role.TIE)[0]
+    exclude[tie[::7]] = True
+    r = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False),
+                      exclude=exclude)
+    f = Objective(problem, dem, start, 1, exclude=exclude)
+    assert r.history[-1]["objective"] == pytest.approx(f(r.state), rel=1e-9)
+    assert np.all(r.flagged[exclude])
+    full = Objective(problem, dem, start, 1)
+    assert f(r.state) < full(r.state)
+    rng = np.random.default_rng(3)
+    scale = np.r_[np.full(f.nb, 0.01), np.full(3 * problem.n_points, 0.05), 0.05]
+    assert min(f(f.moved(r.state, scale * rng.standard_normal(f.size)))
+               for _ in range(50)) > f(r.state) * (1 - 1e-7)
+
+
+@pytest.mark.parametrize("left_out", [False, True])
+def test_the_precision_is_that_of_least_squares_at_the_solution(case, left_out):
+    """Point and bias sigmas against the dense inverse of J^T J, J the
+    numerical Jacobian of the weighted residuals (images, DEM heights with
+    the DEM correction held, GCPs, priors), scaled by the result's sigma0.
+    Measurements left out (and those the solution flags) are left out of J."""
+    problem, dem, start = case
+    exclude = None
+    if left_out:
+        exclude = np.zeros(problem.n_obs, bool)
+        exclude[np.nonzero(problem.role[problem.obs_point] == Role.TIE)[0][::5]] = True
+    r = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER), exclude=exclude)
+    if left_out:
+        assert np.all(r.flagged[exclude])
+    # Flagged measurements (left out, or beyond FLAG_K) carry no weight.
+    f = Objective(problem, dem, start, 1, exclude=r.flagged)
+    fixed = f.size - 1          # the DEM offset is held
+
+    def res(x):
+        return f.residuals(f.moved(r.state, np.r_[x, 0.0]))
+    J = approx_derivative(res, np.zeros(fixed), method="3-point",
+                          abs_step=np.r_[np.full(f.nb, 1e-4), np.full(3 * problem.n_points, 1e-3)])
+    assert np.any(r.flagged) == left_out
+    C = np.linalg.inv(J.T @ J) * r.sigma0 ** 2
+    sd = np.sqrt(np.diag(C))
+    assert np.allclose(r.point_sigma.ravel(), sd[f.nb:], rtol=1e-3)
+    k = len(f.active)
+    assert np.allclose(r.bias_sigma[:, f.active].ravel(), sd[:f.nb], rtol=1e-3)
+    assert np.all(np.isnan(r.bias_sigma[:, [i for i in range(6) if i not in f.active]]))
+    assert k == 6
+
+
+def test_cancellation_is_polled_during_and_after_every_program(case):
+    problem, dem, start = case
+    seen = []
+
+    def progress(x):
+        seen.append(x)
+        return x >= 2 / 25
+    with pytest.raises(CancelledError, match="^L1 refinement cancelled.$"):
+        l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False,
+                                                      bound_plane=0.05, bound_height=0.05,
+                                                      bound_bias=0.01), progress)
+    assert seen[-1] == 2 / 25 and 1 / 25 in seen and max(seen) == 2 / 25
+
+
+def test_a_free_network_is_polished_in_the_vendor_datum(block):
+    sc = make_scenario(block, 0, "srtm_like")
+    start = planar_adjustment(sc.problem, sc.dem).state
+    r = l1_refinement(sc.problem, sc.dem, start, L1Settings(solver=SOLVER, precision=False))
+    assert r.warnings[0] == (
+        "No GCP: the L1 programs do not hold a free network's datum, so the planar polish "
+        "(with its inner constraints) follows on the measurements L1 did not flag.")
+    assert r.method == "planar+L1" and any(h.get("stage") == "polish" for h in r.history)
+    loose = l1_refinement(sc.problem, sc.dem, start, L1Settings(solver=SOLVER, precision=False,
+                                                                 datum=False))
+    assert not loose.warnings and all("stage" not in h for h in loose.history)
+
+
+def test_the_polish_is_a_planar_adjustment_on_the_unflagged_measurements(case):
+    problem, dem, start = case
+    exclude = np.zeros(problem.n_obs, bool)
+    exclude[[0, 5]] = True
+    s = L1Settings(solver=SOLVER, precision=False, polish=True)
+    r = l1_refinement(problem, dem, start, s, exclude=exclude)
+    plain = l1_refinement(problem, dem, start, replace(s, polish=False), exclude=exclude)
+    n_l1 = plain.iterations
+    polish = [h for h in r.history if h.get("stage") == "polish"]
+    assert len(r.history) == n_l1 + len(polish) == r.iterations and polish
+    assert np.all(r.flagged[exclude])
+    assert r.reason.startswith(f"L1 {plain.reason} after {n_l1} linear programs; planar polish "
+                               f"on {problem.n_obs - 2} unflagged measurements: converged")
+    assert np.array_equal(r.state.dem_bias, plain.state.dem_bias)
+    assert r.method == "planar+L1" and "polish_s" in r.timings
+    # The polished points: a planar adjustment from the L1 solution on the
+    # DEM corrected by the L1 offset.
+    from rpcblock.core.dem import CorrectedDem
+    from rpcblock.core.lsq import LsqSettings
+    frame = l1_mod._Frame(start.lon, start.lat)
+    ref = planar_adjustment(problem, CorrectedDem(dem, frame.lon0, frame.lat0,
+                                                  plain.state.dem_bias[:1]),
+                            LsqSettings(precision=False), state=plain.state, exclude=exclude)
+    assert np.allclose(r.state.h, ref.state.h, atol=1e-9)
+    assert np.allclose(r.state.lon, ref.state.lon, atol=1e-12)
