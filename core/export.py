@@ -155,9 +155,11 @@ def write_vrt(path: str, rpc: RpcModel, source: str) -> None:
     from osgeo import gdal
 
     gdal.UseExceptions()
-    src = gdal.Open(source)
-    if src is None:
-        raise RpcError(f"Cannot open the original raster {source}.")
+    try:
+        src = gdal.Open(source)
+    except RuntimeError as exc:
+        raise RpcError(f"Image '{rpc.image_id}': cannot open the original raster {source} "
+                       f"({exc}).") from None
     tmp = path + ".part.vrt"
     vrt = gdal.Translate(tmp, src, format="VRT")
     vrt.SetMetadata(rpc.to_metadata(), "RPC")
