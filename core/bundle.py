@@ -57,7 +57,8 @@ class BundleSettings:
         point (degrees).
     max_condition : float
         Largest acceptable condition number of a point's 3 x 3 normal block
-        (image measurements only, in metres).
+        (image measurements only, point corrections east, north, up in
+        metres).
     huber_k : float or None
     datum : bool
         Hold a free network in the vendor's datum (``LsqSettings.datum``).
@@ -106,9 +107,10 @@ def point_geometry(problem: Problem, state: State) -> Geometry:
     ang = np.degrees(dm.arccos(cos_far))
     max_angle = np.zeros(P)
     np.maximum.at(max_angle, problem.obs_point, np.where(np.isfinite(ang), ang, 0.0))
+    # Unweighted: the measurements of a point share one a-priori sigma (by
+    # its role), and a condition number does not change with a common scale.
     lin = linearise(problem, state)
-    w = np.repeat((1.0 / problem.obs_sigma() ** 2)[:, None], 2, axis=1)
-    Npp = _accumulate(problem.obs_point, _outer_sum(lin.B, w, lin.B), P)
+    Npp = _accumulate(problem.obs_point, _outer_sum(lin.B, np.ones((problem.n_obs, 2)), lin.B), P)
     ev = np.linalg.eigvalsh(Npp)
     with np.errstate(divide="ignore", invalid="ignore"):
         cond = np.where(ev[:, 0] > 0, ev[:, 2] / ev[:, 0], np.inf)
