@@ -32,12 +32,13 @@ from .rpc import DOMAIN_LIMIT, RpcModel
 
 
 class TraceStatus(enum.IntEnum):
-    """Outcome of tracing one image point."""
+    """Outcome of tracing one image point (compared and reported by name; a
+    point the RPC cannot invert goes to the bracketing search, which ends in
+    one of these)."""
 
-    OK = 0
-    OFF_DEM = 1          #: the ray meets no valid DEM cell (outside or nodata)
-    NOT_CONVERGED = 2    #: no intersection found within the iteration limits
-    LOCALIZATION_FAILED = 3  #: the RPC could not be inverted at this point
+    OK = enum.auto()
+    OFF_DEM = enum.auto()        #: the ray meets no valid DEM cell (outside or nodata)
+    NOT_CONVERGED = enum.auto()  #: no intersection found within the iteration limits
 
 
 @dataclass(frozen=True)
@@ -155,11 +156,12 @@ def _affine_start(rpc, sample, line):
     gl = rpc.line_off + np.array([-1.0, 0.0, 1.0]) * abs(rpc.line_scale)
     S, L = np.meshgrid(gs, gl)
     loc = rpc.localize(S.ravel(), L.ravel(), rpc.height_off)
-    if loc.converged.sum() < 3:
-        loc = rpc.localize(sample, line, rpc.height_off, tol=1e-2)
-        return loc.lon, loc.lat, loc.converged
     ok = loc.converged
     A = np.stack([np.ones(ok.sum()), S.ravel()[ok], L.ravel()[ok]], axis=1)
+    # An affine fit needs three grid points off one line.
+    if ok.sum() < 3 or np.linalg.matrix_rank(A) < 3:
+        loc = rpc.localize(sample, line, rpc.height_off, tol=1e-2)
+        return loc.lon, loc.lat, loc.converged
     coef = np.linalg.lstsq(A, np.stack([loc.lon[ok], loc.lat[ok]], axis=1), rcond=None)[0]
     lon = coef[0, 0] + coef[1, 0] * sample + coef[2, 0] * line
     lat = coef[0, 1] + coef[1, 1] * sample + coef[2, 1] * line

@@ -129,8 +129,7 @@ def test_oscillating_case_is_solved_by_bracketing(rpc_rasters):
     assert np.abs(dem.sample(r.lon[ok], r.lat[ok]) - r.h[ok]).max() < 0.05
     # Points whose ray misses the DEM carry NaN coordinates and a status.
     assert np.all(np.isnan(r.lon[~ok]))
-    assert set(np.unique(r.status[~ok])) <= {TraceStatus.OFF_DEM, TraceStatus.NOT_CONVERGED,
-                                             TraceStatus.LOCALIZATION_FAILED}
+    assert set(np.unique(r.status[~ok])) <= {TraceStatus.OFF_DEM, TraceStatus.NOT_CONVERGED}
 
 
 def test_bracketing_finds_first_intersection(tmp_path, rpc_rasters):
