@@ -44,7 +44,11 @@ class RefinedRpc:
     method : str
         "offsets" or "numerators" (exact) or "refit".
     max_error, rms_error : float
-        Pixels, over a check grid spanning the image and height range.
+        Pixels: the refined model against the adjusted one at the centres of
+        a 15 x 15 x 7 grid of cells spanning the image (without a raster
+        size, 2 SAMP_OFF + 1 by 2 LINE_OFF + 1 pixels) and the height range
+        (``h_range``, by default HEIGHT_OFF +- HEIGHT_SCALE, metres above the
+        ellipsoid): points between the nodes of the re-fit's grid.
     """
 
     model: RpcModel

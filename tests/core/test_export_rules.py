@@ -110,6 +110,34 @@ def test_each_correction_is_folded_as_rpc00b_allows(name, params, method):
         assert ref.model.samp_scale == rpc.samp_scale and ref.model.line_scale == rpc.line_scale
 
 
+@pytest.mark.parametrize("name, params, h_range", [
+    (QB, AFFINE, None), (QB, (0.0, 0.0, 0.05, 0.0, -0.05, 0.0), (60.0, 400.0)),
+    (IKONOS, AFFINE, None)])
+def test_the_reported_errors_are_those_of_the_documented_check_grid(name, params, h_range):
+    """RefinedRpc's max and RMS error: the centres of a 15 x 15 x 7 grid of
+    cells over the image's extent (from the offsets here: no raster size)
+    and the height range, computed here with the equations solved point by
+    point."""
+    rpc = _rpc(name)
+    ref = refine_rpc(rpc, params, h_range=h_range)
+    w, ht = _extent(rpc)
+    lo, hi = h_range or (rpc.height_off - rpc.height_scale, rpc.height_off + rpc.height_scale)
+
+    def centres(a, b, n):
+        edges = np.linspace(a, b, n + 1)
+        return 0.5 * (edges[:-1] + edges[1:])
+    S, L, H = (v.ravel() for v in np.meshgrid(centres(0, w - 1, 15), centres(0, ht - 1, 15),
+                                               centres(lo, hi, 7), indexing="ij"))
+    g = rpc.localize(S, L, H)
+    assert np.all(g.converged)
+    rs, rl = _solved(rpc, params, g.lon, g.lat, H)
+    ms, ml = ref.model.project(g.lon, g.lat, H)
+    err = np.hypot(ms - rs, ml - rl)
+    tol = 1e-9 if ref.method == "refit" else 1e-11
+    assert ref.max_error == pytest.approx(np.max(err), rel=1e-4, abs=tol)
+    assert ref.rms_error == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=1e-4, abs=tol)
+
+
 def test_the_refit_covers_the_height_range_asked_for():
     """A re-fit over heights above the RPC's own range (HEIGHT_OFF +- 1.5 x
     HEIGHT_SCALE by default) is better there than the default fit."""
