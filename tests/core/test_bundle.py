@@ -224,10 +224,12 @@ def test_weak_points_go_on_the_dem_and_the_warning_names_them(thinned):
         f"the other {int(free.sum()) - n} are intersected.",)
 
 
-def test_five_weak_points_are_all_named(scenario):
-    problem, single = _thin(scenario.problem, 5)
+@pytest.mark.parametrize("n", [5, 6])
+def test_the_warning_names_five_weak_points_and_marks_more(scenario, n):
+    problem, single = _thin(scenario.problem, n)
     r = bundle_adjustment(problem, scenario.dem, BundleSettings(max_iterations=1))
-    assert f"(e.g. {', '.join(problem.point_ids[single])}); they" in r.warnings[0]
+    more = " ..." if n > 5 else ""
+    assert f"(e.g. {', '.join(problem.point_ids[single[:5]])}{more}); they" in r.warnings[0]
 
 
 def test_thresholds_of_angle_and_condition_decide_the_split(thinned, monkeypatch):
