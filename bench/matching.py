@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Tie-point matching (rpcblock:matchtiepoints' core) on a rendered simulated
-block: pairs, megapixels, seconds, peak memory, and the ratio to OpenCV's bare
-SIFT detection and description over the same images in tiles of the
-matcher's window size.
+block: pairs, megapixels, seconds, peak memory, and two ratios to OpenCV's
+bare SIFT detection and description: on the same tiles (every window the
+matcher gave SIFT, recorded during the run and detected again alone), and
+over the same images once, in tiles of the matcher's window size.
 
 The block is TH-1-like, three views, two passes, 1,000-pixel-wide images
 (12 images); ``--images N`` keeps the first N, ``--points M`` is
@@ -54,9 +55,38 @@ def main(argv=None):
     z, gt, _ = block.dems["srtm_like"]
     dem = Dem(heights=z, geotransform=gt, crs_wkt="")
     settings = MatchSettings(points_per_pair=args.points)
+    tiles = []
+    import rpcblock.core.matching as matching
+    real_cv2 = matching._cv2
+
+    class Recorder:
+        """SIFT that keeps a copy of every image it is given."""
+
+        def __init__(self, sift):
+            self.sift = sift
+
+        def detectAndCompute(self, image, mask):
+            tiles.append(image.copy())
+            return self.sift.detectAndCompute(image, mask)
+
+    class Cv2:
+        def __getattr__(self, name):
+            return getattr(cv2, name)
+
+        def SIFT_create(self, *a, **kw):
+            return Recorder(cv2.SIFT_create(*a, **kw))
+    matching._cv2 = lambda: Cv2()
     t0 = time.perf_counter()
-    imp, _, reports = match_block(models, paths, dem, settings)
+    try:
+        imp, _, reports = match_block(models, paths, dem, settings)
+    finally:
+        matching._cv2 = real_cv2
     t_match = time.perf_counter() - t0
+    sift = cv2.SIFT_create()
+    t0 = time.perf_counter()
+    for tile in tiles:
+        sift.detectAndCompute(tile, None)
+    t_same = time.perf_counter() - t0
     # OpenCV alone: SIFT over every image in tiles of the matcher's window.
     sift = cv2.SIFT_create()
     t0 = time.perf_counter()
@@ -75,10 +105,14 @@ def main(argv=None):
            "pairs": len(reports), "megapixels": round(mp, 2), "render_s": round(t_render, 1),
            "match_s": round(t_match, 1), "opencv_sift_s": round(t_sift, 2),
            "ratio_to_opencv": round(t_match / max(t_sift, 1e-9), 1),
+           "sift_same_tiles_s": round(t_same, 2), "tiles": len(tiles),
+           "tile_megapixels": round(sum(t.size for t in tiles) / 1e6, 2),
+           "ratio_to_opencv_same_tiles": round(t_match / max(t_same, 1e-9), 2),
            "tracks": int(sum(imp.track_lengths)), "measurements": int(imp.point_id.size),
            "peak_memory_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)}
     print(f"{out['pairs']} pairs, {out['tracks']} tracks in {t_match:.1f} s; OpenCV SIFT alone "
-          f"{t_sift:.2f} s", file=sys.stderr)
+          f"{t_sift:.2f} s over the images, {t_same:.2f} s on the matcher's {len(tiles)} tiles",
+          file=sys.stderr)
     print(json.dumps(out))
 
 

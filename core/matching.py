@@ -215,10 +215,44 @@ def _local_maps(ra, rb, dem, sa, la, step=8.0):
     return J
 
 
+def _cell_features(sift, ra, pa, dem, x, y, cw, ch, half_w, window):
+    """The strongest (at most 8) SIFT features of A's cell centred on pixel
+    (x, y): their samples and lines (pixels, RPC convention), descriptors
+    and ground points on the DEM (a RayTraceResult); None when the cell has
+    none on the DEM."""
+    a_img, a_org = pa.window(x - half_w, y - half_w, window, window)
+    if a_img is None:
+        return None
+    kpa, desa = sift.detectAndCompute(a_img, None)
+    if desa is None or len(kpa) < 1:
+        return None
+    # Only the features of this cell: the window overlaps its neighbours.
+    own = [i for i, p in enumerate(kpa)
+           if abs(p.pt[0] + a_org[0] - x) <= cw / 2 and abs(p.pt[1] + a_org[1] - y) <= ch / 2]
+    if not own:
+        return None
+    kpa = [kpa[i] for i in own]
+    desa = desa[own]
+    order = np.argsort([-p.response for p in kpa])[:8]
+    kpa = [kpa[i] for i in order]
+    desa = desa[order]
+    sa = np.array([p.pt[0] + a_org[0] for p in kpa])
+    la = np.array([p.pt[1] + a_org[1] for p in kpa])
+    g = trace(ra, sa, la, dem)
+    if not g.ok.any():
+        return None
+    return sa, la, desa, g
+
+
 def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchSettings(),
-               should_stop: Optional[Callable[[], bool]] = None):
+               should_stop: Optional[Callable[[], bool]] = None,
+               cache: Optional[dict] = None):
     """Matches of one image pair: array (n, 5) of sa, la, sb, lb, score
-    (pixels, RPC convention) and a :class:`PairReport`."""
+    (pixels, RPC convention) and a :class:`PairReport`.
+
+    ``cache`` (a dict kept over the pairs of a block) holds the features of
+    A's cells: the grid of an image is the same in all the pairs it leads,
+    so its cells are detected once."""
     cv2 = _cv2()
     ra, rb = models[a_id], models[b_id]
     pa, pb = pixels[a_id], pixels[b_id]
@@ -244,27 +278,16 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
     for k, (x, y) in enumerate(cells):
         if should_stop is not None and should_stop():
             raise CancelledError("Matching cancelled.")
-        a_img, a_org = pa.window(x - half_w, y - half_w, settings.window, settings.window)
-        if a_img is None:
+        key = (a_id, n, float(x), float(y))
+        if cache is not None and key in cache:
+            feats = cache[key]
+        else:
+            feats = _cell_features(sift, ra, pa, dem, x, y, cw, ch, half_w, settings.window)
+            if cache is not None:
+                cache[key] = feats
+        if feats is None:
             continue
-        kpa, desa = sift.detectAndCompute(a_img, None)
-        if desa is None or len(kpa) < 1:
-            continue
-        # Only the features of this cell: the window overlaps its neighbours.
-        own = [i for i, p in enumerate(kpa)
-               if abs(p.pt[0] + a_org[0] - x) <= cw / 2 and abs(p.pt[1] + a_org[1] - y) <= ch / 2]
-        if not own:
-            continue
-        kpa = [kpa[i] for i in own]
-        desa = desa[own]
-        order = np.argsort([-p.response for p in kpa])[:8]
-        kpa = [kpa[i] for i in order]
-        desa = desa[order]
-        sa = np.array([p.pt[0] + a_org[0] for p in kpa])
-        la = np.array([p.pt[1] + a_org[1] for p in kpa])
-        g = trace(ra, sa, la, dem)
-        if not g.ok.any():
-            continue
+        sa, la, desa, g = feats
         qs, ql = rb.project(g.lon, g.lat, g.h)
         qs = np.where(g.ok, qs, np.nan)
         ql = np.where(g.ok, ql, np.nan)
@@ -365,6 +388,7 @@ def match_block(models: Dict[str, RpcModel], sources: Dict[str, str], dem,
     if not pairs:
         raise MeasurementError("No two images overlap on the DEM: nothing to match.")
     found, reports, scores = [], [], {}
+    cells = {}
     for k, (a, b) in enumerate(pairs):
         stop = None if progress is None else (lambda f=k / len(pairs): bool(progress(f)))
         ma = models[a]
@@ -375,7 +399,7 @@ def match_block(models: Dict[str, RpcModel], sources: Dict[str, str], dem,
             # geometry, loses detail it does not have (the other way round
             # SIFT finds features of the fine image that the coarse lacks).
             a, b = b, a
-        m, rep = match_pair(a, b, models, pixels, dem, settings, stop)
+        m, rep = match_pair(a, b, models, pixels, dem, settings, stop, cells)
         reports.append(rep)
         if len(m):
             found.append((a, b, m[:, :4]))
