@@ -16,7 +16,7 @@ from rpcblock.core.errors import RpcError
 from rpcblock.core.export import (Staging, corrected_projection, export_refined, refine_rpc,
                                   write_rpc_txt, write_vrt)
 from rpcblock.core.rpc import COEFF_KEYS, read_rpc
-from tests.helpers import shared
+from helpers import shared
 
 gdal.UseExceptions()
 

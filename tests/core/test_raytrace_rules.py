@@ -13,7 +13,7 @@ from rpcblock.core.dem import Dem
 from rpcblock.core.raytrace import (PointEstimate, RayTraceSettings, TraceStatus, trace,
                                     trace_points)
 from rpcblock.core.rpc import read_rpc
-from tests.helpers import shared
+from helpers import shared
 
 
 @pytest.fixture(scope="module")
