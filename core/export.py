@@ -12,7 +12,8 @@ where RPC00B can express it:
 * no cross terms (e2 = f1 = 0: shift, or shift with same-axis scale): new
   SAMP_OFF/SAMP_SCALE and LINE_OFF/LINE_SCALE;
 * cross terms with equal sample and line denominators: new numerators, the
-  same denominator;
+  same denominator, SAMP_OFF and LINE_OFF the old image centre through the
+  correction;
 * otherwise the model is re-fitted on a 3D grid over the image and its height
   range, and the fit error is reported.
 

@@ -65,6 +65,12 @@ def _solved(rpc, params, lon, lat, h):
     return out[:, 0], out[:, 1]
 
 
+def _solved_pixel(params, s0, l0):
+    """The adjusted pixel of a point the RPC puts at (s0, l0)."""
+    e0, e1, e2, f0, f1, f2 = params
+    return np.linalg.solve([[1 - e1, -e2], [-f1, 1 - f2]], [s0 + e0, l0 + f0])
+
+
 @pytest.mark.parametrize("params", [SHIFT, AFFINE, (0.0, 0.01, -0.02, 0.0, 0.03, 0.015)])
 def test_corrected_projection_solves_the_affine_equations(params):
     rpc = _rpc(QB)
@@ -108,6 +114,11 @@ def test_each_correction_is_folded_as_rpc00b_allows(name, params, method):
         assert np.array_equal(ref.model.samp_den, rpc.samp_den)
         assert np.array_equal(ref.model.line_den, rpc.samp_den)
         assert ref.model.samp_scale == rpc.samp_scale and ref.model.line_scale == rpc.line_scale
+        # The offsets stay the image centre: the old centre's ground point
+        # (SAMP_OFF, LINE_OFF) through the correction.
+        s_off, l_off = _solved_pixel(params, rpc.samp_off, rpc.line_off)
+        assert ref.model.samp_off == pytest.approx(s_off, abs=1e-9)
+        assert ref.model.line_off == pytest.approx(l_off, abs=1e-9)
 
 
 @pytest.mark.parametrize("name, params, h_range", [
@@ -134,8 +145,10 @@ def test_the_reported_errors_are_those_of_the_documented_check_grid(name, params
     ms, ml = ref.model.project(g.lon, g.lat, H)
     err = np.hypot(ms - rs, ml - rl)
     tol = 1e-9 if ref.method == "refit" else 1e-11
-    assert ref.max_error == pytest.approx(np.max(err), rel=1e-4, abs=tol)
-    assert ref.rms_error == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=1e-4, abs=tol)
+    # The grid exactly: moved by 2 px, it changes the re-fit's figures by
+    # 1e-5 (relative); here they agree to 1e-8.
+    assert ref.max_error == pytest.approx(np.max(err), rel=1e-6, abs=tol)
+    assert ref.rms_error == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=1e-6, abs=tol)
 
 
 def test_the_refit_covers_the_height_range_asked_for():
@@ -159,8 +172,11 @@ def test_a_singular_correction_is_refused(params, det):
         refine_rpc(_rpc(QB), params)
     assert str(e.value) == ("Image 'rpc': the bias correction is singular (1 - e1)(1 - f2) "
                             "- e2 f1 = 0; it cannot be folded into RPCs.")
-    # Far from singular (determinant 0.5): folded.
+    # Far from singular (determinant 0.5): folded; nearly singular
+    # (determinant 1.5e-6, above the 1e-6 threshold): folded too.
     assert refine_rpc(_rpc(QB), (0.0, 0.5, 0.0, 0.0, 0.0, 0.0)).method == "offsets"
+    near = (0.0, 0.5, 0.5, 0.0, 0.5 - 3e-6, 0.5)
+    assert refine_rpc(_rpc(IKONOS), near).method == "numerators"
 
 
 def _sidecar(path):
