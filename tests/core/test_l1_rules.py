@@ -103,6 +103,37 @@ def test_the_history_reports_the_weighted_l1_objective(case):
         assert r.history[-1]["objective"] < 0.99 * f(start)
 
 
+def test_the_defaults_are_those_documented():
+    s = L1Settings()
+    assert (s.max_iterations, s.bound_bias, s.bound_plane, s.bound_height, s.shrink,
+            s.tol_plane, s.tol_height, s.tol_bias, s.tol_objective, s.keep_region) == (
+        25, 2.0, 20.0, 20.0, 0.6, 1e-3, 1e-3, 1e-4, 1e-6, 0.75)
+    assert (s.estimate_dem_bias, s.estimate_dem_tilt, s.time_limit, s.solver,
+            s.min_gcps_dem_bias, s.polish, s.precision, s.datum) == (
+        True, False, 600.0, "auto", 6, False, True, True)
+
+
+@pytest.mark.parametrize("n_dem", [0, 1, 3])
+def test_the_objective_of_any_state(case, n_dem):
+    """Away from the solution (the planar start and random moves of it,
+    where no residual is zero, the GCPs' included) and with measurements
+    left out."""
+    problem, dem, start = case
+    frame = l1_mod._Frame(start.lon, start.lat)
+    exclude = np.zeros(problem.n_obs, bool)
+    exclude[::4] = True
+    rng = np.random.default_rng(11)
+    for left_out in (None, exclude):
+        f = Objective(problem, dem, start, n_dem, exclude=left_out)
+        sigma = problem.obs_sigma() if left_out is None else \
+            np.where(left_out, np.inf, problem.obs_sigma())
+        scale = np.r_[np.full(f.nb, 0.1), np.full(3 * problem.n_points, 1.0), np.full(n_dem, 2.0)]
+        for state in [start] + [f.moved(start, scale * rng.standard_normal(f.size))
+                                for _ in range(3)]:
+            assert l1_mod._objective(problem, dem, state, frame, n_dem, sigma) == \
+                pytest.approx(f(state), rel=1e-12)
+
+
 def test_the_solution_is_an_l1_minimum(case):
     """No random move of every unknown (0.05 m, 0.01 px, 0.05 m of DEM
     offset) lowers the objective: the L1 optimum, not a step towards it."""
