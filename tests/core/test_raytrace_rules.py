@@ -104,8 +104,8 @@ class _Failing:
     row) converges at the grid points ``kept`` only; it counts
     localisations."""
 
-    def __init__(self, rpc, kept):
-        self.rpc, self.kept, self.calls = rpc, list(kept), 0
+    def __init__(self, rpc, kept, lost=()):
+        self.rpc, self.kept, self.lost, self.calls = rpc, list(kept), list(lost), 0
 
     def __getattr__(self, name):
         return getattr(self.rpc, name)
@@ -116,6 +116,11 @@ class _Failing:
         if self.calls == 1:
             conv = np.zeros(loc.converged.size, bool)
             conv[self.kept] = loc.converged[self.kept]
+            loc = replace(loc, converged=conv)
+        elif self.calls == 2 and self.lost:
+            # The per-point start: the points ``lost`` fail.
+            conv = loc.converged.copy()
+            conv[self.lost] = False
             loc = replace(loc, converged=conv)
         return loc
 
@@ -151,6 +156,18 @@ def test_the_start_localises_every_point_when_the_grid_fails(qb, kept, per_point
         assert np.max(err) < 0.02
     else:
         assert 0.1 < np.max(err) < 100.0
+
+
+def test_points_without_a_start_go_to_the_scan(qb):
+    """A point the start cannot localise is not iterated from the failed
+    position: the scan finds it; the others iterate as usual."""
+    dem = _dem(qb, 150.0)
+    s, l = _pixels(qb, 20)
+    r = trace(_Failing(qb, (), lost=[3, 7]), s, l, dem)
+    assert np.all(r.ok)
+    assert r.bracketed.tolist() == [k in (3, 7) for k in range(20)]
+    assert np.all(r.iterations[[3, 7]] == 0)
+    _on_ray_and_dem(qb, dem, r, s, l, 1e-3)
 
 
 def test_the_spread_of_a_point_seen_once_is_zero_and_of_a_lost_point_unknown(qb):
