@@ -289,6 +289,69 @@ def test_a_failed_program_keeps_the_last_accepted_state(case, monkeypatch):
         assert np.array_equal(getattr(r.state, name), getattr(one.state, name))
 
 
+def test_each_program_gets_its_region_columns_and_target(case, monkeypatch):
+    """What the solver is given: the trust region as bounds, where the
+    point columns are, the time limit and solver asked for, and from the
+    second program on the objective to beat (the current one less
+    tol_objective, relative); the timings add up the programs'."""
+    problem, dem, start = case
+    real = l1_mod.solve_l1
+    calls = []
+
+    def recording(G, b, lower, upper, time_limit, prefer, stop, points=None, target=None):
+        calls.append(dict(lower=lower.copy(), upper=upper.copy(), time_limit=time_limit,
+                          prefer=prefer, points=points, target=target))
+        return real(G, b, lower, upper, time_limit, prefer, stop, points=points, target=target)
+    monkeypatch.setattr(l1_mod, "solve_l1", recording)
+    s = L1Settings(solver="scipy", precision=False, bound_plane=0.05, bound_height=0.04,
+                   bound_bias=0.01, max_iterations=3, time_limit=77.0, tol_objective=1e-5)
+    r = l1_refinement(problem, dem, start, s)
+    f = Objective(problem, dem, start, 1)
+    I, P, k = problem.n_images, problem.n_points, len(f.active)
+    assert len(calls) == len(r.history) == 3
+    first = calls[0]
+    assert np.array_equal(first["upper"], np.r_[np.full(I * k, 0.01), np.tile([0.05, 0.05, 0.04], P),
+                                                0.04])
+    assert np.array_equal(first["lower"], -first["upper"])
+    assert (first["time_limit"], first["prefer"], first["target"]) == (77.0, "scipy", None)
+    pc = first["points"]
+    assert (pc.start, pc.count, pc.size, pc.camera_block) == (I * k, P, 3, k)
+    for c, before in zip(calls[1:], r.history[:-1]):
+        assert c["target"] == pytest.approx(before["objective"] * (1 - 1e-5), rel=1e-15)
+    assert r.timings["solver"] == "scipy-highs"
+    assert r.timings["lp_s"] == pytest.approx(sum(h["lp_seconds"] for h in r.history))
+    assert r.timings["lp_s"] > 0
+
+
+def test_a_program_that_proves_no_gain_ends_the_refinement(case, monkeypatch):
+    """The structured method's proof that no step beats the target: the
+    refinement stops converged, with that program in the history as not
+    accepted and the state of the program before."""
+    from rpcblock.core.lp import LpResult
+    problem, dem, start = case
+    s = L1Settings(solver=SOLVER, precision=False, bound_plane=0.05, bound_height=0.05,
+                   bound_bias=0.01)
+    one = l1_refinement(problem, dem, start, replace(s, max_iterations=1))
+    real = l1_mod.solve_l1
+    calls = []
+
+    def proving(*a, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            return LpResult(z=np.zeros(a[0].shape[1]), objective=1.0, solver="structured-ipm",
+                            seconds=0.5, above_target=True)
+        return real(*a, **kw)
+    monkeypatch.setattr(l1_mod, "solve_l1", proving)
+    r = l1_refinement(problem, dem, start, s)
+    assert r.converged and r.iterations == 2
+    assert r.reason == ("converged: the linear program proved that no step lowers the objective "
+                        "by 1e-06 (relative)")
+    last = r.history[-1]
+    assert not last["accepted"] and last["objective"] == one.history[0]["objective"]
+    assert last["lp_seconds"] == 0.5 and r.timings["solver"] == "structured-ipm"
+    assert np.array_equal(r.state.lon, one.state.lon) and np.array_equal(r.state.h, one.state.h)
+
+
 def test_left_out_measurements_weigh_nothing(case):
     """Leaving measurements out equals giving them weight zero in the
     objective: the solution is a minimum of that objective."""
@@ -342,6 +405,9 @@ def test_the_precision_is_that_of_least_squares_at_the_solution(case, left_out):
 
 
 def test_cancellation_is_polled_during_and_after_every_program(case):
+    """During program k (the structured method polls while it iterates) the
+    fraction done is (k - 1) / max_iterations, after it k / max_iterations;
+    a request after the second program stops the refinement."""
     problem, dem, start = case
     seen = []
 
@@ -349,10 +415,22 @@ def test_cancellation_is_polled_during_and_after_every_program(case):
         seen.append(x)
         return x >= 2 / 25
     with pytest.raises(CancelledError, match="^L1 refinement cancelled.$"):
-        l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False,
+        l1_refinement(problem, dem, start, L1Settings(solver="structured", precision=False,
                                                       bound_plane=0.05, bound_height=0.05,
                                                       bound_bias=0.01), progress)
-    assert seen[-1] == 2 / 25 and 1 / 25 in seen and max(seen) == 2 / 25
+    assert seen[0] == 0.0 and seen[-1] == 2 / 25 and max(seen) == 2 / 25
+    during_second = seen[seen.index(1 / 25) + 1:-1]
+    assert during_second and set(during_second) == {1 / 25}
+    # A request during a program stops it there.
+    polls = []
+
+    def early(x):
+        polls.append(x)
+        return len(polls) == 3
+    with pytest.raises(CancelledError):
+        l1_refinement(problem, dem, start, L1Settings(solver="structured", precision=False),
+                      early)
+    assert polls == [0.0, 0.0, 0.0]
 
 
 def test_a_free_network_is_polished_in_the_vendor_datum(block):
