@@ -47,7 +47,9 @@ class MatchSettings:
     min_track : int
         Images a track must have to be kept.
     window : int
-        Size of the first image's detection window in a cell (pixels).
+        Smallest size of the first image's detection window around a cell's
+        centre (pixels); the window is at least the cell plus a correlation
+        patch on each side, centred on the cell.
     ratio : float
         Lowe's ratio test threshold.
     ransac_px : float
@@ -215,12 +217,12 @@ def _local_maps(ra, rb, dem, sa, la, step=8.0):
     return J
 
 
-def _cell_features(sift, ra, pa, dem, x, y, cw, ch, half_w, window):
+def _cell_features(sift, ra, pa, dem, x, y, cw, ch, half_w):
     """The strongest (at most 8) SIFT features of A's cell centred on pixel
     (x, y): their samples and lines (pixels, RPC convention), descriptors
     and ground points on the DEM (a RayTraceResult); None when the cell has
     none on the DEM."""
-    a_img, a_org = pa.window(x - half_w, y - half_w, window, window)
+    a_img, a_org = pa.window(x - half_w, y - half_w, 2 * half_w, 2 * half_w)
     if a_img is None:
         return None
     kpa, desa = sift.detectAndCompute(a_img, None)
@@ -272,6 +274,7 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
     cells = np.stack([CX.ravel()[ok][inside], CY.ravel()[ok][inside]], axis=1)
     cell_pred = np.stack([ps[inside], pl[inside]], axis=1)
     cell_maps = _local_maps(ra, rb, dem, cells[:, 0], cells[:, 1]) if len(cells) else []
+    # A's detection window: the whole cell with a patch's margin, centred.
     half_w = max(settings.window, int(max(cw, ch)) + 2 * settings.patch) // 2
     cand = []
     offsets = []
@@ -282,7 +285,7 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
         if cache is not None and key in cache:
             feats = cache[key]
         else:
-            feats = _cell_features(sift, ra, pa, dem, x, y, cw, ch, half_w, settings.window)
+            feats = _cell_features(sift, ra, pa, dem, x, y, cw, ch, half_w)
             if cache is not None:
                 cache[key] = feats
         if feats is None:

@@ -121,14 +121,10 @@ def test_rendered_blocks_of_both_presets(tmp_path, preset):
     """Both presets, all three views, two passes of two or three scenes:
     measurement error at most 0.3 px RMS, at least 95 % of the tracks right,
     tracks over five images and more; 80 % of the large overlaps' cells
-    matched on the TH-1-like block. On the ZY-3-like block the nadir images
-    of the two passes (2.1 m GSD) match in only 48-60 % of the cells (their
-    other pairs 62-99 %), so there the bound is what it reaches: issue 15
-    stays open on it."""
+    matched."""
     block, paths, dem = _rendered(preset(), str(tmp_path / "b"))
     rms, correct, cover, imp = _check(block, paths, dem, 100)
-    least = 0.8 if preset is th1_like else 0.45
-    assert rms <= 0.3 and correct >= 0.95 and cover >= least, (rms, correct, cover)
+    assert rms <= 0.3 and correct >= 0.95 and cover >= 0.8, (rms, correct, cover)
     assert rms <= block.spec.image_sigma_tp
     assert len(imp.track_lengths) > 4
 
