@@ -12,7 +12,7 @@ import pytest
 from osgeo import gdal
 
 import rpcblock.core.export as export_mod
-from rpcblock.core.errors import RpcError
+from rpcblock.core.errors import CancelledError, RpcError
 from rpcblock.core.export import (Staging, corrected_projection, export_refined, refine_rpc,
                                   write_rpc_txt, write_vrt)
 from rpcblock.core.rpc import COEFF_KEYS, read_rpc
@@ -234,12 +234,47 @@ def test_the_vrt_carries_the_model_and_finds_its_source_when_moved(tmp_path):
     assert read_rpc(str(moved / "scene.vrt")).to_metadata() == model.to_metadata()
 
 
+def test_a_source_beside_the_vrt_is_written_as_an_absolute_path(tmp_path):
+    """GDAL writes a source inside the VRT's folder relative to the VRT; the
+    VRT must keep working when moved, so the path is made absolute."""
+    out, moved = tmp_path / "out", tmp_path / "moved"
+    (out / "src").mkdir(parents=True)
+    moved.mkdir()
+    src = str(out / "src" / "scene.tif")
+    ds = gdal.GetDriverByName("GTiff").Create(src, 12, 8, 1)
+    ds.GetRasterBand(1).Fill(7)
+    ds = None
+    write_vrt(str(out / "scene.vrt"), _rpc(QB), src)
+    with open(out / "scene.vrt", encoding="utf-8") as f:
+        text = f.read()
+    assert f'<SourceFilename relativeToVRT="0">{src}</SourceFilename>' in text
+    assert 'relativeToVRT="1"' not in text
+    os.replace(out / "scene.vrt", moved / "scene.vrt")
+    assert int(gdal.Open(str(moved / "scene.vrt")).ReadAsArray()[0, 0]) == 7
+    assert sorted(os.listdir(out)) == ["src"]
+
+
 def test_a_missing_source_is_named(tmp_path):
     with pytest.raises(RpcError) as e:
         write_vrt(str(tmp_path / "a.vrt"), _rpc(QB), str(tmp_path / "gone.tif"))
-    assert str(e.value).startswith(f"Image 'rpc': cannot open the original raster "
-                                   f"{tmp_path / 'gone.tif'}")
+    msg = str(e.value)
+    assert msg.startswith(f"Image 'rpc': cannot open the original raster "
+                          f"{tmp_path / 'gone.tif'} (") and msg.endswith(").")
     assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_export_reports_its_progress_image_by_image(tmp_path, block_files, n):
+    """Half the work is refining, half writing: after image k of n refined
+    k / 2n, after image k written (n + k) / 2n."""
+    models, _ = block_files
+    params = dict(list({"qb": SHIFT, "ik": AFFINE, "qb2": SHIFT}.items())[:n])
+    seen = []
+    export_refined(models, params, str(tmp_path / "rpc"), progress=lambda f: seen.append(f))
+    assert seen == [k / (2 * n) for k in range(2 * n)]
+    with pytest.raises(CancelledError) as e:
+        export_refined(models, params, str(tmp_path / "rpc2"), progress=lambda f: True)
+    assert str(e.value) == "Writing the refined RPCs was cancelled; nothing was written."
 
 
 def test_staging_moves_what_is_committed_and_drops_the_rest(tmp_path):
