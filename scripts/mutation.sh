@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
 # Mutation testing of one core module (not part of CI):
 #   bash scripts/mutation.sh core/accuracy.py [more mutmut run options]
+#   RPCBLOCK_MUTATION_DIR=/tmp/m RPCBLOCK_MUTATION_RETEST=1 bash scripts/mutation.sh core/accuracy.py
+#     retests only the survivors of the earlier run kept in /tmp/m, against
+#     the repository's current tests (the module must be unchanged).
 # Each mutant (mutmut 2: one-token changes of operators, numbers, keywords,
 # names, arguments) is applied to a copy of the working tree, never to the
 # repository, and the module's tests of scripts/mutation_targets.txt run
@@ -53,7 +56,33 @@ except sqlite3.Error:
 # stopped and resumed (the mutants already tested keep their results).
 STALL=${RPCBLOCK_MUTATION_STALL:-300}
 status=0
+if [ -n "${RPCBLOCK_MUTATION_RETEST:-}" ]; then
+  # The mutants are those of the copy in WORK: a module changed since (even
+  # in a docstring) is retested as it was.
+  cmp -s "$ROOT/$MODULE" "$MODULE" || \
+    echo "mutation: warning: $MODULE changed since the run in $WORK; its old copy is retested" >&2
+  rm -rf tests && cp -r "$ROOT/tests" tests
+  # Each survivor applied on disk, the tests run once (no baseline run per
+  # mutant, as `mutmut run ID` would do), the module restored.
+  cp "$MODULE" "$WORK/original.py"
+  trap 'cp "$WORK/original.py" "$MODULE"' EXIT
+  for id in $("$ROOT/.venv/bin/python" -c 'import sqlite3
+for (i,) in sqlite3.connect(".mutmut-cache").execute(
+        "SELECT id FROM Mutant WHERE status = ?", ("bad_survived",)):
+    print(i)'); do
+    "$ROOT/.venv/mutmut/bin/mutmut" apply "$id" >/dev/null
+    if ! $runner >/dev/null 2>&1; then
+      "$ROOT/.venv/bin/python" -c 'import sqlite3, sys
+db = sqlite3.connect(".mutmut-cache")
+db.execute("UPDATE Mutant SET status = ? WHERE id = ?", ("ok_killed", int(sys.argv[1])))
+db.commit()' "$id"
+      echo "mutation: mutant $id killed by the current tests"
+    fi
+    cp "$WORK/original.py" "$MODULE"
+  done
+fi
 for attempt in 1 2 3 4 5; do
+  [ -n "${RPCBLOCK_MUTATION_RETEST:-}" ] && break
   setsid "$ROOT/.venv/mutmut/bin/mutmut" run --paths-to-mutate "$MODULE" --runner "$runner" \
       --tests-dir tests --simple-output --no-progress "$@" &
   pid=$!
