@@ -246,9 +246,19 @@ def test_each_stop_is_named(case):
     r = l1_refinement(problem, dem, start, replace(base, solver="scipy"))
     assert r.converged and r.reason == ("converged: steps below 0.001 m (plane), 0.001 m "
                                         "(height), 0.0001 px (bias)")
-    last = r.history[-1]
-    assert last["max_point_step_m"] < 1e-3 and last["max_dh_m"] < 1e-3
-    assert last["max_bias_step_px"] < 1e-4 and last["accepted"]
+
+    def below(h):
+        return (h["accepted"] and h["max_point_step_m"] < 1e-3 and h["max_dh_m"] < 1e-3
+                and h["max_bias_step_px"] < 1e-4)
+    # It stops at the first program whose steps are all below the tolerances.
+    assert below(r.history[-1]) and not any(below(h) for h in r.history[:-1])
+    # The structured method's last step is inside the region and its gain
+    # as predicted (measured: after one program).
+    r = l1_refinement(problem, dem, start, replace(base, solver="structured"))
+    assert r.converged and r.reason == (
+        "converged: the last step stayed inside the trust region and the linear model "
+        "predicted its gain to 1e-06 of the objective")
+    assert r.iterations == len(r.history) == 1
     # Tolerances on the steps that no step meets: the objective decides.
     r = l1_refinement(problem, dem, start, replace(base, solver="scipy", tol_plane=1e-12,
                                                    tol_height=1e-12, tol_bias=1e-12,
@@ -264,6 +274,101 @@ def test_each_stop_is_named(case):
                                                    shrink=0.01, keep_region=2.0,
                                                    tol_objective=0.0))
     assert r.converged
+
+
+def _scripted(monkeypatch, step, claims=None):
+    """Replace the solver by ``step(G, b, upper, k) -> z`` for program k; the
+    program's objective is reported as sum |b - G z| (the linear model), or
+    as ``claims(b)`` when given."""
+    from rpcblock.core.lp import LpResult
+    calls = []
+
+    def solve(G, b, lower, upper, *a, **kw):
+        calls.append(upper.copy())
+        z = step(G, b, upper, len(calls))
+        objective = float(np.sum(np.abs(b - G @ z))) if claims is None else claims(b)
+        return LpResult(z=z, objective=objective, solver="scripted", seconds=0.0)
+    monkeypatch.setattr(l1_mod, "solve_l1", solve)
+    return calls
+
+
+def test_a_harmful_step_is_rejected_and_the_region_shrinks_to_the_floor(case, monkeypatch):
+    """Programs that claim a gain (objective 0) for steps that raise the true
+    objective (every unknown at the edge of the region, against the
+    residuals' gradient): each is rejected, the region shrinks by 4 down to
+    a tenth of the tolerances, and the refinement stops there with the
+    start kept."""
+    problem, dem, start = case
+
+    def harmful(G, b, upper, k):
+        return -upper * np.sign(G.T @ np.sign(b))
+    calls = _scripted(monkeypatch, harmful, claims=lambda b: 0.0)
+    s = L1Settings(precision=False, max_iterations=25)
+    r = l1_refinement(problem, dem, start, s)
+    assert r.converged and r.reason == "converged: the trust region shrank to the thresholds"
+    assert not any(h["accepted"] for h in r.history)
+    f = Objective(problem, dem, start, 1)
+    assert all(h["objective"] == pytest.approx(f(start), rel=1e-12) for h in r.history)
+    planes = [c[f.nb] for c in calls]
+    floor = 0.1 * s.tol_plane
+    assert planes == pytest.approx([max(20.0 * 0.25 ** k, floor) for k in range(len(planes))])
+    # The last program's region, shrunk once more, reaches the floor.
+    assert 0.25 * planes[-1] < floor < planes[-1]
+    assert np.array_equal(r.state.lon, start.lon) and np.array_equal(r.state.h, start.h)
+    assert [h["iteration"] for h in r.history] == list(range(1, len(r.history) + 1))
+    # A region 1.5 times the floor after the first rejection is not yet the
+    # floor: a second program follows.
+    r = l1_refinement(problem, dem, start, replace(s, bound_plane=6e-4, bound_height=6e-4,
+                                                   bound_bias=6e-5))
+    assert r.iterations == 2 and r.reason == "converged: the trust region shrank to the thresholds"
+
+
+def test_a_step_that_gains_nothing_ends_the_refinement_at_the_second_program(case, monkeypatch):
+    """A step of one bias parameter, downhill, by twice the tolerance, that
+    lowers the objective by less than tol_objective: not a convergence of
+    the steps, and on the first program not yet of the objective; on the
+    second it is."""
+    problem, dem, start = case
+
+    def tiny(G, b, upper, k):
+        # Downhill: against the gradient of sum |b - G z| at z = 0, along
+        # the bias parameter where it is steepest (a point would move off
+        # the DEM, where its height row has a kink at the planar start).
+        g = G.T @ np.sign(b)
+        j = int(np.argmax(np.abs(g[:6 * problem.n_images])))
+        z = np.zeros(upper.size)
+        z[j] = 2e-4 * np.sign(g[j])
+        return z
+    # The program promises twice tol_objective: the step is not "as
+    # predicted" (that would end the refinement at once).
+    _scripted(monkeypatch, tiny, claims=lambda b: float(np.sum(np.abs(b))) * (1 - 2e-3))
+    r = l1_refinement(problem, dem, start, L1Settings(precision=False, tol_objective=1e-3))
+    assert r.converged and r.iterations == 2
+    assert r.reason == ("converged: the objective changed by less than 0.001 (relative) in "
+                        "the last step")
+    assert r.history[0]["max_bias_step_px"] == pytest.approx(2e-4, rel=1e-12)
+    assert all(h["accepted"] for h in r.history)
+    assert r.history[1]["objective"] < r.history[0]["objective"]
+    assert r.timings["solver"] == "scripted" and r.timings["lp_s"] == 0.0
+    assert r.timings["per_iteration_s"] == pytest.approx(r.timings["iterations_s"] / 2)
+    assert 0 < r.timings["iterations_s"] < 600
+
+
+def test_the_history_gives_the_largest_steps_of_each_program(case):
+    """One program from the planar start: the largest plane and height steps
+    (metres) and bias step (pixels) are those between the start and the
+    result."""
+    problem, dem, start = case
+    r = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False,
+                                                      max_iterations=1))
+    h = r.history[0]
+    mx, my = metres_per_degree(start.lat)
+    plane = np.hypot((r.state.lon - start.lon) * mx, (r.state.lat - start.lat) * my)
+    assert h["max_point_step_m"] == pytest.approx(np.max(plane), rel=1e-6)
+    assert h["max_dh_m"] == pytest.approx(np.max(np.abs(r.state.h - start.h)), rel=1e-6)
+    assert h["max_bias_step_px"] == pytest.approx(np.max(np.abs(r.state.bias - start.bias)),
+                                                  rel=1e-9)
+    assert h["iteration"] == 1 and h["accepted"] and r.method == "planar+L1"
 
 
 def test_a_failed_program_keeps_the_last_accepted_state(case, monkeypatch):
@@ -287,6 +392,13 @@ def test_a_failed_program_keeps_the_last_accepted_state(case, monkeypatch):
     assert r.warnings == (f"L1 refinement {reason}.",)
     for name in ("bias", "lon", "lat", "h", "dem_bias"):
         assert np.array_equal(getattr(r.state, name), getattr(one.state, name))
+    # The first program failing: the start is kept, no solver has answered.
+    calls.clear()
+    calls.append(1)
+    r = l1_refinement(problem, dem, start, s)
+    assert r.reason.endswith("the last accepted state (after 0 programs) is kept")
+    assert r.timings["solver"] == "" and r.iterations == 0
+    assert np.array_equal(r.state.lon, start.lon) and np.array_equal(r.state.h, start.h)
 
 
 def test_each_program_gets_its_region_columns_and_target(case, monkeypatch):
