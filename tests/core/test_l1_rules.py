@@ -354,6 +354,17 @@ def test_a_step_that_gains_nothing_ends_the_refinement_at_the_second_program(cas
     assert 0 < r.timings["iterations_s"] < 600
 
 
+def test_a_zero_step_is_accepted(case, monkeypatch):
+    """A program that finds nothing to change (z = 0: the start is its
+    optimum) leaves the objective exactly as it was: that step is accepted
+    and ends the refinement on its size."""
+    problem, dem, start = case
+    _scripted(monkeypatch, lambda G, b, upper, k: np.zeros(upper.size))
+    r = l1_refinement(problem, dem, start, L1Settings(precision=False))
+    assert r.iterations == 1 and r.history[0]["accepted"]
+    assert r.reason.startswith("converged: steps below")
+
+
 def test_the_history_gives_the_largest_steps_of_each_program(case):
     """One program from the planar start: the largest plane and height steps
     (metres) and bias step (pixels) are those between the start and the
