@@ -363,6 +363,7 @@ def test_a_zero_step_is_accepted(case, monkeypatch):
     r = l1_refinement(problem, dem, start, L1Settings(precision=False))
     assert r.iterations == 1 and r.history[0]["accepted"]
     assert r.reason.startswith("converged: steps below")
+    assert r.timings["per_iteration_s"] == r.timings["iterations_s"]
 
 
 def test_the_history_gives_the_largest_steps_of_each_program(case):
@@ -499,7 +500,9 @@ def test_left_out_measurements_weigh_nothing(case):
 def test_the_precision_is_that_of_least_squares_at_the_solution(case, left_out):
     """Point and bias sigmas against the dense inverse of J^T J, J the
     numerical Jacobian of the weighted residuals (images, DEM heights with
-    the DEM correction held, GCPs, priors), scaled by the result's sigma0.
+    the DEM correction held, GCPs, priors), scaled by the result's sigma0,
+    to 1e-6 (the DEM slopes are small here: a wrong sign of one is seen at
+    1e-6, not at 1e-3).
     Measurements left out (and those the solution flags) are left out of J."""
     problem, dem, start = case
     exclude = None
@@ -520,9 +523,9 @@ def test_the_precision_is_that_of_least_squares_at_the_solution(case, left_out):
     assert np.any(r.flagged) == left_out
     C = np.linalg.inv(J.T @ J) * r.sigma0 ** 2
     sd = np.sqrt(np.diag(C))
-    assert np.allclose(r.point_sigma.ravel(), sd[f.nb:], rtol=1e-3)
+    assert np.allclose(r.point_sigma.ravel(), sd[f.nb:], rtol=1e-6)
     k = len(f.active)
-    assert np.allclose(r.bias_sigma[:, f.active].ravel(), sd[:f.nb], rtol=1e-3)
+    assert np.allclose(r.bias_sigma[:, f.active].ravel(), sd[:f.nb], rtol=1e-6)
     assert np.all(np.isnan(r.bias_sigma[:, [i for i in range(6) if i not in f.active]]))
     assert k == 6
 
