@@ -473,6 +473,7 @@ def test_a_program_that_proves_no_gain_ends_the_refinement(case, monkeypatch):
     last = r.history[-1]
     assert not last["accepted"] and last["objective"] == one.history[0]["objective"]
     assert last["lp_seconds"] == 0.5 and r.timings["solver"] == "structured-ipm"
+    assert (last["max_point_step_m"], last["max_dh_m"], last["max_bias_step_px"]) == (0, 0, 0)
     assert np.array_equal(r.state.lon, one.state.lon) and np.array_equal(r.state.h, one.state.h)
 
 
