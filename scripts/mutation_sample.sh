@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Score a seeded sample of a module's mutants against the tests of an older
+# commit (how the "before" scores of bundle, export and l1 were measured):
+#   bash scripts/mutation_sample.sh RUN_DIR core/MODULE.py N COMMIT PYTEST_ARGS...
+# RUN_DIR is a finished run of scripts/mutation.sh (its RPCBLOCK_MUTATION_DIR);
+# it is copied, the copy's tests are replaced by COMMIT's, and N mutants
+# drawn with random.Random(2026) are applied one by one (mutmut apply) and
+# the tests run once against each. Prints each mutant's outcome and the count.
+set -u
+RUN=${1:?usage: mutation_sample.sh RUN_DIR core/MODULE.py N COMMIT PYTEST_ARGS...}
+MODULE=$2; N=$3; COMMIT=$4
+shift 4
+ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+WORK=$(mktemp -d /tmp/rpcblock-sample.XXXXXX)
+cp -r "$RUN/rpcblock" "$WORK/rpcblock"
+cd "$WORK/rpcblock"
+rm -rf tests && git -C "$ROOT" archive "$COMMIT" tests | tar -x -C .
+cp "$MODULE" "$WORK/original.py"
+source "$ROOT/scripts/env.sh"
+export PYTHONPATH="$WORK${PYTHONPATH:+:$PYTHONPATH}"
+export RPCBLOCK_SHARED_DATA=${RPCBLOCK_SHARED_DATA:-$(cd "$ROOT/.." && pwd)/shared/data}
+ids=$("$ROOT/.venv/bin/python" -c 'import sqlite3, random, sys
+ids = sorted(i for (i,) in sqlite3.connect(".mutmut-cache").execute("SELECT id FROM Mutant"))
+random.Random(2026).shuffle(ids)
+print(" ".join(map(str, sorted(ids[:int(sys.argv[1])]))))' "$N")
+killed=0; tested=0
+for id in $ids; do
+  if ! "$ROOT/.venv/mutmut/bin/mutmut" apply "$id" >/dev/null 2>&1; then
+    cp "$WORK/original.py" "$MODULE"
+    continue
+  fi
+  if "$ROOT/.venv/bin/python" -m pytest -x -q -p no:cacheprovider -p no:pytest_qgis "$@" \
+      >/dev/null 2>&1; then
+    echo "$id survived"
+  else
+    echo "$id killed"
+    killed=$((killed + 1))
+  fi
+  tested=$((tested + 1))
+  cp "$WORK/original.py" "$MODULE"
+done
+rm -rf "$WORK"
+echo "sample of $MODULE: $killed of $tested killed"
