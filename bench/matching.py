@@ -21,7 +21,6 @@ import tempfile
 import time
 from dataclasses import replace
 
-import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tests"))

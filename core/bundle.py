@@ -28,7 +28,7 @@ from .block import Problem, Role, State, linearise
 from .dem import Dem
 from .errors import RpcBlockError
 from .lsq import (FREE_NETWORK_NOTE, HUBER_K, AdjustmentResult, LsqSettings, PointModel,
-                  free_network, initial_state, iterate, vendor_reference)
+                  initial_state, iterate, vendor_reference)
 from .normal import _accumulate, _outer_sum
 
 #: Smallest share of the tie and check points that must be intersected by

@@ -2,8 +2,8 @@
 # Mutation testing of one core module (not part of CI):
 #   bash scripts/mutation.sh core/accuracy.py [more mutmut run options]
 #   RPCBLOCK_MUTATION_DIR=/tmp/m RPCBLOCK_MUTATION_RETEST=1 bash scripts/mutation.sh core/accuracy.py
-#     retests only the survivors of the earlier run kept in /tmp/m, against
-#     the repository's current tests (the module must be unchanged).
+#     retests only the survivors (and the untested mutants) of the earlier
+#     run kept in /tmp/m, against the repository's current tests.
 # Each mutant (mutmut 2: one-token changes of operators, numbers, keywords,
 # names, arguments) is applied to a copy of the working tree, never to the
 # repository, and the module's tests of scripts/mutation_targets.txt run
@@ -68,17 +68,20 @@ if [ -n "${RPCBLOCK_MUTATION_RETEST:-}" ]; then
   trap 'cp "$WORK/original.py" "$MODULE"' EXIT
   for id in $("$ROOT/.venv/bin/python" -c 'import sqlite3
 for (i,) in sqlite3.connect(".mutmut-cache").execute(
-        "SELECT id FROM Mutant WHERE status = ?", ("bad_survived",)):
+        "SELECT id FROM Mutant WHERE status IN (?, ?)", ("bad_survived", "untested")):
     print(i)'); do
     "$ROOT/.venv/mutmut/bin/mutmut" apply "$id" >/dev/null
-    if ! $runner >/dev/null 2>&1; then
-      "$ROOT/.venv/bin/python" -c 'import sqlite3, sys
-db = sqlite3.connect(".mutmut-cache")
-db.execute("UPDATE Mutant SET status = ? WHERE id = ?", ("ok_killed", int(sys.argv[1])))
-db.commit()' "$id"
+    if $runner >/dev/null 2>&1; then
+      outcome=bad_survived
+    else
+      outcome=ok_killed
       echo "mutation: mutant $id killed by the current tests"
     fi
     cp "$WORK/original.py" "$MODULE"
+    "$ROOT/.venv/bin/python" -c 'import sqlite3, sys
+db = sqlite3.connect(".mutmut-cache")
+db.execute("UPDATE Mutant SET status = ? WHERE id = ?", (sys.argv[2], int(sys.argv[1])))
+db.commit()' "$id" "$outcome"
   done
 fi
 for attempt in 1 2 3 4 5; do
