@@ -309,7 +309,7 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
             radius = min(settings.max_bias_px, 4.0 * 1.4826 * mad + 3.0)
         centre = cell_pred[k] + shift
         bias_a = radius * float(np.abs(Jinv).sum(axis=1).max())
-        reach = int(half_w + bias_a + settings.patch + 4)
+        reach = int(half_w + bias_a + 4)
         u, v = np.meshgrid(np.arange(-reach, reach + 1, dtype=float),
                            np.arange(-reach, reach + 1, dtype=float))
         bx = centre[0] + J[0, 0] * u + J[0, 1] * v
