@@ -136,8 +136,8 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
     replace them, the GCP and check-point measurements stay, and both runs
     take geoposition's default path (adaptive method, the bias model
     supported by the GCPs). Plane RMS within 5 % of the baseline with 2, 4
-    and 8 GCPs (measured: +2.0 %, -1.8 %, +0.8 %). Heights are worse by
-    20 % and 10 % with 4 and 8 GCPs (issue 15 asks 5 %, so it stays open on them):
+    and 8 GCPs (measured: +2.1 %, -1.2 %, +1.0 %). Heights are worse by
+    19 % and 11 % with 4 and 8 GCPs (issue 15 asks 5 %, so it stays open on them):
     perfect matches at the same places (true positions plus 0.08 px noise)
     give the same figures, so the matching is not the cause; the bound below
     is what the adjustment reaches."""
