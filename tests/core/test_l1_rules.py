@@ -88,6 +88,24 @@ class Objective:
         return float(np.sum(np.abs(self.residuals(state))))
 
 
+#: A trust region far too small for the planar start's corrections (5 cm,
+#: 0.01 px): every program is limited by it.
+SMALL = L1Settings(solver=SOLVER, precision=False, bound_plane=0.05, bound_height=0.05,
+                   bound_bias=0.01)
+
+
+def _replace_program(monkeypatch, n, instead):
+    """The solver as it is, except that program ``n`` (counted from 1) is
+    answered by ``instead(*args)``, which may also raise."""
+    real = l1_mod.solve_l1
+    calls = []
+
+    def solve(*a, **kw):
+        calls.append(1)
+        return instead(*a) if len(calls) == n else real(*a, **kw)
+    monkeypatch.setattr(l1_mod, "solve_l1", solve)
+
+
 def _n_dem(result):
     return int(np.count_nonzero(result.state.dem_bias))
 
@@ -224,8 +242,7 @@ def test_the_trust_region_follows_the_gain_of_each_step(case, keep_region, chang
     the region is kept and with 1.5 (more than any gain can agree) it
     shrinks after every program."""
     problem, dem, start = case
-    s = L1Settings(solver=SOLVER, bound_plane=0.05, bound_height=0.05, bound_bias=0.01,
-                   max_iterations=8, precision=False, keep_region=keep_region, shrink=0.5)
+    s = replace(SMALL, max_iterations=8, keep_region=keep_region, shrink=0.5)
     r = l1_refinement(problem, dem, start, s)
     f = Objective(problem, dem, start, 1)
     rows = [dict(h) for h in r.history]
@@ -383,20 +400,15 @@ def test_the_history_gives_the_largest_steps_of_each_program(case):
     assert h["iteration"] == 1 and h["accepted"] and r.method == "planar+L1"
 
 
+def _time_limit(*a):
+    raise ConvergenceError("time limit reached")
+
+
 def test_a_failed_program_keeps_the_last_accepted_state(case, monkeypatch):
     problem, dem, start = case
-    s = L1Settings(solver=SOLVER, precision=False, bound_plane=0.05, bound_height=0.05,
-                   bound_bias=0.01)
+    s = SMALL
     one = l1_refinement(problem, dem, start, replace(s, max_iterations=1))
-    real = l1_mod.solve_l1
-    calls = []
-
-    def failing(*a, **kw):
-        calls.append(1)
-        if len(calls) == 2:
-            raise ConvergenceError("time limit reached")
-        return real(*a, **kw)
-    monkeypatch.setattr(l1_mod, "solve_l1", failing)
+    _replace_program(monkeypatch, 2, _time_limit)
     r = l1_refinement(problem, dem, start, s)
     reason = ("stopped: linear program 2 was not solved (time limit reached); the last "
               "accepted state (after 1 programs) is kept")
@@ -405,8 +417,7 @@ def test_a_failed_program_keeps_the_last_accepted_state(case, monkeypatch):
     for name in ("bias", "lon", "lat", "h", "dem_bias"):
         assert np.array_equal(getattr(r.state, name), getattr(one.state, name))
     # The first program failing: the start is kept, no solver has answered.
-    calls.clear()
-    calls.append(1)
+    _replace_program(monkeypatch, 1, _time_limit)
     r = l1_refinement(problem, dem, start, s)
     assert r.reason.endswith("the last accepted state (after 0 programs) is kept")
     assert r.timings["solver"] == "" and r.iterations == 0
@@ -453,19 +464,11 @@ def test_a_program_that_proves_no_gain_ends_the_refinement(case, monkeypatch):
     accepted and the state of the program before."""
     from rpcblock.core.lp import LpResult
     problem, dem, start = case
-    s = L1Settings(solver=SOLVER, precision=False, bound_plane=0.05, bound_height=0.05,
-                   bound_bias=0.01)
+    s = SMALL
     one = l1_refinement(problem, dem, start, replace(s, max_iterations=1))
-    real = l1_mod.solve_l1
-    calls = []
-
-    def proving(*a, **kw):
-        calls.append(1)
-        if len(calls) == 2:
-            return LpResult(z=np.zeros(a[0].shape[1]), objective=1.0, solver="structured-ipm",
-                            seconds=0.5, above_target=True)
-        return real(*a, **kw)
-    monkeypatch.setattr(l1_mod, "solve_l1", proving)
+    _replace_program(monkeypatch, 2, lambda G, *a: LpResult(
+        z=np.zeros(G.shape[1]), objective=1.0, solver="structured-ipm", seconds=0.5,
+        above_target=True))
     r = l1_refinement(problem, dem, start, s)
     assert r.converged and r.iterations == 2
     assert r.reason == ("converged: the linear program proved that no step lowers the objective "
@@ -542,9 +545,7 @@ def test_cancellation_is_polled_during_and_after_every_program(case):
         seen.append(x)
         return x >= 2 / 25
     with pytest.raises(CancelledError, match="^L1 refinement cancelled.$"):
-        l1_refinement(problem, dem, start, L1Settings(solver="structured", precision=False,
-                                                      bound_plane=0.05, bound_height=0.05,
-                                                      bound_bias=0.01), progress)
+        l1_refinement(problem, dem, start, replace(SMALL, solver="structured"), progress)
     assert seen[0] == 0.0 and seen[-1] == 2 / 25 and max(seen) == 2 / 25
     during_second = seen[seen.index(1 / 25) + 1:-1]
     assert during_second and set(during_second) == {1 / 25}
