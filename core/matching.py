@@ -256,6 +256,7 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
     A's cells: the grid of an image is the same in all the pairs it leads,
     so its cells are detected once."""
     cv2 = _cv2()
+    cache = {} if cache is None else cache
     ra, rb = models[a_id], models[b_id]
     pa, pb = pixels[a_id], pixels[b_id]
     sift = cv2.SIFT_create()
@@ -282,12 +283,9 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
         if should_stop is not None and should_stop():
             raise CancelledError("Matching cancelled.")
         key = (a_id, n, float(x), float(y))
-        if cache is not None and key in cache:
-            feats = cache[key]
-        else:
-            feats = _cell_features(sift, ra, pa, dem, x, y, cw, ch, half_w)
-            if cache is not None:
-                cache[key] = feats
+        if key not in cache:
+            cache[key] = _cell_features(sift, ra, pa, dem, x, y, cw, ch, half_w)
+        feats = cache[key]
         if feats is None:
             continue
         sa, la, desa, g = feats
