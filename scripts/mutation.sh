@@ -57,6 +57,7 @@ except sqlite3.Error:
 STALL=${RPCBLOCK_MUTATION_STALL:-300}
 status=0
 if [ -n "${RPCBLOCK_MUTATION_RETEST:-}" ]; then
+  source "$ROOT/scripts/mutation_lib.sh"
   # The mutants are those of the copy in WORK: a module changed since (even
   # in a docstring) is retested as it was.
   cmp -s "$ROOT/$MODULE" "$MODULE" || \
@@ -70,14 +71,12 @@ if [ -n "${RPCBLOCK_MUTATION_RETEST:-}" ]; then
 for (i,) in sqlite3.connect(".mutmut-cache").execute(
         "SELECT id FROM Mutant WHERE status IN (?, ?)", ("bad_survived", "untested")):
     print(i)'); do
-    "$ROOT/.venv/mutmut/bin/mutmut" apply "$id" >/dev/null
-    if $runner >/dev/null 2>&1; then
-      outcome=bad_survived
-    else
+    if mutant_killed "$id" "$MODULE" "$WORK/original.py" $runner; then
       outcome=ok_killed
       echo "mutation: mutant $id killed by the current tests"
+    else
+      outcome=bad_survived
     fi
-    cp "$WORK/original.py" "$MODULE"
     "$ROOT/.venv/bin/python" -c 'import sqlite3, sys
 db = sqlite3.connect(".mutmut-cache")
 db.execute("UPDATE Mutant SET status = ? WHERE id = ?", (sys.argv[2], int(sys.argv[1])))

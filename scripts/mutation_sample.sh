@@ -23,21 +23,17 @@ ids=$("$ROOT/.venv/bin/python" -c 'import sqlite3, random, sys
 ids = sorted(i for (i,) in sqlite3.connect(".mutmut-cache").execute("SELECT id FROM Mutant"))
 random.Random(2026).shuffle(ids)
 print(" ".join(map(str, sorted(ids[:int(sys.argv[1])]))))' "$N")
+source "$ROOT/scripts/mutation_lib.sh"
 killed=0; tested=0
 for id in $ids; do
-  if ! "$ROOT/.venv/mutmut/bin/mutmut" apply "$id" >/dev/null 2>&1; then
-    cp "$WORK/original.py" "$MODULE"
-    continue
-  fi
-  if "$ROOT/.venv/bin/python" -m pytest -x -q -p no:cacheprovider -p no:pytest_qgis "$@" \
-      >/dev/null 2>&1; then
-    echo "$id survived"
-  else
-    echo "$id killed"
-    killed=$((killed + 1))
-  fi
-  tested=$((tested + 1))
-  cp "$WORK/original.py" "$MODULE"
+  outcome=0
+  mutant_killed "$id" "$MODULE" "$WORK/original.py" \
+      "$ROOT/.venv/bin/python" -m pytest -x -q -p no:cacheprovider -p no:pytest_qgis "$@" \
+      || outcome=$?
+  case $outcome in
+    0) echo "$id killed"; killed=$((killed + 1)); tested=$((tested + 1)) ;;
+    1) echo "$id survived"; tested=$((tested + 1)) ;;
+  esac
 done
 rm -rf "$WORK"
 echo "sample of $MODULE: $killed of $tested killed"
