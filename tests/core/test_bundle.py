@@ -38,8 +38,18 @@ def _keep(problem: Problem, keep) -> Problem:
                    obs_row=problem.obs_row[keep])
 
 
-def _camera(problem, k):
-    return np.array([problem.image_ids[j].rsplit("_", 1)[1] for j in problem.obs_image])[k]
+def _cut(problem, cut):
+    """The problem with each point of ``cut`` (point index -> cameras)
+    left with its first measurement in each of those cameras, in that
+    order; the other points keep all theirs."""
+    cam = np.array([problem.image_ids[j].rsplit("_", 1)[1] for j in problem.obs_image])
+    order = []
+    for i in range(problem.n_points):
+        rows = np.nonzero(problem.obs_point == i)[0]
+        if i in cut:
+            rows = [rows[cam[rows] == c][0] for c in cut[i]]
+        order.extend(rows)
+    return _keep(problem, np.array(order))
 
 
 def _thin(problem, n_single, n_double=0, n_triple=0, last_single=False):
@@ -50,8 +60,6 @@ def _thin(problem, n_single, n_double=0, n_triple=0, last_single=False):
     twelve: the points are seen by two passes and overlapping scenes).
     ``last_single`` cuts the last point to one ray as well."""
     free = np.nonzero(problem.role != Role.CONTROL)[0]
-    cam = _camera(problem, slice(None))
-    rows_of = {i: np.nonzero(problem.obs_point == i)[0] for i in range(problem.n_points)}
     cut = {}
     for i in free[:n_single]:
         cut[i] = ["NAD"]
@@ -61,14 +69,8 @@ def _thin(problem, n_single, n_double=0, n_triple=0, last_single=False):
         cut[i] = ["NAD", "FWD", "BWD"]
     if last_single:
         cut[problem.n_points - 1] = ["NAD"]
-    order = []
-    for i in range(problem.n_points):
-        rows = rows_of[i]
-        if i in cut:
-            rows = [rows[cam[rows] == c][0] for c in cut[i]]
-        order.extend(rows)
     single = [i for i, c in cut.items() if len(c) == 1]
-    return _keep(problem, np.array(order)), np.array(sorted(single))
+    return _cut(problem, cut), np.array(sorted(single))
 
 
 @pytest.fixture(scope="module")
@@ -308,13 +310,7 @@ def _weak_all_but(problem, n_left):
     p = replace(problem, role=role)
     free = np.nonzero(p.role != Role.CONTROL)[0]
     assert free.size == 20
-    cam = _camera(p, slice(None))
-    keep = np.ones(p.n_obs, bool)
-    for i in free[n_left:]:
-        rows = np.nonzero(p.obs_point == i)[0]
-        keep[rows] = False
-        keep[rows[cam[rows] == "NAD"][0]] = True
-    return _keep(p, keep)
+    return _cut(p, {i: ["NAD"] for i in free[n_left:]})
 
 
 def test_too_few_intersectable_points_are_refused_with_the_figures(scenario, monkeypatch):
