@@ -49,6 +49,21 @@ class ShippedModel(QgsProcessingModelAlgorithm):
     def displayName(self):  # noqa: N802 (QGIS API)
         return super().name()
 
+    def flags(self):
+        """QGIS 3.22 marks every model as needing the main thread, so a run
+        from the dialog froze the desktop until it ended. A model whose child
+        algorithms all run in a background thread runs there too, as models
+        do on newer QGIS, which no longer sets the flag."""
+        from .algorithms.compat import ALG_NO_THREADING
+
+        flags = super().flags()
+        if not flags & ALG_NO_THREADING:
+            return flags
+        children = [self.childAlgorithm(cid).algorithm() for cid in self.childAlgorithms()]
+        if any(alg is None or alg.flags() & ALG_NO_THREADING for alg in children):
+            return flags
+        return flags & ~ALG_NO_THREADING
+
 
 class RpcBlockProvider(QgsProcessingProvider):
     """Provider id ``rpcblock``, display name "RPC Block Adjustment"."""

@@ -40,6 +40,9 @@ WKB_LINESTRING = _pick(Qgis, "WkbType", "LineString", lambda: QgsWkbTypes.Type.L
 FLAG_ADVANCED = _pick(Qgis, "ProcessingParameterFlag", "Advanced",
                       lambda: __import__("qgis.core", fromlist=["QgsProcessingParameterDefinition"])
                       .QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+ALG_NO_THREADING = _pick(Qgis, "ProcessingAlgorithmFlag", "NoThreading",
+                        lambda: __import__("qgis.core", fromlist=["QgsProcessingAlgorithm"])
+                        .QgsProcessingAlgorithm.Flag.FlagNoThreading)
 
 FILE_FOLDER = _pick(Qgis, "ProcessingFileParameterBehavior", "Folder",
                     lambda: __import__("qgis.core", fromlist=["QgsProcessingParameterFile"])

@@ -5,6 +5,9 @@ shipped models as the designer does, and save screenshots of the dialogs.
 Writes ``<out>/report.json`` (per dialog: size, horizontal scroll bar shown,
 help URL; per model: validation errors) and ``<out>/<algorithm>.png``; then
 quits QGIS. ``<out>`` comes from the environment variable RPCBLOCK_DESKTOP_OUT.
+With RPCBLOCK_DESKTOP_BLOCK (a folder simulateblock wrote), the shipped model is
+also run from its dialog, as a user clicks Run, and the report says whether the
+desktop kept answering meanwhile (the longest pause of a 50 ms timer).
 """
 
 import json
@@ -60,11 +63,82 @@ def _check():
             ok, errors = model.validate()
             report["models"][alg.id()] = {"valid": bool(ok), "errors": list(errors),
                                           "id_after_create": model.id()}
+    block = os.environ.get("RPCBLOCK_DESKTOP_BLOCK")
+    if block:
+        QTimer.singleShot(0, lambda: _run_model(block, report, _after_model))
+    else:
+        _after_model(report)
+
+
+def _after_model(report):
     points = os.environ.get("RPCBLOCK_DESKTOP_POINTS")
     if points:
         QTimer.singleShot(0, lambda: _styled(points, report))
     else:
         _finish(report)
+
+
+def _run_model(block, report, then):
+    """geoposition -> exportrpc -> orthorectify from the model's dialog on a
+    simulated block, the run started as the Run button starts it. A timer
+    ticking every 50 ms on the desktop's event loop measures how long the
+    desktop stopped answering during the run."""
+    import glob
+    import time
+
+    import processing
+    from qgis.core import QgsProject
+
+    out = os.path.join(OUT, "model_run")
+    os.makedirs(out, exist_ok=True)
+    params = {
+        "IMAGES": sorted(glob.glob(os.path.join(block, "images", "*.vrt"))),
+        "MEASUREMENTS": os.path.join(block, "measurements.csv"),
+        "GCPS": os.path.join(block, "gcps.gpkg"),
+        "CHECKPOINTS": os.path.join(block, "checkpoints.gpkg"),
+        "DEM": os.path.join(block, "dems", "srtm_like.tif"), "DEM_VERTICAL": 0,
+        "DEM_SIGMA": 4.5, "METHOD": 1, "RESOLUTION": 40,
+        "geoposition:ADJUSTED_POINTS": os.path.join(out, "points.gpkg"),
+        "geoposition:IMAGE_PARAMETERS": os.path.join(out, "images.csv"),
+        "geoposition:RESIDUALS": os.path.join(out, "residuals.csv"),
+        "geoposition:REPORT": os.path.join(out, "report.html"),
+        "exportrpc:REFINED_RPC_FOLDER": os.path.join(out, "rpc"),
+        "orthorectify:ORTHOIMAGE_FOLDER": os.path.join(out, "ortho")}
+    entry = report["model_run"] = {"layers_before": len(QgsProject.instance().mapLayers())}
+    ticks = {"last": time.monotonic(), "max_gap_s": 0.0}
+
+    def tick():
+        now = time.monotonic()
+        ticks["max_gap_s"] = max(ticks["max_gap_s"], now - ticks["last"])
+        ticks["last"] = now
+    timer = QTimer()
+    timer.timeout.connect(tick)
+    try:
+        dialog = processing.createAlgorithmDialog("rpcblock:rpcblock_workflow", params)
+        dialog.show()
+        QgsApplication.processEvents()
+    except Exception:  # noqa: BLE001 (reported, the check goes on)
+        entry["error"] = traceback.format_exc()
+        then(report)
+        return
+    started = time.monotonic()
+
+    def done(ok, results):
+        timer.stop()
+        entry.update(ok=bool(ok), seconds=round(time.monotonic() - started, 2),
+                     longest_pause_s=round(ticks["max_gap_s"], 3),
+                     layers_after=len(QgsProject.instance().mapLayers()),
+                     orthoimages=len(glob.glob(os.path.join(out, "ortho", "*_ortho.tif"))))
+        dialog.grab().save(os.path.join(OUT, "model_run.png"))
+        dialog.close()
+        QTimer.singleShot(0, lambda: then(report))
+    dialog.algorithmFinished.connect(done)
+    # The dialog must outlive this call, as the toolbox keeps the dialogs it
+    # opens: deleted while the run goes on, its queued progress crashes QGIS.
+    _run_model.dialog = dialog
+    ticks["last"] = time.monotonic()
+    timer.start(50)
+    dialog.runAlgorithm()
 
 
 def _styled(points, report):
@@ -98,6 +172,10 @@ def _styled(points, report):
 def _finish(report):
     with open(os.path.join(OUT, "report.json"), "w") as f:
         json.dump(report, f, indent=1)
+    # Layers were added: without this QGIS asks whether to save the project
+    # and never exits.
+    from qgis.core import QgsProject
+    QgsProject.instance().clear()
     iface.actionExit().trigger()
 
 

@@ -2,7 +2,8 @@
 # Open every rpcblock dialog in the QGIS desktop under a virtual display, validate
 # the shipped models, and save screenshots: OUT (default /tmp/rpcblock-desktop)
 # receives report.json and one PNG per algorithm. A second argument, the adjusted
-# points of a run (e.g. sample-output/points.gpkg), adds styled_result.png.
+# points of a run (e.g. sample-output/points.gpkg), adds styled_result.png; a third,
+# a block folder simulateblock wrote, runs the shipped model from its dialog.
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 OUT=$(realpath -m "${1:-/tmp/rpcblock-desktop}")
@@ -11,7 +12,7 @@ PROFILE=$(mktemp -d)
 cp -r "$ROOT/.venv/qgis-profile/." "$PROFILE/"
 rm -rf "$OUT"
 unset QT_QPA_PLATFORM
-RPCBLOCK_DESKTOP_POINTS=${2:-} RPCBLOCK_DESKTOP_OUT="$OUT" QGIS_CUSTOM_CONFIG_PATH="$PROFILE" timeout 300 \
+RPCBLOCK_DESKTOP_POINTS=${2:-} RPCBLOCK_DESKTOP_BLOCK=${3:-} RPCBLOCK_DESKTOP_OUT="$OUT" QGIS_CUSTOM_CONFIG_PATH="$PROFILE" timeout 300 \
   xvfb-run -a -s "-screen 0 1600x1200x24" qgis --noversioncheck --nologo \
   --code "$ROOT/scripts/desktop_check.py" >/dev/null 2>&1 || true
 rm -rf "$PROFILE"

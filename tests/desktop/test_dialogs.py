@@ -1,6 +1,7 @@
 """The QGIS desktop under a virtual display, as a user meets the plugin:
 every dialog opens without a horizontal scroll bar and with its help page,
-and the shipped models pass the designer's validation
+the shipped models pass the designer's validation, and the main model runs
+from its dialog in the background, the desktop answering meanwhile
 (scripts/desktop_check.sh; screenshots in its output folder)."""
 
 import json
@@ -17,9 +18,17 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 def test_dialogs_and_models_in_the_desktop(tmp_path):
     if shutil.which("xvfb-run") is None and os.geteuid() != 0:
         pytest.skip("xvfb-run is not installed (apt-get install xvfb)")
+    from dataclasses import replace
+
+    from rpcblock.core.simulate.block import generate, subset, th1_like
+    from rpcblock.core.simulate.output import write_block
+
+    preset = th1_like()
+    block = generate(replace(preset, dems=tuple(d for d in preset.dems if d.name == "srtm_like")))
+    write_block(subset(block, cameras=("NAD",)), str(tmp_path / "block"))
     out = tmp_path / "desktop"
-    subprocess.run(["bash", os.path.join(ROOT, "scripts", "desktop_check.sh"), str(out)],
-                   check=True, capture_output=True, timeout=400)
+    subprocess.run(["bash", os.path.join(ROOT, "scripts", "desktop_check.sh"), str(out), "",
+                    str(tmp_path / "block")], check=True, capture_output=True, timeout=400)
     report = json.loads((out / "report.json").read_text())
     assert report["provider_loaded"]
     dialogs = report["dialogs"]
@@ -34,3 +43,11 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
     for model_id, m in report["models"].items():
         assert m["valid"], (model_id, m["errors"])
         assert m["id_after_create"] == model_id
+    # QGIS 3.22 runs every model in the desktop's own thread; this one runs in
+    # a background task (its children allow it), so the desktop's event loop
+    # keeps turning: on the main thread its longest pause was 1.7 s here.
+    run = report["model_run"]
+    assert "error" not in run, run.get("error")
+    assert run["ok"] and run["orthoimages"] == 4, run
+    assert run["layers_after"] - run["layers_before"] == 7, run     # 3 tables/points + 4 orthos
+    assert run["longest_pause_s"] < 0.5, run

@@ -118,6 +118,30 @@ def test_shipped_models_are_valid_in_the_designer_and_keep_their_ids(provider):
             [(o.name(), o.description()) for o in outputs]
 
 
+def test_shipped_models_run_in_the_background_unless_a_child_cannot(provider):
+    """QGIS 3.22 marks every model as needing the desktop's thread, which
+    froze the desktop for the whole run; the shipped models run in a
+    background task, as their children do, while a child that needs the
+    main thread brings the flag back. (The desktop run itself is
+    tests/desktop.)"""
+    from qgis.core import QgsApplication, QgsProcessingModelChildAlgorithm
+
+    from rpcblock.algorithms.compat import ALG_NO_THREADING
+    from rpcblock.provider import ShippedModel
+
+    registry = QgsApplication.processingRegistry()
+    for model_id in ("rpcblock_workflow", "rpcblock_matched_workflow"):
+        model = registry.algorithmById(f"rpcblock:{model_id}").create()
+        assert not model.flags() & ALG_NO_THREADING, model_id
+    assert registry.algorithmById("native:createspatialindex").flags() & ALG_NO_THREADING
+    model = registry.algorithmById("rpcblock:rpcblock_workflow").create()
+    assert isinstance(model, ShippedModel)
+    child = QgsProcessingModelChildAlgorithm("native:createspatialindex")
+    child.setChildId("index")
+    model.addChildAlgorithm(child)
+    assert model.flags() & ALG_NO_THREADING
+
+
 def test_the_main_group_holds_geoposition_and_the_models(provider):
     """The toolbox lists the end-to-end algorithm and the models in
     "Block adjustment", the single methods in a group of their own."""
