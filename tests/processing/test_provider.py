@@ -153,6 +153,30 @@ def test_the_main_group_holds_geoposition_and_the_models(provider):
                      "adaptiveadjustment"}
 
 
+def test_searching_the_toolbox_for_rpc_lists_geoposition_first(provider):
+    """The toolbox's own filter, as a user types "rpc" in its search box:
+    rpcblock's first match is the end-to-end algorithm (it was the bundle
+    adjustment while the single methods shared its group)."""
+    from qgis.core import QgsApplication
+    from qgis.gui import QgsProcessingToolboxProxyModel
+    from qgis.PyQt.QtCore import QModelIndex
+
+    toolbox = QgsProcessingToolboxProxyModel(None, QgsApplication.processingRegistry())
+    toolbox.setFilterString("rpc")
+    found = []
+
+    def walk(parent):
+        for row in range(toolbox.rowCount(parent)):
+            index = toolbox.index(row, 0, parent)
+            alg = toolbox.toolboxModel().algorithmForIndex(toolbox.mapToSource(index))
+            if alg is not None and alg.provider().id() == "rpcblock":
+                found.append(alg.id())
+            walk(index)
+    walk(QModelIndex())
+    assert found[0] == "rpcblock:geoposition", found
+    assert "rpcblock:bundleadjustment" in found[3:], found
+
+
 def test_single_method_algorithms_show_only_their_own_options(provider):
     names = {a.name(): {d.name() for d in a.parameterDefinitions()}
              for a in provider.algorithms()}
