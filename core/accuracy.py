@@ -9,6 +9,7 @@ import numpy as np
 
 from . import detmath as dm
 from .block import Problem, Role
+from .geodesy import transform_arrays
 
 
 def utm_epsg(lon, lat) -> int:
@@ -66,9 +67,9 @@ def differences(point_ids, lon, lat, h, ref_lon, ref_lat, ref_h, epsg=None) -> C
     if epsg is None:
         epsg = utm_epsg(float(np.mean(ref_lon)), float(np.mean(ref_lat))) if ref_lon.size else 32631
     t = Transformer.from_crs(4326, epsg, always_xy=True)
-    x, y = t.transform(lon, lat)
-    xr, yr = t.transform(ref_lon, ref_lat)
-    dx, dy, dh = np.asarray(x) - xr, np.asarray(y) - yr, h - ref_h
+    x, y = transform_arrays(t, lon, lat)
+    xr, yr = transform_arrays(t, ref_lon, ref_lat)
+    dx, dy, dh = x - xr, y - yr, h - ref_h
 
     def rms(v):
         return float(np.sqrt(np.mean(v ** 2))) if v.size else float("nan")

@@ -20,7 +20,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from .errors import DemError
-from .geodesy import metres_per_degree
+from .geodesy import metres_per_degree, transform_arrays
 
 
 #: Smallest sigma (metres) of the fallback height of points outside the
@@ -78,8 +78,7 @@ def geoid_undulation(lon, lat, reference: VerticalReference) -> np.ndarray:
             "may download. Or choose another vertical reference. rpcblock never applies a "
             "silent zero shift.")
     t = group.transformers[0]
-    _, _, z = t.transform(lon, lat, np.zeros(np.broadcast(lon, lat).shape))
-    z = np.asarray(z, dtype=float)
+    _, _, z = transform_arrays(t, lon, lat, 0.0)
     if z.size and np.all(z == 0.0):
         raise DemError(f"PROJ returned a zero {reference.name} geoid undulation everywhere; "
                        "its geoid grid is probably missing.")
@@ -219,15 +218,13 @@ class Dem:
         """DEM CRS coordinates to lon, lat (degrees)."""
         if self._to_lonlat is None:
             return np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-        lon, lat = self._to_lonlat.transform(np.asarray(x, float), np.asarray(y, float))
-        return np.asarray(lon), np.asarray(lat)
+        return transform_arrays(self._to_lonlat, x, y)
 
     def to_dem_xy(self, lon, lat):
         """lon, lat (degrees) to DEM CRS coordinates."""
         if self._to_dem is None:
             return np.asarray(lon, dtype=float), np.asarray(lat, dtype=float)
-        x, y = self._to_dem.transform(np.asarray(lon, float), np.asarray(lat, float))
-        return np.asarray(x), np.asarray(y)
+        return transform_arrays(self._to_dem, lon, lat)
 
     @property
     def cell_size_degrees(self) -> float:

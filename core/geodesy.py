@@ -108,3 +108,21 @@ def intersect_ellipsoid(origin, direction, h, iterations=4):
         _, _, up = enu_basis(lon, lat)
         tau = tau + (h - hh) / dot3(d, up)
     return origin + tau[..., None] * d
+
+
+def transform_arrays(transformer, *coords):
+    """``transformer.transform(*coords)`` (a pyproj Transformer; coordinates
+    in its CRSs' units, e.g. degrees or metres) on arrays of any shape,
+    returned as float arrays of the inputs' broadcast shape.
+
+    pyproj 3.7 first tries its one-point path, which takes a one-element
+    array for a scalar: numpy 2 deprecates that conversion (a warning now,
+    an error later) and the results come back as Python floats. A
+    one-element input therefore goes through as two copies of its point."""
+    arrays = np.broadcast_arrays(*(np.asarray(c, dtype=float) for c in coords))
+    shape, size = arrays[0].shape, arrays[0].size
+    flat = [a.ravel() for a in arrays]
+    if size == 1:
+        flat = [np.repeat(a, 2) for a in flat]
+    out = transformer.transform(*flat)
+    return tuple(np.asarray(o, dtype=float)[:size].reshape(shape) for o in out)

@@ -275,7 +275,10 @@ def _vectors(plt, problem, state, acc, exaggeration):
 
 def _boxes(plt, acc):
     fig, ax = plt.subplots(figsize=(4.8, 5.2))
-    ax.boxplot([acc.dx, acc.dy, acc.dh], labels=["X", "Y", "height"])
+    ax.boxplot([acc.dx, acc.dy, acc.dh])
+    # Names set on the axis: boxplot's own keyword was renamed in matplotlib
+    # 3.9 (labels -> tick_labels), and the old one is deprecated there.
+    ax.set_xticks([1, 2, 3], ["X", "Y", "height"])
     ax.axhline(0, color="#888", lw=0.8)
     ax.set_ylabel("adjusted minus surveyed (m)")
     ax.set_title("Check-point errors")

@@ -174,3 +174,32 @@ def test_ground_shift_against_the_inverted_rpc():
     want = np.stack([(g[:, 0] - lon) * mx, (g[:, 1] - lat) * my], axis=1)
     assert np.all(np.hypot(want[:, 0], want[:, 1]) > 0.3)
     assert np.allclose(got, want, atol=1e-3), got - want
+
+
+@pytest.mark.parametrize("shape", [(), (1,), (1, 1), (3,), (2, 3)])
+def test_transforms_keep_array_shapes_one_point_included(shape):
+    """UTM coordinates through ``transform_arrays`` equal GDAL's OSR point by
+    point and keep the input's shape: pyproj 3.7 turns a one-element array
+    into Python floats (with numpy 2's deprecation warning on the way)."""
+    import warnings
+
+    from pyproj import Transformer
+
+    from rpcblock.core.geodesy import transform_arrays
+
+    rng = np.random.default_rng(3)
+    lon = rng.uniform(2.0, 4.0, shape)
+    lat = rng.uniform(40.0, 50.0, shape)
+    t = Transformer.from_crs(4326, 32631, always_xy=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        x, y = transform_arrays(t, lon, lat)
+    assert isinstance(x, np.ndarray) and x.shape == shape and y.shape == shape
+    src, dst = osr.SpatialReference(), osr.SpatialReference()
+    src.ImportFromEPSG(4326)
+    dst.ImportFromEPSG(32631)
+    src.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+    ct = osr.CoordinateTransformation(src, dst)
+    for k in np.ndindex(shape):
+        ex, ey, _ = ct.TransformPoint(float(lon[k]), float(lat[k]))
+        assert abs(x[k] - ex) < 1e-6 and abs(y[k] - ey) < 1e-6

@@ -496,9 +496,10 @@ def test_csv_outputs_write_integers_as_integers(provider, nadir_block, tmp_path)
                                "&geomType=none", "t", "delimitedtext")
         assert layer.isValid()
         for field in ints:
+            # QGIS 3.34 and later detect a column of 0 and 1 as booleans.
             f = layer.fields().field(field)
-            assert f.isNumeric() and f.typeName().lower().startswith("int"), (name, field,
-                                                                             f.typeName())
+            assert f.typeName().lower().startswith("int") or f.typeName().lower() == "bool", \
+                (name, field, f.typeName())
 
 
 def test_measurements_read_from_a_csv_path_equal_those_read_from_a_layer(provider, nadir_block,

@@ -122,9 +122,11 @@ def test_shipped_models_run_in_the_background_unless_a_child_cannot(provider):
     """QGIS 3.22 marks every model as needing the desktop's thread, which
     froze the desktop for the whole run; the shipped models run in a
     background task, as their children do, while a child that needs the
-    main thread brings the flag back. (The desktop run itself is
-    tests/desktop.)"""
-    from qgis.core import QgsApplication, QgsProcessingModelChildAlgorithm
+    main thread leaves QGIS's own flags as they are (newer QGIS no longer
+    sets the flag on models at all). The desktop run itself is
+    tests/desktop."""
+    from qgis.core import (QgsApplication, QgsProcessingModelAlgorithm,
+                           QgsProcessingModelChildAlgorithm)
 
     from rpcblock.algorithms.compat import ALG_NO_THREADING
     from rpcblock.provider import ShippedModel
@@ -133,13 +135,15 @@ def test_shipped_models_run_in_the_background_unless_a_child_cannot(provider):
     for model_id in ("rpcblock_workflow", "rpcblock_matched_workflow"):
         model = registry.algorithmById(f"rpcblock:{model_id}").create()
         assert not model.flags() & ALG_NO_THREADING, model_id
+        assert int(model.flags() | ALG_NO_THREADING) == \
+            int(QgsProcessingModelAlgorithm.flags(model) | ALG_NO_THREADING)
     assert registry.algorithmById("native:createspatialindex").flags() & ALG_NO_THREADING
     model = registry.algorithmById("rpcblock:rpcblock_workflow").create()
     assert isinstance(model, ShippedModel)
     child = QgsProcessingModelChildAlgorithm("native:createspatialindex")
     child.setChildId("index")
     model.addChildAlgorithm(child)
-    assert model.flags() & ALG_NO_THREADING
+    assert int(model.flags()) == int(QgsProcessingModelAlgorithm.flags(model))
 
 
 def test_the_main_group_holds_geoposition_and_the_models(provider):
