@@ -132,15 +132,21 @@ def test_rendered_blocks_of_both_presets(tmp_path, preset):
 @pytest.mark.slow
 def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_ones(tmp_path):
     """The baseline is the same block adjusted with the simulator's own tie
-    points (0.3 px noise, 32 points); the matched tie points (about 1,800)
-    replace them, the GCP and check-point measurements stay, and both runs
-    take geoposition's default path (adaptive method, the bias model
-    supported by the GCPs). Plane RMS within 5 % of the baseline with 2, 4
-    and 8 GCPs (measured: +2.1 %, -1.2 %, +1.0 %). Heights are worse by
-    19 % and 11 % with 4 and 8 GCPs (issue 15 asks 5 %, so it stays open on them):
-    perfect matches at the same places (true positions plus 0.08 px noise)
-    give the same figures, so the matching is not the cause; the bound below
-    is what the adjustment reaches."""
+    points (0.3 px noise, 32 points); matched tie points replace them, the
+    GCP and check-point measurements stay, and both runs take geoposition's
+    default path (adaptive method, the bias model supported by the GCPs).
+
+    - At the simulator's count (32 matched tracks, drawn five times), the
+      median check-point RMS is within 5 % of the baseline in plane and in
+      height with 2, 4 and 8 GCPs (measured: plane +1.1/-0.3/+1.0 %, height
+      -8.0/-2.0/+0.7 %).
+    - All about 1,800 tracks: plane within 5 % (+2.1, -1.2, +1.0 %), but
+      heights worse by 19 % and 11 % with 4 and 8 GCPs. Perfect matches at
+      the same places (true positions plus 0.08 px noise) give the same
+      figures, and thinning restores them, so the cause is how the adaptive
+      adjustment weighs many tie points' DEM heights (their DEM errors are
+      correlated, the adjustment takes them as independent), not the
+      matching; the bound below is what it reaches."""
     from rpcblock.core.accuracy import check_accuracy
     from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
     from rpcblock.core.block import build_problem, supported_bias_model
@@ -150,33 +156,50 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
     models = {i: read_rpc(p) for i, p in paths.items()}
     imp, _, _ = match_block(models, paths, dem, MatchSettings(points_per_pair=100))
     m = block.measurements
+    tracks = np.unique(imp.point_id)
+
+    def rms(problem, sc):
+        r = adaptive_adjustment(problem, sc.dem, AdaptiveSettings(precision=False))
+        assert r.converged
+        return check_accuracy(problem, r.state)
+
     for n_gcp, height_factor in ((2, 1.05), (4, 1.25), (8, 1.15)):
         sc = make_scenario(block, n_gcp, "srtm_like")
         base = sc.problem
         model, _ = supported_bias_model(base.bias_model, n_gcp)
         base = replace(base, bias_model=model)
         surveyed = np.isin(m.point_id, base.point_ids[base.role != 2])
-        n = int(surveyed.sum()) + imp.point_id.size
-        meas = Measurements(point_id=np.r_[m.point_id[surveyed], imp.point_id],
-                            image_id=np.r_[m.image_id[surveyed], imp.image_id],
-                            sample=np.r_[m.sample[surveyed], imp.sample],
-                            line=np.r_[m.line[surveyed], imp.line], row=np.arange(1, n + 1))
         survey = {p: tuple(base.survey[k]) for k, p in enumerate(base.point_ids.tolist())}
         roles = dict(zip(base.point_ids.tolist(), base.role.tolist()))
-        matched = build_problem({i: models[i] for i in base.image_ids}, meas,
-                                {p: v for p, v in survey.items() if roles[p] == 0},
-                                {p: v for p, v in survey.items() if roles[p] == 1},
-                                model, base.sigmas)
-        assert matched.n_points > 10 * base.n_points
-        acc = []
-        for prob in (base, matched):
-            r = adaptive_adjustment(prob, sc.dem, AdaptiveSettings(precision=False))
-            assert r.converged
-            acc.append(check_accuracy(prob, r.state))
-        assert acc[1].n == acc[0].n >= 18
-        assert acc[1].rms_plane <= 1.05 * acc[0].rms_plane, (n_gcp, acc[0].rms_plane,
-                                                             acc[1].rms_plane)
-        assert acc[1].rms_z <= height_factor * acc[0].rms_z, (n_gcp, acc[0].rms_z, acc[1].rms_z)
+
+        def with_matched(keep):
+            sel = np.isin(imp.point_id, keep)
+            n = int(surveyed.sum()) + int(sel.sum())
+            meas = Measurements(point_id=np.r_[m.point_id[surveyed], imp.point_id[sel]],
+                                image_id=np.r_[m.image_id[surveyed], imp.image_id[sel]],
+                                sample=np.r_[m.sample[surveyed], imp.sample[sel]],
+                                line=np.r_[m.line[surveyed], imp.line[sel]],
+                                row=np.arange(1, n + 1))
+            return build_problem({i: models[i] for i in base.image_ids}, meas,
+                                 {p: v for p, v in survey.items() if roles[p] == 0},
+                                 {p: v for p, v in survey.items() if roles[p] == 1},
+                                 model, base.sigmas)
+        ref = rms(base, sc)
+        assert ref.n >= 18
+        n_sim = int(np.sum(base.role == 2))
+        draws = [rms(with_matched(np.random.default_rng(seed).choice(tracks, n_sim,
+                                                                     replace=False)), sc)
+                 for seed in range(5)]
+        assert all(d.n == ref.n for d in draws)
+        plane = np.median([d.rms_plane for d in draws]) / ref.rms_plane
+        height = np.median([d.rms_z for d in draws]) / ref.rms_z
+        assert plane <= 1.05 and height <= 1.05, (n_gcp, plane, height)
+        full = with_matched(tracks)
+        assert full.n_points > 10 * base.n_points
+        acc = rms(full, sc)
+        assert acc.n == ref.n
+        assert acc.rms_plane <= 1.05 * ref.rms_plane, (n_gcp, ref.rms_plane, acc.rms_plane)
+        assert acc.rms_z <= height_factor * ref.rms_z, (n_gcp, ref.rms_z, acc.rms_z)
 
 
 def score_with_truth_files(paths_truth, imp):
