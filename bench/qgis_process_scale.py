@@ -68,13 +68,14 @@ def core_job(folder, method):
     check = _surveyed(os.path.join(folder, "checkpoints.gpkg"))
     intake = admit(models, meas, control, check, False)
     dem = Dem.open(os.path.join(folder, "dems", "srtm_like.tif"), VerticalReference.ELLIPSOID)
+    # DEM_SIGMA=5 in the qgis_process run: the DEM heights' sigma (metres).
     problem = build_problem(intake.models, intake.meas, intake.control, intake.check,
-                            BiasModel.AFFINE, Sigmas(), allow_outside=True)
+                            BiasModel.AFFINE, Sigmas(dem=5.0), allow_outside=True)
     if method == 0:
         result = planar_adjustment(problem, dem, PlanarSettings())
     else:
         from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
-        result = adaptive_adjustment(problem, dem, AdaptiveSettings(sigma_dem=5.0))
+        result = adaptive_adjustment(problem, dem, AdaptiveSettings())
     acc = check_accuracy(problem, result.state)
     return time.perf_counter() - t0, acc.rms_plane, acc.rms_z, problem.n_obs
 
