@@ -8,8 +8,13 @@ set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 OUT=$(realpath -m "${1:-/tmp/rpcblock-desktop}")
 command -v xvfb-run >/dev/null || apt-get install -y -q xvfb xauth >/dev/null
+# A throwaway profile with this checkout linked as the plugin (a copy of
+# .venv's profile would point at the path setup.sh saw, which a chroot that
+# mounts the checkout elsewhere does not have).
 PROFILE=$(mktemp -d)
-cp -r "$ROOT/.venv/qgis-profile/." "$PROFILE/"
+mkdir -p "$PROFILE/profiles/default/python/plugins" "$PROFILE/profiles/default/QGIS"
+ln -s "$ROOT" "$PROFILE/profiles/default/python/plugins/rpcblock"
+printf '[PythonPlugins]\nrpcblock=true\n' > "$PROFILE/profiles/default/QGIS/QGIS3.ini"
 rm -rf "$OUT"
 unset QT_QPA_PLATFORM
 RPCBLOCK_DESKTOP_POINTS=${2:-} RPCBLOCK_DESKTOP_BLOCK=${3:-} RPCBLOCK_DESKTOP_OUT="$OUT" QGIS_CUSTOM_CONFIG_PATH="$PROFILE" timeout 300 \
