@@ -6,7 +6,10 @@ The RPC is the QuickBird one of GDAL's autotest (../shared/data); the DEM is a
 smooth 400 x 400 synthetic grid over its footprint (EPSG:4326, bilinear). Both
 stop at about 1e-4 pixel. Ends with one JSON line of figures.
 
-Usage: .venv/bin/python bench/raytrace_throughput.py [--points 100000 1000000]
+Usage: .venv/bin/python bench/raytrace_throughput.py [--images 1] [--points 100000 1000000]
+
+``--images N`` spreads each run's points over N images carrying that RPC,
+traced one call per image as geoposition traces them (the per-call cost).
 """
 
 import argparse
@@ -15,6 +18,7 @@ import os
 import sys
 import tempfile
 import time
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -24,6 +28,7 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--images", type=int, default=1)
     ap.add_argument("--points", type=int, nargs="+", default=[100_000, 1_000_000])
     args = ap.parse_args(argv)
     from osgeo import gdal
@@ -52,8 +57,11 @@ def main(argv=None):
         s = m.samp_off + rng.uniform(-0.9, 0.9, npts) * m.samp_scale
         l = m.line_off + rng.uniform(-0.9, 0.9, npts) * m.line_scale
         t0 = time.perf_counter()
-        r = trace(m, s, l, dem, RayTraceSettings(height_tolerance=1e-3))
+        parts = [trace(m, s[k], l[k], dem, RayTraceSettings(height_tolerance=1e-3))
+                 for k in np.array_split(np.arange(npts), max(args.images, 1))]
         t_ours = time.perf_counter() - t0
+        r = SimpleNamespace(**{f: np.concatenate([getattr(p, f) for p in parts])
+                               for f in ("lon", "lat", "ok")})
         tr = gdal.Transformer(gdal.Open(raster), None, [
             "METHOD=RPC", f"RPC_DEM={dem_path}", "RPC_DEMINTERPOLATION=bilinear",
             "RPC_PIXEL_ERROR_THRESHOLD=1e-4"])
@@ -64,7 +72,7 @@ def main(argv=None):
         out = np.array(out)
         ok = np.array(ok, dtype=bool) & r.ok
         d = np.hypot((out[ok, 0] - r.lon[ok]) * 85_000, (out[ok, 1] - r.lat[ok]) * 111_000)
-        row = {"points": npts, "rpcblock_s": round(t_ours, 3), "gdal_s": round(t_gdal, 3),
+        row = {"points": npts, "images": max(args.images, 1), "rpcblock_s": round(t_ours, 3), "gdal_s": round(t_gdal, 3),
                "rpcblock_pts_per_s": round(npts / t_ours), "gdal_pts_per_s": round(npts / t_gdal),
                "speed_ratio": round(t_gdal / t_ours, 2), "ok_fraction": float(r.ok.mean()),
                "max_diff_m": round(float(d.max()), 5)}

@@ -2,7 +2,9 @@
 """Generation time of the simulator's presets (and optionally the large block),
 with their RPC fit errors. Ends with one JSON line.
 
-Usage: .venv/bin/python bench/simulate_presets.py [--large-images 1000 --large-points 100000]
+Usage: .venv/bin/python bench/simulate_presets.py [--images 1000 --points 100000]
+(``--images N --points M`` add the large block of N images and M tie points;
+``--large-images`` and ``--large-points`` are the same options.)
 """
 
 import argparse
@@ -16,8 +18,8 @@ def main(argv=None):
     from rpcblock.core.simulate.output import write_block
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--large-images", type=int, default=0)
-    ap.add_argument("--large-points", type=int, default=100_000)
+    ap.add_argument("--images", "--large-images", dest="large_images", type=int, default=0)
+    ap.add_argument("--points", "--large-points", dest="large_points", type=int, default=100_000)
     args = ap.parse_args(argv)
     rows = []
     specs = [(name, f()) for name, f in PRESETS.items()]
