@@ -12,9 +12,8 @@ command -v xvfb-run >/dev/null || apt-get install -y -q xvfb xauth >/dev/null
 # .venv's profile would point at the path setup.sh saw, which a chroot that
 # mounts the checkout elsewhere does not have).
 PROFILE=$(mktemp -d)
-mkdir -p "$PROFILE/profiles/default/python/plugins" "$PROFILE/profiles/default/QGIS"
-ln -s "$ROOT" "$PROFILE/profiles/default/python/plugins/rpcblock"
-printf '[PythonPlugins]\nrpcblock=true\n' > "$PROFILE/profiles/default/QGIS/QGIS3.ini"
+source "$ROOT/scripts/qgis_profile.sh"
+qgis_profile "$PROFILE" "$ROOT"
 rm -rf "$OUT"
 unset QT_QPA_PLATFORM
 RPCBLOCK_DESKTOP_POINTS=${2:-} RPCBLOCK_DESKTOP_BLOCK=${3:-} RPCBLOCK_DESKTOP_OUT="$OUT" QGIS_CUSTOM_CONFIG_PATH="$PROFILE" timeout 300 \

@@ -40,11 +40,6 @@ site=$(.venv/bin/python -c 'import sysconfig; print(sysconfig.get_paths()["purel
 echo "$ROOT/.venv/pkgroot" > "$site/rpcblock-dev.pth"
 
 # Throwaway QGIS profile with the plugin linked and enabled.
-prof=.venv/qgis-profile/profiles/default
-mkdir -p "$prof/python/plugins" "$prof/QGIS"
-ln -sfn "$ROOT" "$prof/python/plugins/rpcblock"
-ini="$prof/QGIS/QGIS3.ini"
-if ! grep -q '^rpcblock=true' "$ini" 2>/dev/null; then
-  printf '[PythonPlugins]\nrpcblock=true\n' >> "$ini"
-fi
+source "$ROOT/scripts/qgis_profile.sh"
+qgis_profile .venv/qgis-profile "$ROOT"
 echo "setup: ready (source scripts/env.sh to use qgis_process.bin with this profile)"
