@@ -7,10 +7,10 @@ scene, 8 GCPs), the 3D adjustment (every point intersected, no DEM) should
 get better or stay as it is when tie points are added. It does with
 noise-free tie points; with the simulator's 0.3 px noise (zero mean, white,
 the sigma the adjustment assumes) it gets worse from a few thousand points
-on, and far worse than the vendor RPCs at 10^5 points. An independent solver
-(scipy's least_squares, tests/core/test_lsq.py's reference) reaches the same
-optimum on a small case, so the kernel solves its objective; what drives the
-solution away is not found yet.
+on, and far worse than the vendor RPCs at 10^5 points. The cause: the affine
+correction is evaluated at the measured coordinates, so its linear terms
+regress on the measurement's own noise (README, "Known limits"; a fix is on
+the branch fix-bias-at-projection).
 
 Usage:
   .venv/bin/python bench/dense_tie_points.py --images 3 --points 30000
@@ -21,10 +21,15 @@ and on noise-free tie points, and the seconds of each adjustment.
 
 import argparse
 import json
+import os
+import sys
 import time
 from dataclasses import replace
 
 import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                "tests"))
 
 
 def run(n_images, n_points):
@@ -37,13 +42,10 @@ def run(n_images, n_points):
                            huber_k=None, precision=False)
     block = generate(large_block(n_images, n_points))
     sc = make_scenario(block, 8, "srtm_like")
+    from helpers import true_pixels
+
     problem = sc.problem
-    m = block.measurements
-    truth = {(p, i): (s, l) for p, i, s, l in zip(m.point_id.tolist(), m.image_id.tolist(),
-                                                  block.true_sample.tolist(),
-                                                  block.true_line.tolist())}
-    true_px = np.array([truth[(problem.point_ids[p], problem.image_ids[j])]
-                        for p, j in zip(problem.obs_point, problem.obs_image)])
+    true_px = true_pixels(block, problem)
     tie = problem.role[problem.obs_point] == 2
     clean = replace(problem, sample=np.where(tie, true_px[:, 0], problem.sample),
                     line=np.where(tie, true_px[:, 1], problem.line))
@@ -51,8 +53,8 @@ def run(n_images, n_points):
     row = {"tie_points": int(np.sum(problem.role == 2)), "measurements": int(problem.n_obs)}
     acc = check_accuracy(problem, start)
     row["unadjusted_m"] = [round(acc.rms_plane, 3), round(acc.rms_z, 3)]
-    for name, prob in (("noisy", problem), ("noise_free", clean)):
-        state, _ = initial_state(prob, sc.dem)
+    for name, prob, state in (("noisy", problem, start),
+                              ("noise_free", clean, initial_state(clean, sc.dem)[0])):
         t0 = time.perf_counter()
         result = iterate(prob, sc.dem, np.full(prob.n_points, PointModel.FREE), settings, state,
                          "bundle")

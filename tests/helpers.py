@@ -142,6 +142,18 @@ def make_small_block(folder):
             "lon": lon, "lat": lat, "h": h}
 
 
+def true_pixels(block, problem):
+    """The noise-free pixel (sample, line; RPC convention, the true camera) of
+    every measurement of ``problem``, a problem built from ``block``'s
+    measurements: shape (M, 2)."""
+    m = block.measurements
+    truth = {(p, i): (s, l) for p, i, s, l in zip(m.point_id.tolist(), m.image_id.tolist(),
+                                                  block.true_sample.tolist(),
+                                                  block.true_line.tolist())}
+    return np.array([truth[(problem.point_ids[p], problem.image_ids[j])]
+                     for p, j in zip(problem.obs_point.tolist(), problem.obs_image.tolist())])
+
+
 def oracle_problem(block, scenario):
     """The scenario's problem with the true biases known: per image, the
     affine correction (the problem's bias model's terms, in its normalised
@@ -156,12 +168,7 @@ def oracle_problem(block, scenario):
     from rpcblock.core.block import Sigmas
 
     prob = scenario.problem
-    truth = {(p, i): (s, l) for p, i, s, l in zip(
-        block.measurements.point_id.tolist(), block.measurements.image_id.tolist(),
-        block.true_sample.tolist(), block.true_line.tolist())}
-    ids = prob.point_ids[prob.obs_point].tolist()
-    imgs = [prob.image_ids[j] for j in prob.obs_image]
-    true_px = np.array([truth[(p, i)] for p, i in zip(ids, imgs)])
+    true_px = true_pixels(block, prob)
     vendor = np.empty((prob.n_obs, 2))
     for j, rpc in enumerate(prob.rpcs):
         sel = prob.obs_image == j
