@@ -31,6 +31,7 @@ def main(argv=None):
     ap.add_argument("--images", type=int, default=1)
     ap.add_argument("--points", type=int, nargs="+", default=[100_000, 1_000_000])
     args = ap.parse_args(argv)
+    n_images = max(args.images, 1)
     from osgeo import gdal
 
     from helpers import shared
@@ -58,7 +59,7 @@ def main(argv=None):
         l = m.line_off + rng.uniform(-0.9, 0.9, npts) * m.line_scale
         t0 = time.perf_counter()
         parts = [trace(m, s[k], l[k], dem, RayTraceSettings(height_tolerance=1e-3))
-                 for k in np.array_split(np.arange(npts), max(args.images, 1))]
+                 for k in np.array_split(np.arange(npts), n_images)]
         t_ours = time.perf_counter() - t0
         r = SimpleNamespace(**{f: np.concatenate([getattr(p, f) for p in parts])
                                for f in ("lon", "lat", "ok")})
@@ -72,7 +73,8 @@ def main(argv=None):
         out = np.array(out)
         ok = np.array(ok, dtype=bool) & r.ok
         d = np.hypot((out[ok, 0] - r.lon[ok]) * 85_000, (out[ok, 1] - r.lat[ok]) * 111_000)
-        row = {"points": npts, "images": max(args.images, 1), "rpcblock_s": round(t_ours, 3), "gdal_s": round(t_gdal, 3),
+        row = {"points": npts, "images": n_images, "rpcblock_s": round(t_ours, 3),
+               "gdal_s": round(t_gdal, 3),
                "rpcblock_pts_per_s": round(npts / t_ours), "gdal_pts_per_s": round(npts / t_gdal),
                "speed_ratio": round(t_gdal / t_ours, 2), "ok_fraction": float(r.ok.mean()),
                "max_diff_m": round(float(d.max()), 5)}

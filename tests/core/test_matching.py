@@ -143,10 +143,11 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
     - All about 1,800 tracks: plane within 5 % (+2.1, -1.2, +1.0 %), but
       heights worse by 19 % and 11 % with 4 and 8 GCPs. Perfect matches at
       the same places (true positions plus 0.08 px noise) give the same
-      figures, and thinning restores them, so the cause is how the adaptive
-      adjustment weighs many tie points' DEM heights (their DEM errors are
-      correlated, the adjustment takes them as independent), not the
-      matching; the bound below is what it reaches."""
+      figures, and thinning restores them, so the cause lies in the
+      adaptive adjustment of many tie points, not in the matching (a
+      candidate, untested: their DEM heights' errors are correlated, the
+      adjustment takes them as independent); the bound below is what it
+      reaches."""
     from rpcblock.core.accuracy import check_accuracy
     from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
     from rpcblock.core.block import build_problem, supported_bias_model
