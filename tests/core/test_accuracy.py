@@ -203,3 +203,28 @@ def test_transforms_keep_array_shapes_one_point_included(shape):
     for k in np.ndindex(shape):
         ex, ey, _ = ct.TransformPoint(float(lon[k]), float(lat[k]))
         assert abs(x[k] - ex) < 1e-6 and abs(y[k] - ey) < 1e-6
+
+
+def test_transforms_survive_a_one_point_fast_path():
+    """The pyproj 3.7 behaviour itself, on any pyproj: a transformer that
+    takes a one-element input for a point and returns Python floats still
+    gives arrays of the input's shape, equal to the plain transform."""
+    from pyproj import Transformer
+
+    from rpcblock.core.geodesy import transform_arrays
+
+    real = Transformer.from_crs(4326, 32631, always_xy=True)
+
+    class OnePointFirst:
+        def transform(self, *coords):
+            if all(np.size(c) == 1 for c in coords):
+                return tuple(float(v) for v in real.transform(*(float(np.ravel(c)[0])
+                                                                for c in coords)))
+            return real.transform(*coords)
+
+    for shape in [(1,), (1, 1), (2,)]:
+        lon, lat = np.full(shape, 3.0), np.full(shape, 45.0)
+        x, y = transform_arrays(OnePointFirst(), lon, lat)
+        ex, ey = real.transform(3.0, 45.0)
+        assert x.shape == y.shape == shape
+        assert np.allclose(x, ex, atol=1e-6) and np.allclose(y, ey, atol=1e-6)
