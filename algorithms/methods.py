@@ -116,8 +116,10 @@ class L1Algorithm(_FixedMethod):
             "L1 refinement of bias parameters and 3D points: minimises the sum of absolute "
             "weighted residuals of the image measurements, of every point's DEM height (with a "
             "DEM offset estimated from 6 or more GCP heights) and of the GCP coordinates, by "
-            "sequential linear programs solved with HiGHS inside a shrinking trust region; then a "
-            "least-squares polish on the measurements it did not flag. Start values: the "
+            "sequential linear programs solved with HiGHS inside a shrinking trust region; then "
+            "every point is intersected by least squares with the L1 image parameters held, or "
+            "(L1 polish) a least-squares planar adjustment runs on the measurements L1 did not "
+            "flag. Start values: the "
             "adjusted points and image parameters of the planar block adjustment; without them "
             "the planar adjustment is run first.")
 

@@ -1,19 +1,19 @@
 #!/usr/bin/env python3
 """Check-point accuracy against the number of tie points, with the noise of
-the tie points and without it: a reproduction of an open defect.
+the tie points and without it: the check of a fixed defect.
 
 On the simulator's large block (a forward / nadir / backward triplet per
-scene, 8 GCPs), the 3D adjustment (every point intersected, no DEM) should
-get better or stay as it is when tie points are added. It does with
-noise-free tie points; with the simulator's 0.3 px noise (zero mean, white,
-the sigma the adjustment assumes) it gets worse from a few thousand points
-on, and far worse than the vendor RPCs at 10^5 points. The cause: the affine
-correction is evaluated at the measured coordinates, so its linear terms
-regress on the measurement's own noise (README, "Known limits"; a fix is on
-the branch fix-bias-at-projection).
+scene, 8 GCPs), the 3D adjustment (every point intersected, no DEM) must get
+better or stay as it is when tie points are added, with the simulator's
+0.3 px noise (zero mean, white, the sigma the adjustment assumes) as without
+it. It got worse from a few thousand points on, and far worse than the
+vendor RPCs at 10^5 points, while the affine correction was evaluated at the
+measured coordinates: its linear terms regressed on the measurement's own
+noise. It is now evaluated at the RPC's projection (core/block.py; README,
+"Known limits" for the figures before and after).
 
 Usage:
-  .venv/bin/python bench/dense_tie_points.py --images 3 --points 30000
+  .venv/bin/python bench/dense_tie_points.py --images 3 --points 30000 [--method planar]
 (runs M/100, M/10 and M tie points). Ends with one JSON line: per count, the
 check-point RMS (plane / height, metres, UTM) unadjusted, adjusted on noisy
 and on noise-free tie points, and the seconds of each adjustment.
@@ -32,9 +32,23 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
                                 "tests"))
 
 
-def run(n_images, n_points):
+def _adjust(method, prob, dem, state, settings):
+    """One adjustment of ``prob``: the 3D adjustment with every point
+    intersected and no DEM ("bundle"), or geoposition's planar (METHOD 0) or
+    adaptive (METHOD 3, default settings) adjustment, which weigh the DEM."""
+    from rpcblock.core.lsq import PointModel, iterate
+    if method == "planar":
+        from rpcblock.core.planar import planar_adjustment
+        return planar_adjustment(prob, dem, state=state)
+    if method == "adaptive":
+        from rpcblock.core.adaptive import adaptive_adjustment
+        return adaptive_adjustment(prob, dem, state=state)
+    return iterate(prob, dem, np.full(prob.n_points, PointModel.FREE), settings, state, "bundle")
+
+
+def run(n_images, n_points, method="bundle"):
     from rpcblock.core.accuracy import check_accuracy
-    from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, iterate
+    from rpcblock.core.lsq import LsqSettings, initial_state
     from rpcblock.core.simulate.block import generate, large_block
     from rpcblock.core.simulate.scenario import make_scenario
 
@@ -56,8 +70,7 @@ def run(n_images, n_points):
     for name, prob, state in (("noisy", problem, start),
                               ("noise_free", clean, initial_state(clean, sc.dem)[0])):
         t0 = time.perf_counter()
-        result = iterate(prob, sc.dem, np.full(prob.n_points, PointModel.FREE), settings, state,
-                         "bundle")
+        result = _adjust(method, prob, sc.dem, state, settings)
         row[name + "_s"] = round(time.perf_counter() - t0, 2)
         acc = check_accuracy(prob, result.state)
         row[name + "_m"] = [round(acc.rms_plane, 3), round(acc.rms_z, 3)]
@@ -69,15 +82,18 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--images", type=int, default=3)
     ap.add_argument("--points", type=int, default=30000)
+    ap.add_argument("--method", choices=("bundle", "planar", "adaptive"), default="bundle",
+                    help="bundle: 3D, no DEM (default); planar and adaptive weigh the DEM heights")
     args = ap.parse_args(argv)
     rows = []
     for n in (args.points // 100, args.points // 10, args.points):
-        row = run(args.images, max(n, 10))
+        row = run(args.images, max(n, 10), args.method)
         rows.append(row)
         print(f"{row['tie_points']} tie points: unadjusted {row['unadjusted_m']}, noisy "
               f"{row['noisy_m']}, noise-free {row['noise_free_m']} (plane / height, m)",
               flush=True)
-    print(json.dumps({"images": args.images, "points": args.points, "runs": rows}))
+    print(json.dumps({"images": args.images, "points": args.points, "method": args.method,
+                      "runs": rows}))
 
 
 if __name__ == "__main__":

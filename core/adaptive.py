@@ -382,7 +382,8 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
             l1_dem = work_dem if model is None else model.corrected(dem, state.dem_bias)
             # The least squares that follow hold a free network's datum.
             l1 = l1_refinement(problem, l1_dem, state, L1Settings(
-                polish=False, precision=False, estimate_dem_bias=False, datum=False),
+                polish=False, precision=False, estimate_dem_bias=False, datum=False,
+                intersect=False),
                 progress=None if progress is None else (lambda f: progress(0.3 + 0.3 * f)),
                 exclude=excl)
             history += [dict(h, stage="l1") for h in l1.history]

@@ -3,10 +3,15 @@
 Observation model of a measurement of point p in image j (pixels, RPC
 convention, centre of the first pixel = (0, 0)):
 
-    sample = RPC_j,s(lon_p, lat_p, h_p) + e0 + e1 * sample + e2 * line
-    line   = RPC_j,l(lon_p, lat_p, h_p) + f0 + f1 * sample + f2 * line
+    sample = s + e0 + e1 * s + e2 * l,    line = l + f0 + f1 * s + f2 * l,
+    (s, l) = RPC_j(lon_p, lat_p, h_p)
 
-with the affine bias correction evaluated at the measured coordinates. Inside
+with the affine bias correction evaluated at the RPC's projection of the
+point, not at the measured coordinates: there its linear terms would regress
+on the measurement's own noise, and least squares would take a common image
+scale that shrinks the residuals, a gain that grows with the number of
+measurements (errors in variables; on a triplet with 10^5 tie points and 8
+GCPs it moved the check points by metres). Inside
 the solvers the correction is written on image coordinates centred and scaled
 on the raster, ``E0 + E1 * (s - s_c) / s_h + E2 * (l - l_c) / l_h`` with
 s_c = (width - 1) / 2 the centre column and s_h = width / 2 half the width
@@ -171,12 +176,16 @@ class Problem:
         surveyed = self.role[self.obs_point] != Role.TIE
         return np.where(surveyed, self.sigmas.image_gcp, self.sigmas.image_tp)
 
-    def normalised_image_coords(self):
-        """(s - s_c) / s_h and (l - l_c) / l_h of every measurement in the
-        image's bias frame (:func:`bias_frame`), shape (M,) each."""
+    def normalised_image_coords(self, sample=None, line=None):
+        """(s - s_c) / s_h and (l - l_c) / l_h in the image's bias frame
+        (:func:`bias_frame`), shape (M,) each, of ``sample, line`` (M,)
+        (pixels, RPC convention; one per measurement), by default the
+        measured coordinates. The bias correction itself is evaluated at the
+        points' projections (:func:`linearise`)."""
         frames = np.array([bias_frame(r) for r in self.rpcs])[self.obs_image]
-        return (self.sample - frames[:, 0]) / frames[:, 1], \
-            (self.line - frames[:, 2]) / frames[:, 3]
+        sample = self.sample if sample is None else sample
+        line = self.line if line is None else line
+        return (sample - frames[:, 0]) / frames[:, 1], (line - frames[:, 2]) / frames[:, 3]
 
     def images_of_point(self):
         """For every point, the number of images measuring it, shape (P,)."""
@@ -328,13 +337,8 @@ class Linearisation:
 def linearise(problem: Problem, state: State, jacobians: bool = True) -> Linearisation:
     """Residuals (and Jacobians) of every measurement, vectorised per image."""
     m = problem.n_obs
-    r = np.empty((m, 2))
+    proj = np.empty((m, 2))
     B = np.empty((m, 2, 3)) if jacobians else None
-    sn, ln = problem.normalised_image_coords()
-    corr_s = state.bias[problem.obs_image, 0] + state.bias[problem.obs_image, 1] * sn \
-        + state.bias[problem.obs_image, 2] * ln
-    corr_l = state.bias[problem.obs_image, 3] + state.bias[problem.obs_image, 4] * sn \
-        + state.bias[problem.obs_image, 5] * ln
     order = np.argsort(problem.obs_image, kind="stable")
     bounds = np.searchsorted(problem.obs_image[order], np.arange(problem.n_images + 1))
     for j, rpc in enumerate(problem.rpcs):
@@ -348,10 +352,23 @@ def linearise(problem: Problem, state: State, jacobians: bool = True) -> Lineari
             B[sel, :, 2] = J[:, :, 2]
         else:
             s, l = rpc.project(state.lon[p], state.lat[p], state.h[p])
-        r[sel, 0] = problem.sample[sel] - s - corr_s[sel]
-        r[sel, 1] = problem.line[sel] - l - corr_l[sel]
+        proj[sel, 0], proj[sel, 1] = s, l
+    sn, ln = problem.normalised_image_coords(proj[:, 0], proj[:, 1])
+    b = state.bias[problem.obs_image]
+    r = np.empty((m, 2))
+    r[:, 0] = problem.sample - proj[:, 0] - (b[:, 0] + b[:, 1] * sn + b[:, 2] * ln)
+    r[:, 1] = problem.line - proj[:, 1] - (b[:, 3] + b[:, 4] * sn + b[:, 5] * ln)
     A = None
     if jacobians:
+        # The correction moves with the projection: d(model)/d(point) is
+        # (I + G) times the RPC's partials, G = d(correction)/d(s, l).
+        frames = np.array([bias_frame(rpc) for rpc in problem.rpcs])[problem.obs_image]
+        g = np.empty((m, 2, 2))
+        g[:, 0, 0] = 1.0 + b[:, 1] / frames[:, 1]
+        g[:, 0, 1] = b[:, 2] / frames[:, 3]
+        g[:, 1, 0] = b[:, 4] / frames[:, 1]
+        g[:, 1, 1] = 1.0 + b[:, 5] / frames[:, 3]
+        B = np.einsum("mij,mjk->mik", g, B)
         A = np.zeros((m, 2, 6))
         A[:, 0, 0] = 1.0
         A[:, 0, 1] = sn

@@ -1,13 +1,14 @@
 """Bias-compensated (refined) RPCs that other tools use.
 
 The adjusted model of an image is the RPC plus the affine correction evaluated
-at the image coordinates (pixels, RPC convention):
+at the RPC's projection (s, l) = RPC(X) (pixels, RPC convention; the block's
+observation model, :mod:`block`):
 
-    s = RPC_s(X) + e0 + e1 s + e2 l,    l = RPC_l(X) + f0 + f1 s + f2 l
+    s' = s + e0 + e1 s + e2 l,    l' = l + f0 + f1 s + f2 l
 
-Solving the two equations for (s, l) gives (s, l) = Minv (RPC(X) + (e0, f0))
-with M = [[1 - e1, -e2], [-f1, 1 - f2]]. The refined RPC is folded in exactly
-where RPC00B can express it:
+that is (s', l') = F ((s, l) + F^-1 (e0, f0)) with F = [[1 + e1, e2],
+[f1, 1 + f2]]. The refined RPC is folded in exactly where RPC00B can express
+it:
 
 * no cross terms (e2 = f1 = 0: shift, or shift with same-axis scale): new
   SAMP_OFF/SAMP_SCALE and LINE_OFF/LINE_SCALE;
@@ -62,13 +63,10 @@ def corrected_projection(rpc: RpcModel, params):
     """A function (lon, lat, h) -> (sample, line) of the adjusted model; params
     are e0, e1, e2, f0, f1, f2 in pixels and pixels per pixel."""
     e0, e1, e2, f0, f1, f2 = (float(v) for v in params)
-    M = np.array([[1 - e1, -e2], [-f1, 1 - f2]])
-    Minv = np.linalg.inv(M)
 
     def project(lon, lat, h):
         s, l = rpc.project(lon, lat, h)
-        a, b = s + e0, l + f0
-        return Minv[0, 0] * a + Minv[0, 1] * b, Minv[1, 0] * a + Minv[1, 1] * b
+        return s + e0 + e1 * s + e2 * l, l + f0 + f1 * s + f2 * l
     return project
 
 
@@ -94,30 +92,31 @@ def refine_rpc(rpc: RpcModel, params, h_range=None) -> RefinedRpc:
     """Fold the affine correction ``params`` (e0..f2, pixels and pixels per
     pixel) into ``rpc``; see the module docstring."""
     e0, e1, e2, f0, f1, f2 = (float(v) for v in params)
-    M = np.array([[1 - e1, -e2], [-f1, 1 - f2]])
-    if abs(np.linalg.det(M)) < 1e-6:
+    F = np.array([[1 + e1, e2], [f1, 1 + f2]])
+    if abs(np.linalg.det(F)) < 1e-6:
         raise RpcError(f"Image '{rpc.image_id}': the bias correction is singular "
-                       "(1 - e1)(1 - f2) - e2 f1 = 0; it cannot be folded into RPCs.")
-    Minv = np.linalg.inv(M)
+                       "(1 + e1)(1 + f2) - e2 f1 = 0; it cannot be folded into RPCs.")
+    # (s', l') = F ((s, l) + pre): the shift before the linear map.
+    s_pre, l_pre = (float(v) for v in np.linalg.solve(F, [e0, f0]))
     target = corrected_projection(rpc, params)
     if e2 == 0.0 and f1 == 0.0:
-        model = replace(rpc, samp_off=(rpc.samp_off + e0) / (1 - e1),
-                        samp_scale=rpc.samp_scale / (1 - e1),
-                        line_off=(rpc.line_off + f0) / (1 - f2),
-                        line_scale=rpc.line_scale / (1 - f2))
+        model = replace(rpc, samp_off=(rpc.samp_off + s_pre) * (1 + e1),
+                        samp_scale=rpc.samp_scale * (1 + e1),
+                        line_off=(rpc.line_off + l_pre) * (1 + f2),
+                        line_scale=rpc.line_scale * (1 + f2))
         method = "offsets"
     elif np.array_equal(rpc.samp_den, rpc.line_den):
-        # s' = a (SS ns/d + SO + e0) + b (LS nl/d + LO + f0) = (num')/d with the
+        # s' = a (SS ns/d + SO + s_pre) + b (LS nl/d + LO + l_pre) = (num')/d with the
         # same denominator; then renormalise with new offsets and scales.
         d = rpc.samp_den
         rows = []
-        for a, b in (Minv[0], Minv[1]):
-            const = a * (rpc.samp_off + e0) + b * (rpc.line_off + f0)
+        for a, b in (F[0], F[1]):
+            const = a * (rpc.samp_off + s_pre) + b * (rpc.line_off + l_pre)
             rows.append((a * rpc.samp_scale * rpc.samp_num + b * rpc.line_scale * rpc.line_num
                          + const * d))
         s_scale, l_scale = rpc.samp_scale, rpc.line_scale
-        s_off = Minv[0, 0] * (rpc.samp_off + e0) + Minv[0, 1] * (rpc.line_off + f0)
-        l_off = Minv[1, 0] * (rpc.samp_off + e0) + Minv[1, 1] * (rpc.line_off + f0)
+        s_off = F[0, 0] * (rpc.samp_off + s_pre) + F[0, 1] * (rpc.line_off + l_pre)
+        l_off = F[1, 0] * (rpc.samp_off + s_pre) + F[1, 1] * (rpc.line_off + l_pre)
         sn = (rows[0] - s_off * d) / s_scale
         ln = (rows[1] - l_off * d) / l_scale
         model = replace(rpc, samp_off=s_off, line_off=l_off, samp_num=sn, line_num=ln,

@@ -16,10 +16,15 @@ program (HiGHS) whose corrections are bounded by a trust region that starts at
 the user's range and shrinks as the iteration converges; a step that does not
 lower the true (non-linear) objective is rejected and the region shrunk.
 
-The L1 solution is the result (the paper's estimator). As an option
-(``L1Settings.polish``) it serves to flag blunders and to correct the DEM,
-and a final planar adjustment on the unflagged measurements and the
-corrected DEM gives the reported coordinates.
+The L1 solution of the image parameters and the DEM correction is the result
+(the paper's estimator). Its points are then intersected by least squares
+with those held (``L1Settings.intersect``): an L1 point of two images takes
+a vertex that fits three or four of its observations exactly, which one
+depending on the last digits of the partials, so its coordinates (and the
+check-point accuracy) would jump by metres between equal optima. As an
+option (``L1Settings.polish``) the L1 solution only serves to flag blunders
+and to correct the DEM, and a final planar adjustment on the unflagged
+measurements and the corrected DEM gives the reported coordinates.
 """
 
 from __future__ import annotations
@@ -40,8 +45,9 @@ from .geodesy import metres_per_degree
 from .ipm import PointColumns
 from .lp import solve_l1
 from .lsq import (FLAG_K, L1_FLAG_K, AdjustmentResult, LsqSettings, PointModel, Status,
-                  bias_priors, finish, free_network, point_priors, standardised)
-from .normal import solve_step
+                  bias_priors, dem_observations, finish, free_network, point_priors,
+                  standardised)
+from .normal import _accumulate, _outer_sum, _vec_sum, invert_small, solve_step
 from .planar import planar_adjustment
 
 
@@ -106,6 +112,12 @@ class L1Settings:
         L1 solution is the seed paper's estimator.
     precision : bool
         Covariances from the least-squares normal equations at the solution.
+    intersect : bool
+        Without the polish, intersect every point by least squares with the
+        L1 image parameters and DEM correction held: its measurements that
+        L1 did not flag, its DEM height and its survey. A two-image tie point
+        with a flagged measurement loses both (which one is wrong cannot be
+        told; they are marked ambiguous).
     datum : bool
         A free network (no GCP) keeps the vendor's datum: its programs do
         not hold it (on the TH-1-like nadir block they moved the check points
@@ -130,6 +142,7 @@ class L1Settings:
     min_gcps_dem_bias: int = 6
     polish: bool = False
     precision: bool = True
+    intersect: bool = True
     datum: bool = True
 
 
@@ -309,11 +322,16 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
                         "planar polish (with its inner constraints) follows on the measurements "
                         "L1 did not flag.")
     if not settings.polish and not free:
+        ambiguous = None
+        if settings.intersect:
+            state, exclude, ambiguous = _intersect_points(problem, dem, state, frame, n_dem,
+                                                          exclude, settings)
         sol = (_ls_normals(problem, dem, state, frame, n_dem, active, exclude)
                if settings.precision else None)
-        return finish("planar+L1", problem, dem, state, sol, history, status, reason,
-                      warnings, timings, settings.precision, models, problem.sigmas.dem,
-                      exclude=exclude)
+        result = finish("planar+L1", problem, dem, state, sol, history, status, reason,
+                        warnings, timings, settings.precision, models, problem.sigmas.dem,
+                        exclude=exclude)
+        return result if ambiguous is None else replace(result, ambiguous=ambiguous)
     # Polish: the planar adjustment again, on the measurements the L1 solution
     # did not flag and on the DEM corrected by the L1 estimate of its offset.
     # L1 concentrates misfit in few residuals, so exclusion asks for more
@@ -336,6 +354,46 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         history=tuple(history) + tuple(dict(h, stage="polish") for h in polished.history),
         iterations=len(history) + polished.iterations,
         timings=dict(timings, polish_s=polished.timings.get("iterations_s", 0.0)))
+
+
+def _intersect_points(problem, dem, state, frame, n_dem, exclude, settings, max_iterations=10):
+    """Least-squares coordinates of every point with the image parameters
+    and the DEM correction of the L1 solution ``state`` held.
+
+    Each point is solved on its own (Gauss-Newton, 3 x 3 normals): its image
+    measurements (weights 1 / sigma^2, pixels) except those left out and
+    those L1 flagged (standardised residual above L1_FLAG_K), its height
+    h = DEM(lon, lat) + correction (metres above the ellipsoid, sigma_DEM)
+    and, for a GCP, its survey. A tie point of two measurements, one of them
+    flagged, loses both. Returns the new state, the measurements left out
+    (M,) and the ambiguous ones among them (M,), boolean.
+    """
+    given = np.zeros(problem.n_obs, bool) if exclude is None else exclude
+    flags = (standardised(problem, linearise(problem, state, jacobians=False).r)[0]
+             > L1_FLAG_K) & ~given
+    n_used = np.bincount(problem.obs_point[~given], minlength=problem.n_points)
+    hit = np.bincount(problem.obs_point[flags], minlength=problem.n_points) > 0
+    pair = (problem.role == Role.TIE) & (n_used == 2) & hit
+    ambiguous = pair[problem.obs_point] & ~given
+    out = given | flags | ambiguous
+    corrected = CorrectedDem(dem, frame.lon0, frame.lat0, state.dem_bias[:n_dem]) if n_dem else dem
+    weighted = np.ones(problem.n_points, bool)
+    w = np.repeat(np.where(out, 0.0, 1.0 / problem.obs_sigma() ** 2)[:, None], 2, axis=1)
+    state = state.copy()
+    for _ in range(max_iterations):
+        lin = linearise(problem, state)
+        Npp, bpp = point_priors(problem, state, 3)
+        Nd, bd, _, _, _ = dem_observations(problem, corrected, state, weighted, problem.sigmas.dem)
+        Npp = Npp + Nd + _accumulate(problem.obs_point, _outer_sum(lin.B, w, lin.B),
+                                     problem.n_points)
+        bpp = bpp + bd + _accumulate(problem.obs_point, _vec_sum(lin.B, w, lin.r),
+                                     problem.n_points)
+        dp = np.einsum("pij,pj->pi", invert_small(Npp), bpp)
+        apply_point_step(state, dp[:, 0], dp[:, 1], dp[:, 2])
+        if np.max(dm.hypot(dp[:, 0], dp[:, 1]), initial=0.0) < settings.tol_plane \
+                and np.max(np.abs(dp[:, 2]), initial=0.0) < settings.tol_height:
+            break
+    return state, out, ambiguous
 
 
 def _history_row(it, objective, lp, accepted, bound_plane, plane=0.0, dh=0.0, bias=0.0):

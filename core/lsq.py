@@ -650,7 +650,7 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         if reweigh is not None and sol is not None:
             comp = _components(problem, obs_dem, state, sol, lin.r, used, on_dem, weighted,
                                problem.sigmas.dem, B, _correction_terms(
-                                   problem, dem, state, corr, weighted, sol))
+                                   problem, dem, state, corr, weighted, sol), lin.A)
             problem, settled = reweigh(problem, comp)
             sigma = problem.obs_sigma()
         sigma_dem = problem.sigmas.dem
@@ -972,10 +972,11 @@ def finish(method, problem, dem, state, sol, history, status, reason, warnings, 
 
 
 def _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem, B=None,
-                correction=None):
+                correction=None, A=None):
     """:class:`VarianceComponents` of a 3D solution ``sol`` at ``state``;
-    with the point Jacobians ``B`` (M, 2, 3) the surveyed points' image
-    measurements get a group of their own. ``correction`` (from
+    with the point Jacobians ``B`` (M, 2, 3) and the bias Jacobians ``A``
+    (M, 2, 6) the surveyed points' image measurements get a group of their
+    own. ``correction`` (from
     ``_correction_terms``) adds the GCP height differences to the DEM group
     and takes the correction's share of its redundancy.
 
@@ -1023,19 +1024,14 @@ def _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem, 
         lev = np.zeros(problem.n_obs)
         Q_obs = Qpp[pt]
         if exact is not None:
-            sn, ln = problem.normalised_image_coords()
             S_jj = Sinv.reshape(problem.n_images, k, problem.n_images, k)[im, :, im, :]
             T_pj = T.reshape(problem.n_points, 3, problem.n_images, k)[pt, :, im, :]
         for row in range(2):
             b_r = B[:, row]
             lev += w * np.einsum("mi,mij,mj->m", b_r, Q_obs, b_r)
             if exact is not None:
-                # Partials of this row by the active bias parameters: 1, s, l
-                # (normalised) for its own axis' three, zero for the others.
-                a_r = np.zeros((problem.n_obs, k))
-                for c, par in enumerate(active):
-                    if (par >= 3) == (row == 1):
-                        a_r[:, c] = (1.0, sn, ln)[par % 3]
+                # Partials of this row by the active bias parameters.
+                a_r = A[:, row, active]
                 lev += w * (np.einsum("mi,mij,mj->m", a_r, S_jj, a_r)
                             - 2.0 * np.einsum("mi,mij,mj->m", b_r, T_pj, a_r))
         if exact is not None:

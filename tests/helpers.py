@@ -175,7 +175,7 @@ def oracle_problem(block, scenario):
         g = scenario.truth[prob.obs_point[sel]]
         vendor[sel] = np.stack(rpc.project(g[:, 0], g[:, 1], g[:, 2]), axis=1)
     d = true_px - vendor
-    sn, ln = prob.normalised_image_coords()
+    sn, ln = prob.normalised_image_coords(vendor[:, 0], vendor[:, 1])
     active = prob.bias_model.active
     sample, line = prob.sample.copy(), prob.line.copy()
     for j in range(prob.n_images):

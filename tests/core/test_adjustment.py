@@ -107,15 +107,18 @@ def test_l1_never_worse_than_planar(name, dem, request):
         assert b.rms_z <= a.rms_z * 1.01 + 0.02, (n, a.rms_z, b.rms_z)
 
 
-def test_pure_l1_keeps_heights_on_the_dem(th1):
+@pytest.mark.parametrize("intersect", [False, True])
+def test_pure_l1_keeps_heights_on_the_dem(th1, intersect):
     """Without the DEM pseudo-observations heights would drift; with them
-    (and no polish) the L1 heights stay within the DEM error."""
+    (and no polish) the L1 heights stay on the corrected DEM (L1's vertices
+    fit the DEM exactly: within 1 m), and the least-squares intersection's
+    within half the DEM's sigma (the nearly parallel rays add little)."""
     sc = make_scenario(subset(th1, cameras=("NAD",)), 8, "srtm_like")
     p = planar_adjustment(sc.problem, sc.dem)
-    r = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(polish=False))
+    r = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(polish=False, intersect=intersect))
     gap = r.state.h - (sc.dem.sample(r.state.lon, r.state.lat) + r.state.dem_bias[0])
     free = sc.problem.role != 0      # GCP heights follow their survey, not the DEM
-    assert np.max(np.abs(gap[free])) < 1.0
+    assert np.max(np.abs(gap[free])) < (0.5 * sc.problem.sigmas.dem if intersect else 1.0)
     assert r.history and all("lp_seconds" in h for h in r.history)
 
 

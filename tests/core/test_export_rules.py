@@ -56,19 +56,17 @@ def _ground(rpc, n=400, h_range=None, seed=0):
 
 
 def _solved(rpc, params, lon, lat, h):
-    """(s, l) of s = RPC_s + e0 + e1 s + e2 l, l = RPC_l + f0 + f1 s + f2 l,
-    one 2 x 2 system per point."""
-    e0, e1, e2, f0, f1, f2 = params
-    s0, l0 = rpc.project(lon, lat, h)
-    out = np.array([np.linalg.solve([[1 - e1, -e2], [-f1, 1 - f2]], [a + e0, b + f0])
-                    for a, b in zip(s0, l0)])
+    """(s', l') = (s + e0 + e1 s + e2 l, l + f0 + f1 s + f2 l) with (s, l)
+    the RPC's projection (the correction at the projection), point by
+    point."""
+    out = np.array([_solved_pixel(params, a, b) for a, b in zip(*rpc.project(lon, lat, h))])
     return out[:, 0], out[:, 1]
 
 
 def _solved_pixel(params, s0, l0):
     """The adjusted pixel of a point the RPC puts at (s0, l0)."""
     e0, e1, e2, f0, f1, f2 = params
-    return np.linalg.solve([[1 - e1, -e2], [-f1, 1 - f2]], [s0 + e0, l0 + f0])
+    return np.array([s0 + e0 + e1 * s0 + e2 * l0, l0 + f0 + f1 * s0 + f2 * l0])
 
 
 @pytest.mark.parametrize("params", [SHIFT, AFFINE, (0.0, 0.01, -0.02, 0.0, 0.03, 0.015)])
@@ -165,17 +163,17 @@ def test_the_refit_covers_the_height_range_asked_for():
     assert worst(refine_rpc(rpc, AFFINE, h_range=h_range)) < 0.5 * worst(refine_rpc(rpc, AFFINE))
 
 
-@pytest.mark.parametrize("params, det", [((0.0, 1.0, 0.0, 0.0, 0.0, 0.0), "0"),
-                                         ((0.0, 0.5, 0.5, 0.0, 0.5 + 1e-7, 0.5), "1e-7")])
+@pytest.mark.parametrize("params, det", [((0.0, -1.0, 0.0, 0.0, 0.0, 0.0), "0"),
+                                         ((0.0, -0.5, 0.5, 0.0, 0.5 - 2e-7, -0.5), "1e-7")])
 def test_a_singular_correction_is_refused(params, det):
     with pytest.raises(RpcError) as e:
         refine_rpc(_rpc(QB), params)
-    assert str(e.value) == ("Image 'rpc': the bias correction is singular (1 - e1)(1 - f2) "
+    assert str(e.value) == ("Image 'rpc': the bias correction is singular (1 + e1)(1 + f2) "
                             "- e2 f1 = 0; it cannot be folded into RPCs.")
     # Far from singular (determinant 0.5): folded; nearly singular
     # (determinant 1.5e-6, above the 1e-6 threshold): folded too.
-    assert refine_rpc(_rpc(QB), (0.0, 0.5, 0.0, 0.0, 0.0, 0.0)).method == "offsets"
-    near = (0.0, 0.5, 0.5, 0.0, 0.5 - 3e-6, 0.5)
+    assert refine_rpc(_rpc(QB), (0.0, -0.5, 0.0, 0.0, 0.0, 0.0)).method == "offsets"
+    near = (0.0, -0.5, 0.5, 0.0, 0.5 - 3e-6, -0.5)
     assert refine_rpc(_rpc(IKONOS), near).method == "numerators"
 
 
@@ -328,7 +326,7 @@ def test_export_writes_both_files_per_image_from_the_model_sources(tmp_path, blo
 @pytest.mark.parametrize("case, message", [
     ("unknown", "Image 'zz' has parameters but no RPC model."),
     ("nan", "Image 'ik': a bias parameter is not finite."),
-    ("singular", "Image 'ik': the bias correction is singular (1 - e1)(1 - f2) - e2 f1 = 0; "
+    ("singular", "Image 'ik': the bias correction is singular (1 + e1)(1 + f2) - e2 f1 = 0; "
                  "it cannot be folded into RPCs."),
     ("unfittable", "Image 'ik': the refined RPC cannot be fitted (no fit)."),
     ("source", "Image 'qb2': cannot open the original raster ")])
@@ -340,7 +338,7 @@ def test_export_refuses_and_writes_nothing(tmp_path, block_files, monkeypatch, c
     elif case == "nan":
         params["ik"] = (0.0, np.nan, 0.0, 0.0, 0.0, 0.0)
     elif case == "singular":
-        params["ik"] = (0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+        params["ik"] = (0.0, -1.0, 0.0, 0.0, 0.0, 0.0)
     elif case == "unfittable":
         real = export_mod.refine_rpc
 

@@ -128,7 +128,7 @@ def test_unsolved_program_stops_with_the_last_good_state(block_program, solver):
     the reason, a warning and the last accepted state (here: the start)."""
     sc, p, *_ = block_program
     r = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(
-        solver=solver, time_limit=1e-9, polish=False, precision=False))
+        solver=solver, time_limit=1e-9, polish=False, precision=False, intersect=False))
     assert not r.converged and "was not solved" in r.reason
     assert any("was not solved" in w for w in r.warnings)
     assert np.array_equal(r.state.lon, p.state.lon) and np.array_equal(r.state.bias, p.state.bias)

@@ -4,7 +4,9 @@ definition, the linear program against that objective, the solution against
 random moves, the DEM correction terms, the trust region's rule replayed
 from the history, every stopping reason, left-out measurements, the
 precision against a dense numerical Jacobian, cancellation, the free
-network and the polish."""
+network and the polish. The L1 solution itself is tested with the
+least-squares intersection of its points off (``intersect=False``); that
+intersection has tests of its own."""
 
 from dataclasses import replace
 
@@ -16,11 +18,18 @@ import rpcblock.core.l1 as l1_mod
 from rpcblock.core.block import Role, apply_point_step, linearise
 from rpcblock.core.errors import CancelledError, ConvergenceError
 from rpcblock.core.geodesy import metres_per_degree
-from rpcblock.core.l1 import L1Settings, l1_refinement
+from rpcblock.core.l1 import L1Settings as _L1Settings
+from rpcblock.core.l1 import l1_refinement
 from rpcblock.core.lsq import Status
 from rpcblock.core.planar import planar_adjustment
 from rpcblock.core.simulate.block import generate, subset, th1_like
 from rpcblock.core.simulate.scenario import make_scenario
+
+def L1Settings(**kw):
+    """The module's settings with the least-squares intersection of the
+    points off unless asked for: most tests here are of the L1 solution."""
+    return _L1Settings(**{"intersect": False, **kw})
+
 
 #: HiGHS where installed, otherwise the structured method: both solve the
 #: programs to optimality, the stopping rules below do not depend on which.
@@ -260,7 +269,8 @@ def test_each_stop_is_named(case):
                                                    bound_height=0.01, bound_bias=0.001))
     assert r.status == Status.ITERATION_LIMIT and r.iterations == 1
     assert r.reason == "iteration limit of 1 linear programs reached"
-    r = l1_refinement(problem, dem, start, replace(base, solver="scipy"))
+    # Without the objective's rules (tol_objective 0) the steps decide.
+    r = l1_refinement(problem, dem, start, replace(base, solver="scipy", tol_objective=0.0))
     assert r.converged and r.reason == ("converged: steps below 0.001 m (plane), 0.001 m "
                                         "(height), 0.0001 px (bias)")
 
@@ -270,12 +280,13 @@ def test_each_stop_is_named(case):
     # It stops at the first program whose steps are all below the tolerances.
     assert below(r.history[-1]) and not any(below(h) for h in r.history[:-1])
     # The structured method's last step is inside the region and its gain
-    # as predicted (measured: after one program).
+    # as predicted (measured: after two programs; one with the correction at
+    # the measured coordinates).
     r = l1_refinement(problem, dem, start, replace(base, solver="structured"))
     assert r.converged and r.reason == (
         "converged: the last step stayed inside the trust region and the linear model "
         "predicted its gain to 1e-06 of the objective")
-    assert r.iterations == len(r.history) == 1
+    assert r.iterations == len(r.history) == 2
     # Tolerances on the steps that no step meets: the objective decides.
     r = l1_refinement(problem, dem, start, replace(base, solver="scipy", tol_plane=1e-12,
                                                    tol_height=1e-12, tol_bias=1e-12,
@@ -599,3 +610,77 @@ def test_the_polish_is_a_planar_adjustment_on_the_unflagged_measurements(case):
                             LsqSettings(precision=False), state=plain.state, exclude=exclude)
     assert np.allclose(r.state.h, ref.state.h, atol=1e-9)
     assert np.allclose(r.state.lon, ref.state.lon, atol=1e-12)
+
+
+def test_the_points_are_intersected_by_least_squares_with_the_l1_images_held(case):
+    """``intersect`` (the default) keeps the L1 image parameters and DEM
+    correction exactly and moves only the points: each to the minimum of its
+    own least-squares objective (its measurements / sigma, its height minus
+    the corrected DEM read there / sigma_DEM, a GCP's survey), found here
+    independently by SciPy's least_squares from the L1 vertex."""
+    from scipy.optimize import least_squares
+    problem, dem, start = case
+    raw = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False))
+    r = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False,
+                                                      intersect=True))
+    assert np.array_equal(r.state.bias, raw.state.bias)
+    assert np.array_equal(r.state.dem_bias, raw.state.dem_bias)
+    assert not r.flagged.any() and not raw.flagged.any()
+    sg = problem.sigmas
+    sigma = problem.obs_sigma()
+    moved = 0.0
+    for p in range(problem.n_points):
+        rows = problem.obs_point == p
+        h_dem = float(dem.sample(r.state.lon[p:p + 1], r.state.lat[p:p + 1])[0]) \
+            + raw.state.dem_bias[0]
+        mx, my = (float(v) for v in metres_per_degree(raw.state.lat[p]))
+
+        def res(x):
+            s = raw.state.copy()
+            mask = np.arange(problem.n_points) == p
+            apply_point_step(s, x[0], x[1], x[2], mask=mask)
+            out = [(linearise(problem, s, jacobians=False).r[rows] / sigma[rows, None]).ravel(),
+                   [(s.h[p] - h_dem) / sg.dem]]
+            if problem.role[p] == Role.CONTROL:
+                out.append([(problem.survey[p, 0] - s.lon[p]) * mx / sg.gcp_plane,
+                            (problem.survey[p, 1] - s.lat[p]) * my / sg.gcp_plane,
+                            (problem.survey[p, 2] - s.h[p]) / sg.gcp_height])
+            return np.concatenate(out)
+
+        x = least_squares(res, np.zeros(3), x_scale=1.0, xtol=1e-12, ftol=1e-12).x
+        east = (r.state.lon[p] - raw.state.lon[p]) * mx
+        north = (r.state.lat[p] - raw.state.lat[p]) * my
+        up = r.state.h[p] - raw.state.h[p]
+        assert np.allclose([east, north, up], x, atol=2e-3), (p, [east, north, up], x)
+        moved = max(moved, float(np.hypot(x[0], x[1])))
+    assert moved > 0.1      # the vertices were not already the minima
+
+
+def test_a_blunder_of_a_two_image_point_takes_both_measurements_out(case):
+    """A 30 px blunder in a two-image tie point cannot be told from its good
+    measurement: both are flagged and marked ambiguous. One in a tie point of
+    four images, or in a GCP of two, is flagged alone (named)."""
+    problem, dem, start = case
+    n = np.bincount(problem.obs_point, minlength=problem.n_points)
+    tie = problem.role == Role.TIE
+    # The block's points of four images are its check points: one becomes a
+    # tie point.
+    two = np.nonzero(tie & (n == 2))[0][0]
+    many = np.nonzero((problem.role == Role.CHECK) & (n == 4))[0][0]
+    gcp = np.nonzero((problem.role == Role.CONTROL) & (n == 2))[0][0]
+    bad = [np.nonzero(problem.obs_point == two)[0][0],
+           np.nonzero(problem.obs_point == many)[0][0],
+           np.nonzero(problem.obs_point == gcp)[0][0]]
+    role = problem.role.copy()
+    role[many] = Role.TIE
+    dirty = replace(problem, sample=problem.sample.copy(), role=role)
+    dirty.sample[bad] += 30.0
+    r = l1_refinement(dirty, dem, start, L1Settings(solver=SOLVER, precision=False,
+                                                    intersect=True))
+    pair = problem.obs_point == two
+    assert r.flagged[pair].all() and r.unresolved()[pair].all()
+    rest = (problem.obs_point == many)
+    assert r.named()[bad[1]] and r.flagged[rest].sum() == 1 and not r.unresolved()[rest].any()
+    # A two-image GCP: its survey tells which measurement is wrong.
+    rest = problem.obs_point == gcp
+    assert r.named()[bad[2]] and r.flagged[rest].sum() == 1

@@ -51,7 +51,6 @@ def _reference(problem, dem, state, models, dem_at=None):
     has_up = ~on_dem & ~(ctl & planar)
     mx0, my0 = metres_per_degree(state.lat)
     sigma = problem.obs_sigma()
-    sn, ln = problem.normalised_image_coords()
     wb = 1.0 / problem.sigmas.bias_vector()[active]
     up_index = np.cumsum(has_up) - 1
     n_up = int(has_up.sum())
@@ -77,6 +76,8 @@ def _reference(problem, dem, state, models, dem_at=None):
             p = problem.obs_point[sel]
             comp[:, sel] = rpc.project(lon[p], lat[p], h[p])
         b = bias[problem.obs_image]
+        # The correction at the projection (core/block.py's model).
+        sn, ln = problem.normalised_image_coords(comp[0], comp[1])
         for axis, k0, coord in ((0, 0, problem.sample), (1, 3, problem.line)):
             corr = b[:, k0] + b[:, k0 + 1] * sn + b[:, k0 + 2] * ln
             res.append((coord - comp[axis] - corr) / sigma)
