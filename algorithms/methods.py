@@ -81,7 +81,10 @@ class AdaptiveAlgorithm(_FixedMethod):
             "where they do not. The DEM sigma and the tie-point sigma are estimated from the "
             "data by variance component estimation, the DEM is corrected by a fit to the GCP "
             "heights as far as it is significant, blunders are found by Huber iterations and "
-            "least squares runs on the accepted measurements. The adjusted points say where "
+            "least squares runs on the accepted measurements; the DEM heights of points within "
+            "2 km of each other weigh together like one for the image parameters (a DEM's errors "
+            "are correlated over kilometres), each point keeping its own at full weight. The "
+            "adjusted points say where "
             "each height came from (height_source: rays, dem or survey).")
 
 

@@ -30,6 +30,14 @@ Steps:
    start): the image residuals, the DEM residuals of the points and of the
    GCPs, and the linear bias terms give their group's sigma, each weighted
    square divided by its group's redundancy, to a fixed point.
+4. With those sigmas held, least squares once more in which the DEM heights
+   of points closer than ``dem_cluster`` (1 km) weigh together like one
+   (:func:`lsq.dem_declustering`): a DEM's error is correlated over such
+   distances, and thousands of matched tie points would otherwise count its
+   error thousands of times in the image parameters (on a triplet with
+   10^5 tie points and 8 GCPs the check points ended 22 m off, 2.3 m with
+   this). Every point is then intersected with the image parameters held and
+   its own DEM height at full weight.
 """
 
 from __future__ import annotations
@@ -44,8 +52,9 @@ from .block import Problem, Role, State
 from .dem import CorrectedDem, Dem
 from .geodesy import metres_per_degree
 from .lsq import (FLAG_K, FREE_NETWORK_NOTE, L1_FLAG_K, HUBER_K, AdjustmentResult,
-                  DemCorrection, DemCorrectionModel, LsqSettings, PointModel, free_network,
-                  gcp_dem_heights, initial_state, iterate, standardised, vendor_reference)
+                  DemCorrection, DemCorrectionModel, LsqSettings, PointModel, dem_declustering,
+                  free_network, gcp_dem_heights, initial_state, iterate, standardised,
+                  vendor_reference)
 
 #: A coefficient of the DEM tilt is estimated only when the GCPs span at
 #: least this share of the block's extent along its axis (else the tilt is
@@ -103,6 +112,10 @@ class AdaptiveSettings:
         points whose rays see their heights) or "none".
     datum : bool
         Hold a free network in the vendor's datum (``LsqSettings.datum``).
+    dem_cluster : float
+        Metres: the DEM heights of the points within this distance of each
+        other weigh, together, like one in the last least-squares stage
+        (step 4, skipped when no two points are that close); 0 skips it.
     """
 
     max_iterations: int = 30
@@ -116,6 +129,7 @@ class AdaptiveSettings:
     tol_sigma: float = 0.01
     dem_correction: str = "gcps"
     datum: bool = True
+    dem_cluster: float = 2000.0
 
 
 #: Prior sigma of the DEM offset, in DEM sigmas; the tilts' is that over
@@ -304,6 +318,15 @@ class _VarianceEstimator:
             self.settled
 
 
+def _cluster_note(factor, radius):
+    """The reason's words on step 4: how many DEM heights shared their
+    weight, and the most within one radius."""
+    shared = int(np.sum(factor < 1.0))
+    return (f"then least squares with the DEM heights of points within {radius:g} m weighing "
+            f"together ({shared} point(s) share, up to {int(round(1.0 / factor.min()))} within "
+            "one radius) and the points intersected with their DEM heights at full weight: ")
+
+
 def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings = AdaptiveSettings(),
                         state: Optional[State] = None,
                         progress: Optional[Callable[[float], bool]] = None,
@@ -352,13 +375,13 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
 
     def stage(prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None,
-              max_iterations=settings.max_iterations):
+              max_iterations=settings.max_iterations, dem_factor=None):
         ls = LsqSettings(max_iterations=max_iterations,
                          tol_plane=settings.tol_plane * tol, tol_height=settings.tol_height * tol,
                          tol_bias=settings.tol_bias * tol, huber_k=huber_k, precision=precision)
         cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
         return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, reweigh=reweigh,
-                       dem_correction=model, datum=datum)
+                       dem_correction=model, datum=datum, dem_factor=dem_factor)
 
     datum = vendor_reference(problem, work_dem, models, state, LsqSettings(
         max_iterations=settings.max_iterations, tol_plane=settings.tol_plane,
@@ -404,11 +427,35 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     estimator = _VarianceEstimator(problem, settings.tol_sigma, settings.max_rounds, gcp_group,
                                    work_dem) if settings.estimate_sigmas else None
     t_ls = time.perf_counter()
-    final = stage(problem, None, state, excl, settings.precision, 0.6, 1.0,
+    factor = dem_declustering(state, problem.role != Role.CONTROL, settings.dem_cluster)
+    last = 1.0 if factor.min() == 1.0 else 0.9
+    final = stage(problem, None, state, excl, settings.precision and last == 1.0, 0.6, last,
                   reweigh=estimator)
     history += [dict(h, stage="least squares") for h in final.history]
     timings.update(final.timings)
     timings["least_squares_s"] = time.perf_counter() - t_ls
+    if last < 1.0:
+        # Step 4, with the sigmas the estimation settled on.
+        t_dc = time.perf_counter()
+        held = problem if final.sigmas is None else replace(problem, sigmas=final.sigmas)
+        if model is not None:
+            # A jointly estimated DEM correction is held: the declustered
+            # weights are for the image parameters.
+            work_dem = model.corrected(dem, final.state.dem_bias)
+        clustered = iterate(held, work_dem, models, LsqSettings(
+            max_iterations=settings.max_iterations, tol_plane=settings.tol_plane,
+            tol_height=settings.tol_height, tol_bias=settings.tol_bias, huber_k=None,
+            precision=settings.precision), final.state, "adaptive",
+            None if progress is None else (lambda f: progress(last + (1.0 - last) * f)), excl,
+            datum=datum, dem_factor=factor)
+        history += [dict(h, stage="declustered DEM") for h in clustered.history]
+        timings["declustered_s"] = time.perf_counter() - t_dc
+        final = replace(clustered, sigma_px=final.sigma_px, sigma_dem=final.sigma_dem,
+                        sigmas=final.sigmas, components=final.components,
+                        dem_correction=final.dem_correction,
+                        reason=final.reason + "; " + _cluster_note(factor, settings.dem_cluster)
+                        + clustered.reason,
+                        warnings=final.warnings + clustered.warnings)
     timings["iterations_s"] = time.perf_counter() - t0
     if estimator is not None:
         if estimator.dem_fixed:

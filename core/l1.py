@@ -45,9 +45,9 @@ from .geodesy import metres_per_degree
 from .ipm import PointColumns
 from .lp import solve_l1
 from .lsq import (FLAG_K, L1_FLAG_K, AdjustmentResult, LsqSettings, PointModel, Status,
-                  bias_priors, dem_observations, finish, free_network, point_priors,
+                  bias_priors, finish, free_network, intersect_points, point_priors,
                   standardised)
-from .normal import _accumulate, _outer_sum, _vec_sum, invert_small, solve_step
+from .normal import solve_step
 from .planar import planar_adjustment
 
 
@@ -356,15 +356,13 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         timings=dict(timings, polish_s=polished.timings.get("iterations_s", 0.0)))
 
 
-def _intersect_points(problem, dem, state, frame, n_dem, exclude, settings, max_iterations=10):
+def _intersect_points(problem, dem, state, frame, n_dem, exclude, settings):
     """Least-squares coordinates of every point with the image parameters
-    and the DEM correction of the L1 solution ``state`` held.
-
-    Each point is solved on its own (Gauss-Newton, 3 x 3 normals): its image
-    measurements (weights 1 / sigma^2, pixels) except those left out and
-    those L1 flagged (standardised residual above L1_FLAG_K), its height
-    h = DEM(lon, lat) + correction (metres above the ellipsoid, sigma_DEM)
-    and, for a GCP, its survey. A tie point of two measurements, one of them
+    and the DEM correction of the L1 solution ``state`` held
+    (:func:`lsq.intersect_points`): its image measurements (pixels) except
+    those left out and those L1 flagged (standardised residual above
+    L1_FLAG_K), its height h = DEM(lon, lat) + correction (metres above the
+    ellipsoid, sigma_DEM) and, for a GCP, its survey. A tie point of two measurements, one of them
     flagged, loses both. Returns the new state, the measurements left out
     (M,) and the ambiguous ones among them (M,), boolean.
     """
@@ -377,22 +375,8 @@ def _intersect_points(problem, dem, state, frame, n_dem, exclude, settings, max_
     ambiguous = pair[problem.obs_point] & ~given
     out = given | flags | ambiguous
     corrected = CorrectedDem(dem, frame.lon0, frame.lat0, state.dem_bias[:n_dem]) if n_dem else dem
-    weighted = np.ones(problem.n_points, bool)
-    w = np.repeat(np.where(out, 0.0, 1.0 / problem.obs_sigma() ** 2)[:, None], 2, axis=1)
-    state = state.copy()
-    for _ in range(max_iterations):
-        lin = linearise(problem, state)
-        Npp, bpp = point_priors(problem, state, 3)
-        Nd, bd, _, _, _ = dem_observations(problem, corrected, state, weighted, problem.sigmas.dem)
-        Npp = Npp + Nd + _accumulate(problem.obs_point, _outer_sum(lin.B, w, lin.B),
-                                     problem.n_points)
-        bpp = bpp + bd + _accumulate(problem.obs_point, _vec_sum(lin.B, w, lin.r),
-                                     problem.n_points)
-        dp = np.einsum("pij,pj->pi", invert_small(Npp), bpp)
-        apply_point_step(state, dp[:, 0], dp[:, 1], dp[:, 2])
-        if np.max(dm.hypot(dp[:, 0], dp[:, 1]), initial=0.0) < settings.tol_plane \
-                and np.max(np.abs(dp[:, 2]), initial=0.0) < settings.tol_height:
-            break
+    state, _ = intersect_points(problem, corrected, state, out, np.ones(problem.n_points, bool),
+                                problem.sigmas.dem, settings.tol_plane, settings.tol_height)
     return state, out, ambiguous
 
 

@@ -40,7 +40,8 @@ from .block import Problem, Role, Sigmas, State, apply_point_step, linearise
 from .dem import CorrectedDem, Dem
 from .errors import CancelledError, ConvergenceError, MeasurementError
 from .geodesy import metres_per_degree
-from .normal import _block_diag, covariances, solve_step
+from .normal import (_accumulate, _block_diag, _outer_sum, _vec_sum, covariances, invert_small,
+                     solve_step)
 from .raytrace import RayTraceSettings, trace_points
 
 #: Final blunder flags: standardised residual (robust sigma0) above this.
@@ -519,7 +520,7 @@ def _dem_slopes(dem, state):
     return hd, np.where(np.isfinite(ge), ge, 0.0), np.where(np.isfinite(gn), gn, 0.0)
 
 
-def dem_observations(problem, dem, state, weighted, sigma_dem):
+def dem_observations(problem, dem, state, weighted, sigma_dem, factor=None):
     """Normal blocks (P, 3, 3), right-hand sides (P, 3) and residuals (P,) of
     the DEM height observations ``h = DEM(lon, lat)`` of the points in
     ``weighted`` (metres; zero elsewhere and where the DEM has no value).
@@ -532,6 +533,9 @@ def dem_observations(problem, dem, state, weighted, sigma_dem):
     terrain at the cost of check-point planimetry (not of heights; figures
     in the README); on nadir-only blocks it makes no difference (the rays
     fix planimetry there).
+
+    ``factor`` (P,), optional, multiplies each point's weight
+    (:func:`dem_declustering`).
 
     Returns N, b, v (DEM minus h), g (dv / d(east, north, up)) and the mask
     of points with a DEM value.
@@ -549,9 +553,65 @@ def dem_observations(problem, dem, state, weighted, sigma_dem):
     if off.any():
         w = np.where(off, 1.0 / max(getattr(dem, "fallback_sigma", np.inf), sigma_dem) ** 2, w)
         v = np.where(np.isfinite(v), v, 0.0)
+    if factor is not None:
+        w = w * factor
     N = w[:, None, None] * g[:, :, None] * g[:, None, :]
     b = -(w * v)[:, None] * g
     return N, b, v, g, ok
+
+
+def dem_declustering(state: State, points: np.ndarray, radius: float) -> np.ndarray:
+    """Weight factors (P,) of the DEM height observations of ``points``
+    (boolean (P,)): 1 / n, with n the number of those points within
+    ``radius`` metres of the point (itself included); 1 elsewhere.
+
+    A DEM's error is correlated over hundreds of metres to kilometres, so
+    the DEM heights of points close together are not independent
+    observations: with these factors the points within one radius weigh,
+    together, like one DEM height in the block's parameters.
+    """
+    from scipy.spatial import cKDTree
+    out = np.ones(state.lon.size)
+    sel = np.nonzero(points)[0]
+    if sel.size < 2 or radius <= 0:
+        return out
+    mx, my = metres_per_degree(float(np.mean(state.lat[sel])))
+    xy = np.stack([state.lon[sel] * mx, state.lat[sel] * my], axis=1)
+    n = cKDTree(xy).query_ball_point(xy, radius, return_length=True)
+    out[sel] = 1.0 / np.asarray(n, float)
+    return out
+
+
+def intersect_points(problem: Problem, dem: Dem, state: State, out: np.ndarray,
+                     weighted: np.ndarray, sigma_dem: float, tol_plane: float = 1e-3,
+                     tol_height: float = 1e-3, max_iterations: int = 10):
+    """Least-squares coordinates of every point with the image parameters of
+    ``state`` held: a new state, and the inverses (P, 3, 3) of the points'
+    normal matrices at it (east, north, up; square metres per unit weight).
+
+    Each point is solved on its own (Gauss-Newton, 3 x 3 normals): its image
+    measurements not in ``out`` (M,) (weights 1 / sigma^2, pixels), its
+    height h = DEM(lon, lat) (metres above the ellipsoid, sigma ``sigma_dem``)
+    where ``weighted`` (P,) and the DEM has a value, and a GCP's survey. The
+    DEM is read at the point's current position (:func:`dem_observations`).
+    """
+    w = np.repeat(np.where(out, 0.0, 1.0 / problem.obs_sigma() ** 2)[:, None], 2, axis=1)
+    state = state.copy()
+    for _ in range(max_iterations):
+        lin = linearise(problem, state)
+        Npp, bpp = point_priors(problem, state, 3)
+        Nd, bd, _, _, _ = dem_observations(problem, dem, state, weighted, sigma_dem)
+        Npp = Npp + Nd + _accumulate(problem.obs_point, _outer_sum(lin.B, w, lin.B),
+                                     problem.n_points)
+        bpp = bpp + bd + _accumulate(problem.obs_point, _vec_sum(lin.B, w, lin.r),
+                                     problem.n_points)
+        Q = invert_small(Npp)
+        dp = np.einsum("pij,pj->pi", Q, bpp)
+        apply_point_step(state, dp[:, 0], dp[:, 1], dp[:, 2])
+        if np.max(dm.hypot(dp[:, 0], dp[:, 1]), initial=0.0) < tol_plane \
+                and np.max(np.abs(dp[:, 2]), initial=0.0) < tol_height:
+            break
+    return state, Q
 
 
 def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSettings,
@@ -559,7 +619,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             exclude: Optional[np.ndarray] = None, warnings=(),
             reweigh: Optional[Callable] = None,
             dem_correction: Optional[DemCorrectionModel] = None,
-            datum: Optional[np.ndarray] = None) -> AdjustmentResult:
+            datum: Optional[np.ndarray] = None,
+            dem_factor: Optional[np.ndarray] = None) -> AdjustmentResult:
     """Gauss-Newton iterations to convergence for the point parametrisation
     ``models`` (PointModel per point, shape (P,)).
 
@@ -594,6 +655,13 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         Estimate the block's DEM correction with the adjustment (3D
         parametrisations only); its coefficients are ``state.dem_bias``
         (start: the given state's) and the result's ``dem_correction``.
+    dem_factor : ndarray, shape (P,), optional
+        Factors of the DEM heights' weights in the iterations
+        (:func:`dem_declustering`); at the end every point is intersected
+        again with the image parameters held and its DEM height at full
+        weight (:func:`intersect_points`): the factors limit what the DEM
+        heights of many close points tell about the images, not what each
+        tells about its own point.
 
     Raises
     ------
@@ -657,7 +725,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         Nx = bx = glob = None
         dem_v = None
         if dims == 3:
-            Nx, bx, v, _, ok = dem_observations(problem, obs_dem, state, weighted, sigma_dem)
+            Nx, bx, v, _, ok = dem_observations(problem, obs_dem, state, weighted, sigma_dem,
+                                                dem_factor)
             dem_v = v[ok]
             Nx[on_dem, 2, 2] += 1.0
             if corr is not None:
@@ -730,11 +799,21 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             status = Status.DIVERGED
             reason = "diverging: the residuals grow; check the measurements and the DEM"
             break
+    obs_dem = dem if corr is None else corr.corrected(dem, state.dem_bias)
+    Q = None
+    if dem_factor is not None and dims == 3:
+        state, Q = intersect_points(problem, obs_dem, state, ~used, weighted, problem.sigmas.dem,
+                                    settings.tol_plane, settings.tol_height)
     t_it = time.perf_counter() - t0
     timings = {"iterations_s": t_it, "per_iteration_s": t_it / max(len(history), 1)}
-    obs_dem = dem if corr is None else corr.corrected(dem, state.dem_bias)
     result = finish(method, problem, obs_dem, state, sol, history, status, reason, warn, timings,
                     settings.precision, models, problem.sigmas.dem, exclude)
+    if Q is not None:
+        # The share of the DEM in each intersected point's height, from its
+        # own normals (the image parameters held).
+        ok = weighted & np.isfinite(obs_dem.sample(state.lon, state.lat))
+        share = np.clip(Q[:, 2, 2] / problem.sigmas.dem ** 2, 0.0, 1.0)
+        result = replace(result, dem_share=np.where(ok, share, result.dem_share))
     if corr is not None and sol is not None:
         result = replace(result, dem_correction=_correction_result(
             problem, dem, state, corr, sol, result.sigma0))

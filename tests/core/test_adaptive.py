@@ -274,3 +274,55 @@ def test_free_network_keeps_the_priors_that_hold_its_datum(blocks):
     with8 = adaptive_adjustment(make_scenario(subset(blocks["th1"], cameras=VIEWS["N+F"]), 8,
                                               "srtm_like").problem, sc.dem)
     assert with8.sigmas.bias_linear != sc.problem.sigmas.bias_linear
+
+
+def test_dem_declustering_counts_the_points_within_the_radius():
+    """1 / n with n the points within the radius (itself included), against
+    a count over geodesic distances (pyproj); GCPs and points farther apart
+    keep 1."""
+    from pyproj import Geod
+
+    from rpcblock.core.block import State
+    from rpcblock.core.lsq import dem_declustering
+    rng = np.random.default_rng(7)
+    lon = 110.0 + rng.uniform(0, 0.05, 300)
+    lat = 34.0 + rng.uniform(0, 0.05, 300)
+    lon[-1], lat[-1] = 111.0, 35.0               # alone
+    st = State(bias=np.zeros((1, 6)), lon=lon, lat=lat, h=np.zeros(300))
+    points = np.ones(300, bool)
+    points[:5] = False                           # GCPs
+    f = dem_declustering(st, points, 500.0)
+    sel = np.nonzero(points)[0]
+    geod = Geod(ellps="WGS84")
+    checked = 0
+    for i in sel:
+        _, _, d = geod.inv(np.full(sel.size, lon[i]), np.full(sel.size, lat[i]), lon[sel], lat[sel])
+        # The local metric frame and the geodesic differ by far less than
+        # 1 m here: points that close to the radius are not counted on.
+        if np.any(np.abs(d - 500.0) < 1.0):
+            continue
+        assert f[i] == pytest.approx(1.0 / np.sum(d <= 500.0)), i
+        checked += 1
+    assert checked > 250
+    assert np.all(f[:5] == 1.0) and f[-1] == 1.0 and f[sel[:-1]].min() < 0.2
+
+
+def test_dense_tie_points_do_not_pull_the_block_through_the_dem():
+    """A triplet with 10,000 tie points and 8 GCPs, DEM heights over-trusted
+    (sigma_DEM 0.5 m held, its true error 2.9 m): taken as independent, the
+    DEM heights pull the check points to 1.7 times the 3D adjustment's
+    error without any DEM; declustered (the default) they stay within 15 %
+    of it, and the heights as good as with independent weights."""
+    from rpcblock.core.simulate.block import large_block
+    sc = make_scenario(generate(large_block(3, 10000)), 8, "srtm_like")
+    prob = replace(sc.problem, sigmas=replace(sc.problem.sigmas, dem=0.5))
+    start, _ = initial_state(prob, sc.dem)
+    no_dem = _accuracy(prob, bundle_adjustment(prob, sc.dem, state=start).state)
+    fixed = dict(estimate_sigmas=False, precision=False)
+    independent = _accuracy(prob, adaptive_adjustment(
+        prob, sc.dem, AdaptiveSettings(dem_cluster=0.0, **fixed), state=start).state)
+    got = _accuracy(prob, adaptive_adjustment(prob, sc.dem, AdaptiveSettings(**fixed),
+                                              state=start).state)
+    assert independent[0] > 1.5 * no_dem[0], (independent, no_dem)
+    assert got[0] <= 1.15 * no_dem[0], (got, no_dem)
+    assert got[1] <= 1.05 * independent[1], (got, independent)

@@ -140,14 +140,11 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
       median check-point RMS is within 5 % of the baseline in plane and in
       height with 2, 4 and 8 GCPs (measured: plane +1.1/-0.3/+1.0 %, height
       -8.0/-2.0/+0.7 %).
-    - All about 1,800 tracks: plane within 5 % (+2.1, -1.2, +1.0 %), but
-      heights worse by 19 % and 11 % with 4 and 8 GCPs. Perfect matches at
-      the same places (true positions plus 0.08 px noise) give the same
-      figures, and thinning restores them, so the cause lies in the
-      adaptive adjustment of many tie points, not in the matching (a
-      candidate, untested: their DEM heights' errors are correlated, the
-      adjustment takes them as independent); the bound below is what it
-      reaches."""
+    - All about 1,800 tracks: plane within 5 %. Heights: with the DEM
+      heights taken as independent observations they were worse by 19 % and
+      11 % with 4 and 8 GCPs (thinning the tracks restored them); the
+      adaptive method now declusters them (``AdaptiveSettings.dem_cluster``),
+      and the bound below is what it reaches with 4 GCPs."""
     from rpcblock.core.accuracy import check_accuracy
     from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
     from rpcblock.core.block import build_problem, supported_bias_model
@@ -164,7 +161,7 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
         assert r.converged
         return check_accuracy(problem, r.state)
 
-    for n_gcp, height_factor in ((2, 1.05), (4, 1.25), (8, 1.15)):
+    for n_gcp, height_factor in ((2, 1.05), (4, 1.10), (8, 1.05)):
         sc = make_scenario(block, n_gcp, "srtm_like")
         base = sc.problem
         model, _ = supported_bias_model(base.bias_model, n_gcp)
@@ -198,6 +195,9 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
         full = with_matched(tracks)
         assert full.n_points > 10 * base.n_points
         acc = rms(full, sc)
+        print(f"{n_gcp} GCPs: 32 matched (median of 5) {plane - 1:+.1%} / {height - 1:+.1%}, "
+              f"all {full.n_points} points {acc.rms_plane / ref.rms_plane - 1:+.1%} / "
+              f"{acc.rms_z / ref.rms_z - 1:+.1%} (plane / height against the simulated)")
         assert acc.n == ref.n
         assert acc.rms_plane <= 1.05 * ref.rms_plane, (n_gcp, ref.rms_plane, acc.rms_plane)
         assert acc.rms_z <= height_factor * ref.rms_z, (n_gcp, ref.rms_z, acc.rms_z)
