@@ -6,7 +6,7 @@ import math
 import os
 import time
 
-from qgis.core import (QgsProcessingAlgorithm, QgsProcessingException,
+from qgis.core import (QgsProcessingAlgorithm, QgsProcessingException, QgsProcessingOutputHtml,
                        QgsProcessingParameterEnum, QgsProcessingParameterFeatureSource,
                        QgsProcessingParameterField, QgsProcessingParameterFile,
                        QgsProcessingParameterMultipleLayers, QgsProcessingParameterRasterLayer)
@@ -199,13 +199,30 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
                              "taken as ellipsoidal, and the log and the report say so."))
         self.addParameter(vert)
 
+    #: Per algorithm name: whether its last run wrote an HTML output. Kept on
+    #: the class: QGIS runs a copy of the dialog's algorithm.
+    _html_written = {}
+
+    def hasHtmlOutputs(self):  # noqa: N802 (QGIS API)
+        """True only when the last run of this algorithm wrote an HTML
+        output. QGIS's dialog asks this after every run and, for any
+        algorithm that declares an HTML output (the report), says "HTML
+        output has been generated" even after a failed run."""
+        return bool(RpcBlockAlgorithm._html_written.get(self.name()))
+
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
         """Run :meth:`process`; an unexpected exception (a bug, a full disk)
         becomes a Processing error that says what failed, its traceback goes
         to the "rpcblock" tab of the message log, not to the user."""
         self.timings = {}
+        RpcBlockAlgorithm._html_written[self.name()] = False
         try:
-            return self.process(parameters, context, feedback)
+            result = self.process(parameters, context, feedback)
+            html = [o.name() for o in self.outputDefinitions()
+                    if isinstance(o, QgsProcessingOutputHtml)]
+            RpcBlockAlgorithm._html_written[self.name()] = any(
+                bool((result or {}).get(n)) for n in html)
+            return result
         except QgsProcessingException:
             raise
         except Exception as exc:  # noqa: BLE001 (the last line of defence)

@@ -65,9 +65,57 @@ def _check():
                                           "id_after_create": model.id()}
     block = os.environ.get("RPCBLOCK_DESKTOP_BLOCK")
     if block:
-        QTimer.singleShot(0, lambda: _run_model(block, report, _after_model))
+        QTimer.singleShot(0, lambda: _run_model(block, report, lambda r: _run_failing(
+            block, r, _after_model)))
     else:
         _after_model(report)
+
+
+def _run_failing(block, report, then):
+    """geoposition from its dialog with a report asked for and a
+    measurement table that names no image of the block: the run fails
+    inside the algorithm, and the report says what the dialog's log then
+    shows (QGIS adds "HTML output has been generated" for algorithms whose
+    hasHtmlOutputs() is true)."""
+    import glob
+    import tempfile
+
+    import processing
+    from qgis.PyQt.QtWidgets import QTextEdit
+
+    work = tempfile.mkdtemp(prefix="rpcblock-failing-")
+    with open(os.path.join(block, "measurements.csv")) as f:
+        rows = f.read().splitlines()
+    col = rows[0].split(",").index("image_id")
+    table = os.path.join(work, "elsewhere.csv")
+    with open(table, "w") as f:
+        f.write("\n".join([rows[0]] + [",".join("IMG_NOT_IN_BLOCK" if k == col else v
+                                                 for k, v in enumerate(r.split(",")))
+                                        for r in rows[1:]]) + "\n")
+    params = {"IMAGES": sorted(glob.glob(os.path.join(block, "images", "*.vrt"))),
+              "MEASUREMENTS": table, "GCPS": os.path.join(block, "gcps.gpkg"),
+              "CHECKPOINTS": os.path.join(block, "checkpoints.gpkg"),
+              "DEM": os.path.join(block, "dems", "srtm_like.tif"),
+              "OUTPUT_REPORT": os.path.join(work, "report.html")}
+    entry = report["failed_run"] = {}
+    try:
+        dialog = processing.createAlgorithmDialog("rpcblock:geoposition", params)
+        dialog.show()
+    except Exception:  # noqa: BLE001 (reported, the check goes on)
+        entry["error"] = traceback.format_exc()
+        then(report)
+        return
+
+    def done(ok, results):
+        log = "\n".join(w.toPlainText() for w in dialog.findChildren(QTextEdit))
+        entry.update(ok=bool(ok), html_message="HTML output has been generated" in log,
+                     names_the_image="IMG_NOT_IN_BLOCK" in log or "image" in log.lower())
+        dialog.grab().save(os.path.join(OUT, "failed_run.png"))
+        dialog.close()
+        QTimer.singleShot(0, lambda: then(report))
+    dialog.algorithmFinished.connect(done)
+    _run_failing.dialog = dialog
+    dialog.runAlgorithm()
 
 
 def _after_model(report):

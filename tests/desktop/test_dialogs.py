@@ -51,3 +51,10 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
     assert run["ok"] and run["orthoimages"] == 4, run
     assert run["layers_after"] - run["layers_before"] == 7, run     # 3 tables/points + 4 orthos
     assert run["longest_pause_s"] < 0.5, run
+    # A geoposition run from its dialog that fails inside the algorithm, with
+    # a report asked for: the log names the fault and does not claim an HTML
+    # output (QGIS's dialog did, until hasHtmlOutputs() followed the run).
+    failed = report["failed_run"]
+    assert "error" not in failed, failed.get("error")
+    assert failed["ok"] is False and failed["names_the_image"], failed
+    assert failed["html_message"] is False, failed

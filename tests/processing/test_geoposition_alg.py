@@ -537,3 +537,39 @@ def test_a_semicolon_separated_table_still_goes_through_qgis(provider, nadir_blo
     res = processing.run("rpcblock:geoposition", _params(nadir_block, out, METHOD=0,
                                                          MEASUREMENTS=str(path)))
     assert res["RMS_PLANE"] == base["RMS_PLANE"] and res["ITERATIONS"] == base["ITERATIONS"]
+
+
+def test_the_dialog_hears_of_an_html_report_only_after_a_run_that_wrote_one(provider, nadir_block,
+                                                                            tmp_path):
+    """QGIS's dialog says "HTML output has been generated" when
+    hasHtmlOutputs() is true, also after a failed run. The report stays
+    declared as an HTML output (the results viewer lists it), but
+    hasHtmlOutputs() is true only after a run that wrote it: false after a
+    run without the report and after a failed one."""
+    import processing
+    from qgis.core import QgsApplication, QgsProcessingException, QgsProcessingOutputHtml
+    alg = QgsApplication.processingRegistry().algorithmById("rpcblock:geoposition")
+    assert any(isinstance(o, QgsProcessingOutputHtml) for o in alg.outputDefinitions())
+    for sub in "abc":
+        (tmp_path / sub).mkdir()
+    processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "a"))
+    assert not alg.hasHtmlOutputs()
+    report = str(tmp_path / "b" / "report.html")
+    processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "b",
+                                                   OUTPUT_REPORT=report))
+    assert os.path.exists(report) and alg.hasHtmlOutputs()
+    # A run that fails inside the algorithm (no measurement names an image
+    # of the block), as a dialog run fails.
+    with open(nadir_block["measurements"]) as f:
+        rows = f.read().splitlines()
+    head = rows[0].split(",")
+    col = head.index("image_id")
+    moved = tmp_path / "c" / "elsewhere.csv"
+    moved.write_text("\n".join([rows[0]] + [",".join(
+        "IMG_NOT_IN_BLOCK" if k == col else v for k, v in enumerate(r.split(",")))
+        for r in rows[1:]]) + "\n")
+    bad = _params(nadir_block, tmp_path / "c", OUTPUT_REPORT=str(tmp_path / "c" / "r.html"),
+                  MEASUREMENTS=str(moved))
+    with pytest.raises(QgsProcessingException, match="IMG_NOT_IN_BLOCK|image"):
+        processing.run("rpcblock:geoposition", bad)
+    assert not alg.hasHtmlOutputs()
