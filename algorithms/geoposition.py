@@ -35,6 +35,7 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
     ROBUST = "ROBUST"
     ESTIMATE_SIGMAS = "ESTIMATE_SIGMAS"
     DEM_CORRECTION = "DEM_CORRECTION"
+    DEM_CLUSTER = "DEM_CLUSTER"
 
     def displayName(self):  # noqa: N802 (QGIS API)
         return self.tr("Geo-position an image block")
@@ -139,6 +140,16 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
                           "blocks, but on large blocks with few GCPs it follows the rays' own "
                           "height datum."))
         self.add_advanced(p)
+        p = QgsProcessingParameterNumber(
+            self.DEM_CLUSTER, self.tr("Adaptive: distance over which the DEM's errors are "
+                                      "correlated (m)"),
+            type=NUMBER_DOUBLE, minValue=0.0, defaultValue=2000.0)
+        p.setHelp(self.tr("The DEM heights of points closer than this weigh together like one "
+                          "in the image parameters (each point still takes its own DEM height "
+                          "at full weight): thousands of matched tie points would otherwise "
+                          "count the DEM's local error thousands of times. 0 takes every DEM "
+                          "height as independent."))
+        self.add_advanced(p)
 
     def l1_settings(self, parameters, context):
         d = self.parameterAsDouble
@@ -162,7 +173,8 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
             robust=ROBUST_STAGES[self.parameterAsEnum(parameters, self.ROBUST, context)],
             estimate_sigmas=self.parameterAsBool(parameters, self.ESTIMATE_SIGMAS, context),
             dem_correction=DEM_CORRECTIONS[self.parameterAsEnum(parameters, self.DEM_CORRECTION,
-                                                                context)])
+                                                                context)],
+            dem_cluster=d(parameters, self.DEM_CLUSTER, context))
 
     def process(self, parameters, context, feedback):
         method = self.parameterAsEnum(parameters, self.METHOD, context)

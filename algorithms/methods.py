@@ -31,10 +31,10 @@ class _FixedMethod(GeopositionAlgorithm):
     #: Per fixed method, the advanced options that belong to the others.
     OTHER_METHODS_OPTIONS = {
         0: ("L1_BOUND_PLANE", "L1_BOUND_HEIGHT", "L1_BOUND_BIAS", "L1_POLISH", "MIN_ANGLE",
-            "ROBUST", "ESTIMATE_SIGMAS", "DEM_CORRECTION"),
-        1: ("MIN_ANGLE", "ROBUST", "ESTIMATE_SIGMAS", "DEM_CORRECTION"),
+            "ROBUST", "ESTIMATE_SIGMAS", "DEM_CORRECTION", "DEM_CLUSTER"),
+        1: ("MIN_ANGLE", "ROBUST", "ESTIMATE_SIGMAS", "DEM_CORRECTION", "DEM_CLUSTER"),
         2: ("L1_BOUND_PLANE", "L1_BOUND_HEIGHT", "L1_BOUND_BIAS", "L1_POLISH", "ROBUST",
-            "ESTIMATE_SIGMAS", "DEM_CORRECTION"),
+            "ESTIMATE_SIGMAS", "DEM_CORRECTION", "DEM_CLUSTER"),
         3: ("L1_BOUND_PLANE", "L1_BOUND_HEIGHT", "L1_BOUND_BIAS", "L1_POLISH", "MIN_ANGLE"),
     }
 

@@ -75,13 +75,16 @@ def _run_failing(block, report, then):
     """geoposition from its dialog with a report asked for and a
     measurement table that names no image of the block: the run fails
     inside the algorithm, and the report says what the dialog's log then
-    shows (QGIS adds "HTML output has been generated" for algorithms whose
-    hasHtmlOutputs() is true)."""
+    shows. QGIS adds "HTML output has been generated" for algorithms whose
+    hasHtmlOutputs() is true, when it has no layers to load (with layers it
+    says they were not generated and stops there): the output layers'
+    "Open output file" boxes are unticked, as a user does who writes files."""
     import glob
     import tempfile
+    import time
 
     import processing
-    from qgis.PyQt.QtWidgets import QTextEdit
+    from qgis.PyQt.QtWidgets import QCheckBox, QTextEdit
 
     work = tempfile.mkdtemp(prefix="rpcblock-failing-")
     with open(os.path.join(block, "measurements.csv")) as f:
@@ -96,25 +99,46 @@ def _run_failing(block, report, then):
               "MEASUREMENTS": table, "GCPS": os.path.join(block, "gcps.gpkg"),
               "CHECKPOINTS": os.path.join(block, "checkpoints.gpkg"),
               "DEM": os.path.join(block, "dems", "srtm_like.tif"),
+              "OUTPUT_POINTS": os.path.join(work, "points.gpkg"),
+              "OUTPUT_IMAGES": os.path.join(work, "images.csv"),
+              "OUTPUT_RESIDUALS": os.path.join(work, "residuals.csv"),
               "OUTPUT_REPORT": os.path.join(work, "report.html")}
     entry = report["failed_run"] = {}
     try:
         dialog = processing.createAlgorithmDialog("rpcblock:geoposition", params)
         dialog.show()
+        QgsApplication.processEvents()
+        boxes = [b for b in dialog.findChildren(QCheckBox) if b.text().startswith("Open output")]
+        for b in boxes:
+            b.setChecked(False)
+        entry["boxes_unticked"] = len(boxes)
     except Exception:  # noqa: BLE001 (reported, the check goes on)
         entry["error"] = traceback.format_exc()
         then(report)
         return
+    _run_failing.dialog = dialog
+    started = time.monotonic()
 
-    def done(ok, results):
-        log = "\n".join(w.toPlainText() for w in dialog.findChildren(QTextEdit))
-        entry.update(ok=bool(ok), html_message="HTML output has been generated" in log,
-                     names_the_image="IMG_NOT_IN_BLOCK" in log or "image" in log.lower())
+    def log():
+        return "\n".join(w.toPlainText() for w in dialog.findChildren(QTextEdit))
+
+    def poll():
+        text = log()
+        if "Execution failed" not in text and time.monotonic() - started < 60:
+            QTimer.singleShot(200, poll)
+            return
+        # What QGIS prints after the run comes right after that line.
+        QTimer.singleShot(1000, collect)
+
+    def collect():
+        text = log()
+        entry.update(failed="Execution failed" in text,
+                     html_message="HTML output has been generated" in text,
+                     names_the_image="IMG_NOT_IN_BLOCK" in text)
         dialog.grab().save(os.path.join(OUT, "failed_run.png"))
         dialog.close()
-        QTimer.singleShot(0, lambda: then(report))
-    dialog.algorithmFinished.connect(done)
-    _run_failing.dialog = dialog
+        then(report)
+    QTimer.singleShot(200, poll)
     dialog.runAlgorithm()
 
 

@@ -56,5 +56,6 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
     # output (QGIS's dialog did, until hasHtmlOutputs() followed the run).
     failed = report["failed_run"]
     assert "error" not in failed, failed.get("error")
-    assert failed["ok"] is False and failed["names_the_image"], failed
+    assert failed["boxes_unticked"] == 3, failed
+    assert failed["failed"] and failed["names_the_image"], failed
     assert failed["html_message"] is False, failed

@@ -188,6 +188,20 @@ def test_single_method_algorithms_show_only_their_own_options(provider):
     assert "MIN_ANGLE" in names["bundleadjustment"] and "MIN_ANGLE" in names["geoposition"]
     for alg in ("planaradjustment", "bundleadjustment", "adaptiveadjustment"):
         assert not {"L1_BOUND_PLANE", "L1_POLISH"} & names[alg], alg
-    assert {"ROBUST", "DEM_CORRECTION"} <= names["adaptiveadjustment"]
-    assert not {"ROBUST", "DEM_CORRECTION"} & names["planaradjustment"]
+    assert {"ROBUST", "DEM_CORRECTION", "DEM_CLUSTER"} <= names["adaptiveadjustment"]
+    assert not {"ROBUST", "DEM_CORRECTION", "DEM_CLUSTER"} & names["planaradjustment"]
+    assert not {"DEM_CLUSTER"} & (names["bundleadjustment"] | names["l1refinement"])
     assert "L1_BOUND_PLANE" in names["l1refinement"]
+
+
+def test_the_dem_cluster_distance_reaches_the_adaptive_method(provider):
+    """DEM_CLUSTER (metres) defaults to the core's distance and is passed on."""
+    from qgis.core import QgsProcessingContext
+
+    from rpcblock.core.adaptive import AdaptiveSettings
+    alg = [a for a in provider.algorithms() if a.name() == "adaptiveadjustment"][0]
+    ctx = QgsProcessingContext()
+    default = alg.parameterDefinition("DEM_CLUSTER").defaultValue()
+    assert default == AdaptiveSettings().dem_cluster == 2000.0
+    assert alg.adaptive_settings({"DEM_CLUSTER": 750.0}, ctx).dem_cluster == 750.0
+    assert alg.adaptive_settings({}, ctx).dem_cluster == 2000.0
