@@ -450,9 +450,12 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
             datum=datum, dem_factor=factor)
         history += [dict(h, stage="declustered DEM") for h in clustered.history]
         timings["declustered_s"] = time.perf_counter() - t_dc
+        # A least-squares stage that did not converge is not hidden by the
+        # one after it.
+        status = clustered.status if final.converged else final.status
         final = replace(clustered, sigma_px=final.sigma_px, sigma_dem=final.sigma_dem,
                         sigmas=final.sigmas, components=final.components,
-                        dem_correction=final.dem_correction,
+                        dem_correction=final.dem_correction, status=status,
                         reason=final.reason + "; " + _cluster_note(factor, settings.dem_cluster)
                         + clustered.reason,
                         warnings=final.warnings + clustered.warnings)

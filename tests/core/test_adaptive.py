@@ -326,3 +326,15 @@ def test_dense_tie_points_do_not_pull_the_block_through_the_dem():
     assert independent[0] > 1.5 * no_dem[0], (independent, no_dem)
     assert got[0] <= 1.15 * no_dem[0], (got, no_dem)
     assert got[1] <= 1.05 * independent[1], (got, independent)
+
+
+def test_a_least_squares_stage_at_its_iteration_limit_is_not_hidden_by_the_declustered_one():
+    """Four iterations: the variance-component stage stops at its limit, the
+    declustered stage after it converges; the result is not converged."""
+    from rpcblock.core.simulate.block import large_block
+    sc = make_scenario(generate(large_block(3, 3000)), 8, "srtm_like")
+    r = adaptive_adjustment(sc.problem, sc.dem, AdaptiveSettings(max_iterations=4,
+                                                                 precision=False))
+    stages = [h["stage"] for h in r.history]
+    assert stages.count("least squares") == 4 and 0 < stages.count("declustered DEM") < 4
+    assert not r.converged and "iteration limit" in r.reason
