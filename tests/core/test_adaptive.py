@@ -91,8 +91,9 @@ def test_adaptive_is_as_good_as_the_best_method(blocks, preset, views, dem):
 
 #: The row where the L1 solution's heights (its image parameters, the points
 #: intersected by least squares) beat the adaptive method's by more than 5 %
-#: (3.05 against 3.24 m; README, "Every geometry, one default"): an open gap.
-#: Strict, so that closing it shows.
+#: (3.05 against 3.24 m; README, "Every geometry, one default"): the default
+#: DEM offset comes from the 8 GCP heights alone (-4.05 m, L1's -3.84 m);
+#: DEM_CORRECTION=1 gives 3.08 m. Strict, so that closing it shows.
 L1_HEIGHTS_BETTER = ("th1", "N+F", "srtm_like")
 
 
