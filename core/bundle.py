@@ -87,6 +87,21 @@ class Geometry:
 def point_geometry(problem: Problem, state: State) -> Geometry:
     """Intersection angles and normal-block conditions of every point."""
     P = problem.n_points
+    max_angle = max_intersection_angles(problem)
+    # Unweighted: the measurements of a point share one a-priori sigma (by
+    # its role), and a condition number does not change with a common scale.
+    lin = linearise(problem, state)
+    Npp = _accumulate(problem.obs_point, _outer_sum(lin.B, np.ones((problem.n_obs, 2)), lin.B), P)
+    ev = np.linalg.eigvalsh(Npp)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cond = np.where(ev[:, 0] > 0, ev[:, 2] / ev[:, 0], np.inf)
+    return Geometry(max_angle=max_angle, condition=cond)
+
+
+def max_intersection_angles(problem: Problem) -> np.ndarray:
+    """The largest intersection angle (degrees) between the lines of sight of
+    every point's measurements, shape (P,); 0 for a point in one image."""
+    P = problem.n_points
     d = np.full((problem.n_obs, 3), np.nan)
     for j, rpc in enumerate(problem.rpcs):
         sel = np.nonzero(problem.obs_image == j)[0]
@@ -107,14 +122,7 @@ def point_geometry(problem: Problem, state: State) -> Geometry:
     ang = np.degrees(dm.arccos(cos_far))
     max_angle = np.zeros(P)
     np.maximum.at(max_angle, problem.obs_point, np.where(np.isfinite(ang), ang, 0.0))
-    # Unweighted: the measurements of a point share one a-priori sigma (by
-    # its role), and a condition number does not change with a common scale.
-    lin = linearise(problem, state)
-    Npp = _accumulate(problem.obs_point, _outer_sum(lin.B, np.ones((problem.n_obs, 2)), lin.B), P)
-    ev = np.linalg.eigvalsh(Npp)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cond = np.where(ev[:, 0] > 0, ev[:, 2] / ev[:, 0], np.inf)
-    return Geometry(max_angle=max_angle, condition=cond)
+    return max_angle
 
 
 def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = BundleSettings(),

@@ -26,6 +26,10 @@ from .lsq import (FREE_NETWORK_NOTE, AdjustmentResult, LsqSettings, PointModel, 
 #: The planar adjustment's settings are the kernel's.
 PlanarSettings = LsqSettings
 
+#: Degrees: tie and check points seen under larger intersection angles see
+#: their heights; when most are, the block is not one for this method.
+CONVERGENT_ANGLE = 10.0
+
 __all__ = ["PlanarSettings", "planar_adjustment", "initial_state"]
 
 
@@ -52,5 +56,27 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: LsqSettings = LsqSet
     models = np.full(problem.n_points, PointModel.ON_DEM)
     datum = vendor_reference(problem, dem, models, state, settings)
     notes = (FREE_NETWORK_NOTE,) if datum is not None else ()
+    notes += _convergence_note(problem)
     return iterate(problem, dem, models, settings, state, "planar", progress, exclude,
                    warnings=notes, datum=datum)
+
+
+def _convergence_note(problem: Problem):
+    """A warning when most multi-image tie and check points are seen under
+    intersection angles above CONVERGENT_ANGLE: their rays see heights that
+    this method takes from the DEM as exact, and with many tie points the
+    DEM's errors then pull the block off its GCPs (README, Known limits)."""
+    from .block import Role
+    from .bundle import max_intersection_angles
+    seen = (problem.role != Role.CONTROL) & (problem.images_of_point() >= 2)
+    if not seen.any():
+        return ()
+    angles = max_intersection_angles(problem)[seen]
+    wide = int(np.sum(angles > CONVERGENT_ANGLE))
+    if wide <= 0.5 * angles.size:
+        return ()
+    return (f"{wide} of {angles.size} tie and check points are seen under intersection angles "
+            f"above {CONVERGENT_ANGLE:g} degrees (median {float(np.median(angles)):.1f}): the "
+            "planar adjustment takes their heights from the DEM as exact, and the more tie "
+            "points there are, the more the DEM's errors pull the block off its GCPs. The "
+            "adaptive method (METHOD 3) weighs rays and DEM for such blocks.",)

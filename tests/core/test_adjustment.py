@@ -258,3 +258,23 @@ def test_problem_inputs_are_checked(th1):
         build_problem(th1.rpcs, m, {"NOPE": (116.0, 38.0, 10.0)})
     with pytest.raises(MeasurementError, match="both a GCP and a check point"):
         build_problem(th1.rpcs, m, {"G001": (1, 2, 3)}, {"G001": (1, 2, 3)})
+
+
+def test_the_planar_adjustment_warns_on_a_convergent_block(th1):
+    """Nadir only (angles of 0.005 and 2.7 degrees): no warning; nadir and
+    forward (about 25 degrees): a warning that names the angles and the
+    adaptive method."""
+    nadir = planar_adjustment(*_scenario(subset(th1, cameras=("NAD",))))
+    stereo = planar_adjustment(*_scenario(subset(th1, cameras=("NAD", "FWD"))))
+    assert not any("intersection angles above" in w for w in nadir.warnings)
+    note = [w for w in stereo.warnings if "intersection angles above" in w]
+    assert len(note) == 1 and "adaptive method" in note[0], note
+    import re
+    wide, seen, median = re.search(r"(\d+) of (\d+) tie and check points.*median ([\d.]+)",
+                                   note[0]).groups()
+    assert wide == seen and 20.0 < float(median) < 35.0, note
+
+
+def _scenario(block):
+    sc = make_scenario(block, 8, "srtm_like")
+    return sc.problem, sc.dem
