@@ -31,7 +31,7 @@ Steps:
    GCPs, and the linear bias terms give their group's sigma, each weighted
    square divided by its group's redundancy, to a fixed point.
 4. With those sigmas held, least squares once more in which the DEM heights
-   of points closer than ``dem_cluster`` (1 km) weigh together like one
+   of points closer than ``dem_cluster`` (2 km) weigh together like one
    (:func:`lsq.dem_declustering`): a DEM's error is correlated over such
    distances, and thousands of matched tie points would otherwise count its
    error thousands of times in the image parameters (on a triplet with
@@ -375,13 +375,14 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
 
     def stage(prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None,
-              max_iterations=settings.max_iterations, dem_factor=None):
+              max_iterations=settings.max_iterations, dem_factor=None, hold_correction=False):
         ls = LsqSettings(max_iterations=max_iterations,
                          tol_plane=settings.tol_plane * tol, tol_height=settings.tol_height * tol,
                          tol_bias=settings.tol_bias * tol, huber_k=huber_k, precision=precision)
         cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
         return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, reweigh=reweigh,
-                       dem_correction=model, datum=datum, dem_factor=dem_factor)
+                       dem_correction=None if hold_correction else model, datum=datum,
+                       dem_factor=dem_factor)
 
     datum = vendor_reference(problem, work_dem, models, state, LsqSettings(
         max_iterations=settings.max_iterations, tol_plane=settings.tol_plane,
@@ -442,12 +443,8 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
             # A jointly estimated DEM correction is held: the declustered
             # weights are for the image parameters.
             work_dem = model.corrected(dem, final.state.dem_bias)
-        clustered = iterate(held, work_dem, models, LsqSettings(
-            max_iterations=settings.max_iterations, tol_plane=settings.tol_plane,
-            tol_height=settings.tol_height, tol_bias=settings.tol_bias, huber_k=None,
-            precision=settings.precision), final.state, "adaptive",
-            None if progress is None else (lambda f: progress(last + (1.0 - last) * f)), excl,
-            datum=datum, dem_factor=factor)
+        clustered = stage(held, None, final.state, excl, settings.precision, last, 1.0,
+                          dem_factor=factor, hold_correction=True)
         history += [dict(h, stage="declustered DEM") for h in clustered.history]
         timings["declustered_s"] = time.perf_counter() - t_dc
         # A least-squares stage that did not converge is not hidden by the

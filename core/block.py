@@ -176,13 +176,19 @@ class Problem:
         surveyed = self.role[self.obs_point] != Role.TIE
         return np.where(surveyed, self.sigmas.image_gcp, self.sigmas.image_tp)
 
-    def normalised_image_coords(self, sample=None, line=None):
+    def measurement_frames(self):
+        """The bias frame (:func:`bias_frame`: s_c, s_h, l_c, l_h in pixels)
+        of every measurement's image, shape (M, 4)."""
+        return np.array([bias_frame(r) for r in self.rpcs])[self.obs_image]
+
+    def normalised_image_coords(self, sample=None, line=None, frames=None):
         """(s - s_c) / s_h and (l - l_c) / l_h in the image's bias frame
         (:func:`bias_frame`), shape (M,) each, of ``sample, line`` (M,)
         (pixels, RPC convention; one per measurement), by default the
         measured coordinates. The bias correction itself is evaluated at the
-        points' projections (:func:`linearise`)."""
-        frames = np.array([bias_frame(r) for r in self.rpcs])[self.obs_image]
+        points' projections (:func:`linearise`). ``frames``: those of
+        :meth:`measurement_frames`, when the caller has them."""
+        frames = self.measurement_frames() if frames is None else frames
         sample = self.sample if sample is None else sample
         line = self.line if line is None else line
         return (sample - frames[:, 0]) / frames[:, 1], (line - frames[:, 2]) / frames[:, 3]
@@ -353,7 +359,8 @@ def linearise(problem: Problem, state: State, jacobians: bool = True) -> Lineari
         else:
             s, l = rpc.project(state.lon[p], state.lat[p], state.h[p])
         proj[sel, 0], proj[sel, 1] = s, l
-    sn, ln = problem.normalised_image_coords(proj[:, 0], proj[:, 1])
+    frames = problem.measurement_frames()
+    sn, ln = problem.normalised_image_coords(proj[:, 0], proj[:, 1], frames)
     b = state.bias[problem.obs_image]
     r = np.empty((m, 2))
     r[:, 0] = problem.sample - proj[:, 0] - (b[:, 0] + b[:, 1] * sn + b[:, 2] * ln)
@@ -362,7 +369,6 @@ def linearise(problem: Problem, state: State, jacobians: bool = True) -> Lineari
     if jacobians:
         # The correction moves with the projection: d(model)/d(point) is
         # (I + G) times the RPC's partials, G = d(correction)/d(s, l).
-        frames = np.array([bias_frame(rpc) for rpc in problem.rpcs])[problem.obs_image]
         g = np.empty((m, 2, 2))
         g[:, 0, 0] = 1.0 + b[:, 1] / frames[:, 1]
         g[:, 0, 1] = b[:, 2] / frames[:, 3]

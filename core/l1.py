@@ -362,9 +362,10 @@ def _intersect_points(problem, dem, state, frame, n_dem, exclude, settings):
     (:func:`lsq.intersect_points`): its image measurements (pixels) except
     those left out and those L1 flagged (standardised residual above
     L1_FLAG_K), its height h = DEM(lon, lat) + correction (metres above the
-    ellipsoid, sigma_DEM) and, for a GCP, its survey. A tie point of two measurements, one of them
-    flagged, loses both. Returns the new state, the measurements left out
-    (M,) and the ambiguous ones among them (M,), boolean.
+    ellipsoid, sigma_DEM) and, for a GCP, its survey. A tie point of two
+    measurements, one of them flagged, loses both. Returns the new state,
+    the measurements left out (M,) and the ambiguous ones among them (M,),
+    boolean.
     """
     given = np.zeros(problem.n_obs, bool) if exclude is None else exclude
     flags = (standardised(problem, linearise(problem, state, jacobians=False).r)[0]

@@ -18,7 +18,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .block import Problem, State
+from .block import Problem, Role, State
+from .bundle import max_intersection_angles
 from .dem import Dem
 from .lsq import (FREE_NETWORK_NOTE, AdjustmentResult, LsqSettings, PointModel, free_network,
                   initial_state, iterate, vendor_reference)
@@ -66,8 +67,6 @@ def _convergence_note(problem: Problem):
     intersection angles above CONVERGENT_ANGLE: their rays see heights that
     this method takes from the DEM as exact, and with many tie points the
     DEM's errors then pull the block off its GCPs (README, Known limits)."""
-    from .block import Role
-    from .bundle import max_intersection_angles
     seen = (problem.role != Role.CONTROL) & (problem.images_of_point() >= 2)
     if not seen.any():
         return ()
