@@ -143,7 +143,7 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
         p = QgsProcessingParameterNumber(
             self.DEM_CLUSTER, self.tr("Adaptive: distance over which the DEM's errors are "
                                       "correlated (m)"),
-            type=NUMBER_DOUBLE, minValue=0.0, defaultValue=2000.0)
+            type=NUMBER_DOUBLE, minValue=0.0, defaultValue=AdaptiveSettings.dem_cluster)
         p.setHelp(self.tr("The DEM heights of points closer than this weigh together like one "
                           "in the image parameters (each point still takes its own DEM height "
                           "at full weight): thousands of matched tie points would otherwise "

@@ -10,6 +10,7 @@ also run from its dialog, as a user clicks Run, and the report says whether the
 desktop kept answering meanwhile (the longest pause of a 50 ms timer).
 """
 
+import glob
 import json
 import os
 import traceback
@@ -71,6 +72,15 @@ def _check():
         _after_model(report)
 
 
+def _block_inputs(block):
+    """The images, GCPs, check points and DEM of a block folder simulateblock
+    wrote, as geoposition's (and the model's) parameters."""
+    return {"IMAGES": sorted(glob.glob(os.path.join(block, "images", "*.vrt"))),
+            "GCPS": os.path.join(block, "gcps.gpkg"),
+            "CHECKPOINTS": os.path.join(block, "checkpoints.gpkg"),
+            "DEM": os.path.join(block, "dems", "srtm_like.tif")}
+
+
 def _run_failing(block, report, then):
     """geoposition from its dialog with a report asked for and a
     measurement table that names no image of the block: the run fails
@@ -79,7 +89,6 @@ def _run_failing(block, report, then):
     hasHtmlOutputs() is true, when it has no layers to load (with layers it
     says they were not generated and stops there): the output layers'
     "Open output file" boxes are unticked, as a user does who writes files."""
-    import glob
     import tempfile
     import time
 
@@ -95,14 +104,11 @@ def _run_failing(block, report, then):
         f.write("\n".join([rows[0]] + [",".join("IMG_NOT_IN_BLOCK" if k == col else v
                                                  for k, v in enumerate(r.split(",")))
                                         for r in rows[1:]]) + "\n")
-    params = {"IMAGES": sorted(glob.glob(os.path.join(block, "images", "*.vrt"))),
-              "MEASUREMENTS": table, "GCPS": os.path.join(block, "gcps.gpkg"),
-              "CHECKPOINTS": os.path.join(block, "checkpoints.gpkg"),
-              "DEM": os.path.join(block, "dems", "srtm_like.tif"),
+    params = dict(_block_inputs(block), MEASUREMENTS=table, **{
               "OUTPUT_POINTS": os.path.join(work, "points.gpkg"),
               "OUTPUT_IMAGES": os.path.join(work, "images.csv"),
               "OUTPUT_RESIDUALS": os.path.join(work, "residuals.csv"),
-              "OUTPUT_REPORT": os.path.join(work, "report.html")}
+              "OUTPUT_REPORT": os.path.join(work, "report.html")})
     entry = report["failed_run"] = {}
     try:
         dialog = processing.createAlgorithmDialog("rpcblock:geoposition", params)
@@ -155,7 +161,6 @@ def _run_model(block, report, then):
     simulated block, the run started as the Run button starts it. A timer
     ticking every 50 ms on the desktop's event loop measures how long the
     desktop stopped answering during the run."""
-    import glob
     import time
 
     import processing
@@ -163,19 +168,15 @@ def _run_model(block, report, then):
 
     out = os.path.join(OUT, "model_run")
     os.makedirs(out, exist_ok=True)
-    params = {
-        "IMAGES": sorted(glob.glob(os.path.join(block, "images", "*.vrt"))),
-        "MEASUREMENTS": os.path.join(block, "measurements.csv"),
-        "GCPS": os.path.join(block, "gcps.gpkg"),
-        "CHECKPOINTS": os.path.join(block, "checkpoints.gpkg"),
-        "DEM": os.path.join(block, "dems", "srtm_like.tif"), "DEM_VERTICAL": 0,
+    params = dict(_block_inputs(block), **{
+        "MEASUREMENTS": os.path.join(block, "measurements.csv"), "DEM_VERTICAL": 0,
         "DEM_SIGMA": 4.5, "METHOD": 1, "RESOLUTION": 40,
         "geoposition:ADJUSTED_POINTS": os.path.join(out, "points.gpkg"),
         "geoposition:IMAGE_PARAMETERS": os.path.join(out, "images.csv"),
         "geoposition:RESIDUALS": os.path.join(out, "residuals.csv"),
         "geoposition:REPORT": os.path.join(out, "report.html"),
         "exportrpc:REFINED_RPC_FOLDER": os.path.join(out, "rpc"),
-        "orthorectify:ORTHOIMAGE_FOLDER": os.path.join(out, "ortho")}
+        "orthorectify:ORTHOIMAGE_FOLDER": os.path.join(out, "ortho")})
     entry = report["model_run"] = {"layers_before": len(QgsProject.instance().mapLayers())}
     ticks = {"last": time.monotonic(), "max_gap_s": 0.0}
 
