@@ -34,10 +34,9 @@ Steps:
    of points closer than ``dem_cluster`` (2 km) weigh together like one
    (:func:`lsq.dem_declustering`): a DEM's error is correlated over such
    distances, and thousands of matched tie points would otherwise count its
-   error thousands of times in the image parameters (on a triplet with
-   10^5 tie points and 8 GCPs the check points ended 22 m off, 2.3 m with
-   this). Every point is then intersected with the image parameters held and
-   its own DEM height at full weight.
+   error thousands of times in the image parameters (figures in the README).
+   Every point is then intersected with the image parameters held and its
+   own DEM height at full weight.
 """
 
 from __future__ import annotations
