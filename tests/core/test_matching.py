@@ -52,11 +52,16 @@ def _score_tracks(imp, ground_of, pixel_of):
 def score(block, imp):
     """_score_tracks against the simulator's true cameras and terrain."""
     cams = {im.image_id: im.true_camera for im in block.images}
+    return _score_tracks(imp, lambda i, s, l: _true_ground(block, cams[i], s, l),
+                         lambda i, g: cams[i].ground_to_image(*g))
 
-    def ground_of(i, s, l):
-        lon, lat = trace_on_terrain(cams[i], block.terrain, np.array([s]), np.array([l]))
-        return lon, lat, block.terrain.height(lon, lat)
-    return _score_tracks(imp, ground_of, lambda i, g: cams[i].ground_to_image(*g))
+
+def _true_ground(block, camera, s, l):
+    """The ground point (lon, lat degrees, h metres above the ellipsoid, as
+    1-element arrays) seen at pixel (s, l) by ``camera``: its ray traced onto
+    the simulator's true terrain."""
+    lon, lat = trace_on_terrain(camera, block.terrain, np.array([s]), np.array([l]))
+    return lon, lat, block.terrain.height(lon, lat)
 
 
 def _check(block, paths, dem, points):
@@ -129,22 +134,42 @@ def test_rendered_blocks_of_both_presets(tmp_path, preset):
     assert len(imp.track_lengths) > 4
 
 
+def simulated_at(block, imp, seed=11):
+    """The simulator's own tie-point measurements at the matched tracks: each
+    track's ground point from its first measurement (true camera and
+    terrain), projected by the true camera of every image the track is
+    matched in, plus the simulator's tie-point noise (``image_sigma_tp``,
+    pixels, seeded). Returns (sample, line) beside ``imp``'s rows."""
+    cams = {im.image_id: im.true_camera for im in block.images}
+    ground = {}
+    s_true, l_true = np.empty(imp.sample.size), np.empty(imp.sample.size)
+    for k, (p, i, s, l) in enumerate(zip(imp.point_id.tolist(), imp.image_id.tolist(),
+                                         imp.sample, imp.line)):
+        if p not in ground:
+            ground[p] = _true_ground(block, cams[i], s, l)
+        ts, tl = cams[i].ground_to_image(*ground[p])
+        s_true[k], l_true[k] = ts[0], tl[0]
+    rng = np.random.default_rng(seed)
+    sigma = block.spec.image_sigma_tp
+    return (s_true + rng.normal(0, sigma, s_true.size),
+            l_true + rng.normal(0, sigma, l_true.size))
+
+
 @pytest.mark.slow
 def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_ones(tmp_path):
-    """The baseline is the same block adjusted with the simulator's own tie
-    points (0.3 px noise, 32 points); matched tie points replace them, the
-    GCP and check-point measurements stay, and both runs take geoposition's
-    default path (adaptive method, the bias model supported by the GCPs).
+    """Matched tie points replace the simulator's own; the GCP and
+    check-point measurements stay, and every run takes geoposition's default
+    path (adaptive method, the bias model supported by the GCPs). Two
+    baselines, both the simulator's own tie points (0.3 px noise):
 
-    - At the simulator's count (32 matched tracks, drawn five times), the
-      median check-point RMS is within 5 % of the baseline in plane and in
-      height with 2, 4 and 8 GCPs (measured: plane +1.1/-0.3/+1.0 %, height
-      -8.0/-2.0/+0.7 %).
-    - All about 1,800 tracks: plane within 5 %. Heights: with the DEM
-      heights taken as independent observations they were worse by 19 % and
-      11 % with 4 and 8 GCPs (thinning the tracks restored them); the
-      adaptive method now declusters them (``AdaptiveSettings.dem_cluster``),
-      and the bound below is what it reaches with 4 GCPs."""
+    - its 32 points: 32 matched tracks, drawn five times, must give a median
+      check-point RMS within 5 % of it in plane and in height (2, 4 and 8
+      GCPs);
+    - the same points as the matched tracks (about 1,800): the simulator's
+      measurements of each matched track's true ground point. All matched
+      tracks must come within 5 % of it in plane and height, with 0, 2, 4
+      and 8 GCPs. Against the 32-point baseline the dense sets differ by
+      density, not by matching, and both differ alike (printed)."""
     from rpcblock.core.accuracy import check_accuracy
     from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
     from rpcblock.core.block import build_problem, supported_bias_model
@@ -155,13 +180,14 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
     imp, _, _ = match_block(models, paths, dem, MatchSettings(points_per_pair=100))
     m = block.measurements
     tracks = np.unique(imp.point_id)
+    sim_sample, sim_line = simulated_at(block, imp)
 
     def rms(problem, sc):
         r = adaptive_adjustment(problem, sc.dem, AdaptiveSettings(precision=False))
         assert r.converged
         return check_accuracy(problem, r.state)
 
-    for n_gcp, height_factor in ((2, 1.05), (4, 1.10), (8, 1.05)):
+    for n_gcp in (0, 2, 4, 8):
         sc = make_scenario(block, n_gcp, "srtm_like")
         base = sc.problem
         model, _ = supported_bias_model(base.bias_model, n_gcp)
@@ -170,13 +196,13 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
         survey = {p: tuple(base.survey[k]) for k, p in enumerate(base.point_ids.tolist())}
         roles = dict(zip(base.point_ids.tolist(), base.role.tolist()))
 
-        def with_matched(keep):
+        def with_tracks(keep, sample=imp.sample, line=imp.line):
             sel = np.isin(imp.point_id, keep)
             n = int(surveyed.sum()) + int(sel.sum())
             meas = Measurements(point_id=np.r_[m.point_id[surveyed], imp.point_id[sel]],
                                 image_id=np.r_[m.image_id[surveyed], imp.image_id[sel]],
-                                sample=np.r_[m.sample[surveyed], imp.sample[sel]],
-                                line=np.r_[m.line[surveyed], imp.line[sel]],
+                                sample=np.r_[m.sample[surveyed], sample[sel]],
+                                line=np.r_[m.line[surveyed], line[sel]],
                                 row=np.arange(1, n + 1))
             return build_problem({i: models[i] for i in base.image_ids}, meas,
                                  {p: v for p, v in survey.items() if roles[p] == 0},
@@ -184,23 +210,30 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
                                  model, base.sigmas)
         ref = rms(base, sc)
         assert ref.n >= 18
-        n_sim = int(np.sum(base.role == 2))
-        draws = [rms(with_matched(np.random.default_rng(seed).choice(tracks, n_sim,
-                                                                     replace=False)), sc)
-                 for seed in range(5)]
-        assert all(d.n == ref.n for d in draws)
-        plane = np.median([d.rms_plane for d in draws]) / ref.rms_plane
-        height = np.median([d.rms_z for d in draws]) / ref.rms_z
-        assert plane <= 1.05 and height <= 1.05, (n_gcp, plane, height)
-        full = with_matched(tracks)
+        if n_gcp:
+            n_sim = int(np.sum(base.role == 2))
+            draws = [rms(with_tracks(np.random.default_rng(seed).choice(tracks, n_sim,
+                                                                         replace=False)), sc)
+                     for seed in range(5)]
+            assert all(d.n == ref.n for d in draws)
+            plane = np.median([d.rms_plane for d in draws]) / ref.rms_plane
+            height = np.median([d.rms_z for d in draws]) / ref.rms_z
+            assert plane <= 1.05 and height <= 1.05, (n_gcp, plane, height)
+        full = with_tracks(tracks)
         assert full.n_points > 10 * base.n_points
         acc = rms(full, sc)
-        print(f"{n_gcp} GCPs: 32 matched (median of 5) {plane - 1:+.1%} / {height - 1:+.1%}, "
-              f"all {full.n_points} points {acc.rms_plane / ref.rms_plane - 1:+.1%} / "
-              f"{acc.rms_z / ref.rms_z - 1:+.1%} (plane / height against the simulated)")
-        assert acc.n == ref.n
-        assert acc.rms_plane <= 1.05 * ref.rms_plane, (n_gcp, ref.rms_plane, acc.rms_plane)
-        assert acc.rms_z <= height_factor * ref.rms_z, (n_gcp, ref.rms_z, acc.rms_z)
+        dense = rms(with_tracks(tracks, sim_sample, sim_line), sc)
+        print(f"{n_gcp} GCPs: all {full.n_points} points, matched against simulated at the "
+              f"same tracks {acc.rms_plane / dense.rms_plane - 1:+.1%} / "
+              f"{acc.rms_z / dense.rms_z - 1:+.1%} (plane / height); against the simulator's "
+              f"{int(np.sum(base.role == 2))} matched {acc.rms_plane / ref.rms_plane - 1:+.1%} / "
+              f"{acc.rms_z / ref.rms_z - 1:+.1%}, simulated "
+              f"{dense.rms_plane / ref.rms_plane - 1:+.1%} / {dense.rms_z / ref.rms_z - 1:+.1%}"
+              + (f"; 32 matched (median of 5) {plane - 1:+.1%} / {height - 1:+.1%}"
+                 if n_gcp else ""))
+        assert acc.n == dense.n == ref.n
+        assert acc.rms_plane <= 1.05 * dense.rms_plane, (n_gcp, dense.rms_plane, acc.rms_plane)
+        assert acc.rms_z <= 1.05 * dense.rms_z, (n_gcp, dense.rms_z, acc.rms_z)
 
 
 def score_with_truth_files(paths_truth, imp):
@@ -229,3 +262,39 @@ def test_the_pixel_truth_files_score_matches_as_the_cameras_do(stereo_pair):
     assert by_camera.size > 20
     assert np.max(np.abs(by_file - by_camera)) < 0.02, np.max(np.abs(by_file - by_camera))
     assert correct_file == correct
+
+
+def test_the_correlation_refines_a_match_to_a_twentieth_of_a_pixel(tmp_path):
+    """_refine on a smooth random texture and a copy of it shifted by a
+    known sub-pixel amount (bicubic resampling of a band-limited texture,
+    exact to about 0.01 px): started up to 2 px off, twelve refined
+    positions are within 0.05 px of the truth RMS and 0.1 px each (measured
+    0.03 / 0.06 px). The correlation peak alone (integer steps from the
+    start) leaves up to half a pixel."""
+    from osgeo import gdal
+    from scipy.ndimage import gaussian_filter, map_coordinates
+
+    from rpcblock.core.matching import ImagePixels, _cv2, _refine
+    rng = np.random.default_rng(3)
+    size = 200
+    texture = gaussian_filter(rng.normal(0, 1, (size, size)), 2.0)
+    texture = 40 + 170 * (texture - texture.min()) / np.ptp(texture)
+    shift = np.array([0.37, -0.23])           # B(x, y) = A(x + 0.37, y - 0.23)
+    y, x = np.mgrid[0:size, 0:size].astype(float)
+    shifted = map_coordinates(texture, [y + shift[1], x + shift[0]], order=3, mode="reflect")
+    paths = []
+    for name, a in (("a", texture), ("b", shifted)):
+        p = str(tmp_path / f"{name}.tif")
+        ds = gdal.GetDriverByName("GTiff").Create(p, size, size, 1, gdal.GDT_Float32)
+        ds.GetRasterBand(1).WriteArray(a)
+        ds = None
+        paths.append(p)
+    pa, pb = ImagePixels(paths[0]), ImagePixels(paths[1])
+    pb.lo, pb.span = pa.lo, pa.span           # one stretch for both: same radiometry
+    errors = []
+    for sa, la in rng.integers(40, size - 40, (12, 2)).tolist():
+        start = np.array([sa, la]) - shift + rng.uniform(-2, 2, 2)
+        out = _refine(_cv2(), pa, pb, sa, la, start[0], start[1], np.eye(2), 10)
+        assert out is not None
+        errors.append(np.hypot(out[0] - (sa - shift[0]), out[1] - (la - shift[1])))
+    assert np.sqrt(np.mean(np.square(errors))) < 0.05 and max(errors) < 0.1, errors
