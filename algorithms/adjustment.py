@@ -20,7 +20,8 @@ from ..core.lsq import Status, height_source
 from .base import RpcBlockAlgorithm
 from .compat import (FIELD_ANY, FLAG_ADVANCED, NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_VECTOR_POINT,
                      WKB_NOGEOMETRY, WKB_POINTZ)
-from .layers import id_text, find_field, make_fields, point_feature, read_dem, wgs84
+from .layers import (BatchWriter, id_text, find_field, make_fields, point_feature, read_dem,
+                     wgs84)
 
 ROLE_NAMES = {Role.CONTROL: "control", Role.CHECK: "check", Role.TIE: "tie"}
 BIAS_MODELS = [BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE]
@@ -354,27 +355,28 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         one_view = set(intake.one_view_checks) if intake is not None else set()
         source = height_source(problem, result)
         share = result.dem_share
-        batch = []
         role_of = [ROLE_NAMES[Role(v)] for v in problem.role.tolist()]
-        for k, pid in enumerate(problem.point_ids.tolist()):
-            c = chk_index.get(pid)
-            vals = [pid, role_of[k], float(state.lon[k]),
-                    float(state.lat[k]), float(state.h[k]), int(n_img[k]), float(prms[k])]
-            vals += [float(sig[k, i]) if sig is not None else None for i in range(3)]
-            vals += [float(acc.dx[c]), float(acc.dy[c]), float(acc.dh[c])] if c is not None \
-                else [None, None, None]
-            vals += [source[k], float(share[k]) if share is not None else None,
-                     ONE_VIEW_ON_DEM if pid in one_view else ADJUSTED]
-            batch.append(point_feature(fields, state.lon[k], state.lat[k], state.h[k], vals))
-            if len(batch) == BATCH:
-                sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
-                batch = []
-                self.stop_if_cancelled(feedback, "writing the adjusted points")
-        sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
-        for pid, role, xyz, status in self.left_out_points():
-            vals = [pid, role] + [float(v) if np.isfinite(v) else None for v in xyz] + [0] \
-                + [None] * 9 + [status]
-            sink.addFeature(point_feature(fields, *xyz, vals), QgsFeatureSink.Flag.FastInsert)
+        lon, lat, h = state.lon.tolist(), state.lat.tolist(), state.h.tolist()
+        none3 = [None, None, None]
+        sig_rows = sig[:, :3].tolist() if sig is not None else None
+        share_of = share.tolist() if share is not None else None
+        with BatchWriter(sink, self.tr("the adjusted points"), fields) as writer:
+            for k, (pid, n_k, rms_k) in enumerate(zip(problem.point_ids.tolist(), n_img.tolist(),
+                                                      prms.tolist())):
+                c = chk_index.get(pid)
+                vals = [pid, role_of[k], lon[k], lat[k], h[k], n_k, rms_k]
+                vals += sig_rows[k] if sig_rows is not None else none3
+                vals += [float(acc.dx[c]), float(acc.dy[c]), float(acc.dh[c])] \
+                    if c is not None else none3
+                vals += [source[k], share_of[k] if share_of is not None else None,
+                         ONE_VIEW_ON_DEM if pid in one_view else ADJUSTED]
+                if writer.add(point_feature(fields, lon[k], lat[k], h[k], vals,
+                                            writer.feature())):
+                    self.stop_if_cancelled(feedback, "writing the adjusted points")
+            for pid, role, xyz, status in self.left_out_points():
+                vals = [pid, role] + [float(v) if np.isfinite(v) else None for v in xyz] + [0] \
+                    + [None] * 9 + [status]
+                writer.add(point_feature(fields, *xyz, vals, writer.feature()))
         out = {self.OUTPUT_POINTS: dest_points}
         # A sink's file is complete only once the sink is released: release
         # each one before the next output (a GeoPackage otherwise stays
@@ -408,39 +410,36 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             r = result.residuals
             named, amb = result.named(), result.unresolved()
             row_status = intake.row_status() if intake is not None else {}
-            # Whole columns converted at once, features added in batches:
-            # this table has one row per measurement (10^6 on large blocks).
-            role_of = [ROLE_NAMES[Role(v)] for v in problem.role.tolist()]
-            image_of = list(problem.image_ids)
-            pids = problem.point_ids.tolist()
-            columns = zip(problem.obs_point.tolist(), problem.obs_image.tolist(),
-                          problem.sample.tolist(), problem.line.tolist(), r[:, 0].tolist(),
-                          r[:, 1].tolist(), result.std_residual.tolist(),
-                          named.astype(int).tolist(), amb.astype(int).tolist(),
-                          problem.obs_row.tolist())
-            batch = []
-            for p, j, smp, lin, vs, vl, sr, nm, am, row in columns:
-                f = QgsFeature(fields)
-                f.setAttributes([pids[p], image_of[j], role_of[p], smp, lin, vs, vl, sr, nm, am,
-                                 row_status.get(row, USED)])
-                batch.append(f)
-                if len(batch) == BATCH:
-                    sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
-                    batch = []
-                    self.stop_if_cancelled(feedback, "writing the residuals")
-            sink.addFeatures(batch, QgsFeatureSink.Flag.FastInsert)
-            if intake is not None:
-                roles = {p: "control" for p in intake.control}
-                roles.update({p: "check" for p in intake.check})
-                roles.update({p: v[0] for p, v in intake.ignored_points.items()})
-                src = intake.source
-                for k in np.nonzero(~np.isin(intake.status, list(KEPT)))[0]:
-                    f = QgsFeature(fields)
-                    pid = str(src.point_id[k])
-                    f.setAttributes([pid, str(src.image_id[k]), roles.get(pid, "tie"),
-                                     float(src.sample[k]), float(src.line[k]), None, None, None,
-                                     None, None, str(intake.status[k])])
-                    sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+            # One row per measurement (10^6 on large blocks): whole columns
+            # gathered by numpy, the rows zipped in C.
+            role_of = np.array([ROLE_NAMES[Role(v)] for v in problem.role.tolist()],
+                               dtype=object)
+            pids = np.asarray(problem.point_ids, dtype=object)
+            images = np.asarray(problem.image_ids, dtype=object)
+            status = [row_status.get(row, USED) for row in problem.obs_row.tolist()]
+            rows = zip(pids[problem.obs_point].tolist(), images[problem.obs_image].tolist(),
+                       role_of[problem.obs_point].tolist(), problem.sample.tolist(),
+                       problem.line.tolist(), r[:, 0].tolist(), r[:, 1].tolist(),
+                       result.std_residual.tolist(), named.astype(int).tolist(),
+                       amb.astype(int).tolist(), status)
+            with BatchWriter(sink, self.tr("the residuals"), fields) as writer:
+                for row in rows:
+                    f = writer.feature()
+                    f.setAttributes(list(row))
+                    if writer.add(f):
+                        self.stop_if_cancelled(feedback, "writing the residuals")
+                if intake is not None:
+                    roles = {p: "control" for p in intake.control}
+                    roles.update({p: "check" for p in intake.check})
+                    roles.update({p: v[0] for p, v in intake.ignored_points.items()})
+                    src = intake.source
+                    for k in np.nonzero(~np.isin(intake.status, list(KEPT)))[0]:
+                        f = writer.feature()
+                        pid = str(src.point_id[k])
+                        f.setAttributes([pid, str(src.image_id[k]), roles.get(pid, "tie"),
+                                         float(src.sample[k]), float(src.line[k]), None, None,
+                                         None, None, None, str(intake.status[k])])
+                        writer.add(f)
             out[self.OUTPUT_RESIDUALS] = dest
             del sink
         for i in np.nonzero(result.named())[0][:50]:
@@ -521,9 +520,6 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                     "SIGMA_DEM_M": result.sigma_dem})
         return out
 
-
-#: Features handed to a sink at once.
-BATCH = 20_000
 
 
 def problem_sigma_dem(alg, parameters, context):

@@ -1,6 +1,8 @@
 """Translation between QGIS layers and the core's arrays and dataclasses."""
 
 import os
+import queue
+import threading
 
 import numpy as np
 from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature,
@@ -210,11 +212,15 @@ def make_fields(spec):
     return fields
 
 
-def point_feature(fields, lon, lat, h, attributes):
-    """A PointZ feature in EPSG:4326 (Z in metres above the WGS84 ellipsoid)."""
-    f = QgsFeature(fields)
-    if all(v == v for v in (lon, lat, h)):  # skip NaN geometries
-        f.setGeometry(QgsGeometry(QgsPoint(float(lon), float(lat), float(h))))
+def point_feature(fields, lon, lat, h, attributes, feature=None):
+    """A PointZ feature in EPSG:4326 (Z in metres above the WGS84 ellipsoid),
+    without geometry where a coordinate is NaN; ``feature`` (with these
+    fields) is filled instead of a new one when given."""
+    f = QgsFeature(fields) if feature is None else feature
+    if lon == lon and lat == lat and h == h:
+        f.setGeometry(QgsPoint(float(lon), float(lat), float(h)))
+    else:
+        f.clearGeometry()
     f.setAttributes(attributes)
     return f
 
@@ -226,3 +232,90 @@ def wgs84():
 def transform_to_wgs84(crs, context):
     """A transform from ``crs`` to EPSG:4326 in the project's transform context."""
     return QgsCoordinateTransform(crs, wgs84(), context.transformContext())
+
+
+class BatchWriter:
+    """Adds features to one sink in batches from a worker thread, so that
+    building the next batch (Python) overlaps writing the last: QGIS's
+    bindings release the interpreter lock while a sink writes (OGR encodes
+    and stores the rows), which is most of a large table's time.
+
+    Use as a context manager; leaving it waits for the last batch and lets
+    go of the sink (the caller drops its own reference on leaving: a file
+    sink is complete only once every reference is gone). A batch the sink
+    refuses stops the output with an error naming it (``what``), raised
+    from ``add`` or on leaving; an error or a cancellation inside the block
+    drops the batches not yet written. Only this writer may touch the sink
+    until it is left."""
+
+    def __init__(self, sink, what, fields, size=20_000):
+        from qgis.core import QgsFeatureSink
+        self.sink, self.what, self.fields, self.size = sink, what, fields, size
+        self.batch = []
+        # Features the sink has written come back to be filled again: a
+        # sink copies what it is given, and making a feature costs about as
+        # much as setting its attributes.
+        self.written = queue.SimpleQueue()
+        self.spare = []
+        self.error = None
+        self.abort = False
+        self.fast = QgsFeatureSink.Flag.FastInsert
+        # Two batches in flight at most: memory stays bounded by the batch size.
+        self.queue = queue.Queue(maxsize=2)
+        self.thread = threading.Thread(target=self._run, name="rpcblock-writer", daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        while True:
+            batch = self.queue.get()
+            if batch is None:
+                self.sink = None
+                return
+            if self.error is None and not self.abort and \
+                    not self.sink.addFeatures(batch, self.fast):
+                self.error = self.sink.lastError() or "the sink refused the features"
+            self.written.put(batch)
+            batch = None
+
+    def feature(self):
+        """A feature with this sink's fields to fill (its attributes and
+        geometry set anew) and give to ``add``: a written one when there is
+        one, else a new one."""
+        if not self.spare:
+            try:
+                self.spare = self.written.get_nowait()
+            except queue.Empty:  # none written yet
+                return QgsFeature(self.fields)
+        return self.spare.pop()
+
+    def _raise_if_failed(self):
+        if self.error is not None:
+            raise QgsProcessingException(f"Writing {self.what} failed: {self.error}")
+
+    def add(self, feature):
+        """Queue one feature; returns True each time a full batch was handed
+        to the worker (a point to poll for cancellation)."""
+        self.batch.append(feature)
+        if len(self.batch) < self.size:
+            return False
+        self._raise_if_failed()
+        self.queue.put(self.batch)
+        self.batch = []
+        return True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            self.abort = True
+        elif self.batch:
+            self.queue.put(self.batch)
+        self.batch = []
+        self.spare = []
+        self.queue.put(None)
+        self.thread.join()
+        self.written = None
+        if exc_type is None:
+            self._raise_if_failed()
+        return False

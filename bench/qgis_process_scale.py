@@ -20,6 +20,7 @@ times read from the qgis_process log.
 """
 
 import argparse
+import csv
 import json
 import os
 import re
@@ -46,7 +47,8 @@ def _surveyed(path):
 
 
 def core_job(folder, method):
-    """The job without QGIS; returns (seconds, check-point RMS plane, RMS z)."""
+    """The job without QGIS; returns (seconds, check-point RMS plane, RMS z,
+    measurements, seconds per stage)."""
     from rpcblock.core.accuracy import check_accuracy
     from rpcblock.core.block import BiasModel, Sigmas, build_problem
     from rpcblock.core.dem import Dem, VerticalReference
@@ -57,27 +59,48 @@ def core_job(folder, method):
     from rpcblock.core.rpcformats import image_list
 
     t0 = time.perf_counter()
+    stages = {}
+    t = [t0]
+
+    def lap(name):
+        now = time.perf_counter()
+        stages[name] = round(now - t[0], 2)
+        t[0] = now
     paths, _ = image_list(os.path.join(folder, "images"))
     models = {m.image_id: m for m in (read_rpc(p) for p in paths)}
-    data = np.genfromtxt(os.path.join(folder, "measurements.csv"), delimiter=",", names=True,
-                         dtype=None, encoding="utf-8")
-    meas = Measurements.from_rows([str(v) for v in data["point_id"]],
-                                  [str(v) for v in data["image_id"]], data["sample"],
-                                  data["line"], allow_duplicates=True)
+    lap("reading the images")
+    # Read as the plugin reads a CSV path: Python's csv module, text cells
+    # (numpy's genfromtxt takes twice as long and would flatter the ratio).
+    pid, iid, smp, lin = [], [], [], []
+    with open(os.path.join(folder, "measurements.csv"), newline="", encoding="utf-8") as f:
+        rows = csv.reader(f)
+        header = next(rows)
+        a, b, c, d = (header.index(n) for n in ("point_id", "image_id", "sample", "line"))
+        for r in rows:
+            pid.append(r[a])
+            iid.append(r[b])
+            smp.append(r[c])
+            lin.append(r[d])
+    meas = Measurements.from_rows(pid, iid, smp, lin, allow_duplicates=True)
+    lap("reading the measurements")
     control = _surveyed(os.path.join(folder, "gcps.gpkg"))
     check = _surveyed(os.path.join(folder, "checkpoints.gpkg"))
     intake = admit(models, meas, control, check, False)
+    lap("intake")
     dem = Dem.open(os.path.join(folder, "dems", "srtm_like.tif"), VerticalReference.ELLIPSOID)
     # DEM_SIGMA=5 in the qgis_process run: the DEM heights' sigma (metres).
     problem = build_problem(intake.models, intake.meas, intake.control, intake.check,
                             BiasModel.AFFINE, Sigmas(dem=5.0), allow_outside=True)
+    lap("reading the DEM, building the problem")
     if method == 0:
         result = planar_adjustment(problem, dem, PlanarSettings())
     else:
         from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
         result = adaptive_adjustment(problem, dem, AdaptiveSettings())
+    lap("ray tracing and adjustment")
     acc = check_accuracy(problem, result.state)
-    return time.perf_counter() - t0, acc.rms_plane, acc.rms_z, problem.n_obs
+    lap("accuracy")
+    return time.perf_counter() - t0, acc.rms_plane, acc.rms_z, problem.n_obs, stages
 
 
 def qgis_job(folder, method, out):
@@ -125,7 +148,7 @@ def main(argv=None):
     if not os.path.exists(os.path.join(folder, "measurements.csv")):
         write_block(generate(large_block(args.images, args.points)), folder)
     t_sim = time.perf_counter() - t0
-    t_core, rms_plane, rms_z, n_obs = core_job(folder, args.method)
+    t_core, rms_plane, rms_z, n_obs, core_stages = core_job(folder, args.method)
     out = tempfile.mkdtemp(prefix="rpcblock-qp-out-")
     t_qgis, results, stages = qgis_job(folder, args.method, out)
     n_images = len(os.listdir(os.path.join(folder, "images")))
@@ -142,7 +165,7 @@ def main(argv=None):
                           resource.RUSAGE_SELF).ru_maxrss / 1024.0),
                       "qgis_process_peak_mb": round(resource.getrusage(
                           resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0),
-                      "qgis_stages_s": stages}))
+                      "core_stages_s": core_stages, "qgis_stages_s": stages}))
 
 
 if __name__ == "__main__":
