@@ -13,7 +13,7 @@ check-point RMS.
 
 Usage:
   .venv/bin/python bench/qgis_process_scale.py --images 1000 --points 100000
-  .venv/bin/python bench/qgis_process_scale.py --images 4 --points 250000 --views 4
+  .venv/bin/python bench/qgis_process_scale.py --images 3 --points 333333
 Ends with one JSON line: seconds of both, their ratio (the target is at most
 1.3), the measurements, the peak resident memory of each (MB) and the stage
 times read from the qgis_process log.
