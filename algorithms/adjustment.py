@@ -412,13 +412,12 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             row_status = intake.row_status() if intake is not None else {}
             # One row per measurement (10^6 on large blocks): whole columns
             # gathered by numpy, the rows zipped in C.
-            role_of = np.array([ROLE_NAMES[Role(v)] for v in problem.role.tolist()],
-                               dtype=object)
             pids = np.asarray(problem.point_ids, dtype=object)
             images = np.asarray(problem.image_ids, dtype=object)
+            role_col = np.asarray(role_of, dtype=object)
             status = [row_status.get(row, USED) for row in problem.obs_row.tolist()]
             rows = zip(pids[problem.obs_point].tolist(), images[problem.obs_image].tolist(),
-                       role_of[problem.obs_point].tolist(), problem.sample.tolist(),
+                       role_col[problem.obs_point].tolist(), problem.sample.tolist(),
                        problem.line.tolist(), r[:, 0].tolist(), r[:, 1].tolist(),
                        result.std_residual.tolist(), named.astype(int).tolist(),
                        amb.astype(int).tolist(), status)

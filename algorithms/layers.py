@@ -253,14 +253,15 @@ class BatchWriter:
         self.sink, self.what, self.fields, self.size = sink, what, fields, size
         self.batch = []
         # Features the sink has written come back to be filled again: a
-        # sink copies what it is given, and making a feature costs about as
-        # much as setting its attributes.
+        # sink copies what it is given, and making a feature is a large
+        # share of a row's cost.
         self.written = queue.SimpleQueue()
         self.spare = []
         self.error = None
         self.abort = False
         self.fast = QgsFeatureSink.Flag.FastInsert
-        # Two batches in flight at most: memory stays bounded by the batch size.
+        # At most two batches wait for the worker: memory stays bounded by
+        # the batch size.
         self.queue = queue.Queue(maxsize=2)
         self.thread = threading.Thread(target=self._run, name="rpcblock-writer", daemon=True)
         self.thread.start()
