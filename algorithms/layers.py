@@ -10,9 +10,9 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, Qgs
                        QgsProcessingException)
 
 from ..core.dem import Dem, VerticalReference
-from ..core.errors import RpcBlockError
+from ..core.errors import CancelledError, RpcBlockError
 from ..core.intake import canonical_id
-from ..core.measurements import Measurements
+from ..core.measurements import Measurements, read_csv_columns
 from ..core.rpc import PixelConvention, image_id_from_path, read_rpc, to_rpc_pixels
 from .compat import FIELD_DOUBLE, FIELD_INT, FIELD_STRING, REQUEST_NO_GEOMETRY
 
@@ -115,19 +115,11 @@ def _four_fields(names, fields, feedback):
 
 def _ids(values):
     """id_text of each value, computed once per distinct value."""
-    cache = {}
-    out = []
-    for v in values:
-        try:
-            out.append(cache[v])
-        except (KeyError, TypeError):
-            text = id_text(v)
-            try:
-                cache[v] = text
-            except TypeError:             # an unhashable value
-                pass
-            out.append(text)
-    return out
+    try:
+        text = {v: id_text(v) for v in set(values)}
+    except TypeError:                     # an unhashable value
+        return [id_text(v) for v in values]
+    return list(map(text.__getitem__, values))
 
 
 def _layer_columns(source, fields, feedback):
@@ -153,29 +145,16 @@ def _layer_columns(source, fields, feedback):
 
 
 def _csv_columns(path, fields, feedback):
-    """The four columns of a comma-separated file with a header row (UTF-8,
-    with or without BOM); empty cells are missing values."""
-    import csv
-
-    with open(path, newline="", encoding="utf-8-sig") as f:
-        reader = csv.reader(f)
-        try:
-            header = next(reader)
-        except StopIteration:
-            raise QgsProcessingException(f"The measurements file {path} is empty.") from None
-        header = [h.strip() for h in header]
-        columns = [header.index(n) for n in _four_fields(header, fields, feedback)]
-        pid, iid, s, l = [], [], [], []
-        for k, row in enumerate(reader):
-            if k % 10000 == 0 and feedback is not None and feedback.isCanceled():
-                raise QgsProcessingException("Cancelled while reading the measurements.")
-            if not row:
-                continue
-            cells = [row[c] if c < len(row) else "" for c in columns]
-            pid.append(cells[0])
-            iid.append(cells[1])
-            s.append(cells[2] if cells[2].strip() else None)
-            l.append(cells[3] if cells[3].strip() else None)
+    """The four columns of a comma-separated file with a header row (see
+    ``read_csv_columns``); empty cells are missing values."""
+    try:
+        pid, iid, s, l = read_csv_columns(
+            path, lambda header: [header.index(n) for n in _four_fields(header, fields, feedback)],
+            cancelled=feedback.isCanceled if feedback is not None else None)
+    except CancelledError:
+        raise QgsProcessingException("Cancelled while reading the measurements.") from None
+    except RpcBlockError as exc:
+        raise QgsProcessingException(str(exc)) from None
     return _ids(pid), _ids(iid), s, l
 
 

@@ -20,7 +20,6 @@ times read from the qgis_process log.
 """
 
 import argparse
-import csv
 import json
 import os
 import re
@@ -53,7 +52,7 @@ def core_job(folder, method):
     from rpcblock.core.block import BiasModel, Sigmas, build_problem
     from rpcblock.core.dem import Dem, VerticalReference
     from rpcblock.core.intake import admit
-    from rpcblock.core.measurements import Measurements
+    from rpcblock.core.measurements import Measurements, read_csv_columns
     from rpcblock.core.planar import PlanarSettings, planar_adjustment
     from rpcblock.core.rpc import read_rpc
     from rpcblock.core.rpcformats import image_list
@@ -69,18 +68,10 @@ def core_job(folder, method):
     paths, _ = image_list(os.path.join(folder, "images"))
     models = {m.image_id: m for m in (read_rpc(p) for p in paths)}
     lap("reading the images")
-    # Read as the plugin reads a CSV path: Python's csv module, text cells
-    # (numpy's genfromtxt takes twice as long and would flatter the ratio).
-    pid, iid, smp, lin = [], [], [], []
-    with open(os.path.join(folder, "measurements.csv"), newline="", encoding="utf-8") as f:
-        rows = csv.reader(f)
-        header = next(rows)
-        a, b, c, d = (header.index(n) for n in ("point_id", "image_id", "sample", "line"))
-        for r in rows:
-            pid.append(r[a])
-            iid.append(r[b])
-            smp.append(r[c])
-            lin.append(r[d])
+    # The plugin's reader of a CSV path.
+    pid, iid, smp, lin = read_csv_columns(
+        os.path.join(folder, "measurements.csv"),
+        lambda header: [header.index(n) for n in ("point_id", "image_id", "sample", "line")])
     meas = Measurements.from_rows(pid, iid, smp, lin, allow_duplicates=True)
     lap("reading the measurements")
     control = _surveyed(os.path.join(folder, "gcps.gpkg"))

@@ -80,19 +80,70 @@ class Measurements:
 
 
 def _as_float(values, name, point_id, image_id, row, source):
-    out = np.empty(len(point_id))
-    for k, v in enumerate(values):
-        try:
-            out[k] = float(v)
-        except (TypeError, ValueError):
-            raise MeasurementError(f"{source}: row {row[k]} (point '{point_id[k]}', image "
-                                   f"'{image_id[k]}'): {name} = {v!r} is not a number.") from None
-    bad = np.nonzero(~np.isfinite(out))[0]
-    if bad.size:
-        k = bad[0]
-        raise MeasurementError(f"{source}: row {row[k]} (point '{point_id[k]}', image "
-                               f"'{image_id[k]}'): {name} is not a finite number.")
+    try:
+        out = np.fromiter(map(float, values), dtype=float, count=len(point_id))
+    except (TypeError, ValueError):
+        out = None
+    if out is None or not np.all(np.isfinite(out)):
+        _refuse_value(values, name, point_id, image_id, row, source)
     return out
+
+
+def _refuse_value(values, name, point_id, image_id, row, source):
+    """Raise MeasurementError naming the first row whose ``name`` is empty,
+    not a number or not finite (the slow search after a failed parse)."""
+    for k, v in enumerate(values):
+        where = f"{source}: row {row[k]} (point '{point_id[k]}', image '{image_id[k]}')"
+        if v is None or (isinstance(v, str) and not v.strip()):
+            raise MeasurementError(f"{where}: {name} is empty.")
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise MeasurementError(f"{where}: {name} = {v!r} is not a number.") from None
+        if not np.isfinite(x):
+            raise MeasurementError(f"{where}: {name} is not a finite number.")
+    raise MeasurementError(f"{source}: the {name} column has fewer values than rows.")
+
+
+def read_csv_columns(path, choose, cancelled=None):
+    """The point id, image id, sample and line columns of a comma-separated
+    table with a header row (UTF-8, with or without a byte-order mark), as
+    four lists of str.
+
+    ``choose(header)`` gets the header's names (stripped of spaces) and
+    returns the indices of the four columns. Blank lines are skipped; cells
+    missing from a short row are empty strings. ``cancelled()`` is polled
+    every 65,536 rows; returning True raises CancelledError.
+
+    Raises MeasurementError on a file without a header row.
+    """
+    import csv
+
+    from .errors import CancelledError
+
+    with open(path, newline="", encoding="utf-8-sig") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None:
+            raise MeasurementError(f"The measurements file {path} is empty.")
+        ip, ii, isa, il = choose([h.strip() for h in header])
+        width = max(ip, ii, isa, il) + 1
+        columns = pid, iid, smp, lin = [], [], [], []
+        # One pass with bound appends: this loop runs once per row (10^6
+        # rows for large blocks) and is most of the reading time.
+        add_p, add_i, add_s, add_l = pid.append, iid.append, smp.append, lin.append
+        for k, row in enumerate(reader):
+            if not k & 0xFFFF and cancelled is not None and cancelled():
+                raise CancelledError("Cancelled while reading the measurements.")
+            if len(row) < width:
+                if not row:
+                    continue
+                row = row + [""] * (width - len(row))
+            add_p(row[ip])
+            add_i(row[ii])
+            add_s(row[isa])
+            add_l(row[il])
+    return columns
 
 
 def rows_by_value(codes: np.ndarray, n: int):
