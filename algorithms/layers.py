@@ -1,12 +1,14 @@
 """Translation between QGIS layers and the core's arrays and dataclasses."""
 
 import os
+import gc
 import queue
+import struct
 import threading
 
 import numpy as np
 from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature,
-                       QgsFeatureRequest, QgsField, QgsFields, QgsGeometry, QgsPoint,
+                       QgsFeatureRequest, QgsField, QgsFields, QgsGeometry,
                        QgsProcessingException)
 
 from ..core.dem import Dem, VerticalReference
@@ -191,13 +193,22 @@ def make_fields(spec):
     return fields
 
 
+#: Little-endian WKB of a PointZ (type 1001): byte order, type, x, y, z.
+_POINT_Z_WKB = struct.Struct("<BIddd").pack
+
+
 def point_feature(fields, lon, lat, h, attributes, feature=None):
     """A PointZ feature in EPSG:4326 (Z in metres above the WGS84 ellipsoid),
     without geometry where a coordinate is NaN; ``feature`` (with these
     fields) is filled instead of a new one when given."""
     f = QgsFeature(fields) if feature is None else feature
     if lon == lon and lat == lat and h == h:
-        f.setGeometry(QgsPoint(float(lon), float(lat), float(h)))
+        # Parsed from WKB, the point is made by QGIS itself: a QgsPoint made
+        # in Python is a binding subclass whose every virtual call takes the
+        # interpreter lock, which stalls a sink writing from another thread.
+        g = QgsGeometry()
+        g.fromWkb(_POINT_Z_WKB(1, 1001, lon, lat, h))
+        f.setGeometry(g)
     else:
         f.clearGeometry()
     f.setAttributes(attributes)
@@ -284,6 +295,11 @@ class BatchWriter:
         return True
 
     def __enter__(self):
+        # The interpreter's cycle collector would walk every live object
+        # again and again while rows are made by the hundred thousand; the
+        # rows make no cycles, so it waits until the writer is left.
+        self.gc_was_enabled = gc.isenabled()
+        gc.disable()
         return self
 
     def __exit__(self, exc_type, exc, tb):
@@ -296,6 +312,8 @@ class BatchWriter:
         self.queue.put(None)
         self.thread.join()
         self.written = None
+        if self.gc_was_enabled:
+            gc.enable()
         if exc_type is None:
             self._raise_if_failed()
         return False

@@ -15,7 +15,9 @@ Usage:
   .venv/bin/python bench/qgis_process_scale.py --images 1000 --points 100000
   .venv/bin/python bench/qgis_process_scale.py --images 3 --points 333333
 Ends with one JSON line: seconds of both, their ratio (the target is at most
-1.3), the measurements, the peak resident memory of each (MB) and the stage
+1.3), the measurements, the peak resident memory of each (MB: this process's
+for the core job, which includes simulating the block unless --keep names a
+folder that holds one; qgis_process's own, read while it runs) and the stage
 times read from the qgis_process log.
 """
 
@@ -27,6 +29,7 @@ import resource
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 import numpy as np
@@ -94,6 +97,18 @@ def core_job(folder, method):
     return time.perf_counter() - t0, acc.rms_plane, acc.rms_z, problem.n_obs, stages
 
 
+def _high_water_kb(pid):
+    """VmHWM of a running process (kB), 0 once it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
 def qgis_job(folder, method, out):
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
     cmd = ["/usr/bin/qgis_process.bin", "--json", "run", "rpcblock:geoposition", "--",
@@ -107,12 +122,25 @@ def qgis_job(folder, method, out):
            f"OUTPUT_IMAGES={os.path.join(out, 'images.gpkg')}",
            f"OUTPUT_RESIDUALS={os.path.join(out, 'residuals.gpkg')}"]
     t0 = time.perf_counter()
-    run = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    # The child's own high-water mark, read while it runs: RUSAGE_CHILDREN
+    # would report this process's peak, which a forked child inherits.
+    peak_kb = [0]
+
+    def watch():
+        while proc.poll() is None:
+            peak_kb[0] = max(peak_kb[0], _high_water_kb(proc.pid))
+            time.sleep(0.05)
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    stdout, stderr = proc.communicate()
     seconds = time.perf_counter() - t0
-    if run.returncode != 0:
-        sys.exit(f"qgis_process failed ({run.returncode}):\n{run.stdout[-3000:]}\n"
-                 f"{run.stderr[-3000:]}")
-    doc = json.loads(run.stdout[run.stdout.index("{"):])
+    watcher.join()
+    if proc.returncode != 0:
+        sys.exit(f"qgis_process failed ({proc.returncode}):\n{stdout[-3000:]}\n"
+                 f"{stderr[-3000:]}")
+    doc = json.loads(stdout[stdout.index("{"):])
     stages = {}
     for line in doc.get("log", {}).get("info", []):
         if line.startswith("Timing: "):
@@ -120,7 +148,7 @@ def qgis_job(folder, method, out):
                 m = re.match(r"(.*) ([0-9.]+) s$", part)
                 if m:
                     stages[m.group(1)] = float(m.group(2))
-    return seconds, doc["results"], stages
+    return seconds, doc["results"], stages, peak_kb[0] / 1024.0
 
 
 def main(argv=None):
@@ -141,7 +169,7 @@ def main(argv=None):
     t_sim = time.perf_counter() - t0
     t_core, rms_plane, rms_z, n_obs, core_stages = core_job(folder, args.method)
     out = tempfile.mkdtemp(prefix="rpcblock-qp-out-")
-    t_qgis, results, stages = qgis_job(folder, args.method, out)
+    t_qgis, results, stages, qgis_peak_mb = qgis_job(folder, args.method, out)
     n_images = len(os.listdir(os.path.join(folder, "images")))
     print(f"{n_images} images, {n_obs} measurements: core {t_core:.1f} s, qgis_process "
           f"{t_qgis:.1f} s (ratio {t_qgis / t_core:.2f}); check points plane {rms_plane:.3f} / "
@@ -154,8 +182,7 @@ def main(argv=None):
                       "rms_z_core_m": round(rms_z, 4), "rms_z_qgis_m": round(results["RMS_Z"], 4),
                       "core_peak_mb": round(resource.getrusage(
                           resource.RUSAGE_SELF).ru_maxrss / 1024.0),
-                      "qgis_process_peak_mb": round(resource.getrusage(
-                          resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0),
+                      "qgis_process_peak_mb": round(qgis_peak_mb),
                       "core_stages_s": core_stages, "qgis_stages_s": stages}))
 
 

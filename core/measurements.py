@@ -48,8 +48,8 @@ class Measurements:
             coordinate, or (unless ``allow_duplicates``) a (point, image) pair
             given twice; the message names the row, the point and the image.
         """
-        point_id = np.asarray([str(p).strip() if p is not None else "" for p in point_id])
-        image_id = np.asarray([str(i).strip() if i is not None else "" for i in image_id])
+        point_id = _id_array(point_id)
+        image_id = _id_array(image_id)
         m = point_id.size
         row = np.arange(1, m + 1) if row is None else np.asarray(row)
         if m == 0:
@@ -77,6 +77,14 @@ class Measurements:
     def images(self):
         """Sorted unique image ids."""
         return sorted(set(self.image_id.tolist()))
+
+
+def _id_array(values):
+    """Ids as an array of str without surrounding spaces (None -> "")."""
+    try:
+        return np.asarray(list(map(str.strip, values)))
+    except TypeError:                     # not all str: the general case
+        return np.asarray([str(v).strip() if v is not None else "" for v in values])
 
 
 def _as_float(values, name, point_id, image_id, row, source):

@@ -100,3 +100,49 @@ def test_recycled_features_do_not_change_what_was_written(tmp_path, kind):
     rows = sorted((f["k"], f["name"]) for f in layer.getFeatures())
     assert rows == [(k, f"row {k}") for k in range(100)]
 
+
+
+def test_points_keep_their_coordinates_and_a_nan_point_has_no_geometry(tmp_path):
+    """point_feature's geometry (made from WKB) round trip through a
+    GeoPackage: degrees and metres bit for bit, numpy scalars included."""
+    import numpy as np
+
+    from rpcblock.algorithms.layers import make_fields, point_feature
+
+    fields = make_fields((("point_id", "str"),))
+    path = str(tmp_path / "p.gpkg")
+    opts = QgsVectorFileWriter.SaveVectorOptions()
+    opts.driverName = "GPKG"
+    sink = QgsVectorFileWriter.create(path, fields, QgsWkbTypes.Type.PointZ,
+                                      QgsCoordinateReferenceSystem("EPSG:4326"),
+                                      QgsCoordinateTransformContext(), opts)
+    coords = {"a": (96.123456789012, -33.5, 1234.5678),
+              "b": (np.float64(-179.99999999), np.float64(89.25), np.float32(-12.5)),
+              "c": (10, 20, 30), "d": (1.0, float("nan"), 5.0)}
+    with BatchWriter(sink, "the points", fields, size=3) as w:
+        for pid, (lon, lat, h) in coords.items():
+            w.add(point_feature(fields, lon, lat, h, [pid], w.feature()))
+    del sink, w
+    got = {}
+    for f in QgsVectorLayer(path, "p", "ogr").getFeatures():
+        g = f.geometry()
+        # QGIS 3.22 stores a feature without geometry as POINT EMPTY.
+        got[f["point_id"]] = None if g.isNull() or g.isEmpty() else (
+            g.constGet().x(), g.constGet().y(), g.constGet().z())
+    assert got == {"a": coords["a"], "b": tuple(float(v) for v in coords["b"]),
+                   "c": (10.0, 20.0, 30.0), "d": None}
+
+
+def test_the_cycle_collector_pauses_inside_and_comes_back_as_it_was():
+    import gc
+    assert gc.isenabled()
+    with BatchWriter(Sink(), "the residuals", QgsFields()):
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with BatchWriter(Sink(), "the residuals", QgsFields()):
+            pass
+        assert not gc.isenabled()                         # left off, as it was
+    finally:
+        gc.enable()
