@@ -360,7 +360,13 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         none3 = [None, None, None]
         sig_rows = sig[:, :3].tolist() if sig is not None else None
         share_of = share.tolist() if share is not None else None
-        with BatchWriter(sink, self.tr("the adjusted points"), fields) as writer:
+        points = BatchWriter(sink, self.tr("the adjusted points"), fields,
+                             close_in_background=True)
+        # The writer holds the only reference: the file closes in its thread
+        # (a GeoPackage's spatial index, 1 s at 100,000 points) while the
+        # other tables are written, and is complete at wait_closed below.
+        del sink
+        with points as writer:
             for k, (pid, n_k, rms_k) in enumerate(zip(problem.point_ids.tolist(), n_img.tolist(),
                                                       prms.tolist())):
                 c = chk_index.get(pid)
@@ -378,10 +384,6 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                     + [None] * 9 + [status]
                 writer.add(point_feature(fields, *xyz, vals, writer.feature()))
         out = {self.OUTPUT_POINTS: dest_points}
-        # A sink's file is complete only once the sink is released: release
-        # each one before the next output (a GeoPackage otherwise stays
-        # without its table when the report takes long enough).
-        del sink
         if context.willLoadLayerOnCompletion(dest_points):
             from .styles import PointsStyler
             from ..core.report import block_arrow_exaggeration
@@ -390,57 +392,63 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             AdjustmentAlgorithm._styler = PointsStyler(exaggeration)
             context.layerToLoadOnCompletionDetails(dest_points).setPostProcessor(
                 AdjustmentAlgorithm._styler)
-        img_rms, img_n = per_image_rms(problem, result.residuals, ~result.flagged)
-        params = to_pixel_params(problem, state.bias)
-        fields, sink, dest = self.table_sink(parameters, self.OUTPUT_IMAGES, context,
-                                             IMAGE_FIELDS)
-        if sink is not None:
-            bs = result.bias_sigma
-            for j, iid in enumerate(problem.image_ids):
-                f = QgsFeature(fields)
-                sig_px = _sigma_pixels(problem, j, bs) if bs is not None else [None] * 6
-                f.setAttributes([iid] + [float(v) for v in params[j]] + sig_px
-                                + [float(img_rms[j]), int(img_n[j]), int(result.converged)])
-                sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
-            out[self.OUTPUT_IMAGES] = dest
-            del sink
-        fields, sink, dest = self.table_sink(parameters, self.OUTPUT_RESIDUALS, context,
-                                             RESIDUAL_FIELDS)
-        if sink is not None:
-            r = result.residuals
-            named, amb = result.named(), result.unresolved()
-            row_status = intake.row_status() if intake is not None else {}
-            # One row per measurement (10^6 on large blocks): whole columns
-            # gathered by numpy, the rows zipped in C.
-            pids = np.asarray(problem.point_ids, dtype=object)
-            images = np.asarray(problem.image_ids, dtype=object)
-            role_col = np.asarray(role_of, dtype=object)
-            status = [row_status.get(row, USED) for row in problem.obs_row.tolist()]
-            rows = zip(pids[problem.obs_point].tolist(), images[problem.obs_image].tolist(),
-                       role_col[problem.obs_point].tolist(), problem.sample.tolist(),
-                       problem.line.tolist(), r[:, 0].tolist(), r[:, 1].tolist(),
-                       result.std_residual.tolist(), named.astype(int).tolist(),
-                       amb.astype(int).tolist(), status)
-            with BatchWriter(sink, self.tr("the residuals"), fields) as writer:
-                for row in rows:
-                    f = writer.feature()
-                    f.setAttributes(list(row))
-                    if writer.add(f):
-                        self.stop_if_cancelled(feedback, "writing the residuals")
-                if intake is not None:
-                    roles = {p: "control" for p in intake.control}
-                    roles.update({p: "check" for p in intake.check})
-                    roles.update({p: v[0] for p, v in intake.ignored_points.items()})
-                    src = intake.source
-                    for k in np.nonzero(~np.isin(intake.status, list(KEPT)))[0]:
+        try:
+            img_rms, img_n = per_image_rms(problem, result.residuals, ~result.flagged)
+            params = to_pixel_params(problem, state.bias)
+            fields, sink, dest = self.table_sink(parameters, self.OUTPUT_IMAGES, context,
+                                                 IMAGE_FIELDS)
+            if sink is not None:
+                bs = result.bias_sigma
+                for j, iid in enumerate(problem.image_ids):
+                    f = QgsFeature(fields)
+                    sig_px = _sigma_pixels(problem, j, bs) if bs is not None else [None] * 6
+                    f.setAttributes([iid] + [float(v) for v in params[j]] + sig_px
+                                    + [float(img_rms[j]), int(img_n[j]), int(result.converged)])
+                    sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+                out[self.OUTPUT_IMAGES] = dest
+                del sink
+            fields, sink, dest = self.table_sink(parameters, self.OUTPUT_RESIDUALS, context,
+                                                 RESIDUAL_FIELDS)
+            if sink is not None:
+                r = result.residuals
+                named, amb = result.named(), result.unresolved()
+                row_status = intake.row_status() if intake is not None else {}
+                # One row per measurement (10^6 on large blocks): whole columns
+                # gathered by numpy, the rows zipped in C.
+                pids = np.asarray(problem.point_ids, dtype=object)
+                images = np.asarray(problem.image_ids, dtype=object)
+                role_col = np.asarray(role_of, dtype=object)
+                status = [row_status.get(row, USED) for row in problem.obs_row.tolist()]
+                rows = zip(pids[problem.obs_point].tolist(), images[problem.obs_image].tolist(),
+                           role_col[problem.obs_point].tolist(), problem.sample.tolist(),
+                           problem.line.tolist(), r[:, 0].tolist(), r[:, 1].tolist(),
+                           result.std_residual.tolist(), named.astype(int).tolist(),
+                           amb.astype(int).tolist(), status)
+                with BatchWriter(sink, self.tr("the residuals"), fields) as writer:
+                    for row in rows:
                         f = writer.feature()
-                        pid = str(src.point_id[k])
-                        f.setAttributes([pid, str(src.image_id[k]), roles.get(pid, "tie"),
-                                         float(src.sample[k]), float(src.line[k]), None, None,
-                                         None, None, None, str(intake.status[k])])
-                        writer.add(f)
-            out[self.OUTPUT_RESIDUALS] = dest
-            del sink
+                        f.setAttributes(list(row))
+                        if writer.add(f):
+                            self.stop_if_cancelled(feedback, "writing the residuals")
+                    if intake is not None:
+                        roles = {p: "control" for p in intake.control}
+                        roles.update({p: "check" for p in intake.check})
+                        roles.update({p: v[0] for p, v in intake.ignored_points.items()})
+                        src = intake.source
+                        for k in np.nonzero(~np.isin(intake.status, list(KEPT)))[0]:
+                            f = writer.feature()
+                            pid = str(src.point_id[k])
+                            f.setAttributes([pid, str(src.image_id[k]), roles.get(pid, "tie"),
+                                             float(src.sample[k]), float(src.line[k]), None, None,
+                                             None, None, None, str(intake.status[k])])
+                            writer.add(f)
+                out[self.OUTPUT_RESIDUALS] = dest
+                # A sink's file is complete only once the sink is released:
+                # release each one before going on (a GeoPackage otherwise stays
+                # without its table when the report takes long enough).
+                del sink
+        finally:
+            points.wait_closed()
         for i in np.nonzero(result.named())[0][:50]:
             p = problem.obs_point[i]
             feedback.pushWarning(self.tr(

@@ -230,17 +230,22 @@ class BatchWriter:
     bindings release the interpreter lock while a sink writes (OGR encodes
     and stores the rows), which is most of a large table's time.
 
-    Use as a context manager; leaving it waits for the last batch and lets
-    go of the sink (the caller drops its own reference on leaving: a file
-    sink is complete only once every reference is gone). A batch the sink
-    refuses stops the output with an error naming it (``what``), raised
-    from ``add`` or on leaving; an error or a cancellation inside the block
-    drops the batches not yet written. Only this writer may touch the sink
-    until it is left."""
+    Use as a context manager; leaving it waits until the last batch is
+    written and the worker has let go of the sink (the caller then drops
+    its own reference: a file sink is complete only once every reference
+    is gone). With ``close_in_background`` the caller drops its reference
+    right after making the writer, leaving waits only for the writing, and
+    the file closes in the worker, overlapping what comes next (a
+    GeoPackage builds its spatial index on closing); ``wait_closed`` waits
+    for it. A batch the sink refuses stops the output with an error naming
+    it (``what``), raised from ``add`` or on leaving; an error or a
+    cancellation inside the block drops the batches not yet written. Only
+    this writer may touch the sink until it is left."""
 
-    def __init__(self, sink, what, fields, size=20_000):
+    def __init__(self, sink, what, fields, size=20_000, close_in_background=False):
         from qgis.core import QgsFeatureSink
         self.sink, self.what, self.fields, self.size = sink, what, fields, size
+        self.close_in_background = close_in_background
         self.batch = []
         # Features the sink has written come back to be filled again: a
         # sink copies what it is given, and making a feature is a large
@@ -253,6 +258,7 @@ class BatchWriter:
         # At most two batches wait for the worker: memory stays bounded by
         # the batch size.
         self.queue = queue.Queue(maxsize=2)
+        self.all_written = threading.Event()
         self.thread = threading.Thread(target=self._run, name="rpcblock-writer", daemon=True)
         self.thread.start()
 
@@ -260,7 +266,8 @@ class BatchWriter:
         while True:
             batch = self.queue.get()
             if batch is None:
-                self.sink = None
+                self.all_written.set()
+                self.sink = None              # closes the file when it is the last reference
                 return
             if self.error is None and not self.abort and \
                     not self.sink.addFeatures(batch, self.fast):
@@ -310,10 +317,18 @@ class BatchWriter:
         self.batch = []
         self.spare = []
         self.queue.put(None)
-        self.thread.join()
+        if self.close_in_background:
+            self.all_written.wait()
+        else:
+            self.thread.join()
         self.written = None
         if self.gc_was_enabled:
             gc.enable()
         if exc_type is None:
             self._raise_if_failed()
         return False
+
+    def wait_closed(self):
+        """Wait until the worker has let go of the sink (and closed its
+        file, when it held the last reference)."""
+        self.thread.join()

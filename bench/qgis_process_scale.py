@@ -26,6 +26,7 @@ import json
 import os
 import re
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -169,7 +170,10 @@ def main(argv=None):
     t_sim = time.perf_counter() - t0
     t_core, rms_plane, rms_z, n_obs, core_stages = core_job(folder, args.method)
     out = tempfile.mkdtemp(prefix="rpcblock-qp-out-")
-    t_qgis, results, stages, qgis_peak_mb = qgis_job(folder, args.method, out)
+    try:
+        t_qgis, results, stages, qgis_peak_mb = qgis_job(folder, args.method, out)
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
     n_images = len(os.listdir(os.path.join(folder, "images")))
     print(f"{n_images} images, {n_obs} measurements: core {t_core:.1f} s, qgis_process "
           f"{t_qgis:.1f} s (ratio {t_qgis / t_core:.2f}); check points plane {rms_plane:.3f} / "

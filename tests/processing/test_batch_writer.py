@@ -146,3 +146,47 @@ def test_the_cycle_collector_pauses_inside_and_comes_back_as_it_was():
         assert not gc.isenabled()                         # left off, as it was
     finally:
         gc.enable()
+
+
+class ClosingSink(Sink):
+    """A Sink that records the thread it is closed (destroyed) in."""
+
+    closed_in = []
+
+    def __del__(self):
+        ClosingSink.closed_in.append(threading.current_thread().name)
+
+
+def test_a_sink_let_go_of_closes_in_the_worker_after_the_writing():
+    ClosingSink.closed_in = []
+    sink = ClosingSink()
+    batches = sink.batches
+    w = BatchWriter(sink, "the adjusted points", QgsFields(), size=3,
+                    close_in_background=True)
+    del sink
+    with w:
+        for k in range(7):
+            w.add(_feature(k))
+    assert batches == [[0, 1, 2], [3, 4, 5], [6]]         # all written on leaving
+    w.wait_closed()
+    assert ClosingSink.closed_in == ["rpcblock-writer"]
+
+
+def test_without_background_closing_the_caller_closes_the_sink():
+    ClosingSink.closed_in = []
+    sink = ClosingSink()
+    with BatchWriter(sink, "the residuals", QgsFields(), size=3) as w:
+        w.add(_feature(0))
+    assert w.sink is None and not w.thread.is_alive()     # the worker let go on leaving
+    del sink
+    assert ClosingSink.closed_in == [threading.current_thread().name]
+
+
+def test_a_refused_batch_is_reported_on_leaving_with_background_closing():
+    sink = Sink(refuse=0)
+    w = BatchWriter(sink, "the adjusted points", QgsFields(), size=10,
+                    close_in_background=True)
+    with pytest.raises(QgsProcessingException, match="Writing the adjusted points failed"):
+        with w:
+            w.add(_feature(0))
+    w.wait_closed()
