@@ -7,7 +7,9 @@ its pairs and tracks span more than two images), predicted in the second
 image through the RPCs and the DEM, and searched for there within
 ``max_bias_px`` of the prediction. A match must pass Lowe's ratio test, be
 mutual, and agree with the pair's smooth bias: an affine map between the
-predicted and the found positions, fitted by RANSAC over the pair. It is
+predicted and the found positions, fitted by RANSAC over the pair, that
+lets each match slide along the direction in which a height error of the
+DEM moves it (the parallax of a stereo pair). It is
 then refined to sub-pixel by normalised cross-correlation of a patch around
 the first image's pixel, with a parabola through the peak.
 
@@ -53,7 +55,12 @@ class MatchSettings:
     ratio : float
         Lowe's ratio test threshold.
     ransac_px : float
-        Largest distance (pixels) to the pair's affine bias for an inlier.
+        Largest distance (pixels) to the pair's affine bias for an inlier,
+        across the direction in which a height error moves the match.
+    dem_error_m : float
+        Largest height error of the DEM (metres) the geometric check allows
+        for: along that direction a match may lie off the affine bias by
+        the shift of this height (the parallax of a stereo pair).
     patch : int
         Half size of the correlation patch (pixels).
     min_score : float
@@ -66,6 +73,7 @@ class MatchSettings:
     window: int = 96
     ratio: float = 0.8
     ransac_px: float = 2.0
+    dem_error_m: float = 30.0
     patch: int = 10
     min_score: float = 0.7
 
@@ -217,6 +225,64 @@ def _local_maps(ra, rb, dem, sa, la, step=8.0):
     return J
 
 
+def _height_shift(ra, rb, sa, la, h, step=10.0):
+    """How B's pixel of A's pixels (sa, la) on the ground at heights h
+    (metres above the ellipsoid) moves per metre of height: array (n, 2),
+    B pixels per metre (zero where A's ray cannot be followed)."""
+    low, high = ra.localize(sa, la, h), ra.localize(sa, la, h + step)
+    s0, l0 = rb.project(low.lon, low.lat, h)
+    s1, l1 = rb.project(high.lon, high.lat, h + step)
+    e = np.stack([s1 - s0, l1 - l0], axis=1) / step
+    e[~(low.converged & high.converged) | ~np.all(np.isfinite(e), axis=1)] = 0.0
+    return e
+
+
+def _bias_inliers(pred, found, along, tol_px, reach_m, iterations=1000, seed=0):
+    """The matches that follow one affine map from predicted to found B
+    pixels (n, 2 each): within ``tol_px`` of it once each may slide along
+    its height direction ``along`` (n, 2, pixels per metre) by up to
+    ``reach_m`` metres. RANSAC over seeded samples of three, then two least
+    squares refits on the inliers. A boolean mask, or None when no sample
+    gives three inliers."""
+    n = len(pred)
+    centre = pred.mean(axis=0)
+    X = np.column_stack([pred - centre, np.ones(n)])
+    ee = np.einsum("ij,ij->i", along, along)
+
+    def offsets(M):
+        """Distances (n,) to the map M (3, 2), and each match's height slide (m)."""
+        r = found - X @ M
+        t = np.clip(np.einsum("ij,ij->i", r, along) / np.where(ee > 0, ee, 1.0), -reach_m,
+                    reach_m)
+        return np.hypot(*(r - t[:, None] * along).T), t
+
+    rng = np.random.default_rng(seed)
+    samples = np.array([rng.choice(n, 3, replace=False) for _ in range(iterations)])
+    A = X[samples]                                   # (iterations, 3, 3)
+    ok = np.abs(np.linalg.det(A)) > 1e-6 * np.abs(X[:, :2]).max() ** 2
+    if not ok.any():
+        return None
+    M = np.linalg.solve(A[ok], found[samples[ok]])    # (k, 3, 2)
+    r = found[None] - X[None] @ M                     # (k, n, 2)
+    t = np.clip(np.einsum("kij,ij->ki", r, along) / np.where(ee > 0, ee, 1.0), -reach_m,
+                reach_m)
+    d = np.hypot(r[..., 0] - t * along[:, 0], r[..., 1] - t * along[:, 1])
+    counts = (d <= tol_px).sum(axis=1)
+    best = int(np.argmax(counts))
+    if counts[best] < 3:
+        return None
+    model, inl = M[best], d[best] <= tol_px
+    for _ in range(2):
+        _, slide = offsets(model)
+        model = np.linalg.lstsq(X[inl], found[inl] - slide[inl, None] * along[inl],
+                                rcond=None)[0]
+        dist, _ = offsets(model)
+        if (dist <= tol_px).sum() < 3:
+            break
+        inl = dist <= tol_px
+    return inl
+
+
 def _cell_features(sift, ra, pa, dem, x, y, cw, ch, half_w):
     """The strongest (at most 8) SIFT features of A's cell centred on pixel
     (x, y): their samples and lines (pixels, RPC convention), descriptors
@@ -339,19 +405,19 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
                 continue
             offsets.append((fb[0] - qs[i], fb[1] - ql[i]))
             cand.append((k, sa[i], la[i], fb[0], fb[1], qs[i], ql[i],
-                         m[1].distance - m[0].distance))
+                         m[1].distance - m[0].distance, g.h[i]))
     report = dict(first=a_id, second=b_id, cells=len(cells), candidates=len(cand))
     if len(cand) < 3:
         return np.zeros((0, 5)), PairReport(**report, kept=0)
     c = np.array(cand)
     # The pair's bias is smooth: the found positions follow the predicted
-    # ones by one affine map; RANSAC throws out what does not.
-    _, inl = cv2.estimateAffine2D(c[:, 5:7].astype(np.float32), c[:, 3:5].astype(np.float32),
-                                  method=cv2.RANSAC, ransacReprojThreshold=settings.ransac_px,
-                                  maxIters=4000, confidence=0.999, refineIters=10)
+    # ones by one affine map, up to the parallax of the DEM's height error;
+    # RANSAC throws out what does not.
+    inl = _bias_inliers(c[:, 5:7], c[:, 3:5], _height_shift(ra, rb, c[:, 1], c[:, 2], c[:, 8]),
+                        settings.ransac_px, settings.dem_error_m)
     if inl is None:
         return np.zeros((0, 5)), PairReport(**report, kept=0)
-    c = c[inl.ravel() == 1]
+    c = c[inl]
     # One match per cell: the most distinctive.
     best = {}
     for row in c:

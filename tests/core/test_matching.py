@@ -298,3 +298,31 @@ def test_the_correlation_refines_a_match_to_a_twentieth_of_a_pixel(tmp_path):
         assert out is not None
         errors.append(np.hypot(out[0] - (sa - shift[0]), out[1] - (la - shift[1])))
     assert np.sqrt(np.mean(np.square(errors))) < 0.05 and max(errors) < 0.1, errors
+
+
+def test_the_geometric_check_allows_the_parallax_of_the_dem_error_and_no_more():
+    """_bias_inliers on synthetic matches: an affine bias from predicted to
+    found pixels, each match moved along its own height direction (B pixels
+    per metre, as in a stereo pair) by the DEM's error at it. Within the
+    allowed height error the matches stay; off the affine across that
+    direction, or beyond the allowed height along it, they go."""
+    from rpcblock.core.matching import _bias_inliers
+    rng = np.random.default_rng(5)
+    n = 200
+    pred = rng.uniform(0, 5000, (n, 2))
+    bias = np.array([[1.0002, 0.0003], [-0.0001, 0.9998], [12.5, -7.25]])
+    along = np.column_stack([rng.normal(0.25, 0.02, n), rng.normal(0.02, 0.01, n)])
+    dem_error = rng.uniform(-25.0, 25.0, n)                   # metres, within the allowed 30
+    found = np.column_stack([pred, np.ones(n)]) @ bias + dem_error[:, None] * along \
+        + rng.normal(0, 0.3, (n, 2))
+    across = np.column_stack([-along[:, 1], along[:, 0]])
+    across /= np.hypot(*across.T)[:, None]
+    found[:10] += 6.0 * across[:10]                          # off the bias across
+    found[10:20] += 80.0 * along[10:20]                      # heights 80 m beyond the DEM
+    inl = _bias_inliers(pred, found, along, tol_px=2.0, reach_m=30.0)
+    assert not inl[:20].any()
+    assert inl[20:].all()
+    # A plain affine check (no height allowed) loses the parallax matches.
+    plain = _bias_inliers(pred, found, along, tol_px=2.0, reach_m=0.0)
+    assert plain[20:].mean() < 0.5
+    np.testing.assert_array_equal(inl, _bias_inliers(pred, found, along, 2.0, 30.0))
