@@ -651,7 +651,12 @@ def test_the_points_are_intersected_by_least_squares_with_the_l1_images_held(cas
         east = (r.state.lon[p] - raw.state.lon[p]) * mx
         north = (r.state.lat[p] - raw.state.lat[p]) * my
         up = r.state.h[p] - raw.state.h[p]
-        assert np.allclose([east, north, up], x, atol=2e-3), (p, [east, north, up], x)
+        # The intersection stops once its steps are below 1 mm (tol_plane,
+        # tol_height): where the DEM read at the moving point couples the
+        # height, the last step leaves up to a few mm (0.8 mm here, 2.5 mm
+        # with QGIS 3.40's numpy 2 / SciPy 1.15).
+        assert np.allclose([east, north], x[:2], atol=2e-3), (p, [east, north, up], x)
+        assert abs(up - x[2]) <= 5e-3, (p, [east, north, up], x)
         moved = max(moved, float(np.hypot(x[0], x[1])))
     assert moved > 0.1      # the vertices were not already the minima
 
