@@ -1,7 +1,7 @@
 """Translation between QGIS layers and the core's arrays and dataclasses."""
 
-import os
 import gc
+import os
 import queue
 import struct
 import threading

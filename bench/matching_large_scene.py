@@ -19,6 +19,7 @@ error against the known shift (pixels).
 import argparse
 import json
 import os
+import resource
 import shutil
 import sys
 import tempfile
@@ -26,17 +27,13 @@ import time
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHIFT = (13, -9)            # pixels of image k+1 = pixels of image k moved by this
 GSD_M = 0.5
 
 
 def _high_water_mb():
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024.0
-    return float("nan")
+    """This process's peak resident memory so far (MB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def rpc_metadata(size, lon0=5.0, lat0=44.0):
@@ -111,7 +108,6 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.images < 2:
         sys.exit("--images must be at least 2")
-    sys.path.insert(0, os.path.join(ROOT, ".venv", "pkgroot"))
     from rpcblock.core.dem import Dem, VerticalReference
     from rpcblock.core.matching import MatchSettings, match_block
     from rpcblock.core.rpc import read_rpc

@@ -240,7 +240,7 @@ def _height_shift(ra, rb, sa, la, h, step=10.0):
 def _bias_inliers(pred, found, along, tol_px, reach_m, iterations=1000, seed=0):
     """The matches that follow one affine map from predicted to found B
     pixels (n, 2 each): within ``tol_px`` of it once each may slide along
-    its height direction ``along`` (n, 2, pixels per metre) by up to
+    its height direction ``along`` (n, 2; B pixels per metre) by up to
     ``reach_m`` metres. RANSAC over seeded samples of three, then two least
     squares refits on the inliers. A boolean mask, or None when no sample
     gives three inliers."""
@@ -248,13 +248,15 @@ def _bias_inliers(pred, found, along, tol_px, reach_m, iterations=1000, seed=0):
     centre = pred.mean(axis=0)
     X = np.column_stack([pred - centre, np.ones(n)])
     ee = np.einsum("ij,ij->i", along, along)
+    ee[ee == 0] = 1.0                                 # no slide where no height direction
 
     def offsets(M):
-        """Distances (n,) to the map M (3, 2), and each match's height slide (m)."""
+        """Distances (..., n; pixels) to the maps M (..., 3, 2) once each
+        match has slid along its height direction, and the slides (metres)."""
         r = found - X @ M
-        t = np.clip(np.einsum("ij,ij->i", r, along) / np.where(ee > 0, ee, 1.0), -reach_m,
-                    reach_m)
-        return np.hypot(*(r - t[:, None] * along).T), t
+        t = np.clip(np.einsum("...ij,ij->...i", r, along) / ee, -reach_m, reach_m)
+        rest = r - t[..., None] * along
+        return np.hypot(rest[..., 0], rest[..., 1]), t
 
     rng = np.random.default_rng(seed)
     samples = np.array([rng.choice(n, 3, replace=False) for _ in range(iterations)])
@@ -263,10 +265,7 @@ def _bias_inliers(pred, found, along, tol_px, reach_m, iterations=1000, seed=0):
     if not ok.any():
         return None
     M = np.linalg.solve(A[ok], found[samples[ok]])    # (k, 3, 2)
-    r = found[None] - X[None] @ M                     # (k, n, 2)
-    t = np.clip(np.einsum("kij,ij->ki", r, along) / np.where(ee > 0, ee, 1.0), -reach_m,
-                reach_m)
-    d = np.hypot(r[..., 0] - t * along[:, 0], r[..., 1] - t * along[:, 1])
+    d, _ = offsets(M)                                 # (k, n)
     counts = (d <= tol_px).sum(axis=1)
     best = int(np.argmax(counts))
     if counts[best] < 3:

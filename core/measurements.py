@@ -6,11 +6,12 @@ the RPC convention (centre of the first pixel = (0, 0)).
 
 from __future__ import annotations
 
+import csv
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import MeasurementError
+from .errors import CancelledError, MeasurementError
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,10 +126,6 @@ def read_csv_columns(path, choose, cancelled=None):
 
     Raises MeasurementError on a file without a header row.
     """
-    import csv
-
-    from .errors import CancelledError
-
     with open(path, newline="", encoding="utf-8-sig") as f:
         reader = csv.reader(f)
         header = next(reader, None)
