@@ -216,6 +216,8 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         to the "rpcblock" tab of the message log, not to the user."""
         self.timings = {}
         RpcBlockAlgorithm._html_written[self.name()] = False
+        announced = set(context.layersToLoadOnCompletion())
+        files = self._output_files(parameters, context)
         try:
             result = self.process(parameters, context, feedback)
             html = [o.name() for o in self.outputDefinitions()
@@ -223,17 +225,54 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
             RpcBlockAlgorithm._html_written[self.name()] = any(
                 bool((result or {}).get(n)) for n in html)
             return result
-        except QgsProcessingException:
-            raise
         except Exception as exc:  # noqa: BLE001 (the last line of defence)
             import traceback
 
-            from qgis.core import Qgis, QgsMessageLog
-            QgsMessageLog.logMessage(traceback.format_exc(), "rpcblock", Qgis.MessageLevel.Critical)
-            raise QgsProcessingException(self.tr(
-                "{} failed: {}: {}. If the inputs are right, this is a fault of rpcblock: please "
-                "report it (the details are in the 'rpcblock' tab of the log messages).").format(
-                    self.displayName(), type(exc).__name__, exc)) from None
+            failure = exc if isinstance(exc, QgsProcessingException) else None
+            if failure is None:
+                from qgis.core import Qgis, QgsMessageLog
+                QgsMessageLog.logMessage(traceback.format_exc(), "rpcblock",
+                                         Qgis.MessageLevel.Critical)
+                failure = QgsProcessingException(self.tr(
+                    "{} failed: {}: {}. If the inputs are right, this is a fault of rpcblock: "
+                    "please report it (the details are in the 'rpcblock' tab of the log "
+                    "messages).").format(self.displayName(), type(exc).__name__, exc))
+            self._undo_outputs(context, announced, files)
+        raise failure from None
+
+    def _output_files(self, parameters, context):
+        """{path: (inode, mtime, size) or None when missing} of the file
+        outputs (not folders) of a run about to start."""
+        files = {}
+        for _d, path, folder in self.destination_paths(parameters, context):
+            if not folder:
+                real = os.path.realpath(path)
+                try:
+                    st = os.stat(real)
+                    files[real] = (st.st_ino, st.st_mtime_ns, st.st_size)
+                except OSError:
+                    files[real] = None
+        return files
+
+    @staticmethod
+    def _undo_outputs(context, announced, files):
+        """After a failed run: nothing half-written stays. The file outputs
+        this run created or changed are removed (with a GeoPackage's journal
+        files), and the output layers its sinks announced are not loaded:
+        QGIS's dialog would try to, and below the error list them as "not
+        correctly generated". (Folder outputs are written in a scratch
+        folder and moved in whole, see core.export.)"""
+        for real, before in files.items():
+            try:
+                st = os.stat(real)
+            except OSError:
+                continue
+            if before != (st.st_ino, st.st_mtime_ns, st.st_size):
+                for name in (real, real + "-wal", real + "-shm", real + "-journal"):
+                    with contextlib.suppress(OSError):
+                        os.remove(name)
+        context.setLayersToLoadOnCompletion(
+            {k: v for k, v in context.layersToLoadOnCompletion().items() if k in announced})
 
     def process(self, parameters, context, feedback):
         """The algorithm's work (subclasses)."""
@@ -388,6 +427,34 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
                     image_folders.add(os.path.dirname(real))
         return files, image_folders
 
+    def destination_paths(self, parameters, context):
+        """(definition, path, is a folder) of each output given as a local
+        file or folder; outputs not asked for, memory layers and databases
+        are left out."""
+        from qgis.core import QgsProcessingContext
+
+        # In a scratch context: parameterAsOutputLayer announces the layer
+        # for loading after the run, and finding a path is no run.
+        scratch = QgsProcessingContext()
+        scratch.setProject(context.project())
+        scratch.setExpressionContext(context.expressionContext())
+        for d in self.destinationParameterDefinitions():
+            value = parameters.get(d.name())
+            if value in (None, ""):
+                continue
+            folder_output = d.type() == "folderDestination"
+            if folder_output:
+                path = self.parameterAsString(parameters, d.name(), scratch)
+            elif d.type() == "fileDestination":
+                path = self.parameterAsFileOutput(parameters, d.name(), scratch)
+            else:
+                path = self.parameterAsOutputLayer(parameters, d.name(), scratch)
+            path = str(path or "").split("|")[0]
+            if not path or path.startswith(("memory:", "TEMPORARY_OUTPUT")) or \
+                    "://" in path or path.startswith(("postgres", "dbname")):
+                continue
+            yield d, path, folder_output
+
     def check_output_paths(self, parameters, context):
         """Refuse, before any work, an output that is an input (or its
         sidecar), a file output that is a folder or whose folder is missing
@@ -395,21 +462,7 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         of the images' folders, and two outputs on one path."""
         inputs, image_folders = self.input_files(parameters, context)
         seen = {}
-        for d in self.destinationParameterDefinitions():
-            value = parameters.get(d.name())
-            if value in (None, ""):
-                continue
-            folder_output = d.type() == "folderDestination"
-            if folder_output:
-                path = self.parameterAsString(parameters, d.name(), context)
-            elif d.type() == "fileDestination":
-                path = self.parameterAsFileOutput(parameters, d.name(), context)
-            else:
-                path = self.parameterAsOutputLayer(parameters, d.name(), context)
-            path = str(path or "").split("|")[0]
-            if not path or path.startswith(("memory:", "TEMPORARY_OUTPUT")) or \
-                    "://" in path or path.startswith(("postgres", "dbname")):
-                continue
+        for d, path, folder_output in self.destination_paths(parameters, context):
             real = os.path.realpath(path)
             label = f"{d.description()} ({d.name()})"
             if real in inputs:

@@ -54,6 +54,13 @@ def _geo(b, out, **extra):
     return p
 
 
+def _readlink(path):
+    try:
+        return os.readlink(path)
+    except OSError:
+        return None
+
+
 def _rows(b):
     return list(csv.reader(open(b["measurements"])))
 
@@ -309,3 +316,63 @@ def test_a_fault_inside_becomes_a_message(provider, block, tmp_path, monkeypatch
     assert os.listdir(tmp_path) == []
     err = capfd.readouterr()
     assert "Traceback" not in err.out + err.err
+
+
+@pytest.mark.parametrize("where", ["reading", "writing"])
+def test_a_failed_run_leaves_no_layer_to_load(provider, block, tmp_path, monkeypatch, where):
+    """Outputs with a destination project, as the dialog's "Open output file"
+    boxes give them: a successful run has them loaded afterwards; a run that
+    fails, in the intake or while writing its tables, has none, so the
+    dialog shows the error alone and not "the following layers were not
+    correctly generated" below it."""
+    import processing
+    from qgis.core import (QgsProcessingContext, QgsProcessingException,
+                           QgsProcessingOutputLayerDefinition, QgsProject)
+
+    import rpcblock.algorithms.adjustment as adjustment
+
+    def opened(name):
+        return QgsProcessingOutputLayerDefinition(str(tmp_path / name), QgsProject.instance())
+    outputs = {"OUTPUT_POINTS": opened("points.gpkg"), "OUTPUT_IMAGES": opened("images.csv"),
+               "OUTPUT_RESIDUALS": opened("residuals.csv")}
+    good = QgsProcessingContext()
+    processing.run("rpcblock:geoposition", dict(_geo(block, tmp_path), **outputs), context=good)
+    assert len(good.layersToLoadOnCompletion()) == 3          # the baseline: all three
+    for f in os.listdir(tmp_path):
+        os.remove(tmp_path / f)
+    params = dict(_geo(block, tmp_path), **outputs)
+    if where == "reading":
+        rows = _rows(block)
+        col = rows[0].index("image_id")
+        params["MEASUREMENTS"] = _write_csv(tmp_path.parent / f"{tmp_path.name}_m.csv", [rows[0]] + [
+            [("NOT_AN_IMAGE" if k == col else v) for k, v in enumerate(r)] for r in rows[1:]])
+    else:
+        real = adjustment.AdjustmentAlgorithm.table_sink
+
+        def failing(self, parameters, key, context, spec):
+            if key == self.OUTPUT_RESIDUALS:
+                raise OSError("simulated: no space left on device")
+            return real(self, parameters, key, context, spec)
+        monkeypatch.setattr(adjustment.AdjustmentAlgorithm, "table_sink", failing)
+    bad = QgsProcessingContext()
+    # The dialog checks the parameters in the run's context first.
+    alg = provider.algorithm("geoposition").create()
+    assert alg.checkParameterValues(params, bad)[0]
+    assert dict(bad.layersToLoadOnCompletion()) == {}
+    still_open = []
+    if where == "writing" and os.path.isdir("/proc/self/fd"):
+        remove = os.remove
+
+        def remove_closed(path):
+            fds = os.listdir("/proc/self/fd")
+            still_open.extend(path for fd in fds if _readlink(f"/proc/self/fd/{fd}") == path)
+            remove(path)
+        monkeypatch.setattr(os, "remove", remove_closed)
+    with pytest.raises(QgsProcessingException):
+        processing.run("rpcblock:geoposition", params, context=bad)
+    monkeypatch.undo()
+    assert dict(bad.layersToLoadOnCompletion()) == {}
+    assert still_open == []             # the failed run's sinks were closed first
+    # Nor is anything half-written left (the points and image tables were
+    # complete when the residuals failed).
+    assert os.listdir(tmp_path) == []
