@@ -42,8 +42,14 @@ class ShippedModel(QgsProcessingModelAlgorithm):
         return "adjustment"
 
     def createInstance(self):  # noqa: N802 (QGIS API)
+        from .algorithms.compat import FLAG_OPTIONAL
+        from .algorithms.layers import preselect_measurement_layer
+
         model = ShippedModel(self._model_id, self._path)
         model.reload()
+        table = model.parameterDefinition("MEASUREMENTS")
+        if table is not None and not table.flags() & FLAG_OPTIONAL:
+            preselect_measurement_layer(table)
         return model
 
     def displayName(self):  # noqa: N802 (QGIS API)

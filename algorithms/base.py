@@ -17,7 +17,7 @@ from ..core.errors import CancelledError, RpcBlockError
 from ..core.rpcformats import image_list
 from .compat import (FIELD_ANY, FILE_BEHAVIOR_FILE, FLAG_ADVANCED, SOURCE_FILE, SOURCE_RASTER,
                      SOURCE_VECTOR_ANY)
-from .layers import read_images
+from .layers import preselect_measurement_layer, read_images
 
 #: Files that travel with an input file and that rpcblock or GDAL write or
 #: read beside it (suffixes added to its path without extension, or to its
@@ -40,6 +40,32 @@ def _comma_separated(path):
             return "," in f.readline()
     except OSError:
         return False
+
+
+class FieldWithDefault(QgsProcessingParameterField):
+    """A mandatory field parameter that may be left out when it has a
+    default (the column name the outputs of rpcblock use).
+
+    QGIS before 3.28.11 / 3.34 refuses a missing value of a mandatory field
+    parameter even when it has a default: ``processing.run`` and
+    ``qgis_process`` then stop with "mandatory parameters not specified".
+    Declaring the parameter optional avoided that but made the dialog call a
+    needed column "[optional]"; this check takes the default instead, as
+    newer QGIS does itself."""
+
+    def checkValueIsAcceptable(self, value, context=None):  # noqa: N802 (QGIS API)
+        if value is None or value == "" or value == []:
+            value = self.defaultValue()
+        return super().checkValueIsAcceptable(value, context)
+
+    def clone(self):
+        copy = FieldWithDefault(self.name(), self.description(), self.defaultValue(),
+                                self.parentLayerParameterName(), self.dataType(),
+                                self.allowMultiple())
+        copy.setFlags(self.flags())
+        copy.setHelp(self.help())
+        copy.setMetadata(self.metadata())
+        return copy
 
 
 class RpcBlockAlgorithm(QgsProcessingAlgorithm):
@@ -161,20 +187,16 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
             self.MEASUREMENTS, self.tr("Image measurements"), types=[SOURCE_VECTOR_ANY])
         p.setHelp(self.tr("A table (CSV, GeoPackage table, any vector layer; geometry ignored) "
                           "with one row per point measured in an image."))
+        preselect_measurement_layer(p)
         self.addParameter(p)
         for key, label, default, kind in (
                 (self.POINT_ID_FIELD, "Point id field", "point_id", FIELD_ANY),
                 (self.IMAGE_ID_FIELD, "Image id field", "image_id", FIELD_ANY),
                 (self.SAMPLE_FIELD, "Sample (column) field, pixels", "sample", FIELD_ANY),
                 (self.LINE_FIELD, "Line (row) field, pixels", "line", FIELD_ANY)):
-            # Optional so that a script may leave the default name out: in
-            # QGIS 3.22 a mandatory field parameter rejects a missing value even
-            # when it has a default, and qgis_process refuses to start without
-            # it (checked: it lists them as "mandatory parameters not
-            # specified"). The dialog therefore shows "[optional]".
-            self.addParameter(QgsProcessingParameterField(
+            self.addParameter(FieldWithDefault(
                 key, self.tr(label), defaultValue=default,
-                parentLayerParameterName=self.MEASUREMENTS, type=kind, optional=True))
+                parentLayerParameterName=self.MEASUREMENTS, type=kind))
         conv = QgsProcessingParameterEnum(
             self.PIXEL_CONVENTION, self.tr("Pixel convention of the measurements"),
             options=[self.tr("Centre of first pixel = (0, 0): RPC, OpenCV"),

@@ -40,6 +40,9 @@ WKB_LINESTRING = _pick(Qgis, "WkbType", "LineString", lambda: QgsWkbTypes.Type.L
 FLAG_ADVANCED = _pick(Qgis, "ProcessingParameterFlag", "Advanced",
                       lambda: __import__("qgis.core", fromlist=["QgsProcessingParameterDefinition"])
                       .QgsProcessingParameterDefinition.Flag.FlagAdvanced)
+FLAG_OPTIONAL = _pick(Qgis, "ProcessingParameterFlag", "Optional",
+                      lambda: __import__("qgis.core", fromlist=["QgsProcessingParameterDefinition"])
+                      .QgsProcessingParameterDefinition.Flag.FlagOptional)
 ALG_NO_THREADING = _pick(Qgis, "ProcessingAlgorithmFlag", "NoThreading",
                         lambda: __import__("qgis.core", fromlist=["QgsProcessingAlgorithm"])
                         .QgsProcessingAlgorithm.Flag.FlagNoThreading)

@@ -64,6 +64,50 @@ def read_images(layers, feedback=None, skip_without_rpc=()):
     return models
 
 
+def measurement_layer_in_project(columns=("image_id", "sample", "line")):
+    """The id of the current project's vector layer that looks like a table
+    of image measurements: it has a field of each name in ``columns`` (in
+    any case). The active layer when it is one, else the topmost one in the
+    layer tree; None when the project has none, and outside the main thread
+    (where the project's layers must not be touched).
+
+    The dialog preselects it: a mandatory layer parameter without a default
+    otherwise takes the active layer, often the check points."""
+    from qgis.core import QgsProject, QgsVectorLayer
+    from qgis.PyQt.QtCore import QCoreApplication, QThread
+
+    app = QCoreApplication.instance()
+    if app is None or QThread.currentThread() != app.thread():
+        return None
+    wanted = {c.lower() for c in columns}
+
+    def holds(layer):
+        return isinstance(layer, QgsVectorLayer) and layer.isValid() and \
+            wanted <= {n.lower() for n in layer.fields().names()}
+
+    try:
+        from qgis.utils import iface
+        active = iface.activeLayer() if iface is not None else None
+    except ImportError:
+        active = None
+    if holds(active):
+        return active.id()
+    for node in QgsProject.instance().layerTreeRoot().findLayers():
+        if holds(node.layer()):
+            return node.layer().id()
+    return None
+
+
+def preselect_measurement_layer(definition):
+    """Have dialogs show the project's measurement table (see
+    :func:`measurement_layer_in_project`) in the layer parameter
+    ``definition``. Only the dialog's starting value changes: a script that
+    leaves the parameter out still gets the error for a missing value."""
+    shown = measurement_layer_in_project()
+    if shown is not None:
+        definition.setGuiDefaultValueOverride(shown)
+
+
 def find_field(names, field, what, layer="measurements", feedback=None):
     """The name of ``field`` among ``names``, matched without regard to case
     when no exact match exists (with a warning).

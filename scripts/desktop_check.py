@@ -54,6 +54,10 @@ def _check():
                         wide.append(f"{type(w).__name__} {w.objectName()} "
                                     f"{getattr(w, 'text', lambda: '')()!s:.60} {need}>{room}")
             entry["too_wide"] = wide[:8]
+            from qgis.PyQt.QtWidgets import QLabel
+            entry["optional_labels"] = sorted(
+                lab.text() for lab in dialog.findChildren(QLabel)
+                if "[optional]" in lab.text() and lab.isVisible())
             dialog.grab().save(os.path.join(OUT, alg.name() + ".png"))
             dialog.close()
         except Exception:  # noqa: BLE001 (reported, the check goes on)
@@ -66,6 +70,7 @@ def _check():
                                           "id_after_create": model.id()}
     block = os.environ.get("RPCBLOCK_DESKTOP_BLOCK")
     if block:
+        _preselection(block, report)
         QTimer.singleShot(0, lambda: _run_model(block, report, lambda r: _run_failing(
             block, r, _after_model)))
     else:
@@ -81,14 +86,66 @@ def _block_inputs(block):
             "DEM": os.path.join(block, "dems", "srtm_like.tif")}
 
 
-def _run_failing(block, report, then):
+def _preselection(block, report):
+    """What the dialogs first show for the measurement table in a project
+    holding the block's measurements (a delimited-text layer), GCPs and
+    check points, with the check points active: per case, the layer each
+    dialog selects and the columns its field boxes show. Without a
+    measurement-like layer QGIS's own rule (the active layer) is left."""
+    import processing
+    from qgis.core import QgsProject, QgsVectorLayer
+
+    project = QgsProject.instance()
+    entry = report["preselection"] = {}
+    try:
+        uri = ("file://" + os.path.abspath(os.path.join(block, "measurements.csv"))
+               + "?type=csv&detectTypes=yes&geomType=none")
+        table = QgsVectorLayer(uri, "measurements", "delimitedtext")
+        points = [QgsVectorLayer(os.path.join(block, f + ".gpkg"), f, "ogr")
+                  for f in ("gcps", "checkpoints")]
+        for layer in [table] + points:
+            if not layer.isValid():
+                raise RuntimeError(f"cannot open {layer.source()}")
+            project.addMapLayer(layer)
+        iface.setActiveLayer(points[1])
+        for case in ("with_table", "without_table"):
+            if case == "without_table":
+                project.removeMapLayer(table.id())
+            seen = entry[case] = {}
+            for alg_id in ("rpcblock:geoposition", "rpcblock:rpcblock_workflow"):
+                dialog = processing.createAlgorithmDialog(alg_id, {})
+                dialog.show()
+                QgsApplication.processEvents()
+                wrappers = dialog.mainWidget().wrappers
+                chosen = project.mapLayer(str(wrappers["MEASUREMENTS"].widgetValue()))
+                seen[alg_id] = {"layer": chosen.name() if chosen else None}
+                if "IMAGE_ID_FIELD" in wrappers:
+                    seen[alg_id]["fields"] = [
+                        str(wrappers[k].widgetValue()) for k in
+                        ("POINT_ID_FIELD", "IMAGE_ID_FIELD", "SAMPLE_FIELD", "LINE_FIELD")]
+                if case == "with_table" and alg_id.endswith("geoposition"):
+                    dialog.grab().save(os.path.join(OUT, "geoposition_in_a_project.png"))
+                dialog.close()
+        for layer in points:
+            project.removeMapLayer(layer.id())
+    except Exception:  # noqa: BLE001 (reported, the check goes on)
+        entry["error"] = traceback.format_exc()
+
+
+def _run_failing(block, report, then, untick=True):
     """geoposition from its dialog with a report asked for and a
     measurement table that names no image of the block: the run fails
     inside the algorithm, and the report says what the dialog's log then
     shows. QGIS adds "HTML output has been generated" for algorithms whose
     hasHtmlOutputs() is true, when it has no layers to load (with layers it
-    says they were not generated and stops there): the output layers'
-    "Open output file" boxes are unticked, as a user does who writes files."""
+    says which were "not correctly generated" and stops there): first with
+    the output layers' "Open output file" boxes unticked, as a user does who
+    writes files, then (``failed_run_loading``) with them ticked."""
+    if untick:
+        def next_step(r):
+            QTimer.singleShot(0, lambda: _run_failing(block, r, then, untick=False))
+    else:
+        next_step = then
     import tempfile
     import time
 
@@ -109,20 +166,20 @@ def _run_failing(block, report, then):
               "OUTPUT_IMAGES": os.path.join(work, "images.csv"),
               "OUTPUT_RESIDUALS": os.path.join(work, "residuals.csv"),
               "OUTPUT_REPORT": os.path.join(work, "report.html")})
-    entry = report["failed_run"] = {}
+    entry = report["failed_run" if untick else "failed_run_loading"] = {}
     try:
         dialog = processing.createAlgorithmDialog("rpcblock:geoposition", params)
         dialog.show()
         QgsApplication.processEvents()
         boxes = [b for b in dialog.findChildren(QCheckBox) if b.text().startswith("Open output")]
         for b in boxes:
-            b.setChecked(False)
-        entry["boxes_unticked"] = len(boxes)
+            b.setChecked(not untick)
+        entry["boxes_unticked" if untick else "boxes_ticked"] = len(boxes)
     except Exception:  # noqa: BLE001 (reported, the check goes on)
         entry["error"] = traceback.format_exc()
-        then(report)
+        next_step(report)
         return
-    _run_failing.dialog = dialog
+    setattr(_run_failing, "dialog" if untick else "dialog_loading", dialog)
     started = time.monotonic()
 
     def log():
@@ -140,10 +197,13 @@ def _run_failing(block, report, then):
         text = log()
         entry.update(failed="Execution failed" in text,
                      html_message="HTML output has been generated" in text,
-                     names_the_image="IMG_NOT_IN_BLOCK" in text)
-        dialog.grab().save(os.path.join(OUT, "failed_run.png"))
+                     not_generated_message="not correctly generated" in text,
+                     names_the_image="IMG_NOT_IN_BLOCK" in text,
+                     files_left=sorted(os.listdir(work)))
+        dialog.grab().save(os.path.join(OUT, "failed_run.png" if untick
+                                        else "failed_run_loading.png"))
         dialog.close()
-        then(report)
+        next_step(report)
     QTimer.singleShot(200, poll)
     dialog.runAlgorithm()
 

@@ -38,11 +38,26 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
         assert "error" not in d, (alg_id, d.get("error"))
         assert not d["horizontal_scrollbar"], (alg_id, d["too_wide"])
         assert (out / (alg_id.split(":")[1] + ".png")).stat().st_size > 10_000
+        # A column the algorithm needs is not called optional, although a
+        # script may leave it out for its default name (FieldWithDefault).
+        assert not [t for t in d["optional_labels"] if " field" in t
+                    and any(c in t for c in ("Point id", "Image id", "Sample", "Line"))], \
+            (alg_id, d["optional_labels"])
         if not alg_id.endswith("workflow"):
             assert d["help_url"].startswith("file://"), alg_id
     for model_id, m in report["models"].items():
         assert m["valid"], (model_id, m["errors"])
         assert m["id_after_create"] == model_id
+    # In a project with the measurements, GCPs and check points, the check
+    # points active, the dialogs start on the measurement table and its
+    # columns; without such a table QGIS's own choice (the active layer).
+    pre = report["preselection"]
+    assert "error" not in pre, pre.get("error")
+    for alg_id in ("rpcblock:geoposition", "rpcblock:rpcblock_workflow"):
+        assert pre["with_table"][alg_id]["layer"] == "measurements", pre
+        assert pre["without_table"][alg_id]["layer"] == "checkpoints", pre
+    assert pre["with_table"]["rpcblock:geoposition"]["fields"] == \
+        ["point_id", "image_id", "sample", "line"], pre
     # QGIS 3.22 runs every model in the desktop's own thread; this one runs in
     # a background task (its children allow it), so the desktop's event loop
     # keeps turning: on the main thread its longest pause was 1.7 s here.
@@ -58,4 +73,12 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
     assert "error" not in failed, failed.get("error")
     assert failed["boxes_unticked"] == 3, failed
     assert failed["failed"] and failed["names_the_image"], failed
+    # The same with the boxes ticked: QGIS would load the output layers, and
+    # said they "were not correctly generated" below the error until a
+    # failed run withdrew them; no output file is left either.
+    loading = report["failed_run_loading"]
+    assert "error" not in loading, loading.get("error")
+    assert loading["boxes_ticked"] == 3 and loading["failed"] and loading["names_the_image"]
+    assert not loading["not_generated_message"] and not loading["html_message"], loading
+    assert loading["files_left"] == ["elsewhere.csv"], loading
     assert failed["html_message"] is False, failed

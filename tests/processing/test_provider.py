@@ -205,3 +205,60 @@ def test_the_dem_cluster_distance_reaches_the_adaptive_method(provider):
     assert default == AdaptiveSettings().dem_cluster == 2000.0
     assert alg.adaptive_settings({"DEM_CLUSTER": 750.0}, ctx).dem_cluster == 750.0
     assert alg.adaptive_settings({}, ctx).dem_cluster == 2000.0
+
+
+def test_needed_columns_are_mandatory_and_may_be_left_out_for_their_default(provider):
+    """The measurement columns are not "[optional]" in the dialog, yet a
+    script that leaves them out gets their default names, on QGIS 3.22 too,
+    where a mandatory field parameter refuses a missing value by itself."""
+    from qgis.core import QgsProcessingContext, QgsProcessingParameterDefinition
+
+    optional = QgsProcessingParameterDefinition.FlagOptional \
+        if hasattr(QgsProcessingParameterDefinition, "FlagOptional") else None
+    if optional is None:
+        from qgis.core import Qgis
+        optional = Qgis.ProcessingParameterFlag.Optional
+    context = QgsProcessingContext()
+    keys = ("POINT_ID_FIELD", "IMAGE_ID_FIELD", "SAMPLE_FIELD", "LINE_FIELD")
+    for alg in provider.algorithms():
+        defs = {d.name(): d for d in alg.parameterDefinitions()}
+        if "MEASUREMENTS" not in defs or alg.name().endswith("workflow"):
+            continue
+        for key in keys:
+            d = defs[key]
+            assert not d.flags() & optional, (alg.id(), key)
+            assert d.defaultValue(), (alg.id(), key)
+            for candidate in (d, d.clone()):
+                assert candidate.checkValueIsAcceptable(None, context), (alg.id(), key)
+                assert candidate.checkValueIsAcceptable("my_column", context)
+                assert not candidate.flags() & optional
+    # The GCP and check point columns stay optional: their layers are.
+    geo = {d.name(): d for d in provider.algorithm("geoposition").parameterDefinitions()}
+    assert geo["GCP_ID_FIELD"].flags() & optional
+
+
+def test_dialogs_start_on_the_projects_measurement_table_scripts_are_unchanged(provider):
+    """A layer of the project with image_id, sample and line columns (any
+    case) becomes the dialog's starting value of MEASUREMENTS, the active
+    layer first, else the topmost; a script still has to give the table."""
+    from qgis.core import QgsProcessingContext, QgsProject, QgsVectorLayer
+
+    project = QgsProject.instance()
+    layers = [QgsVectorLayer(uri, name, "memory") for uri, name in (
+        ("Point?field=point_id:string&field=height:double", "checkpoints"),
+        ("None?field=point_id:string&field=IMAGE_ID:string&field=Sample:double"
+         "&field=line:double", "measurements"),
+        ("None?field=point_id:string&field=image_id:string&field=sample:double", "no_line"))]
+    try:
+        project.addMapLayers(layers)
+        for alg_id in ("rpcblock:geoposition", "rpcblock:raytrace", "rpcblock:rpcblock_workflow"):
+            alg = provider.algorithm(alg_id.split(":")[1]).create()
+            table = alg.parameterDefinition("MEASUREMENTS")
+            assert table.defaultValueForGui() == layers[1].id(), alg_id
+            assert table.defaultValue() is None, alg_id
+            assert not table.checkValueIsAcceptable(None, QgsProcessingContext()), alg_id
+        project.removeMapLayer(layers[1].id())
+        alg = provider.algorithm("geoposition").create()
+        assert alg.parameterDefinition("MEASUREMENTS").defaultValueForGui() is None
+    finally:
+        project.removeAllMapLayers()
