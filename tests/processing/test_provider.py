@@ -90,6 +90,17 @@ def test_metadata_declares_processing_and_qt6():
     assert g["hasProcessingProvider"] == "yes"
     assert g["qgisMinimumVersion"] == "3.22"
     assert g["supportsQt6"].lower() in ("yes", "true")
+    # The plugin manager turns homepage, tracker, repository and email into
+    # links; the project has no public host yet, so it gives none rather
+    # than links to hosts that cannot exist, and says where help is.
+    from urllib.parse import urlparse
+    for key in ("homepage", "tracker", "repository"):
+        if key in g:
+            host = urlparse(g[key]).hostname or ""
+            assert g[key].startswith("https://") and "." in host, (key, g[key])
+            assert not host.endswith((".invalid", ".example", ".test", ".localhost")), key
+    assert not g.get("email", "").endswith((".invalid", ".example", ".test"))
+    assert "Help button" in g["about"]
 
 
 def test_shipped_models_are_valid_in_the_designer_and_keep_their_ids(provider):
