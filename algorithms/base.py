@@ -68,6 +68,27 @@ class FieldWithDefault(QgsProcessingParameterField):
         return copy
 
 
+class ImageLayers(QgsProcessingParameterMultipleLayers):
+    """The images with RPCs: needed, but they may come from IMAGE_LIST
+    instead, so an empty value passes this parameter's own check and the
+    algorithm's check asks for one of the two (``image_sources``). Declared
+    optional, the dialog called the images "[optional]"."""
+
+    def checkValueIsAcceptable(self, value, context=None):  # noqa: N802 (QGIS API)
+        if value is None or value == "" or value == []:
+            return True
+        return super().checkValueIsAcceptable(value, context)
+
+    def clone(self):
+        copy = ImageLayers(self.name(), self.description(), self.layerType(),
+                           self.defaultValue())
+        copy.setFlags(self.flags())
+        copy.setHelp(self.help())
+        copy.setMetadata(self.metadata())
+        copy.setMinimumNumberInputs(self.minimumNumberInputs())
+        return copy
+
+
 class RpcBlockAlgorithm(QgsProcessingAlgorithm):
     """Base class: subclasses set ``NAME``, ``GROUP_ID`` and implement the rest."""
 
@@ -137,10 +158,11 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         self.addParameter(parameter)
 
     def add_image_parameters(self):
-        p = QgsProcessingParameterMultipleLayers(
-            self.IMAGES, self.tr("Images with RPCs"), layerType=SOURCE_RASTER, optional=True)
+        p = ImageLayers(self.IMAGES, self.tr("Images with RPCs"), layerType=SOURCE_RASTER)
         p.setHelp(self.tr("Raster layers carrying RPCs (TIFF tags, _RPC.TXT or .RPB sidecar, "
-                          "DIMAP, VRT). The image id is the file's base name without extension."))
+                          "DIMAP, VRT). The image id is the file's base name without extension. "
+                          "For large blocks the images may come from a list file or a folder "
+                          "instead (Advanced)."))
         self.addParameter(p)
         p = QgsProcessingParameterFile(
             self.IMAGE_LIST, self.tr("Images from a list file or a folder (large blocks)"),
@@ -173,8 +195,9 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
                 from_folder.update(paths)
         if not sources:
             raise QgsProcessingException(self.tr(
-                "No image given: choose image layers (IMAGES) or a list file or folder of "
-                "images (IMAGE_LIST)."))
+                "No image given: choose the images in 'Images with RPCs' (IMAGES), or a list "
+                "file or a folder of images in 'Images from a list file or a folder' "
+                "(IMAGE_LIST, under Advanced)."))
         return sources, from_folder
 
     def image_models(self, parameters, context, feedback=None):

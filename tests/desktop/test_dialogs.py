@@ -38,11 +38,12 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
         assert "error" not in d, (alg_id, d.get("error"))
         assert not d["horizontal_scrollbar"], (alg_id, d["too_wide"])
         assert (out / (alg_id.split(":")[1] + ".png")).stat().st_size > 10_000
-        # A column the algorithm needs is not called optional, although a
-        # script may leave it out for its default name (FieldWithDefault).
-        assert not [t for t in d["optional_labels"] if " field" in t
-                    and any(c in t for c in ("Point id", "Image id", "Sample", "Line"))], \
-            (alg_id, d["optional_labels"])
+        # What the algorithm needs is not called optional, although a script
+        # may leave a column out for its default name (FieldWithDefault) and
+        # the images may come from a list file instead (ImageLayers).
+        assert not [t for t in d["optional_labels"] if t.startswith((
+            "Images with RPCs", "Point id field", "Image id field", "Sample (column) field",
+            "Line (row) field"))], (alg_id, d["optional_labels"])
         if not alg_id.endswith("workflow"):
             assert d["help_url"].startswith("file://"), alg_id
     for model_id, m in report["models"].items():

@@ -273,3 +273,24 @@ def test_dialogs_start_on_the_projects_measurement_table_scripts_are_unchanged(p
         assert alg.parameterDefinition("MEASUREMENTS").defaultValueForGui() is None
     finally:
         project.removeAllMapLayers()
+
+
+def test_the_images_are_not_optional_yet_may_come_from_a_list(provider):
+    """IMAGES is not "[optional]" in the dialogs; an empty value passes its
+    own check (and qgis_process's), since IMAGE_LIST may give the images,
+    and the algorithm's check asks for one of the two."""
+    import pytest
+    from qgis.core import QgsProcessingContext, QgsProcessingException
+
+    from rpcblock.algorithms.compat import FLAG_OPTIONAL
+    context = QgsProcessingContext()
+    for alg in provider.algorithms():
+        d = alg.parameterDefinition("IMAGES")
+        if d is None or alg.parameterDefinition("IMAGE_LIST") is None:
+            continue
+        for candidate in (d, d.clone()):
+            assert not candidate.flags() & FLAG_OPTIONAL, alg.id()
+            assert candidate.checkValueIsAcceptable(None, context), alg.id()
+            assert candidate.checkValueIsAcceptable([], context), alg.id()
+        with pytest.raises(QgsProcessingException, match="No image given.*'Images with RPCs'"):
+            alg.image_sources({}, context)
