@@ -109,18 +109,21 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
         for key, label, default in (
                 (self.L1_BOUND_PLANE, "L1: initial bound of planimetric corrections (metres)", 20.0),
                 (self.L1_BOUND_HEIGHT, "L1: initial bound of height corrections (metres)", 20.0),
-                (self.L1_BOUND_BIAS, "L1: initial bound of bias corrections (pixels)", 2.0),
-                (self.MIN_ANGLE, "Bundle: smallest acceptable intersection angle (degrees)", 5.0)):
+                (self.L1_BOUND_BIAS, "L1: initial bound of bias corrections (pixels)", 2.0)):
             self.add_advanced(QgsProcessingParameterNumber(
                 key, self.tr(label), type=NUMBER_DOUBLE, defaultValue=default, minValue=0.0))
         self.add_method_options()
         self.add_outputs()
 
     def add_method_options(self):
-        """Advanced options of the L1 and the adaptive methods."""
+        """Advanced options of the L1, the bundle and the adaptive methods,
+        one method after the other (the dialog has one advanced group)."""
         self.add_advanced(QgsProcessingParameterBoolean(
             self.L1_POLISH, self.tr("L1: least-squares planar polish on the measurements L1 "
                                     "did not flag"), defaultValue=False))
+        self.add_advanced(QgsProcessingParameterNumber(
+            self.MIN_ANGLE, self.tr("Bundle: smallest acceptable intersection angle (degrees)"),
+            type=NUMBER_DOUBLE, defaultValue=5.0, minValue=0.0))
         self.add_advanced(QgsProcessingParameterEnum(
             self.ROBUST, self.tr("Adaptive: blunder search before least squares"),
             options=[self.tr("Huber iterations"), self.tr("Huber iterations, then L1 programs"),

@@ -294,3 +294,17 @@ def test_the_images_are_not_optional_yet_may_come_from_a_list(provider):
             assert candidate.checkValueIsAcceptable([], context), alg.id()
         with pytest.raises(QgsProcessingException, match="No image given.*'Images with RPCs'"):
             alg.image_sources({}, context)
+
+
+def test_geoposition_groups_its_advanced_parameters_by_method(provider):
+    """QGIS has one advanced group: in it the common parameters come first,
+    then each method's, unbroken, each label starting with its method."""
+    from rpcblock.algorithms.compat import FLAG_ADVANCED
+    labels = [d.description() for d in provider.algorithm("geoposition").parameterDefinitions()
+              if d.flags() & FLAG_ADVANCED]
+    methods = [next((m for m in ("L1", "Bundle", "Adaptive") if t.startswith(m + ": ")), None)
+               for t in labels]
+    first = methods.index("L1")
+    assert None not in methods[first:] and all(m is None for m in methods[:first]), labels
+    blocks = [m for k, m in enumerate(methods[first:]) if k == 0 or m != methods[first + k - 1]]
+    assert blocks == ["L1", "Bundle", "Adaptive"], labels
