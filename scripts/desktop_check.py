@@ -213,7 +213,54 @@ def _after_model(report):
     if points:
         QTimer.singleShot(0, lambda: _styled(points, report))
     else:
-        _finish(report)
+        _plugin_manager(report, _finish)
+
+
+def _plugin_manager(report, then):
+    """The plugin manager's page of rpcblock, as a user opens it: the links
+    it shows (the metadata's homepage, tracker, repository and email become
+    links there; the tags and the installed folder always do)."""
+    from qgis.PyQt import sip
+    from qgis.PyQt.QtWidgets import QApplication, QListView, QWidget
+
+    entry = report["plugin_manager"] = {}
+
+    def read():
+        try:
+            window = next(w for w in QApplication.topLevelWidgets()
+                          if w.isVisible() and w.windowTitle().startswith("Plugins"))
+            view = next(v for v in window.findChildren(QListView) if v.objectName() == "vwPlugins")
+            model = view.model()
+            for row in range(model.rowCount()):
+                if model.index(row, 0).data() == "RPC Block Adjustment":
+                    view.setCurrentIndex(model.index(row, 0))
+            QTimer.singleShot(1500, lambda: collect(window))
+        except Exception:  # noqa: BLE001 (reported, the check goes on)
+            entry["error"] = traceback.format_exc()
+            then(report)
+
+    def collect(window):
+        import re
+        try:
+            details = next(c for c in window.findChildren(QWidget)
+                           if c.objectName() == "wvDetails")
+            try:
+                from qgis.PyQt.QtWebKitWidgets import QWebView
+                html = sip.cast(details, QWebView).page().mainFrame().toHtml()
+            except ImportError:
+                from qgis.PyQt.QtWidgets import QTextBrowser
+                html = sip.cast(details, QTextBrowser).toHtml()
+            entry["shows_plugin"] = "RPC Block Adjustment" in html
+            entry["links"] = re.findall(r'href="([^"]*)"', html)
+            window.grab().save(os.path.join(OUT, "plugin_manager.png"))
+            window.close()
+        except Exception:  # noqa: BLE001 (reported, the check goes on)
+            entry["error"] = traceback.format_exc()
+        then(report)
+    # The manager may be modal (trigger() returns when it closes): the
+    # reading is scheduled first.
+    QTimer.singleShot(3000, read)
+    iface.actionManagePlugins().trigger()
 
 
 def _run_model(block, report, then):
@@ -298,7 +345,7 @@ def _styled(points, report):
 
     def grab():
         iface.mainWindow().grab().save(os.path.join(OUT, "styled_result.png"))
-        _finish(report)
+        _plugin_manager(report, _finish)
     QTimer.singleShot(4000, grab)
 
 

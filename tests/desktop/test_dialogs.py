@@ -59,6 +59,13 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
         assert pre["without_table"][alg_id]["layer"] == "checkpoints", pre
     assert pre["with_table"]["rpcblock:geoposition"]["fields"] == \
         ["point_id", "image_id", "sample", "line"], pre
+    # The plugin manager's page links only the tags and the installed
+    # folder: no homepage, tracker or repository on a host that cannot exist.
+    manager = report["plugin_manager"]
+    assert "error" not in manager, manager.get("error")
+    assert manager["shows_plugin"], manager
+    assert manager["links"] and not [u for u in manager["links"] if not u.startswith((
+        "rpc2://search.tag/", "file://"))], manager
     # QGIS 3.22 runs every model in the desktop's own thread; this one runs in
     # a background task (its children allow it), so the desktop's event loop
     # keeps turning: on the main thread its longest pause was 1.7 s here.
