@@ -4,6 +4,7 @@ and the conversion of core errors into Processing errors."""
 import contextlib
 import math
 import os
+import re
 import time
 
 from qgis.core import (QgsProcessingAlgorithm, QgsProcessingException, QgsProcessingOutputHtml,
@@ -326,15 +327,24 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
     def output_sink(self, parameters, name, context, fields, geometry_type, crs):
         """parameterAsSink, with integers written as integers in CSV files
         (GDAL's CSV driver quotes a number of an integer field by default,
-        and QGIS then reads the column as text)."""
+        and QGIS then reads the column as text), and a loaded layer named by
+        the output's label where a model named it by an output id."""
         options = []
         dest = parameters.get(name)
         target = getattr(dest, "sink", None)
         target = target.staticValue() if target is not None else dest
         if str(target or "").lower().endswith(".csv"):
             options = ["STRING_QUOTING=IF_NEEDED"]
-        return self.parameterAsSink(parameters, name, context, fields, geometry_type, crs,
-                                    layerOptions=options)
+        sink, where = self.parameterAsSink(parameters, name, context, fields, geometry_type,
+                                           crs, layerOptions=options)
+        if where and context.willLoadLayerOnCompletion(where):
+            # A model names its outputs' layers by the output's name, which
+            # the shipped models keep as ids for scripts (ADJUSTED_POINTS);
+            # the layers panel then showed those ids.
+            details = context.layerToLoadOnCompletionDetails(where)
+            if re.fullmatch(r"[A-Z][A-Z0-9_]*", details.name or ""):
+                details.name = self.parameterDefinition(name).description()
+        return sink, where
 
     @contextlib.contextmanager
     def stage(self, name):

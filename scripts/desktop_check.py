@@ -308,6 +308,7 @@ def _run_model(block, report, then):
         entry.update(ok=bool(ok), seconds=round(time.monotonic() - started, 2),
                      longest_pause_s=round(ticks["max_gap_s"], 3),
                      layers_after=len(QgsProject.instance().mapLayers()),
+                     layer_names=sorted(l.name() for l in QgsProject.instance().mapLayers().values()),
                      orthoimages=len(glob.glob(os.path.join(out, "ortho", "*_ortho.tif"))))
         dialog.grab().save(os.path.join(OUT, "model_run.png"))
         dialog.close()

@@ -74,6 +74,10 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
     assert run["ok"] and run["orthoimages"] == 4, run
     assert run["layers_after"] - run["layers_before"] == 7, run     # 3 tables/points + 4 orthos
     assert run["longest_pause_s"] < 0.5, run
+    # The layers say what they are; a model names them by its output names,
+    # which are ids for scripts (ADJUSTED_POINTS): the sinks take the labels.
+    assert {"Adjusted points", "Image parameters", "Residuals per measurement"} <= \
+        set(run["layer_names"]), run["layer_names"]
     # A geoposition run from its dialog that fails inside the algorithm, with
     # a report asked for: the log names the fault and does not claim an HTML
     # output (QGIS's dialog did, until hasHtmlOutputs() followed the run).
