@@ -387,7 +387,10 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         if context.willLoadLayerOnCompletion(dest_points):
             from .styles import PointsStyler
             from ..core.report import block_arrow_exaggeration
-            exaggeration = block_arrow_exaggeration(state.lon, state.lat, acc.dx, acc.dy)
+            # Without check points there is no error to scale: a factor made
+            # from a zero error read "check x1e+07" in the legend.
+            exaggeration = block_arrow_exaggeration(state.lon, state.lat, acc.dx, acc.dy) \
+                if acc.n else None
             # The styler must outlive this call: QGIS runs it after the algorithm.
             AdjustmentAlgorithm._styler = PointsStyler(exaggeration)
             context.layerToLoadOnCompletionDetails(dest_points).setPostProcessor(

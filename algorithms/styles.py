@@ -20,12 +20,14 @@ def error_arrow_expression(exaggeration: float) -> str:
 
 
 def points_renderer(exaggeration: float = 500.0):
-    """Categorized renderer by role; check points carry their error arrow."""
+    """Categorized renderer by role; check points carry their error arrow,
+    ``exaggeration`` times their plane error (None: a run without check
+    points, no arrow and no scale in the legend)."""
     cats = []
     for value, shape, color, size, label in ROLE_STYLE:
         sym = QgsMarkerSymbol.createSimple({"name": shape, "color": color, "size": size,
                                             "outline_color": "40,40,40", "outline_width": "0.2"})
-        if value == "check":
+        if value == "check" and exaggeration is not None:
             gen = QgsGeometryGeneratorSymbolLayer.create(
                 {"geometryModifier": error_arrow_expression(exaggeration), "SymbolType": "Line"})
             arrow = QgsArrowSymbolLayer.create({"arrow_width": "0.5", "head_length": "2.2",

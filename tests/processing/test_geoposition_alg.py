@@ -573,3 +573,33 @@ def test_the_dialog_hears_of_an_html_report_only_after_a_run_that_wrote_one(prov
     with pytest.raises(QgsProcessingException, match="IMG_NOT_IN_BLOCK|image"):
         processing.run("rpcblock:geoposition", bad)
     assert not alg.hasHtmlOutputs()
+
+
+@pytest.mark.parametrize("with_checks", [True, False])
+def test_the_loaded_points_style_scales_arrows_only_with_check_points(provider, nadir_block,
+                                                                      tmp_path, with_checks):
+    """The style QGIS applies on loading the adjusted points: with check
+    points their arrows carry a factor and a scale in metres in the legend;
+    without any, the check class has neither (a factor made from no error
+    read "check x1e+07")."""
+    import processing
+    from qgis.core import (QgsProcessingContext, QgsProcessingOutputLayerDefinition, QgsProject,
+                           QgsVectorLayer)
+    params = _params(nadir_block, tmp_path, METHOD=0, OUTPUT_POINTS=QgsProcessingOutputLayerDefinition(
+        str(tmp_path / "points.gpkg"), QgsProject.instance()))
+    if not with_checks:
+        del params["CHECKPOINTS"]
+    context = QgsProcessingContext()
+    res = processing.run("rpcblock:geoposition", params, context=context)
+    assert (res["N_CHECK"] > 0) == with_checks
+    details = context.layerToLoadOnCompletionDetails(res["OUTPUT_POINTS"])
+    assert details.name == "Adjusted points"
+    layer = QgsVectorLayer(res["OUTPUT_POINTS"])
+    details.postProcessor().postProcessLayer(layer, context, None)
+    cats = layer.renderer().categories()
+    check = next(c for c in cats if c.value() == "check")
+    assert ("\u00d7" in check.label()) == with_checks, check.label()
+    assert check.symbol().symbolLayerCount() == (2 if with_checks else 1)
+    if with_checks:
+        factor = float(check.label().split("\u00d7")[1].split(",")[0])
+        assert 1 <= factor <= 1e5, check.label()
