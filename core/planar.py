@@ -78,4 +78,5 @@ def _convergence_note(problem: Problem):
             f"above {CONVERGENT_ANGLE:g} degrees (median {float(np.median(angles)):.1f}): the "
             "planar adjustment takes their heights from the DEM as exact, and the more tie "
             "points there are, the more the DEM's errors pull the block off its GCPs. The "
-            "adaptive method (METHOD 3) weighs rays and DEM for such blocks.",)
+            "adaptive method (Geo-position with Method \"Adaptive\", METHOD 3 in scripts) "
+            "weighs rays and DEM for such blocks.",)

@@ -269,6 +269,8 @@ def test_the_planar_adjustment_warns_on_a_convergent_block(th1):
     assert not any("intersection angles above" in w for w in nadir.warnings)
     note = [w for w in stereo.warnings if "intersection angles above" in w]
     assert len(note) == 1 and "adaptive method" in note[0], note
+    # Named as the dialog shows it, and as scripts give it.
+    assert 'Method "Adaptive"' in note[0] and "METHOD 3 in scripts" in note[0], note
     import re
     wide, seen, median = re.search(r"(\d+) of (\d+) tie and check points.*median ([\d.]+)",
                                    note[0]).groups()
@@ -278,3 +280,4 @@ def test_the_planar_adjustment_warns_on_a_convergent_block(th1):
 def _scenario(block):
     sc = make_scenario(block, 8, "srtm_like")
     return sc.problem, sc.dem
+
