@@ -210,10 +210,90 @@ def _run_failing(block, report, then, untick=True):
 
 def _after_model(report):
     points = os.environ.get("RPCBLOCK_DESKTOP_POINTS")
+    real = os.environ.get("RPCBLOCK_DESKTOP_REAL")
+    if real:
+        QTimer.singleShot(0, lambda: _run_real(real, report, _after_real))
+    else:
+        _after_real(report)
+
+
+def _after_real(report):
+    points = os.environ.get("RPCBLOCK_DESKTOP_POINTS")
     if points:
         QTimer.singleShot(0, lambda: _styled(points, report))
     else:
         _plugin_manager(report, _finish)
+
+
+def _run_real(shareloc, report, then):
+    """The matched-tie-point model on a real pair, as a user runs it: the
+    Ventoux Pleiades crops and their SRTM tile (``shareloc``: the folder
+    of ../shared/data/shareloc) loaded as layers, no GCP, the run started
+    from the model's dialog. The report gets the run's outcome, the loaded
+    layers' names and the legend of the adjusted points; the map goes to
+    real_run.png."""
+    import time
+
+    import processing
+    from qgis.core import QgsProject, QgsRasterLayer
+
+    out = os.path.join(OUT, "real_run")
+    os.makedirs(out, exist_ok=True)
+    project = QgsProject.instance()
+    entry = report["real_run"] = {}
+    try:
+        images = [QgsRasterLayer(os.path.join(shareloc, "phr_ventoux_2013", n + ".tif"), n)
+                  for n in ("left_image", "right_image")]
+        dem = QgsRasterLayer(os.path.join(shareloc, "dem_srtm_N44E005", "N44E005.hgt"), "srtm")
+        for layer in images + [dem]:
+            if not layer.isValid():
+                raise RuntimeError(f"cannot open {layer.source()}")
+            project.addMapLayer(layer)
+        params = {"IMAGES": [l.id() for l in images], "DEM": dem.id(), "RESOLUTION": 2,
+                  "matchtiepoints:MATCHED_TIE_POINTS": os.path.join(out, "tie.gpkg"),
+                  "geoposition:ADJUSTED_POINTS": os.path.join(out, "points.gpkg"),
+                  "geoposition:IMAGE_PARAMETERS": os.path.join(out, "images.csv"),
+                  "geoposition:RESIDUALS": os.path.join(out, "residuals.csv"),
+                  "geoposition:REPORT": os.path.join(out, "report.html"),
+                  "exportrpc:REFINED_RPC_FOLDER": os.path.join(out, "rpc"),
+                  "orthorectify:ORTHOIMAGE_FOLDER": os.path.join(out, "ortho")}
+        before = set(project.mapLayers())
+        dialog = processing.createAlgorithmDialog("rpcblock:rpcblock_matched_workflow", params)
+        dialog.show()
+        QgsApplication.processEvents()
+    except Exception:  # noqa: BLE001 (reported, the check goes on)
+        entry["error"] = traceback.format_exc()
+        then(report)
+        return
+    started = time.monotonic()
+
+    def done(ok, results):
+        try:
+            entry.update(ok=bool(ok), seconds=round(time.monotonic() - started, 2))
+            new = [project.mapLayer(i) for i in set(project.mapLayers()) - before]
+            entry["layer_names"] = sorted(l.name() for l in new)
+            points = next((l for l in new if l.name() == "Adjusted points"), None)
+            if points is not None:
+                entry["legend"] = [c.label() for c in points.renderer().categories()]
+                entry["tie_points"] = sum(1 for f in points.getFeatures() if f["role"] == "tie")
+                canvas = iface.mapCanvas()
+                canvas.setExtent(points.extent().buffered(0.2 * points.extent().width()))
+                canvas.refresh()
+        except Exception:  # noqa: BLE001 (reported, the check goes on)
+            entry["error"] = traceback.format_exc()
+        dialog.close()
+
+        def grab():
+            iface.mainWindow().grab().save(os.path.join(OUT, "real_run.png"))
+            for layer_id in set(project.mapLayers()) - before:
+                project.removeMapLayer(layer_id)
+            for layer in images + [dem]:
+                project.removeMapLayer(layer.id())
+            then(report)
+        QTimer.singleShot(3000, grab)
+    dialog.algorithmFinished.connect(done)
+    _run_real.dialog = dialog
+    dialog.runAlgorithm()
 
 
 def _plugin_manager(report, then):
@@ -330,6 +410,8 @@ def _styled(points, report):
     from rpcblock.algorithms.styles import points_renderer
     from rpcblock.core.report import block_arrow_exaggeration
 
+    # Alone on the map: the model runs before left their layers.
+    QgsProject.instance().removeAllMapLayers()
     layer = QgsVectorLayer(points, "Adjusted points", "ogr")
     placed = [f for f in layer.getFeatures() if not f.geometry().isNull()]
     feats = [f for f in placed if f["role"] == "check"]

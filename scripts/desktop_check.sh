@@ -3,7 +3,8 @@
 # the shipped models, and save screenshots: OUT (default /tmp/rpcblock-desktop)
 # receives report.json and one PNG per algorithm. A second argument, the adjusted
 # points of a run (e.g. sample-output/points.gpkg), adds styled_result.png; a third,
-# a block folder simulateblock wrote, runs the shipped model from its dialog.
+# a block folder simulateblock wrote, runs the shipped model from its dialog; a fourth,
+# ../shared/data/shareloc, runs the matched-tie-point model on the real Ventoux pair.
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 OUT=$(realpath -m "${1:-/tmp/rpcblock-desktop}")
@@ -16,7 +17,7 @@ source "$ROOT/scripts/qgis_profile.sh"
 qgis_profile "$PROFILE" "$ROOT"
 rm -rf "$OUT"
 unset QT_QPA_PLATFORM
-RPCBLOCK_DESKTOP_POINTS=${2:-} RPCBLOCK_DESKTOP_BLOCK=${3:-} RPCBLOCK_DESKTOP_OUT="$OUT" QGIS_CUSTOM_CONFIG_PATH="$PROFILE" timeout 300 \
+RPCBLOCK_DESKTOP_POINTS=${2:-} RPCBLOCK_DESKTOP_BLOCK=${3:-} RPCBLOCK_DESKTOP_REAL=${4:-} RPCBLOCK_DESKTOP_OUT="$OUT" QGIS_CUSTOM_CONFIG_PATH="$PROFILE" timeout 300 \
   xvfb-run -a -s "-screen 0 1600x1200x24" qgis --noversioncheck --nologo \
   --code "$ROOT/scripts/desktop_check.py" >/dev/null 2>&1 || true
 rm -rf "$PROFILE"

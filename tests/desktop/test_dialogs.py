@@ -1,7 +1,8 @@
 """The QGIS desktop under a virtual display, as a user meets the plugin:
 every dialog opens without a horizontal scroll bar and with its help page,
-the shipped models pass the designer's validation, and the main model runs
-from its dialog in the background, the desktop answering meanwhile
+the shipped models pass the designer's validation, the main model runs
+from its dialog in the background, the desktop answering meanwhile, and the
+matched-tie-point model runs on a real Pleiades pair
 (scripts/desktop_check.sh; screenshots in its output folder)."""
 
 import json
@@ -27,8 +28,10 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
     block = generate(replace(preset, dems=tuple(d for d in preset.dems if d.name == "srtm_like")))
     write_block(subset(block, cameras=("NAD",)), str(tmp_path / "block"))
     out = tmp_path / "desktop"
+    from helpers import shared
     subprocess.run(["bash", os.path.join(ROOT, "scripts", "desktop_check.sh"), str(out), "",
-                    str(tmp_path / "block")], check=True, capture_output=True, timeout=400)
+                    str(tmp_path / "block"), shared("shareloc")], check=True,
+                   capture_output=True, timeout=400)
     report = json.loads((out / "report.json").read_text())
     assert report["provider_loaded"]
     dialogs = report["dialogs"]
@@ -66,6 +69,15 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
     assert manager["shows_plugin"], manager
     assert manager["links"] and not [u for u in manager["links"] if not u.startswith((
         "rpc2://search.tag/", "file://"))], manager
+    # The matched-tie-point model on the real Ventoux Pleiades pair, no
+    # GCP, from its dialog: every output loaded under its label, the free
+    # network's points styled without an arrow scale (no check point).
+    real = report["real_run"]
+    assert "error" not in real, real.get("error")
+    assert real["ok"] and real["tie_points"] >= 40, real
+    assert {"Adjusted points", "Tie points on the ground", "left_image_ortho",
+            "right_image_ortho"} <= set(real["layer_names"]), real
+    assert real["legend"] == ["GCP", "check point", "tie point"], real
     # QGIS 3.22 runs every model in the desktop's own thread; this one runs in
     # a background task (its children allow it), so the desktop's event loop
     # keeps turning: on the main thread its longest pause was 1.7 s here.
