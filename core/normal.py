@@ -309,21 +309,78 @@ def _block_diag(blocks):
     return sp.csr_matrix((blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(n * b, n * b))
 
 
+def _lapack_without_gil(name):
+    """LAPACK routine ``name`` (dpotrf, dpotri: uplo, n, a, lda, info) of
+    SciPy's Cython LAPACK, called through ctypes, which releases the
+    interpreter lock for the call; None where SciPy does not export it.
+
+    SciPy's own wrappers (scipy.linalg.lapack) hold the lock: on a block of
+    1,008 images the Cholesky inverse of S (6,048 x 6,048) held it for 4 s,
+    and a QGIS desktop running the adjustment in its background thread
+    stopped answering meanwhile."""
+    import ctypes
+
+    try:
+        from scipy.linalg import cython_lapack
+        capsule = cython_lapack.__pyx_capi__[name]
+    except (ImportError, AttributeError, KeyError):
+        return None
+    api = ctypes.pythonapi
+    api.PyCapsule_GetName.restype = ctypes.c_char_p
+    api.PyCapsule_GetName.argtypes = [ctypes.py_object]
+    api.PyCapsule_GetPointer.restype = ctypes.c_void_p
+    api.PyCapsule_GetPointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+    address = api.PyCapsule_GetPointer(capsule, api.PyCapsule_GetName(capsule))
+    if not address:
+        return None
+    c_int_p = ctypes.POINTER(ctypes.c_int)
+    return ctypes.CFUNCTYPE(None, ctypes.c_char_p, c_int_p, ctypes.c_void_p, c_int_p,
+                            c_int_p)(address)
+
+
+def cholesky_inverse(A: np.ndarray):
+    """Inverse of the symmetric positive definite matrix ``A`` (dense, any
+    units) by LAPACK's Cholesky factor and inverse (dpotrf, dpotri), or
+    None when ``A`` is not positive definite. The LAPACK calls run without
+    the interpreter lock when SciPy exports them (see
+    :func:`_lapack_without_gil`), through scipy.linalg.lapack otherwise."""
+    import ctypes
+
+    n = A.shape[0]
+    potrf, potri = _lapack_without_gil("dpotrf"), _lapack_without_gil("dpotri")
+    if potrf is None or potri is None or n >= 2 ** 31:
+        from scipy.linalg import lapack
+        L, info = lapack.dpotrf(A, lower=1)
+        if info != 0:
+            return None
+        inv, info = lapack.dpotri(L, lower=1)
+    else:
+        # Column-major, so that LAPACK's lower triangle is numpy's.
+        inv = np.array(A, dtype=np.float64, order="F")
+        size, status = ctypes.c_int(n), ctypes.c_int(0)
+        potrf(b"L", ctypes.byref(size), inv.ctypes.data, ctypes.byref(size),
+              ctypes.byref(status))
+        if status.value == 0:
+            potri(b"L", ctypes.byref(size), inv.ctypes.data, ctypes.byref(size),
+                  ctypes.byref(status))
+        info = status.value
+    if info != 0:
+        return None
+    full = np.tril(inv)
+    full += np.tril(inv, -1).T
+    return full
+
+
 def _dense_inverse(sol: SchurSolution) -> np.ndarray:
     """S^-1 (dense, symmetric) of the reduced camera system: LAPACK's
     Cholesky inverse (dense BLAS, much faster than solving the sparse LU
     factor for every column of a large system), the LU factor where S is
     not positive definite."""
-    from scipy.linalg import lapack
-
     n = sol.S.shape[0]
     if n:
-        L, info = lapack.dpotrf(sol.S.toarray(), lower=1)
-        if info == 0:
-            inv, info = lapack.dpotri(L, lower=1)
-            if info == 0:
-                lower = np.tril(inv)
-                return lower + np.tril(inv, -1).T
+        inv = cholesky_inverse(sol.S.toarray())
+        if inv is not None:
+            return inv
     Sinv = sol.lu.solve(np.eye(n))
     return 0.5 * (Sinv + Sinv.T)
 

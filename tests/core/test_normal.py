@@ -250,3 +250,37 @@ def test_solve_step_polls_between_its_stages():
         with pytest.raises(CancelledError, match=whole):
             normal.solve_step(**args, should_stop=stop)
         assert len(seen) == after
+
+
+
+def test_cholesky_inverse_is_lapacks_and_leaves_the_interpreter_free(monkeypatch):
+    """The inverse of S equals what SciPy's LAPACK wrappers give, bit for
+    bit (same routines), is None for a matrix that is not positive definite,
+    and its two LAPACK calls go through ctypes C function pointers, which
+    release the interpreter lock (SciPy's wrappers hold it: a desktop froze
+    4 s on 1,008 images; measured with a sampling thread, see the commit)."""
+    import ctypes
+
+    from scipy.linalg import lapack
+
+    from rpcblock.core import normal as nm
+    for name in ("dpotrf", "dpotri"):
+        f = nm._lapack_without_gil(name)
+        assert isinstance(f, ctypes._CFuncPtr) and not f._flags_ & ctypes._FUNCFLAG_PYTHONAPI
+    calls = []
+    real = nm._lapack_without_gil
+
+    def counted(name):
+        f = real(name)
+        return lambda *args: (calls.append(name), f(*args))[1]
+    monkeypatch.setattr(nm, "_lapack_without_gil", counted)
+    rng = np.random.default_rng(3)
+    for n in (1, 7, 200):
+        X = rng.normal(size=(n, n + 2))
+        A = X @ X.T + np.eye(n)
+        L, _ = lapack.dpotrf(A, lower=1)
+        inv, _ = lapack.dpotri(L, lower=1)
+        assert np.array_equal(nm.cholesky_inverse(A), np.tril(inv) + np.tril(inv, -1).T)
+    assert calls == ["dpotrf", "dpotri"] * 3
+    assert nm.cholesky_inverse(np.diag([1.0, -1.0, 2.0])) is None
+    assert calls[-1] == "dpotrf"                 # the factor failed: no inverse asked
