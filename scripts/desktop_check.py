@@ -23,9 +23,18 @@ from qgis.utils import iface
 OUT = os.environ.get("RPCBLOCK_DESKTOP_OUT", "/tmp/rpcblock-desktop")
 
 
-def _check():
+def _shown_dialog(alg_id, params):
+    """The algorithm's dialog with ``params``, shown as the toolbox shows it
+    and laid out."""
     import processing
 
+    dialog = processing.createAlgorithmDialog(alg_id, params)
+    dialog.show()
+    QgsApplication.processEvents()
+    return dialog
+
+
+def _check():
     os.makedirs(OUT, exist_ok=True)
     report = {"dialogs": {}, "models": {}}
     registry = QgsApplication.processingRegistry()
@@ -34,9 +43,7 @@ def _check():
     for alg in sorted(provider.algorithms() if provider else [], key=lambda a: a.id()):
         entry = {}
         try:
-            dialog = processing.createAlgorithmDialog(alg.id(), {})
-            dialog.show()
-            QgsApplication.processEvents()
+            dialog = _shown_dialog(alg.id(), {})
             areas = dialog.findChildren(QScrollArea)
             entry["size"] = [dialog.width(), dialog.height()]
             entry["horizontal_scrollbar"] = any(a.horizontalScrollBar().isVisible()
@@ -92,7 +99,6 @@ def _preselection(block, report):
     check points, with the check points active: per case, the layer each
     dialog selects and the columns its field boxes show. Without a
     measurement-like layer QGIS's own rule (the active layer) is left."""
-    import processing
     from qgis.core import QgsProject, QgsVectorLayer
 
     project = QgsProject.instance()
@@ -113,9 +119,7 @@ def _preselection(block, report):
                 project.removeMapLayer(table.id())
             seen = entry[case] = {}
             for alg_id in ("rpcblock:geoposition", "rpcblock:rpcblock_workflow"):
-                dialog = processing.createAlgorithmDialog(alg_id, {})
-                dialog.show()
-                QgsApplication.processEvents()
+                dialog = _shown_dialog(alg_id, {})
                 wrappers = dialog.mainWidget().wrappers
                 chosen = project.mapLayer(str(wrappers["MEASUREMENTS"].widgetValue()))
                 seen[alg_id] = {"layer": chosen.name() if chosen else None}
@@ -141,16 +145,16 @@ def _run_failing(block, report, then, untick=True):
     says which were "not correctly generated" and stops there): first with
     the output layers' "Open output file" boxes unticked, as a user does who
     writes files, then (``failed_run_loading``) with them ticked."""
+    import tempfile
+    import time
+
+    from qgis.PyQt.QtWidgets import QCheckBox, QTextEdit
+
     if untick:
         def next_step(r):
             QTimer.singleShot(0, lambda: _run_failing(block, r, then, untick=False))
     else:
         next_step = then
-    import tempfile
-    import time
-
-    import processing
-    from qgis.PyQt.QtWidgets import QCheckBox, QTextEdit
 
     work = tempfile.mkdtemp(prefix="rpcblock-failing-")
     with open(os.path.join(block, "measurements.csv")) as f:
@@ -168,9 +172,7 @@ def _run_failing(block, report, then, untick=True):
               "OUTPUT_REPORT": os.path.join(work, "report.html")})
     entry = report["failed_run" if untick else "failed_run_loading"] = {}
     try:
-        dialog = processing.createAlgorithmDialog("rpcblock:geoposition", params)
-        dialog.show()
-        QgsApplication.processEvents()
+        dialog = _shown_dialog("rpcblock:geoposition", params)
         boxes = [b for b in dialog.findChildren(QCheckBox) if b.text().startswith("Open output")]
         for b in boxes:
             b.setChecked(not untick)
@@ -234,7 +236,6 @@ def _run_real(shareloc, report, then):
     real_run.png."""
     import time
 
-    import processing
     from qgis.core import QgsProject, QgsRasterLayer
 
     out = os.path.join(OUT, "real_run")
@@ -258,9 +259,7 @@ def _run_real(shareloc, report, then):
                   "exportrpc:REFINED_RPC_FOLDER": os.path.join(out, "rpc"),
                   "orthorectify:ORTHOIMAGE_FOLDER": os.path.join(out, "ortho")}
         before = set(project.mapLayers())
-        dialog = processing.createAlgorithmDialog("rpcblock:rpcblock_matched_workflow", params)
-        dialog.show()
-        QgsApplication.processEvents()
+        dialog = _shown_dialog("rpcblock:rpcblock_matched_workflow", params)
     except Exception:  # noqa: BLE001 (reported, the check goes on)
         entry["error"] = traceback.format_exc()
         then(report)
@@ -350,7 +349,6 @@ def _run_model(block, report, then):
     desktop stopped answering during the run."""
     import time
 
-    import processing
     from qgis.core import QgsProject
 
     out = os.path.join(OUT, "model_run")
@@ -374,9 +372,7 @@ def _run_model(block, report, then):
     timer = QTimer()
     timer.timeout.connect(tick)
     try:
-        dialog = processing.createAlgorithmDialog("rpcblock:rpcblock_workflow", params)
-        dialog.show()
-        QgsApplication.processEvents()
+        dialog = _shown_dialog("rpcblock:rpcblock_workflow", params)
     except Exception:  # noqa: BLE001 (reported, the check goes on)
         entry["error"] = traceback.format_exc()
         then(report)
