@@ -363,8 +363,8 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
         points = BatchWriter(sink, self.tr("the adjusted points"), fields,
                              close_in_background=True)
         # The writer holds the only reference: the file closes in its thread
-        # (a GeoPackage's spatial index, 1 s at 100,000 points) while the
-        # other tables are written, and is complete at wait_closed below.
+        # (a GeoPackage builds its spatial index then) while the other tables
+        # are written, and is complete at wait_closed below.
         del sink
         with points as writer:
             for k, (pid, n_k, rms_k) in enumerate(zip(problem.point_ids.tolist(), n_img.tolist(),

@@ -43,6 +43,16 @@ def _comma_separated(path):
         return False
 
 
+def _with_settings_of(parameter, copy):
+    """``copy`` (a new parameter of the same kind) with the flags, help and
+    metadata of ``parameter``: what a Python subclass's clone() must carry
+    over, QGIS's own clone() copying only the C++ base."""
+    copy.setFlags(parameter.flags())
+    copy.setHelp(parameter.help())
+    copy.setMetadata(parameter.metadata())
+    return copy
+
+
 class FieldWithDefault(QgsProcessingParameterField):
     """A mandatory field parameter that may be left out when it has a
     default (the column name the outputs of rpcblock use).
@@ -60,13 +70,9 @@ class FieldWithDefault(QgsProcessingParameterField):
         return super().checkValueIsAcceptable(value, context)
 
     def clone(self):
-        copy = FieldWithDefault(self.name(), self.description(), self.defaultValue(),
-                                self.parentLayerParameterName(), self.dataType(),
-                                self.allowMultiple())
-        copy.setFlags(self.flags())
-        copy.setHelp(self.help())
-        copy.setMetadata(self.metadata())
-        return copy
+        return _with_settings_of(self, FieldWithDefault(
+            self.name(), self.description(), self.defaultValue(),
+            self.parentLayerParameterName(), self.dataType(), self.allowMultiple()))
 
 
 class ImageLayers(QgsProcessingParameterMultipleLayers):
@@ -83,11 +89,8 @@ class ImageLayers(QgsProcessingParameterMultipleLayers):
     def clone(self):
         copy = ImageLayers(self.name(), self.description(), self.layerType(),
                            self.defaultValue())
-        copy.setFlags(self.flags())
-        copy.setHelp(self.help())
-        copy.setMetadata(self.metadata())
         copy.setMinimumNumberInputs(self.minimumNumberInputs())
-        return copy
+        return _with_settings_of(self, copy)
 
 
 class RpcBlockAlgorithm(QgsProcessingAlgorithm):

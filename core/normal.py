@@ -314,10 +314,9 @@ def _lapack_without_gil(name):
     SciPy's Cython LAPACK, called through ctypes, which releases the
     interpreter lock for the call; None where SciPy does not export it.
 
-    SciPy's own wrappers (scipy.linalg.lapack) hold the lock: on a block of
-    1,008 images the Cholesky inverse of S (6,048 x 6,048) held it for 4 s,
-    and a QGIS desktop running the adjustment in its background thread
-    stopped answering meanwhile."""
+    SciPy's own wrappers (scipy.linalg.lapack) hold the lock for the whole
+    call, and on a large block a QGIS desktop running the adjustment in its
+    background thread stops answering while they work (figures: README)."""
     import ctypes
 
     try:

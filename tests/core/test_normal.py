@@ -257,8 +257,8 @@ def test_cholesky_inverse_is_lapacks_and_leaves_the_interpreter_free(monkeypatch
     """The inverse of S equals what SciPy's LAPACK wrappers give, bit for
     bit (same routines), is None for a matrix that is not positive definite,
     and its two LAPACK calls go through ctypes C function pointers, which
-    release the interpreter lock (SciPy's wrappers hold it: a desktop froze
-    4 s on 1,008 images; measured with a sampling thread, see the commit)."""
+    release the interpreter lock (SciPy's wrappers hold it, and a desktop
+    then stops answering on large blocks: README)."""
     import ctypes
 
     from scipy.linalg import lapack
