@@ -3,25 +3,23 @@ sigmas, thresholds), the problem, and the three output layers."""
 
 import numpy as np
 from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsCsException,
-                       QgsFeature,
-                       QgsFeatureSink, QgsProcessingException, QgsProcessingOutputNumber,
-                       QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
-                       QgsProcessingParameterFeatureSink, QgsProcessingParameterFeatureSource,
-                       QgsProcessingParameterField, QgsProcessingParameterFileDestination,
-                       QgsProcessingParameterFolderDestination,
-                       QgsProcessingParameterNumber)
+                       QgsFeature, QgsFeatureSink, QgsProcessingException,
+                       QgsProcessingOutputNumber, QgsProcessingParameterBoolean,
+                       QgsProcessingParameterEnum, QgsProcessingParameterFeatureSink,
+                       QgsProcessingParameterFeatureSource, QgsProcessingParameterField,
+                       QgsProcessingParameterFileDestination,
+                       QgsProcessingParameterFolderDestination, QgsProcessingParameterNumber)
 
-from ..core.accuracy import check_accuracy, per_image_rms, per_point_rms
-from ..core.block import (PARAM_NAMES, BiasModel, Role, Sigmas, bias_frame, build_problem,
-                          supported_bias_model, to_pixel_params)
-from ..core.intake import (ADJUSTED, EXCLUDED_ONE_VIEW, ONE_VIEW_ON_DEM, USED, USED_OUTSIDE,
-                           admit)
-from ..core.lsq import Status, height_source
+from ..core.adjust.result import Status, height_source
+from ..core.data.block import (PARAM_NAMES, BiasModel, Role, Sigmas, bias_frame, build_problem,
+                               supported_bias_model, to_pixel_params)
+from ..core.data.intake import (ADJUSTED, EXCLUDED_ONE_VIEW, ONE_VIEW_ON_DEM, USED, USED_OUTSIDE,
+                                admit)
+from ..core.products.accuracy import check_accuracy, per_image_rms, per_point_rms
 from .base import RpcBlockAlgorithm
 from .compat import (FIELD_ANY, FLAG_ADVANCED, NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_VECTOR_POINT,
                      WKB_NOGEOMETRY, WKB_POINTZ)
-from .layers import (BatchWriter, id_text, find_field, make_fields, point_feature, read_dem,
-                     wgs84)
+from .layers import BatchWriter, find_field, id_text, make_fields, point_feature, read_dem, wgs84
 
 ROLE_NAMES = {Role.CONTROL: "control", Role.CHECK: "check", Role.TIE: "tie"}
 BIAS_MODELS = [BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE]
@@ -385,8 +383,9 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
                 writer.add(point_feature(fields, *xyz, vals, writer.feature()))
         out = {self.OUTPUT_POINTS: dest_points}
         if context.willLoadLayerOnCompletion(dest_points):
+            from ..core.products.report import block_arrow_exaggeration
             from .styles import PointsStyler
-            from ..core.report import block_arrow_exaggeration
+
             # Without check points there is no error to scale: a factor made
             # from a zero error read "check x1e+07" in the legend.
             exaggeration = block_arrow_exaggeration(state.lon, state.lat, acc.dx, acc.dy) \
@@ -498,8 +497,8 @@ class AdjustmentAlgorithm(RpcBlockAlgorithm):
             if parameters.get(self.OUTPUT_REPORT) not in (None, "") else ""
         if report:
             self.stop_if_cancelled(feedback, "before the report")
-            from ..core.angles import intersection_angles
-            from ..core.report import write_report
+            from ..core.geometry.angles import intersection_angles
+            from ..core.products.report import write_report
             angles = self.run_core(intersection_angles,
                                    dict(zip(problem.image_ids, problem.rpcs)),
                                    problem.point_ids[problem.obs_point],

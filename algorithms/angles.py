@@ -5,7 +5,7 @@ import numpy as np
 from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
                        QgsProcessingOutputNumber, QgsProcessingParameterFeatureSink)
 
-from ..core.angles import intersection_angles
+from ..core.geometry.angles import intersection_angles
 from .base import RpcBlockAlgorithm
 from .compat import WKB_NOGEOMETRY
 from .layers import make_fields

@@ -15,7 +15,7 @@ from qgis.PyQt.QtCore import QCoreApplication
 from qgis.PyQt.QtGui import QIcon
 
 from ..core.errors import CancelledError, RpcBlockError
-from ..core.rpcformats import image_list
+from ..core.geometry.rpcformats import image_list
 from .compat import (FIELD_ANY, FILE_BEHAVIOR_FILE, FLAG_ADVANCED, SOURCE_FILE, SOURCE_RASTER,
                      SOURCE_VECTOR_ANY)
 from .layers import preselect_measurement_layer, read_images
@@ -572,7 +572,7 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         as core Measurements in the RPC pixel convention."""
         from qgis.core import QgsProcessingException
 
-        from ..core.rpc import PixelConvention
+        from ..core.geometry.rpc import PixelConvention
         from .layers import read_measurements
 
         raw = parameters.get(self.MEASUREMENTS)

@@ -8,7 +8,7 @@ from qgis.core import (QgsProcessingException, QgsProcessingOutputNumber,
                        QgsProcessingParameterBoolean, QgsProcessingParameterFeatureSource,
                        QgsProcessingParameterFolderDestination)
 
-from ..core.export import export_refined
+from ..core.products.export import export_refined
 from .base import RpcBlockAlgorithm
 from .compat import SOURCE_VECTOR_ANY
 from .layers import id_text

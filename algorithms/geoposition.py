@@ -6,12 +6,13 @@ from qgis.core import (QgsProcessingException, QgsProcessingMultiStepFeedback,
                        QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
                        QgsProcessingParameterNumber)
 
-from ..core.adaptive import AdaptiveSettings, adaptive_adjustment
-from ..core.blunders import remove_blunders
-from ..core.bundle import BundleSettings, bundle_adjustment
-from ..core.l1 import L1Settings, l1_refinement
-from ..core.lp import highspy_available
-from ..core.planar import PlanarSettings, initial_state, planar_adjustment
+from ..core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
+from ..core.adjust.blunders import remove_blunders
+from ..core.adjust.bundle import BundleSettings, bundle_adjustment
+from ..core.adjust.l1 import L1Settings, l1_refinement
+from ..core.adjust.lp import highspy_available
+from ..core.adjust.planar import PlanarSettings, planar_adjustment
+from ..core.adjust.start import initial_state
 from .adjustment import AdjustmentAlgorithm
 from .compat import NUMBER_DOUBLE
 

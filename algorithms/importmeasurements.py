@@ -7,8 +7,8 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
                        QgsProcessingParameterEnum, QgsProcessingParameterFeatureSink,
                        QgsProcessingParameterMultipleLayers, QgsProcessingParameterString)
 
-from ..core.importers import link_pairs, pair_of_file, read_multiple_points, read_pairs
-from ..core.rpc import PixelConvention, to_rpc_pixels
+from ..core.data.importers import link_pairs, pair_of_file, read_multiple_points, read_pairs
+from ..core.geometry.rpc import PixelConvention, to_rpc_pixels
 from .base import PIXEL_HELP, RpcBlockAlgorithm
 from .compat import SOURCE_FILE, WKB_NOGEOMETRY
 from .layers import make_fields

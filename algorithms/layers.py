@@ -8,14 +8,14 @@ import threading
 
 import numpy as np
 from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, QgsFeature,
-                       QgsFeatureRequest, QgsField, QgsFields, QgsGeometry,
-                       QgsProcessingException)
+                       QgsFeatureRequest, QgsField, QgsFields, QgsGeometry, QgsProcessingException)
 
-from ..core.dem import Dem, VerticalReference
+from ..core.data.intake import canonical_id
+from ..core.data.measurements import Measurements, read_csv_columns
 from ..core.errors import CancelledError, RpcBlockError
-from ..core.intake import canonical_id
-from ..core.measurements import Measurements, read_csv_columns
-from ..core.rpc import PixelConvention, image_id_from_path, read_rpc, to_rpc_pixels
+from ..core.geometry.dem import Dem, VerticalReference
+from ..core.geometry.rpc import PixelConvention, image_id_from_path, to_rpc_pixels
+from ..core.geometry.rpcformats import read_rpc
 from .compat import FIELD_DOUBLE, FIELD_INT, FIELD_STRING, REQUEST_NO_GEOMETRY
 
 WGS84 = "EPSG:4326"

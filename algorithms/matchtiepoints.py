@@ -6,7 +6,7 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
                        QgsProcessingException, QgsProcessingOutputNumber,
                        QgsProcessingParameterFeatureSink, QgsProcessingParameterNumber)
 
-from ..core.matching import MatchSettings, match_block
+from ..core.matching.tiepoints import MatchSettings, match_block
 from .base import RpcBlockAlgorithm
 from .compat import NUMBER_DOUBLE, NUMBER_INTEGER, WKB_NOGEOMETRY, WKB_POINTZ
 from .layers import make_fields, point_feature, read_dem, wgs84
@@ -102,7 +102,7 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
         out = {self.OUTPUT_MEASUREMENTS: dest, self.N_MEASUREMENTS: int(imp.point_id.size),
                self.N_POINTS: int(sum(hist))}
         if parameters.get(self.OUTPUT_TIE_POINTS) is not None:
-            from ..core.raytrace import trace_points
+            from ..core.geometry.raytrace import trace_points
             est = self.run_core(trace_points, models, imp.point_id, imp.image_id, imp.sample,
                                 imp.line, dem)
             fields = make_fields(TRACK_FIELDS)

@@ -6,9 +6,9 @@ import numpy as np
 from qgis.core import (QgsCoordinateTransform, QgsProcessingException,
                        QgsProcessingParameterFeatureSource)
 
-from ..core.block import from_pixel_params
-from ..core.l1 import l1_refinement
-from ..core.planar import initial_state
+from ..core.adjust.l1 import l1_refinement
+from ..core.adjust.start import initial_state
+from ..core.data.block import from_pixel_params
 from .compat import SOURCE_VECTOR_ANY, SOURCE_VECTOR_POINT
 from .geoposition import ADAPTIVE, BUNDLE, GeopositionAlgorithm
 from .layers import wgs84

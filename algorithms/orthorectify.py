@@ -2,16 +2,15 @@
 
 import os
 
-from qgis.core import (QgsProcessingContext, QgsProcessingException,
-                       QgsProcessingOutputNumber, QgsProcessingParameterCrs,
-                       QgsProcessingParameterFile,
-                       QgsProcessingParameterEnum, QgsProcessingParameterFolderDestination,
+from qgis.core import (QgsProcessingContext, QgsProcessingException, QgsProcessingOutputNumber,
+                       QgsProcessingParameterCrs, QgsProcessingParameterEnum,
+                       QgsProcessingParameterFile, QgsProcessingParameterFolderDestination,
                        QgsProcessingParameterNumber)
 
-from ..core.accuracy import utm_epsg
-from ..core.dem import VerticalReference
-from ..core.export import Staging
-from ..core.ortho import dem_cover, orthorectify
+from ..core.geometry.dem import VerticalReference
+from ..core.products.accuracy import utm_epsg
+from ..core.products.export import Staging
+from ..core.products.ortho import dem_cover, orthorectify
 from .base import RpcBlockAlgorithm
 from .compat import FILE_FOLDER, NUMBER_DOUBLE
 from .layers import read_dem
@@ -68,7 +67,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
         models = self.image_models(parameters, context, feedback)
         rpc_folder = self.parameterAsFile(parameters, self.RPC_FOLDER, context)
         if rpc_folder:
-            from ..core.rpc import read_rpc
+            from ..core.geometry.rpcformats import read_rpc
             for image_id in list(models):
                 path = os.path.join(rpc_folder, image_id + ".vrt")
                 if not os.path.exists(path):

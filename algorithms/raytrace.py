@@ -3,7 +3,7 @@
 from qgis.core import (QgsFeatureSink, QgsProcessingOutputNumber, QgsProcessingParameterFeatureSink,
                        QgsProcessingParameterNumber)
 
-from ..core.raytrace import RayTraceSettings, TraceStatus, trace_points
+from ..core.geometry.raytrace import RayTraceSettings, TraceStatus, trace_points
 from .base import PIXEL_HELP, RpcBlockAlgorithm
 from .compat import FLAG_ADVANCED, NUMBER_DOUBLE, WKB_POINTZ
 from .layers import make_fields, point_feature, read_dem, wgs84

@@ -9,8 +9,8 @@ from qgis.core import (QgsProcessingException, QgsProcessingOutputMultipleLayers
                        QgsProcessingParameterMultipleLayers, QgsProcessingParameterNumber,
                        QgsProcessingParameterString)
 
-from ..core.rpc import image_id_from_path, read_rpc
-from ..core.rpcformats import write_rpc_vrt
+from ..core.geometry.rpc import image_id_from_path
+from ..core.geometry.rpcformats import read_rpc, write_rpc_vrt
 from .base import RpcBlockAlgorithm
 from .compat import NUMBER_INTEGER, SOURCE_FILE
 

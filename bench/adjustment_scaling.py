@@ -71,10 +71,9 @@ def planar_baseline(problem, dem, state0, reference=None, tolerance_m=0.05, max_
     (the planar result), also returns when (seconds, evaluations) every point
     first came within ``tolerance_m`` metres of it (None if never)."""
     import scipy.sparse as sp
+    from rpcblock.core.data.block import Role, apply_point_step, linearise
+    from rpcblock.core.geometry.geodesy import metres_per_degree
     from scipy.optimize import least_squares
-
-    from rpcblock.core.block import Role, apply_point_step, linearise
-    from rpcblock.core.geodesy import metres_per_degree
 
     active = list(problem.bias_model.active)
     k, I, P = len(active), problem.n_images, problem.n_points
@@ -193,16 +192,17 @@ def l1_split_baseline(G, b, bound):
 
 
 def one_size(args):
-    from rpcblock.core.accuracy import check_accuracy
-    from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
-    from rpcblock.core.export import export_refined
-    from rpcblock.core.ipm import PointColumns
-    from rpcblock.core.l1 import L1Settings, _Frame, _program, l1_refinement
-    from rpcblock.core.lp import solve_l1
-    from rpcblock.core.measurements import Measurements
-    from rpcblock.core.planar import PlanarSettings, initial_state, planar_adjustment
-    from rpcblock.core.block import to_pixel_params
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
+    from rpcblock.core.adjust.ipm import PointColumns
+    from rpcblock.core.adjust.l1 import L1Settings, _Frame, _program, l1_refinement
+    from rpcblock.core.adjust.lp import solve_l1
+    from rpcblock.core.adjust.planar import PlanarSettings, planar_adjustment
+    from rpcblock.core.adjust.start import initial_state
+    from rpcblock.core.data.block import to_pixel_params
+    from rpcblock.core.data.measurements import Measurements
+    from rpcblock.core.geometry.rpcformats import read_rpc
+    from rpcblock.core.products.accuracy import check_accuracy
+    from rpcblock.core.products.export import export_refined
     from rpcblock.core.simulate.block import generate, large_block
     from rpcblock.core.simulate.output import write_block
     from rpcblock.core.simulate.scenario import make_scenario
@@ -232,7 +232,7 @@ def one_size(args):
     S.rows["planar"]["per_iteration_s"] = round(planar.timings["per_iteration_s"], 3)
     # The floor set by the model: one vectorised evaluation of all residuals
     # and Jacobians.
-    from rpcblock.core.block import linearise
+    from rpcblock.core.data.block import linearise
     t0 = time.perf_counter()
     linearise(prob, planar.state)
     dem.sample_with_gradient(planar.state.lon, planar.state.lat)
@@ -269,7 +269,7 @@ def one_size(args):
             "polish_s": round(l1.timings.get("polish_s", 0.0), 2),
             "rms_plane_m": round(check_accuracy(prob, l1.state).rms_plane, 3)})
     if not args.no_adaptive:
-        from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
+        from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
         for name, robust in (("adaptive", "huber"), ("adaptive_l1", "l1")):
             if robust == "l1" and not args.l1:
                 continue

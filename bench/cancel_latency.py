@@ -17,10 +17,11 @@ import numpy as np
 
 
 def main(argv=None):
+    from rpcblock.core.adjust.ipm import PointColumns, solve_l1_structured
+    from rpcblock.core.adjust.l1 import _Frame, _program
+    from rpcblock.core.adjust.planar import PlanarSettings, planar_adjustment
+    from rpcblock.core.adjust.start import initial_state
     from rpcblock.core.errors import CancelledError
-    from rpcblock.core.ipm import PointColumns, solve_l1_structured
-    from rpcblock.core.l1 import _Frame, _program
-    from rpcblock.core.planar import PlanarSettings, initial_state, planar_adjustment
     from rpcblock.core.simulate.block import generate, large_block
     from rpcblock.core.simulate.scenario import make_scenario
 

@@ -36,19 +36,20 @@ def _adjust(method, prob, dem, state, settings):
     """One adjustment of ``prob``: the 3D adjustment with every point
     intersected and no DEM ("bundle"), or geoposition's planar (METHOD 0) or
     adaptive (METHOD 3, default settings) adjustment, which weigh the DEM."""
-    from rpcblock.core.lsq import PointModel, iterate
+    from rpcblock.core.adjust.kernel import PointModel, iterate
     if method == "planar":
-        from rpcblock.core.planar import planar_adjustment
+        from rpcblock.core.adjust.planar import planar_adjustment
         return planar_adjustment(prob, dem, state=state)
     if method == "adaptive":
-        from rpcblock.core.adaptive import adaptive_adjustment
+        from rpcblock.core.adjust.adaptive import adaptive_adjustment
         return adaptive_adjustment(prob, dem, state=state)
     return iterate(prob, dem, np.full(prob.n_points, PointModel.FREE), settings, state, "bundle")
 
 
 def run(n_images, n_points, method="bundle"):
-    from rpcblock.core.accuracy import check_accuracy
-    from rpcblock.core.lsq import LsqSettings, initial_state
+    from rpcblock.core.adjust.kernel import LsqSettings
+    from rpcblock.core.adjust.start import initial_state
+    from rpcblock.core.products.accuracy import check_accuracy
     from rpcblock.core.simulate.block import generate, large_block
     from rpcblock.core.simulate.scenario import make_scenario
 

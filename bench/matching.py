@@ -21,7 +21,6 @@ import tempfile
 import time
 from dataclasses import replace
 
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
@@ -32,10 +31,9 @@ def main(argv=None):
     ap.add_argument("--points", type=int, default=100)
     args = ap.parse_args(argv)
     import cv2
-
-    from rpcblock.core.dem import Dem
-    from rpcblock.core.matching import ImagePixels, MatchSettings, match_block
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.geometry.dem import Dem
+    from rpcblock.core.geometry.rpcformats import read_rpc
+    from rpcblock.core.matching.tiepoints import ImagePixels, MatchSettings, match_block
     from rpcblock.core.simulate.block import PassSpec, generate, subset, th1_like
     from rpcblock.core.simulate.output import write_block
 
@@ -55,7 +53,7 @@ def main(argv=None):
     dem = Dem(heights=z, geotransform=gt, crs_wkt="")
     settings = MatchSettings(points_per_pair=args.points)
     tiles = []
-    import rpcblock.core.matching as matching
+    import rpcblock.core.matching.tiepoints as matching
     real_cv2 = matching._cv2
 
     class Recorder:

@@ -91,7 +91,7 @@ def write_shifted(path, source, size, k):
 
 
 def flat_dem(path, size):
-    from rpcblock.core.dem import write_geotiff
+    from rpcblock.core.geometry.dem import write_geotiff
     half = size / 2.0 * GSD_M
     dlat = 1.6 * half / 110950.0
     dlon = 1.6 * half / (111320.0 * np.cos(np.radians(44.0)))
@@ -108,9 +108,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.images < 2:
         sys.exit("--images must be at least 2")
-    from rpcblock.core.dem import Dem, VerticalReference
-    from rpcblock.core.matching import MatchSettings, match_block
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.geometry.dem import Dem, VerticalReference
+    from rpcblock.core.geometry.rpcformats import read_rpc
+    from rpcblock.core.matching.tiepoints import MatchSettings, match_block
 
     folder = tempfile.mkdtemp(prefix="rpcblock-large-")
     try:

@@ -52,14 +52,13 @@ def _surveyed(path):
 def core_job(folder, method):
     """The job without QGIS; returns (seconds, check-point RMS plane, RMS z,
     measurements, seconds per stage)."""
-    from rpcblock.core.accuracy import check_accuracy
-    from rpcblock.core.block import BiasModel, Sigmas, build_problem
-    from rpcblock.core.dem import Dem, VerticalReference
-    from rpcblock.core.intake import admit
-    from rpcblock.core.measurements import Measurements, read_csv_columns
-    from rpcblock.core.planar import PlanarSettings, planar_adjustment
-    from rpcblock.core.rpc import read_rpc
-    from rpcblock.core.rpcformats import image_list
+    from rpcblock.core.adjust.planar import PlanarSettings, planar_adjustment
+    from rpcblock.core.data.block import BiasModel, Sigmas, build_problem
+    from rpcblock.core.data.intake import admit
+    from rpcblock.core.data.measurements import Measurements, read_csv_columns
+    from rpcblock.core.geometry.dem import Dem, VerticalReference
+    from rpcblock.core.geometry.rpcformats import image_list, read_rpc
+    from rpcblock.core.products.accuracy import check_accuracy
 
     t0 = time.perf_counter()
     stages = {}
@@ -90,7 +89,7 @@ def core_job(folder, method):
     if method == 0:
         result = planar_adjustment(problem, dem, PlanarSettings())
     else:
-        from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
+        from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
         result = adaptive_adjustment(problem, dem, AdaptiveSettings())
     lap("ray tracing and adjustment")
     acc = check_accuracy(problem, result.state)

@@ -32,12 +32,11 @@ def main(argv=None):
     ap.add_argument("--points", type=int, nargs="+", default=[100_000, 1_000_000])
     args = ap.parse_args(argv)
     n_images = max(args.images, 1)
-    from osgeo import gdal
-
     from helpers import shared
-    from rpcblock.core.dem import Dem, write_geotiff
-    from rpcblock.core.raytrace import RayTraceSettings, trace
-    from rpcblock.core.rpc import read_rpc
+    from osgeo import gdal
+    from rpcblock.core.geometry.dem import Dem, write_geotiff
+    from rpcblock.core.geometry.raytrace import RayTraceSettings, trace
+    from rpcblock.core.geometry.rpcformats import read_rpc
 
     gdal.UseExceptions()
     raster = shared("gdal_autotest", "gcore", "rpc.vrt")

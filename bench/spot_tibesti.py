@@ -33,16 +33,17 @@ def main(argv=None):
     if args.images != 2:
         ap.error("the SPOT-7 pair has 2 images")
     from helpers import shared
-    from rpcblock.core.accuracy import ground_shift
-    from rpcblock.core.adaptive import adaptive_adjustment
-    from rpcblock.core.block import BiasModel, Sigmas, build_problem, to_pixel_params
-    from rpcblock.core.bundle import bundle_adjustment
-    from rpcblock.core.dem import Dem
-    from rpcblock.core.importers import read_multiple_points
-    from rpcblock.core.intake import admit
-    from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, vendor_solution
-    from rpcblock.core.measurements import Measurements
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.adjust.adaptive import adaptive_adjustment
+    from rpcblock.core.adjust.bundle import bundle_adjustment
+    from rpcblock.core.adjust.kernel import LsqSettings, PointModel
+    from rpcblock.core.adjust.start import initial_state, vendor_solution
+    from rpcblock.core.data.block import BiasModel, Sigmas, build_problem, to_pixel_params
+    from rpcblock.core.data.importers import read_multiple_points
+    from rpcblock.core.data.intake import admit
+    from rpcblock.core.data.measurements import Measurements
+    from rpcblock.core.geometry.dem import Dem
+    from rpcblock.core.geometry.rpcformats import read_rpc
+    from rpcblock.core.products.accuracy import ground_shift
 
     images = ("PMUL-SPOT_1A", "PMUL-SPOT_1B")
     t0 = time.perf_counter()

@@ -404,7 +404,7 @@ def _styled(points, report):
     import numpy as np
     from qgis.core import QgsProject, QgsVectorLayer
     from rpcblock.algorithms.styles import points_renderer
-    from rpcblock.core.report import block_arrow_exaggeration
+    from rpcblock.core.products.report import block_arrow_exaggeration
 
     # Alone on the map: the model runs before left their layers.
     QgsProject.instance().removeAllMapLayers()

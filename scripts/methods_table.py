@@ -31,13 +31,13 @@ GCPS = {"TH-1-like": 8, "ZY-3-like": 4}
 def run_methods(block, n_gcp, dem_name):
     """Accuracy of each method on one block: dict name -> (plane, height) in
     metres, or None where the method refuses the block."""
-    from rpcblock.core.accuracy import check_accuracy
-    from rpcblock.core.adaptive import adaptive_adjustment
-    from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
-    from rpcblock.core.dem import CorrectedDem
-    from rpcblock.core.l1 import L1Settings, l1_refinement
-    from rpcblock.core.lsq import initial_state
-    from rpcblock.core.planar import planar_adjustment
+    from rpcblock.core.adjust.adaptive import adaptive_adjustment
+    from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
+    from rpcblock.core.adjust.l1 import L1Settings, l1_refinement
+    from rpcblock.core.adjust.planar import planar_adjustment
+    from rpcblock.core.adjust.start import initial_state
+    from rpcblock.core.geometry.dem import CorrectedDem
+    from rpcblock.core.products.accuracy import check_accuracy
     from rpcblock.core.simulate.scenario import make_scenario
 
     sc = make_scenario(block, n_gcp, dem_name)

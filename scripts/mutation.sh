@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Mutation testing of one core module (not part of CI):
-#   bash scripts/mutation.sh core/accuracy.py [more mutmut run options]
-#   RPCBLOCK_MUTATION_DIR=/tmp/m RPCBLOCK_MUTATION_RETEST=1 bash scripts/mutation.sh core/accuracy.py
+#   bash scripts/mutation.sh core/products/accuracy.py [more mutmut run options]
+#   RPCBLOCK_MUTATION_DIR=/tmp/m RPCBLOCK_MUTATION_RETEST=1 bash scripts/mutation.sh core/products/accuracy.py
 #     retests only the survivors (and the untested mutants) of the earlier
 #     run kept in /tmp/m, against the repository's current tests.
 # Each mutant (mutmut 2: one-token changes of operators, numbers, keywords,
@@ -11,7 +11,7 @@
 # survivors, and writes them to mutation-report/<module>.txt.
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
-MODULE=${1:?usage: scripts/mutation.sh core/MODULE.py [mutmut run options]}
+MODULE=${1:?usage: scripts/mutation.sh core/STAGE/MODULE.py [mutmut run options]}
 shift
 bash "$ROOT/scripts/setup.sh" >/dev/null
 if [ ! -x "$ROOT/.venv/mutmut/bin/mutmut" ]; then

@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # Score a seeded sample of a module's mutants against the tests of an older
 # commit (how the "before" scores of bundle, export and l1 were measured):
-#   bash scripts/mutation_sample.sh RUN_DIR core/MODULE.py N COMMIT PYTEST_ARGS...
+#   bash scripts/mutation_sample.sh RUN_DIR core/STAGE/MODULE.py N COMMIT PYTEST_ARGS...
 # RUN_DIR is a finished run of scripts/mutation.sh (its RPCBLOCK_MUTATION_DIR);
 # it is copied, the copy's tests are replaced by COMMIT's, and N mutants
 # drawn with random.Random(2026) are applied one by one (mutmut apply) and
 # the tests run once against each. Prints each mutant's outcome and the count.
 set -u
-RUN=${1:?usage: mutation_sample.sh RUN_DIR core/MODULE.py N COMMIT PYTEST_ARGS...}
+RUN=${1:?usage: mutation_sample.sh RUN_DIR core/STAGE/MODULE.py N COMMIT PYTEST_ARGS...}
 MODULE=$2; N=$3; COMMIT=$4
 shift 4
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)

@@ -9,7 +9,7 @@ import json
 
 
 def main():
-    from rpcblock.core.angles import intersection_angles
+    from rpcblock.core.geometry.angles import intersection_angles
     from rpcblock.core.simulate.block import PRESETS, generate
 
     out = {}

@@ -19,12 +19,12 @@ import numpy as np
 
 
 def main(argv=None):
-    from rpcblock.core.accuracy import check_accuracy
-    from rpcblock.core.adaptive import adaptive_adjustment
-    from rpcblock.core.block import BiasModel, supported_bias_model
-    from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
-    from rpcblock.core.l1 import l1_refinement
-    from rpcblock.core.planar import planar_adjustment
+    from rpcblock.core.adjust.adaptive import adaptive_adjustment
+    from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
+    from rpcblock.core.adjust.l1 import l1_refinement
+    from rpcblock.core.adjust.planar import planar_adjustment
+    from rpcblock.core.data.block import BiasModel, supported_bias_model
+    from rpcblock.core.products.accuracy import check_accuracy
     from rpcblock.core.simulate.block import PRESETS, generate, subset
     from rpcblock.core.simulate.scenario import make_scenario
 

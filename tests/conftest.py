@@ -6,7 +6,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from helpers import _build_catalogue, shared
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
@@ -49,7 +48,7 @@ def pytest_configure(config):
 
 
 def pytest_collection_modifyitems(config, items):
-    from rpcblock.core.lp import highspy_available
+    from rpcblock.core.adjust.lp import highspy_available
     if not highspy_available():
         no = pytest.mark.skip(reason="highspy is not installed (or hidden by --hide-highspy)")
         for item in items:

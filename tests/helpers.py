@@ -103,9 +103,8 @@ def make_small_block(folder):
     both images carry the same RPC, but the points measured in image b are 3
     pixels off in sample (an RPC bias). Returns paths and truth."""
     from osgeo import gdal
-
-    from rpcblock.core.dem import Dem, write_geotiff
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.geometry.dem import Dem, write_geotiff
+    from rpcblock.core.geometry.rpcformats import read_rpc
 
     os.makedirs(folder, exist_ok=True)
     base = read_rpc(shared("gdal_autotest", "gcore", "rpc.vrt"))
@@ -165,7 +164,7 @@ def oracle_problem(block, scenario):
     same DEM and noise: what perfect bias knowledge would reach."""
     from dataclasses import replace
 
-    from rpcblock.core.block import Sigmas
+    from rpcblock.core.data.block import Sigmas
 
     prob = scenario.problem
     true_px = true_pixels(block, prob)
@@ -200,11 +199,10 @@ def unadjusted_check_accuracy(folder, dem_name="srtm_like"):
     import csv
 
     from osgeo import ogr
-
-    from rpcblock.core.accuracy import differences
-    from rpcblock.core.dem import Dem
-    from rpcblock.core.raytrace import trace_points
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.geometry.dem import Dem
+    from rpcblock.core.geometry.raytrace import trace_points
+    from rpcblock.core.geometry.rpcformats import read_rpc
+    from rpcblock.core.products.accuracy import differences
 
     images = os.path.join(folder, "images")
     models = {}

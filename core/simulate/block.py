@@ -15,12 +15,11 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
-from .. import detmath as dm
-from ..measurements import Measurements
-from ..geodesy import metres_per_degree
-from ..rpc import RpcModel
-from .camera import (Attitude, Orbit, PushbroomCamera, ground_angle, ifov_for_gsd,
-                     local_radius)
+from ..data.measurements import Measurements
+from ..geometry import detmath as dm
+from ..geometry.geodesy import metres_per_degree
+from ..geometry.rpc import RpcModel
+from .camera import Attitude, Orbit, PushbroomCamera, ground_angle, ifov_for_gsd, local_radius
 from .rpcfit import fit_rpc
 from .terrain import DemSpec, Terrain, sample_dem
 

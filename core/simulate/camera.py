@@ -23,9 +23,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .. import detmath as dm
-from ..geodesy import (A, GM, dot3, ecef_to_geodetic, enu_basis, geodetic_to_ecef,
-                       intersect_ellipsoid, unit3)
+from ..geometry import detmath as dm
+from ..geometry.geodesy import (GM, A, dot3, ecef_to_geodetic, enu_basis, geodetic_to_ecef,
+                                intersect_ellipsoid, unit3)
 
 
 @dataclass(frozen=True)
@@ -310,7 +310,7 @@ class PushbroomCamera:
 def local_radius(lat_deg):
     """Geocentric radius of the WGS84 ellipsoid (m) at geodetic latitude
     ``lat_deg``: the distance from the Earth's centre to the surface there."""
-    from ..geodesy import B
+    from ..geometry.geodesy import B
     phi = np.radians(lat_deg)
     c, s = dm.cos(phi), dm.sin(phi)
     return np.sqrt(((A * A * c) ** 2 + (B * B * s) ** 2) / ((A * c) ** 2 + (B * s) ** 2))

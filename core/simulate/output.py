@@ -28,9 +28,9 @@ import tempfile
 
 import numpy as np
 
-from .. import detmath as dm
-from ..dem import write_geotiff
-from ..rpcformats import write_rpc_vrt
+from ..geometry import detmath as dm
+from ..geometry.dem import write_geotiff
+from ..geometry.rpcformats import write_rpc_vrt
 from .block import SimulatedBlock
 
 
@@ -97,7 +97,7 @@ def write_points(path, layer_name, point_id, lon, lat, h, extra=None):
 def summary(block: SimulatedBlock) -> dict:
     """Figures that describe the block: RPC fit errors, vendor errors at the
     surveyed points (pixels and metres), DEM errors (metres)."""
-    from ..dem import Dem
+    from ..geometry.dem import Dem
 
     m = block.measurements
     index = {p: k for k, p in enumerate(block.point_id.tolist())}

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import detmath as dm
-from ..geodesy import metres_per_degree
+from ..geometry import detmath as dm
+from ..geometry.geodesy import metres_per_degree
 
 
 def _hash01(ix, iy, seed):

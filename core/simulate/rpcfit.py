@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import detmath as dm
-from ..rpc import RpcModel, _terms, fit_rational
+from ..geometry import detmath as dm
+from ..geometry.rpc import RpcModel, _terms, fit_rational
 
 
 @dataclass(frozen=True)

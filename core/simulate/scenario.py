@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..block import BiasModel, Problem, Sigmas, build_problem
-from ..dem import Dem
+from ..data.block import BiasModel, Problem, Sigmas, build_problem
+from ..geometry.dem import Dem
 from .block import SimulatedBlock, select_control
 
 
@@ -49,7 +49,7 @@ def make_scenario(block: SimulatedBlock, n_control: int, dem_name: str = "srtm_l
     for p in m.point_id.tolist():
         counts[p] = counts.get(p, 0) + 1
     keep = np.array([counts[p] >= 2 or p in ctl or p in chk for p in m.point_id.tolist()])
-    from ..measurements import Measurements
+    from ..data.measurements import Measurements
     meas = Measurements(point_id=m.point_id[keep], image_id=m.image_id[keep],
                         sample=m.sample[keep], line=m.line[keep], row=m.row[keep])
     present = set(meas.point_id.tolist())

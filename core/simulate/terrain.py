@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import detmath as dm
-from ..geodesy import metres_per_degree
+from ..geometry import detmath as dm
+from ..geometry.geodesy import metres_per_degree
 
 
 @dataclass(frozen=True)

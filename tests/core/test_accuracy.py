@@ -8,14 +8,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from osgeo import osr
-
-from rpcblock.core.accuracy import (check_accuracy, differences, ground_shift, per_image_rms,
-                                    per_point_rms, utm_epsg)
-from rpcblock.core.block import Role
-from rpcblock.core.rpc import read_rpc
-
 from helpers import shared
+from osgeo import osr
+from rpcblock.core.data.block import Role
+from rpcblock.core.geometry.rpcformats import read_rpc
+from rpcblock.core.products.accuracy import (check_accuracy, differences, ground_shift,
+                                             per_image_rms, per_point_rms, utm_epsg)
 
 
 @pytest.mark.parametrize("lon, lat, epsg", [
@@ -148,7 +146,7 @@ def test_ground_shift_against_the_inverted_rpc():
     iterations on a numerical Jacobian of the real Pléiades RPC. A 0.8 px
     correction at 0.7 m GSD is about half a metre; the first-order formula
     must agree to a millimetre."""
-    from rpcblock.core.geodesy import metres_per_degree
+    from rpcblock.core.geometry.geodesy import metres_per_degree
     rpc = read_rpc(shared("shareloc", "phr_ventoux_2013",
                           "RPC_PHR1B_P_201308051042194_SEN_690908101-001.XML"))
     lon = rpc.lon_off + np.array([-0.3, 0.0, 0.4]) * abs(rpc.lon_scale)
@@ -184,8 +182,7 @@ def test_transforms_keep_array_shapes_one_point_included(shape):
     import warnings
 
     from pyproj import Transformer
-
-    from rpcblock.core.geodesy import transform_arrays
+    from rpcblock.core.geometry.geodesy import transform_arrays
 
     rng = np.random.default_rng(3)
     lon = rng.uniform(2.0, 4.0, shape)
@@ -210,8 +207,7 @@ def test_transforms_survive_a_one_point_fast_path():
     takes a one-element input for a point and returns Python floats still
     gives arrays of the input's shape, equal to the plain transform."""
     from pyproj import Transformer
-
-    from rpcblock.core.geodesy import transform_arrays
+    from rpcblock.core.geometry.geodesy import transform_arrays
 
     real = Transformer.from_crs(4326, 32631, always_xy=True)
 

@@ -6,17 +6,17 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from rpcblock.core.accuracy import check_accuracy
-from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment, fit_dem_correction
-from rpcblock.core.block import Role
-from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
-from rpcblock.core.dem import Dem
-from rpcblock.core.l1 import L1Settings, l1_refinement
-from rpcblock.core.lsq import height_source, initial_state
-from rpcblock.core.planar import planar_adjustment
-from rpcblock.core.simulate.block import (generate, stereo_beside_nadir, subset, th1_like,
-                                          zy3_like)
+from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
+from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
+from rpcblock.core.adjust.dem_correction import fit_dem_correction
+from rpcblock.core.adjust.l1 import L1Settings, l1_refinement
+from rpcblock.core.adjust.planar import planar_adjustment
+from rpcblock.core.adjust.result import height_source
+from rpcblock.core.adjust.start import initial_state
+from rpcblock.core.data.block import Role
+from rpcblock.core.geometry.dem import Dem
+from rpcblock.core.products.accuracy import check_accuracy
+from rpcblock.core.simulate.block import generate, stereo_beside_nadir, subset, th1_like, zy3_like
 from rpcblock.core.simulate.scenario import make_scenario
 
 VIEWS = {"N": ("NAD",), "N+F": ("NAD", "FWD"), "N+F+B": ("NAD", "FWD", "BWD")}
@@ -171,7 +171,7 @@ def test_variance_components_recover_the_simulated_sigmas(blocks):
 def _flat_problem(n_gcp, offset, noise, rng):
     """A stand-in problem of GCPs over a flat DEM at 100 m: GCP heights
     100 + offset + noise (metres)."""
-    from rpcblock.core.block import Problem
+    from rpcblock.core.data.block import Problem
     lon = 116.0 + rng.uniform(0, 0.2, n_gcp)
     lat = 38.0 + rng.uniform(0, 0.2, n_gcp)
     h = 100.0 + offset + noise * rng.standard_normal(n_gcp)
@@ -282,9 +282,8 @@ def test_dem_declustering_counts_the_points_within_the_radius():
     a count over geodesic distances (pyproj); GCPs and points farther apart
     keep 1."""
     from pyproj import Geod
-
-    from rpcblock.core.block import State
-    from rpcblock.core.lsq import dem_declustering
+    from rpcblock.core.adjust.dem_correction import dem_declustering
+    from rpcblock.core.data.block import State
     rng = np.random.default_rng(7)
     lon = 110.0 + rng.uniform(0, 0.05, 300)
     lat = 34.0 + rng.uniform(0, 0.05, 300)

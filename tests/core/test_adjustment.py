@@ -4,19 +4,17 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from rpcblock.core.accuracy import check_accuracy
-from rpcblock.core.block import BiasModel, build_problem
-from rpcblock.core.bundle import IllConditionedError, bundle_adjustment
+from helpers import oracle_problem
+from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
+from rpcblock.core.adjust.l1 import L1Settings, l1_refinement
+from rpcblock.core.adjust.normal import solve_step
+from rpcblock.core.adjust.planar import planar_adjustment
+from rpcblock.core.adjust.start import initial_state
+from rpcblock.core.data.block import BiasModel, build_problem
 from rpcblock.core.errors import MeasurementError
-from rpcblock.core.l1 import L1Settings, l1_refinement
-from rpcblock.core.lsq import initial_state
-from rpcblock.core.normal import solve_step
-from rpcblock.core.planar import planar_adjustment
+from rpcblock.core.products.accuracy import check_accuracy
 from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
 from rpcblock.core.simulate.scenario import make_scenario
-
-from helpers import oracle_problem
 
 
 def _spec(f, **kw):
@@ -166,7 +164,8 @@ def test_free_network_is_solved_but_not_moved(th1):
     unadjusted block's) and keeps the vendor's position: the mean error of
     the check points equals that of the vendor's RPCs (biases zero, the
     baseline) within 5 cm, where the vendor biases put it metres off."""
-    from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, vendor_solution
+    from rpcblock.core.adjust.kernel import LsqSettings, PointModel
+    from rpcblock.core.adjust.start import initial_state, vendor_solution
     sc = make_scenario(subset(th1, cameras=("NAD",)), 0, "srtm_like")
     r = planar_adjustment(sc.problem, sc.dem)
     start, _ = initial_state(sc.problem, sc.dem)
@@ -189,7 +188,8 @@ def test_free_network_l1_keeps_the_vendor_position_through_its_polish(th1):
     points' mean by more than 0.5 m from the vendor's position (the
     baseline, datum=False); with the polish that free networks get, the
     mean stays within 5 cm of the vendor's."""
-    from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, vendor_solution
+    from rpcblock.core.adjust.kernel import LsqSettings, PointModel
+    from rpcblock.core.adjust.start import initial_state, vendor_solution
     sc = make_scenario(subset(th1, cameras=("NAD",)), 0, "srtm_like")
     start, _ = initial_state(sc.problem, sc.dem)
     vendor = check_accuracy(sc.problem, vendor_solution(

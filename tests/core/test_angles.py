@@ -3,9 +3,8 @@ and their cancellation."""
 
 import numpy as np
 import pytest
-
-from rpcblock.core.angles import intersection_angles, lines_of_sight
 from rpcblock.core.errors import CancelledError
+from rpcblock.core.geometry.angles import intersection_angles, lines_of_sight
 from rpcblock.core.simulate.block import generate, th1_like
 
 

@@ -4,11 +4,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from rpcblock.core.block import BiasModel, build_problem, supported_bias_model
+from rpcblock.core.adjust.planar import PlanarSettings, planar_adjustment
+from rpcblock.core.data.block import BiasModel, build_problem, supported_bias_model
+from rpcblock.core.data.measurements import Measurements
 from rpcblock.core.errors import MeasurementError
-from rpcblock.core.measurements import Measurements
-from rpcblock.core.planar import PlanarSettings, planar_adjustment
 from rpcblock.core.simulate.block import generate, subset, th1_like
 from rpcblock.core.simulate.scenario import make_scenario
 
@@ -79,8 +78,8 @@ def test_points_off_the_dem_cover_start_at_its_median_height(block):
     """Half the DEM is nodata up to its edge (partial cover): the run goes
     on, the points there start at the DEM's median height and the note says
     how many; the other half is adjusted as with the full DEM."""
-    from rpcblock.core.dem import Dem
-    from rpcblock.core.lsq import initial_state
+    from rpcblock.core.adjust.start import initial_state
+    from rpcblock.core.geometry.dem import Dem
     sc = make_scenario(block, 8, "srtm_like")
     z = sc.dem.heights.copy()
     z[:, : z.shape[1] // 2] = np.nan
@@ -93,7 +92,7 @@ def test_points_off_the_dem_cover_start_at_its_median_height(block):
     # Their start is their rays at that height: within the height error
     # times the (nadir) view angle of the start on the full DEM, not metres off.
     full, _ = initial_state(sc.problem, sc.dem)
-    from rpcblock.core.geodesy import metres_per_degree
+    from rpcblock.core.geometry.geodesy import metres_per_degree
     mx, my = metres_per_degree(full.lat[at_median])
     gap = np.hypot((state.lon - full.lon)[at_median] * mx, (state.lat - full.lat)[at_median] * my)
     assert np.max(gap) < 20.0, np.max(gap)
@@ -107,9 +106,9 @@ def test_adaptive_goes_on_over_missing_dem_cover(views):
     pull to the DEM's median height and the block still converges; the
     check points on the covered half are about as good as with the full
     DEM (the baseline), within 25 %."""
-    from rpcblock.core.accuracy import check_accuracy
-    from rpcblock.core.adaptive import adaptive_adjustment
-    from rpcblock.core.dem import Dem
+    from rpcblock.core.adjust.adaptive import adaptive_adjustment
+    from rpcblock.core.geometry.dem import Dem
+    from rpcblock.core.products.accuracy import check_accuracy
     th1 = generate(replace(th1_like(), dems=tuple(d for d in th1_like().dems
                                                   if d.name == "srtm_like")))
     sc = make_scenario(subset(th1, cameras=views), 8, "srtm_like")

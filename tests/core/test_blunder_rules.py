@@ -8,9 +8,8 @@ from dataclasses import dataclass
 from types import SimpleNamespace
 
 import numpy as np
-
-from rpcblock.core.block import Role
-from rpcblock.core.blunders import remove_blunders
+from rpcblock.core.adjust.blunders import remove_blunders
+from rpcblock.core.data.block import Role
 
 # Measurements (index: point, role)
 #   0-3  point 0, tie, four rays, 3 is a blunder that spreads a little

@@ -5,11 +5,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from rpcblock.core.accuracy import check_accuracy
-from rpcblock.core.blunders import remove_blunders
-from rpcblock.core.bundle import bundle_adjustment
-from rpcblock.core.planar import planar_adjustment
+from rpcblock.core.adjust.blunders import remove_blunders
+from rpcblock.core.adjust.bundle import bundle_adjustment
+from rpcblock.core.adjust.planar import planar_adjustment
+from rpcblock.core.products.accuracy import check_accuracy
 from rpcblock.core.simulate.block import generate, th1_like, zy3_like
 from rpcblock.core.simulate.scenario import make_scenario
 

@@ -8,14 +8,15 @@ from dataclasses import FrozenInstanceError, replace
 
 import numpy as np
 import pytest
+import rpcblock.core.adjust.bundle as bundle_mod
+import rpcblock.core.adjust.convergence as convergence_mod
 from pyproj import Transformer
-
-import rpcblock.core.bundle as bundle_mod
-from rpcblock.core.block import Problem, Role, linearise
-from rpcblock.core.bundle import (MIN_INTERSECTED, BundleSettings, Geometry,
-                                  IllConditionedError, bundle_adjustment, point_geometry)
-from rpcblock.core.lsq import (FREE_NETWORK_NOTE, HUBER_K, LsqSettings, PointModel,
-                               initial_state)
+from rpcblock.core.adjust.bundle import (MIN_INTERSECTED, BundleSettings, IllConditionedError,
+                                         bundle_adjustment)
+from rpcblock.core.adjust.convergence import Geometry, point_geometry
+from rpcblock.core.adjust.kernel import HUBER_K, LsqSettings, PointModel
+from rpcblock.core.adjust.start import FREE_NETWORK_NOTE, initial_state
+from rpcblock.core.data.block import Problem, Role, linearise
 from rpcblock.core.simulate.block import generate, th1_like
 from rpcblock.core.simulate.scenario import make_scenario
 
@@ -145,7 +146,7 @@ def test_rays_that_cannot_be_traced_are_left_out_of_the_angles(thinned, monkeypa
     # The forward ray of the first triple point (its second measurement).
     lost = [np.nonzero(problem.obs_point == triple[0])[0][1],
             np.nonzero(problem.obs_point == single[0])[0][0]]
-    real = bundle_mod.lines_of_sight
+    real = convergence_mod.lines_of_sight
     before = point_geometry(problem, state)
 
     def failing(rpc, sample, line):
@@ -154,7 +155,7 @@ def test_rays_that_cannot_be_traced_are_left_out_of_the_angles(thinned, monkeypa
         rows = np.nonzero(problem.obs_image == j)[0]
         d[np.isin(rows, lost)] = np.nan
         return d
-    monkeypatch.setattr(bundle_mod, "lines_of_sight", failing)
+    monkeypatch.setattr(convergence_mod, "lines_of_sight", failing)
     geo = point_geometry(problem, state)
     ref = _pairwise_max_angles(problem)
     rays = _rays(problem)

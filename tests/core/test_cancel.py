@@ -10,12 +10,12 @@ import sys
 import time
 
 import pytest
-
-from rpcblock.core.bundle import bundle_adjustment
+from rpcblock.core.adjust.bundle import bundle_adjustment
+from rpcblock.core.adjust.l1 import l1_refinement
+from rpcblock.core.adjust.planar import planar_adjustment
+from rpcblock.core.adjust.start import initial_state
 from rpcblock.core.errors import CancelledError
-from rpcblock.core.l1 import l1_refinement
-from rpcblock.core.planar import initial_state, planar_adjustment
-from rpcblock.core.raytrace import trace_points
+from rpcblock.core.geometry.raytrace import trace_points
 from rpcblock.core.simulate.block import generate, large_block
 from rpcblock.core.simulate.scenario import make_scenario
 
@@ -81,7 +81,7 @@ def test_bundle_stops_inside_its_first_step(scenario):
 def test_adaptive_stops_in_its_robust_and_its_least_squares_stage(scenario, stage):
     """A request honoured at the next poll: in the first step of the Huber
     stage (progress 0-30 %), and in the least-squares stage (60-100 %)."""
-    from rpcblock.core.adaptive import adaptive_adjustment
+    from rpcblock.core.adjust.adaptive import adaptive_adjustment
     p, dem = scenario.problem, scenario.dem
     state, _ = initial_state(p, dem)
     seen = []

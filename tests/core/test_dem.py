@@ -2,9 +2,8 @@
 
 import numpy as np
 import pytest
-
-from rpcblock.core.dem import Dem, VerticalReference, geoid_undulation, write_geotiff
 from rpcblock.core.errors import DemError
+from rpcblock.core.geometry.dem import Dem, VerticalReference, geoid_undulation, write_geotiff
 
 # NGA's EGM96 test points (spherical-harmonic values, metres). PROJ's 15' grid
 # interpolates them to a few centimetres.
@@ -64,6 +63,7 @@ def test_nodata_is_never_interpolated_by_the_sampler(tmp_path):
 
 def test_projected_dem_is_sampled_in_its_crs(tmp_path):
     from pyproj import Transformer
+
     # A plane in UTM 33N: h = 0.01 * easting offset.
     x0, y0 = 500000.0, 4640000.0
     cols, rows = 50, 40
@@ -100,7 +100,7 @@ def test_holes_are_interpolated_and_missing_cover_is_left(tmp_path):
     """A plane with an enclosed hole and nodata along one edge: the hole
     is filled close to the plane (the interpolation's error on a plane,
     against 50 m of relief across the hole), the edge stays nodata."""
-    from rpcblock.core.dem import Dem, write_geotiff
+    from rpcblock.core.geometry.dem import Dem, write_geotiff
     rows, cols = np.mgrid[0:60, 0:80]
     plane = 100.0 + 2.0 * cols + 1.0 * rows
     z = plane.copy()
@@ -128,10 +128,9 @@ def test_auto_vertical_reference(tmp_path):
     heights become ellipsoidal: +50.6 m at Ventoux, the undulation there),
     a DEM with a compound EGM2008 CRS is EGM2008, one without any is taken
     as ellipsoidal and the note says so."""
-    from osgeo import gdal, osr
-
     from helpers import shared
-    from rpcblock.core.dem import detect_vertical
+    from osgeo import gdal, osr
+    from rpcblock.core.geometry.dem import detect_vertical
     hgt = shared("shareloc", "dem_srtm_N44E005", "N44E005.hgt")
     auto = Dem.open(hgt, VerticalReference.AUTO)
     raw = Dem.open(hgt, VerticalReference.ELLIPSOID)

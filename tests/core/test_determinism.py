@@ -7,8 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from rpcblock.core import detmath as dm
+from rpcblock.core.geometry import detmath as dm
 
 FUNCTIONS = ["sin", "cos", "tan", "arcsin", "arccos", "arctan", "log", "log10", "exp", "cbrt"]
 

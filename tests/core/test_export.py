@@ -7,11 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from osgeo import gdal
-
-from rpcblock.core.block import BiasModel, to_pixel_params
-from rpcblock.core.export import corrected_projection, export_refined
-from rpcblock.core.planar import planar_adjustment
-from rpcblock.core.rpc import read_rpc
+from rpcblock.core.adjust.planar import planar_adjustment
+from rpcblock.core.data.block import BiasModel, to_pixel_params
+from rpcblock.core.geometry.rpcformats import read_rpc
+from rpcblock.core.products.export import corrected_projection, export_refined
 from rpcblock.core.simulate.block import generate, subset, th1_like
 from rpcblock.core.simulate.output import write_block
 from rpcblock.core.simulate.scenario import make_scenario
@@ -97,13 +96,13 @@ def test_second_adjustment_on_refined_rpcs_finds_no_correction(tmp_path):
 def test_export_can_be_cancelled_and_then_writes_nothing(tmp_path):
     """Polled once per image refined and once per image written; a request
     stops it with nothing in the folder (the files appear together)."""
+    from dataclasses import replace
+
     import numpy as np
     import pytest
-
     from rpcblock.core.errors import CancelledError
-    from rpcblock.core.export import export_refined
+    from rpcblock.core.products.export import export_refined
     from rpcblock.core.simulate.block import generate, th1_like
-    from dataclasses import replace
     spec = th1_like()
     block = generate(replace(spec, dems=tuple(d for d in spec.dems if d.name == "srtm_like")))
     models = {im.image_id: im.rpc for im in block.images[:3]}

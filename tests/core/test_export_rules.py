@@ -9,14 +9,14 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from osgeo import gdal
-
-import rpcblock.core.export as export_mod
-from rpcblock.core.errors import CancelledError, RpcError
-from rpcblock.core.export import (Staging, corrected_projection, export_refined, refine_rpc,
-                                  write_rpc_txt, write_vrt)
-from rpcblock.core.rpc import COEFF_KEYS, read_rpc
+import rpcblock.core.products.export as export_mod
 from helpers import shared
+from osgeo import gdal
+from rpcblock.core.errors import CancelledError, RpcError
+from rpcblock.core.geometry.rpc import COEFF_KEYS
+from rpcblock.core.geometry.rpcformats import read_rpc
+from rpcblock.core.products.export import (Staging, corrected_projection, export_refined,
+                                           refine_rpc, write_rpc_txt, write_vrt)
 
 gdal.UseExceptions()
 

@@ -3,10 +3,8 @@ multi-image tracks, and the errors that name the file and line."""
 
 import numpy as np
 import pytest
-
+from rpcblock.core.data.importers import link_pairs, pair_of_file, read_multiple_points, read_pairs
 from rpcblock.core.errors import MeasurementError
-from rpcblock.core.importers import (link_pairs, pair_of_file, read_multiple_points,
-                                     read_pairs)
 
 
 def test_pairs_that_share_a_pixel_become_one_track():

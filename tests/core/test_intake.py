@@ -5,11 +5,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from rpcblock.core import intake as it
-from rpcblock.core.block import build_problem
+from rpcblock.core.data import intake as it
+from rpcblock.core.data.block import build_problem
+from rpcblock.core.data.measurements import Measurements
 from rpcblock.core.errors import MeasurementError
-from rpcblock.core.measurements import Measurements
 from rpcblock.core.simulate.block import generate, subset, th1_like
 
 
@@ -148,7 +147,7 @@ def test_real_valued_ids_match_text_ids():
 
 def test_identical_duplicates_change_nothing(block, scenario):
     """Rows written twice by a tool: the adjustment is the clean one."""
-    from rpcblock.core.planar import planar_adjustment
+    from rpcblock.core.adjust.planar import planar_adjustment
     sc = scenario
     m = _clean(sc)
     dup = _with(m, m.point_id[:50], m.image_id[:50], m.sample[:50], m.line[:50])
@@ -168,10 +167,10 @@ def test_a_check_point_seen_once_is_placed_on_the_dem_in_every_method():
     included, takes its height from the DEM (height_source "dem"): wholly
     in the adaptive method (its DEM share above every stereo point's),
     where the bundle intersects the stereo points."""
-    from rpcblock.core.adaptive import adaptive_adjustment
-    from rpcblock.core.bundle import bundle_adjustment
-    from rpcblock.core.lsq import height_source
-    from rpcblock.core.planar import planar_adjustment
+    from rpcblock.core.adjust.adaptive import adaptive_adjustment
+    from rpcblock.core.adjust.bundle import bundle_adjustment
+    from rpcblock.core.adjust.planar import planar_adjustment
+    from rpcblock.core.adjust.result import height_source
     from rpcblock.core.simulate.scenario import make_scenario
     full = generate(replace(th1_like(), dems=tuple(d for d in th1_like().dems
                                                    if d.name == "srtm_like")))
@@ -203,8 +202,8 @@ def test_ground_shift_is_where_the_refined_model_sees_the_vendor_pixel(block):
     """The datum-shift measure: under a bias (e0, f0) = (1.5, -0.8) px the
     vendor's pixel of a ground point shows the point ground_shift away; its
     vendor projection is the pixel minus the correction (to 1e-3 px)."""
-    from rpcblock.core.accuracy import ground_shift
-    from rpcblock.core.geodesy import metres_per_degree
+    from rpcblock.core.geometry.geodesy import metres_per_degree
+    from rpcblock.core.products.accuracy import ground_shift
     rpc = next(iter(block.rpcs.values()))
     lon, lat, h = rpc.lon_off + 0.01, rpc.lat_off - 0.01, rpc.height_off
     e = np.array([1.5, 0.0, 0.0, -0.8, 0.0, 0.0])

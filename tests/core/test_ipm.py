@@ -4,12 +4,11 @@ as HiGHS on the programs of a simulated block, same L1 refinement."""
 import numpy as np
 import pytest
 import scipy.sparse as sp
-
-from rpcblock.core import lp
-from rpcblock.core.ipm import PointColumns, solve_l1_structured
+from rpcblock.core.adjust import lp
+from rpcblock.core.adjust.ipm import PointColumns, solve_l1_structured
+from rpcblock.core.adjust.l1 import L1Settings, _Frame, _program, l1_refinement
+from rpcblock.core.adjust.planar import PlanarSettings, planar_adjustment
 from rpcblock.core.errors import CancelledError
-from rpcblock.core.l1 import L1Settings, _Frame, _program, l1_refinement
-from rpcblock.core.planar import PlanarSettings, planar_adjustment
 from rpcblock.core.simulate.block import generate, large_block
 from rpcblock.core.simulate.scenario import make_scenario
 

@@ -12,18 +12,18 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from scipy.optimize._numdiff import approx_derivative
-
-import rpcblock.core.l1 as l1_mod
-from rpcblock.core.block import Role, apply_point_step, linearise
+import rpcblock.core.adjust.l1 as l1_mod
+from rpcblock.core.adjust.l1 import L1Settings as _L1Settings
+from rpcblock.core.adjust.l1 import l1_refinement
+from rpcblock.core.adjust.planar import planar_adjustment
+from rpcblock.core.adjust.result import Status
+from rpcblock.core.data.block import Role, apply_point_step, linearise
 from rpcblock.core.errors import CancelledError, ConvergenceError
-from rpcblock.core.geodesy import metres_per_degree
-from rpcblock.core.l1 import L1Settings as _L1Settings
-from rpcblock.core.l1 import l1_refinement
-from rpcblock.core.lsq import Status
-from rpcblock.core.planar import planar_adjustment
+from rpcblock.core.geometry.geodesy import metres_per_degree
 from rpcblock.core.simulate.block import generate, subset, th1_like
 from rpcblock.core.simulate.scenario import make_scenario
+from scipy.optimize._numdiff import approx_derivative
+
 
 def L1Settings(**kw):
     """The module's settings with the least-squares intersection of the
@@ -308,7 +308,7 @@ def _scripted(monkeypatch, step, claims=None):
     """Replace the solver by ``step(G, b, upper, k) -> z`` for program k; the
     program's objective is reported as sum |b - G z| (the linear model), or
     as ``claims(b)`` when given."""
-    from rpcblock.core.lp import LpResult
+    from rpcblock.core.adjust.lp import LpResult
     calls = []
 
     def solve(G, b, lower, upper, *a, **kw):
@@ -473,7 +473,7 @@ def test_a_program_that_proves_no_gain_ends_the_refinement(case, monkeypatch):
     """The structured method's proof that no step beats the target: the
     refinement stops converged, with that program in the history as not
     accepted and the state of the program before."""
-    from rpcblock.core.lp import LpResult
+    from rpcblock.core.adjust.lp import LpResult
     problem, dem, start = case
     s = SMALL
     one = l1_refinement(problem, dem, start, replace(s, max_iterations=1))
@@ -602,8 +602,8 @@ def test_the_polish_is_a_planar_adjustment_on_the_unflagged_measurements(case):
     assert r.method == "planar+L1" and "polish_s" in r.timings
     # The polished points: a planar adjustment from the L1 solution on the
     # DEM corrected by the L1 offset.
-    from rpcblock.core.dem import CorrectedDem
-    from rpcblock.core.lsq import LsqSettings
+    from rpcblock.core.adjust.kernel import LsqSettings
+    from rpcblock.core.geometry.dem import CorrectedDem
     frame = l1_mod._Frame(start.lon, start.lat)
     ref = planar_adjustment(problem, CorrectedDem(dem, frame.lon0, frame.lat0,
                                                   plain.state.dem_bias[:1]),

@@ -6,10 +6,9 @@ import sys
 import numpy as np
 import pytest
 import scipy.sparse as sp
-
-from rpcblock.core import lp
+from rpcblock.core.adjust import lp
+from rpcblock.core.adjust.ipm import PointColumns
 from rpcblock.core.errors import CancelledError, ConvergenceError
-from rpcblock.core.ipm import PointColumns
 
 
 def _problem():

@@ -10,9 +10,9 @@ import pytest
 
 pytest.importorskip("cv2", reason="OpenCV (python3-opencv) is not installed")
 
-from rpcblock.core.dem import Dem  # noqa: E402
-from rpcblock.core.matching import MatchSettings, match_block  # noqa: E402
-from rpcblock.core.rpc import read_rpc  # noqa: E402
+from rpcblock.core.geometry.dem import Dem  # noqa: E402
+from rpcblock.core.geometry.rpcformats import read_rpc  # noqa: E402
+from rpcblock.core.matching.tiepoints import MatchSettings, match_block  # noqa: E402
 from rpcblock.core.simulate.block import PassSpec, generate, subset, th1_like, zy3_like  # noqa
 from rpcblock.core.simulate.output import write_block  # noqa: E402
 from rpcblock.core.simulate.render import trace_on_terrain  # noqa: E402
@@ -170,10 +170,10 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
       tracks must come within 5 % of it in plane and height, with 0, 2, 4
       and 8 GCPs. Against the 32-point baseline the dense sets differ by
       density, not by matching, and both differ alike (printed)."""
-    from rpcblock.core.accuracy import check_accuracy
-    from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
-    from rpcblock.core.block import build_problem, supported_bias_model
-    from rpcblock.core.measurements import Measurements
+    from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
+    from rpcblock.core.data.block import build_problem, supported_bias_model
+    from rpcblock.core.data.measurements import Measurements
+    from rpcblock.core.products.accuracy import check_accuracy
     from rpcblock.core.simulate.scenario import make_scenario
     block, paths, dem = _rendered(th1_like(), str(tmp_path / "b"))
     models = {i: read_rpc(p) for i, p in paths.items()}
@@ -272,9 +272,8 @@ def test_the_correlation_refines_a_match_to_a_twentieth_of_a_pixel(tmp_path):
     0.03 / 0.06 px). The correlation peak alone (integer steps from the
     start) leaves up to half a pixel."""
     from osgeo import gdal
+    from rpcblock.core.matching.tiepoints import ImagePixels, _cv2, _refine
     from scipy.ndimage import gaussian_filter, map_coordinates
-
-    from rpcblock.core.matching import ImagePixels, _cv2, _refine
     rng = np.random.default_rng(3)
     size = 200
     texture = gaussian_filter(rng.normal(0, 1, (size, size)), 2.0)
@@ -306,7 +305,7 @@ def test_the_geometric_check_allows_the_parallax_of_the_dem_error_and_no_more():
     per metre, as in a stereo pair) by the DEM's error at it. Within the
     allowed height error the matches stay; off the affine across that
     direction, or beyond the allowed height along it, they go."""
-    from rpcblock.core.matching import _bias_inliers
+    from rpcblock.core.matching.tiepoints import _bias_inliers
     rng = np.random.default_rng(5)
     n = 200
     pred = rng.uniform(0, 5000, (n, 2))

@@ -2,9 +2,8 @@
 a CSV path (large tables from qgis_process) and the core benchmark shares."""
 
 import pytest
-
+from rpcblock.core.data.measurements import Measurements, read_csv_columns
 from rpcblock.core.errors import CancelledError, MeasurementError
-from rpcblock.core.measurements import Measurements, read_csv_columns
 
 FOUR = ("point_id", "image_id", "sample", "line")
 

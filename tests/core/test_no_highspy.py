@@ -9,11 +9,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from rpcblock.core import lp
-from rpcblock.core.accuracy import check_accuracy
-from rpcblock.core.l1 import L1Settings, l1_refinement
-from rpcblock.core.planar import planar_adjustment
+from rpcblock.core.adjust import lp
+from rpcblock.core.adjust.l1 import L1Settings, l1_refinement
+from rpcblock.core.adjust.planar import planar_adjustment
+from rpcblock.core.products.accuracy import check_accuracy
 from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
 from rpcblock.core.simulate.scenario import make_scenario
 

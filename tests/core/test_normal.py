@@ -4,9 +4,8 @@ threads or not, and repeated (image, point) pairs summed."""
 import numpy as np
 import pytest
 import scipy.sparse as sp
-
-from rpcblock.core import normal
-from rpcblock.core.normal import BlockPattern, block_times, measurement_blocks
+from rpcblock.core.adjust import normal
+from rpcblock.core.adjust.normal import BlockPattern, block_times, measurement_blocks
 
 
 def _blocks(rng, n_row, n_col, kb, d, density=0.3):
@@ -224,8 +223,9 @@ def test_covariances_equal_the_dense_inverse(monkeypatch):
 def test_dense_inverse_of_an_indefinite_system():
     """Where the reduced system is not positive definite (Cholesky fails),
     the LU factor gives its inverse."""
-    import scipy.sparse.linalg as spla
     from types import SimpleNamespace
+
+    import scipy.sparse.linalg as spla
     M = np.array([[2.0, 3.0, 0.0], [3.0, 1.0, 0.5], [0.0, 0.5, -1.0]])
     sol = SimpleNamespace(S=sp.csc_matrix(M), lu=spla.splu(sp.csc_matrix(M)))
     assert np.allclose(normal._dense_inverse(sol), np.linalg.inv(M), rtol=1e-12)
@@ -261,9 +261,8 @@ def test_cholesky_inverse_is_lapacks_and_leaves_the_interpreter_free(monkeypatch
     then stops answering on large blocks: README)."""
     import ctypes
 
+    from rpcblock.core.adjust import normal as nm
     from scipy.linalg import lapack
-
-    from rpcblock.core import normal as nm
     for name in ("dpotrf", "dpotri"):
         f = nm._lapack_without_gil(name)
         assert isinstance(f, ctypes._CFuncPtr) and not f._flags_ & ctypes._FUNCFLAG_PYTHONAPI

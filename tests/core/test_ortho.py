@@ -7,15 +7,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from osgeo import gdal
-
-from rpcblock.core.accuracy import utm_epsg
-from rpcblock.core.block import to_pixel_params
-from rpcblock.core.dem import VerticalReference
+from rpcblock.core.adjust.planar import planar_adjustment
+from rpcblock.core.data.block import to_pixel_params
 from rpcblock.core.errors import DemError
-from rpcblock.core.export import export_refined
-from rpcblock.core.ortho import orthorectify
-from rpcblock.core.planar import planar_adjustment
-from rpcblock.core.rpc import read_rpc
+from rpcblock.core.geometry.dem import VerticalReference
+from rpcblock.core.geometry.rpcformats import read_rpc
+from rpcblock.core.products.accuracy import utm_epsg
+from rpcblock.core.products.export import export_refined
+from rpcblock.core.products.ortho import orthorectify
 from rpcblock.core.simulate.block import PassSpec, generate, th1_like
 from rpcblock.core.simulate.output import write_block
 from rpcblock.core.simulate.scenario import make_scenario

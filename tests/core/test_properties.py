@@ -5,12 +5,11 @@ exception types."""
 import numpy as np
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
-
-from rpcblock.core.dem import Dem
+from rpcblock.core.data.measurements import Measurements
 from rpcblock.core.errors import MeasurementError, RpcBlockError
-from rpcblock.core.measurements import Measurements
-from rpcblock.core.raytrace import TraceStatus, trace
-from rpcblock.core.rpc import RpcModel
+from rpcblock.core.geometry.dem import Dem
+from rpcblock.core.geometry.raytrace import TraceStatus, trace
+from rpcblock.core.geometry.rpc import RpcModel
 
 SETTINGS = settings(max_examples=40, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow])
@@ -138,7 +137,7 @@ def test_adjustment_never_crashes_on_random_blocks(seed, n_gcp, n_tp, relief, ca
     their noise allows."""
     from dataclasses import replace as dc_replace
 
-    from rpcblock.core.planar import planar_adjustment
+    from rpcblock.core.adjust.planar import planar_adjustment
     from rpcblock.core.simulate.block import generate, subset, th1_like
     from rpcblock.core.simulate.scenario import make_scenario
     spec = dc_replace(th1_like(), seed=seed, n_tp=n_tp, relief=relief, n_gcp=20,

@@ -5,10 +5,9 @@ DEMs that come with RPCs there."""
 import numpy as np
 import pytest
 from osgeo import gdal
-
-from rpcblock.core.dem import Dem, write_geotiff
-from rpcblock.core.raytrace import RayTraceSettings, TraceStatus, trace, trace_points
-from rpcblock.core.rpc import read_rpc
+from rpcblock.core.geometry.dem import Dem, write_geotiff
+from rpcblock.core.geometry.raytrace import RayTraceSettings, TraceStatus, trace, trace_points
+from rpcblock.core.geometry.rpcformats import read_rpc
 
 gdal.UseExceptions()
 
@@ -188,7 +187,7 @@ def test_points_average_over_images(tmp_path, rpc_rasters):
     ra = trace(m, s, l, dem)
     rb = trace(m, s + 2.0, l + 1.5, dem)
     assert np.allclose(est.lon, 0.5 * (ra.lon + rb.lon))
-    from rpcblock.core.geodesy import metres_per_degree
+    from rpcblock.core.geometry.geodesy import metres_per_degree
     mx, my = metres_per_degree(ra.lat)
     half = 0.5 * np.hypot((ra.lon - rb.lon) * mx, (ra.lat - rb.lat) * my)
     assert np.allclose(est.spread, half, rtol=1e-3)
@@ -224,7 +223,7 @@ def test_traced_points_lie_on_the_ray_and_on_the_dem(rpc_rasters, tmp_path, labe
     and the slope-aware Newton steps converge in 3 or 4 iterations (QuickBird
     487 and 12 of 500 points, WorldView-3 279 and 221), without the
     bracketing fallback: a wrong step still converges, but slower."""
-    from rpcblock.core.raytrace import _affine_start
+    from rpcblock.core.geometry.raytrace import _affine_start
     m = read_rpc(rpc_rasters[label])
     dem = Dem.open(_synthetic_dem(str(tmp_path / "dem.tif"), m, 300.0))
     rng = np.random.default_rng(1)

@@ -7,13 +7,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-import rpcblock.core.raytrace as rt
-from rpcblock.core.dem import Dem
-from rpcblock.core.raytrace import (PointEstimate, RayTraceSettings, TraceStatus, trace,
-                                    trace_points)
-from rpcblock.core.rpc import read_rpc
+import rpcblock.core.geometry.raytrace as rt
 from helpers import shared
+from rpcblock.core.geometry.dem import Dem
+from rpcblock.core.geometry.raytrace import (PointEstimate, RayTraceSettings, TraceStatus, trace,
+                                             trace_points)
+from rpcblock.core.geometry.rpcformats import read_rpc
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ run with --full; bench/spot_tibesti.py prints the figures."""
 
 import numpy as np
 import pytest
-
 from helpers import shared
 
 IMAGES = ("PMUL-SPOT_1A", "PMUL-SPOT_1B")
@@ -22,12 +21,12 @@ def conversion_points(image_id):
 
 @pytest.fixture(scope="module")
 def spot():
-    from rpcblock.core.block import BiasModel, Sigmas, build_problem
-    from rpcblock.core.dem import Dem
-    from rpcblock.core.importers import read_multiple_points
-    from rpcblock.core.intake import admit
-    from rpcblock.core.measurements import Measurements
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.data.block import BiasModel, Sigmas, build_problem
+    from rpcblock.core.data.importers import read_multiple_points
+    from rpcblock.core.data.intake import admit
+    from rpcblock.core.data.measurements import Measurements
+    from rpcblock.core.geometry.dem import Dem
+    from rpcblock.core.geometry.rpcformats import read_rpc
     models = {i: read_rpc(shared("spot_tibesti", f"RPC_{i[-2:]}.xml"), i) for i in IMAGES}
     imp = read_multiple_points([shared("spot_tibesti", f"{i}.tif.csv") for i in IMAGES])
     meas = Measurements.from_rows(imp.point_id, imp.image_id, imp.sample, imp.line)
@@ -67,8 +66,8 @@ def _datum_shift(problem, result):
     """Per image, the largest ground shift (metres) of the adjusted model at
     the vendor's conversion points, and the block's: the largest shift of
     the two images' mean."""
-    from rpcblock.core.accuracy import ground_shift
-    from rpcblock.core.block import to_pixel_params
+    from rpcblock.core.data.block import to_pixel_params
+    from rpcblock.core.products.accuracy import ground_shift
     params = to_pixel_params(problem, result.state.bias)
     shifts = []
     for j, image_id in enumerate(problem.image_ids):
@@ -86,7 +85,8 @@ def _tie_rms(result):
 @pytest.fixture(scope="module")
 def vendor(spot):
     """The vendor's intersection: biases held at zero."""
-    from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, vendor_solution
+    from rpcblock.core.adjust.kernel import LsqSettings, PointModel
+    from rpcblock.core.adjust.start import initial_state, vendor_solution
     problem, dem = spot[:2]
     start, _ = initial_state(problem, dem)
     return start, vendor_solution(problem, dem, np.full(problem.n_points, PointModel.FREE),
@@ -104,8 +104,8 @@ def test_the_free_pair_converges_and_keeps_the_vendor_datum(spot, vendor, method
     the block's mean by less than 0.1 m. Without the inner constraints
     (priors only, the earlier behaviour) the same run moves the images by
     more than 5 m: the constraints are what keeps the datum."""
-    from rpcblock.core.adaptive import AdaptiveSettings, adaptive_adjustment
-    from rpcblock.core.bundle import BundleSettings, bundle_adjustment
+    from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
+    from rpcblock.core.adjust.bundle import BundleSettings, bundle_adjustment
     problem, dem = spot[:2]
     start, before = vendor
     if method == "bundle":

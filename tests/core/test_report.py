@@ -4,8 +4,7 @@ QGIS applies to the adjusted points."""
 import math
 
 import pytest
-
-from rpcblock.core.report import arrow_exaggeration
+from rpcblock.core.products.report import arrow_exaggeration
 
 
 @pytest.mark.parametrize("span,error", [(20_000.0, 5.0), (20_000.0, 0.3), (1e5, 50.0),

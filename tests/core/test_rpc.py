@@ -3,10 +3,9 @@
 import numpy as np
 import pytest
 from osgeo import gdal
-
 from rpcblock.core.errors import RpcError
-from rpcblock.core.rpc import (PixelConvention, RpcModel, from_rpc_pixels, read_rpc,
-                               to_rpc_pixels)
+from rpcblock.core.geometry.rpc import PixelConvention, RpcModel, from_rpc_pixels, to_rpc_pixels
+from rpcblock.core.geometry.rpcformats import read_rpc
 
 gdal.UseExceptions()
 
@@ -87,7 +86,7 @@ def test_localize_matches_gdal_oracle(oracle):
     within the case's tolerance; ground to image within its tolerance; and
     the case GDAL fails (a height far outside the RPC's domain) does not
     converge here either. The DEM cases are in test_raytrace."""
-    from rpcblock.core.rpc import RpcModel as Model
+    from rpcblock.core.geometry.rpc import RpcModel as Model
     checked = []
     for case in oracle["cases"]:
         if "dem" in case:
@@ -189,7 +188,7 @@ def test_raster_without_rpc_is_refused(tmp_path):
 def test_terms_follow_the_rpc00b_order():
     """The 20 terms of the RPC00B specification, in its order (written out
     here), for the term matrix and for the polynomial evaluation."""
-    from rpcblock.core.rpc import _monomials, _poly, _terms
+    from rpcblock.core.geometry.rpc import _monomials, _poly, _terms
     rng = np.random.default_rng(3)
     L, P, H = rng.uniform(-1, 1, (3, 50))
     spec = [np.ones(50), L, P, H, L * P, L * H, P * H, L * L, P * P, H * H, P * L * H, L ** 3,
@@ -212,7 +211,7 @@ def test_fit_rational_recovers_a_known_rational_function():
     """Noise-free samples of num/den (den[0] = 1, small higher terms, as in
     real RPCs) on a 3D grid give back both polynomials; the ridge (1e-9 as
     the refit uses) does not bias them beyond 1e-7."""
-    from rpcblock.core.rpc import _terms, fit_rational
+    from rpcblock.core.geometry.rpc import _terms, fit_rational
     rng = np.random.default_rng(5)
     g = np.linspace(-1, 1, 7)
     L, P, H = (a.ravel() for a in np.meshgrid(g, g, g, indexing="ij"))

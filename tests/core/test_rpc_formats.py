@@ -6,7 +6,6 @@ model's direct-location grid and the vendor's DIMAP file."""
 
 import numpy as np
 import pytest
-
 from helpers import shared
 
 VENTOUX = "phr_ventoux_2013"
@@ -32,7 +31,7 @@ def test_geom_keyword_list_matches_the_physical_model():
     nodes at their pixel within 0.01 px (0.5 cm) once the grid's corner
     convention (+0.5 px) is taken off: the keyword list is 0-based, centre
     convention, like GDAL's RPC metadata."""
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.geometry.rpcformats import read_rpc
     m = read_rpc(shared("shareloc", VENTOUX, "left_image.geom"))
     assert (m.width, m.height) == (39182, 41801)
     col, row, levels = _grid()
@@ -47,7 +46,7 @@ def test_dimap_xml_without_pixels_matches_the_geom():
     (no image) it equals the .geom within 0.1 px (the 4 cm the two files
     differ by). Its validity domain overruns the image, so no size is
     taken from it."""
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.geometry.rpcformats import read_rpc
     geom = read_rpc(shared("shareloc", VENTOUX, "left_image.geom"))
     dimap = read_rpc(shared("shareloc", VENTOUX, DIMAP))
     assert dimap.width is None and dimap.samp_off == pytest.approx(geom.samp_off, abs=1e-6)
@@ -62,7 +61,7 @@ def test_dimap_xml_without_pixels_matches_the_geom():
     (VENTOUX, "left_image", (5000, 5000)), (VENTOUX, "right_image", (4915, 5162)),
     ("phr_gizeh", "img1", (20500, 5000)), ("phr_gizeh", "img2", (20501, 5476))])
 def test_a_crop_takes_the_scene_model_at_its_first_pixel(folder, image, origin):
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.geometry.rpcformats import read_rpc
     crop = read_rpc(shared("shareloc", folder, image + ".tif"))
     scene = read_rpc(shared("shareloc", folder, image + ".geom"))
     assert crop.extra["CROP_OFFSET"] == f"{origin[0]} {origin[1]}"
@@ -104,10 +103,9 @@ def test_the_ventoux_crops_overlap_where_srtm_and_egm96_say():
     HEIGHT_OFF (1,075 m, about 500 m above the terrain) the same rays land
     outside the right crop: the DEM is what makes the crops overlap."""
     from osgeo import gdal
-
-    from rpcblock.core.dem import Dem, VerticalReference
-    from rpcblock.core.raytrace import trace
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.geometry.dem import Dem, VerticalReference
+    from rpcblock.core.geometry.raytrace import trace
+    from rpcblock.core.geometry.rpcformats import read_rpc
     paths = [shared("shareloc", VENTOUX, f"{n}_image.tif") for n in ("left", "right")]
     left, right = (read_rpc(p) for p in paths)
     pixels = [gdal.Open(p).ReadAsArray().astype(float) for p in paths]

@@ -4,10 +4,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from rpcblock.core.angles import intersection_angles
-from rpcblock.core.geodesy import ecef_to_geodetic, enu_basis
-from rpcblock.core.geodesy import metres_per_degree
+from rpcblock.core.geometry.angles import intersection_angles
+from rpcblock.core.geometry.geodesy import ecef_to_geodetic, enu_basis, metres_per_degree
 from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
 
 

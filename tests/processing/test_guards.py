@@ -246,8 +246,7 @@ def test_orthorectify_refuses_what_would_be_empty(provider, block, tmp_path, cap
     import processing
     from osgeo import gdal, osr
     from qgis.core import QgsProcessingException
-
-    from rpcblock.core.dem import write_geotiff
+    from rpcblock.core.geometry.dem import write_geotiff
     far = str(tmp_path / "far.tif")
     write_geotiff(far, np.full((20, 20), 50.0), (0.0, 0.01, 0.0, 1.0, 0.0, -0.01))
     out = tmp_path / "ortho"
@@ -277,12 +276,12 @@ def test_a_diverged_run_writes_nothing_unless_forced(provider, block, tmp_path, 
     """The kernel's divergence status (rarely reached since the datum and
     the objective checks) ends the run with the cause and the remedy and no
     file; FORCE_OUTPUT writes the outputs, refined RPCs included."""
-    import processing
     from dataclasses import replace as dc_replace
-    from qgis.core import QgsProcessingException
 
+    import processing
     import rpcblock.algorithms.geoposition as geo
-    from rpcblock.core.lsq import Status
+    from qgis.core import QgsProcessingException
+    from rpcblock.core.adjust.result import Status
     real = geo.planar_adjustment
 
     def diverging(*args, **kwargs):
@@ -303,9 +302,8 @@ def test_a_fault_inside_becomes_a_message(provider, block, tmp_path, monkeypatch
     reaches the user as a message naming the algorithm and the fault, not as
     a traceback; nothing is written."""
     import processing
-    from qgis.core import QgsProcessingException
-
     import rpcblock.algorithms.geoposition as geo
+    from qgis.core import QgsProcessingException
 
     def broken(*args, **kwargs):
         raise ValueError("simulated fault")
@@ -326,10 +324,9 @@ def test_a_failed_run_leaves_no_layer_to_load(provider, block, tmp_path, monkeyp
     dialog shows the error alone and not "the following layers were not
     correctly generated" below it."""
     import processing
+    import rpcblock.algorithms.adjustment as adjustment
     from qgis.core import (QgsProcessingContext, QgsProcessingException,
                            QgsProcessingOutputLayerDefinition, QgsProject)
-
-    import rpcblock.algorithms.adjustment as adjustment
 
     def opened(name):
         return QgsProcessingOutputLayerDefinition(str(tmp_path / name), QgsProject.instance())

@@ -6,15 +6,13 @@ import os
 
 import numpy as np
 import pytest
-
 from helpers import shared
 
 
 def test_rpcraster_makes_images_of_dimap_files_and_crops(provider, tmp_path):
     import processing
     from qgis.core import QgsRasterLayer
-
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.geometry.rpcformats import read_rpc
     res = processing.run("rpcblock:rpcraster", {
         "FILES": [shared("spot_tibesti", "RPC_1A.xml"),
                   shared("shareloc", "phr_ventoux_2013", "left_image.tif")],
@@ -22,6 +20,7 @@ def test_rpcraster_makes_images_of_dimap_files_and_crops(provider, tmp_path):
     spot, left = res["OUTPUT_LAYERS"]
     assert os.path.basename(spot) == "PMUL-SPOT_1A.vrt" and os.path.basename(left) == "left.vrt"
     from osgeo import gdal
+
     # QGIS opens them (through a warped view of the RPCs); GDAL sees the
     # sensor geometry.
     assert QgsRasterLayer(spot).isValid() and QgsRasterLayer(left).isValid()
@@ -80,8 +79,7 @@ def test_the_spot_pair_from_files_to_refined_rpcs(provider, tmp_path):
     points, a flat DEM, the default method, free network: converges, tie
     residuals at 0.2 px or less, an anomaly-free intake, refined RPCs."""
     import processing
-
-    from rpcblock.core.dem import write_geotiff
+    from rpcblock.core.geometry.dem import write_geotiff
     vrts = processing.run("rpcblock:rpcraster", {
         "FILES": [shared("spot_tibesti", f"RPC_{k}.xml") for k in ("1A", "1B")],
         "IMAGE_IDS": "PMUL-SPOT_1A,PMUL-SPOT_1B", "OUTPUT_FOLDER": str(tmp_path / "images")})

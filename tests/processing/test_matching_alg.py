@@ -4,7 +4,6 @@ from the pixels)."""
 
 import numpy as np
 import pytest
-
 from helpers import shared
 
 pytest.importorskip("cv2", reason="OpenCV (python3-opencv) is not installed")
@@ -19,8 +18,7 @@ def test_matched_tie_points_adjust_to_a_fraction_of_a_pixel(provider, tmp_path, 
     adjustment removes: the baseline is the RMS before it)."""
     import processing
     from qgis.core import QgsVectorLayer
-
-    from rpcblock.core.dem import write_geotiff
+    from rpcblock.core.geometry.dem import write_geotiff
     images = [shared("shareloc", folder, n + ".tif") for n in names]
     if folder == "phr_gizeh":
         # No DEM comes with the Giza crops: a flat one near the plateau's height.
@@ -41,11 +39,12 @@ def test_matched_tie_points_adjust_to_a_fraction_of_a_pixel(provider, tmp_path, 
         "OUTPUT_RESIDUALS": str(tmp_path / "res.csv")})
     assert r["CONVERGED"] == 1 and r["RMS_PX_ALL"] <= 0.3
     # The baseline: the same points before the adjustment (vendor RPCs).
-    from rpcblock.core.block import BiasModel, Sigmas, build_problem
-    from rpcblock.core.dem import Dem, VerticalReference
-    from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, vendor_solution
-    from rpcblock.core.measurements import Measurements
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.adjust.kernel import LsqSettings, PointModel
+    from rpcblock.core.adjust.start import initial_state, vendor_solution
+    from rpcblock.core.data.block import BiasModel, Sigmas, build_problem
+    from rpcblock.core.data.measurements import Measurements
+    from rpcblock.core.geometry.dem import Dem, VerticalReference
+    from rpcblock.core.geometry.rpcformats import read_rpc
     rows = [(f["point_id"], f["image_id"], f["sample"], f["line"])
             for f in QgsVectorLayer(m["OUTPUT_MEASUREMENTS"]).getFeatures()]
     meas = Measurements.from_rows(*zip(*rows))

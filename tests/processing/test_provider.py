@@ -32,7 +32,6 @@ def test_every_algorithm_opens_its_shipped_help_page_and_the_page_is_current(pro
     import re
 
     from qgis.PyQt.QtCore import QUrl
-
     from rpcblock.algorithms.helppages import help_html
     for alg in provider.algorithms():
         if alg.id().startswith("rpcblock:") and hasattr(alg, "NAME"):
@@ -138,7 +137,6 @@ def test_shipped_models_run_in_the_background_unless_a_child_cannot(provider):
     tests/desktop."""
     from qgis.core import (QgsApplication, QgsProcessingModelAlgorithm,
                            QgsProcessingModelChildAlgorithm)
-
     from rpcblock.algorithms.compat import ALG_NO_THREADING
     from rpcblock.provider import ShippedModel
 
@@ -208,8 +206,7 @@ def test_single_method_algorithms_show_only_their_own_options(provider):
 def test_the_dem_cluster_distance_reaches_the_adaptive_method(provider):
     """DEM_CLUSTER (metres) defaults to the core's distance and is passed on."""
     from qgis.core import QgsProcessingContext
-
-    from rpcblock.core.adaptive import AdaptiveSettings
+    from rpcblock.core.adjust.adaptive import AdaptiveSettings
     alg = [a for a in provider.algorithms() if a.name() == "adaptiveadjustment"][0]
     ctx = QgsProcessingContext()
     default = alg.parameterDefinition("DEM_CLUSTER").defaultValue()
@@ -281,7 +278,6 @@ def test_the_images_are_not_optional_yet_may_come_from_a_list(provider):
     and the algorithm's check asks for one of the two."""
     import pytest
     from qgis.core import QgsProcessingContext, QgsProcessingException
-
     from rpcblock.algorithms.compat import FLAG_OPTIONAL
     context = QgsProcessingContext()
     for alg in provider.algorithms():

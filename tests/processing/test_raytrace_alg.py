@@ -44,9 +44,9 @@ def test_corner_convention_shifts_by_half_a_pixel(provider, small_block, tmp_pat
     # The reference: the core's ray tracing of the same measurements, moved
     # by half a pixel up and left (the corner convention's centre of the
     # first pixel is (0.5, 0.5)).
-    from rpcblock.core.dem import Dem
-    from rpcblock.core.raytrace import trace_points
-    from rpcblock.core.rpc import read_rpc
+    from rpcblock.core.geometry.dem import Dem
+    from rpcblock.core.geometry.raytrace import trace_points
+    from rpcblock.core.geometry.rpcformats import read_rpc
     rows = [r.split(",") for r in open(only_a).read().splitlines()[1:]]
     rpc = read_rpc(small_block["images"][0])
     sample = np.array([float(r[2]) for r in rows])

@@ -62,7 +62,7 @@ def test_packaged_zip_installs_and_loads(tmp_path, small_block_cli):
                             "--output", str(tmp_path / "dist")], capture_output=True, text=True,
                            check=True).stdout.strip()
     names = zipfile.ZipFile(zpath).namelist()
-    assert "rpcblock/metadata.txt" in names and "rpcblock/core/rpc.py" in names
+    assert "rpcblock/metadata.txt" in names and "rpcblock/core/geometry/rpc.py" in names
     assert "rpcblock/models/rpcblock_workflow.model3" in names
     assert "rpcblock/styles/adjusted_points.qml" in names
     assert "rpcblock/help/geoposition.html" in names         # the dialogs' Help button

@@ -34,10 +34,10 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from .errors import MeasurementError
+from ..errors import MeasurementError
+from ..geometry.geodesy import metres_per_degree
+from ..geometry.rpc import RpcModel
 from .measurements import Measurements
-from .geodesy import metres_per_degree
-from .rpc import RpcModel
 
 
 class BiasModel(enum.Enum):

@@ -6,14 +6,15 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from scipy.optimize import least_squares
-from scipy.optimize._numdiff import approx_derivative
-
-from rpcblock.core.block import Role
-from rpcblock.core.geodesy import metres_per_degree
-from rpcblock.core.lsq import LsqSettings, PointModel, initial_state, iterate
+from rpcblock.core.adjust.kernel import Hooks, LsqSettings, PointModel, iterate
+from rpcblock.core.adjust.start import initial_state
+from rpcblock.core.adjust.weights import step_components
+from rpcblock.core.data.block import Role
+from rpcblock.core.geometry.geodesy import metres_per_degree
 from rpcblock.core.simulate.block import generate, subset, th1_like
 from rpcblock.core.simulate.scenario import make_scenario
+from scipy.optimize import least_squares
+from scipy.optimize._numdiff import approx_derivative
 
 TIGHT = LsqSettings(max_iterations=60, tol_plane=1e-8, tol_height=1e-8, tol_bias=1e-8,
                     huber_k=None, precision=True)
@@ -207,15 +208,15 @@ def test_variance_components_equal_dense_redundancies(mixed, solved):
     weighted squares, from the kernel's block-wise cofactors, against
     n - sum of the leverages J_i (J^T J)^-1 J_i^T of the reference's dense
     Jacobian at the same solution."""
-    from rpcblock.core.block import linearise
+    from rpcblock.core.data.block import linearise
     problem, dem, state = mixed
     models = _models(problem, "dem_weighted")
     seen = []
 
-    def spy(prob, comp):
-        seen.append(comp)
+    def spy(prob, step):
+        seen.append(step_components(step, with_groups=True))
         return prob, True
-    result = iterate(problem, dem, models, TIGHT, state, "dem_weighted", reweigh=spy)
+    result = iterate(problem, dem, models, TIGHT, state, "dem_weighted", hooks=Hooks(reweigh=spy))
     # The hook leaves the sigmas as they are, so the run is the plain one and
     # the plain run's reference applies.
     _, plain, (_, sol, _, _) = solved("dem_weighted")

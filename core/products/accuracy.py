@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import detmath as dm
-from .block import Problem, Role
-from .geodesy import transform_arrays
+from ..data.block import Problem, Role
+from ..geometry import detmath as dm
+from ..geometry.geodesy import transform_arrays
 
 
 def utm_epsg(lon, lat) -> int:
@@ -121,7 +121,7 @@ def ground_shift(rpc, pixel_params, lon, lat, h):
     the datum shift of the refined model there (first order: the inverse of
     the RPC's ground-to-image Jacobian applied to minus the correction).
     """
-    from .geodesy import metres_per_degree
+    from ..geometry.geodesy import metres_per_degree
 
     lon, lat, h = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (lon, lat, h))
     s, l, J = rpc.project_with_partials(lon, lat, h)

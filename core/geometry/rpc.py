@@ -24,8 +24,8 @@ from typing import Mapping, Optional, Tuple
 
 import numpy as np
 
+from ..errors import RpcError
 from . import detmath as dm
-from .errors import RpcError
 
 #: Keys of GDAL's ``RPC`` metadata domain holding one number each.
 SCALAR_KEYS = (
@@ -434,49 +434,3 @@ def image_id_from_path(path: str) -> str:
     return os.path.splitext(base)[0]
 
 
-def read_rpc(path: str, image_id: Optional[str] = None) -> RpcModel:
-    """Read the RPCs of any raster GDAL opens (TIFF tags, ``_RPC.TXT``/``.RPB``
-    sidecars, DIMAP, VRT ``<Metadata domain="RPC">``), of a raster with an
-    OSSIM ``.geom`` sidecar of the same base name, or of a ``.geom`` / DIMAP
-    RPC XML file alone (no pixels; its stated size).
-
-    A raster with a ``.geom`` of the full scene whose geotransform (no CRS)
-    maps its pixels to full-scene sensor coordinates is a crop: its model
-    is the scene's, shifted to the crop's first pixel
-    (:func:`rpcformats.crop_offset`); ``extra["CROP_OFFSET"]`` says so.
-
-    Raises
-    ------
-    RpcError
-        When GDAL cannot open the file, the raster has no RPCs, or they are
-        malformed; the message names the file.
-    """
-    from osgeo import gdal
-
-    from . import rpcformats
-
-    source = path.split("|")[0]
-    image_id = image_id or image_id_from_path(source)
-    if rpcformats.is_rpc_file(source):
-        f = rpcformats.read_rpc_file(source)
-        return RpcModel.from_metadata(f.metadata, image_id, f.width, f.height, source=source)
-    gdal.UseExceptions()
-    try:
-        ds = gdal.Open(source)
-    except RuntimeError as exc:
-        raise RpcError(f"Image '{image_id}': GDAL cannot open {source}: {exc}") from None
-    if ds is None:
-        raise RpcError(f"Image '{image_id}': GDAL cannot open {source}.")
-    md = ds.GetMetadata("RPC") or {}
-    if not md:
-        sidecar = os.path.splitext(source)[0] + ".geom"
-        if os.path.isfile(sidecar):
-            md = dict(rpcformats.read_rpc_file(sidecar).metadata)
-            crop = rpcformats.crop_offset(ds)
-            if crop is not None:
-                md = rpcformats.shift_image_origin(md, *crop)
-                md["CROP_OFFSET"] = f"{crop[0]:g} {crop[1]:g}"
-    if not md:
-        raise RpcError(f"Image '{image_id}': the raster {source} carries no RPCs "
-                       "(no RPC metadata domain, no _RPC.TXT, .RPB or .geom sidecar).")
-    return RpcModel.from_metadata(md, image_id, ds.RasterXSize, ds.RasterYSize, source=source)

@@ -40,10 +40,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .errors import CancelledError, ConvergenceError
-from .normal import (BlockPattern, _accumulate, _block_diag, _poll, block_times,
-                     invert_small)
-
+from ..errors import CancelledError, ConvergenceError
+from .normal import BlockPattern, _accumulate, _block_diag, _poll, block_times, invert_small
 
 #: Relative duality gap accepted when the iteration stalls at the limit of
 #: double precision (the reported objective is then within this of optimal).

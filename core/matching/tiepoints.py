@@ -26,11 +26,10 @@ from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .errors import CancelledError, MeasurementError
-from .importers import Imported, link_pairs
-from .raytrace import trace
-from .rpc import RpcModel
-
+from ..data.importers import Imported, link_pairs
+from ..errors import CancelledError, MeasurementError
+from ..geometry.raytrace import trace
+from ..geometry.rpc import RpcModel
 
 #: Candidate matches after which a pair's search narrows to its bias.
 NARROW_AFTER = 12

@@ -13,8 +13,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .dem import GEOID_EPSG, VerticalReference, geoid_undulation
-from .errors import DemError, RpcError
+from ..errors import DemError, RpcError
+from ..geometry.dem import GEOID_EPSG, VerticalReference, geoid_undulation
 
 
 def dem_srs_option(dem_path: str, vertical: VerticalReference) -> list:
@@ -25,7 +25,7 @@ def dem_srs_option(dem_path: str, vertical: VerticalReference) -> list:
     if vertical is VerticalReference.AUTO:
         from osgeo import gdal
 
-        from .dem import detect_vertical
+        from ..geometry.dem import detect_vertical
         gdal.UseExceptions()
         vertical, _ = detect_vertical(gdal.Open(dem_path))
     if vertical is VerticalReference.ELLIPSOID:

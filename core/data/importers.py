@@ -28,8 +28,8 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .errors import MeasurementError
-from .rpc import image_id_from_path
+from ..errors import MeasurementError
+from ..geometry.rpc import image_id_from_path
 
 #: Pixels of two matches closer than this in an image are one measurement
 #: (pixels): matchers write the same keypoint with the same coordinates.

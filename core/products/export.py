@@ -31,9 +31,9 @@ from typing import Optional
 
 import numpy as np
 
-from . import detmath as dm
-from .errors import RpcError
-from .rpc import COEFF_KEYS, RpcModel, _terms, fit_rational
+from ..errors import RpcError
+from ..geometry import detmath as dm
+from ..geometry.rpc import COEFF_KEYS, RpcModel, _terms, fit_rational
 
 
 @dataclass(frozen=True)
@@ -232,7 +232,7 @@ def export_refined(models: dict, params: dict, folder: str, sources: Optional[di
     called with the fraction done after every image (refined, then
     written); returning True stops with CancelledError and nothing written.
     Returns image_id -> (RefinedRpc, vrt path, txt path)."""
-    from .errors import CancelledError
+    from ..errors import CancelledError
 
     def step(k):
         if progress is not None and progress(k / (2.0 * max(len(params), 1))):

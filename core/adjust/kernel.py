@@ -21,6 +21,12 @@ planimetric parametrisation their height is the surveyed one). The image
 measurements have weights 1 / sigma_px^2 (``Problem.obs_sigma``), the bias
 parameters their priors (``Sigmas.bias_vector``).
 
+A method hands the kernel what only it needs as :class:`Hooks`: a re-weighting
+of the observation groups between steps (the adaptive method's variance
+components), global unknowns observed with the DEM heights (its DEM
+correction), weight factors of the DEM heights. The kernel calls them with a
+:class:`Step` and imports none of their modules.
+
 Results are immutable (:class:`AdjustmentResult`, with a :class:`Status`
 code); a later stage (L1 refinement, blunder removal, variance components)
 returns a new result.
@@ -30,19 +36,19 @@ from __future__ import annotations
 
 import enum
 import time
-from dataclasses import dataclass, field, replace
-from typing import Callable, Optional, Tuple
+from dataclasses import dataclass, replace
+from typing import Any, Callable, Optional, Protocol, Tuple
 
 import numpy as np
 
-from . import detmath as dm
-from .block import Problem, Role, Sigmas, State, apply_point_step, linearise
-from .dem import CorrectedDem, Dem
-from .errors import CancelledError, ConvergenceError, MeasurementError
-from .geodesy import metres_per_degree
-from .normal import (_accumulate, _block_diag, _outer_sum, _vec_sum, covariances, invert_small,
+from ..data.block import Problem, Role, State, apply_point_step, linearise
+from ..errors import CancelledError, ConvergenceError
+from ..geometry import detmath as dm
+from ..geometry.dem import Dem
+from ..geometry.geodesy import metres_per_degree
+from .normal import (SchurSolution, _accumulate, _outer_sum, _vec_sum, covariances, invert_small,
                      solve_step)
-from .raytrace import RayTraceSettings, trace_points
+from .result import AdjustmentResult, Status
 
 #: Final blunder flags: standardised residual (robust sigma0) above this.
 FLAG_K = 4.0
@@ -100,15 +106,6 @@ class PointModel(enum.IntEnum):
     DEM_WEIGHTED = 2
 
 
-class Status(enum.IntEnum):
-    """Why an adjustment stopped."""
-
-    CONVERGED = 0
-    ITERATION_LIMIT = 1
-    DIVERGED = 2
-    STOPPED = 3        #: a stage could not go on (e.g. an unsolved linear program)
-
-
 @dataclass(frozen=True)
 class LsqSettings:
     """Settings of the iteration.
@@ -143,265 +140,101 @@ class LsqSettings:
 
 
 @dataclass(frozen=True)
-class DemCorrection:
-    """Planar DEM correction c0 + c1 * east_km + c2 * north_km about
-    (lon0, lat0) (metres, metres per km), estimated from the GCP heights.
+class Step:
+    """What the kernel hands a method's hooks: a solved step's normal
+    equations and the state they were formed at.
 
     Attributes
     ----------
-    estimate, sigma : ndarray, shape (3,)
-        Least-squares estimate and its standard deviation (NaN: not
-        estimated).
-    applied : ndarray, shape (3,)
-        What is applied: the estimate shrunk by its significance,
-        ``c * c^2 / (c^2 + sigma^2)`` (zero where not estimated).
-    n_gcp : int
-    residual_rms : float
-        RMS of the GCP height minus corrected DEM (metres).
-    """
-
-    lon0: float
-    lat0: float
-    estimate: np.ndarray
-    sigma: np.ndarray
-    applied: np.ndarray
-    n_gcp: int
-    residual_rms: float
-
-
-@dataclass(frozen=True)
-class DemCorrectionModel:
-    """The block's DEM correction as unknowns of the adjustment:
-    ``c0 + c1 * east_km + c2 * north_km`` about (lon0, lat0) (metres, metres
-    per km), added to the DEM height of every DEM-weighted point and
-    observed at every GCP (its surveyed height minus the DEM).
-
-    Attributes
-    ----------
-    terms : tuple of int
-        The estimated coefficients among (0, 1, 2).
-    prior_sigma : ndarray, shape (3,)
-        Sigma of the zero-mean prior of each coefficient.
-    """
-
-    lon0: float
-    lat0: float
-    terms: Tuple[int, ...]
-    prior_sigma: np.ndarray
-
-    def design(self, lon, lat) -> np.ndarray:
-        """Partials of the correction by the estimated terms, shape (N, g)."""
-        mx, my = metres_per_degree(self.lat0)
-        e = (np.asarray(lon, float) - self.lon0) * mx / 1000.0
-        n = (np.asarray(lat, float) - self.lat0) * my / 1000.0
-        cols = (np.ones_like(e), e, n)
-        return np.stack([cols[t] for t in self.terms], axis=1)
-
-    def corrected(self, dem, coeffs):
-        """``dem`` plus the correction with coefficients ``coeffs`` (3,)."""
-        return CorrectedDem(dem, self.lon0, self.lat0, coeffs)
-
-
-@dataclass(frozen=True)
-class VarianceComponents:
-    """Weighted squares and redundancies of the observation groups at a
-    least-squares solution (Foerstner's variance component estimation).
-
-    Attributes
-    ----------
-    omega_img, omega_dem, omega_lin, omega_srv : float
-        Sum of squared normalised residuals of the image measurements used,
-        of the DEM height observations, of the priors of the linear bias
-        terms (E1, E2, F1, F2) and of the image measurements of surveyed
-        points (GCPs and check points; a part of the first group, zero when
-        not split off).
-    r_img, r_dem, r_lin, r_srv : float
-        Their redundancies (sums of redundancy numbers). Each point's
-        covariance is taken as the inverse of its own normal block (the
-        camera part of its uncertainty left out: small where every image
-        has many points); the bias covariances are the diagonal of the
-        inverse reduced camera system (``prior_traces``).
-    n_img, n_dem, n_lin, n_srv : int
-        Number of observations of each group.
-    """
-
-    omega_img: float
-    r_img: float
-    omega_dem: float
-    r_dem: float
-    n_img: int
-    n_dem: int
-    omega_lin: float = 0.0
-    r_lin: float = 0.0
-    n_lin: int = 0
-    omega_srv: float = 0.0
-    r_srv: float = 0.0
-    n_srv: int = 0
-
-
-@dataclass(frozen=True, eq=False)
-class AdjustmentResult:
-    """Outcome of an adjustment (immutable: later stages return new ones).
-
-    Attributes
-    ----------
-    method : str
+    problem : Problem
+        With the a-priori sigmas in force.
+    dem, observed_dem : Dem
+        The DEM as given to :func:`iterate` and as the DEM-weighted points
+        observe it (with the global terms applied); heights in metres above
+        the WGS84 ellipsoid.
     state : State
-        Final estimate (bias parameters normalised, see block.py).
-    status : Status
-    iterations : int
-    reason : str
-        Why the iteration stopped, in words.
-    history : tuple of dict
-        Per iteration: rms_px, max_point_step_m, max_dh_m, max_bias_step_px.
-    residuals : ndarray, shape (M, 2)
-        Pixels (observed minus adjusted).
-    sigma0 : float
-        A-posteriori standard deviation of unit weight.
-    bias_sigma : ndarray, shape (I, 6) or None
-        Standard deviations of the normalised bias parameters (pixels).
-    point_sigma : ndarray, shape (P, 3) or None
-        Standard deviations east, north, up (metres).
-    flagged : ndarray of bool, shape (M,)
-        Measurements flagged as blunders (standardised residual above
-        FLAG_K) or left out.
-    std_residual : ndarray, shape (M,)
-        Largest standardised residual of each measurement.
-    warnings : tuple of str
-    timings : dict
-    ambiguous : ndarray of bool, shape (M,) or None
-        Flagged measurements of tie points that blunder removal left without
-        redundancy and removed whole: which of them is wrong cannot be told.
-    dem_share : ndarray, shape (P,) or None
-        Share of each point's height that comes from the DEM: 1 for heights
-        read from the DEM, 0 for heights from the rays or the survey, the
-        influence of the DEM observation (1 minus its redundancy number)
-        for DEM-weighted points.
-    sigma_px : float or None
-        Estimated sigma of the tie-point image measurements (pixels), when
-        variance components were estimated.
-    sigma_dem : float or None
-        Estimated sigma of the DEM heights (metres), likewise.
-    dem_correction : DemCorrection or None
-    components : VarianceComponents or None
-        At the solution, for the DEM-weighted parametrisation.
-    sigmas : Sigmas or None
-        The a-priori sigmas in force at the end, when they were estimated.
+    sol : SchurSolution
+        Normal equations of the step.
+    r : ndarray, shape (M, 2)
+        Image residuals at ``state`` (pixels).
+    used : ndarray of bool, shape (M,)
+        Measurements not excluded.
+    on_dem, weighted : ndarray of bool, shape (P,)
+        Points whose height is read from the DEM, and points with a DEM
+        height observation (GCPs in neither).
+    B, A : ndarray, shape (M, 2, 3) and (M, 2, 6), or None
+        The point and bias Jacobians of the step (None at the finish).
+    global_terms : GlobalTerms or None
+        The global unknowns estimated in this run.
     """
 
-    method: str
+    problem: Problem
+    dem: Dem
+    observed_dem: Dem
     state: State
-    status: Status
-    iterations: int
-    reason: str
-    history: Tuple[dict, ...]
-    residuals: np.ndarray
-    sigma0: float
-    bias_sigma: Optional[np.ndarray]
-    point_sigma: Optional[np.ndarray]
-    flagged: np.ndarray
-    std_residual: np.ndarray
-    warnings: Tuple[str, ...] = ()
-    timings: dict = field(default_factory=dict)
-    ambiguous: Optional[np.ndarray] = None
-    dem_share: Optional[np.ndarray] = None
-    sigma_px: Optional[float] = None
-    sigma_dem: Optional[float] = None
-    dem_correction: Optional[DemCorrection] = None
-    components: Optional[VarianceComponents] = None
-    sigmas: Optional[Sigmas] = None
-
-    @property
-    def converged(self) -> bool:
-        return self.status == Status.CONVERGED
-
-    def unresolved(self) -> np.ndarray:
-        """``ambiguous``, all False when blunder removal did not run."""
-        if self.ambiguous is None:
-            return np.zeros(self.flagged.shape, dtype=bool)
-        return self.ambiguous
-
-    def named(self) -> np.ndarray:
-        """Measurements named as possible blunders (flagged, not unresolved)."""
-        return self.flagged & ~self.unresolved()
-
-    def with_warnings(self, first=(), last=()) -> "AdjustmentResult":
-        """The same result with warnings put before and after its own."""
-        return replace(self, warnings=tuple(first) + tuple(self.warnings) + tuple(last))
+    sol: SchurSolution
+    r: np.ndarray
+    used: np.ndarray
+    on_dem: np.ndarray
+    weighted: np.ndarray
+    B: Optional[np.ndarray] = None
+    A: Optional[np.ndarray] = None
+    global_terms: Optional["GlobalTerms"] = None
 
 
-def height_source(problem: Problem, result: AdjustmentResult) -> np.ndarray:
-    """Where each point's height came from, shape (P,) of str: "survey"
-    (GCPs), "dem" (at least half of it from the DEM) or "rays"."""
-    share = result.dem_share if result.dem_share is not None else np.ones(problem.n_points)
-    out = np.where(share >= 0.5, "dem", "rays").astype(object)
-    out[problem.role == Role.CONTROL] = "survey"
-    return out
+class GlobalTerms(Protocol):
+    """Global unknowns added to the DEM height of every DEM-weighted point
+    (metres), estimated with the adjustment; their values are
+    ``state.dem_bias[terms]``."""
+
+    terms: Tuple[int, ...]
+
+    def corrected(self, dem: Dem, coeffs: np.ndarray) -> Dem:
+        """``dem`` as the points observe it with coefficients ``coeffs`` (3,)."""
+
+    def normals(self, problem: Problem, dem: Dem, state: State, v: np.ndarray, ok: np.ndarray,
+                sigma_dem: float):
+        """(Npg, Ngg, bg) for ``solve_step``'s ``globals_``, from the points'
+        DEM residuals ``v`` (P,) where ``ok`` and the terms' own observations."""
+
+    def summary(self, problem: Problem, dem: Dem, state: State, sol: SchurSolution,
+                sigma0: float) -> Any:
+        """What the result carries as ``dem_correction``."""
 
 
-def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTraceSettings(),
-                  progress=None):
-    """Start values: bias zero, tie and check points ray-traced onto the DEM
-    (mean over their images), GCPs at their surveyed coordinates.
-    ``progress`` (fraction done -> True to cancel) is polled once per image.
+@dataclass(frozen=True)
+class Hooks:
+    """The pieces of a method that the kernel calls without knowing them.
 
-    A point none of whose rays reaches the DEM (outside its cover, on
-    nodata) starts where its rays meet the DEM's fallback height (its
-    median); the returned estimate's ``notes`` say how many.
-
-    Raises
-    ------
-    MeasurementError
-        When not even that places a point (its rays cannot be inverted).
+    Attributes
+    ----------
+    reweigh : callable(problem, Step) -> (problem, settled), optional
+        Called from the second iteration on with the last step at the
+        current state; returns the problem with new a-priori sigmas (image
+        measurements, DEM heights in metres, bias priors) and whether they
+        have settled. The iteration converges only once they have; the
+        result then carries the final sigmas (``sigma_px``, ``sigma_dem``).
+    global_terms : GlobalTerms, optional
+        Estimated with the adjustment (3D parametrisations with DEM-weighted
+        points only); the result's ``dem_correction`` is their ``summary``.
+    dem_factor : ndarray, shape (P,), optional
+        Factors of the DEM heights' weights in the iterations; at the end
+        every point is intersected again with the image parameters held and
+        its DEM height at full weight (:func:`intersect_points`): the factors
+        limit what the DEM heights of many close points tell about the
+        images, not what each tells about its own point.
+    components : callable(Step) -> object, optional
+        Called at the solution when there are DEM-weighted points; what it
+        returns is the result's ``components``.
     """
-    models = dict(zip(problem.image_ids, problem.rpcs))
-    est = trace_points(models, problem.point_ids[problem.obs_point],
-                       np.array(problem.image_ids)[problem.obs_image],
-                       problem.sample, problem.line, dem, settings, progress)
-    index = {p: k for k, p in enumerate(est.point_id.tolist())}
-    order = np.array([index[p] for p in problem.point_ids.tolist()])
-    lon, lat, h = est.lon[order].copy(), est.lat[order].copy(), est.h[order].copy()
-    ctl = problem.role == Role.CONTROL
-    lon[ctl], lat[ctl], h[ctl] = problem.survey[ctl, 0], problem.survey[ctl, 1], problem.survey[ctl, 2]
-    bad = np.nonzero(~ctl & ~(np.isfinite(lon) & np.isfinite(lat) & np.isfinite(h)))[0]
-    notes = ()
-    if bad.size:
-        h0 = float(getattr(dem, "fallback_height", np.nan))
-        # Every ray of those points localized at that height, one call per
-        # image, then averaged per point.
-        rows = np.nonzero(np.isin(problem.obs_point, bad))[0]
-        glon, glat, gh = (np.full(rows.size, np.nan) for _ in range(3))
-        for j, rpc in enumerate(problem.rpcs):
-            sel = np.nonzero(problem.obs_image[rows] == j)[0]
-            if not sel.size:
-                continue
-            hk = h0 if np.isfinite(h0) else rpc.height_off
-            loc = rpc.localize(problem.sample[rows[sel]], problem.line[rows[sel]],
-                               np.full(sel.size, hk))
-            ok = loc.converged
-            glon[sel[ok]], glat[sel[ok]], gh[sel[ok]] = loc.lon[ok], loc.lat[ok], hk
-        placed = np.isfinite(glon)
-        pts = problem.obs_point[rows[placed]]
-        n = np.bincount(pts, minlength=problem.n_points)
-        has = n > 0
-        for arr, vals in ((lon, glon), (lat, glat), (h, gh)):
-            arr[has] = (np.bincount(pts, weights=vals[placed], minlength=problem.n_points)
-                        [has] / n[has])
-        still = bad[~(np.isfinite(lon[bad]) & np.isfinite(lat[bad]) & np.isfinite(h[bad]))]
-        if still.size:
-            names = ", ".join(problem.point_ids[still[:5]].tolist())
-            raise MeasurementError(
-                f"Point(s) {names}{' ...' if still.size > 5 else ''} cannot be placed: their "
-                "rays reach neither the DEM nor its median height (RPC inversion failed).")
-        ids = problem.point_ids[bad]
-        notes = (f"{bad.size} of {problem.n_points} points have no DEM height under their rays "
-                 f"(outside the DEM's cover or on nodata; e.g. {', '.join(ids[:5].tolist())}): "
-                 f"they start at the DEM's median height ({h0:.1f} m), and their heights come "
-                 "from their rays with a weak pull to it (sigma "
-                 f"{getattr(dem, 'fallback_sigma', float('nan')):.0f} m) in the 3D methods; the "
-                 "planar methods keep them at that height.",)
-    est = replace(est, notes=notes)
-    return State(bias=np.zeros((problem.n_images, 6)), lon=lon, lat=lat, h=h), est
+
+    reweigh: Optional[Callable[[Problem, Step], Tuple[Problem, bool]]] = None
+    global_terms: Optional[GlobalTerms] = None
+    dem_factor: Optional[np.ndarray] = None
+    components: Optional[Callable[[Step], Any]] = None
+
+
+NO_HOOKS = Hooks()
 
 
 def newton_ready(out, last):
@@ -560,28 +393,6 @@ def dem_observations(problem, dem, state, weighted, sigma_dem, factor=None):
     return N, b, v, g, ok
 
 
-def dem_declustering(state: State, points: np.ndarray, radius: float) -> np.ndarray:
-    """Weight factors (P,) of the DEM height observations of ``points``
-    (boolean (P,)): 1 / n, with n the number of those points within
-    ``radius`` metres of the point (itself included); 1 elsewhere.
-
-    A DEM's error is correlated over hundreds of metres to kilometres, so
-    the DEM heights of points close together are not independent
-    observations: with these factors the points within one radius weigh,
-    together, like one DEM height in the block's parameters.
-    """
-    from scipy.spatial import cKDTree
-    out = np.ones(state.lon.size)
-    sel = np.nonzero(points)[0]
-    if sel.size < 2 or radius <= 0:
-        return out
-    mx, my = metres_per_degree(float(np.mean(state.lat[sel])))
-    xy = np.stack([state.lon[sel] * mx, state.lat[sel] * my], axis=1)
-    n = cKDTree(xy).query_ball_point(xy, radius, return_length=True)
-    out[sel] = 1.0 / np.asarray(n, float)
-    return out
-
-
 def intersect_points(problem: Problem, dem: Dem, state: State, out: np.ndarray,
                      weighted: np.ndarray, sigma_dem: float, tol_plane: float = 1e-3,
                      tol_height: float = 1e-3, max_iterations: int = 10):
@@ -617,10 +428,7 @@ def intersect_points(problem: Problem, dem: Dem, state: State, out: np.ndarray,
 def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSettings,
             state: State, method: str, progress: Optional[Callable[[float], bool]] = None,
             exclude: Optional[np.ndarray] = None, warnings=(),
-            reweigh: Optional[Callable] = None,
-            dem_correction: Optional[DemCorrectionModel] = None,
-            datum: Optional[np.ndarray] = None,
-            dem_factor: Optional[np.ndarray] = None) -> AdjustmentResult:
+            datum: Optional[np.ndarray] = None, hooks: Hooks = NO_HOOKS) -> AdjustmentResult:
     """Gauss-Newton iterations to convergence for the point parametrisation
     ``models`` (PointModel per point, shape (P,)).
 
@@ -643,25 +451,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         Returning True cancels (:class:`CancelledError`).
     exclude : ndarray of bool, shape (M,), optional
         Measurements left out (flagged blunders).
-    reweigh : callable(problem, components) -> (problem, settled), optional
-        Called from the second iteration on with the
-        :class:`VarianceComponents` of the last step at the current state;
-        returns the problem with new a-priori sigmas (image measurements,
-        DEM) and whether they have settled. The iteration converges only
-        once they have; the result then carries the final sigmas
-        (``sigma_px``, ``sigma_dem``). Sigmas of the DEM heights are
-        ``problem.sigmas.dem`` (metres).
-    dem_correction : DemCorrectionModel, optional
-        Estimate the block's DEM correction with the adjustment (3D
-        parametrisations only); its coefficients are ``state.dem_bias``
-        (start: the given state's) and the result's ``dem_correction``.
-    dem_factor : ndarray, shape (P,), optional
-        Factors of the DEM heights' weights in the iterations
-        (:func:`dem_declustering`); at the end every point is intersected
-        again with the image parameters held and its DEM height at full
-        weight (:func:`intersect_points`): the factors limit what the DEM
-        heights of many close points tell about the images, not what each
-        tells about its own point.
+    hooks : Hooks
+        What the method adds to the iteration (see :class:`Hooks`).
 
     Raises
     ------
@@ -688,8 +479,9 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
     last_out = None
     p = problem.obs_point
     min_inside = 1 if dims == 2 else 2
+    reweigh, dem_factor = hooks.reweigh, hooks.dem_factor
     settled = reweigh is None
-    corr = dem_correction if dims == 3 and weighted.any() else None
+    corr = hooks.global_terms if dims == 3 and weighted.any() else None
     used = np.ones(problem.n_obs, bool) if exclude is None else ~exclude
     stalled = 0
     if datum is not None and corr is not None:
@@ -716,10 +508,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             B[:, :, 2] = np.where(on_dem[p][:, None], 0.0, B[:, :, 2])
         obs_dem = dem if corr is None else corr.corrected(dem, state.dem_bias)
         if reweigh is not None and sol is not None:
-            comp = _components(problem, obs_dem, state, sol, lin.r, used, on_dem, weighted,
-                               problem.sigmas.dem, B, _correction_terms(
-                                   problem, dem, state, corr, weighted, sol), lin.A)
-            problem, settled = reweigh(problem, comp)
+            problem, settled = reweigh(problem, Step(problem, dem, obs_dem, state, sol, lin.r,
+                                                     used, on_dem, weighted, B, lin.A, corr))
             sigma = problem.obs_sigma()
         sigma_dem = problem.sigmas.dem
         Nx = bx = glob = None
@@ -730,7 +520,7 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
             dem_v = v[ok]
             Nx[on_dem, 2, 2] += 1.0
             if corr is not None:
-                glob = _correction_normals(problem, dem, state, corr, v, ok, sigma_dem)
+                glob = corr.normals(problem, dem, state, v, ok, sigma_dem)
         if datum is not None:
             # Points seen by one accepted ray are soft along it: the
             # conditions would move them instead of the block.
@@ -807,7 +597,7 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
     t_it = time.perf_counter() - t0
     timings = {"iterations_s": t_it, "per_iteration_s": t_it / max(len(history), 1)}
     result = finish(method, problem, obs_dem, state, sol, history, status, reason, warn, timings,
-                    settings.precision, models, problem.sigmas.dem, exclude)
+                    settings.precision, models, problem.sigmas.dem, exclude, hooks.components)
     if Q is not None:
         # The share of the DEM in each intersected point's height, from its
         # own normals (the image parameters held).
@@ -815,8 +605,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSetting
         share = np.clip(Q[:, 2, 2] / problem.sigmas.dem ** 2, 0.0, 1.0)
         result = replace(result, dem_share=np.where(ok, share, result.dem_share))
     if corr is not None and sol is not None:
-        result = replace(result, dem_correction=_correction_result(
-            problem, dem, state, corr, sol, result.sigma0))
+        result = replace(result, dem_correction=corr.summary(problem, dem, state, sol,
+                                                             result.sigma0))
     if reweigh is not None:
         result = replace(result, sigma_px=float(problem.sigmas.image_tp),
                          sigma_dem=float(problem.sigmas.dem), sigmas=problem.sigmas)
@@ -871,122 +661,11 @@ def datum_constraints(state: State, reference: np.ndarray, dims: int, fixed: np.
     return Npg, np.zeros((c, c)), bg
 
 
-def vendor_solution(problem: Problem, dem: Dem, models: np.ndarray, state: State,
-                    settings: "LsqSettings") -> AdjustmentResult:
-    """The points where the vendor's RPCs put them: the same point
-    parametrisation with the biases held at zero (priors of 1e-4 px), from
-    ``state``; its residuals are those of the unadjusted block."""
-    held = replace(problem, sigmas=replace(problem.sigmas, bias=1e-4, bias_linear=1e-4))
-    ls = LsqSettings(max_iterations=min(settings.max_iterations, 10),
-                     tol_plane=max(settings.tol_plane, 1e-2),
-                     tol_height=max(settings.tol_height, 1e-2), tol_bias=1.0,
-                     huber_k=settings.huber_k, precision=False)
-    return iterate(held, dem, models, ls, state, "vendor")
-
-
-def vendor_reference(problem: Problem, dem: Dem, models: np.ndarray, state: State,
-                     settings: "LsqSettings") -> Optional[np.ndarray]:
-    """The datum of a free network (:func:`datum_constraints`): the points
-    of :func:`vendor_solution`, (P, 3) lon, lat (degrees), h (metres above
-    the ellipsoid); None when the block has GCPs or ``settings.datum`` is
-    off."""
-    if not settings.datum or not free_network(problem):
-        return None
-    r = vendor_solution(problem, dem, models, state, settings)
-    return np.stack([r.state.lon, r.state.lat, r.state.h], axis=1)
-
-
-def free_network(problem: Problem) -> bool:
-    """True when the block has no GCP (its datum is the vendor's)."""
-    return not np.any(problem.role == Role.CONTROL)
-
-
-#: Warning of every free-network adjustment.
-FREE_NETWORK_NOTE = ("No GCP: a free network. The block keeps the vendor RPCs' absolute "
-                     "position (the adjusted points keep the position, orientation, scale and "
-                     "shape of their intersection with the vendor's RPCs); only the images' "
-                     "relative biases are adjusted.")
-
-
-def gcp_dem_heights(problem: Problem, dem: Dem):
-    """lon, lat (degrees), surveyed height and DEM height (metres above the
-    ellipsoid) of the GCPs where the DEM has a value, shape (n,) each."""
-    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
-    hd = dem.sample(problem.survey[ctl, 0], problem.survey[ctl, 1])
-    ok = np.isfinite(hd)
-    ctl = ctl[ok]
-    return problem.survey[ctl, 0], problem.survey[ctl, 1], problem.survey[ctl, 2], hd[ok]
-
-
-def _gcp_dem(problem, dem, corr):
-    """Design (n, g) and DEM height (n,) at the GCPs with a DEM value, and
-    their surveyed heights (n,) (metres)."""
-    lon, lat, hs, hd = gcp_dem_heights(problem, dem)
-    return corr.design(lon, lat), hd, hs
-
-
-def _correction_normals(problem, dem, state, corr, v, ok, sigma_dem):
-    """Normal equations of the DEM correction for ``solve_step``'s
-    ``globals_``: the DEM observations of the points (residuals ``v`` with
-    the current correction, DEM minus h), the GCPs' surveyed heights against
-    the DEM, and the zero-mean prior of every coefficient."""
-    terms = list(corr.terms)
-    w = np.where(ok, 1.0 / sigma_dem ** 2, 0.0)
-    phi = corr.design(state.lon, state.lat)
-    Npg = np.zeros((problem.n_points, 3, len(terms)))
-    Npg[:, 2, :] = -w[:, None] * phi
-    Ngg = (phi * w[:, None]).T @ phi
-    bg = -(phi * (w * v)[:, None]).sum(axis=0)
-    phig, hd, hs = _gcp_dem(problem, dem, corr)
-    rg = hd + phig @ state.dem_bias[terms] - hs
-    Ngg = Ngg + phig.T @ phig / sigma_dem ** 2
-    bg = bg - phig.T @ rg / sigma_dem ** 2
-    wp = 1.0 / corr.prior_sigma[terms] ** 2
-    Ngg = Ngg + np.diag(wp)
-    bg = bg - wp * state.dem_bias[terms]
-    return Npg, Ngg, bg
-
-
-def _correction_terms(problem, dem, state, corr, weighted, sol):
-    """For the variance components: the GCP height differences to the
-    corrected DEM (metres) and the traces by which the estimated correction
-    takes redundancy from the DEM group (the camera part left out, as for
-    the points), or None without a correction."""
-    if corr is None or not sol.d_global.size:
-        return None
-    terms = list(corr.terms)
-    phig, hd, hs = _gcp_dem(problem, dem, corr)
-    d = hs - (hd + phig @ state.dem_bias[terms])
-    Q = sol.global_cofactor
-    w = 1.0 / problem.sigmas.dem ** 2
-    phi = corr.design(state.lon, state.lat)[weighted]
-    # A point's DEM observation has leverage s on its own height (s = w
-    # times the height cofactor of the point block) and (1 - s)^2 w phi' Q phi
-    # more through the correction: a height the DEM holds (s near 1, weak
-    # geometry) leaves the correction nothing to take.
-    lev = w * sol.Npp_inv[weighted, 2, 2]
-    t_points = float(w * np.sum((1.0 - lev) ** 2 * np.einsum("pi,ij,pj->p", phi, Q, phi)))
-    t_gcp = float(w * np.einsum("pi,ij,pj->", phig, Q, phig))
-    return d, t_points, t_gcp
-
-
-def _correction_result(problem, dem, state, corr, sol, sigma0) -> DemCorrection:
-    terms = list(corr.terms)
-    est = np.full(3, np.nan)
-    sig = np.full(3, np.nan)
-    est[terms] = state.dem_bias[terms]
-    sig[terms] = sigma0 * np.sqrt(np.diag(sol.global_cofactor))
-    phig, hd, hs = _gcp_dem(problem, dem, corr)
-    after = hs - (hd + phig @ state.dem_bias[terms])
-    return DemCorrection(lon0=corr.lon0, lat0=corr.lat0, estimate=est, sigma=sig,
-                         applied=np.where(np.isfinite(est), est, 0.0), n_gcp=int(hs.size),
-                         residual_rms=float(np.sqrt(np.mean(after ** 2))) if hs.size else np.nan)
-
-
 def finish(method, problem, dem, state, sol, history, status, reason, warnings, timings,
-           precision, models, sigma_dem, exclude=None) -> AdjustmentResult:
+           precision, models, sigma_dem, exclude=None, components=None) -> AdjustmentResult:
     """Residuals, flags, sigma0, precision and DEM shares at ``state``, with
-    ``sol`` the normal equations of the last step."""
+    ``sol`` the normal equations of the last step; ``components`` is
+    :attr:`Hooks.components`."""
     lin = linearise(problem, state, jacobians=False)
     r = lin.r
     z, _ = standardised(problem, r)
@@ -1014,10 +693,11 @@ def finish(method, problem, dem, state, sol, history, status, reason, warnings, 
     vtpv = float(np.sum((r[inl] / sigma[inl, None]) ** 2)) + vtpv_dem
     sigma0 = float(np.sqrt(vtpv / dof))
     share = np.where(on_dem, 1.0, 0.0)
-    components = None
+    comp = None
     if sol is not None and weighted.any():
-        used = np.ones(problem.n_obs, bool) if exclude is None else ~exclude
-        components = _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem)
+        if components is not None:
+            used = np.ones(problem.n_obs, bool) if exclude is None else ~exclude
+            comp = components(Step(problem, dem, dem, state, sol, r, used, on_dem, weighted))
         infl = np.einsum("pi,pij,pj->p", g, sol.Npp_inv, g) / sigma_dem ** 2
         share = np.where(weighted & ok, np.clip(infl, 0.0, 1.0), share)
     bias_sigma = point_sigma = None
@@ -1047,129 +727,6 @@ def finish(method, problem, dem, state, sol, history, status, reason, warnings, 
                             residuals=r, sigma0=sigma0, bias_sigma=bias_sigma,
                             point_sigma=point_sigma, flagged=flagged, std_residual=z,
                             warnings=tuple(warnings), timings=timings, dem_share=share,
-                            components=components)
+                            components=comp)
 
 
-def _components(problem, dem, state, sol, r, used, on_dem, weighted, sigma_dem, B=None,
-                correction=None, A=None):
-    """:class:`VarianceComponents` of a 3D solution ``sol`` at ``state``;
-    with the point Jacobians ``B`` (M, 2, 3) and the bias Jacobians ``A``
-    (M, 2, 6) the surveyed points' image measurements get a group of their
-    own. ``correction`` (from
-    ``_correction_terms``) adds the GCP height differences to the DEM group
-    and takes the correction's share of its redundancy.
-
-    Redundancies are n - tr(Q N_g) per group g (Q the inverse normal
-    matrix). Where the camera system and the points are small enough
-    (``_exact_cofactors``) Q is exact; else each point's covariance is the
-    inverse of its own normal block and the bias variances are the
-    diagonal of S^-1 (``bias_variances``), the image group getting the
-    remainder of the unknowns."""
-    sigma = problem.obs_sigma()
-    omega_img = float(np.sum((r[used] / sigma[used, None]) ** 2))
-    surveyed = (problem.role[problem.obs_point] != Role.TIE) & used
-    N_dem, _, v, g, ok = dem_observations(problem, dem, state, weighted, sigma_dem)
-    omega_dem = float(np.sum((v[ok] / sigma_dem) ** 2))
-    Nprior, _ = point_priors(problem, state, 3)
-    Nprior = Nprior + N_dem
-    Nprior[on_dem, 2, 2] += 1.0
-    active = list(problem.bias_model.active)
-    k = len(active)
-    exact = _exact_cofactors(sol) if B is not None else None
-    if exact is not None:
-        Sinv, Qpp, T = exact
-        q = np.diag(Sinv).copy()
-    else:
-        Qpp, q = sol.Npp_inv, bias_variances(sol)
-    t_points = float(np.einsum("pij,pji->", Qpp, Nprior))
-    t_dem = float(np.einsum("pij,pji->", Qpp, N_dem))
-    sb = problem.sigmas.bias_vector()[active]
-    wb = np.tile(1.0 / sb ** 2, problem.n_images)
-    linear = np.tile(np.isin(active, (1, 2, 4, 5)), problem.n_images)
-    t_bias = float(np.sum(wb * q))
-    t_lin = float(np.sum((wb * q)[linear]))
-    b = state.bias[:, active].ravel()
-    omega_lin = float(np.sum((b ** 2 * wb)[linear]))
-    n_lin = int(linear.sum())
-    n_unknowns = sol.S.shape[0] + 3 * problem.n_points
-    n_img = 2 * int(used.sum())
-    n_dem = int(ok.sum())
-    r_img = n_img - (n_unknowns - t_points - t_bias)
-    omega_srv = r_srv = 0.0
-    n_srv = 0
-    if B is not None:
-        pt, im = problem.obs_point, problem.obs_image
-        w = 1.0 / sigma ** 2
-        lev = np.zeros(problem.n_obs)
-        Q_obs = Qpp[pt]
-        if exact is not None:
-            S_jj = Sinv.reshape(problem.n_images, k, problem.n_images, k)[im, :, im, :]
-            T_pj = T.reshape(problem.n_points, 3, problem.n_images, k)[pt, :, im, :]
-        for row in range(2):
-            b_r = B[:, row]
-            lev += w * np.einsum("mi,mij,mj->m", b_r, Q_obs, b_r)
-            if exact is not None:
-                # Partials of this row by the active bias parameters.
-                a_r = A[:, row, active]
-                lev += w * (np.einsum("mi,mij,mj->m", a_r, S_jj, a_r)
-                            - 2.0 * np.einsum("mi,mij,mj->m", b_r, T_pj, a_r))
-        if exact is not None:
-            r_img = n_img - float(np.sum(lev[used]))
-        if surveyed.any():
-            n_srv = 2 * int(surveyed.sum())
-            omega_srv = float(np.sum((r[surveyed] / sigma[surveyed, None]) ** 2))
-            r_srv = n_srv - float(np.sum(lev[surveyed]))
-    r_dem = n_dem - t_dem
-    if correction is not None:
-        d, t_pc, t_gcp = correction
-        omega_dem += float(np.sum((d / sigma_dem) ** 2))
-        r_dem += d.size - t_pc - t_gcp
-        n_dem += d.size
-    return VarianceComponents(omega_img=omega_img, r_img=r_img,
-                              omega_dem=omega_dem, r_dem=r_dem, n_img=n_img, n_dem=n_dem,
-                              omega_lin=omega_lin, r_lin=n_lin - t_lin, n_lin=n_lin,
-                              omega_srv=omega_srv, r_srv=r_srv, n_srv=n_srv)
-
-
-#: Largest product (camera unknowns) x (point unknowns) for which the
-#: redundancies use the exact inverse normal matrix (a dense camera-point
-#: block of that many values, 160 MB at the limit).
-EXACT_COFACTORS_MAX = 20_000_000
-
-
-def _exact_cofactors(sol):
-    """Exact cofactor blocks of a 3D solution, or None when too large:
-    S^-1 (n, n), the point blocks Q_pp (P, 3, 3) and T = G S^-1 (3P, n),
-    with G = Npp^-1 Npe, so that the camera-point cofactors are -T^T."""
-    n = sol.S.shape[0]
-    P, d, _ = sol.Npp_inv.shape
-    if d != 3 or n > EXACT_INVERSE_MAX or n * P * d > EXACT_COFACTORS_MAX:
-        return None
-    Sinv, Qpp = covariances(sol, 1.0)
-    G = (_block_diag(sol.Npp_inv) @ sol.Nep.T).tocsr()
-    T = np.asarray(G @ Sinv)
-    return Sinv, Qpp, T
-
-
-#: Reduced camera systems up to this size get the exact diagonal of their
-#: inverse; larger ones a stochastic estimate.
-EXACT_INVERSE_MAX = 1500
-#: Probes of the stochastic estimate (seeded: the same figures every run).
-DIAGONAL_PROBES = 64
-
-
-def bias_variances(sol) -> np.ndarray:
-    """Diagonal of the inverse reduced camera system S^-1 (cofactors of the
-    bias parameters, pixels^2 per unit weight), shape (I*k,).
-
-    Exact (one solve per unknown) up to EXACT_INVERSE_MAX unknowns; above,
-    the unbiased estimate mean(z * S^-1 z) over DIAGONAL_PROBES seeded
-    Rademacher vectors z (one solve per probe). Only its weighted sums over many
-    parameters are used (the redundancies), where the estimate's scatter
-    averages out."""
-    n = sol.S.shape[0]
-    if n <= EXACT_INVERSE_MAX:
-        return np.diag(sol.lu.solve(np.eye(n))).copy()
-    rng = np.random.default_rng(0)
-    Z = rng.choice([-1.0, 1.0], size=(n, DIAGONAL_PROBES))
-    return np.mean(Z * sol.lu.solve(Z), axis=1)

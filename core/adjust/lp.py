@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import CancelledError, ConvergenceError
+from ..errors import CancelledError, ConvergenceError
 
 
 def highspy_available() -> bool:

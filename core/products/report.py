@@ -18,11 +18,11 @@ from typing import List, Optional
 
 import numpy as np
 
+from ..adjust.kernel import FLAG_K
+from ..data.block import PARAM_NAMES, Problem, Role, to_pixel_params
+from ..geometry.angles import AngleTable
+from ..geometry.geodesy import metres_per_degree
 from .accuracy import check_accuracy, per_image_rms
-from .angles import AngleTable
-from .block import PARAM_NAMES, Problem, Role, to_pixel_params
-from .geodesy import metres_per_degree
-from .lsq import FLAG_K
 
 CSS = """
 body{font-family:'DejaVu Sans',Arial,sans-serif;margin:2em auto;max-width:1100px;color:#222;

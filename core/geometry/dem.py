@@ -19,9 +19,8 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from .errors import DemError
+from ..errors import DemError
 from .geodesy import metres_per_degree, transform_arrays
-
 
 #: Smallest sigma (metres) of the fallback height of points outside the
 #: DEM's cover: a height nobody measured, only kept from drifting.

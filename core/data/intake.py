@@ -34,9 +34,10 @@ from typing import Dict, Tuple
 
 import numpy as np
 
-from .errors import MeasurementError
-from .measurements import Measurements, rows_by_value
-from .rpc import DOMAIN_LIMIT, RpcModel
+from ..errors import MeasurementError
+from ..geometry.rpc import DOMAIN_LIMIT, RpcModel
+from ..grouping import rows_by_value
+from .measurements import Measurements
 
 #: Pixel coordinates that differ by less than this are the same measurement
 #: (pixels): rows written twice by a tool, possibly through a decimal text.

@@ -23,11 +23,11 @@ from typing import Callable, Dict, Optional
 
 import numpy as np
 
+from ..errors import CancelledError, MeasurementError
+from ..grouping import rows_by_value
 from . import detmath as dm
 from .dem import Dem
 from .geodesy import metres_per_degree
-from .errors import CancelledError, MeasurementError
-from .measurements import rows_by_value
 from .rpc import DOMAIN_LIMIT, RpcModel
 
 

@@ -32,7 +32,7 @@ Steps:
    square divided by its group's redundancy, to a fixed point.
 4. With those sigmas held, least squares once more in which the DEM heights
    of points closer than ``dem_cluster`` (2 km) weigh together like one
-   (:func:`lsq.dem_declustering`): a DEM's error is correlated over such
+   (:func:`dem_correction.dem_declustering`): a DEM's error is correlated over such
    distances, and thousands of matched tie points would otherwise count its
    error thousands of times in the image parameters (figures in the README).
    Every point is then intersected with the image parameters held and its
@@ -47,30 +47,20 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .block import Problem, Role, State
-from .dem import CorrectedDem, Dem
-from .geodesy import metres_per_degree
-from .lsq import (FLAG_K, FREE_NETWORK_NOTE, L1_FLAG_K, HUBER_K, AdjustmentResult,
-                  DemCorrection, DemCorrectionModel, LsqSettings, PointModel, dem_declustering,
-                  free_network, gcp_dem_heights, initial_state, iterate, standardised,
-                  vendor_reference)
+from ..data.block import Problem, Role, State
+from ..geometry.dem import CorrectedDem, Dem
+from .dem_correction import correction_model, dem_declustering, gcp_dem_heights
+from .kernel import (FLAG_K, HUBER_K, L1_FLAG_K, Hooks, LsqSettings, PointModel, iterate,
+                     standardised)
+from .result import AdjustmentResult
+from .start import FREE_NETWORK_NOTE, initial_state, vendor_reference
+from .weights import step_components
 
-#: A coefficient of the DEM tilt is estimated only when the GCPs span at
-#: least this share of the block's extent along its axis (else the tilt is
-#: an extrapolation from a cluster).
-TILT_SPAN = 0.5
-#: Prior degrees of freedom of sigma_DEM in the scatter of the GCP height
-#: differences: with few GCPs their scatter alone is no estimate.
-PRIOR_DOF = 2.0
 #: Smallest redundancy of a group of observations for its sigma to be
 #: estimated; with less it keeps its start value. The start values get no
 #: prior weight beyond that: a few degrees of freedom for them pulled the
 #: estimates towards often wrong starts and made the check points worse.
 MIN_REDUNDANCY = 3.0
-#: GCPs needed for a DEM correction: with two, the DEM's local error at
-#: them passes for a block offset, and the correction can make heights
-#: worse than the DEM's own (figures in the README).
-MIN_GCPS_DEM_CORRECTION = 3
 #: GCPs from which the prior of the linear bias terms is a variance
 #: component (fewer cannot fix the block's scale and rotation).
 MIN_GCPS_DATUM = 3
@@ -91,7 +81,7 @@ class AdaptiveSettings:
     Attributes
     ----------
     max_iterations, tol_plane, tol_height, tol_bias, precision
-        As in :class:`lsq.LsqSettings`, for each least-squares run (metres,
+        As in :class:`kernel.LsqSettings`, for each least-squares run (metres,
         metres, pixels).
     robust : str
         "huber" (Huber iterations find the blunders), "l1" (then L1 programs
@@ -131,98 +121,6 @@ class AdaptiveSettings:
     dem_cluster: float = 2000.0
 
 
-#: Prior sigma of the DEM offset, in DEM sigmas; the tilts' is that over
-#: the block's half extent.
-CORRECTION_PRIOR = 2.0
-#: A tilt of the DEM is estimated where the GCPs alone find it this many
-#: sigmas from zero.
-TILT_SIGNIFICANCE = 2.0
-
-
-def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
-                       frame_lonlat=None) -> Optional[DemCorrection]:
-    """DEM correction from the GCP heights alone, by least squares: the
-    choice of the terms the adjustment estimates.
-
-    The differences ``h_GCP - DEM(lon, lat)`` (metres, ellipsoidal heights)
-    give an offset, and a tilt east and north (metres per km about the
-    centre of ``frame_lonlat``, the points' lon, lat, or of the GCPs) where
-    at least 5 GCPs span TILT_SPAN of the block along that axis. Their sigma
-    combines the scatter of the differences (n - p degrees of freedom) with
-    the a-priori ``sigma_dem`` (PRIOR_DOF degrees of freedom). Kept are the
-    offset, and a tilt only where it is TILT_SIGNIFICANCE sigmas or more
-    (the tilts a few GCPs suggest are mostly their local DEM errors, and
-    applying them costs height accuracy; see the README). ``applied`` holds the kept terms shrunk by their
-    significance, ``c * c^2 / (c^2 + sigma^2)``: a clear offset is kept, one
-    within its noise mostly held back.
-
-    Returns None with fewer than MIN_GCPS_DEM_CORRECTION GCPs (with a DEM
-    value).
-    """
-    lon, lat = frame_lonlat if frame_lonlat is not None else (None, None)
-    g_lon, g_lat, g_h, g_dem = gcp_dem_heights(problem, dem)
-    if g_h.size < MIN_GCPS_DEM_CORRECTION:
-        return None
-    d = g_h - g_dem
-    if lon is None:
-        lon0, lat0 = float(np.mean(g_lon)), float(np.mean(g_lat))
-        ext_e = ext_n = None
-    else:
-        lon0, lat0 = float(np.mean(lon)), float(np.mean(lat))
-        mx, my = metres_per_degree(lat0)
-        ext_e = float(np.ptp(lon)) * mx / 1000.0
-        ext_n = float(np.ptp(lat)) * my / 1000.0
-    mx, my = metres_per_degree(lat0)
-    e = (g_lon - lon0) * mx / 1000.0
-    n = (g_lat - lat0) * my / 1000.0
-    cols = [np.ones_like(d)]
-    which = [0]
-    if d.size >= 5:
-        for c, (x, ext) in enumerate(((e, ext_e), (n, ext_n)), start=1):
-            if ext is not None and ext > 0 and np.ptp(x) >= TILT_SPAN * ext:
-                cols.append(x)
-                which.append(c)
-    X = np.stack(cols, axis=1)
-    coef, *_ = np.linalg.lstsq(X, d, rcond=None)
-    res = d - X @ coef
-    dof = d.size - X.shape[1]
-    s2 = (float(np.sum(res ** 2)) + PRIOR_DOF * sigma_dem ** 2) / (dof + PRIOR_DOF)
-    cov = s2 * np.linalg.inv(X.T @ X)
-    est = np.full(3, np.nan)
-    sig = np.full(3, np.nan)
-    est[which] = coef
-    sig[which] = np.sqrt(np.diag(cov))
-    keep = np.zeros(3, bool)
-    keep[0] = True
-    keep[1:] = np.isfinite(est[1:]) & (np.abs(np.nan_to_num(est[1:]))
-                                       >= TILT_SIGNIFICANCE * np.nan_to_num(sig[1:]))
-    c = np.nan_to_num(est)
-    s2c = np.nan_to_num(sig) ** 2
-    applied = np.where(keep, c * c ** 2 / np.maximum(c ** 2 + s2c, 1e-300), 0.0)
-    after = d - X @ applied[which]
-    return DemCorrection(lon0=lon0, lat0=lat0, estimate=est, sigma=sig, applied=applied,
-                         n_gcp=int(d.size), residual_rms=float(np.sqrt(np.mean(after ** 2))))
-
-
-def correction_model(problem: Problem, dem: Dem, state: State):
-    """The GCP-only fit (``fit_dem_correction``) and the DEM correction to
-    estimate with the adjustment, about the block centre: the terms the fit
-    keeps, with zero-mean priors (CORRECTION_PRIOR DEM sigmas for the
-    offset, that over the block's half extent for a tilt). (None, None) with
-    fewer than MIN_GCPS_DEM_CORRECTION GCPs: without GCPs the DEM is the
-    height datum."""
-    fit = fit_dem_correction(problem, dem, problem.sigmas.dem, (state.lon, state.lat))
-    if fit is None:
-        return None, None
-    mx, my = metres_per_degree(fit.lat0)
-    half_e = max(float(np.ptp(state.lon)) * mx / 2000.0, 1e-3)
-    half_n = max(float(np.ptp(state.lat)) * my / 2000.0, 1e-3)
-    tau = CORRECTION_PRIOR * problem.sigmas.dem
-    terms = tuple(t for t in range(3) if t == 0 or fit.applied[t] != 0.0)
-    return fit, DemCorrectionModel(lon0=fit.lon0, lat0=fit.lat0, terms=terms,
-                                   prior_sigma=np.array([tau, tau / half_e, tau / half_n]))
-
-
 def _with_sigmas_from(problem: Problem, start, f_tie: float, f_surveyed: float,
                       sigma_dem: float, sigma_linear: float) -> Problem:
     """``problem`` with the image sigmas of tie and surveyed points ``f_tie``
@@ -245,7 +143,7 @@ def _component(omega, r, sigma, start):
 
 
 class _VarianceEstimator:
-    """The ``reweigh`` hook of ``lsq.iterate``: new sigmas of the image
+    """The ``reweigh`` hook of ``kernel.iterate``: new sigmas of the image
     measurements of tie points and of surveyed points, of the DEM
     heights and of the priors of the linear bias terms, from the weighted
     squares and redundancies of their groups, the DEM group including the
@@ -281,13 +179,14 @@ class _VarianceEstimator:
                 self.gcp, self.r_gcp = d, d.size - n_par
         self.rounds, self.settled, self.dem_fixed = 0, False, False
 
-    def __call__(self, problem, c):
+    def __call__(self, problem, step):
         # Once settled the sigmas are kept: the iteration then converges as
         # plain Gauss-Newton instead of following every last change of the
         # sigmas (linearly, each step a third of the last on the benchmark
         # blocks).
         if self.settled:
             return problem, True
+        c = step_components(step, with_groups=True)
         self.rounds += 1
         s = problem.sigmas
         f_img = s.image_tp / self.start.image_tp
@@ -379,9 +278,11 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
                          tol_plane=settings.tol_plane * tol, tol_height=settings.tol_height * tol,
                          tol_bias=settings.tol_bias * tol, huber_k=huber_k, precision=precision)
         cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
-        return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, reweigh=reweigh,
-                       dem_correction=None if hold_correction else model, datum=datum,
-                       dem_factor=dem_factor)
+        hooks = Hooks(reweigh=reweigh, global_terms=None if hold_correction else model,
+                      dem_factor=dem_factor,
+                      components=lambda step: step_components(step, with_groups=False))
+        return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, datum=datum,
+                       hooks=hooks)
 
     datum = vendor_reference(problem, work_dem, models, state, LsqSettings(
         max_iterations=settings.max_iterations, tol_plane=settings.tol_plane,

@@ -8,7 +8,7 @@ slope enters the linearisation (moving a point moves its height). GCP heights
 are their surveyed heights. The iteration stops when the point corrections,
 the bias corrections and the height changes are all below their thresholds.
 
-A configuration of the least-squares kernel (``lsq.iterate``): every point
+A configuration of the least-squares kernel (``kernel.iterate``): every point
 ``PointModel.ON_DEM``.
 """
 
@@ -18,11 +18,12 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .block import Problem, Role, State
-from .bundle import max_intersection_angles
-from .dem import Dem
-from .lsq import (FREE_NETWORK_NOTE, AdjustmentResult, LsqSettings, PointModel, free_network,
-                  initial_state, iterate, vendor_reference)
+from ..data.block import Problem, Role, State
+from ..geometry.dem import Dem
+from .convergence import max_intersection_angles
+from .kernel import LsqSettings, PointModel, iterate
+from .result import AdjustmentResult
+from .start import FREE_NETWORK_NOTE, initial_state, vendor_reference
 
 #: The planar adjustment's settings are the kernel's.
 PlanarSettings = LsqSettings
@@ -31,7 +32,7 @@ PlanarSettings = LsqSettings
 #: their heights; when most are, the block is not one for this method.
 CONVERGENT_ANGLE = 10.0
 
-__all__ = ["PlanarSettings", "planar_adjustment", "initial_state"]
+__all__ = ["PlanarSettings", "planar_adjustment"]
 
 
 def planar_adjustment(problem: Problem, dem: Dem, settings: LsqSettings = LsqSettings(),
@@ -46,7 +47,7 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: LsqSettings = LsqSet
     dem : Dem
         Heights in metres above the WGS84 ellipsoid.
     state : State, optional
-        Start values (default: :func:`lsq.initial_state`).
+        Start values (default: :func:`start.initial_state`).
     progress : callable(fraction) -> bool, optional
         Returning True cancels (:class:`CancelledError`).
     exclude : ndarray of bool, shape (M,), optional

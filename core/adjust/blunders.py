@@ -13,8 +13,8 @@ from typing import Callable
 
 import numpy as np
 
-from .block import Problem, Role
-from .lsq import FLAG_K
+from ..data.block import Problem, Role
+from .kernel import FLAG_K
 
 
 def remove_blunders(problem: Problem, adjust: Callable, threshold: float = FLAG_K,

@@ -13,10 +13,10 @@ from typing import Callable, Dict, List, Optional
 
 import numpy as np
 
+from ..errors import CancelledError
+from ..grouping import rows_by_value
 from . import detmath as dm
-from .errors import CancelledError
 from .geodesy import dot3, geodetic_to_ecef, unit3
-from .measurements import rows_by_value
 from .rpc import RpcModel
 
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import CancelledError, MeasurementError
+from ..errors import CancelledError, MeasurementError
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,13 +150,4 @@ def read_csv_columns(path, choose, cancelled=None):
             add_l(row[il])
     return columns
 
-
-def rows_by_value(codes: np.ndarray, n: int):
-    """The row indices of each of ``n`` integer codes (``codes`` from
-    ``np.unique(..., return_inverse=True)``), found with one sort instead of
-    comparing every row with every value: a list of ``n`` index arrays, each
-    in row order."""
-    order = np.argsort(codes, kind="stable")
-    bounds = np.searchsorted(codes[order], np.arange(n + 1))
-    return [order[bounds[k]:bounds[k + 1]] for k in range(n)]
 

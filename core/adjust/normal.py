@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .errors import CancelledError
+from ..errors import CancelledError
 
 
 def _outer_sum(X, w, Y):

@@ -36,19 +36,19 @@ from typing import Callable, List, Optional
 import numpy as np
 import scipy.sparse as sp
 
-from . import detmath as dm
-from .block import Problem, Role, State, apply_point_step, linearise
-from .dem import Dem
-from .errors import CancelledError, ConvergenceError
-from .dem import CorrectedDem
-from .geodesy import metres_per_degree
+from ..data.block import Problem, Role, State, apply_point_step, linearise
+from ..errors import CancelledError, ConvergenceError
+from ..geometry import detmath as dm
+from ..geometry.dem import CorrectedDem, Dem
+from ..geometry.geodesy import metres_per_degree
 from .ipm import PointColumns
+from .kernel import (FLAG_K, L1_FLAG_K, LsqSettings, PointModel, bias_priors, finish,
+                     intersect_points, point_priors, standardised)
 from .lp import solve_l1
-from .lsq import (FLAG_K, L1_FLAG_K, AdjustmentResult, LsqSettings, PointModel, Status,
-                  bias_priors, finish, free_network, intersect_points, point_priors,
-                  standardised)
 from .normal import solve_step
 from .planar import planar_adjustment
+from .result import AdjustmentResult, Status
+from .start import free_network
 
 
 @dataclass(frozen=True)
@@ -359,7 +359,7 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
 def _intersect_points(problem, dem, state, frame, n_dem, exclude, settings):
     """Least-squares coordinates of every point with the image parameters
     and the DEM correction of the L1 solution ``state`` held
-    (:func:`lsq.intersect_points`): its image measurements (pixels) except
+    (:func:`kernel.intersect_points`): its image measurements (pixels) except
     those left out and those L1 flagged (standardised residual above
     L1_FLAG_K), its height h = DEM(lon, lat) + correction (metres above the
     ellipsoid, sigma_DEM) and, for a GCP, its survey. A tie point of two

@@ -1,0 +1,290 @@
+"""The block's DEM correction: a plane c0 + c1 * east_km + c2 * north_km
+(metres, metres per km) added to the DEM, fitted to the GCPs' surveyed
+heights (metres above the WGS84 ellipsoid) before the adjustment and then
+estimated with it, and the declustering of DEM height observations.
+
+The adaptive method hands these pieces to the kernel; the kernel knows them
+only as the global unknowns and the callbacks it is given."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+import numpy as np
+
+from ..data.block import Problem, Role, State
+from ..geometry.dem import CorrectedDem, Dem
+from ..geometry.geodesy import metres_per_degree
+
+#: A coefficient of the DEM tilt is estimated only when the GCPs span at
+#: least this share of the block's extent along its axis (else the tilt is
+#: an extrapolation from a cluster).
+TILT_SPAN = 0.5
+#: Prior degrees of freedom of sigma_DEM in the scatter of the GCP height
+#: differences: with few GCPs their scatter alone is no estimate.
+PRIOR_DOF = 2.0
+#: GCPs needed for a DEM correction: with two, the DEM's local error at
+#: them passes for a block offset, and the correction can make heights
+#: worse than the DEM's own (figures in the README).
+MIN_GCPS_DEM_CORRECTION = 3
+
+
+@dataclass(frozen=True)
+class DemCorrection:
+    """Planar DEM correction c0 + c1 * east_km + c2 * north_km about
+    (lon0, lat0) (metres, metres per km), estimated from the GCP heights.
+
+    Attributes
+    ----------
+    estimate, sigma : ndarray, shape (3,)
+        Least-squares estimate and its standard deviation (NaN: not
+        estimated).
+    applied : ndarray, shape (3,)
+        What is applied: the estimate shrunk by its significance,
+        ``c * c^2 / (c^2 + sigma^2)`` (zero where not estimated).
+    n_gcp : int
+    residual_rms : float
+        RMS of the GCP height minus corrected DEM (metres).
+    """
+
+    lon0: float
+    lat0: float
+    estimate: np.ndarray
+    sigma: np.ndarray
+    applied: np.ndarray
+    n_gcp: int
+    residual_rms: float
+
+
+@dataclass(frozen=True)
+class DemCorrectionModel:
+    """The block's DEM correction as unknowns of the adjustment:
+    ``c0 + c1 * east_km + c2 * north_km`` about (lon0, lat0) (metres, metres
+    per km), added to the DEM height of every DEM-weighted point and
+    observed at every GCP (its surveyed height minus the DEM).
+
+    Attributes
+    ----------
+    terms : tuple of int
+        The estimated coefficients among (0, 1, 2).
+    prior_sigma : ndarray, shape (3,)
+        Sigma of the zero-mean prior of each coefficient.
+    """
+
+    lon0: float
+    lat0: float
+    terms: Tuple[int, ...]
+    prior_sigma: np.ndarray
+
+    def design(self, lon, lat) -> np.ndarray:
+        """Partials of the correction by the estimated terms, shape (N, g)."""
+        mx, my = metres_per_degree(self.lat0)
+        e = (np.asarray(lon, float) - self.lon0) * mx / 1000.0
+        n = (np.asarray(lat, float) - self.lat0) * my / 1000.0
+        cols = (np.ones_like(e), e, n)
+        return np.stack([cols[t] for t in self.terms], axis=1)
+
+    def corrected(self, dem, coeffs):
+        """``dem`` plus the correction with coefficients ``coeffs`` (3,)."""
+        return CorrectedDem(dem, self.lon0, self.lat0, coeffs)
+
+    def normals(self, problem, dem, state, v, ok, sigma_dem):
+        """The kernel's global unknowns: see :func:`correction_normals`."""
+        return correction_normals(problem, dem, state, self, v, ok, sigma_dem)
+
+    def summary(self, problem, dem, state, sol, sigma0) -> "DemCorrection":
+        """The estimate at the solution: see :func:`correction_result`."""
+        return correction_result(problem, dem, state, self, sol, sigma0)
+
+
+def dem_declustering(state: State, points: np.ndarray, radius: float) -> np.ndarray:
+    """Weight factors (P,) of the DEM height observations of ``points``
+    (boolean (P,)): 1 / n, with n the number of those points within
+    ``radius`` metres of the point (itself included); 1 elsewhere.
+
+    A DEM's error is correlated over hundreds of metres to kilometres, so
+    the DEM heights of points close together are not independent
+    observations: with these factors the points within one radius weigh,
+    together, like one DEM height in the block's parameters.
+    """
+    from scipy.spatial import cKDTree
+    out = np.ones(state.lon.size)
+    sel = np.nonzero(points)[0]
+    if sel.size < 2 or radius <= 0:
+        return out
+    mx, my = metres_per_degree(float(np.mean(state.lat[sel])))
+    xy = np.stack([state.lon[sel] * mx, state.lat[sel] * my], axis=1)
+    n = cKDTree(xy).query_ball_point(xy, radius, return_length=True)
+    out[sel] = 1.0 / np.asarray(n, float)
+    return out
+
+
+def gcp_dem_heights(problem: Problem, dem: Dem):
+    """lon, lat (degrees), surveyed height and DEM height (metres above the
+    ellipsoid) of the GCPs where the DEM has a value, shape (n,) each."""
+    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
+    hd = dem.sample(problem.survey[ctl, 0], problem.survey[ctl, 1])
+    ok = np.isfinite(hd)
+    ctl = ctl[ok]
+    return problem.survey[ctl, 0], problem.survey[ctl, 1], problem.survey[ctl, 2], hd[ok]
+
+
+def _gcp_dem(problem, dem, corr):
+    """Design (n, g) and DEM height (n,) at the GCPs with a DEM value, and
+    their surveyed heights (n,) (metres)."""
+    lon, lat, hs, hd = gcp_dem_heights(problem, dem)
+    return corr.design(lon, lat), hd, hs
+
+
+def correction_normals(problem, dem, state, corr, v, ok, sigma_dem):
+    """Normal equations of the DEM correction for ``solve_step``'s
+    ``globals_``: the DEM observations of the points (residuals ``v`` with
+    the current correction, DEM minus h), the GCPs' surveyed heights against
+    the DEM, and the zero-mean prior of every coefficient."""
+    terms = list(corr.terms)
+    w = np.where(ok, 1.0 / sigma_dem ** 2, 0.0)
+    phi = corr.design(state.lon, state.lat)
+    Npg = np.zeros((problem.n_points, 3, len(terms)))
+    Npg[:, 2, :] = -w[:, None] * phi
+    Ngg = (phi * w[:, None]).T @ phi
+    bg = -(phi * (w * v)[:, None]).sum(axis=0)
+    phig, hd, hs = _gcp_dem(problem, dem, corr)
+    rg = hd + phig @ state.dem_bias[terms] - hs
+    Ngg = Ngg + phig.T @ phig / sigma_dem ** 2
+    bg = bg - phig.T @ rg / sigma_dem ** 2
+    wp = 1.0 / corr.prior_sigma[terms] ** 2
+    Ngg = Ngg + np.diag(wp)
+    bg = bg - wp * state.dem_bias[terms]
+    return Npg, Ngg, bg
+
+
+def correction_terms(problem, dem, state, corr, weighted, sol):
+    """For the variance components (``corr`` the kernel step's
+    ``global_terms``): the GCP height differences to the
+    corrected DEM (metres) and the traces by which the estimated correction
+    takes redundancy from the DEM group (the camera part left out, as for
+    the points), or None without a correction."""
+    if corr is None or not sol.d_global.size:
+        return None
+    terms = list(corr.terms)
+    phig, hd, hs = _gcp_dem(problem, dem, corr)
+    d = hs - (hd + phig @ state.dem_bias[terms])
+    Q = sol.global_cofactor
+    w = 1.0 / problem.sigmas.dem ** 2
+    phi = corr.design(state.lon, state.lat)[weighted]
+    # A point's DEM observation has leverage s on its own height (s = w
+    # times the height cofactor of the point block) and (1 - s)^2 w phi' Q phi
+    # more through the correction: a height the DEM holds (s near 1, weak
+    # geometry) leaves the correction nothing to take.
+    lev = w * sol.Npp_inv[weighted, 2, 2]
+    t_points = float(w * np.sum((1.0 - lev) ** 2 * np.einsum("pi,ij,pj->p", phi, Q, phi)))
+    t_gcp = float(w * np.einsum("pi,ij,pj->", phig, Q, phig))
+    return d, t_points, t_gcp
+
+
+def correction_result(problem, dem, state, corr, sol, sigma0) -> DemCorrection:
+    terms = list(corr.terms)
+    est = np.full(3, np.nan)
+    sig = np.full(3, np.nan)
+    est[terms] = state.dem_bias[terms]
+    sig[terms] = sigma0 * np.sqrt(np.diag(sol.global_cofactor))
+    phig, hd, hs = _gcp_dem(problem, dem, corr)
+    after = hs - (hd + phig @ state.dem_bias[terms])
+    return DemCorrection(lon0=corr.lon0, lat0=corr.lat0, estimate=est, sigma=sig,
+                         applied=np.where(np.isfinite(est), est, 0.0), n_gcp=int(hs.size),
+                         residual_rms=float(np.sqrt(np.mean(after ** 2))) if hs.size else np.nan)
+
+
+#: Prior sigma of the DEM offset, in DEM sigmas; the tilts' is that over
+#: the block's half extent.
+CORRECTION_PRIOR = 2.0
+
+
+#: A tilt of the DEM is estimated where the GCPs alone find it this many
+#: sigmas from zero.
+TILT_SIGNIFICANCE = 2.0
+
+
+def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
+                       frame_lonlat=None) -> Optional[DemCorrection]:
+    """DEM correction from the GCP heights alone, by least squares: the
+    choice of the terms the adjustment estimates.
+
+    The differences ``h_GCP - DEM(lon, lat)`` (metres, ellipsoidal heights)
+    give an offset, and a tilt east and north (metres per km about the
+    centre of ``frame_lonlat``, the points' lon, lat, or of the GCPs) where
+    at least 5 GCPs span TILT_SPAN of the block along that axis. Their sigma
+    combines the scatter of the differences (n - p degrees of freedom) with
+    the a-priori ``sigma_dem`` (PRIOR_DOF degrees of freedom). Kept are the
+    offset, and a tilt only where it is TILT_SIGNIFICANCE sigmas or more
+    (the tilts a few GCPs suggest are mostly their local DEM errors, and
+    applying them costs height accuracy; see the README). ``applied`` holds the kept terms shrunk by their
+    significance, ``c * c^2 / (c^2 + sigma^2)``: a clear offset is kept, one
+    within its noise mostly held back.
+
+    Returns None with fewer than MIN_GCPS_DEM_CORRECTION GCPs (with a DEM
+    value).
+    """
+    lon, lat = frame_lonlat if frame_lonlat is not None else (None, None)
+    g_lon, g_lat, g_h, g_dem = gcp_dem_heights(problem, dem)
+    if g_h.size < MIN_GCPS_DEM_CORRECTION:
+        return None
+    d = g_h - g_dem
+    if lon is None:
+        lon0, lat0 = float(np.mean(g_lon)), float(np.mean(g_lat))
+        ext_e = ext_n = None
+    else:
+        lon0, lat0 = float(np.mean(lon)), float(np.mean(lat))
+        mx, my = metres_per_degree(lat0)
+        ext_e = float(np.ptp(lon)) * mx / 1000.0
+        ext_n = float(np.ptp(lat)) * my / 1000.0
+    mx, my = metres_per_degree(lat0)
+    e = (g_lon - lon0) * mx / 1000.0
+    n = (g_lat - lat0) * my / 1000.0
+    cols = [np.ones_like(d)]
+    which = [0]
+    if d.size >= 5:
+        for c, (x, ext) in enumerate(((e, ext_e), (n, ext_n)), start=1):
+            if ext is not None and ext > 0 and np.ptp(x) >= TILT_SPAN * ext:
+                cols.append(x)
+                which.append(c)
+    X = np.stack(cols, axis=1)
+    coef, *_ = np.linalg.lstsq(X, d, rcond=None)
+    res = d - X @ coef
+    dof = d.size - X.shape[1]
+    s2 = (float(np.sum(res ** 2)) + PRIOR_DOF * sigma_dem ** 2) / (dof + PRIOR_DOF)
+    cov = s2 * np.linalg.inv(X.T @ X)
+    est = np.full(3, np.nan)
+    sig = np.full(3, np.nan)
+    est[which] = coef
+    sig[which] = np.sqrt(np.diag(cov))
+    keep = np.zeros(3, bool)
+    keep[0] = True
+    keep[1:] = np.isfinite(est[1:]) & (np.abs(np.nan_to_num(est[1:]))
+                                       >= TILT_SIGNIFICANCE * np.nan_to_num(sig[1:]))
+    c = np.nan_to_num(est)
+    s2c = np.nan_to_num(sig) ** 2
+    applied = np.where(keep, c * c ** 2 / np.maximum(c ** 2 + s2c, 1e-300), 0.0)
+    after = d - X @ applied[which]
+    return DemCorrection(lon0=lon0, lat0=lat0, estimate=est, sigma=sig, applied=applied,
+                         n_gcp=int(d.size), residual_rms=float(np.sqrt(np.mean(after ** 2))))
+
+
+def correction_model(problem: Problem, dem: Dem, state: State):
+    """The GCP-only fit (``fit_dem_correction``) and the DEM correction to
+    estimate with the adjustment, about the block centre: the terms the fit
+    keeps, with zero-mean priors (CORRECTION_PRIOR DEM sigmas for the
+    offset, that over the block's half extent for a tilt). (None, None) with
+    fewer than MIN_GCPS_DEM_CORRECTION GCPs: without GCPs the DEM is the
+    height datum."""
+    fit = fit_dem_correction(problem, dem, problem.sigmas.dem, (state.lon, state.lat))
+    if fit is None:
+        return None, None
+    mx, my = metres_per_degree(fit.lat0)
+    half_e = max(float(np.ptp(state.lon)) * mx / 2000.0, 1e-3)
+    half_n = max(float(np.ptp(state.lat)) * my / 2000.0, 1e-3)
+    tau = CORRECTION_PRIOR * problem.sigmas.dem
+    terms = tuple(t for t in range(3) if t == 0 or fit.applied[t] != 0.0)
+    return fit, DemCorrectionModel(lon0=fit.lon0, lat0=fit.lat0, terms=terms,
+                                   prior_sigma=np.array([tau, tau / half_e, tau / half_n]))
