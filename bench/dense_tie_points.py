@@ -9,8 +9,8 @@ better or stay as it is when tie points are added, with the simulator's
 it. It got worse from a few thousand points on, and far worse than the
 vendor RPCs at 10^5 points, while the affine correction was evaluated at the
 measured coordinates: its linear terms regressed on the measurement's own
-noise. It is now evaluated at the RPC's projection (core/block.py; README,
-"Known limits" for the figures before and after).
+noise. It is now evaluated at the RPC's projection (core/data/block.py; docs/limitations.md,
+for the figures before and after).
 
 Usage:
   .venv/bin/python bench/dense_tie_points.py --images 3 --points 30000 [--method planar]

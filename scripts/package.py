@@ -17,7 +17,7 @@ import zipfile
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 INCLUDE_FILES = ("metadata.txt", "__init__.py", "plugin.py", "provider.py", "README.md",
                  "LICENSE")
-INCLUDE_DIRS = ("algorithms", "core", "help", "icons", "models", "styles")
+INCLUDE_DIRS = ("algorithms", "core", "docs", "help", "icons", "models", "styles")
 SKIP_PARTS = ("__pycache__",)
 SKIP_SUFFIXES = (".pyc", ".pyo")
 

@@ -34,7 +34,7 @@ Steps:
    of points closer than ``dem_cluster`` (2 km) weigh together like one
    (:func:`dem_correction.dem_declustering`): a DEM's error is correlated over such
    distances, and thousands of matched tie points would otherwise count its
-   error thousands of times in the image parameters (figures in the README).
+   error thousands of times in the image parameters (figures in docs/results.md).
    Every point is then intersected with the image parameters held and its
    own DEM height at full weight.
 """
@@ -152,7 +152,7 @@ class _VarianceEstimator:
     The linear terms' group makes the bias model adapt: where
     the data show no scale or rotation per image, their sigma shrinks and
     the affine model acts as a shift; where they do, it grows (it is most of
-    the method's planimetric gain on blocks with few GCPs; see the README).
+    the method's planimetric gain on blocks with few GCPs; see docs/results.md).
     Settled when every sigma changes by less than ``tol`` (relative) in one
     estimate, or after ``max_rounds``."""
 

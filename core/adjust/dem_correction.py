@@ -26,7 +26,7 @@ TILT_SPAN = 0.5
 PRIOR_DOF = 2.0
 #: GCPs needed for a DEM correction: with two, the DEM's local error at
 #: them passes for a block offset, and the correction can make heights
-#: worse than the DEM's own (figures in the README).
+#: worse than the DEM's own (figures in docs/results.md).
 MIN_GCPS_DEM_CORRECTION = 3
 
 
@@ -219,7 +219,7 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     the a-priori ``sigma_dem`` (PRIOR_DOF degrees of freedom). Kept are the
     offset, and a tilt only where it is TILT_SIGNIFICANCE sigmas or more
     (the tilts a few GCPs suggest are mostly their local DEM errors, and
-    applying them costs height accuracy; see the README). ``applied`` holds the kept terms shrunk by their
+    applying them costs height accuracy; see docs/results.md). ``applied`` holds the kept terms shrunk by their
     significance, ``c * c^2 / (c^2 + sigma^2)``: a clear offset is kept, one
     within its noise mostly held back.
 

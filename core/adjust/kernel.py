@@ -364,7 +364,7 @@ def dem_observations(problem, dem, state, weighted, sigma_dem, factor=None):
     the adjusted positions. Letting the slope of a coarse DEM steer the
     planimetry moves points along the errors of that slope, in steep
     terrain at the cost of check-point planimetry (not of heights; figures
-    in the README); on nadir-only blocks it makes no difference (the rays
+    in docs/results.md); on nadir-only blocks it makes no difference (the rays
     fix planimetry there).
 
     ``factor`` (P,), optional, multiplies each point's weight

@@ -316,7 +316,7 @@ def _lapack_without_gil(name):
 
     SciPy's own wrappers (scipy.linalg.lapack) hold the lock for the whole
     call, and on a large block a QGIS desktop running the adjustment in its
-    background thread stops answering while they work (figures: README)."""
+    background thread stops answering while they work (figures: docs/benchmarks.md)."""
     import ctypes
 
     try:

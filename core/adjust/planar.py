@@ -67,7 +67,7 @@ def _convergence_note(problem: Problem):
     """A warning when most multi-image tie and check points are seen under
     intersection angles above CONVERGENT_ANGLE: their rays see heights that
     this method takes from the DEM as exact, and with many tie points the
-    DEM's errors then pull the block off its GCPs (README, Known limits)."""
+    DEM's errors then pull the block off its GCPs (docs/limitations.md)."""
     seen = (problem.role != Role.CONTROL) & (problem.images_of_point() >= 2)
     if not seen.any():
         return ()

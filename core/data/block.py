@@ -10,7 +10,7 @@ with the affine bias correction evaluated at the RPC's projection of the
 point, not at the measured coordinates: there its linear terms would regress
 on the measurement's own noise, and least squares would take a common image
 scale that shrinks the residuals, a gain that grows with the number of
-measurements (errors in variables; README, "Dense tie points"). Inside
+measurements (errors in variables; docs/results.md, "Dense tie points"). Inside
 the solvers the correction is written on image coordinates centred and scaled
 on the raster, ``E0 + E1 * (s - s_c) / s_h + E2 * (l - l_c) / l_h`` with
 s_c = (width - 1) / 2 the centre column and s_h = width / 2 half the width

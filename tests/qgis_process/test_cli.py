@@ -67,6 +67,7 @@ def test_packaged_zip_installs_and_loads(tmp_path, small_block_cli):
     assert "rpcblock/styles/adjusted_points.qml" in names
     assert "rpcblock/help/geoposition.html" in names         # the dialogs' Help button
     assert "rpcblock/models/rpcblock_matched_workflow.model3" in names
+    assert "rpcblock/docs/method.md" in names                # the README's links work installed
     assert not any(n.startswith(("rpcblock/tests", "rpcblock/bench", "rpcblock/.ci",
                                  "rpcblock/scripts", "rpcblock/.venv")) for n in names)
     assert not any("__pycache__" in n for n in names)
