@@ -6,9 +6,13 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
                        QgsProcessingOutputNumber, QgsProcessingParameterFeatureSink)
 
 from ..core.geometry.angles import intersection_angles
+from . import inputs
 from .base import RpcBlockAlgorithm
 from .compat import WKB_NOGEOMETRY
+from .corecall import progress_callback, run_core
 from .layers import make_fields
+from .outputs import output_sink
+from .params import image_parameters, measurement_parameters
 
 FIELDS = (("image_a", "str"), ("image_b", "str"), ("angle_deg", "float"), ("n_points", "int"))
 
@@ -35,8 +39,8 @@ class IntersectionAnglesAlgorithm(RpcBlockAlgorithm):
             "degrees) mean weak convergence: use the planar or planar + L1 method.")
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
-        self.add_image_parameters()
-        self.add_measurement_parameters()
+        self.add_parameters(image_parameters())
+        self.add_parameters(measurement_parameters())
         self.addParameter(QgsProcessingParameterFeatureSink(self.OUTPUT, self.tr("Angles")))
         for key, label in ((self.MIN_ANGLE, "Smallest angle (degrees)"),
                            (self.MAX_ANGLE, "Largest angle (degrees)"),
@@ -44,13 +48,13 @@ class IntersectionAnglesAlgorithm(RpcBlockAlgorithm):
             self.addOutput(QgsProcessingOutputNumber(key, self.tr(label)))
 
     def process(self, parameters, context, feedback):
-        models = self.image_models(parameters, context, feedback)
-        meas = self.read_measurements(parameters, context, feedback)
-        table = self.run_core(intersection_angles, models, meas.point_id, meas.image_id,
-                              meas.sample, meas.line, progress=self.progress_callback(feedback))
+        models = inputs.images(self, parameters, context, feedback)
+        meas = inputs.measurements(self, parameters, context, feedback)
+        table = run_core(intersection_angles, models, meas.point_id, meas.image_id,
+                         meas.sample, meas.line, progress=progress_callback(feedback))
         fields = make_fields(FIELDS)
-        sink, dest = self.output_sink(parameters, self.OUTPUT, context, fields,
-                                          WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
+        sink, dest = output_sink(self, parameters, self.OUTPUT, context, fields,
+                                 WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
         pairs = table.pairs()
         for a, b, ang, n in pairs:
             f = QgsFeature(fields)

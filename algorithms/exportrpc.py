@@ -9,9 +9,13 @@ from qgis.core import (QgsProcessingException, QgsProcessingOutputNumber,
                        QgsProcessingParameterFolderDestination)
 
 from ..core.products.export import export_refined
+from . import inputs
 from .base import RpcBlockAlgorithm
 from .compat import SOURCE_VECTOR_ANY
+from .corecall import progress_callback, run_core
+from .i18n import tr
 from .layers import id_text
+from .params import advanced, image_parameters
 
 PARAM_FIELDS = ("e0", "e1", "e2", "f0", "f1", "f2")
 
@@ -44,15 +48,15 @@ def check_parameters(image_id, values, rpc):
                 "); check the table.")
 
 
-def write_refined(alg, models, params, folder, feedback):
+def write_refined(models, params, folder, feedback):
     """Export and report; returns (number written, worst fit error in pixels)."""
     sources = {i: m.source for i, m in models.items()}
-    out = alg.run_core(export_refined, models, params, folder, sources,
-                       progress=alg.progress_callback(feedback))
+    out = run_core(export_refined, models, params, folder, sources,
+                   progress=progress_callback(feedback))
     worst = 0.0
     for image_id, (ref, vrt, _) in sorted(out.items()):
         worst = max(worst, ref.max_error)
-        feedback.pushInfo(alg.tr("{}: refined RPC by {} (fit error {:.2e} px max) -> {}").format(
+        feedback.pushInfo(tr("{}: refined RPC by {} (fit error {:.2e} px max) -> {}").format(
             image_id, ref.method, ref.max_error, vrt))
     return len(out), worst
 
@@ -84,21 +88,21 @@ class ExportRpcAlgorithm(RpcBlockAlgorithm):
             "height range otherwise; the fit error is reported per image.")
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
-        self.add_image_parameters()
+        self.add_parameters(image_parameters())
         self.addParameter(QgsProcessingParameterFeatureSource(
             self.IMAGE_PARAMS, self.tr("Image parameters (written by an adjustment)"),
             types=[SOURCE_VECTOR_ANY]))
         self.addParameter(QgsProcessingParameterFolderDestination(
             self.OUTPUT_RPC_FOLDER, self.tr("Folder for the refined RPCs")))
-        self.add_advanced(QgsProcessingParameterBoolean(
+        self.addParameter(advanced(QgsProcessingParameterBoolean(
             self.FORCE_OUTPUT, self.tr("Export the parameters of a run that did not converge"),
-            defaultValue=False))
+            defaultValue=False)))
         self.addOutput(QgsProcessingOutputNumber(self.N_IMAGES, self.tr("Images written")))
         self.addOutput(QgsProcessingOutputNumber(self.MAX_FIT_ERROR_PX,
                                                  self.tr("Largest fit error (pixels)")))
 
     def process(self, parameters, context, feedback):
-        models = self.image_models(parameters, context, feedback)
+        models = inputs.images(self, parameters, context, feedback)
         table = self.parameterAsSource(parameters, self.IMAGE_PARAMS, context)
         names = table.fields().names()
         missing = [f for f in ("image_id",) + PARAM_FIELDS if f not in names]
@@ -139,5 +143,5 @@ class ExportRpcAlgorithm(RpcBlockAlgorithm):
                 "RPC: {}").format(len(missing), len(models), ", ".join(missing[:10])))
         folder = self.parameterAsString(parameters, self.OUTPUT_RPC_FOLDER, context)
         os.makedirs(folder, exist_ok=True)
-        n, worst = write_refined(self, models, params, folder, feedback)
+        n, worst = write_refined(models, params, folder, feedback)
         return {self.OUTPUT_RPC_FOLDER: folder, self.N_IMAGES: n, self.MAX_FIT_ERROR_PX: worst}

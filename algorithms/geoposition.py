@@ -2,41 +2,37 @@
 adjustment (default), the planar adjustment, planar + L1 refinement or the 3D
 bundle adjustment."""
 
-from qgis.core import (QgsProcessingException, QgsProcessingMultiStepFeedback,
-                       QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
-                       QgsProcessingParameterNumber)
+from qgis.core import QgsProcessingException, QgsProcessingMultiStepFeedback
 
-from ..core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
+from ..core.adjust.adaptive import adaptive_adjustment
 from ..core.adjust.blunders import remove_blunders
-from ..core.adjust.bundle import BundleSettings, bundle_adjustment
-from ..core.adjust.l1 import L1Settings, l1_refinement
+from ..core.adjust.bundle import bundle_adjustment
+from ..core.adjust.l1 import l1_refinement
 from ..core.adjust.lp import highspy_available
-from ..core.adjust.planar import PlanarSettings, planar_adjustment
+from ..core.adjust.planar import planar_adjustment
 from ..core.adjust.start import initial_state
-from .adjustment import AdjustmentAlgorithm
-from .compat import NUMBER_DOUBLE
+from .adjustment_inputs import (adaptive_settings, bundle_settings, l1_settings,
+                                planar_settings, read_block, report_domain)
+from .adjustment_outputs import write_outputs
+from .adjustment_params import (ADAPTIVE, ALL_METHODS, BUNDLE, METHOD, OUTPUT_RPC_FOLDER,
+                                PLANAR, PLANAR_L1, REMOVE_BLUNDERS, method_parameters,
+                                model_parameters, output_parameters, point_layer_parameters,
+                                result_outputs)
+from .base import RpcBlockAlgorithm
+from .corecall import Stages, progress_callback, run_core
+from .i18n import tr
+from .params import dem_parameters, image_parameters, measurement_parameters
 
-METHODS = ["planar", "planar + L1", "bundle", "adaptive"]
-#: METHOD indices; scripts rely on them, so new methods are appended.
-PLANAR, PLANAR_L1, BUNDLE, ADAPTIVE = range(4)
-ROBUST_STAGES = ["huber", "l1", "none"]
-DEM_CORRECTIONS = ["gcps", "joint", "none"]
 
+class GeopositionAlgorithm(RpcBlockAlgorithm):
+    """The block adjustment with any of ``METHODS`` (METHOD indices); with
+    one method there is no METHOD parameter, and the dialog shows the
+    options of the methods offered alone (``adjustment_params.METHOD_OPTIONS``)."""
 
-class GeopositionAlgorithm(AdjustmentAlgorithm):
     NAME = "geoposition"
     GROUP_ID = "adjustment"
-    METHOD = "METHOD"
-    L1_BOUND_PLANE = "L1_BOUND_PLANE"
-    L1_BOUND_HEIGHT = "L1_BOUND_HEIGHT"
-    L1_BOUND_BIAS = "L1_BOUND_BIAS"
-    MIN_ANGLE = "MIN_ANGLE"
-    REMOVE_BLUNDERS = "REMOVE_BLUNDERS"
-    L1_POLISH = "L1_POLISH"
-    ROBUST = "ROBUST"
-    ESTIMATE_SIGMAS = "ESTIMATE_SIGMAS"
-    DEM_CORRECTION = "DEM_CORRECTION"
-    DEM_CLUSTER = "DEM_CLUSTER"
+    METHODS = ALL_METHODS
+    RPC_FOLDERS = (OUTPUT_RPC_FOLDER,)
 
     def displayName(self):  # noqa: N802 (QGIS API)
         return self.tr("Geo-position an image block")
@@ -90,169 +86,103 @@ class GeopositionAlgorithm(AdjustmentAlgorithm):
             "block keeps the vendor RPCs' absolute position (free network).")
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
-        self.add_image_parameters()
-        self.add_measurement_parameters()
-        self.add_point_layers()
-        self.add_dem_parameters()
-        self.add_model_parameters()
-        self.addParameter(QgsProcessingParameterEnum(
-            self.METHOD, self.tr("Method"), options=[
-                self.tr("Planar"), self.tr("Planar + L1"), self.tr("3D bundle adjustment"),
-                self.tr("Adaptive (3D points, DEM heights observed)")],
-            defaultValue=ADAPTIVE))
-        rb = QgsProcessingParameterBoolean(
-            self.REMOVE_BLUNDERS, self.tr("Remove flagged measurements and adjust again"),
-            defaultValue=False)
-        rb.setHelp(self.tr("Iterative data snooping: after each adjustment the worst measurement "
-                           "of every point whose standardised residual exceeds 4 is left out, "
-                           "until none is left (at most 10 rounds)."))
-        self.addParameter(rb)
-        for key, label, default in (
-                (self.L1_BOUND_PLANE, "L1: initial bound of planimetric corrections (metres)", 20.0),
-                (self.L1_BOUND_HEIGHT, "L1: initial bound of height corrections (metres)", 20.0),
-                (self.L1_BOUND_BIAS, "L1: initial bound of bias corrections (pixels)", 2.0)):
-            self.add_advanced(QgsProcessingParameterNumber(
-                key, self.tr(label), type=NUMBER_DOUBLE, defaultValue=default, minValue=0.0))
-        self.add_method_options()
-        self.add_outputs()
+        for group in (image_parameters(), measurement_parameters(), point_layer_parameters(),
+                      dem_parameters(), model_parameters(), method_parameters(self.METHODS),
+                      output_parameters()):
+            self.add_parameters(group)
+        for output in result_outputs():
+            self.addOutput(output)
 
-    def add_method_options(self):
-        """Advanced options of the L1, the bundle and the adaptive methods,
-        one method after the other (the dialog has one advanced group)."""
-        self.add_advanced(QgsProcessingParameterBoolean(
-            self.L1_POLISH, self.tr("L1: least-squares planar polish on the measurements L1 "
-                                    "did not flag"), defaultValue=False))
-        self.add_advanced(QgsProcessingParameterNumber(
-            self.MIN_ANGLE, self.tr("Bundle: smallest acceptable intersection angle (degrees)"),
-            type=NUMBER_DOUBLE, defaultValue=5.0, minValue=0.0))
-        self.add_advanced(QgsProcessingParameterEnum(
-            self.ROBUST, self.tr("Adaptive: blunder search before least squares"),
-            options=[self.tr("Huber iterations"), self.tr("Huber iterations, then L1 programs"),
-                     self.tr("None")], defaultValue=0))
-        self.add_advanced(QgsProcessingParameterBoolean(
-            self.ESTIMATE_SIGMAS, self.tr("Adaptive: estimate the sigmas of the measurements, "
-                                          "the DEM and the linear bias terms from the data"),
-            defaultValue=True))
-        p = QgsProcessingParameterEnum(
-            self.DEM_CORRECTION, self.tr("Adaptive: DEM correction (3 GCPs or more)"),
-            options=[self.tr("From the GCP heights"),
-                     self.tr("Estimated with the adjustment (GCPs and stereo points)"),
-                     self.tr("None")], defaultValue=0)
-        p.setHelp(self.tr("An offset (and a tilt where the GCPs find one significant) of the DEM "
-                          "against the GCP heights. Estimating it with the adjustment also uses "
-                          "the points whose rays see their heights: better on small stereo "
-                          "blocks, but on large blocks with few GCPs it follows the rays' own "
-                          "height datum."))
-        self.add_advanced(p)
-        p = QgsProcessingParameterNumber(
-            self.DEM_CLUSTER, self.tr("Adaptive: distance over which the DEM's errors are "
-                                      "correlated (m)"),
-            type=NUMBER_DOUBLE, minValue=0.0, defaultValue=AdaptiveSettings.dem_cluster)
-        p.setHelp(self.tr("The DEM heights of points closer than this weigh together like one "
-                          "in the image parameters (each point still takes its own DEM height "
-                          "at full weight): thousands of matched tie points would otherwise "
-                          "count the DEM's local error thousands of times. 0 takes every DEM "
-                          "height as independent."))
-        self.add_advanced(p)
-
-    def l1_settings(self, parameters, context):
-        d = self.parameterAsDouble
-        return L1Settings(
-            max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
-            bound_plane=d(parameters, self.L1_BOUND_PLANE, context),
-            bound_height=d(parameters, self.L1_BOUND_HEIGHT, context),
-            bound_bias=d(parameters, self.L1_BOUND_BIAS, context),
-            tol_plane=d(parameters, self.TOL_PLANE, context),
-            tol_height=d(parameters, self.TOL_HEIGHT, context),
-            polish=self.parameterAsBool(parameters, self.L1_POLISH, context),
-            precision=self.parameterAsBool(parameters, self.PRECISION, context))
-
-    def adaptive_settings(self, parameters, context):
-        d = self.parameterAsDouble
-        return AdaptiveSettings(
-            max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
-            tol_plane=d(parameters, self.TOL_PLANE, context),
-            tol_height=d(parameters, self.TOL_HEIGHT, context),
-            precision=self.parameterAsBool(parameters, self.PRECISION, context),
-            robust=ROBUST_STAGES[self.parameterAsEnum(parameters, self.ROBUST, context)],
-            estimate_sigmas=self.parameterAsBool(parameters, self.ESTIMATE_SIGMAS, context),
-            dem_correction=DEM_CORRECTIONS[self.parameterAsEnum(parameters, self.DEM_CORRECTION,
-                                                                context)],
-            dem_cluster=d(parameters, self.DEM_CLUSTER, context))
+    def method(self, parameters, context):
+        """The METHOD index of a run."""
+        if len(self.METHODS) == 1:
+            return self.METHODS[0]
+        return self.parameterAsEnum(parameters, METHOD, context)
 
     def process(self, parameters, context, feedback):
-        method = self.parameterAsEnum(parameters, self.METHOD, context)
+        method = self.method(parameters, context)
+        stages = Stages()
         steps = QgsProcessingMultiStepFeedback(4, feedback)
-        problem, dem = self.read_problem(parameters, context, feedback)
+        block = read_block(self, parameters, context, feedback, stages)
         steps.setCurrentStep(1)
-        steps.pushInfo(self.tr("Ray tracing onto the DEM"))
-        with self.stage("ray tracing"):
-            state, est = self.run_core(initial_state, problem, dem,
-                                       progress=self.progress_callback(steps))
-        domain_warnings = self.report_domain(problem, est, steps)
+        steps.pushInfo(tr("Ray tracing onto the DEM"))
+        with stages("ray tracing"):
+            state, est = run_core(initial_state, block.problem, block.dem,
+                                  progress=progress_callback(steps))
+        domain_warnings = report_domain(block.problem, est)
         if steps.isCanceled():
-            raise QgsProcessingException(self.tr("Cancelled."))
-        d = self.parameterAsDouble
-        precision = self.parameterAsBool(parameters, self.PRECISION, context)
+            raise QgsProcessingException(tr("Cancelled."))
         steps.setCurrentStep(2)
-        if method == ADAPTIVE:
-            steps.pushInfo(self.tr("Adaptive adjustment: 3D points with DEM heights as "
-                                   "observations"))
-            settings = self.adaptive_settings(parameters, context)
-            if settings.robust == "l1":
-                self.warn_without_highspy(steps)
-
-            def adjust(exclude):
-                return adaptive_adjustment(problem, dem, settings, state,
-                                           progress=self.progress_callback(steps),
-                                           exclude=exclude)
-        elif method == BUNDLE:
-            steps.pushInfo(self.tr("3D bundle adjustment"))
-            settings = BundleSettings(
-                max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
-                tol_point=d(parameters, self.TOL_PLANE, context),
-                min_angle=d(parameters, self.MIN_ANGLE, context), precision=precision)
-
-            def adjust(exclude):
-                return bundle_adjustment(problem, dem, settings, state,
-                                         progress=self.progress_callback(steps), exclude=exclude)
-        else:
-            steps.pushInfo(self.tr("Planar adjustment"))
-            settings = PlanarSettings(
-                max_iterations=self.parameterAsInt(parameters, self.MAX_ITERATIONS, context),
-                tol_plane=d(parameters, self.TOL_PLANE, context),
-                tol_height=d(parameters, self.TOL_HEIGHT, context),
-                precision=precision and method == PLANAR)
-            l1 = None
-            if method == PLANAR_L1:
-                self.warn_without_highspy(steps)
-                l1 = self.l1_settings(parameters, context)
-
-            def adjust(exclude):
-                planar = planar_adjustment(problem, dem, settings, state,
-                                           progress=self.progress_callback(steps, 0, 50),
-                                           exclude=exclude)
-                if l1 is None:
-                    return planar
-                steps.pushInfo(self.tr("L1 refinement"))
-                return l1_refinement(problem, dem, planar.state, l1,
-                                     progress=self.progress_callback(steps, 50, 50),
-                                     exclude=exclude)
-        with self.stage("adjustment"):
-            if self.parameterAsBool(parameters, self.REMOVE_BLUNDERS, context):
-                result = self.run_core(remove_blunders, problem, adjust)
+        adjust = ADJUSTERS[method](self, parameters, context, steps, block, state)
+        with stages("adjustment"):
+            if self.parameterAsBool(parameters, REMOVE_BLUNDERS, context):
+                result = run_core(remove_blunders, block.problem, adjust)
             else:
-                result = self.run_core(adjust, None)
+                result = run_core(adjust, None)
         result = result.with_warnings(first=domain_warnings)
         steps.setCurrentStep(4)
-        with self.stage("writing the outputs"):
-            out = self.write_outputs(parameters, context, feedback, problem, result)
-        self.push_timings(feedback)
+        with stages("writing the outputs"):
+            out = write_outputs(self, parameters, context, feedback, block, result)
+        stages.report(feedback)
         return out
 
-    def warn_without_highspy(self, feedback):
-        if not highspy_available():
-            feedback.pushWarning(self.tr(
-                "highspy is not installed: the L1 programs are solved with rpcblock's own "
-                "interior point method (HiGHS is the reference at small sizes). Install "
-                "highspy into QGIS's Python (see the README)."))
+
+# The adjustment of each method: adjust(exclude) runs it from the ray-traced
+# ``state``, leaving out the measurements ``exclude`` names (the blunder
+# removal calls it again with more of them).
+
+def _adaptive(alg, parameters, context, steps, block, state):
+    steps.pushInfo(tr("Adaptive adjustment: 3D points with DEM heights as observations"))
+    settings = adaptive_settings(alg, parameters, context)
+    if settings.robust == "l1":
+        warn_without_highspy(steps)
+
+    def adjust(exclude):
+        return adaptive_adjustment(block.problem, block.dem, settings, state,
+                                   progress=progress_callback(steps), exclude=exclude)
+    return adjust
+
+
+def _bundle(alg, parameters, context, steps, block, state):
+    steps.pushInfo(tr("3D bundle adjustment"))
+    settings = bundle_settings(alg, parameters, context)
+
+    def adjust(exclude):
+        return bundle_adjustment(block.problem, block.dem, settings, state,
+                                 progress=progress_callback(steps), exclude=exclude)
+    return adjust
+
+
+def _planar(alg, parameters, context, steps, block, state, l1=None):
+    """The planar adjustment, then the L1 refinement with ``l1`` settings."""
+    steps.pushInfo(tr("Planar adjustment"))
+    settings = planar_settings(alg, parameters, context, precision=l1 is None)
+
+    def adjust(exclude):
+        planar = planar_adjustment(block.problem, block.dem, settings, state,
+                                   progress=progress_callback(steps, 0, 50), exclude=exclude)
+        if l1 is None:
+            return planar
+        steps.pushInfo(tr("L1 refinement"))
+        return l1_refinement(block.problem, block.dem, planar.state, l1,
+                             progress=progress_callback(steps, 50, 50), exclude=exclude)
+    return adjust
+
+
+def _planar_l1(alg, parameters, context, steps, block, state):
+    adjust = _planar(alg, parameters, context, steps, block, state,
+                     l1=l1_settings(alg, parameters, context))
+    warn_without_highspy(steps)
+    return adjust
+
+
+ADJUSTERS = {PLANAR: _planar, PLANAR_L1: _planar_l1, BUNDLE: _bundle, ADAPTIVE: _adaptive}
+
+
+def warn_without_highspy(feedback):
+    """Say that the L1 programs run without HiGHS when highspy is missing."""
+    if not highspy_available():
+        feedback.pushWarning(tr(
+            "highspy is not installed: the L1 programs are solved with rpcblock's own "
+            "interior point method (HiGHS is the reference at small sizes). Install "
+            "highspy into QGIS's Python (see the README)."))

@@ -9,9 +9,12 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
 
 from ..core.data.importers import link_pairs, pair_of_file, read_multiple_points, read_pairs
 from ..core.geometry.rpc import PixelConvention, to_rpc_pixels
-from .base import PIXEL_HELP, RpcBlockAlgorithm
+from .base import RpcBlockAlgorithm
 from .compat import SOURCE_FILE, WKB_NOGEOMETRY
+from .corecall import run_core
 from .layers import make_fields
+from .outputs import output_sink
+from .params import PIXEL_HELP, advanced
 
 FORMATS = ["multiple points", "otb pairs", "match list"]
 #: Pixel convention of each format's files: MMVII writes pixel centres at
@@ -67,10 +70,10 @@ class ImportMeasurementsAlgorithm(RpcBlockAlgorithm):
         for key, label in ((self.FIRST_IMAGE, "Pairs: first image id (single file)"),
                            (self.SECOND_IMAGE, "Pairs: second image id (single file)")):
             self.addParameter(QgsProcessingParameterString(key, self.tr(label), optional=True))
-        self.add_advanced(QgsProcessingParameterEnum(
+        self.addParameter(advanced(QgsProcessingParameterEnum(
             self.CONVENTION, self.tr("Pixel convention of the files"), options=[
                 self.tr("The format's own"), self.tr("Centre of first pixel = (0, 0)"),
-                self.tr("Corner of first pixel = (0, 0), centre (0.5, 0.5)")], defaultValue=0))
+                self.tr("Corner of first pixel = (0, 0), centre (0.5, 0.5)")], defaultValue=0)))
         self.addParameter(QgsProcessingParameterFeatureSink(
             self.OUTPUT, self.tr("Measurements")))
         self.addOutput(QgsProcessingOutputNumber(self.N_MEASUREMENTS, self.tr("Measurements")))
@@ -82,7 +85,7 @@ class ImportMeasurementsAlgorithm(RpcBlockAlgorithm):
         if not files:
             raise QgsProcessingException(self.tr("No measurement file given."))
         if fmt == 0:
-            imported = self.run_core(read_multiple_points, files)
+            imported = run_core(read_multiple_points, files)
         else:
             first = self.parameterAsString(parameters, self.FIRST_IMAGE, context).strip()
             second = self.parameterAsString(parameters, self.SECOND_IMAGE, context).strip()
@@ -94,20 +97,20 @@ class ImportMeasurementsAlgorithm(RpcBlockAlgorithm):
             for k, path in enumerate(files):
                 if feedback.isCanceled():
                     raise QgsProcessingException(self.tr("Cancelled."))
-                a, b = self.run_core(pair_of_file, path, first, second)
-                m = self.run_core(read_pairs, path)
+                a, b = run_core(pair_of_file, path, first, second)
+                m = run_core(read_pairs, path)
                 feedback.pushInfo(self.tr("{} and {}: {} matches").format(a, b, len(m)))
                 pairs.append((a, b, m))
                 feedback.setProgress(80.0 * (k + 1) / len(files))
-            imported = self.run_core(link_pairs, pairs)
+            imported = run_core(link_pairs, pairs)
         for note in imported.notes:
             feedback.pushWarning(note)
         choice = self.parameterAsEnum(parameters, self.CONVENTION, context)
         convention = FORMAT_CONVENTION[fmt] if choice == 0 else PixelConvention(choice - 1)
         s, l = to_rpc_pixels(imported.sample, imported.line, convention)
         fields = make_fields(FIELDS)
-        sink, dest = self.output_sink(parameters, self.OUTPUT, context, fields,
-                                          WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
+        sink, dest = output_sink(self, parameters, self.OUTPUT, context, fields,
+                                 WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
         for k in range(imported.point_id.size):
             f = QgsFeature(fields)
             f.setAttributes([str(imported.point_id[k]), str(imported.image_id[k]), float(s[k]),

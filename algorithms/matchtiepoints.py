@@ -7,9 +7,13 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
                        QgsProcessingParameterFeatureSink, QgsProcessingParameterNumber)
 
 from ..core.matching.tiepoints import MatchSettings, match_block
+from . import inputs
 from .base import RpcBlockAlgorithm
 from .compat import NUMBER_DOUBLE, NUMBER_INTEGER, WKB_NOGEOMETRY, WKB_POINTZ
-from .layers import make_fields, point_feature, read_dem, wgs84
+from .corecall import progress_callback, run_core
+from .layers import make_fields, point_feature, wgs84
+from .outputs import output_sink
+from .params import dem_parameters, image_parameters
 
 MEASUREMENT_FIELDS = (("point_id", "str"), ("image_id", "str"), ("sample", "float"),
                       ("line", "float"), ("score", "float"))
@@ -53,8 +57,8 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
             "images, to see the coverage. Needs OpenCV (python3-opencv on Debian).")
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
-        self.add_image_parameters()
-        self.add_dem_parameters()
+        self.add_parameters(image_parameters())
+        self.add_parameters(dem_parameters())
         for key, label, default, kind, lo in (
                 (self.MAX_BIAS_PX, "Search radius around the RPC prediction (pixels)", 50.0,
                  NUMBER_DOUBLE, 1.0),
@@ -72,16 +76,15 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
         self.addOutput(QgsProcessingOutputNumber(self.N_MEASUREMENTS, self.tr("Measurements")))
 
     def process(self, parameters, context, feedback):
-        models = self.image_models(parameters, context, feedback)
-        dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),
-                       self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
+        models = inputs.images(self, parameters, context, feedback)
+        dem = inputs.dem(self, parameters, context)
         settings = MatchSettings(
             max_bias_px=self.parameterAsDouble(parameters, self.MAX_BIAS_PX, context),
             points_per_pair=self.parameterAsInt(parameters, self.POINTS_PER_PAIR, context),
             min_track=self.parameterAsInt(parameters, self.MIN_TRACK, context))
         sources = {i: m.source for i, m in models.items()}
-        imp, score, reports = self.run_core(match_block, models, sources, dem, settings,
-                                            progress=self.progress_callback(feedback, 0, 90))
+        imp, score, reports = run_core(match_block, models, sources, dem, settings,
+                                       progress=progress_callback(feedback, 0, 90))
         for r in reports:
             feedback.pushInfo(self.tr("{} - {}: {} cells, {} candidate matches, {} kept").format(
                 r.first, r.second, r.cells, r.candidates, r.kept))
@@ -91,8 +94,8 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
         feedback.pushInfo(self.tr("Tie points by number of images: {}").format(
             ", ".join(f"{n}: {int(c)}" for n, c in enumerate(hist) if c)))
         fields = make_fields(MEASUREMENT_FIELDS)
-        sink, dest = self.output_sink(parameters, self.OUTPUT_MEASUREMENTS, context, fields,
-                                          WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
+        sink, dest = output_sink(self, parameters, self.OUTPUT_MEASUREMENTS, context, fields,
+                                 WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
         for k in range(imp.point_id.size):
             f = QgsFeature(fields)
             f.setAttributes([str(imp.point_id[k]), str(imp.image_id[k]), float(imp.sample[k]),
@@ -103,11 +106,11 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
                self.N_POINTS: int(sum(hist))}
         if parameters.get(self.OUTPUT_TIE_POINTS) is not None:
             from ..core.geometry.raytrace import trace_points
-            est = self.run_core(trace_points, models, imp.point_id, imp.image_id, imp.sample,
-                                imp.line, dem)
+            est = run_core(trace_points, models, imp.point_id, imp.image_id, imp.sample,
+                           imp.line, dem)
             fields = make_fields(TRACK_FIELDS)
-            sink, tdest = self.output_sink(parameters, self.OUTPUT_TIE_POINTS, context,
-                                               fields, WKB_POINTZ, wgs84())
+            sink, tdest = output_sink(self, parameters, self.OUTPUT_TIE_POINTS, context,
+                                      fields, WKB_POINTZ, wgs84())
             n_img = dict(zip(*np.unique(imp.point_id, return_counts=True)))
             for k, pid in enumerate(est.point_id.tolist()):
                 sink.addFeature(point_feature(fields, est.lon[k], est.lat[k], est.h[k], [

@@ -1,6 +1,10 @@
 """rpcblock:planaradjustment, rpcblock:l1refinement, rpcblock:bundleadjustment and
 rpcblock:adaptiveadjustment: the estimators of rpcblock:geoposition as separate
-steps for the modeler."""
+steps for the modeler.
+
+Each is geoposition with one method: no METHOD parameter and that method's
+options alone (``adjustment_params.METHOD_OPTIONS``), in a group of its own
+("steps") so that Geo-position and the models lead the main group."""
 
 import numpy as np
 from qgis.core import (QgsCoordinateTransform, QgsProcessingException,
@@ -9,49 +13,19 @@ from qgis.core import (QgsCoordinateTransform, QgsProcessingException,
 from ..core.adjust.l1 import l1_refinement
 from ..core.adjust.start import initial_state
 from ..core.data.block import from_pixel_params
+from .adjustment_inputs import l1_settings, read_block, report_domain
+from .adjustment_outputs import write_outputs
+from .adjustment_params import ADAPTIVE, BUNDLE, PLANAR, PLANAR_L1
 from .compat import SOURCE_VECTOR_ANY, SOURCE_VECTOR_POINT
-from .geoposition import ADAPTIVE, BUNDLE, GeopositionAlgorithm
+from .corecall import progress_callback, run_core
+from .geoposition import GeopositionAlgorithm
 from .layers import wgs84
 
 
-class _FixedMethod(GeopositionAlgorithm):
-    """geoposition with the method fixed (no METHOD parameter), in a group of
-    its own so that Geo-position and the models lead the main group."""
-
-    GROUP_ID = "steps"
-    FIXED = 0
-
-    def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
-        super().initAlgorithm(config)
-        self.removeParameter(self.METHOD)
-        # Options of the other methods have no effect here: not shown.
-        for name in self.OTHER_METHODS_OPTIONS.get(self.FIXED, ()):
-            self.removeParameter(name)
-
-    #: Per fixed method, the advanced options that belong to the others.
-    OTHER_METHODS_OPTIONS = {
-        0: ("L1_BOUND_PLANE", "L1_BOUND_HEIGHT", "L1_BOUND_BIAS", "L1_POLISH", "MIN_ANGLE",
-            "ROBUST", "ESTIMATE_SIGMAS", "DEM_CORRECTION", "DEM_CLUSTER"),
-        1: ("MIN_ANGLE", "ROBUST", "ESTIMATE_SIGMAS", "DEM_CORRECTION", "DEM_CLUSTER"),
-        2: ("L1_BOUND_PLANE", "L1_BOUND_HEIGHT", "L1_BOUND_BIAS", "L1_POLISH", "ROBUST",
-            "ESTIMATE_SIGMAS", "DEM_CORRECTION", "DEM_CLUSTER"),
-        3: ("L1_BOUND_PLANE", "L1_BOUND_HEIGHT", "L1_BOUND_BIAS", "L1_POLISH", "MIN_ANGLE"),
-    }
-
-    def process(self, parameters, context, feedback):
-        parameters = dict(parameters)
-        parameters[self.METHOD] = self.FIXED
-        return super().process(parameters, context, feedback)
-
-    def parameterAsEnum(self, parameters, name, context):  # noqa: N802 (QGIS API)
-        if name == self.METHOD:
-            return self.FIXED
-        return super().parameterAsEnum(parameters, name, context)
-
-
-class PlanarAlgorithm(_FixedMethod):
+class PlanarAlgorithm(GeopositionAlgorithm):
     NAME = "planaradjustment"
-    FIXED = 0
+    GROUP_ID = "steps"
+    METHODS = (PLANAR,)
 
     def displayName(self):  # noqa: N802 (QGIS API)
         return self.tr("Planar block adjustment")
@@ -66,9 +40,10 @@ class PlanarAlgorithm(_FixedMethod):
             "start values of the L1 refinement in the graphical modeler.")
 
 
-class AdaptiveAlgorithm(_FixedMethod):
+class AdaptiveAlgorithm(GeopositionAlgorithm):
     NAME = "adaptiveadjustment"
-    FIXED = ADAPTIVE
+    GROUP_ID = "steps"
+    METHODS = (ADAPTIVE,)
 
     def displayName(self):  # noqa: N802 (QGIS API)
         return self.tr("Adaptive block adjustment (3D points, DEM heights as observations)")
@@ -88,9 +63,10 @@ class AdaptiveAlgorithm(_FixedMethod):
             "each height came from (height_source: rays, dem or survey).")
 
 
-class BundleAlgorithm(_FixedMethod):
+class BundleAlgorithm(GeopositionAlgorithm):
     NAME = "bundleadjustment"
-    FIXED = BUNDLE
+    GROUP_ID = "steps"
+    METHODS = (BUNDLE,)
 
     def displayName(self):  # noqa: N802 (QGIS API)
         return self.tr("3D bundle adjustment")
@@ -105,9 +81,10 @@ class BundleAlgorithm(_FixedMethod):
             "method) instead of returning unobservable heights.")
 
 
-class L1Algorithm(_FixedMethod):
+class L1Algorithm(GeopositionAlgorithm):
     NAME = "l1refinement"
-    FIXED = 1
+    GROUP_ID = "steps"
+    METHODS = (PLANAR_L1,)
     START_POINTS = "START_POINTS"
     START_IMAGES = "START_IMAGES"
 
@@ -140,34 +117,47 @@ class L1Algorithm(_FixedMethod):
         imgs = self.parameterAsSource(parameters, self.START_IMAGES, context)
         if pts is None and imgs is None:
             return super().process(parameters, context, feedback)
-        problem, dem = self.read_problem(parameters, context, feedback)
-        state, est = self.run_core(initial_state, problem, dem)
-        domain_warnings = self.report_domain(problem, est, feedback)
+        block = read_block(self, parameters, context, feedback)
+        problem = block.problem
+        state, est = run_core(initial_state, problem, block.dem)
+        domain_warnings = report_domain(problem, est)
         if pts is not None:
-            xform = QgsCoordinateTransform(pts.sourceCrs(), wgs84(), context.transformContext())
-            index = {p: k for k, p in enumerate(problem.point_ids.tolist())}
-            for f in pts.getFeatures():
-                k = index.get(str(f["point_id"]))
-                if k is None:
-                    continue
-                g = f.geometry().constGet()
-                p = xform.transform(g.x(), g.y())
-                state.lon[k], state.lat[k] = p.x(), p.y()
-                state.h[k] = g.z() if g.is3D() else float(f["h"])
+            _start_points(problem, state, pts, context)
         if imgs is not None:
-            names = imgs.fields().names()
-            need = ["image_id", "e0", "e1", "e2", "f0", "f1", "f2"]
-            if not set(need) <= set(names):
-                raise QgsProcessingException("START_IMAGES needs fields " + ", ".join(need))
-            params = np.zeros((problem.n_images, 6))
-            index = {i: j for j, i in enumerate(problem.image_ids)}
-            for f in imgs.getFeatures():
-                j = index.get(str(f["image_id"]))
-                if j is not None:
-                    params[j] = [float(f[n]) for n in need[1:]]
-            state.bias = from_pixel_params(problem, params)
-        l1 = self.l1_settings(parameters, context)
-        result = self.run_core(l1_refinement, problem, dem, state, l1,
-                               progress=self.progress_callback(feedback))
+            state.bias = from_pixel_params(problem, _start_image_parameters(problem, imgs))
+        result = run_core(l1_refinement, problem, block.dem, state,
+                          l1_settings(self, parameters, context),
+                          progress=progress_callback(feedback))
         result = result.with_warnings(first=domain_warnings)
-        return self.write_outputs(parameters, context, feedback, problem, result)
+        return write_outputs(self, parameters, context, feedback, block, result)
+
+
+def _start_points(problem, state, source, context):
+    """Put the points of ``state`` where the start points ``source`` (of a
+    planar adjustment) have them; points it lacks stay ray-traced."""
+    xform = QgsCoordinateTransform(source.sourceCrs(), wgs84(), context.transformContext())
+    index = {p: k for k, p in enumerate(problem.point_ids.tolist())}
+    for f in source.getFeatures():
+        k = index.get(str(f["point_id"]))
+        if k is None:
+            continue
+        g = f.geometry().constGet()
+        p = xform.transform(g.x(), g.y())
+        state.lon[k], state.lat[k] = p.x(), p.y()
+        state.h[k] = g.z() if g.is3D() else float(f["h"])
+
+
+def _start_image_parameters(problem, source):
+    """e0..f2 per image (pixels, pixels per pixel), shape (n_images, 6), of
+    the start image parameters ``source``; zero for the images it lacks."""
+    names = source.fields().names()
+    need = ["image_id", "e0", "e1", "e2", "f0", "f1", "f2"]
+    if not set(need) <= set(names):
+        raise QgsProcessingException("START_IMAGES needs fields " + ", ".join(need))
+    params = np.zeros((problem.n_images, 6))
+    index = {i: j for j, i in enumerate(problem.image_ids)}
+    for f in source.getFeatures():
+        j = index.get(str(f["image_id"]))
+        if j is not None:
+            params[j] = [float(f[n]) for n in need[1:]]
+    return params

@@ -11,9 +11,12 @@ from ..core.geometry.dem import VerticalReference
 from ..core.products.accuracy import utm_epsg
 from ..core.products.export import Staging
 from ..core.products.ortho import dem_cover, orthorectify
+from . import inputs
 from .base import RpcBlockAlgorithm
 from .compat import FILE_FOLDER, NUMBER_DOUBLE
+from .corecall import run_core
 from .layers import read_dem
+from .params import DEM, DEM_VERTICAL, dem_parameters, image_parameters
 
 RESAMPLING = ["near", "bilinear", "cubic"]
 
@@ -44,8 +47,8 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
             "image) at the given resolution.")
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
-        self.add_image_parameters()
-        self.add_dem_parameters()
+        self.add_parameters(image_parameters())
+        self.add_parameters(dem_parameters())
         self.addParameter(QgsProcessingParameterNumber(
             self.RESOLUTION, self.tr("Resolution (target CRS units, metres for UTM)"),
             type=NUMBER_DOUBLE, defaultValue=5.0, minValue=1e-9))
@@ -64,7 +67,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
         self.addOutput(QgsProcessingOutputNumber(self.N_IMAGES, self.tr("Orthoimages written")))
 
     def process(self, parameters, context, feedback):
-        models = self.image_models(parameters, context, feedback)
+        models = inputs.images(self, parameters, context, feedback)
         rpc_folder = self.parameterAsFile(parameters, self.RPC_FOLDER, context)
         if rpc_folder:
             from ..core.geometry.rpcformats import read_rpc
@@ -73,9 +76,9 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
                 if not os.path.exists(path):
                     raise QgsProcessingException(
                         f"The refined RPC folder has no {image_id}.vrt for image '{image_id}'.")
-                models[image_id] = self.run_core(read_rpc, path, image_id)
-        dem = self.parameterAsRasterLayer(parameters, self.DEM, context)
-        vertical = VerticalReference(self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
+                models[image_id] = run_core(read_rpc, path, image_id)
+        dem = self.parameterAsRasterLayer(parameters, DEM, context)
+        vertical = VerticalReference(self.parameterAsEnum(parameters, DEM_VERTICAL, context))
         crs = self.parameterAsCrs(parameters, self.TARGET_CRS, context)
         if crs.isValid() and crs.authid().upper().startswith("EPSG:"):
             target = int(crs.authid().split(":")[1])
@@ -87,7 +90,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
         # Every image is checked against the DEM before anything is written.
         core_dem = read_dem(dem, int(vertical.value))
         for image_id, m in sorted(models.items()):
-            cover = self.run_core(dem_cover, m, core_dem)
+            cover = run_core(dem_cover, m, core_dem)
             if cover == 0.0:
                 raise QgsProcessingException(self.tr(
                     "The DEM {} does not cover image '{}': no height under its footprint. Give a "
@@ -106,8 +109,8 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
                 if feedback.isCanceled():
                     raise QgsProcessingException(self.tr("Cancelled; no orthoimage written."))
                 name = image_id + "_ortho.tif"
-                self.run_core(orthorectify, m.source, dem.source(), staging.path(name),
-                              res, target, vertical, resampling=resampling)
+                run_core(orthorectify, m.source, dem.source(), staging.path(name),
+                         res, target, vertical, resampling=resampling)
                 done.append(name)
                 feedback.setProgress(100.0 * (k + 1) / len(models))
             written = staging.commit(done)

@@ -4,9 +4,13 @@ from qgis.core import (QgsFeatureSink, QgsProcessingOutputNumber, QgsProcessingP
                        QgsProcessingParameterNumber)
 
 from ..core.geometry.raytrace import RayTraceSettings, TraceStatus, trace_points
-from .base import PIXEL_HELP, RpcBlockAlgorithm
+from . import inputs
+from .base import RpcBlockAlgorithm
 from .compat import FLAG_ADVANCED, NUMBER_DOUBLE, WKB_POINTZ
-from .layers import make_fields, point_feature, read_dem, wgs84
+from .corecall import progress_callback, run_core
+from .layers import make_fields, point_feature, wgs84
+from .outputs import output_sink
+from .params import PIXEL_HELP, dem_parameters, image_parameters, measurement_parameters
 
 FIELDS = (("point_id", "str"), ("lon", "float"), ("lat", "float"), ("h", "float"),
           ("n_images", "int"), ("spread_m", "float"))
@@ -39,9 +43,9 @@ class RayTraceAlgorithm(RpcBlockAlgorithm):
             + PIXEL_HELP)
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
-        self.add_image_parameters()
-        self.add_measurement_parameters()
-        self.add_dem_parameters()
+        self.add_parameters(image_parameters())
+        self.add_parameters(measurement_parameters())
+        self.add_parameters(dem_parameters())
         tol = QgsProcessingParameterNumber(
             self.HEIGHT_TOLERANCE, self.tr("Height convergence threshold (metres)"),
             type=NUMBER_DOUBLE, defaultValue=0.01, minValue=1e-6)
@@ -54,17 +58,16 @@ class RayTraceAlgorithm(RpcBlockAlgorithm):
             self.N_FAILED, self.tr("Measurements whose ray missed the DEM")))
 
     def process(self, parameters, context, feedback):
-        models = self.image_models(parameters, context, feedback)
-        meas = self.read_measurements(parameters, context, feedback)
-        dem = read_dem(self.parameterAsRasterLayer(parameters, self.DEM, context),
-                       self.parameterAsEnum(parameters, self.DEM_VERTICAL, context))
+        models = inputs.images(self, parameters, context, feedback)
+        meas = inputs.measurements(self, parameters, context, feedback)
+        dem = inputs.dem(self, parameters, context)
         settings = RayTraceSettings(
             height_tolerance=self.parameterAsDouble(parameters, self.HEIGHT_TOLERANCE, context))
         feedback.pushInfo(self.tr("{} measurements of {} points in {} images").format(
             len(meas), len(set(meas.point_id.tolist())), len(models)))
-        est = self.run_core(trace_points, models, meas.point_id, meas.image_id, meas.sample,
-                            meas.line, dem, settings,
-                            progress=self.progress_callback(feedback, 0, 90))
+        est = run_core(trace_points, models, meas.point_id, meas.image_id, meas.sample,
+                       meas.line, dem, settings,
+                       progress=progress_callback(feedback, 0, 90))
         per = est.per_measurement
         failed = per.status != TraceStatus.OK
         for k in failed.nonzero()[0]:
@@ -76,8 +79,8 @@ class RayTraceAlgorithm(RpcBlockAlgorithm):
                 "Point '{}' in image '{}' lies far outside the RPC's domain (extrapolated)").format(
                     meas.point_id[k], meas.image_id[k]))
         fields = make_fields(FIELDS)
-        sink, dest = self.output_sink(parameters, self.OUTPUT, context, fields, WKB_POINTZ,
-                                          wgs84())
+        sink, dest = output_sink(self, parameters, self.OUTPUT, context, fields, WKB_POINTZ,
+                                 wgs84())
         written = 0
         for k, pid in enumerate(est.point_id):
             if est.n_images[k] == 0:

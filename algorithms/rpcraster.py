@@ -13,6 +13,7 @@ from ..core.geometry.rpc import image_id_from_path
 from ..core.geometry.rpcformats import read_rpc, write_rpc_vrt
 from .base import RpcBlockAlgorithm
 from .compat import NUMBER_INTEGER, SOURCE_FILE
+from .corecall import run_core
 
 
 class RpcRasterAlgorithm(RpcBlockAlgorithm):
@@ -75,7 +76,7 @@ class RpcRasterAlgorithm(RpcBlockAlgorithm):
                 ", ".join(ids)))
         folder = self.parameterAsString(parameters, self.OUTPUT_FOLDER, context)
         # Everything is read before anything is written.
-        models = [self.run_core(read_rpc, f, i) for f, i in zip(files, ids)]
+        models = [run_core(read_rpc, f, i) for f, i in zip(files, ids)]
         width = self.parameterAsInt(parameters, self.WIDTH, context)
         height = self.parameterAsInt(parameters, self.HEIGHT, context)
         for f, m in zip(files, models):
@@ -90,7 +91,7 @@ class RpcRasterAlgorithm(RpcBlockAlgorithm):
             path = os.path.join(folder, image_id + ".vrt")
             md = m.to_metadata()
             pixels = None if m.source.lower().endswith((".geom", ".xml")) else m.source
-            self.run_core(write_rpc_vrt, path, md, m.width or width, m.height or height, pixels)
+            run_core(write_rpc_vrt, path, md, m.width or width, m.height or height, pixels)
             crop = m.extra.get("CROP_OFFSET")
             feedback.pushInfo(self.tr("{}: {} x {} pixels{}{} -> {}").format(
                 image_id, m.width, m.height, ", pixels of " + f if pixels else ", no pixels",

@@ -14,6 +14,7 @@ from ..core.simulate.block import PRESETS, generate, subset
 from ..core.simulate.output import write_block
 from .base import RpcBlockAlgorithm
 from .compat import FLAG_ADVANCED, NUMBER_INTEGER
+from .corecall import progress_callback, run_core
 
 PRESET_NAMES = ["TH-1-like", "ZY-3-like"]
 DEM_NAMES = ["fine", "srtm_like", "aster_like"]
@@ -65,7 +66,7 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
             self.PRESET, self.tr("Preset"), options=PRESET_NAMES, defaultValue=0))
         self.addParameter(QgsProcessingParameterEnum(
             self.CAMERAS, self.tr("Cameras"), options=[self.tr("Forward"), self.tr("Nadir"),
-                                                      self.tr("Backward")],
+                                                       self.tr("Backward")],
             allowMultiple=True, defaultValue=[0, 1, 2]))
         dems = QgsProcessingParameterEnum(
             self.DEMS, self.tr("Reference DEMs to write"), options=DEM_LABELS, allowMultiple=True,
@@ -122,12 +123,12 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
         wanted = [DEM_NAMES[i] for i in self.parameterAsEnums(parameters, self.DEMS, context)]
         spec = replace(spec, dems=tuple(d for d in spec.dems if d.name in wanted))
         feedback.pushInfo(self.tr("Simulating the {} block").format(preset))
-        block = self.run_core(generate, spec, with_dems=bool(wanted),
-                              progress=self.progress_callback(feedback, 0, 80))
+        block = run_core(generate, spec, with_dems=bool(wanted),
+                         progress=progress_callback(feedback, 0, 80))
         if set(cams) != {c.name for c in spec.cameras}:
             block = subset(block, cameras=cams)
-        paths = self.run_core(write_block, block, folder,
-                              self.parameterAsBool(parameters, self.RENDER, context))
+        paths = run_core(write_block, block, folder,
+                         self.parameterAsBool(parameters, self.RENDER, context))
         for im in block.images:
             feedback.pushInfo(self.tr("{}: RPC fit error {:.2e} px (max)").format(
                 im.image_id, im.fit_max_error))

@@ -30,7 +30,4 @@ def collect_garbage():
     the process when pytest collected them after QGIS had exited."""
     yield
     import gc
-
-    from rpcblock.algorithms.adjustment import AdjustmentAlgorithm
-    AdjustmentAlgorithm._styler = None     # the last run's layer styler
     gc.collect()

@@ -545,19 +545,22 @@ def test_the_dialog_hears_of_an_html_report_only_after_a_run_that_wrote_one(prov
     hasHtmlOutputs() is true, also after a failed run. The report stays
     declared as an HTML output (the results viewer lists it), but
     hasHtmlOutputs() is true only after a run that wrote it: false after a
-    run without the report and after a failed one."""
+    run without the report and after a failed one. A dialog holds its own
+    algorithm and runs copies of it (as processing.run does with one), so
+    the answer is that object's: another geoposition has run nothing."""
     import processing
     from qgis.core import QgsApplication, QgsProcessingException, QgsProcessingOutputHtml
-    alg = QgsApplication.processingRegistry().algorithmById("rpcblock:geoposition")
+    registry = QgsApplication.processingRegistry()
+    alg = registry.createAlgorithmById("rpcblock:geoposition")
     assert any(isinstance(o, QgsProcessingOutputHtml) for o in alg.outputDefinitions())
     for sub in "abc":
         (tmp_path / sub).mkdir()
-    processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "a"))
+    processing.run(alg, _params(nadir_block, tmp_path / "a"))
     assert not alg.hasHtmlOutputs()
     report = str(tmp_path / "b" / "report.html")
-    processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path / "b",
-                                                   OUTPUT_REPORT=report))
+    processing.run(alg, _params(nadir_block, tmp_path / "b", OUTPUT_REPORT=report))
     assert os.path.exists(report) and alg.hasHtmlOutputs()
+    assert not registry.createAlgorithmById("rpcblock:geoposition").hasHtmlOutputs()
     # A run that fails inside the algorithm (no measurement names an image
     # of the block), as a dialog run fails.
     with open(nadir_block["measurements"]) as f:
@@ -571,7 +574,7 @@ def test_the_dialog_hears_of_an_html_report_only_after_a_run_that_wrote_one(prov
     bad = _params(nadir_block, tmp_path / "c", OUTPUT_REPORT=str(tmp_path / "c" / "r.html"),
                   MEASUREMENTS=str(moved))
     with pytest.raises(QgsProcessingException, match="IMG_NOT_IN_BLOCK|image"):
-        processing.run("rpcblock:geoposition", bad)
+        processing.run(alg, bad)
     assert not alg.hasHtmlOutputs()
 
 
@@ -592,6 +595,8 @@ def test_the_loaded_points_style_scales_arrows_only_with_check_points(provider, 
     context = QgsProcessingContext()
     res = processing.run("rpcblock:geoposition", params, context=context)
     assert (res["N_CHECK"] > 0) == with_checks
+    import gc
+    gc.collect()     # the algorithm that ran is gone; the context keeps the styler
     details = context.layerToLoadOnCompletionDetails(res["OUTPUT_POINTS"])
     assert details.name == "Adjusted points"
     layer = QgsVectorLayer(res["OUTPUT_POINTS"])

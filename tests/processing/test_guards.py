@@ -324,7 +324,7 @@ def test_a_failed_run_leaves_no_layer_to_load(provider, block, tmp_path, monkeyp
     dialog shows the error alone and not "the following layers were not
     correctly generated" below it."""
     import processing
-    import rpcblock.algorithms.adjustment as adjustment
+    import rpcblock.algorithms.adjustment_outputs as adjustment_outputs
     from qgis.core import (QgsProcessingContext, QgsProcessingException,
                            QgsProcessingOutputLayerDefinition, QgsProject)
 
@@ -344,13 +344,13 @@ def test_a_failed_run_leaves_no_layer_to_load(provider, block, tmp_path, monkeyp
         params["MEASUREMENTS"] = _write_csv(tmp_path.parent / f"{tmp_path.name}_m.csv", [rows[0]] + [
             [("NOT_AN_IMAGE" if k == col else v) for k, v in enumerate(r)] for r in rows[1:]])
     else:
-        real = adjustment.AdjustmentAlgorithm.table_sink
+        real = adjustment_outputs.table_sink
 
-        def failing(self, parameters, key, context, spec):
-            if key == self.OUTPUT_RESIDUALS:
+        def failing(alg, parameters, key, context, spec):
+            if key == "OUTPUT_RESIDUALS":
                 raise OSError("simulated: no space left on device")
-            return real(self, parameters, key, context, spec)
-        monkeypatch.setattr(adjustment.AdjustmentAlgorithm, "table_sink", failing)
+            return real(alg, parameters, key, context, spec)
+        monkeypatch.setattr(adjustment_outputs, "table_sink", failing)
     bad = QgsProcessingContext()
     # The dialog checks the parameters in the run's context first.
     alg = provider.algorithm("geoposition").create()

@@ -206,13 +206,14 @@ def test_single_method_algorithms_show_only_their_own_options(provider):
 def test_the_dem_cluster_distance_reaches_the_adaptive_method(provider):
     """DEM_CLUSTER (metres) defaults to the core's distance and is passed on."""
     from qgis.core import QgsProcessingContext
+    from rpcblock.algorithms.adjustment_inputs import adaptive_settings
     from rpcblock.core.adjust.adaptive import AdaptiveSettings
     alg = [a for a in provider.algorithms() if a.name() == "adaptiveadjustment"][0]
     ctx = QgsProcessingContext()
     default = alg.parameterDefinition("DEM_CLUSTER").defaultValue()
     assert default == AdaptiveSettings().dem_cluster == 2000.0
-    assert alg.adaptive_settings({"DEM_CLUSTER": 750.0}, ctx).dem_cluster == 750.0
-    assert alg.adaptive_settings({}, ctx).dem_cluster == 2000.0
+    assert adaptive_settings(alg, {"DEM_CLUSTER": 750.0}, ctx).dem_cluster == 750.0
+    assert adaptive_settings(alg, {}, ctx).dem_cluster == 2000.0
 
 
 def test_needed_columns_are_mandatory_and_may_be_left_out_for_their_default(provider):
@@ -279,6 +280,7 @@ def test_the_images_are_not_optional_yet_may_come_from_a_list(provider):
     import pytest
     from qgis.core import QgsProcessingContext, QgsProcessingException
     from rpcblock.algorithms.compat import FLAG_OPTIONAL
+    from rpcblock.algorithms.inputs import image_sources
     context = QgsProcessingContext()
     for alg in provider.algorithms():
         d = alg.parameterDefinition("IMAGES")
@@ -289,7 +291,7 @@ def test_the_images_are_not_optional_yet_may_come_from_a_list(provider):
             assert candidate.checkValueIsAcceptable(None, context), alg.id()
             assert candidate.checkValueIsAcceptable([], context), alg.id()
         with pytest.raises(QgsProcessingException, match="No image given.*'Images with RPCs'"):
-            alg.image_sources({}, context)
+            image_sources(alg, {}, context)
 
 
 def test_geoposition_groups_its_advanced_parameters_by_method(provider):

@@ -1,0 +1,291 @@
+"""The inputs of the block adjustment, read from its parameters
+(``adjustment_params``): the surveyed points, the block through the intake
+policy (a :class:`Block`), the sigmas and each method's settings."""
+
+from dataclasses import dataclass
+
+import numpy as np
+from qgis.core import QgsCoordinateTransform, QgsCsException, QgsProcessingException
+
+from ..core.adjust.adaptive import AdaptiveSettings
+from ..core.adjust.bundle import BundleSettings
+from ..core.adjust.l1 import L1Settings
+from ..core.adjust.planar import PlanarSettings
+from ..core.data.block import BiasModel, Problem, Sigmas, build_problem, supported_bias_model
+from ..core.data.intake import Intake, admit
+from ..core.geometry.dem import Dem
+from . import inputs
+from .adjustment_params import (BIAS_MODEL, CHECK_HEIGHT_FIELD, CHECK_ID_FIELD, CHECKPOINTS,
+                                DEM_CLUSTER, DEM_CORRECTION, DEM_SIGMA, ESTIMATE_SIGMAS,
+                                GCP_HEIGHT_FIELD, GCP_ID_FIELD, GCPS, L1_BOUND_BIAS,
+                                L1_BOUND_HEIGHT, L1_BOUND_PLANE, L1_POLISH, MAX_ITERATIONS,
+                                MIN_ANGLE, PRECISION, ROBUST, SIGMA_BIAS, SIGMA_BIAS_LINEAR,
+                                SIGMA_GCP_HEIGHT, SIGMA_GCP_IMAGE, SIGMA_GCP_PLANE, SIGMA_TP,
+                                STRICT, TOL_HEIGHT, TOL_PLANE)
+from .corecall import Stages, run_core
+from .i18n import tr
+from .layers import find_field, id_text, wgs84
+
+#: The choices of BIAS_MODEL, ROBUST and DEM_CORRECTION, in their order.
+BIAS_MODELS = [BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE]
+ROBUST_STAGES = ["huber", "l1", "none"]
+DEM_CORRECTIONS = ["gcps", "joint", "none"]
+
+#: GCP heights that differ from the DEM by more than this many DEM sigmas
+#: (and GCP_DEM_MIN metres) in the median point to units or the datum.
+GCP_DEM_SIGMAS = 5.0
+GCP_DEM_MIN = 10.0
+
+
+@dataclass(frozen=True)
+class Block:
+    """What an adjustment run reads: the problem, the DEM (heights above
+    the WGS84 ellipsoid), what the intake did with every row and point
+    given, and the warnings about the inputs, which the result reports
+    again (``warnings``)."""
+
+    problem: Problem
+    dem: Dem
+    intake: Intake
+    warnings: tuple
+
+
+def read_block(alg, parameters, context, feedback, stages=None):
+    """The :class:`Block` of the common inputs, through the intake policy;
+    the warnings go to ``feedback`` as they are found, the reading times to
+    ``stages`` (a corecall.Stages)."""
+    stages = stages if stages is not None else Stages()
+    with stages("reading the images"):
+        models = inputs.images(alg, parameters, context, feedback)
+    with stages("reading the measurements"):
+        meas = inputs.measurements(alg, parameters, context, feedback, allow_duplicates=True)
+    with stages("reading the GCPs and check points"):
+        control = read_surveyed(alg, parameters, GCPS, GCP_ID_FIELD, GCP_HEIGHT_FIELD, context,
+                                feedback)
+        check = read_surveyed(alg, parameters, CHECKPOINTS, CHECK_ID_FIELD, CHECK_HEIGHT_FIELD,
+                              context, feedback)
+    strict = alg.parameterAsBool(parameters, STRICT, context)
+    with stages("intake"):
+        intake = run_core(admit, models, meas, control, check, strict)
+    for message in intake.warnings():
+        feedback.pushWarning(message)
+    with stages("reading the DEM"):
+        dem = inputs.dem(alg, parameters, context)
+    model, warnings = _model_and_warnings(alg, parameters, context, feedback, dem, intake.control)
+    for m in warnings:
+        feedback.pushWarning(m)
+    with stages("building the problem"):
+        problem = run_core(build_problem, intake.models, intake.meas, intake.control,
+                           intake.check, model, sigmas(alg, parameters, context),
+                           allow_outside=True)
+    feedback.pushInfo(tr(
+        "{} images, {} points ({} GCPs, {} check points), {} measurements").format(
+            problem.n_images, problem.n_points, len(intake.control), len(intake.check),
+            problem.n_obs))
+    return Block(problem, dem, intake, tuple(warnings))
+
+
+def _model_and_warnings(alg, parameters, context, feedback, dem, control):
+    """The bias model the GCPs support, and the warnings about the model
+    and the DEM (the DEM's vertical note is information when the DEM states
+    its datum)."""
+    model = BIAS_MODELS[alg.parameterAsEnum(parameters, BIAS_MODEL, context)]
+    model, message = supported_bias_model(model, len(control))
+    warnings = [message] if message else []
+    if dem.vertical_note.startswith("DEM heights: the DEM has no vertical CRS"):
+        warnings.append(dem.vertical_note)
+    elif dem.vertical_note:
+        feedback.pushInfo(dem.vertical_note)
+    warnings += list(dem.notes)
+    warnings += gcp_dem_warnings(control, dem,
+                                 alg.parameterAsDouble(parameters, DEM_SIGMA, context))
+    if dem.filled_cells:
+        warnings.append(
+            f"The DEM has holes: {dem.filled_cells} nodata cells enclosed by valid heights "
+            "were interpolated (GDAL's fill from their rim); nodata at its edges is missing "
+            "cover and stays so.")
+    return model, warnings
+
+
+def read_surveyed(alg, parameters, layer_key, id_key, h_key, context, feedback=None):
+    """point_id -> (lon, lat, h) of a GCP or check point layer (EPSG:4326,
+    metres above the ellipsoid)."""
+    source = alg.parameterAsSource(parameters, layer_key, context)
+    if source is None:
+        return {}
+    id_field, h_field = _surveyed_columns(alg, parameters, source.fields().names(), layer_key,
+                                          id_key, h_key, context, feedback)
+    crs = source.sourceCrs()
+    if not crs.isValid():
+        raise QgsProcessingException(f"The {layer_key} layer has no valid CRS.")
+    xform = QgsCoordinateTransform(crs, wgs84(), context.transformContext())
+    out = {}
+    twice = []
+    for f in source.getFeatures():
+        pid, xyz = _surveyed_point(f, id_field, h_field, xform, layer_key)
+        if pid in out:
+            if np.allclose(out[pid], xyz, rtol=0.0, atol=1e-9):
+                twice.append(pid)
+                continue
+            raise QgsProcessingException(f"{layer_key}: point id '{pid}' appears twice with "
+                                         "different coordinates.")
+        out[pid] = xyz
+    if twice and feedback is not None:
+        feedback.pushWarning(f"{layer_key}: {len(twice)} point(s) given twice with the same "
+                             f"coordinates ({', '.join(twice[:5])}); each is used once.")
+    return out
+
+
+def _surveyed_columns(alg, parameters, names, layer_key, id_key, h_key, context, feedback):
+    """(id field, height field or "" for the geometry's Z) of a surveyed
+    point layer with the fields ``names``."""
+    id_field = alg.parameterAsString(parameters, id_key, context) or "point_id"
+    h_field = alg.parameterAsString(parameters, h_key, context)
+    id_field = find_field(names, id_field, "point id", layer_key, feedback)
+    if h_field:
+        if parameters.get(h_key) in (None, "") and \
+                h_field.lower() not in [n.lower() for n in names]:
+            h_field = ""     # default name absent: use the geometry's Z
+        else:
+            h_field = find_field(names, h_field, "height", layer_key, feedback)
+    return id_field, h_field
+
+
+def _surveyed_point(f, id_field, h_field, xform, layer_key):
+    """(point_id, (lon, lat, h)) of the feature ``f`` of a surveyed layer."""
+    pid = id_text(f[id_field])
+    if pid in ("", "NULL", "None"):
+        raise QgsProcessingException(f"{layer_key}: feature {f.id()} has an empty point id.")
+    g = f.geometry()
+    if g is None or g.isEmpty():
+        raise QgsProcessingException(f"{layer_key}: point '{pid}' has no geometry.")
+    pt = g.constGet()
+    try:
+        p = xform.transform(pt.x(), pt.y())
+    except QgsCsException as exc:
+        raise QgsProcessingException(f"{layer_key}: point '{pid}' cannot be transformed "
+                                     f"to EPSG:4326: {exc}") from None
+    if h_field:
+        hv = f[h_field]
+        try:
+            h = float(hv)
+        except (TypeError, ValueError):
+            raise QgsProcessingException(f"{layer_key}: point '{pid}' has height "
+                                         f"{hv!r}, not a number.") from None
+    else:
+        h = pt.z() if pt.is3D() else float("nan")
+    if not np.isfinite(h):
+        raise QgsProcessingException(
+            f"{layer_key}: point '{pid}' has no height (field '{h_field}' empty and no "
+            "Z in the geometry).")
+    return pid, (p.x(), p.y(), h)
+
+
+def gcp_dem_warnings(control, dem, sigma_dem):
+    """A loud warning when the GCP heights and the DEM (both metres above the
+    ellipsoid) disagree far beyond DEM_SIGMA, naming the likely cause."""
+    if not control:
+        return []
+    xyz = np.array(list(control.values()), dtype=float)
+    hd = dem.sample(xyz[:, 0], xyz[:, 1])
+    ok = np.isfinite(hd)
+    if ok.sum() < 1:
+        return []
+    d = xyz[ok, 2] - hd[ok]
+    med = float(np.median(d))
+    if abs(med) <= max(GCP_DEM_SIGMAS * sigma_dem, GCP_DEM_MIN):
+        return []
+    hg, hdem = xyz[ok, 2], hd[ok]
+    feet = 1.0 / 0.3048
+    spread = float(np.median(np.abs(d - med))) + 1e-9
+
+    def fits(a, b_):
+        # Heights a and b_ agree (median absolute difference) much better
+        # than GCPs and DEM do as given.
+        return float(np.median(np.abs(a - b_))) < 0.5 * spread
+    if hg.size >= 3 and fits(hg / feet, hdem):
+        cause = "the GCP heights look like feet (3.28 times the DEM's)"
+    elif hg.size >= 3 and fits(hg, hdem / feet):
+        cause = "the DEM looks like feet (3.28 times the GCP heights)"
+    elif abs(med) < 120.0:
+        cause = ("a vertical datum mix-up: a geoid DEM read as ellipsoidal (choose DEM_VERTICAL) "
+                 "or GCP heights above a geoid (they must be above the WGS84 ellipsoid)")
+    else:
+        cause = "the units or the height field of the GCPs, or the DEM itself"
+    return [f"The GCP heights differ from the DEM by a median {med:+.1f} m over {int(ok.sum())} "
+            f"GCPs, far beyond DEM_SIGMA ({sigma_dem:g} m). Likely cause: {cause}."]
+
+
+def report_domain(problem, estimate):
+    """Warnings (returned; shown and reported with the result's) about
+    measurements whose ray meets the DEM far outside the RPC's normalised
+    domain (the model extrapolates there)."""
+    per = estimate.per_measurement
+    messages = list(estimate.notes)
+    for i in np.nonzero(per.outside_domain)[0][:20]:
+        messages.append(tr(
+            "Point '{}' in image '{}' lies far outside the RPC's domain (extrapolated "
+            "model).").format(problem.point_ids[problem.obs_point[i]],
+                              problem.image_ids[problem.obs_image[i]]))
+    return messages
+
+
+def sigmas(alg, parameters, context):
+    """The a-priori sigmas (pixels, metres) of the model parameters."""
+    d = alg.parameterAsDouble
+    return Sigmas(image_tp=d(parameters, SIGMA_TP, context),
+                  image_gcp=d(parameters, SIGMA_GCP_IMAGE, context),
+                  gcp_plane=d(parameters, SIGMA_GCP_PLANE, context),
+                  gcp_height=d(parameters, SIGMA_GCP_HEIGHT, context),
+                  bias=d(parameters, SIGMA_BIAS, context),
+                  bias_linear=d(parameters, SIGMA_BIAS_LINEAR, context),
+                  dem=d(parameters, DEM_SIGMA, context))
+
+
+def planar_settings(alg, parameters, context, precision=True):
+    """Settings of the planar adjustment; ``precision`` False leaves out
+    its a-posteriori precision whatever PRECISION says (a later stage
+    computes its own)."""
+    return PlanarSettings(
+        max_iterations=alg.parameterAsInt(parameters, MAX_ITERATIONS, context),
+        tol_plane=alg.parameterAsDouble(parameters, TOL_PLANE, context),
+        tol_height=alg.parameterAsDouble(parameters, TOL_HEIGHT, context),
+        precision=precision and alg.parameterAsBool(parameters, PRECISION, context))
+
+
+def bundle_settings(alg, parameters, context):
+    """Settings of the 3D bundle adjustment."""
+    return BundleSettings(
+        max_iterations=alg.parameterAsInt(parameters, MAX_ITERATIONS, context),
+        tol_point=alg.parameterAsDouble(parameters, TOL_PLANE, context),
+        min_angle=alg.parameterAsDouble(parameters, MIN_ANGLE, context),
+        precision=alg.parameterAsBool(parameters, PRECISION, context))
+
+
+def l1_settings(alg, parameters, context):
+    """Settings of the L1 refinement."""
+    d = alg.parameterAsDouble
+    return L1Settings(
+        max_iterations=alg.parameterAsInt(parameters, MAX_ITERATIONS, context),
+        bound_plane=d(parameters, L1_BOUND_PLANE, context),
+        bound_height=d(parameters, L1_BOUND_HEIGHT, context),
+        bound_bias=d(parameters, L1_BOUND_BIAS, context),
+        tol_plane=d(parameters, TOL_PLANE, context),
+        tol_height=d(parameters, TOL_HEIGHT, context),
+        polish=alg.parameterAsBool(parameters, L1_POLISH, context),
+        precision=alg.parameterAsBool(parameters, PRECISION, context))
+
+
+def adaptive_settings(alg, parameters, context):
+    """Settings of the adaptive adjustment."""
+    d = alg.parameterAsDouble
+    return AdaptiveSettings(
+        max_iterations=alg.parameterAsInt(parameters, MAX_ITERATIONS, context),
+        tol_plane=d(parameters, TOL_PLANE, context),
+        tol_height=d(parameters, TOL_HEIGHT, context),
+        precision=alg.parameterAsBool(parameters, PRECISION, context),
+        robust=ROBUST_STAGES[alg.parameterAsEnum(parameters, ROBUST, context)],
+        estimate_sigmas=alg.parameterAsBool(parameters, ESTIMATE_SIGMAS, context),
+        dem_correction=DEM_CORRECTIONS[alg.parameterAsEnum(parameters, DEM_CORRECTION,
+                                                           context)],
+        dem_cluster=d(parameters, DEM_CLUSTER, context))
