@@ -16,10 +16,9 @@ from .adjustment_params import (FORCE_OUTPUT, OUTPUT_IMAGES, OUTPUT_POINTS, OUTP
                                 OUTPUT_RESIDUALS, OUTPUT_RPC_FOLDER)
 from .compat import WKB_POINTZ
 from .corecall import run_core, stop_if_cancelled
-from .exportrpc import write_refined
 from .i18n import tr
 from .layers import BatchWriter, make_fields, point_feature, wgs84
-from .outputs import output_sink, set_post_processor, table_sink
+from .outputs import output_sink, set_post_processor, table_sink, write_refined
 from .params import DEM
 
 ROLE_NAMES = {Role.CONTROL: "control", Role.CHECK: "check", Role.TIE: "tie"}

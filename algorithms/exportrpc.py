@@ -8,13 +8,11 @@ from qgis.core import (QgsProcessingException, QgsProcessingOutputNumber,
                        QgsProcessingParameterBoolean, QgsProcessingParameterFeatureSource,
                        QgsProcessingParameterFolderDestination)
 
-from ..core.products.export import export_refined
 from . import inputs
 from .base import RpcBlockAlgorithm
 from .compat import SOURCE_VECTOR_ANY
-from .corecall import progress_callback, run_core
-from .i18n import tr
 from .layers import id_text
+from .outputs import write_refined
 from .params import advanced, image_parameters
 
 PARAM_FIELDS = ("e0", "e1", "e2", "f0", "f1", "f2")
@@ -46,19 +44,6 @@ def check_parameters(image_id, values, rpc):
                 f"Image '{image_id}': {name} = {v:g} is beyond any RPC bias (limit {limit:g} "
                 f"{'pixels at the image centre' if name in ('e0', 'f0') else 'pixels per pixel'}"
                 "); check the table.")
-
-
-def write_refined(models, params, folder, feedback):
-    """Export and report; returns (number written, worst fit error in pixels)."""
-    sources = {i: m.source for i, m in models.items()}
-    out = run_core(export_refined, models, params, folder, sources,
-                   progress=progress_callback(feedback))
-    worst = 0.0
-    for image_id, (ref, vrt, _) in sorted(out.items()):
-        worst = max(worst, ref.max_error)
-        feedback.pushInfo(tr("{}: refined RPC by {} (fit error {:.2e} px max) -> {}").format(
-            image_id, ref.method, ref.max_error, vrt))
-    return len(out), worst
 
 
 class ExportRpcAlgorithm(RpcBlockAlgorithm):

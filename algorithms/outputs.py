@@ -1,6 +1,7 @@
-"""The outputs of a run: where they go, their sinks, the post-processors
-of the layers QGIS loads afterwards, and the run's transaction, after which
-a failed run leaves no file and no layer to load."""
+"""The outputs of a run: where they go, their sinks, the refined RPCs'
+folder, the post-processors of the layers QGIS loads afterwards, and the
+run's transaction, after which a failed run leaves no file and no layer to
+load."""
 
 import contextlib
 import os
@@ -8,7 +9,10 @@ import re
 
 from qgis.core import QgsCoordinateReferenceSystem, QgsProcessingContext
 
+from ..core.products.export import export_refined
 from .compat import WKB_NOGEOMETRY
+from .corecall import progress_callback, run_core
+from .i18n import tr
 from .layers import make_fields
 
 
@@ -71,6 +75,23 @@ def table_sink(alg, parameters, key, context, spec):
     sink, dest = output_sink(alg, parameters, key, context, fields, WKB_NOGEOMETRY,
                              QgsCoordinateReferenceSystem())
     return fields, sink, dest
+
+
+def write_refined(models, params, folder, feedback):
+    """The refined RPCs of the images ``models`` (image id -> RpcModel) with
+    the bias corrections ``params`` (image id -> e0..f2, pixels and pixels
+    per pixel) folded in, as <image id>.vrt and _RPC.TXT files in
+    ``folder``, each reported in the log; returns (number written, worst
+    fit error in pixels)."""
+    sources = {i: m.source for i, m in models.items()}
+    out = run_core(export_refined, models, params, folder, sources,
+                   progress=progress_callback(feedback))
+    worst = 0.0
+    for image_id, (ref, vrt, _) in sorted(out.items()):
+        worst = max(worst, ref.max_error)
+        feedback.pushInfo(tr("{}: refined RPC by {} (fit error {:.2e} px max) -> {}").format(
+            image_id, ref.method, ref.max_error, vrt))
+    return len(out), worst
 
 
 def set_post_processor(context, destination, processor):

@@ -203,6 +203,21 @@ def test_single_method_algorithms_show_only_their_own_options(provider):
     assert "L1_BOUND_PLANE" in names["l1refinement"]
 
 
+def test_each_adjustment_shows_the_options_of_its_methods_from_the_table(provider):
+    """The options of a method are declared once (METHOD_OPTIONS): a
+    single-method algorithm has no METHOD and exactly its method's options;
+    geoposition has METHOD and every method's, method after method."""
+    from rpcblock.algorithms.adjustment_params import ALL_METHODS, METHOD_OPTIONS
+    every = {key for keys in METHOD_OPTIONS.values() for key in keys}
+    for name, methods in (("geoposition", ALL_METHODS), ("planaradjustment", (0,)),
+                          ("l1refinement", (1,)), ("bundleadjustment", (2,)),
+                          ("adaptiveadjustment", (3,))):
+        names = [d.name() for d in provider.algorithm(name).parameterDefinitions()]
+        assert ("METHOD" in names) == (len(methods) > 1), name
+        shown = [n for n in names if n in every]
+        assert shown == [key for m in methods for key in METHOD_OPTIONS[m]], (name, shown)
+
+
 def test_the_dem_cluster_distance_reaches_the_adaptive_method(provider):
     """DEM_CLUSTER (metres) defaults to the core's distance and is passed on."""
     from qgis.core import QgsProcessingContext
