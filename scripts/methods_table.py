@@ -14,6 +14,16 @@ applied; and ends with one JSON line.
 
 ``--seeds N`` repeats every block with N seeds (the preset's and the next
 ones: new errors, points and noise) and prints the mean RMS over them.
+
+    .venv/bin/python scripts/methods_table.py --family train|test [--draws N] [--start K]
+
+runs the draws of the simulated family (``core/simulate/family.py``) instead
+of the presets, every method with the a-priori sigmas a user starts from
+(the dialog's defaults, nothing taken from the truth), and ends with a
+summary: the share of draws where the default (adaptive) is within 5 % of
+the best explicit method (planar, planar + L1, bundle) in plane and in
+height, each taken on its own, the worst ratios, and the same by geometry
+class and by DEM class. Tune on ``train``; report ``test``.
 """
 
 import argparse
@@ -28,9 +38,10 @@ VIEWS = {"N": ("NAD",), "N+F": ("NAD", "FWD"), "mixed": None, "N+F+B": ("NAD", "
 GCPS = {"TH-1-like": 8, "ZY-3-like": 4}
 
 
-def run_methods(block, n_gcp, dem_name):
+def run_methods(block, n_gcp, dem_name, scenario=None):
     """Accuracy of each method on one block: dict name -> (plane, height) in
-    metres, or None where the method refuses the block."""
+    metres, or None where the method refuses the block. ``scenario`` (a
+    family draw's) replaces the preset block's."""
     from rpcblock.core.adjust.adaptive import adaptive_adjustment
     from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
     from rpcblock.core.adjust.l1 import L1Settings, l1_refinement
@@ -40,7 +51,7 @@ def run_methods(block, n_gcp, dem_name):
     from rpcblock.core.products.accuracy import check_accuracy
     from rpcblock.core.simulate.scenario import make_scenario
 
-    sc = make_scenario(block, n_gcp, dem_name)
+    sc = make_scenario(block, n_gcp, dem_name) if scenario is None else scenario
     prob, dem = sc.problem, sc.dem
     out = {}
     start, _ = initial_state(prob, dem)
@@ -70,7 +81,7 @@ def run_methods(block, n_gcp, dem_name):
         err = err + CorrectedDem(dem, c.lon0, c.lat0, c.applied).correction(
             sc.truth[free, 0], sc.truth[free, 1])
     out["sigma_dem"] = (r.sigma_dem, float(np.sqrt(np.nanmean(err ** 2))))
-    out["sigma_px"] = (r.sigma_px, block.spec.image_sigma_tp)
+    out["sigma_px"] = (r.sigma_px, None if block is None else block.spec.image_sigma_tp)
     return out
 
 
@@ -86,13 +97,82 @@ def _mean(runs):
     return out
 
 
+EXPLICIT = ("planar", "planar+L1", "bundle")
+#: Within this factor of the best explicit method counts as "as good".
+WITHIN = 1.05
+
+
+def ratios(res):
+    """The default's plane and height RMS over the best explicit method's
+    (each coordinate's best on its own)."""
+    best = [min(res[n][i] for n in EXPLICIT if res[n] is not None) for i in range(2)]
+    return tuple(res["adaptive"][i] / max(best[i], 1e-9) for i in range(2))
+
+
+def _summary(label, rows):
+    ok = [r for r in rows if r["ratio"] is not None]
+    if not ok:
+        return {"class": label, "draws": 0}
+    both = sum(1 for r in ok if r["ratio"][0] <= WITHIN and r["ratio"][1] <= WITHIN)
+    return {"class": label, "draws": len(ok), "within_5pct": both / len(ok),
+            "worst_plane": max(r["ratio"][0] for r in ok),
+            "worst_height": max(r["ratio"][1] for r in ok)}
+
+
+def run_family(split, n, start):
+    """Every method on draws ``start`` .. ``start + n - 1`` of the family."""
+    from rpcblock.core.simulate.family import DEM_CLASSES, GEOMETRIES, draw, scenario
+    names = ("none", "planar", "planar+L1", "bundle", "adaptive")
+    print(f"{'draw':<11}" + "".join(f"{n:>14}" for n in names) + f"{'ratio p/h':>13}  block")
+    rows = []
+    t0 = time.perf_counter()
+    for k in range(start, start + n):
+        d = draw(split, k)
+        try:
+            res = run_methods(None, d.n_gcp, None, scenario(d))
+            ratio = ratios(res)
+            error = None
+        except Exception as exc:  # a failed draw is reported, not hidden
+            res, ratio, error = None, None, f"{type(exc).__name__}: {exc}"
+        if res is None:
+            cells = f"  failed: {error}"
+        else:
+            cells = "".join(f"{'refuses':>14}" if res[m] is None else
+                            f"{res[m][0]:>7.2f}/{res[m][1]:<6.2f}" for m in names)
+            cells += f"{ratio[0]:>6.2f}/{ratio[1]:<6.2f}"
+        print(f"{d.name:<11}{cells}  {d.describe()}")
+        sys.stdout.flush()
+        rows.append({"draw": d.name, "geometry": d.geometry, "dem": d.dem_class,
+                     "describe": d.describe(), "ratio": ratio, "error": error,
+                     **({m: res[m] for m in names + ("sigma_dem", "sigma_px")} if res else {})})
+    summary = [_summary("all", rows)]
+    summary += [_summary(g, [r for r in rows if r["geometry"] == g]) for g in GEOMETRIES]
+    summary += [_summary(c, [r for r in rows if r["dem"] == c]) for c in DEM_CLASSES]
+    print(f"\n{'class':<12}{'draws':>6}{'within 5 %':>12}{'worst plane':>13}{'worst height':>14}")
+    for s_ in summary:
+        if s_["draws"]:
+            print(f"{s_['class']:<12}{s_['draws']:>6}{100 * s_['within_5pct']:>11.0f}%"
+                  f"{s_['worst_plane']:>13.2f}{s_['worst_height']:>14.2f}")
+    failed = [r["draw"] for r in rows if r["error"]]
+    if failed:
+        print(f"failed draws: {', '.join(failed)}")
+    print(json.dumps({"family": split, "rows": rows, "summary": summary,
+                      "seconds": round(time.perf_counter() - t0, 1)}))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="SRTM-like DEM only")
     ap.add_argument("--seeds", type=int, default=1, help="seeds per block (mean RMS)")
     ap.add_argument("--views", nargs="+", default=list(VIEWS), choices=list(VIEWS))
     ap.add_argument("--presets", nargs="+", default=list(GCPS), choices=list(GCPS))
+    ap.add_argument("--family", choices=("train", "test"),
+                    help="run the simulated family's draws instead of the presets")
+    ap.add_argument("--draws", type=int, default=40, help="draws of the family")
+    ap.add_argument("--start", type=int, default=0, help="first draw of the family")
     args = ap.parse_args(argv)
+    if args.family:
+        return run_family(args.family, args.draws, args.start)
     from rpcblock.core.simulate.block import PRESETS, generate, stereo_beside_nadir, subset
 
     def views(full, name):
