@@ -49,11 +49,13 @@ import numpy as np
 
 from ..data.block import Problem, Role, State
 from ..geometry.dem import CorrectedDem, Dem
-from .dem_correction import correction_model, dem_declustering, gcp_dem_heights
+from .bias_choice import choose_bias_model
+from .dem_correction import (correction_model, dem_declustering,
+                             dem_error_correlation_length, gcp_dem_heights)
 from .kernel import (FLAG_K, HUBER_K, L1_FLAG_K, Hooks, LsqSettings, PointModel, iterate,
                      standardised)
 from .result import AdjustmentResult
-from .start import FREE_NETWORK_NOTE, initial_state, vendor_reference
+from .start import FREE_NETWORK_NOTE, free_network, initial_state, vendor_reference
 from .weights import step_components
 
 #: Smallest redundancy of a group of observations for its sigma to be
@@ -66,6 +68,11 @@ MIN_REDUNDANCY = 3.0
 MIN_GCPS_DATUM = 3
 #: Sigmas are limited to this factor of their start values (either way).
 MAX_SIGMA_FACTOR = 20.0
+#: The robust stage and a free network's datum are made again (at most
+#: SIGMA_ROUNDS times) when the estimated sigma_DEM is more than this factor
+#: above the one they weighed the DEM with.
+DEM_SIGMA_GROWTH = 2.0
+SIGMA_ROUNDS = 3
 #: The robust stage converges to this multiple of the thresholds, in at
 #: most ROBUST_MAX_ITERATIONS: it only has to tell blunders from good
 #: measurements, and on real blocks a few down-weighted points can creep on
@@ -105,6 +112,10 @@ class AdaptiveSettings:
         Metres: the DEM heights of the points within this distance of each
         other weigh, together, like one in the last least-squares stage
         (step 4, skipped when no two points are that close); 0 skips it.
+    choose_bias_model : bool
+        Take ``problem.bias_model`` as the richest candidate and choose the
+        block's model by the GCPs' leave-one-out error
+        (:func:`bias_choice.choose_bias_model`); False keeps it as given.
     """
 
     max_iterations: int = 30
@@ -119,17 +130,20 @@ class AdaptiveSettings:
     dem_correction: str = "gcps"
     datum: bool = True
     dem_cluster: float = 2000.0
+    choose_bias_model: bool = True
 
 
 def _with_sigmas_from(problem: Problem, start, f_tie: float, f_surveyed: float,
-                      sigma_dem: float, sigma_linear: float) -> Problem:
+                      sigma_dem: float, sigma_linear: float, sigma_shift: float) -> Problem:
     """``problem`` with the image sigmas of tie and surveyed points ``f_tie``
     and ``f_surveyed`` times ``start``'s, the DEM sigma ``sigma_dem``
-    (metres) and the prior sigma of the linear bias terms ``sigma_linear``
-    (pixels at the image edge)."""
+    (metres), the prior sigma of the linear bias terms ``sigma_linear``
+    (pixels at the image edge) and that of the shifts ``sigma_shift``
+    (pixels)."""
     return replace(problem, sigmas=replace(start, image_tp=start.image_tp * f_tie,
                                            image_gcp=start.image_gcp * f_surveyed,
-                                           dem=sigma_dem, bias_linear=sigma_linear))
+                                           dem=sigma_dem, bias_linear=sigma_linear,
+                                           bias=sigma_shift))
 
 
 def _component(omega, r, sigma, start):
@@ -164,6 +178,7 @@ class _VarianceEstimator:
         # SPOT-7 pair, a free network of 115k tie points, it grew to its
         # limit and the block diverged).
         self.gcps_fix_datum = int(np.sum(problem.role == Role.CONTROL)) >= MIN_GCPS_DATUM
+        self.gcps_fix_shift = bool(np.any(problem.role == Role.CONTROL))
         # With a DEM correction fixed from the GCPs, their height
         # differences to the corrected DEM join the DEM group, with the
         # correction's effective parameters taken from its redundancy.
@@ -209,20 +224,29 @@ class _VarianceEstimator:
         s_lin = s.bias_linear
         lin_new = _component(c.omega_lin, c.r_lin, s_lin, self.start.bias_linear) \
             if c.n_lin and self.gcps_fix_datum else s_lin
+        # The shifts' prior only keeps the normal equations regular; where
+        # the vendor's biases are larger (level-1A images: tens to a hundred
+        # pixels) it must not hold them back, so with a GCP to fix the
+        # block's position it grows to the estimated shifts' spread. It is
+        # never made tighter than given: it is no information on the shifts.
+        s_sh = s.bias
+        sh_new = max(_component(c.omega_shift, c.r_shift, s_sh, self.start.bias),
+                     self.start.bias) if c.n_shift and self.gcps_fix_shift else s_sh
         self.settled = all(abs(a / b - 1) < self.tol for a, b in (
-            (f_new, f_img), (f_srv_new, f_srv), (s_new, s_dem), (lin_new, s_lin))) \
-            or self.rounds >= self.max_rounds
-        return _with_sigmas_from(problem, self.start, f_new, f_srv_new, s_new, lin_new), \
-            self.settled
+            (f_new, f_img), (f_srv_new, f_srv), (s_new, s_dem), (lin_new, s_lin),
+            (sh_new, s_sh))) or self.rounds >= self.max_rounds
+        return _with_sigmas_from(problem, self.start, f_new, f_srv_new, s_new, lin_new,
+                                 sh_new), self.settled
 
 
-def _cluster_note(factor, radius):
+def _cluster_note(cluster, radius):
     """The reason's words on step 4: how many DEM heights shared their
     weight, and the most within one radius."""
-    shared = int(np.sum(factor < 1.0))
-    return (f"then least squares with the DEM heights of points within {radius:g} m weighing "
-            f"together ({shared} point(s) share, up to {int(round(1.0 / factor.min()))} within "
-            "one radius) and the points intersected with their DEM heights at full weight: ")
+    shared = int(np.sum(cluster < 1.0))
+    return (f"then least squares with the DEM heights of points within {radius:.0f} m weighing "
+            f"together ({shared} point(s) share, up to {int(round(1.0 / cluster.min()))} within "
+            "one radius), each also by its share in its point's height, and the points "
+            "intersected with their DEM heights at full weight: ")
 
 
 def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings = AdaptiveSettings(),
@@ -271,6 +295,19 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
             work_dem = CorrectedDem(dem, fit.lon0, fit.lat0, fit.applied)
     models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
+    choice = None
+    if settings.choose_bias_model:
+        def light_fit(prob):
+            # One Huber least-squares run at the start sigmas, loosely
+            # converged: enough to compare the candidates' GCP errors.
+            ls = LsqSettings(max_iterations=min(settings.max_iterations, ROBUST_MAX_ITERATIONS),
+                             tol_plane=settings.tol_plane * ROBUST_TOLERANCE,
+                             tol_height=settings.tol_height * ROBUST_TOLERANCE,
+                             tol_bias=settings.tol_bias * ROBUST_TOLERANCE, huber_k=HUBER_K,
+                             precision=False)
+            return iterate(prob, work_dem, models, ls, state, "bias choice", None, excl)
+        choice = choose_bias_model(problem, light_fit)
+        problem = replace(problem, bias_model=choice.model)
 
     def stage(prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None,
               max_iterations=settings.max_iterations, dem_factor=None, hold_correction=False):
@@ -284,58 +321,103 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, datum=datum,
                        hooks=hooks)
 
-    datum = vendor_reference(problem, work_dem, models, state, LsqSettings(
-        max_iterations=settings.max_iterations, tol_plane=settings.tol_plane,
-        tol_height=settings.tol_height, datum=settings.datum))
-    if datum is not None:
-        warnings.append(FREE_NETWORK_NOTE)
-
+    datum_settings = LsqSettings(max_iterations=settings.max_iterations,
+                                 tol_plane=settings.tol_plane, tol_height=settings.tol_height,
+                                 datum=settings.datum)
+    start_state = state
+    excl0 = excl
     timings = {}
     history = []
-    robust_flags = np.zeros(problem.n_obs, bool)
-    if settings.robust in ("huber", "l1"):
+    if settings.robust not in ("huber", "l1", "none"):
+        raise ValueError(f"robust must be 'huber', 'l1' or 'none', not {settings.robust!r}")
+
+    def robust(prob, st):
+        """Step 2: the state after the robust stage and its flags."""
+        if settings.robust == "none":
+            return st, np.zeros(problem.n_obs, bool)
         # The robust stage only has to tell blunders from good measurements:
         # a loose convergence (ROBUST_TOLERANCE times the thresholds) does.
-        rob = stage(problem, HUBER_K, state, excl, False, 0.0, 0.3, ROBUST_TOLERANCE,
+        rob = stage(prob, HUBER_K, st, excl0, False, 0.0, 0.3, ROBUST_TOLERANCE,
                     max_iterations=min(settings.max_iterations, ROBUST_MAX_ITERATIONS))
-        history += [dict(h, stage="huber") for h in rob.history]
-        state = rob.state
-        robust_flags = rob.std_residual > FLAG_K
+        history.extend(dict(h, stage="huber") for h in rob.history)
+        st = rob.state
+        flags = rob.std_residual > FLAG_K
         if settings.robust == "l1":
             from .l1 import L1Settings, l1_refinement
-            l1_dem = work_dem if model is None else model.corrected(dem, state.dem_bias)
+            l1_dem = work_dem if model is None else model.corrected(dem, st.dem_bias)
             # The least squares that follow hold a free network's datum.
-            l1 = l1_refinement(problem, l1_dem, state, L1Settings(
+            l1 = l1_refinement(prob, l1_dem, st, L1Settings(
                 polish=False, precision=False, estimate_dem_bias=False, datum=False,
                 intersect=False),
                 progress=None if progress is None else (lambda f: progress(0.3 + 0.3 * f)),
-                exclude=excl)
-            history += [dict(h, stage="l1") for h in l1.history]
-            dem_bias = state.dem_bias.copy()
-            state = l1.state.copy()
-            state.dem_bias = dem_bias
-            robust_flags = standardised(problem, l1.residuals)[0] > L1_FLAG_K
-            warnings.extend(l1.warnings)
-        robust_flags &= ~excl
+                exclude=excl0)
+            history.extend(dict(h, stage="l1") for h in l1.history)
+            dem_bias = st.dem_bias.copy()
+            st = l1.state.copy()
+            st.dem_bias = dem_bias
+            flags = standardised(prob, l1.residuals)[0] > L1_FLAG_K
+            warnings.extend(w for w in l1.warnings if w not in warnings)
         timings["robust_s"] = time.perf_counter() - t0
-    elif settings.robust != "none":
-        raise ValueError(f"robust must be 'huber', 'l1' or 'none', not {settings.robust!r}")
-    excl = excl | robust_flags
-    # Least squares on the accepted measurements; with the variance
-    # components re-estimated at every iteration (from the second on), and
-    # convergence only once they have settled.
+        return st, flags & ~excl0
+
+    # Steps 2 and 3. The robust stage and a free network's datum (the vendor
+    # solution) weigh the DEM heights with the start sigma_DEM. Where the
+    # data show the DEM to be much worse than that (a poor or absent DEM
+    # under rays that see heights), both held the points to it: the robust
+    # stage flagged the measurements that disagreed with it, and the datum
+    # held the block's heights to it. They are then made again with the
+    # estimated sigmas and the least squares repeated.
     gcp_group = fit if settings.dem_correction == "gcps" else None
-    estimator = _VarianceEstimator(problem, settings.tol_sigma, settings.max_rounds, gcp_group,
-                                   work_dem) if settings.estimate_sigmas else None
-    t_ls = time.perf_counter()
-    factor = dem_declustering(state, problem.role != Role.CONTROL, settings.dem_cluster)
-    last = 1.0 if factor.min() == 1.0 else 0.9
-    final = stage(problem, None, state, excl, settings.precision and last == 1.0, 0.6, last,
-                  reweigh=estimator)
-    history += [dict(h, stage="least squares") for h in final.history]
+    if settings.datum and free_network(problem):
+        warnings.append(FREE_NETWORK_NOTE)
+    held = problem
+    sigma_rounds = 0
+    while True:
+        datum = vendor_reference(held, work_dem, models, start_state, datum_settings)
+        state, robust_flags = robust(held, start_state)
+        excl = excl0 | robust_flags
+        # Least squares on the accepted measurements; with the variance
+        # components re-estimated at every iteration (from the second on),
+        # and convergence only once they have settled.
+        estimator = _VarianceEstimator(held, settings.tol_sigma, settings.max_rounds,
+                                       gcp_group, work_dem) if settings.estimate_sigmas else None
+        t_ls = time.perf_counter()
+        factor = dem_declustering(state, problem.role != Role.CONTROL, settings.dem_cluster)
+        last = 1.0 if factor.min() == 1.0 else 0.9
+        final = stage(held, None, state, excl, settings.precision and last == 1.0, 0.6, last,
+                      reweigh=estimator)
+        history += [dict(h, stage="least squares" if not sigma_rounds else
+                         "least squares, sigma_DEM again") for h in final.history]
+        if final.sigmas is None or sigma_rounds >= SIGMA_ROUNDS or \
+                final.sigmas.dem <= DEM_SIGMA_GROWTH * held.sigmas.dem:
+            break
+        sigma_rounds += 1
+        held = replace(problem, sigmas=final.sigmas)
+    if sigma_rounds:
+        warnings.append(
+            f"sigma_DEM estimated at {final.sigmas.dem:.2f} m, more than {DEM_SIGMA_GROWTH:g} "
+            f"times the {problem.sigmas.dem:g} m given: the robust stage"
+            + (" and the free network's datum were" if datum is not None else " was")
+            + f" made again with the estimate ({sigma_rounds} time(s)).")
     timings.update(final.timings)
     timings["least_squares_s"] = time.perf_counter() - t_ls
-    if last < 1.0:
+    # Step 4's radius: the correlation length of the DEM's error where the
+    # rays see heights, else the setting.
+    radius = settings.dem_cluster
+    cluster = factor
+    if settings.dem_cluster > 0 and final.dem_share is not None:
+        seen = (problem.role != Role.CONTROL) & (final.dem_share < 0.5)
+        measured = dem_error_correlation_length(final.state, work_dem, seen)
+        if measured is not None:
+            radius = measured
+            cluster = dem_declustering(final.state, problem.role != Role.CONTROL, radius)
+        # Where the rays see a point's height its DEM height adds little to
+        # the point and, through the point, pulls the image parameters with
+        # the DEM's correlated error: it weighs in step 4 by its share in the
+        # point's height (one where the DEM holds the height).
+        factor = cluster * np.where(problem.role != Role.CONTROL,
+                                    np.clip(final.dem_share, 0.0, 1.0), 1.0)
+    if factor.min() < 1.0:
         # Step 4, with the sigmas the estimation settled on.
         t_dc = time.perf_counter()
         held = problem if final.sigmas is None else replace(problem, sigmas=final.sigmas)
@@ -353,7 +435,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         final = replace(clustered, sigma_px=final.sigma_px, sigma_dem=final.sigma_dem,
                         sigmas=final.sigmas, components=final.components,
                         dem_correction=final.dem_correction, status=status,
-                        reason=final.reason + "; " + _cluster_note(factor, settings.dem_cluster)
+                        reason=final.reason + "; " + _cluster_note(cluster, radius)
                         + clustered.reason,
                         warnings=final.warnings + clustered.warnings)
     timings["iterations_s"] = time.perf_counter() - t0
@@ -375,5 +457,8 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         reason += f"; {n_robust} measurement(s) left out by the robust stage"
     if settings.dem_correction == "gcps":
         final = replace(final, dem_correction=fit)
+    if choice is not None:
+        reason += f"; bias model {choice.reason}"
     return replace(final, reason=reason, warnings=tuple(warnings) + final.warnings,
-                   timings=timings, history=tuple(history), iterations=len(history))
+                   timings=timings, history=tuple(history), iterations=len(history),
+                   bias_choice=choice)

@@ -201,9 +201,6 @@ def correction_result(problem, dem, state, corr, sol, sigma0) -> DemCorrection:
 CORRECTION_PRIOR = 2.0
 
 
-#: A tilt of the DEM is estimated where the GCPs alone find it this many
-#: sigmas from zero.
-TILT_SIGNIFICANCE = 2.0
 
 
 def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
@@ -217,9 +214,10 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     at least 5 GCPs span TILT_SPAN of the block along that axis. Their sigma
     combines the scatter of the differences (n - p degrees of freedom) with
     the a-priori ``sigma_dem`` (PRIOR_DOF degrees of freedom). Kept are the
-    offset, and a tilt only where it is TILT_SIGNIFICANCE sigmas or more
-    (the tilts a few GCPs suggest are mostly their local DEM errors, and
-    applying them costs height accuracy; see docs/results.md). ``applied`` holds the kept terms shrunk by their
+    terms whose fit predicts the GCPs best when each is left out
+    (:func:`_loo_terms`): the tilts a few GCPs suggest are mostly their local
+    DEM errors, and applying them costs height accuracy (docs/results.md);
+    so may an offset where the DEM's error varies more than it. ``applied`` holds the kept terms shrunk by their
     significance, ``c * c^2 / (c^2 + sigma^2)``: a clear offset is kept, one
     within its noise mostly held back.
 
@@ -260,15 +258,38 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     est[which] = coef
     sig[which] = np.sqrt(np.diag(cov))
     keep = np.zeros(3, bool)
-    keep[0] = True
-    keep[1:] = np.isfinite(est[1:]) & (np.abs(np.nan_to_num(est[1:]))
-                                       >= TILT_SIGNIFICANCE * np.nan_to_num(sig[1:]))
+    keep[which] = _loo_terms(X, d)
     c = np.nan_to_num(est)
     s2c = np.nan_to_num(sig) ** 2
     applied = np.where(keep, c * c ** 2 / np.maximum(c ** 2 + s2c, 1e-300), 0.0)
     after = d - X @ applied[which]
     return DemCorrection(lon0=lon0, lat0=lat0, estimate=est, sigma=sig, applied=applied,
                          n_gcp=int(d.size), residual_rms=float(np.sqrt(np.mean(after ** 2))))
+
+
+def _loo_terms(X: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Which columns of ``X`` (offset first, then tilts) to keep: the subset
+    (none; the offset; the offset and any of the tilts) whose least-squares
+    fit predicts each GCP's height difference ``d`` (metres) best when that
+    GCP is left out. A DEM whose error at the GCPs is their local error, not
+    a block-wide offset or tilt, keeps nothing: a correction would carry one
+    GCP's error to every point."""
+    n, p = X.shape
+    subsets = [()] + [(0,) + tuple(t for t in range(1, p) if mask >> (t - 1) & 1)
+                      for mask in range(2 ** (p - 1))]
+    best, best_sse = (), float(np.sum(d ** 2))
+    for cols in subsets[1:]:
+        if len(cols) >= n:
+            continue
+        Xs = X[:, list(cols)]
+        H = Xs @ np.linalg.pinv(Xs)
+        h = np.clip(np.diag(H), 0.0, 1.0 - 1e-9)
+        sse = float(np.sum(((d - H @ d) / (1.0 - h)) ** 2))
+        if sse < best_sse:
+            best, best_sse = cols, sse
+    keep = np.zeros(p, bool)
+    keep[list(best)] = True
+    return keep
 
 
 def correction_model(problem: Problem, dem: Dem, state: State):
@@ -288,3 +309,54 @@ def correction_model(problem: Problem, dem: Dem, state: State):
     terms = tuple(t for t in range(3) if t == 0 or fit.applied[t] != 0.0)
     return fit, DemCorrectionModel(lon0=fit.lon0, lat0=fit.lat0, terms=terms,
                                    prior_sigma=np.array([tau, tau / half_e, tau / half_n]))
+
+
+#: Points whose heights the rays see (DEM share below one half) needed to
+#: measure the correlation of the DEM's error; with fewer it is not measured.
+MIN_CORRELATION_POINTS = 12
+#: Pairs per distance class of the correlation, at least.
+MIN_PAIRS = 20
+#: Points whose pairs are used, at most (a seeded sample beyond).
+MAX_CORRELATION_POINTS = 2000
+
+
+def dem_error_correlation_length(state: State, dem: Dem, seen: np.ndarray) -> Optional[float]:
+    """The distance (metres) over which the DEM's error at the points stays
+    correlated: the smallest distance class whose correlation of the
+    differences DEM - h falls below one half, over the points in ``seen``
+    (boolean (P,): points whose heights do not come from the DEM, heights in
+    metres above the ellipsoid). A DEM whose error stays correlated over
+    the whole block (a flat DEM: its error is the relief) gives the block's
+    largest distance. None with fewer than MIN_CORRELATION_POINTS points.
+
+    The differences include the rays' own height noise, which lowers the
+    correlation at every distance: a DEM whose error is small against it
+    gets a short length, and its heights weigh nearly as independent.
+    """
+    sel = np.nonzero(seen)[0]
+    hd = dem.sample(state.lon[sel], state.lat[sel])
+    ok = np.isfinite(hd)
+    sel, v = sel[ok], (hd - state.h[sel])[ok]
+    if sel.size < MIN_CORRELATION_POINTS:
+        return None
+    if sel.size > MAX_CORRELATION_POINTS:
+        pick = np.sort(np.random.default_rng(0).choice(sel.size, MAX_CORRELATION_POINTS,
+                                                       replace=False))
+        sel, v = sel[pick], v[pick]
+    mx, my = metres_per_degree(float(np.mean(state.lat[sel])))
+    x, y = state.lon[sel] * mx, state.lat[sel] * my
+    i, j = np.triu_indices(sel.size, k=1)
+    d = np.hypot(x[i] - x[j], y[i] - y[j])
+    c0 = float(np.mean(v * v))
+    if c0 <= 0 or not np.any(d > 0):
+        return None
+    d_max = float(d.max())
+    edges = np.geomspace(max(float(np.min(d[d > 0])), 10.0), d_max, 13)
+    k = np.clip(np.searchsorted(edges, d, side="right") - 1, 0, edges.size - 2)
+    prod = v[i] * v[j]
+    n = np.bincount(k, minlength=edges.size - 1)
+    rho = np.bincount(k, weights=prod, minlength=edges.size - 1) / np.maximum(n, 1) / c0
+    for b in range(edges.size - 1):
+        if n[b] >= MIN_PAIRS and rho[b] < 0.5:
+            return float(np.sqrt(edges[b] * edges[b + 1]))
+    return d_max

@@ -70,6 +70,8 @@ class AdjustmentResult:
         At the solution, for the DEM-weighted parametrisation.
     sigmas : Sigmas or None
         The a-priori sigmas in force at the end, when they were estimated.
+    bias_choice : bias_choice.BiasChoice or None
+        The bias model the method chose from the data, and why.
     """
 
     method: str
@@ -93,6 +95,7 @@ class AdjustmentResult:
     dem_correction: Optional[Any] = None
     components: Optional[Any] = None
     sigmas: Optional[Sigmas] = None
+    bias_choice: Optional[Any] = None
 
     @property
     def converged(self) -> bool:

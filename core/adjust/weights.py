@@ -22,19 +22,20 @@ class VarianceComponents:
 
     Attributes
     ----------
-    omega_img, omega_dem, omega_lin, omega_srv : float
+    omega_img, omega_dem, omega_lin, omega_srv, omega_shift : float
         Sum of squared normalised residuals of the image measurements used,
         of the DEM height observations, of the priors of the linear bias
-        terms (E1, E2, F1, F2) and of the image measurements of surveyed
+        terms (E1, E2, F1, F2), of the priors of the shifts (e0, f0) and of
+        the image measurements of surveyed
         points (GCPs and check points; a part of the first group, zero when
         not split off).
-    r_img, r_dem, r_lin, r_srv : float
+    r_img, r_dem, r_lin, r_srv, r_shift : float
         Their redundancies (sums of redundancy numbers). Each point's
         covariance is taken as the inverse of its own normal block (the
         camera part of its uncertainty left out: small where every image
         has many points); the bias covariances are the diagonal of the
         inverse reduced camera system (``prior_traces``).
-    n_img, n_dem, n_lin, n_srv : int
+    n_img, n_dem, n_lin, n_srv, n_shift : int
         Number of observations of each group.
     """
 
@@ -47,6 +48,9 @@ class VarianceComponents:
     omega_lin: float = 0.0
     r_lin: float = 0.0
     n_lin: int = 0
+    omega_shift: float = 0.0
+    r_shift: float = 0.0
+    n_shift: int = 0
     omega_srv: float = 0.0
     r_srv: float = 0.0
     n_srv: int = 0
@@ -93,6 +97,10 @@ def variance_components(problem, dem, state, sol, r, used, on_dem, weighted, sig
     b = state.bias[:, active].ravel()
     omega_lin = float(np.sum((b ** 2 * wb)[linear]))
     n_lin = int(linear.sum())
+    shift = ~linear
+    t_shift = float(np.sum((wb * q)[shift]))
+    omega_shift = float(np.sum((b ** 2 * wb)[shift]))
+    n_shift = int(shift.sum())
     n_unknowns = sol.S.shape[0] + 3 * problem.n_points
     n_img = 2 * int(used.sum())
     n_dem = int(ok.sum())
@@ -130,6 +138,8 @@ def variance_components(problem, dem, state, sol, r, used, on_dem, weighted, sig
     return VarianceComponents(omega_img=omega_img, r_img=r_img,
                               omega_dem=omega_dem, r_dem=r_dem, n_img=n_img, n_dem=n_dem,
                               omega_lin=omega_lin, r_lin=n_lin - t_lin, n_lin=n_lin,
+                              omega_shift=omega_shift, r_shift=n_shift - t_shift,
+                              n_shift=n_shift,
                               omega_srv=omega_srv, r_srv=r_srv, n_srv=n_srv)
 
 

@@ -318,7 +318,7 @@ def test_dense_tie_points_do_not_pull_the_block_through_the_dem():
     prob = replace(sc.problem, sigmas=replace(sc.problem.sigmas, dem=0.5))
     start, _ = initial_state(prob, sc.dem)
     no_dem = _accuracy(prob, bundle_adjustment(prob, sc.dem, state=start).state)
-    fixed = dict(estimate_sigmas=False, precision=False)
+    fixed = dict(estimate_sigmas=False, precision=False, choose_bias_model=False)
     independent = _accuracy(prob, adaptive_adjustment(
         prob, sc.dem, AdaptiveSettings(dem_cluster=0.0, **fixed), state=start).state)
     got = _accuracy(prob, adaptive_adjustment(prob, sc.dem, AdaptiveSettings(**fixed),

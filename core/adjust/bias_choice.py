@@ -1,0 +1,108 @@
+"""The bias model of a block chosen by the data: the candidate whose
+leave-one-out prediction of the GCPs is best.
+
+Each candidate (shift; shift + drift; affine, up to the model given) is
+fitted once per fold with the fold's GCPs turned into check points, and
+scored by the RMS of their 3D errors to their surveyed coordinates: the
+error a GCP would have had, had it not been one. A model whose extra terms
+only pass through the GCPs (four GCPs on one image with an affine model, a
+cluster of GCPs in a corner of the block) predicts them badly and loses; one
+whose terms the GCPs support wins. (The left-out residuals from leverages,
+e / (1 - h), were tried first: they miss that a left-out point takes its
+height from the DEM, and favoured the affine model where it extrapolates.)
+
+Coordinates east, north, up in metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Callable, Dict, Optional
+
+import numpy as np
+
+from ..data.block import BiasModel, Problem, Role
+from ..geometry.geodesy import metres_per_degree
+from .result import AdjustmentResult
+
+#: Candidates, simplest first.
+CANDIDATES = (BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE)
+#: GCPs needed to choose by leave-one-out: with one or two the linear terms
+#: of the block are not fixed by control at all, and the shift is taken.
+MIN_GCPS = 3
+#: Largest reduced camera system (images x 6 unknowns) for which the
+#: candidates are fitted: above it the model as given is kept (the fits
+#: would cost more than the adjustment).
+MAX_CAMERA_UNKNOWNS = 1500
+#: At most this many folds: with more GCPs, fold k leaves out every
+#: MAX_FOLDS-th GCP from the k-th on.
+MAX_FOLDS = 8
+
+NAMES = {BiasModel.SHIFT: "shift", BiasModel.SHIFT_DRIFT: "shift + drift",
+         BiasModel.AFFINE: "affine"}
+
+
+@dataclass(frozen=True)
+class BiasChoice:
+    """The chosen model and why.
+
+    Attributes
+    ----------
+    model : BiasModel
+    reason : str
+        In words, for the log and the report.
+    scores : dict
+        Leave-one-out RMS of the GCPs (metres, 3D) per candidate's name,
+        where they were fitted.
+    """
+
+    model: BiasModel
+    reason: str
+    scores: Dict[str, float]
+
+
+def loo_rms(problem: Problem, fit: Callable[[Problem], AdjustmentResult]) -> float:
+    """Leave-one-out RMS (metres, 3D) of the GCPs of ``problem`` under
+    ``fit``, over at most MAX_FOLDS folds."""
+    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
+    folds = min(ctl.size, MAX_FOLDS)
+    sq = np.zeros(ctl.size)
+    for k in range(folds):
+        out = ctl[k::folds]
+        role = problem.role.copy()
+        role[out] = Role.CHECK
+        s = fit(replace(problem, role=role)).state
+        mx, my = metres_per_degree(s.lat[out])
+        sq[k::folds] = (((problem.survey[out, 0] - s.lon[out]) * mx) ** 2
+                        + ((problem.survey[out, 1] - s.lat[out]) * my) ** 2
+                        + (problem.survey[out, 2] - s.h[out]) ** 2)
+    return float(np.sqrt(np.mean(sq)))
+
+
+def choose_bias_model(problem: Problem,
+                      fit: Callable[[Problem], AdjustmentResult]) -> BiasChoice:
+    """The bias model for ``problem`` among the candidates no richer than
+    ``problem.bias_model``; ``fit`` adjusts a problem (only its state is
+    used)."""
+    given = problem.bias_model
+    cands = [m for m in CANDIDATES if set(m.active) <= set(given.active)]
+    n_gcp = int(np.sum(problem.role == Role.CONTROL))
+    if len(cands) == 1:
+        return BiasChoice(given, f"{NAMES[given]} (as given)", {})
+    if n_gcp == 0:
+        return BiasChoice(given, f"{NAMES[given]}: a free network, no GCP to choose by", {})
+    if n_gcp < MIN_GCPS:
+        return BiasChoice(BiasModel.SHIFT, f"shift: {n_gcp} GCP(s) cannot fix the linear "
+                          "terms", {})
+    if problem.n_images * 6 > MAX_CAMERA_UNKNOWNS:
+        return BiasChoice(given, f"{NAMES[given]}: the block is too large to fit every "
+                          "candidate", {})
+    scores: Dict[str, float] = {}
+    best: Optional[BiasModel] = None
+    for m in cands:
+        scores[NAMES[m]] = loo_rms(replace(problem, bias_model=m), fit)
+        if best is None or scores[NAMES[m]] < scores[NAMES[best]]:
+            best = m
+    listed = ", ".join(f"{k} {v:.2f} m" for k, v in scores.items())
+    return BiasChoice(best, f"{NAMES[best]}: the smallest leave-one-out error of the "
+                      f"{n_gcp} GCPs ({listed})", scores)
