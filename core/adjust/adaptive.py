@@ -146,14 +146,22 @@ def _with_sigmas_from(problem: Problem, start, f_tie: float, f_surveyed: float,
                                            bias=sigma_shift))
 
 
-def _component(omega, r, sigma, start):
+def _component(omega, r, sigma, start, bound=None, group="", prior=False):
     """New sigma of a group from its weighted square ``omega`` (at
     ``sigma``) and redundancy ``r``: sigma * sqrt(omega / r), within
-    MAX_SIGMA_FACTOR of the start value; ``sigma`` where r < MIN_REDUNDANCY."""
+    MAX_SIGMA_FACTOR of the start value; ``sigma`` where r < MIN_REDUNDANCY.
+    Where the limit binds, ``group`` is added to the set ``bound``: the
+    limit guards the iteration, and a group that reaches it has a wrong
+    model, which the run then names. A ``prior`` group (bias terms) at its
+    lower limit is not named: its terms are then simply not in the data,
+    and held near zero."""
     if r < MIN_REDUNDANCY:
         return float(sigma)
     new = sigma * np.sqrt(omega / r)
-    return float(np.clip(new, start / MAX_SIGMA_FACTOR, start * MAX_SIGMA_FACTOR))
+    lo, hi = start / MAX_SIGMA_FACTOR, start * MAX_SIGMA_FACTOR
+    if bound is not None and (new > hi or (new < lo and not prior)):
+        bound.add(group)
+    return float(np.clip(new, lo, hi))
 
 
 class _VarianceEstimator:
@@ -193,6 +201,7 @@ class _VarianceEstimator:
             if d.size - n_par >= MIN_REDUNDANCY:
                 self.gcp, self.r_gcp = d, d.size - n_par
         self.rounds, self.settled, self.dem_fixed = 0, False, False
+        self.bound = set()
 
     def __call__(self, problem, step):
         # Once settled the sigmas are kept: the iteration then converges as
@@ -209,20 +218,24 @@ class _VarianceEstimator:
         # Tie points and surveyed points (measured by hand) are two groups
         # when the surveyed group has redundancy of its own; else one.
         if c.n_srv and c.r_srv >= MIN_REDUNDANCY and c.r_img - c.r_srv >= MIN_REDUNDANCY:
-            f_new = _component(c.omega_img - c.omega_srv, c.r_img - c.r_srv, f_img, 1.0)
-            f_srv_new = _component(c.omega_srv, c.r_srv, f_srv, 1.0)
+            f_new = _component(c.omega_img - c.omega_srv, c.r_img - c.r_srv, f_img, 1.0,
+                               self.bound, "tie-point measurements")
+            f_srv_new = _component(c.omega_srv, c.r_srv, f_srv, 1.0, self.bound,
+                                   "GCP and check-point measurements")
         else:
-            f_new = _component(c.omega_img, c.r_img, f_img, 1.0)
+            f_new = _component(c.omega_img, c.r_img, f_img, 1.0, self.bound,
+                               "image measurements")
             f_srv_new = f_new * f_srv / f_img
         s_dem = s.dem
         omega = c.omega_dem + float(np.sum((self.gcp / s_dem) ** 2))
         r_dem = c.r_dem + self.r_gcp
         if r_dem >= MIN_REDUNDANCY:
-            s_new = _component(omega, r_dem, s_dem, self.start.dem)
+            s_new = _component(omega, r_dem, s_dem, self.start.dem, self.bound, "DEM heights")
         else:
             s_new, self.dem_fixed = s_dem, True
         s_lin = s.bias_linear
-        lin_new = _component(c.omega_lin, c.r_lin, s_lin, self.start.bias_linear) \
+        lin_new = _component(c.omega_lin, c.r_lin, s_lin, self.start.bias_linear, self.bound,
+                             "linear bias terms", prior=True) \
             if c.n_lin and self.gcps_fix_datum else s_lin
         # The shifts' prior only keeps the normal equations regular; where
         # the vendor's biases are larger (level-1A images: tens to a hundred
@@ -230,7 +243,8 @@ class _VarianceEstimator:
         # block's position it grows to the estimated shifts' spread. It is
         # never made tighter than given: it is no information on the shifts.
         s_sh = s.bias
-        sh_new = max(_component(c.omega_shift, c.r_shift, s_sh, self.start.bias),
+        sh_new = max(_component(c.omega_shift, c.r_shift, s_sh, self.start.bias, self.bound,
+                                "bias shifts", prior=True),
                      self.start.bias) if c.n_shift and self.gcps_fix_shift else s_sh
         self.settled = all(abs(a / b - 1) < self.tol for a, b in (
             (f_new, f_img), (f_srv_new, f_srv), (s_new, s_dem), (lin_new, s_lin),
@@ -447,6 +461,12 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         if not estimator.settled:
             warnings.append(f"Variance components not settled after {estimator.rounds} "
                             "estimates; the last ones are used.")
+        if estimator.bound:
+            warnings.append(
+                "The sigma of the " + " and of the ".join(sorted(estimator.bound))
+                + f" reached its limit ({MAX_SIGMA_FACTOR:g} times, or for measurements a "
+                f"{MAX_SIGMA_FACTOR:g}th of, its start value) and was held there: the data do not fit that group's model (blunders, a DEM in another "
+                "datum or unit, biases beyond the bias model); check it.")
     n_robust = int(robust_flags.sum())
     reason = final.reason
     if estimator is not None:

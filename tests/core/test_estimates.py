@@ -1,0 +1,327 @@
+"""The estimates themselves, not only the check points: the robust scale and
+the Huber weights against a direct computation, the variance components at
+their fixed point, the predicted height sigmas against the observed errors,
+and the bias model and DEM correction chosen by the data."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import rpcblock.core.adjust.kernel as kernel
+from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
+from rpcblock.core.adjust.bias_choice import choose_bias_model
+from rpcblock.core.adjust.bundle import bundle_adjustment
+from rpcblock.core.adjust.dem_correction import _loo_terms
+from rpcblock.core.adjust.kernel import HUBER_K, LsqSettings, PointModel, iterate
+from rpcblock.core.adjust.planar import planar_adjustment
+from rpcblock.core.adjust.start import initial_state
+from rpcblock.core.adjust.weights import step_components
+from rpcblock.core.data.block import BiasModel, Role, linearise
+from rpcblock.core.geometry.geodesy import metres_per_degree
+from rpcblock.core.simulate.block import generate, subset, th1_like
+from rpcblock.core.simulate.family import DEM_CLASSES, GEOMETRIES, draw, family
+from rpcblock.core.simulate.scenario import make_scenario
+from scipy.stats import norm
+
+
+@pytest.fixture(scope="module")
+def stereo():
+    """TH-1-like three-view block, 8 GCPs, the DEM's true RMS as sigma_DEM."""
+    spec = replace(th1_like(), dems=tuple(d for d in th1_like().dems if d.name == "srtm_like"),
+                   n_tp=120)
+    sc = make_scenario(generate(spec), 8, "srtm_like")
+    state, _ = initial_state(sc.problem, sc.dem)
+    return sc, state
+
+
+def _errors(sc, state):
+    """Check-point errors east, north, up (metres) and their mask."""
+    chk = sc.problem.role == Role.CHECK
+    mx, my = metres_per_degree(sc.truth[:, 1])
+    e = np.stack([(state.lon - sc.truth[:, 0]) * mx, (state.lat - sc.truth[:, 1]) * my,
+                  state.h - sc.truth[:, 2]], axis=1)
+    return e, chk
+
+
+def test_robust_scale_is_the_normal_median_absolute_deviation(stereo, rng):
+    """s0 of ``standardised`` is the median absolute normalised residual over
+    the normal distribution's quartile (1 / Phi^-1(3/4) = 1.4826), never
+    below 1; residuals drawn with sigma 2.5 sigmas give s0 near 2.5."""
+    sc, _ = stereo
+    prob = sc.problem
+    sigma = prob.obs_sigma()
+    r = rng.normal(0.0, 2.5, (prob.n_obs, 2)) * sigma[:, None]
+    z, s0 = kernel.standardised(prob, r)
+    direct = float(np.median(np.abs(r) / sigma[:, None])) / norm.ppf(0.75)
+    assert s0 == pytest.approx(direct, rel=1e-3)
+    assert s0 == pytest.approx(2.5, rel=0.1)
+    assert np.allclose(z, np.max(np.abs(r), axis=1) / sigma / direct, rtol=1e-3)
+    _, s_small = kernel.standardised(prob, 0.1 * r)
+    assert s_small == 1.0
+
+
+def test_huber_weights_are_k_over_z_beyond_the_threshold(stereo, monkeypatch):
+    """The weights robust_step hands the normal equations in an IRLS
+    iteration: 1 / sigma^2 inside HUBER_K sigmas, times HUBER_K / |z|
+    beyond (z the residual in sigmas), computed here from the residuals."""
+    sc, state = stereo
+    prob = sc.problem
+    lin = linearise(prob, state)
+    sigma = prob.obs_sigma()
+    # Residuals of every size around the threshold.
+    r = lin.r.copy()
+    r[::3] = 5.0 * sigma[::3, None]
+    r[1::3] = -0.5 * sigma[1::3, None]
+    lin = replace(lin, r=r)
+    seen = {}
+
+    def spy(r_, w, *args, **kwargs):
+        seen["w"], seen["r"] = w.copy(), r_.copy()
+        raise StopIteration
+    monkeypatch.setattr(kernel, "solve_step", spy)
+    with pytest.raises(StopIteration):
+        kernel.robust_step(prob, state, lin, lin.A, lin.B[:, :, :2], sigma, HUBER_K, 2, None)
+    z = np.abs(r) / sigma[:, None]
+    expected = np.where(z > HUBER_K, HUBER_K / z, 1.0) / sigma[:, None] ** 2
+    assert np.allclose(seen["w"], expected, rtol=1e-12)
+    assert np.any(z > HUBER_K) and np.any(z <= HUBER_K)
+
+
+def test_variance_components_end_at_their_fixed_point(stereo):
+    """At convergence of the adaptive method each estimated group's weighted
+    square over its redundancy is 1 (to the settling tolerance), recomputed
+    here at the solution; and the tie-point sigma found is the simulator's
+    0.3 px within three of its own standard errors, 1 / sqrt(2 r)."""
+    sc, state = stereo
+    prob = sc.problem
+    start = replace(prob, sigmas=replace(prob.sigmas, image_tp=0.6, image_gcp=0.9))
+    r = adaptive_adjustment(start, sc.dem, AdaptiveSettings(dem_cluster=0.0, robust="none",
+                                                            tol_sigma=1e-4, max_rounds=40,
+                                                            choose_bias_model=False,
+                                                            dem_correction="none"),
+                            state=state)
+    held = replace(prob, sigmas=r.sigmas)
+    models = np.full(prob.n_points, PointModel.DEM_WEIGHTED)
+    seen = []
+
+    def spy(p, step):
+        seen.append(step_components(step, with_groups=True))
+        return p, True
+    ls = LsqSettings(max_iterations=3, huber_k=None, precision=False)
+    iterate(held, sc.dem, models, ls, r.state, "check", hooks=kernel.Hooks(reweigh=spy))
+    c = seen[-1]
+    tie_omega, tie_r = c.omega_img - c.omega_srv, c.r_img - c.r_srv
+    assert tie_omega / tie_r == pytest.approx(1.0, abs=0.01)
+    assert c.omega_dem / c.r_dem == pytest.approx(1.0, abs=0.01)
+    assert abs(r.sigma_px / 0.3 - 1) < 3 / np.sqrt(2 * tie_r)
+
+
+def test_predicted_height_sigmas_match_the_observed_errors(stereo):
+    """The bundle's a-posteriori height sigmas of the check points against
+    their true errors: the RMS of error / sigma is 1 within the chi spread
+    of so many points; and the planar method's (the DEM's sigma, its true
+    RMS here, and the slope times the plane sigma) likewise."""
+    sc, state = stereo
+    for r in (bundle_adjustment(sc.problem, sc.dem, state=state),
+              planar_adjustment(sc.problem, sc.dem, state=state)):
+        e, chk = _errors(sc, r.state)
+        ratio = float(np.sqrt(np.mean((e[chk, 2] / r.point_sigma[chk, 2]) ** 2)))
+        spread = 3 * np.sqrt(1 / (2 * chk.sum()))
+        assert abs(ratio - 1) < max(spread, 0.35), (r.method, ratio)
+
+
+def _light_fit(dem, state):
+    ls = LsqSettings(max_iterations=10, tol_plane=1e-2, tol_height=1e-2, tol_bias=1e-3,
+                     huber_k=HUBER_K, precision=False)
+
+    def fit(p):
+        return iterate(p, dem, np.full(p.n_points, PointModel.DEM_WEIGHTED), ls, state, "fit")
+    return fit
+
+
+def test_bias_model_choice_is_the_smallest_leave_one_out_error(stereo):
+    """Eight GCPs: every candidate is scored, the chosen one has the smallest
+    score, and the shift's score equals the RMS of the 3D errors of each GCP
+    refitted as a check point, computed here fold by fold."""
+    sc, state = stereo
+    prob = sc.problem
+    fit = _light_fit(sc.dem, state)
+    choice = choose_bias_model(prob, fit)
+    names = {"shift": BiasModel.SHIFT, "shift + drift": BiasModel.SHIFT_DRIFT,
+             "affine": BiasModel.AFFINE}
+    assert set(choice.scores) == set(names)
+    assert names[min(choice.scores, key=choice.scores.get)] == choice.model
+    shift = replace(prob, bias_model=BiasModel.SHIFT)
+    sq = []
+    for i in np.nonzero(prob.role == Role.CONTROL)[0]:
+        role = prob.role.copy()
+        role[i] = Role.CHECK
+        s = fit(replace(shift, role=role)).state
+        mx, my = metres_per_degree(s.lat[i])
+        sq.append(((prob.survey[i, 0] - s.lon[i]) * mx) ** 2
+                  + ((prob.survey[i, 1] - s.lat[i]) * my) ** 2 + (prob.survey[i, 2] - s.h[i]) ** 2)
+    assert choice.scores["shift"] == pytest.approx(float(np.sqrt(np.mean(sq))), rel=1e-9)
+
+
+def test_gcps_on_one_image_do_not_carry_affine_terms():
+    """One image whose GCPs could carry the six affine terms exactly: the
+    choice is a simpler model, and its check points in image space are no
+    worse than with the affine model forced (the baseline)."""
+    spec = replace(th1_like(), dems=tuple(d for d in th1_like().dems if d.name == "srtm_like"))
+    full = generate(spec)
+    one = subset(full, image_ids={full.images[1].image_id})
+    sc = make_scenario(one, 0, "srtm_like")
+    chk = np.nonzero(sc.problem.role == Role.CHECK)[0]
+    assert chk.size >= 10
+    role = sc.problem.role.copy()
+    role[chk[::3][:4]] = Role.CONTROL
+    prob = replace(sc.problem, role=role)
+    sc = replace(sc, problem=prob)
+    state, _ = initial_state(prob, sc.dem)
+    auto = adaptive_adjustment(prob, sc.dem, state=state)
+    forced = adaptive_adjustment(prob, sc.dem, AdaptiveSettings(choose_bias_model=False),
+                                 state=state)
+    assert auto.bias_choice is not None and auto.bias_choice.model != BiasModel.AFFINE
+    e_auto, chk = _errors(sc, auto.state)
+    e_forced, _ = _errors(sc, forced.state)
+    plane = [float(np.sqrt(np.mean(np.sum(e[chk, :2] ** 2, axis=1)))) for e in (e_auto, e_forced)]
+    assert plane[0] <= plane[1] * 1.05, plane
+
+
+def test_dem_correction_terms_by_leave_one_out():
+    """The terms of the DEM correction that predict left-out GCPs: a clear
+    offset with small scatter is kept; differences that are the DEM's local
+    error (no common offset) keep nothing; a tilt the GCPs span is kept with
+    the offset. Left-out residuals by the hat matrix, checked against
+    explicit refits."""
+    rng = np.random.default_rng(3)
+    e = rng.uniform(-5, 5, 12)
+    n = rng.uniform(-5, 5, 12)
+    X = np.stack([np.ones(12), e, n], axis=1)
+    offset = 8.0 + rng.normal(0, 1.0, 12)
+    assert _loo_terms(X, offset)[0]
+    local = rng.normal(0, 20.0, 12)
+    local -= local.mean()
+    assert not _loo_terms(X, local).any()
+    tilt = 3.0 + 2.0 * e + rng.normal(0, 0.5, 12)
+    assert list(_loo_terms(X, tilt)) == [True, True, False]
+    # The hat-matrix identity against refits without each point.
+    Xs = X[:, :2]
+    H = Xs @ np.linalg.pinv(Xs)
+    loo = (tilt - H @ tilt) / (1 - np.diag(H))
+    for i in range(12):
+        m = np.arange(12) != i
+        c, *_ = np.linalg.lstsq(Xs[m], tilt[m], rcond=None)
+        assert loo[i] == pytest.approx(tilt[i] - Xs[i] @ c, rel=1e-9)
+
+
+def test_family_draws_are_seeded_and_the_splits_apart():
+    """A draw is the same on every call; training and test draws of the same
+    index differ; the classes cover the space the summary reports."""
+    a, b = draw("train", 5), draw("train", 5)
+    assert a == b
+    assert draw("test", 5).spec.seed != a.spec.seed
+    seeds = {d.spec.seed for d in family("train", 40)} & {d.spec.seed for d in family("test", 40)}
+    assert not seeds
+    ds = family("train", 40)
+    assert {d.geometry for d in ds} <= set(GEOMETRIES)
+    assert {d.dem_class for d in ds} <= set(DEM_CLASSES)
+    assert len({d.geometry for d in ds}) == len(GEOMETRIES)
+    with pytest.raises(ValueError, match="split"):
+        draw("validation", 0)
+
+
+@pytest.fixture(scope="module")
+def zy3():
+    """The ZY-3-like preset (one track, three views, 1,500 m relief), 4 GCPs,
+    the dialog's default sigmas, and a flat DEM at the block's mean height
+    beside its SRTM-like one."""
+    from rpcblock.core.data.block import Sigmas
+    from rpcblock.core.geometry.dem import Dem
+    from rpcblock.core.simulate.block import zy3_like
+    spec = replace(zy3_like(), dems=tuple(d for d in zy3_like().dems if d.name == "srtm_like"))
+    full = generate(spec)
+    out = {}
+    for views in (("NAD",), ("NAD", "FWD", "BWD")):
+        sc = make_scenario(subset(full, cameras=views), 4, "srtm_like", sigmas=Sigmas())
+        flat = Dem(heights=np.full(sc.dem.heights.shape, float(np.mean(sc.truth[:, 2]))),
+                   geotransform=sc.dem.geotransform, crs_wkt="", path="flat")
+        out[views] = (sc, flat)
+    return out
+
+
+def _rms(sc, state):
+    e, chk = _errors(sc, state)
+    return np.array([np.sqrt(np.mean(np.sum(e[chk, :2] ** 2, axis=1))),
+                     np.sqrt(np.mean(e[chk, 2] ** 2))])
+
+
+def test_a_flat_dem_under_a_strong_block_gives_the_bundle(zy3):
+    """Three views over 1,500 m of relief and a flat DEM (no DEM at hand):
+    the default's check points are within 2 % of the bundle's, which needs
+    no DEM, in plane and in height (measured: better), and its sigma_DEM
+    tells the DEM's error, hundreds of metres."""
+    sc, flat = zy3[("NAD", "FWD", "BWD")]
+    state, _ = initial_state(sc.problem, flat)
+    bundle = _rms(sc, bundle_adjustment(sc.problem, flat, state=state).state)
+    r = adaptive_adjustment(sc.problem, flat, state=state)
+    got = _rms(sc, r.state)
+    assert np.all(got <= 1.02 * bundle), (got, bundle)
+    assert r.sigma_dem > 100.0
+    assert any("sigma_DEM estimated at" in w for w in r.warnings)
+
+
+def test_a_good_dem_under_a_weak_block_gives_at_least_the_planar_result(zy3):
+    """Nadir scenes of one track (heights unseen by the rays) and the
+    SRTM-like DEM: the default is no worse than the planar adjustment."""
+    sc, _ = zy3[("NAD",)]
+    state, _ = initial_state(sc.problem, sc.dem)
+    planar = _rms(sc, planar_adjustment(sc.problem, sc.dem, state=state).state)
+    got = _rms(sc, adaptive_adjustment(sc.problem, sc.dem, state=state).state)
+    assert np.all(got <= 1.02 * planar), (got, planar)
+
+
+def test_a_sigma_at_its_limit_is_named(stereo):
+    """Tie-point measurements said to be 100 times better than they are: the
+    estimate reaches its limit, and the run says which group and why."""
+    sc, state = stereo
+    prob = replace(sc.problem, sigmas=replace(sc.problem.sigmas, image_tp=0.003))
+    r = adaptive_adjustment(prob, sc.dem, state=state)
+    named = [w for w in r.warnings if "reached its limit" in w]
+    assert named and "tie-point measurements" in named[0], r.warnings
+    plain = adaptive_adjustment(sc.problem, sc.dem, state=state)
+    assert not any("reached its limit" in w for w in plain.warnings)
+
+
+def _family_case(name):
+    from rpcblock.core.simulate.family import scenario
+    split, k = name.split("-")
+    sc = scenario(draw(split, int(k)))
+    state, _ = initial_state(sc.problem, sc.dem)
+    return sc, state
+
+
+def test_dem_heights_the_rays_see_do_not_hold_the_images():
+    """Training draw 39: three views, four GCPs at the block's edge, a flat
+    DEM. The DEM heights of points whose heights the rays see weigh by
+    their share in them, so the DEM's error (the relief) does not bend the
+    images: the default comes within 10 % of the bundle with the bias model
+    it chose (without the share: 3 times the bundle's errors)."""
+    sc, state = _family_case("train-039")
+    r = adaptive_adjustment(sc.problem, sc.dem, state=state)
+    same = replace(sc.problem, bias_model=r.bias_choice.model)
+    bundle = _rms(sc, bundle_adjustment(same, sc.dem, state=state).state)
+    got = _rms(sc, r.state)
+    assert np.all(got <= 1.10 * bundle), (got, bundle)
+
+
+def test_the_shifts_prior_grows_to_the_vendors_bias_level():
+    """Training draw 26: level-1A images of a 0.5 m sensor, biases of tens of
+    pixels. The shifts' prior (10 px given) is estimated from the shifts,
+    their weighted square over their redundancy, and ends near their RMS;
+    the given value is kept as its floor."""
+    sc, state = _family_case("train-026")
+    r = adaptive_adjustment(sc.problem, sc.dem, state=state)
+    shifts = r.state.bias[:, [0, 3]]
+    assert r.sigmas.bias > 4 * sc.problem.sigmas.bias
+    assert r.sigmas.bias == pytest.approx(float(np.sqrt(np.mean(shifts ** 2))), rel=0.3)
