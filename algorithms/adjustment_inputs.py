@@ -15,13 +15,13 @@ from ..core.data.block import BiasModel, Problem, Sigmas, build_problem, support
 from ..core.data.intake import Intake, admit
 from ..core.geometry.dem import Dem
 from . import inputs
-from .adjustment_params import (BIAS_MODEL, CHECK_HEIGHT_FIELD, CHECK_ID_FIELD, CHECKPOINTS,
-                                DEM_CLUSTER, DEM_CORRECTION, DEM_SIGMA, ESTIMATE_SIGMAS,
-                                GCP_HEIGHT_FIELD, GCP_ID_FIELD, GCPS, L1_BOUND_BIAS,
-                                L1_BOUND_HEIGHT, L1_BOUND_PLANE, L1_POLISH, MAX_ITERATIONS,
-                                MIN_ANGLE, PRECISION, ROBUST, SIGMA_BIAS, SIGMA_BIAS_LINEAR,
-                                SIGMA_GCP_HEIGHT, SIGMA_GCP_IMAGE, SIGMA_GCP_PLANE, SIGMA_TP,
-                                STRICT, TOL_HEIGHT, TOL_PLANE)
+from .adjustment_params import (BIAS_AUTO, BIAS_MODEL, CHECK_HEIGHT_FIELD, CHECK_ID_FIELD,
+                                CHECKPOINTS, DEM_CLUSTER, DEM_CORRECTION, DEM_SIGMA,
+                                ESTIMATE_SIGMAS, GCP_HEIGHT_FIELD, GCP_ID_FIELD, GCPS,
+                                L1_BOUND_BIAS, L1_BOUND_HEIGHT, L1_BOUND_PLANE, L1_POLISH,
+                                MAX_ITERATIONS, MIN_ANGLE, PRECISION, ROBUST, SIGMA_BIAS,
+                                SIGMA_BIAS_LINEAR, SIGMA_GCP_HEIGHT, SIGMA_GCP_IMAGE,
+                                SIGMA_GCP_PLANE, SIGMA_TP, STRICT, TOL_HEIGHT, TOL_PLANE)
 from .corecall import Stages, run_core
 from .i18n import tr
 from .layers import find_field, id_text, wgs84
@@ -48,6 +48,8 @@ class Block:
     dem: Dem
     intake: Intake
     warnings: tuple
+    #: BIAS_MODEL is Auto: ``problem.bias_model`` is the richest candidate.
+    auto_bias: bool = False
 
 
 def read_block(alg, parameters, context, feedback, stages=None):
@@ -71,6 +73,7 @@ def read_block(alg, parameters, context, feedback, stages=None):
         feedback.pushWarning(message)
     with stages("reading the DEM"):
         dem = inputs.dem(alg, parameters, context)
+    auto = alg.parameterAsEnum(parameters, BIAS_MODEL, context) == BIAS_AUTO
     model, warnings = _model_and_warnings(alg, parameters, context, feedback, dem, intake.control)
     for m in warnings:
         feedback.pushWarning(m)
@@ -82,16 +85,20 @@ def read_block(alg, parameters, context, feedback, stages=None):
         "{} images, {} points ({} GCPs, {} check points), {} measurements").format(
             problem.n_images, problem.n_points, len(intake.control), len(intake.check),
             problem.n_obs))
-    return Block(problem, dem, intake, tuple(warnings))
+    return Block(problem, dem, intake, tuple(warnings), auto)
 
 
 def _model_and_warnings(alg, parameters, context, feedback, dem, control):
     """The bias model the GCPs support, and the warnings about the model
     and the DEM (the DEM's vertical note is information when the DEM states
     its datum)."""
-    model = BIAS_MODELS[alg.parameterAsEnum(parameters, BIAS_MODEL, context)]
-    model, message = supported_bias_model(model, len(control))
-    warnings = [message] if message else []
+    index = alg.parameterAsEnum(parameters, BIAS_MODEL, context)
+    if index == BIAS_AUTO:
+        # The candidates go up to the affine model; the choice says why.
+        model, warnings = BiasModel.AFFINE, []
+    else:
+        model, message = supported_bias_model(BIAS_MODELS[index], len(control))
+        warnings = [message] if message else []
     if dem.vertical_note.startswith("DEM heights: the DEM has no vertical CRS"):
         warnings.append(dem.vertical_note)
     elif dem.vertical_note:
@@ -288,4 +295,5 @@ def adaptive_settings(alg, parameters, context):
         estimate_sigmas=alg.parameterAsBool(parameters, ESTIMATE_SIGMAS, context),
         dem_correction=DEM_CORRECTIONS[alg.parameterAsEnum(parameters, DEM_CORRECTION,
                                                            context)],
-        dem_cluster=d(parameters, DEM_CLUSTER, context))
+        dem_cluster=d(parameters, DEM_CLUSTER, context),
+        choose_bias_model=alg.parameterAsEnum(parameters, BIAS_MODEL, context) == BIAS_AUTO)

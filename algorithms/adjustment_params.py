@@ -25,6 +25,8 @@ CHECK_ID_FIELD = "CHECK_ID_FIELD"
 CHECK_HEIGHT_FIELD = "CHECK_HEIGHT_FIELD"
 DEM_SIGMA = "DEM_SIGMA"
 BIAS_MODEL = "BIAS_MODEL"
+#: BIAS_MODEL's index of "Auto" (after the three fixed models, whose indices scripts use).
+BIAS_AUTO = 3
 SIGMA_TP = "SIGMA_TP"
 SIGMA_GCP_IMAGE = "SIGMA_GCP_IMAGE"
 SIGMA_GCP_PLANE = "SIGMA_GCP_PLANE"
@@ -101,10 +103,17 @@ def model_parameters():
         defaultValue=5.0, minValue=1e-3)
     sigma.setHelp(tr("Standard deviation of the DEM's heights; the adaptive "
                      "method estimates it and starts from this value."))
-    out = [sigma, QgsProcessingParameterEnum(
+    model = QgsProcessingParameterEnum(
         BIAS_MODEL, tr("Bias model per image"),
         options=[tr("Shift (e0, f0)"), tr("Shift and drift (e0, e2, f0, f2)"),
-                 tr("Affine (e0, e1, e2, f0, f1, f2)")], defaultValue=2)]
+                 tr("Affine (e0, e1, e2, f0, f1, f2)"),
+                 tr("Auto: the one whose fit predicts left-out GCPs best")],
+        defaultValue=BIAS_AUTO)
+    model.setHelp(tr("Auto fits each model with every GCP left out in turn and keeps the "
+                     "one with the smallest error at the left-out GCPs; with one or two GCPs "
+                     "the shift, without GCPs the affine model. The log and the report say "
+                     "which and why."))
+    out = [sigma, model]
     for key, label, default in (
             (SIGMA_TP, "Tie point measurement sigma (pixels)", 0.5),
             (SIGMA_GCP_IMAGE, "GCP and check point measurement sigma (pixels)", 0.5),

@@ -2,9 +2,12 @@
 adjustment (default), the planar adjustment, planar + L1 refinement or the 3D
 bundle adjustment."""
 
+from dataclasses import replace
+
 from qgis.core import QgsProcessingException, QgsProcessingMultiStepFeedback
 
 from ..core.adjust.adaptive import adaptive_adjustment
+from ..core.adjust.bias_choice import choose_bias_model, quick_fit
 from ..core.adjust.blunders import remove_blunders
 from ..core.adjust.bundle import bundle_adjustment
 from ..core.adjust.l1 import l1_refinement
@@ -113,6 +116,12 @@ class GeopositionAlgorithm(RpcBlockAlgorithm):
         if steps.isCanceled():
             raise QgsProcessingException(tr("Cancelled."))
         steps.setCurrentStep(2)
+        choice = None
+        if method != ADAPTIVE:
+            # The adaptive method chooses within its own run (after its DEM
+            # correction); the others take the same choice here.
+            with stages("choosing the bias model"):
+                block, choice = with_bias_choice(block, state, steps)
         adjust = ADJUSTERS[method](self, parameters, context, steps, block, state)
         with stages("adjustment"):
             if self.parameterAsBool(parameters, REMOVE_BLUNDERS, context):
@@ -120,11 +129,29 @@ class GeopositionAlgorithm(RpcBlockAlgorithm):
             else:
                 result = run_core(adjust, None)
         result = result.with_warnings(first=domain_warnings)
+        if choice is not None:
+            result = replace(result, bias_choice=choice)
+        elif result.bias_choice is not None:
+            block = replace(block, problem=replace(block.problem,
+                                                   bias_model=result.bias_choice.model))
+            steps.pushInfo(tr("Bias model: {}").format(result.bias_choice.reason))
         steps.setCurrentStep(4)
         with stages("writing the outputs"):
             out = write_outputs(self, parameters, context, feedback, block, result)
         stages.report(feedback)
         return out
+
+
+def with_bias_choice(block, state, feedback):
+    """``block`` with the bias model chosen from the data when BIAS_MODEL is
+    Auto (:func:`bias_choice.choose_bias_model`, from the start ``state``),
+    the reason told to ``feedback``, and the choice (None when the model was
+    given)."""
+    if not block.auto_bias:
+        return block, None
+    choice = run_core(choose_bias_model, block.problem, quick_fit(block.dem, state))
+    feedback.pushInfo(tr("Bias model: {}").format(choice.reason))
+    return replace(block, problem=replace(block.problem, bias_model=choice.model)), choice
 
 
 # The adjustment of each method: adjust(exclude) runs it from the ray-traced

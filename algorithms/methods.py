@@ -6,6 +6,8 @@ Each is geoposition with one method: no METHOD parameter and that method's
 options alone (``adjustment_params.METHOD_OPTIONS``), in a group of its own
 ("steps") so that Geo-position and the models lead the main group."""
 
+from dataclasses import replace
+
 import numpy as np
 from qgis.core import (QgsCoordinateTransform, QgsProcessingException,
                        QgsProcessingParameterFeatureSource)
@@ -18,7 +20,7 @@ from .adjustment_outputs import write_outputs
 from .adjustment_params import ADAPTIVE, BUNDLE, PLANAR, PLANAR_L1
 from .compat import SOURCE_VECTOR_ANY, SOURCE_VECTOR_POINT
 from .corecall import progress_callback, run_core
-from .geoposition import GeopositionAlgorithm
+from .geoposition import GeopositionAlgorithm, with_bias_choice
 from .layers import wgs84
 
 
@@ -125,10 +127,12 @@ class L1Algorithm(GeopositionAlgorithm):
             _start_points(problem, state, pts, context)
         if imgs is not None:
             state.bias = from_pixel_params(problem, _start_image_parameters(problem, imgs))
+        block, choice = with_bias_choice(block, state, feedback)
+        problem = block.problem
         result = run_core(l1_refinement, problem, block.dem, state,
                           l1_settings(self, parameters, context),
                           progress=progress_callback(feedback))
-        result = result.with_warnings(first=domain_warnings)
+        result = replace(result.with_warnings(first=domain_warnings), bias_choice=choice)
         return write_outputs(self, parameters, context, feedback, block, result)
 
 

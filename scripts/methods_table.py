@@ -16,6 +16,7 @@ applied; and ends with one JSON line.
 ones: new errors, points and noise) and prints the mean RMS over them.
 
     .venv/bin/python scripts/methods_table.py --family train|test [--draws N] [--start K]
+        [--markdown FILE]
 
 runs the draws of the simulated family (``core/simulate/family.py``) instead
 of the presets, every method with the a-priori sigmas a user starts from
@@ -119,8 +120,40 @@ def _summary(label, rows):
             "worst_height": max(r["ratio"][1] for r in ok)}
 
 
-def run_family(split, n, start):
-    """Every method on draws ``start`` .. ``start + n - 1`` of the family."""
+def family_markdown(split, start, n, rows, summary):
+    """The family's summary and the draws the default misses, as Markdown
+    (for docs/results.md)."""
+    out = [f"Draws {split}-{start:03d} .. {split}-{start + n - 1:03d}, "
+           f"`scripts/methods_table.py --family {split} --draws {n} --start {start}`: "
+           "the share of draws where the default (adaptive) is within 5 % of the best explicit "
+           "method (planar, planar + L1, bundle; each coordinate's best on its own) in plane "
+           "and in height, and the worst ratios.", "",
+           "| class | draws | within 5 % | worst plane | worst height |", "|---|---|---|---|---|"]
+    for s_ in summary:
+        if s_["draws"]:
+            out.append(f"| {s_['class']} | {s_['draws']} | {100 * s_['within_5pct']:.0f} % | "
+                       f"{s_['worst_plane']:.2f} | {s_['worst_height']:.2f} |")
+    miss = [r for r in rows if r["ratio"] is not None
+            and (r["ratio"][0] > WITHIN or r["ratio"][1] > WITHIN)]
+    if miss:
+        out += ["", "Draws the default misses (check-point RMS plane / height, metres):", "",
+                "| draw | block | default | best explicit plane | best explicit height | ratio |",
+                "|---|---|---|---|---|---|"]
+        for r in miss:
+            bp = min((r[m][0], m) for m in EXPLICIT if r[m] is not None)
+            bh = min((r[m][1], m) for m in EXPLICIT if r[m] is not None)
+            out.append(f"| {r['draw']} | {r['describe']} | {r['adaptive'][0]:.2f} / "
+                       f"{r['adaptive'][1]:.2f} | {bp[0]:.2f} ({bp[1]}) | {bh[0]:.2f} ({bh[1]}) | "
+                       f"{r['ratio'][0]:.2f} / {r['ratio'][1]:.2f} |")
+    failed = [r for r in rows if r["error"]]
+    for r in failed:
+        out.append(f"\nFailed: {r['draw']} ({r['describe']}): {r['error']}")
+    return "\n".join(out) + "\n"
+
+
+def run_family(split, n, start, markdown=None):
+    """Every method on draws ``start`` .. ``start + n - 1`` of the family;
+    ``markdown`` (a path) also gets the summary as Markdown."""
     from rpcblock.core.simulate.family import DEM_CLASSES, GEOMETRIES, draw, scenario
     names = ("none", "planar", "planar+L1", "bundle", "adaptive")
     print(f"{'draw':<11}" + "".join(f"{n:>14}" for n in names) + f"{'ratio p/h':>13}  block")
@@ -156,6 +189,9 @@ def run_family(split, n, start):
     failed = [r["draw"] for r in rows if r["error"]]
     if failed:
         print(f"failed draws: {', '.join(failed)}")
+    if markdown:
+        with open(markdown, "w", encoding="utf-8") as f:
+            f.write(family_markdown(split, start, n, rows, summary))
     print(json.dumps({"family": split, "rows": rows, "summary": summary,
                       "seconds": round(time.perf_counter() - t0, 1)}))
 
@@ -170,9 +206,10 @@ def main(argv=None):
                     help="run the simulated family's draws instead of the presets")
     ap.add_argument("--draws", type=int, default=40, help="draws of the family")
     ap.add_argument("--start", type=int, default=0, help="first draw of the family")
+    ap.add_argument("--markdown", help="also write the family's summary to this Markdown file")
     args = ap.parse_args(argv)
     if args.family:
-        return run_family(args.family, args.draws, args.start)
+        return run_family(args.family, args.draws, args.start, args.markdown)
     from rpcblock.core.simulate.block import PRESETS, generate, stereo_beside_nadir, subset
 
     def views(full, name):

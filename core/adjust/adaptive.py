@@ -49,7 +49,7 @@ import numpy as np
 
 from ..data.block import Problem, Role, State
 from ..geometry.dem import CorrectedDem, Dem
-from .bias_choice import choose_bias_model
+from .bias_choice import choose_bias_model, quick_fit
 from .dem_correction import (correction_model, dem_declustering,
                              dem_error_correlation_length, gcp_dem_heights)
 from .kernel import (FLAG_K, HUBER_K, L1_FLAG_K, Hooks, LsqSettings, PointModel, iterate,
@@ -311,15 +311,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
     choice = None
     if settings.choose_bias_model:
-        def light_fit(prob):
-            # One Huber least-squares run at the start sigmas, loosely
-            # converged: enough to compare the candidates' GCP errors.
-            ls = LsqSettings(max_iterations=min(settings.max_iterations, ROBUST_MAX_ITERATIONS),
-                             tol_plane=settings.tol_plane * ROBUST_TOLERANCE,
-                             tol_height=settings.tol_height * ROBUST_TOLERANCE,
-                             tol_bias=settings.tol_bias * ROBUST_TOLERANCE, huber_k=HUBER_K,
-                             precision=False)
-            return iterate(prob, work_dem, models, ls, state, "bias choice", None, excl)
+        light_fit = quick_fit(work_dem, state, excl, settings.max_iterations)
         choice = choose_bias_model(problem, light_fit)
         problem = replace(problem, bias_model=choice.model)
 

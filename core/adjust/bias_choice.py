@@ -21,8 +21,10 @@ from typing import Callable, Dict, Optional
 
 import numpy as np
 
-from ..data.block import BiasModel, Problem, Role
+from ..data.block import BiasModel, Problem, Role, State
+from ..geometry.dem import Dem
 from ..geometry.geodesy import metres_per_degree
+from .kernel import HUBER_K, LsqSettings, PointModel, iterate
 from .result import AdjustmentResult
 
 #: Candidates, simplest first.
@@ -59,6 +61,30 @@ class BiasChoice:
     model: BiasModel
     reason: str
     scores: Dict[str, float]
+
+
+#: The candidates' fits converge to this multiple of the default thresholds,
+#: in at most QUICK_MAX_ITERATIONS: enough to compare their GCP errors.
+QUICK_TOLERANCE = 10.0
+QUICK_MAX_ITERATIONS = 10
+
+
+def quick_fit(dem: Dem, state: State, exclude: Optional[np.ndarray] = None,
+              max_iterations: int = QUICK_MAX_ITERATIONS) -> Callable[[Problem], AdjustmentResult]:
+    """The fit the candidates are compared with: every point 3D with its DEM
+    height (metres above the ellipsoid) observed at the problem's sigma,
+    Huber weights, from ``state``, ``exclude`` (M,) left out, loosely
+    converged and without precision."""
+    base = LsqSettings()
+    ls = LsqSettings(max_iterations=min(max_iterations, QUICK_MAX_ITERATIONS),
+                     tol_plane=base.tol_plane * QUICK_TOLERANCE,
+                     tol_height=base.tol_height * QUICK_TOLERANCE,
+                     tol_bias=base.tol_bias * QUICK_TOLERANCE, huber_k=HUBER_K, precision=False)
+
+    def fit(problem: Problem) -> AdjustmentResult:
+        models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
+        return iterate(problem, dem, models, ls, state, "bias choice", None, exclude)
+    return fit
 
 
 def loo_rms(problem: Problem, fit: Callable[[Problem], AdjustmentResult]) -> float:

@@ -180,7 +180,13 @@ def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
         Sgg = Ngg - np.einsum("pig,pih->gh", Npg, W)
         rg = bg - np.einsum("pig,pi->g", W, bp)
         X = lu.solve(np.asarray(Seg))
-        Qgg = np.linalg.inv(Sgg - Seg.T @ X)
+        try:
+            Qgg = np.linalg.inv(Sgg - Seg.T @ X)
+        except np.linalg.LinAlgError:
+            # Conditions that depend on one another (a free network of one
+            # image: its own bias already is the block's affine motion) are
+            # consistent; the pseudo-inverse keeps the step they allow.
+            Qgg = np.linalg.pinv(Sgg - Seg.T @ X)
         dg = Qgg @ (rg - Seg.T @ de)
         de = de - X @ dg
         dp = Dinv @ (bp.ravel() - NepT @ de) - (W @ dg).ravel()

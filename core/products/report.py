@@ -118,7 +118,9 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
     n_tie = int((problem.role == Role.TIE).sum())
     parts.append("<table class='kv'>" + "".join(
         f"<tr><th class='l'>{k}</th><td>{html.escape(str(v))}</td></tr>" for k, v in (
-            ("Method", result.method), ("Bias model", problem.bias_model.name.lower()),
+            ("Method", result.method),
+            ("Bias model", result.bias_choice.reason if result.bias_choice is not None
+             else problem.bias_model.name.lower().replace("_", " + ")),
             ("Images", problem.n_images), ("Measurements", problem.n_obs),
             ("GCPs / check points / tie points", f"{n_ctl} / {n_chk} / {n_tie}"),
             ("DEM", dem_name or "–"), ("Converged", "yes" if result.converged else "NO"),

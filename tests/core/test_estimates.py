@@ -325,3 +325,20 @@ def test_the_shifts_prior_grows_to_the_vendors_bias_level():
     shifts = r.state.bias[:, [0, 3]]
     assert r.sigmas.bias > 4 * sc.problem.sigmas.bias
     assert r.sigmas.bias == pytest.approx(float(np.sqrt(np.mean(shifts ** 2))), rel=0.3)
+
+
+def test_a_free_network_of_one_image_keeps_the_vendor_position():
+    """One image, no GCP, no tie to another image: nothing to adjust. The
+    datum's conditions then depend on one another (the image's own bias is
+    the block's affine motion); the planar and adaptive methods run and
+    leave the check points where the vendor's RPCs put them (the ray-traced
+    start), instead of failing on a singular matrix."""
+    spec = replace(th1_like(), dems=tuple(d for d in th1_like().dems if d.name == "srtm_like"))
+    full = generate(spec)
+    sc = make_scenario(subset(full, image_ids={full.images[1].image_id}), 0, "srtm_like")
+    state, _ = initial_state(sc.problem, sc.dem)
+    none = _rms(sc, state)
+    for r in (planar_adjustment(sc.problem, sc.dem, state=state),
+              adaptive_adjustment(sc.problem, sc.dem, state=state)):
+        assert r.converged
+        assert np.allclose(_rms(sc, r.state), none, rtol=0.02, atol=0.05), (r.method, none)

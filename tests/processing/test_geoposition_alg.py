@@ -608,3 +608,26 @@ def test_the_loaded_points_style_scales_arrows_only_with_check_points(provider, 
     if with_checks:
         factor = float(check.label().split("\u00d7")[1].split(",")[0])
         assert 1 <= factor <= 1e5, check.label()
+
+
+@pytest.mark.parametrize("method", [0, 3])
+def test_the_bias_model_chosen_by_default_is_reported(provider, nadir_block, tmp_path, method):
+    """BIAS_MODEL left out is Auto: the report says which model and the
+    leave-one-out error of every candidate; an explicit model is kept as
+    given, and the chosen one is no worse at the check points than the
+    affine model forced (the old default), on the planar and the adaptive
+    method alike."""
+    import processing
+    auto = processing.run("rpcblock:geoposition", _params(
+        nadir_block, tmp_path, METHOD=method, OUTPUT_REPORT=str(tmp_path / "auto.html")))
+    text = open(auto["OUTPUT_REPORT"], encoding="utf-8").read()
+    row = text.split("Bias model</th><td>")[1].split("</td>")[0]
+    assert "leave-one-out error of the 8 GCPs" in row
+    assert all(n in row for n in ("shift", "shift + drift", "affine"))
+    (tmp_path / "b").mkdir()
+    affine = processing.run("rpcblock:geoposition", _params(
+        nadir_block, tmp_path / "b", METHOD=method, BIAS_MODEL=2,
+        OUTPUT_REPORT=str(tmp_path / "b" / "affine.html")))
+    text = open(affine["OUTPUT_REPORT"], encoding="utf-8").read()
+    assert text.split("Bias model</th><td>")[1].split("</td>")[0] == "affine"
+    assert auto["RMS_PLANE"] <= 1.02 * affine["RMS_PLANE"]
