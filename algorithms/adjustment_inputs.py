@@ -2,14 +2,16 @@
 (``adjustment_params``): the surveyed points, the block through the intake
 policy (a :class:`Block`), the sigmas and each method's settings."""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from qgis.core import QgsCoordinateTransform, QgsCsException, QgsProcessingException
 
-from ..core.adjust.adaptive import AdaptiveSettings
+from ..core.adjust.adaptive import AdaptiveSettings, Robust
 from ..core.adjust.bundle import BundleSettings
-from ..core.adjust.l1 import L1Settings
+from ..core.adjust.dem_correction import DemCorrectionMode
+from ..core.adjust.kernel import IterationSettings
+from ..core.adjust.l1 import L1_ITERATION, L1Settings
 from ..core.adjust.planar import PlanarSettings
 from ..core.data.block import BiasModel, Problem, Sigmas, build_problem, supported_bias_model
 from ..core.data.intake import Intake, admit
@@ -28,8 +30,8 @@ from .layers import find_field, id_text, wgs84
 
 #: The choices of BIAS_MODEL, ROBUST and DEM_CORRECTION, in their order.
 BIAS_MODELS = [BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE]
-ROBUST_STAGES = ["huber", "l1", "none"]
-DEM_CORRECTIONS = ["gcps", "joint", "none"]
+ROBUST_STAGES = [Robust.HUBER, Robust.L1, Robust.NONE]
+DEM_CORRECTIONS = [DemCorrectionMode.GCPS, DemCorrectionMode.JOINT, DemCorrectionMode.NONE]
 
 #: GCP heights that differ from the DEM by more than this many DEM sigmas
 #: (and GCP_DEM_MIN metres) in the median point to units or the datum.
@@ -249,51 +251,47 @@ def sigmas(alg, parameters, context):
                   dem=d(parameters, DEM_SIGMA, context))
 
 
-def planar_settings(alg, parameters, context, precision=True):
-    """Settings of the planar adjustment; ``precision`` False leaves out
-    its a-posteriori precision whatever PRECISION says (a later stage
+def iteration_settings(alg, parameters, context, base=IterationSettings(), precision=True):
+    """The iteration's settings of every method: MAX_ITERATIONS, TOL_PLANE,
+    TOL_HEIGHT and PRECISION over ``base``; ``precision`` False leaves out
+    the a-posteriori precision whatever PRECISION says (a later stage
     computes its own)."""
-    return PlanarSettings(
-        max_iterations=alg.parameterAsInt(parameters, MAX_ITERATIONS, context),
+    return run_core(
+        replace, base, max_iterations=alg.parameterAsInt(parameters, MAX_ITERATIONS, context),
         tol_plane=alg.parameterAsDouble(parameters, TOL_PLANE, context),
         tol_height=alg.parameterAsDouble(parameters, TOL_HEIGHT, context),
         precision=precision and alg.parameterAsBool(parameters, PRECISION, context))
 
 
+def planar_settings(alg, parameters, context, precision=True):
+    """Settings of the planar adjustment (``precision`` as in
+    :func:`iteration_settings`)."""
+    return PlanarSettings(iteration_settings(alg, parameters, context, precision=precision))
+
+
 def bundle_settings(alg, parameters, context):
     """Settings of the 3D bundle adjustment."""
-    return BundleSettings(
-        max_iterations=alg.parameterAsInt(parameters, MAX_ITERATIONS, context),
-        tol_point=alg.parameterAsDouble(parameters, TOL_PLANE, context),
-        min_angle=alg.parameterAsDouble(parameters, MIN_ANGLE, context),
-        precision=alg.parameterAsBool(parameters, PRECISION, context))
+    return run_core(BundleSettings, iteration=iteration_settings(alg, parameters, context),
+                    min_angle=alg.parameterAsDouble(parameters, MIN_ANGLE, context))
 
 
 def l1_settings(alg, parameters, context):
     """Settings of the L1 refinement."""
     d = alg.parameterAsDouble
-    return L1Settings(
-        max_iterations=alg.parameterAsInt(parameters, MAX_ITERATIONS, context),
+    return run_core(
+        L1Settings, iteration=iteration_settings(alg, parameters, context, L1_ITERATION),
         bound_plane=d(parameters, L1_BOUND_PLANE, context),
         bound_height=d(parameters, L1_BOUND_HEIGHT, context),
         bound_bias=d(parameters, L1_BOUND_BIAS, context),
-        tol_plane=d(parameters, TOL_PLANE, context),
-        tol_height=d(parameters, TOL_HEIGHT, context),
-        polish=alg.parameterAsBool(parameters, L1_POLISH, context),
-        precision=alg.parameterAsBool(parameters, PRECISION, context))
+        polish=alg.parameterAsBool(parameters, L1_POLISH, context))
 
 
 def adaptive_settings(alg, parameters, context):
     """Settings of the adaptive adjustment."""
-    d = alg.parameterAsDouble
-    return AdaptiveSettings(
-        max_iterations=alg.parameterAsInt(parameters, MAX_ITERATIONS, context),
-        tol_plane=d(parameters, TOL_PLANE, context),
-        tol_height=d(parameters, TOL_HEIGHT, context),
-        precision=alg.parameterAsBool(parameters, PRECISION, context),
+    return run_core(
+        AdaptiveSettings, iteration=iteration_settings(alg, parameters, context),
         robust=ROBUST_STAGES[alg.parameterAsEnum(parameters, ROBUST, context)],
         estimate_sigmas=alg.parameterAsBool(parameters, ESTIMATE_SIGMAS, context),
-        dem_correction=DEM_CORRECTIONS[alg.parameterAsEnum(parameters, DEM_CORRECTION,
-                                                           context)],
-        dem_cluster=d(parameters, DEM_CLUSTER, context),
+        dem_correction=DEM_CORRECTIONS[alg.parameterAsEnum(parameters, DEM_CORRECTION, context)],
+        dem_cluster=alg.parameterAsDouble(parameters, DEM_CLUSTER, context),
         choose_bias_model=alg.parameterAsEnum(parameters, BIAS_MODEL, context) == BIAS_AUTO)

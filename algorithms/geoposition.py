@@ -6,7 +6,7 @@ from dataclasses import replace
 
 from qgis.core import QgsProcessingException, QgsProcessingMultiStepFeedback
 
-from ..core.adjust.adaptive import adaptive_adjustment
+from ..core.adjust.adaptive import Robust, adaptive_adjustment
 from ..core.adjust.bias_choice import choose_bias_model, quick_fit
 from ..core.adjust.blunders import remove_blunders
 from ..core.adjust.bundle import bundle_adjustment
@@ -161,7 +161,7 @@ def with_bias_choice(block, state, feedback):
 def _adaptive(alg, parameters, context, steps, block, state):
     steps.pushInfo(tr("Adaptive adjustment: 3D points with DEM heights as observations"))
     settings = adaptive_settings(alg, parameters, context)
-    if settings.robust == "l1":
+    if settings.robust is Robust.L1:
         warn_without_highspy(steps)
 
     def adjust(exclude):

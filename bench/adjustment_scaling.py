@@ -26,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -194,8 +195,9 @@ def l1_split_baseline(G, b, bound):
 def one_size(args):
     from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
     from rpcblock.core.adjust.ipm import PointColumns
-    from rpcblock.core.adjust.l1 import L1Settings, _Frame, _program, l1_refinement
-    from rpcblock.core.adjust.lp import solve_l1
+    from rpcblock.core.adjust.kernel import IterationSettings
+    from rpcblock.core.adjust.l1 import L1_ITERATION, L1Settings, _Frame, _program, l1_refinement
+    from rpcblock.core.adjust.lp import LpSolver, solve_l1
     from rpcblock.core.adjust.planar import PlanarSettings, planar_adjustment
     from rpcblock.core.adjust.start import initial_state
     from rpcblock.core.data.block import to_pixel_params
@@ -226,8 +228,8 @@ def one_size(args):
     prob, dem = sc.problem, sc.dem
     M = prob.n_obs
     state0, _ = S.run("ray_tracing", initial_state, prob, dem)
-    planar = S.run("planar", planar_adjustment, prob, dem, PlanarSettings(precision=False),
-                   state0)
+    planar = S.run("planar", planar_adjustment, prob, dem,
+                   PlanarSettings(IterationSettings(precision=False)), state0)
     S.rows["planar"]["iterations"] = planar.iterations
     S.rows["planar"]["per_iteration_s"] = round(planar.timings["per_iteration_s"], 3)
     # The floor set by the model: one vectorised evaluation of all residuals
@@ -254,27 +256,29 @@ def one_size(args):
     if args.compare_lp:
         # The same program through each solver (HiGHS on its dual, the
         # structured interior point method).
-        for name in ("highspy", "structured"):
-            other = S.run(f"l1_one_step_{name}", solve_l1, G, b, lo, hi, prefer=name,
+        for solver in (LpSolver.HIGHSPY, LpSolver.STRUCTURED):
+            name = solver.value
+            other = S.run(f"l1_one_step_{name}", solve_l1, G, b, lo, hi, prefer=solver,
                           points=points)
             S.rows[f"l1_one_step_{name}"]["objective"] = round(other.objective, 3)
     result = {"images": len(block.images), "points": int(prob.n_points), "measurements": M,
               "stages": S.rows, "planar_rms_plane_m": acc.rms_plane}
     if args.l1:
         l1 = S.run("l1_refinement", l1_refinement, prob, dem, planar.state,
-                   L1Settings(precision=False))
+                   L1Settings(iteration=replace(L1_ITERATION, precision=False)))
         S.rows["l1_refinement"].update({
             "iterations": l1.iterations, "solver": l1.timings.get("solver"),
             "lp_s": round(l1.timings.get("lp_s", 0.0), 2),
             "polish_s": round(l1.timings.get("polish_s", 0.0), 2),
             "rms_plane_m": round(check_accuracy(prob, l1.state).rms_plane, 3)})
     if not args.no_adaptive:
-        from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
-        for name, robust in (("adaptive", "huber"), ("adaptive_l1", "l1")):
-            if robust == "l1" and not args.l1:
+        from rpcblock.core.adjust.adaptive import AdaptiveSettings, Robust, adaptive_adjustment
+        for name, robust in (("adaptive", Robust.HUBER), ("adaptive_l1", Robust.L1)):
+            if robust is Robust.L1 and not args.l1:
                 continue
             ad = S.run(name, adaptive_adjustment, prob, dem,
-                       AdaptiveSettings(precision=False, robust=robust), state0)
+                       AdaptiveSettings(IterationSettings(precision=False), robust=robust),
+                       state0)
             S.rows[name].update({
                 "iterations": ad.iterations, "sigma_px": round(ad.sigma_px, 4),
                 "sigma_dem_m": round(ad.sigma_dem, 3),

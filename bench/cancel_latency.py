@@ -18,6 +18,7 @@ import numpy as np
 
 def main(argv=None):
     from rpcblock.core.adjust.ipm import PointColumns, solve_l1_structured
+    from rpcblock.core.adjust.kernel import IterationSettings
     from rpcblock.core.adjust.l1 import _Frame, _program
     from rpcblock.core.adjust.planar import PlanarSettings, planar_adjustment
     from rpcblock.core.adjust.start import initial_state
@@ -33,14 +34,15 @@ def main(argv=None):
     prob, dem = sc.problem, sc.dem
     state0, _ = initial_state(prob, dem)
     t0 = time.perf_counter()
-    planar = planar_adjustment(prob, dem, PlanarSettings(precision=False), state0)
+    fast = PlanarSettings(IterationSettings(precision=False))
+    planar = planar_adjustment(prob, dem, fast, state0)
     t_planar = time.perf_counter() - t0
     out = {"benchmark": "cancel_latency", "images": prob.n_images, "measurements": prob.n_obs,
            "planar_s": round(t_planar, 2), "planar_latency_s": [], "l1_program_latency_s": []}
     for frac in (0.11, 0.29, 0.47, 0.63, 0.87):
         ask = time.perf_counter() + frac * t_planar
         try:
-            planar_adjustment(prob, dem, PlanarSettings(precision=False), state0,
+            planar_adjustment(prob, dem, fast, state0,
                               progress=lambda f: time.perf_counter() >= ask)
         except CancelledError:
             out["planar_latency_s"].append(round(time.perf_counter() - ask, 3))

@@ -47,14 +47,14 @@ def _adjust(method, prob, dem, state, settings):
 
 
 def run(n_images, n_points, method="bundle"):
-    from rpcblock.core.adjust.kernel import LsqSettings
+    from rpcblock.core.adjust.kernel import IterationSettings
     from rpcblock.core.adjust.start import initial_state
     from rpcblock.core.products.accuracy import check_accuracy
     from rpcblock.core.simulate.block import generate, large_block
     from rpcblock.core.simulate.scenario import make_scenario
 
-    settings = LsqSettings(max_iterations=60, tol_plane=1e-6, tol_height=1e-6, tol_bias=1e-7,
-                           huber_k=None, precision=False)
+    settings = IterationSettings(max_iterations=60, tol_plane=1e-6, tol_height=1e-6,
+                                 tol_bias=1e-7, huber_k=None, precision=False)
     block = generate(large_block(n_images, n_points))
     sc = make_scenario(block, 8, "srtm_like")
     from helpers import true_pixels

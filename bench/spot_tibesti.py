@@ -35,7 +35,7 @@ def main(argv=None):
     from helpers import shared
     from rpcblock.core.adjust.adaptive import adaptive_adjustment
     from rpcblock.core.adjust.bundle import bundle_adjustment
-    from rpcblock.core.adjust.kernel import LsqSettings, PointModel
+    from rpcblock.core.adjust.kernel import IterationSettings, PointModel
     from rpcblock.core.adjust.start import initial_state, vendor_solution
     from rpcblock.core.data.block import BiasModel, Sigmas, build_problem, to_pixel_params
     from rpcblock.core.data.importers import read_multiple_points
@@ -66,7 +66,7 @@ def main(argv=None):
               geotransform=(m.lon_off - 1.0, 0.01, 0.0, m.lat_off + 1.0, 0.0, -0.01))
     start, _ = initial_state(problem, dem)
     before = vendor_solution(problem, dem, np.full(problem.n_points, PointModel.FREE), start,
-                             LsqSettings())
+                             IterationSettings())
 
     def rms(r):
         return float(np.sqrt(np.mean(r.residuals[~r.flagged] ** 2)))

@@ -30,5 +30,10 @@ class CancelledError(RpcBlockError):
     """The user cancelled the run."""
 
 
+class SettingsError(RpcBlockError, ValueError):
+    """A settings value out of its range or of the wrong type; the message
+    names the field and the value."""
+
+
 class RpcDomainWarning(UserWarning):
     """A point lies far outside the RPC's normalised domain (extrapolation)."""

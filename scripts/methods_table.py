@@ -45,7 +45,7 @@ def run_methods(block, n_gcp, dem_name, scenario=None):
     family draw's) replaces the preset block's."""
     from rpcblock.core.adjust.adaptive import adaptive_adjustment
     from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
-    from rpcblock.core.adjust.l1 import L1Settings, l1_refinement
+    from rpcblock.core.adjust.l1 import L1_ITERATION, L1Settings, l1_refinement
     from rpcblock.core.adjust.planar import planar_adjustment
     from rpcblock.core.adjust.start import initial_state
     from rpcblock.core.geometry.dem import CorrectedDem
@@ -61,7 +61,8 @@ def run_methods(block, n_gcp, dem_name, scenario=None):
     p = planar_adjustment(prob, dem, state=start)
     acc = check_accuracy(prob, p.state)
     out["planar"] = (acc.rms_plane, acc.rms_z)
-    r = l1_refinement(prob, dem, p.state, L1Settings(precision=False))
+    r = l1_refinement(prob, dem, p.state,
+                      L1Settings(iteration=replace(L1_ITERATION, precision=False)))
     acc = check_accuracy(prob, r.state)
     out["planar+L1"] = (acc.rms_plane, acc.rms_z)
     try:

@@ -18,11 +18,12 @@ Steps:
 1. The DEM correction ``c``: an offset, and a tilt where the GCPs find one
    significant, from the GCP heights by least squares and applied as far
    as significant (:func:`fit_dem_correction`); or (``dem_correction=
-   "joint"``) estimated with the adjustment, from the GCP heights and the
-   points whose rays see their heights, under a weak zero-mean prior. With
-   fewer than three GCPs the DEM is the height datum and is not corrected.
+   DemCorrectionMode.JOINT``) estimated with the adjustment, from the GCP
+   heights and the points whose rays see their heights, under a weak
+   zero-mean prior. With fewer than three GCPs the DEM is the height datum
+   and is not corrected.
 2. A robust stage that finds blunders: Huber iterations (and, with
-   ``robust="l1"``, L1 programs from their result); measurements with
+   ``robust=Robust.L1``, L1 programs from their result); measurements with
    standardised residuals above the flag threshold are left out.
 3. Least squares on the accepted measurements, with sigma_px, sigma_DEM and
    the prior sigma of the linear bias terms estimated from the data by
@@ -41,18 +42,21 @@ Steps:
 
 from __future__ import annotations
 
+import enum
 import time
 from dataclasses import dataclass, replace
 from typing import Callable, Optional
 
 import numpy as np
 
+from .. import checks
 from ..data.block import Problem, Role, State
+from ..errors import SettingsError
 from ..geometry.dem import CorrectedDem, Dem
 from .bias_choice import choose_bias_model, quick_fit
-from .dem_correction import (correction_model, dem_declustering,
+from .dem_correction import (DemCorrectionMode, correction_model, dem_declustering,
                              dem_error_correlation_length, gcp_dem_heights)
-from .kernel import (FLAG_K, HUBER_K, L1_FLAG_K, Hooks, LsqSettings, PointModel, iterate,
+from .kernel import (FLAG_K, L1_FLAG_K, Hooks, IterationSettings, PointModel, iterate,
                      standardised)
 from .result import AdjustmentResult
 from .start import FREE_NETWORK_NOTE, free_network, initial_state, vendor_reference
@@ -81,18 +85,33 @@ ROBUST_TOLERANCE = 10.0
 ROBUST_MAX_ITERATIONS = 10
 
 
+class Robust(enum.Enum):
+    """The adaptive method's blunder search before least squares (step 2).
+
+    HUBER: Huber iterations; measurements with standardised residuals above
+    FLAG_K are left out. L1: the Huber iterations, then the L1 programs
+    from their result (flags above L1_FLAG_K). NONE: no search.
+    """
+
+    HUBER = "huber"
+    L1 = "l1"
+    NONE = "none"
+
+
 @dataclass(frozen=True)
 class AdaptiveSettings:
     """Settings of the adaptive adjustment.
 
     Attributes
     ----------
-    max_iterations, tol_plane, tol_height, tol_bias, precision
-        As in :class:`kernel.LsqSettings`, for each least-squares run (metres,
-        metres, pixels).
-    robust : str
-        "huber" (Huber iterations find the blunders), "l1" (then L1 programs
-        from the Huber solution) or "none".
+    iteration : IterationSettings
+        Of each least-squares stage (``max_iterations``, ``tol_plane``,
+        ``tol_height``, ``tol_bias``, ``precision``); ``huber_k`` is the
+        robust stage's and the free network's vendor solution's (the later
+        stages are plain least squares); ``datum``: hold a free network in
+        the vendor's datum.
+    robust : Robust
+        The blunder search before least squares (step 2).
     estimate_sigmas : bool
         Estimate sigma_px, sigma_DEM and the prior sigma of the linear bias
         terms by variance component estimation.
@@ -101,13 +120,8 @@ class AdaptiveSettings:
         they are taken as settled.
     tol_sigma : float
         Relative change of every sigma below which the estimation stops.
-    dem_correction : str
-        The block's DEM correction (3 GCPs or more): "gcps" (from the GCP
-        heights alone, by least squares, applied as far as significant),
-        "joint" (estimated with the adjustment, from the GCPs and from the
-        points whose rays see their heights) or "none".
-    datum : bool
-        Hold a free network in the vendor's datum (``LsqSettings.datum``).
+    dem_correction : DemCorrectionMode
+        The block's DEM correction (3 GCPs or more; step 1).
     dem_cluster : float
         Metres: the DEM heights of the points within this distance of each
         other weigh, together, like one in the last least-squares stage
@@ -118,19 +132,28 @@ class AdaptiveSettings:
         (:func:`bias_choice.choose_bias_model`); False keeps it as given.
     """
 
-    max_iterations: int = 30
-    tol_plane: float = 1e-3
-    tol_height: float = 1e-3
-    tol_bias: float = 1e-4
-    precision: bool = True
-    robust: str = "huber"
+    iteration: IterationSettings = IterationSettings()
+    robust: Robust = Robust.HUBER
     estimate_sigmas: bool = True
     max_rounds: int = 10
     tol_sigma: float = 0.01
-    dem_correction: str = "gcps"
-    datum: bool = True
+    dem_correction: DemCorrectionMode = DemCorrectionMode.GCPS
     dem_cluster: float = 2000.0
     choose_bias_model: bool = True
+
+    def __post_init__(self):
+        checks.instance(self, "iteration", IterationSettings)
+        checks.member(self, "robust", Robust)
+        checks.boolean(self, "estimate_sigmas")
+        checks.positive_integer(self, "max_rounds")
+        checks.positive_number(self, "tol_sigma")
+        checks.member(self, "dem_correction", DemCorrectionMode)
+        checks.non_negative_number(self, "dem_cluster")
+        checks.boolean(self, "choose_bias_model")
+        if self.robust is not Robust.NONE and self.iteration.huber_k is None:
+            raise SettingsError(
+                f"AdaptiveSettings.robust is {self.robust} but iteration.huber_k is None: the "
+                "robust stage needs a Huber threshold (or robust=Robust.NONE).")
 
 
 def _with_sigmas_from(problem: Problem, start, f_tie: float, f_surveyed: float,
@@ -296,13 +319,11 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     state = state.copy()
     state.dem_bias = np.zeros(3)
     warnings = []
-    if settings.dem_correction not in ("gcps", "joint", "none"):
-        raise ValueError("dem_correction must be 'gcps', 'joint' or 'none', not "
-                         f"{settings.dem_correction!r}")
-    fit, model = correction_model(problem, dem, state) if settings.dem_correction != "none" \
-        else (None, None)
+    iteration = settings.iteration
+    fit, model = correction_model(problem, dem, state) \
+        if settings.dem_correction is not DemCorrectionMode.NONE else (None, None)
     work_dem = dem
-    if settings.dem_correction == "gcps":
+    if settings.dem_correction is DemCorrectionMode.GCPS:
         model = None
         if fit is not None:
             state.dem_bias = fit.applied.copy()
@@ -311,15 +332,15 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
     choice = None
     if settings.choose_bias_model:
-        light_fit = quick_fit(work_dem, state, excl, settings.max_iterations)
+        light_fit = quick_fit(work_dem, state, excl, iteration.max_iterations)
         choice = choose_bias_model(problem, light_fit)
         problem = replace(problem, bias_model=choice.model)
 
     def stage(prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None,
-              max_iterations=settings.max_iterations, dem_factor=None, hold_correction=False):
-        ls = LsqSettings(max_iterations=max_iterations,
-                         tol_plane=settings.tol_plane * tol, tol_height=settings.tol_height * tol,
-                         tol_bias=settings.tol_bias * tol, huber_k=huber_k, precision=precision)
+              max_iterations=iteration.max_iterations, dem_factor=None, hold_correction=False):
+        ls = replace(iteration, max_iterations=max_iterations,
+                     tol_plane=iteration.tol_plane * tol, tol_height=iteration.tol_height * tol,
+                     tol_bias=iteration.tol_bias * tol, huber_k=huber_k, precision=precision)
         cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
         hooks = Hooks(reweigh=reweigh, global_terms=None if hold_correction else model,
                       dem_factor=dem_factor,
@@ -327,34 +348,29 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, datum=datum,
                        hooks=hooks)
 
-    datum_settings = LsqSettings(max_iterations=settings.max_iterations,
-                                 tol_plane=settings.tol_plane, tol_height=settings.tol_height,
-                                 datum=settings.datum)
     start_state = state
     excl0 = excl
     timings = {}
     history = []
-    if settings.robust not in ("huber", "l1", "none"):
-        raise ValueError(f"robust must be 'huber', 'l1' or 'none', not {settings.robust!r}")
 
     def robust(prob, st):
         """Step 2: the state after the robust stage and its flags."""
-        if settings.robust == "none":
+        if settings.robust is Robust.NONE:
             return st, np.zeros(problem.n_obs, bool)
         # The robust stage only has to tell blunders from good measurements:
         # a loose convergence (ROBUST_TOLERANCE times the thresholds) does.
-        rob = stage(prob, HUBER_K, st, excl0, False, 0.0, 0.3, ROBUST_TOLERANCE,
-                    max_iterations=min(settings.max_iterations, ROBUST_MAX_ITERATIONS))
+        rob = stage(prob, iteration.huber_k, st, excl0, False, 0.0, 0.3, ROBUST_TOLERANCE,
+                    max_iterations=min(iteration.max_iterations, ROBUST_MAX_ITERATIONS))
         history.extend(dict(h, stage="huber") for h in rob.history)
         st = rob.state
         flags = rob.std_residual > FLAG_K
-        if settings.robust == "l1":
-            from .l1 import L1Settings, l1_refinement
+        if settings.robust is Robust.L1:
+            from .l1 import L1_ITERATION, L1Settings, l1_refinement
             l1_dem = work_dem if model is None else model.corrected(dem, st.dem_bias)
             # The least squares that follow hold a free network's datum.
             l1 = l1_refinement(prob, l1_dem, st, L1Settings(
-                polish=False, precision=False, estimate_dem_bias=False, datum=False,
-                intersect=False),
+                iteration=replace(L1_ITERATION, precision=False, datum=False), polish=False,
+                estimate_dem_bias=False, intersect=False),
                 progress=None if progress is None else (lambda f: progress(0.3 + 0.3 * f)),
                 exclude=excl0)
             history.extend(dict(h, stage="l1") for h in l1.history)
@@ -373,13 +389,13 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     # stage flagged the measurements that disagreed with it, and the datum
     # held the block's heights to it. They are then made again with the
     # estimated sigmas and the least squares repeated.
-    gcp_group = fit if settings.dem_correction == "gcps" else None
-    if settings.datum and free_network(problem):
+    gcp_group = fit if settings.dem_correction is DemCorrectionMode.GCPS else None
+    if iteration.datum and free_network(problem):
         warnings.append(FREE_NETWORK_NOTE)
     held = problem
     sigma_rounds = 0
     while True:
-        datum = vendor_reference(held, work_dem, models, start_state, datum_settings)
+        datum = vendor_reference(held, work_dem, models, start_state, iteration)
         state, robust_flags = robust(held, start_state)
         excl = excl0 | robust_flags
         # Least squares on the accepted measurements; with the variance
@@ -390,7 +406,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         t_ls = time.perf_counter()
         factor = dem_declustering(state, problem.role != Role.CONTROL, settings.dem_cluster)
         last = 1.0 if factor.min() == 1.0 else 0.9
-        final = stage(held, None, state, excl, settings.precision and last == 1.0, 0.6, last,
+        final = stage(held, None, state, excl, iteration.precision and last == 1.0, 0.6, last,
                       reweigh=estimator)
         history += [dict(h, stage="least squares" if not sigma_rounds else
                          "least squares, sigma_DEM again") for h in final.history]
@@ -431,7 +447,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
             # A jointly estimated DEM correction is held: the declustered
             # weights are for the image parameters.
             work_dem = model.corrected(dem, final.state.dem_bias)
-        clustered = stage(held, None, final.state, excl, settings.precision, last, 1.0,
+        clustered = stage(held, None, final.state, excl, iteration.precision, last, 1.0,
                           dem_factor=factor, hold_correction=True)
         history += [dict(h, stage="declustered DEM") for h in clustered.history]
         timings["declustered_s"] = time.perf_counter() - t_dc
@@ -467,7 +483,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
                    f"terms {final.sigmas.bias_linear:.3f} px")
     if n_robust:
         reason += f"; {n_robust} measurement(s) left out by the robust stage"
-    if settings.dem_correction == "gcps":
+    if settings.dem_correction is DemCorrectionMode.GCPS:
         final = replace(final, dem_correction=fit)
     if choice is not None:
         reason += f"; bias model {choice.reason}"

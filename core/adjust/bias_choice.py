@@ -24,7 +24,7 @@ import numpy as np
 from ..data.block import BiasModel, Problem, Role, State
 from ..geometry.dem import Dem
 from ..geometry.geodesy import metres_per_degree
-from .kernel import HUBER_K, LsqSettings, PointModel, iterate
+from .kernel import HUBER_K, IterationSettings, PointModel, iterate
 from .result import AdjustmentResult
 
 #: Candidates, simplest first.
@@ -75,11 +75,12 @@ def quick_fit(dem: Dem, state: State, exclude: Optional[np.ndarray] = None,
     height (metres above the ellipsoid) observed at the problem's sigma,
     Huber weights, from ``state``, ``exclude`` (M,) left out, loosely
     converged and without precision."""
-    base = LsqSettings()
-    ls = LsqSettings(max_iterations=min(max_iterations, QUICK_MAX_ITERATIONS),
-                     tol_plane=base.tol_plane * QUICK_TOLERANCE,
-                     tol_height=base.tol_height * QUICK_TOLERANCE,
-                     tol_bias=base.tol_bias * QUICK_TOLERANCE, huber_k=HUBER_K, precision=False)
+    base = IterationSettings()
+    ls = IterationSettings(max_iterations=min(max_iterations, QUICK_MAX_ITERATIONS),
+                           tol_plane=base.tol_plane * QUICK_TOLERANCE,
+                           tol_height=base.tol_height * QUICK_TOLERANCE,
+                           tol_bias=base.tol_bias * QUICK_TOLERANCE, huber_k=HUBER_K,
+                           precision=False)
 
     def fit(problem: Problem) -> AdjustmentResult:
         models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)

@@ -22,11 +22,12 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from .. import checks
 from ..data.block import Problem, Role, State
 from ..errors import RpcBlockError
 from ..geometry.dem import Dem
 from .convergence import point_geometry
-from .kernel import HUBER_K, LsqSettings, PointModel, iterate
+from .kernel import IterationSettings, PointModel, iterate
 from .result import AdjustmentResult
 from .start import FREE_NETWORK_NOTE, initial_state, vendor_reference
 
@@ -46,32 +47,27 @@ class BundleSettings:
 
     Attributes
     ----------
-    max_iterations : int
-    tol_point : float
-        Largest point correction (metres) for convergence.
-    tol_bias : float
-        Largest bias correction (pixels).
+    iteration : IterationSettings
+        The kernel's iteration as it is (``tol_height`` bounds the up
+        corrections of the intersected points and the height changes of the
+        points on the DEM).
     min_angle : float
         Smallest acceptable largest intersection angle of a tie or check
         point (degrees).
     max_condition : float
         Largest acceptable condition number of a point's 3 x 3 normal block
         (image measurements only, point corrections east, north, up in
-        metres).
-    huber_k : float or None
-    datum : bool
-        Hold a free network in the vendor's datum (``LsqSettings.datum``).
-    precision : bool
+        metres); infinity accepts every point the angle does.
     """
 
-    max_iterations: int = 30
-    tol_point: float = 1e-3
-    tol_bias: float = 1e-4
+    iteration: IterationSettings = IterationSettings()
     min_angle: float = 5.0
     max_condition: float = 1e5
-    huber_k: Optional[float] = HUBER_K
-    precision: bool = True
-    datum: bool = True
+
+    def __post_init__(self):
+        checks.instance(self, "iteration", IterationSettings)
+        checks.non_negative_number(self, "min_angle")
+        checks.positive_number(self, "max_condition", finite=False)
 
 
 def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = BundleSettings(),
@@ -116,12 +112,8 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
             f"{' ...' if ids.size > 5 else ''}); they are placed on the DEM, the other "
             f"{n_free - n_weak} are intersected.")
     models = np.where(weak, PointModel.ON_DEM, PointModel.FREE)
-    lsq = LsqSettings(max_iterations=settings.max_iterations, tol_plane=settings.tol_point,
-                      tol_height=settings.tol_point, tol_bias=settings.tol_bias,
-                      huber_k=settings.huber_k, precision=settings.precision,
-                      datum=settings.datum)
-    datum = vendor_reference(problem, dem, models, state, lsq)
+    datum = vendor_reference(problem, dem, models, state, settings.iteration)
     if datum is not None:
         warnings.append(FREE_NETWORK_NOTE)
-    return iterate(problem, dem, models, lsq, state, "bundle", progress, exclude,
+    return iterate(problem, dem, models, settings.iteration, state, "bundle", progress, exclude,
                    warnings=warnings, datum=datum)

@@ -8,6 +8,7 @@ only as the global unknowns and the callbacks it is given."""
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
@@ -28,6 +29,20 @@ PRIOR_DOF = 2.0
 #: them passes for a block offset, and the correction can make heights
 #: worse than the DEM's own (figures in docs/results.md).
 MIN_GCPS_DEM_CORRECTION = 3
+
+
+class DemCorrectionMode(enum.Enum):
+    """How an adjustment corrects the DEM (with 3 GCPs or more).
+
+    GCPS: from the GCP heights alone, by least squares, applied as far as
+    significant (:func:`fit_dem_correction`). JOINT: estimated with the
+    adjustment, from the GCPs and from the points whose rays see their
+    heights (:func:`correction_model`). NONE: the DEM as given.
+    """
+
+    GCPS = "gcps"
+    JOINT = "joint"
+    NONE = "none"
 
 
 @dataclass(frozen=True)

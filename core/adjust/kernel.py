@@ -41,6 +41,7 @@ from typing import Any, Callable, Optional, Protocol, Tuple
 
 import numpy as np
 
+from .. import checks
 from ..data.block import Problem, Role, State, apply_point_step, linearise
 from ..errors import CancelledError, ConvergenceError
 from ..geometry import detmath as dm
@@ -107,12 +108,16 @@ class PointModel(enum.IntEnum):
 
 
 @dataclass(frozen=True)
-class LsqSettings:
-    """Settings of the iteration.
+class IterationSettings:
+    """Settings of the iteration, shared by every method: each method's
+    settings carry one as ``iteration`` beside their own fields, and the
+    kernel (:func:`iterate`) takes it as it is. Every value is checked
+    here: a bad one raises :class:`errors.SettingsError` naming it.
 
     Attributes
     ----------
     max_iterations : int
+        Most iterations (in the L1 refinement: linear programs).
     tol_plane : float
         Largest planimetric point correction (metres) for convergence.
     tol_height : float
@@ -137,6 +142,14 @@ class LsqSettings:
     huber_k: Optional[float] = HUBER_K
     precision: bool = True
     datum: bool = True
+
+    def __post_init__(self):
+        checks.positive_integer(self, "max_iterations")
+        for name in ("tol_plane", "tol_height", "tol_bias"):
+            checks.positive_number(self, name)
+        checks.positive_number(self, "huber_k", optional=True)
+        checks.boolean(self, "precision")
+        checks.boolean(self, "datum")
 
 
 @dataclass(frozen=True)
@@ -425,7 +438,7 @@ def intersect_points(problem: Problem, dem: Dem, state: State, out: np.ndarray,
     return state, Q
 
 
-def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: LsqSettings,
+def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: IterationSettings,
             state: State, method: str, progress: Optional[Callable[[float], bool]] = None,
             exclude: Optional[np.ndarray] = None, warnings=(),
             datum: Optional[np.ndarray] = None, hooks: Hooks = NO_HOOKS) -> AdjustmentResult:

@@ -36,19 +36,25 @@ from typing import Callable, List, Optional
 import numpy as np
 import scipy.sparse as sp
 
+from .. import checks
 from ..data.block import Problem, Role, State, apply_point_step, linearise
 from ..errors import CancelledError, ConvergenceError
 from ..geometry import detmath as dm
 from ..geometry.dem import CorrectedDem, Dem
 from ..geometry.geodesy import metres_per_degree
 from .ipm import PointColumns
-from .kernel import (FLAG_K, L1_FLAG_K, LsqSettings, PointModel, bias_priors, finish,
+from .kernel import (FLAG_K, L1_FLAG_K, IterationSettings, PointModel, bias_priors, finish,
                      intersect_points, point_priors, standardised)
-from .lp import solve_l1
+from .lp import LpSolver, solve_l1
 from .normal import solve_step
-from .planar import planar_adjustment
+from .planar import PlanarSettings, planar_adjustment
 from .result import AdjustmentResult, Status
 from .start import free_network
+
+
+#: The L1 refinement's iteration: at most 25 linear programs (each a
+#: sequential-linearisation step of the trust region).
+L1_ITERATION = IterationSettings(max_iterations=25)
 
 
 @dataclass(frozen=True)
@@ -57,7 +63,18 @@ class L1Settings:
 
     Attributes
     ----------
-    max_iterations : int
+    iteration : IterationSettings
+        ``max_iterations`` counts linear programs (default
+        :data:`L1_ITERATION`: 25; start from it, not from a plain
+        ``IterationSettings()``, to change one value); ``tol_plane``,
+        ``tol_height``, ``tol_bias`` bound the steps for convergence
+        (metres, metres, pixels); ``precision``: covariances from the
+        least-squares normal equations at the solution; ``huber_k`` is the
+        polish's (``polish``); ``datum``: a free network (no GCP) keeps the
+        vendor's datum: its programs do not hold it (on the TH-1-like nadir
+        block they moved the check points by 2 m from the vendor's
+        position), so the polish, whose planar adjustment carries the inner
+        constraints, always follows there.
     bound_bias : float
         Initial trust region of the bias corrections (pixels).
     bound_plane, bound_height : float
@@ -66,39 +83,34 @@ class L1Settings:
         planar positions; measured on the 306-image block, 4 programs and
         125 s with 5 m, 3 programs and 60 s with 20 m, same solution.
     shrink : float
-        Factor applied to the trust region after an accepted step whose
-        realised gain is below ``keep_region`` times the gain the linear
-        program predicted (after a rejected step: 0.25).
+        Factor (between 0 and 1) applied to the trust region after an
+        accepted step whose realised gain is below ``keep_region`` times the
+        gain the linear program predicted (after a rejected step: 0.25).
     keep_region : float
         Agreement of realised and predicted gain above which an accepted
         step keeps the trust region: measured on the 1,000-image block, one
         program after another was limited by the region while the linear
         model was exact to 1e-5 (gains 73, 30, ... with a shrinking region).
-    tol_plane, tol_height, tol_bias : float
-        Convergence thresholds on the step (metres, metres, pixels).
     tol_objective : float
         Convergence threshold on the relative decrease of the objective in
-        one step. L1 optima are seldom unique (a point in two images may
-        move along a segment at equal cost), so the steps of successive
-        programs may wander inside the optimal set while the objective no
-        longer changes: measured on the TH-1-like block, 12 programs to the
-        step thresholds, the objective equal to 1e-9 after the second.
-        Also the accuracy asked of the linear model: a step inside the
-        trust region whose realised objective is within tol_objective of
-        the program's ends the refinement (on the 1,000-image block this
-        saves a last program of 26 s that only proved it).
+        one step (0: the steps alone decide). L1 optima are seldom unique (a
+        point in two images may move along a segment at equal cost), so the
+        steps of successive programs may wander inside the optimal set while
+        the objective no longer changes: measured on the TH-1-like block, 12
+        programs to the step thresholds, the objective equal to 1e-9 after
+        the second. Also the accuracy asked of the linear model: a step
+        inside the trust region whose realised objective is within
+        tol_objective of the program's ends the refinement (on the
+        1,000-image block this saves a last program of 26 s that only proved
+        it).
     estimate_dem_bias : bool
         Estimate a DEM height offset from the GCP heights.
     estimate_dem_tilt : bool
         Also estimate a DEM tilt (needs >= 3 GCPs).
     time_limit : float
-        Seconds allowed to each linear program.
-    solver : str
-        "auto" (HiGHS; the structured interior point method of ``ipm`` for
-        programs of more than ``lp.STRUCTURED_MIN_ROWS`` rows), "highspy",
-        "structured" or "scipy". When highspy is missing, "auto" solves
-        every program with the structured method (it can be interrupted;
-        SciPy's HiGHS cannot).
+        Seconds allowed to each linear program (infinity: no limit).
+    solver : LpSolver
+        Which solver takes the programs (:class:`lp.LpSolver`).
     min_gcps_dem_bias : int
         GCPs needed before the DEM offset is estimated (with fewer, the DEM's
         own correlated errors make the estimate worse than none).
@@ -110,40 +122,41 @@ class L1Settings:
         squares on clean data; the polish keeps its robustness and its DEM
         correction and gives least squares' efficiency. Off by default: the
         L1 solution is the seed paper's estimator.
-    precision : bool
-        Covariances from the least-squares normal equations at the solution.
     intersect : bool
         Without the polish, intersect every point by least squares with the
         L1 image parameters and DEM correction held: its measurements that
         L1 did not flag, its DEM height and its survey. A two-image tie point
         with a flagged measurement loses both (which one is wrong cannot be
         told; they are marked ambiguous).
-    datum : bool
-        A free network (no GCP) keeps the vendor's datum: its programs do
-        not hold it (on the TH-1-like nadir block they moved the check points
-        by 2 m from the vendor's position), so the polish, whose planar
-        adjustment carries the inner constraints, always follows there.
     """
 
-    max_iterations: int = 25
+    iteration: IterationSettings = L1_ITERATION
     bound_bias: float = 2.0
     bound_plane: float = 20.0
     bound_height: float = 20.0
     shrink: float = 0.6
-    tol_plane: float = 1e-3
-    tol_height: float = 1e-3
-    tol_bias: float = 1e-4
     tol_objective: float = 1e-6
     keep_region: float = 0.75
     estimate_dem_bias: bool = True
     estimate_dem_tilt: bool = False
     time_limit: float = 600.0
-    solver: str = "auto"
+    solver: LpSolver = LpSolver.AUTO
     min_gcps_dem_bias: int = 6
     polish: bool = False
-    precision: bool = True
     intersect: bool = True
-    datum: bool = True
+
+    def __post_init__(self):
+        checks.instance(self, "iteration", IterationSettings)
+        for name in ("bound_bias", "bound_plane", "bound_height"):
+            checks.positive_number(self, name)
+        checks.fraction(self, "shrink")
+        checks.non_negative_number(self, "tol_objective")
+        checks.non_negative_number(self, "keep_region")
+        for name in ("estimate_dem_bias", "estimate_dem_tilt", "polish", "intersect"):
+            checks.boolean(self, name)
+        checks.positive_number(self, "time_limit", finite=False)
+        checks.member(self, "solver", LpSolver)
+        checks.positive_integer(self, "min_gcps_dem_bias")
 
 
 class _Frame:
@@ -202,6 +215,7 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         ``state.dem_bias`` holds the estimated DEM offset (m) and tilt (m/km).
     """
     t_start = time.perf_counter()
+    iteration = settings.iteration
     state = start.copy()
     P, I = problem.n_points, problem.n_images
     active = list(problem.bias_model.active)
@@ -219,19 +233,19 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     bounds = np.r_[np.full(nb, settings.bound_bias),
                    np.tile([settings.bound_plane, settings.bound_plane, settings.bound_height], P),
                    np.full(n_dem, settings.bound_height)]
-    floor = np.r_[np.full(nb, settings.tol_bias), np.tile([settings.tol_plane, settings.tol_plane,
-                                                            settings.tol_height], P),
-                  np.full(n_dem, settings.tol_height)] * 0.1
+    floor = np.r_[np.full(nb, iteration.tol_bias),
+                  np.tile([iteration.tol_plane, iteration.tol_plane, iteration.tol_height], P),
+                  np.full(n_dem, iteration.tol_height)] * 0.1
     history: List[dict] = []
     warnings: List[str] = []
     f_cur = _objective(problem, dem, state, frame, n_dem, sigma)
     converged = False
-    reason = f"iteration limit of {settings.max_iterations} linear programs reached"
+    reason = f"iteration limit of {iteration.max_iterations} linear programs reached"
     lp_seconds = 0.0
     solver_used = ""
-    for it in range(1, settings.max_iterations + 1):
+    for it in range(1, iteration.max_iterations + 1):
         G, b = _program(problem, dem, state, frame, n_dem, sigma, active)
-        frac = (it - 1) / settings.max_iterations
+        frac = (it - 1) / iteration.max_iterations
         stop = (lambda: bool(progress(frac))) if progress is not None else None
         # After the first program, one that cannot lower the objective by
         # tol_objective is not solved to the end (structured method only).
@@ -288,13 +302,13 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
                 bounds = np.maximum(bounds * settings.shrink, floor)
         else:
             bounds = np.maximum(bounds * 0.25, floor)
-        if progress is not None and progress(it / settings.max_iterations):
+        if progress is not None and progress(it / iteration.max_iterations):
             raise CancelledError("L1 refinement cancelled.")
-        if accepted and step_plane < settings.tol_plane and step_h < settings.tol_height \
-                and step_b < settings.tol_bias:
+        if accepted and step_plane < iteration.tol_plane and step_h < iteration.tol_height \
+                and step_b < iteration.tol_bias:
             converged = True
-            reason = (f"converged: steps below {settings.tol_plane} m (plane), "
-                      f"{settings.tol_height} m (height), {settings.tol_bias} px (bias)")
+            reason = (f"converged: steps below {iteration.tol_plane} m (plane), "
+                      f"{iteration.tol_height} m (height), {iteration.tol_bias} px (bias)")
             break
         if exact:
             converged = True
@@ -316,7 +330,7 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     status = Status.CONVERGED if converged else (
         Status.STOPPED if reason.startswith("stopped") else Status.ITERATION_LIMIT)
     models = np.full(P, PointModel.DEM_WEIGHTED)
-    free = settings.datum and free_network(problem)
+    free = iteration.datum and free_network(problem)
     if free and not settings.polish:
         warnings.append("No GCP: the L1 programs do not hold a free network's datum, so the "
                         "planar polish (with its inner constraints) follows on the measurements "
@@ -325,11 +339,11 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         ambiguous = None
         if settings.intersect:
             state, exclude, ambiguous = _intersect_points(problem, dem, state, frame, n_dem,
-                                                          exclude, settings)
+                                                          exclude, iteration)
         sol = (_ls_normals(problem, dem, state, frame, n_dem, active, exclude)
-               if settings.precision else None)
+               if iteration.precision else None)
         result = finish("planar+L1", problem, dem, state, sol, history, status, reason,
-                        warnings, timings, settings.precision, models, problem.sigmas.dem,
+                        warnings, timings, iteration.precision, models, problem.sigmas.dem,
                         exclude=exclude)
         return result if ambiguous is None else replace(result, ambiguous=ambiguous)
     # Polish: the planar adjustment again, on the measurements the L1 solution
@@ -340,8 +354,11 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
     if exclude is not None:
         flags = flags | exclude
     corrected = CorrectedDem(dem, frame.lon0, frame.lat0, state.dem_bias[:n_dem]) if n_dem else dem
-    polished = planar_adjustment(problem, corrected, LsqSettings(precision=settings.precision),
-                                 state=state, exclude=flags)
+    # The polish iterates as a planar adjustment does (not by the programs'
+    # limit), with the refinement's Huber threshold and precision.
+    polish = IterationSettings(huber_k=iteration.huber_k, precision=iteration.precision)
+    polished = planar_adjustment(problem, corrected, PlanarSettings(polish), state=state,
+                                 exclude=flags)
     final = polished.state.copy()
     final.dem_bias = state.dem_bias.copy()
     if converged and polished.status != Status.CONVERGED:
@@ -356,7 +373,7 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         timings=dict(timings, polish_s=polished.timings.get("iterations_s", 0.0)))
 
 
-def _intersect_points(problem, dem, state, frame, n_dem, exclude, settings):
+def _intersect_points(problem, dem, state, frame, n_dem, exclude, iteration):
     """Least-squares coordinates of every point with the image parameters
     and the DEM correction of the L1 solution ``state`` held
     (:func:`kernel.intersect_points`): its image measurements (pixels) except
@@ -377,7 +394,7 @@ def _intersect_points(problem, dem, state, frame, n_dem, exclude, settings):
     out = given | flags | ambiguous
     corrected = CorrectedDem(dem, frame.lon0, frame.lat0, state.dem_bias[:n_dem]) if n_dem else dem
     state, _ = intersect_points(problem, corrected, state, out, np.ones(problem.n_points, bool),
-                                problem.sigmas.dem, settings.tol_plane, settings.tol_height)
+                                problem.sigmas.dem, iteration.tol_plane, iteration.tol_height)
     return state, out, ambiguous
 
 

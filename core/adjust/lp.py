@@ -13,6 +13,7 @@ method of ``ipm`` instead (see STRUCTURED_MIN_ROWS).
 from __future__ import annotations
 
 import contextlib
+import enum
 import os
 import time
 from dataclasses import dataclass
@@ -21,6 +22,24 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import CancelledError, ConvergenceError
+
+
+class LpSolver(enum.Enum):
+    """Which solver takes the L1 programs (:func:`solve_l1`).
+
+    AUTO: HiGHS through highspy; the structured interior point method of
+    ``ipm`` for programs of more than STRUCTURED_MIN_ROWS rows whose point
+    columns are known, and for every such program when highspy is missing
+    (it can be interrupted; SciPy's HiGHS cannot); SciPy's HiGHS otherwise.
+    HIGHSPY: HiGHS through highspy (SciPy's HiGHS when it is missing).
+    STRUCTURED: the structured interior point method (needs the point
+    columns). SCIPY: SciPy's bundled HiGHS.
+    """
+
+    AUTO = "auto"
+    HIGHSPY = "highspy"
+    STRUCTURED = "structured"
+    SCIPY = "scipy"
 
 
 def highspy_available() -> bool:
@@ -72,7 +91,7 @@ def _quiet_stdout():
 STRUCTURED_MIN_ROWS = 100_000
 
 
-def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "auto",
+def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: LpSolver = LpSolver.AUTO,
              should_stop=None, points=None, target=None) -> LpResult:
     """Minimise ||b - G z||_1 subject to lower <= z <= upper.
 
@@ -84,11 +103,8 @@ def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "auto"
         Weighted residuals.
     lower, upper : ndarray, shape (Z,)
         Bounds on the corrections (the trust region).
-    prefer : str
-        "auto" (HiGHS; the structured interior point method for programs of
-        more than STRUCTURED_MIN_ROWS rows when ``points`` is given, and for
-        every program with ``points`` when highspy is missing; SciPy's HiGHS
-        otherwise), "highspy", "structured" (needs ``points``) or "scipy".
+    prefer : LpSolver
+        The solver (see :class:`LpSolver`).
     should_stop : callable() -> bool, optional
         Polled during the solve (highspy and structured); True interrupts it
         and raises CancelledError. SciPy's HiGHS cannot be interrupted: it is
@@ -108,13 +124,15 @@ def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "auto"
     CancelledError
         When ``should_stop`` asked to stop.
     """
+    if not isinstance(prefer, LpSolver):
+        raise ValueError(f"prefer must be an LpSolver, not {prefer!r}.")
     G = sp.csc_matrix(G)
     R, Z = G.shape
     t0 = time.perf_counter()
     # Without highspy, the structured method takes every program whose point
     # columns are known: unlike SciPy's HiGHS it can be interrupted.
-    structured = prefer == "structured" or (
-        prefer == "auto" and points is not None
+    structured = prefer is LpSolver.STRUCTURED or (
+        prefer is LpSolver.AUTO and points is not None
         and (R > STRUCTURED_MIN_ROWS or not highspy_available()))
     if structured and points is not None and np.all(lower < 0) and np.all(upper > 0):
         from .ipm import solve_l1_structured
@@ -122,7 +140,7 @@ def solve_l1(G, b, lower, upper, time_limit: float = 600.0, prefer: str = "auto"
                                   should_stop=should_stop, target=target)
         return LpResult(res.z, res.objective, "structured-ipm", time.perf_counter() - t0,
                         res.above_target)
-    if prefer != "scipy" and highspy_available():
+    if prefer is not LpSolver.SCIPY and highspy_available():
         z, obj = _solve_highspy(G, b, lower, upper, time_limit, should_stop)
         return LpResult(z, obj, "highspy", time.perf_counter() - t0)
     if should_stop is not None and should_stop():

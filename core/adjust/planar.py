@@ -14,19 +14,18 @@ A configuration of the least-squares kernel (``kernel.iterate``): every point
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable, Optional
 
 import numpy as np
 
+from .. import checks
 from ..data.block import Problem, Role, State
 from ..geometry.dem import Dem
 from .convergence import max_intersection_angles
-from .kernel import LsqSettings, PointModel, iterate
+from .kernel import IterationSettings, PointModel, iterate
 from .result import AdjustmentResult
 from .start import FREE_NETWORK_NOTE, initial_state, vendor_reference
-
-#: The planar adjustment's settings are the kernel's.
-PlanarSettings = LsqSettings
 
 #: Degrees: tie and check points seen under larger intersection angles see
 #: their heights; when most are, the block is not one for this method.
@@ -35,7 +34,24 @@ CONVERGENT_ANGLE = 10.0
 __all__ = ["PlanarSettings", "planar_adjustment"]
 
 
-def planar_adjustment(problem: Problem, dem: Dem, settings: LsqSettings = LsqSettings(),
+@dataclass(frozen=True)
+class PlanarSettings:
+    """Settings of the planar adjustment: the iteration's alone (the method
+    has no choices of its own); a class like every method's settings, so
+    that each carries its ``iteration`` the same way.
+
+    Attributes
+    ----------
+    iteration : IterationSettings
+    """
+
+    iteration: IterationSettings = IterationSettings()
+
+    def __post_init__(self):
+        checks.instance(self, "iteration", IterationSettings)
+
+
+def planar_adjustment(problem: Problem, dem: Dem, settings: PlanarSettings = PlanarSettings(),
                       state: Optional[State] = None,
                       progress: Optional[Callable[[float], bool]] = None,
                       exclude: Optional[np.ndarray] = None) -> AdjustmentResult:
@@ -56,10 +72,10 @@ def planar_adjustment(problem: Problem, dem: Dem, settings: LsqSettings = LsqSet
     if state is None:
         state, _ = initial_state(problem, dem)
     models = np.full(problem.n_points, PointModel.ON_DEM)
-    datum = vendor_reference(problem, dem, models, state, settings)
+    datum = vendor_reference(problem, dem, models, state, settings.iteration)
     notes = (FREE_NETWORK_NOTE,) if datum is not None else ()
     notes += _convergence_note(problem)
-    return iterate(problem, dem, models, settings, state, "planar", progress, exclude,
+    return iterate(problem, dem, models, settings.iteration, state, "planar", progress, exclude,
                    warnings=notes, datum=datum)
 
 

@@ -13,7 +13,7 @@ from ..data.block import Problem, Role, State
 from ..errors import MeasurementError
 from ..geometry.dem import Dem
 from ..geometry.raytrace import RayTraceSettings, trace_points
-from .kernel import LsqSettings, iterate
+from .kernel import IterationSettings, iterate
 from .result import AdjustmentResult
 
 
@@ -83,20 +83,20 @@ def initial_state(problem: Problem, dem: Dem, settings: RayTraceSettings = RayTr
 
 
 def vendor_solution(problem: Problem, dem: Dem, models: np.ndarray, state: State,
-                    settings: "LsqSettings") -> AdjustmentResult:
+                    settings: IterationSettings) -> AdjustmentResult:
     """The points where the vendor's RPCs put them: the same point
     parametrisation with the biases held at zero (priors of 1e-4 px), from
     ``state``; its residuals are those of the unadjusted block."""
     held = replace(problem, sigmas=replace(problem.sigmas, bias=1e-4, bias_linear=1e-4))
-    ls = LsqSettings(max_iterations=min(settings.max_iterations, 10),
-                     tol_plane=max(settings.tol_plane, 1e-2),
-                     tol_height=max(settings.tol_height, 1e-2), tol_bias=1.0,
-                     huber_k=settings.huber_k, precision=False)
+    ls = IterationSettings(max_iterations=min(settings.max_iterations, 10),
+                           tol_plane=max(settings.tol_plane, 1e-2),
+                           tol_height=max(settings.tol_height, 1e-2), tol_bias=1.0,
+                           huber_k=settings.huber_k, precision=False)
     return iterate(held, dem, models, ls, state, "vendor")
 
 
 def vendor_reference(problem: Problem, dem: Dem, models: np.ndarray, state: State,
-                     settings: "LsqSettings") -> Optional[np.ndarray]:
+                     settings: IterationSettings) -> Optional[np.ndarray]:
     """The datum of a free network (:func:`datum_constraints`): the points
     of :func:`vendor_solution`, (P, 3) lon, lat (degrees), h (metres above
     the ellipsoid); None when the block has GCPs or ``settings.datum`` is

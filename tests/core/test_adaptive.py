@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
 from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
-from rpcblock.core.adjust.dem_correction import fit_dem_correction
-from rpcblock.core.adjust.l1 import L1Settings, l1_refinement
+from rpcblock.core.adjust.dem_correction import DemCorrectionMode, fit_dem_correction
+from rpcblock.core.adjust.kernel import IterationSettings
+from rpcblock.core.adjust.l1 import L1_ITERATION, L1Settings, l1_refinement
 from rpcblock.core.adjust.planar import planar_adjustment
 from rpcblock.core.adjust.result import height_source
 from rpcblock.core.adjust.start import initial_state
@@ -49,8 +50,8 @@ def _all_methods(block, n_gcp, dem_name):
     out = {"none": _accuracy(prob, start)}
     p = planar_adjustment(prob, dem, state=start)
     out["planar"] = _accuracy(prob, p.state)
-    out["planar+L1"] = _accuracy(prob, l1_refinement(prob, dem, p.state,
-                                                     L1Settings(precision=False)).state)
+    out["planar+L1"] = _accuracy(prob, l1_refinement(
+        prob, dem, p.state, L1Settings(iteration=replace(L1_ITERATION, precision=False))).state)
     try:
         out["bundle"] = _accuracy(prob, bundle_adjustment(prob, dem, state=start).state)
     except IllConditionedError:
@@ -230,7 +231,8 @@ def test_dem_correction_is_estimated_with_the_adjustment(blocks):
     of the DEM's true mean error at the points, where the GCPs alone are
     more than 2 m off (0.6 m for a true 3.0 m)."""
     sc = make_scenario(stereo_beside_nadir(blocks["zy3"]), 4, "aster_like")
-    r = adaptive_adjustment(sc.problem, sc.dem, AdaptiveSettings(dem_correction="joint"))
+    r = adaptive_adjustment(sc.problem, sc.dem,
+                            AdaptiveSettings(dem_correction=DemCorrectionMode.JOINT))
     free = sc.problem.role != Role.CONTROL
     true = -float(np.mean(sc.dem.sample(sc.truth[free, 0], sc.truth[free, 1])
                           - sc.truth[free, 2]))
@@ -318,7 +320,8 @@ def test_dense_tie_points_do_not_pull_the_block_through_the_dem():
     prob = replace(sc.problem, sigmas=replace(sc.problem.sigmas, dem=0.5))
     start, _ = initial_state(prob, sc.dem)
     no_dem = _accuracy(prob, bundle_adjustment(prob, sc.dem, state=start).state)
-    fixed = dict(estimate_sigmas=False, precision=False, choose_bias_model=False)
+    fixed = dict(iteration=IterationSettings(precision=False), estimate_sigmas=False,
+                 choose_bias_model=False)
     independent = _accuracy(prob, adaptive_adjustment(
         prob, sc.dem, AdaptiveSettings(dem_cluster=0.0, **fixed), state=start).state)
     got = _accuracy(prob, adaptive_adjustment(prob, sc.dem, AdaptiveSettings(**fixed),
@@ -333,8 +336,8 @@ def test_a_least_squares_stage_at_its_iteration_limit_is_not_hidden_by_the_declu
     declustered stage after it converges; the result is not converged."""
     from rpcblock.core.simulate.block import large_block
     sc = make_scenario(generate(large_block(3, 3000)), 8, "srtm_like")
-    r = adaptive_adjustment(sc.problem, sc.dem, AdaptiveSettings(max_iterations=4,
-                                                                 precision=False))
+    r = adaptive_adjustment(sc.problem, sc.dem, AdaptiveSettings(
+        IterationSettings(max_iterations=4, precision=False)))
     stages = [h["stage"] for h in r.history]
     assert stages.count("least squares") == 4 and 0 < stages.count("declustered DEM") < 4
     assert not r.converged and "iteration limit" in r.reason

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from helpers import oracle_problem
 from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
-from rpcblock.core.adjust.l1 import L1Settings, l1_refinement
+from rpcblock.core.adjust.l1 import L1_ITERATION, L1Settings, l1_refinement
 from rpcblock.core.adjust.normal import solve_step
 from rpcblock.core.adjust.planar import planar_adjustment
 from rpcblock.core.adjust.start import initial_state
@@ -164,13 +164,13 @@ def test_free_network_is_solved_but_not_moved(th1):
     unadjusted block's) and keeps the vendor's position: the mean error of
     the check points equals that of the vendor's RPCs (biases zero, the
     baseline) within 5 cm, where the vendor biases put it metres off."""
-    from rpcblock.core.adjust.kernel import LsqSettings, PointModel
+    from rpcblock.core.adjust.kernel import IterationSettings, PointModel
     from rpcblock.core.adjust.start import initial_state, vendor_solution
     sc = make_scenario(subset(th1, cameras=("NAD",)), 0, "srtm_like")
     r = planar_adjustment(sc.problem, sc.dem)
     start, _ = initial_state(sc.problem, sc.dem)
     before = vendor_solution(sc.problem, sc.dem, np.full(sc.problem.n_points, PointModel.ON_DEM),
-                             start, LsqSettings())
+                             start, IterationSettings())
     a, v = check_accuracy(sc.problem, r.state), check_accuracy(sc.problem, before.state)
     assert r.converged and r.sigma0 < 1.5
     # The relative biases (0.5 px RMS of residuals before) removed down to
@@ -188,20 +188,20 @@ def test_free_network_l1_keeps_the_vendor_position_through_its_polish(th1):
     points' mean by more than 0.5 m from the vendor's position (the
     baseline, datum=False); with the polish that free networks get, the
     mean stays within 5 cm of the vendor's."""
-    from rpcblock.core.adjust.kernel import LsqSettings, PointModel
+    from rpcblock.core.adjust.kernel import IterationSettings, PointModel
     from rpcblock.core.adjust.start import initial_state, vendor_solution
     sc = make_scenario(subset(th1, cameras=("NAD",)), 0, "srtm_like")
     start, _ = initial_state(sc.problem, sc.dem)
     vendor = check_accuracy(sc.problem, vendor_solution(
         sc.problem, sc.dem, np.full(sc.problem.n_points, PointModel.ON_DEM), start,
-        LsqSettings()).state)
+        IterationSettings()).state)
     planar = planar_adjustment(sc.problem, sc.dem)
 
     def shift(settings):
         a = check_accuracy(sc.problem, l1_refinement(sc.problem, sc.dem, planar.state,
                                                      settings).state)
         return np.hypot(a.dx.mean() - vendor.dx.mean(), a.dy.mean() - vendor.dy.mean())
-    assert shift(L1Settings(datum=False)) > 0.5
+    assert shift(L1Settings(iteration=replace(L1_ITERATION, datum=False))) > 0.5
     assert shift(L1Settings()) < 0.05
 
 

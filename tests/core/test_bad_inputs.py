@@ -4,6 +4,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from rpcblock.core.adjust.kernel import IterationSettings
 from rpcblock.core.adjust.planar import PlanarSettings, planar_adjustment
 from rpcblock.core.data.block import BiasModel, build_problem, supported_bias_model
 from rpcblock.core.data.measurements import Measurements
@@ -70,7 +71,7 @@ def test_few_gcps_fall_back_to_shift():
 
 def test_iteration_limit_is_reported_not_hidden(block):
     sc = make_scenario(block, 8, "srtm_like")
-    r = planar_adjustment(sc.problem, sc.dem, PlanarSettings(max_iterations=1))
+    r = planar_adjustment(sc.problem, sc.dem, PlanarSettings(IterationSettings(max_iterations=1)))
     assert not r.converged and r.reason == "iteration limit of 1 reached" and r.iterations == 1
 
 

@@ -14,7 +14,7 @@ from pyproj import Transformer
 from rpcblock.core.adjust.bundle import (MIN_INTERSECTED, BundleSettings, IllConditionedError,
                                          bundle_adjustment)
 from rpcblock.core.adjust.convergence import Geometry, point_geometry
-from rpcblock.core.adjust.kernel import HUBER_K, LsqSettings, PointModel
+from rpcblock.core.adjust.kernel import IterationSettings, PointModel
 from rpcblock.core.adjust.start import FREE_NETWORK_NOTE, initial_state
 from rpcblock.core.data.block import Problem, Role, linearise
 from rpcblock.core.simulate.block import generate, th1_like
@@ -201,8 +201,7 @@ def _capture(monkeypatch):
 
 def test_the_defaults_are_those_documented():
     s = BundleSettings()
-    assert (s.max_iterations, s.tol_point, s.tol_bias, s.min_angle, s.max_condition,
-            s.huber_k, s.precision, s.datum) == (30, 1e-3, 1e-4, 5.0, 1e5, HUBER_K, True, True)
+    assert (s.iteration, s.min_angle, s.max_condition) == (IterationSettings(), 5.0, 1e5)
     with pytest.raises(FrozenInstanceError):
         s.min_angle = 1.0
     with pytest.raises(FrozenInstanceError):
@@ -230,7 +229,8 @@ def test_weak_points_go_on_the_dem_and_the_warning_names_them(thinned):
 @pytest.mark.parametrize("n", [5, 6])
 def test_the_warning_names_five_weak_points_and_marks_more(scenario, n):
     problem, single = _thin(scenario.problem, n)
-    r = bundle_adjustment(problem, scenario.dem, BundleSettings(max_iterations=1))
+    r = bundle_adjustment(problem, scenario.dem,
+                          BundleSettings(IterationSettings(max_iterations=1)))
     more = " ..." if n > 5 else ""
     assert f"(e.g. {', '.join(problem.point_ids[single[:5]])}{more}); they" in r.warnings[0]
 
@@ -268,14 +268,13 @@ def test_settings_reach_the_kernel(thinned, monkeypatch):
     def progress(f):
         return False
 
-    s = BundleSettings(max_iterations=7, tol_point=0.02, tol_bias=0.003, min_angle=5.0,
-                       huber_k=1.7, precision=False, datum=False)
+    iteration = IterationSettings(max_iterations=7, tol_plane=0.02, tol_height=0.05,
+                                  tol_bias=0.003, huber_k=1.7, precision=False, datum=False)
+    s = BundleSettings(iteration, min_angle=5.0)
     assert bundle_adjustment(problem, dem, s, state=state, progress=progress,
                              exclude=exclude) == "result"
     c = calls[0]
-    assert c["settings"] == LsqSettings(max_iterations=7, tol_plane=0.02, tol_height=0.02,
-                                        tol_bias=0.003, huber_k=1.7, precision=False,
-                                        datum=False)
+    assert c["settings"] is iteration
     assert c["method"] == "bundle" and c["progress"] is progress and c["exclude"] is exclude
     assert c["state"] is state and c["datum"] is None
     # Without a start, the ray-traced start of the kernel.
@@ -290,7 +289,8 @@ def test_a_free_network_is_held_in_the_vendor_datum(block, monkeypatch):
     calls = _capture(monkeypatch)
     state, _ = initial_state(sc.problem, sc.dem)
     bundle_adjustment(sc.problem, sc.dem, state=state)
-    bundle_adjustment(sc.problem, sc.dem, BundleSettings(datum=False), state=state)
+    bundle_adjustment(sc.problem, sc.dem, BundleSettings(IterationSettings(datum=False)),
+                      state=state)
     held, loose = calls
     assert held["warnings"] == [FREE_NETWORK_NOTE] and loose["warnings"] == []
     assert loose["datum"] is None

@@ -8,11 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import rpcblock.core.adjust.kernel as kernel
-from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
+from rpcblock.core.adjust.adaptive import AdaptiveSettings, Robust, adaptive_adjustment
 from rpcblock.core.adjust.bias_choice import choose_bias_model
 from rpcblock.core.adjust.bundle import bundle_adjustment
-from rpcblock.core.adjust.dem_correction import _loo_terms
-from rpcblock.core.adjust.kernel import HUBER_K, LsqSettings, PointModel, iterate
+from rpcblock.core.adjust.dem_correction import DemCorrectionMode, _loo_terms
+from rpcblock.core.adjust.kernel import HUBER_K, IterationSettings, PointModel, iterate
 from rpcblock.core.adjust.planar import planar_adjustment
 from rpcblock.core.adjust.start import initial_state
 from rpcblock.core.adjust.weights import step_components
@@ -95,11 +95,9 @@ def test_variance_components_end_at_their_fixed_point(stereo):
     sc, state = stereo
     prob = sc.problem
     start = replace(prob, sigmas=replace(prob.sigmas, image_tp=0.6, image_gcp=0.9))
-    r = adaptive_adjustment(start, sc.dem, AdaptiveSettings(dem_cluster=0.0, robust="none",
-                                                            tol_sigma=1e-4, max_rounds=40,
-                                                            choose_bias_model=False,
-                                                            dem_correction="none"),
-                            state=state)
+    r = adaptive_adjustment(start, sc.dem, AdaptiveSettings(
+        dem_cluster=0.0, robust=Robust.NONE, tol_sigma=1e-4, max_rounds=40,
+        choose_bias_model=False, dem_correction=DemCorrectionMode.NONE), state=state)
     held = replace(prob, sigmas=r.sigmas)
     models = np.full(prob.n_points, PointModel.DEM_WEIGHTED)
     seen = []
@@ -107,7 +105,7 @@ def test_variance_components_end_at_their_fixed_point(stereo):
     def spy(p, step):
         seen.append(step_components(step, with_groups=True))
         return p, True
-    ls = LsqSettings(max_iterations=3, huber_k=None, precision=False)
+    ls = IterationSettings(max_iterations=3, huber_k=None, precision=False)
     iterate(held, sc.dem, models, ls, r.state, "check", hooks=kernel.Hooks(reweigh=spy))
     c = seen[-1]
     tie_omega, tie_r = c.omega_img - c.omega_srv, c.r_img - c.r_srv
@@ -131,8 +129,8 @@ def test_predicted_height_sigmas_match_the_observed_errors(stereo):
 
 
 def _light_fit(dem, state):
-    ls = LsqSettings(max_iterations=10, tol_plane=1e-2, tol_height=1e-2, tol_bias=1e-3,
-                     huber_k=HUBER_K, precision=False)
+    ls = IterationSettings(max_iterations=10, tol_plane=1e-2, tol_height=1e-2, tol_bias=1e-3,
+                           huber_k=HUBER_K, precision=False)
 
     def fit(p):
         return iterate(p, dem, np.full(p.n_points, PointModel.DEM_WEIGHTED), ls, state, "fit")

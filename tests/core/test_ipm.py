@@ -1,22 +1,31 @@
 """The structured interior point method for large L1 programs: same optimum
 as HiGHS on the programs of a simulated block, same L1 refinement."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
 from rpcblock.core.adjust import lp
 from rpcblock.core.adjust.ipm import PointColumns, solve_l1_structured
-from rpcblock.core.adjust.l1 import L1Settings, _Frame, _program, l1_refinement
+from rpcblock.core.adjust.kernel import IterationSettings
+from rpcblock.core.adjust.l1 import L1_ITERATION, L1Settings, _Frame, _program, l1_refinement
+from rpcblock.core.adjust.lp import LpSolver
 from rpcblock.core.adjust.planar import PlanarSettings, planar_adjustment
 from rpcblock.core.errors import CancelledError
 from rpcblock.core.simulate.block import generate, large_block
 from rpcblock.core.simulate.scenario import make_scenario
 
+#: HiGHS is the reference: through highspy, or SciPy's copy without it.
+HIGHS = LpSolver.HIGHSPY if lp.highspy_available() else LpSolver.SCIPY
+#: The L1 refinement's iteration without the precision (not compared here).
+FAST = replace(L1_ITERATION, precision=False)
+
 
 @pytest.fixture(scope="module")
 def block_program():
     sc = make_scenario(generate(large_block(12, 800)), 8, "srtm_like")
-    p = planar_adjustment(sc.problem, sc.dem, PlanarSettings(precision=False))
+    p = planar_adjustment(sc.problem, sc.dem, PlanarSettings(IterationSettings(precision=False)))
     active = list(sc.problem.bias_model.active)
     G, b = _program(sc.problem, sc.dem, p.state, _Frame(p.state.lon, p.state.lat), 1,
                     sc.problem.obs_sigma(), active)
@@ -30,8 +39,8 @@ def test_same_optimum_as_highspy(block_program, bound):
     _, _, G, b, pc = block_program
     lo, hi = np.full(G.shape[1], -bound), np.full(G.shape[1], bound)
     # HiGHS is the reference: through highspy, or SciPy's copy without it.
-    a = lp.solve_l1(G, b, lo, hi, prefer="highspy" if lp.highspy_available() else "scipy")
-    s = lp.solve_l1(G, b, lo, hi, prefer="structured", points=pc)
+    a = lp.solve_l1(G, b, lo, hi, prefer=HIGHS)
+    s = lp.solve_l1(G, b, lo, hi, prefer=LpSolver.STRUCTURED, points=pc)
     assert a.solver in ("highspy", "scipy-highs") and s.solver == "structured-ipm"
     assert np.all(s.z >= lo - 1e-12) and np.all(s.z <= hi + 1e-12)
     # Within the tolerance the L1 refinement asks for (a relative gap of
@@ -61,16 +70,14 @@ def test_l1_refinement_is_the_same_with_either_solver(block_program):
     segment at equal cost), so the two solvers must reach the same
     objective; with the polish, which is least squares, the same points."""
     sc, p, *_ = block_program
-    ref = "highspy" if lp.highspy_available() else "scipy"
-    ra = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver=ref, precision=False))
-    rs = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="structured",
-                                                                 precision=False))
+    ra = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(FAST, solver=HIGHS))
+    rs = l1_refinement(sc.problem, sc.dem, p.state,
+                       L1Settings(FAST, solver=LpSolver.STRUCTURED))
     assert rs.timings["solver"] == "structured-ipm"
     assert ra.history[-1]["objective"] == pytest.approx(rs.history[-1]["objective"], rel=1e-6)
-    ra = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver=ref, precision=False,
-                                                                 polish=True))
-    rs = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(solver="structured",
-                                                                 precision=False, polish=True))
+    ra = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(FAST, solver=HIGHS, polish=True))
+    rs = l1_refinement(sc.problem, sc.dem, p.state,
+                       L1Settings(FAST, solver=LpSolver.STRUCTURED, polish=True))
     d = np.hypot((ra.state.lon - rs.state.lon) * 85e3, (ra.state.lat - rs.state.lat) * 111e3)
     assert np.max(d) < 0.05                                       # metres
     assert np.array_equal(ra.flagged, rs.flagged)
@@ -116,21 +123,22 @@ def test_l1_refinement_large_program_path(block_program, monkeypatch):
     and every program after the first is stopped by its bound or its gain."""
     sc, p, *_ = block_program
     monkeypatch.setattr(lp, "STRUCTURED_MIN_ROWS", 0)
-    r = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(precision=False))
+    r = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(FAST))
     assert r.timings["solver"] == "structured-ipm" and r.converged
     assert "objective" in r.reason
 
 
-@pytest.mark.parametrize("solver", ["highspy", "structured"])
+@pytest.mark.parametrize("solver", [LpSolver.HIGHSPY, LpSolver.STRUCTURED],
+                         ids=lambda s: s.value)
 def test_unsolved_program_stops_with_the_last_good_state(block_program, solver):
     """A linear program that hits its time limit ends the L1 refinement with
     the reason, a warning and the last accepted state (here: the start)."""
     sc, p, *_ = block_program
     r = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(
-        solver=solver, time_limit=1e-9, polish=False, precision=False, intersect=False))
+        FAST, solver=solver, time_limit=1e-9, polish=False, intersect=False))
     assert not r.converged and "was not solved" in r.reason
     assert any("was not solved" in w for w in r.warnings)
     assert np.array_equal(r.state.lon, p.state.lon) and np.array_equal(r.state.bias, p.state.bias)
     polished = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(
-        solver=solver, time_limit=1e-9, precision=False))
+        FAST, solver=solver, time_limit=1e-9))
     assert not polished.converged and any("was not solved" in w for w in polished.warnings)

@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from rpcblock.core.adjust.kernel import Hooks, LsqSettings, PointModel, iterate
+from rpcblock.core.adjust.kernel import Hooks, IterationSettings, PointModel, iterate
 from rpcblock.core.adjust.start import initial_state
 from rpcblock.core.adjust.weights import step_components
 from rpcblock.core.data.block import Role
@@ -16,8 +16,8 @@ from rpcblock.core.simulate.scenario import make_scenario
 from scipy.optimize import least_squares
 from scipy.optimize._numdiff import approx_derivative
 
-TIGHT = LsqSettings(max_iterations=60, tol_plane=1e-8, tol_height=1e-8, tol_bias=1e-8,
-                    huber_k=None, precision=True)
+TIGHT = IterationSettings(max_iterations=60, tol_plane=1e-8, tol_height=1e-8, tol_bias=1e-8,
+                          huber_k=None, precision=True)
 
 
 @pytest.fixture(scope="module")

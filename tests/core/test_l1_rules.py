@@ -13,8 +13,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import rpcblock.core.adjust.l1 as l1_mod
+from rpcblock.core.adjust.kernel import HUBER_K
+from rpcblock.core.adjust.l1 import L1_ITERATION, l1_refinement
 from rpcblock.core.adjust.l1 import L1Settings as _L1Settings
-from rpcblock.core.adjust.l1 import l1_refinement
+from rpcblock.core.adjust.lp import LpSolver
 from rpcblock.core.adjust.planar import planar_adjustment
 from rpcblock.core.adjust.result import Status
 from rpcblock.core.data.block import Role, apply_point_step, linearise
@@ -33,7 +35,10 @@ def L1Settings(**kw):
 
 #: HiGHS where installed, otherwise the structured method: both solve the
 #: programs to optimality, the stopping rules below do not depend on which.
-SOLVER = "auto"
+SOLVER = LpSolver.AUTO
+#: The refinement's iteration without the precision (most tests do not
+#: look at it).
+FAST = replace(L1_ITERATION, precision=False)
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +104,7 @@ class Objective:
 
 #: A trust region far too small for the planar start's corrections (5 cm,
 #: 0.01 px): every program is limited by it.
-SMALL = L1Settings(solver=SOLVER, precision=False, bound_plane=0.05, bound_height=0.05,
+SMALL = L1Settings(iteration=FAST, solver=SOLVER, bound_plane=0.05, bound_height=0.05,
                    bound_bias=0.01)
 
 
@@ -122,8 +127,8 @@ def _n_dem(result):
 def test_the_history_reports_the_weighted_l1_objective(case):
     problem, dem, start = case
     for tilt, n_dem in ((False, 1), (True, 3)):
-        r = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, estimate_dem_tilt=tilt,
-                                                          precision=False))
+        r = l1_refinement(problem, dem, start, L1Settings(iteration=FAST, solver=SOLVER,
+                                                          estimate_dem_tilt=tilt))
         assert _n_dem(r) == n_dem
         f = Objective(problem, dem, start, n_dem)
         assert r.history[-1]["objective"] == pytest.approx(f(r.state), rel=1e-9)
@@ -132,12 +137,15 @@ def test_the_history_reports_the_weighted_l1_objective(case):
 
 def test_the_defaults_are_those_documented():
     s = L1Settings()
-    assert (s.max_iterations, s.bound_bias, s.bound_plane, s.bound_height, s.shrink,
-            s.tol_plane, s.tol_height, s.tol_bias, s.tol_objective, s.keep_region) == (
-        25, 2.0, 20.0, 20.0, 0.6, 1e-3, 1e-3, 1e-4, 1e-6, 0.75)
+    it = s.iteration
+    assert it is L1_ITERATION
+    assert (it.max_iterations, it.tol_plane, it.tol_height, it.tol_bias, it.huber_k,
+            it.precision, it.datum) == (25, 1e-3, 1e-3, 1e-4, HUBER_K, True, True)
+    assert (s.bound_bias, s.bound_plane, s.bound_height, s.shrink, s.tol_objective,
+            s.keep_region) == (2.0, 20.0, 20.0, 0.6, 1e-6, 0.75)
     assert (s.estimate_dem_bias, s.estimate_dem_tilt, s.time_limit, s.solver,
-            s.min_gcps_dem_bias, s.polish, s.precision, s.datum) == (
-        True, False, 600.0, "auto", 6, False, True, True)
+            s.min_gcps_dem_bias, s.polish, _L1Settings().intersect) == (
+        True, False, 600.0, LpSolver.AUTO, 6, False, True)
 
 
 @pytest.mark.parametrize("n_dem", [0, 1, 3])
@@ -165,7 +173,7 @@ def test_the_solution_is_an_l1_minimum(case):
     """No random move of every unknown (0.05 m, 0.01 px, 0.05 m of DEM
     offset) lowers the objective: the L1 optimum, not a step towards it."""
     problem, dem, start = case
-    r = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False))
+    r = l1_refinement(problem, dem, start, L1Settings(iteration=FAST, solver=SOLVER))
     f = Objective(problem, dem, start, 1)
     best = f(r.state)
     rng = np.random.default_rng(5)
@@ -213,8 +221,8 @@ def test_the_dem_correction_terms_follow_the_gcps(block, settings, n_gcp, n_dem)
     and at least 3 GCPs."""
     sc = make_scenario(block, n_gcp, "srtm_like")
     start = planar_adjustment(sc.problem, sc.dem, state=None).state
-    r = l1_refinement(sc.problem, sc.dem, start, replace(settings, solver=SOLVER, precision=False,
-                                                         max_iterations=2))
+    r = l1_refinement(sc.problem, sc.dem, start, replace(
+        settings, solver=SOLVER, iteration=replace(FAST, max_iterations=2)))
     assert _n_dem(r) == n_dem
 
 
@@ -224,7 +232,7 @@ def _replay(history, settings):
     predicted, shrunk by ``shrink`` when accepted with less, by 0.25 when
     rejected; never below a tenth of the tolerance."""
     bound = settings.bound_plane
-    floor = 0.1 * settings.tol_plane
+    floor = 0.1 * settings.iteration.tol_plane
     out = [bound]
     f_cur = None
     for row in history:
@@ -251,7 +259,8 @@ def test_the_trust_region_follows_the_gain_of_each_step(case, keep_region, chang
     the region is kept and with 1.5 (more than any gain can agree) it
     shrinks after every program."""
     problem, dem, start = case
-    s = replace(SMALL, max_iterations=8, keep_region=keep_region, shrink=0.5)
+    s = replace(SMALL, iteration=replace(FAST, max_iterations=8), keep_region=keep_region,
+                shrink=0.5)
     r = l1_refinement(problem, dem, start, s)
     f = Objective(problem, dem, start, 1)
     rows = [dict(h) for h in r.history]
@@ -264,13 +273,15 @@ def test_the_trust_region_follows_the_gain_of_each_step(case, keep_region, chang
 
 def test_each_stop_is_named(case):
     problem, dem, start = case
-    base = L1Settings(solver=SOLVER, precision=False)
-    r = l1_refinement(problem, dem, start, replace(base, max_iterations=1, bound_plane=0.01,
+    base = L1Settings(iteration=FAST, solver=SOLVER)
+    r = l1_refinement(problem, dem, start, replace(
+        base, iteration=replace(FAST, max_iterations=1), bound_plane=0.01,
                                                    bound_height=0.01, bound_bias=0.001))
     assert r.status == Status.ITERATION_LIMIT and r.iterations == 1
     assert r.reason == "iteration limit of 1 linear programs reached"
     # Without the objective's rules (tol_objective 0) the steps decide.
-    r = l1_refinement(problem, dem, start, replace(base, solver="scipy", tol_objective=0.0))
+    r = l1_refinement(problem, dem, start, replace(base, solver=LpSolver.SCIPY,
+                                                   tol_objective=0.0))
     assert r.converged and r.reason == ("converged: steps below 0.001 m (plane), 0.001 m "
                                         "(height), 0.0001 px (bias)")
 
@@ -282,25 +293,25 @@ def test_each_stop_is_named(case):
     # The structured method's last step is inside the region and its gain
     # as predicted (measured: after two programs; one with the correction at
     # the measured coordinates).
-    r = l1_refinement(problem, dem, start, replace(base, solver="structured"))
+    r = l1_refinement(problem, dem, start, replace(base, solver=LpSolver.STRUCTURED))
     assert r.converged and r.reason == (
         "converged: the last step stayed inside the trust region and the linear model "
         "predicted its gain to 1e-06 of the objective")
     assert r.iterations == len(r.history) == 2
     # Tolerances on the steps that no step meets: the objective decides.
-    r = l1_refinement(problem, dem, start, replace(base, solver="scipy", tol_plane=1e-12,
-                                                   tol_height=1e-12, tol_bias=1e-12,
+    r = l1_refinement(problem, dem, start, replace(
+        base, solver=LpSolver.SCIPY,
+        iteration=replace(FAST, tol_plane=1e-12, tol_height=1e-12, tol_bias=1e-12),
                                                    tol_objective=1e-6))
     assert r.converged and r.reason in (
         "converged: the last step stayed inside the trust region and the linear model "
         "predicted its gain to 1e-06 of the objective",
         "converged: the objective changed by less than 1e-06 (relative) in the last step")
     assert r.iterations >= 2
-    r = l1_refinement(problem, dem, start, replace(base, bound_plane=1e-4, bound_height=1e-4,
-                                                   bound_bias=1e-5, tol_plane=1e-3,
-                                                   tol_height=1e-3, tol_bias=1e-4,
-                                                   shrink=0.01, keep_region=2.0,
-                                                   tol_objective=0.0))
+    r = l1_refinement(problem, dem, start, replace(
+        base, bound_plane=1e-4, bound_height=1e-4, bound_bias=1e-5,
+        iteration=replace(FAST, tol_plane=1e-3, tol_height=1e-3, tol_bias=1e-4), shrink=0.01,
+        keep_region=2.0, tol_objective=0.0))
     assert r.converged
 
 
@@ -331,14 +342,14 @@ def test_a_harmful_step_is_rejected_and_the_region_shrinks_to_the_floor(case, mo
     def harmful(G, b, upper, k):
         return -upper * np.sign(G.T @ np.sign(b))
     calls = _scripted(monkeypatch, harmful, claims=lambda b: 0.0)
-    s = L1Settings(precision=False, max_iterations=25)
+    s = L1Settings(iteration=replace(FAST, max_iterations=25))
     r = l1_refinement(problem, dem, start, s)
     assert r.converged and r.reason == "converged: the trust region shrank to the thresholds"
     assert not any(h["accepted"] for h in r.history)
     f = Objective(problem, dem, start, 1)
     assert all(h["objective"] == pytest.approx(f(start), rel=1e-12) for h in r.history)
     planes = [c[f.nb] for c in calls]
-    floor = 0.1 * s.tol_plane
+    floor = 0.1 * s.iteration.tol_plane
     assert planes == pytest.approx([max(20.0 * 0.25 ** k, floor) for k in range(len(planes))])
     # The last program's region, shrunk once more, reaches the floor.
     assert 0.25 * planes[-1] < floor < planes[-1]
@@ -370,7 +381,7 @@ def test_a_step_that_gains_nothing_ends_the_refinement_at_the_second_program(cas
     # The program promises twice tol_objective: the step is not "as
     # predicted" (that would end the refinement at once).
     _scripted(monkeypatch, tiny, claims=lambda b: float(np.sum(np.abs(b))) * (1 - 2e-3))
-    r = l1_refinement(problem, dem, start, L1Settings(precision=False, tol_objective=1e-3))
+    r = l1_refinement(problem, dem, start, L1Settings(iteration=FAST, tol_objective=1e-3))
     assert r.converged and r.iterations == 2
     assert r.reason == ("converged: the objective changed by less than 0.001 (relative) in "
                         "the last step")
@@ -388,7 +399,7 @@ def test_a_zero_step_is_accepted(case, monkeypatch):
     and ends the refinement on its size."""
     problem, dem, start = case
     _scripted(monkeypatch, lambda G, b, upper, k: np.zeros(upper.size))
-    r = l1_refinement(problem, dem, start, L1Settings(precision=False))
+    r = l1_refinement(problem, dem, start, L1Settings(iteration=FAST))
     assert r.iterations == 1 and r.history[0]["accepted"]
     assert r.reason.startswith("converged: steps below")
     assert r.timings["per_iteration_s"] == r.timings["iterations_s"]
@@ -399,8 +410,8 @@ def test_the_history_gives_the_largest_steps_of_each_program(case):
     (metres) and bias step (pixels) are those between the start and the
     result."""
     problem, dem, start = case
-    r = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False,
-                                                      max_iterations=1))
+    r = l1_refinement(problem, dem, start, L1Settings(iteration=replace(FAST, max_iterations=1),
+                                                      solver=SOLVER))
     h = r.history[0]
     mx, my = metres_per_degree(start.lat)
     plane = np.hypot((r.state.lon - start.lon) * mx, (r.state.lat - start.lat) * my)
@@ -418,7 +429,8 @@ def _time_limit(*a):
 def test_a_failed_program_keeps_the_last_accepted_state(case, monkeypatch):
     problem, dem, start = case
     s = SMALL
-    one = l1_refinement(problem, dem, start, replace(s, max_iterations=1))
+    one = l1_refinement(problem, dem, start,
+                        replace(s, iteration=replace(s.iteration, max_iterations=1)))
     _replace_program(monkeypatch, 2, _time_limit)
     r = l1_refinement(problem, dem, start, s)
     reason = ("stopped: linear program 2 was not solved (time limit reached); the last "
@@ -449,8 +461,9 @@ def test_each_program_gets_its_region_columns_and_target(case, monkeypatch):
                           prefer=prefer, points=points, target=target))
         return real(G, b, lower, upper, time_limit, prefer, stop, points=points, target=target)
     monkeypatch.setattr(l1_mod, "solve_l1", recording)
-    s = L1Settings(solver="scipy", precision=False, bound_plane=0.05, bound_height=0.04,
-                   bound_bias=0.01, max_iterations=3, time_limit=77.0, tol_objective=1e-5)
+    s = L1Settings(iteration=replace(FAST, max_iterations=3), solver=LpSolver.SCIPY,
+                   bound_plane=0.05, bound_height=0.04, bound_bias=0.01, time_limit=77.0,
+                   tol_objective=1e-5)
     r = l1_refinement(problem, dem, start, s)
     f = Objective(problem, dem, start, 1)
     I, P, k = problem.n_images, problem.n_points, len(f.active)
@@ -459,7 +472,7 @@ def test_each_program_gets_its_region_columns_and_target(case, monkeypatch):
     assert np.array_equal(first["upper"], np.r_[np.full(I * k, 0.01), np.tile([0.05, 0.05, 0.04], P),
                                                 0.04])
     assert np.array_equal(first["lower"], -first["upper"])
-    assert (first["time_limit"], first["prefer"], first["target"]) == (77.0, "scipy", None)
+    assert (first["time_limit"], first["prefer"], first["target"]) == (77.0, LpSolver.SCIPY, None)
     pc = first["points"]
     assert (pc.start, pc.count, pc.size, pc.camera_block) == (I * k, P, 3, k)
     for c, before in zip(calls[1:], r.history[:-1]):
@@ -476,7 +489,8 @@ def test_a_program_that_proves_no_gain_ends_the_refinement(case, monkeypatch):
     from rpcblock.core.adjust.lp import LpResult
     problem, dem, start = case
     s = SMALL
-    one = l1_refinement(problem, dem, start, replace(s, max_iterations=1))
+    one = l1_refinement(problem, dem, start,
+                        replace(s, iteration=replace(s.iteration, max_iterations=1)))
     _replace_program(monkeypatch, 2, lambda G, *a: LpResult(
         z=np.zeros(G.shape[1]), objective=1.0, solver="structured-ipm", seconds=0.5,
         above_target=True))
@@ -498,7 +512,7 @@ def test_left_out_measurements_weigh_nothing(case):
     exclude = np.zeros(problem.n_obs, bool)
     tie = np.nonzero(problem.role[problem.obs_point] == Role.TIE)[0]
     exclude[tie[::7]] = True
-    r = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False),
+    r = l1_refinement(problem, dem, start, L1Settings(iteration=FAST, solver=SOLVER),
                       exclude=exclude)
     f = Objective(problem, dem, start, 1, exclude=exclude)
     assert r.history[-1]["objective"] == pytest.approx(f(r.state), rel=1e-9)
@@ -556,7 +570,7 @@ def test_cancellation_is_polled_during_and_after_every_program(case):
         seen.append(x)
         return x >= 2 / 25
     with pytest.raises(CancelledError, match="^L1 refinement cancelled.$"):
-        l1_refinement(problem, dem, start, replace(SMALL, solver="structured"), progress)
+        l1_refinement(problem, dem, start, replace(SMALL, solver=LpSolver.STRUCTURED), progress)
     assert seen[0] == 0.0 and seen[-1] == 2 / 25 and max(seen) == 2 / 25
     during_second = seen[seen.index(1 / 25) + 1:-1]
     assert during_second and set(during_second) == {1 / 25}
@@ -567,7 +581,7 @@ def test_cancellation_is_polled_during_and_after_every_program(case):
         polls.append(x)
         return len(polls) == 3
     with pytest.raises(CancelledError):
-        l1_refinement(problem, dem, start, L1Settings(solver="structured", precision=False),
+        l1_refinement(problem, dem, start, L1Settings(iteration=FAST, solver=LpSolver.STRUCTURED),
                       early)
     assert polls == [0.0, 0.0, 0.0]
 
@@ -575,13 +589,13 @@ def test_cancellation_is_polled_during_and_after_every_program(case):
 def test_a_free_network_is_polished_in_the_vendor_datum(block):
     sc = make_scenario(block, 0, "srtm_like")
     start = planar_adjustment(sc.problem, sc.dem).state
-    r = l1_refinement(sc.problem, sc.dem, start, L1Settings(solver=SOLVER, precision=False))
+    r = l1_refinement(sc.problem, sc.dem, start, L1Settings(iteration=FAST, solver=SOLVER))
     assert r.warnings[0] == (
         "No GCP: the L1 programs do not hold a free network's datum, so the planar polish "
         "(with its inner constraints) follows on the measurements L1 did not flag.")
     assert r.method == "planar+L1" and any(h.get("stage") == "polish" for h in r.history)
-    loose = l1_refinement(sc.problem, sc.dem, start, L1Settings(solver=SOLVER, precision=False,
-                                                                 datum=False))
+    loose = l1_refinement(sc.problem, sc.dem, start, L1Settings(
+        iteration=replace(FAST, datum=False), solver=SOLVER))
     assert not loose.warnings and all("stage" not in h for h in loose.history)
 
 
@@ -589,7 +603,7 @@ def test_the_polish_is_a_planar_adjustment_on_the_unflagged_measurements(case):
     problem, dem, start = case
     exclude = np.zeros(problem.n_obs, bool)
     exclude[[0, 5]] = True
-    s = L1Settings(solver=SOLVER, precision=False, polish=True)
+    s = L1Settings(iteration=FAST, solver=SOLVER, polish=True)
     r = l1_refinement(problem, dem, start, s, exclude=exclude)
     plain = l1_refinement(problem, dem, start, replace(s, polish=False), exclude=exclude)
     n_l1 = plain.iterations
@@ -602,12 +616,14 @@ def test_the_polish_is_a_planar_adjustment_on_the_unflagged_measurements(case):
     assert r.method == "planar+L1" and "polish_s" in r.timings
     # The polished points: a planar adjustment from the L1 solution on the
     # DEM corrected by the L1 offset.
-    from rpcblock.core.adjust.kernel import LsqSettings
+    from rpcblock.core.adjust.kernel import IterationSettings
+    from rpcblock.core.adjust.planar import PlanarSettings
     from rpcblock.core.geometry.dem import CorrectedDem
     frame = l1_mod._Frame(start.lon, start.lat)
     ref = planar_adjustment(problem, CorrectedDem(dem, frame.lon0, frame.lat0,
                                                   plain.state.dem_bias[:1]),
-                            LsqSettings(precision=False), state=plain.state, exclude=exclude)
+                            PlanarSettings(IterationSettings(precision=False)), state=plain.state,
+                            exclude=exclude)
     assert np.allclose(r.state.h, ref.state.h, atol=1e-9)
     assert np.allclose(r.state.lon, ref.state.lon, atol=1e-12)
 
@@ -620,8 +636,8 @@ def test_the_points_are_intersected_by_least_squares_with_the_l1_images_held(cas
     independently by SciPy's least_squares from the L1 vertex."""
     from scipy.optimize import least_squares
     problem, dem, start = case
-    raw = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False))
-    r = l1_refinement(problem, dem, start, L1Settings(solver=SOLVER, precision=False,
+    raw = l1_refinement(problem, dem, start, L1Settings(iteration=FAST, solver=SOLVER))
+    r = l1_refinement(problem, dem, start, L1Settings(iteration=FAST, solver=SOLVER,
                                                       intersect=True))
     assert np.array_equal(r.state.bias, raw.state.bias)
     assert np.array_equal(r.state.dem_bias, raw.state.dem_bias)
@@ -680,7 +696,7 @@ def test_a_blunder_of_a_two_image_point_takes_both_measurements_out(case):
     role[many] = Role.TIE
     dirty = replace(problem, sample=problem.sample.copy(), role=role)
     dirty.sample[bad] += 30.0
-    r = l1_refinement(dirty, dem, start, L1Settings(solver=SOLVER, precision=False,
+    r = l1_refinement(dirty, dem, start, L1Settings(iteration=FAST, solver=SOLVER,
                                                     intersect=True))
     pair = problem.obs_point == two
     assert r.flagged[pair].all() and r.unresolved()[pair].all()

@@ -24,8 +24,8 @@ def _problem():
 def test_l1_solution_ignores_outliers_with_both_solvers():
     G, b, z0 = _problem()
     lo, hi = np.full(4, -10.0), np.full(4, 10.0)
-    a = lp.solve_l1(G, b, lo, hi, prefer="highspy")
-    c = lp.solve_l1(G, b, lo, hi, prefer="scipy")
+    a = lp.solve_l1(G, b, lo, hi, prefer=lp.LpSolver.HIGHSPY)
+    c = lp.solve_l1(G, b, lo, hi, prefer=lp.LpSolver.SCIPY)
     assert a.solver == "highspy" and c.solver == "scipy-highs"
     assert np.allclose(a.z, z0, atol=0.01) and np.allclose(c.z, a.z, atol=1e-6)
     assert a.objective == pytest.approx(c.objective, rel=1e-6)
@@ -54,7 +54,7 @@ def test_fallback_when_highspy_is_missing(monkeypatch):
 def test_scipy_fallback_is_polled_around_the_program():
     G, b, _ = _problem()
     with pytest.raises(CancelledError):
-        lp.solve_l1(G, b, np.full(4, -10.0), np.full(4, 10.0), prefer="scipy",
+        lp.solve_l1(G, b, np.full(4, -10.0), np.full(4, 10.0), prefer=lp.LpSolver.SCIPY,
                     should_stop=lambda: True)
 
 

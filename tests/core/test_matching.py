@@ -171,6 +171,7 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
       and 8 GCPs. Against the 32-point baseline the dense sets differ by
       density, not by matching, and both differ alike (printed)."""
     from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
+    from rpcblock.core.adjust.kernel import IterationSettings
     from rpcblock.core.data.block import build_problem, supported_bias_model
     from rpcblock.core.data.measurements import Measurements
     from rpcblock.core.products.accuracy import check_accuracy
@@ -183,7 +184,8 @@ def test_geoposition_on_matched_tie_points_is_as_accurate_as_on_the_simulated_on
     sim_sample, sim_line = simulated_at(block, imp)
 
     def rms(problem, sc):
-        r = adaptive_adjustment(problem, sc.dem, AdaptiveSettings(precision=False))
+        r = adaptive_adjustment(problem, sc.dem,
+                                AdaptiveSettings(IterationSettings(precision=False)))
         assert r.converged
         return check_accuracy(problem, r.state)
 

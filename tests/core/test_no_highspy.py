@@ -35,7 +35,7 @@ def blocks():
     return _Blocks()
 
 
-REFERENCE = "highspy" if lp.highspy_available() else "scipy"
+REFERENCE = lp.LpSolver.HIGHSPY if lp.highspy_available() else lp.LpSolver.SCIPY
 
 
 def _blunders(prob, seed=42):

@@ -85,12 +85,12 @@ def _tie_rms(result):
 @pytest.fixture(scope="module")
 def vendor(spot):
     """The vendor's intersection: biases held at zero."""
-    from rpcblock.core.adjust.kernel import LsqSettings, PointModel
+    from rpcblock.core.adjust.kernel import IterationSettings, PointModel
     from rpcblock.core.adjust.start import initial_state, vendor_solution
     problem, dem = spot[:2]
     start, _ = initial_state(problem, dem)
     return start, vendor_solution(problem, dem, np.full(problem.n_points, PointModel.FREE),
-                                  start, LsqSettings())
+                                  start, IterationSettings())
 
 
 @pytest.mark.slow
@@ -106,14 +106,18 @@ def test_the_free_pair_converges_and_keeps_the_vendor_datum(spot, vendor, method
     more than 5 m: the constraints are what keeps the datum."""
     from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
     from rpcblock.core.adjust.bundle import BundleSettings, bundle_adjustment
+    from rpcblock.core.adjust.kernel import IterationSettings
     problem, dem = spot[:2]
     start, before = vendor
     if method == "bundle":
         def run(datum=True):
-            return bundle_adjustment(problem, dem, BundleSettings(datum=datum), state=start)
+            return bundle_adjustment(problem, dem, BundleSettings(IterationSettings(datum=datum)),
+                                     state=start)
     else:
         def run(datum=True):
-            return adaptive_adjustment(problem, dem, AdaptiveSettings(datum=datum), state=start)
+            return adaptive_adjustment(problem, dem,
+                                       AdaptiveSettings(IterationSettings(datum=datum)),
+                                       state=start)
     r = run()
     assert r.converged, r.reason
     assert r.iterations <= 30

@@ -39,7 +39,7 @@ def test_matched_tie_points_adjust_to_a_fraction_of_a_pixel(provider, tmp_path, 
         "OUTPUT_RESIDUALS": str(tmp_path / "res.csv")})
     assert r["CONVERGED"] == 1 and r["RMS_PX_ALL"] <= 0.3
     # The baseline: the same points before the adjustment (vendor RPCs).
-    from rpcblock.core.adjust.kernel import LsqSettings, PointModel
+    from rpcblock.core.adjust.kernel import IterationSettings, PointModel
     from rpcblock.core.adjust.start import initial_state, vendor_solution
     from rpcblock.core.data.block import BiasModel, Sigmas, build_problem
     from rpcblock.core.data.measurements import Measurements
@@ -53,5 +53,5 @@ def test_matched_tie_points_adjust_to_a_fraction_of_a_pixel(provider, tmp_path, 
     core_dem = Dem.open(dem, VerticalReference.AUTO)
     start, _ = initial_state(problem, core_dem)
     before = vendor_solution(problem, core_dem, np.full(problem.n_points, PointModel.FREE), start,
-                             LsqSettings())
+                             IterationSettings())
     assert np.sqrt(np.mean(before.residuals ** 2)) > 2.0 * r["RMS_PX_ALL"]

@@ -3,6 +3,8 @@
 import ast
 import os
 
+import pytest
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
@@ -229,6 +231,31 @@ def test_the_dem_cluster_distance_reaches_the_adaptive_method(provider):
     assert default == AdaptiveSettings().dem_cluster == 2000.0
     assert adaptive_settings(alg, {"DEM_CLUSTER": 750.0}, ctx).dem_cluster == 750.0
     assert adaptive_settings(alg, {}, ctx).dem_cluster == 2000.0
+
+
+def test_each_method_reads_the_iteration_alike_and_a_bad_value_stops_the_run(provider):
+    """MAX_ITERATIONS, TOL_PLANE and TOL_HEIGHT reach every method's
+    iteration (the bundle adjustment's height threshold too), the choices
+    arrive as enums, and a value the core refuses (a zero trust region,
+    which the dialog's minimum of 0 lets through) is a Processing error
+    naming the field."""
+    from qgis.core import QgsProcessingContext, QgsProcessingException
+    from rpcblock.algorithms.adjustment_inputs import (adaptive_settings, bundle_settings,
+                                                       l1_settings)
+    from rpcblock.core.adjust.adaptive import Robust
+    from rpcblock.core.adjust.dem_correction import DemCorrectionMode
+    algs = {a.name(): a for a in provider.algorithms()}
+    ctx = QgsProcessingContext()
+    given = {"MAX_ITERATIONS": 7, "TOL_PLANE": 0.02, "TOL_HEIGHT": 0.05}
+    for name, read in (("bundleadjustment", bundle_settings),
+                       ("adaptiveadjustment", adaptive_settings), ("l1refinement", l1_settings)):
+        it = read(algs[name], given, ctx).iteration
+        assert (it.max_iterations, it.tol_plane, it.tol_height) == (7, 0.02, 0.05), name
+    a = adaptive_settings(algs["adaptiveadjustment"], {"ROBUST": 1, "DEM_CORRECTION": 1}, ctx)
+    assert (a.robust, a.dem_correction) == (Robust.L1, DemCorrectionMode.JOINT)
+    with pytest.raises(QgsProcessingException, match=(
+            r"^L1Settings\.bound_plane must be a positive finite number, not 0\.0\.$")):
+        l1_settings(algs["l1refinement"], {"L1_BOUND_PLANE": 0.0}, ctx)
 
 
 def test_needed_columns_are_mandatory_and_may_be_left_out_for_their_default(provider):
