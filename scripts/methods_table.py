@@ -207,7 +207,8 @@ def main(argv=None):
                     help="run the simulated family's draws instead of the presets")
     ap.add_argument("--draws", type=int, default=40, help="draws of the family")
     ap.add_argument("--start", type=int, default=0, help="first draw of the family")
-    ap.add_argument("--markdown", help="also write the family's summary to this Markdown file")
+    ap.add_argument("--markdown", help="also write the table (or the family's summary) to this "
+                                       "Markdown file")
     args = ap.parse_args(argv)
     if args.family:
         return run_family(args.family, args.draws, args.start, args.markdown)
@@ -240,7 +241,31 @@ def main(argv=None):
                              "seeds": args.seeds,
                              **{n: res[n] for n in names}, "sigma_dem": res["sigma_dem"],
                              "sigma_px": res["sigma_px"]})
+    if args.markdown:
+        with open(args.markdown, "w", encoding="utf-8") as f:
+            f.write(presets_markdown(rows, args))
     print(json.dumps({"rows": rows, "seconds": round(time.perf_counter() - t0, 1)}))
+
+
+def presets_markdown(rows, args):
+    """The presets table as Markdown (for docs/results.md): check-point RMS
+    plane / height (metres) per block and method, the default in bold."""
+    names = ("none", "planar", "planar+L1", "bundle", "adaptive")
+    cmd = "scripts/methods_table.py" + (f" --seeds {args.seeds}" if args.seeds > 1 else "")
+    out = [f"`{cmd}`; check-point RMS plane / height (metres)"
+           + (f", mean over {args.seeds} seeds" if args.seeds > 1 else ", preset seeds") + ":", "",
+           "| block | DEM | none | 0 planar | 1 planar + L1 | 2 bundle | 3 adaptive (default) | "
+           "sigma_DEM est. / true |", "|---|---|---|---|---|---|---|---|"]
+    last = None
+    for r in rows:
+        block = f"{r['block']} {r['views']}"
+        cells = ["refuses" if r[n] is None else f"{r[n][0]:.2f} / {r[n][1]:.2f}" for n in names]
+        cells[-1] = f"**{cells[-1]}**"
+        dem = {"srtm_like": "SRTM-like", "aster_like": "ASTER-like"}.get(r["dem"], r["dem"])
+        out.append(f"| {block if block != last else ''} | {dem} | " + " | ".join(cells)
+                   + f" | {r['sigma_dem'][0]:.2f} / {r['sigma_dem'][1]:.2f} |")
+        last = block
+    return "\n".join(out) + "\n"
 
 
 if __name__ == "__main__":

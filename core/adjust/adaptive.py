@@ -333,7 +333,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     choice = None
     if settings.choose_bias_model:
         light_fit = quick_fit(work_dem, state, excl, iteration.max_iterations)
-        choice = choose_bias_model(problem, light_fit)
+        choice = choose_bias_model(problem, light_fit, progress)
         problem = replace(problem, bias_model=choice.model)
 
     def stage(prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None,

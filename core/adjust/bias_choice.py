@@ -22,6 +22,7 @@ from typing import Callable, Dict, Optional
 import numpy as np
 
 from ..data.block import BiasModel, Problem, Role, State
+from ..errors import CancelledError
 from ..geometry.dem import Dem
 from ..geometry.geodesy import metres_per_degree
 from .kernel import HUBER_K, IterationSettings, PointModel, iterate
@@ -33,12 +34,14 @@ CANDIDATES = (BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE)
 #: of the block are not fixed by control at all, and the shift is taken.
 MIN_GCPS = 3
 #: Largest reduced camera system (images x 6 unknowns) for which the
-#: candidates are fitted: above it the model as given is kept (the fits
-#: would cost more than the adjustment).
-MAX_CAMERA_UNKNOWNS = 1500
+#: candidates are fitted: above it the model as given is kept, with the
+#: variance component of its linear terms (the folds' fits would cost
+#: several times the adjustment: 60 images and 6,000 points, 15 fits
+#: about 4 s).
+MAX_CAMERA_UNKNOWNS = 600
 #: At most this many folds: with more GCPs, fold k leaves out every
 #: MAX_FOLDS-th GCP from the k-th on.
-MAX_FOLDS = 8
+MAX_FOLDS = 5
 
 NAMES = {BiasModel.SHIFT: "shift", BiasModel.SHIFT_DRIFT: "shift + drift",
          BiasModel.AFFINE: "affine"}
@@ -70,11 +73,12 @@ QUICK_MAX_ITERATIONS = 10
 
 
 def quick_fit(dem: Dem, state: State, exclude: Optional[np.ndarray] = None,
-              max_iterations: int = QUICK_MAX_ITERATIONS) -> Callable[[Problem], AdjustmentResult]:
-    """The fit the candidates are compared with: every point 3D with its DEM
-    height (metres above the ellipsoid) observed at the problem's sigma,
-    Huber weights, from ``state``, ``exclude`` (M,) left out, loosely
-    converged and without precision."""
+              max_iterations: int = QUICK_MAX_ITERATIONS) -> Callable[..., AdjustmentResult]:
+    """The fit the candidates are compared with, ``fit(problem, start=None)``:
+    every point 3D with its DEM height (metres above the ellipsoid) observed
+    at the problem's sigma, Huber weights, from ``start`` (default
+    ``state``), ``exclude`` (M,) left out, loosely converged and without
+    precision."""
     base = IterationSettings()
     ls = IterationSettings(max_iterations=min(max_iterations, QUICK_MAX_ITERATIONS),
                            tol_plane=base.tol_plane * QUICK_TOLERANCE,
@@ -82,23 +86,32 @@ def quick_fit(dem: Dem, state: State, exclude: Optional[np.ndarray] = None,
                            tol_bias=base.tol_bias * QUICK_TOLERANCE, huber_k=HUBER_K,
                            precision=False)
 
-    def fit(problem: Problem) -> AdjustmentResult:
+    def fit(problem: Problem, start: Optional[State] = None) -> AdjustmentResult:
         models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
-        return iterate(problem, dem, models, ls, state, "bias choice", None, exclude)
+        return iterate(problem, dem, models, ls, state if start is None else start,
+                       "bias choice", None, exclude)
     return fit
 
 
-def loo_rms(problem: Problem, fit: Callable[[Problem], AdjustmentResult]) -> float:
+def loo_rms(problem: Problem, fit: Callable[..., AdjustmentResult],
+            stop: Optional[Callable[[], None]] = None) -> float:
     """Leave-one-out RMS (metres, 3D) of the GCPs of ``problem`` under
-    ``fit``, over at most MAX_FOLDS folds."""
+    ``fit(problem, start)``, over at most MAX_FOLDS folds, each started from
+    the fit with every GCP (it differs from it by one GCP's pull).
+    ``stop()`` is called before every fit (it raises to cancel)."""
     ctl = np.nonzero(problem.role == Role.CONTROL)[0]
     folds = min(ctl.size, MAX_FOLDS)
     sq = np.zeros(ctl.size)
+    if stop is not None:
+        stop()
+    whole = fit(problem).state
     for k in range(folds):
+        if stop is not None:
+            stop()
         out = ctl[k::folds]
         role = problem.role.copy()
         role[out] = Role.CHECK
-        s = fit(replace(problem, role=role)).state
+        s = fit(replace(problem, role=role), whole).state
         mx, my = metres_per_degree(s.lat[out])
         sq[k::folds] = (((problem.survey[out, 0] - s.lon[out]) * mx) ** 2
                         + ((problem.survey[out, 1] - s.lat[out]) * my) ** 2
@@ -106,11 +119,12 @@ def loo_rms(problem: Problem, fit: Callable[[Problem], AdjustmentResult]) -> flo
     return float(np.sqrt(np.mean(sq)))
 
 
-def choose_bias_model(problem: Problem,
-                      fit: Callable[[Problem], AdjustmentResult]) -> BiasChoice:
+def choose_bias_model(problem: Problem, fit: Callable[..., AdjustmentResult],
+                      progress: Optional[Callable[[float], bool]] = None) -> BiasChoice:
     """The bias model for ``problem`` among the candidates no richer than
-    ``problem.bias_model``; ``fit`` adjusts a problem (only its state is
-    used)."""
+    ``problem.bias_model``; ``fit(problem, start=None)`` adjusts a problem
+    (only its state is used). ``progress(0.0)`` is polled before every fit;
+    True cancels (:class:`CancelledError`)."""
     given = problem.bias_model
     cands = [m for m in CANDIDATES if set(m.active) <= set(given.active)]
     n_gcp = int(np.sum(problem.role == Role.CONTROL))
@@ -126,8 +140,11 @@ def choose_bias_model(problem: Problem,
                           "candidate", {})
     scores: Dict[str, float] = {}
     best: Optional[BiasModel] = None
+    def stop():
+        if progress is not None and progress(0.0):
+            raise CancelledError("Cancelled while choosing the bias model.")
     for m in cands:
-        scores[NAMES[m]] = loo_rms(replace(problem, bias_model=m), fit)
+        scores[NAMES[m]] = loo_rms(replace(problem, bias_model=m), fit, stop)
         if best is None or scores[NAMES[m]] < scores[NAMES[best]]:
             best = m
     listed = ", ".join(f"{k} {v:.2f} m" for k, v in scores.items())

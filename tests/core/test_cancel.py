@@ -80,12 +80,14 @@ def test_bundle_stops_inside_its_first_step(scenario):
 @pytest.mark.parametrize("stage", ["huber", "least squares"])
 def test_adaptive_stops_in_its_robust_and_its_least_squares_stage(scenario, stage):
     """A request honoured at the next poll: in the first step of the Huber
-    stage (progress 0-30 %), and in the least-squares stage (60-100 %)."""
-    from rpcblock.core.adjust.adaptive import adaptive_adjustment
+    stage (progress 0-30 %), and in the least-squares stage (60-100 %). The
+    bias model is given here (its choice has a test of its own)."""
+    from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
     p, dem = scenario.problem, scenario.dem
     state, _ = initial_state(p, dem)
+    given = AdaptiveSettings(choose_bias_model=False)
     seen = []
-    adaptive_adjustment(p, dem, state=state, progress=lambda f: seen.append(f) and False)
+    adaptive_adjustment(p, dem, given, state=state, progress=lambda f: seen.append(f) and False)
     first_ls = next(k for k, f in enumerate(seen) if f >= 0.6)
     after = 1 if stage == "huber" else first_ls + 2
     c = Canceller(after=after)
@@ -95,9 +97,21 @@ def test_adaptive_stops_in_its_robust_and_its_least_squares_stage(scenario, stag
         fractions.append(f)
         return c(f)
     with pytest.raises(CancelledError):
-        adaptive_adjustment(p, dem, state=state, progress=progress)
+        adaptive_adjustment(p, dem, given, state=state, progress=progress)
     assert c.calls == after
     assert (fractions[-1] <= 0.3) if stage == "huber" else (fractions[-1] >= 0.6)
+
+
+def test_adaptive_stops_while_choosing_the_bias_model(scenario):
+    """The bias model's leave-one-out fits poll too: a request at the third
+    poll stops the run there, before the robust stage."""
+    from rpcblock.core.adjust.adaptive import adaptive_adjustment
+    p, dem = scenario.problem, scenario.dem
+    state, _ = initial_state(p, dem)
+    c = Canceller(after=3)
+    with pytest.raises(CancelledError, match="bias model"):
+        adaptive_adjustment(p, dem, state=state, progress=c)
+    assert c.calls == 3
 
 
 @pytest.mark.highspy

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import rpcblock.core.adjust.kernel as kernel
 from rpcblock.core.adjust.adaptive import AdaptiveSettings, Robust, adaptive_adjustment
-from rpcblock.core.adjust.bias_choice import choose_bias_model
+from rpcblock.core.adjust.bias_choice import MAX_FOLDS, choose_bias_model
 from rpcblock.core.adjust.bundle import bundle_adjustment
 from rpcblock.core.adjust.dem_correction import DemCorrectionMode, _loo_terms
 from rpcblock.core.adjust.kernel import HUBER_K, IterationSettings, PointModel, iterate
@@ -132,15 +132,17 @@ def _light_fit(dem, state):
     ls = IterationSettings(max_iterations=10, tol_plane=1e-2, tol_height=1e-2, tol_bias=1e-3,
                            huber_k=HUBER_K, precision=False)
 
-    def fit(p):
-        return iterate(p, dem, np.full(p.n_points, PointModel.DEM_WEIGHTED), ls, state, "fit")
+    def fit(p, start=None):
+        return iterate(p, dem, np.full(p.n_points, PointModel.DEM_WEIGHTED), ls,
+                       state if start is None else start, "fit")
     return fit
 
 
 def test_bias_model_choice_is_the_smallest_leave_one_out_error(stereo):
     """Eight GCPs: every candidate is scored, the chosen one has the smallest
-    score, and the shift's score equals the RMS of the 3D errors of each GCP
-    refitted as a check point, computed here fold by fold."""
+    score, and the shift's score equals the RMS of the 3D errors of the GCPs
+    refitted as check points, fold by fold (every MAX_FOLDS-th GCP out,
+    each fold from the fit with all of them), computed here."""
     sc, state = stereo
     prob = sc.problem
     fit = _light_fit(sc.dem, state)
@@ -150,14 +152,20 @@ def test_bias_model_choice_is_the_smallest_leave_one_out_error(stereo):
     assert set(choice.scores) == set(names)
     assert names[min(choice.scores, key=choice.scores.get)] == choice.model
     shift = replace(prob, bias_model=BiasModel.SHIFT)
+    whole = fit(shift).state
+    ctl = np.nonzero(prob.role == Role.CONTROL)[0]
+    folds = min(ctl.size, MAX_FOLDS)
     sq = []
-    for i in np.nonzero(prob.role == Role.CONTROL)[0]:
+    for k in range(folds):
+        out = ctl[k::folds]
         role = prob.role.copy()
-        role[i] = Role.CHECK
-        s = fit(replace(shift, role=role)).state
-        mx, my = metres_per_degree(s.lat[i])
-        sq.append(((prob.survey[i, 0] - s.lon[i]) * mx) ** 2
-                  + ((prob.survey[i, 1] - s.lat[i]) * my) ** 2 + (prob.survey[i, 2] - s.h[i]) ** 2)
+        role[out] = Role.CHECK
+        s = fit(replace(shift, role=role), whole).state
+        for i in out:
+            mx, my = metres_per_degree(s.lat[i])
+            sq.append(((prob.survey[i, 0] - s.lon[i]) * mx) ** 2
+                      + ((prob.survey[i, 1] - s.lat[i]) * my) ** 2
+                      + (prob.survey[i, 2] - s.h[i]) ** 2)
     assert choice.scores["shift"] == pytest.approx(float(np.sqrt(np.mean(sq))), rel=1e-9)
 
 
