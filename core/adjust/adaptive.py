@@ -286,6 +286,47 @@ def _cluster_note(cluster, radius):
             "intersected with their DEM heights at full weight: ")
 
 
+def _step4_weights(problem, final, dem, factor, dem_cluster):
+    """Step 4's weight factors of the DEM heights (P,), the declustering
+    part of them and its radius (metres), from the least-squares result
+    ``final``: the correlation length of the DEM's error where the rays see
+    heights (else ``dem_cluster``), and each height's share in its point's
+    height. ``factor`` is the declustering at ``dem_cluster``, kept where
+    the shares are unknown."""
+    radius, cluster = dem_cluster, factor
+    if dem_cluster > 0 and final.dem_share is not None:
+        free = problem.role != Role.CONTROL
+        measured = dem_error_correlation_length(final.state, dem, free & (final.dem_share < 0.5))
+        if measured is not None:
+            radius = measured
+            cluster = dem_declustering(final.state, free, radius)
+        # Where the rays see a point's height its DEM height adds little to
+        # the point and, through the point, pulls the image parameters with
+        # the DEM's correlated error: it weighs by its share in the point's
+        # height (one where the DEM holds the height).
+        factor = cluster * np.where(free, np.clip(final.dem_share, 0.0, 1.0), 1.0)
+    return factor, cluster, radius
+
+
+def _estimator_warnings(estimator, problem):
+    """What the variance component estimation has to say: a sigma_DEM kept
+    at its start, components that did not settle, sigmas at their limit."""
+    out = []
+    if estimator.dem_fixed:
+        out.append(f"sigma_DEM kept at its start value {problem.sigmas.dem:.2f} m: the block's "
+                   "rays hardly see heights and too few GCPs measure the DEM error.")
+    if not estimator.settled:
+        out.append(f"Variance components not settled after {estimator.rounds} estimates; the "
+                   "last ones are used.")
+    if estimator.bound:
+        out.append("The sigma of the " + " and of the ".join(sorted(estimator.bound))
+                   + f" reached its limit ({MAX_SIGMA_FACTOR:g} times, or for measurements a "
+                   f"{MAX_SIGMA_FACTOR:g}th of, its start value) and was held there: the data "
+                   "do not fit that group's model (blunders, a DEM in another datum or unit, "
+                   "biases beyond the bias model); check it.")
+    return out
+
+
 def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings = AdaptiveSettings(),
                         state: Optional[State] = None,
                         progress: Optional[Callable[[float], bool]] = None,
@@ -423,22 +464,8 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
             + f" made again with the estimate ({sigma_rounds} time(s)).")
     timings.update(final.timings)
     timings["least_squares_s"] = time.perf_counter() - t_ls
-    # Step 4's radius: the correlation length of the DEM's error where the
-    # rays see heights, else the setting.
-    radius = settings.dem_cluster
-    cluster = factor
-    if settings.dem_cluster > 0 and final.dem_share is not None:
-        seen = (problem.role != Role.CONTROL) & (final.dem_share < 0.5)
-        measured = dem_error_correlation_length(final.state, work_dem, seen)
-        if measured is not None:
-            radius = measured
-            cluster = dem_declustering(final.state, problem.role != Role.CONTROL, radius)
-        # Where the rays see a point's height its DEM height adds little to
-        # the point and, through the point, pulls the image parameters with
-        # the DEM's correlated error: it weighs in step 4 by its share in the
-        # point's height (one where the DEM holds the height).
-        factor = cluster * np.where(problem.role != Role.CONTROL,
-                                    np.clip(final.dem_share, 0.0, 1.0), 1.0)
+    factor, cluster, radius = _step4_weights(problem, final, work_dem, factor,
+                                             settings.dem_cluster)
     if factor.min() < 1.0:
         # Step 4, with the sigmas the estimation settled on.
         t_dc = time.perf_counter()
@@ -462,19 +489,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
                         warnings=final.warnings + clustered.warnings)
     timings["iterations_s"] = time.perf_counter() - t0
     if estimator is not None:
-        if estimator.dem_fixed:
-            warnings.append(
-                f"sigma_DEM kept at its start value {problem.sigmas.dem:.2f} m: the block's rays "
-                "hardly see heights and too few GCPs measure the DEM error.")
-        if not estimator.settled:
-            warnings.append(f"Variance components not settled after {estimator.rounds} "
-                            "estimates; the last ones are used.")
-        if estimator.bound:
-            warnings.append(
-                "The sigma of the " + " and of the ".join(sorted(estimator.bound))
-                + f" reached its limit ({MAX_SIGMA_FACTOR:g} times, or for measurements a "
-                f"{MAX_SIGMA_FACTOR:g}th of, its start value) and was held there: the data do not fit that group's model (blunders, a DEM in another "
-                "datum or unit, biases beyond the bias model); check it.")
+        warnings.extend(_estimator_warnings(estimator, problem))
     n_robust = int(robust_flags.sum())
     reason = final.reason
     if estimator is not None:
