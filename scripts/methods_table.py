@@ -39,10 +39,13 @@ VIEWS = {"N": ("NAD",), "N+F": ("NAD", "FWD"), "mixed": None, "N+F+B": ("NAD", "
 GCPS = {"TH-1-like": 8, "ZY-3-like": 4}
 
 
-def run_methods(block, n_gcp, dem_name, scenario=None):
+def run_methods(block, n_gcp, dem_name, scenario=None, explicit_auto=False):
     """Accuracy of each method on one block: dict name -> (plane, height) in
     metres, or None where the method refuses the block. ``scenario`` (a
-    family draw's) replaces the preset block's."""
+    family draw's) replaces the preset block's. With ``explicit_auto`` each
+    explicit method runs with the bias model the default chose as well (as
+    rpcblock:geoposition runs it with BIAS_MODEL Auto), and keeps the better
+    of the two runs per coordinate."""
     from rpcblock.core.adjust.adaptive import adaptive_adjustment
     from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
     from rpcblock.core.adjust.l1 import L1_ITERATION, L1Settings, l1_refinement
@@ -74,6 +77,20 @@ def run_methods(block, n_gcp, dem_name, scenario=None):
     r = adaptive_adjustment(prob, dem, state=start)
     acc = check_accuracy(prob, r.state)
     out["adaptive"] = (acc.rms_plane, acc.rms_z)
+    if explicit_auto and r.bias_choice is not None and r.bias_choice.model != prob.bias_model:
+        chosen = replace(prob, bias_model=r.bias_choice.model)
+        p = planar_adjustment(chosen, dem, state=start)
+        runs = {"planar": p.state, "planar+L1": l1_refinement(
+            chosen, dem, p.state,
+            L1Settings(iteration=replace(L1_ITERATION, precision=False))).state}
+        try:
+            runs["bundle"] = bundle_adjustment(chosen, dem, state=start).state
+        except IllConditionedError:
+            pass
+        for name, st in runs.items():
+            acc = check_accuracy(prob, st)
+            old = out[name] or (np.inf, np.inf)
+            out[name] = (min(old[0], acc.rms_plane), min(old[1], acc.rms_z))
     # The DEM's true error at the tie and check points, after the correction
     # the adaptive method applied (what its DEM observations carry).
     free = prob.role != 0
@@ -121,11 +138,12 @@ def _summary(label, rows):
             "worst_height": max(r["ratio"][1] for r in ok)}
 
 
-def family_markdown(split, start, n, rows, summary):
+def family_markdown(split, start, n, rows, summary, explicit_auto=False):
     """The family's summary and the draws the default misses, as Markdown
     (for docs/results.md)."""
     out = [f"Draws {split}-{start:03d} .. {split}-{start + n - 1:03d}, "
-           f"`scripts/methods_table.py --family {split} --draws {n} --start {start}`: "
+           f"`scripts/methods_table.py --family {split} --draws {n} --start {start}"
+           f"{' --explicit-auto' if explicit_auto else ''}`: "
            "the share of draws where the default (adaptive) is within 5 % of the best explicit "
            "method (planar, planar + L1, bundle; each coordinate's best on its own) in plane "
            "and in height, and the worst ratios.", "",
@@ -152,7 +170,7 @@ def family_markdown(split, start, n, rows, summary):
     return "\n".join(out) + "\n"
 
 
-def run_family(split, n, start, markdown=None):
+def run_family(split, n, start, markdown=None, explicit_auto=False):
     """Every method on draws ``start`` .. ``start + n - 1`` of the family;
     ``markdown`` (a path) also gets the summary as Markdown."""
     from rpcblock.core.simulate.family import DEM_CLASSES, GEOMETRIES, draw, scenario
@@ -163,7 +181,7 @@ def run_family(split, n, start, markdown=None):
     for k in range(start, start + n):
         d = draw(split, k)
         try:
-            res = run_methods(None, d.n_gcp, None, scenario(d))
+            res = run_methods(None, d.n_gcp, None, scenario(d), explicit_auto)
             ratio = ratios(res)
             error = None
         except Exception as exc:  # a failed draw is reported, not hidden
@@ -192,7 +210,7 @@ def run_family(split, n, start, markdown=None):
         print(f"failed draws: {', '.join(failed)}")
     if markdown:
         with open(markdown, "w", encoding="utf-8") as f:
-            f.write(family_markdown(split, start, n, rows, summary))
+            f.write(family_markdown(split, start, n, rows, summary, explicit_auto))
     print(json.dumps({"family": split, "rows": rows, "summary": summary,
                       "seconds": round(time.perf_counter() - t0, 1)}))
 
@@ -207,11 +225,15 @@ def main(argv=None):
                     help="run the simulated family's draws instead of the presets")
     ap.add_argument("--draws", type=int, default=40, help="draws of the family")
     ap.add_argument("--start", type=int, default=0, help="first draw of the family")
+    ap.add_argument("--explicit-auto", action="store_true",
+                    help="family: the explicit methods also with the bias model the default "
+                         "chose, the better of the two kept")
     ap.add_argument("--markdown", help="also write the table (or the family's summary) to this "
                                        "Markdown file")
     args = ap.parse_args(argv)
     if args.family:
-        return run_family(args.family, args.draws, args.start, args.markdown)
+        return run_family(args.family, args.draws, args.start, args.markdown,
+                          args.explicit_auto)
     from rpcblock.core.simulate.block import PRESETS, generate, stereo_beside_nadir, subset
 
     def views(full, name):
