@@ -61,36 +61,31 @@ def run_methods(block, n_gcp, dem_name, scenario=None, explicit_auto=False):
     start, _ = initial_state(prob, dem)
     acc = check_accuracy(prob, start)
     out["none"] = (acc.rms_plane, acc.rms_z)
-    p = planar_adjustment(prob, dem, state=start)
-    acc = check_accuracy(prob, p.state)
-    out["planar"] = (acc.rms_plane, acc.rms_z)
-    r = l1_refinement(prob, dem, p.state,
-                      L1Settings(iteration=replace(L1_ITERATION, precision=False)))
-    acc = check_accuracy(prob, r.state)
-    out["planar+L1"] = (acc.rms_plane, acc.rms_z)
-    try:
-        r = bundle_adjustment(prob, dem, state=start)
-        acc = check_accuracy(prob, r.state)
-        out["bundle"] = (acc.rms_plane, acc.rms_z)
-    except IllConditionedError:
-        out["bundle"] = None
+
+    def explicit(problem):
+        """The explicit methods' states on ``problem`` (None where the
+        bundle refuses it)."""
+        p = planar_adjustment(problem, dem, state=start)
+        states = {"planar": p.state, "planar+L1": l1_refinement(
+            problem, dem, p.state,
+            L1Settings(iteration=replace(L1_ITERATION, precision=False))).state}
+        try:
+            states["bundle"] = bundle_adjustment(problem, dem, state=start).state
+        except IllConditionedError:
+            states["bundle"] = None
+        return states
+    for name, st in explicit(prob).items():
+        acc = None if st is None else check_accuracy(prob, st)
+        out[name] = None if acc is None else (acc.rms_plane, acc.rms_z)
     r = adaptive_adjustment(prob, dem, state=start)
     acc = check_accuracy(prob, r.state)
     out["adaptive"] = (acc.rms_plane, acc.rms_z)
     if explicit_auto and r.bias_choice is not None and r.bias_choice.model != prob.bias_model:
-        chosen = replace(prob, bias_model=r.bias_choice.model)
-        p = planar_adjustment(chosen, dem, state=start)
-        runs = {"planar": p.state, "planar+L1": l1_refinement(
-            chosen, dem, p.state,
-            L1Settings(iteration=replace(L1_ITERATION, precision=False))).state}
-        try:
-            runs["bundle"] = bundle_adjustment(chosen, dem, state=start).state
-        except IllConditionedError:
-            pass
-        for name, st in runs.items():
-            acc = check_accuracy(prob, st)
-            old = out[name] or (np.inf, np.inf)
-            out[name] = (min(old[0], acc.rms_plane), min(old[1], acc.rms_z))
+        for name, st in explicit(replace(prob, bias_model=r.bias_choice.model)).items():
+            if st is not None:
+                acc = check_accuracy(prob, st)
+                old = out[name] or (np.inf, np.inf)
+                out[name] = (min(old[0], acc.rms_plane), min(old[1], acc.rms_z))
     # The DEM's true error at the tie and check points, after the correction
     # the adaptive method applied (what its DEM observations carry).
     free = prob.role != 0

@@ -36,8 +36,7 @@ MIN_GCPS = 3
 #: Largest reduced camera system (images x 6 unknowns) for which the
 #: candidates are fitted: above it the model as given is kept, with the
 #: variance component of its linear terms (the folds' fits would cost
-#: several times the adjustment: 60 images and 6,000 points, 15 fits
-#: about 4 s).
+#: several times the adjustment; figures in docs/benchmarks.md).
 MAX_CAMERA_UNKNOWNS = 600
 #: At most this many folds: with more GCPs, fold k leaves out every
 #: MAX_FOLDS-th GCP from the k-th on.
