@@ -17,18 +17,18 @@ metres above the WGS84 ellipsoid.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
-from ..data.block import BiasModel, Sigmas, build_problem
-from ..data.measurements import Measurements
+from ..data.block import BiasModel, Sigmas
 from ..geometry.dem import Dem
 from ..geometry.geodesy import metres_per_degree
 from .block import (BlockSpec, CameraSpec, PassSpec, SimulatedBlock, _TrackFrame, block_extent,
                     generate, paper_layout, subset)
-from .scenario import Scenario
+from .scenario import Scenario, scenario_of
 from .terrain import DemSpec
 
 SPLITS = {"train": 1, "test": 2}
@@ -230,21 +230,19 @@ def scenario(d: Draw, bias_model: BiasModel = BiasModel.AFFINE,
     block = _views(generate(d.spec), d.geometry)
     rng = np.random.default_rng(d.spec.seed + 7)
     control = _control(block, d.n_gcp, d.layout, rng)
-    m = block.measurements
-    counts = {}
-    for p in m.point_id.tolist():
-        counts[p] = counts.get(p, 0) + 1
+    measured = set(block.measurements.point_id.tolist())
     surveyed = block.role == "surveyed"
     ctl = {p: (block.survey_lon[k], block.survey_lat[k], block.survey_h[k])
-           for k, p in enumerate(block.point_id) if control[k] and p in counts}
+           for k, p in enumerate(block.point_id) if control[k] and p in measured}
     chk = {p: (block.survey_lon[k], block.survey_lat[k], block.survey_h[k])
            for k, p in enumerate(block.point_id) if surveyed[k] and not control[k]
-           and p in counts}
-    keep = np.array([counts[p] >= 2 or p in ctl or p in chk for p in m.point_id.tolist()])
-    meas = Measurements(point_id=m.point_id[keep], image_id=m.image_id[keep],
-                        sample=m.sample[keep], line=m.line[keep], row=m.row[keep])
+           and p in measured}
     if d.dem is None:
-        seen = np.isin(block.point_id, meas.point_id)
+        # The mean over the points the scenario keeps (those in two images
+        # or more, and the surveyed ones).
+        views = Counter(block.measurements.point_id.tolist())
+        kept = [p for p, n in views.items() if n >= 2 or p in ctl or p in chk]
+        seen = np.isin(block.point_id, kept)
         h0 = float(np.mean(block.true_h[seen]))
         lon0, lat0 = block.spec.lon, block.spec.lat
         along, across, _ = block_extent(block.spec)
@@ -257,11 +255,7 @@ def scenario(d: Draw, bias_model: BiasModel = BiasModel.AFFINE,
     else:
         z, gt, _ = block.dems[d.dem.name]
         dem = Dem(heights=z, geotransform=gt, crs_wkt="", path=d.dem.name)
-    problem = build_problem(block.rpcs_of(meas.images), meas, ctl, chk, bias_model, sigmas)
-    index = {p: k for k, p in enumerate(block.point_id.tolist())}
-    k = np.array([index[p] for p in problem.point_ids.tolist()])
-    truth = np.stack([block.true_lon[k], block.true_lat[k], block.true_h[k]], axis=1)
-    return Scenario(problem=problem, dem=dem, truth=truth)
+    return scenario_of(block, ctl, chk, dem, bias_model, sigmas)
 
 
 __all__ = ["Draw", "draw", "family", "scenario", "GEOMETRIES", "DEM_CLASSES", "LAYOUTS"]

@@ -43,13 +43,22 @@ def make_scenario(block: SimulatedBlock, n_control: int, dem_name: str = "srtm_l
         sigmas = Sigmas(image_tp=block.spec.image_sigma_tp, image_gcp=block.spec.image_sigma_gcp,
                         gcp_plane=max(block.spec.gcp_sigma_plane, 0.01),
                         gcp_height=max(block.spec.gcp_sigma_height, 0.01), dem=dem_rms)
-    # Tie points measured in one image only tie nothing; surveyed points may be.
+    return scenario_of(block, ctl, chk, dem, bias_model, sigmas)
+
+
+def scenario_of(block: SimulatedBlock, ctl: dict, chk: dict, dem: Dem,
+                bias_model: BiasModel, sigmas: Sigmas) -> Scenario:
+    """The scenario of ``block`` with the GCPs ``ctl`` and check points
+    ``chk`` (point_id -> surveyed lon, lat in degrees, h in metres above the
+    ellipsoid) and ``dem``: tie points measured in one image only are left
+    out (they tie nothing; surveyed points may be), and so are check points
+    without a measurement."""
+    from ..data.measurements import Measurements
     m = block.measurements
     counts = {}
     for p in m.point_id.tolist():
         counts[p] = counts.get(p, 0) + 1
     keep = np.array([counts[p] >= 2 or p in ctl or p in chk for p in m.point_id.tolist()])
-    from ..data.measurements import Measurements
     meas = Measurements(point_id=m.point_id[keep], image_id=m.image_id[keep],
                         sample=m.sample[keep], line=m.line[keep], row=m.row[keep])
     present = set(meas.point_id.tolist())
