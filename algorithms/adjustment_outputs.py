@@ -17,6 +17,7 @@ from .adjustment_params import (FORCE_OUTPUT, OUTPUT_IMAGES, OUTPUT_POINTS, OUTP
 from .compat import WKB_POINTZ
 from .corecall import run_core, stop_if_cancelled
 from .i18n import tr
+from .inputs import raster_source
 from .layers import BatchWriter, make_fields, point_feature, wgs84
 from .outputs import output_sink, set_post_processor, table_sink, write_refined
 from .params import DEM
@@ -304,10 +305,9 @@ def write_report_file(alg, parameters, context, feedback, block, result):
                       np.array(problem.image_ids)[problem.obs_image],
                       problem.sample, problem.line,
                       progress=lambda _: feedback is not None and feedback.isCanceled())
-    dem_layer = alg.parameterAsRasterLayer(parameters, DEM, context)
     run_core(write_report, report, problem, result, angles,
              title=tr("Block adjustment report: {}").format(result.method),
-             dem_name=dem_layer.source() if dem_layer else "",
+             dem_name=raster_source(alg, parameters, DEM, context),
              data=block.intake.anomalies)
     return {OUTPUT_REPORT: report}
 

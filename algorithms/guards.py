@@ -10,7 +10,7 @@ from qgis.core import QgsProcessingException
 
 from .compat import SOURCE_FILE, SOURCE_RASTER
 from .i18n import tr
-from .inputs import image_sources
+from .inputs import image_sources, raster_sources
 from .outputs import destination_paths
 from .params import IMAGE_LIST, IMAGES
 
@@ -85,10 +85,12 @@ def _sources(alg, parameters, d, context):
         if d.name() == IMAGE_LIST and parameters.get(IMAGES) not in (None, "", []):
             return []                   # listed with IMAGES
         return image_sources(alg, parameters, context)[0]
+    if kind == "raster" or (kind == "multilayer" and d.layerType() == SOURCE_RASTER):
+        return raster_sources(alg, parameters, d.name(), context)
     if kind == "multilayer":
         return [layer.source() for layer in alg.parameterAsLayerList(parameters, d.name(),
                                                                      context)]
-    if kind in ("raster", "vector", "source"):
+    if kind in ("vector", "source"):
         layer = alg.parameterAsLayer(parameters, d.name(), context)
         return [layer.source()] if layer is not None else [str(parameters.get(d.name()))]
     if kind == "file":

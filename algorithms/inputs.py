@@ -1,18 +1,81 @@
 """Readers of the shared parameter groups (``params``): the image files and
 their RPC models, the measurement table and the DEM of a run, as the core's
-types."""
+types.
 
+Inputs are read without writing beside them. A QGIS raster layer made from
+a file computes the raster's statistics for its renderer, and GDAL keeps
+them: in a ``.aux.xml`` file beside a GeoTIFF or an SRTM tile, inside the
+file itself for a VRT (rewritten on closing). Rasters given by path are
+therefore read by path (:func:`raster_sources`); layers are made only for
+layer ids and names of the project, and then with GDAL's side files off
+(:func:`untouched_inputs`)."""
+
+import contextlib
 import os
 
 from qgis.core import QgsProcessingException
 
 from ..core.errors import RpcBlockError
+from ..core.geometry.dem import Dem, VerticalReference
 from ..core.geometry.rpc import PixelConvention
 from ..core.geometry.rpcformats import image_list
 from . import layers
 from .i18n import tr
 from .params import (DEM, DEM_VERTICAL, IMAGE_ID_FIELD, IMAGE_LIST, IMAGES, LINE_FIELD,
-                     MEASUREMENTS, PIXEL_CONVENTION, POINT_ID_FIELD, SAMPLE_FIELD)
+                     MEASUREMENTS, PIXEL_CONVENTION, POINT_ID_FIELD, SAMPLE_FIELD, is_file_path)
+
+
+@contextlib.contextmanager
+def untouched_inputs():
+    """GDAL's persistent auxiliary metadata (PAM: the ``.aux.xml`` files
+    beside rasters) off in this thread inside the ``with`` block: the
+    datasets opened there keep it off while they live, so statistics QGIS
+    computes on them are not written beside the user's files. (A VRT keeps its
+    statistics in itself; :func:`raster_sources` avoids those writes by
+    making no layer of a file at all.)"""
+    from osgeo import gdal
+    before = gdal.GetThreadLocalConfigOption("GDAL_PAM_ENABLED", None)
+    gdal.SetThreadLocalConfigOption("GDAL_PAM_ENABLED", "NO")
+    try:
+        yield
+    finally:
+        gdal.SetThreadLocalConfigOption("GDAL_PAM_ENABLED", before)
+
+
+def raster_sources(alg, parameters, key, context):
+    """The file of each raster of the raster or multiple-raster parameter
+    ``key``, in order: a path as it is, a layer (a project's layer id or
+    name, a layer object) by its source. No layer is made of a path (see
+    the module's docstring)."""
+    value = parameters.get(key)
+    if value in (None, "", []):
+        return []
+    values = list(value) if isinstance(value, (list, tuple)) else [value]
+    multiple = alg.parameterDefinition(key).type() == "multilayer"
+    out = []
+    for v in values:
+        if is_file_path(v):
+            out.append(v)
+            continue
+        with untouched_inputs():
+            if multiple:
+                found = alg.parameterAsLayerList({key: [v]}, key, context)
+            else:
+                found = [alg.parameterAsRasterLayer({key: v}, key, context)]
+        found = [layer for layer in found if layer is not None]
+        if not found:
+            raise QgsProcessingException(tr(
+                "{} ({}): '{}' is neither a raster file nor a raster layer of the "
+                "project.").format(alg.parameterDefinition(key).description(), key, v))
+        out += [layer.source() for layer in found]
+    return out
+
+
+def raster_source(alg, parameters, key, context):
+    """The file of the raster parameter ``key`` (see :func:`raster_sources`),
+    "" when not given."""
+    found = raster_sources(alg, parameters, key, context)
+    return found[0] if found else ""
 
 
 def image_sources(alg, parameters, context):
@@ -21,7 +84,7 @@ def image_sources(alg, parameters, context):
     rasters)."""
     sources, from_folder = [], set()
     if parameters.get(IMAGES) not in (None, "", []):
-        sources = [layer.source() for layer in alg.parameterAsLayerList(parameters, IMAGES, context)]
+        sources = raster_sources(alg, parameters, IMAGES, context)
     listed = parameters.get(IMAGE_LIST) if alg.parameterDefinition(IMAGE_LIST) is not None else None
     if listed not in (None, ""):
         path = alg.parameterAsFile(parameters, IMAGE_LIST, context)
@@ -87,5 +150,14 @@ def measurements(alg, parameters, context, feedback, allow_duplicates=False):
 
 def dem(alg, parameters, context):
     """The DEM with its heights above the WGS84 ellipsoid (core Dem)."""
-    return layers.read_dem(alg.parameterAsRasterLayer(parameters, DEM, context),
-                           alg.parameterAsEnum(parameters, DEM_VERTICAL, context))
+    return read_dem_file(raster_source(alg, parameters, DEM, context),
+                         alg.parameterAsEnum(parameters, DEM_VERTICAL, context))
+
+
+def read_dem_file(path, vertical_index):
+    """Core DEM of the raster file ``path``, heights above the WGS84
+    ellipsoid; ``vertical_index`` as in the DEM_VERTICAL enum."""
+    try:
+        return Dem.open(path, VerticalReference(int(vertical_index)))
+    except RpcBlockError as exc:
+        raise QgsProcessingException(str(exc)) from None

@@ -13,7 +13,6 @@ from qgis.core import (QgsCoordinateReferenceSystem, QgsCoordinateTransform, Qgs
 from ..core.data.intake import canonical_id
 from ..core.data.measurements import Measurements, read_csv_columns
 from ..core.errors import CancelledError, RpcBlockError
-from ..core.geometry.dem import Dem, VerticalReference
 from ..core.geometry.rpc import PixelConvention, image_id_from_path, to_rpc_pixels
 from ..core.geometry.rpcformats import read_rpc
 from .compat import FIELD_DOUBLE, FIELD_INT, FIELD_STRING, REQUEST_NO_GEOMETRY
@@ -202,14 +201,6 @@ def _csv_columns(path, fields, feedback):
     except RpcBlockError as exc:
         raise QgsProcessingException(str(exc)) from None
     return _ids(pid), _ids(iid), s, l
-
-
-def read_dem(layer, vertical_index):
-    """Core DEM of a raster layer; ``vertical_index`` as in the DEM_VERTICAL enum."""
-    try:
-        return Dem.open(layer.source(), VerticalReference(int(vertical_index)))
-    except RpcBlockError as exc:
-        raise QgsProcessingException(str(exc)) from None
 
 
 def id_text(v):

@@ -15,7 +15,6 @@ from . import inputs
 from .base import RpcBlockAlgorithm
 from .compat import FILE_FOLDER, NUMBER_DOUBLE
 from .corecall import run_core
-from .layers import read_dem
 from .params import DEM, DEM_VERTICAL, dem_parameters, image_parameters
 
 RESAMPLING = ["near", "bilinear", "cubic"]
@@ -77,7 +76,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
                     raise QgsProcessingException(
                         f"The refined RPC folder has no {image_id}.vrt for image '{image_id}'.")
                 models[image_id] = run_core(read_rpc, path, image_id)
-        dem = self.parameterAsRasterLayer(parameters, DEM, context)
+        dem = inputs.raster_source(self, parameters, DEM, context)
         vertical = VerticalReference(self.parameterAsEnum(parameters, DEM_VERTICAL, context))
         crs = self.parameterAsCrs(parameters, self.TARGET_CRS, context)
         if crs.isValid() and crs.authid().upper().startswith("EPSG:"):
@@ -88,13 +87,13 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
             first = next(iter(models.values()))
             target = utm_epsg(first.lon_off, first.lat_off)
         # Every image is checked against the DEM before anything is written.
-        core_dem = read_dem(dem, int(vertical.value))
+        core_dem = inputs.read_dem_file(dem, int(vertical.value))
         for image_id, m in sorted(models.items()):
             cover = run_core(dem_cover, m, core_dem)
             if cover == 0.0:
                 raise QgsProcessingException(self.tr(
                     "The DEM {} does not cover image '{}': no height under its footprint. Give a "
-                    "DEM that covers the images.").format(dem.source(), image_id))
+                    "DEM that covers the images.").format(dem, image_id))
             if cover < 1.0:
                 feedback.pushWarning(self.tr(
                     "The DEM covers about {:.0f} % of image '{}'; the rest of its orthoimage is "
@@ -109,7 +108,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
                 if feedback.isCanceled():
                     raise QgsProcessingException(self.tr("Cancelled; no orthoimage written."))
                 name = image_id + "_ortho.tif"
-                run_core(orthorectify, m.source, dem.source(), staging.path(name),
+                run_core(orthorectify, m.source, dem, staging.path(name),
                          res, target, vertical, resampling=resampling)
                 done.append(name)
                 feedback.setProgress(100.0 * (k + 1) / len(models))

@@ -1,17 +1,20 @@
-"""The parameters several algorithms share: two kinds QGIS lacks (a column
+"""The parameters several algorithms share: kinds QGIS lacks (a column
 that may be left out for its default, images that may come from a list
-file instead) and the groups of the images, the measurement table and the
+file instead, rasters given by path that are checked without being opened
+as layers) and the groups of the images, the measurement table and the
 DEM, each in the order the dialogs show it.
 
 A group is a list of parameter definitions for the algorithm to add; its
 keys are the constants below."""
 
+import os
+
 from qgis.core import (QgsProcessingParameterEnum, QgsProcessingParameterFeatureSource,
                        QgsProcessingParameterField, QgsProcessingParameterFile,
                        QgsProcessingParameterMultipleLayers, QgsProcessingParameterRasterLayer)
 
-from .compat import (FIELD_ANY, FILE_BEHAVIOR_FILE, FLAG_ADVANCED, NUMBER_DOUBLE, SOURCE_RASTER,
-                     SOURCE_VECTOR_ANY)
+from .compat import (FIELD_ANY, FILE_BEHAVIOR_FILE, FLAG_ADVANCED, FLAG_OPTIONAL, NUMBER_DOUBLE,
+                     SOURCE_RASTER, SOURCE_VECTOR_ANY)
 from .i18n import tr
 from .layers import preselect_measurement_layer
 
@@ -63,15 +66,36 @@ class FieldWithDefault(QgsProcessingParameterField):
             self.parentLayerParameterName(), self.dataType(), self.allowMultiple()))
 
 
+def is_file_path(value):
+    """Whether a parameter value is the path of an existing file (not a
+    layer id or name, nor a layer, nor a URI with options)."""
+    return isinstance(value, str) and "|" not in value and os.path.isfile(value)
+
+
+def raster_files(value):
+    """Whether a raster parameter's value is one file or a list of files,
+    given by path. QGIS checks such a value by making a layer of each file,
+    and a raster layer computes the raster's statistics, which GDAL keeps
+    beside the file (``.aux.xml``) or writes into a VRT: the parameters
+    below accept them as files instead, which the algorithm's own check
+    opens with GDAL (``guards.check_input_files``)."""
+    values = value if isinstance(value, (list, tuple)) else [value]
+    return bool(values) and all(is_file_path(v) for v in values)
+
+
 class ImageLayers(QgsProcessingParameterMultipleLayers):
     """The images with RPCs: needed, but they may come from IMAGE_LIST
     instead, so an empty value passes this parameter's own check and the
     algorithm's check asks for one of the two (``inputs.image_sources``).
-    Declared optional, the dialog called the images "[optional]"."""
+    Declared optional, the dialog called the images "[optional]". Files
+    given by path are not opened as layers (:func:`raster_files`)."""
 
     def checkValueIsAcceptable(self, value, context=None):  # noqa: N802 (QGIS API)
         if value is None or value == "" or value == []:
             return True
+        if raster_files(value):
+            return len(value) >= self.minimumNumberInputs() if isinstance(value, (list, tuple)) \
+                else self.minimumNumberInputs() <= 1
         return super().checkValueIsAcceptable(value, context)
 
     def clone(self):
@@ -79,6 +103,21 @@ class ImageLayers(QgsProcessingParameterMultipleLayers):
                            self.defaultValue())
         copy.setMinimumNumberInputs(self.minimumNumberInputs())
         return _with_settings_of(self, copy)
+
+
+class RasterFile(QgsProcessingParameterRasterLayer):
+    """A raster layer parameter whose file given by path is not opened as a
+    layer to be checked (:func:`raster_files`)."""
+
+    def checkValueIsAcceptable(self, value, context=None):  # noqa: N802 (QGIS API)
+        if raster_files(value):
+            return True
+        return super().checkValueIsAcceptable(value, context)
+
+    def clone(self):
+        return _with_settings_of(self, RasterFile(self.name(), self.description(),
+                                                  self.defaultValue(),
+                                                  bool(self.flags() & FLAG_OPTIONAL)))
 
 
 def advanced(parameter):
@@ -144,7 +183,7 @@ def measurement_parameters():
 
 def dem_parameters():
     """DEM and DEM_VERTICAL, the datum of its heights."""
-    dem = QgsProcessingParameterRasterLayer(DEM, tr("DEM"))
+    dem = RasterFile(DEM, tr("DEM"))
     dem.setHelp(tr("Elevation model in any CRS; first band; nodata respected."))
     vertical = QgsProcessingParameterEnum(
         DEM_VERTICAL, tr("DEM heights are referenced to"),

@@ -4,6 +4,8 @@ GDAL opens in each of its RPC formats, and small hand-made blocks."""
 import json
 import os
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 
@@ -13,6 +15,7 @@ GDAL_AT = os.path.join(SHARED, "gdal_autotest")
 RPCM = os.path.join(SHARED, "rpcm")
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+QGIS_PROCESS = shutil.which("qgis_process.bin") or "/usr/bin/qgis_process.bin"
 
 
 def shared(*parts):
@@ -220,3 +223,47 @@ def unadjusted_check_accuracy(folder, dem_name="srtm_like"):
                        Dem.open(os.path.join(folder, "dems", dem_name + ".tif")))
     ref = np.array([check[p] for p in est.point_id.tolist()])
     return differences(est.point_id, est.lon, est.lat, est.h, ref[:, 0], ref[:, 1], ref[:, 2])
+
+
+def qgis_process_env(profile, unset=()):
+    """The environment of a qgis_process run on the QGIS profile root
+    ``profile``, this interpreter's environment first on PATH, without the
+    variables ``unset``."""
+    env = {k: v for k, v in os.environ.items() if k not in unset}
+    env["QT_QPA_PLATFORM"] = "offscreen"
+    env["QGIS_CUSTOM_CONFIG_PATH"] = str(profile)
+    env["PATH"] = os.path.dirname(sys.executable) + os.pathsep + env.get("PATH", "")
+    return env
+
+
+def fresh_profile(tmp_path, plugin_source, copy=False):
+    """A new QGIS profile root under ``tmp_path`` with ``plugin_source``
+    linked (or copied) as the rpcblock plugin, enabled."""
+    profile = tmp_path / "qgis-profile"
+    plugins = profile / "profiles" / "default" / "python" / "plugins"
+    plugins.mkdir(parents=True)
+    if copy:
+        shutil.copytree(plugin_source, plugins / "rpcblock")
+    else:
+        os.symlink(plugin_source, plugins / "rpcblock")
+    out = subprocess.run([QGIS_PROCESS, "plugins", "enable", "rpcblock"],
+                         env=qgis_process_env(profile), capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    return profile
+
+
+def qgis_process_run(profile, *args, unset=()):
+    """``qgis_process.bin --json ARGS`` on ``profile`` (see
+    :func:`qgis_process_env`): the completed process."""
+    return subprocess.run([QGIS_PROCESS, "--json", *args],
+                          env=qgis_process_env(profile, unset), capture_output=True, text=True,
+                          timeout=600)
+
+
+def qgis_process_json(profile, *args):
+    """The JSON of a qgis_process run that must succeed."""
+    out = qgis_process_run(profile, *args)
+    if out.returncode != 0:
+        raise AssertionError(f"qgis_process failed ({out.returncode}): {out.stderr[-3000:]}")
+    return json.loads(out.stdout)

@@ -1,47 +1,15 @@
 """End to end through qgis_process.bin, from fresh profiles: the development
 link the README describes, and the packaged zip."""
 
-import json
 import os
-import shutil
 import subprocess
 import sys
 import zipfile
 
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-QGIS_PROCESS = shutil.which("qgis_process.bin") or "/usr/bin/qgis_process.bin"
-
-
-def _env(profile):
-    env = dict(os.environ)
-    env["QT_QPA_PLATFORM"] = "offscreen"
-    env["QGIS_CUSTOM_CONFIG_PATH"] = str(profile)
-    env["PATH"] = os.path.dirname(sys.executable) + os.pathsep + env.get("PATH", "")
-    return env
-
-
-def _fresh_profile(tmp_path, plugin_source, copy=False):
-    profile = tmp_path / "qgis-profile"
-    plugins = profile / "profiles" / "default" / "python" / "plugins"
-    plugins.mkdir(parents=True)
-    if copy:
-        shutil.copytree(plugin_source, plugins / "rpcblock")
-    else:
-        os.symlink(plugin_source, plugins / "rpcblock")
-    out = subprocess.run([QGIS_PROCESS, "plugins", "enable", "rpcblock"], env=_env(profile),
-                         capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    return profile
-
-
-def qgis_process_json(profile, *args):
-    out = subprocess.run([QGIS_PROCESS, "--json", *args], env=_env(profile),
-                         capture_output=True, text=True, timeout=600)
-    if out.returncode != 0:
-        raise AssertionError(f"qgis_process failed ({out.returncode}): {out.stderr[-3000:]}")
-    return json.loads(out.stdout)
+from helpers import ROOT
+from helpers import fresh_profile as _fresh_profile
+from helpers import qgis_process_json
 
 
 def test_raytrace_from_a_fresh_profile(tmp_path, small_block_cli):

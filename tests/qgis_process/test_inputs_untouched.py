@@ -1,0 +1,138 @@
+"""The main job through qgis_process on a read-only copy of its inputs
+(issue 29, items 8 and 9): geoposition, exportrpc, orthorectify and
+matchtiepoints, and a run refused by its checks, leave every input file's
+bytes and every input folder's listing as they were (no ``.aux.xml``
+statistics, no VRT rewritten), and no run's stderr carries pyproj's "Valid
+PROJ data directory not found" when PROJ_DATA and PROJ_LIB are not set."""
+
+import hashlib
+import json
+import os
+import shutil
+import stat
+
+import pytest
+from helpers import ROOT, fresh_profile, qgis_process_json, qgis_process_run, shared
+
+#: The variables that would hand pyproj its data folder from outside.
+PROJ_VARIABLES = ("PROJ_DATA", "PROJ_LIB")
+PYPROJ_WARNING = "PROJ data directory not found"
+
+
+def _snapshot(folder):
+    """{path relative to ``folder``: sha256 of its bytes, or "dir"}."""
+    out = {}
+    for base, dirs, files in os.walk(folder):
+        for name in dirs:
+            out[os.path.relpath(os.path.join(base, name), folder)] = "dir"
+        for name in files:
+            path = os.path.join(base, name)
+            with open(path, "rb") as f:
+                out[os.path.relpath(path, folder)] = hashlib.sha256(f.read()).hexdigest()
+    return out
+
+
+def _set_read_only(folder, read_only):
+    """Files r--, folders r-x (or back to writable). Root writes through
+    such modes: the snapshot comparison is what the test asserts."""
+    for base, dirs, files in os.walk(folder):
+        for name in files:
+            os.chmod(os.path.join(base, name), 0o444 if read_only else 0o644)
+        os.chmod(base, 0o555 if read_only else 0o755)
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    """A simulated block (TH-1-like, nadir images, SRTM-like DEM, also as a
+    VRT over the GeoTIFF) and the real Ventoux crops with their SRTM tile,
+    in one read-only folder."""
+    root = tmp_path_factory.mktemp("untouched")
+    profile = fresh_profile(root, ROOT)
+    data = root / "inputs"
+    qgis_process_json(profile, "run", "rpcblock:simulateblock", "--", "PRESET=0", "CAMERAS=1",
+                      "DEMS=1", f"OUTPUT_FOLDER={data / 'block'}")
+    from osgeo import gdal
+    gdal.UseExceptions()
+    gdal.Translate(str(data / "block" / "dems" / "srtm_like.vrt"),
+                   str(data / "block" / "dems" / "srtm_like.tif"), format="VRT")
+    ventoux = data / "ventoux"
+    ventoux.mkdir()
+    for name in ("left_image.tif", "left_image.geom", "right_image.tif", "right_image.geom"):
+        shutil.copy(shared("shareloc", "phr_ventoux_2013", name), ventoux / name)
+    shutil.copy(shared("shareloc", "dem_srtm_N44E005", "N44E005.hgt"), ventoux / "N44E005.hgt")
+    _set_read_only(data, True)
+    yield {"profile": profile, "data": data}
+    _set_read_only(data, False)
+
+
+def _run(inputs, alg, *args):
+    """qgis_process run of ``alg`` without PROJ_DATA and PROJ_LIB: (return
+    code, stderr, results)."""
+    out = qgis_process_run(inputs["profile"], "run", alg, "--", *args, unset=PROJ_VARIABLES)
+    results = json.loads(out.stdout)["results"] if out.returncode == 0 else None
+    return out.returncode, out.stderr, results
+
+
+def _check_untouched(runs, before, data):
+    """Every run ended as expected (only "refused" with rc 1), without
+    pyproj's warning, and the input folder is as it was (``before``)."""
+    for name, (rc, stderr, _) in runs.items():
+        assert (rc == 1) == (name == "refused"), (name, stderr[-2000:])
+        assert PYPROJ_WARNING not in stderr, (name, stderr[-2000:])
+    after = _snapshot(data)
+    assert sorted(set(after) - set(before)) == [], "files appeared beside the inputs"
+    assert sorted(k for k in before if after.get(k) != before[k]) == [], "input files changed"
+    assert not os.stat(data).st_mode & stat.S_IWUSR
+
+
+def _geoposition(inputs, out, *extra):
+    block = inputs["data"] / "block"
+    return _run(inputs, "rpcblock:geoposition", *_images(inputs),
+                f"MEASUREMENTS={block / 'measurements.csv'}", f"GCPS={block / 'gcps.gpkg'}",
+                f"CHECKPOINTS={block / 'checkpoints.gpkg'}",
+                f"DEM={block / 'dems' / 'srtm_like.vrt'}", "DEM_VERTICAL=0", *extra)
+
+
+def _images(inputs):
+    return [f"IMAGES={p}" for p in sorted((inputs["data"] / "block" / "images").iterdir())]
+
+
+def test_geoposition_leaves_its_inputs_as_they_were(inputs, tmp_path):
+    """The adjustment with every output, and a run its checks refuse (the
+    refined RPCs would land beside the images)."""
+    data = inputs["data"]
+    before = _snapshot(data)
+    assert "block/dems/srtm_like.vrt" in before and "block/images/P1_S01_NAD.vrt" in before
+    runs = {"geoposition": _geoposition(
+        inputs, tmp_path, f"OUTPUT_POINTS={tmp_path / 'p.gpkg'}",
+        f"OUTPUT_IMAGES={tmp_path / 'i.csv'}", f"OUTPUT_RESIDUALS={tmp_path / 'r.csv'}",
+        f"OUTPUT_REPORT={tmp_path / 'report.html'}", f"OUTPUT_RPC_FOLDER={tmp_path / 'rpc'}")}
+    runs["refused"] = _geoposition(inputs, tmp_path, f"OUTPUT_POINTS={tmp_path / 'p2.gpkg'}",
+                                   f"OUTPUT_RPC_FOLDER={data / 'block' / 'images'}")
+    _check_untouched(runs, before, data)
+    assert runs["geoposition"][2]["CONVERGED"] == 1 and runs["geoposition"][2]["N_CHECK"] == 18
+
+
+@pytest.mark.slow
+def test_exportrpc_orthorectify_matchtiepoints_leave_their_inputs_as_they_were(inputs,
+                                                                                tmp_path):
+    data = inputs["data"]
+    block, ventoux = data / "block", data / "ventoux"
+    before = _snapshot(data)
+    assert "ventoux/N44E005.hgt" in before
+    runs = {"geoposition": _geoposition(inputs, tmp_path, f"OUTPUT_POINTS={tmp_path / 'p.gpkg'}",
+                                        f"OUTPUT_IMAGES={tmp_path / 'i.csv'}")}
+    runs["exportrpc"] = _run(inputs, "rpcblock:exportrpc", *_images(inputs),
+                             f"IMAGE_PARAMS={tmp_path / 'i.csv'}",
+                             f"OUTPUT_RPC_FOLDER={tmp_path / 'rpc'}")
+    runs["orthorectify"] = _run(inputs, "rpcblock:orthorectify", *_images(inputs),
+                                f"DEM={block / 'dems' / 'srtm_like.tif'}", "DEM_VERTICAL=0",
+                                f"RPC_FOLDER={tmp_path / 'rpc'}", "RESOLUTION=60",
+                                f"OUTPUT_FOLDER={tmp_path / 'ortho'}")
+    runs["matchtiepoints"] = _run(
+        inputs, "rpcblock:matchtiepoints", f"IMAGES={ventoux / 'left_image.tif'}",
+        f"IMAGES={ventoux / 'right_image.tif'}", f"DEM={ventoux / 'N44E005.hgt'}",
+        "POINTS_PER_PAIR=40", f"OUTPUT_MEASUREMENTS={tmp_path / 'tie.csv'}")
+    _check_untouched(runs, before, data)
+    assert runs["exportrpc"][2]["N_IMAGES"] == 4 and runs["orthorectify"][2]["N_IMAGES"] == 4
+    assert runs["matchtiepoints"][2]["N_POINTS"] >= 10
