@@ -12,7 +12,7 @@ identical duplicate rows (same point, image and pixel)    one kept
 conflicting duplicates (same point and image, other px)   all excluded
 measurements of images not given                          ignored (error if none is)
 measurement outside the raster, inside the RPC domain     used
-measurement outside the RPC domain                        excluded
+measurement outside the RPC domain (in ground space)     excluded
 tie point measured in one image                           excluded
 GCP or check point without a measurement                  ignored
 check point measured in one image                         placed on the DEM
@@ -22,6 +22,11 @@ image without a measurement                               left out
 Errors remain errors: a point that is both GCP and check point, non-finite
 coordinates, no usable measurement at all. With ``strict`` every anomaly is
 an error, for pipelines that must not go on with altered data.
+
+A measurement is inside the RPC's domain when its pixel, localised at
+HEIGHT_OFF, lands within DOMAIN_LIMIT of the RPC's ground normalisation (lon,
+lat offsets and scales: :meth:`RpcModel.pixels_outside_domain`); the image
+normalisation is not a domain, crop RPCs put their raster far beyond it.
 
 Pixels are in the RPC convention (centre of the first pixel = (0, 0)).
 """
@@ -322,8 +327,7 @@ def admit(models: Dict[str, RpcModel], meas: Measurements, control=None, check=N
         if not sel.size:
             continue
         s, l = source.sample[sel], source.line[sel]
-        far = (np.abs((s - rpc.samp_off) / rpc.samp_scale) > DOMAIN_LIMIT) | \
-            (np.abs((l - rpc.line_off) / rpc.line_scale) > DOMAIN_LIMIT)
+        far = rpc.pixels_outside_domain(s, l)
         status[sel[far]] = EXCLUDED_DOMAIN
         beyond += [pair(k) for k in sel[far]]
         if rpc.width is not None and rpc.height is not None:
@@ -334,7 +338,8 @@ def admit(models: Dict[str, RpcModel], meas: Measurements, control=None, check=N
             outside += [pair(k) for k in sel[off]]
     note("measurements outside the raster but inside the RPC's domain (point@image)",
          "used", outside)
-    note(f"measurements outside the RPC's domain (normalised beyond {DOMAIN_LIMIT:g}; "
+    note(f"measurements outside the RPC's domain (their ground position at HEIGHT_OFF "
+         f"normalised beyond {DOMAIN_LIMIT:g} in longitude or latitude, or none found; "
          "point@image)", "excluded", beyond)
 
     # Points: tie points need two images; surveyed points need one.

@@ -364,6 +364,35 @@ class RpcModel:
         L, P, H = self.normalize(lon, lat, h)
         return np.maximum(np.maximum(np.abs(L), np.abs(P)), np.abs(H))
 
+    def pixel_domain_excess(self, sample, line, h=None) -> np.ndarray:
+        """The RPC's domain test in ground space for image points.
+
+        Each pixel (RPC convention) is localised at height ``h`` (metres
+        above the WGS84 ellipsoid; HEIGHT_OFF by default) and its ground
+        position normalised by the RPC's lon/lat offsets and scales. The
+        image normalisation (LINE_OFF, SAMP_OFF, ...) takes no part: crop
+        RPCs refitted for their crop normalise the crop's pixels far beyond
+        1 and are valid there.
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            Largest of |L| and |P| per point (dimensionless); inf where the
+            localisation does not converge (no ground position in reach).
+        """
+        sample = np.asarray(sample, dtype=float).ravel()
+        line = np.asarray(line, dtype=float).ravel()
+        loc = self.localize(sample, line, self.height_off if h is None else h)
+        L, P, _ = self.normalize(loc.lon, loc.lat, self.height_off)
+        return np.where(loc.converged, np.maximum(np.abs(L), np.abs(P)), np.inf)
+
+    def pixels_outside_domain(self, sample, line, h=None) -> np.ndarray:
+        """Whether image points (pixels, RPC convention) lie outside the
+        RPC's domain: :meth:`pixel_domain_excess` beyond DOMAIN_LIMIT, bool
+        array of shape (N,). The one test of the intake and of the
+        matching."""
+        return self.pixel_domain_excess(sample, line, h) > DOMAIN_LIMIT
+
     def pixel_grid(self, n: int):
         """Sample and line (pixels, RPC convention) of an n x n grid spanning
         the image (the raster when its size is known, else the RPC's image

@@ -440,6 +440,17 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
     return arr, PairReport(**report, kept=len(out))
 
 
+def _inside_domain(models, a, b, matches):
+    """(a, b, matches) with the matches whose pixel lies outside either
+    image's RPC domain left out: the intake's test
+    (:meth:`RpcModel.pixels_outside_domain`), so that the adjustment takes
+    every match this gives. ``matches``: rows (sample_a, line_a, sample_b,
+    line_b), pixels in the RPC convention."""
+    out = models[a].pixels_outside_domain(matches[:, 0], matches[:, 1]) | \
+        models[b].pixels_outside_domain(matches[:, 2], matches[:, 3])
+    return a, b, matches[~out]
+
+
 def match_block(models: Dict[str, RpcModel], sources: Dict[str, str], dem,
                 settings: MatchSettings = MatchSettings(),
                 progress: Optional[Callable[[float], bool]] = None):
@@ -475,6 +486,7 @@ def match_block(models: Dict[str, RpcModel], sources: Dict[str, str], dem,
     if not found:
         raise MeasurementError("No tie point was found in any overlapping pair: check the DEM, "
                                "MAX_BIAS_PX and that the images hold pixels.")
+    found = [_inside_domain(models, a, b, m) for a, b, m in found]
     imp = link_pairs(found, prefix="T")
     counts = {}
     for p in imp.point_id.tolist():

@@ -327,3 +327,20 @@ def test_the_geometric_check_allows_the_parallax_of_the_dem_error_and_no_more():
     plain = _bias_inliers(pred, found, along, tol_px=2.0, reach_m=0.0)
     assert plain[20:].mean() < 0.5
     np.testing.assert_array_equal(inl, _bias_inliers(pred, found, along, 2.0, 30.0))
+
+
+def test_matches_outside_an_rpc_domain_are_left_out_as_the_intake_does():
+    """The matcher keeps a match only where the intake will
+    (RpcModel.pixels_outside_domain): of a crop RPC's raster pixels (far
+    outside its image normalisation) none is dropped; a pixel whose ground
+    position lies 2.5 longitude scales off is."""
+    from helpers import shared
+    from rpcblock.core.geometry.rpcformats import read_rpc
+    from rpcblock.core.matching.tiepoints import _inside_domain
+    a, b = (read_rpc(shared("s2p_pair", n + ".tif")) for n in ("img_01", "img_02"))
+    s, l = a.pixel_grid(4)
+    rows = np.stack([s, l, s, l], axis=1)
+    fs, fl = a.project(a.lon_off + 2.5 * a.lon_scale, a.lat_off, a.height_off)
+    rows[3, :2] = float(fs), float(fl)
+    _, _, kept = _inside_domain({"a": a, "b": b}, "a", "b", rows)
+    assert len(kept) == len(rows) - 1 and not np.any(np.all(kept == rows[3], axis=1))

@@ -230,3 +230,41 @@ def test_fit_rational_recovers_a_known_rational_function():
     n0, d0 = fit_rational(T0, r0, ridge=1e-9)
     assert np.all(np.isfinite(n0)) and np.all(np.isfinite(d0))
     assert np.max(np.abs((T0 @ n0) / (T0 @ d0) - r0)) < 1e-9
+
+
+@pytest.mark.parametrize("name", ["img_01", "img_02"])
+def test_crop_rpcs_evaluate_as_gdal_and_their_raster_is_inside_the_domain(name):
+    """The s2p pair's crop RPCs (LINE_OFF about 19,400 for a 1,024-line
+    raster: its pixels normalise to about -37 in line): image to ground at
+    the terrain's heights agrees with GDAL's RPC transformer (the baseline,
+    corner convention) within 1e-6 degree (0.1 m), ground to image within
+    1e-6 px; every raster pixel is inside the RPC's domain by the ground
+    test, a pixel whose ground position lies 2.5 longitude scales off is
+    outside."""
+    from helpers import shared
+    path = shared("s2p_pair", name + ".tif")
+    m = read_rpc(path)
+    s, l = m.pixel_grid(9)
+    assert np.all(np.abs((l - m.line_off) / m.line_scale) > 30)
+    h = 2300.0
+    ds = gdal.Open(path)
+    t = gdal.Transformer(ds, None, ["METHOD=RPC", f"RPC_HEIGHT={h}",
+                                    "RPC_PIXEL_ERROR_THRESHOLD=1e-9"])
+    out, ok = t.TransformPoints(0, list(zip((s + 0.5).tolist(), (l + 0.5).tolist(),
+                                            [0.0] * s.size)))
+    out = np.array(out)
+    assert all(ok)
+    loc = m.localize(s, l, h)
+    assert loc.converged.all()
+    assert np.max(np.abs(loc.lon - out[:, 0])) < 1e-6
+    assert np.max(np.abs(loc.lat - out[:, 1])) < 1e-6
+    back, ok = t.TransformPoints(1, list(zip(loc.lon.tolist(), loc.lat.tolist(),
+                                             [0.0] * s.size)))
+    back = np.array(back)
+    ps, pl = m.project(loc.lon, loc.lat, h)
+    assert np.max(np.abs(back[:, 0] - 0.5 - ps)) < 1e-6
+    assert np.max(np.abs(back[:, 1] - 0.5 - pl)) < 1e-6
+    assert not m.pixels_outside_domain(s, l).any()
+    assert not m.pixels_outside_domain(s, l, h).any()
+    fs, fl = m.project(m.lon_off + 2.5 * m.lon_scale, m.lat_off, m.height_off)
+    assert m.pixels_outside_domain([float(fs)], [float(fl)])[0]

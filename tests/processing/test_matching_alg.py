@@ -1,6 +1,6 @@
-"""rpcblock:matchtiepoints on the real Pleiades crops of ../shared/data/shareloc,
-then the free-network adjustment on the matched points (issue: tie points
-from the pixels)."""
+"""rpcblock:matchtiepoints on the real Pleiades crops of ../shared/data/shareloc
+and ../shared/data/s2p_pair (crop RPCs), then the free-network adjustment on
+the matched points (issues: tie points from the pixels; crop RPCs)."""
 
 import numpy as np
 import pytest
@@ -10,17 +10,24 @@ pytest.importorskip("cv2", reason="OpenCV (python3-opencv) is not installed")
 
 
 @pytest.mark.parametrize("folder,names", [("phr_ventoux_2013", ("left_image", "right_image")),
-                                          ("phr_gizeh", ("img1", "img2"))])
+                                          ("phr_gizeh", ("img1", "img2")),
+                                          ("s2p_pair", ("img_01", "img_02"))])
 def test_matched_tie_points_adjust_to_a_fraction_of_a_pixel(provider, tmp_path, folder, names):
     """The matches join into two-image tie points over the overlap and a
     free network adjusts them to 0.3 px RMS or better (the correlation's
     precision; the vendor's relative bias, several pixels, is what the
-    adjustment removes: the baseline is the RMS before it)."""
+    adjustment removes: the baseline is the RMS before it). The s2p pair's
+    crop RPCs put their rasters far outside the image normalisation
+    (LINE_OFF about 19,400 for 1,024 lines): the domain test in ground space
+    keeps every match."""
     import processing
     from qgis.core import QgsVectorLayer
     from rpcblock.core.geometry.dem import write_geotiff
-    images = [shared("shareloc", folder, n + ".tif") for n in names]
-    if folder == "phr_gizeh":
+    base = ("s2p_pair",) if folder == "s2p_pair" else ("shareloc", folder)
+    images = [shared(*base, n + ".tif") for n in names]
+    if folder == "s2p_pair":
+        dem = shared("s2p_pair", "dsm.tif")
+    elif folder == "phr_gizeh":
         # No DEM comes with the Giza crops: a flat one near the plateau's height.
         dem = str(tmp_path / "flat.tif")
         write_geotiff(dem, np.full((40, 40), 80.0), (30.9, 0.01, 0.0, 30.2, 0.0, -0.01))
@@ -38,6 +45,9 @@ def test_matched_tie_points_adjust_to_a_fraction_of_a_pixel(provider, tmp_path, 
         "BIAS_MODEL": 0, "DEM_SIGMA": 10.0, "OUTPUT_POINTS": str(tmp_path / "points.gpkg"),
         "OUTPUT_RESIDUALS": str(tmp_path / "res.csv")})
     assert r["CONVERGED"] == 1 and r["RMS_PX_ALL"] <= 0.3
+    res = QgsVectorLayer(r["OUTPUT_RESIDUALS"])
+    assert res.featureCount() == m["N_MEASUREMENTS"]
+    assert {f["status"] for f in res.getFeatures()} == {"used"}
     # The baseline: the same points before the adjustment (vendor RPCs).
     from rpcblock.core.adjust.kernel import IterationSettings, PointModel
     from rpcblock.core.adjust.start import initial_state, vendor_solution
