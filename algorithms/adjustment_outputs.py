@@ -11,7 +11,8 @@ from qgis.core import QgsFeature, QgsFeatureSink, QgsProcessingException
 from ..core.adjust.result import Status, height_source
 from ..core.data.block import PARAM_NAMES, Role, bias_frame, to_pixel_params
 from ..core.data.intake import ADJUSTED, EXCLUDED_ONE_VIEW, ONE_VIEW_ON_DEM, USED, USED_OUTSIDE
-from ..core.products.accuracy import check_accuracy, per_image_rms, per_point_rms
+from ..core.products.accuracy import (NOT_LOCATED, check_accuracy, not_located,
+                                      not_located_warning, per_image_rms, per_point_rms)
 from .adjustment_params import (FORCE_OUTPUT, OUTPUT_IMAGES, OUTPUT_POINTS, OUTPUT_REPORT,
                                 OUTPUT_RESIDUALS, OUTPUT_RPC_FOLDER)
 from .compat import WKB_POINTZ
@@ -54,8 +55,11 @@ def write_outputs(alg, parameters, context, feedback, block, result):
     check_solution(feedback, result, force)
     result = result.with_warnings(first=block.warnings)
     problem = block.problem
-    acc = check_accuracy(problem, result.state)
-    dest, points = write_points(alg, parameters, context, feedback, block, result, acc)
+    lost = not_located(problem, result, block.dem)
+    acc = check_accuracy(problem, result.state, exclude=lost)
+    if acc.not_located:
+        result = result.with_warnings(last=(not_located_warning(acc),))
+    dest, points = write_points(alg, parameters, context, feedback, block, result, acc, lost)
     out = {OUTPUT_POINTS: dest}
     style_points(context, dest, result.state, acc)
     try:
@@ -67,7 +71,7 @@ def write_outputs(alg, parameters, context, feedback, block, result):
     log_result(feedback, problem, result, acc)
     if result.converged or force:
         out.update(write_refined_rpcs(alg, parameters, context, feedback, problem, params))
-    out.update(write_report_file(alg, parameters, context, feedback, block, result))
+    out.update(write_report_file(alg, parameters, context, feedback, block, result, acc))
     out.update(result_numbers(block, result, acc))
     return out
 
@@ -96,9 +100,10 @@ def _role_names(problem):
     return [ROLE_NAMES[Role(v)] for v in problem.role.tolist()]
 
 
-def write_points(alg, parameters, context, feedback, block, result, acc):
+def write_points(alg, parameters, context, feedback, block, result, acc, lost):
     """The adjusted points (PointZ, EPSG:4326, h above the WGS84
-    ellipsoid), their check-point errors ``acc`` (UTM metres), and the
+    ellipsoid), their check-point errors ``acc`` (UTM metres), status
+    "not located" where ``lost`` (bool (P,), accuracy.not_located), and the
     points the intake left out. Returns (destination, writer): the writer
     holds the only reference to the sink and closes the file in its own
     thread (a GeoPackage builds its spatial index then) while the other
@@ -128,7 +133,8 @@ def write_points(alg, parameters, context, feedback, block, result, acc):
             vals += [float(acc.dx[c]), float(acc.dy[c]), float(acc.dh[c])] \
                 if c is not None else none3
             vals += [source[k], share_of[k] if share_of is not None else None,
-                     ONE_VIEW_ON_DEM if pid in one_view else ADJUSTED]
+                     NOT_LOCATED if lost[k] else ONE_VIEW_ON_DEM if pid in one_view
+                     else ADJUSTED]
             if writer.add(point_feature(fields, lon[k], lat[k], h[k], vals, writer.feature())):
                 stop_if_cancelled(feedback, "writing the adjusted points")
         for pid, role, xyz, status in left_out_points(block.intake):
@@ -289,8 +295,9 @@ def write_refined_rpcs(alg, parameters, context, feedback, problem, params):
     return {OUTPUT_RPC_FOLDER: folder}
 
 
-def write_report_file(alg, parameters, context, feedback, block, result):
-    """The HTML report of the run (OUTPUT_REPORT)."""
+def write_report_file(alg, parameters, context, feedback, block, result, acc):
+    """The HTML report of the run (OUTPUT_REPORT), with the check-point
+    accuracy ``acc`` of the log."""
     if parameters.get(OUTPUT_REPORT) in (None, ""):
         return {}
     report = alg.parameterAsFileOutput(parameters, OUTPUT_REPORT, context)
@@ -308,7 +315,7 @@ def write_report_file(alg, parameters, context, feedback, block, result):
     run_core(write_report, report, problem, result, angles,
              title=tr("Block adjustment report: {}").format(result.method),
              dem_name=raster_source(alg, parameters, DEM, context),
-             data=block.intake.anomalies)
+             data=block.intake.anomalies, accuracy=acc)
     return {OUTPUT_REPORT: report}
 
 

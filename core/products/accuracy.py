@@ -1,12 +1,17 @@
 """Check-point accuracy in the UTM zone of the block (metres), and residual
-statistics per image."""
+statistics per image.
+
+Only check points the adjustment located are scored: a point whose height
+nothing fixes (:func:`not_located`) sits at the DEM's fallback height, and
+its "error" says nothing of the adjustment."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..adjust.result import height_source
 from ..data.block import Problem, Role
 from ..geometry import detmath as dm
 from ..geometry.geodesy import transform_arrays
@@ -30,6 +35,9 @@ class CheckAccuracy:
     rms_x, rms_y, rms_plane, rms_z, max_x, max_y, max_plane, max_z : float
     epsg : int
         The UTM zone used.
+    not_located : tuple of str
+        Check points left out of the figures: not located
+        (:func:`not_located`).
     """
 
     point_ids: np.ndarray
@@ -45,6 +53,7 @@ class CheckAccuracy:
     max_plane: float
     max_z: float
     epsg: int
+    not_located: tuple = ()
 
     @property
     def n(self) -> int:
@@ -83,11 +92,51 @@ def differences(point_ids, lon, lat, h, ref_lon, ref_lat, ref_h, epsg=None) -> C
                          max_y=mx(dy), max_plane=mx(plane), max_z=mx(dh), epsg=epsg)
 
 
-def check_accuracy(problem: Problem, state) -> CheckAccuracy:
-    """Accuracy of the adjusted check points of ``problem`` (role CHECK)."""
+#: The status of a point that cannot be located, in the adjusted points.
+NOT_LOCATED = "not located"
+
+
+def not_located(problem: Problem, result, dem) -> np.ndarray:
+    """The points (GCPs never) whose position nothing fixes, bool (P,): no
+    DEM height at their adjusted position (outside the DEM's cover or on
+    nodata) while they are seen in one image only, or their height is taken
+    from the DEM ("dem" by :func:`result.height_source`: the planar methods,
+    the bundle's points whose rays do not intersect). Such a point sits at
+    the DEM's fallback height (metres above the ellipsoid), and its
+    planimetry follows that height's error along its ray."""
+    hd = dem.sample(result.state.lon, result.state.lat)
+    unfixed = (problem.images_of_point() < 2) | (height_source(problem, result) == "dem")
+    return (problem.role != Role.CONTROL) & ~np.isfinite(hd) & unfixed
+
+
+def not_located_warning(acc: CheckAccuracy, first: int = 5) -> str:
+    """The warning of the check points ``acc`` leaves out as not located
+    (empty when none is)."""
+    ids = acc.not_located
+    if not ids:
+        return ""
+    more = f" and {len(ids) - first} more" if len(ids) > first else ""
+    return (f"{len(ids)} check point(s) cannot be located ({', '.join(ids[:first])}{more}): "
+            "no DEM height where their rays reach the ground, and no intersection of rays to "
+            "fix their height (seen in one image, or rays that do not intersect); they sit at "
+            "the DEM's fallback height, status 'not located', and are not scored: the check "
+            f"RMS and N_CHECK cover the other {acc.n}. Extend the DEM's cover or measure them "
+            "in more images.")
+
+
+def check_accuracy(problem: Problem, state, exclude=None) -> CheckAccuracy:
+    """Accuracy of the adjusted check points of ``problem`` (role CHECK),
+    those in ``exclude`` (bool (P,), e.g. :func:`not_located`) left out and
+    named in ``not_located``."""
     chk = problem.role == Role.CHECK
-    return differences(problem.point_ids[chk], state.lon[chk], state.lat[chk], state.h[chk],
-                       problem.survey[chk, 0], problem.survey[chk, 1], problem.survey[chk, 2])
+    left = np.zeros(chk.shape, dtype=bool) if exclude is None else \
+        chk & np.asarray(exclude, dtype=bool)
+    chk = chk & ~left
+    acc = differences(problem.point_ids[chk], state.lon[chk], state.lat[chk], state.h[chk],
+                      problem.survey[chk, 0], problem.survey[chk, 1], problem.survey[chk, 2])
+    if left.any():
+        acc = replace(acc, not_located=tuple(problem.point_ids[left].tolist()))
+    return acc
 
 
 def per_image_rms(problem: Problem, residuals: np.ndarray, mask=None):

@@ -22,7 +22,7 @@ from ..adjust.kernel import FLAG_K
 from ..data.block import PARAM_NAMES, Problem, Role, to_pixel_params
 from ..geometry.angles import AngleTable
 from ..geometry.geodesy import metres_per_degree
-from .accuracy import check_accuracy, per_image_rms
+from .accuracy import NOT_LOCATED, check_accuracy, per_image_rms
 
 CSS = """
 body{font-family:'DejaVu Sans',Arial,sans-serif;margin:2em auto;max-width:1100px;color:#222;
@@ -102,15 +102,17 @@ def _estimates(result):
 def write_report(path: str, problem: Problem, result, angles: Optional[AngleTable] = None,
                  title: str = "Block adjustment report", dem_name: str = "",
                  exaggeration: Optional[float] = None, notes: Optional[List[str]] = None,
-                 data=()) -> str:
+                 data=(), accuracy=None) -> str:
     """Write the HTML report to ``path`` (atomically) and return the path.
 
     ``data`` holds the intake's :class:`intake.Anomaly` records, listed in
-    the report's "Data" section."""
+    the report's "Data" section; ``accuracy`` the check-point accuracy to
+    report (a :class:`accuracy.CheckAccuracy`, its not located points
+    listed; by default every check point of ``problem`` is scored)."""
     plt = _Figures()
 
     state = result.state
-    acc = check_accuracy(problem, state)
+    acc = accuracy if accuracy is not None else check_accuracy(problem, state)
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
              f"</title><style>{CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
     n_ctl = int((problem.role == Role.CONTROL).sum())
@@ -169,9 +171,16 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
             ["point", "dX (m)", "dY (m)", "plane (m)", "dheight (m)"],
             [[html.escape(str(p)), _fmt(float(x)), _fmt(float(y)), _fmt(float(np.hypot(x, y))),
               _fmt(float(z))] for p, x, y, z in zip(acc.point_ids.tolist(), acc.dx, acc.dy,
-                                                     acc.dh)]))
+                                                     acc.dh)]
+            + [[html.escape(str(p)), NOT_LOCATED, "–", "–", "–"] for p in acc.not_located]))
+    elif acc.not_located:
+        parts.append(f"<p>No check point could be located ({len(acc.not_located)} not "
+                     "located): nothing to score.</p>")
     else:
         parts.append("<p>No check points were given.</p>")
+    if acc.n and acc.not_located:
+        parts.append(f"<p class='small'>{len(acc.not_located)} check point(s) not located "
+                     "(no DEM height and no ray intersection) are listed, not scored.</p>")
     # Angles.
     if angles is not None and angles.image_ids:
         parts.append("<h2>Intersection angles (degrees)</h2>")
@@ -249,7 +258,9 @@ def block_arrow_exaggeration(lon, lat, dx, dy) -> float:
 
 
 def _vectors(plt, problem, state, acc, exaggeration):
-    chk = np.nonzero(problem.role == Role.CHECK)[0]
+    # The scored check points, in the order of acc's differences.
+    index = {p: k for k, p in enumerate(problem.point_ids.tolist())}
+    chk = np.array([index[p] for p in acc.point_ids.tolist()], dtype=int)
     ctl = np.nonzero(problem.role == Role.CONTROL)[0]
     lon0, lat0 = float(np.mean(state.lon)), float(np.mean(state.lat))
     mx, my = metres_per_degree(lat0)

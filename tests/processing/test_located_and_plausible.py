@@ -1,0 +1,156 @@
+"""Real RPCs as delivered, with simulated GCPs (issue 29): a check point that
+cannot be located is not scored; the DEM's plausibility is judged where the
+block is."""
+
+import os
+
+import numpy as np
+import pytest
+from helpers import shared
+
+#: The GCPs' and check points' measurement noise (pixels) and the image's
+#: bias (pixels, sample and line) of the simulated QuickBird-2 block.
+NOISE_PX = 0.2
+BIAS_PX = (3.0, -2.0)
+
+
+def _surveyed_layer(path, rows):
+    """A PointZ GeoPackage (EPSG:4326) of rows (point_id, lon, lat, h)."""
+    from osgeo import ogr, osr
+    ds = ogr.GetDriverByName("GPKG").CreateDataSource(path)
+    srs = osr.SpatialReference()
+    srs.ImportFromEPSG(4326)
+    srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+    lyr = ds.CreateLayer("p", srs, ogr.wkbPoint25D)
+    lyr.CreateField(ogr.FieldDefn("point_id", ogr.OFTString))
+    for pid, lon, lat, h in rows:
+        f = ogr.Feature(lyr.GetLayerDefn())
+        f.SetField("point_id", pid)
+        g = ogr.Geometry(ogr.wkbPoint25D)
+        g.AddPoint(lon, lat, h)
+        f.SetGeometry(g)
+        lyr.CreateFeature(f)
+    ds = None
+    return path
+
+
+@pytest.fixture(scope="module")
+def quickbird(tmp_path_factory):
+    """One QuickBird-2 image (the RPC of GDAL's rpc.vrt, Pyongyang; a
+    2,000 x 2,000 RPC-only raster), a smooth DEM over its footprint whose
+    north-east corner is nodata (beyond the DEM's cover), 8 GCPs and 6
+    check points on the DEM, and the check point C_OFF in the corner
+    without DEM heights. Measurements: the true pixels plus the image's bias
+    and seeded noise."""
+    from osgeo import gdal
+    from rpcblock.core.geometry.dem import Dem, write_geotiff
+    from rpcblock.core.geometry.rpcformats import read_rpc
+    from helpers import write_rpc_vrt
+    folder = tmp_path_factory.mktemp("quickbird")
+    md = dict(gdal.Open(shared("gdal_autotest", "gcore", "rpc.vrt")).GetMetadata("RPC"))
+    image = str(folder / "qb02.vrt")
+    write_rpc_vrt(image, md, (2000, 2000))
+    rpc = read_rpc(image)
+    corners = rpc.localize([0, 1999, 1999, 0], [0, 0, 1999, 1999], 100.0)
+    lo0, lo1 = corners.lon.min() - 0.002, corners.lon.max() + 0.002
+    la0, la1 = corners.lat.min() - 0.002, corners.lat.max() + 0.002
+    n = 100
+    x = np.linspace(0, 1, n)
+    X, Y = np.meshgrid(x, x)
+    z = 100.0 + 30.0 * np.sin(2 * np.pi * X) * np.cos(np.pi * Y)
+    gt = (lo0, (lo1 - lo0) / n, 0.0, la1, 0.0, -(la1 - la0) / n)
+    holed = z.copy()
+    holed[:25, 75:] = np.nan                         # north-east corner: no cover
+    dem_path = str(folder / "dem.tif")
+    write_geotiff(dem_path, holed, gt)
+    full_path = str(folder / "dem_full.tif")
+    write_geotiff(full_path, z, gt)
+    dem = Dem.open(dem_path)
+    rng = np.random.default_rng(29)
+    s = rng.uniform(150, 1850, 14)
+    l = rng.uniform(150, 1850, 14)
+    # C_OFF: the pixel whose ground position is in the middle of the corner.
+    off_lon, off_lat = lo0 + 0.875 * (lo1 - lo0), la1 - 0.125 * (la1 - la0)
+    full = Dem.open(full_path)
+    h_off = float(full.sample(off_lon, off_lat))
+    so, lo_ = rpc.project(off_lon, off_lat, h_off)
+    from rpcblock.core.geometry.raytrace import trace
+    t = trace(rpc, s, l, dem)
+    assert t.ok.all()
+    ids = [f"G{k + 1}" for k in range(8)] + [f"C{k + 1}" for k in range(6)]
+    truth = {p: (t.lon[k], t.lat[k], t.h[k]) for k, p in enumerate(ids)}
+    truth["C_OFF"] = (off_lon, off_lat, h_off)
+    px = dict(zip(ids, zip(s, l)))
+    px["C_OFF"] = (float(so), float(lo_))
+    csv = str(folder / "measurements.csv")
+    with open(csv, "w") as f:
+        f.write("point_id,image_id,sample,line\n")
+        for p, (sk, lk) in px.items():
+            ds_, dl_ = rng.normal(0.0, NOISE_PX, 2)
+            f.write(f"{p},qb02,{sk + BIAS_PX[0] + ds_:.6f},{lk + BIAS_PX[1] + dl_:.6f}\n")
+    gcps = _surveyed_layer(str(folder / "gcps.gpkg"),
+                           [(p,) + truth[p] for p in ids if p.startswith("G")])
+    checks = _surveyed_layer(str(folder / "checks.gpkg"),
+                             [(p,) + truth[p] for p in list(ids[8:]) + ["C_OFF"]])
+    checks_in = _surveyed_layer(str(folder / "checks_in.gpkg"),
+                                [(p,) + truth[p] for p in ids[8:]])
+    return {"image": image, "dem": dem_path, "dem_full": full_path, "measurements": csv,
+            "gcps": gcps, "checks": checks, "checks_in": checks_in, "geotransform": gt,
+            "heights": z, "folder": str(folder)}
+
+
+class _Log:
+    """A feedback that keeps the warnings."""
+
+    def __new__(cls):
+        from qgis.core import QgsProcessingFeedback
+
+        class Feedback(QgsProcessingFeedback):
+            def __init__(self):
+                super().__init__()
+                self.warnings = []
+
+            def pushWarning(self, text):  # noqa: N802 (QGIS API)
+                self.warnings.append(text)
+                super().pushWarning(text)
+        return Feedback()
+
+
+def _run(qb, out, feedback=None, **extra):
+    import processing
+    os.makedirs(out, exist_ok=True)
+    params = {"IMAGES": [qb["image"]], "MEASUREMENTS": qb["measurements"], "GCPS": qb["gcps"],
+              "CHECKPOINTS": qb["checks"], "DEM": qb["dem"], "DEM_VERTICAL": 0,
+              "DEM_SIGMA": 2.0, "OUTPUT_POINTS": os.path.join(out, "points.gpkg"),
+              "OUTPUT_REPORT": os.path.join(out, "report.html")}
+    params.update(extra)
+    return processing.run("rpcblock:geoposition", params, feedback=feedback)
+
+
+@pytest.mark.parametrize("method", [0, 3])
+def test_a_check_point_that_cannot_be_located_is_not_scored(provider, quickbird, tmp_path,
+                                                            method):
+    """The issue's QuickBird-2 case: a check point seen in one image where
+    the DEM has no height is "not located" in the points, the log and the
+    report, and the check RMS and N_CHECK are those of the run without it
+    (the baseline); before, it was scored at the DEM's fallback height."""
+    from qgis.core import QgsVectorLayer
+    log = _Log()
+    r = _run(quickbird, str(tmp_path / "with"), log, METHOD=method)
+    base = _run(quickbird, str(tmp_path / "without"), METHOD=method,
+                CHECKPOINTS=quickbird["checks_in"])
+    assert base["N_CHECK"] == 6 and r["N_CHECK"] == 6
+    for k in ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "MAX_PLANE", "MAX_Z"):
+        # The point has no redundancy (one image, no DEM height): the
+        # adjustment is the baseline's but for roundings.
+        assert r[k] == pytest.approx(base[k], rel=1e-6, abs=1e-6), k
+    assert base["RMS_PLANE"] < 2.0 and base["RMS_Z"] < 3.0
+    status = {f["point_id"]: f["status"]
+              for f in QgsVectorLayer(r["OUTPUT_POINTS"]).getFeatures()}
+    assert status["C_OFF"] == "not located"
+    assert all(status[f"C{k}"] != "not located" for k in range(1, 7))
+    lost = [w for w in log.warnings if "cannot be located" in w]
+    assert len(lost) == 1 and "1 check point(s)" in lost[0] and "C_OFF" in lost[0]
+    report = open(r["OUTPUT_REPORT"]).read()
+    accuracy = report[report.index("<h2>Check-point"):]
+    assert "C_OFF" in accuracy and "not located" in accuracy
