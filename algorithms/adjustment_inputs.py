@@ -74,7 +74,7 @@ def read_block(alg, parameters, context, feedback, stages=None):
     for message in intake.warnings():
         feedback.pushWarning(message)
     with stages("reading the DEM"):
-        dem = inputs.dem(alg, parameters, context)
+        dem = inputs.dem(alg, parameters, context, intake.models)
     auto = alg.parameterAsEnum(parameters, BIAS_MODEL, context) == BIAS_AUTO
     model, warnings = _model_and_warnings(alg, parameters, context, feedback, dem, intake.control)
     for m in warnings:
@@ -105,6 +105,8 @@ def _model_and_warnings(alg, parameters, context, feedback, dem, control):
         warnings.append(dem.vertical_note)
     elif dem.vertical_note:
         feedback.pushInfo(dem.vertical_note)
+    if dem.range_note:
+        feedback.pushInfo(dem.range_note)
     warnings += list(dem.notes)
     warnings += gcp_dem_warnings(control, dem,
                                  alg.parameterAsDouble(parameters, DEM_SIGMA, context))

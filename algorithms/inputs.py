@@ -148,16 +148,20 @@ def measurements(alg, parameters, context, feedback, allow_duplicates=False):
         feedback, allow_duplicates)
 
 
-def dem(alg, parameters, context):
-    """The DEM with its heights above the WGS84 ellipsoid (core Dem)."""
+def dem(alg, parameters, context, models=None):
+    """The DEM with its heights above the WGS84 ellipsoid (core Dem);
+    ``models`` (image_id -> RpcModel) the images it serves, under whose
+    footprints its heights must be plausible (else anywhere in the file)."""
     return read_dem_file(raster_source(alg, parameters, DEM, context),
-                         alg.parameterAsEnum(parameters, DEM_VERTICAL, context))
+                         alg.parameterAsEnum(parameters, DEM_VERTICAL, context), models)
 
 
-def read_dem_file(path, vertical_index):
+def read_dem_file(path, vertical_index, footprints=None):
     """Core DEM of the raster file ``path``, heights above the WGS84
-    ellipsoid; ``vertical_index`` as in the DEM_VERTICAL enum."""
+    ellipsoid; ``vertical_index`` as in the DEM_VERTICAL enum; ``footprints``
+    (image_id -> RpcModel) the images it serves, under which alone its
+    heights must be plausible (core Dem.open)."""
     try:
-        return Dem.open(path, VerticalReference(int(vertical_index)))
+        return Dem.open(path, VerticalReference(int(vertical_index)), footprints=footprints)
     except RpcBlockError as exc:
         raise QgsProcessingException(str(exc)) from None

@@ -77,7 +77,9 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
 
     def process(self, parameters, context, feedback):
         models = inputs.images(self, parameters, context, feedback)
-        dem = inputs.dem(self, parameters, context)
+        dem = inputs.dem(self, parameters, context, models)
+        if dem.range_note:
+            feedback.pushInfo(dem.range_note)
         settings = MatchSettings(
             max_bias_px=self.parameterAsDouble(parameters, self.MAX_BIAS_PX, context),
             points_per_pair=self.parameterAsInt(parameters, self.POINTS_PER_PAIR, context),

@@ -60,7 +60,9 @@ class RayTraceAlgorithm(RpcBlockAlgorithm):
     def process(self, parameters, context, feedback):
         models = inputs.images(self, parameters, context, feedback)
         meas = inputs.measurements(self, parameters, context, feedback)
-        dem = inputs.dem(self, parameters, context)
+        dem = inputs.dem(self, parameters, context, models)
+        if dem.range_note:
+            feedback.pushInfo(dem.range_note)
         settings = RayTraceSettings(
             height_tolerance=self.parameterAsDouble(parameters, self.HEIGHT_TOLERANCE, context))
         feedback.pushInfo(self.tr("{} measurements of {} points in {} images").format(

@@ -145,6 +145,9 @@ class Dem:
             self.vertical_note = ""
             #: Plausibility warnings of the file's heights.
             self.notes = []
+            #: Heights outside PLAUSIBLE_HEIGHTS that no image sees, left
+            #: out (information), else "".
+            self.range_note = ""
         rows, cols = self.heights.shape
         xs = gt[0] + np.array([0, cols, cols, 0]) * gt[1]
         ys = gt[3] + np.array([0, 0, rows, rows]) * gt[5]
@@ -156,14 +159,22 @@ class Dem:
     # ---------------------------------------------------------------- loading
     @classmethod
     def open(cls, path: str, vertical: VerticalReference = VerticalReference.ELLIPSOID,
-             band: int = 1, interpolation: str = "bilinear") -> "Dem":
+             band: int = 1, interpolation: str = "bilinear", footprints=None) -> "Dem":
         """Read a DEM raster with GDAL and convert its heights to ellipsoidal.
+
+        ``footprints`` (image_id -> RpcModel, optional): the images the DEM
+        serves. Heights outside ``PLAUSIBLE_HEIGHTS`` are then an error only
+        under the images' footprints (:func:`cells_under`); elsewhere (the
+        sea floor of a topo-bathymetric DEM that no image sees) they are left
+        out as nodata and ``range_note`` says so. Without ``footprints`` any
+        such height in the file is an error.
 
         Raises
         ------
         DemError
-            When the file cannot be read, has no CRS, or the geoid grid needed
-            by ``vertical`` is missing.
+            When the file cannot be read, has no CRS, holds implausible
+            heights where it is used, or the geoid grid needed by
+            ``vertical`` is missing.
         """
         from osgeo import gdal
 
@@ -187,6 +198,9 @@ class Dem:
             heights[heights == nodata] = np.nan
         heights[~np.isfinite(heights)] = np.nan
         notes = plausible_heights(heights, source, nodata is not None)
+        implausible = implausible_cells(heights)
+        if implausible.any() and footprints is None:
+            raise DemError(_implausible_message(heights, implausible, source, ""))
         note = ""
         if vertical is VerticalReference.AUTO:
             vertical, note = detect_vertical(ds)
@@ -196,11 +210,31 @@ class Dem:
         dem.filled_cells = filled
         dem.vertical_note = note
         dem.notes = notes
+        if implausible.any():
+            dem._leave_out_implausible(implausible, footprints)
         if vertical is not VerticalReference.ELLIPSOID:
             dem.heights = dem.heights + dem._undulation_grid(vertical)
             dem.vertical = vertical
             dem.__post_init__()
         return dem
+
+    def _leave_out_implausible(self, implausible, footprints):
+        """Refuse the implausible cells (bool grid) under the ``footprints``'
+        images, make the others nodata and say so in ``range_note``."""
+        under = cells_under(self, footprints)
+        seen = implausible & under
+        if seen.any():
+            raise DemError(_implausible_message(self.heights, seen, self.path,
+                                                " under the images' footprints"))
+        bad = self.heights[implausible]
+        lo, hi = PLAUSIBLE_HEIGHTS
+        self.range_note = (
+            f"DEM {self.path}: {int(implausible.sum())} cells hold heights from {bad.min():g} "
+            f"to {bad.max():g} m, outside {lo:g} to {hi:g} m, but no image sees them (outside "
+            "every image's footprint, e.g. the sea floor of a topo-bathymetric DEM): left out "
+            "as nodata.")
+        self.heights[implausible] = np.nan
+        self.__post_init__()
 
     def _undulation_grid(self, vertical: VerticalReference) -> np.ndarray:
         """Geoid undulation (metres) at every cell centre."""
@@ -367,18 +401,66 @@ PLAUSIBLE_HEIGHTS = (-500.0, 9000.0)
 VOID_VALUES = (-32768.0, -32767.0, -9999.0, -99999.0, -3.4028234663852886e38)
 
 
+def implausible_cells(heights: np.ndarray) -> np.ndarray:
+    """Cells of a DEM grid (metres) whose heights lie outside
+    ``PLAUSIBLE_HEIGHTS``, bool of the grid's shape (nodata is not)."""
+    lo, hi = PLAUSIBLE_HEIGHTS
+    with np.errstate(invalid="ignore"):
+        return (heights < lo) | (heights > hi)
+
+
+def _implausible_message(heights, mask, path, where):
+    lo, hi = PLAUSIBLE_HEIGHTS
+    bad = heights[mask]
+    return (f"DEM {path}: {int(mask.sum())} cells{where} hold heights from {bad.min():g} to "
+            f"{bad.max():g}, outside {lo:g} to {hi:g} m. Is it in metres (not feet or scaled "
+            "integers), and its voids flagged as nodata?")
+
+
+def cells_under(dem: "Dem", footprints, n: int = 5) -> np.ndarray:
+    """The cells of ``dem``'s grid the images of ``footprints`` (image_id ->
+    RpcModel) can see, bool of the grid's shape: cell centres inside the
+    convex hull of an image's border pixels localised at the lowest and the
+    highest plausible height of the DEM (metres above the ellipsoid), grown
+    by one cell (the bilinear neighbours)."""
+    from scipy import ndimage
+    from scipy.spatial import Delaunay, QhullError
+
+    rows, cols = dem.heights.shape
+    under = np.zeros((rows, cols), dtype=bool)
+    lo, hi = PLAUSIBLE_HEIGHTS
+    valid = dem.heights[np.isfinite(dem.heights)]
+    ok = valid[(valid >= lo) & (valid <= hi)]
+    heights = (float(ok.min()), float(ok.max())) if ok.size else (0.0, 0.0)
+    gt = dem.geotransform
+    for rpc in (footprints or {}).values():
+        lon, lat = rpc.outline(heights, n)
+        if lon.size < 3:
+            continue
+        x, y = dem.to_dem_xy(lon, lat)
+        c = (x - gt[0]) / gt[1]
+        r = (y - gt[3]) / gt[5]
+        c0, c1 = max(int(np.floor(c.min())) - 1, 0), min(int(np.ceil(c.max())) + 1, cols)
+        r0, r1 = max(int(np.floor(r.min())) - 1, 0), min(int(np.ceil(r.max())) + 1, rows)
+        if c0 >= c1 or r0 >= r1:
+            continue
+        C, R = np.meshgrid(np.arange(c0, c1) + 0.5, np.arange(r0, r1) + 0.5)
+        try:
+            hull = Delaunay(np.stack([c, r], axis=1))
+        except (QhullError, ValueError):    # a degenerate outline (a line) has no area
+            continue
+        inside = hull.find_simplex(np.stack([C.ravel(), R.ravel()], axis=1)) >= 0
+        under[r0:r1, c0:c1] |= inside.reshape(C.shape)
+    return ndimage.binary_dilation(under, iterations=1) if under.any() else under
+
+
 def plausible_heights(heights: np.ndarray, path: str, has_nodata: bool) -> list:
     """Check a DEM grid's heights (metres) in place and return warnings.
 
     Void values (``VOID_VALUES``) in a file without a nodata flag are masked
-    (a warning with the count); heights outside ``PLAUSIBLE_HEIGHTS`` after
-    that are an error; a grid that is 0 m everywhere, or in large part,
-    gets a warning.
-
-    Raises
-    ------
-    DemError
-        Heights outside the plausible range, named with their range and count.
+    (a warning with the count); a grid that is 0 m everywhere, or in large
+    part, gets a warning. Heights outside ``PLAUSIBLE_HEIGHTS`` are judged
+    where the block is (:meth:`Dem.open`).
     """
     notes = []
     if not has_nodata:
@@ -391,13 +473,6 @@ def plausible_heights(heights: np.ndarray, path: str, has_nodata: bool) -> list:
     valid = heights[np.isfinite(heights)]
     if not valid.size:
         return notes
-    lo, hi = PLAUSIBLE_HEIGHTS
-    out = (valid < lo) | (valid > hi)
-    if out.any():
-        raise DemError(
-            f"DEM {path}: {int(out.sum())} cells hold heights from {valid[out].min():g} to "
-            f"{valid[out].max():g}, outside {lo:g} to {hi:g} m. Is it in metres (not feet or "
-            "scaled integers), and its voids flagged as nodata?")
     zero = np.count_nonzero(valid == 0.0)
     if zero == valid.size:
         notes.append(f"DEM {path} is 0 m everywhere: a placeholder, not terrain; heights come "

@@ -393,6 +393,23 @@ class RpcModel:
         matching."""
         return self.pixel_domain_excess(sample, line, h) > DOMAIN_LIMIT
 
+    def outline(self, heights, n: int = 5):
+        """Ground outline of the image: lon, lat (degrees) of ``n`` pixels
+        along each side of the raster (its size when known, else the image
+        normalisation), localised at each of ``heights`` (metres above the
+        WGS84 ellipsoid); the points that do not converge left out."""
+        s, l = self.pixel_grid(n)
+        k = int(round(np.sqrt(s.size)))
+        border = np.zeros((k, k), dtype=bool)
+        border[0, :] = border[-1, :] = border[:, 0] = border[:, -1] = True
+        s, l = s[border.ravel()], l[border.ravel()]
+        lon, lat = [], []
+        for h in np.atleast_1d(np.asarray(heights, dtype=float)):
+            loc = self.localize(s, l, float(h))
+            lon.append(loc.lon[loc.converged])
+            lat.append(loc.lat[loc.converged])
+        return np.concatenate(lon), np.concatenate(lat)
+
     def pixel_grid(self, n: int):
         """Sample and line (pixels, RPC convention) of an n x n grid spanning
         the image (the raster when its size is known, else the RPC's image

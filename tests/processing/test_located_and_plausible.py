@@ -154,3 +154,51 @@ def test_a_check_point_that_cannot_be_located_is_not_scored(provider, quickbird,
     report = open(r["OUTPUT_REPORT"]).read()
     accuracy = report[report.index("<h2>Check-point"):]
     assert "C_OFF" in accuracy and "not located" in accuracy
+
+
+def _with_corner(qb, path, value, corner):
+    """The fixture's full DEM grown by 60 cells west and south, with a
+    20 x 20 block of cells (400) at ``value`` metres in ``corner`` of it:
+    "far" (south-west, seen by no image) or "under" (the image's centre)."""
+    from rpcblock.core.geometry.dem import write_geotiff
+    z = qb["heights"]
+    gt = qb["geotransform"]
+    grown = np.pad(z, ((0, 60), (60, 0)), mode="edge")
+    if corner == "far":
+        grown[-20:, :20] = value
+    else:
+        r, c = grown.shape[0] // 2 - 40, grown.shape[1] // 2 + 30
+        grown[r:r + 20, c:c + 20] = value
+    write_geotiff(path, grown, (gt[0] - 60 * gt[1], gt[1], 0.0, gt[3], 0.0, gt[5]))
+    return path
+
+
+def test_implausible_heights_no_image_sees_are_a_note(provider, quickbird, tmp_path):
+    """A DEM whose south-west corner, seen by no image, holds 400 cells of
+    sea floor at -3,000 m runs, says so in the log, and gives the result
+    of the same DEM with terrain heights there (the baseline); the same
+    cells under the image are an error that counts them."""
+    from qgis.core import QgsProcessingException
+    far = _with_corner(quickbird, str(tmp_path / "sea.tif"), -3000.0, "far")
+    land = _with_corner(quickbird, str(tmp_path / "land.tif"), 100.0, "far")
+    under = _with_corner(quickbird, str(tmp_path / "under.tif"), -3000.0, "under")
+
+    class Info(type(_Log())):
+        infos = []
+
+        def pushInfo(self, text):  # noqa: N802 (QGIS API)
+            self.infos.append(text)
+    log = Info()
+    r = _run(quickbird, str(tmp_path / "sea"), log, DEM=far, CHECKPOINTS=quickbird["checks_in"])
+    base = _run(quickbird, str(tmp_path / "land"), DEM=land,
+                CHECKPOINTS=quickbird["checks_in"])
+    for k in ("RMS_X", "RMS_Y", "RMS_Z", "RMS_PX", "SIGMA0", "N_CHECK", "ITERATIONS"):
+        assert r[k] == pytest.approx(base[k], rel=1e-9, abs=1e-9), k
+    assert any("400 cells hold heights from -3000" in m and "no image sees them" in m
+               for m in log.infos)
+    assert not any("-3000" in w for w in log.warnings)
+    os.makedirs(tmp_path / "under")
+    with pytest.raises(QgsProcessingException, match="400 cells under the images' footprints "
+                                                      "hold heights from -3000"):
+        _run(quickbird, str(tmp_path / "under"), DEM=under)
+    assert not os.listdir(tmp_path / "under")
