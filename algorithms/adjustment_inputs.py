@@ -14,6 +14,7 @@ from ..core.adjust.kernel import IterationSettings
 from ..core.adjust.l1 import L1_ITERATION, L1Settings
 from ..core.adjust.planar import PlanarSettings
 from ..core.data.block import BiasModel, Problem, Sigmas, build_problem, supported_bias_model
+from ..core.data.connectivity import connected_parts, connectivity_warnings
 from ..core.data.intake import Intake, admit
 from ..core.geometry.dem import Dem
 from . import inputs
@@ -87,7 +88,10 @@ def read_block(alg, parameters, context, feedback, stages=None):
         "{} images, {} points ({} GCPs, {} check points), {} measurements").format(
             problem.n_images, problem.n_points, len(intake.control), len(intake.check),
             problem.n_obs))
-    return Block(problem, dem, intake, tuple(warnings), auto)
+    parts = connectivity_warnings(run_core(connected_parts, problem)[0])
+    for m in parts:
+        feedback.pushWarning(m)
+    return Block(problem, dem, intake, tuple(warnings) + tuple(parts), auto)
 
 
 def _model_and_warnings(alg, parameters, context, feedback, dem, control):

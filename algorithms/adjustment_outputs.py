@@ -11,8 +11,9 @@ from qgis.core import QgsFeature, QgsFeatureSink, QgsProcessingException
 from ..core.adjust.result import Status, height_source
 from ..core.data.block import PARAM_NAMES, Role, bias_frame, to_pixel_params
 from ..core.data.intake import ADJUSTED, EXCLUDED_ONE_VIEW, ONE_VIEW_ON_DEM, USED, USED_OUTSIDE
-from ..core.products.accuracy import (NOT_LOCATED, check_accuracy, not_located,
-                                      not_located_warning, per_image_rms, per_point_rms)
+from ..core.products.accuracy import (NOT_LOCATED, accuracy_by_part, check_accuracy,
+                                      not_located, not_located_warning, per_image_rms,
+                                      per_point_rms)
 from .adjustment_params import (FORCE_OUTPUT, OUTPUT_IMAGES, OUTPUT_POINTS, OUTPUT_REPORT,
                                 OUTPUT_RESIDUALS, OUTPUT_RPC_FOLDER)
 from .compat import WKB_POINTZ
@@ -68,7 +69,8 @@ def write_outputs(alg, parameters, context, feedback, block, result):
         out.update(write_residuals(alg, parameters, context, feedback, block, result))
     finally:
         points.wait_closed()
-    log_result(feedback, problem, result, acc)
+    log_result(feedback, problem, result, acc,
+               run_core(accuracy_by_part, problem, result.state, lost))
     if result.converged or force:
         out.update(write_refined_rpcs(alg, parameters, context, feedback, problem, params))
     out.update(write_report_file(alg, parameters, context, feedback, block, result, acc))
@@ -248,9 +250,11 @@ def _left_out_measurements(intake):
                float(src.line[k]), None, None, None, None, None, str(intake.status[k])]
 
 
-def log_result(feedback, problem, result, acc):
+def log_result(feedback, problem, result, acc, by_part=()):
     """The possible blunders, every warning once with its count, and the
-    solution's figures, in the log."""
+    solution's figures, in the log: the check points' accuracy ``acc``, and
+    that of each connected part, ``by_part`` ((Part, CheckAccuracy) pairs,
+    accuracy.accuracy_by_part)."""
     for i in np.nonzero(result.named())[0][:50]:
         p = problem.obs_point[i]
         feedback.pushWarning(tr(
@@ -275,9 +279,15 @@ def log_result(feedback, problem, result, acc):
         ).format(corr.n_gcp, corr.estimate[0], corr.sigma[0], corr.applied[0]))
     if acc.n:
         feedback.pushInfo(tr(
-            "Check points ({}): RMS X {:.3f} m, Y {:.3f} m, plane {:.3f} m, height {:.3f} m "
-            "(UTM EPSG:{})").format(acc.n, acc.rms_x, acc.rms_y, acc.rms_plane, acc.rms_z,
-                                    acc.epsg))
+            "Check points ({}{}): RMS X {:.3f} m, Y {:.3f} m, plane {:.3f} m, height {:.3f} m "
+            "(UTM EPSG:{})").format(acc.n, tr("; {} not located, not scored").format(
+                len(acc.not_located)) if acc.not_located else "", acc.rms_x, acc.rms_y,
+                acc.rms_plane, acc.rms_z, acc.epsg))
+    for part, a in by_part:
+        feedback.pushInfo(tr(
+            "Check points of the block's {}: {}, RMS plane {:.3f} m, height {:.3f} m{}").format(
+                part.label(), a.n, a.rms_plane, a.rms_z,
+                "" if part.n_control else tr(" (no GCP in this part)")))
 
 
 def write_refined_rpcs(alg, parameters, context, feedback, problem, params):

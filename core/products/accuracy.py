@@ -13,6 +13,7 @@ import numpy as np
 
 from ..adjust.result import height_source
 from ..data.block import Problem, Role
+from ..data.connectivity import connected_parts
 from ..geometry import detmath as dm
 from ..geometry.geodesy import transform_arrays
 
@@ -124,11 +125,14 @@ def not_located_warning(acc: CheckAccuracy, first: int = 5) -> str:
             "in more images.")
 
 
-def check_accuracy(problem: Problem, state, exclude=None) -> CheckAccuracy:
+def check_accuracy(problem: Problem, state, exclude=None, within=None) -> CheckAccuracy:
     """Accuracy of the adjusted check points of ``problem`` (role CHECK),
     those in ``exclude`` (bool (P,), e.g. :func:`not_located`) left out and
-    named in ``not_located``."""
+    named in ``not_located``; only the points in ``within`` (bool (P,)) when
+    given."""
     chk = problem.role == Role.CHECK
+    if within is not None:
+        chk = chk & np.asarray(within, dtype=bool)
     left = np.zeros(chk.shape, dtype=bool) if exclude is None else \
         chk & np.asarray(exclude, dtype=bool)
     chk = chk & ~left
@@ -137,6 +141,18 @@ def check_accuracy(problem: Problem, state, exclude=None) -> CheckAccuracy:
     if left.any():
         acc = replace(acc, not_located=tuple(problem.point_ids[left].tolist()))
     return acc
+
+
+def accuracy_by_part(problem: Problem, state, exclude=None):
+    """The check-point accuracy of each connected part of the block
+    (:func:`connectivity.connected_parts`) that has check points, as
+    (Part, CheckAccuracy) pairs; empty for a block in one part. ``exclude``
+    as in :func:`check_accuracy`."""
+    parts, point_part, _ = connected_parts(problem)
+    if len(parts) < 2:
+        return []
+    return [(part, check_accuracy(problem, state, exclude, within=point_part == k))
+            for k, part in enumerate(parts) if part.n_check]
 
 
 def per_image_rms(problem: Problem, residuals: np.ndarray, mask=None):

@@ -22,7 +22,7 @@ from ..adjust.kernel import FLAG_K
 from ..data.block import PARAM_NAMES, Problem, Role, to_pixel_params
 from ..geometry.angles import AngleTable
 from ..geometry.geodesy import metres_per_degree
-from .accuracy import NOT_LOCATED, check_accuracy, per_image_rms
+from .accuracy import NOT_LOCATED, accuracy_by_part, check_accuracy, per_image_rms
 
 CSS = """
 body{font-family:'DejaVu Sans',Arial,sans-serif;margin:2em auto;max-width:1100px;color:#222;
@@ -178,6 +178,14 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
                      "located): nothing to score.</p>")
     else:
         parts.append("<p>No check points were given.</p>")
+    by_part = accuracy_by_part(problem, state, np.isin(problem.point_ids, acc.not_located))
+    if by_part:
+        parts.append("<h3>Per connected part of the block</h3>" + _table(
+            ["part", "GCPs", "check points", "RMS X", "RMS Y", "RMS plane", "RMS height"],
+            [[html.escape(p.label()), str(p.n_control), str(a.n), _fmt(a.rms_x), _fmt(a.rms_y),
+              _fmt(a.rms_plane), _fmt(a.rms_z)] for p, a in by_part]))
+        parts.append("<p class='small'>The parts share no point: each is adjusted on its own, "
+                     "and a part without GCPs is held by the bias priors only.</p>")
     if acc.n and acc.not_located:
         parts.append(f"<p class='small'>{len(acc.not_located)} check point(s) not located "
                      "(no DEM height and no ray intersection) are listed, not scored.</p>")

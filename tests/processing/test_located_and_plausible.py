@@ -202,3 +202,60 @@ def test_implausible_heights_no_image_sees_are_a_note(provider, quickbird, tmp_p
                                                       "hold heights from -3000"):
         _run(quickbird, str(tmp_path / "under"), DEM=under)
     assert not os.listdir(tmp_path / "under")
+
+
+def _read_points(path):
+    """(point_id, lon, lat, h) of a PointZ layer."""
+    from osgeo import ogr
+    ds = ogr.Open(path)
+    lyr = ds.GetLayer(0)
+    out = [(f.GetField("point_id"),) + tuple(f.GetGeometryRef().GetPoint()) for f in lyr]
+    ds = None
+    return out
+
+
+def test_a_block_in_two_parts_names_the_part_without_gcps(provider, tmp_path):
+    """The simulated TH-1-like nadir block cut between its northern and
+    southern scenes (a point seen on both sides keeps the side where it has
+    more measurements), the GCPs of the south left out: the log warns that
+    the block falls into 2 parts and that part 2 (the southern images) has no
+    GCP, and gives the check RMS per part, whose counts add up to N_CHECK."""
+    import csv
+
+    import processing
+    folder = str(tmp_path / "block")
+    processing.run("rpcblock:simulateblock", {"PRESET": 0, "CAMERAS": [1], "DEMS": [1],
+                                              "OUTPUT_FOLDER": folder})
+    rows = list(csv.DictReader(open(os.path.join(folder, "measurements.csv"))))
+    sides = {}
+    for r in rows:
+        sides.setdefault(r["point_id"], []).append("_S01_" in r["image_id"])
+    north = {p: sum(v) >= len(v) - sum(v) for p, v in sides.items()}
+    cut = str(tmp_path / "cut.csv")
+    with open(cut, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(r for r in rows if ("_S01_" in r["image_id"]) == north[r["point_id"]])
+    gcps = _surveyed_layer(str(tmp_path / "gcps.gpkg"), [
+        g for g in _read_points(os.path.join(folder, "gcps.gpkg")) if north.get(g[0])])
+    images = sorted(os.path.join(folder, "images", n)
+                    for n in os.listdir(os.path.join(folder, "images")))
+    log = _Log()
+
+    class Info(type(log)):
+        infos = []
+
+        def pushInfo(self, text):  # noqa: N802 (QGIS API)
+            self.infos.append(text)
+    log = Info()
+    r = processing.run("rpcblock:geoposition", {
+        "IMAGES": images, "MEASUREMENTS": cut, "GCPS": gcps, "GCP_HEIGHT_FIELD": "",
+        "CHECKPOINTS": os.path.join(folder, "checkpoints.gpkg"),
+        "DEM": os.path.join(folder, "dems", "srtm_like.tif"), "METHOD": 0,
+        "OUTPUT_POINTS": str(tmp_path / "points.gpkg")}, feedback=log)
+    assert any("falls into 2 parts" in w for w in log.warnings)
+    assert any("part 2 (images P1_S02_NAD, P2_S02_NAD) has no GCP" in w for w in log.warnings)
+    per_part = [m for m in log.infos if m.startswith("Check points of the block's part")]
+    assert len(per_part) == 2 and "(no GCP in this part)" in per_part[1]
+    counts = [int(m.split(": ")[1].split(",")[0]) for m in per_part]
+    assert sum(counts) == r["N_CHECK"] and min(counts) > 0
