@@ -16,11 +16,14 @@ from ..core.adjust.planar import PlanarSettings
 from ..core.data.block import BiasModel, Problem, Sigmas, build_problem, supported_bias_model
 from ..core.data.connectivity import connected_parts, connectivity_warnings
 from ..core.data.intake import Intake, admit
-from ..core.geometry.dem import Dem
+from ..core.data.heights import HEIGHT_UNITS, check_survey_heights
+from ..core.geometry.dem import Dem, VerticalReference, geoid_undulation, vertical_of_crs
 from . import inputs
 from .adjustment_params import (BIAS_AUTO, BIAS_MODEL, CHECK_HEIGHT_FIELD, CHECK_ID_FIELD,
-                                CHECKPOINTS, DEM_CLUSTER, DEM_CORRECTION, DEM_SIGMA,
-                                ESTIMATE_SIGMAS, GCP_HEIGHT_FIELD, GCP_ID_FIELD, GCPS,
+                                CHECKPOINTS, DEM_CLUSTER, DEM_CORRECTION, DEM_HEIGHT_UNIT,
+                                DEM_SIGMA, ESTIMATE_SIGMAS, GCP_HEIGHT_FIELD,
+                                GCP_HEIGHT_UNIT, GCP_ID_FIELD, GCP_VERTICAL,
+                                GCP_VERTICAL_AUTO, GCPS,
                                 L1_BOUND_BIAS, L1_BOUND_HEIGHT, L1_BOUND_PLANE, L1_POLISH,
                                 MAX_ITERATIONS, MIN_ANGLE, PRECISION, ROBUST, SIGMA_BIAS,
                                 SIGMA_BIAS_LINEAR, SIGMA_GCP_HEIGHT, SIGMA_GCP_IMAGE,
@@ -33,12 +36,6 @@ from .layers import find_field, id_text, wgs84
 BIAS_MODELS = [BiasModel.SHIFT, BiasModel.SHIFT_DRIFT, BiasModel.AFFINE]
 ROBUST_STAGES = [Robust.HUBER, Robust.L1, Robust.NONE]
 DEM_CORRECTIONS = [DemCorrectionMode.GCPS, DemCorrectionMode.JOINT, DemCorrectionMode.NONE]
-
-#: GCP heights that differ from the DEM by more than this many DEM sigmas
-#: (and GCP_DEM_MIN metres) in the median point to units or the datum.
-GCP_DEM_SIGMAS = 5.0
-GCP_DEM_MIN = 10.0
-
 
 @dataclass(frozen=True)
 class Block:
@@ -69,15 +66,20 @@ def read_block(alg, parameters, context, feedback, stages=None):
                                 feedback)
         check = read_surveyed(alg, parameters, CHECKPOINTS, CHECK_ID_FIELD, CHECK_HEIGHT_FIELD,
                               context, feedback)
+        control, survey_stated = to_ellipsoidal(alg, parameters, GCPS, control, context,
+                                                feedback)
+        check, _ = to_ellipsoidal(alg, parameters, CHECKPOINTS, check, context, feedback)
     strict = alg.parameterAsBool(parameters, STRICT, context)
     with stages("intake"):
         intake = run_core(admit, models, meas, control, check, strict)
     for message in intake.warnings():
         feedback.pushWarning(message)
     with stages("reading the DEM"):
-        dem = inputs.dem(alg, parameters, context, intake.models)
+        dem = inputs.dem(alg, parameters, context, intake.models, HEIGHT_UNITS[
+            alg.parameterAsEnum(parameters, DEM_HEIGHT_UNIT, context)])
     auto = alg.parameterAsEnum(parameters, BIAS_MODEL, context) == BIAS_AUTO
-    model, warnings = _model_and_warnings(alg, parameters, context, feedback, dem, intake.control)
+    model, warnings = _model_and_warnings(alg, parameters, context, feedback, dem, intake.control,
+                                          survey_stated)
     for m in warnings:
         feedback.pushWarning(m)
     with stages("building the problem"):
@@ -94,10 +96,11 @@ def read_block(alg, parameters, context, feedback, stages=None):
     return Block(problem, dem, intake, tuple(warnings) + tuple(parts), auto)
 
 
-def _model_and_warnings(alg, parameters, context, feedback, dem, control):
+def _model_and_warnings(alg, parameters, context, feedback, dem, control, survey_stated):
     """The bias model the GCPs support, and the warnings about the model
     and the DEM (the DEM's vertical note is information when the DEM states
-    its datum)."""
+    its datum); GCP heights in other units or another datum than the DEM's
+    stop the run (core.data.heights.check_survey_heights)."""
     index = alg.parameterAsEnum(parameters, BIAS_MODEL, context)
     if index == BIAS_AUTO:
         # The candidates go up to the affine model; the choice says why.
@@ -105,15 +108,20 @@ def _model_and_warnings(alg, parameters, context, feedback, dem, control):
     else:
         model, message = supported_bias_model(BIAS_MODELS[index], len(control))
         warnings = [message] if message else []
-    if dem.vertical_note.startswith("DEM heights: the DEM has no vertical CRS"):
+    dem_assumed = dem.vertical_note.startswith("DEM heights: the DEM has no vertical CRS")
+    if dem_assumed:
         warnings.append(dem.vertical_note)
     elif dem.vertical_note:
         feedback.pushInfo(dem.vertical_note)
     if dem.range_note:
         feedback.pushInfo(dem.range_note)
     warnings += list(dem.notes)
-    warnings += gcp_dem_warnings(control, dem,
-                                 alg.parameterAsDouble(parameters, DEM_SIGMA, context))
+    heights = run_core(check_survey_heights, control, dem,
+                       alg.parameterAsDouble(parameters, DEM_SIGMA, context),
+                       dem_stated=not dem_assumed, survey_stated=survey_stated)
+    if heights.errors:
+        raise QgsProcessingException(" ".join(heights.errors))
+    warnings += list(heights.warnings)
     if dem.filled_cells:
         warnings.append(
             f"The DEM has holes: {dem.filled_cells} nodata cells enclosed by valid heights "
@@ -149,6 +157,34 @@ def read_surveyed(alg, parameters, layer_key, id_key, h_key, context, feedback=N
         feedback.pushWarning(f"{layer_key}: {len(twice)} point(s) given twice with the same "
                              f"coordinates ({', '.join(twice[:5])}); each is used once.")
     return out
+
+
+def to_ellipsoidal(alg, parameters, layer_key, points, context, feedback):
+    """``points`` (point_id -> (lon, lat, h), degrees and the layer's
+    heights) with their heights in metres above the WGS84 ellipsoid:
+    GCP_HEIGHT_UNIT converted to metres, a geoid of GCP_VERTICAL (Auto: the
+    vertical part of the layer ``layer_key``'s CRS) added back; and whether
+    the datum was stated (chosen, or the layer's CRS) rather than assumed."""
+    if not points:
+        return points, False
+    unit = HEIGHT_UNITS[alg.parameterAsEnum(parameters, GCP_HEIGHT_UNIT, context)]
+    index = alg.parameterAsEnum(parameters, GCP_VERTICAL, context)
+    if index == GCP_VERTICAL_AUTO:
+        crs = alg.parameterAsSource(parameters, layer_key, context).sourceCrs()
+        ref = run_core(vertical_of_crs, crs.authid() or crs.toWkt())
+        stated = ref is not None
+        ref = ref or VerticalReference.ELLIPSOID
+    else:
+        ref, stated = VerticalReference(index), True
+    ids = list(points)
+    xyz = np.array([points[p] for p in ids], dtype=float)
+    h = xyz[:, 2] * unit
+    if ref is not VerticalReference.ELLIPSOID:
+        h = h + run_core(geoid_undulation, xyz[:, 0], xyz[:, 1], ref)
+        feedback.pushInfo(tr("{}: heights above the {} geoid, converted to ellipsoidal "
+                             "heights.").format(layer_key, ref.name))
+    return {p: (float(x), float(y), float(z)) for p, x, y, z in
+            zip(ids, xyz[:, 0], xyz[:, 1], h)}, stated
 
 
 def _surveyed_columns(alg, parameters, names, layer_key, id_key, h_key, context, feedback):
@@ -194,41 +230,6 @@ def _surveyed_point(f, id_field, h_field, xform, layer_key):
             f"{layer_key}: point '{pid}' has no height (field '{h_field}' empty and no "
             "Z in the geometry).")
     return pid, (p.x(), p.y(), h)
-
-
-def gcp_dem_warnings(control, dem, sigma_dem):
-    """A loud warning when the GCP heights and the DEM (both metres above the
-    ellipsoid) disagree far beyond DEM_SIGMA, naming the likely cause."""
-    if not control:
-        return []
-    xyz = np.array(list(control.values()), dtype=float)
-    hd = dem.sample(xyz[:, 0], xyz[:, 1])
-    ok = np.isfinite(hd)
-    if ok.sum() < 1:
-        return []
-    d = xyz[ok, 2] - hd[ok]
-    med = float(np.median(d))
-    if abs(med) <= max(GCP_DEM_SIGMAS * sigma_dem, GCP_DEM_MIN):
-        return []
-    hg, hdem = xyz[ok, 2], hd[ok]
-    feet = 1.0 / 0.3048
-    spread = float(np.median(np.abs(d - med))) + 1e-9
-
-    def fits(a, b_):
-        # Heights a and b_ agree (median absolute difference) much better
-        # than GCPs and DEM do as given.
-        return float(np.median(np.abs(a - b_))) < 0.5 * spread
-    if hg.size >= 3 and fits(hg / feet, hdem):
-        cause = "the GCP heights look like feet (3.28 times the DEM's)"
-    elif hg.size >= 3 and fits(hg, hdem / feet):
-        cause = "the DEM looks like feet (3.28 times the GCP heights)"
-    elif abs(med) < 120.0:
-        cause = ("a vertical datum mix-up: a geoid DEM read as ellipsoidal (choose DEM_VERTICAL) "
-                 "or GCP heights above a geoid (they must be above the WGS84 ellipsoid)")
-    else:
-        cause = "the units or the height field of the GCPs, or the DEM itself"
-    return [f"The GCP heights differ from the DEM by a median {med:+.1f} m over {int(ok.sum())} "
-            f"GCPs, far beyond DEM_SIGMA ({sigma_dem:g} m). Likely cause: {cause}."]
 
 
 def report_domain(problem, estimate):

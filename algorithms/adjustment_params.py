@@ -23,6 +23,12 @@ GCP_HEIGHT_FIELD = "GCP_HEIGHT_FIELD"
 CHECKPOINTS = "CHECKPOINTS"
 CHECK_ID_FIELD = "CHECK_ID_FIELD"
 CHECK_HEIGHT_FIELD = "CHECK_HEIGHT_FIELD"
+GCP_HEIGHT_UNIT = "GCP_HEIGHT_UNIT"
+GCP_VERTICAL = "GCP_VERTICAL"
+#: GCP_VERTICAL's index of "Auto" (after the ellipsoid and the two geoids,
+#: in DEM_VERTICAL's order).
+GCP_VERTICAL_AUTO = 3
+DEM_HEIGHT_UNIT = "DEM_HEIGHT_UNIT"
 DEM_SIGMA = "DEM_SIGMA"
 BIAS_MODEL = "BIAS_MODEL"
 #: BIAS_MODEL's index of "Auto" (after the three fixed models, whose indices scripts use).
@@ -81,9 +87,9 @@ def point_layer_parameters():
             (CHECKPOINTS, CHECK_ID_FIELD, CHECK_HEIGHT_FIELD, "Check points", "Check point")):
         points = QgsProcessingParameterFeatureSource(layer, tr(label),
                                                      types=[SOURCE_VECTOR_POINT], optional=True)
-        points.setHelp(tr("Point layer in any CRS; heights in metres above the WGS84 "
-                          "ellipsoid, from the height field or, when it is empty, the "
-                          "geometry's Z."))
+        points.setHelp(tr("Point layer in any CRS; heights from the height field or, when "
+                          "it is empty, the geometry's Z, in metres above the WGS84 ellipsoid "
+                          "unless the height unit and datum options below say otherwise."))
         out += [points,
                 QgsProcessingParameterField(
                     id_key, tr(short + " id field"), defaultValue="point_id",
@@ -92,7 +98,39 @@ def point_layer_parameters():
                     h_key, tr(short + " height field (empty: geometry Z)"),
                     defaultValue="height", parentLayerParameterName=layer, type=FIELD_ANY,
                     optional=True)]
-    return out
+    vertical = QgsProcessingParameterEnum(
+        GCP_VERTICAL, tr("GCP and check point heights are referenced to"),
+        options=[tr("WGS84 ellipsoid"), tr("EGM96 geoid"), tr("EGM2008 geoid"),
+                 tr("Auto: the layer's vertical CRS, else the ellipsoid")],
+        defaultValue=GCP_VERTICAL_AUTO)
+    vertical.setHelp(tr("Heights above a geoid (orthometric, 'above sea level') are converted "
+                        "to ellipsoidal heights through PROJ. Auto reads the vertical part of "
+                        "each layer's CRS (a compound CRS such as EPSG:4326+5773, WGS 84 + "
+                        "EGM96 height); a layer without one is taken as ellipsoidal, and GCP "
+                        "heights that then differ from the DEM by about the local geoid "
+                        "undulation stop the run with a message naming this option."))
+    unit = advanced(QgsProcessingParameterEnum(
+        GCP_HEIGHT_UNIT, tr("GCP and check point height unit"), options=height_unit_names(),
+        defaultValue=0))
+    unit.setHelp(tr("The unit of the surveyed heights (field or Z), converted to metres. GCP "
+                    "heights that look like feet against a DEM in metres stop the run."))
+    return out + [vertical, unit]
+
+
+def height_unit_names():
+    """The options of GCP_HEIGHT_UNIT and DEM_HEIGHT_UNIT, in
+    core.data.heights.HEIGHT_UNITS order."""
+    return [tr("Metres"), tr("International feet (0.3048 m)"),
+            tr("US survey feet (1200/3937 m)")]
+
+
+def dem_unit_parameters():
+    """DEM_HEIGHT_UNIT (advanced), beside the DEM's datum."""
+    unit = advanced(QgsProcessingParameterEnum(
+        DEM_HEIGHT_UNIT, tr("DEM height unit"), options=height_unit_names(), defaultValue=0))
+    unit.setHelp(tr("The unit of the DEM's heights, converted to metres on reading. A DEM "
+                    "whose heights look like feet against the GCP heights stops the run."))
+    return [unit]
 
 
 def model_parameters():

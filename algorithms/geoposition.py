@@ -18,7 +18,8 @@ from .adjustment_inputs import (adaptive_settings, bundle_settings, l1_settings,
                                 planar_settings, read_block, report_domain)
 from .adjustment_outputs import write_outputs
 from .adjustment_params import (ADAPTIVE, ALL_METHODS, BUNDLE, METHOD, OUTPUT_RPC_FOLDER,
-                                PLANAR, PLANAR_L1, REMOVE_BLUNDERS, method_parameters,
+                                PLANAR, PLANAR_L1, REMOVE_BLUNDERS, dem_unit_parameters,
+                                method_parameters,
                                 model_parameters, output_parameters, point_layer_parameters,
                                 result_outputs)
 from .base import RpcBlockAlgorithm
@@ -91,7 +92,8 @@ class GeopositionAlgorithm(RpcBlockAlgorithm):
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
         for group in (image_parameters(), measurement_parameters(), point_layer_parameters(),
-                      dem_parameters(), model_parameters(), method_parameters(self.METHODS),
+                      dem_parameters(), dem_unit_parameters(), model_parameters(),
+                      method_parameters(self.METHODS),
                       output_parameters()):
             self.add_parameters(group)
         for output in result_outputs():

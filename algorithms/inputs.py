@@ -148,20 +148,23 @@ def measurements(alg, parameters, context, feedback, allow_duplicates=False):
         feedback, allow_duplicates)
 
 
-def dem(alg, parameters, context, models=None):
+def dem(alg, parameters, context, models=None, unit=1.0):
     """The DEM with its heights above the WGS84 ellipsoid (core Dem);
     ``models`` (image_id -> RpcModel) the images it serves, under whose
-    footprints its heights must be plausible (else anywhere in the file)."""
+    footprints its heights must be plausible (else anywhere in the file);
+    ``unit`` metres per unit of the file's heights."""
     return read_dem_file(raster_source(alg, parameters, DEM, context),
-                         alg.parameterAsEnum(parameters, DEM_VERTICAL, context), models)
+                         alg.parameterAsEnum(parameters, DEM_VERTICAL, context), models, unit)
 
 
-def read_dem_file(path, vertical_index, footprints=None):
+def read_dem_file(path, vertical_index, footprints=None, unit=1.0):
     """Core DEM of the raster file ``path``, heights above the WGS84
     ellipsoid; ``vertical_index`` as in the DEM_VERTICAL enum; ``footprints``
     (image_id -> RpcModel) the images it serves, under which alone its
-    heights must be plausible (core Dem.open)."""
+    heights must be plausible, ``unit`` metres per unit of its heights (core
+    Dem.open)."""
     try:
-        return Dem.open(path, VerticalReference(int(vertical_index)), footprints=footprints)
+        return Dem.open(path, VerticalReference(int(vertical_index)), footprints=footprints,
+                        unit=unit)
     except RpcBlockError as exc:
         raise QgsProcessingException(str(exc)) from None

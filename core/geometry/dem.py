@@ -159,8 +159,12 @@ class Dem:
     # ---------------------------------------------------------------- loading
     @classmethod
     def open(cls, path: str, vertical: VerticalReference = VerticalReference.ELLIPSOID,
-             band: int = 1, interpolation: str = "bilinear", footprints=None) -> "Dem":
+             band: int = 1, interpolation: str = "bilinear", footprints=None,
+             unit: float = 1.0) -> "Dem":
         """Read a DEM raster with GDAL and convert its heights to ellipsoidal.
+
+        ``unit``: metres per unit of the file's heights (0.3048 for a DEM in
+        feet); the heights are converted to metres first.
 
         ``footprints`` (image_id -> RpcModel, optional): the images the DEM
         serves. Heights outside ``PLAUSIBLE_HEIGHTS`` are then an error only
@@ -198,6 +202,8 @@ class Dem:
             heights[heights == nodata] = np.nan
         heights[~np.isfinite(heights)] = np.nan
         notes = plausible_heights(heights, source, nodata is not None)
+        if unit != 1.0:
+            heights *= unit
         implausible = implausible_cells(heights)
         if implausible.any() and footprints is None:
             raise DemError(_implausible_message(heights, implausible, source, ""))
@@ -481,6 +487,35 @@ def plausible_heights(heights: np.ndarray, path: str, has_nodata: bool) -> list:
         notes.append(f"{100.0 * zero / valid.size:.0f} % of DEM {path} is exactly 0 m: sea, or "
                      "voids without a nodata flag?")
     return notes
+
+
+def vertical_of_crs(crs_text: str) -> Optional[VerticalReference]:
+    """The vertical reference a CRS (WKT, "EPSG:n" or any pyproj input)
+    states for its heights: the geoid of a compound CRS's vertical part
+    (EGM96, EGM2008), the ellipsoid for a geographic 3D CRS, None when it
+    states none (a 2D CRS).
+
+    Raises
+    ------
+    DemError
+        For a vertical CRS other than the two geoids (named).
+    """
+    from pyproj import CRS
+
+    if not crs_text:
+        return None
+    crs = CRS.from_user_input(crs_text)
+    if crs.is_compound and len(crs.sub_crs_list) > 1:
+        vert = crs.sub_crs_list[1]
+        code = vert.to_epsg()
+        for ref, epsg in GEOID_EPSG.items():
+            if code == epsg or ref.name in vert.name.replace(" ", "").upper():
+                return ref
+        raise DemError(f"The vertical CRS {vert.name} (EPSG:{code}) is not supported: "
+                       "choose the ellipsoid, EGM96 or EGM2008 explicitly.")
+    if crs.is_geographic and len(crs.axis_info) == 3:
+        return VerticalReference.ELLIPSOID
+    return None
 
 
 def detect_vertical(ds):

@@ -168,7 +168,7 @@ def _cases(b, tmp):
            "a void value: they are taken as nodata", False)
     yield ("GCP heights in feet", "geoposition",
            _geo(b, tmp, GCPS=_gcps(b, tmp / "feet.gpkg", scale=1 / 0.3048), GCP_HEIGHT_FIELD=""),
-           "look like feet", False)
+           "look like feet", True)
     yield ("DEM all zeros", "geoposition",
            _geo(b, tmp, DEM=_dem(b, tmp / "zero.tif", lambda z: np.zeros_like(z))),
            "0 m everywhere", False)

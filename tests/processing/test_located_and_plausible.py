@@ -1,6 +1,8 @@
 """Real RPCs as delivered, with simulated GCPs (issue 29): a check point that
 cannot be located is not scored; the DEM's plausibility is judged where the
-block is."""
+block is; heights in feet or above a geoid stop the run with the option to
+set, and with it set the run is the clean one; a block in two parts is
+named."""
 
 import os
 
@@ -14,12 +16,13 @@ NOISE_PX = 0.2
 BIAS_PX = (3.0, -2.0)
 
 
-def _surveyed_layer(path, rows):
-    """A PointZ GeoPackage (EPSG:4326) of rows (point_id, lon, lat, h)."""
+def _surveyed_layer(path, rows, epsg=4326):
+    """A PointZ GeoPackage (EPSG:4326, or the compound ``epsg`` of WGS 84 and
+    a geoid) of rows (point_id, lon, lat, h)."""
     from osgeo import ogr, osr
     ds = ogr.GetDriverByName("GPKG").CreateDataSource(path)
     srs = osr.SpatialReference()
-    srs.ImportFromEPSG(4326)
+    srs.ImportFromEPSG(epsg)
     srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
     lyr = ds.CreateLayer("p", srs, ogr.wkbPoint25D)
     lyr.CreateField(ogr.FieldDefn("point_id", ogr.OFTString))
@@ -259,3 +262,91 @@ def test_a_block_in_two_parts_names_the_part_without_gcps(provider, tmp_path):
     assert len(per_part) == 2 and "(no GCP in this part)" in per_part[1]
     counts = [int(m.split(": ")[1].split(",")[0]) for m in per_part]
     assert sum(counts) == r["N_CHECK"] and min(counts) > 0
+
+
+def _scaled_layer(path, source, change, epsg=4326):
+    """The PointZ layer ``source`` with ``change(lon, lat, h)`` as heights."""
+    return _surveyed_layer(path, [(p, x, y, change(x, y, z))
+                                  for p, x, y, z in _read_points(source)], epsg)
+
+
+def _survey_with(qb, folder, change, epsg=4326):
+    """GCPS and CHECKPOINTS (the check points on the DEM) with
+    ``change(lon, lat, h)`` as heights: one survey, one unit and datum."""
+    os.makedirs(folder)
+    return {"GCPS": _scaled_layer(os.path.join(folder, "g.gpkg"), qb["gcps"], change, epsg),
+            "CHECKPOINTS": _scaled_layer(os.path.join(folder, "c.gpkg"), qb["checks_in"],
+                                         change, epsg)}
+
+
+def _dem_with(qb, path, change):
+    """The fixture's holed DEM with ``change(lon, lat, h)`` as heights
+    (cell centres)."""
+    from rpcblock.core.geometry.dem import write_geotiff
+    from osgeo import gdal
+    ds = gdal.Open(qb["dem"])
+    z = ds.GetRasterBand(1).ReadAsArray().astype(float)
+    nodata = ds.GetRasterBand(1).GetNoDataValue()
+    z[z == nodata] = np.nan
+    gt = qb["geotransform"]
+    rows, cols = z.shape
+    X, Y = np.meshgrid(gt[0] + (np.arange(cols) + 0.5) * gt[1],
+                       gt[3] + (np.arange(rows) + 0.5) * gt[5])
+    write_geotiff(path, change(X, Y, z), gt)
+    return path
+
+
+def _egm96(lon, lat):
+    from rpcblock.core.geometry.dem import VerticalReference, geoid_undulation
+    return geoid_undulation(lon, lat, VerticalReference.EGM96)
+
+
+@pytest.mark.parametrize("case,words,fix", [
+    ("gcp_feet", "GCP_HEIGHT_UNIT", {"GCP_HEIGHT_UNIT": 1}),
+    ("dem_feet", "DEM_HEIGHT_UNIT", {"DEM_HEIGHT_UNIT": 1}),
+    ("gcp_geoid", "Set GCP_VERTICAL", {"GCP_VERTICAL": 1}),
+    ("dem_geoid", "Set DEM_VERTICAL", {"DEM_VERTICAL": 1})])
+def test_heights_in_feet_or_above_the_geoid_stop_with_the_option_to_set(
+        provider, quickbird, tmp_path, case, words, fix):
+    """Pyongyang, EGM96 undulation about +19 m: GCP heights or DEM heights
+    in feet, GCP heights above the geoid with an ellipsoidal DEM, a geoid DEM
+    with ellipsoidal GCPs: each stops with an error that names the option;
+    with it set, the run gives the clean run's figures (the baseline; the
+    DEM is written in float32, hence 1 mm)."""
+    from qgis.core import QgsProcessingException
+    feet = 1.0 / 0.3048
+    folder = str(tmp_path / "given")
+    if case == "gcp_feet":
+        given = _survey_with(quickbird, folder, lambda x, y, h: h * feet)
+    elif case == "gcp_geoid":
+        given = _survey_with(quickbird, folder, lambda x, y, h: h - float(_egm96(x, y)))
+    elif case == "dem_feet":
+        given = {"DEM": _dem_with(quickbird, str(tmp_path / "d.tif"), lambda x, y, h: h * feet)}
+    else:
+        given = {"DEM": _dem_with(quickbird, str(tmp_path / "d.tif"),
+                                  lambda x, y, h: h - _egm96(x, y))}
+    given.setdefault("CHECKPOINTS", quickbird["checks_in"])
+    base = _run(quickbird, str(tmp_path / "clean"), CHECKPOINTS=quickbird["checks_in"])
+    os.makedirs(tmp_path / "bad")
+    with pytest.raises(QgsProcessingException, match=words):
+        _run(quickbird, str(tmp_path / "bad"), **given)
+    assert not os.listdir(tmp_path / "bad")
+    r = _run(quickbird, str(tmp_path / "fixed"), **dict(given, **fix))
+    for k in ("RMS_PLANE", "RMS_Z", "N_CHECK"):
+        assert r[k] == pytest.approx(base[k], abs=1e-3), k
+
+
+def test_gcp_heights_above_the_geoid_in_a_compound_crs_are_converted(provider, quickbird,
+                                                                      tmp_path):
+    """GCP and check point layers in EPSG:9707 (WGS 84 + EGM96 height) with
+    heights above the geoid: GCP_VERTICAL Auto reads the layer's vertical
+    CRS and converts them, and the run gives the ellipsoidal run's figures
+    (the baseline)."""
+    given = _survey_with(quickbird, str(tmp_path / "given"),
+                         lambda x, y, h: h - float(_egm96(x, y)), epsg=9707)
+    base = _run(quickbird, str(tmp_path / "clean"), CHECKPOINTS=quickbird["checks_in"])
+    log = _Log()
+    r = _run(quickbird, str(tmp_path / "crs"), log, **given)
+    for k in ("RMS_PLANE", "RMS_Z", "N_CHECK"):
+        assert r[k] == pytest.approx(base[k], abs=1e-3), k
+    assert not any("geoid undulation" in w for w in log.warnings)

@@ -69,6 +69,10 @@ def test_main_job_through_qgis_process(tmp_path):
     good as the planar adjustment's on the same block (METHOD 0, the
     adaptive method's weak-geometry limit)."""
     profile = _fresh_profile(tmp_path, ROOT)
+    # The height unit and datum options are documented under these names.
+    described = qgis_process_json(profile, "help", "rpcblock:geoposition")["parameters"]
+    for key in ("GCP_VERTICAL", "GCP_HEIGHT_UNIT", "DEM_HEIGHT_UNIT", "DEM_VERTICAL"):
+        assert key in described, key
     block = tmp_path / "block"
     sim = _simulate(profile, block)
     assert sim["results"]["N_IMAGES"] == 4
