@@ -85,10 +85,16 @@ class GeopositionAlgorithm(RpcBlockAlgorithm):
             "Data as delivered: identical duplicate rows are kept once, conflicting ones left "
             "out; tie points seen in one image, GCPs nobody measured, measurements of images not "
             "given and images without measurements are left out; check points seen once are "
-            "placed on the DEM; DEM holes are interpolated. Each case is a warning with counts "
+            "placed on the DEM, and those it does not cover cannot be located and are not "
+            "scored (status 'not located'); DEM holes are interpolated; a block in parts that "
+            "share no point gets the check RMS per part. Each case is a warning with counts "
             "and the first ids, a 'status' in the residuals and points, and a line of the "
             "report's Data section; the Strict option stops on them instead. Without GCPs the "
-            "block keeps the vendor RPCs' absolute position (free network).")
+            "block keeps the vendor RPCs' absolute position (free network).\n\n"
+            "Heights: GCP heights in feet or above a geoid against the DEM stop the run with "
+            "the option to set: the GCP and check point height unit, the DEM height unit, "
+            "'GCP and check point heights are referenced to', 'DEM heights are referenced "
+            "to'.")
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
         for group in (image_parameters(), measurement_parameters(), point_layer_parameters(),
