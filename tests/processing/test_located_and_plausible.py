@@ -296,6 +296,14 @@ def _dem_with(qb, path, change):
     return path
 
 
+@pytest.fixture(scope="module")
+def clean_run(provider, quickbird, tmp_path_factory):
+    """The QuickBird-2 block's run with the check points on the DEM: the
+    baseline of the unit and datum cases."""
+    return _run(quickbird, str(tmp_path_factory.mktemp("clean")),
+                CHECKPOINTS=quickbird["checks_in"])
+
+
 def _egm96(lon, lat):
     from rpcblock.core.geometry.dem import VerticalReference, geoid_undulation
     return geoid_undulation(lon, lat, VerticalReference.EGM96)
@@ -307,7 +315,7 @@ def _egm96(lon, lat):
     ("gcp_geoid", "Set GCP_VERTICAL", {"GCP_VERTICAL": 1}),
     ("dem_geoid", "Set DEM_VERTICAL", {"DEM_VERTICAL": 1})])
 def test_heights_in_feet_or_above_the_geoid_stop_with_the_option_to_set(
-        provider, quickbird, tmp_path, case, words, fix):
+        provider, quickbird, clean_run, tmp_path, case, words, fix):
     """Pyongyang, EGM96 undulation about +19 m: GCP heights or DEM heights
     in feet, GCP heights above the geoid with an ellipsoidal DEM, a geoid DEM
     with ellipsoidal GCPs: each stops with an error that names the option;
@@ -326,7 +334,7 @@ def test_heights_in_feet_or_above_the_geoid_stop_with_the_option_to_set(
         given = {"DEM": _dem_with(quickbird, str(tmp_path / "d.tif"),
                                   lambda x, y, h: h - _egm96(x, y))}
     given.setdefault("CHECKPOINTS", quickbird["checks_in"])
-    base = _run(quickbird, str(tmp_path / "clean"), CHECKPOINTS=quickbird["checks_in"])
+    base = clean_run
     os.makedirs(tmp_path / "bad")
     with pytest.raises(QgsProcessingException, match=words):
         _run(quickbird, str(tmp_path / "bad"), **given)
@@ -337,14 +345,14 @@ def test_heights_in_feet_or_above_the_geoid_stop_with_the_option_to_set(
 
 
 def test_gcp_heights_above_the_geoid_in_a_compound_crs_are_converted(provider, quickbird,
-                                                                      tmp_path):
+                                                                      clean_run, tmp_path):
     """GCP and check point layers in EPSG:9707 (WGS 84 + EGM96 height) with
     heights above the geoid: GCP_VERTICAL Auto reads the layer's vertical
     CRS and converts them, and the run gives the ellipsoidal run's figures
     (the baseline)."""
     given = _survey_with(quickbird, str(tmp_path / "given"),
                          lambda x, y, h: h - float(_egm96(x, y)), epsg=9707)
-    base = _run(quickbird, str(tmp_path / "clean"), CHECKPOINTS=quickbird["checks_in"])
+    base = clean_run
     log = _Log()
     r = _run(quickbird, str(tmp_path / "crs"), log, **given)
     for k in ("RMS_PLANE", "RMS_Z", "N_CHECK"):
