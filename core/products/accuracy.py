@@ -11,6 +11,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..adjust.bundle import BundleSettings
+from ..adjust.convergence import max_intersection_angles
 from ..adjust.result import height_source
 from ..data.block import Problem, Role
 from ..data.connectivity import connected_parts
@@ -95,19 +97,26 @@ def differences(point_ids, lon, lat, h, ref_lon, ref_lat, ref_h, epsg=None) -> C
 
 #: The status of a point that cannot be located, in the adjusted points.
 NOT_LOCATED = "not located"
+#: Rays that meet under less than this (degrees) do not locate a point off
+#: the DEM: the bundle's smallest intersection angle.
+LOCATING_ANGLE = BundleSettings().min_angle
 
 
 def not_located(problem: Problem, result, dem) -> np.ndarray:
     """The points (GCPs never) whose position nothing fixes, bool (P,): no
     DEM height at their adjusted position (outside the DEM's cover or on
-    nodata) while they are seen in one image only, or their height is taken
+    nodata) while they are seen in one image only, their height is taken
     from the DEM ("dem" by :func:`result.height_source`: the planar methods,
-    the bundle's points whose rays do not intersect). Such a point sits at
-    the DEM's fallback height (metres above the ellipsoid), and its
-    planimetry follows that height's error along its ray."""
+    the bundle's points whose rays do not intersect), or their rays meet
+    under less than LOCATING_ANGLE. Such a point sits at the DEM's fallback
+    height (metres above the ellipsoid), or where its nearly parallel rays
+    put it, and its planimetry follows that height's error along its ray."""
     hd = dem.sample(result.state.lon, result.state.lat)
+    off = (problem.role != Role.CONTROL) & ~np.isfinite(hd)
     unfixed = (problem.images_of_point() < 2) | (height_source(problem, result) == "dem")
-    return (problem.role != Role.CONTROL) & ~np.isfinite(hd) & unfixed
+    if (off & ~unfixed).any():
+        unfixed = unfixed | (max_intersection_angles(problem) < LOCATING_ANGLE)
+    return off & unfixed
 
 
 def not_located_warning(acc: CheckAccuracy, first: int = 5) -> str:
@@ -119,8 +128,8 @@ def not_located_warning(acc: CheckAccuracy, first: int = 5) -> str:
     more = f" and {len(ids) - first} more" if len(ids) > first else ""
     return (f"{len(ids)} check point(s) cannot be located ({', '.join(ids[:first])}{more}): "
             "no DEM height where their rays reach the ground, and no intersection of rays to "
-            "fix their height (seen in one image, or rays that do not intersect); they sit at "
-            "the DEM's fallback height, status 'not located', and are not scored: the check "
+            "fix their height (seen in one image, or rays that do not intersect or meet under "
+            f"less than {LOCATING_ANGLE:g} degrees); status 'not located', not scored: the check "
             f"RMS and N_CHECK cover the other {acc.n}. Extend the DEM's cover or measure them "
             "in more images.")
 

@@ -224,3 +224,41 @@ def test_transforms_survive_a_one_point_fast_path():
         ex, ey = real.transform(3.0, 45.0)
         assert x.shape == y.shape == shape
         assert np.allclose(x, ex, atol=1e-6) and np.allclose(y, ey, atol=1e-6)
+
+
+def test_a_point_off_the_dem_whose_rays_are_parallel_is_not_located(tmp_path):
+    """Two images with the same QuickBird-2 RPC (the second 3 px off): a
+    check point seen in both where the DEM has no height has parallel rays
+    (0 degrees) and is not located, though the adaptive method's kernel
+    counts its height as from the rays; the points on the DEM are located."""
+    from rpcblock.core.adjust.adaptive import adaptive_adjustment
+    from rpcblock.core.adjust.result import height_source
+    from rpcblock.core.data.block import build_problem
+    from rpcblock.core.data.measurements import Measurements
+    from rpcblock.core.geometry.dem import Dem, write_geotiff
+    from rpcblock.core.products.accuracy import not_located
+    rpc = read_rpc(shared("gdal_autotest", "gcore", "rpc.vrt"))
+    models = {"a": rpc, "b": dataclasses.replace(rpc, image_id="b")}
+    corners = rpc.localize([0, 1999, 1999, 0], [0, 0, 1999, 1999], 100.0)
+    lo0, la1 = corners.lon.min() - 0.002, corners.lat.max() + 0.002
+    step = (corners.lon.max() + 0.002 - lo0) / 40
+    z = np.full((40, 40), 100.0)
+    z[:10, 30:] = np.nan                                    # no cover north-east
+    path = str(tmp_path / "dem.tif")
+    write_geotiff(path, z, (lo0, step, 0.0, la1, 0.0, -(la1 - corners.lat.min() + 0.002) / 40))
+    dem = Dem.open(path)
+    rng = np.random.default_rng(5)
+    s, l = rng.uniform(200, 1000, 12), rng.uniform(1000, 1800, 12)
+    off_lon, off_lat = lo0 + 35.5 * step, la1 - 0.1 * (la1 - corners.lat.min())
+    so, lo_ = rpc.project(off_lon, off_lat, 100.0)
+    s, l = np.r_[s, so], np.r_[l, lo_]
+    ids = [f"T{k}" for k in range(12)] + ["C"]
+    meas = Measurements(np.array(ids * 2), np.array(["a"] * 13 + ["b"] * 13),
+                        np.r_[s, s + 3.0], np.r_[l, l], np.arange(1, 27))
+    problem = build_problem(models, meas, {}, {"C": (off_lon, off_lat, 100.0)},
+                            allow_outside=True)
+    result = adaptive_adjustment(problem, dem)
+    lost = not_located(problem, result, dem)
+    k = int(np.nonzero(problem.point_ids == "C")[0][0])
+    assert lost[k] and lost.sum() == 1
+    assert height_source(problem, result)[k] == "rays"
