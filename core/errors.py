@@ -22,6 +22,11 @@ class MeasurementError(RpcBlockError):
     """Image measurements or point tables that are inconsistent or invalid."""
 
 
+class ReferenceImageError(RpcBlockError):
+    """A reference orthoimage that cannot be used: unreadable, without a CRS,
+    all nodata, or not overlapping the images."""
+
+
 class ConvergenceError(RpcBlockError):
     """An iterative computation did not converge."""
 

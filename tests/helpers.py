@@ -267,3 +267,49 @@ def qgis_process_json(profile, *args):
     if out.returncode != 0:
         raise AssertionError(f"qgis_process failed ({out.returncode}): {out.stderr[-3000:]}")
     return json.loads(out.stdout)
+
+
+def reference_block(folder, preset="th1", width=400, factors=(1.0,), cameras=("NAD",),
+                    scenes=2):
+    """A small rendered block (one pass of ``scenes`` scenes of ``width``
+    pixels, the given cameras, the SRTM-like DEM) and reference
+    orthoimages of its ground at ``factors`` times the finest image GSD, on
+    another date (core.simulate.output.write_reference). Returns a dict:
+    block, paths (write_block's), dem (core Dem), dem_path, references
+    (factor -> path)."""
+    from dataclasses import replace
+
+    from rpcblock.core.geometry.dem import Dem
+    from rpcblock.core.simulate.block import PassSpec, generate, subset, th1_like, zy3_like
+    from rpcblock.core.simulate.output import write_block, write_reference
+    spec = {"th1": th1_like, "zy3": zy3_like}[preset]()
+    gsd = min(c.gsd for c in spec.cameras)
+    spec = replace(spec, cameras=tuple(replace(c, width=width) for c in spec.cameras),
+                   scene_length=width * spec.cameras[1].gsd, passes=(PassSpec("P1", 0.0),),
+                   dems=tuple(d for d in spec.dems if d.name == "srtm_like"), n_scenes=scenes)
+    block = subset(generate(spec), cameras=list(cameras))
+    paths = write_block(block, folder, render_pixels=True)
+    z, gt, _ = block.dems["srtm_like"]
+    refs = {f: write_reference(block, os.path.join(folder, f"reference_{f:g}x.tif"), f * gsd)
+            for f in factors}
+    return dict(block=block, paths=paths, dem=Dem(heights=z, geotransform=gt, crs_wkt=""),
+                dem_path=paths["dems"]["srtm_like"], references=refs)
+
+
+def reference_errors(gcps, pixel_truth):
+    """Plane error (metres, east and north, shape (M, 2)) of every
+    measurement of reference GCPs ``gcps`` (core ReferenceGcps): the true
+    ground point of its pixel (the simulator's per-pixel truth files,
+    image id -> path) minus the GCP's lon, lat."""
+    from rpcblock.core.geometry.geodesy import metres_per_degree
+    from rpcblock.core.simulate.render import PixelTruth
+    at = {p: k for k, p in enumerate(gcps.point_id.tolist())}
+    out = np.empty((gcps.sample.size, 2))
+    truths = {}
+    for j, (p, i) in enumerate(zip(gcps.meas_point_id.tolist(), gcps.meas_image_id.tolist())):
+        if i not in truths:
+            truths[i] = PixelTruth.read(pixel_truth[i])
+        glon, glat = truths[i].ground(gcps.sample[j:j + 1], gcps.line[j:j + 1])
+        mx, my = metres_per_degree(glat[0])
+        out[j] = ((glon[0] - gcps.lon[at[p]]) * mx, (glat[0] - gcps.lat[at[p]]) * my)
+    return out

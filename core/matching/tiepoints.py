@@ -170,6 +170,17 @@ def overlapping_pairs(models: Dict[str, RpcModel], dem) -> List[Tuple[str, str]]
     return out
 
 
+def parabola_peak(score, y, x):
+    """Sub-pixel position of the peak of a correlation surface ``score``
+    at its interior cell (y, x): the vertices of the parabolas through it
+    and its neighbours along x and along y, as offsets (cells) from it."""
+    def vertex(m, c, p):
+        d = m - 2 * c + p
+        return 0.0 if d >= 0 else 0.5 * (m - p) / d
+    return (vertex(score[y, x - 1], score[y, x], score[y, x + 1]),
+            vertex(score[y - 1, x], score[y, x], score[y + 1, x]))
+
+
 def _refine(cv2, pa, pb, sa, la, sb, lb, J, half, radius=3, passes=2):
     """Sub-pixel position in B of the patch around the integer pixel (sa, la)
     of A, near (sb, lb). B is resampled into A's geometry through the local
@@ -196,12 +207,8 @@ def _refine(cv2, pa, pb, sa, la, sb, lb, J, half, radius=3, passes=2):
         y, x = np.unravel_index(int(np.argmax(score)), score.shape)
         if not (0 < y < score.shape[0] - 1 and 0 < x < score.shape[1] - 1):
             return None
-
-        def vertex(m, c, p):
-            d = m - 2 * c + p
-            return 0.0 if d >= 0 else 0.5 * (m - p) / d
-        du = x - radius + vertex(score[y, x - 1], score[y, x], score[y, x + 1])
-        dv = y - radius + vertex(score[y - 1, x], score[y, x], score[y + 1, x])
+        fx, fy = parabola_peak(score, y, x)
+        du, dv = x - radius + fx, y - radius + fy
         sb, lb = sb + J[0, 0] * du + J[0, 1] * dv, lb + J[1, 0] * du + J[1, 1] * dv
     return sb, lb, float(score[y, x])
 

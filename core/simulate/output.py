@@ -179,10 +179,8 @@ def _write_all(block, root, render_pixels=False):
     paths = {"images": {}, "dems": {}}
     os.makedirs(os.path.join(root, "images"))
     os.makedirs(os.path.join(root, "dems"))
-    texture = None
+    texture = block_texture(block) if render_pixels else None
     if render_pixels:
-        from .render import Texture
-        texture = Texture(block.spec.lon, block.spec.lat, block.spec.seed + 7)
         os.makedirs(os.path.join(root, "truth"))
         paths["pixel_truth"] = {}
     for im in block.images:
@@ -222,6 +220,62 @@ def _write_all(block, root, render_pixels=False):
         json.dump(summary(block), f, indent=1, default=_jsonable)
     paths["summary"] = "block.json"
     return paths
+
+
+def block_texture(block: SimulatedBlock):
+    """The ground texture the block's images are rendered with."""
+    from .render import Texture
+    return Texture(block.spec.lon, block.spec.lat, block.spec.seed + 7)
+
+
+def write_reference(block: SimulatedBlock, path: str, gsd: float, margin: float = 300.0,
+                    gain: float = 0.85, offset: float = 25.0, gamma: float = 0.7,
+                    noise: float = 2.0, seed: int = 5) -> str:
+    """Write a reference orthoimage of the block's ground: a north-up
+    GeoTIFF (uint8, one band) in the UTM zone of the block's centre (WGS84),
+    ``gsd`` metres per pixel, covering the images' true footprints and
+    ``margin`` metres around, with the texture the images are rendered with
+    (:func:`render.render_orthoimage`: no relief displacement, so a pixel's
+    position is exact) seen on another date (``gamma``, ``gain``,
+    ``offset``, ``noise`` in grey levels). Returns ``path``."""
+    from osgeo import gdal, osr
+    from pyproj import Transformer
+
+    from ..geometry.geodesy import transform_arrays
+    from .render import render_orthoimage, trace_on_terrain
+    gdal.UseExceptions()
+    epsg = (32600 if block.spec.lat >= 0 else 32700) + int((block.spec.lon + 180.0) // 6) + 1
+    to_xy = Transformer.from_crs("EPSG:4326", f"EPSG:{epsg}", always_xy=True)
+    to_ll = Transformer.from_crs(f"EPSG:{epsg}", "EPSG:4326", always_xy=True)
+    xs, ys = [], []
+    for im in block.images:
+        cam = im.true_camera
+        s = np.array([0, cam.width - 1, cam.width - 1, 0.0])
+        l = np.array([0, 0, cam.height - 1, cam.height - 1.0])
+        lon, lat = trace_on_terrain(cam, block.terrain, s, l)
+        x, y = transform_arrays(to_xy, lon, lat)
+        xs.append(x)
+        ys.append(y)
+    xs, ys = np.concatenate(xs), np.concatenate(ys)
+    x0 = float(np.floor((xs.min() - margin) / gsd) * gsd)
+    y0 = float(np.ceil((ys.max() + margin) / gsd) * gsd)
+    width = int(np.ceil((xs.max() + margin - x0) / gsd))
+    height = int(np.ceil((y0 - ys.min() + margin) / gsd))
+    pixels = render_orthoimage(block_texture(block), x0, y0, gsd, width, height,
+                               lambda x, y: transform_arrays(to_ll, x, y), gain, offset,
+                               gamma, noise, seed)
+    tmp = path + ".part.tif"
+    ds = gdal.GetDriverByName("GTiff").Create(tmp, width, height, 1, gdal.GDT_Byte,
+                                              options=["COMPRESS=DEFLATE"])
+    ds.SetGeoTransform((x0, gsd, 0.0, y0, 0.0, -gsd))
+    srs = osr.SpatialReference()
+    srs.ImportFromEPSG(epsg)
+    ds.SetProjection(srs.ExportToWkt())
+    ds.GetRasterBand(1).WriteArray(pixels)
+    ds.FlushCache()
+    ds = None
+    os.replace(tmp, path)
+    return path
 
 
 def _jsonable(v):

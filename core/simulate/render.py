@@ -206,3 +206,30 @@ class PixelTruth:
         return cls([float(v) for v in md["TRUTH_SAMPLES"].split()],
                    [float(v) for v in md["TRUTH_LINES"].split()],
                    ds.GetRasterBand(1).ReadAsArray(), ds.GetRasterBand(2).ReadAsArray())
+
+
+def render_orthoimage(texture, x0, y0, gsd, width, height, to_lonlat, gain=1.0, offset=0.0,
+                      gamma=1.0, noise=0.0, seed=0):
+    """A true orthoimage of ``texture`` (uint8, shape (height, width)): pixel
+    (c, r) covers the square of side ``gsd`` (metres of a projected CRS)
+    whose top-left corner is (x0 + c gsd, y0 - r gsd), and holds the mean of
+    the texture over it (sub-samples at most 2.5 m apart, as a sensor
+    integrates its pixel), then the date's radiometry: a ``gamma`` curve,
+    ``gain`` and ``offset`` (grey levels) and seeded Gaussian ``noise``
+    (grey levels, sigma). ``to_lonlat(x, y)`` gives degrees (WGS84)."""
+    q = max(1, int(np.ceil(gsd / 2.5)))
+    sub = (np.arange(q) + 0.5) / q
+    out = np.empty((height, width), dtype=np.uint8)
+    rng = np.random.default_rng(seed)
+    for r0 in range(0, height, 128):
+        rows = np.arange(r0, min(height, r0 + 128))
+        acc = np.zeros((rows.size, width))
+        for a in sub:
+            for b in sub:
+                X, Y = np.meshgrid(x0 + (np.arange(width) + a) * gsd, y0 - (rows + b) * gsd)
+                lon, lat = to_lonlat(X, Y)
+                acc += texture.value(lon, lat)
+        v = 255.0 * (np.clip(acc / (q * q), 0, 255) / 255.0) ** gamma * gain + offset
+        v += rng.normal(0.0, noise, v.shape) if noise > 0 else 0.0
+        out[rows] = np.clip(np.round(v), 0, 255).astype(np.uint8)
+    return out

@@ -1,0 +1,585 @@
+"""Ground control from a reference orthoimage and a DEM.
+
+A georeferenced raster of the area (an orthophoto, a Sentinel-2 band, an
+earlier orthorectified scene: any CRS, any resolution, any radiometry)
+gives the plane position of ground points, the DEM their height; the
+images' pixels of those points are found by matching each image against
+the reference. The points are a grid of nodes over the images' footprints
+on the reference (about ``points_per_image`` nodes per image), each
+matched in every image that sees it:
+
+1. Around the node, the reference and the image are both resampled onto
+   one local grid of the reference's CRS axes, at the coarser of the two
+   GSDs (the finer one low-passed first): the reference through its
+   geotransform, the image through its RPC and the DEM. The two patches
+   then differ only by the image's bias (a shift within ``max_shift_m``),
+   the parallax of the DEM's error, and radiometry.
+2. The match is the peak of the normalised cross-correlation of the two
+   patches' gradients (offset and gain do not change it; seasonal and
+   sensor differences change gradients less than grey levels), searched
+   over the shift radius; it must stand out from the patch's second peak.
+3. Per image, the matches must follow one affine map from the predicted to
+   the found pixels, each free to slide along the direction in which a
+   height error of the DEM moves it (the pair matcher's geometric check,
+   :func:`tiepoints._bias_inliers`).
+4. A second correlation on a grid re-centred on the first peak refines the
+   offset to sub-pixel (parabola through the peak).
+
+Pixels are in the RPC convention (centre of the first pixel = (0, 0));
+lon, lat in degrees (WGS84), heights in metres above the WGS84 ellipsoid;
+GSDs and sigmas in metres on the ground.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Dict, List, Optional, Tuple
+
+import numpy as np
+
+from .. import checks
+from ..errors import CancelledError, MeasurementError, ReferenceImageError
+from ..geometry.geodesy import metres_per_degree, transform_arrays
+from ..geometry.raytrace import trace
+from ..geometry.rpc import RpcModel
+from .tiepoints import ImagePixels, _bias_inliers, _cv2, footprint, parabola_peak
+
+#: Image-grid spacing (in working cells) at which the RPC and the DEM are
+#: evaluated; the mapping is bilinear in between (it is smooth at that scale).
+LATTICE = 4
+
+
+@dataclass(frozen=True)
+class ReferenceSettings:
+    """Settings of the matching against a reference.
+
+    Attributes
+    ----------
+    max_shift_m : float
+        Search radius (metres on the ground) around the RPC prediction: the
+        vendor's absolute error.
+    points_per_image : int
+        Target number of grid nodes per image.
+    patch : int
+        Half size of the correlation patch (working cells).
+    min_score : float
+        Smallest gradient correlation accepted.
+    min_margin : float
+        How far (correlation) the peak must stand above the patch's second
+        peak (at least two cells away): repetitive or flat ground has none.
+    ransac_cells : float
+        Largest distance to an image's affine bias for an inlier, in working
+        cells (converted to the image's pixels).
+    dem_error_m : float
+        Largest DEM height error (metres) the geometric check allows for.
+    reference_accuracy_m : float
+        Stated plane accuracy of the reference (metres, one sigma); the
+        points' plane sigma is its combination with the reference's GSD.
+    dem_sigma_m : float
+        Height sigma (metres) of the DEM, the points' height sigma.
+    """
+
+    max_shift_m: float = 50.0
+    points_per_image: int = 100
+    patch: int = 12
+    min_score: float = 0.4
+    min_margin: float = 0.05
+    ransac_cells: float = 1.5
+    dem_error_m: float = 30.0
+    reference_accuracy_m: float = 0.0
+    dem_sigma_m: float = 5.0
+
+    def __post_init__(self):
+        checks.positive_number(self, "max_shift_m")
+        checks.positive_integer(self, "points_per_image")
+        checks.positive_integer(self, "patch")
+        checks.fraction(self, "min_score")
+        checks.fraction(self, "min_margin")
+        checks.positive_number(self, "ransac_cells")
+        checks.non_negative_number(self, "dem_error_m")
+        checks.non_negative_number(self, "reference_accuracy_m")
+        checks.positive_number(self, "dem_sigma_m")
+
+
+@dataclass(frozen=True)
+class ImageReport:
+    """What matching one image against the reference gave.
+
+    ``cells``: grid nodes whose search area lies inside the image;
+    ``nodata``: of them, those where the reference has nodata;
+    ``no_match``: those with no clear correlation peak (too little texture,
+    changed ground, clouds); ``candidates``: the peaks kept; ``kept``: those
+    that passed the geometric check. ``gsd_image``, ``gsd_work``: the
+    image's GSD and the matching grid's (metres); ``tol_px``: the geometric
+    check's tolerance (pixels)."""
+
+    image_id: str
+    cells: int
+    nodata: int
+    no_match: int
+    candidates: int
+    kept: int
+    gsd_image: float
+    gsd_work: float
+    tol_px: float
+
+
+@dataclass(frozen=True)
+class ReferenceGcps:
+    """Ground control from a reference: the points and their measurements.
+
+    Attributes
+    ----------
+    point_id : ndarray of str, shape (P,)
+    lon, lat : ndarray, shape (P,)
+        From the reference (degrees, WGS84).
+    h : ndarray, shape (P,)
+        From the DEM (metres above the WGS84 ellipsoid).
+    score : ndarray, shape (P,)
+        Best gradient correlation of the point's measurements.
+    sigma_plane, sigma_height : ndarray, shape (P,)
+        A-priori sigmas (metres): the reference's GSD combined with its
+        stated accuracy; the DEM's sigma.
+    n_images : ndarray of int, shape (P,)
+    meas_point_id, meas_image_id : ndarray of str, shape (M,)
+    sample, line : ndarray, shape (M,)
+        Pixels, RPC convention.
+    meas_score : ndarray, shape (M,)
+    reports : tuple of ImageReport
+    reference_gsd : float
+        Metres.
+    warnings : tuple of str
+        Data anomalies (images outside the reference, little texture).
+    """
+
+    point_id: np.ndarray
+    lon: np.ndarray
+    lat: np.ndarray
+    h: np.ndarray
+    score: np.ndarray
+    sigma_plane: np.ndarray
+    sigma_height: np.ndarray
+    n_images: np.ndarray
+    meas_point_id: np.ndarray
+    meas_image_id: np.ndarray
+    sample: np.ndarray
+    line: np.ndarray
+    meas_score: np.ndarray
+    reports: tuple
+    reference_gsd: float
+    warnings: tuple
+
+
+class ReferenceRaster:
+    """One band of a georeferenced raster, read through GDAL, with the
+    transforms between its CRS and lon, lat (degrees, WGS84).
+
+    Raises :class:`ReferenceImageError` for a raster that cannot be read,
+    has no CRS or no geotransform, is rotated, or holds only nodata."""
+
+    def __init__(self, path: str, band: int = 1):
+        from osgeo import gdal
+        from pyproj import CRS, Transformer
+        gdal.UseExceptions()
+        try:
+            self.ds = gdal.Open(path)
+        except RuntimeError as exc:
+            raise ReferenceImageError(f"Reference {path} cannot be read: {exc}") from None
+        self.path = path
+        wkt = self.ds.GetProjection()
+        gt = self.ds.GetGeoTransform(can_return_null=True)
+        if not wkt or gt is None:
+            raise ReferenceImageError(
+                f"Reference {path} has no CRS or no geotransform: it must be a georeferenced "
+                "orthoimage (set its CRS, e.g. with GDAL's gdal_edit.py -a_srs).")
+        if gt[2] != 0 or gt[4] != 0:
+            raise ReferenceImageError(f"Reference {path}: rotated geotransforms are not "
+                                      "supported; warp it north-up first.")
+        if band < 1 or band > self.ds.RasterCount:
+            raise ReferenceImageError(f"Reference {path} has no band {band}.")
+        self.gt = gt
+        self.band = self.ds.GetRasterBand(band)
+        self.nodata = self.band.GetNoDataValue()
+        self.width, self.height = self.ds.RasterXSize, self.ds.RasterYSize
+        crs = CRS.from_wkt(wkt)
+        horizontal = crs.sub_crs_list[0] if crs.is_compound else crs
+        self.geographic = horizontal.is_geographic
+        self._to_xy = Transformer.from_crs("EPSG:4326", horizontal, always_xy=True)
+        self._to_lonlat = Transformer.from_crs(horizontal, "EPSG:4326", always_xy=True)
+        self.unit = 1.0 if self.geographic else float(
+            horizontal.axis_info[0].unit_conversion_factor or 1.0)
+        cols = np.r_[np.linspace(0, self.width, 21), np.full(21, self.width),
+                     np.linspace(self.width, 0, 21), np.zeros(21)]
+        rows = np.r_[np.zeros(21), np.linspace(0, self.height, 21),
+                     np.full(21, self.height), np.linspace(self.height, 0, 21)]
+        lon, lat = self.lonlat(gt[0] + cols * gt[1], gt[3] + rows * gt[5])
+        self.bounds_lonlat = (float(np.nanmin(lon)), float(np.nanmin(lat)),
+                              float(np.nanmax(lon)), float(np.nanmax(lat)))
+        mx, my = self.metres_per_unit(0.5 * (self.bounds_lonlat[1] + self.bounds_lonlat[3]))
+        #: Ground sampling distance (metres): the geometric mean of the axes'.
+        self.gsd = float(math.sqrt(abs(gt[1]) * mx * abs(gt[5]) * my))
+        scale = max(1, int(max(self.width, self.height) // 1024))
+        small = self.band.ReadAsArray(buf_xsize=max(1, self.width // scale),
+                                      buf_ysize=max(1, self.height // scale)).astype(float)
+        if not self._valid(small).any():
+            raise ReferenceImageError(f"Reference {path} holds only nodata (band {band}).")
+
+    def metres_per_unit(self, lat):
+        """Metres on the ground per CRS unit along x and y at latitude
+        ``lat`` (degrees)."""
+        if self.geographic:
+            mx, my = metres_per_degree(np.asarray(lat, dtype=float))
+            return float(mx), float(my)
+        return self.unit, self.unit
+
+    def xy(self, lon, lat):
+        """Reference CRS coordinates of lon, lat (degrees)."""
+        return transform_arrays(self._to_xy, lon, lat)
+
+    def lonlat(self, x, y):
+        """lon, lat (degrees) of reference CRS coordinates."""
+        return transform_arrays(self._to_lonlat, x, y)
+
+    def _valid(self, a):
+        ok = np.isfinite(a)
+        return ok if self.nodata is None else ok & (a != self.nodata)
+
+    def window(self, c0: int, r0: int, w: int, h: int):
+        """Float pixels of the window (NaN at nodata) and its origin, or
+        None where the window leaves the raster."""
+        if c0 < 0 or r0 < 0 or c0 + w > self.width or r0 + h > self.height:
+            return None
+        a = self.band.ReadAsArray(int(c0), int(r0), int(w), int(h)).astype(np.float32)
+        a[~self._valid(a)] = np.nan
+        return a
+
+    def patch(self, cv2, x, y, blur):
+        """The reference resampled at CRS coordinates ``x, y`` (2-D grids),
+        low-passed by a Gaussian of ``blur`` reference pixels first; None
+        at nodata or off the raster."""
+        c = (x - self.gt[0]) / self.gt[1] - 0.5
+        r = (y - self.gt[3]) / self.gt[5] - 0.5
+        m = int(math.ceil(3 * blur)) + 2
+        c0, r0 = int(math.floor(c.min())) - m, int(math.floor(r.min())) - m
+        a = self.window(c0, r0, int(math.ceil(c.max())) - c0 + m + 1,
+                        int(math.ceil(r.max())) - r0 + m + 1)
+        if a is None or not np.isfinite(a).all():
+            return None
+        if blur > 0.3:
+            a = cv2.GaussianBlur(a, (0, 0), blur)
+        return cv2.remap(a, (c - c0).astype(np.float32), (r - r0).astype(np.float32),
+                         cv2.INTER_LINEAR)
+
+
+def _box_blur_sigma(factor):
+    """Gaussian sigma (input pixels) that widens a pixel's box response to
+    ``factor`` pixels (variances of boxes add: (f^2 - 1) / 12)."""
+    return math.sqrt(max(factor * factor - 1.0, 0.0) / 12.0)
+
+
+def _gradients(cv2, a):
+    """Two-channel float32 image of the x and y gradients of ``a``, one
+    cell smaller on every side (the Sobel kernel's reach)."""
+    gx = cv2.Sobel(a, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(a, cv2.CV_32F, 0, 1, ksize=3)
+    return cv2.merge([gx[1:-1, 1:-1], gy[1:-1, 1:-1]])
+
+
+def _second_peak(score, y, x, gap=2):
+    """Highest correlation at least ``gap`` cells from the peak (y, x)."""
+    s = score.copy()
+    s[max(0, y - gap):y + gap + 1, max(0, x - gap):x + gap + 1] = -1.0
+    return float(s.max()) if s.size else -1.0
+
+
+class _ImageSide:
+    """One image seen through its RPC and the DEM on a reference grid."""
+
+    def __init__(self, rpc: RpcModel, pixels: ImagePixels, dem, ref: ReferenceRaster,
+                 gsd_image: float, gsd_work: float):
+        self.rpc, self.pixels, self.dem, self.ref = rpc, pixels, dem, ref
+        self.gsd_image, self.gsd_work = gsd_image, gsd_work
+        self.blur = _box_blur_sigma(gsd_work / gsd_image)
+
+    def ground_to_pixel(self, x, y):
+        """Image pixels (RPC convention) of reference CRS points ``x, y`` on
+        the DEM (its median height off its cover)."""
+        lon, lat = self.ref.lonlat(x, y)
+        h = self.dem.sample(lon, lat)
+        h = np.where(np.isfinite(h), h, self.dem.fallback_height)
+        return self.rpc.project(lon, lat, h)
+
+    def patch(self, cv2, x0, y0, dx, dy, n):
+        """The image resampled on the grid x0 + u dx, y0 - v dy (u, v in
+        -n..n cells), or None where the grid leaves the image."""
+        from scipy.ndimage import map_coordinates
+        k = np.unique(np.r_[np.arange(0, 2 * n + 1, LATTICE), 2 * n]).astype(float)
+        U, V = np.meshgrid(k - n, k - n)
+        s, l = self.ground_to_pixel(x0 + U * dx, y0 - V * dy)
+        full = np.arange(2 * n + 1, dtype=float)
+        idx = np.interp(full, k, np.arange(k.size))
+        R, C = np.meshgrid(idx, idx, indexing="ij")
+        S = map_coordinates(s, [R, C], order=1)
+        L = map_coordinates(l, [R, C], order=1)
+        if not (np.isfinite(S).all() and np.isfinite(L).all()):
+            return None
+        m = int(math.ceil(3 * self.blur)) + 2
+        c0, r0 = int(math.floor(S.min())) - m, int(math.floor(L.min())) - m
+        c1, r1 = int(math.ceil(S.max())) + m + 1, int(math.ceil(L.max())) + m + 1
+        if c0 < 0 or r0 < 0 or c1 > self.pixels.width or r1 > self.pixels.height:
+            return None
+        a = self.pixels.band.ReadAsArray(c0, r0, c1 - c0, r1 - r0).astype(np.float32)
+        if self.blur > 0.3:
+            a = cv2.GaussianBlur(a, (0, 0), self.blur)
+        return cv2.remap(a, (S - c0).astype(np.float32), (L - r0).astype(np.float32),
+                         cv2.INTER_LINEAR)
+
+
+def _correlate(cv2, search, template):
+    """Gradient correlation of ``template`` over ``search`` (both grey
+    patches one cell larger than used on every side): the peak's offset
+    (cells, x right and y down, sub-pixel), its score and the second
+    peak's; None when the peak lies on the search area's rim."""
+    score = cv2.matchTemplate(_gradients(cv2, search), _gradients(cv2, template),
+                              cv2.TM_CCOEFF_NORMED)
+    y, x = np.unravel_index(int(np.argmax(score)), score.shape)
+    if not (0 < y < score.shape[0] - 1 and 0 < x < score.shape[1] - 1):
+        return None
+    r = (score.shape[0] - 1) // 2
+    dx, dy = parabola_peak(score, y, x)
+    return x - r + dx, y - r + dy, float(score[y, x]), _second_peak(score, y, x)
+
+
+def _image_gsd(rpc: RpcModel, dem) -> float:
+    """Ground sampling distance (metres) at the image's centre: the square
+    root of the ground area of one pixel there, on the DEM."""
+    w, h = (rpc.width or 2 * abs(rpc.samp_scale)), (rpc.height or 2 * abs(rpc.line_scale))
+    s = np.array([w / 2, w / 2 + 10.0, w / 2])
+    l = np.array([h / 2, h / 2, h / 2 + 10.0])
+    t = trace(rpc, s, l, dem)
+    if not t.ok.all():
+        loc = rpc.localize(s, l, np.full(3, dem.fallback_height))
+        lon, lat = loc.lon, loc.lat
+    else:
+        lon, lat = t.lon, t.lat
+    mx, my = metres_per_degree(lat[0])
+    a = np.array([(lon[1] - lon[0]) * mx, (lat[1] - lat[0]) * my]) / 10.0
+    b = np.array([(lon[2] - lon[0]) * mx, (lat[2] - lat[0]) * my]) / 10.0
+    return float(math.sqrt(abs(a[0] * b[1] - a[1] * b[0])))
+
+
+def _nodes(models, dem, ref: ReferenceRaster, gsds, points_per_image):
+    """Grid nodes (reference CRS x, y arrays) over the images' footprints on
+    the reference, spaced so that an image holds about ``points_per_image``
+    of them; and the images whose footprint misses the reference."""
+    boxes, missing = [], []
+    b = ref.bounds_lonlat
+    for i, m in models.items():
+        lon, lat = footprint(m, dem)
+        if not lon.size or lon.max() < b[0] or lon.min() > b[2] or lat.max() < b[1] or \
+                lat.min() > b[3]:
+            missing.append(i)
+            continue
+        x, y = ref.xy(lon, lat)
+        boxes.append((x.min(), y.min(), x.max(), y.max()))
+    if not boxes:
+        return None, None, missing
+    areas = [(m.width or 1) * (m.height or 1) * gsds[i] ** 2 for i, m in models.items()
+             if i not in missing]
+    spacing = math.sqrt(float(np.mean(areas)) / points_per_image)
+    box = np.array(boxes)
+    lat_c = 0.5 * (b[1] + b[3])
+    mx, my = ref.metres_per_unit(lat_c)
+    gt = ref.gt
+    rx = sorted((gt[0], gt[0] + ref.width * gt[1]))
+    ry = sorted((gt[3], gt[3] + ref.height * gt[5]))
+    x0, x1 = max(box[:, 0].min(), rx[0]), min(box[:, 2].max(), rx[1])
+    y0, y1 = max(box[:, 1].min(), ry[0]), min(box[:, 3].max(), ry[1])
+    if x1 <= x0 or y1 <= y0:
+        return None, None, missing
+    sx, sy = spacing / mx, spacing / my
+    xs = x0 + sx * (0.5 + np.arange(max(1, int((x1 - x0) / sx))))
+    ys = y1 - sy * (0.5 + np.arange(max(1, int((y1 - y0) / sy))))
+    X, Y = np.meshgrid(xs, ys)
+    return X.ravel(), Y.ravel(), missing
+
+
+def match_reference(models: Dict[str, RpcModel], sources: Dict[str, str], reference: str, dem,
+                    settings: ReferenceSettings = ReferenceSettings(), band: int = 1,
+                    progress: Optional[Callable[[float], bool]] = None) -> ReferenceGcps:
+    """Ground control points of a block from a reference orthoimage
+    (module docstring).
+
+    Parameters
+    ----------
+    models : dict image_id -> RpcModel
+    sources : dict image_id -> path of the raster with the image's pixels
+    reference : str
+        Path of the georeferenced reference raster (any CRS); ``band`` is used.
+    dem : Dem
+        Heights in metres above the WGS84 ellipsoid.
+    progress : callable(fraction) -> bool, optional
+        Polled once per grid node; True cancels (CancelledError).
+
+    Raises
+    ------
+    ReferenceImageError
+        The reference is unreadable, has no CRS, holds only nodata, or
+        overlaps none of the images.
+    MeasurementError
+        No point was matched in any image.
+    """
+    cv2 = _cv2()
+    ref = ReferenceRaster(reference, band)
+    gsds = {i: _image_gsd(m, dem) for i, m in models.items()}
+    X, Y, missing = _nodes(models, dem, ref, gsds, settings.points_per_image)
+    if X is None:
+        b = ref.bounds_lonlat
+        raise ReferenceImageError(
+            f"Reference {reference} (lon {b[0]:.4f} to {b[2]:.4f}, lat {b[1]:.4f} to "
+            f"{b[3]:.4f}) overlaps none of the images {', '.join(sorted(models))}: choose a "
+            "reference that covers them (and check its CRS).")
+    warnings = []
+    if missing:
+        warnings.append(f"{len(missing)} image(s) lie outside the reference and get no "
+                        f"reference GCP: {', '.join(sorted(missing)[:5])}.")
+    lon, lat = ref.lonlat(X, Y)
+    h = dem.sample(lon, lat)
+    pixels = {i: ImagePixels(sources[i]) for i in models if i not in missing}
+    sides = {i: _ImageSide(models[i], pixels[i], dem, ref, gsds[i], max(ref.gsd, gsds[i]))
+             for i in pixels}
+    mx, my = ref.metres_per_unit(float(np.nanmean(lat)))
+    n = settings.patch
+    found: Dict[str, List[tuple]] = {i: [] for i in sides}
+    counts = {i: dict(cells=0, nodata=0, no_match=0) for i in sides}
+    template_cache: Dict[tuple, Optional[np.ndarray]] = {}
+    for k in range(X.size):
+        if progress is not None and progress(0.9 * k / X.size):
+            raise CancelledError("Matching against the reference cancelled.")
+        if not np.isfinite(h[k]):
+            continue
+        for i, side in sides.items():
+            g = side.gsd_work
+            dx, dy = g / mx, g / my
+            r = int(math.ceil(settings.max_shift_m / g)) + 1
+            ps, pl = side.rpc.project(lon[k], lat[k], h[k])
+            # The search grid (a square of any orientation in the image) with
+            # the low-pass filter's margin must lie inside the image.
+            reach = 1.5 * (n + r + 2) * g / side.gsd_image + 3 * side.blur + 4
+            if not (reach <= ps <= side.pixels.width - 1 - reach and
+                    reach <= pl <= side.pixels.height - 1 - reach):
+                continue
+            search = side.patch(cv2, X[k], Y[k], dx, dy, n + r + 1)
+            if search is None:
+                continue
+            counts[i]["cells"] += 1
+            key = (k, round(g, 6))
+            if key not in template_cache:
+                u = np.arange(-(n + 1), n + 2, dtype=float)
+                U, V = np.meshgrid(u, u)
+                template_cache[key] = ref.patch(cv2, X[k] + U * dx, Y[k] - V * dy,
+                                                _box_blur_sigma(g / ref.gsd))
+            tpl = template_cache[key]
+            if tpl is None:
+                counts[i]["nodata"] += 1
+                continue
+            hit = _match_node(cv2, side, search, tpl, X[k], Y[k], dx, dy, n, settings)
+            if hit is None:
+                counts[i]["no_match"] += 1
+                continue
+            du, dv, sc = hit
+            s, l = side.ground_to_pixel(np.array([X[k] + du * dx]), np.array([Y[k] - dv * dy]))
+            found[i].append((k, float(ps), float(pl), float(s[0]), float(l[0]), sc))
+    if progress is not None and progress(0.9):
+        raise CancelledError("Matching against the reference cancelled.")
+    return _assemble(models, sides, found, counts, lon, lat, h, ref, settings, warnings)
+
+
+def _match_node(cv2, side, search, tpl, x0, y0, dx, dy, n, settings):
+    """Offset (cells: u east-ward along x, v south-ward along y) at which
+    the image shows the reference's patch ``tpl`` around node (x0, y0), and
+    its score; None without a clear peak. ``search``: the image on the
+    search grid around the node; the second pass correlates on a grid
+    re-centred on its peak."""
+    if float(np.std(tpl)) < 1e-3 or float(np.std(search)) < 1e-3:
+        return None
+    first = _correlate(cv2, search, tpl)
+    if first is None:
+        return None
+    du, dv, sc, second = first
+    if sc < settings.min_score or sc - second < settings.min_margin:
+        return None
+    near = side.patch(cv2, x0 + du * dx, y0 - dv * dy, dx, dy, n + 3)
+    if near is None:
+        return None
+    fine = _correlate(cv2, near, tpl)
+    if fine is None or abs(fine[0]) > 1.0 or abs(fine[1]) > 1.0:
+        return None
+    return du + fine[0], dv + fine[1], fine[2]
+
+
+def _along_height(rpc, lon, lat, h, step=10.0):
+    """How the image pixel of ground points moves per metre of height at a
+    fixed lon, lat: array (n, 2), pixels per metre."""
+    s0, l0 = rpc.project(lon, lat, h)
+    s1, l1 = rpc.project(lon, lat, h + step)
+    return np.stack([s1 - s0, l1 - l0], axis=1) / step
+
+
+def _assemble(models, sides, found, counts, lon, lat, h, ref, settings, warnings):
+    """The geometric check per image, then the points and measurements."""
+    reports, kept = [], []
+    few, poor = [], []
+    for i, side in sides.items():
+        rows = np.array(found[i]) if found[i] else np.zeros((0, 6))
+        tol = settings.ransac_cells * side.gsd_work / side.gsd_image
+        inl = None
+        if len(rows) >= 3:
+            k = rows[:, 0].astype(int)
+            inl = _bias_inliers(rows[:, 1:3], rows[:, 3:5],
+                                _along_height(side.rpc, lon[k], lat[k], h[k]), tol,
+                                settings.dem_error_m)
+        if inl is None:
+            if counts[i]["cells"]:
+                few.append(i)
+            inl = np.zeros(len(rows), dtype=bool)
+        c = counts[i]
+        reports.append(ImageReport(i, c["cells"], c["nodata"], c["no_match"], len(rows),
+                                   int(inl.sum()), side.gsd_image, side.gsd_work, tol))
+        if c["cells"] - c["nodata"] > 0 and c["no_match"] > 0.5 * (c["cells"] - c["nodata"]):
+            poor.append(f"{i} ({c['no_match']} of {c['cells'] - c['nodata']})")
+        for row in rows[inl]:
+            kept.append((int(row[0]), i, row[3], row[4], row[5]))
+    if poor:
+        warnings.append(
+            "The reference has too little texture (or the ground changed) for most grid cells "
+            f"of {len(poor)} image(s): cells without a match {', '.join(poor[:5])}.")
+    if few:
+        warnings.append(f"{len(few)} image(s) have fewer than 3 consistent matches and get no "
+                        f"reference GCP: {', '.join(few[:5])}.")
+    if not kept:
+        tried = sum(r.cells - r.nodata for r in reports)
+        lost = sum(r.no_match for r in reports)
+        raise MeasurementError(
+            f"No reference GCP was matched in any image ({lost} of {tried} cells without a "
+            "match): check that the reference shows the images' ground with some texture, "
+            "MAX_SHIFT_M (the vendor's error) and the DEM.")
+    kept.sort(key=lambda t: (t[0], t[1]))
+    nodes = np.unique([t[0] for t in kept])
+    names = {k: f"REF{j + 1:05d}" for j, k in enumerate(nodes.tolist())}
+    meas_pid = np.array([names[t[0]] for t in kept])
+    meas_score = np.array([t[4] for t in kept])
+    node_of = np.array([t[0] for t in kept])
+    best = np.array([meas_score[node_of == k].max() for k in nodes])
+    n_img = np.array([(node_of == k).sum() for k in nodes])
+    sp = math.hypot(ref.gsd, settings.reference_accuracy_m)
+    P = nodes.size
+    return ReferenceGcps(
+        point_id=np.array([names[k] for k in nodes.tolist()]), lon=lon[nodes], lat=lat[nodes],
+        h=h[nodes], score=best, sigma_plane=np.full(P, sp),
+        sigma_height=np.full(P, settings.dem_sigma_m), n_images=n_img,
+        meas_point_id=meas_pid, meas_image_id=np.array([t[1] for t in kept]),
+        sample=np.array([t[2] for t in kept]), line=np.array([t[3] for t in kept]),
+        meas_score=meas_score, reports=tuple(reports), reference_gsd=ref.gsd,
+        warnings=tuple(warnings))

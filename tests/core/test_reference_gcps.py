@@ -1,0 +1,175 @@
+"""Ground control from a reference orthoimage (core/matching/reference.py),
+scored against the simulator's truth: the reference is a true orthoimage of
+the rendered texture on another date (other gain, offset, gamma and noise),
+so a GCP's lon, lat are exact and its measurement's error is where the
+image's pixel truly lies on the ground."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from helpers import reference_block, reference_errors
+
+pytest.importorskip("cv2", reason="OpenCV (python3-opencv) is not installed")
+
+from rpcblock.core.errors import MeasurementError, ReferenceImageError  # noqa: E402
+from rpcblock.core.geometry.rpcformats import read_rpc  # noqa: E402
+from rpcblock.core.matching.reference import ReferenceSettings, match_reference  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """Two consecutive TH-1-like nadir scenes of 400 x 400 pixels (5 m) and
+    references at 1 x and 4 x their GSD."""
+    b = reference_block(str(tmp_path_factory.mktemp("ref") / "b"), factors=(1.0, 4.0))
+    b["models"] = {i: read_rpc(p) for i, p in b["paths"]["images"].items()}
+    return b
+
+
+def _run(b, reference, **kw):
+    return match_reference(b["models"], b["paths"]["images"], reference, b["dem"],
+                           ReferenceSettings(**kw))
+
+
+def _vendor_errors(b, gcps):
+    """The baseline: plane error (metres) of the vendor RPC's prediction of
+    every measured GCP (its lon, lat and DEM height projected by the RPC),
+    scored as the matches are."""
+    at = {p: k for k, p in enumerate(gcps.point_id.tolist())}
+    k = np.array([at[p] for p in gcps.meas_point_id.tolist()])
+    s, l = np.empty(k.size), np.empty(k.size)
+    for j, i in enumerate(gcps.meas_image_id.tolist()):
+        s[j], l[j] = b["models"][i].project(gcps.lon[k[j]], gcps.lat[k[j]], gcps.h[k[j]])
+    predicted = replace(gcps, sample=s, line=l)
+    return reference_errors(predicted, b["paths"]["pixel_truth"])
+
+
+@pytest.mark.parametrize("factor", [1.0, 4.0])
+def test_reference_gcps_are_within_a_third_of_the_reference_gsd(small, factor):
+    """At 1 x and 4 x the image GSD: the measurements' plane error is at most
+    0.3 x the reference's GSD (RMS), and at most half the vendor RPC's own
+    error at the same points (the baseline: what the GCPs correct); about
+    80 % of the grid cells give a point."""
+    gcps = _run(small, small["references"][factor])
+    gsd = gcps.reference_gsd
+    assert gsd == pytest.approx(5.0 * factor, rel=1e-6)
+    err = np.hypot(*reference_errors(gcps, small["paths"]["pixel_truth"]).T)
+    base = np.hypot(*_vendor_errors(small, gcps).T)
+    rms, rms0 = float(np.sqrt(np.mean(err ** 2))), float(np.sqrt(np.mean(base ** 2)))
+    assert rms <= 0.3 * gsd and rms <= 0.5 * rms0, (rms, rms0, gsd)
+    cells = sum(r.cells for r in gcps.reports)
+    assert gcps.sample.size >= 0.8 * cells, [r for r in gcps.reports]
+    print(f"{factor:g} x: {gcps.point_id.size} GCPs, {gcps.sample.size} measurements, plane "
+          f"error RMS {rms:.2f} m = {rms / gsd:.3f} x GSD (vendor {rms0:.2f} m)")
+
+
+def test_reference_gcps_take_their_height_from_the_dem_and_their_sigmas(small):
+    """h is the DEM's at the reference's lon, lat; the plane sigma combines
+    the reference's GSD with its stated accuracy, the height sigma is the
+    DEM's; ids are unique and every measurement names a GCP."""
+    gcps = _run(small, small["references"][1.0], reference_accuracy_m=12.0, dem_sigma_m=7.0)
+    np.testing.assert_allclose(gcps.h, small["dem"].sample(gcps.lon, gcps.lat), atol=1e-9)
+    np.testing.assert_allclose(gcps.sigma_plane, 13.0, rtol=1e-6)   # hypot(5, 12)
+    np.testing.assert_allclose(gcps.sigma_height, 7.0)
+    assert len(set(gcps.point_id.tolist())) == gcps.point_id.size
+    assert set(gcps.meas_point_id.tolist()) == set(gcps.point_id.tolist())
+    assert np.all(gcps.n_images == [np.sum(gcps.meas_point_id == p) for p in gcps.point_id])
+
+
+def _copy_reference(src, dst, edit):
+    """A copy of the reference raster ``src`` at ``dst`` after ``edit(ds)``."""
+    from osgeo import gdal
+    gdal.UseExceptions()
+    ds = gdal.GetDriverByName("GTiff").CreateCopy(dst, gdal.Open(src))
+    edit(ds)
+    ds.FlushCache()
+    ds = None
+    return dst
+
+
+def test_a_changed_patch_of_ground_is_rejected_by_the_affine_check(small, tmp_path):
+    """A square of the reference pasted 6 pixels (30 m) off, as changed
+    ground or a local misregistration would be: its cells correlate at the
+    wrong place, and the per-image affine check (1.5 cells) throws them out,
+    so every kept measurement stays within 3 m of the truth."""
+    def paste(ds):
+        a = ds.GetRasterBand(1).ReadAsArray()
+        r0, c0 = a.shape[0] // 3, a.shape[1] // 4
+        a[r0:r0 + 250, c0:c0 + 250] = a[r0 + 6:r0 + 256, c0 + 6:c0 + 256]
+        ds.GetRasterBand(1).WriteArray(a)
+    ref = _copy_reference(small["references"][1.0], str(tmp_path / "changed.tif"), paste)
+    gcps = _run(small, ref)
+    err = np.hypot(*reference_errors(gcps, small["paths"]["pixel_truth"]).T)
+    rejected = sum(r.candidates - r.kept for r in gcps.reports)
+    assert rejected >= 5 and err.max() <= 3.0, (rejected, err.max())
+
+
+def test_a_reference_without_crs_is_refused(small, tmp_path):
+    ref = _copy_reference(small["references"][1.0], str(tmp_path / "nocrs.tif"),
+                          lambda ds: ds.SetProjection(""))
+    with pytest.raises(ReferenceImageError, match="no CRS"):
+        _run(small, ref)
+
+
+def test_a_reference_elsewhere_is_refused(small, tmp_path):
+    def move(ds):
+        gt = list(ds.GetGeoTransform())
+        gt[0] += 100_000.0
+        ds.SetGeoTransform(gt)
+    ref = _copy_reference(small["references"][1.0], str(tmp_path / "far.tif"), move)
+    with pytest.raises(ReferenceImageError, match="overlaps none of the images"):
+        _run(small, ref)
+
+
+def test_a_reference_of_nodata_only_is_refused(small, tmp_path):
+    def blank(ds):
+        band = ds.GetRasterBand(1)
+        band.SetNoDataValue(0)
+        band.Fill(0)
+    ref = _copy_reference(small["references"][1.0], str(tmp_path / "blank.tif"), blank)
+    with pytest.raises(ReferenceImageError, match="only nodata"):
+        _run(small, ref)
+
+
+def test_a_reference_without_texture_is_warned_about_with_counts(small, tmp_path):
+    """A reference whose ground is flat over the first scene's part (a
+    uniform field, a lake): a warning counts that image's cells without a
+    match, the other image still gets its points; a reference flat
+    everywhere is an error that gives the count."""
+    first = sorted(small["models"])[0]
+    gcps0 = _run(small, small["references"][1.0])
+    mine = gcps0.meas_image_id == first
+    lon, lat = gcps0.lon, gcps0.lat
+
+    def flatten(ds):
+        from pyproj import Transformer
+        gt = ds.GetGeoTransform()
+        to = Transformer.from_crs("EPSG:4326", ds.GetProjection(), always_xy=True)
+        a = ds.GetRasterBand(1).ReadAsArray()
+        at = {p: k for k, p in enumerate(gcps0.point_id.tolist())}
+        for p in gcps0.meas_point_id[mine].tolist():
+            if np.sum(gcps0.meas_point_id == p) > 1:
+                continue
+            x, y = to.transform(lon[at[p]], lat[at[p]])
+            c, r = int((x - gt[0]) / gt[1]), int((y - gt[3]) / gt[5])
+            a[max(0, r - 20):r + 21, max(0, c - 20):c + 21] = 120
+        ds.GetRasterBand(1).WriteArray(a)
+    ref = _copy_reference(small["references"][1.0], str(tmp_path / "flat.tif"), flatten)
+    gcps = _run(small, ref)
+    assert any("too little texture" in w and first in w for w in gcps.warnings), gcps.warnings
+    other = [r for r in gcps.reports if r.image_id != first][0]
+    assert other.kept >= 0.8 * other.cells
+
+    def uniform(ds):
+        ds.GetRasterBand(1).Fill(120)
+    ref = _copy_reference(small["references"][1.0], str(tmp_path / "uniform.tif"), uniform)
+    with pytest.raises(MeasurementError, match=r"cells without a match"):
+        _run(small, ref)
+
+
+def test_settings_are_checked_where_they_are_made():
+    from rpcblock.core.errors import SettingsError
+    with pytest.raises(SettingsError, match="max_shift_m"):
+        ReferenceSettings(max_shift_m=0.0)
+    with pytest.raises(SettingsError, match="points_per_image"):
+        ReferenceSettings(points_per_image=0)
