@@ -12,10 +12,11 @@ def all_algorithms():
     from .methods import AdaptiveAlgorithm, BundleAlgorithm, L1Algorithm, PlanarAlgorithm
     from .orthorectify import OrthorectifyAlgorithm
     from .raytrace import RayTraceAlgorithm
+    from .referencegcps import ReferenceGcpsAlgorithm
     from .rpcraster import RpcRasterAlgorithm
     from .simulate import SimulateBlockAlgorithm
 
     return [RayTraceAlgorithm(), SimulateBlockAlgorithm(), IntersectionAnglesAlgorithm(),
             GeopositionAlgorithm(), AdaptiveAlgorithm(), PlanarAlgorithm(), L1Algorithm(), BundleAlgorithm(),
             ExportRpcAlgorithm(), OrthorectifyAlgorithm(), ImportMeasurementsAlgorithm(),
-            RpcRasterAlgorithm(), MatchTiePointsAlgorithm()]
+            RpcRasterAlgorithm(), MatchTiePointsAlgorithm(), ReferenceGcpsAlgorithm()]

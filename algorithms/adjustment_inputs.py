@@ -69,6 +69,7 @@ def read_block(alg, parameters, context, feedback, stages=None):
         control, survey_stated = to_ellipsoidal(alg, parameters, GCPS, control, context,
                                                 feedback)
         check, _ = to_ellipsoidal(alg, parameters, CHECKPOINTS, check, context, feedback)
+        own_sigma, reference = read_own_sigmas(alg, parameters, context, feedback)
     strict = alg.parameterAsBool(parameters, STRICT, context)
     with stages("intake"):
         intake = run_core(admit, models, meas, control, check, strict)
@@ -85,11 +86,16 @@ def read_block(alg, parameters, context, feedback, stages=None):
     with stages("building the problem"):
         problem = run_core(build_problem, intake.models, intake.meas, intake.control,
                            intake.check, model, sigmas(alg, parameters, context),
-                           allow_outside=True)
+                           allow_outside=True, control_sigma=own_sigma, reference=reference)
     feedback.pushInfo(tr(
         "{} images, {} points ({} GCPs, {} check points), {} measurements").format(
             problem.n_images, problem.n_points, len(intake.control), len(intake.check),
             problem.n_obs))
+    n_ref = int(problem.is_reference().sum())
+    if n_ref:
+        feedback.pushInfo(tr("{} of the GCPs come from a reference image (their own sigmas; "
+                             "their heights from the DEM, left out of its correction)").format(
+                                 n_ref))
     parts = connectivity_warnings(run_core(connected_parts, problem)[0])
     for m in parts:
         feedback.pushWarning(m)
@@ -185,6 +191,50 @@ def to_ellipsoidal(alg, parameters, layer_key, points, context, feedback):
                              "heights.").format(layer_key, ref.name))
     return {p: (float(x), float(y), float(z)) for p, x, y, z in
             zip(ids, xyz[:, 0], xyz[:, 1], h)}, stated
+
+
+#: Optional fields of a GCP layer: its points' own sigmas (metres) and
+#: where they come from (``reference``: rpcblock:referencegcps).
+OWN_SIGMA_FIELDS = ("sigma_plane", "sigma_height")
+SOURCE_FIELD = "source"
+
+
+def read_own_sigmas(alg, parameters, context, feedback=None):
+    """The GCPs' own sigmas, point_id -> (sigma_plane, sigma_height) in
+    metres, from the GCP layer's ``sigma_plane`` and ``sigma_height``
+    fields when it has both (empty values: the GCP sigmas of the
+    parameters), and the ids whose ``source`` field says ``reference``."""
+    source = alg.parameterAsSource(parameters, GCPS, context)
+    if source is None:
+        return {}, set()
+    names = {n.lower(): n for n in source.fields().names()}
+    id_field, _ = _surveyed_columns(alg, parameters, source.fields().names(), GCPS,
+                                    GCP_ID_FIELD, GCP_HEIGHT_FIELD, context, None)
+    has_sigma = all(f in names for f in OWN_SIGMA_FIELDS)
+    src = names.get(SOURCE_FIELD)
+    if not has_sigma and src is None:
+        return {}, set()
+    own, reference = {}, set()
+    for f in source.getFeatures():
+        pid = id_text(f[id_field])
+        if src is not None and str(f[src]).strip().lower() == "reference":
+            reference.add(pid)
+        if not has_sigma:
+            continue
+        vals = []
+        for key in OWN_SIGMA_FIELDS:
+            v = f[names[key]]
+            try:
+                vals.append(float(v))
+            except (TypeError, ValueError):
+                vals.append(float("nan"))
+        if any(np.isfinite(vals)):
+            if not all(v > 0 for v in vals if np.isfinite(v)):
+                raise QgsProcessingException(
+                    f"{GCPS}: point '{pid}' has {OWN_SIGMA_FIELDS[0]}, {OWN_SIGMA_FIELDS[1]} "
+                    f"= {vals[0]:g}, {vals[1]:g}: sigmas must be positive metres.")
+            own[pid] = tuple(vals)
+    return own, reference
 
 
 def _surveyed_columns(alg, parameters, names, layer_key, id_key, h_key, context, feedback):

@@ -98,8 +98,10 @@ def check_solution(feedback, result, force):
 
 
 def _role_names(problem):
-    """The role of every point, as the tables write it."""
-    return [ROLE_NAMES[Role(v)] for v in problem.role.tolist()]
+    """The role of every point, as the tables write it: GCPs from a
+    reference image are ``reference``."""
+    ref = problem.is_reference().tolist()
+    return ["reference" if r else ROLE_NAMES[Role(v)] for v, r in zip(problem.role.tolist(), ref)]
 
 
 def write_points(alg, parameters, context, feedback, block, result, acc, lost):

@@ -137,8 +137,10 @@ def dem_declustering(state: State, points: np.ndarray, radius: float) -> np.ndar
 
 def gcp_dem_heights(problem: Problem, dem: Dem):
     """lon, lat (degrees), surveyed height and DEM height (metres above the
-    ellipsoid) of the GCPs where the DEM has a value, shape (n,) each."""
-    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
+    ellipsoid) of the GCPs where the DEM has a value, shape (n,) each.
+    Reference GCPs, whose heights were read from the DEM, say nothing of
+    its error and are left out."""
+    ctl = np.nonzero((problem.role == Role.CONTROL) & ~problem.is_reference())[0]
     hd = dem.sample(problem.survey[ctl, 0], problem.survey[ctl, 1])
     ok = np.isfinite(hd)
     ctl = ctl[ok]

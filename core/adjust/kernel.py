@@ -340,7 +340,8 @@ def point_priors(problem: Problem, state: State, dims: int):
         resid = [(problem.survey[ctl, 0] - state.lon[ctl]) * mx,
                  (problem.survey[ctl, 1] - state.lat[ctl]) * my,
                  problem.survey[ctl, 2] - state.h[ctl]]
-        w = [1 / problem.sigmas.gcp_plane ** 2] * 2 + [1 / problem.sigmas.gcp_height ** 2]
+        plane, height = problem.control_sigmas()
+        w = [1 / plane[ctl] ** 2] * 2 + [1 / height[ctl] ** 2]
         for d in range(dims):
             Npp[ctl, d, d] += w[d]
             bpp[ctl, d] += w[d] * resid[d]
@@ -733,7 +734,7 @@ def finish(method, problem, dem, state, sol, history, status, reason, warnings, 
             var = sigma_dem ** 2 + np.einsum("pi,pij,pj->p", g, C_point[:, :2, :2], g)
             point_sigma[on_dem, 2] = np.sqrt(var[on_dem])
             if dims == 2:
-                point_sigma[ctl, 2] = problem.sigmas.gcp_height
+                point_sigma[ctl, 2] = problem.control_sigmas()[1][ctl]
     timings = dict(timings, precision_s=time.perf_counter() - t0)
     return AdjustmentResult(method=method, state=state, status=status,
                             iterations=len(history), reason=reason, history=tuple(history),

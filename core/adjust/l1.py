@@ -195,10 +195,10 @@ def _objective(problem, dem, state, frame, n_dem, sigma):
     dem_part = float(np.nansum(np.abs(hd - state.h))) / problem.sigmas.dem
     ctl = problem.role == Role.CONTROL
     mx, my = metres_per_degree(state.lat[ctl])
-    gcp = float(np.sum(np.abs((problem.survey[ctl, 0] - state.lon[ctl]) * mx)
-                       + np.abs((problem.survey[ctl, 1] - state.lat[ctl]) * my))
-                / problem.sigmas.gcp_plane
-                + np.sum(np.abs(problem.survey[ctl, 2] - state.h[ctl])) / problem.sigmas.gcp_height)
+    plane, height = problem.control_sigmas()
+    gcp = float(np.sum((np.abs((problem.survey[ctl, 0] - state.lon[ctl]) * mx)
+                        + np.abs((problem.survey[ctl, 1] - state.lat[ctl]) * my)) / plane[ctl])
+                + np.sum(np.abs(problem.survey[ctl, 2] - state.h[ctl]) / height[ctl]))
     active = list(problem.bias_model.active)
     prior = float(np.sum(np.abs(state.bias[:, active]) / problem.sigmas.bias_vector()[active]))
     return img + dem_part + gcp + prior
@@ -459,12 +459,12 @@ def _program(problem, dem, state, frame, n_dem, sigma, active):
         resid = np.stack([(problem.survey[ctl, 0] - state.lon[ctl]) * mxc,
                           (problem.survey[ctl, 1] - state.lat[ctl]) * myc,
                           problem.survey[ctl, 2] - state.h[ctl]], axis=1)
-        wg = np.array([1 / problem.sigmas.gcp_plane, 1 / problem.sigmas.gcp_plane,
-                       1 / problem.sigmas.gcp_height])
+        plane, height = problem.control_sigmas()
+        wg = np.stack([1 / plane[ctl], 1 / plane[ctl], 1 / height[ctl]], axis=1)
         rr = row0 + np.arange(3 * ctl.size)
         rows.append(rr)
         cols.append((nb + ctl[:, None] * 3 + np.arange(3)[None, :]).ravel())
-        vals.append(np.tile(wg, ctl.size))
+        vals.append(wg.ravel())
         rhs.append((resid * wg).ravel())
         row0 += 3 * ctl.size
     # Bias priors.

@@ -141,6 +141,13 @@ class Problem:
         Measured pixels (RPC convention).
     obs_row : ndarray of int, shape (M,)
         Row of the measurement in the user's table (for messages).
+    survey_sigma : ndarray, shape (P, 2), optional
+        Plane and height sigmas (metres) of the GCPs that carry their own
+        (reference GCPs); NaN where ``sigmas.gcp_plane`` / ``gcp_height``
+        apply. None: they apply to every GCP.
+    reference : ndarray of bool, shape (P,), optional
+        GCPs whose lon, lat come from a reference orthoimage and whose
+        height comes from the DEM (not surveyed); None: none.
     """
 
     image_ids: List[str]
@@ -155,6 +162,8 @@ class Problem:
     obs_row: np.ndarray
     bias_model: BiasModel = BiasModel.AFFINE
     sigmas: Sigmas = field(default_factory=Sigmas)
+    survey_sigma: Optional[np.ndarray] = None
+    reference: Optional[np.ndarray] = None
 
     @property
     def n_images(self):
@@ -167,6 +176,24 @@ class Problem:
     @property
     def n_obs(self):
         return int(self.sample.size)
+
+    def control_sigmas(self):
+        """Plane and height sigmas (metres) of every point's surveyed
+        coordinates, shapes (P,) each: a GCP's own where it has them, else
+        ``sigmas.gcp_plane`` and ``gcp_height`` (meaningful at GCPs only)."""
+        plane = np.full(self.n_points, self.sigmas.gcp_plane)
+        height = np.full(self.n_points, self.sigmas.gcp_height)
+        if self.survey_sigma is not None:
+            own = np.isfinite(self.survey_sigma)
+            plane = np.where(own[:, 0], self.survey_sigma[:, 0], plane)
+            height = np.where(own[:, 1], self.survey_sigma[:, 1], height)
+        return plane, height
+
+    def is_reference(self) -> np.ndarray:
+        """Whether each point is a reference GCP, shape (P,) bool."""
+        if self.reference is None:
+            return np.zeros(self.n_points, dtype=bool)
+        return self.reference & (self.role == Role.CONTROL)
 
     def obs_sigma(self) -> np.ndarray:
         """A-priori sigma (pixels) of every measurement, shape (M,): surveyed
@@ -199,7 +226,9 @@ class Problem:
 
 def build_problem(models: Dict[str, RpcModel], meas: Measurements, control: Optional[dict] = None,
                   check: Optional[dict] = None, bias_model: BiasModel = BiasModel.AFFINE,
-                  sigmas: Sigmas = Sigmas(), allow_outside: bool = False) -> Problem:
+                  sigmas: Sigmas = Sigmas(), allow_outside: bool = False,
+                  control_sigma: Optional[dict] = None,
+                  reference: Optional[set] = None) -> Problem:
     """Assemble a :class:`Problem` and check its consistency.
 
     The checks refuse what :func:`intake.admit` resolves: pass its result
@@ -213,6 +242,11 @@ def build_problem(models: Dict[str, RpcModel], meas: Measurements, control: Opti
         Pixels in the RPC convention.
     control, check : dict point_id -> (lon, lat, h), optional
         Surveyed GCPs and check points (degrees, metres above the ellipsoid).
+    control_sigma : dict point_id -> (sigma_plane, sigma_height), optional
+        GCPs' own sigmas (metres), for those that have them; the others
+        take ``sigmas.gcp_plane`` and ``gcp_height``.
+    reference : set of point_id, optional
+        GCPs from a reference orthoimage and the DEM (listed as such).
 
     Raises
     ------
@@ -283,12 +317,25 @@ def build_problem(models: Dict[str, RpcModel], meas: Measurements, control: Opti
                 f"({rpc.width} x {rpc.height} pixels): sample {meas.sample[k]:.2f}, line "
                 f"{meas.line[k]:.2f}. Check the pixel convention and the image id."
                 + (f" {out.size - 1} more such measurements." if out.size > 1 else ""))
+    own = None
+    if control_sigma:
+        own = np.full((pids.size, 2), np.nan)
+        for k, p in enumerate(pids.tolist()):
+            if role[k] == Role.CONTROL and p in control_sigma:
+                own[k] = control_sigma[p]
+        with np.errstate(invalid="ignore"):
+            bad = np.nonzero((np.isfinite(own) & ~(own > 0)).any(axis=1))[0]
+        if bad.size:
+            raise MeasurementError(f"GCP '{pids[bad[0]]}' has sigmas {tuple(own[bad[0]])}: "
+                                   "they must be positive metres.")
+    ref = None if not reference else np.isin(pids, sorted(reference)) & (role == Role.CONTROL)
     order = {i: k for k, i in enumerate(images)}
     return Problem(image_ids=images, rpcs=[models[i] for i in images], point_ids=pids, role=role,
                    survey=survey, obs_point=inv.astype(np.int64),
                    obs_image=np.array([order[i] for i in meas.image_id.tolist()], dtype=np.int64),
                    sample=meas.sample.astype(float), line=meas.line.astype(float),
-                   obs_row=meas.row, bias_model=bias_model, sigmas=sigmas)
+                   obs_row=meas.row, bias_model=bias_model, sigmas=sigmas,
+                   survey_sigma=own, reference=ref)
 
 
 @dataclass(eq=False)

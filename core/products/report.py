@@ -116,6 +116,7 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
              f"</title><style>{CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
     n_ctl = int((problem.role == Role.CONTROL).sum())
+    n_ref = int(problem.is_reference().sum())
     n_chk = int((problem.role == Role.CHECK).sum())
     n_tie = int((problem.role == Role.TIE).sum())
     parts.append("<table class='kv'>" + "".join(
@@ -124,7 +125,9 @@ def write_report(path: str, problem: Problem, result, angles: Optional[AngleTabl
             ("Bias model", result.bias_choice.reason if result.bias_choice is not None
              else problem.bias_model.name.lower().replace("_", " + ")),
             ("Images", problem.n_images), ("Measurements", problem.n_obs),
-            ("GCPs / check points / tie points", f"{n_ctl} / {n_chk} / {n_tie}"),
+            ("GCPs / check points / tie points", f"{n_ctl} / {n_chk} / {n_tie}"
+             + (f" ({n_ref} of the GCPs reference: from a reference image and the DEM)"
+                if n_ref else "")),
             ("DEM", dem_name or "–"), ("Converged", "yes" if result.converged else "NO"),
             ("Stopped because", result.reason),
             ("Iterations", f"{result.iterations} (every stage; the convergence plot shows "
@@ -269,7 +272,8 @@ def _vectors(plt, problem, state, acc, exaggeration):
     # The scored check points, in the order of acc's differences.
     index = {p: k for k, p in enumerate(problem.point_ids.tolist())}
     chk = np.array([index[p] for p in acc.point_ids.tolist()], dtype=int)
-    ctl = np.nonzero(problem.role == Role.CONTROL)[0]
+    ref = problem.is_reference()
+    ctl = np.nonzero((problem.role == Role.CONTROL) & ~ref)[0]
     lon0, lat0 = float(np.mean(state.lon)), float(np.mean(state.lat))
     mx, my = metres_per_degree(lat0)
     x = (state.lon - lon0) * mx / 1000.0
@@ -280,6 +284,8 @@ def _vectors(plt, problem, state, acc, exaggeration):
     ax.scatter(x[problem.role == Role.TIE], y[problem.role == Role.TIE], s=6, c="#999",
                label="tie points")
     ax.scatter(x[ctl], y[ctl], marker="^", s=60, c="#c53030", label="GCPs")
+    if ref.any():
+        ax.scatter(x[ref], y[ref], marker="v", s=30, c="#dd6b20", label="reference GCPs")
     ax.quiver(x[chk], y[chk], acc.dx, acc.dy, angles="xy", scale_units="xy",
               scale=1000.0 / exaggeration, color="#2b6cb0", width=0.004, label="plane error")
     ax.scatter(x[chk], y[chk], s=14, c="#2b6cb0")

@@ -4,6 +4,7 @@ the rendered texture on another date (other gain, offset, gamma and noise),
 so a GCP's lon, lat are exact and its measurement's error is where the
 image's pixel truly lies on the ground."""
 
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -173,3 +174,44 @@ def test_settings_are_checked_where_they_are_made():
         ReferenceSettings(max_shift_m=0.0)
     with pytest.raises(SettingsError, match="points_per_image"):
         ReferenceSettings(points_per_image=0)
+
+
+def test_gcps_with_their_own_sigmas_are_weighted_by_them(tmp_path):
+    """build_problem keeps a GCP's own sigmas (the others take Sigmas'),
+    the kernel weights its coordinates by them, and a reference GCP (its
+    height read from the DEM) is left out of the GCPs against which the
+    DEM correction is fitted."""
+    from helpers import make_small_block
+    from rpcblock.core.adjust.dem_correction import gcp_dem_heights
+    from rpcblock.core.adjust.kernel import point_priors
+    from rpcblock.core.adjust.start import initial_state
+    from rpcblock.core.data.block import Sigmas, build_problem
+    from rpcblock.core.data.measurements import Measurements
+    from rpcblock.core.geometry.dem import Dem
+    b = make_small_block(str(tmp_path))
+    models = {os.path.splitext(os.path.basename(p))[0]: read_rpc(p) for p in b["images"]}
+    rows = [r.strip().split(",") for r in open(b["measurements"]).readlines()[1:]]
+    meas = Measurements.from_rows([r[0] for r in rows], [r[1] for r in rows],
+                                  [float(r[2]) for r in rows], [float(r[3]) for r in rows])
+    control = {f"P{k + 1}": (b["lon"][k], b["lat"][k], b["h"][k]) for k in range(4)}
+    problem = build_problem(models, meas, control, {}, sigmas=Sigmas(gcp_plane=0.1,
+                                                                     gcp_height=0.2),
+                            allow_outside=True,
+                            control_sigma={"P1": (5.0, 7.0), "P2": (4.0, float("nan"))},
+                            reference={"P1", "P2"})
+    at = {p: k for k, p in enumerate(problem.point_ids.tolist())}
+    plane, height = problem.control_sigmas()
+    assert (plane[at["P1"]], height[at["P1"]]) == (5.0, 7.0)
+    assert (plane[at["P2"]], height[at["P2"]]) == (4.0, 0.2)
+    assert (plane[at["P3"]], height[at["P3"]]) == (0.1, 0.2)
+    assert problem.is_reference().sum() == 2 and problem.is_reference()[at["P1"]]
+    dem = Dem.open(b["dem"])
+    state, _ = initial_state(problem, dem)
+    Npp, _ = point_priors(problem, state, 3)
+    np.testing.assert_allclose(np.diagonal(Npp[at["P1"]]), [1 / 25, 1 / 25, 1 / 49], rtol=1e-6)
+    np.testing.assert_allclose(np.diagonal(Npp[at["P3"]]), [100, 100, 25], rtol=1e-6)
+    lon, _, _, _ = gcp_dem_heights(problem, dem)
+    assert lon.size == 2
+    with pytest.raises(MeasurementError, match="P1"):
+        build_problem(models, meas, control, {}, allow_outside=True,
+                      control_sigma={"P1": (-1.0, 2.0)})
