@@ -18,7 +18,7 @@ from .params import advanced, dem_parameters, image_parameters
 
 #: The GCP layer's fields; geoposition reads sigma_plane, sigma_height and
 #: source (``reference``) when a GCP layer has them.
-GCP_FIELDS = (("point_id", "str"), ("lon", "float"), ("lat", "float"), ("h", "float"),
+GCP_FIELDS = (("point_id", "str"), ("lon", "float"), ("lat", "float"), ("height", "float"),
               ("score", "float"), ("sigma_plane", "float"), ("sigma_height", "float"),
               ("n_images", "int"), ("source", "str"))
 
@@ -60,8 +60,9 @@ class ReferenceGcpsAlgorithm(RpcBlockAlgorithm):
             "image the matches must follow one affine image bias, each allowed to slide along "
             "the direction in which a DEM height error of up to 30 m moves it; a second "
             "correlation refines them to sub-pixel.\n\n"
-            "Outputs: the GCPs (PointZ in EPSG:4326; lon, lat from the reference, h from the "
-            "DEM above the WGS84 ellipsoid; score: the best correlation; sigma_plane: the "
+            "Outputs: the GCPs (PointZ in EPSG:4326; lon, lat from the reference; height "
+            "and Z from the DEM, metres above the WGS84 ellipsoid; score: the best "
+            "correlation; sigma_plane: the "
             "reference's GSD combined with its stated accuracy; sigma_height: the DEM's "
             "sigma; source: reference) and their image measurements (point_id, image_id, "
             "sample, line in the RPC pixel convention, score), with the rows of Tie point "

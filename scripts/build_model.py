@@ -2,8 +2,10 @@
 """Build the graphical-modeler models shipped with the plugin:
 models/rpcblock_workflow.model3 (geoposition -> exportrpc -> orthorectify) and
 models/rpcblock_matched_workflow.model3 (matchtiepoints, merged with the
-measurements of the surveyed points -> the same chain). Run after changing an
-algorithm's parameters:
+measurements of the surveyed points -> the same chain) and
+models/rpcblock_reference_workflow.model3 (matchtiepoints -> referencegcps,
+ground control from a reference orthoimage -> the same chain). Run after
+changing an algorithm's parameters:
 
     source scripts/env.sh && .venv/bin/python scripts/build_model.py
 """
@@ -14,7 +16,7 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _inputs(with_measurements=True, with_matching=False):
+def _inputs(with_measurements=True, with_matching=False, with_reference=False):
     """The model's inputs, in the order the dialog shows them."""
     from qgis.core import (QgsProcessingParameterEnum, QgsProcessingParameterFeatureSource,
                            QgsProcessingParameterMultipleLayers, QgsProcessingParameterNumber,
@@ -29,18 +31,28 @@ def _inputs(with_measurements=True, with_matching=False):
         out.append(QgsProcessingParameterFeatureSource(
             "MEASUREMENTS", "Image measurements (tie points, GCPs, check points)",
             types=[SOURCE_VECTOR_ANY]))
+    if with_reference:
+        out += [QgsProcessingParameterRasterLayer("REFERENCE", "Reference orthoimage"),
+                QgsProcessingParameterNumber(
+                    "MAX_SHIFT_M", "Search radius around the RPC prediction (metres)",
+                    type=NUMBER_DOUBLE, defaultValue=50.0, minValue=1.0),
+                QgsProcessingParameterNumber(
+                    "POINTS_PER_IMAGE", "Reference GCPs per image (grid nodes)",
+                    type=NUMBER_INTEGER, defaultValue=100, minValue=4)]
     if with_matching:
         out.append(QgsProcessingParameterNumber(
             "POINTS_PER_PAIR", "Tie points per overlapping pair (target)",
             type=NUMBER_INTEGER, defaultValue=300, minValue=10))
-        out.append(QgsProcessingParameterFeatureSource(
-            "MEASUREMENTS", "GCP and check point measurements",
-            types=[SOURCE_VECTOR_ANY], optional=True))
+        if not with_reference:
+            out.append(QgsProcessingParameterFeatureSource(
+                "MEASUREMENTS", "GCP and check point measurements",
+                types=[SOURCE_VECTOR_ANY], optional=True))
+    if not with_reference:
+        out += [QgsProcessingParameterFeatureSource("GCPS", "Ground control points",
+                                                    types=[SOURCE_VECTOR_POINT], optional=True),
+                QgsProcessingParameterFeatureSource("CHECKPOINTS", "Check points",
+                                                    types=[SOURCE_VECTOR_POINT], optional=True)]
     out += [
-        QgsProcessingParameterFeatureSource("GCPS", "Ground control points",
-                                            types=[SOURCE_VECTOR_POINT], optional=True),
-        QgsProcessingParameterFeatureSource("CHECKPOINTS", "Check points",
-                                            types=[SOURCE_VECTOR_POINT], optional=True),
         QgsProcessingParameterRasterLayer("DEM", "DEM"),
         QgsProcessingParameterEnum("DEM_VERTICAL", "DEM heights are referenced to",
                                    options=["WGS84 ellipsoid", "EGM96 geoid", "EGM2008 geoid",
@@ -58,18 +70,30 @@ def _inputs(with_measurements=True, with_matching=False):
     return out
 
 
-def build(path, matching=False):
-    """Write one model: [matchtiepoints ->] geoposition -> exportrpc ->
-    orthorectify. Every child parameter the model does not connect gets the
-    child's default as a fixed value (the designer's validation asks for a
-    value of each), and every output a label."""
+def build(path, matching=False, reference=False):
+    """Write one model: [matchtiepoints [-> referencegcps] ->] geoposition
+    -> exportrpc -> orthorectify (``reference`` implies ``matching``).
+    Every child parameter the model does not connect gets the child's
+    default as a fixed value (the designer's validation asks for a value of
+    each), and every output a label."""
     from qgis.core import (QgsApplication, QgsProcessingModelAlgorithm,
                            QgsProcessingModelChildAlgorithm,
                            QgsProcessingModelChildParameterSource as Src,
                            QgsProcessingModelOutput, QgsProcessingModelParameter)
     from qgis.PyQt.QtCore import QPointF
 
-    if matching:
+    matching = matching or reference
+    if reference:
+        m = QgsProcessingModelAlgorithm(
+            "Ground control from a reference image, tie points, geo-position, export RPCs "
+            "and orthorectify", "Block adjustment", "adjustment")
+        m.setHelpContent({"ALG_DESC": (
+            "For blocks without a survey: matches tie points in the pixels of every "
+            "overlapping pair, derives ground control points from a reference orthoimage and "
+            "the DEM (their plane sigma the reference's GSD, their height sigma the DEM's), "
+            "geo-positions the block with both, writes refined RPCs of every image and "
+            "orthorectifies the images with them.")})
+    elif matching:
         m = QgsProcessingModelAlgorithm(
             "Match tie points, geo-position, export RPCs and orthorectify",
             "Block adjustment", "adjustment")
@@ -85,7 +109,8 @@ def build(path, matching=False):
             "Geo-positions a block (the adaptive method by default), writes refined RPCs of "
             "every image and orthorectifies the images with them. Simulate a block first "
             "(Simulate a block) to try it.")})
-    inputs = _inputs(with_measurements=not matching, with_matching=matching)
+    inputs = _inputs(with_measurements=not matching, with_matching=matching,
+                     with_reference=reference)
     for k, p in enumerate(inputs):
         mp = QgsProcessingModelParameter(p.name())
         mp.setPosition(QPointF(140, 60 + 80 * k))
@@ -120,8 +145,28 @@ def build(path, matching=False):
 
     p = Src.fromModelParameter
     measurements = p("MEASUREMENTS")
+    gcps, checkpoints = p("GCPS"), p("CHECKPOINTS")
     y0 = 120
-    if matching:
+    if reference:
+        child("rpcblock:matchtiepoints", "matchtiepoints", "Match tie points", 520, y0, {
+            "IMAGES": p("IMAGES"), "DEM": p("DEM"), "DEM_VERTICAL": p("DEM_VERTICAL"),
+            "POINTS_PER_PAIR": p("POINTS_PER_PAIR")},
+            [("OUTPUT_TIE_POINTS", "MATCHED_TIE_POINTS", "Matched tie points on the ground")])
+        # The reference GCPs' measurements with the tie points appended: one
+        # table for geoposition.
+        child("rpcblock:referencegcps", "referencegcps", "Ground control from the reference",
+              520, y0 + 180, {
+                  "IMAGES": p("IMAGES"), "REFERENCE": p("REFERENCE"), "DEM": p("DEM"),
+                  "DEM_VERTICAL": p("DEM_VERTICAL"), "DEM_SIGMA": p("DEM_SIGMA"),
+                  "MAX_SHIFT_M": p("MAX_SHIFT_M"), "POINTS_PER_IMAGE": p("POINTS_PER_IMAGE"),
+                  "TIE_MEASUREMENTS": Src.fromChildOutput("matchtiepoints",
+                                                          "OUTPUT_MEASUREMENTS")},
+              [("OUTPUT_GCPS", "REFERENCE_GCPS", "Reference GCPs")])
+        measurements = Src.fromChildOutput("referencegcps", "OUTPUT_MEASUREMENTS")
+        gcps = Src.fromChildOutput("referencegcps", "OUTPUT_GCPS")
+        checkpoints = None
+        y0 += 360
+    elif matching:
         child("rpcblock:matchtiepoints", "matchtiepoints", "Match tie points", 520, y0, {
             "IMAGES": p("IMAGES"), "DEM": p("DEM"), "DEM_VERTICAL": p("DEM_VERTICAL"),
             "POINTS_PER_PAIR": p("POINTS_PER_PAIR")},
@@ -133,10 +178,11 @@ def build(path, matching=False):
                                     p("MEASUREMENTS")]}, [])
         measurements = Src.fromChildOutput("merge", "OUTPUT")
         y0 += 360
-    child("rpcblock:geoposition", "geoposition", "Geo-position the block", 520, y0, {
-        "IMAGES": p("IMAGES"), "MEASUREMENTS": measurements, "GCPS": p("GCPS"),
-        "CHECKPOINTS": p("CHECKPOINTS"), "DEM": p("DEM"), "DEM_VERTICAL": p("DEM_VERTICAL"),
-        "DEM_SIGMA": p("DEM_SIGMA"), "METHOD": p("METHOD")},
+    sources = {"IMAGES": p("IMAGES"), "MEASUREMENTS": measurements, "GCPS": gcps,
+               "CHECKPOINTS": checkpoints, "DEM": p("DEM"), "DEM_VERTICAL": p("DEM_VERTICAL"),
+               "DEM_SIGMA": p("DEM_SIGMA"), "METHOD": p("METHOD")}
+    child("rpcblock:geoposition", "geoposition", "Geo-position the block", 520, y0,
+          {k: v for k, v in sources.items() if v is not None},
         [("OUTPUT_POINTS", "ADJUSTED_POINTS", "Adjusted points"),
          ("OUTPUT_IMAGES", "IMAGE_PARAMETERS", "Image parameters"),
          ("OUTPUT_RESIDUALS", "RESIDUALS", "Residuals per measurement"),
@@ -170,6 +216,8 @@ def main():
     QgsApplication.processingRegistry().addProvider(provider)
     print(build(os.path.join(ROOT, "models", "rpcblock_workflow.model3")))
     print(build(os.path.join(ROOT, "models", "rpcblock_matched_workflow.model3"), matching=True))
+    print(build(os.path.join(ROOT, "models", "rpcblock_reference_workflow.model3"),
+                reference=True))
 
 
 if __name__ == "__main__":

@@ -270,9 +270,10 @@ def qgis_process_json(profile, *args):
 
 
 def reference_block(folder, preset="th1", width=400, factors=(1.0,), cameras=("NAD",),
-                    scenes=2):
-    """A small rendered block (one pass of ``scenes`` scenes of ``width``
-    pixels, the given cameras, the SRTM-like DEM) and reference
+                    scenes=2, passes=1, scene_length=None):
+    """A small rendered block (``passes`` passes 8 km apart of ``scenes``
+    scenes of ``width`` pixels and ``scene_length`` metres, square pixels
+    by default; the given cameras, the SRTM-like DEM) and reference
     orthoimages of its ground at ``factors`` times the finest image GSD, on
     another date (core.simulate.output.write_reference). Returns a dict:
     block, paths (write_block's), dem (core Dem), dem_path, references
@@ -285,7 +286,9 @@ def reference_block(folder, preset="th1", width=400, factors=(1.0,), cameras=("N
     spec = {"th1": th1_like, "zy3": zy3_like}[preset]()
     gsd = min(c.gsd for c in spec.cameras)
     spec = replace(spec, cameras=tuple(replace(c, width=width) for c in spec.cameras),
-                   scene_length=width * spec.cameras[1].gsd, passes=(PassSpec("P1", 0.0),),
+                   scene_length=scene_length or width * spec.cameras[1].gsd,
+                   passes=((PassSpec("P1", 0.0),) if passes == 1 else
+                           (PassSpec("P1", -4000.0), PassSpec("P2", 4000.0))),
                    dems=tuple(d for d in spec.dems if d.name == "srtm_like"), n_scenes=scenes)
     block = subset(generate(spec), cameras=list(cameras))
     paths = write_block(block, folder, render_pixels=True)
@@ -313,3 +316,50 @@ def reference_errors(gcps, pixel_truth):
         mx, my = metres_per_degree(glat[0])
         out[j] = ((glon[0] - gcps.lon[at[p]]) * mx, (glat[0] - gcps.lat[at[p]]) * my)
     return out
+
+
+def reference_vs_surveyed(block, gcps, n_reference=30, n_surveyed=8, seed=3):
+    """Check-point accuracy (core CheckAccuracy pair) of the adaptive
+    adjustment of ``block`` with ``n_surveyed`` of its surveyed GCPs (the
+    paper's layout), and with ``n_reference`` reference GCPs (``gcps``, a
+    core ReferenceGcps; a seeded draw, their own sigmas) and none of the
+    surveyed ones (their measurements left out); the same check points,
+    tie points and DEM in both."""
+    from dataclasses import replace
+
+    from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
+    from rpcblock.core.adjust.kernel import IterationSettings
+    from rpcblock.core.data.block import BiasModel, build_problem
+    from rpcblock.core.data.measurements import Measurements
+    from rpcblock.core.products.accuracy import check_accuracy
+    from rpcblock.core.simulate.scenario import make_scenario
+    sc = make_scenario(block, n_surveyed, "srtm_like")
+    base = replace(sc.problem, bias_model=BiasModel.AFFINE)
+    settings = AdaptiveSettings(IterationSettings(precision=False))
+    r = adaptive_adjustment(base, sc.dem, settings)
+    assert r.converged
+    surveyed = check_accuracy(base, r.state)
+    gcp_ids = set(base.point_ids[base.role == 0].tolist())
+    pick = np.random.default_rng(seed).choice(gcps.point_id.size,
+                                              min(n_reference, gcps.point_id.size),
+                                              replace=False)
+    chosen = set(gcps.point_id[pick].tolist())
+    m = block.measurements
+    keep = ~np.isin(m.point_id, sorted(gcp_ids)) & np.isin(m.point_id, base.point_ids)
+    ref = np.isin(gcps.meas_point_id, sorted(chosen))
+    n = int(keep.sum() + ref.sum())
+    meas = Measurements(point_id=np.r_[m.point_id[keep], gcps.meas_point_id[ref]],
+                        image_id=np.r_[m.image_id[keep], gcps.meas_image_id[ref]],
+                        sample=np.r_[m.sample[keep], gcps.sample[ref]],
+                        line=np.r_[m.line[keep], gcps.line[ref]], row=np.arange(1, n + 1))
+    at = {p: k for k, p in enumerate(gcps.point_id.tolist())}
+    control = {p: (gcps.lon[at[p]], gcps.lat[at[p]], gcps.h[at[p]]) for p in chosen}
+    own = {p: (gcps.sigma_plane[at[p]], gcps.sigma_height[at[p]]) for p in chosen}
+    chk = {p: tuple(base.survey[k]) for k, p in enumerate(base.point_ids.tolist())
+           if base.role[k] == 1}
+    problem = build_problem(block.rpcs_of(meas.images), meas, control, chk,
+                            BiasModel.AFFINE, base.sigmas, control_sigma=own,
+                            reference=chosen)
+    r = adaptive_adjustment(problem, sc.dem, settings)
+    assert r.converged
+    return surveyed, check_accuracy(problem, r.state)

@@ -312,7 +312,8 @@ class _ImageSide:
 
     def patch(self, cv2, x0, y0, dx, dy, n):
         """The image resampled on the grid x0 + u dx, y0 - v dy (u, v in
-        -n..n cells), or None where the grid leaves the image."""
+        -n..n cells), and which of its cells fall inside the image (boolean,
+        same shape); None where none does."""
         from scipy.ndimage import map_coordinates
         k = np.unique(np.r_[np.arange(0, 2 * n + 1, LATTICE), 2 * n]).astype(float)
         U, V = np.meshgrid(k - n, k - n)
@@ -322,29 +323,50 @@ class _ImageSide:
         R, C = np.meshgrid(idx, idx, indexing="ij")
         S = map_coordinates(s, [R, C], order=1)
         L = map_coordinates(l, [R, C], order=1)
-        if not (np.isfinite(S).all() and np.isfinite(L).all()):
+        w, h = self.pixels.width, self.pixels.height
+        with np.errstate(invalid="ignore"):
+            inside = (S >= 0) & (S <= w - 1) & (L >= 0) & (L <= h - 1)
+        if not inside.any():
             return None
         m = int(math.ceil(3 * self.blur)) + 2
-        c0, r0 = int(math.floor(S.min())) - m, int(math.floor(L.min())) - m
-        c1, r1 = int(math.ceil(S.max())) + m + 1, int(math.ceil(L.max())) + m + 1
-        if c0 < 0 or r0 < 0 or c1 > self.pixels.width or r1 > self.pixels.height:
-            return None
+        c0 = max(0, int(math.floor(S[inside].min())) - m)
+        r0 = max(0, int(math.floor(L[inside].min())) - m)
+        c1 = min(w, int(math.ceil(S[inside].max())) + m + 1)
+        r1 = min(h, int(math.ceil(L[inside].max())) + m + 1)
         a = self.pixels.band.ReadAsArray(c0, r0, c1 - c0, r1 - r0).astype(np.float32)
         if self.blur > 0.3:
             a = cv2.GaussianBlur(a, (0, 0), self.blur)
-        return cv2.remap(a, (S - c0).astype(np.float32), (L - r0).astype(np.float32),
-                         cv2.INTER_LINEAR)
+        S = np.where(inside, S, c0)
+        L = np.where(inside, L, r0)
+        out = cv2.remap(a, (S - c0).astype(np.float32), (L - r0).astype(np.float32),
+                        cv2.INTER_LINEAR)
+        return out, inside
 
 
-def _correlate(cv2, search, template):
+def _window_sums(mask, th, tw):
+    """Sum of ``mask`` over every window of th x tw cells, by its top-left
+    cell: shape (rows - th + 1, cols - tw + 1)."""
+    c = np.pad(np.cumsum(np.cumsum(mask.astype(np.int64), axis=0), axis=1), ((1, 0), (1, 0)))
+    return c[th:, tw:] - c[:-th, tw:] - c[th:, :-tw] + c[:-th, :-tw]
+
+
+def _correlate(cv2, search, inside, template):
     """Gradient correlation of ``template`` over ``search`` (both grey
-    patches one cell larger than used on every side): the peak's offset
-    (cells, x right and y down, sub-pixel), its score and the second
-    peak's; None when the peak lies on the search area's rim."""
-    score = cv2.matchTemplate(_gradients(cv2, search), _gradients(cv2, template),
-                              cv2.TM_CCOEFF_NORMED)
+    patches one cell larger than used on every side; ``inside``: the
+    search cells that hold image pixels): the peak's offset (cells, x right
+    and y down, sub-pixel), its score and the second peak's. Only offsets
+    whose window lies inside the image count; None when the peak lies on
+    the rim of those."""
+    grey = np.where(inside, search, float(search[inside].mean())).astype(np.float32)
+    # The gradients of a cell need its neighbours inside too.
+    ok = cv2.erode(inside.astype(np.uint8), np.ones((3, 3), np.uint8),
+                   borderType=cv2.BORDER_CONSTANT, borderValue=0)[1:-1, 1:-1]
+    tg = _gradients(cv2, template)
+    score = cv2.matchTemplate(_gradients(cv2, grey), tg, cv2.TM_CCOEFF_NORMED)
+    score[_window_sums(ok == 0, tg.shape[0], tg.shape[1]) > 0] = -1.0
     y, x = np.unravel_index(int(np.argmax(score)), score.shape)
-    if not (0 < y < score.shape[0] - 1 and 0 < x < score.shape[1] - 1):
+    if not (0 < y < score.shape[0] - 1 and 0 < x < score.shape[1] - 1) or \
+            min(score[y - 1, x], score[y + 1, x], score[y, x - 1], score[y, x + 1]) <= -1.0:
         return None
     r = (score.shape[0] - 1) // 2
     dx, dy = parabola_peak(score, y, x)
@@ -464,14 +486,10 @@ def match_reference(models: Dict[str, RpcModel], sources: Dict[str, str], refere
             dx, dy = g / mx, g / my
             r = int(math.ceil(settings.max_shift_m / g)) + 1
             ps, pl = side.rpc.project(lon[k], lat[k], h[k])
-            # The search grid (a square of any orientation in the image) with
-            # the low-pass filter's margin must lie inside the image.
-            reach = 1.5 * (n + r + 2) * g / side.gsd_image + 3 * side.blur + 4
-            if not (reach <= ps <= side.pixels.width - 1 - reach and
-                    reach <= pl <= side.pixels.height - 1 - reach):
-                continue
             search = side.patch(cv2, X[k], Y[k], dx, dy, n + r + 1)
-            if search is None:
+            # A cell of the image: the node's own patch lies inside it (the
+            # search area may not).
+            if search is None or not search[1][r:-r, r:-r].all():
                 continue
             counts[i]["cells"] += 1
             key = (k, round(g, 6))
@@ -502,9 +520,9 @@ def _match_node(cv2, side, search, tpl, x0, y0, dx, dy, n, settings):
     its score; None without a clear peak. ``search``: the image on the
     search grid around the node; the second pass correlates on a grid
     re-centred on its peak."""
-    if float(np.std(tpl)) < 1e-3 or float(np.std(search)) < 1e-3:
+    if float(np.std(tpl)) < 1e-3 or float(np.std(search[0][search[1]])) < 1e-3:
         return None
-    first = _correlate(cv2, search, tpl)
+    first = _correlate(cv2, search[0], search[1], tpl)
     if first is None:
         return None
     du, dv, sc, second = first
@@ -513,7 +531,7 @@ def _match_node(cv2, side, search, tpl, x0, y0, dx, dy, n, settings):
     near = side.patch(cv2, x0 + du * dx, y0 - dv * dy, dx, dy, n + 3)
     if near is None:
         return None
-    fine = _correlate(cv2, near, tpl)
+    fine = _correlate(cv2, near[0], near[1], tpl)
     if fine is None or abs(fine[0]) > 1.0 or abs(fine[1]) > 1.0:
         return None
     return du + fine[0], dv + fine[1], fine[2]

@@ -215,3 +215,46 @@ def test_gcps_with_their_own_sigmas_are_weighted_by_them(tmp_path):
     with pytest.raises(MeasurementError, match="P1"):
         build_problem(models, meas, control, {}, allow_outside=True,
                       control_sigma={"P1": (-1.0, 2.0)})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", ["th1", "zy3"])
+def test_both_presets_reference_gcps_and_the_adjustment_with_them(tmp_path, preset):
+    """Both presets, two passes, three views (scenes of 1,000 pixels and
+    5 km, as the slow matching tests): at 1 x and 4 x the finest image GSD
+    the measurements' plane error is at most 0.3 x the reference's GSD in
+    the images matched at it (the ZY-3-like forward and backward views,
+    3.5 m, are matched at their own GSD when it is coarser: their errors
+    are printed against both), at most half the vendor's; and with 30
+    reference GCPs (1 x) the check points' plane RMS comes within 10 % of
+    the one with 8 surveyed GCPs (both printed with the heights)."""
+    from helpers import reference_vs_surveyed
+    b = reference_block(str(tmp_path / "b"), preset, width=1000, factors=(1.0, 4.0),
+                        cameras=("FWD", "NAD", "BWD"), scenes=2 if preset == "th1" else 3,
+                        passes=2, scene_length=5000.0)
+    b["models"] = {i: read_rpc(p) for i, p in b["paths"]["images"].items()}
+    for factor in (1.0, 4.0):
+        gcps = _run(b, b["references"][factor])
+        gsd = gcps.reference_gsd
+        err = np.hypot(*reference_errors(gcps, b["paths"]["pixel_truth"]).T)
+        base = np.hypot(*_vendor_errors(b, gcps).T)
+        work = {r.image_id: r.gsd_work for r in gcps.reports}
+        at_ref = np.array([work[i] <= 1.01 * gsd for i in gcps.meas_image_id.tolist()])
+        rms = float(np.sqrt(np.mean(err[at_ref] ** 2)))
+        scaled = float(np.sqrt(np.mean((err / np.array(
+            [work[i] for i in gcps.meas_image_id.tolist()])) ** 2)))
+        print(f"{preset} {factor:g} x: {gcps.point_id.size} GCPs, {err.size} measurements; "
+              f"matched at the reference's GSD {rms:.2f} m = {rms / gsd:.3f} x GSD "
+              f"({int(at_ref.sum())} measurements); all {np.sqrt(np.mean(err ** 2)):.2f} m = "
+              f"{np.sqrt(np.mean(err ** 2)) / gsd:.3f} x reference GSD, {scaled:.3f} x the "
+              f"matching GSD; vendor {np.sqrt(np.mean(base ** 2)):.2f} m")
+        assert rms <= 0.3 * gsd and scaled <= 0.3
+        assert np.sqrt(np.mean(err ** 2)) <= 0.5 * np.sqrt(np.mean(base ** 2))
+        if factor == 1.0:
+            surveyed, reference = reference_vs_surveyed(b["block"], gcps)
+            print(f"{preset}: check points ({surveyed.n}) with 8 surveyed GCPs plane "
+                  f"{surveyed.rms_plane:.2f} m, height {surveyed.rms_z:.2f} m; with 30 "
+                  f"reference GCPs plane {reference.rms_plane:.2f} m, height "
+                  f"{reference.rms_z:.2f} m")
+            assert reference.n == surveyed.n
+            assert reference.rms_plane <= 1.1 * surveyed.rms_plane

@@ -115,7 +115,9 @@ def test_shipped_models_are_valid_in_the_designer_and_keep_their_ids(provider):
             ("rpcblock_workflow", ["IMAGES", "MEASUREMENTS"],
              {"geoposition", "exportrpc", "orthorectify"}),
             ("rpcblock_matched_workflow", ["IMAGES", "POINTS_PER_PAIR"],
-             {"matchtiepoints", "merge", "geoposition", "exportrpc", "orthorectify"})):
+             {"matchtiepoints", "merge", "geoposition", "exportrpc", "orthorectify"}),
+            ("rpcblock_reference_workflow", ["IMAGES", "REFERENCE"],
+             {"matchtiepoints", "referencegcps", "geoposition", "exportrpc", "orthorectify"})):
         model = registry.algorithmById(f"rpcblock:{model_id}")
         assert model is not None, model_id
         ok, errors = model.validate()
@@ -143,7 +145,8 @@ def test_shipped_models_run_in_the_background_unless_a_child_cannot(provider):
     from rpcblock.provider import ShippedModel
 
     registry = QgsApplication.processingRegistry()
-    for model_id in ("rpcblock_workflow", "rpcblock_matched_workflow"):
+    for model_id in ("rpcblock_workflow", "rpcblock_matched_workflow",
+                     "rpcblock_reference_workflow"):
         model = registry.algorithmById(f"rpcblock:{model_id}").create()
         assert not model.flags() & ALG_NO_THREADING, model_id
         assert int(model.flags() | ALG_NO_THREADING) == \
@@ -162,7 +165,7 @@ def test_the_main_group_holds_geoposition_and_the_models(provider):
     "Block adjustment", the single methods in a group of their own."""
     main = sorted(a.id() for a in provider.algorithms() if a.groupId() == "adjustment")
     assert main == ["rpcblock:geoposition", "rpcblock:rpcblock_matched_workflow",
-                    "rpcblock:rpcblock_workflow"], main
+                    "rpcblock:rpcblock_reference_workflow", "rpcblock:rpcblock_workflow"], main
     steps = {a.name() for a in provider.algorithms() if a.groupId() == "steps"}
     assert steps == {"planaradjustment", "l1refinement", "bundleadjustment",
                      "adaptiveadjustment"}

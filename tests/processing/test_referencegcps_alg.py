@@ -49,9 +49,9 @@ def test_reference_gcps_layer_and_measurements(provider, ref_block, tmp_path):
     dem = ref_block["dem"]
     for f in feats[:10]:
         p = f.geometry().constGet()
-        assert p.z() == pytest.approx(f["h"]) and f["source"] == "reference"
+        assert p.z() == pytest.approx(f["height"]) and f["source"] == "reference"
         # The DEM's height at the point (metres; to the geometry's rounding).
-        assert f["h"] == pytest.approx(float(dem.sample(np.array([p.x()]), np.array([p.y()]))[0]),
+        assert f["height"] == pytest.approx(float(dem.sample(np.array([p.x()]), np.array([p.y()]))[0]),
                                        abs=1e-3)
         assert f["sigma_plane"] == pytest.approx(5.0, rel=1e-6) and f["sigma_height"] == 5.0
     rows = [(f["point_id"], f["score"]) for f in QgsVectorLayer(r["OUTPUT_MEASUREMENTS"]).getFeatures()]
@@ -110,3 +110,130 @@ def test_a_reference_without_crs_is_a_clear_error(provider, ref_block, tmp_path)
             "IMAGES": sorted(ref_block["paths"]["images"].values()), "REFERENCE": path,
             "DEM": ref_block["dem_path"], "OUTPUT_GCPS": str(tmp_path / "g.gpkg"),
             "OUTPUT_MEASUREMENTS": str(tmp_path / "m.csv")})
+
+
+def _ventoux_rasters(folder):
+    """RPC VRTs over the Ventoux crops' pixels (the crops' .geom RPCs of the
+    full scenes shifted to their first pixel): left, right with the
+    artificially biased RPC, and right with the unbiased one (in a
+    subfolder: the same image id)."""
+    import os
+
+    from osgeo import gdal
+    from rpcblock.core.geometry.rpcformats import (crop_offset, read_rpc_file,
+                                                   shift_image_origin, write_rpc_vrt)
+    from helpers import shared
+
+    def vrt(path, geom, pixels):
+        md = read_rpc_file(shared("shareloc", "phr_ventoux_2013", geom)).metadata
+        tif = shared("shareloc", "phr_ventoux_2013", pixels)
+        md = shift_image_origin(md, *crop_offset(gdal.Open(tif)))
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        return write_rpc_vrt(path, md, None, None, pixels=tif)
+    return (vrt(os.path.join(folder, "left.vrt"), "left_image.geom", "left_image.tif"),
+            vrt(os.path.join(folder, "right.vrt"), "right_image_bias.geom", "right_image.tif"),
+            vrt(os.path.join(folder, "unbiased", "right.vrt"), "right_image.geom",
+                "right_image.tif"))
+
+
+def _physical_bias():
+    """The artificial bias of right_image_bias.geom against the physical
+    model: its projection of the right scene's direct-location grid nodes
+    (lon, lat at 485 m) minus their pixels (GDAL's corner convention, -0.5
+    px to the RPC's); (sample, line) pixels, mean over the nodes."""
+    from osgeo import gdal
+    from rpcblock.core.geometry.rpcformats import read_rpc
+    from helpers import shared
+    ds = gdal.Open(shared("shareloc", "phr_ventoux_2013",
+                          "GRID_PHR1B_P_201308051042523_SEN_690908101-002.tif"))
+    a, gt = ds.ReadAsArray(), ds.GetGeoTransform()
+    rows, cols = np.mgrid[0:a.shape[1], 0:a.shape[2]]
+    col, row = gt[0] + gt[1] * cols.ravel(), gt[3] + gt[5] * rows.ravel()
+    m = read_rpc(shared("shareloc", "phr_ventoux_2013", "right_image_bias.geom"))
+    s, l = m.project(a[2].ravel(), a[3].ravel(), np.full(col.size, 485.0))
+    return np.array([np.mean(s - (col - 0.5)), np.mean(l - (row - 0.5))])
+
+
+@pytest.mark.slow
+def test_ventoux_artificial_bias_is_recovered_from_a_reference_made_of_the_left_image(
+        provider, tmp_path):
+    """A reference orthoimage (1 m, UTM 31N) of the left Pléiades crop made
+    with its own RPC and the SRTM tile; reference GCPs in the right crop
+    whose RPC carries the artificial bias. Their offset from the biased
+    RPC's prediction is the artificial bias plus the pair's own relative
+    error (the left RPC made the reference): that error, measured
+    independently by the tie points of the unbiased pair (right pixel minus
+    the prediction from the left ray on the DEM, the reference's geometry),
+    is taken off. What remains must equal the bias against the physical
+    model's grid within 0.3 px."""
+    import processing
+    from qgis.core import QgsVectorLayer
+    from rpcblock.core.geometry.dem import Dem, VerticalReference
+    from rpcblock.core.geometry.raytrace import trace
+    from rpcblock.core.geometry.rpcformats import read_rpc
+    from rpcblock.core.products.ortho import orthorectify
+    from helpers import shared
+    left, right, unbiased = _ventoux_rasters(str(tmp_path))
+    dem_path = shared("shareloc", "dem_srtm_N44E005", "N44E005.hgt")
+    ref = orthorectify(left, dem_path, str(tmp_path / "reference.tif"), 1.0, 32631,
+                       VerticalReference.AUTO)
+    r = processing.run("rpcblock:referencegcps", {
+        "IMAGES": [right], "REFERENCE": ref, "DEM": dem_path, "DEM_VERTICAL": 3,
+        "POINTS_PER_IMAGE": 400, "OUTPUT_GCPS": str(tmp_path / "gcps.gpkg"),
+        "OUTPUT_MEASUREMENTS": str(tmp_path / "meas.csv")})
+    assert r["N_GCPS"] >= 30
+    gcp = {f["point_id"]: (f["lon"], f["lat"], f["height"])
+           for f in QgsVectorLayer(r["OUTPUT_GCPS"]).getFeatures()}
+    rows = [(f["point_id"], float(f["sample"]), float(f["line"]))
+            for f in QgsVectorLayer(r["OUTPUT_MEASUREMENTS"]).getFeatures()]
+    biased = read_rpc(right)
+    xyz = np.array([gcp[p] for p, _, _ in rows])
+    ps, pl = biased.project(xyz[:, 0], xyz[:, 1], xyz[:, 2])
+    found = np.array([(s, l) for _, s, l in rows])
+    offset = np.mean(found - np.stack([ps, pl], axis=1), axis=0)
+    t = processing.run("rpcblock:matchtiepoints", {
+        "IMAGES": [left, unbiased], "DEM": dem_path, "POINTS_PER_PAIR": 300,
+        "OUTPUT_MEASUREMENTS": str(tmp_path / "tie.csv")})
+    tie = {}
+    for f in QgsVectorLayer(t["OUTPUT_MEASUREMENTS"]).getFeatures():
+        tie.setdefault(f["point_id"], {})[f["image_id"]] = (float(f["sample"]), float(f["line"]))
+    pairs = np.array([(v["left"] + v["right"]) for v in tie.values() if len(v) == 2])
+    dem = Dem.open(dem_path, VerticalReference.AUTO)
+    g = trace(read_rpc(left), pairs[:, 0], pairs[:, 1], dem)
+    qs, ql = read_rpc(unbiased).project(g.lon, g.lat, g.h)
+    relative = np.mean(pairs[:, 2:] - np.stack([qs, ql], axis=1), axis=0)
+    known = -_physical_bias()
+    recovered = offset - relative
+    print(f"Ventoux: {len(rows)} reference GCPs, offset from the biased RPC {offset.round(2)} px, "
+          f"the pair's relative error from {len(pairs)} tie points {relative.round(2)} px, "
+          f"recovered {recovered.round(2)} px, known (physical model) {known.round(3)} px")
+    assert np.all(np.abs(recovered - known) <= 0.3), (recovered, known)
+
+
+@pytest.mark.slow
+def test_the_reference_model_runs_end_to_end(provider, ref_block, tmp_path):
+    """models/rpcblock_reference_workflow.model3 on the small rendered
+    block: tie points, reference GCPs, geoposition, refined RPCs and one
+    orthoimage per image; its adjusted points list the reference GCPs."""
+    import os
+
+    import processing
+    from qgis.core import QgsVectorLayer
+    b = ref_block
+    r = processing.run("rpcblock:rpcblock_reference_workflow", {
+        "IMAGES": sorted(b["paths"]["images"].values()), "REFERENCE": b["references"][1.0],
+        "MAX_SHIFT_M": 50.0, "POINTS_PER_IMAGE": 64, "POINTS_PER_PAIR": 100,
+        "DEM": b["dem_path"], "DEM_VERTICAL": 0, "DEM_SIGMA": 5.0, "METHOD": 3,
+        "RESOLUTION": 10.0,
+        "referencegcps:REFERENCE_GCPS": str(tmp_path / "ref_gcps.gpkg"),
+        "matchtiepoints:MATCHED_TIE_POINTS": str(tmp_path / "tie.gpkg"),
+        "geoposition:ADJUSTED_POINTS": str(tmp_path / "points.gpkg"),
+        "geoposition:IMAGE_PARAMETERS": str(tmp_path / "images.csv"),
+        "geoposition:RESIDUALS": str(tmp_path / "res.csv"),
+        "geoposition:REPORT": str(tmp_path / "report.html"),
+        "exportrpc:REFINED_RPC_FOLDER": str(tmp_path / "rpc"),
+        "orthorectify:ORTHOIMAGE_FOLDER": str(tmp_path / "ortho")})
+    roles = [f["role"] for f in QgsVectorLayer(r["geoposition:ADJUSTED_POINTS"]).getFeatures()]
+    assert roles.count("reference") >= 40 and "tie" in roles
+    assert len([n for n in os.listdir(tmp_path / "ortho") if n.endswith(".tif")]) == \
+        len(b["paths"]["images"])
