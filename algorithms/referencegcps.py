@@ -4,7 +4,7 @@ orthoimage, heights from the DEM."""
 from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
                        QgsProcessingException, QgsProcessingOutputNumber,
                        QgsProcessingParameterFeatureSink, QgsProcessingParameterFeatureSource,
-                       QgsProcessingParameterNumber, QgsProcessingParameterRasterLayer)
+                       QgsProcessingParameterNumber)
 
 from ..core.matching.reference import ReferenceSettings, match_reference
 from . import inputs
@@ -14,7 +14,7 @@ from .corecall import progress_callback, run_core
 from .layers import make_fields, point_feature, read_measurements, wgs84
 from .matchtiepoints import MEASUREMENT_FIELDS
 from .outputs import output_sink
-from .params import advanced, dem_parameters, image_parameters
+from .params import RasterFile, advanced, dem_parameters, image_parameters
 
 #: The GCP layer's fields; geoposition reads sigma_plane, sigma_height and
 #: source (``reference``) when a GCP layer has them.
@@ -72,7 +72,7 @@ class ReferenceGcpsAlgorithm(RpcBlockAlgorithm):
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
         self.add_parameters(image_parameters())
-        ref = QgsProcessingParameterRasterLayer(self.REFERENCE, self.tr("Reference orthoimage"))
+        ref = RasterFile(self.REFERENCE, self.tr("Reference orthoimage"))
         ref.setHelp(self.tr("A georeferenced raster of the images' ground in any CRS and at "
                             "any resolution (orthophoto, Sentinel-2, an orthorectified "
                             "scene). Its positions are taken as true: its GSD and stated "
@@ -118,8 +118,8 @@ class ReferenceGcpsAlgorithm(RpcBlockAlgorithm):
     def process(self, parameters, context, feedback):
         models = inputs.images(self, parameters, context, feedback)
         dem = inputs.dem(self, parameters, context)
-        layer = self.parameterAsRasterLayer(parameters, self.REFERENCE, context)
-        if layer is None:
+        reference = inputs.raster_source(self, parameters, self.REFERENCE, context)
+        if not reference:
             raise QgsProcessingException(self.tr("No reference orthoimage given (REFERENCE)."))
         tie = None
         if parameters.get(self.TIE_MEASUREMENTS) not in (None, ""):
@@ -135,7 +135,7 @@ class ReferenceGcpsAlgorithm(RpcBlockAlgorithm):
                                                         context),
             dem_sigma_m=self.parameterAsDouble(parameters, self.DEM_SIGMA, context))
         sources = {i: m.source for i, m in models.items()}
-        gcps = run_core(match_reference, models, sources, layer.source(), dem, settings,
+        gcps = run_core(match_reference, models, sources, reference, dem, settings,
                         band=self.parameterAsInt(parameters, self.REFERENCE_BAND, context),
                         progress=progress_callback(feedback, 0, 90))
         feedback.pushInfo(self.tr("Reference GSD {:.2f} m").format(gcps.reference_gsd))
