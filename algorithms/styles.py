@@ -7,6 +7,7 @@ from qgis.core import (QgsArrowSymbolLayer, QgsCategorizedSymbolRenderer,
                        QgsProcessingLayerPostProcessorInterface, QgsRendererCategory)
 
 ROLE_STYLE = (("control", "triangle", "200,40,40", "3.2", "GCP"),
+              ("reference", "triangle", "230,120,30", "2.6", "reference GCP"),
               ("check", "circle", "40,100,200", "2.4", "check point"),
               ("tie", "circle", "130,130,130", "1.4", "tie point"))
 

@@ -64,6 +64,27 @@ def test_reference_gcps_are_within_a_third_of_the_reference_gsd(small, factor):
           f"error RMS {rms:.2f} m = {rms / gsd:.3f} x GSD (vendor {rms0:.2f} m)")
 
 
+def test_a_reference_in_geographic_coordinates_matches_as_well(small, tmp_path):
+    """The 4 x reference warped to EPSG:4326 (degrees; cubic resampling,
+    GDAL's choice of pixel size): its GSD is read in metres (the geometric
+    mean of its pixel's sides at its centre, within 0.1 %), and the matches
+    stay within 0.3 x of it (RMS)."""
+    from osgeo import gdal
+    from rpcblock.core.geometry.geodesy import metres_per_degree
+    gdal.UseExceptions()
+    ref = str(tmp_path / "geographic.tif")
+    ds = gdal.Warp(ref, small["references"][4.0], dstSRS="EPSG:4326", resampleAlg="cubic")
+    gt = ds.GetGeoTransform()
+    mx, my = metres_per_degree(gt[3] + 0.5 * ds.RasterYSize * gt[5])
+    ds = None
+    gcps = _run(small, ref)
+    assert gcps.reference_gsd == pytest.approx(float(np.sqrt(gt[1] * mx * -gt[5] * my)),
+                                               rel=1e-3)
+    err = np.hypot(*reference_errors(gcps, small["paths"]["pixel_truth"]).T)
+    assert float(np.sqrt(np.mean(err ** 2))) <= 0.3 * gcps.reference_gsd
+    assert gcps.sample.size >= 40
+
+
 def test_reference_gcps_take_their_height_from_the_dem_and_their_sigmas(small):
     """h is the DEM's at the reference's lon, lat; the plane sigma combines
     the reference's GSD with its stated accuracy, the height sigma is the
@@ -166,6 +187,21 @@ def test_a_reference_without_texture_is_warned_about_with_counts(small, tmp_path
     ref = _copy_reference(small["references"][1.0], str(tmp_path / "uniform.tif"), uniform)
     with pytest.raises(MeasurementError, match=r"cells without a match"):
         _run(small, ref)
+
+
+def test_matching_stops_at_the_first_poll_after_a_cancel_request(small):
+    """The progress callback is polled once per grid node; a request stops
+    the matching there, with no later poll."""
+    from rpcblock.core.errors import CancelledError
+    calls = []
+
+    def progress(fraction):
+        calls.append(fraction)
+        return len(calls) >= 5
+    with pytest.raises(CancelledError, match="cancelled"):
+        match_reference(small["models"], small["paths"]["images"], small["references"][4.0],
+                        small["dem"], progress=progress)
+    assert len(calls) == 5 and calls[-1] < 0.9
 
 
 def test_settings_are_checked_where_they_are_made():

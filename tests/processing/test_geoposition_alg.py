@@ -225,8 +225,8 @@ def test_points_style_colours_roles_and_draws_error_arrows(provider, nadir_block
     r = layer.renderer()
     assert r.classAttribute() == "role"
     cats = r.categories()      # keep the copies alive: symbol() points into them
-    assert [c.value() for c in cats] == ["control", "check", "tie"]
-    check = cats[1].symbol()
+    assert [c.value() for c in cats] == ["control", "reference", "check", "tie"]
+    check = cats[2].symbol()
     assert check.symbolLayerCount() == 2
     assert "dx_m" in check.symbolLayer(1).geometryExpression()
     assert not QgsExpression(error_arrow_expression(200.0)).hasParserError()

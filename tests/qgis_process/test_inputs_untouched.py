@@ -136,3 +136,41 @@ def test_exportrpc_orthorectify_matchtiepoints_leave_their_inputs_as_they_were(i
     _check_untouched(runs, before, data)
     assert runs["exportrpc"][2]["N_IMAGES"] == 4 and runs["orthorectify"][2]["N_IMAGES"] == 4
     assert runs["matchtiepoints"][2]["N_POINTS"] >= 10
+
+
+@pytest.mark.slow
+def test_referencegcps_leaves_its_inputs_as_they_were(inputs, tmp_path):
+    """Ground control from a reference orthoimage (made here from the left
+    Ventoux crop) for the right crop: the reference, the image and the SRTM
+    tile given by path stay as they were."""
+    from osgeo import gdal
+    from rpcblock.core.geometry.dem import VerticalReference
+    from rpcblock.core.geometry.rpcformats import (crop_offset, read_rpc_file,
+                                                   shift_image_origin, write_rpc_vrt)
+    from rpcblock.core.products.ortho import orthorectify
+    data = tmp_path / "inputs"
+    data.mkdir()
+    for name in ("right_image.tif", "right_image.geom"):
+        shutil.copy(shared("shareloc", "phr_ventoux_2013", name), data / name)
+    shutil.copy(shared("shareloc", "dem_srtm_N44E005", "N44E005.hgt"), data / "N44E005.hgt")
+    left = shared("shareloc", "phr_ventoux_2013", "left_image.tif")
+    md = shift_image_origin(read_rpc_file(shared("shareloc", "phr_ventoux_2013",
+                                                 "left_image.geom")).metadata,
+                            *crop_offset(gdal.Open(left)))
+    vrt = write_rpc_vrt(str(tmp_path / "left.vrt"), md, None, None, pixels=left)
+    orthorectify(vrt, str(data / "N44E005.hgt"), str(data / "reference.tif"), 1.0, 32631,
+                 VerticalReference.AUTO)
+    for aux in data.glob("*.aux.xml"):
+        aux.unlink()       # the reference's making is not what is tested
+    _set_read_only(data, True)
+    try:
+        before = _snapshot(data)
+        runs = {"referencegcps": _run(
+            inputs, "rpcblock:referencegcps", f"IMAGES={data / 'right_image.tif'}",
+            f"REFERENCE={data / 'reference.tif'}", f"DEM={data / 'N44E005.hgt'}",
+            "POINTS_PER_IMAGE=100", f"OUTPUT_GCPS={tmp_path / 'g.gpkg'}",
+            f"OUTPUT_MEASUREMENTS={tmp_path / 'm.csv'}")}
+        _check_untouched(runs, before, data)
+        assert runs["referencegcps"][2]["N_GCPS"] >= 5
+    finally:
+        _set_read_only(data, False)
