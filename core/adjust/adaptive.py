@@ -21,7 +21,11 @@ Steps:
    DemCorrectionMode.JOINT``) estimated with the adjustment, from the GCP
    heights and the points whose rays see their heights, under a weak
    zero-mean prior. With fewer than three GCPs the DEM is the height datum
-   and is not corrected.
+   and is not corrected. Where the rays intersect the points (a bundle
+   adjustment accepts the block), sigma_DEM starts from the DEM's scatter
+   about the intersected heights when that is larger than the one given
+   (:mod:`dem_scatter`), and a free network's datum is the vendor's
+   intersection as the bundle adjustment holds it.
 2. A robust stage that finds blunders: Huber iterations (and, with
    ``robust=Robust.L1``, L1 programs from their result); measurements with
    standardised residuals above the flag threshold are left out.
@@ -54,6 +58,9 @@ from ..data.block import Problem, Role, State
 from ..errors import SettingsError
 from ..geometry.dem import CorrectedDem, Dem
 from .bias_choice import choose_bias_model, quick_fit
+from .bundle import intersection_models, weak_points
+from .convergence import point_geometry
+from .dem_scatter import dem_scatter
 from .dem_correction import (DemCorrectionMode, correction_model, dem_declustering,
                              dem_error_correlation_length, gcp_dem_heights)
 from .kernel import (FLAG_K, L1_FLAG_K, Hooks, IterationSettings, PointModel, iterate,
@@ -130,6 +137,11 @@ class AdaptiveSettings:
         Take ``problem.bias_model`` as the richest candidate and choose the
         block's model by the GCPs' leave-one-out error
         (:func:`bias_choice.choose_bias_model`); False keeps it as given.
+    sigma_dem_from_rays : bool
+        With ``estimate_sigmas``: where the block's rays intersect its
+        points, start sigma_DEM from the DEM's scatter about the intersected
+        heights when that is larger than the sigma given
+        (:func:`dem_scatter.dem_scatter`).
     """
 
     iteration: IterationSettings = IterationSettings()
@@ -140,6 +152,7 @@ class AdaptiveSettings:
     dem_correction: DemCorrectionMode = DemCorrectionMode.GCPS
     dem_cluster: float = 2000.0
     choose_bias_model: bool = True
+    sigma_dem_from_rays: bool = True
 
     def __post_init__(self):
         checks.instance(self, "iteration", IterationSettings)
@@ -150,6 +163,7 @@ class AdaptiveSettings:
         checks.member(self, "dem_correction", DemCorrectionMode)
         checks.non_negative_number(self, "dem_cluster")
         checks.boolean(self, "choose_bias_model")
+        checks.boolean(self, "sigma_dem_from_rays")
         if self.robust is not Robust.NONE and self.iteration.huber_k is None:
             raise SettingsError(
                 f"AdaptiveSettings.robust is {self.robust} but iteration.huber_k is None: the "
@@ -371,6 +385,13 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
             work_dem = CorrectedDem(dem, fit.lon0, fit.lat0, fit.applied)
     models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
+    scatter = dem_scatter(problem, work_dem, state, excl) \
+        if settings.sigma_dem_from_rays and settings.estimate_sigmas else None
+    given_dem = problem.sigmas.dem
+    if scatter is not None and scatter.sigma > given_dem:
+        problem = replace(problem, sigmas=replace(problem.sigmas, dem=scatter.sigma))
+    else:
+        scatter = None
     choice = None
     if settings.choose_bias_model:
         light_fit = quick_fit(work_dem, state, excl, iteration.max_iterations)
@@ -423,20 +444,24 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         timings["robust_s"] = time.perf_counter() - t0
         return st, flags & ~excl0
 
-    # Steps 2 and 3. The robust stage and a free network's datum (the vendor
-    # solution) weigh the DEM heights with the start sigma_DEM. Where the
-    # data show the DEM to be much worse than that (a poor or absent DEM
-    # under rays that see heights), both held the points to it: the robust
-    # stage flagged the measurements that disagreed with it, and the datum
-    # held the block's heights to it. They are then made again with the
-    # estimated sigmas and the least squares repeated.
+    # A free network's datum: the vendor's intersection, as the bundle
+    # adjustment holds it (the points the rays intersect where they
+    # intersect, the others on the DEM), whatever the DEM's weight.
     gcp_group = fit if settings.dem_correction is DemCorrectionMode.GCPS else None
+    datum = None
     if iteration.datum and free_network(problem):
         warnings.append(FREE_NETWORK_NOTE)
+        ray_models = intersection_models(weak_points(problem, point_geometry(problem, state)))
+        datum = vendor_reference(problem, work_dem, ray_models, state, iteration)
+    # Steps 2 and 3. The robust stage weighs the DEM heights with the start
+    # sigma_DEM. Where the data show the DEM to be much worse than that (a
+    # poor or absent DEM under rays that see heights, not found by the
+    # scatter above), it held the points to it and flagged the measurements
+    # that disagreed with it: it is then made again with the estimated
+    # sigmas and the least squares repeated.
     held = problem
     sigma_rounds = 0
     while True:
-        datum = vendor_reference(held, work_dem, models, start_state, iteration)
         state, robust_flags = robust(held, start_state)
         excl = excl0 | robust_flags
         # Least squares on the accepted measurements; with the variance
@@ -459,9 +484,8 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     if sigma_rounds:
         warnings.append(
             f"sigma_DEM estimated at {final.sigmas.dem:.2f} m, more than {DEM_SIGMA_GROWTH:g} "
-            f"times the {problem.sigmas.dem:g} m given: the robust stage"
-            + (" and the free network's datum were" if datum is not None else " was")
-            + f" made again with the estimate ({sigma_rounds} time(s)).")
+            f"times the {problem.sigmas.dem:g} m started from: the robust stage was made "
+            f"again with the estimate ({sigma_rounds} time(s)).")
     timings.update(final.timings)
     timings["least_squares_s"] = time.perf_counter() - t_ls
     factor, cluster, radius = _step4_weights(problem, final, work_dem, factor,
@@ -502,6 +526,10 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         final = replace(final, dem_correction=fit)
     if choice is not None:
         reason += f"; bias model {choice.reason}"
+    if scatter is not None:
+        reason += (f"; sigma_DEM started at {scatter.sigma:.2f} m, the DEM's scatter about the "
+                   f"heights the rays intersect at {scatter.n_points} points ({given_dem:g} m "
+                   "given)")
     return replace(final, reason=reason, warnings=tuple(warnings) + final.warnings,
                    timings=timings, history=tuple(history), iterations=len(history),
                    bias_choice=choice)

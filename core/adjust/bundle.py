@@ -26,7 +26,7 @@ from .. import checks
 from ..data.block import Problem, Role, State
 from ..errors import RpcBlockError
 from ..geometry.dem import Dem
-from .convergence import point_geometry
+from .convergence import Geometry, point_geometry
 from .kernel import IterationSettings, PointModel, iterate
 from .result import AdjustmentResult
 from .start import FREE_NETWORK_NOTE, initial_state, vendor_reference
@@ -70,6 +70,22 @@ class BundleSettings:
         checks.positive_number(self, "max_condition", finite=False)
 
 
+def weak_points(problem: Problem, geo: Geometry,
+                settings: BundleSettings = BundleSettings()) -> np.ndarray:
+    """(P,) True for the tie and check points whose rays do not intersect
+    them: largest intersection angle below ``settings.min_angle`` or a normal
+    block worse conditioned than ``settings.max_condition``
+    (:func:`convergence.point_geometry`)."""
+    free = problem.role != Role.CONTROL
+    return free & ((geo.max_angle < settings.min_angle) | (geo.condition > settings.max_condition))
+
+
+def intersection_models(weak: np.ndarray) -> np.ndarray:
+    """The bundle's point models: intersected by their rays, or on the DEM
+    where ``weak`` (:func:`weak_points`)."""
+    return np.where(weak, PointModel.ON_DEM, PointModel.FREE)
+
+
 def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = BundleSettings(),
                       state: Optional[State] = None,
                       progress: Optional[Callable[[float], bool]] = None,
@@ -90,7 +106,7 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
         state, _ = initial_state(problem, dem)
     geo = point_geometry(problem, state)
     free = problem.role != Role.CONTROL
-    weak = free & ((geo.max_angle < settings.min_angle) | (geo.condition > settings.max_condition))
+    weak = weak_points(problem, geo, settings)
     n_free, n_weak = int(free.sum()), int(weak.sum())
     warnings = []
     if n_weak:
@@ -111,7 +127,7 @@ def bundle_adjustment(problem: Problem, dem: Dem, settings: BundleSettings = Bun
             f"{settings.min_angle:g} degrees or by one image (e.g. {', '.join(ids[:5].tolist())}"
             f"{' ...' if ids.size > 5 else ''}); they are placed on the DEM, the other "
             f"{n_free - n_weak} are intersected.")
-    models = np.where(weak, PointModel.ON_DEM, PointModel.FREE)
+    models = intersection_models(weak)
     datum = vendor_reference(problem, dem, models, state, settings.iteration)
     if datum is not None:
         warnings.append(FREE_NETWORK_NOTE)

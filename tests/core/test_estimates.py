@@ -274,7 +274,43 @@ def test_a_flat_dem_under_a_strong_block_gives_the_bundle(zy3):
     got = _rms(sc, r.state)
     assert np.all(got <= 1.02 * bundle), (got, bundle)
     assert r.sigma_dem > 100.0
-    assert any("sigma_DEM estimated at" in w for w in r.warnings)
+    assert "sigma_DEM started at" in r.reason or \
+        any("sigma_DEM estimated at" in w for w in r.warnings)
+
+
+def test_the_dem_scatter_about_the_rays_is_the_dems_error(zy3):
+    """The flat DEM under the three views: its scatter about the heights the
+    rays intersect is the spread of the true heights about their median (the
+    flat DEM's error), within 10 %; under the nadir scenes, whose rays see no
+    height, there is none."""
+    from rpcblock.core.adjust.dem_scatter import MAD_TO_SIGMA, dem_scatter
+    sc, flat = zy3[("NAD", "FWD", "BWD")]
+    state, _ = initial_state(sc.problem, flat)
+    got = dem_scatter(sc.problem, flat, state)
+    free = sc.problem.role != Role.CONTROL
+    err = flat.sample(sc.truth[free, 0], sc.truth[free, 1]) - sc.truth[free, 2]
+    want = MAD_TO_SIGMA * np.median(np.abs(err - np.median(err)))
+    assert got is not None and got.sigma == pytest.approx(want, rel=0.10), (got, want)
+    assert got.offset == pytest.approx(np.median(err), abs=0.1 * want)
+    sc, _ = zy3[("NAD",)]
+    state, _ = initial_state(sc.problem, sc.dem)
+    assert dem_scatter(sc.problem, sc.dem, state) is None
+
+
+def test_a_flat_dem_under_clustered_gcps_does_not_bend_a_stereo_block():
+    """Training draw 59: nadir and forward views over 400 m of relief, a
+    flat DEM, six GCPs in a cluster. Started from the 5 m given, sigma_DEM
+    settled at a tenth of the flat DEM's error (the linear bias terms bent
+    the images onto it) and the check points were 2 to 3 times the bundle's;
+    started from the DEM's scatter about the rays' intersections, the
+    default is no worse than the bundle."""
+    sc, state = _family_case("train-059")
+    bundle = _rms(sc, bundle_adjustment(sc.problem, sc.dem, state=state).state)
+    got = _rms(sc, adaptive_adjustment(sc.problem, sc.dem, state=state).state)
+    assert np.all(got <= 1.02 * bundle), (got, bundle)
+    off = _rms(sc, adaptive_adjustment(sc.problem, sc.dem, AdaptiveSettings(
+        sigma_dem_from_rays=False), state=state).state)
+    assert np.all(off > 1.5 * bundle), (off, bundle)
 
 
 def test_a_good_dem_under_a_weak_block_gives_at_least_the_planar_result(zy3):

@@ -1,0 +1,93 @@
+"""The DEM's error seen by the rays: where a block's rays intersect its tie
+points, the scatter of the DEM about the intersected heights is a measure of
+the DEM's error that does not depend on the weight the DEM is given.
+
+The adaptive method starts its DEM sigma from it (when it is larger than the
+sigma given): started from too small a sigma, the DEM heights hold the
+points, the robust stage flags the measurements that disagree with them, and
+the variance components settle on the part of the DEM's error that the
+linear bias terms cannot absorb, far below the error itself (a flat DEM
+under a stereo block: 28 m estimated for 196 m).
+
+Heights in metres above the WGS84 ellipsoid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Optional
+
+import numpy as np
+
+from ..data.block import Problem, Role, State
+from ..geometry.dem import Dem
+from .bundle import BundleSettings, IllConditionedError, bundle_adjustment, weak_points
+from .convergence import point_geometry
+from .kernel import HUBER_K, IterationSettings
+
+#: Fewest intersected points for a scatter.
+MIN_POINTS = 10
+#: The bundle fit converges to this multiple of the default thresholds, in
+#: at most MAX_ITERATIONS: the scatter is a start value, refined by the
+#: variance components.
+TOLERANCE = 10.0
+MAX_ITERATIONS = 10
+#: MAD to standard deviation of a normal distribution.
+MAD_TO_SIGMA = 1.4826
+
+
+@dataclass(frozen=True)
+class DemScatter:
+    """The DEM about the rays' intersections.
+
+    Attributes
+    ----------
+    sigma : float
+        Metres: robust standard deviation (1.4826 x the median absolute
+        deviation about the median) of DEM height minus intersected height,
+        which includes the intersections' own error.
+    offset : float
+        Metres: the median of those differences (the DEM's offset against the
+        block's vertical datum).
+    n_points : int
+        Intersected tie and check points it was taken over.
+    """
+
+    sigma: float
+    offset: float
+    n_points: int
+
+
+def dem_scatter(problem: Problem, dem: Dem, state: State,
+                exclude: Optional[np.ndarray] = None,
+                settings: BundleSettings = BundleSettings()) -> Optional[DemScatter]:
+    """The DEM's scatter about the heights a bundle adjustment intersects,
+    over the tie and check points whose rays intersect them (largest
+    intersection angle at least ``settings.min_angle``, a well-conditioned
+    normal block: :func:`bundle.weak_points`); None when the bundle refuses the block or fewer than
+    MIN_POINTS are intersected. ``state`` is the start (lon, lat in degrees,
+    h in metres above the ellipsoid); ``exclude`` (M,) measurements left out.
+    The fit is robust (Huber) and loosely converged."""
+    free = problem.role != Role.CONTROL
+    seen = free & ~weak_points(problem, point_geometry(problem, state), settings)
+    if int(seen.sum()) < MIN_POINTS:
+        return None
+    base = IterationSettings()
+    loose = replace(settings.iteration, max_iterations=min(settings.iteration.max_iterations,
+                                                           MAX_ITERATIONS),
+                    tol_plane=base.tol_plane * TOLERANCE, tol_height=base.tol_height * TOLERANCE,
+                    tol_bias=base.tol_bias * TOLERANCE, huber_k=HUBER_K, precision=False)
+    try:
+        fit = bundle_adjustment(problem, dem, replace(settings, iteration=loose), state,
+                                exclude=exclude)
+    except IllConditionedError:
+        return None
+    s = fit.state
+    d = dem.sample(s.lon[seen], s.lat[seen]) - s.h[seen]
+    ok = np.isfinite(d)
+    if int(ok.sum()) < MIN_POINTS:
+        return None
+    d = d[ok]
+    offset = float(np.median(d))
+    return DemScatter(sigma=MAD_TO_SIGMA * float(np.median(np.abs(d - offset))),
+                      offset=offset, n_points=int(d.size))
