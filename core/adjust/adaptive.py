@@ -60,7 +60,7 @@ from ..geometry.dem import CorrectedDem, Dem
 from .bias_choice import choose_bias_model, quick_fit
 from .bundle import intersection_models, weak_points
 from .convergence import point_geometry
-from .dem_scatter import dem_scatter
+from .dem_scatter import dem_scatter, vertical_datum_shift
 from .dem_correction import (DemCorrectionMode, correction_model, dem_declustering,
                              dem_error_correlation_length, gcp_dem_heights)
 from .kernel import (FLAG_K, L1_FLAG_K, Hooks, IterationSettings, PointModel, iterate,
@@ -385,13 +385,12 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
             work_dem = CorrectedDem(dem, fit.lon0, fit.lat0, fit.applied)
     models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
-    scatter = dem_scatter(problem, work_dem, state, excl) \
+    rays = dem_scatter(problem, work_dem, state, excl) \
         if settings.sigma_dem_from_rays and settings.estimate_sigmas else None
     given_dem = problem.sigmas.dem
-    if scatter is not None and scatter.sigma > given_dem:
+    scatter = rays if rays is not None and rays.sigma > given_dem else None
+    if scatter is not None:
         problem = replace(problem, sigmas=replace(problem.sigmas, dem=scatter.sigma))
-    else:
-        scatter = None
     choice = None
     if settings.choose_bias_model:
         light_fit = quick_fit(work_dem, state, excl, iteration.max_iterations)
@@ -446,13 +445,19 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
 
     # A free network's datum: the vendor's intersection, as the bundle
     # adjustment holds it (the points the rays intersect where they
-    # intersect, the others on the DEM), whatever the DEM's weight.
+    # intersect, the others on the DEM), whatever the DEM's weight; its
+    # heights moved towards the DEM by their relative precision, where the
+    # rays intersect.
     gcp_group = fit if settings.dem_correction is DemCorrectionMode.GCPS else None
     datum = None
+    datum_shift = 0.0
     if iteration.datum and free_network(problem):
         warnings.append(FREE_NETWORK_NOTE)
         ray_models = intersection_models(weak_points(problem, point_geometry(problem, state)))
         datum = vendor_reference(problem, work_dem, ray_models, state, iteration)
+        if datum is not None and rays is not None:
+            datum_shift = vertical_datum_shift(datum, work_dem, rays)
+            datum[:, 2] += datum_shift
     # Steps 2 and 3. The robust stage weighs the DEM heights with the start
     # sigma_DEM. Where the data show the DEM to be much worse than that (a
     # poor or absent DEM under rays that see heights, not found by the
@@ -526,6 +531,10 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         final = replace(final, dem_correction=fit)
     if choice is not None:
         reason += f"; bias model {choice.reason}"
+    if datum_shift:
+        reason += (f"; the free network's vertical datum moved by {datum_shift:+.2f} m from the "
+                   f"vendor's towards the DEM (their sigmas {rays.vendor_sigma:.2f} m and "
+                   f"{rays.sigma:.2f} m)")
     if scatter is not None:
         reason += (f"; sigma_DEM started at {scatter.sigma:.2f} m, the DEM's scatter about the "
                    f"heights the rays intersect at {scatter.n_points} points ({given_dem:g} m "

@@ -34,6 +34,9 @@ TOLERANCE = 10.0
 MAX_ITERATIONS = 10
 #: MAD to standard deviation of a normal distribution.
 MAD_TO_SIGMA = 1.4826
+#: The DEM's offset from a free network's datum is the mean of the
+#: differences within this many robust sigmas of their median.
+CLIP = 3.0
 
 
 @dataclass(frozen=True)
@@ -51,11 +54,19 @@ class DemScatter:
         block's vertical datum).
     n_points : int
         Intersected tie and check points it was taken over.
+    points : ndarray of int
+        Their indices.
+    vendor_sigma : float or None
+        Metres, for a free network: the median predicted height sigma of
+        those points under the bias priors alone (no datum conditions), the
+        precision of the vertical datum the vendor's RPCs give the block.
     """
 
     sigma: float
     offset: float
     n_points: int
+    points: np.ndarray
+    vendor_sigma: Optional[float] = None
 
 
 def dem_scatter(problem: Problem, dem: Dem, state: State,
@@ -64,30 +75,64 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
     """The DEM's scatter about the heights a bundle adjustment intersects,
     over the tie and check points whose rays intersect them (largest
     intersection angle at least ``settings.min_angle``, a well-conditioned
-    normal block: :func:`bundle.weak_points`); None when the bundle refuses the block or fewer than
-    MIN_POINTS are intersected. ``state`` is the start (lon, lat in degrees,
-    h in metres above the ellipsoid); ``exclude`` (M,) measurements left out.
+    normal block: :func:`bundle.weak_points`); None when the bundle refuses
+    the block or fewer than MIN_POINTS are intersected. In a free network
+    the fit has no datum conditions (the bias priors hold the block) and
+    gives the predicted height sigmas (``vendor_sigma``). ``state`` is the
+    start (lon, lat in degrees, h in metres above the ellipsoid); ``exclude``
+    (M,) measurements left out.
     The fit is robust (Huber) and loosely converged."""
     free = problem.role != Role.CONTROL
     seen = free & ~weak_points(problem, point_geometry(problem, state), settings)
     if int(seen.sum()) < MIN_POINTS:
         return None
     base = IterationSettings()
-    loose = replace(settings.iteration, max_iterations=min(settings.iteration.max_iterations,
-                                                           MAX_ITERATIONS),
+    free_net = not np.any(problem.role == Role.CONTROL)
+    it = settings.iteration
+    loose = replace(it, max_iterations=min(it.max_iterations, MAX_ITERATIONS),
                     tol_plane=base.tol_plane * TOLERANCE, tol_height=base.tol_height * TOLERANCE,
-                    tol_bias=base.tol_bias * TOLERANCE, huber_k=HUBER_K, precision=False)
+                    tol_bias=base.tol_bias * TOLERANCE, huber_k=HUBER_K,
+                    datum=it.datum and not free_net, precision=free_net)
     try:
         fit = bundle_adjustment(problem, dem, replace(settings, iteration=loose), state,
                                 exclude=exclude)
     except IllConditionedError:
         return None
     s = fit.state
-    d = dem.sample(s.lon[seen], s.lat[seen]) - s.h[seen]
+    idx = np.nonzero(seen)[0]
+    d = dem.sample(s.lon[idx], s.lat[idx]) - s.h[idx]
     ok = np.isfinite(d)
     if int(ok.sum()) < MIN_POINTS:
         return None
-    d = d[ok]
+    idx, d = idx[ok], d[ok]
     offset = float(np.median(d))
+    vendor = None
+    if free_net and fit.point_sigma is not None:
+        vendor = float(np.median(fit.point_sigma[idx, 2]))
     return DemScatter(sigma=MAD_TO_SIGMA * float(np.median(np.abs(d - offset))),
-                      offset=offset, n_points=int(d.size))
+                      offset=offset, n_points=int(d.size), points=idx, vendor_sigma=vendor)
+
+
+def vertical_datum_shift(reference: np.ndarray, dem: Dem, scatter: DemScatter) -> float:
+    """Metres to add to the heights of a free network's datum
+    (``reference`` (P, 3): lon, lat in degrees, h in metres above the
+    ellipsoid, the vendor's intersection) so that its vertical datum is the
+    minimum-variance combination of the vendor's (sigma
+    ``scatter.vendor_sigma``) and the DEM's: the DEM's mean offset from the
+    reference at the intersected points (those within CLIP sigmas of the
+    median), its sigma taken as the DEM's
+    scatter (a DEM's bias is of the order of its error), weighted by
+    vendor_sigma^2 / (vendor_sigma^2 + sigma^2). Zero without a vendor sigma."""
+    if scatter.vendor_sigma is None:
+        return 0.0
+    p = scatter.points
+    d = dem.sample(reference[p, 0], reference[p, 1]) - reference[p, 2]
+    d = d[np.isfinite(d)]
+    if d.size == 0:
+        return 0.0
+    # The mean, as the datum conditions hold the mean correction, over the
+    # differences within CLIP robust sigmas of the median (blunders apart).
+    med = float(np.median(d))
+    keep = np.abs(d - med) <= CLIP * max(scatter.sigma, 1e-9)
+    v, w = scatter.vendor_sigma ** 2, scatter.sigma ** 2
+    return float(np.mean(d[keep])) * v / (v + w)

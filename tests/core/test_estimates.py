@@ -384,3 +384,32 @@ def test_a_free_network_of_one_image_keeps_the_vendor_position():
               adaptive_adjustment(sc.problem, sc.dem, state=state)):
         assert r.converged
         assert np.allclose(_rms(sc, r.state), none, rtol=0.02, atol=0.05), (r.method, none)
+
+
+def test_the_vertical_datum_shift_is_the_minimum_variance_combination():
+    """A DEM 10 m above the vendor's intersection at every point but one
+    blunder: the shift is 10 m weighted by the vendor's variance over the
+    sum of both, the blunder clipped."""
+    from rpcblock.core.adjust.dem_scatter import DemScatter, vertical_datum_shift
+    from rpcblock.core.geometry.dem import Dem
+    gt = (10.0, 0.001, 0.0, 45.1, 0.0, -0.001)
+    dem = Dem(heights=np.full((100, 100), 510.0), geotransform=gt, crs_wkt="", path="flat")
+    ref = np.column_stack([np.linspace(10.01, 10.09, 21), np.full(21, 45.05), np.full(21, 500.0)])
+    ref[3, 2] = -5000.0
+    sc = DemScatter(sigma=4.0, offset=10.0, n_points=21, points=np.arange(21), vendor_sigma=3.0)
+    assert vertical_datum_shift(ref, dem, sc) == pytest.approx(10.0 * 9.0 / 25.0)
+    assert vertical_datum_shift(ref, dem, replace(sc, vendor_sigma=None)) == 0.0
+
+
+def test_a_free_network_takes_its_vertical_datum_from_the_dem_where_it_is_better():
+    """Training draw 63: two dates of a 0.5 m sensor, no GCP, an ASTER-like
+    DEM (6 m). The vendor's intersection is 33 m off in height (the bundle
+    keeps it); the block's vertical datum combined with the DEM's by their
+    precisions halves the default's height error."""
+    sc, state = _family_case("train-063")
+    bundle = _rms(sc, bundle_adjustment(sc.problem, sc.dem, state=state).state)
+    r = adaptive_adjustment(sc.problem, sc.dem, state=state)
+    got = _rms(sc, r.state)
+    assert got[1] < 0.5 * bundle[1], (got, bundle)
+    assert got[0] <= 1.05 * bundle[0], (got, bundle)
+    assert "vertical datum moved" in r.reason
