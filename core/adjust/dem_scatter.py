@@ -27,6 +27,12 @@ from .kernel import HUBER_K, IterationSettings
 
 #: Fewest intersected points for a scatter.
 MIN_POINTS = 10
+#: The fit keeps every surveyed point and at most
+#: max(SAMPLE_POINTS, SAMPLE_PER_IMAGE x images) tie points (a seeded
+#: sample): the scatter is a statistic, and on national blocks the fit over
+#: every tie point would cost as much as the adjustment.
+SAMPLE_POINTS = 5000
+SAMPLE_PER_IMAGE = 20
 #: The bundle fit converges to this multiple of the default thresholds, in
 #: at most MAX_ITERATIONS: the scatter is a start value, refined by the
 #: variance components.
@@ -55,7 +61,7 @@ class DemScatter:
     n_points : int
         Intersected tie and check points it was taken over.
     points : ndarray of int
-        Their indices.
+        Their indices in the problem.
     vendor_sigma : float or None
         Metres, for a free network: the median predicted height sigma of
         those points under the bias priors alone (no datum conditions), the
@@ -86,6 +92,7 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
     seen = free & ~weak_points(problem, point_geometry(problem, state), settings)
     if int(seen.sum()) < MIN_POINTS:
         return None
+    problem, state, exclude, seen, original = _sample(problem, state, exclude, seen)
     base = IterationSettings()
     free_net = not np.any(problem.role == Role.CONTROL)
     it = settings.iteration
@@ -110,7 +117,32 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
     if free_net and fit.point_sigma is not None:
         vendor = float(np.median(fit.point_sigma[idx, 2]))
     return DemScatter(sigma=MAD_TO_SIGMA * float(np.median(np.abs(d - offset))),
-                      offset=offset, n_points=int(d.size), points=idx, vendor_sigma=vendor)
+                      offset=offset, n_points=int(d.size), points=original[idx],
+                      vendor_sigma=vendor)
+
+
+def _sample(problem: Problem, state: State, exclude: Optional[np.ndarray], seen: np.ndarray):
+    """The problem, state, exclusions and ``seen`` mask on every surveyed
+    point and a seeded sample of the tie points (see SAMPLE_POINTS), and the
+    kept points' indices in ``problem``."""
+    tie = np.nonzero(problem.role == Role.TIE)[0]
+    n_keep = max(SAMPLE_POINTS, SAMPLE_PER_IMAGE * problem.n_images)
+    if tie.size <= n_keep:
+        return problem, state, exclude, seen, np.arange(problem.n_points)
+    rng = np.random.default_rng(0)
+    keep = np.ones(problem.n_points, bool)
+    keep[tie] = False
+    keep[rng.choice(tie, n_keep, replace=False)] = True
+    new_index = np.cumsum(keep) - 1
+    obs = keep[problem.obs_point]
+    sub = replace(problem, point_ids=problem.point_ids[keep], role=problem.role[keep],
+                  survey=problem.survey[keep], obs_point=new_index[problem.obs_point[obs]],
+                  obs_image=problem.obs_image[obs], sample=problem.sample[obs],
+                  line=problem.line[obs], obs_row=problem.obs_row[obs])
+    st = State(state.bias.copy(), state.lon[keep], state.lat[keep], state.h[keep],
+               state.dem_bias.copy())
+    return (sub, st, None if exclude is None else exclude[obs], seen[keep],
+            np.nonzero(keep)[0])
 
 
 def vertical_datum_shift(reference: np.ndarray, dem: Dem, scatter: DemScatter) -> float:

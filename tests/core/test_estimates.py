@@ -413,3 +413,21 @@ def test_a_free_network_takes_its_vertical_datum_from_the_dem_where_it_is_better
     assert got[1] < 0.5 * bundle[1], (got, bundle)
     assert got[0] <= 1.05 * bundle[0], (got, bundle)
     assert "vertical datum moved" in r.reason
+
+
+def test_the_dem_scatter_from_a_sample_of_the_tie_points(zy3, monkeypatch):
+    """The scatter's fit on every surveyed point and a seeded sample of a
+    quarter of the tie points gives the scatter of the fit on all of them
+    within 15 %, its points indexed in the whole problem."""
+    import rpcblock.core.adjust.dem_scatter as ds
+    sc, flat = zy3[("NAD", "FWD", "BWD")]
+    state, _ = initial_state(sc.problem, flat)
+    whole = ds.dem_scatter(sc.problem, flat, state)
+    n_tie = int(np.sum(sc.problem.role == Role.TIE))
+    monkeypatch.setattr(ds, "SAMPLE_POINTS", n_tie // 4)
+    monkeypatch.setattr(ds, "SAMPLE_PER_IMAGE", 0)
+    part = ds.dem_scatter(sc.problem, flat, state)
+    tie = sc.problem.role[part.points] == Role.TIE
+    assert 0 < tie.sum() <= n_tie // 4 and part.n_points < whole.n_points
+    assert part.sigma == pytest.approx(whole.sigma, rel=0.15)
+    assert set(part.points) <= set(whole.points)
