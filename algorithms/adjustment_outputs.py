@@ -324,10 +324,14 @@ def write_report_file(alg, parameters, context, feedback, block, result, acc):
                       np.array(problem.image_ids)[problem.obs_image],
                       problem.sample, problem.line,
                       progress=lambda _: feedback is not None and feedback.isCanceled())
-    run_core(write_report, report, problem, result, angles,
-             title=tr("Block adjustment report: {}").format(result.method),
-             dem_name=raster_source(alg, parameters, DEM, context),
-             data=block.intake.anomalies, accuracy=acc)
+    try:
+        run_core(write_report, report, problem, result, angles,
+                 title=tr("Block adjustment report: {}").format(result.method),
+                 dem_name=raster_source(alg, parameters, DEM, context),
+                 data=block.intake.anomalies, accuracy=acc)
+    except OSError as exc:
+        # A failed write or close names no file by itself.
+        raise OSError(exc.errno, exc.strerror, exc.filename or report) from None
     return {OUTPUT_REPORT: report}
 
 

@@ -14,7 +14,7 @@ from qgis.PyQt.QtGui import QIcon
 
 from . import guards
 from .i18n import tr
-from .outputs import OutputTransaction
+from .outputs import OutputTransaction, os_error
 from .params import with_decimals
 
 ICON = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
@@ -115,17 +115,22 @@ class RpcBlockAlgorithm(QgsProcessingAlgorithm):
         return True, ""
 
     def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
-        """Run :meth:`process` in an output transaction; an unexpected
-        exception (a bug, a full disk) becomes a Processing error that says
-        what failed, its traceback goes to the "rpcblock" tab of the message
-        log, not to the user."""
+        """Run :meth:`process` in an output transaction; an OS error (a
+        full disk, a refused permission) becomes one message naming the
+        path, and an unexpected exception (a bug) a Processing error that
+        says what failed, whose traceback goes to the "rpcblock" tab of the
+        message log, not to the user."""
         self._run_record.wrote_html = False
         transaction = OutputTransaction(self, parameters, context)
         try:
             with transaction:
                 result = self.process(parameters, context, feedback)
+        except QgsProcessingException as exc:
+            failure = exc
+        except OSError as exc:
+            failure = os_error(exc, transaction.paths)
         except Exception as exc:  # noqa: BLE001 (the last line of defence)
-            failure = exc if isinstance(exc, QgsProcessingException) else self._fault(exc)
+            failure = self._fault(exc)
         else:
             html = [o.name() for o in self.outputDefinitions()
                     if isinstance(o, QgsProcessingOutputHtml)]

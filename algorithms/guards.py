@@ -161,9 +161,7 @@ def check_output_paths(alg, parameters, context, rpc_folders=()):
             if not os.path.isdir(parent):
                 raise QgsProcessingException(tr(
                     "{}: the folder {} does not exist.").format(label, parent))
-            if not os.access(parent, os.W_OK):
-                raise QgsProcessingException(tr(
-                    "{}: the folder {} cannot be written.").format(label, parent))
+            _check_writable(parent, label)
 
 
 def _check_creatable(real, label, path):
@@ -175,9 +173,32 @@ def _check_creatable(real, label, path):
     if not os.path.isdir(probe):
         raise QgsProcessingException(tr(
             "{}: {} lies under the file {}.").format(label, path, probe))
-    if not os.access(probe, os.W_OK):
+    _check_writable(probe, label)
+
+
+#: Bytes written to a folder to see that it takes a file: one block of most
+#: file systems, so that a full disk refuses it.
+PROBE_BYTES = 4096
+
+
+def _check_writable(folder, label):
+    """Write, then remove, a small file in ``folder``: a read-only or full
+    disk or a refused permission stops the run before any work, naming the
+    output and the folder (``os.access`` tells neither a full disk nor, for
+    root, a read-only mode)."""
+    import tempfile
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".rpcblock-probe-", dir=folder)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(b"\0" * PROBE_BYTES)
+                f.flush()
+        finally:
+            os.remove(probe)
+    except OSError as exc:
         raise QgsProcessingException(tr(
-            "{}: the folder {} cannot be written.").format(label, probe))
+            "{}: the folder {} cannot be written: {}. Choose another folder.").format(
+                label, folder, exc.strerror or exc)) from None
 
 
 def check_before_run(alg, parameters, context, rpc_folders=()):

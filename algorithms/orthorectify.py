@@ -1,5 +1,6 @@
 """rpcblock:orthorectify — orthoimages from images with (refined) RPCs and a DEM."""
 
+import math
 import os
 
 from qgis.core import (QgsProcessingContext, QgsProcessingException, QgsProcessingOutputNumber,
@@ -10,14 +11,49 @@ from qgis.core import (QgsProcessingContext, QgsProcessingException, QgsProcessi
 from ..core.geometry.dem import VerticalReference
 from ..core.products.accuracy import utm_epsg
 from ..core.products.export import Staging
-from ..core.products.ortho import dem_cover, orthorectify
+from ..core.products.ortho import dem_cover, ortho_size, orthorectify
 from . import inputs
 from .base import RpcBlockAlgorithm
 from .compat import FILE_FOLDER, NUMBER_DOUBLE
 from .corecall import run_core
-from .params import DEM, DEM_VERTICAL, dem_parameters, image_parameters
+from .i18n import tr
+from .params import DEM, DEM_VERTICAL, advanced, dem_parameters, image_parameters
 
 RESAMPLING = ["near", "bilinear", "cubic"]
+#: MAX_PIXELS's default: 10^9 pixels per orthoimage.
+DEFAULT_MAX_PIXELS = 1e9
+#: Metres per degree of latitude (WGS84, mean), for the hint of a
+#: resolution in degrees.
+METRES_PER_DEGREE = 111_320.0
+
+
+def check_size(image_id, size, resolution, limit, lat):
+    """Refuse, naming the image and the size, an orthoimage (``size``, an
+    ortho.OrthoSize at ``resolution`` target CRS units) of fewer than 2
+    pixels a side or of more than ``limit`` pixels (0: no limit); ``lat``
+    (degrees) turns a resolution in degrees into metres for the message."""
+    if min(size.width, size.height) < 2:
+        if size.geographic:
+            raise QgsProcessingException(tr(
+                "Image '{}': RESOLUTION {:g} is in degrees in the geographic target CRS "
+                "(about {:,.0f} m on the ground), which makes a {} x {} pixel orthoimage. For "
+                "{:g} m give about {:.3g} degrees, or leave TARGET_CRS empty (UTM, "
+                "metres).").format(
+                    image_id, resolution, resolution * METRES_PER_DEGREE, size.width,
+                    size.height, resolution,
+                    resolution / (METRES_PER_DEGREE * max(math.cos(math.radians(lat)), 0.01))))
+        raise QgsProcessingException(tr(
+            "Image '{}': RESOLUTION {:g} makes a {} x {} pixel orthoimage; give a resolution "
+            "finer than the image's footprint ({:g} x {:g} target CRS units).").format(
+                image_id, resolution, size.width, size.height,
+                size.bounds[2] - size.bounds[0], size.bounds[3] - size.bounds[1]))
+    if limit > 0 and size.pixels > limit:
+        raise QgsProcessingException(tr(
+            "Image '{}': at RESOLUTION {:g} the orthoimage would have {:,} x {:,} = {:.3g} "
+            "pixels, more than the limit of {:.3g} (MAX_PIXELS). Check the resolution's unit "
+            "(target CRS units: metres for UTM, degrees for a geographic CRS), or raise "
+            "MAX_PIXELS (0: no limit).").format(image_id, resolution, size.width, size.height,
+                                               float(size.pixels), limit))
 
 
 class OrthorectifyAlgorithm(RpcBlockAlgorithm):
@@ -27,6 +63,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
     TARGET_CRS = "TARGET_CRS"
     RESAMPLING = "RESAMPLING"
     RPC_FOLDER = "RPC_FOLDER"
+    MAX_PIXELS = "MAX_PIXELS"
     OUTPUT_FOLDER = "OUTPUT_FOLDER"
     N_IMAGES = "N_IMAGES"
 
@@ -61,6 +98,16 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
         rpc.setHelp(self.tr("OUTPUT_RPC_FOLDER of an adjustment or of rpcblock:exportrpc: each "
                             "image is then replaced by its refined VRT there."))
         self.addParameter(rpc)
+        limit = QgsProcessingParameterNumber(
+            self.MAX_PIXELS, self.tr("Largest orthoimage (pixels, 0: no limit)"),
+            type=NUMBER_DOUBLE, defaultValue=DEFAULT_MAX_PIXELS, minValue=0.0, optional=True)
+        limit.setHelp(self.tr(
+            "An orthoimage with more pixels is refused before any work, with the size it "
+            "would have: a resolution given in the wrong unit (centimetres for metres, "
+            "metres for degrees) otherwise runs for hours and fills the disk. The default, "
+            "10^9 pixels, is a 31,623 x 31,623 image. Optional, so that models saved before "
+            "it existed keep working."))
+        self.addParameter(advanced(limit))
         self.addParameter(QgsProcessingParameterFolderDestination(
             self.OUTPUT_FOLDER, self.tr("Output folder")))
         self.addOutput(QgsProcessingOutputNumber(self.N_IMAGES, self.tr("Orthoimages written")))
@@ -101,6 +148,10 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
         folder = self.parameterAsString(parameters, self.OUTPUT_FOLDER, context)
         res = self.parameterAsDouble(parameters, self.RESOLUTION, context)
         resampling = RESAMPLING[self.parameterAsEnum(parameters, self.RESAMPLING, context)]
+        limit = self.parameterAsDouble(parameters, self.MAX_PIXELS, context)
+        for image_id, m in sorted(models.items()):
+            check_size(image_id, run_core(ortho_size, m, core_dem, res, target), res, limit,
+                       m.lat_off)
         # Moved in together: a failure or a cancel leaves no orthoimage behind.
         done = []
         with Staging(folder) as staging:

@@ -7,7 +7,7 @@ import contextlib
 import os
 import re
 
-from qgis.core import QgsCoordinateReferenceSystem, QgsProcessingContext
+from qgis.core import QgsCoordinateReferenceSystem, QgsProcessingContext, QgsProcessingException
 
 from ..core.products.export import export_refined
 from .compat import WKB_NOGEOMETRY
@@ -114,23 +114,33 @@ class OutputTransaction:
     """A run's outputs, all or nothing: ``with OutputTransaction(alg,
     parameters, context): ...`` around the run.
 
-    Opened, it notes the file outputs (not folders) as they are and the
-    layers already announced for loading. When the run fails, nothing
-    half-written stays: the layers the run's sinks announced are withdrawn
-    (QGIS's dialog would try to load them, and below the error list them as
-    "not correctly generated"), and the file outputs it created or changed
-    are removed, with a GeoPackage's journal files. (Folder outputs are
-    written in a scratch folder and moved in whole, see core.products.export.)"""
+    Opened, it notes every file output as it is, every folder output with
+    what it holds, and the layers already announced for loading. When the
+    run fails, nothing half-written stays: the layers the run's sinks
+    announced are withdrawn (QGIS's dialog would try to load them, and below
+    the error list them as "not correctly generated"); the file outputs it
+    created or changed are removed, with a GeoPackage's journal files; in a
+    folder output, the files it created or changed are removed, and the
+    folders it created (the output folder itself included)."""
 
     def __init__(self, alg, parameters, context):
         self.context = context
         self.announced = set(context.layersToLoadOnCompletion())
         #: {real path: (inode, mtime, size), or None when missing}
         self.files = {}
+        #: {real path of a folder output: {path inside: state} or None when missing}
+        self.folders = {}
         for _d, path, folder in destination_paths(alg, parameters, context):
-            if not folder:
-                real = os.path.realpath(path)
+            real = os.path.realpath(path)
+            if folder:
+                self.folders[real] = _folder_state(real)
+            else:
                 self.files[real] = _file_state(real)
+
+    @property
+    def paths(self):
+        """Every output file and folder of the run (real paths)."""
+        return sorted(self.files) + sorted(self.folders)
 
     def __enter__(self):
         return self
@@ -138,6 +148,7 @@ class OutputTransaction:
     def __exit__(self, exc_type, exc, tb):
         if exc_type is not None:
             self.remove_files()
+            self.remove_folder_contents()
             self.withdraw_layers()
         return False
 
@@ -156,6 +167,23 @@ class OutputTransaction:
                     with contextlib.suppress(OSError):
                         os.remove(name)
 
+    def remove_folder_contents(self):
+        """In every folder output, remove what the run created or changed;
+        then the folders it created, deepest first, when left empty."""
+        for real, before in self.folders.items():
+            now = _folder_state(real)
+            if now is None:
+                continue
+            before = before or {}
+            for path, state in now.items():
+                if state != "dir" and before.get(path) != state:
+                    with contextlib.suppress(OSError):
+                        os.remove(path)
+            made = [p for p, state in now.items() if state == "dir" and p not in before]
+            for path in sorted(made, key=len, reverse=True):
+                with contextlib.suppress(OSError):
+                    os.rmdir(path)
+
 
 def _file_state(path):
     """(inode, mtime in ns, size) of a file, None when it is missing."""
@@ -164,3 +192,42 @@ def _file_state(path):
     except OSError:
         return None
     return st.st_ino, st.st_mtime_ns, st.st_size
+
+
+def _folder_state(folder):
+    """{path: file state, or "dir"} of everything under ``folder``, the
+    folder itself included as "dir"; None when it is not a folder."""
+    if not os.path.isdir(folder):
+        return None
+    out = {folder: "dir"}
+    for base, dirs, files in os.walk(folder):
+        for name in dirs:
+            out[os.path.join(base, name)] = "dir"
+        for name in files:
+            path = os.path.join(base, name)
+            out[path] = _file_state(path)
+    return out
+
+
+def os_error(exc, outputs):
+    """The Processing error of an OSError ``exc`` raised in a run whose
+    outputs are ``outputs`` (real paths): one sentence that names the file
+    (when the OS did not say which, the outputs) and the cause, with the
+    remedy for a full disk, a read-only disk and a refused permission."""
+    import errno
+    full = tr("free some space or choose another place for the outputs")
+    denied = tr("choose a folder you may write to")
+    remedy = {errno.ENOSPC: full, errno.EDQUOT: full, errno.EFBIG: full,
+              errno.EACCES: denied, errno.EPERM: denied,
+              errno.EROFS: tr("choose a folder on a writable disk")}.get(exc.errno)
+    name = exc.filename
+    writing = remedy is not None or name is None or any(
+        os.path.realpath(name) == p or os.path.realpath(name).startswith(p + os.sep)
+        for p in outputs)
+    reason = exc.strerror or str(exc)
+    if not writing:
+        return QgsProcessingException(tr("Cannot read {}: {}.").format(name, reason))
+    return QgsProcessingException(tr(
+        "Cannot write {}: {}; {}. Nothing of this run's outputs was kept.").format(
+            name or ", ".join(outputs) or tr("the outputs"), reason,
+            remedy or tr("check the path")))

@@ -24,6 +24,7 @@ raster and carries the refined RPCs in its RPC metadata domain.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 from dataclasses import dataclass, replace
@@ -165,7 +166,17 @@ def write_vrt(path: str, rpc: RpcModel, source: str) -> None:
         raise RpcError(f"Image '{rpc.image_id}': cannot open the original raster {source} "
                        f"({exc}).") from None
     tmp = path + ".part.vrt"
-    vrt = gdal.Translate(tmp, src, format="VRT")
+    try:
+        vrt = gdal.Translate(tmp, src, format="VRT")
+    except RuntimeError as exc:
+        vrt, reason = None, str(exc)
+    else:
+        reason = gdal.GetLastErrorMsg()
+    if vrt is None:
+        # GDAL returns no dataset (or raises) when it cannot create the
+        # file: a full disk, a folder it may not write.
+        raise RpcError(f"Image '{rpc.image_id}': GDAL could not write the refined VRT {path}"
+                       f" ({reason or 'no reason given'}).")
     vrt.SetMetadata(rpc.to_metadata(), "RPC")
     vrt.FlushCache()
     vrt = None
@@ -173,6 +184,9 @@ def write_vrt(path: str, rpc: RpcModel, source: str) -> None:
     with open(tmp, encoding="utf-8") as f:
         text = f.read()
     os.remove(tmp)
+    if "</VRTDataset>" not in text:
+        raise RpcError(f"Image '{rpc.image_id}': GDAL wrote an incomplete VRT for {path} "
+                       "(a full disk?).")
     # Absolute source paths: the output folder is usually not next to the
     # originals, and the VRT must keep working when moved.
     base = os.path.dirname(os.path.abspath(tmp))
@@ -218,10 +232,17 @@ class Staging:
 
 
 def _atomic_write(path, text):
+    """``text`` into ``path`` through a temporary file; an OSError names
+    ``path`` (a failed write or close names no file by itself)."""
     tmp = path + ".part"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise OSError(exc.errno, exc.strerror, path) from None
 
 
 def export_refined(models: dict, params: dict, folder: str, sources: Optional[dict] = None,

@@ -9,6 +9,7 @@ passed, after checking that PROJ has the geoid grid (no silent zero shift).
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
@@ -51,6 +52,74 @@ def dem_cover(rpc, dem, n: int = 9) -> float:
     return float(np.mean(ok))
 
 
+@dataclass(frozen=True)
+class OrthoSize:
+    """The size an orthoimage would have.
+
+    Attributes
+    ----------
+    width, height : int
+        Pixels.
+    bounds : (xmin, ymin, xmax, ymax)
+        The footprint in the target CRS (its units: metres, or degrees for
+        a geographic CRS).
+    geographic : bool
+        Whether the target CRS is geographic (the resolution in degrees).
+    """
+
+    width: int
+    height: int
+    bounds: tuple
+    geographic: bool
+
+    @property
+    def pixels(self) -> int:
+        return self.width * self.height
+
+
+def target_srs(epsg):
+    """The osr.SpatialReference of a target CRS given as an EPSG code or any
+    definition GDAL reads, lon/lat in that order for a geographic one."""
+    from osgeo import osr
+    osr.UseExceptions()
+    srs = osr.SpatialReference()
+    if isinstance(epsg, (int, np.integer)):
+        srs.ImportFromEPSG(int(epsg))
+    else:
+        srs.SetFromUserInput(str(epsg))
+    srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+    return srs
+
+
+def ortho_size(rpc, dem, resolution: float, epsg, bounds=None, n: int = 21) -> OrthoSize:
+    """The size of an image's orthoimage at ``resolution`` (target CRS
+    units), before any warping: the image's edge pixels (``n`` per side,
+    RPC convention) put at the DEM's median height (metres above the
+    ellipsoid) and taken into the target CRS ``epsg``, or the ``bounds``
+    given (xmin, ymin, xmax, ymax in the target CRS)."""
+    from osgeo import osr
+    srs = target_srs(epsg)
+    if bounds is None:
+        s, l = rpc.pixel_grid(n)
+        edge = (s == s.min()) | (s == s.max()) | (l == l.min()) | (l == l.max())
+        loc = rpc.localize(s[edge], l[edge], np.full(int(edge.sum()), dem.fallback_height))
+        ok = loc.converged
+        if not ok.any():
+            raise RpcError(f"Image '{rpc.image_id}': its footprint cannot be located (the RPC "
+                           "does not invert at its edges).")
+        wgs84 = osr.SpatialReference()
+        wgs84.ImportFromEPSG(4326)
+        wgs84.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+        to_target = osr.CoordinateTransformation(wgs84, srs)
+        xy = np.array(to_target.TransformPoints(
+            np.column_stack([loc.lon[ok], loc.lat[ok]]).tolist()))[:, :2]
+        bounds = (*xy.min(axis=0), *xy.max(axis=0))
+    xmin, ymin, xmax, ymax = (float(v) for v in bounds)
+    width = max(int(np.ceil((xmax - xmin) / resolution)), 0)
+    height = max(int(np.ceil((ymax - ymin) / resolution)), 0)
+    return OrthoSize(width, height, (xmin, ymin, xmax, ymax), bool(srs.IsGeographic()))
+
+
 def orthorectify(image_path: str, dem_path: str, out_path: str, resolution: float,
                  epsg, vertical: VerticalReference = VerticalReference.ELLIPSOID,
                  bounds: Optional[Sequence[float]] = None, resampling: str = "bilinear") -> str:
@@ -82,11 +151,16 @@ def orthorectify(image_path: str, dem_path: str, out_path: str, resolution: floa
                             resampleAlg=resampling, outputBounds=bounds, dstNodata=0,
                             creationOptions=["COMPRESS=DEFLATE", "TILED=YES"])
     try:
-        gdal.Warp(tmp, src, options=opts).FlushCache()
+        out = gdal.Warp(tmp, src, options=opts)
+        if out is None:
+            raise RuntimeError(gdal.GetLastErrorMsg() or "no dataset written")
+        out.FlushCache()
+        out = None
     except RuntimeError as exc:
         if os.path.exists(tmp):
             os.remove(tmp)
-        raise RpcError(f"GDAL could not orthorectify {image_path}: {exc}") from None
+        raise RpcError(f"GDAL could not write the orthoimage {out_path} of {image_path}: "
+                       f"{exc}") from None
     check = gdal.Open(tmp)
     try:
         # Nodata is 0: no valid pixel makes GDAL fail (or return 0).
