@@ -3,13 +3,15 @@ overlapping images (the seed paper's Table 1)."""
 
 import numpy as np
 from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
-                       QgsProcessingOutputNumber, QgsProcessingParameterFeatureSink)
+                       QgsProcessingException, QgsProcessingOutputNumber,
+                       QgsProcessingParameterFeatureSink)
 
 from ..core.geometry.angles import intersection_angles
 from . import inputs
 from .base import RpcBlockAlgorithm
 from .compat import WKB_NOGEOMETRY
 from .corecall import progress_callback, run_core
+from .i18n import tr
 from .layers import make_fields
 from .outputs import output_sink
 from .params import image_parameters, measurement_parameters
@@ -56,11 +58,43 @@ class IntersectionAnglesAlgorithm(RpcBlockAlgorithm):
         sink, dest = output_sink(self, parameters, self.OUTPUT, context, fields,
                                  WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
         pairs = table.pairs()
+        if not pairs:
+            raise QgsProcessingException(no_pair_message(models, meas))
         for a, b, ang, n in pairs:
             f = QgsFeature(fields)
             f.setAttributes([a, b, float(ang), int(n)])
             sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
             feedback.pushInfo(f"{a} - {b}: {ang:.4f} degrees ({n} points)")
-        angles = np.array([p[2] for p in pairs]) if pairs else np.array([np.nan])
-        return {self.OUTPUT: dest, self.MIN_ANGLE: float(np.nanmin(angles)),
-                self.MAX_ANGLE: float(np.nanmax(angles)), self.N_PAIRS: len(pairs)}
+        angles = np.array([p[2] for p in pairs])
+        finite = angles[np.isfinite(angles)]
+        if finite.size < angles.size:
+            feedback.pushWarning(self.tr(
+                "{} of the {} pairs have no angle: the RPCs do not invert at their common "
+                "points.").format(angles.size - finite.size, angles.size))
+        return {self.OUTPUT: dest,
+                self.MIN_ANGLE: float(finite.min()) if finite.size else None,
+                self.MAX_ANGLE: float(finite.max()) if finite.size else None,
+                self.N_PAIRS: len(pairs)}
+
+
+def no_pair_message(models, meas):
+    """Why no two of the images ``models`` (image id -> RPC) share a
+    measured point of ``meas``: the measurements' images not among them, or
+    points each seen in one image."""
+    given = set(models)
+    ids = np.asarray(meas.image_id).astype(str)
+    known = np.isin(ids, sorted(given))
+    other = sorted(set(ids[~known].tolist()))
+    points = np.asarray(meas.point_id).astype(str)[known]
+    n_images = {}
+    for p, i in zip(points.tolist(), ids[known].tolist()):
+        n_images.setdefault(p, set()).add(i)
+    text = tr("No pair of images shares a measured point, so there is no intersection angle: "
+              "of the {} measurements, {} are of the {} images given, on {} points each seen in "
+              "one image.").format(ids.size, int(known.sum()), len(given), len(n_images))
+    if other:
+        text += tr(" The measurements name {} image(s) not given: {} (image ids are the "
+                   "image files' base names; given: {}).").format(
+                       len(other), ", ".join(other[:5]), ", ".join(sorted(given)[:5]))
+    return text + tr(" Give the images the points were measured in, and points measured in "
+                     "two images or more.")

@@ -8,7 +8,7 @@ import os
 
 from qgis.core import QgsProcessingException
 
-from .compat import SOURCE_FILE, SOURCE_RASTER
+from .compat import FILE_FOLDER, SOURCE_FILE, SOURCE_RASTER, SOURCE_VECTOR_POINT
 from .i18n import tr
 from .inputs import image_sources, raster_sources
 from .outputs import destination_paths
@@ -40,12 +40,27 @@ def check_input_files(alg, parameters):
             _check_input_file(d, v)
 
 
+#: Extensions of the text tables rpcblock reads (measurements, GCPs, image lists).
+TEXT_TABLES = (".csv", ".txt", ".tsv", ".lst")
+
+
 def _check_input_file(d, v):
-    """The file ``v`` of parameter ``d`` exists, is not empty and, for a
-    raster, opens in GDAL."""
+    """The file ``v`` of parameter ``d`` exists, is not empty, is a folder
+    where one is asked for, is a text table QGIS can read (not UTF-16), is
+    a point layer where points are asked for and, for a raster, opens in
+    GDAL."""
+    label = f"{d.description()} ({d.name()})"
     if not os.path.exists(v):
         raise QgsProcessingException(tr("{} ({}): the file {} does not exist.").format(
             d.description(), d.name(), v))
+    if d.type() == "file" and d.behavior() == FILE_FOLDER and not os.path.isdir(v):
+        raise QgsProcessingException(tr(
+            "{}: {} is a file, not a folder; give the folder itself.").format(label, v))
+    if os.path.isfile(v) and v.lower().endswith(TEXT_TABLES):
+        _check_text_encoding(label, v)
+    if d.type() == "source" and os.path.isfile(v) and v.lower().endswith(TEXT_TABLES) and \
+            set(d.dataTypes()) == {SOURCE_VECTOR_POINT}:
+        _check_has_points(label, v)
     if os.path.isfile(v) and os.path.getsize(v) == 0:
         raise QgsProcessingException(tr("{} ({}): the file {} is empty (0 bytes).").format(
             d.description(), d.name(), v))
@@ -62,6 +77,40 @@ def _check_input_file(d, v):
         if not ok:
             raise QgsProcessingException(tr("{} ({}): GDAL cannot read {}.").format(
                 d.description(), d.name(), v))
+
+
+def _check_text_encoding(label, path):
+    """Refuse a UTF-16 or UTF-32 text file (a spreadsheet's "Unicode text"),
+    which QGIS and GDAL read as no table, naming it."""
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    wide = head.startswith((b"\xff\xfe", b"\xfe\xff")) or b"\0" in head
+    if wide:
+        raise QgsProcessingException(tr(
+            "{}: {} is a UTF-16 text file (a spreadsheet's \"Unicode text\"), which QGIS "
+            "reads as no table. Save it as \"CSV UTF-8 (comma delimited)\" and give that "
+            "file.").format(label, path))
+
+
+def _check_has_points(label, path):
+    """Refuse a text table without geometry given as a point layer: QGIS
+    would read no point from it."""
+    from osgeo import ogr
+    ogr.UseExceptions()
+    try:
+        ds = ogr.Open(path)
+        layer = ds.GetLayer(0) if ds is not None else None
+    except RuntimeError:
+        return                              # reported by QGIS's own check
+    if layer is not None and layer.GetGeomType() == ogr.wkbNone:
+        fields = [layer.GetLayerDefn().GetFieldDefn(k).GetName()
+                  for k in range(layer.GetLayerDefn().GetFieldCount())]
+        raise QgsProcessingException(tr(
+            "{}: {} is a table without geometry (columns {}), so it holds no point. Load it "
+            "in QGIS as a delimited text layer with its X (longitude or easting), Y and Z "
+            "fields and its CRS (Layer > Add Layer > Add Delimited Text Layer) and give that "
+            "layer, or save the points as a GeoPackage.").format(
+                label, path, ", ".join(fields[:8])))
 
 
 def check_numbers(alg, parameters, context):

@@ -2,6 +2,7 @@
 MMVII multiple points, OTB homologous points, match lists) as rpcblock's
 measurement table."""
 
+import numpy as np
 from qgis.core import (QgsCoordinateReferenceSystem, QgsFeature, QgsFeatureSink,
                        QgsProcessingException, QgsProcessingOutputNumber,
                        QgsProcessingParameterEnum, QgsProcessingParameterFeatureSink,
@@ -12,6 +13,7 @@ from ..core.geometry.rpc import PixelConvention, to_rpc_pixels
 from .base import RpcBlockAlgorithm
 from .compat import SOURCE_FILE, WKB_NOGEOMETRY
 from .corecall import run_core
+from .i18n import tr
 from .layers import make_fields
 from .outputs import output_sink
 from .params import PIXEL_HELP, advanced
@@ -98,7 +100,7 @@ class ImportMeasurementsAlgorithm(RpcBlockAlgorithm):
                 if feedback.isCanceled():
                     raise QgsProcessingException(self.tr("Cancelled."))
                 a, b = run_core(pair_of_file, path, first, second)
-                m = run_core(read_pairs, path)
+                m = finite_matches(path, run_core(read_pairs, path), feedback)
                 feedback.pushInfo(self.tr("{} and {}: {} matches").format(a, b, len(m)))
                 pairs.append((a, b, m))
                 feedback.setProgress(80.0 * (k + 1) / len(files))
@@ -108,18 +110,60 @@ class ImportMeasurementsAlgorithm(RpcBlockAlgorithm):
         choice = self.parameterAsEnum(parameters, self.CONVENTION, context)
         convention = FORMAT_CONVENTION[fmt] if choice == 0 else PixelConvention(choice - 1)
         s, l = to_rpc_pixels(imported.sample, imported.line, convention)
+        pid = np.asarray(imported.point_id).astype(str)
+        iid = np.asarray(imported.image_id).astype(str)
+        keep = usable_rows(pid, iid, s, l, feedback)
+        pid, iid, s, l = pid[keep], iid[keep], s[keep], l[keep]
         fields = make_fields(FIELDS)
         sink, dest = output_sink(self, parameters, self.OUTPUT, context, fields,
                                  WKB_NOGEOMETRY, QgsCoordinateReferenceSystem())
-        for k in range(imported.point_id.size):
+        for k in range(pid.size):
             f = QgsFeature(fields)
-            f.setAttributes([str(imported.point_id[k]), str(imported.image_id[k]), float(s[k]),
-                             float(l[k])])
+            f.setAttributes([str(pid[k]), str(iid[k]), float(s[k]), float(l[k])])
             sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
         del sink
-        hist = imported.track_lengths
+        hist = np.bincount(np.unique(pid, return_counts=True)[1])
         feedback.pushInfo(self.tr("Points by number of images: {}").format(
             ", ".join(f"{n}: {int(c)}" for n, c in enumerate(hist) if c)))
         feedback.setProgress(100)
-        return {self.OUTPUT: dest, self.N_MEASUREMENTS: int(imported.point_id.size),
-                self.N_POINTS: int(sum(hist))}
+        return {self.OUTPUT: dest, self.N_MEASUREMENTS: int(pid.size),
+                self.N_POINTS: int(hist.sum())}
+
+
+def finite_matches(path, matches, feedback):
+    """The matches x1 y1 x2 y2 (pixels, shape (n, 4)) of the file ``path``
+    whose four coordinates are finite; the others are left out with a
+    warning that counts them and gives the first."""
+    bad = ~np.isfinite(matches).all(axis=1)
+    if bad.any():
+        first = ", ".join(" ".join(f"{v:g}" for v in row) for row in matches[bad][:3])
+        feedback.pushWarning(tr(
+            "{}: {} of its {} matches have pixel coordinates that are not finite (NaN or "
+            "infinity) and are left out (first: {}).").format(
+                path, int(bad.sum()), len(matches), first))
+    return matches[~bad]
+
+
+def usable_rows(point_id, image_id, sample, line, feedback):
+    """Mask of the measurements with a point id, an image id and finite
+    pixel coordinates; the others are left out with a warning that counts
+    them and names the first. Raises QgsProcessingException when none is
+    left."""
+    no_id = (np.char.strip(point_id) == "") | (np.char.strip(image_id) == "")
+    not_finite = ~(np.isfinite(sample) & np.isfinite(line))
+    bad = no_id | not_finite
+    if bad.all():
+        raise QgsProcessingException(tr(
+            "None of the {} imported measurements is usable: {} have no point or image id, {} "
+            "pixel coordinates that are not finite (NaN or infinity). Check the files' "
+            "format (FORMAT) and columns.").format(bad.size, int(no_id.sum()),
+                                                    int(not_finite.sum())))
+    for mask, what in ((no_id, tr("an empty point or image id")),
+                       (not_finite & ~no_id, tr("pixel coordinates that are not finite "
+                                                "(NaN or infinity)"))):
+        if mask.any():
+            first = [f"'{p}' in '{i}'" for p, i in zip(point_id[mask][:5].tolist(),
+                                                       image_id[mask][:5].tolist())]
+            feedback.pushWarning(tr("{} measurement(s) with {} left out (first: {}).").format(
+                int(mask.sum()), what, ", ".join(first)))
+    return ~bad

@@ -162,9 +162,34 @@ def read_dem_file(path, vertical_index, footprints=None, unit=1.0):
     ellipsoid; ``vertical_index`` as in the DEM_VERTICAL enum; ``footprints``
     (image_id -> RpcModel) the images it serves, under which alone its
     heights must be plausible, ``unit`` metres per unit of its heights (core
-    Dem.open)."""
+    Dem.open). A colour rendering (a map of the DEM, a hillshade in colour)
+    is refused."""
+    check_not_a_picture(path)
     try:
         return Dem.open(path, VerticalReference(int(vertical_index)), footprints=footprints,
                         unit=unit)
     except RpcBlockError as exc:
         raise QgsProcessingException(str(exc)) from None
+
+
+def check_not_a_picture(path):
+    """Refuse, naming it, a DEM file that holds colours instead of heights:
+    a palette, a first band read as red, or three bands or more of 8-bit
+    values (a DEM rendered in colour, exported from a map)."""
+    from osgeo import gdal
+    gdal.UseExceptions()
+    with untouched_inputs():
+        try:
+            ds = gdal.Open(path)
+        except RuntimeError:
+            return                          # Dem.open says why
+        band = ds.GetRasterBand(1)
+        colour = band.GetColorInterpretation() in (gdal.GCI_PaletteIndex, gdal.GCI_RedBand)
+        rgb = ds.RasterCount >= 3 and band.DataType == gdal.GDT_Byte
+        if colour or rgb:
+            raise QgsProcessingException(tr(
+                "DEM {}: it holds colours, not heights ({} band(s) of {}, the first read as "
+                "{}): a rendering of a DEM. Give the elevation raster itself (one band of "
+                "heights in metres).").format(
+                    path, ds.RasterCount, gdal.GetDataTypeName(band.DataType),
+                    gdal.GetColorInterpretationName(band.GetColorInterpretation())))

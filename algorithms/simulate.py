@@ -10,7 +10,9 @@ from qgis.core import (QgsProcessingException, QgsProcessingOutputFile,
                        QgsProcessingParameterFolderDestination, QgsProcessingParameterNumber,
                        QgsProcessingParameterString)
 
+from ..core.errors import SettingsError
 from ..core.simulate.block import PRESETS, generate, subset
+from ..core.simulate.overrides import with_overrides
 from ..core.simulate.output import write_block
 from .base import RpcBlockAlgorithm
 from .compat import FLAG_ADVANCED, NUMBER_INTEGER
@@ -53,7 +55,11 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
             "ZY-3-like (mountains, one track, three scenes, ±22°, 2.1/3.5 m GSD, biases of tens "
             "of metres, 52 surveyed points, 25 tie points). Choose cameras to make a "
             "weak-convergence block (nadir only). Any other field of the block specification can "
-            "be overridden with a JSON object, e.g. {\"relief\": 300, \"n_tp\": 100}.\n\n"
+            "be overridden with a JSON object, e.g. {\"relief\": 300, \"n_tp\": 100}; cameras, "
+            "passes and dems as lists of objects, e.g. {\"passes\": [{\"name\": \"P1\", "
+            "\"cross_offset\": -9000}]} (cameras: name, tilt in degrees, gsd in metres, width "
+            "in pixels; passes: name, cross_offset and look_offset in metres). Cameras or DEMs "
+            "given there replace the Cameras and DEMs choices.\n\n"
             "Output folder: images/*.vrt (RPC-only images), dems/*.tif (metres above the WGS84 "
             "ellipsoid), measurements.csv (pixels, centre of first pixel = (0, 0)), gcps.gpkg, "
             "checkpoints.gpkg, surveyed.gpkg, truth.gpkg and block.json (fit and error figures). "
@@ -97,30 +103,40 @@ class SimulateBlockAlgorithm(RpcBlockAlgorithm):
         self.addOutput(QgsProcessingOutputNumber(self.N_MEASUREMENTS, self.tr("Measurements")))
 
     def process(self, parameters, context, feedback):
-        from dataclasses import fields, replace
+        from dataclasses import replace
 
         preset = PRESET_NAMES[self.parameterAsEnum(parameters, self.PRESET, context)]
         spec = PRESETS[preset]()
         if parameters.get(self.SEED) not in (None, ""):
             spec = replace(spec, seed=self.parameterAsInt(parameters, self.SEED, context))
         text = self.parameterAsString(parameters, self.OVERRIDES, context).strip()
+        overrides = {}
         if text:
             try:
                 overrides = json.loads(text)
             except ValueError as exc:
                 raise QgsProcessingException(f"OVERRIDES is not valid JSON: {exc}") from None
-            known = {f.name for f in fields(spec)}
-            unknown = sorted(set(overrides) - known)
-            if unknown:
-                raise QgsProcessingException(
-                    f"OVERRIDES names unknown field(s) {', '.join(unknown)}; known: "
-                    f"{', '.join(sorted(known))}.")
-            spec = replace(spec, **overrides)
-        cams = [CAMERAS[i] for i in self.parameterAsEnums(parameters, self.CAMERAS, context)]
+            try:
+                spec = with_overrides(spec, overrides)
+            except SettingsError as exc:
+                raise QgsProcessingException(f"OVERRIDES: {exc}") from None
+        if "cameras" in overrides:
+            cams = [c.name for c in spec.cameras]
+            feedback.pushInfo(self.tr("The cameras of OVERRIDES are simulated ({}); the Cameras "
+                                      "parameter is not used.").format(", ".join(cams)))
+        else:
+            cams = [CAMERAS[i] for i in self.parameterAsEnums(parameters, self.CAMERAS,
+                                                                context)]
         if not cams:
             raise QgsProcessingException("Choose at least one camera.")
         folder = self.parameterAsString(parameters, self.OUTPUT_FOLDER, context)
-        wanted = [DEM_NAMES[i] for i in self.parameterAsEnums(parameters, self.DEMS, context)]
+        if "dems" in overrides:
+            wanted = [d.name for d in spec.dems]
+            feedback.pushInfo(self.tr("The DEMs of OVERRIDES are written ({}); the DEMs "
+                                      "parameter is not used.").format(", ".join(wanted)))
+        else:
+            wanted = [DEM_NAMES[i] for i in self.parameterAsEnums(parameters, self.DEMS,
+                                                                    context)]
         spec = replace(spec, dems=tuple(d for d in spec.dems if d.name in wanted))
         feedback.pushInfo(self.tr("Simulating the {} block").format(preset))
         block = run_core(generate, spec, with_dems=bool(wanted),

@@ -1,6 +1,10 @@
-"""Outputs that cannot be written (issue 29, item 6): a full or read-only
-disk is refused before any work or ends in one message naming the path,
-with nothing of the run left; the orthoimage's size is checked first."""
+"""Outputs that cannot be written and messages that name their fault (issue
+29, items 6 and 7): a full or read-only disk is refused before any work or
+ends in one message naming the path, with nothing of the run left; the
+orthoimage's size is checked first; and the inputs that used to end in a
+message about something else (0 pairs, a table without points, UTF-16,
+a file for a folder, a colour DEM, NaN pixels, the simulator's overrides)
+say what is wrong."""
 
 import contextlib
 import errno
@@ -219,3 +223,154 @@ def test_metres_given_for_a_geographic_crs_are_named(block, tmp_path):
         processing.run("rpcblock:orthorectify", _ortho(block, tmp_path / "o", RESOLUTION=20.0,
                                                        TARGET_CRS="EPSG:4326"))
     assert not (tmp_path / "o").exists()
+
+
+# Item 7: messages that name the fault.
+
+def test_no_pair_of_images_in_intersectionangles_is_named(block, tmp_path):
+    import processing
+    from qgis.core import QgsProcessingException
+    one = tmp_path / "one_image.csv"
+    rows = open(block["measurements"]).read().splitlines()
+    first = os.path.splitext(os.path.basename(block["images"][0]))[0]
+    one.write_text("\n".join([rows[0]] + [r for r in rows[1:] if r.split(",")[1] == first]))
+    with pytest.raises(QgsProcessingException, match="No pair of images shares a measured point"):
+        processing.run("rpcblock:intersectionangles", {
+            "IMAGES": block["images"], "MEASUREMENTS": str(one),
+            "OUTPUT": str(tmp_path / "angles.csv")})
+    assert not (tmp_path / "angles.csv").exists()
+
+
+def test_a_gcp_table_without_geometry_is_named(block, tmp_path):
+    import processing
+    from qgis.core import QgsProcessingException
+    table = tmp_path / "gcps.csv"
+    table.write_text("point_id,lon,lat,height\nG1,116.2,38.6,20.0\n")
+    with pytest.raises(QgsProcessingException, match="is a table without geometry"):
+        processing.run("rpcblock:geoposition", dict(
+            _geo(block, OUTPUT_POINTS=str(tmp_path / "p.gpkg")), GCPS=str(table)))
+
+
+def test_a_utf16_measurement_table_is_named(block, tmp_path):
+    import processing
+    from qgis.core import QgsProcessingException
+    wide = tmp_path / "measurements.csv"
+    wide.write_text(open(block["measurements"]).read(), encoding="utf-16")
+    with pytest.raises(QgsProcessingException, match="is a UTF-16 text file"):
+        processing.run("rpcblock:geoposition", dict(
+            _geo(block, OUTPUT_POINTS=str(tmp_path / "p.gpkg")), MEASUREMENTS=str(wide)))
+
+
+def test_a_file_given_as_the_refined_rpc_folder_is_named(block, tmp_path):
+    import processing
+    from qgis.core import QgsProcessingException
+    with pytest.raises(QgsProcessingException, match="is a file, not a folder"):
+        processing.run("rpcblock:orthorectify", _ortho(block, tmp_path / "o", RESOLUTION=60.0,
+                                                       RPC_FOLDER=block["measurements"]))
+
+
+def test_a_colour_rendering_given_as_dem_is_named(block, tmp_path):
+    import processing
+    from osgeo import gdal
+    from qgis.core import QgsProcessingException
+    rgb = str(tmp_path / "rendered.tif")
+    src = gdal.Open(block["dem"])
+    out = gdal.GetDriverByName("GTiff").Create(rgb, src.RasterXSize, src.RasterYSize, 3,
+                                               gdal.GDT_Byte)
+    out.SetGeoTransform(src.GetGeoTransform())
+    out.SetProjection(src.GetProjection())
+    for k in range(3):
+        out.GetRasterBand(k + 1).Fill(100 + 20 * k)
+    out = None
+    with pytest.raises(QgsProcessingException, match="it holds colours, not heights"):
+        processing.run("rpcblock:orthorectify", dict(_ortho(block, tmp_path / "o",
+                                                            RESOLUTION=60.0), DEM=rgb))
+
+
+class _Warnings:
+    """A feedback that keeps its warnings (``.texts``)."""
+
+    def __new__(cls):
+        from qgis.core import QgsProcessingFeedback
+
+        class Keeper(QgsProcessingFeedback):
+            def __init__(self):
+                super().__init__()
+                self.texts = []
+
+            def pushWarning(self, text):  # noqa: N802 (QGIS API)
+                self.texts.append(text)
+                super().pushWarning(text)
+        return Keeper()
+
+
+def _imported(res):
+    from qgis.core import QgsVectorLayer
+    return [(f["point_id"], f["image_id"], float(f["sample"]), float(f["line"]))
+            for f in QgsVectorLayer(res["OUTPUT"]).getFeatures()]
+
+
+def test_imported_matches_with_nan_pixels_are_left_out_by_name(provider, tmp_path):
+    import processing
+    pairs = tmp_path / "a__b.txt"
+    pairs.write_text("10 20 11 21\nnan 30 12 31\n40 inf 41 42\n50 60 51 61\n")
+    feedback = _Warnings()
+    res = processing.run("rpcblock:importmeasurements", {
+        "FORMAT": 2, "FILES": [str(pairs)], "OUTPUT": str(tmp_path / "m.csv")},
+        feedback=feedback)
+    assert res["N_MEASUREMENTS"] == 4 and res["N_POINTS"] == 2
+    rows = _imported(res)
+    assert len(rows) == 4 and all(np.isfinite(r[2:]).all() for r in rows)
+    assert any("2 of its 4 matches have pixel coordinates that are not finite" in w
+               for w in feedback.texts), feedback.texts
+
+
+def test_imported_points_with_nan_pixels_or_no_id_are_left_out_by_name(provider, tmp_path):
+    import processing
+    for image, body in (("a", "Pt.x,Pt.y,Id\n1,2,P1\nnan,3,P2\n4,5,\n6,7,P3\n"),
+                        ("b", "Pt.x,Pt.y,Id\n1,2,P1\n3,inf,P2\n6,7,P3\n")):
+        (tmp_path / f"{image}.tif.csv").write_text(body)
+    feedback = _Warnings()
+    res = processing.run("rpcblock:importmeasurements", {
+        "FORMAT": 0, "FILES": [str(tmp_path / "a.tif.csv"), str(tmp_path / "b.tif.csv")],
+        "OUTPUT": str(tmp_path / "m.csv")}, feedback=feedback)
+    rows = _imported(res)
+    assert sorted((r[0], r[1]) for r in rows) == [("P1", "a"), ("P1", "b"), ("P3", "a"),
+                                                   ("P3", "b")]
+    assert res["N_MEASUREMENTS"] == 4 and res["N_POINTS"] == 2
+    assert any("1 measurement(s) with an empty point or image id" in w
+               for w in feedback.texts), feedback.texts
+    assert any("2 measurement(s) with pixel coordinates that are not finite" in w and
+               "'P2' in 'a'" in w for w in feedback.texts), feedback.texts
+
+
+def test_simulator_overrides_of_passes_and_cameras_work(provider, tmp_path):
+    import processing
+    res = processing.run("rpcblock:simulateblock", {
+        "PRESET": 0, "DEMS": [], "OUTPUT_FOLDER": str(tmp_path / "sim"),
+        "OVERRIDES": '{"passes": [{"name": "A", "cross_offset": -9000}, {"name": "B", '
+                     '"cross_offset": 9000, "look_offset": 500}], "cameras": [{"name": "N", '
+                     '"tilt": 0, "gsd": 5, "width": 3000}, {"name": "F", "tilt": 20, '
+                     '"gsd": 5, "width": 3000}]}'})
+    # 2 passes x 2 cameras x 2 scenes (the preset's n_scenes).
+    assert res["N_IMAGES"] == 8
+    names = sorted(os.listdir(tmp_path / "sim" / "images"))
+    assert names[0].startswith("A_") and any("_F" in n for n in names), names
+
+
+@pytest.mark.parametrize("overrides,named", [
+    ('{"passes": [{"name": "P1", "offset": 3}]}', r"passes\[0\]: unknown field\(s\) offset"),
+    ('{"cameras": [{"name": "N", "tilt": 0, "gsd": 5}]}', r"cameras\[0\]: width missing"),
+    ('{"passes": [{"name": "P1"}, {"name": "P1"}]}', "P1 are given twice"),
+    ('{"n_tp": "many"}', "n_tp must be a whole number"),
+    ('{"passes": {"name": "P1"}}', "passes must be a non-empty list of objects"),
+    ('[1, 2]', "must be a JSON object")])
+def test_simulator_overrides_that_cannot_be_used_are_named(provider, tmp_path, overrides,
+                                                           named):
+    import processing
+    from qgis.core import QgsProcessingException
+    with pytest.raises(QgsProcessingException, match=named):
+        processing.run("rpcblock:simulateblock", {"PRESET": 0, "DEMS": [],
+                                                  "OVERRIDES": overrides,
+                                                  "OUTPUT_FOLDER": str(tmp_path / "x")})
+    assert not (tmp_path / "x").exists()
