@@ -89,6 +89,11 @@ class ExportRpcAlgorithm(RpcBlockAlgorithm):
     def process(self, parameters, context, feedback):
         models = inputs.images(self, parameters, context, feedback)
         table = self.parameterAsSource(parameters, self.IMAGE_PARAMS, context)
+        if table is None:
+            raise QgsProcessingException(self.tr(
+                "No image parameter table (IMAGE_PARAMS): give the image parameters an "
+                "adjustment wrote (OUTPUT_IMAGES); in the shipped model, write the "
+                "geoposition step's image parameters (geoposition:IMAGE_PARAMETERS)."))
         names = table.fields().names()
         missing = [f for f in ("image_id",) + PARAM_FIELDS if f not in names]
         if missing:

@@ -374,3 +374,24 @@ def test_simulator_overrides_that_cannot_be_used_are_named(provider, tmp_path, o
                                                   "OVERRIDES": overrides,
                                                   "OUTPUT_FOLDER": str(tmp_path / "x")})
     assert not (tmp_path / "x").exists()
+
+
+def test_the_shipped_model_without_the_image_table_says_so(block, tmp_path):
+    """The model's refined-RPC step reads the image parameters of its
+    adjustment step: left unwritten, it is named (was an AttributeError)."""
+    import processing
+    from qgis.core import QgsProcessingException, QgsProcessingFeedback
+    errors = []
+
+    class Keeper(QgsProcessingFeedback):
+        def reportError(self, text, fatal=False):  # noqa: N802 (QGIS API)
+            errors.append(text)
+    with pytest.raises(QgsProcessingException):
+        processing.run("rpcblock:rpcblock_workflow", {
+            "IMAGES": block["images"], "MEASUREMENTS": block["measurements"],
+            "GCPS": block["gcps"], "CHECKPOINTS": block["checkpoints"], "DEM": block["dem"],
+            "DEM_VERTICAL": 0, "DEM_SIGMA": 4.5, "METHOD": 1, "RESOLUTION": 60,
+            "geoposition:ADJUSTED_POINTS": str(tmp_path / "p.gpkg"),
+            "exportrpc:REFINED_RPC_FOLDER": str(tmp_path / "rpc"),
+            "orthorectify:ORTHOIMAGE_FOLDER": str(tmp_path / "ortho")}, feedback=Keeper())
+    assert any("No image parameter table (IMAGE_PARAMS)" in e for e in errors), errors
