@@ -253,12 +253,13 @@ def fresh_profile(tmp_path, plugin_source, copy=False):
     return profile
 
 
-def qgis_process_run(profile, *args, unset=()):
+def qgis_process_run(profile, *args, unset=(), timeout=600):
     """``qgis_process.bin --json ARGS`` on ``profile`` (see
-    :func:`qgis_process_env`): the completed process."""
+    :func:`qgis_process_env`): the completed process; ``timeout`` in
+    seconds (subprocess.TimeoutExpired beyond)."""
     return subprocess.run([QGIS_PROCESS, "--json", *args],
                           env=qgis_process_env(profile, unset), capture_output=True, text=True,
-                          timeout=600)
+                          timeout=timeout)
 
 
 def qgis_process_json(profile, *args):
