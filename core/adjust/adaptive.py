@@ -536,9 +536,10 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
                    f"vendor's towards the DEM (their sigmas {rays.vendor_sigma:.2f} m and "
                    f"{rays.sigma:.2f} m)")
     if scatter is not None:
-        reason += (f"; sigma_DEM started at {scatter.sigma:.2f} m, the DEM's scatter about the "
-                   f"heights the rays intersect at {scatter.n_points} points ({given_dem:g} m "
-                   "given)")
+        reason += (f"; sigma_DEM started at {scatter.sigma:.2f} m ({given_dem:g} m given): the "
+                   f"DEM's scatter about the heights the rays intersect at {scatter.n_points} "
+                   f"points, {scatter.scatter:.2f} m, less their own noise, "
+                   f"{scatter.ray_sigma:.2f} m")
     return replace(final, reason=reason, warnings=tuple(warnings) + final.warnings,
                    timings=timings, history=tuple(history), iterations=len(history),
                    bias_choice=choice)

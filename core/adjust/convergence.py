@@ -5,6 +5,7 @@ The planar method warns with it and the bundle refuses a block by it."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -17,10 +18,13 @@ from .normal import _accumulate, _outer_sum
 @dataclass(frozen=True)
 class Geometry:
     """Per-point geometry: largest intersection angle (degrees) between the
-    point's lines of sight and the condition number of its 3 x 3 normal block."""
+    point's lines of sight, the condition number of its 3 x 3 normal block,
+    and ``height_unit``: the height sigma of its intersection (metres) per
+    pixel of measurement noise, the images held."""
 
     max_angle: np.ndarray
     condition: np.ndarray
+    height_unit: Optional[np.ndarray] = None
 
 
 def point_geometry(problem: Problem, state: State) -> Geometry:
@@ -34,7 +38,13 @@ def point_geometry(problem: Problem, state: State) -> Geometry:
     ev = np.linalg.eigvalsh(Npp)
     with np.errstate(divide="ignore", invalid="ignore"):
         cond = np.where(ev[:, 0] > 0, ev[:, 2] / ev[:, 0], np.inf)
-    return Geometry(max_angle=max_angle, condition=cond)
+    # The height sigma of the point's intersection per pixel of measurement
+    # noise, with the images held (inf where the block is singular).
+    unit = np.full(P, np.inf)
+    reg = np.isfinite(cond) & (cond < 1e12)
+    if reg.any():
+        unit[reg] = np.sqrt(np.maximum(np.linalg.inv(Npp[reg])[:, 2, 2], 0.0))
+    return Geometry(max_angle=max_angle, condition=cond, height_unit=unit)
 
 
 def max_intersection_angles(problem: Problem) -> np.ndarray:

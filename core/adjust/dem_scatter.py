@@ -52,9 +52,7 @@ class DemScatter:
     Attributes
     ----------
     sigma : float
-        Metres: robust standard deviation (1.4826 x the median absolute
-        deviation about the median) of DEM height minus intersected height,
-        which includes the intersections' own error.
+        Metres: the DEM's error, sqrt(scatter^2 - ray_sigma^2).
     offset : float
         Metres: the median of those differences (the DEM's offset against the
         block's vertical datum).
@@ -62,6 +60,13 @@ class DemScatter:
         Intersected tie and check points it was taken over.
     points : ndarray of int
         Their indices in the problem.
+    scatter : float
+        Metres: robust standard deviation (1.4826 x the median absolute
+        deviation about the median) of DEM height minus intersected height.
+    ray_sigma : float
+        Metres: the intersected heights' own noise in it: the median of
+        their intersections' height sigmas with the images held, at the
+        tie-point measurement sigma given.
     vendor_sigma : float or None
         Metres, for a free network: the median predicted height sigma of
         those points under the bias priors alone (no datum conditions), the
@@ -72,6 +77,8 @@ class DemScatter:
     offset: float
     n_points: int
     points: np.ndarray
+    scatter: float
+    ray_sigma: float
     vendor_sigma: Optional[float] = None
 
 
@@ -81,15 +88,17 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
     """The DEM's scatter about the heights a bundle adjustment intersects,
     over the tie and check points whose rays intersect them (largest
     intersection angle at least ``settings.min_angle``, a well-conditioned
-    normal block: :func:`bundle.weak_points`); None when the bundle refuses
-    the block or fewer than MIN_POINTS are intersected. In a free network
-    the fit has no datum conditions (the bias priors hold the block) and
-    gives the predicted height sigmas (``vendor_sigma``). ``state`` is the
+    normal block: :func:`bundle.weak_points`), less the intersections' own
+    predicted noise; None when the bundle refuses the block or fewer than
+    MIN_POINTS are intersected. In a free network a second fit without
+    datum conditions (the bias priors hold the block) gives the vendor
+    datum's height sigma (``vendor_sigma``). ``state`` is the
     start (lon, lat in degrees, h in metres above the ellipsoid); ``exclude``
     (M,) measurements left out.
     The fit is robust (Huber) and loosely converged."""
     free = problem.role != Role.CONTROL
-    seen = free & ~weak_points(problem, point_geometry(problem, state), settings)
+    geo = point_geometry(problem, state)
+    seen = free & ~weak_points(problem, geo, settings)
     if int(seen.sum()) < MIN_POINTS:
         return None
     problem, state, exclude, seen, original = _sample(problem, state, exclude, seen)
@@ -98,11 +107,13 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
     it = settings.iteration
     loose = replace(it, max_iterations=min(it.max_iterations, MAX_ITERATIONS),
                     tol_plane=base.tol_plane * TOLERANCE, tol_height=base.tol_height * TOLERANCE,
-                    tol_bias=base.tol_bias * TOLERANCE, huber_k=HUBER_K,
-                    datum=it.datum and not free_net, precision=free_net)
+                    tol_bias=base.tol_bias * TOLERANCE, huber_k=HUBER_K, precision=False)
+
+    def bundle(iteration):
+        return bundle_adjustment(problem, dem, replace(settings, iteration=iteration), state,
+                                 exclude=exclude)
     try:
-        fit = bundle_adjustment(problem, dem, replace(settings, iteration=loose), state,
-                                exclude=exclude)
+        fit = bundle(loose)
     except IllConditionedError:
         return None
     s = fit.state
@@ -113,12 +124,25 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
         return None
     idx, d = idx[ok], d[ok]
     offset = float(np.median(d))
+    scatter = robust_sigma(d, offset)
+    # The intersections' own height noise, the images held (the sigma of
+    # the tie-point measurements as given), is in the scatter.
+    ray = problem.sigmas.image_tp * float(np.median(geo.height_unit[original[idx]]))
     vendor = None
-    if free_net and fit.point_sigma is not None:
-        vendor = float(np.median(fit.point_sigma[idx, 2]))
-    return DemScatter(sigma=MAD_TO_SIGMA * float(np.median(np.abs(d - offset))),
-                      offset=offset, n_points=int(d.size), points=original[idx],
-                      vendor_sigma=vendor)
+    if free_net:
+        # Without the datum conditions the bias priors alone hold the block:
+        # its points' height sigmas are then the vendor datum's precision.
+        free = bundle(replace(loose, datum=False, precision=True))
+        if free.point_sigma is not None:
+            vendor = float(np.median(free.point_sigma[idx, 2]))
+    return DemScatter(sigma=float(np.sqrt(max(scatter ** 2 - ray ** 2, 0.0))), offset=offset,
+                      n_points=int(d.size), points=original[idx], scatter=scatter,
+                      ray_sigma=ray, vendor_sigma=vendor)
+
+
+def robust_sigma(d: np.ndarray, centre: float) -> float:
+    """1.4826 x the median absolute deviation of ``d`` about ``centre``."""
+    return MAD_TO_SIGMA * float(np.median(np.abs(d - centre)))
 
 
 def _sample(problem: Problem, state: State, exclude: Optional[np.ndarray], seen: np.ndarray):
@@ -151,9 +175,9 @@ def vertical_datum_shift(reference: np.ndarray, dem: Dem, scatter: DemScatter) -
     ellipsoid, the vendor's intersection) so that its vertical datum is the
     minimum-variance combination of the vendor's (sigma
     ``scatter.vendor_sigma``) and the DEM's: the DEM's mean offset from the
-    reference at the intersected points (those within CLIP sigmas of the
-    median), its sigma taken as the DEM's
-    scatter (a DEM's bias is of the order of its error), weighted by
+    reference at the intersected points (those within CLIP scatters of the
+    median), its sigma taken as the DEM's error (a DEM's bias is of the
+    order of its error), weighted by
     vendor_sigma^2 / (vendor_sigma^2 + sigma^2). Zero without a vendor sigma."""
     if scatter.vendor_sigma is None:
         return 0.0
@@ -165,6 +189,6 @@ def vertical_datum_shift(reference: np.ndarray, dem: Dem, scatter: DemScatter) -
     # The mean, as the datum conditions hold the mean correction, over the
     # differences within CLIP robust sigmas of the median (blunders apart).
     med = float(np.median(d))
-    keep = np.abs(d - med) <= CLIP * max(scatter.sigma, 1e-9)
+    keep = np.abs(d - med) <= CLIP * max(scatter.scatter, 1e-9)
     v, w = scatter.vendor_sigma ** 2, scatter.sigma ** 2
     return float(np.mean(d[keep])) * v / (v + w)

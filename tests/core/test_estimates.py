@@ -396,7 +396,8 @@ def test_the_vertical_datum_shift_is_the_minimum_variance_combination():
     dem = Dem(heights=np.full((100, 100), 510.0), geotransform=gt, crs_wkt="", path="flat")
     ref = np.column_stack([np.linspace(10.01, 10.09, 21), np.full(21, 45.05), np.full(21, 500.0)])
     ref[3, 2] = -5000.0
-    sc = DemScatter(sigma=4.0, offset=10.0, n_points=21, points=np.arange(21), vendor_sigma=3.0)
+    sc = DemScatter(sigma=4.0, offset=10.0, n_points=21, points=np.arange(21), scatter=4.5,
+                    ray_sigma=2.0, vendor_sigma=3.0)
     assert vertical_datum_shift(ref, dem, sc) == pytest.approx(10.0 * 9.0 / 25.0)
     assert vertical_datum_shift(ref, dem, replace(sc, vendor_sigma=None)) == 0.0
 
@@ -431,3 +432,17 @@ def test_the_dem_scatter_from_a_sample_of_the_tie_points(zy3, monkeypatch):
     assert 0 < tie.sum() <= n_tie // 4 and part.n_points < whole.n_points
     assert part.sigma == pytest.approx(whole.sigma, rel=0.15)
     assert set(part.points) <= set(whole.points)
+
+
+def test_weak_intersections_do_not_pass_their_noise_for_the_dems_error():
+    """Test draw 85 (it showed the fault): nadir scenes of four passes,
+    intersection angles of a few degrees, a 1 m DEM, no GCP. The DEM's
+    scatter about such intersections is their own noise; taken for the
+    DEM's error it put sigma_DEM at tens of metres and the heights 20 m off.
+    Less the intersections' predicted noise, the default's heights are the
+    DEM's, as the planar adjustment's."""
+    sc, state = _family_case("test-085")
+    planar = _rms(sc, planar_adjustment(sc.problem, sc.dem, state=state).state)
+    got = _rms(sc, adaptive_adjustment(sc.problem, sc.dem, state=state).state)
+    assert got[1] <= 1.05 * planar[1], (got, planar)
+    assert got[0] <= 1.05 * planar[0], (got, planar)
