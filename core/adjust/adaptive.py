@@ -58,9 +58,8 @@ from ..data.block import Problem, Role, State
 from ..errors import SettingsError
 from ..geometry.dem import CorrectedDem, Dem
 from .bias_choice import choose_bias_model, quick_fit
-from .bundle import intersection_models, weak_points
 from .convergence import point_geometry
-from .dem_scatter import dem_scatter, vertical_datum_shift
+from .dem_scatter import dem_scatter, sharp_points, vertical_datum_shift
 from .dem_correction import (DemCorrectionMode, correction_model, dem_declustering,
                              dem_error_correlation_length, gcp_dem_heights)
 from .kernel import (FLAG_K, L1_FLAG_K, Hooks, IterationSettings, PointModel, iterate,
@@ -443,18 +442,19 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         timings["robust_s"] = time.perf_counter() - t0
         return st, flags & ~excl0
 
-    # A free network's datum: the vendor's intersection, as the bundle
-    # adjustment holds it (the points the rays intersect where they
-    # intersect, the others on the DEM), whatever the DEM's weight; its
-    # heights moved towards the DEM by their relative precision, where the
-    # rays intersect.
+    # A free network's datum: the vendor's intersection, the points whose
+    # rays see their heights at least as well as the DEM is said to
+    # intersected, the others on the DEM; its heights moved towards the DEM
+    # by the two datums' precisions, where the rays intersect.
     gcp_group = fit if settings.dem_correction is DemCorrectionMode.GCPS else None
     datum = None
     datum_shift = 0.0
     if iteration.datum and free_network(problem):
         warnings.append(FREE_NETWORK_NOTE)
-        ray_models = intersection_models(weak_points(problem, point_geometry(problem, state)))
-        datum = vendor_reference(problem, work_dem, ray_models, state, iteration)
+        sharp = sharp_points(problem, point_geometry(problem, state))
+        datum = vendor_reference(problem, work_dem,
+                                 np.where(sharp, PointModel.FREE, PointModel.ON_DEM),
+                                 state, iteration)
         if datum is not None and rays is not None:
             datum_shift = vertical_datum_shift(datum, work_dem, rays)
             datum[:, 2] += datum_shift
@@ -538,8 +538,8 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     if scatter is not None:
         reason += (f"; sigma_DEM started at {scatter.sigma:.2f} m ({given_dem:g} m given): the "
                    f"DEM's scatter about the heights the rays intersect at {scatter.n_points} "
-                   f"points, {scatter.scatter:.2f} m, less their own noise, "
-                   f"{scatter.ray_sigma:.2f} m")
+                   f"points, {scatter.scatter:.2f} m, less their own noise (median "
+                   f"{scatter.ray_sigma:.2f} m)")
     return replace(final, reason=reason, warnings=tuple(warnings) + final.warnings,
                    timings=timings, history=tuple(history), iterations=len(history),
                    bias_choice=choice)

@@ -22,7 +22,7 @@ import numpy as np
 from ..data.block import Problem, Role, State
 from ..geometry.dem import Dem
 from .bundle import BundleSettings, IllConditionedError, bundle_adjustment, weak_points
-from .convergence import point_geometry
+from .convergence import Geometry, point_geometry
 from .kernel import HUBER_K, IterationSettings
 
 #: Fewest intersected points for a scatter.
@@ -52,7 +52,8 @@ class DemScatter:
     Attributes
     ----------
     sigma : float
-        Metres: the DEM's error, sqrt(scatter^2 - ray_sigma^2).
+        Metres: the DEM's error, the scatter less the intersections' own
+        noise (:func:`dem_sigma`).
     offset : float
         Metres: the median of those differences (the DEM's offset against the
         block's vertical datum).
@@ -64,9 +65,8 @@ class DemScatter:
         Metres: robust standard deviation (1.4826 x the median absolute
         deviation about the median) of DEM height minus intersected height.
     ray_sigma : float
-        Metres: the intersected heights' own noise in it: the median of
-        their intersections' height sigmas with the images held, at the
-        tie-point measurement sigma given.
+        Metres: the median of the intersections' own height sigmas (the
+        images held, at the tie-point measurement sigma given).
     vendor_sigma : float or None
         Metres, for a free network: the median predicted height sigma of
         those points under the bias priors alone (no datum conditions), the
@@ -82,13 +82,27 @@ class DemScatter:
     vendor_sigma: Optional[float] = None
 
 
+def sharp_points(problem: Problem, geo: Geometry,
+                 settings: BundleSettings = BundleSettings()) -> np.ndarray:
+    """(P,) True for the points the rays intersect (:func:`bundle.weak_points`
+    false) with a height sigma, the images held and at the tie-point
+    measurement sigma given, no larger than the DEM sigma given: their
+    intersections see their heights at least as well as the DEM is said
+    to. Weaker intersections measure their own noise, and the images'
+    uncertainty that no per-point sigma carries."""
+    unit = geo.height_unit if geo.height_unit is not None else np.inf
+    return ~weak_points(problem, geo, settings) & \
+        (problem.sigmas.image_tp * unit <= problem.sigmas.dem)
+
+
 def dem_scatter(problem: Problem, dem: Dem, state: State,
                 exclude: Optional[np.ndarray] = None,
                 settings: BundleSettings = BundleSettings()) -> Optional[DemScatter]:
     """The DEM's scatter about the heights a bundle adjustment intersects,
     over the tie and check points whose rays intersect them (largest
     intersection angle at least ``settings.min_angle``, a well-conditioned
-    normal block: :func:`bundle.weak_points`), less the intersections' own
+    normal block: :func:`bundle.weak_points`) with a height sigma, the
+    images held, no larger than the DEM sigma given; less the intersections' own
     predicted noise; None when the bundle refuses the block or fewer than
     MIN_POINTS are intersected. In a free network a second fit without
     datum conditions (the bias priors hold the block) gives the vendor
@@ -98,7 +112,7 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
     The fit is robust (Huber) and loosely converged."""
     free = problem.role != Role.CONTROL
     geo = point_geometry(problem, state)
-    seen = free & ~weak_points(problem, geo, settings)
+    seen = free & sharp_points(problem, geo, settings)
     if int(seen.sum()) < MIN_POINTS:
         return None
     problem, state, exclude, seen, original = _sample(problem, state, exclude, seen)
@@ -127,7 +141,7 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
     scatter = robust_sigma(d, offset)
     # The intersections' own height noise, the images held (the sigma of
     # the tie-point measurements as given), is in the scatter.
-    ray = problem.sigmas.image_tp * float(np.median(geo.height_unit[original[idx]]))
+    noise = problem.sigmas.image_tp * geo.height_unit[original[idx]]
     vendor = None
     if free_net:
         # Without the datum conditions the bias priors alone hold the block:
@@ -135,9 +149,34 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
         free = bundle(replace(loose, datum=False, precision=True))
         if free.point_sigma is not None:
             vendor = float(np.median(free.point_sigma[idx, 2]))
-    return DemScatter(sigma=float(np.sqrt(max(scatter ** 2 - ray ** 2, 0.0))), offset=offset,
-                      n_points=int(d.size), points=original[idx], scatter=scatter,
-                      ray_sigma=ray, vendor_sigma=vendor)
+    return DemScatter(sigma=dem_sigma(d - offset, noise), offset=offset, n_points=int(d.size),
+                      points=original[idx], scatter=scatter, ray_sigma=float(np.median(noise)),
+                      vendor_sigma=vendor)
+
+
+def dem_sigma(residual: np.ndarray, noise: np.ndarray) -> float:
+    """Metres: the DEM's sigma s for which DEM minus intersected height
+    (``residual``, about its median) over sqrt(s^2 + noise^2), ``noise`` each
+    intersection's own height sigma, has the median absolute value of a
+    standard normal variable (0.6745): a robust maximum-likelihood estimate
+    that lets each point count by its own noise. Zero where the noise alone
+    explains the scatter."""
+    target = 1.0 / MAD_TO_SIGMA
+    a = np.abs(residual)
+    n2 = np.square(noise)
+
+    def med(s):
+        return float(np.median(a / np.sqrt(s * s + n2 + 1e-300)))
+    if med(0.0) <= target:
+        return 0.0
+    lo, hi = 0.0, max(float(np.max(a)), 1e-6)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if med(mid) > target:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 def robust_sigma(d: np.ndarray, centre: float) -> float:

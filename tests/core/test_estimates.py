@@ -434,14 +434,18 @@ def test_the_dem_scatter_from_a_sample_of_the_tie_points(zy3, monkeypatch):
     assert set(part.points) <= set(whole.points)
 
 
-def test_weak_intersections_do_not_pass_their_noise_for_the_dems_error():
-    """Test draw 85 (it showed the fault): nadir scenes of four passes,
-    intersection angles of a few degrees, a 1 m DEM, no GCP. The DEM's
-    scatter about such intersections is their own noise; taken for the
-    DEM's error it put sigma_DEM at tens of metres and the heights 20 m off.
-    Less the intersections' predicted noise, the default's heights are the
-    DEM's, as the planar adjustment's."""
-    sc, state = _family_case("test-085")
+@pytest.mark.parametrize("name", ["test-085", "test-143"])
+def test_weak_intersections_do_not_pass_their_noise_for_the_dems_error(name):
+    """Test draws 85 and 143 (they showed the fault): nadir scenes of four
+    passes, intersection angles of a few degrees, a 1-3 m DEM, no GCP. The
+    DEM's scatter about such intersections is their own noise and the
+    images' uncertainty; taken for the DEM's error it put sigma_DEM at tens
+    of metres and the heights 20-30 m off, and the free network's datum held
+    them at the vendor's weak intersection (the bundle: 42 and 417 m off).
+    Only intersections that see heights at least as well as the DEM is said
+    to count, and the others are on the DEM in the datum: the default's
+    heights are the DEM's, as the planar adjustment's."""
+    sc, state = _family_case(name)
     planar = _rms(sc, planar_adjustment(sc.problem, sc.dem, state=state).state)
     got = _rms(sc, adaptive_adjustment(sc.problem, sc.dem, state=state).state)
     assert got[1] <= 1.05 * planar[1], (got, planar)
