@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 import pytest
-from helpers import _build_catalogue, shared
+from helpers import Presets, SimulatedBlocks, _build_catalogue, shared
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
@@ -15,6 +15,21 @@ os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 def rpc_rasters(tmp_path_factory):
     """Dict label -> raster path, for every real RPC in ../shared/data."""
     return _build_catalogue(str(tmp_path_factory.mktemp("rpc_rasters")))
+
+
+@pytest.fixture(scope="session")
+def simulated():
+    """The simulator's blocks, each generated once and shared by every test
+    (helpers.SimulatedBlocks): ``simulated(spec, with_dems=True)`` is
+    ``generate(spec, with_dems)``, with read-only arrays."""
+    return SimulatedBlocks()
+
+
+@pytest.fixture(scope="session")
+def presets(simulated):
+    """The TH-1-like and ZY-3-like presets' blocks without the fine DEM, by
+    short name: ``presets["th1"]``, ``presets["zy3"]`` (helpers.Presets)."""
+    return Presets(simulated)
 
 
 @pytest.fixture(scope="session")

@@ -364,3 +364,337 @@ def reference_vs_surveyed(block, gcps, n_reference=30, n_surveyed=8, seed=3):
     r = adaptive_adjustment(problem, sc.dem, settings)
     assert r.converged
     return surveyed, check_accuracy(problem, r.state)
+
+
+def preset_spec(preset, dems=("srtm_like", "aster_like"), **fields):
+    """The spec of a simulator preset (``th1_like``, ``zy3_like``) with only
+    the named reference DEMs (in the preset's order) and ``fields``
+    replaced: by default without the 1/3-arc-second "fine" DEM, which only
+    the orthoimage tests need and which is the slowest to sample."""
+    from dataclasses import replace
+
+    s = preset()
+    return replace(s, dems=tuple(d for d in s.dems if d.name in dems), **fields)
+
+
+# --- The simulator's blocks, generated once and shared ----------------------
+
+#: Where the tests keep what they compute once for many runs: the simulated
+#: blocks and the slow independent references ("off": nothing on disk).
+TEST_CACHE = os.environ.get("RPCBLOCK_TEST_CACHE", os.path.join(ROOT, ".pytest_cache", "rpcblock"))
+
+
+def code_digest(stages):
+    """A digest of the source of the stages of core/ named in ``stages``
+    (e.g. "geometry", "data"), of core's root modules (used by every stage)
+    and of the versions of Python, numpy and scipy: what a value computed
+    from those stages alone depends on (docs/layout.md's import rule says
+    which stages a stage builds on)."""
+    import hashlib
+    import sys
+
+    import scipy
+
+    core = os.path.join(ROOT, "core")
+    digest = hashlib.sha256(f"{sys.version} numpy {np.__version__} scipy {scipy.__version__}"
+                            .encode())
+    files = [os.path.join(core, n) for n in os.listdir(core) if n.endswith(".py")]
+    for stage in stages:
+        folder = os.path.join(core, stage)
+        files += [os.path.join(folder, n) for n in os.listdir(folder) if n.endswith(".py")]
+    for path in sorted(files):
+        digest.update(os.path.relpath(path, core).encode())
+        with open(path, "rb") as f:
+            digest.update(f.read())
+    return digest.hexdigest()[:16]
+
+
+def _locked_file(kind, stages, name):
+    """The path of the cache file ``name`` of ``kind`` under the digest of
+    ``stages`` and an open lock file for it (None, None with the cache off).
+    Files of other digests of ``kind`` are removed: they can never be read
+    again."""
+    import shutil
+
+    if TEST_CACHE == "off":
+        return None, None
+    key = code_digest(stages)
+    parent = os.path.join(TEST_CACHE, kind)
+    os.makedirs(os.path.join(parent, key), exist_ok=True)
+    for other in os.listdir(parent):
+        if other != key:
+            shutil.rmtree(os.path.join(parent, other), ignore_errors=True)
+    path = os.path.join(parent, key, name)
+    return path, open(path + ".lock", "w")
+
+
+def _store(path, value):
+    import pickle
+
+    tmp = f"{path}.{os.getpid()}.part"
+    with open(tmp, "wb") as f:
+        pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
+    os.replace(tmp, path)
+
+
+def remembered(kind, stages, inputs, compute):
+    """``compute()``, a value that depends on ``inputs`` (picklable) and on
+    the code of ``stages`` alone, computed once and kept on disk
+    (``TEST_CACHE``): for a slow independent reference that many runs ask
+    for with the same inputs, e.g. a mutation run's every mutant of a module
+    the reference does not use. A second process asking for it meanwhile
+    waits for the first."""
+    import fcntl
+    import pickle
+
+    name = fingerprint(inputs) + ".pickle"
+    path, lock = _locked_file(kind, stages, name)
+    if path is None:
+        return compute()
+    with lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if os.path.exists(path):
+            with open(path, "rb") as f:
+                return pickle.load(f)
+        value = compute()
+        _store(path, value)
+        return value
+
+
+_ATOMS = (str, bytes, int, float, complex, type(None), np.generic)
+
+
+def _walk(obj, visit, seen=None):
+    """Call ``visit`` on ``obj`` and on everything reachable from it through
+    dataclass fields, dicts, lists, tuples and instance attributes, each
+    object once, in a fixed order."""
+    import dataclasses
+
+    seen = set() if seen is None else seen
+    if isinstance(obj, _ATOMS):
+        visit(obj)                  # shared or not alike: pickling does not keep it
+        return
+    if id(obj) in seen:
+        return
+    seen.add(id(obj))
+    visit(obj)
+    if isinstance(obj, np.ndarray):
+        return
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        children = [getattr(obj, f.name) for f in dataclasses.fields(obj)]
+    elif isinstance(obj, dict):
+        children = [v for kv in obj.items() for v in kv]
+    elif isinstance(obj, (list, tuple)):
+        children = obj
+    elif hasattr(obj, "__dict__") and not isinstance(obj, type):
+        children = list(vars(obj).values())
+    else:
+        children = ()
+    for child in children:
+        _walk(child, visit, seen)
+
+
+def _read_only(obj):
+    """Make every numpy array reachable from ``obj`` read-only: a test that
+    writes into a shared block fails at once instead of changing the block
+    for the tests after it."""
+    _walk(obj, lambda o: o.setflags(write=False) if isinstance(o, np.ndarray) else None)
+
+
+def fingerprint(obj):
+    """A digest of the values reachable from ``obj``: arrays by dtype, shape
+    and contents (not by memory layout, which differs between a block just
+    generated and one read back), everything else by type and ``repr``."""
+    import hashlib
+
+    digest = hashlib.sha256()
+
+    def visit(o):
+        if isinstance(o, np.ndarray):
+            digest.update(f"{o.dtype.str}{o.shape}".encode())
+            digest.update(np.ascontiguousarray(o).tobytes())
+        elif isinstance(o, _ATOMS) or not hasattr(o, "__dict__") \
+                and not isinstance(o, (dict, list, tuple)):
+            digest.update(f"{type(o).__name__}:{o!r}".encode())
+        else:
+            digest.update(type(o).__qualname__.encode())
+    _walk(obj, visit)
+    return digest.hexdigest()[:24]
+
+
+class SimulatedBlocks:
+    """The simulator's blocks, each generated once and shared: the session
+    fixture ``simulated`` (conftest.py) is one of these.
+
+    ``simulated(spec, with_dems=True)`` returns what
+    ``generate(spec, with_dems)`` returns. A block is generated once per
+    spec without its DEMs (``spec.dems``) and each reference DEM is sampled
+    once: ``generate`` draws every random number before the DEMs, and each
+    DEM's noise from its own name's seed, so a DEM is the same whichever
+    DEMs come with it. The blocks are kept on disk (``TEST_CACHE``, under
+    the digest of the simulator's code and of the stages it builds on), so
+    that the test processes of a run, and the runs after it until that code
+    changes, share them; RPCBLOCK_TEST_CACHE=off keeps them in each
+    process's memory only.
+
+    The blocks handed out share their arrays, which are read-only: a test
+    that changes a block (or a scenario made from it, whose DEM heights are
+    the block's) works on its own copy (``copy.deepcopy``, or arrays
+    copied before writing).
+    """
+
+    STAGES = ("simulate", "geometry", "data")
+
+    def __init__(self):
+        self._blocks = {}
+
+    def __call__(self, spec, with_dems=True):
+        from dataclasses import replace
+
+        base_spec = replace(spec, dems=())
+        want = {d.name for d in spec.dems} if with_dems else set()
+        block = self._blocks.get(base_spec)
+        if block is None or not want <= block.dems.keys():
+            block = self._load_or_generate(base_spec, spec.dems if with_dems else (), block)
+            _read_only(block)
+            self._blocks[base_spec] = block
+        dems = {d.name: block.dems[d.name] for d in spec.dems} if with_dems else {}
+        return replace(block, spec=spec, dems=dems, images=list(block.images),
+                       timings=dict(block.timings))
+
+    def _load_or_generate(self, base_spec, dems, held):
+        """The block of ``base_spec`` with at least the DEMs ``dems`` (and
+        those of ``held``, the block this process has): from the disk, or
+        generated with the DEMs missing there and stored."""
+        import fcntl
+        import hashlib
+        import pickle
+        from dataclasses import replace
+
+        name = hashlib.sha256(repr(base_spec).encode()).hexdigest()[:24] + ".pickle"
+        path, lock = _locked_file("blocks", self.STAGES, name)
+        if path is None:
+            return self._generate(base_spec, dems, held)
+        # One lock per spec: a second process asking for the same block
+        # waits for the first to write it, then reads it.
+        with lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            stored = None
+            if os.path.exists(path):
+                with open(path, "rb") as f:
+                    stored = pickle.load(f)
+                if stored.spec != base_spec:
+                    stored = None               # a digest collision: make it anew
+            if stored is not None and held is not None:
+                stored = replace(stored, dems={**held.dems, **stored.dems})
+            if stored is not None and {d.name for d in dems} <= stored.dems.keys():
+                return stored
+            block = self._generate(base_spec, dems, stored if stored is not None else held)
+            _store(path, block)
+            return block
+
+    @staticmethod
+    def _generate(base_spec, dems, held):
+        """``held`` (or None) completed with the DEMs ``dems`` that it lacks,
+        which are generated (with the block around them: the block itself
+        comes out the same)."""
+        from dataclasses import replace
+
+        from rpcblock.core.simulate.block import generate
+
+        missing = tuple(d for d in dems if held is None or d.name not in held.dems)
+        if held is not None and not missing:
+            return held
+        block = generate(replace(base_spec, dems=missing), with_dems=bool(missing))
+        if held is None:
+            return replace(block, spec=base_spec)
+        return replace(held, dems={**held.dems, **block.dems})
+
+
+class Presets(dict):
+    """The blocks of the simulator's two presets without the "fine" DEM
+    (``preset_spec``'s default), by short name ("th1", "zy3"), each made
+    when first asked for: the session fixture ``presets``."""
+
+    def __init__(self, simulated):
+        super().__init__()
+        self._simulated = simulated
+
+    def __missing__(self, name):
+        from rpcblock.core.simulate.block import th1_like, zy3_like
+
+        self[name] = self._simulated(preset_spec({"th1": th1_like, "zy3": zy3_like}[name]))
+        return self[name]
+
+
+def with_blunders(problem, fraction, seed, signed=False):
+    """``problem`` with ``fraction`` of its tie-point measurements (at least
+    one) moved by 20-100 pixels in a random direction, seeded: the new
+    problem and the indices of the moved measurements. ``signed`` also
+    draws a sign for each size (the same distribution, since the direction
+    is uniform, but other draws: the blunders some tests were written
+    with)."""
+    from dataclasses import replace
+
+    from rpcblock.core.data.block import Role
+
+    rng = np.random.default_rng(seed)
+    tp = np.nonzero(problem.role[problem.obs_point] == Role.TIE)[0]
+    bad = rng.choice(tp, max(1, int(round(fraction * tp.size))), replace=False)
+    size = rng.uniform(20, 100, bad.size)
+    if signed:
+        size = size * rng.choice([-1, 1], bad.size)
+    angle = rng.uniform(0, 2 * np.pi, bad.size)
+    dirty = replace(problem, sample=problem.sample.copy(), line=problem.line.copy())
+    dirty.sample[bad] += size * np.cos(angle)
+    dirty.line[bad] += size * np.sin(angle)
+    return dirty, bad
+
+
+def dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0, globals_=None):
+    """The normal equations of ``core.adjust.normal.solve_step`` written out
+    densely, one row per measurement coordinate (images, then points, then
+    the globals ``(Npg, Ngg, bg)``): the solution and the matrix."""
+    k, d = A.shape[2], B.shape[2]
+    g = 0 if globals_ is None else globals_[1].shape[0]
+    n = I * k + P * d + g
+    N = np.zeros((n, n))
+    b = np.zeros(n)
+    for m in range(r.shape[0]):
+        for row in range(2):
+            j = np.zeros(n)
+            j[obs_image[m] * k:(obs_image[m] + 1) * k] = A[m, row]
+            j[I * k + obs_point[m] * d:I * k + (obs_point[m] + 1) * d] = B[m, row]
+            N += w[m, row] * np.outer(j, j)
+            b += w[m, row] * j * r[m, row]
+    for i in range(I):
+        N[i * k:(i + 1) * k, i * k:(i + 1) * k] += Nee0[i]
+        b[i * k:(i + 1) * k] += bee0[i]
+    for p in range(P):
+        s = I * k + p * d
+        N[s:s + d, s:s + d] += Npp0[p]
+        b[s:s + d] += bpp0[p]
+        if globals_ is not None:
+            N[s:s + d, I * k + P * d:] += globals_[0][p]
+            N[I * k + P * d:, s:s + d] += globals_[0][p].T
+    if globals_ is not None:
+        N[I * k + P * d:, I * k + P * d:] += globals_[1]
+        b[I * k + P * d:] += globals_[2]
+    return np.linalg.solve(N, b), N
+
+
+def mixed_block_case(simulated, n_gcp=8):
+    """The kernel tests' block: the TH-1-like preset's forward and nadir
+    scenes, 14 surveyed and 16 tie points, the SRTM-like DEM, ``n_gcp``
+    GCPs: points of the stereo pair and points seen only by nadir scenes
+    (weak), small enough for dense references. Returns the problem, the DEM
+    and the ray-traced start state."""
+    from rpcblock.core.adjust.start import initial_state
+    from rpcblock.core.simulate.block import subset, th1_like
+    from rpcblock.core.simulate.scenario import make_scenario
+
+    block = subset(simulated(preset_spec(th1_like, ("srtm_like",), n_gcp=14, n_tp=16)),
+                   cameras=("NAD", "FWD"))
+    sc = make_scenario(block, n_gcp, "srtm_like")
+    state, _ = initial_state(sc.problem, sc.dem)
+    return sc.problem, sc.dem, state

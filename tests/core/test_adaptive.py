@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from helpers import with_blunders
 from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
 from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
 from rpcblock.core.adjust.dem_correction import DemCorrectionMode, fit_dem_correction
@@ -17,7 +18,7 @@ from rpcblock.core.adjust.start import initial_state
 from rpcblock.core.data.block import Role
 from rpcblock.core.geometry.dem import Dem
 from rpcblock.core.products.accuracy import check_accuracy
-from rpcblock.core.simulate.block import generate, stereo_beside_nadir, subset, th1_like, zy3_like
+from rpcblock.core.simulate.block import stereo_beside_nadir, subset
 from rpcblock.core.simulate.scenario import make_scenario
 
 VIEWS = {"N": ("NAD",), "N+F": ("NAD", "FWD"), "N+F+B": ("NAD", "FWD", "BWD")}
@@ -26,14 +27,9 @@ VIEWS = {"N": ("NAD",), "N+F": ("NAD", "FWD"), "N+F+B": ("NAD", "FWD", "BWD")}
 GCPS = {"th1": 8, "zy3": 4}
 
 
-def _spec(f):
-    s = f()
-    return replace(s, dems=tuple(d for d in s.dems if d.name != "fine"))
-
-
 @pytest.fixture(scope="module")
-def blocks():
-    return {"th1": generate(_spec(th1_like)), "zy3": generate(_spec(zy3_like))}
+def blocks(presets):
+    return presets
 
 
 def _accuracy(problem, state):
@@ -250,14 +246,7 @@ def test_adaptive_finds_blunders(blocks):
     sc = make_scenario(subset(blocks["th1"], cameras=VIEWS["N+F"]), 8, "srtm_like")
     prob = sc.problem
     clean = _accuracy(prob, adaptive_adjustment(prob, sc.dem).state)
-    rng = np.random.default_rng(42)
-    tp = np.nonzero(prob.role[prob.obs_point] == Role.TIE)[0]
-    bad = rng.choice(tp, max(1, int(round(0.05 * tp.size))), replace=False)
-    size = rng.uniform(20, 100, bad.size)
-    angle = rng.uniform(0, 2 * np.pi, bad.size)
-    dirty = replace(prob, sample=prob.sample.copy(), line=prob.line.copy())
-    dirty.sample[bad] += size * np.cos(angle)
-    dirty.line[bad] += size * np.sin(angle)
+    dirty, bad = with_blunders(prob, 0.05, seed=42)
     r = adaptive_adjustment(dirty, sc.dem)
     assert set(bad.tolist()) <= set(np.nonzero(r.flagged)[0].tolist())
     got = _accuracy(dirty, r.state)
@@ -309,14 +298,14 @@ def test_dem_declustering_counts_the_points_within_the_radius():
     assert np.all(f[:5] == 1.0) and f[-1] == 1.0 and f[sel[:-1]].min() < 0.2
 
 
-def test_dense_tie_points_do_not_pull_the_block_through_the_dem():
+def test_dense_tie_points_do_not_pull_the_block_through_the_dem(simulated):
     """A triplet with 10,000 tie points and 8 GCPs, DEM heights over-trusted
     (sigma_DEM 0.5 m held, its true error 2.9 m): taken as independent, the
     DEM heights pull the check points to 1.7 times the 3D adjustment's
     error without any DEM; declustered (the default) they stay within 15 %
     of it, and the heights as good as with independent weights."""
     from rpcblock.core.simulate.block import large_block
-    sc = make_scenario(generate(large_block(3, 10000)), 8, "srtm_like")
+    sc = make_scenario(simulated(large_block(3, 10000)), 8, "srtm_like")
     prob = replace(sc.problem, sigmas=replace(sc.problem.sigmas, dem=0.5))
     start, _ = initial_state(prob, sc.dem)
     no_dem = _accuracy(prob, bundle_adjustment(prob, sc.dem, state=start).state)
@@ -331,11 +320,12 @@ def test_dense_tie_points_do_not_pull_the_block_through_the_dem():
     assert got[1] <= 1.05 * independent[1], (got, independent)
 
 
-def test_a_least_squares_stage_at_its_iteration_limit_is_not_hidden_by_the_declustered_one():
+def test_a_least_squares_stage_at_its_iteration_limit_is_not_hidden_by_the_declustered_one(
+        simulated):
     """Four iterations: the variance-component stage stops at its limit, the
     declustered stage after it converges; the result is not converged."""
     from rpcblock.core.simulate.block import large_block
-    sc = make_scenario(generate(large_block(3, 3000)), 8, "srtm_like")
+    sc = make_scenario(simulated(large_block(3, 3000)), 8, "srtm_like")
     r = adaptive_adjustment(sc.problem, sc.dem, AdaptiveSettings(
         IterationSettings(max_iterations=4, precision=False)))
     stages = [h["stage"] for h in r.history]

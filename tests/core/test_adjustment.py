@@ -4,7 +4,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from helpers import oracle_problem
+from helpers import dense_step, oracle_problem, preset_spec, with_blunders
 from rpcblock.core.adjust.bundle import IllConditionedError, bundle_adjustment
 from rpcblock.core.adjust.l1 import L1_ITERATION, L1Settings, l1_refinement
 from rpcblock.core.adjust.normal import solve_step
@@ -13,23 +13,18 @@ from rpcblock.core.adjust.start import initial_state
 from rpcblock.core.data.block import BiasModel, build_problem
 from rpcblock.core.errors import MeasurementError
 from rpcblock.core.products.accuracy import check_accuracy
-from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
+from rpcblock.core.simulate.block import subset, th1_like
 from rpcblock.core.simulate.scenario import make_scenario
 
 
-def _spec(f, **kw):
-    s = f()
-    return replace(s, dems=tuple(d for d in s.dems if d.name != "fine"), **kw)
+@pytest.fixture(scope="module")
+def th1(presets):
+    return presets["th1"]
 
 
 @pytest.fixture(scope="module")
-def th1():
-    return generate(_spec(th1_like))
-
-
-@pytest.fixture(scope="module")
-def zy3():
-    return generate(_spec(zy3_like))
+def zy3(presets):
+    return presets["zy3"]
 
 
 def _predicted(result, problem):
@@ -125,26 +120,18 @@ def test_blunders_are_flagged_and_do_not_spoil_the_result(th1):
     sc = make_scenario(block, 8, "srtm_like")
     clean = l1_refinement(sc.problem, sc.dem, planar_adjustment(sc.problem, sc.dem).state)
     a_clean = check_accuracy(sc.problem, clean.state)
-    rng = np.random.default_rng(42)
-    prob = sc.problem
-    tp = np.nonzero(prob.role[prob.obs_point] == 2)[0]
-    bad = rng.choice(tp, max(1, int(round(0.05 * tp.size))), replace=False)
-    size = rng.uniform(20, 100, bad.size) * rng.choice([-1, 1], bad.size)
-    angle = rng.uniform(0, 2 * np.pi, bad.size)
-    dirty = replace(prob, sample=prob.sample.copy(), line=prob.line.copy())
-    dirty.sample[bad] += size * np.cos(angle)
-    dirty.line[bad] += size * np.sin(angle)
+    dirty, bad = with_blunders(sc.problem, 0.05, seed=42, signed=True)
     r = l1_refinement(dirty, sc.dem, planar_adjustment(dirty, sc.dem).state)
     a = check_accuracy(dirty, r.state)
     assert a.rms_plane <= 1.10 * a_clean.rms_plane, (a.rms_plane, a_clean.rms_plane)
     assert set(bad.tolist()) <= set(np.nonzero(r.flagged)[0].tolist())
 
 
-def test_predicted_sigmas_match_observed_errors():
+def test_predicted_sigmas_match_observed_errors(simulated):
     """Many check points (200 surveyed points), nadir block, 8 GCPs: the ratio
     of observed to predicted check-point RMS is within 0.7-1.4, planimetric for
     the planar adjustment and 3D for the bundle adjustment."""
-    block = generate(_spec(th1_like, n_gcp=200, n_tp=60))
+    block = simulated(preset_spec(th1_like, n_gcp=200, n_tp=60))
     sc = make_scenario(subset(block, cameras=("NAD",)), 8, "srtm_like")
     r = planar_adjustment(sc.problem, sc.dem)
     a = check_accuracy(sc.problem, r.state)
@@ -236,16 +223,7 @@ def test_schur_solution_equals_dense_least_squares():
     Nee = np.tile(np.eye(k)[None] * 0.1, (I, 1, 1))
     Npp = np.tile(np.eye(d)[None] * 0.01, (P, 1, 1))
     sol = solve_step(r, w, A, B, obs_i, obs_p, I, P, Nee, np.zeros((I, k)), Npp, np.zeros((P, d)))
-    J = np.zeros((2 * M, I * k + P * d))
-    for m in range(M):
-        for a in range(2):
-            J[2 * m + a, obs_i[m] * k:(obs_i[m] + 1) * k] = A[m, a]
-            J[2 * m + a, I * k + obs_p[m] * d:I * k + (obs_p[m] + 1) * d] = B[m, a]
-    W = np.diag(w.ravel())
-    N = J.T @ W @ J
-    N[:I * k, :I * k] += np.kron(np.eye(I), np.eye(k) * 0.1)
-    N[I * k:, I * k:] += np.kron(np.eye(P), np.eye(d) * 0.01)
-    x = np.linalg.solve(N, J.T @ W @ r.ravel())
+    x, _ = dense_step(r, w, A, B, obs_i, obs_p, I, P, Nee, np.zeros((I, k)), Npp, np.zeros((P, d)))
     assert np.allclose(sol.d_bias.ravel(), x[:I * k], atol=1e-10)
     assert np.allclose(sol.d_point.ravel(), x[I * k:], atol=1e-10)
 

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 from rpcblock.core.errors import CancelledError
 from rpcblock.core.geometry.angles import intersection_angles, lines_of_sight
-from rpcblock.core.simulate.block import generate, th1_like
+from rpcblock.core.simulate.block import th1_like
 
 
 @pytest.fixture(scope="module")
-def block():
-    return generate(th1_like(), with_dems=False)
+def block(simulated):
+    return simulated(th1_like(), with_dems=False)
 
 
 def _loop_reference(models, point_id, image_id, sample, line):

@@ -1,23 +1,20 @@
 """Bad inputs get errors that name the point, image or field at fault."""
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
+from helpers import preset_spec
 from rpcblock.core.adjust.kernel import IterationSettings
 from rpcblock.core.adjust.planar import PlanarSettings, planar_adjustment
 from rpcblock.core.data.block import BiasModel, build_problem, supported_bias_model
 from rpcblock.core.data.measurements import Measurements
 from rpcblock.core.errors import MeasurementError
-from rpcblock.core.simulate.block import generate, subset, th1_like
+from rpcblock.core.simulate.block import subset, th1_like
 from rpcblock.core.simulate.scenario import make_scenario
 
 
 @pytest.fixture(scope="module")
-def block():
-    return subset(generate(replace(th1_like(), dems=tuple(d for d in th1_like().dems
-                                                          if d.name == "srtm_like"))),
-                  cameras=("NAD",))
+def block(simulated):
+    return subset(simulated(preset_spec(th1_like, ("srtm_like",))), cameras=("NAD",))
 
 
 def _meas(rows):
@@ -102,7 +99,7 @@ def test_points_off_the_dem_cover_start_at_its_median_height(block):
 
 
 @pytest.mark.parametrize("views", [("NAD",), ("NAD", "FWD")])
-def test_adaptive_goes_on_over_missing_dem_cover(views):
+def test_adaptive_goes_on_over_missing_dem_cover(simulated, views):
     """The 3D method with half the DEM missing: points there keep a weak
     pull to the DEM's median height and the block still converges; the
     check points on the covered half are about as good as with the full
@@ -110,8 +107,7 @@ def test_adaptive_goes_on_over_missing_dem_cover(views):
     from rpcblock.core.adjust.adaptive import adaptive_adjustment
     from rpcblock.core.geometry.dem import Dem
     from rpcblock.core.products.accuracy import check_accuracy
-    th1 = generate(replace(th1_like(), dems=tuple(d for d in th1_like().dems
-                                                  if d.name == "srtm_like")))
+    th1 = simulated(preset_spec(th1_like, ("srtm_like",)))
     sc = make_scenario(subset(th1, cameras=views), 8, "srtm_like")
     z = sc.dem.heights.copy()
     z[:, : z.shape[1] // 2] = np.nan

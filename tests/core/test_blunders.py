@@ -1,40 +1,25 @@
 """Blunder removal on the simulator presets: 1-10 % of the tie-point
 measurements replaced by gross errors of 20-100 pixels."""
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
+from helpers import preset_spec, with_blunders
 from rpcblock.core.adjust.blunders import remove_blunders
 from rpcblock.core.adjust.bundle import bundle_adjustment
 from rpcblock.core.adjust.planar import planar_adjustment
 from rpcblock.core.products.accuracy import check_accuracy
-from rpcblock.core.simulate.block import generate, th1_like, zy3_like
+from rpcblock.core.simulate.block import th1_like, zy3_like
 from rpcblock.core.simulate.scenario import make_scenario
-
-
-def _dirty(problem, fraction, seed):
-    rng = np.random.default_rng(seed)
-    tp = np.nonzero(problem.role[problem.obs_point] == 2)[0]
-    bad = rng.choice(tp, max(1, int(round(fraction * tp.size))), replace=False)
-    size = rng.uniform(20, 100, bad.size)
-    ang = rng.uniform(0, 2 * np.pi, bad.size)
-    p = replace(problem, sample=problem.sample.copy(), line=problem.line.copy())
-    p.sample[bad] += size * np.cos(ang)
-    p.line[bad] += size * np.sin(ang)
-    return p, bad
 
 
 @pytest.mark.parametrize("preset", [th1_like, zy3_like])
 @pytest.mark.parametrize("method", ["planar", "bundle"])
-def test_blunders_are_found_and_removed(preset, method):
-    spec = replace(preset(), dems=tuple(d for d in preset().dems if d.name == "srtm_like"),
-                   n_tp=300)
-    sc = make_scenario(generate(spec), 8, "srtm_like")
+def test_blunders_are_found_and_removed(simulated, preset, method):
+    sc = make_scenario(simulated(preset_spec(preset, ("srtm_like",), n_tp=300)), 8, "srtm_like")
     fn = planar_adjustment if method == "planar" else bundle_adjustment
     clean = check_accuracy(sc.problem, fn(sc.problem, sc.dem).state)
     for fraction in (0.01, 0.05, 0.10):
-        prob, bad = _dirty(sc.problem, fraction, seed=int(fraction * 1000))
+        prob, bad = with_blunders(sc.problem, fraction, seed=int(fraction * 1000))
         r = remove_blunders(prob, lambda ex: fn(prob, sc.dem, exclude=ex))
         a = check_accuracy(prob, r.state)
         truth = np.zeros(prob.n_obs, dtype=bool)

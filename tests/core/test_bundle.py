@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import rpcblock.core.adjust.bundle as bundle_mod
 import rpcblock.core.adjust.convergence as convergence_mod
+from helpers import preset_spec
 from pyproj import Transformer
 from rpcblock.core.adjust.bundle import (MIN_INTERSECTED, BundleSettings, IllConditionedError,
                                          bundle_adjustment)
@@ -17,18 +18,16 @@ from rpcblock.core.adjust.convergence import Geometry, point_geometry
 from rpcblock.core.adjust.kernel import IterationSettings, PointModel
 from rpcblock.core.adjust.start import FREE_NETWORK_NOTE, initial_state
 from rpcblock.core.data.block import Problem, Role, linearise
-from rpcblock.core.simulate.block import generate, th1_like
+from rpcblock.core.simulate.block import th1_like
 from rpcblock.core.simulate.scenario import make_scenario
 
 ECEF = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True)
 
 
 @pytest.fixture(scope="module")
-def block():
+def block(simulated):
     """TH-1-like, two passes of forward, nadir and backward scenes, 30 points."""
-    spec = replace(th1_like(), dems=tuple(d for d in th1_like().dems if d.name == "srtm_like"),
-                   n_gcp=14, n_tp=16)
-    return generate(spec)
+    return simulated(preset_spec(th1_like, ("srtm_like",), n_gcp=14, n_tp=16))
 
 
 def _keep(problem: Problem, keep) -> Problem:

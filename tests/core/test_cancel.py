@@ -16,13 +16,13 @@ from rpcblock.core.adjust.planar import planar_adjustment
 from rpcblock.core.adjust.start import initial_state
 from rpcblock.core.errors import CancelledError
 from rpcblock.core.geometry.raytrace import trace_points
-from rpcblock.core.simulate.block import generate, large_block
+from rpcblock.core.simulate.block import large_block
 from rpcblock.core.simulate.scenario import make_scenario
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    return make_scenario(generate(large_block(n_images=60, n_points=6000)), 8, "srtm_like")
+def scenario(simulated):
+    return make_scenario(simulated(large_block(n_images=60, n_points=6000)), 8, "srtm_like")
 
 
 class Canceller:

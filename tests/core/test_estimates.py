@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import rpcblock.core.adjust.kernel as kernel
+from helpers import preset_spec
 from rpcblock.core.adjust.adaptive import AdaptiveSettings, Robust, adaptive_adjustment
 from rpcblock.core.adjust.bias_choice import MAX_FOLDS, choose_bias_model
 from rpcblock.core.adjust.bundle import bundle_adjustment
@@ -18,18 +19,17 @@ from rpcblock.core.adjust.start import initial_state
 from rpcblock.core.adjust.weights import step_components
 from rpcblock.core.data.block import BiasModel, Role, linearise
 from rpcblock.core.geometry.geodesy import metres_per_degree
-from rpcblock.core.simulate.block import generate, subset, th1_like
+from rpcblock.core.simulate.block import subset, th1_like
 from rpcblock.core.simulate.family import DEM_CLASSES, GEOMETRIES, draw, family
 from rpcblock.core.simulate.scenario import make_scenario
 from scipy.stats import norm
 
 
 @pytest.fixture(scope="module")
-def stereo():
+def stereo(simulated):
     """TH-1-like three-view block, 8 GCPs, the DEM's true RMS as sigma_DEM."""
-    spec = replace(th1_like(), dems=tuple(d for d in th1_like().dems if d.name == "srtm_like"),
-                   n_tp=120)
-    sc = make_scenario(generate(spec), 8, "srtm_like")
+    sc = make_scenario(simulated(preset_spec(th1_like, ("srtm_like",), n_tp=120)), 8,
+                       "srtm_like")
     state, _ = initial_state(sc.problem, sc.dem)
     return sc, state
 
@@ -169,12 +169,11 @@ def test_bias_model_choice_is_the_smallest_leave_one_out_error(stereo):
     assert choice.scores["shift"] == pytest.approx(float(np.sqrt(np.mean(sq))), rel=1e-9)
 
 
-def test_gcps_on_one_image_do_not_carry_affine_terms():
+def test_gcps_on_one_image_do_not_carry_affine_terms(simulated):
     """One image whose GCPs could carry the six affine terms exactly: the
     choice is a simpler model, and its check points in image space are no
     worse than with the affine model forced (the baseline)."""
-    spec = replace(th1_like(), dems=tuple(d for d in th1_like().dems if d.name == "srtm_like"))
-    full = generate(spec)
+    full = simulated(preset_spec(th1_like, ("srtm_like",)))
     one = subset(full, image_ids={full.images[1].image_id})
     sc = make_scenario(one, 0, "srtm_like")
     chk = np.nonzero(sc.problem.role == Role.CHECK)[0]
@@ -238,15 +237,14 @@ def test_family_draws_are_seeded_and_the_splits_apart():
 
 
 @pytest.fixture(scope="module")
-def zy3():
+def zy3(simulated):
     """The ZY-3-like preset (one track, three views, 1,500 m relief), 4 GCPs,
     the dialog's default sigmas, and a flat DEM at the block's mean height
     beside its SRTM-like one."""
     from rpcblock.core.data.block import Sigmas
     from rpcblock.core.geometry.dem import Dem
     from rpcblock.core.simulate.block import zy3_like
-    spec = replace(zy3_like(), dems=tuple(d for d in zy3_like().dems if d.name == "srtm_like"))
-    full = generate(spec)
+    full = simulated(preset_spec(zy3_like, ("srtm_like",)))
     out = {}
     for views in (("NAD",), ("NAD", "FWD", "BWD")):
         sc = make_scenario(subset(full, cameras=views), 4, "srtm_like", sigmas=Sigmas())
@@ -369,14 +367,13 @@ def test_the_shifts_prior_grows_to_the_vendors_bias_level():
     assert r.sigmas.bias == pytest.approx(float(np.sqrt(np.mean(shifts ** 2))), rel=0.3)
 
 
-def test_a_free_network_of_one_image_keeps_the_vendor_position():
+def test_a_free_network_of_one_image_keeps_the_vendor_position(simulated):
     """One image, no GCP, no tie to another image: nothing to adjust. The
     datum's conditions then depend on one another (the image's own bias is
     the block's affine motion); the planar and adaptive methods run and
     leave the check points where the vendor's RPCs put them (the ray-traced
     start), instead of failing on a singular matrix."""
-    spec = replace(th1_like(), dems=tuple(d for d in th1_like().dems if d.name == "srtm_like"))
-    full = generate(spec)
+    full = simulated(preset_spec(th1_like, ("srtm_like",)))
     sc = make_scenario(subset(full, image_ids={full.images[1].image_id}), 0, "srtm_like")
     state, _ = initial_state(sc.problem, sc.dem)
     none = _rms(sc, state)

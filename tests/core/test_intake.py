@@ -1,22 +1,19 @@
 """The intake policy: every anomaly of a delivered dataset gets its action
 (core/intake.py), and the block that remains adjusts like the clean one."""
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
+from helpers import preset_spec
 from rpcblock.core.data import intake as it
 from rpcblock.core.data.block import build_problem
 from rpcblock.core.data.measurements import Measurements
 from rpcblock.core.errors import MeasurementError
-from rpcblock.core.simulate.block import generate, subset, th1_like
+from rpcblock.core.simulate.block import subset, th1_like
 
 
 @pytest.fixture(scope="module")
-def block():
-    return subset(generate(replace(th1_like(), dems=tuple(d for d in th1_like().dems
-                                                          if d.name == "srtm_like"))),
-                  cameras=("NAD",))
+def block(simulated):
+    return subset(simulated(preset_spec(th1_like, ("srtm_like",))), cameras=("NAD",))
 
 
 def _with(m, pid=(), iid=(), s=(), l=()):
@@ -161,7 +158,7 @@ def test_identical_duplicates_change_nothing(block, scenario):
     assert np.array_equal(a.state.bias, b.state.bias)
 
 
-def test_a_check_point_seen_once_is_placed_on_the_dem_in_every_method():
+def test_a_check_point_seen_once_is_placed_on_the_dem_in_every_method(simulated):
     """On a stereo block (TH-1-like N+F) a check point measured in one image
     only: the intake keeps it and says so, and each method, the bundle
     included, takes its height from the DEM (height_source "dem"): wholly
@@ -172,8 +169,7 @@ def test_a_check_point_seen_once_is_placed_on_the_dem_in_every_method():
     from rpcblock.core.adjust.planar import planar_adjustment
     from rpcblock.core.adjust.result import height_source
     from rpcblock.core.simulate.scenario import make_scenario
-    full = generate(replace(th1_like(), dems=tuple(d for d in th1_like().dems
-                                                   if d.name == "srtm_like")))
+    full = simulated(preset_spec(th1_like, ("srtm_like",)))
     sc = make_scenario(subset(full, cameras=("NAD", "FWD")), 8, "srtm_like")
     gcp, chk = _surveyed(sc)
     m = _clean(sc)

@@ -2,18 +2,14 @@
 (planar, mixed bundle, DEM-weighted) against scipy.optimize.least_squares on
 the same objective, and its covariances against a dense inverse."""
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
+from helpers import mixed_block_case, remembered
 from rpcblock.core.adjust.kernel import Hooks, IterationSettings, PointModel, iterate
-from rpcblock.core.adjust.start import initial_state
 from rpcblock.core.adjust.weights import step_components
 from rpcblock.core.data.block import Role
 from rpcblock.core.geometry.geodesy import metres_per_degree
-from rpcblock.core.simulate.block import generate, subset, th1_like
-from rpcblock.core.simulate.scenario import make_scenario
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, least_squares
 from scipy.optimize._numdiff import approx_derivative
 
 TIGHT = IterationSettings(max_iterations=60, tol_plane=1e-8, tol_height=1e-8, tol_bias=1e-8,
@@ -21,16 +17,9 @@ TIGHT = IterationSettings(max_iterations=60, tol_plane=1e-8, tol_height=1e-8, to
 
 
 @pytest.fixture(scope="module")
-def mixed():
-    """TH-1-like forward + nadir with 8 GCPs: points of the stereo pair and
-    points seen only by nadir scenes (weak), small enough for a dense
-    reference."""
-    spec = replace(th1_like(), dems=tuple(d for d in th1_like().dems if d.name == "srtm_like"),
-                   n_gcp=14, n_tp=16)
-    block = subset(generate(spec), cameras=("NAD", "FWD"))
-    sc = make_scenario(block, 8, "srtm_like")
-    state, _ = initial_state(sc.problem, sc.dem)
-    return sc.problem, sc.dem, state
+def mixed(simulated):
+    """TH-1-like forward + nadir with 8 GCPs (helpers.mixed_block_case)."""
+    return mixed_block_case(simulated)
 
 
 def _reference(problem, dem, state, models, dem_at=None):
@@ -94,11 +83,21 @@ def _reference(problem, dem, state, models, dem_at=None):
         return np.concatenate(res)
 
     x0 = np.zeros(I * k + 2 * P + n_up)
-    # Central differences: with forward differences the block's flat
-    # directions (DEM-held heights) are resolved to 1e-4 m only.
-    sol = least_squares(fun, x0, jac="3-point", method="trf", x_scale="jac", xtol=1e-15,
-                        ftol=1e-15, gtol=1e-15, max_nfev=500)
+
+    def solve():
+        # Central differences: with forward differences the block's flat
+        # directions (DEM-held heights) are resolved to 1e-4 m only.
+        sol = least_squares(fun, x0, jac="3-point", method="trf", x_scale="jac", xtol=1e-15,
+                            ftol=1e-15, gtol=1e-15, max_nfev=500)
+        return OptimizeResult(x=sol.x, cost=sol.cost, success=sol.success)
+    # The objective is made of the data and geometry stages alone, so the
+    # solution is kept for the same inputs (helpers.remembered): each run
+    # of the kernel's mutants would take seconds for it, the kernel
+    # milliseconds.
+    sol = remembered("kernel-reference", ("geometry", "data"),
+                     (problem, dem, state, models, dem_at), solve)
     sol.objective = fun
+    sol.inputs = (problem, dem, state, models, dem_at)
 
     def pack(st):
         en = np.stack([(st.lon - state.lon) * mx0, (st.lat - state.lat) * my0], axis=1)
@@ -106,6 +105,13 @@ def _reference(problem, dem, state, models, dem_at=None):
                                (st.h - state.h)[has_up]])
     sol.pack = pack
     return unpack(sol.x), sol, up_index, has_up
+
+
+def _jacobian(sol, x):
+    """The central-difference Jacobian of the reference's normalised
+    residuals at ``x``, kept like the reference's solution."""
+    return remembered("kernel-jacobian", ("geometry", "data"), (sol.inputs, x),
+                      lambda: approx_derivative(sol.objective, x, method="3-point"))
 
 
 def _compare(problem, result, ref):
@@ -185,7 +191,7 @@ def test_covariances_equal_a_dense_inverse(mixed, solved, kind):
     problem, dem, state = mixed
     models, result, ref = solved(kind)
     _, sol, up_index, has_up = ref
-    J = approx_derivative(sol.objective, sol.pack(result.state), method="3-point")
+    J = _jacobian(sol, sol.pack(result.state))
     Q = np.linalg.inv(J.T @ J)
     I, P = problem.n_images, problem.n_points
     k = len(problem.bias_model.active)
@@ -225,7 +231,7 @@ def test_variance_components_equal_dense_redundancies(mixed, solved):
     # The hook's last call saw the state before the final step; the
     # reference is evaluated there too.
     x = sol.pack(result.state)
-    J = approx_derivative(sol.objective, x, method="3-point")
+    J = _jacobian(sol, x)
     lev = np.einsum("ij,jk,ik->i", J, np.linalg.inv(J.T @ J), J)
     M, I = problem.n_obs, problem.n_images
     active = list(problem.bias_model.active)

@@ -5,50 +5,24 @@ HiGHS's results. The reference is HiGHS itself: through highspy when it is
 installed, through SciPy's copy of HiGHS otherwise."""
 
 import sys
-from dataclasses import replace
 
 import numpy as np
 import pytest
+from helpers import with_blunders
 from rpcblock.core.adjust import lp
 from rpcblock.core.adjust.l1 import L1Settings, l1_refinement
 from rpcblock.core.adjust.planar import planar_adjustment
 from rpcblock.core.products.accuracy import check_accuracy
-from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
+from rpcblock.core.simulate.block import subset
 from rpcblock.core.simulate.scenario import make_scenario
 
 
-def _spec(f):
-    s = f()
-    return replace(s, dems=tuple(d for d in s.dems if d.name != "fine"))
-
-
-class _Blocks(dict):
-    """The simulator's blocks, generated when first asked for."""
-
-    def __missing__(self, name):
-        self[name] = generate(_spec({"th1": th1_like, "zy3": zy3_like}[name]))
-        return self[name]
-
-
 @pytest.fixture(scope="module")
-def blocks():
-    return _Blocks()
+def blocks(presets):
+    return presets
 
 
 REFERENCE = lp.LpSolver.HIGHSPY if lp.highspy_available() else lp.LpSolver.SCIPY
-
-
-def _blunders(prob, seed=42):
-    """5 % of the tie-point measurements moved by 20-100 px."""
-    rng = np.random.default_rng(seed)
-    tp = np.nonzero(prob.role[prob.obs_point] == 2)[0]
-    bad = rng.choice(tp, max(1, int(round(0.05 * tp.size))), replace=False)
-    size = rng.uniform(20, 100, bad.size) * rng.choice([-1, 1], bad.size)
-    angle = rng.uniform(0, 2 * np.pi, bad.size)
-    dirty = replace(prob, sample=prob.sample.copy(), line=prob.line.copy())
-    dirty.sample[bad] += size * np.cos(angle)
-    dirty.line[bad] += size * np.sin(angle)
-    return dirty
 
 
 # (block, GCPs, DEM, polish, blunders): the L1 cases of test_adjustment,
@@ -69,7 +43,7 @@ CASES = [
 def test_without_highspy_the_l1_refinement_gives_highs_results(blocks, monkeypatch, name,
                                                                n_gcp, dem, polish, dirty):
     sc = make_scenario(subset(blocks[name], cameras=("NAD",)), n_gcp, dem)
-    prob = _blunders(sc.problem) if dirty else sc.problem
+    prob = with_blunders(sc.problem, 0.05, seed=42, signed=True)[0] if dirty else sc.problem
     start = planar_adjustment(prob, sc.dem).state
     ref = l1_refinement(prob, sc.dem, start, L1Settings(polish=polish, solver=REFERENCE))
     monkeypatch.setitem(sys.modules, "highspy", None)          # import highspy -> ImportError

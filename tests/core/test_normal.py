@@ -4,6 +4,7 @@ threads or not, and repeated (image, point) pairs summed."""
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from helpers import dense_step
 from rpcblock.core.adjust import normal
 from rpcblock.core.adjust.normal import BlockPattern, block_times, measurement_blocks
 
@@ -72,39 +73,9 @@ def test_repeated_measurement_pairs_are_summed():
     Npp0, bpp0 = np.tile(np.eye(d)[None] * 0.5, (3, 1, 1)), np.zeros((3, d))
     normal._measurement_cache.clear()
     sol = normal.solve_step(r, w, A, B, img, pnt, 2, 3, Nee0, bee0, Npp0, bpp0)
-    x, _ = _dense_step(r, w, A, B, img, pnt, 2, 3, Nee0, bee0, Npp0, bpp0)
+    x, _ = dense_step(r, w, A, B, img, pnt, 2, 3, Nee0, bee0, Npp0, bpp0)
     assert np.allclose(sol.d_bias.ravel(), x[:2 * k], rtol=1e-10, atol=1e-12)
     assert np.allclose(sol.d_point.ravel(), x[2 * k:], rtol=1e-10, atol=1e-12)
-
-
-def _dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0, globals_=None):
-    """The same normal equations written out densely: cameras, points, globals."""
-    k, d = A.shape[2], B.shape[2]
-    g = 0 if globals_ is None else globals_[1].shape[0]
-    n = I * k + P * d + g
-    N = np.zeros((n, n))
-    b = np.zeros(n)
-    for m in range(r.shape[0]):
-        for row in range(2):
-            j = np.zeros(n)
-            j[obs_image[m] * k:(obs_image[m] + 1) * k] = A[m, row]
-            j[I * k + obs_point[m] * d:I * k + (obs_point[m] + 1) * d] = B[m, row]
-            N += w[m, row] * np.outer(j, j)
-            b += w[m, row] * j * r[m, row]
-    for i in range(I):
-        N[i * k:(i + 1) * k, i * k:(i + 1) * k] += Nee0[i]
-        b[i * k:(i + 1) * k] += bee0[i]
-    for p in range(P):
-        s = I * k + p * d
-        N[s:s + d, s:s + d] += Npp0[p]
-        b[s:s + d] += bpp0[p]
-        if globals_ is not None:
-            N[s:s + d, I * k + P * d:] += globals_[0][p]
-            N[I * k + P * d:, s:s + d] += globals_[0][p].T
-    if globals_ is not None:
-        N[I * k + P * d:, I * k + P * d:] += globals_[1]
-        b[I * k + P * d:] += globals_[2]
-    return np.linalg.solve(N, b), N
 
 
 def test_a_step_without_repeated_pairs_equals_the_dense_solution():
@@ -122,7 +93,7 @@ def test_a_step_without_repeated_pairs_equals_the_dense_solution():
     normal._measurement_cache.clear()
     assert measurement_blocks(obs_image, obs_point, I, P, k, d)[2] is None
     sol = normal.solve_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0)
-    x, _ = _dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0)
+    x, _ = dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0)
     assert np.allclose(sol.d_bias.ravel(), x[:I * k], rtol=1e-10, atol=1e-12)
     assert np.allclose(sol.d_point.ravel(), x[I * k:], rtol=1e-10, atol=1e-12)
 
@@ -152,7 +123,7 @@ def test_schur_step_equals_the_dense_solution(with_globals):
     normal._measurement_cache.clear()
     sol = normal.solve_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0,
                             globals_=glob)
-    x, N = _dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0, glob)
+    x, N = dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0, glob)
     assert np.allclose(sol.d_bias.ravel(), x[:I * k], rtol=1e-10, atol=1e-12)
     assert np.allclose(sol.d_point.ravel(), x[I * k:I * k + P * d], rtol=1e-10, atol=1e-12)
     if with_globals:
@@ -207,7 +178,7 @@ def test_covariances_equal_the_dense_inverse(monkeypatch):
     normal._measurement_cache.clear()
     sol = normal.solve_step(**args)
     assert sol.d_global.shape == (0,) and sol.global_cofactor.shape == (0, 0)
-    _, N = _dense_step(args["r"], args["w"], args["A"], args["B"], args["obs_image"],
+    _, N = dense_step(args["r"], args["w"], args["A"], args["B"], args["obs_image"],
                        args["obs_point"], I, P, args["Nee_prior"], args["bee_prior"],
                        args["Npp_prior"], args["bpp_prior"])
     Q = np.linalg.inv(N)

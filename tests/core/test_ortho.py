@@ -15,7 +15,7 @@ from rpcblock.core.geometry.rpcformats import read_rpc
 from rpcblock.core.products.accuracy import utm_epsg
 from rpcblock.core.products.export import export_refined
 from rpcblock.core.products.ortho import orthorectify
-from rpcblock.core.simulate.block import PassSpec, generate, th1_like
+from rpcblock.core.simulate.block import PassSpec, th1_like
 from rpcblock.core.simulate.output import write_block
 from rpcblock.core.simulate.scenario import make_scenario
 
@@ -40,13 +40,13 @@ def _shift(a, b):
 
 
 @pytest.fixture(scope="module")
-def rendered(tmp_path_factory):
+def rendered(simulated, tmp_path_factory):
     s = th1_like()
     spec = replace(s, cameras=tuple(replace(c, width=1000) for c in s.cameras if c.name == "NAD"),
                    scene_length=5000.0, n_gcp=26, n_tp=40, passes=(
                        PassSpec("P1", -4000.0), PassSpec("P2", 4000.0)),
                    dems=tuple(d for d in s.dems if d.name == "fine"), attitude_sigma_arcsec=10.0)
-    block = generate(spec)
+    block = simulated(spec)
     folder = str(tmp_path_factory.mktemp("rendered") / "block")
     write_block(block, folder, render_pixels=True)
     return block, folder

@@ -4,19 +4,20 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from helpers import preset_spec
 from rpcblock.core.geometry.angles import intersection_angles
 from rpcblock.core.geometry.geodesy import ecef_to_geodetic, enu_basis, metres_per_degree
 from rpcblock.core.simulate.block import generate, subset, th1_like, zy3_like
 
 
 @pytest.fixture(scope="module")
-def th1():
-    return generate(th1_like(), with_dems=False)
+def th1(simulated):
+    return simulated(th1_like(), with_dems=False)
 
 
 @pytest.fixture(scope="module")
-def zy3():
-    return generate(zy3_like(), with_dems=False)
+def zy3(simulated):
+    return simulated(zy3_like(), with_dems=False)
 
 
 @pytest.mark.parametrize("name", ["th1", "zy3"])
@@ -185,10 +186,10 @@ def test_subset_keeps_errors_and_points(th1):
     assert im.rpc is th1.image("P1_S01_NAD").rpc
 
 
-def test_dem_errors_are_as_configured(tmp_path):
+def test_dem_errors_are_as_configured(simulated):
     from rpcblock.core.simulate.output import summary
-    spec = replace(th1_like(), dems=tuple(d for d in th1_like().dems if d.name != "fine"))
-    block = generate(spec)
+    spec = preset_spec(th1_like)
+    block = simulated(spec)
     s = summary(block)
     srtm, aster = s["dems"]["srtm_like"], s["dems"]["aster_like"]
     # Bias, tilt and noise add up; the 90 m grid also smooths the terrain.

@@ -9,20 +9,6 @@ import pytest
 KEYS = ("RMS_X", "RMS_Y", "RMS_PLANE", "RMS_Z", "N_CHECK", "ITERATIONS", "CONVERGED", "RMS_PX")
 
 
-@pytest.fixture(scope="module")
-def nadir_block(provider, tmp_path_factory):
-    import processing
-    folder = str(tmp_path_factory.mktemp("geo") / "th1_nadir")
-    processing.run("rpcblock:simulateblock", {"PRESET": 0, "CAMERAS": [1], "DEMS": [1],
-                                              "OUTPUT_FOLDER": folder})
-    images = sorted(os.path.join(folder, "images", n) for n in os.listdir(os.path.join(folder, "images")))
-    return {"folder": folder, "images": images,
-            "measurements": os.path.join(folder, "measurements.csv"),
-            "gcps": os.path.join(folder, "gcps.gpkg"),
-            "checkpoints": os.path.join(folder, "checkpoints.gpkg"),
-            "dem": os.path.join(folder, "dems", "srtm_like.tif")}
-
-
 def _params(b, tmp_path, **extra):
     p = {"IMAGES": b["images"], "MEASUREMENTS": b["measurements"], "GCPS": b["gcps"],
          "CHECKPOINTS": b["checkpoints"], "DEM": b["dem"], "DEM_SIGMA": 4.5,
