@@ -391,7 +391,6 @@ def code_digest(stages):
     from those stages alone depends on (docs/layout.md's import rule says
     which stages a stage builds on)."""
     import hashlib
-    import sys
 
     import scipy
 
