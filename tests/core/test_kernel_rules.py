@@ -243,3 +243,78 @@ def test_a_free_network_keeps_its_datum(simulated, kind):
             part = np.sum(u[kept, axis] * f[kept]) / np.sqrt(np.sum(f[kept] ** 2))
             assert abs(part) < 1e-3, (axis, part)
     assert np.max(np.abs(r.state.bias)) > 0.05
+
+
+def test_the_newton_step_starts_once_the_outliers_settle():
+    """``newton_ready``: the Huber outlier masks of two iterations differ in
+    at most 2 % of the outliers (and there is a last mask)."""
+    out = np.zeros((500, 2), dtype=bool)
+    out[:100, 0] = True
+    last = out.copy()
+    assert not kernel.newton_ready(out, None) and not kernel.newton_ready(None, out)
+    last[[0, 1], 0] = False                       # 2 of 100 changed
+    assert kernel.newton_ready(out, last)
+    last[2, 0] = False                            # 3 of 100
+    assert not kernel.newton_ready(out, last)
+
+
+def _step_inputs(monkeypatch, mixed, it, settled):
+    """The residuals and weights ``robust_step`` hands ``solve_step`` in
+    iteration ``it`` (3D points), for residuals of 5 sigmas on every third
+    measurement and on every measurement of the first tie point, 0.5 sigmas
+    elsewhere; ``settled``: the outlier mask is that of the last iteration."""
+    problem, dem, state = mixed
+    lin = linearise(problem, state)
+    sigma = problem.obs_sigma()
+    big = np.arange(problem.n_obs) % 3 == 0
+    lone = int(np.nonzero(problem.role == Role.TIE)[0][0])
+    big |= problem.obs_point == lone
+    # Outliers in sample only, of both signs.
+    r = np.stack([np.where(big, 5.0, -0.5) * np.where(np.arange(problem.n_obs) % 2, 1, -1),
+                  np.full(problem.n_obs, -0.5)], axis=1) * sigma[:, None]
+    out = np.abs(r) / sigma[:, None] > kernel.HUBER_K
+    seen = {}
+
+    def spy(r_, w, *args, **kwargs):
+        seen["r"], seen["w"] = r_.copy(), w.copy()
+        raise StopIteration
+    monkeypatch.setattr(kernel, "solve_step", spy)
+    with pytest.raises(StopIteration):
+        kernel.robust_step(problem, state, replace(lin, r=r), lin.A, lin.B, sigma,
+                           kernel.HUBER_K, it, out.copy() if settled else None, min_inside=2)
+    return problem, r, sigma, out, lone, seen
+
+
+def test_a_newton_step_clips_the_gradient_of_the_outliers(mixed, monkeypatch):
+    """Once the mask has settled, an outlier of a point with at least two
+    measurements inside the threshold is handed over as the residual
+    sign(v) k sigma / 0.01 with weight 0.01 / sigma^2: its clipped gradient
+    k / sigma with almost no curvature. A point with fewer measurements
+    inside (the first tie point: all outside) keeps the re-weighting, k / |z|
+    / sigma^2; the measurements inside keep 1 / sigma^2 and their residual."""
+    problem, r, sigma, out, lone, seen = _step_inputs(monkeypatch, mixed, 2, True)
+    w0 = np.repeat((1 / sigma ** 2)[:, None], 2, axis=1)
+    z = np.abs(r) / sigma[:, None]
+    inside = np.zeros(problem.n_points)
+    for m in range(problem.n_obs):
+        inside[problem.obs_point[m]] += not out[m].any()
+    steady = out & (inside[problem.obs_point] >= 2)[:, None]
+    assert steady.any() and (out & ~steady).any() and not steady[problem.obs_point == lone].any()
+    want_r = np.where(steady, np.sign(r) * kernel.HUBER_K * sigma[:, None] / 0.01, r)
+    want_w = np.where(steady, 0.01 * w0, np.where(out, w0 * kernel.HUBER_K / z, w0))
+    assert np.allclose(seen["r"], want_r, rtol=1e-12)
+    assert np.allclose(seen["w"], want_w, rtol=1e-12)
+
+
+@pytest.mark.parametrize("it,settled", [(1, True), (2, False)])
+def test_the_first_iteration_is_plain_and_an_unsettled_mask_reweighs(mixed, monkeypatch, it,
+                                                                     settled):
+    """Iteration 1: plain least squares whatever the residuals. Later, while
+    the mask still changes: every outlier re-weighted by k / |z|, residuals
+    as they are."""
+    problem, r, sigma, out, _, seen = _step_inputs(monkeypatch, mixed, it, settled)
+    w0 = np.repeat((1 / sigma ** 2)[:, None], 2, axis=1)
+    z = np.abs(r) / sigma[:, None]
+    assert np.array_equal(seen["r"], r)
+    want = w0 if it == 1 else np.where(out, w0 * kernel.HUBER_K / z, w0)
+    assert np.allclose(seen["w"], want, rtol=1e-12)
