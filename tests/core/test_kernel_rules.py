@@ -318,3 +318,56 @@ def test_the_first_iteration_is_plain_and_an_unsettled_mask_reweighs(mixed, monk
     assert np.array_equal(seen["r"], r)
     want = w0 if it == 1 else np.where(out, w0 * kernel.HUBER_K / z, w0)
     assert np.allclose(seen["w"], want, rtol=1e-12)
+
+
+def test_points_intersected_with_the_images_held_are_least_squares_points(mixed):
+    """``intersect_points``: with the biases of the state held, each point's
+    coordinates minimise its own objective (its image measurements not left
+    out, its DEM height where the DEM has one and the point is DEM-weighted,
+    a GCP's survey), the DEM read where the point ends (the kernel's fixed
+    point): a Gauss-Newton step from there, on residuals from an
+    independent linearisation and their numerical Jacobian, moves no point
+    by more than 0.1 mm, and the returned inverses are those of that
+    Jacobian's normal matrix."""
+    from scipy.optimize._numdiff import approx_derivative
+    problem, dem, state = mixed
+    out = np.zeros(problem.n_obs, dtype=bool)
+    out[[2, 9]] = True
+    weighted = problem.role != Role.CONTROL
+    weighted[5] = False                                 # one point without its DEM height
+    sigma_dem = 4.0
+    got, Q = kernel.intersect_points(problem, dem, state, out, weighted, sigma_dem,
+                                     tol_plane=1e-7, tol_height=1e-7, max_iterations=30)
+    sigma = problem.obs_sigma()
+    ctl = problem.role == Role.CONTROL
+    checked = 0
+    for p in range(problem.n_points):
+        rows = np.nonzero((problem.obs_point == p) & ~out)[0]
+        mx, my = metres_per_degree(got.lat[p])
+        hd = dem.sample(got.lon[p:p + 1], got.lat[p:p + 1])[0]
+
+        def fun(x, p=p, rows=rows, mx=mx, my=my, hd=hd):
+            st = got.copy()
+            st.lon[p] += x[0] / mx
+            st.lat[p] += x[1] / my
+            st.h[p] += x[2]
+            r = linearise(problem, st, jacobians=False).r[rows] / sigma[rows, None]
+            res = [r.ravel()]
+            if weighted[p] and np.isfinite(hd):
+                res.append([(hd - st.h[p]) / sigma_dem])
+            if ctl[p]:
+                s = problem.sigmas
+                res.append([(problem.survey[p, 0] - st.lon[p]) * mx / s.gcp_plane,
+                            (problem.survey[p, 1] - st.lat[p]) * my / s.gcp_plane,
+                            (problem.survey[p, 2] - st.h[p]) / s.gcp_height])
+            return np.concatenate(res)
+        # Steps of 1 mm: smaller ones are lost in the rounding of degrees.
+        J = approx_derivative(fun, np.zeros(3), method="3-point", abs_step=1e-3)
+        Q_ref = np.linalg.inv(J.T @ J)
+        step = -Q_ref @ J.T @ fun(np.zeros(3))        # Gauss-Newton from the point
+        assert np.max(np.abs(step)) < 1e-4, (p, step)
+        assert np.allclose(Q[p], Q_ref, rtol=1e-4, atol=1e-12), p
+        checked += 1
+    assert checked == problem.n_points
+    # The points moved: the start is the vendor's ray-traced one.
+    assert np.max(np.abs(got.h - state.h)) > 0.01
