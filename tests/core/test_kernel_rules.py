@@ -371,3 +371,28 @@ def test_points_intersected_with_the_images_held_are_least_squares_points(mixed)
     assert checked == problem.n_points
     # The points moved: the start is the vendor's ray-traced one.
     assert np.max(np.abs(got.h - state.h)) > 0.01
+
+
+def test_points_pushed_off_the_dem_keep_their_last_height_and_are_named(mixed, monkeypatch):
+    """A first step that moves every point 100 km east, off the DEM, then
+    none: the points on the DEM keep the heights they had (read from the
+    DEM at the start), the run converges, and one warning names the first
+    five of them."""
+    problem, dem, state = mixed
+    calls = []
+
+    def push(sol):
+        calls.append(1)
+        d_point = np.zeros_like(sol.d_point)
+        if len(calls) == 1:
+            d_point[:, 0] = 1e5
+        return replace(sol, d_bias=np.zeros_like(sol.d_bias), d_point=d_point)
+    _scripted_steps(monkeypatch, push)
+    r = iterate(problem, dem, _models(problem, "planar"), IterationSettings(precision=False),
+                state, "test")
+    on = problem.role != Role.CONTROL
+    assert np.all(np.isnan(dem.sample(r.state.lon[on], r.state.lat[on])))
+    assert np.array_equal(r.state.h[on], dem.sample(state.lon[on], state.lat[on]))
+    assert r.converged and r.iterations == 2
+    names = ", ".join(problem.point_ids[on][:5].tolist())
+    assert r.warnings == (f"Point(s) {names} moved off the DEM; their last height is kept.",)
