@@ -10,7 +10,7 @@ from dataclasses import FrozenInstanceError, replace
 import numpy as np
 import pytest
 import rpcblock.core.adjust.kernel as kernel
-from helpers import mixed_block_case
+from helpers import mixed_block_case, with_blunders
 from rpcblock.core.adjust.kernel import IterationSettings, PointModel, iterate, objective
 from rpcblock.core.adjust.result import Status
 from rpcblock.core.data.block import Role, linearise
@@ -396,3 +396,32 @@ def test_points_pushed_off_the_dem_keep_their_last_height_and_are_named(mixed, m
     assert r.converged and r.iterations == 2
     names = ", ".join(problem.point_ids[on][:5].tolist())
     assert r.warnings == (f"Point(s) {names} moved off the DEM; their last height is kept.",)
+
+
+def test_the_history_reports_the_loss_each_step_was_computed_for(mixed, monkeypatch):
+    """With 5 % of the tie-point measurements moved by 20-100 px: the
+    objective in the history is, in the first iteration, half the sum of the
+    squared standardised residuals at that iteration's state, and from the
+    second on Huber's loss (k = 3) of them, written out element by element
+    (the residuals as robust_step received them)."""
+    problem, dem, state = mixed
+    dirty, _ = with_blunders(problem, 0.05, seed=7)
+    seen = []
+    real = kernel.robust_step
+
+    def spy(problem_, state_, lin, *args, **kwargs):
+        seen.append(lin.r.copy())
+        return real(problem_, state_, lin, *args, **kwargs)
+    monkeypatch.setattr(kernel, "robust_step", spy)
+    r = iterate(dirty, dem, _models(dirty, "planar"), IterationSettings(precision=False), state,
+                "test")
+    sigma = dirty.obs_sigma()
+    assert len(seen) == r.iterations >= 3
+    for it, res in enumerate(seen, start=1):
+        z = np.abs(res) / sigma[:, None]
+        if it == 1:
+            want = np.sum(0.5 * z * z)
+        else:
+            assert np.any(z > 3.0)
+            want = np.sum(np.where(z <= 3.0, 0.5 * z * z, 3.0 * z - 4.5))
+        assert r.history[it - 1]["objective"] == pytest.approx(want, rel=1e-12), it
