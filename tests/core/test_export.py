@@ -6,12 +6,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from helpers import preset_spec
 from osgeo import gdal
 from rpcblock.core.adjust.planar import planar_adjustment
 from rpcblock.core.data.block import BiasModel, to_pixel_params
 from rpcblock.core.geometry.rpcformats import read_rpc
 from rpcblock.core.products.export import corrected_projection, export_refined
-from rpcblock.core.simulate.block import generate, subset, th1_like
+from rpcblock.core.simulate.block import subset, th1_like
 from rpcblock.core.simulate.output import write_block
 from rpcblock.core.simulate.scenario import make_scenario
 
@@ -35,8 +36,8 @@ def _grid_points(m, n=25):
 
 @pytest.mark.parametrize("model", list(PARAMS))
 @pytest.mark.parametrize("equal_den", [False, True])
-def test_gdal_reproduces_the_adjusted_model(tmp_path, model, equal_den):
-    block = generate(replace(th1_like(), dems=()), with_dems=False)
+def test_gdal_reproduces_the_adjusted_model(simulated, tmp_path, model, equal_den):
+    block = simulated(replace(th1_like(), dems=()), with_dems=False)
     folder = str(tmp_path / "block")
     write_block(block, folder)
     im = block.images[2]
@@ -64,9 +65,8 @@ def test_gdal_reproduces_the_adjusted_model(tmp_path, model, equal_den):
     assert read_rpc(img).to_metadata() == ref.model.to_metadata()
 
 
-def test_second_adjustment_on_refined_rpcs_finds_no_correction(tmp_path):
-    block = generate(replace(th1_like(), dems=tuple(d for d in th1_like().dems
-                                                    if d.name == "srtm_like")))
+def test_second_adjustment_on_refined_rpcs_finds_no_correction(simulated, tmp_path):
+    block = simulated(preset_spec(th1_like, ("srtm_like",)))
     nad = subset(block, cameras=("NAD",))
     sc = make_scenario(nad, 8, "srtm_like")
     first = planar_adjustment(sc.problem, sc.dem)
@@ -93,18 +93,15 @@ def test_second_adjustment_on_refined_rpcs_finds_no_correction(tmp_path):
         assert second_max < 0.1 and second_max < 0.1 * first_max, (second_max, first_max)
 
 
-def test_export_can_be_cancelled_and_then_writes_nothing(tmp_path):
+def test_export_can_be_cancelled_and_then_writes_nothing(simulated, tmp_path):
     """Polled once per image refined and once per image written; a request
     stops it with nothing in the folder (the files appear together)."""
-    from dataclasses import replace
-
     import numpy as np
     import pytest
     from rpcblock.core.errors import CancelledError
     from rpcblock.core.products.export import export_refined
-    from rpcblock.core.simulate.block import generate, th1_like
-    spec = th1_like()
-    block = generate(replace(spec, dems=tuple(d for d in spec.dems if d.name == "srtm_like")))
+    from rpcblock.core.simulate.block import th1_like
+    block = simulated(preset_spec(th1_like, ("srtm_like",)))
     models = {im.image_id: im.rpc for im in block.images[:3]}
     params = {i: np.array([0.5, 0.0, 0.0, -0.5, 0.0, 0.0]) for i in models}
     calls = []

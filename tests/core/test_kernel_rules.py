@@ -425,3 +425,16 @@ def test_the_history_reports_the_loss_each_step_was_computed_for(mixed, monkeypa
             assert np.any(z > 3.0)
             want = np.sum(np.where(z <= 3.0, 0.5 * z * z, 3.0 * z - 4.5))
         assert r.history[it - 1]["objective"] == pytest.approx(want, rel=1e-12), it
+
+
+def test_a_planar_gcp_height_has_its_survey_sigma(mixed):
+    """In the planar configuration a GCP's height is its surveyed one, held:
+    its sigma is the survey's (the simulated problem gives every GCP the
+    common ``gcp_height``), the planimetric sigmas come from the
+    adjustment."""
+    problem, dem, state = mixed
+    r = iterate(problem, dem, _models(problem, "planar"), IterationSettings(), state, "planar")
+    ctl = problem.role == Role.CONTROL
+    assert np.all(r.point_sigma[ctl, 2] == problem.sigmas.gcp_height)
+    assert np.all(np.isfinite(r.point_sigma[ctl, :2]))
+    assert np.all(r.point_sigma[ctl, :2] != problem.sigmas.gcp_plane)
