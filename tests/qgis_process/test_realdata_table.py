@@ -23,7 +23,7 @@ def test_every_real_set_runs_end_to_end(tmp_path):
     rows = table.main(["--methods", "3,0", "--work", str(tmp_path)])
     assert {r[0] for r in rows} == set(table.SETS)
     by = {(r[0], r[1]): r for r in rows}
-    for name in ("spot7", "ventoux", "giza", "quickbird"):
+    for name in ("spot7", "ventoux", "giza", "s2p", "quickbird"):
         for method in ("adaptive", "planar"):
             assert by[(name, method)][2] == "0", by[(name, method)]
     # The simulated bias of the QuickBird image moves its ground positions
