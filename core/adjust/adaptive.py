@@ -58,14 +58,13 @@ from ..data.block import Problem, Role, State
 from ..errors import SettingsError
 from ..geometry.dem import CorrectedDem, Dem
 from .bias_choice import choose_bias_model, quick_fit
-from .convergence import point_geometry
-from .dem_scatter import dem_scatter, sharp_points, vertical_datum_shift
+from .dem_scatter import dem_scatter, free_network_datum
 from .dem_correction import (DemCorrectionMode, correction_model, dem_declustering,
                              dem_error_correlation_length, gcp_dem_heights)
 from .kernel import (FLAG_K, L1_FLAG_K, Hooks, IterationSettings, PointModel, iterate,
                      standardised)
 from .result import AdjustmentResult
-from .start import FREE_NETWORK_NOTE, free_network, initial_state, vendor_reference
+from .start import FREE_NETWORK_NOTE, initial_state
 from .weights import step_components
 
 #: Smallest redundancy of a group of observations for its sigma to be
@@ -447,17 +446,9 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     # intersected, the others on the DEM; its heights moved towards the DEM
     # by the two datums' precisions, where the rays intersect.
     gcp_group = fit if settings.dem_correction is DemCorrectionMode.GCPS else None
-    datum = None
-    datum_shift = 0.0
-    if iteration.datum and free_network(problem):
+    datum, datum_shift = free_network_datum(problem, work_dem, state, iteration, rays)
+    if datum is not None:
         warnings.append(FREE_NETWORK_NOTE)
-        sharp = sharp_points(problem, point_geometry(problem, state))
-        datum = vendor_reference(problem, work_dem,
-                                 np.where(sharp, PointModel.FREE, PointModel.ON_DEM),
-                                 state, iteration)
-        if datum is not None and rays is not None:
-            datum_shift = vertical_datum_shift(datum, work_dem, rays)
-            datum[:, 2] += datum_shift
     # Steps 2 and 3. The robust stage weighs the DEM heights with the start
     # sigma_DEM. Where the data show the DEM to be much worse than that (a
     # poor or absent DEM under rays that see heights, not found by the

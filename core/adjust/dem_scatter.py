@@ -15,7 +15,7 @@ Heights in metres above the WGS84 ellipsoid.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Optional
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -23,7 +23,8 @@ from ..data.block import Problem, Role, State
 from ..geometry.dem import Dem
 from .bundle import BundleSettings, IllConditionedError, bundle_adjustment, weak_points
 from .convergence import Geometry, point_geometry
-from .kernel import HUBER_K, IterationSettings
+from .kernel import HUBER_K, IterationSettings, PointModel
+from .start import free_network, vendor_reference
 
 #: Fewest intersected points for a scatter.
 MIN_POINTS = 10
@@ -231,3 +232,24 @@ def vertical_datum_shift(reference: np.ndarray, dem: Dem, scatter: DemScatter) -
     keep = np.abs(d - med) <= CLIP * max(scatter.scatter, 1e-9)
     v, w = scatter.vendor_sigma ** 2, scatter.sigma ** 2
     return float(np.mean(d[keep])) * v / (v + w)
+
+
+def free_network_datum(problem: Problem, dem: Dem, state: State, settings: IterationSettings,
+                       rays: Optional[DemScatter]) -> Tuple[Optional[np.ndarray], float]:
+    """The adaptive method's datum of a free network (:func:`start.vendor_reference`,
+    (P, 3): lon, lat in degrees, h in metres above the ellipsoid): the
+    vendor's intersection with the sharp points (:func:`sharp_points`)
+    intersected and the others on the DEM, its heights moved by
+    :func:`vertical_datum_shift` where ``rays`` is given; and that move
+    (metres). (None, 0.0) when the block has GCPs or ``settings.datum`` is
+    off."""
+    if not settings.datum or not free_network(problem):
+        return None, 0.0
+    sharp = sharp_points(problem, point_geometry(problem, state))
+    datum = vendor_reference(problem, dem, np.where(sharp, PointModel.FREE, PointModel.ON_DEM),
+                             state, settings)
+    shift = 0.0
+    if datum is not None and rays is not None:
+        shift = vertical_datum_shift(datum, dem, rays)
+        datum[:, 2] += shift
+    return datum, shift
