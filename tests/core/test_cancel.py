@@ -77,7 +77,8 @@ def test_bundle_stops_inside_its_first_step(scenario):
     assert c.calls == 3          # two checks passed, the third stops it: all in the first iteration
 
 
-@pytest.mark.parametrize("stage", ["huber", "least squares"])
+@pytest.mark.parametrize("stage", [pytest.param("huber", marks=pytest.mark.slow),
+                                   "least squares"])
 def test_adaptive_stops_in_its_robust_and_its_least_squares_stage(scenario, stage):
     """A request honoured at the next poll: in the first step of the Huber
     stage (progress 0-30 %), and in the least-squares stage (60-100 %). The

@@ -9,9 +9,11 @@ from helpers import shared
 pytest.importorskip("cv2", reason="OpenCV (python3-opencv) is not installed")
 
 
-@pytest.mark.parametrize("folder,names", [("phr_ventoux_2013", ("left_image", "right_image")),
-                                          ("phr_gizeh", ("img1", "img2")),
-                                          ("s2p_pair", ("img_01", "img_02"))])
+@pytest.mark.parametrize("folder,names", [
+    # Ventoux and Giza under --full: the quick suite keeps the crop-RPC pair.
+    pytest.param("phr_ventoux_2013", ("left_image", "right_image"), marks=pytest.mark.slow),
+    pytest.param("phr_gizeh", ("img1", "img2"), marks=pytest.mark.slow),
+    ("s2p_pair", ("img_01", "img_02"))])
 def test_matched_tie_points_adjust_to_a_fraction_of_a_pixel(provider, tmp_path, folder, names):
     """The matches join into two-image tie points over the overlap and a
     free network adjusts them to 0.3 px RMS or better (the correlation's

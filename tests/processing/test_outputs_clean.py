@@ -16,19 +16,10 @@ import pytest
 
 
 @pytest.fixture(scope="module")
-def block(provider, tmp_path_factory):
-    """The TH-1-like nadir block (4 images, SRTM-like DEM)."""
-    import processing
-    folder = str(tmp_path_factory.mktemp("clean") / "th1")
-    processing.run("rpcblock:simulateblock", {"PRESET": 0, "CAMERAS": [1], "DEMS": [1],
-                                              "OUTPUT_FOLDER": folder})
-    images = sorted(os.path.join(folder, "images", n)
-                    for n in os.listdir(os.path.join(folder, "images")))
-    return {"folder": folder, "images": images,
-            "measurements": os.path.join(folder, "measurements.csv"),
-            "gcps": os.path.join(folder, "gcps.gpkg"),
-            "checkpoints": os.path.join(folder, "checkpoints.gpkg"),
-            "dem": os.path.join(folder, "dems", "srtm_like.tif")}
+def block(nadir_block):
+    """The TH-1-like nadir block (4 images, SRTM-like DEM), the session's
+    (the tests only read it)."""
+    return nadir_block
 
 
 def _geo(b, **outputs):

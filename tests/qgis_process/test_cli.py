@@ -144,6 +144,7 @@ def _features(path):
     return rows
 
 
+@pytest.mark.slow
 def test_shipped_model_runs_headless(tmp_path):
     """models/rpcblock_workflow.model3 through `qgis_process.bin run <model file>`:
     geoposition -> exportrpc -> orthorectify on a simulated block."""
