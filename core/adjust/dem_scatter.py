@@ -33,7 +33,7 @@ MIN_POINTS = 10
 #: sample): the scatter is a statistic, and on national blocks the fit over
 #: every tie point would cost as much as the adjustment.
 SAMPLE_POINTS = 5000
-SAMPLE_PER_IMAGE = 20
+SAMPLE_PER_IMAGE = 5
 #: The bundle fit converges to this multiple of the default thresholds, in
 #: at most MAX_ITERATIONS: the scatter is a start value, refined by the
 #: variance components.
