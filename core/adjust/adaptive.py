@@ -58,13 +58,14 @@ from ..data.block import Problem, Role, State
 from ..errors import SettingsError
 from ..geometry.dem import CorrectedDem, Dem
 from .bias_choice import choose_bias_model, quick_fit
+from .convergence import point_geometry
 from .dem_scatter import dem_scatter, free_network_datum
 from .dem_correction import (DemCorrectionMode, correction_model, dem_declustering,
                              dem_error_correlation_length, gcp_dem_heights)
 from .kernel import (FLAG_K, L1_FLAG_K, Hooks, IterationSettings, PointModel, iterate,
                      standardised)
 from .result import AdjustmentResult
-from .start import FREE_NETWORK_NOTE, initial_state
+from .start import FREE_NETWORK_NOTE, free_network, initial_state
 from .weights import step_components
 
 #: Smallest redundancy of a group of observations for its sigma to be
@@ -383,8 +384,12 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
             work_dem = CorrectedDem(dem, fit.lon0, fit.lat0, fit.applied)
     models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
     excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
-    rays = dem_scatter(problem, work_dem, state, excl) \
-        if settings.sigma_dem_from_rays and settings.estimate_sigmas else None
+    # The points' geometry (intersection angles, conditions) at the start,
+    # for the DEM's scatter and a free network's datum.
+    from_rays = settings.sigma_dem_from_rays and settings.estimate_sigmas
+    geo = point_geometry(problem, state) \
+        if from_rays or (iteration.datum and free_network(problem)) else None
+    rays = dem_scatter(problem, work_dem, state, excl, geo=geo) if from_rays else None
     given_dem = problem.sigmas.dem
     scatter = rays if rays is not None and rays.sigma > given_dem else None
     if scatter is not None:
@@ -446,7 +451,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     # intersected, the others on the DEM; its heights moved towards the DEM
     # by the two datums' precisions, where the rays intersect.
     gcp_group = fit if settings.dem_correction is DemCorrectionMode.GCPS else None
-    datum, datum_shift = free_network_datum(problem, work_dem, state, iteration, rays)
+    datum, datum_shift = free_network_datum(problem, work_dem, state, iteration, rays, geo)
     if datum is not None:
         warnings.append(FREE_NETWORK_NOTE)
     # Steps 2 and 3. The robust stage weighs the DEM heights with the start

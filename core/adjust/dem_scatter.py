@@ -21,9 +21,10 @@ import numpy as np
 
 from ..data.block import Problem, Role, State
 from ..geometry.dem import Dem
-from .bundle import BundleSettings, IllConditionedError, bundle_adjustment, weak_points
+from .bundle import (BundleSettings, IllConditionedError, bundle_adjustment,
+                     intersection_models, weak_points)
 from .convergence import Geometry, point_geometry
-from .kernel import HUBER_K, IterationSettings, PointModel
+from .kernel import HUBER_K, IterationSettings
 from .start import free_network, vendor_reference
 
 #: Fewest intersected points for a scatter.
@@ -98,7 +99,8 @@ def sharp_points(problem: Problem, geo: Geometry,
 
 def dem_scatter(problem: Problem, dem: Dem, state: State,
                 exclude: Optional[np.ndarray] = None,
-                settings: BundleSettings = BundleSettings()) -> Optional[DemScatter]:
+                settings: BundleSettings = BundleSettings(),
+                geo: Optional[Geometry] = None) -> Optional[DemScatter]:
     """The DEM's scatter about the heights a bundle adjustment intersects,
     over the tie and check points whose rays intersect them (largest
     intersection angle at least ``settings.min_angle``, a well-conditioned
@@ -109,10 +111,11 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
     datum conditions (the bias priors hold the block) gives the vendor
     datum's height sigma (``vendor_sigma``). ``state`` is the
     start (lon, lat in degrees, h in metres above the ellipsoid); ``exclude``
-    (M,) measurements left out.
+    (M,) measurements left out; ``geo`` the points' geometry at ``state``
+    (:func:`convergence.point_geometry`), where the caller has it.
     The fit is robust (Huber) and loosely converged."""
     free = problem.role != Role.CONTROL
-    geo = point_geometry(problem, state)
+    geo = point_geometry(problem, state) if geo is None else geo
     seen = free & sharp_points(problem, geo, settings)
     if int(seen.sum()) < MIN_POINTS:
         return None
@@ -235,18 +238,19 @@ def vertical_datum_shift(reference: np.ndarray, dem: Dem, scatter: DemScatter) -
 
 
 def free_network_datum(problem: Problem, dem: Dem, state: State, settings: IterationSettings,
-                       rays: Optional[DemScatter]) -> Tuple[Optional[np.ndarray], float]:
+                       rays: Optional[DemScatter], geo: Optional[Geometry] = None
+                       ) -> Tuple[Optional[np.ndarray], float]:
     """The adaptive method's datum of a free network (:func:`start.vendor_reference`,
     (P, 3): lon, lat in degrees, h in metres above the ellipsoid): the
     vendor's intersection with the sharp points (:func:`sharp_points`)
     intersected and the others on the DEM, its heights moved by
     :func:`vertical_datum_shift` where ``rays`` is given; and that move
     (metres). (None, 0.0) when the block has GCPs or ``settings.datum`` is
-    off."""
+    off. ``geo``: the points' geometry at ``state``, where the caller has it."""
     if not settings.datum or not free_network(problem):
         return None, 0.0
-    sharp = sharp_points(problem, point_geometry(problem, state))
-    datum = vendor_reference(problem, dem, np.where(sharp, PointModel.FREE, PointModel.ON_DEM),
+    geo = point_geometry(problem, state) if geo is None else geo
+    datum = vendor_reference(problem, dem, intersection_models(~sharp_points(problem, geo)),
                              state, settings)
     shift = 0.0
     if datum is not None and rays is not None:
