@@ -77,7 +77,7 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
     assert real["ok"] and real["tie_points"] >= 40, real
     assert {"Adjusted points", "Tie points on the ground", "left_image_ortho",
             "right_image_ortho"} <= set(real["layer_names"]), real
-    assert real["legend"] == ["GCP", "check point", "tie point"], real
+    assert real["legend"] == ["GCP", "reference GCP", "check point", "tie point"], real
     # QGIS 3.22 runs every model in the desktop's own thread; this one runs in
     # a background task (its children allow it), so the desktop's event loop
     # keeps turning: on the main thread its longest pause was 1.7 s here.
