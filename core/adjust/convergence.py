@@ -11,8 +11,9 @@ import numpy as np
 
 from ..data.block import Problem, State, linearise
 from ..geometry import detmath as dm
-from ..geometry.angles import lines_of_sight
-from .normal import _accumulate, _outer_sum
+from ..geometry.angles import stacked_lines_of_sight
+from ..geometry.rpcstack import stack_of
+from .normal import _normal_sum
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,7 @@ def point_geometry(problem: Problem, state: State) -> Geometry:
     # Unweighted: the measurements of a point share one a-priori sigma (by
     # its role), and a condition number does not change with a common scale.
     lin = linearise(problem, state)
-    Npp = _accumulate(problem.obs_point, _outer_sum(lin.B, np.ones((problem.n_obs, 2)), lin.B), P)
+    Npp = _normal_sum(problem.obs_point, lin.B, np.ones((problem.n_obs, 2)), lin.B, P)
     ev = np.linalg.eigvalsh(Npp)
     with np.errstate(divide="ignore", invalid="ignore"):
         cond = np.where(ev[:, 0] > 0, ev[:, 2] / ev[:, 0], np.inf)
@@ -51,10 +52,8 @@ def max_intersection_angles(problem: Problem) -> np.ndarray:
     """The largest intersection angle (degrees) between the lines of sight of
     every point's measurements, shape (P,); 0 for a point in one image."""
     P = problem.n_points
-    d = np.full((problem.n_obs, 3), np.nan)
-    for j, rpc in enumerate(problem.rpcs):
-        sel = np.nonzero(problem.obs_image == j)[0]
-        d[sel] = lines_of_sight(rpc, problem.sample[sel], problem.line[sel])
+    d = stacked_lines_of_sight(stack_of(problem.rpcs), problem.obs_image, problem.sample,
+                               problem.line)
     # The largest pairwise angle, vectorised over points: take each point's
     # ray farthest from its mean direction, then the largest angle to it (exact
     # for two rays, at least half the largest pairwise angle otherwise).

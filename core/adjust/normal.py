@@ -41,6 +41,73 @@ def _vec_sum(X, w, v):
     return out
 
 
+def _products(X, w, Y):
+    """The terms of ``_outer_sum``: for every entry (i, j) the list of its
+    nonzero products X[:, r, i] * (w[:, r] * Y[:, r, j]) over r, each an (M,)
+    array. A product whose factor column is all zero (a bias parameter of
+    the other image axis) is left out: it adds an exact zero."""
+    rows = X.shape[1]
+    live_x = [[bool(X[:, r, i].any()) for i in range(X.shape[2])] for r in range(rows)]
+    live_y = [[bool(Y[:, r, j].any()) for j in range(Y.shape[2])] for r in range(rows)]
+    wy = [[w[:, r] * Y[:, r, j] if live_y[r][j] else None for j in range(Y.shape[2])]
+          for r in range(rows)]
+
+    def entry(i, j):
+        return [(X[:, r, i], wy[r][j]) for r in range(rows) if live_x[r][i] and live_y[r][j]]
+    return entry
+
+
+def _sum_terms(terms, out=None):
+    """Sum of the products of ``terms`` in their order (None when empty)."""
+    if not terms:
+        return None
+    acc = np.multiply(terms[0][0], terms[0][1], out=out)
+    for x, y in terms[1:]:
+        acc += x * y
+    return acc
+
+
+def _normal_sum(index, X, w, Y, n):
+    """``_accumulate(index, _outer_sum(X, w, Y), n)`` without the (M, a, b)
+    array of every measurement's products: each entry's products are summed
+    and accumulated on their own, in the same order (the same values to the
+    last bit), and products that are zero by structure are not formed."""
+    entry = _products(X, w, Y)
+    a, b = X.shape[2], Y.shape[2]
+    out = np.zeros((n, a, b))
+    tmp = np.empty(X.shape[0])
+    for i in range(a):
+        for j in range(b):
+            t = _sum_terms(entry(i, j), tmp)
+            if t is not None:
+                out[:, i, j] = np.bincount(index, weights=t, minlength=n)
+    return out
+
+
+def _outer_terms(X, w, Y):
+    """``_outer_sum(X, w, Y)`` (M, a, b) without the products of the columns
+    of X that are zero by structure (a bias parameter of the other image
+    axis): the same values to the last bit."""
+    a = X.shape[2]
+    out = np.empty((X.shape[0], a, Y.shape[2]))
+    written = np.zeros(a, bool)
+    for r in range(X.shape[1]):
+        live = np.nonzero([X[:, r, i].any() for i in range(a)])[0]
+        if live.size == 0:
+            continue
+        cols = slice(live[0], live[-1] + 1)
+        term = X[:, r, cols, None] * (w[:, r, None, None] * Y[:, r, None, :])
+        if written[cols].any():
+            fresh = np.arange(a)[cols][~written[cols]]
+            out[:, fresh, :] = 0.0
+            out[:, cols, :] += term
+        else:
+            out[:, cols, :] = term
+        written[cols] = True
+    out[:, ~written, :] = 0.0
+    return out
+
+
 def _accumulate(index, values, n):
     """Sum (M, ...) values into (n, ...) groups by index, in a fixed order."""
     flat = values.reshape(values.shape[0], -1)
@@ -149,12 +216,12 @@ def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
     k = A.shape[2]
     d = B.shape[2]
     _poll(should_stop)
-    Nee = _accumulate(obs_image, _outer_sum(A, w, A), n_images) + Nee_prior
+    Nee = _normal_sum(obs_image, A, w, A, n_images) + Nee_prior
     be = _accumulate(obs_image, _vec_sum(A, w, r), n_images) + bee_prior
-    Npp = _accumulate(obs_point, _outer_sum(B, w, B), n_points) + Npp_prior
+    Npp = _normal_sum(obs_point, B, w, B, n_points) + Npp_prior
     bp = _accumulate(obs_point, _vec_sum(B, w, r), n_points) + bpp_prior
     _poll(should_stop)
-    Nab = _outer_sum(A, w, B)                                    # (M, k, d)
+    Nab = _outer_terms(A, w, B)                                  # (M, k, d)
     Npp_inv = invert_small(Npp)
     # One (k x d) block per (image, point) pair; K = Nep Npp^-1 block by block.
     pattern, order, inverse = measurement_blocks(obs_image, obs_point, n_images, n_points, k, d)

@@ -37,6 +37,7 @@ import numpy as np
 from ..errors import MeasurementError
 from ..geometry.geodesy import metres_per_degree
 from ..geometry.rpc import RpcModel
+from ..geometry.rpcstack import stack_of
 from .measurements import Measurements
 
 
@@ -387,24 +388,24 @@ class Linearisation:
 
 
 def linearise(problem: Problem, state: State, jacobians: bool = True) -> Linearisation:
-    """Residuals (and Jacobians) of every measurement, vectorised per image."""
+    """Residuals (and Jacobians) of every measurement, all images at once
+    (:class:`geometry.rpcstack.RpcStack`)."""
     m = problem.n_obs
     proj = np.empty((m, 2))
-    B = np.empty((m, 2, 3)) if jacobians else None
-    order = np.argsort(problem.obs_image, kind="stable")
-    bounds = np.searchsorted(problem.obs_image[order], np.arange(problem.n_images + 1))
-    for j, rpc in enumerate(problem.rpcs):
-        sel = order[bounds[j]:bounds[j + 1]]
-        p = problem.obs_point[sel]
-        if jacobians:
-            s, l, J = rpc.project_with_partials(state.lon[p], state.lat[p], state.h[p])
-            mx, my = metres_per_degree(state.lat[p])
-            B[sel, :, 0] = J[:, :, 0] / mx[:, None]
-            B[sel, :, 1] = J[:, :, 1] / my[:, None]
-            B[sel, :, 2] = J[:, :, 2]
-        else:
-            s, l = rpc.project(state.lon[p], state.lat[p], state.h[p])
-        proj[sel, 0], proj[sel, 1] = s, l
+    B = None
+    p = problem.obs_point
+    stack = stack_of(problem.rpcs)
+    if jacobians:
+        s, l, J = stack.project_with_partials(problem.obs_image, state.lon[p], state.lat[p],
+                                              state.h[p])
+        mx, my = metres_per_degree(state.lat[p])
+        B = np.empty((m, 2, 3))
+        B[:, :, 0] = J[:, :, 0] / mx[:, None]
+        B[:, :, 1] = J[:, :, 1] / my[:, None]
+        B[:, :, 2] = J[:, :, 2]
+    else:
+        s, l = stack.project(problem.obs_image, state.lon[p], state.lat[p], state.h[p])
+    proj[:, 0], proj[:, 1] = s, l
     frames = problem.measurement_frames()
     sn, ln = problem.normalised_image_coords(proj[:, 0], proj[:, 1], frames)
     b = state.bias[problem.obs_image]

@@ -18,6 +18,7 @@ from ..grouping import rows_by_value
 from . import detmath as dm
 from .geodesy import dot3, geodetic_to_ecef, unit3
 from .rpc import RpcModel
+from .rpcstack import RpcStack
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,23 @@ def lines_of_sight(rpc: RpcModel, sample, line, h_low=None, h_high=None):
     hi = rpc.localize(sample, line, h_high, lon0=lo.lon, lat0=lo.lat)
     a = geodetic_to_ecef(lo.lon, lo.lat, np.full(lo.lon.shape, float(h_low)))
     b = geodetic_to_ecef(hi.lon, hi.lat, np.full(hi.lon.shape, float(h_high)))
+    d = unit3(a - b)
+    d[~(lo.converged & hi.converged)] = np.nan
+    return d
+
+
+def stacked_lines_of_sight(stack: RpcStack, idx, sample, line):
+    """:func:`lines_of_sight` at each model's default heights for image
+    points (pixels, RPC convention) of many images at once: element ``n``
+    in image ``idx[n]`` of ``stack``. Shape (N, 3), ECEF unit vectors; the
+    same values as image by image."""
+    idx = np.asarray(idx, np.int64)
+    h_low = stack.height_off[idx] - 0.5 * np.abs(stack.height_scale[idx])
+    h_high = stack.height_off[idx] + 0.5 * np.abs(stack.height_scale[idx])
+    lo = stack.localize(idx, sample, line, h_low)
+    hi = stack.localize(idx, sample, line, h_high, lon0=lo.lon, lat0=lo.lat)
+    a = geodetic_to_ecef(lo.lon, lo.lat, h_low)
+    b = geodetic_to_ecef(hi.lon, hi.lat, h_high)
     d = unit3(a - b)
     d[~(lo.converged & hi.converged)] = np.nan
     return d

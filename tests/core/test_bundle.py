@@ -145,16 +145,16 @@ def test_rays_that_cannot_be_traced_are_left_out_of_the_angles(thinned, monkeypa
     # The forward ray of the first triple point (its second measurement).
     lost = [np.nonzero(problem.obs_point == triple[0])[0][1],
             np.nonzero(problem.obs_point == single[0])[0][0]]
-    real = convergence_mod.lines_of_sight
+    real = convergence_mod.stacked_lines_of_sight
     before = point_geometry(problem, state)
 
-    def failing(rpc, sample, line):
-        d = real(rpc, sample, line)
-        j = next(k for k, r in enumerate(problem.rpcs) if r is rpc)
-        rows = np.nonzero(problem.obs_image == j)[0]
-        d[np.isin(rows, lost)] = np.nan
+    def failing(stack, idx, sample, line):
+        # Every measurement's ray, in the problem's order.
+        assert len(idx) == problem.n_obs
+        d = real(stack, idx, sample, line)
+        d[lost] = np.nan
         return d
-    monkeypatch.setattr(convergence_mod, "lines_of_sight", failing)
+    monkeypatch.setattr(convergence_mod, "stacked_lines_of_sight", failing)
     geo = point_geometry(problem, state)
     ref = _pairwise_max_angles(problem)
     rays = _rays(problem)

@@ -254,3 +254,30 @@ def test_cholesky_inverse_is_lapacks_and_leaves_the_interpreter_free(monkeypatch
     assert calls == ["dpotrf", "dpotri"] * 3
     assert nm.cholesky_inverse(np.diag([1.0, -1.0, 2.0])) is None
     assert calls[-1] == "dpotrf"                 # the factor failed: no inverse asked
+
+
+@pytest.mark.parametrize("zero", [None, "axis", "partial"])
+def test_structured_normal_sums_are_the_plain_ones_to_the_last_bit(zero):
+    """The normal blocks summed entry by entry, the products that are zero by
+    structure not formed (``_normal_sum``, ``_outer_terms``), against the
+    per-measurement outer products summed by group: bit for bit, with the
+    affine bias model's pattern (each image axis sees three of the six
+    parameters), with columns zero in one row only, and with none."""
+    rng = np.random.default_rng(11)
+    M, n = 500, 37
+    X = rng.normal(size=(M, 2, 6))
+    Y = rng.normal(size=(M, 2, 3))
+    if zero == "axis":
+        X[:, 0, 3:] = 0.0
+        X[:, 1, :3] = 0.0
+    elif zero == "partial":
+        X[:, 0, 4:] = 0.0
+        X[:, 1, :2] = 0.0
+        X[:, :, 5] = 0.0
+    w = rng.uniform(0.5, 2.0, size=(M, 2))
+    index = rng.integers(0, n, M)
+    plain = normal._accumulate(index, normal._outer_sum(X, w, X), n)
+    assert np.array_equal(normal._normal_sum(index, X, w, X, n), plain)
+    assert np.array_equal(normal._outer_terms(X, w, Y), normal._outer_sum(X, w, Y))
+    assert np.array_equal(normal._normal_sum(index, Y, w, Y, n),
+                          normal._accumulate(index, normal._outer_sum(Y, w, Y), n))
