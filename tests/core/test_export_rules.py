@@ -98,7 +98,7 @@ def test_each_correction_is_folded_as_rpc00b_allows(name, params, method):
                  "image_id", "width", "height", "source")
     assert all(getattr(ref.model, k) == getattr(rpc, k) for k in untouched)
     if method == "refit":
-        # Fitted over a 21 x 21 x 9 grid; the error is what the report gives.
+        # Fitted over the FIT_GRID nodes; the error is what the report gives.
         assert 1e-7 < np.max(err) < 0.01
         assert 0.3 < ref.max_error / np.max(err) < 3
         rms = np.sqrt(np.mean(err ** 2))
@@ -340,13 +340,13 @@ def test_export_refuses_and_writes_nothing(tmp_path, block_files, monkeypatch, c
     elif case == "singular":
         params["ik"] = (0.0, -1.0, 0.0, 0.0, 0.0, 0.0)
     elif case == "unfittable":
-        real = export_mod.refine_rpc
+        real = export_mod.refine_rpcs
 
-        def refine(rpc, p, h_range=None):
-            if rpc.image_id == "ik":
+        def refine(rpcs, p, h_range=None):
+            if any(rpc.image_id == "ik" for rpc in rpcs):
                 raise np.linalg.LinAlgError("no fit")
-            return real(rpc, p, h_range)
-        monkeypatch.setattr(export_mod, "refine_rpc", refine)
+            return real(rpcs, p, h_range)
+        monkeypatch.setattr(export_mod, "refine_rpcs", refine)
     else:
         os.remove(sources["qb2"])
     with pytest.raises(RpcError) as e:
@@ -358,11 +358,85 @@ def test_export_refuses_and_writes_nothing(tmp_path, block_files, monkeypatch, c
 def test_export_passes_the_height_range_to_every_image(block_files, tmp_path, monkeypatch):
     models, _ = block_files
     seen = []
-    real = export_mod.refine_rpc
+    real = export_mod.refine_rpcs
 
-    def refine(rpc, p, h_range=None):
-        seen.append((rpc.image_id, h_range))
-        return real(rpc, p, h_range)
-    monkeypatch.setattr(export_mod, "refine_rpc", refine)
+    def refine(rpcs, p, h_range=None):
+        seen.append(([rpc.image_id for rpc in rpcs], h_range))
+        return real(rpcs, p, h_range)
+    monkeypatch.setattr(export_mod, "refine_rpcs", refine)
     export_refined(models, {"qb": SHIFT, "ik": SHIFT}, str(tmp_path / "rpc"), h_range=(10, 90))
-    assert seen == [("qb", (10, 90)), ("ik", (10, 90))]
+    assert seen == [(["qb", "ik"], (10, 90))]
+
+
+def _check_grid_error(rpc, params, model, h_range=None):
+    """Max and RMS (pixels) of ``model`` against the adjusted projection at
+    the documented check grid, computed here."""
+    w, ht = _extent(rpc)
+    lo, hi = h_range or (rpc.height_off - rpc.height_scale, rpc.height_off + rpc.height_scale)
+
+    def centres(a, b, n):
+        edges = np.linspace(a, b, n + 1)
+        return 0.5 * (edges[:-1] + edges[1:])
+    S, L, H = (v.ravel() for v in np.meshgrid(centres(0, w - 1, 15), centres(0, ht - 1, 15),
+                                               centres(lo, hi, 7), indexing="ij"))
+    g = rpc.localize(S, L, H)
+    rs, rl = _solved(rpc, params, g.lon, g.lat, H)
+    ms, ml = model.project(g.lon, g.lat, H)
+    err = np.hypot(ms - rs, ml - rl)
+    return np.max(err), np.sqrt(np.mean(err ** 2))
+
+
+def _dense_refit(rpc, params, h_range=None):
+    """The baseline: the rational fit re-weighted three times from den = 1
+    (fit_rational, as the simulator fits its RPCs) on a 21 x 21 x 9 grid of
+    nodes localised point by point."""
+    from rpcblock.core.geometry.rpc import _terms, fit_rational
+    w, ht = _extent(rpc)
+    lo, hi = h_range or (rpc.height_off - rpc.height_scale, rpc.height_off + rpc.height_scale)
+    S, L, H = (v.ravel() for v in np.meshgrid(np.linspace(0, w - 1, 21),
+                                               np.linspace(0, ht - 1, 21),
+                                               np.linspace(lo, hi, 9), indexing="ij"))
+    g = rpc.localize(S, L, H)
+    s, l = _solved(rpc, params, g.lon, g.lat, H)
+    T = _terms(*rpc.normalize(g.lon, g.lat, H))
+    s_off, l_off = rpc.samp_off + params[0], rpc.line_off + params[3]
+    sn, sd = fit_rational(T, (s - s_off) / rpc.samp_scale, ridge=1e-9)
+    ln, ld = fit_rational(T, (l - l_off) / rpc.line_scale, ridge=1e-9)
+    return replace(rpc, samp_off=s_off, line_off=l_off, samp_num=sn, samp_den=sd,
+                   line_num=ln, line_den=ld)
+
+
+@pytest.mark.parametrize("name, params, h_range", [
+    (QB, AFFINE, None), (QB, (0.0, 0.0, 0.05, 0.0, -0.05, 0.0), (60.0, 400.0)),
+    ("s2p_pair/img_01.tif", AFFINE, None),
+    ("shareloc/phr_ventoux_2013/left_image.geom", AFFINE, None),
+    ("spot_tibesti/RPC_1A.xml", (-2.0, -3e-4, -1e-4, 4.0, 2e-4, 1e-4), None)])
+def test_the_refit_is_as_close_as_a_dense_iterated_fit(name, params, h_range):
+    """The one weighted solve on the FIT_GRID nodes against a fit with six
+    times the rows and three re-weightings, both measured on the check
+    grid: within 1.35 times its max and RMS error (real scenes of 1,024 to
+    40,000 pixels, a crop RPC among them). The worst of these is 1.27
+    (the Ventoux scene); 11 x 11 x 4 or 7 x 7 x 4 nodes would give 1.43."""
+    rpc = read_rpc(shared(*name.split("/")))
+    if name == QB:
+        rpc = _rpc(QB)
+    ref = refine_rpc(rpc, params, h_range=h_range)
+    assert ref.method == "refit"
+    got = _check_grid_error(rpc, params, ref.model, h_range)
+    base = _check_grid_error(rpc, params, _dense_refit(rpc, params, h_range), h_range)
+    assert got[0] < 1.35 * base[0] and got[1] < 1.35 * base[1], (got, base)
+
+
+def test_images_refined_together_get_what_each_gets_alone(block_files):
+    """The block's refit (numpy over all images at once) is each image's
+    to the last bit, whatever else is in the batch: a re-fit, an exact fold
+    and the same model with another correction."""
+    models, _ = block_files
+    rpcs = [models["qb"], models["ik"], models["qb2"], models["qb"]]
+    params = [AFFINE, AFFINE, SCALE, (0.0, 0.0, 4e-4, 0.0, 0.0, 0.0)]
+    together = export_mod.refine_rpcs(rpcs, params)
+    assert [r.method for r in together] == ["refit", "numerators", "offsets", "refit"]
+    for rpc, p, ref in zip(rpcs, params, together):
+        alone = refine_rpc(rpc, p)
+        assert alone.model.to_metadata() == ref.model.to_metadata()
+        assert (alone.max_error, alone.rms_error) == (ref.max_error, ref.rms_error)
