@@ -130,7 +130,8 @@ def dem_declustering(state: State, points: np.ndarray, radius: float) -> np.ndar
         return out
     mx, my = metres_per_degree(float(np.mean(state.lat[sel])))
     xy = np.stack([state.lon[sel] * mx, state.lat[sel] * my], axis=1)
-    n = cKDTree(xy).query_ball_point(xy, radius, return_length=True)
+    # Counts per point, independent of one another: in threads on every core.
+    n = cKDTree(xy).query_ball_point(xy, radius, return_length=True, workers=-1)
     out[sel] = 1.0 / np.asarray(n, float)
     return out
 

@@ -421,7 +421,12 @@ def linearise(problem: Problem, state: State, jacobians: bool = True) -> Lineari
         g[:, 0, 1] = b[:, 2] / frames[:, 3]
         g[:, 1, 0] = b[:, 4] / frames[:, 1]
         g[:, 1, 1] = 1.0 + b[:, 5] / frames[:, 3]
-        B = np.einsum("mij,mjk->mik", g, B)
+        # Written out (two products and a sum per entry): the same values as
+        # the matrix product, without einsum's cost on 2 x 2 blocks.
+        Bg = np.empty_like(B)
+        for i in range(2):
+            Bg[:, i, :] = g[:, i, 0, None] * B[:, 0, :] + g[:, i, 1, None] * B[:, 1, :]
+        B = Bg
         A = np.zeros((m, 2, 6))
         A[:, 0, 0] = 1.0
         A[:, 0, 1] = sn
