@@ -102,7 +102,7 @@ class _Structure:
         self.cam, self.pts, self.d, self.P, self.nm = cam, pts, d, P, nm
         Gc = G[:, cam].tocsr()
         Gp = G[:, pts].tocsr()
-        self.Gc = Gc
+        self._camera_pairs(Gc)
         # Dense per-row view of the point part: row -> point, d values.
         row_of = np.repeat(np.arange(R), np.diff(Gp.indptr))
         point_of = Gp.indices // d
@@ -149,6 +149,58 @@ class _Structure:
         self.e_indices = (self.e_slot_point[:, None] * d + np.arange(d)[None, :]).ravel()
         self._buffers = {}
 
+    def _camera_pairs(self, Gc):
+        """The fixed pattern of the camera block G_c^T W G_c + E (CSR, with
+        its whole diagonal) and, for every pair of camera entries a <= b in
+        one row of G, that row, the product of the two entries and the slot
+        of (a, b) in the pattern's upper triangle: the block's values are
+        then one weighted sum per slot, mirrored to the lower triangle.
+        A row carries a few camera entries (the bias parameters of one image
+        axis), so this is a few products per row instead of a sparse matrix
+        product per iteration."""
+        nc = Gc.shape[1]
+        counts = np.diff(Gc.indptr)
+        rows, col_a, col_b, prods = [], [], [], []
+        for c in np.unique(counts[counts > 0]):
+            r = np.nonzero(counts == c)[0]
+            start = Gc.indptr[r]
+            for i in range(c):
+                for j in range(i, c):
+                    pa, pb = start + i, start + j
+                    ca, cb = Gc.indices[pa], Gc.indices[pb]
+                    rows.append(r)
+                    col_a.append(np.minimum(ca, cb))
+                    col_b.append(np.maximum(ca, cb))
+                    prods.append(Gc.data[pa] * Gc.data[pb])
+        diag = np.arange(nc, dtype=np.int64)
+        upper = np.r_[np.concatenate(col_a).astype(np.int64) * nc + np.concatenate(col_b)
+                      if rows else np.zeros(0, np.int64), diag * nc + diag]
+        keys, slot = np.unique(upper, return_inverse=True)
+        n_pairs = upper.size - nc
+        self.cc_rows = (np.concatenate(rows) if rows else np.zeros(0)).astype(np.int32)
+        self.cc_prods = np.concatenate(prods) if rows else np.zeros(0)
+        self.cc_slot = slot[:n_pairs]
+        self.cc_diag = slot[n_pairs:]
+        self.cc_slots = keys.size
+        a, b = keys // nc, keys % nc
+        # Every entry of the full pattern and the upper slot it takes.
+        full_r = np.r_[a, b[a != b]]
+        full_c = np.r_[b, a[a != b]]
+        take = np.r_[np.arange(keys.size), np.nonzero(a != b)[0]]
+        order = np.lexsort((full_c, full_r))
+        self.cc_take = take[order]
+        self.cc_indices = full_c[order]
+        self.cc_indptr = np.r_[0, np.cumsum(np.bincount(full_r, minlength=nc))]
+
+    def _camera_block(self, W, Ec):
+        """G_c^T diag(W) G_c + diag(Ec) on its fixed pattern (CSR)."""
+        upper = np.bincount(self.cc_slot, weights=W[self.cc_rows] * self.cc_prods,
+                            minlength=self.cc_slots)
+        upper[self.cc_diag] += Ec
+        nc = Ec.size
+        return sp.csr_matrix((upper[self.cc_take], self.cc_indices, self.cc_indptr),
+                             shape=(nc, nc))
+
     def _buffer(self, name, shape):
         """A work array kept from one iteration to the next (arrays of this
         size are fresh pages from the system every time otherwise)."""
@@ -184,10 +236,7 @@ class _Structure:
         d, P, nm = self.d, self.P, self.nm
         nc = self.cam.size
         Ec, Ep = E[self.cam], E[self.pts]
-        Gc = self.Gc
-        WGc = sp.csr_matrix((Gc.data * np.repeat(W, np.diff(Gc.indptr)), Gc.indices, Gc.indptr),
-                            shape=Gc.shape)
-        Ncc = (Gc.T @ WGc + sp.diags(Ec)).tocsr()
+        Ncc = self._camera_block(W, Ec)
         wV = self.V * W[:, None]
         Npp = np.empty((P, d, d))
         for a in range(d):
@@ -221,7 +270,13 @@ class _Structure:
             KN = Smm
         S = (Ncc - KN).tocsc()
         _poll(should_stop)
-        lu = spla.splu(S) if nc else None
+        # S is symmetric positive definite (a Schur complement of
+        # G^T W G + E, E > 0): pivots on its diagonal after a symmetric
+        # fill-reducing ordering. SuperLU's default row pivoting wanders off
+        # the diagonal once W spans many orders of magnitude near the
+        # optimum, and its factor fills in several times over.
+        lu = spla.splu(S, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                       options={"SymmetricMode": True}) if nc else None
         Dinv = _block_diag(Ninv)
 
         def apply(rhs):

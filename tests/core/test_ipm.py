@@ -142,3 +142,24 @@ def test_unsolved_program_stops_with_the_last_good_state(block_program, solver):
     polished = l1_refinement(sc.problem, sc.dem, p.state, L1Settings(
         FAST, solver=solver, time_limit=1e-9))
     assert not polished.converged and any("was not solved" in w for w in polished.warnings)
+
+
+def test_camera_block_is_the_sparse_product(block_program):
+    """The camera block of the Newton system, built from the program's fixed
+    row pairs (``_Structure._camera_block``), against G_c^T W G_c + E by
+    sparse algebra with weights over many orders of magnitude (as near an
+    optimum): the same values to rounding, exactly symmetric."""
+    from rpcblock.core.adjust.ipm import _Structure
+    _, _, G, _, pc = block_program
+    G = sp.csc_matrix(G)
+    st = _Structure(G, pc)
+    rng = np.random.default_rng(5)
+    W = 10.0 ** rng.uniform(-8, 8, G.shape[0])
+    E = 10.0 ** rng.uniform(-6, 2, G.shape[1])
+    Gc = G[:, st.cam].tocsr()
+    ref = (Gc.T @ sp.diags(W) @ Gc + sp.diags(E[st.cam])).toarray()
+    got = st._camera_block(W, E[st.cam]).toarray()
+    assert np.array_equal(got, got.T)
+    scale = np.sqrt(np.outer(np.diag(ref), np.diag(ref)))
+    assert np.max(np.abs(got - ref) / scale) < 1e-13
+    assert np.count_nonzero(ref - np.diag(np.diag(ref))) > ref.shape[0]   # not diagonal
