@@ -527,10 +527,13 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         final = replace(final, dem_correction=fit)
     if choice is not None:
         reason += f"; bias model {choice.reason}"
-    if datum_shift:
-        reason += (f"; the free network's vertical datum moved by {datum_shift:+.2f} m from the "
-                   f"vendor's towards the DEM (their sigmas {rays.vendor_sigma:.2f} m and "
-                   f"{rays.sigma:.2f} m)")
+    if datum_shift is not None and datum_shift.metres:
+        ds = datum_shift
+        vendor = f"{ds.vendor_sigma:.2f} m" if ds.vendor_sigma <= ds.prior_sigma else (
+            f"{ds.vendor_sigma:.2f} m as the DEM's offset of {ds.offset:+.2f} m shows, the bias "
+            f"priors' {ds.prior_sigma:.2f} m")
+        reason += (f"; the free network's vertical datum moved by {ds.metres:+.2f} m from the "
+                   f"vendor's towards the DEM (their sigmas {vendor} and {ds.dem_sigma:.2f} m)")
     if scatter is not None:
         reason += (f"; sigma_DEM started at {scatter.sigma:.2f} m ({given_dem:g} m given): the "
                    f"DEM's scatter about the heights the rays intersect at {scatter.n_points} "

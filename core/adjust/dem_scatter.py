@@ -212,48 +212,92 @@ def _sample(problem: Problem, state: State, exclude: Optional[np.ndarray], seen:
             np.nonzero(keep)[0])
 
 
-def vertical_datum_shift(reference: np.ndarray, dem: Dem, scatter: DemScatter) -> float:
-    """Metres to add to the heights of a free network's datum
-    (``reference`` (P, 3): lon, lat in degrees, h in metres above the
-    ellipsoid, the vendor's intersection) so that its vertical datum is the
-    minimum-variance combination of the vendor's (sigma
-    ``scatter.vendor_sigma``) and the DEM's: the DEM's mean offset from the
-    reference at the intersected points (those within CLIP scatters of the
-    median), its sigma taken as the DEM's error (a DEM's bias is of the
-    order of its error), weighted by
-    vendor_sigma^2 / (vendor_sigma^2 + sigma^2). Zero without a vendor sigma."""
+@dataclass(frozen=True)
+class DatumShift:
+    """A free network's vertical datum moved towards the DEM's.
+
+    Attributes
+    ----------
+    metres : float
+        Added to the vendor datum's heights.
+    offset : float
+        Metres: the DEM's mean offset from the vendor datum at the
+        intersected points.
+    vendor_sigma : float
+        Metres: the vendor datum's sigma the move weighed it with
+        (:func:`vendor_variance`).
+    prior_sigma : float
+        Metres: the one the bias priors predict (``DemScatter.vendor_sigma``).
+    dem_sigma : float
+        Metres: the DEM's (``DemScatter.sigma``).
+    """
+
+    metres: float
+    offset: float
+    vendor_sigma: float
+    prior_sigma: float
+    dem_sigma: float
+
+
+def vertical_datum_shift(reference: np.ndarray, dem: Dem, scatter: DemScatter
+                         ) -> Optional[DatumShift]:
+    """How far to move the heights of a free network's datum (``reference``
+    (P, 3): lon, lat in degrees, h in metres above the ellipsoid, the
+    vendor's intersection) so that its vertical datum is the
+    minimum-variance combination of the vendor's and the DEM's: the DEM's
+    mean offset from the reference at the intersected points (those within
+    CLIP scatters of the median), its sigma taken as the DEM's error (a
+    DEM's bias is of the order of its error), weighted by v / (v + sigma^2),
+    v the vendor datum's variance (:func:`vendor_variance`). None without a
+    vendor sigma or an intersected point on the DEM."""
     if scatter.vendor_sigma is None:
-        return 0.0
+        return None
     p = scatter.points
     d = dem.sample(reference[p, 0], reference[p, 1]) - reference[p, 2]
     d = d[np.isfinite(d)]
     if d.size == 0:
-        return 0.0
+        return None
     # The mean, as the datum conditions hold the mean correction, over the
     # differences within CLIP robust sigmas of the median (blunders apart).
     med = float(np.median(d))
     keep = np.abs(d - med) <= CLIP * max(scatter.scatter, 1e-9)
-    v, w = scatter.vendor_sigma ** 2, scatter.sigma ** 2
-    return float(np.mean(d[keep])) * v / (v + w)
+    offset = float(np.mean(d[keep]))
+    v, w = vendor_variance(offset, scatter.vendor_sigma, scatter.sigma), scatter.sigma ** 2
+    return DatumShift(metres=offset * v / (v + w), offset=offset, vendor_sigma=float(np.sqrt(v)),
+                      prior_sigma=scatter.vendor_sigma, dem_sigma=scatter.sigma)
+
+
+def vendor_variance(offset: float, vendor_sigma: float, dem_sigma: float) -> float:
+    """Square metres: the variance of a free network's vertical datum as the
+    vendor's RPCs give it. The bias priors predict ``vendor_sigma``
+    (metres); the DEM's offset from that datum (``offset``, metres) is one
+    observation of the two datums' difference, of variance vendor +
+    ``dem_sigma``^2. Where the offset is larger than the two sigmas explain,
+    the vendor's error is larger than its prior says (level-1A images,
+    biases beyond the prior): its variance is then the one the offset shows,
+    offset^2 - dem_sigma^2 (the maximum-likelihood estimate from one
+    observation), never less than the prior's."""
+    return max(vendor_sigma ** 2, offset ** 2 - dem_sigma ** 2)
 
 
 def free_network_datum(problem: Problem, dem: Dem, state: State, settings: IterationSettings,
                        rays: Optional[DemScatter], geo: Optional[Geometry] = None
-                       ) -> Tuple[Optional[np.ndarray], float]:
+                       ) -> Tuple[Optional[np.ndarray], Optional[DatumShift]]:
     """The adaptive method's datum of a free network (:func:`start.vendor_reference`,
     (P, 3): lon, lat in degrees, h in metres above the ellipsoid): the
     vendor's intersection with the sharp points (:func:`sharp_points`)
     intersected and the others on the DEM, its heights moved by
     :func:`vertical_datum_shift` where ``rays`` is given; and that move
-    (metres). (None, 0.0) when the block has GCPs or ``settings.datum`` is
+    (None where none was made). (None, None) when the block has GCPs or ``settings.datum`` is
     off. ``geo``: the points' geometry at ``state``, where the caller has it."""
     if not settings.datum or not free_network(problem):
-        return None, 0.0
+        return None, None
     geo = point_geometry(problem, state) if geo is None else geo
     datum = vendor_reference(problem, dem, intersection_models(~sharp_points(problem, geo)),
                              state, settings)
-    shift = 0.0
+    shift = None
     if datum is not None and rays is not None:
         shift = vertical_datum_shift(datum, dem, rays)
-        datum[:, 2] += shift
+        if shift is not None:
+            datum[:, 2] += shift.metres
     return datum, shift

@@ -386,7 +386,9 @@ def test_a_free_network_of_one_image_keeps_the_vendor_position(simulated):
 def test_the_vertical_datum_shift_is_the_minimum_variance_combination():
     """A DEM 10 m above the vendor's intersection at every point but one
     blunder: the shift is 10 m weighted by the vendor's variance over the
-    sum of both, the blunder clipped."""
+    sum of both, the blunder clipped. Where the offset is larger than the
+    two sigmas explain, the vendor's variance is the offset's square less
+    the DEM's (the priors understated it), not the prior's."""
     from rpcblock.core.adjust.dem_scatter import DemScatter, vertical_datum_shift
     from rpcblock.core.geometry.dem import Dem
     gt = (10.0, 0.001, 0.0, 45.1, 0.0, -0.001)
@@ -394,23 +396,34 @@ def test_the_vertical_datum_shift_is_the_minimum_variance_combination():
     ref = np.column_stack([np.linspace(10.01, 10.09, 21), np.full(21, 45.05), np.full(21, 500.0)])
     ref[3, 2] = -5000.0
     sc = DemScatter(sigma=4.0, offset=10.0, n_points=21, points=np.arange(21), scatter=4.5,
-                    ray_sigma=2.0, vendor_sigma=3.0)
-    assert vertical_datum_shift(ref, dem, sc) == pytest.approx(10.0 * 9.0 / 25.0)
-    assert vertical_datum_shift(ref, dem, replace(sc, vendor_sigma=None)) == 0.0
+                    ray_sigma=2.0, vendor_sigma=12.0)
+    shift = vertical_datum_shift(ref, dem, sc)
+    assert shift.offset == pytest.approx(10.0)
+    assert shift.metres == pytest.approx(10.0 * 144.0 / 160.0)
+    assert shift.vendor_sigma == pytest.approx(12.0)
+    # A vendor prior of 3 m cannot explain a 10 m offset beside a 4 m DEM.
+    shift = vertical_datum_shift(ref, dem, replace(sc, vendor_sigma=3.0))
+    assert shift.vendor_sigma == pytest.approx(np.sqrt(100.0 - 16.0))
+    assert shift.metres == pytest.approx(10.0 * 84.0 / 100.0)
+    assert shift.prior_sigma == 3.0
+    assert vertical_datum_shift(ref, dem, replace(sc, vendor_sigma=None)) is None
 
 
 def test_a_free_network_takes_its_vertical_datum_from_the_dem_where_it_is_better():
     """Training draw 63: two dates of a 0.5 m sensor, no GCP, an ASTER-like
     DEM (6 m). The vendor's intersection is 33 m off in height (the bundle
-    keeps it); the block's vertical datum combined with the DEM's by their
-    precisions halves the default's height error."""
+    keeps it), far more than the bias priors predict (9 m): the block's
+    vertical datum combined with the DEM's, the vendor's sigma taken from
+    the offset, gives heights better than the planar adjustment's (on the
+    DEM) and the bundle's plane."""
     sc, state = _family_case("train-063")
     bundle = _rms(sc, bundle_adjustment(sc.problem, sc.dem, state=state).state)
+    planar = _rms(sc, planar_adjustment(sc.problem, sc.dem, state=state).state)
     r = adaptive_adjustment(sc.problem, sc.dem, state=state)
     got = _rms(sc, r.state)
-    assert got[1] < 0.5 * bundle[1], (got, bundle)
+    assert got[1] < planar[1] < bundle[1], (got, planar, bundle)
     assert got[0] <= 1.05 * bundle[0], (got, bundle)
-    assert "vertical datum moved" in r.reason
+    assert "as the DEM's offset of" in r.reason
 
 
 def test_the_dem_scatter_from_a_sample_of_the_tie_points(zy3, monkeypatch):
