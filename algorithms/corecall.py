@@ -48,6 +48,7 @@ class Stages:
 
     def __init__(self):
         self.seconds = {}
+        self.started = time.perf_counter()
 
     @contextlib.contextmanager
     def __call__(self, name):
@@ -58,7 +59,10 @@ class Stages:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
 
     def report(self, feedback):
-        """One log line with the time of every stage."""
+        """One log line with the time of every stage and the run's own
+        time since this object was made (``algorithm``), which the stages
+        do not all cover."""
         if self.seconds:
-            feedback.pushInfo("Timing: " + ", ".join(f"{k} {v:.2f} s"
-                                                     for k, v in self.seconds.items()))
+            feedback.pushInfo("Timing: " + ", ".join(
+                [f"{k} {v:.2f} s" for k, v in self.seconds.items()]
+                + [f"algorithm {time.perf_counter() - self.started:.2f} s"]))

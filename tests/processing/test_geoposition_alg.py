@@ -617,3 +617,36 @@ def test_the_bias_model_chosen_by_default_is_reported(provider, nadir_block, tmp
     text = open(affine["OUTPUT_REPORT"], encoding="utf-8").read()
     assert text.split("Bias model</th><td>")[1].split("</td>")[0] == "affine"
     assert auto["RMS_PLANE"] <= 1.02 * affine["RMS_PLANE"]
+
+
+def test_the_log_times_the_stages_and_the_whole_run(provider, nadir_block, tmp_path):
+    """The "Timing:" line ends with the algorithm's own time, which covers
+    every stage it lists and no more than the call that ran it (what
+    bench/qgis_process_scale.py reads)."""
+    import re
+    import time
+
+    import processing
+    from qgis.core import QgsProcessingFeedback
+
+    class Recorder(QgsProcessingFeedback):
+        def __init__(self):
+            super().__init__()
+            self.lines = []
+
+        def pushInfo(self, info):  # noqa: N802 (QGIS API)
+            self.lines.append(info)
+            super().pushInfo(info)
+    feedback = Recorder()
+    t0 = time.perf_counter()
+    processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=0),
+                   feedback=feedback)
+    wall = time.perf_counter() - t0
+    timing = [line for line in feedback.lines if line.startswith("Timing: ")]
+    assert len(timing) == 1
+    parts = dict((m.group(1), float(m.group(2))) for m in (
+        re.match(r"(.*) ([0-9.]+) s$", p) for p in timing[0][len("Timing: "):].split(", ")))
+    assert list(parts)[-1] == "algorithm" and "writing the outputs" in parts
+    stages = sum(v for k, v in parts.items() if k != "algorithm")
+    # Each figure is rounded to 0.01 s.
+    assert stages - 0.005 * len(parts) <= parts["algorithm"] <= wall + 0.005
