@@ -108,21 +108,27 @@ def variance_components(problem, dem, state, sol, r, used, on_dem, weighted, sig
     omega_srv = r_srv = 0.0
     n_srv = 0
     if B is not None:
-        pt, im = problem.obs_point, problem.obs_image
-        w = 1.0 / sigma ** 2
+        # The leverages of every measurement where the image group's
+        # redundancy is taken from them; else only the surveyed points'
+        # (a few hundred rows of a block's hundreds of thousands).
+        rows = np.arange(problem.n_obs) if exact is not None else np.nonzero(surveyed)[0]
+        pt, im = problem.obs_point[rows], problem.obs_image[rows]
+        w = 1.0 / sigma[rows] ** 2
         lev = np.zeros(problem.n_obs)
+        part = np.zeros(rows.size)
         Q_obs = Qpp[pt]
         if exact is not None:
             S_jj = Sinv.reshape(problem.n_images, k, problem.n_images, k)[im, :, im, :]
             T_pj = T.reshape(problem.n_points, 3, problem.n_images, k)[pt, :, im, :]
         for row in range(2):
-            b_r = B[:, row]
-            lev += w * np.einsum("mi,mij,mj->m", b_r, Q_obs, b_r)
+            b_r = B[rows, row]
+            part += w * np.einsum("mi,mij,mj->m", b_r, Q_obs, b_r)
             if exact is not None:
                 # Partials of this row by the active bias parameters.
-                a_r = A[:, row, active]
-                lev += w * (np.einsum("mi,mij,mj->m", a_r, S_jj, a_r)
-                            - 2.0 * np.einsum("mi,mij,mj->m", b_r, T_pj, a_r))
+                a_r = A[rows, row][:, active]
+                part += w * (np.einsum("mi,mij,mj->m", a_r, S_jj, a_r)
+                             - 2.0 * np.einsum("mi,mij,mj->m", b_r, T_pj, a_r))
+        lev[rows] = part
         if exact is not None:
             r_img = n_img - float(np.sum(lev[used]))
         if surveyed.any():
