@@ -8,13 +8,15 @@ from qgis.core import (QgsProcessingContext, QgsProcessingException, QgsProcessi
                        QgsProcessingParameterFile, QgsProcessingParameterFolderDestination,
                        QgsProcessingParameterNumber)
 
+from ..core.data.heights import HEIGHT_UNITS
 from ..core.geometry.dem import VerticalReference
 from ..core.products.accuracy import utm_epsg
 from ..core.products.export import Staging
 from ..core.products.ortho import dem_cover, ortho_size, orthorectify
 from . import inputs
+from .adjustment_params import DEM_HEIGHT_UNIT, dem_unit_parameters
 from .base import RpcBlockAlgorithm
-from .compat import FILE_FOLDER, NUMBER_DOUBLE
+from .compat import FILE_FOLDER, FLAG_OPTIONAL, NUMBER_DOUBLE
 from .corecall import run_core
 from .i18n import tr
 from .params import DEM, DEM_VERTICAL, advanced, dem_parameters, image_parameters
@@ -85,6 +87,10 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
         self.add_parameters(image_parameters())
         self.add_parameters(dem_parameters())
+        for unit in dem_unit_parameters():
+            # Optional, so that models saved before it existed keep working.
+            unit.setFlags(unit.flags() | FLAG_OPTIONAL)
+            self.addParameter(unit)
         self.addParameter(QgsProcessingParameterNumber(
             self.RESOLUTION, self.tr("Resolution (target CRS units, metres for UTM)"),
             type=NUMBER_DOUBLE, defaultValue=5.0, minValue=1e-9))
@@ -133,8 +139,13 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
         else:
             first = next(iter(models.values()))
             target = utm_epsg(first.lon_off, first.lat_off)
-        # Every image is checked against the DEM before anything is written.
-        core_dem = inputs.read_dem_file(dem, int(vertical.value))
+        # Every image is checked against the DEM before anything is written;
+        # its heights must be plausible under the images' footprints (a
+        # topo-bathymetric DEM's sea floor elsewhere is only a note).
+        unit = HEIGHT_UNITS[self.parameterAsEnum(parameters, DEM_HEIGHT_UNIT, context)]
+        core_dem = inputs.read_dem_file(dem, int(vertical.value), footprints=models, unit=unit)
+        if core_dem.range_note:
+            feedback.pushInfo(core_dem.range_note)
         for image_id, m in sorted(models.items()):
             cover = run_core(dem_cover, m, core_dem)
             if cover == 0.0:
@@ -160,7 +171,7 @@ class OrthorectifyAlgorithm(RpcBlockAlgorithm):
                     raise QgsProcessingException(self.tr("Cancelled; no orthoimage written."))
                 name = image_id + "_ortho.tif"
                 run_core(orthorectify, m.source, dem, staging.path(name),
-                         res, target, vertical, resampling=resampling)
+                         res, target, vertical, resampling=resampling, height_unit=unit)
                 done.append(name)
                 feedback.setProgress(100.0 * (k + 1) / len(models))
             written = staging.commit(done)

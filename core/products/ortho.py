@@ -122,7 +122,8 @@ def ortho_size(rpc, dem, resolution: float, epsg, bounds=None, n: int = 21) -> O
 
 def orthorectify(image_path: str, dem_path: str, out_path: str, resolution: float,
                  epsg, vertical: VerticalReference = VerticalReference.ELLIPSOID,
-                 bounds: Optional[Sequence[float]] = None, resampling: str = "bilinear") -> str:
+                 bounds: Optional[Sequence[float]] = None, resampling: str = "bilinear",
+                 height_unit: float = 1.0) -> str:
     """Warp one image (raster with RPCs) onto the DEM into a GeoTIFF.
 
     Parameters
@@ -134,6 +135,9 @@ def orthorectify(image_path: str, dem_path: str, out_path: str, resolution: floa
         string, "EPSG:n").
     bounds : (xmin, ymin, xmax, ymax), optional
         Output extent in the target CRS (default: the image's footprint).
+    height_unit : float
+        Metres per unit of the DEM's heights (0.3048 for a DEM in feet),
+        which GDAL's RPC transformer multiplies them by.
 
     The output is written under a temporary name and renamed when complete.
     """
@@ -147,7 +151,9 @@ def orthorectify(image_path: str, dem_path: str, out_path: str, resolution: floa
     dst = f"EPSG:{epsg}" if isinstance(epsg, (int, np.integer)) else str(epsg)
     opts = gdal.WarpOptions(format="GTiff", dstSRS=dst, xRes=resolution,
                             yRes=resolution, rpc=True,
-                            transformerOptions=dem_srs_option(dem_path, vertical),
+                            transformerOptions=dem_srs_option(dem_path, vertical)
+                            + ([f"RPC_HEIGHT_SCALE={height_unit!r}"] if height_unit != 1.0
+                               else []),
                             resampleAlg=resampling, outputBounds=bounds, dstNodata=0,
                             creationOptions=["COMPRESS=DEFLATE", "TILED=YES"])
     try:

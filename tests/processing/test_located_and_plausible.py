@@ -358,3 +358,54 @@ def test_gcp_heights_above_the_geoid_in_a_compound_crs_are_converted(provider, q
     for k in ("RMS_PLANE", "RMS_Z", "N_CHECK"):
         assert r[k] == pytest.approx(base[k], abs=1e-3), k
     assert not any("geoid undulation" in w for w in log.warnings)
+
+
+def test_orthorectify_checks_the_heights_under_the_footprints(provider, quickbird, tmp_path):
+    """orthorectify judges the DEM as geoposition does: 400 cells of sea
+    floor no image sees leave the orthoimage what the same DEM with terrain
+    there gives (the baseline); the same cells under the image stop the run
+    before anything is written."""
+    import processing
+    from osgeo import gdal
+    from qgis.core import QgsProcessingException
+    far = _with_corner(quickbird, str(tmp_path / "sea.tif"), -3000.0, "far")
+    land = _with_corner(quickbird, str(tmp_path / "land.tif"), 100.0, "far")
+    under = _with_corner(quickbird, str(tmp_path / "under.tif"), -3000.0, "under")
+
+    def ortho(dem, out):
+        return processing.run("rpcblock:orthorectify", {
+            "IMAGES": [quickbird["image"]], "DEM": dem, "DEM_VERTICAL": 0, "RESOLUTION": 40.0,
+            "OUTPUT_FOLDER": str(tmp_path / out)})
+    assert ortho(far, "sea")["N_IMAGES"] == ortho(land, "land")["N_IMAGES"] == 1
+    a, b = (gdal.Open(str(tmp_path / d / "qb02_ortho.tif")) for d in ("sea", "land"))
+    assert a.GetGeoTransform() == b.GetGeoTransform()
+    assert (a.ReadAsArray() == b.ReadAsArray()).all()
+    with pytest.raises(QgsProcessingException, match="400 cells under the images' footprints "
+                                                      "hold heights from -3000"):
+        ortho(under, "under")
+    assert not (tmp_path / "under").exists() or not os.listdir(tmp_path / "under")
+
+
+def test_orthorectify_reads_a_dem_in_feet_with_its_unit(provider, quickbird, tmp_path):
+    """The fixture's DEM written in international feet: with
+    DEM_HEIGHT_UNIT=1 the orthoimage is the metre DEM's (the same grid:
+    GDAL's warper places it by the footprint at the DEM's heights); read as
+    metres the heights are 3.3 times too high and the grid moves."""
+    import processing
+    from osgeo import gdal
+    from rpcblock.core.geometry.dem import write_geotiff
+    feet = str(tmp_path / "dem_ft.tif")
+    write_geotiff(feet, quickbird["heights"] / 0.3048, quickbird["geotransform"])
+
+    def grid(dem, out, **unit):
+        processing.run("rpcblock:orthorectify", {
+            "IMAGES": [quickbird["image"]], "DEM": dem, "DEM_VERTICAL": 0, "RESOLUTION": 40.0,
+            "OUTPUT_FOLDER": str(tmp_path / out), **unit})
+        ds = gdal.Open(str(tmp_path / out / "qb02_ortho.tif"))
+        return ds.GetGeoTransform(), (ds.RasterXSize, ds.RasterYSize)
+    metres = grid(quickbird["dem_full"], "m")
+    in_feet = grid(feet, "ft", DEM_HEIGHT_UNIT=1)
+    assert in_feet[1] == metres[1]
+    assert in_feet[0] == pytest.approx(metres[0], abs=1e-6)
+    wrong = grid(feet, "wrong")
+    assert abs(wrong[0][0] - metres[0][0]) > 1.0 or abs(wrong[0][3] - metres[0][3]) > 1.0
