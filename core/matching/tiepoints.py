@@ -5,13 +5,24 @@ found with OpenCV's SIFT in cells of a grid over the first image's part of
 the overlap (a fixed grid of the image, so that the same feature serves all
 its pairs and tracks span more than two images), predicted in the second
 image through the RPCs and the DEM, and searched for there within
-``max_bias_px`` of the prediction. A match must pass Lowe's ratio test, be
-mutual, and agree with the pair's smooth bias: an affine map between the
-predicted and the found positions, fitted by RANSAC over the pair, that
-lets each match slide along the direction in which a height error of the
-DEM moves it (the parallax of a stereo pair). It is
-then refined to sub-pixel by normalised cross-correlation of a patch around
-the first image's pixel, with a parabola through the peak.
+``max_bias_px`` of the prediction.
+
+A cell keeps one match, so SIFT runs by need, not by area: in a small
+window around the cell's centre, sized to hold the cell's candidate
+features on a textured image, and in windows twice as large, up to the
+whole cell, only where that one holds too few (too little texture). The
+second image is read around the prediction at about the first image's
+resolution (a decimated read where it is at least twice as fine), and each
+image's windows are detected once for all the pairs it leads.
+
+A match must pass Lowe's ratio test, be mutual, and agree with the pair's
+smooth bias: an affine map between the predicted and the found positions,
+fitted by RANSAC over the pair, that lets each match slide along the
+direction in which a height error of the DEM moves it (the parallax of a
+stereo pair). A cell's candidates are correlated (normalised
+cross-correlation of a patch around the first image's pixel), the most
+distinctive of the best correlated is kept and refined to sub-pixel, with a
+parabola through the correlation's peak.
 
 Pixels are in the RPC convention (centre of the first pixel = (0, 0)),
 which is also OpenCV's and numpy's (array element [r, c] is pixel (c, r)).
@@ -21,18 +32,26 @@ Heights are metres above the WGS84 ellipsoid.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
 from ..data.importers import Imported, link_pairs
 from ..errors import CancelledError, MeasurementError
-from ..geometry.raytrace import trace
+from ..geometry.raytrace import TraceStatus, trace
 from ..geometry.rpc import RpcModel
 
 #: Candidate matches after which a pair's search narrows to its bias.
 NARROW_AFTER = 12
+
+#: The strongest features of a cell searched for in the second image; a
+#: detection window that holds fewer makes way for a larger one.
+FEATURES_PER_CELL = 8
+
+#: Correlation (normalised, 0..1) below a cell's best at which a candidate
+#: is no longer chosen for its distinctiveness.
+SCORE_MARGIN = 0.02
 
 
 @dataclass(frozen=True)
@@ -48,9 +67,12 @@ class MatchSettings:
     min_track : int
         Images a track must have to be kept.
     window : int
-        Smallest size of the first image's detection window around a cell's
-        centre (pixels); the window is at least the cell plus a correlation
-        patch on each side, centred on the cell.
+        Side (pixels) of the first image's first detection window, centred
+        on a cell's centre; features are kept in its part that lies inside
+        the cell and a correlation patch away from its edges. On textured
+        images it holds ``FEATURES_PER_CELL`` such features; where it holds
+        fewer, windows twice as large follow, up to the whole cell with a
+        patch's margin on each side (at least twice this side).
     ratio : float
         Lowe's ratio test threshold.
     ransac_px : float
@@ -69,7 +91,7 @@ class MatchSettings:
     max_bias_px: float = 50.0
     points_per_pair: int = 300
     min_track: int = 2
-    window: int = 96
+    window: int = 64
     ratio: float = 0.8
     ransac_px: float = 2.0
     dem_error_m: float = 30.0
@@ -79,15 +101,37 @@ class MatchSettings:
 
 @dataclass(frozen=True)
 class PairReport:
-    """What matching one pair gave: the number of cells tried, the SIFT
-    matches that passed the ratio and mutual tests, and the matches kept
-    (geometric check and correlation)."""
+    """What matching one pair gave.
+
+    Attributes
+    ----------
+    first, second : str
+        Image ids; the first image's cells lead.
+    cells : int
+        Cells of the first image's grid whose centre falls inside the second.
+    candidates : int
+        SIFT matches that passed the ratio and mutual tests.
+    kept : int
+        Matches kept (geometric check and correlation).
+    detected_px : int
+        Pixels given to SIFT for this pair: the first image's windows
+        detected for it (those of cells an earlier pair detected are not
+        counted again) and the second image's search windows.
+    wider : int
+        Cells whose first detection window held fewer than
+        ``FEATURES_PER_CELL`` features, so that a larger one was read.
+    textureless : int
+        Cells without any feature even in their largest window.
+    """
 
     first: str
     second: str
     cells: int
     candidates: int
     kept: int
+    detected_px: int = 0
+    wider: int = 0
+    textureless: int = 0
 
 
 def _cv2():
@@ -126,14 +170,32 @@ class ImagePixels:
     def window(self, x0: int, y0: int, w: int, h: int):
         """uint8 pixels of the window (clipped to the image) and its origin
         (column, row of its first pixel)."""
+        u8, origin, _ = self.window_at_step(x0, y0, w, h, 1)
+        return u8, origin
+
+    def window_at_step(self, x0: int, y0: int, w: int, h: int, step: int):
+        """The window (clipped to the image) read with one output pixel per
+        ``step`` x ``step`` pixels (their average, from the raster's
+        overviews where it has them): uint8 pixels, the origin (column, row
+        of the window's first full-resolution pixel) and the scale (full
+        pixels per output pixel along x and y). An image pixel (s, l) (RPC
+        convention) is at output pixel ((s - x0 + 0.5) / sx - 0.5,
+        (l - y0 + 0.5) / sy - 0.5)."""
+        from osgeo import gdal
         x0, y0 = max(0, int(x0)), max(0, int(y0))
         w = int(min(w, self.width - x0))
         h = int(min(h, self.height - y0))
         if w <= 0 or h <= 0:
-            return None, (x0, y0)
-        a = self.band.ReadAsArray(x0, y0, w, h).astype(float)
-        u8 = np.clip((a - self.lo) / self.span * 255.0, 0, 255).astype(np.uint8)
-        return u8, (x0, y0)
+            return None, (x0, y0), (1.0, 1.0)
+        if step <= 1:
+            a = self.band.ReadAsArray(x0, y0, w, h)
+            bw, bh = w, h
+        else:
+            bw, bh = max(1, w // step), max(1, h // step)
+            a = self.band.ReadAsArray(x0, y0, w, h, buf_xsize=bw, buf_ysize=bh,
+                                      resample_alg=gdal.GRIORA_Average)
+        u8 = np.clip((a.astype(float) - self.lo) / self.span * 255.0, 0, 255).astype(np.uint8)
+        return u8, (x0, y0), (w / bw, h / bh)
 
 
 def footprint(rpc: RpcModel, dem, n: int = 5):
@@ -288,33 +350,121 @@ def _bias_inliers(pred, found, along, tol_px, reach_m, iterations=1000, seed=0):
     return inl
 
 
-def _cell_features(sift, ra, pa, dem, x, y, cw, ch, half_w):
-    """The strongest (at most 8) SIFT features of A's cell centred on pixel
-    (x, y): their samples and lines (pixels, RPC convention), descriptors
-    and ground points on the DEM (a RayTraceResult); None when the cell has
-    none on the DEM."""
-    a_img, a_org = pa.window(x - half_w, y - half_w, 2 * half_w, 2 * half_w)
-    if a_img is None:
-        return None
-    kpa, desa = sift.detectAndCompute(a_img, None)
-    if desa is None or len(kpa) < 1:
-        return None
-    # Only the features of this cell: the window overlaps its neighbours.
-    own = [i for i, p in enumerate(kpa)
-           if abs(p.pt[0] + a_org[0] - x) <= cw / 2 and abs(p.pt[1] + a_org[1] - y) <= ch / 2]
+@dataclass(frozen=True)
+class _CellGround:
+    """A cell's features on the DEM: lon, lat (degrees), h (metres above
+    the ellipsoid) and whether each ray met it."""
+
+    lon: np.ndarray
+    lat: np.ndarray
+    h: np.ndarray
+    ok: np.ndarray
+
+
+@dataclass(frozen=True)
+class CellFeatures:
+    """The features of one cell of a leading image.
+
+    Attributes
+    ----------
+    sample, line : ndarray, shape (n,)
+        Pixels, RPC convention: the cell's strongest features (at most
+        ``FEATURES_PER_CELL``), strongest first; empty where the cell has
+        none (textureless).
+    descriptors : ndarray, shape (n, 128), or None
+        Their SIFT descriptors.
+    ground : _CellGround or None
+        Their rays on the DEM; None until traced, and where the cell has no
+        feature.
+    half : int
+        Half the side (pixels) of the window they were detected in.
+    detected_px : int
+        Pixels given to SIFT for this cell, over all the windows it tried.
+    wider : bool
+        Whether the first window held too few features, so that a larger
+        one was read.
+    """
+
+    sample: np.ndarray
+    line: np.ndarray
+    descriptors: Optional[np.ndarray]
+    ground: Optional["_CellGround"]
+    half: int
+    detected_px: int
+    wider: bool
+
+
+def window_sides(settings: MatchSettings, cw: float, ch: float) -> List[int]:
+    """Sides (pixels) of the detection windows that a cell of cw x ch
+    pixels tries in turn: ``settings.window``, then twice as large each
+    time, up to the whole cell with a correlation patch's margin on each
+    side (at least twice the first window)."""
+    first = int(settings.window)
+    full = max(2 * first, int(max(cw, ch)) + 2 * settings.patch)
+    sides = [first]
+    while sides[-1] < full:
+        sides.append(min(2 * sides[-1], full))
+    return sides
+
+
+def _detect_cell(sift, pa, x, y, cw, ch, sides, patch):
+    """SIFT features of A's cell of cw x ch pixels centred on pixel (x, y):
+    detected in the first of the windows of ``sides`` (pixels) that holds
+    ``FEATURES_PER_CELL`` features of the cell, or in the last. A
+    :class:`CellFeatures` without its ground points."""
+    px = 0
+    for k, side in enumerate(sides):
+        half = side // 2
+        a_img, (ox, oy) = pa.window(x - half, y - half, 2 * half, 2 * half)
+        if a_img is None:
+            return CellFeatures(np.zeros(0), np.zeros(0), None, None, half, px, k > 0)
+        px += a_img.size
+        kp, des = sift.detectAndCompute(a_img, None)
+        # Only the features of this cell, and a patch away from the window's
+        # edges: their descriptors would see past it, those in B would not.
+        rx, ry = min(cw / 2, half - patch), min(ch / 2, half - patch)
+        own = [] if des is None else \
+            [i for i, p in enumerate(kp)
+             if abs(p.pt[0] + ox - x) <= rx and abs(p.pt[1] + oy - y) <= ry]
+        if len(own) >= FEATURES_PER_CELL:
+            break
     if not own:
-        return None
-    kpa = [kpa[i] for i in own]
-    desa = desa[own]
-    order = np.argsort([-p.response for p in kpa])[:8]
-    kpa = [kpa[i] for i in order]
-    desa = desa[order]
-    sa = np.array([p.pt[0] + a_org[0] for p in kpa])
-    la = np.array([p.pt[1] + a_org[1] for p in kpa])
-    g = trace(ra, sa, la, dem)
-    if not g.ok.any():
-        return None
-    return sa, la, desa, g
+        return CellFeatures(np.zeros(0), np.zeros(0), None, None, half, px, k > 0)
+    kp = [kp[i] for i in own]
+    order = np.argsort([-p.response for p in kp])[:FEATURES_PER_CELL]
+    sa = np.array([kp[i].pt[0] + ox for i in order])
+    la = np.array([kp[i].pt[1] + oy for i in order])
+    return CellFeatures(sa, la, des[own][order], None, half, px, k > 0)
+
+
+def _leading_cells(sift, ra, pa, dem, cells, cw, ch, settings, key, cache, should_stop):
+    """The :class:`CellFeatures` of A's cells (centres (n, 2), pixels)
+    with their ground points, from ``cache`` where an earlier pair
+    detected them (keyed by ``key(x, y)``), else detected and cached; the
+    rays of the newly detected cells are traced together. Also the pixels
+    detected here (the new cells only)."""
+    sides = window_sides(settings, cw, ch)
+    new, px = [], 0
+    for x, y in cells:
+        if should_stop is not None and should_stop():
+            raise CancelledError("Matching cancelled.")
+        if key(x, y) in cache:
+            continue
+        c = _detect_cell(sift, pa, x, y, cw, ch, sides, settings.patch)
+        px += c.detected_px
+        new.append((key(x, y), c))
+    with_features = [c for _, c in new if c.sample.size]
+    if with_features:
+        g = trace(ra, np.concatenate([c.sample for c in with_features]),
+                  np.concatenate([c.line for c in with_features]), dem)
+        ends = np.cumsum([c.sample.size for c in with_features])[:-1]
+        parts = iter(zip(*(np.split(getattr(g, f), ends) for f in ("lon", "lat", "h", "status"))))
+    for k, c in new:
+        if c.sample.size:
+            lon, lat, h, status = next(parts)
+            c = replace(c, ground=_CellGround(lon, lat, h, status == TraceStatus.OK))
+        cache[k] = c
+    return [cache[key(x, y)] for x, y in cells], px
 
 
 def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchSettings(),
@@ -346,21 +496,29 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
     cells = np.stack([CX.ravel()[ok][inside], CY.ravel()[ok][inside]], axis=1)
     cell_pred = np.stack([ps[inside], pl[inside]], axis=1)
     cell_maps = _local_maps(ra, rb, dem, cells[:, 0], cells[:, 1]) if len(cells) else []
-    # A's detection window: the whole cell with a patch's margin, centred.
-    half_w = max(settings.window, int(max(cw, ch)) + 2 * settings.patch) // 2
+    feats, detected = _leading_cells(sift, ra, pa, dem, cells, cw, ch, settings,
+                                     lambda x, y: (a_id, n, float(x), float(y)), cache,
+                                     should_stop)
+    # A's features predicted in B, all cells at once.
+    traced = [f for f in feats if f.ground is not None]
+    if traced:
+        qs_all, ql_all = rb.project(np.concatenate([f.ground.lon for f in traced]),
+                                    np.concatenate([f.ground.lat for f in traced]),
+                                    np.concatenate([f.ground.h for f in traced]))
+        ends = np.cumsum([f.sample.size for f in traced])[:-1]
+        predicted = iter(zip(np.split(qs_all, ends), np.split(ql_all, ends)))
     cand = []
     offsets = []
-    for k, (x, y) in enumerate(cells):
+    for k, f in enumerate(feats):
         if should_stop is not None and should_stop():
             raise CancelledError("Matching cancelled.")
-        key = (a_id, n, float(x), float(y))
-        if key not in cache:
-            cache[key] = _cell_features(sift, ra, pa, dem, x, y, cw, ch, half_w)
-        feats = cache[key]
-        if feats is None:
+        if f.ground is None:
             continue
-        sa, la, desa, g = feats
-        qs, ql = rb.project(g.lon, g.lat, g.h)
+        qs, ql = next(predicted)
+        g = f.ground
+        if not g.ok.any():
+            continue
+        sa, la, desa = f.sample, f.line, f.descriptors
         qs = np.where(g.ok, qs, np.nan)
         ql = np.where(g.ok, ql, np.nan)
         # B around the prediction, resampled into A's geometry through the
@@ -369,7 +527,8 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
         # Once the pair's bias shows in the first matches, the search narrows
         # to it (their median offset, four robust spreads and 3 px around).
         J = cell_maps[k]
-        Jinv = np.linalg.inv(J)
+        Jinv = np.array([[J[1, 1], -J[0, 1]], [-J[1, 0], J[0, 0]]]) / (
+            J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0])
         shift, radius = np.zeros(2), settings.max_bias_px
         if len(offsets) >= NARROW_AFTER:
             off = np.array(offsets)
@@ -378,19 +537,24 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
             radius = min(settings.max_bias_px, 4.0 * 1.4826 * mad + 3.0)
         centre = cell_pred[k] + shift
         bias_a = radius * float(np.abs(Jinv).sum(axis=1).max())
-        reach = int(half_w + bias_a + 4)
+        reach = int(f.half + bias_a + 4)
         u, v = np.meshgrid(np.arange(-reach, reach + 1, dtype=float),
                            np.arange(-reach, reach + 1, dtype=float))
         bx = centre[0] + J[0, 0] * u + J[0, 1] * v
         by = centre[1] + J[1, 0] * u + J[1, 1] * v
         x0, y0 = int(np.floor(bx.min())) - 1, int(np.floor(by.min())) - 1
-        b_raw, b_org = pb.window(x0, y0, int(np.ceil(bx.max())) - x0 + 3,
-                                 int(np.ceil(by.max())) - y0 + 3)
+        # Where B is at least twice as fine as A, its window is read at about
+        # A's resolution: the remap would otherwise skip B's pixels (aliasing)
+        # after reading them all.
+        step = int(math.sqrt(abs(float(np.linalg.det(J)))))
+        b_raw, b_org, (sx, sy) = pb.window_at_step(x0, y0, int(np.ceil(bx.max())) - x0 + 3,
+                                                   int(np.ceil(by.max())) - y0 + 3, step)
         if b_raw is None:
             continue
-        b_img = cv2.remap(b_raw, (bx - b_org[0]).astype(np.float32),
-                          (by - b_org[1]).astype(np.float32), cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        b_img = cv2.remap(b_raw, ((bx - b_org[0] + 0.5) / sx - 0.5).astype(np.float32),
+                          ((by - b_org[1] + 0.5) / sy - 0.5).astype(np.float32),
+                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        detected += b_img.size
         kpb, desb = sift.detectAndCompute(b_img, None)
         if desb is None or len(kpb) < 2:
             continue
@@ -411,7 +575,9 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
             offsets.append((fb[0] - qs[i], fb[1] - ql[i]))
             cand.append((k, sa[i], la[i], fb[0], fb[1], qs[i], ql[i],
                          m[1].distance - m[0].distance, g.h[i]))
-    report = dict(first=a_id, second=b_id, cells=len(cells), candidates=len(cand))
+    report = dict(first=a_id, second=b_id, cells=len(cells), candidates=len(cand),
+                  detected_px=int(detected), wider=sum(f.wider for f in feats),
+                  textureless=sum(f.sample.size == 0 for f in feats))
     if len(cand) < 3:
         return np.zeros((0, 5)), PairReport(**report, kept=0)
     c = np.array(cand)
@@ -423,26 +589,41 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
     if inl is None:
         return np.zeros((0, 5)), PairReport(**report, kept=0)
     c = c[inl]
-    # One match per cell: the most distinctive.
-    best = {}
-    for row in c:
-        k = int(row[0])
-        if k not in best or row[7] > best[k][7]:
-            best[k] = row
-    out = []
+    # One match per cell. Each candidate's patch is correlated once: a lower
+    # correlation flags the relief and occlusions that move a peak, and a
+    # small window has few features to choose from. Among the candidates
+    # within SCORE_MARGIN of the cell's best the most distinctive SIFT match
+    # is kept: a smooth patch also correlates well but pins its peak badly.
     half = settings.patch
-    rows = list(best.values())
-    sa_all = np.array([round(r[1]) for r in rows], dtype=float)
-    la_all = np.array([round(r[2]) for r in rows], dtype=float)
+    sa_all = np.round(c[:, 1])
+    la_all = np.round(c[:, 2])
     maps = _local_maps(ra, rb, dem, sa_all, la_all)
-    for row, sa_, la_, J in zip(rows, sa_all, la_all, maps):
+    starts = []
+    for row, sa_, la_, J in zip(c, sa_all, la_all, maps):
         # The patch is centred on A's integer pixel; B's estimate moves with it.
-        sb_ = row[3] + J[0, 0] * (sa_ - row[1]) + J[0, 1] * (la_ - row[2])
-        lb_ = row[4] + J[1, 0] * (sa_ - row[1]) + J[1, 1] * (la_ - row[2])
-        r = _refine(cv2, pa, pb, int(sa_), int(la_), sb_, lb_, J, half)
+        starts.append((row[3] + J[0, 0] * (sa_ - row[1]) + J[0, 1] * (la_ - row[2]),
+                       row[4] + J[1, 0] * (sa_ - row[1]) + J[1, 1] * (la_ - row[2])))
+    score = np.full(len(c), -np.inf)
+    for j, (sa_, la_, J) in enumerate(zip(sa_all, la_all, maps)):
+        r = _refine(cv2, pa, pb, int(sa_), int(la_), *starts[j], J, half, passes=1)
+        if r is not None and r[2] >= settings.min_score:
+            score[j] = r[2]
+    cell_of = c[:, 0].astype(int)
+    top = {}
+    for k, sc in zip(cell_of, score):
+        top[k] = max(top.get(k, -np.inf), sc)
+    best = {}
+    for j, (k, sc) in enumerate(zip(cell_of, score)):
+        if np.isfinite(sc) and sc >= top[k] - SCORE_MARGIN and \
+                (k not in best or c[j, 7] > c[best[k], 7]):
+            best[k] = j
+    out = []
+    for k in sorted(best):
+        j = best[k]
+        r = _refine(cv2, pa, pb, int(sa_all[j]), int(la_all[j]), *starts[j], maps[j], half)
         if r is None or r[2] < settings.min_score:
             continue
-        out.append((sa_, la_, r[0], r[1], r[2]))
+        out.append((sa_all[j], la_all[j], r[0], r[1], r[2]))
     arr = np.array(out) if out else np.zeros((0, 5))
     return arr, PairReport(**report, kept=len(out))
 

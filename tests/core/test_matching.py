@@ -344,3 +344,165 @@ def test_matches_outside_an_rpc_domain_are_left_out_as_the_intake_does():
     rows[3, :2] = float(fs), float(fl)
     _, _, kept = _inside_domain({"a": a, "b": b}, "a", "b", rows)
     assert len(kept) == len(rows) - 1 and not np.any(np.all(kept == rows[3], axis=1))
+
+
+class _SiftRecorder:
+    """OpenCV with a SIFT that records the size of every image it is given."""
+
+    def __init__(self, cv2, sizes):
+        self.cv2, self.sizes = cv2, sizes
+
+    def __getattr__(self, name):
+        return getattr(self.cv2, name)
+
+    def SIFT_create(self, *args, **kwargs):  # noqa: N802 (OpenCV's name)
+        sift, sizes = self.cv2.SIFT_create(*args, **kwargs), self.sizes
+
+        class Recorded:
+            def detectAndCompute(self, image, mask):  # noqa: N802
+                sizes.append(image.shape)
+                return sift.detectAndCompute(image, mask)
+        return Recorded()
+
+
+def _recorded_match(monkeypatch, models, paths, dem, settings):
+    """match_block with every SIFT input's shape recorded."""
+    from rpcblock.core.matching import tiepoints
+    sizes = []
+    cv2 = tiepoints._cv2()
+    monkeypatch.setattr(tiepoints, "_cv2", lambda: _SiftRecorder(cv2, sizes))
+    out = match_block(models, paths, dem, settings)
+    monkeypatch.undo()
+    return out, sizes
+
+
+def test_sift_sees_windows_sized_by_need_not_whole_cells(stereo_pair, monkeypatch):
+    """With 16 points per pair on 1,000-pixel images a cell is 250 pixels
+    wide. SIFT is given the 64-pixel window around each cell's centre in the
+    leading image, and in the other image that window widened by the search
+    radius (50 px) and 4 px on each side: no image SIFT sees is as wide as a
+    whole cell with its margins (the detection of every cell's whole window
+    gives it 270 pixels and more), and the pairs' reports count exactly the
+    pixels SIFT was given. The baseline is the same run with the whole-cell
+    window as the first (``window`` = cell + 2 patches): the detection by
+    need reads under a third of its pixels, covers as many cells (to 5 %),
+    and its matches are as close to the truth (RMS within 25 % or 0.05 px:
+    sixteen matches), with as many tracks right (to 5 %)."""
+    from rpcblock.core.matching.tiepoints import window_sides
+    block, paths, dem = stereo_pair
+    models = {i: read_rpc(p) for i, p in paths.items()}
+    need = MatchSettings(points_per_pair=16)
+    (imp, _, reports), sizes = _recorded_match(monkeypatch, models, paths, dem, need)
+    cell = 1000 / 4
+    assert sum(r.wider for r in reports) == 0 and sum(r.textureless for r in reports) == 0
+    reach = need.window // 2 + need.max_bias_px * 1.5 + 4       # |J^-1| row sums below 1.5
+    assert max(max(s) for s in sizes) <= 2 * reach + 1 < cell + 2 * need.patch, max(sizes)
+    assert sum(h * w for h, w in sizes) == sum(r.detected_px for r in reports)
+    whole = replace(need, window=int(cell) + 2 * need.patch)
+    assert window_sides(whole, cell, cell)[0] == int(cell) + 2 * need.patch
+    (base, _, base_reports), base_sizes = _recorded_match(monkeypatch, models, paths, dem, whole)
+    assert min(max(s) for s in base_sizes) >= cell          # clipped at the image edges
+    px, base_px = (sum(h * w for h, w in s) for s in (sizes, base_sizes))
+    assert px < base_px / 3, (px, base_px)
+    cover = sum(r.kept for r in reports) / sum(r.cells for r in reports)
+    base_cover = sum(r.kept for r in base_reports) / sum(r.cells for r in base_reports)
+    assert cover >= base_cover - 0.05, (cover, base_cover)
+    err, right = score(block, imp)
+    base_err, base_right = score(block, base)
+    rms, base_rms = (float(np.sqrt(np.mean(e[e <= 1.0] ** 2))) for e in (err, base_err))
+    print(f"by need {px / 1e6:.2f} Mpx, {cover:.3f} of the cells, {rms:.3f} px RMS, "
+          f"{right:.3f} right; whole cells {base_px / 1e6:.2f} Mpx, {base_cover:.3f}, "
+          f"{base_rms:.3f} px, {base_right:.3f}")
+    assert rms <= max(1.25 * base_rms, base_rms + 0.05), (rms, base_rms)
+    assert right >= base_right - 0.05, (right, base_right)
+
+
+def _rpc_metadata(size, lon0=5.0, lat0=44.0, gsd=0.5):
+    """GDAL RPC metadata of a vertical image of size x size pixels of gsd
+    metres: sample east, line south (lon, lat degrees; heights metres above
+    the ellipsoid, which move the sample by 0.01 px per metre)."""
+    half = size / 2.0
+    num_s, num_l, den = [0.0] * 20, [0.0] * 20, [1.0] + [0.0] * 19
+    num_s[1], num_s[3], num_l[2] = 1.0, 0.01 * 500.0 / half, -1.0
+    fmt = lambda c: " ".join(f"{v:.12e}" for v in c)  # noqa: E731
+    return {"LINE_OFF": str(half), "SAMP_OFF": str(half), "LAT_OFF": str(lat0),
+            "LONG_OFF": str(lon0), "HEIGHT_OFF": "0", "LINE_SCALE": str(half),
+            "SAMP_SCALE": str(half), "LAT_SCALE": str(half * gsd / 110950.0),
+            "LONG_SCALE": str(half * gsd / (111320.0 * np.cos(np.radians(lat0)))),
+            "HEIGHT_SCALE": "500", "LINE_NUM_COEFF": fmt(num_l), "LINE_DEN_COEFF": fmt(den),
+            "SAMP_NUM_COEFF": fmt(num_s), "SAMP_DEN_COEFF": fmt(den)}
+
+
+def test_a_cell_without_texture_at_its_centre_falls_back_to_a_wider_window(tmp_path):
+    """Two 800-pixel images of one seeded texture, the second moved by
+    (13, -9) pixels (a pure vendor bias; same RPCs, flat DEM), 16 points per
+    pair: cells of 200 pixels, windows of 64, 128 and 220 pixels. The cell
+    centred on (300, 300) is flat within 70 pixels of its centre: its first
+    two windows hold no feature, the third (the whole cell) does, and the
+    cell still gets its match. The cell centred on (500, 500) is flat over
+    the whole cell and its margins: it is reported without texture and has
+    no match. Every other cell keeps one, and every match finds the
+    shift to 0.1 px."""
+    import cv2
+    from osgeo import gdal
+    from rpcblock.core.geometry.dem import write_geotiff
+    from rpcblock.core.matching.tiepoints import window_sides
+    size, shift = 800, (13, -9)
+    rng = np.random.default_rng(7)
+    big = cv2.GaussianBlur(rng.integers(0, 256, (size + 40, size + 40)).astype(np.uint8),
+                           (0, 0), 2.0).astype(float)
+    big = np.clip((big - big.mean()) * 8 + 128, 0, 255)
+    for (cx, cy), r in (((300, 300), 70), ((500, 500), 115)):
+        big[20 + cy - r:20 + cy + r, 20 + cx - r:20 + cx + r] = 128.0
+    paths = {}
+    for name, (dx, dy) in (("a", (0, 0)), ("b", shift)):
+        # Pixel (s, l) of b shows pixel (s - dx, l - dy) of a.
+        img = big[20 - dy:20 - dy + size, 20 - dx:20 - dx + size].astype(np.uint8)
+        paths[name] = str(tmp_path / f"{name}.tif")
+        ds = gdal.GetDriverByName("GTiff").Create(paths[name], size, size, 1, gdal.GDT_Byte)
+        ds.SetMetadata(_rpc_metadata(size), "RPC")
+        ds.GetRasterBand(1).WriteArray(img)
+        ds = None
+    half_deg = size * 0.5 / 110950.0
+    write_geotiff(str(tmp_path / "dem.tif"), np.zeros((20, 20)),
+                  (5.0 - 2 * half_deg, 4 * half_deg / 20, 0.0, 44.0 + 2 * half_deg, 0.0,
+                   -4 * half_deg / 20))
+    dem = Dem.open(str(tmp_path / "dem.tif"))
+    models = {i: read_rpc(p) for i, p in paths.items()}
+    settings = MatchSettings(points_per_pair=16)
+    assert window_sides(settings, 200, 200) == [64, 128, 220]
+    imp, _, reports = match_block(models, paths, dem, settings)
+    (rep,) = reports
+    assert rep.cells == 16 and rep.wider == 2 and rep.textureless == 1, rep
+    first = imp.image_id == "a"
+    pa = dict(zip(imp.point_id[first].tolist(), zip(imp.sample[first], imp.line[first])))
+    pb = dict(zip(imp.point_id[~first].tolist(), zip(imp.sample[~first], imp.line[~first])))
+    cells = {(int(s // 200), int(l // 200)) for s, l in pa.values()}
+    assert (1, 1) in cells and (2, 2) not in cells and len(cells) == rep.kept == 15, cells
+    err = [np.hypot(pb[p][0] - s - shift[0], pb[p][1] - l - shift[1]) for p, (s, l) in pa.items()]
+    assert max(err) < 0.1, err
+
+
+def test_a_decimated_window_averages_its_blocks_where_its_scale_says(tmp_path):
+    """ImagePixels.window_at_step with step 2: each output pixel is the
+    mean of a 2 x 2 block (to the 8-bit rounding), and the pixel of the
+    image that the returned scale maps it to, (s - x0 + 0.5) / sx - 0.5, is
+    that block's centre: a ramp's value there is the average read."""
+    from osgeo import gdal
+    from rpcblock.core.matching.tiepoints import ImagePixels
+    y, x = np.mgrid[0:64, 0:64].astype(float)
+    ramp = 20.0 + 2.0 * x + 1.0 * y
+    path = str(tmp_path / "ramp.tif")
+    ds = gdal.GetDriverByName("GTiff").Create(path, 64, 64, 1, gdal.GDT_Float32)
+    ds.GetRasterBand(1).WriteArray(ramp)
+    ds = None
+    px = ImagePixels(path)
+    px.lo, px.span = 0.0, 255.0                 # levels as written
+    full, org = px.window(10, 6, 40, 30)
+    half, org2, (sx, sy) = px.window_at_step(10, 6, 40, 30, 2)
+    assert org == org2 == (10, 6) and half.shape == (15, 20) and (sx, sy) == (2.0, 2.0)
+    blocks = full.astype(float).reshape(15, 2, 20, 2).mean(axis=(1, 3))
+    assert np.abs(half - blocks).max() <= 1.0
+    i, j = np.mgrid[0:15, 0:20]
+    s, l = org[0] + (j + 0.5) * sx - 0.5, org[1] + (i + 0.5) * sy - 0.5
+    assert np.abs(half - (20.0 + 2.0 * s + l)).max() <= 1.0
