@@ -53,6 +53,13 @@ FEATURES_PER_CELL = 8
 #: is no longer chosen for its distinctiveness.
 SCORE_MARGIN = 0.02
 
+#: Pixels of a raster above which, without overviews, its stretch comes from
+#: STRETCH_SAMPLES x STRETCH_SAMPLES windows of STRETCH_WINDOW pixels (about
+#: the pixels of the decimated read below it).
+STRETCH_FULL_PX = 4 * 1024 * 1024
+STRETCH_SAMPLES = 16
+STRETCH_WINDOW = 64
+
 
 @dataclass(frozen=True)
 class MatchSettings:
@@ -148,8 +155,12 @@ class ImagePixels:
     """Windows of one band of a raster as 8-bit, read through GDAL.
 
     The stretch (2nd to 98th percentile of a decimated read of the whole
-    image) is fixed per image, so any radiometry (uint16 pan, float) maps
-    the same way in every window; the first band of multi-band rasters.
+    image, or of ``STRETCH_SAMPLES`` x ``STRETCH_SAMPLES`` windows of
+    ``STRETCH_WINDOW`` pixels, one at the centre of each part of a regular
+    grid over a raster of more than
+    ``STRETCH_FULL_PX`` pixels without overviews) is fixed per image, so any
+    radiometry (uint16 pan, float) maps the same way in every window; the
+    first band of multi-band rasters.
     """
 
     def __init__(self, path: str):
@@ -158,9 +169,19 @@ class ImagePixels:
         self.ds = gdal.Open(path)
         self.band = self.ds.GetRasterBand(1)
         self.width, self.height = self.ds.RasterXSize, self.ds.RasterYSize
-        scale = max(1, int(max(self.width, self.height) // 1024))
-        small = self.band.ReadAsArray(buf_xsize=max(1, self.width // scale),
-                                      buf_ysize=max(1, self.height // scale)).astype(float)
+        if self.width * self.height <= STRETCH_FULL_PX or self.band.GetOverviewCount():
+            scale = max(1, int(max(self.width, self.height) // 1024))
+            small = self.band.ReadAsArray(buf_xsize=max(1, self.width // scale),
+                                          buf_ysize=max(1, self.height // scale)).astype(float)
+        else:
+            # Without overviews a decimated read decodes every block of the
+            # raster; windows spread over it decode a few.
+            w, h = min(STRETCH_WINDOW, self.width), min(STRETCH_WINDOW, self.height)
+            k = np.arange(STRETCH_SAMPLES) + 0.5
+            xs = (k * self.width / STRETCH_SAMPLES - w / 2).astype(int)
+            ys = (k * self.height / STRETCH_SAMPLES - h / 2).astype(int)
+            small = np.concatenate([self.band.ReadAsArray(int(x), int(y), w, h).ravel()
+                                    for y in ys for x in xs]).astype(float)
         nodata = self.band.GetNoDataValue()
         valid = small[np.isfinite(small)] if nodata is None else \
             small[np.isfinite(small) & (small != nodata)]

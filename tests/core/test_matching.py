@@ -506,3 +506,62 @@ def test_a_decimated_window_averages_its_blocks_where_its_scale_says(tmp_path):
     i, j = np.mgrid[0:15, 0:20]
     s, l = org[0] + (j + 0.5) * sx - 0.5, org[1] + (i + 0.5) * sy - 0.5
     assert np.abs(half - (20.0 + 2.0 * s + l)).max() <= 1.0
+
+
+def test_the_stretch_of_a_large_raster_without_overviews_comes_from_a_few_windows(
+        tmp_path, monkeypatch):
+    """A 2,100 x 2,100 raster (over STRETCH_FULL_PX, no overviews) of a
+    seeded texture whose levels drift across the image: its stretch reads
+    256 windows of 64 pixels (the pixels of the raster that GDAL is asked
+    for, counted through the band: a decimated read asks for them all), and
+    lies within 2 % of the span of the whole image's 2nd-98th percentiles.
+    With overviews the decimated read of the whole image is used, through
+    them."""
+    from osgeo import gdal
+    from rpcblock.core.matching import tiepoints
+    rng = np.random.default_rng(11)
+    size = 2100
+    y, x = np.mgrid[0:size, 0:size]
+    img = (1000 + 3 * x + 2 * y + rng.normal(0, 300, (size, size))).astype(np.float32)
+    path = str(tmp_path / "large.tif")
+    ds = gdal.GetDriverByName("GTiff").Create(path, size, size, 1, gdal.GDT_Float32,
+                                              options=["TILED=YES"])
+    ds.GetRasterBand(1).WriteArray(img)
+    ds = None
+    assert size * size > tiepoints.STRETCH_FULL_PX
+    asked = []
+    gdal_open = gdal.Open
+
+    class Band:
+        def __init__(self, band):
+            self.band = band
+
+        def __getattr__(self, name):
+            return getattr(self.band, name)
+
+        def ReadAsArray(self, xoff=0, yoff=0, win_xsize=None, win_ysize=None, **kw):  # noqa: N802
+            asked.append((win_xsize or self.band.XSize) * (win_ysize or self.band.YSize))
+            return self.band.ReadAsArray(xoff, yoff, win_xsize, win_ysize, **kw)
+
+    class Dataset:
+        def __init__(self, ds):
+            self.ds = ds
+
+        def __getattr__(self, name):
+            return getattr(self.ds, name)
+
+        def GetRasterBand(self, k):  # noqa: N802
+            return Band(self.ds.GetRasterBand(k))
+    monkeypatch.setattr(gdal, "Open", lambda p, *a: Dataset(gdal_open(p, *a)))
+    px = tiepoints.ImagePixels(path)
+    assert sum(asked) == 16 * 16 * 64 * 64, sum(asked)
+    lo, hi = np.percentile(img, [2.0, 98.0])
+    assert abs(px.lo - lo) < 0.02 * (hi - lo) and abs(px.span - (hi - lo)) < 0.02 * (hi - lo), \
+        (px.lo, px.span, lo, hi - lo)
+    ds = gdal_open(path)
+    ds.BuildOverviews("AVERAGE", [4])
+    ds = None
+    asked.clear()
+    with_overviews = tiepoints.ImagePixels(path)
+    assert with_overviews.band.GetOverviewCount() == 1 and asked == [size * size]
+    assert abs(with_overviews.lo - lo) < 0.02 * (hi - lo)
