@@ -13,7 +13,9 @@ Usage:
   .venv/bin/python bench/matching_large_scene.py --images 2 --points 300 --size 30000
 Ends with one JSON line: pairs, megapixels, seconds (writing, matching),
 this process's peak resident memory (MB), matches and their largest and RMS
-error against the known shift (pixels).
+error against the known shift (pixels), the coverage (cells of the pairs and
+the share that kept a point) and, from a matcher that reports them, the
+megapixels given to SIFT and the cells that needed a wider window.
 """
 
 import argparse
@@ -144,6 +146,15 @@ def main(argv=None):
             errors.append(np.hypot(s - (s0 + (k - k0) * SHIFT[0]),
                                    l - (l0 + (k - k0) * SHIFT[1])))
         errors = np.array(errors) if errors else np.full(1, np.nan)
+
+        def total(field):
+            """A PairReport field summed over the pairs (None from a matcher
+            that does not report it, so that this script measures it too)."""
+            if not all(hasattr(r, field) for r in reports):
+                return None
+            return int(sum(getattr(r, field) for r in reports))
+        cells, kept = total("cells"), total("kept")
+        detected = total("detected_px")
         out = {"bench": "matching_large_scene", "images": args.images,
                "points_per_pair": args.points, "size_px": args.size,
                "pairs": len(reports), "megapixels": round(args.images * args.size ** 2 / 1e6, 1),
@@ -151,7 +162,10 @@ def main(argv=None):
                "peak_memory_mb": round(peak, 1), "memory_before_matching_mb": round(before, 1),
                "tracks": int(np.unique(imp.point_id).size), "measurements": int(imp.sample.size),
                "max_error_px": round(float(np.max(errors)), 3),
-               "rms_error_px": round(float(np.sqrt(np.mean(errors ** 2))), 3)}
+               "rms_error_px": round(float(np.sqrt(np.mean(errors ** 2))), 3),
+               "cells": cells, "cells_with_point": round(kept / max(cells, 1), 3),
+               "detected_megapixels": None if detected is None else round(detected / 1e6, 2),
+               "wider_windows": total("wider"), "textureless_cells": total("textureless")}
         print(f"{args.images} images of {args.size} x {args.size} px: {out['tracks']} tracks in "
               f"{t_match:.1f} s, peak memory {peak:.0f} MB, error to the known shift "
               f"{out['rms_error_px']} px RMS")
