@@ -19,10 +19,9 @@ A match must pass Lowe's ratio test, be mutual, and agree with the pair's
 smooth bias: an affine map between the predicted and the found positions,
 fitted by RANSAC over the pair, that lets each match slide along the
 direction in which a height error of the DEM moves it (the parallax of a
-stereo pair). A cell's candidates are correlated (normalised
-cross-correlation of a patch around the first image's pixel), the most
-distinctive of the best correlated is kept and refined to sub-pixel, with a
-parabola through the correlation's peak.
+stereo pair). A cell keeps its most distinctive match whose patch
+correlates (normalised cross-correlation of a patch around the first
+image's pixel), refined to sub-pixel with a parabola through the peak.
 
 Pixels are in the RPC convention (centre of the first pixel = (0, 0)),
 which is also OpenCV's and numpy's (array element [r, c] is pixel (c, r)).
@@ -48,10 +47,6 @@ NARROW_AFTER = 12
 #: The strongest features of a cell searched for in the second image; a
 #: detection window that holds fewer makes way for a larger one.
 FEATURES_PER_CELL = 8
-
-#: Correlation (normalised, 0..1) below a cell's best at which a candidate
-#: is no longer chosen for its distinctiveness.
-SCORE_MARGIN = 0.02
 
 #: Pixels of a raster above which, without overviews, its stretch comes from
 #: STRETCH_SAMPLES x STRETCH_SAMPLES windows of STRETCH_WINDOW pixels (about
@@ -610,38 +605,30 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
     if inl is None:
         return np.zeros((0, 5)), PairReport(**report, kept=0)
     c = c[inl]
-    # One match per cell. Each candidate's patch is correlated once: a lower
-    # correlation flags the relief and occlusions that move a peak, and a
-    # small window has few features to choose from. Among the candidates
-    # within SCORE_MARGIN of the cell's best the most distinctive SIFT match
-    # is kept: a smooth patch also correlates well but pins its peak badly.
+    # One match per cell: the most distinctive of those whose patch
+    # correlates (one correlation pass each), so that a cell whose most
+    # distinctive match fails the correlation keeps its next one.
     half = settings.patch
     sa_all = np.round(c[:, 1])
     la_all = np.round(c[:, 2])
     maps = _local_maps(ra, rb, dem, sa_all, la_all)
-    starts = []
-    for row, sa_, la_, J in zip(c, sa_all, la_all, maps):
-        # The patch is centred on A's integer pixel; B's estimate moves with it.
-        starts.append((row[3] + J[0, 0] * (sa_ - row[1]) + J[0, 1] * (la_ - row[2]),
-                       row[4] + J[1, 0] * (sa_ - row[1]) + J[1, 1] * (la_ - row[2])))
-    score = np.full(len(c), -np.inf)
-    for j, (sa_, la_, J) in enumerate(zip(sa_all, la_all, maps)):
-        r = _refine(cv2, pa, pb, int(sa_), int(la_), *starts[j], J, half, passes=1)
-        if r is not None and r[2] >= settings.min_score:
-            score[j] = r[2]
-    cell_of = c[:, 0].astype(int)
-    top = {}
-    for k, sc in zip(cell_of, score):
-        top[k] = max(top.get(k, -np.inf), sc)
+    # The patch is centred on A's integer pixel; B's estimate moves with it.
+    sb_all = c[:, 3] + maps[:, 0, 0] * (sa_all - c[:, 1]) + maps[:, 0, 1] * (la_all - c[:, 2])
+    lb_all = c[:, 4] + maps[:, 1, 0] * (sa_all - c[:, 1]) + maps[:, 1, 1] * (la_all - c[:, 2])
     best = {}
-    for j, (k, sc) in enumerate(zip(cell_of, score)):
-        if np.isfinite(sc) and sc >= top[k] - SCORE_MARGIN and \
-                (k not in best or c[j, 7] > c[best[k], 7]):
+    for j in np.argsort(-c[:, 7], kind="stable"):
+        k = int(c[j, 0])
+        if k in best:
+            continue
+        r = _refine(cv2, pa, pb, int(sa_all[j]), int(la_all[j]), sb_all[j], lb_all[j], maps[j],
+                    half, passes=1)
+        if r is not None and r[2] >= settings.min_score:
             best[k] = j
     out = []
     for k in sorted(best):
         j = best[k]
-        r = _refine(cv2, pa, pb, int(sa_all[j]), int(la_all[j]), *starts[j], maps[j], half)
+        r = _refine(cv2, pa, pb, int(sa_all[j]), int(la_all[j]), sb_all[j], lb_all[j], maps[j],
+                    half)
         if r is None or r[2] < settings.min_score:
             continue
         out.append((sa_all[j], la_all[j], r[0], r[1], r[2]))
