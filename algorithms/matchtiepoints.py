@@ -88,8 +88,19 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
         imp, score, reports = run_core(match_block, models, sources, dem, settings,
                                        progress=progress_callback(feedback, 0, 90))
         for r in reports:
-            feedback.pushInfo(self.tr("{} - {}: {} cells, {} candidate matches, {} kept").format(
-                r.first, r.second, r.cells, r.candidates, r.kept))
+            feedback.pushInfo(self.tr(
+                "{} - {}: {} cells, {} candidate matches, {} kept; SIFT over {:.2f} megapixels, "
+                "{} cell(s) read in a wider window, {} without texture").format(
+                r.first, r.second, r.cells, r.candidates, r.kept, r.detected_px / 1e6, r.wider,
+                r.textureless))
+        flat = [r for r in reports if r.textureless]
+        if flat:
+            feedback.pushWarning(self.tr(
+                "{} of {} cells had no texture even in their largest window, in {} pair(s) "
+                "(first: {}): they have no tie point; check these images' overlap (clouds, water, "
+                "nodata).").format(
+                sum(r.textureless for r in flat), sum(r.cells for r in reports), len(flat),
+                ", ".join(f"{r.first} - {r.second}" for r in flat[:3])))
         for note in imp.notes:
             feedback.pushWarning(note)
         hist = imp.track_lengths

@@ -67,3 +67,48 @@ def test_matched_tie_points_adjust_to_a_fraction_of_a_pixel(provider, tmp_path, 
     before = vendor_solution(problem, core_dem, np.full(problem.n_points, PointModel.FREE), start,
                              IterationSettings())
     assert np.sqrt(np.mean(before.residuals ** 2)) > 2.0 * r["RMS_PX_ALL"]
+
+
+def test_cells_without_texture_are_warned_with_their_count(provider, tmp_path):
+    """The s2p pair with a quarter of the first image painted one grey
+    (a cloud, a lake): the cells there find no feature even in their
+    largest window, the log names how many and in which pair, and the
+    matches elsewhere are still made. The baseline is the same run on the
+    images as delivered: no such warning."""
+    import processing
+    from osgeo import gdal
+    from qgis.core import QgsProcessingFeedback
+
+    class Recording(QgsProcessingFeedback):
+        def __init__(self):
+            super().__init__()
+            self.warnings = []
+
+        def pushWarning(self, text):
+            self.warnings.append(text)
+            super().pushWarning(text)
+
+    images = [shared("s2p_pair", n + ".tif") for n in ("img_01", "img_02")]
+    dem = shared("s2p_pair", "dsm.tif")
+    painted = str(tmp_path / "img_01.tif")
+    ds = gdal.GetDriverByName("GTiff").CreateCopy(painted, gdal.Open(images[0]))
+    band = ds.GetRasterBand(1)
+    arr = band.ReadAsArray()
+    h, w = arr.shape
+    arr[: h // 2, : w // 2] = int(np.median(arr))
+    band.WriteArray(arr)
+    ds = None
+
+    def run(first, name):
+        fb = Recording()
+        out = processing.run("rpcblock:matchtiepoints", {
+            "IMAGES": [first, images[1]], "DEM": dem, "POINTS_PER_PAIR": 300,
+            "OUTPUT_MEASUREMENTS": str(tmp_path / f"{name}.csv")}, feedback=fb)
+        return out, [t for t in fb.warnings if "no texture" in t]
+    clean, clean_warnings = run(images[0], "clean")
+    flat, flat_warnings = run(painted, "flat")
+    assert clean_warnings == []
+    assert len(flat_warnings) == 1 and "img_01 - img_02" in flat_warnings[0], flat_warnings
+    n_flat = int(flat_warnings[0].split(" of ")[0])
+    assert n_flat >= 10, flat_warnings
+    assert 0 < flat["N_POINTS"] < clean["N_POINTS"]
