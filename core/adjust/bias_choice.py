@@ -69,6 +69,8 @@ class BiasChoice:
 #: in at most QUICK_MAX_ITERATIONS: enough to compare their GCP errors.
 QUICK_TOLERANCE = 10.0
 QUICK_MAX_ITERATIONS = 10
+#: Iterations of a fold's fit (see ``quick_fit``).
+FOLD_ITERATIONS = 2
 
 
 def quick_fit(dem: Dem, state: State, exclude: Optional[np.ndarray] = None,
@@ -87,7 +89,13 @@ def quick_fit(dem: Dem, state: State, exclude: Optional[np.ndarray] = None,
 
     def fit(problem: Problem, start: Optional[State] = None) -> AdjustmentResult:
         models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
-        return iterate(problem, dem, models, ls, state if start is None else start,
+        # A fold starts from the fit with every GCP, one GCP's pull away:
+        # FOLD_ITERATIONS Gauss-Newton steps bring its left-out GCPs to their
+        # intersections within centimetres, against leave-one-out errors of
+        # decimetres to metres.
+        it = ls if start is None else replace(ls, max_iterations=min(
+            ls.max_iterations, FOLD_ITERATIONS))
+        return iterate(problem, dem, models, it, state if start is None else start,
                        "bias choice", None, exclude)
     return fit
 
