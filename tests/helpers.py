@@ -18,6 +18,34 @@ os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 QGIS_PROCESS = shutil.which("qgis_process.bin") or "/usr/bin/qgis_process.bin"
 
 
+def recording_feedback():
+    """A QgsProcessingFeedback that keeps what a run tells it, in order:
+    ``infos`` (pushInfo), ``warnings`` (pushWarning), ``errors``
+    (reportError) and ``messages`` (warnings and errors together). QGIS is
+    imported on call, so that the core tests can import this module."""
+    from qgis.core import QgsProcessingFeedback
+
+    class Recording(QgsProcessingFeedback):
+        def __init__(self):
+            super().__init__()
+            self.infos, self.warnings, self.errors, self.messages = [], [], [], []
+
+        def pushInfo(self, info):  # noqa: N802 (QGIS API)
+            self.infos.append(info)
+            super().pushInfo(info)
+
+        def pushWarning(self, text):  # noqa: N802 (QGIS API)
+            self.warnings.append(text)
+            self.messages.append(text)
+            super().pushWarning(text)
+
+        def reportError(self, text, fatal=False):  # noqa: N802 (QGIS API)
+            self.errors.append(text)
+            self.messages.append(text)
+            super().reportError(text, fatal)
+    return Recording()
+
+
 def shared(*parts):
     path = os.path.join(SHARED, *parts)
     if not os.path.exists(path):

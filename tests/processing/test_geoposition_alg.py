@@ -627,22 +627,13 @@ def test_the_log_times_the_stages_and_the_whole_run(provider, nadir_block, tmp_p
     import time
 
     import processing
-    from qgis.core import QgsProcessingFeedback
-
-    class Recorder(QgsProcessingFeedback):
-        def __init__(self):
-            super().__init__()
-            self.lines = []
-
-        def pushInfo(self, info):  # noqa: N802 (QGIS API)
-            self.lines.append(info)
-            super().pushInfo(info)
-    feedback = Recorder()
+    from helpers import recording_feedback
+    feedback = recording_feedback()
     t0 = time.perf_counter()
     processing.run("rpcblock:geoposition", _params(nadir_block, tmp_path, METHOD=0),
                    feedback=feedback)
     wall = time.perf_counter() - t0
-    timing = [line for line in feedback.lines if line.startswith("Timing: ")]
+    timing = [line for line in feedback.infos if line.startswith("Timing: ")]
     assert len(timing) == 1
     parts = dict((m.group(1), float(m.group(2))) for m in (
         re.match(r"(.*) ([0-9.]+) s$", p) for p in timing[0][len("Timing: "):].split(", ")))

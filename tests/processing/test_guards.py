@@ -8,32 +8,12 @@ import shutil
 
 import numpy as np
 import pytest
+from helpers import recording_feedback
 
 
 @pytest.fixture(scope="module")
 def block(nadir_block):
     return nadir_block
-
-
-class Feedback:
-    """A feedback that keeps the warnings and errors it is given."""
-
-    def __new__(cls):
-        from qgis.core import QgsProcessingFeedback
-
-        class Keeper(QgsProcessingFeedback):
-            def __init__(self):
-                super().__init__()
-                self.messages = []
-
-            def pushWarning(self, text):  # noqa: N802 (QGIS API)
-                self.messages.append(text)
-                super().pushWarning(text)
-
-            def reportError(self, text, fatal=False):  # noqa: N802 (QGIS API)
-                self.messages.append(text)
-                super().reportError(text, fatal)
-        return Keeper()
 
 
 def _geo(b, out, **extra):
@@ -176,7 +156,7 @@ def test_bad_geoposition_inputs(provider, block, tmp_path, capfd, index):
     assert len(cases) == 23
     name, alg, params, words, error = cases[index]
     before = set(os.listdir(tmp_path))
-    fb = Feedback()
+    fb = recording_feedback()
     if error:
         with pytest.raises(QgsProcessingException, match=words):
             processing.run(f"rpcblock:{alg}", params, feedback=fb)
@@ -220,7 +200,7 @@ def test_exportrpc_validates_its_table(provider, block, tmp_path, capfd):
         run(stale)
     assert run(stale, FORCE_OUTPUT=True)["N_IMAGES"] == len(ids)
     shutil.rmtree(out)
-    fb = Feedback()
+    fb = recording_feedback()
     processing.run("rpcblock:exportrpc", {"IMAGES": block["images"],
                                           "IMAGE_PARAMS": _table(block, tmp_path, good[:2]),
                                           "OUTPUT_RPC_FOLDER": out}, feedback=fb)

@@ -8,7 +8,7 @@ import os
 
 import numpy as np
 import pytest
-from helpers import shared
+from helpers import recording_feedback, shared
 
 #: The GCPs' and check points' measurement noise (pixels) and the image's
 #: bias (pixels, sample and line) of the simulated QuickBird-2 block.
@@ -102,23 +102,6 @@ def quickbird(tmp_path_factory):
             "heights": z, "folder": str(folder)}
 
 
-class _Log:
-    """A feedback that keeps the warnings."""
-
-    def __new__(cls):
-        from qgis.core import QgsProcessingFeedback
-
-        class Feedback(QgsProcessingFeedback):
-            def __init__(self):
-                super().__init__()
-                self.warnings = []
-
-            def pushWarning(self, text):  # noqa: N802 (QGIS API)
-                self.warnings.append(text)
-                super().pushWarning(text)
-        return Feedback()
-
-
 def _run(qb, out, feedback=None, **extra):
     import processing
     os.makedirs(out, exist_ok=True)
@@ -138,7 +121,7 @@ def test_a_check_point_that_cannot_be_located_is_not_scored(provider, quickbird,
     report, and the check RMS and N_CHECK are those of the run without it
     (the baseline); before, it was scored at the DEM's fallback height."""
     from qgis.core import QgsVectorLayer
-    log = _Log()
+    log = recording_feedback()
     r = _run(quickbird, str(tmp_path / "with"), log, METHOD=method)
     base = _run(quickbird, str(tmp_path / "without"), METHOD=method,
                 CHECKPOINTS=quickbird["checks_in"])
@@ -186,12 +169,7 @@ def test_implausible_heights_no_image_sees_are_a_note(provider, quickbird, tmp_p
     land = _with_corner(quickbird, str(tmp_path / "land.tif"), 100.0, "far")
     under = _with_corner(quickbird, str(tmp_path / "under.tif"), -3000.0, "under")
 
-    class Info(type(_Log())):
-        infos = []
-
-        def pushInfo(self, text):  # noqa: N802 (QGIS API)
-            self.infos.append(text)
-    log = Info()
+    log = recording_feedback()
     r = _run(quickbird, str(tmp_path / "sea"), log, DEM=far, CHECKPOINTS=quickbird["checks_in"])
     base = _run(quickbird, str(tmp_path / "land"), DEM=land,
                 CHECKPOINTS=quickbird["checks_in"])
@@ -243,7 +221,7 @@ def test_a_block_in_two_parts_names_the_part_without_gcps(provider, tmp_path):
         g for g in _read_points(os.path.join(folder, "gcps.gpkg")) if north.get(g[0])])
     images = sorted(os.path.join(folder, "images", n)
                     for n in os.listdir(os.path.join(folder, "images")))
-    log = _Log()
+    log = recording_feedback()
 
     class Info(type(log)):
         infos = []
@@ -353,7 +331,7 @@ def test_gcp_heights_above_the_geoid_in_a_compound_crs_are_converted(provider, q
     given = _survey_with(quickbird, str(tmp_path / "given"),
                          lambda x, y, h: h - float(_egm96(x, y)), epsg=9707)
     base = clean_run
-    log = _Log()
+    log = recording_feedback()
     r = _run(quickbird, str(tmp_path / "crs"), log, **given)
     for k in ("RMS_PLANE", "RMS_Z", "N_CHECK"):
         assert r[k] == pytest.approx(base[k], abs=1e-3), k

@@ -4,7 +4,7 @@ the matched points (issues: tie points from the pixels; crop RPCs)."""
 
 import numpy as np
 import pytest
-from helpers import shared
+from helpers import recording_feedback, shared
 
 pytest.importorskip("cv2", reason="OpenCV (python3-opencv) is not installed")
 
@@ -77,16 +77,6 @@ def test_cells_without_texture_are_warned_with_their_count(provider, tmp_path):
     images as delivered: no such warning."""
     import processing
     from osgeo import gdal
-    from qgis.core import QgsProcessingFeedback
-
-    class Recording(QgsProcessingFeedback):
-        def __init__(self):
-            super().__init__()
-            self.warnings = []
-
-        def pushWarning(self, text):
-            self.warnings.append(text)
-            super().pushWarning(text)
 
     images = [shared("s2p_pair", n + ".tif") for n in ("img_01", "img_02")]
     dem = shared("s2p_pair", "dsm.tif")
@@ -100,7 +90,7 @@ def test_cells_without_texture_are_warned_with_their_count(provider, tmp_path):
     ds = None
 
     def run(first, name):
-        fb = Recording()
+        fb = recording_feedback()
         out = processing.run("rpcblock:matchtiepoints", {
             "IMAGES": [first, images[1]], "DEM": dem, "POINTS_PER_PAIR": 300,
             "OUTPUT_MEASUREMENTS": str(tmp_path / f"{name}.csv")}, feedback=fb)

@@ -13,6 +13,7 @@ import subprocess
 
 import numpy as np
 import pytest
+from helpers import recording_feedback
 
 
 @pytest.fixture(scope="module")
@@ -278,23 +279,6 @@ def test_a_colour_rendering_given_as_dem_is_named(block, tmp_path):
                                                             RESOLUTION=60.0), DEM=rgb))
 
 
-class _Warnings:
-    """A feedback that keeps its warnings (``.texts``)."""
-
-    def __new__(cls):
-        from qgis.core import QgsProcessingFeedback
-
-        class Keeper(QgsProcessingFeedback):
-            def __init__(self):
-                super().__init__()
-                self.texts = []
-
-            def pushWarning(self, text):  # noqa: N802 (QGIS API)
-                self.texts.append(text)
-                super().pushWarning(text)
-        return Keeper()
-
-
 def _imported(res):
     from qgis.core import QgsVectorLayer
     return [(f["point_id"], f["image_id"], float(f["sample"]), float(f["line"]))
@@ -305,7 +289,7 @@ def test_imported_matches_with_nan_pixels_are_left_out_by_name(provider, tmp_pat
     import processing
     pairs = tmp_path / "a__b.txt"
     pairs.write_text("10 20 11 21\nnan 30 12 31\n40 inf 41 42\n50 60 51 61\n")
-    feedback = _Warnings()
+    feedback = recording_feedback()
     res = processing.run("rpcblock:importmeasurements", {
         "FORMAT": 2, "FILES": [str(pairs)], "OUTPUT": str(tmp_path / "m.csv")},
         feedback=feedback)
@@ -313,7 +297,7 @@ def test_imported_matches_with_nan_pixels_are_left_out_by_name(provider, tmp_pat
     rows = _imported(res)
     assert len(rows) == 4 and all(np.isfinite(r[2:]).all() for r in rows)
     assert any("2 of its 4 matches have pixel coordinates that are not finite" in w
-               for w in feedback.texts), feedback.texts
+               for w in feedback.warnings), feedback.warnings
 
 
 def test_imported_points_with_nan_pixels_or_no_id_are_left_out_by_name(provider, tmp_path):
@@ -321,7 +305,7 @@ def test_imported_points_with_nan_pixels_or_no_id_are_left_out_by_name(provider,
     for image, body in (("a", "Pt.x,Pt.y,Id\n1,2,P1\nnan,3,P2\n4,5,\n6,7,P3\n"),
                         ("b", "Pt.x,Pt.y,Id\n1,2,P1\n3,inf,P2\n6,7,P3\n")):
         (tmp_path / f"{image}.tif.csv").write_text(body)
-    feedback = _Warnings()
+    feedback = recording_feedback()
     res = processing.run("rpcblock:importmeasurements", {
         "FORMAT": 0, "FILES": [str(tmp_path / "a.tif.csv"), str(tmp_path / "b.tif.csv")],
         "OUTPUT": str(tmp_path / "m.csv")}, feedback=feedback)
@@ -330,9 +314,9 @@ def test_imported_points_with_nan_pixels_or_no_id_are_left_out_by_name(provider,
                                                    ("P3", "b")]
     assert res["N_MEASUREMENTS"] == 4 and res["N_POINTS"] == 2
     assert any("1 measurement(s) with an empty point or image id" in w
-               for w in feedback.texts), feedback.texts
+               for w in feedback.warnings), feedback.warnings
     assert any("2 measurement(s) with pixel coordinates that are not finite" in w and
-               "'P2' in 'a'" in w for w in feedback.texts), feedback.texts
+               "'P2' in 'a'" in w for w in feedback.warnings), feedback.warnings
 
 
 def test_simulator_overrides_of_passes_and_cameras_work(provider, tmp_path):
@@ -371,12 +355,8 @@ def test_the_shipped_model_without_the_image_table_says_so(block, tmp_path):
     """The model's refined-RPC step reads the image parameters of its
     adjustment step: left unwritten, it is named (was an AttributeError)."""
     import processing
-    from qgis.core import QgsProcessingException, QgsProcessingFeedback
-    errors = []
-
-    class Keeper(QgsProcessingFeedback):
-        def reportError(self, text, fatal=False):  # noqa: N802 (QGIS API)
-            errors.append(text)
+    from qgis.core import QgsProcessingException
+    feedback = recording_feedback()
     with pytest.raises(QgsProcessingException):
         processing.run("rpcblock:rpcblock_workflow", {
             "IMAGES": block["images"], "MEASUREMENTS": block["measurements"],
@@ -384,5 +364,6 @@ def test_the_shipped_model_without_the_image_table_says_so(block, tmp_path):
             "DEM_VERTICAL": 0, "DEM_SIGMA": 4.5, "METHOD": 1, "RESOLUTION": 60,
             "geoposition:ADJUSTED_POINTS": str(tmp_path / "p.gpkg"),
             "exportrpc:REFINED_RPC_FOLDER": str(tmp_path / "rpc"),
-            "orthorectify:ORTHOIMAGE_FOLDER": str(tmp_path / "ortho")}, feedback=Keeper())
-    assert any("No image parameter table (IMAGE_PARAMS)" in e for e in errors), errors
+            "orthorectify:ORTHOIMAGE_FOLDER": str(tmp_path / "ortho")}, feedback=feedback)
+    assert any("No image parameter table (IMAGE_PARAMS)" in e for e in feedback.errors), \
+        feedback.errors
