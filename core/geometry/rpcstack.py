@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 
 from . import detmath as dm
-from .rpc import LocalizeResult, RpcModel
+from .rpc import LocalizeResult, RpcModel, _monomials, _poly_partials
 
 #: Elements evaluated at once: the temporaries of one chunk (a few hundred
 #: kilobytes each) stay in the cache.
@@ -57,14 +57,9 @@ class RpcStack:
         return L, P, H
 
     @staticmethod
-    def _monomials(L, P, H):
-        LL, PP, HH = L * L, P * P, H * H
-        LP, LH, PH = L * P, L * H, P * H
-        return [None, L, P, H, LP, LH, PH, LL, PP, HH, LP * H, LL * L, L * PP, L * HH,
-                LL * P, PP * P, P * HH, LL * H, PP * H, HH * H]
-
-    @staticmethod
     def _poly(c, m):
+        # rpc._poly skips the zero coefficients of its one model; here each
+        # element has its own, so every term is added (a zero adds exactly 0).
         acc = m[1] * c[1]
         acc += c[0]
         tmp = np.empty_like(acc)
@@ -73,19 +68,9 @@ class RpcStack:
             acc += tmp
         return acc
 
-    @staticmethod
-    def _poly_partials(c, L, P, H, m):
-        dL = c[1] + c[4] * P + c[5] * H + (2 * c[7]) * L + c[10] * m[6] + (3 * c[11]) * m[7] \
-            + c[12] * m[8] + c[13] * m[9] + (2 * c[14]) * m[4] + (2 * c[17]) * m[5]
-        dP = c[2] + c[4] * L + c[6] * H + (2 * c[8]) * P + c[10] * m[5] + (2 * c[12]) * m[4] \
-            + c[14] * m[7] + (3 * c[15]) * m[8] + c[16] * m[9] + (2 * c[18]) * m[6]
-        dH = c[3] + c[5] * L + c[6] * P + (2 * c[9]) * H + c[10] * m[4] + (2 * c[13]) * m[5] \
-            + (2 * c[16]) * m[6] + c[17] * m[7] + c[18] * m[8] + (3 * c[19]) * m[9]
-        return dL, dP, dH
-
     def _project_chunk(self, idx, lon, lat, h, partials):
         L, P, H = self._normalize(idx, lon, lat, h)
-        m = self._monomials(L, P, H)
+        m = _monomials(L, P, H)
         out = []
         jac = np.empty((L.size, 2, 3)) if partials else None
         gscale = (self.lon_scale[idx], self.lat_scale[idx], self.height_scale[idx])
@@ -102,8 +87,8 @@ class RpcStack:
             q = n / d
             out.append(q * scale + off)
             f = scale / d
-            for col, (dn, dd) in enumerate(zip(self._poly_partials(cn, L, P, H, m),
-                                               self._poly_partials(cd, L, P, H, m))):
+            for col, (dn, dd) in enumerate(zip(_poly_partials(cn, L, P, H, m),
+                                               _poly_partials(cd, L, P, H, m))):
                 jac[:, row, col] = (dn - q * dd) * f / gscale[col]
         return out[0], out[1], jac
 
