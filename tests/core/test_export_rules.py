@@ -129,24 +129,12 @@ def test_the_reported_errors_are_those_of_the_documented_check_grid(name, params
     point."""
     rpc = _rpc(name)
     ref = refine_rpc(rpc, params, h_range=h_range)
-    w, ht = _extent(rpc)
-    lo, hi = h_range or (rpc.height_off - rpc.height_scale, rpc.height_off + rpc.height_scale)
-
-    def centres(a, b, n):
-        edges = np.linspace(a, b, n + 1)
-        return 0.5 * (edges[:-1] + edges[1:])
-    S, L, H = (v.ravel() for v in np.meshgrid(centres(0, w - 1, 15), centres(0, ht - 1, 15),
-                                               centres(lo, hi, 7), indexing="ij"))
-    g = rpc.localize(S, L, H)
-    assert np.all(g.converged)
-    rs, rl = _solved(rpc, params, g.lon, g.lat, H)
-    ms, ml = ref.model.project(g.lon, g.lat, H)
-    err = np.hypot(ms - rs, ml - rl)
+    max_error, rms_error = _check_grid_error(rpc, params, ref.model, h_range)
     tol = 1e-9 if ref.method == "refit" else 1e-11
     # The grid exactly: moved by 2 px, it changes the re-fit's figures by
     # 1e-5 (relative); here they agree to 1e-8.
-    assert ref.max_error == pytest.approx(np.max(err), rel=1e-6, abs=tol)
-    assert ref.rms_error == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=1e-6, abs=tol)
+    assert ref.max_error == pytest.approx(max_error, rel=1e-6, abs=tol)
+    assert ref.rms_error == pytest.approx(rms_error, rel=1e-6, abs=tol)
 
 
 def test_the_refit_covers_the_height_range_asked_for():
@@ -370,7 +358,9 @@ def test_export_passes_the_height_range_to_every_image(block_files, tmp_path, mo
 
 def _check_grid_error(rpc, params, model, h_range=None):
     """Max and RMS (pixels) of ``model`` against the adjusted projection at
-    the documented check grid, computed here."""
+    the documented check grid (the centres of a 15 x 15 x 7 grid of cells
+    over the image's extent and the height range), computed here with the
+    equations solved point by point."""
     w, ht = _extent(rpc)
     lo, hi = h_range or (rpc.height_off - rpc.height_scale, rpc.height_off + rpc.height_scale)
 
@@ -380,6 +370,7 @@ def _check_grid_error(rpc, params, model, h_range=None):
     S, L, H = (v.ravel() for v in np.meshgrid(centres(0, w - 1, 15), centres(0, ht - 1, 15),
                                                centres(lo, hi, 7), indexing="ij"))
     g = rpc.localize(S, L, H)
+    assert np.all(g.converged)
     rs, rl = _solved(rpc, params, g.lon, g.lat, H)
     ms, ml = model.project(g.lon, g.lat, H)
     err = np.hypot(ms - rs, ml - rl)
