@@ -34,7 +34,40 @@ class ShippedModel(QgsProcessingModelAlgorithm):
         return self._model_id
 
     def reload(self):
-        return self.fromFile(self._path) if self._path else False
+        if not (self._path and self.fromFile(self._path)):
+            return False
+        self._declare_raster_files()
+        return True
+
+    def _declare_raster_files(self):
+        """The model's raster inputs as the algorithms declare theirs
+        (``params.RasterFile``, ``params.RasterFiles``): rasters given by
+        path are not opened as layers to be checked. The definitions are
+        replaced in their order, so the dialog's order stays."""
+        from .algorithms.compat import SOURCE_RASTER
+        from .algorithms.params import RasterFile, RasterFiles, with_settings_of
+
+        # Clones: each update deletes the definition it replaces.
+        for definition in [d.clone() for d in self.parameterDefinitions() if not d.isDestination()]:
+            if definition.type() == "raster":
+                replacement = RasterFile(definition.name(), definition.description(),
+                                         definition.defaultValue())
+            elif definition.type() == "multilayer" and \
+                    definition.layerType() == SOURCE_RASTER:
+                replacement = RasterFiles(definition.name(), definition.description(),
+                                          definition.layerType(), definition.defaultValue())
+                replacement.setMinimumNumberInputs(definition.minimumNumberInputs())
+            else:
+                self.updateModelParameter(definition)
+                continue
+            self.updateModelParameter(with_settings_of(definition, replacement))
+        self.updateDestinationParameters()
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802 (QGIS API)
+        from .algorithms.inputs import stand_in_layers
+
+        stand_in_layers(self, parameters, context)
+        return super().processAlgorithm(parameters, context, feedback)
 
     def groupId(self):  # noqa: N802 (QGIS API)
         # The toolbox groups by id: the same as the algorithms' main group

@@ -42,6 +42,35 @@ def untouched_inputs():
         gdal.SetThreadLocalConfigOption("GDAL_PAM_ENABLED", before)
 
 
+def stand_in_layers(alg, parameters, context):
+    """Add to ``context``'s temporary layers, for each single-raster
+    parameter of ``alg`` given as a file path, a layer that QGIS finds under
+    that path (by its name) and whose making writes nothing: a VRT over the
+    file held as text (GDAL never writes a VRT opened from its text),
+    opened with GDAL's side files off.
+
+    A model makes a layer of each of its raster inputs to offer their
+    extents to its steps as variables, and a raster layer computes the
+    raster's statistics, which GDAL keeps beside the file (``.aux.xml``) or
+    in the file itself for a VRT, rewritten on closing. The steps themselves
+    are given the path and read the file by path."""
+    from osgeo import gdal
+    from qgis.core import QgsRasterLayer
+    gdal.UseExceptions()
+    for definition in alg.parameterDefinitions():
+        path = parameters.get(definition.name())
+        if definition.type() != "raster" or not is_file_path(path):
+            continue
+        with untouched_inputs():
+            try:
+                xml = gdal.Translate("", path, format="VRT").GetMetadata("xml:VRT")[0]
+            except RuntimeError:
+                continue                    # the step that reads it says why
+            layer = QgsRasterLayer(xml, path, "gdal")
+        if layer.isValid():
+            context.temporaryLayerStore().addMapLayer(layer)
+
+
 def raster_sources(alg, parameters, key, context):
     """The file of each raster of the raster or multiple-raster parameter
     ``key``, in order: a path as it is, a layer (a project's layer id or

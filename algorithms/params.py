@@ -34,7 +34,7 @@ PIXEL_HELP = ("Pixel coordinates: by default the centre of the first pixel is (0
               "measured in GDAL or QGIS, where the centre of the first pixel is (0.5, 0.5).")
 
 
-def _with_settings_of(parameter, copy):
+def with_settings_of(parameter, copy):
     """``copy`` (a new parameter of the same kind) with the flags, help and
     metadata of ``parameter``: what a Python subclass's clone() must carry
     over, QGIS's own clone() copying only the C++ base."""
@@ -61,7 +61,7 @@ class FieldWithDefault(QgsProcessingParameterField):
         return super().checkValueIsAcceptable(value, context)
 
     def clone(self):
-        return _with_settings_of(self, FieldWithDefault(
+        return with_settings_of(self, FieldWithDefault(
             self.name(), self.description(), self.defaultValue(),
             self.parentLayerParameterName(), self.dataType(), self.allowMultiple()))
 
@@ -83,31 +83,54 @@ def raster_files(value):
     return bool(values) and all(is_file_path(v) for v in values)
 
 
-class ImageLayers(QgsProcessingParameterMultipleLayers):
-    """The images with RPCs: needed, but they may come from IMAGE_LIST
-    instead, so an empty value passes this parameter's own check and the
-    algorithm's check asks for one of the two (``inputs.image_sources``).
-    Declared optional, the dialog called the images "[optional]". Files
-    given by path are not opened as layers (:func:`raster_files`)."""
+def _file_literal(value):
+    """A raster value given by path (one path or a list of them) as the
+    Python literal QGIS logs, written without opening the files as layers
+    (QGIS's own ``valueAsPythonString`` makes a layer of each: see
+    :func:`raster_files`)."""
+    from qgis.core import QgsProcessingUtils
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(QgsProcessingUtils.stringToPythonLiteral(v) for v in value) + "]"
+    return QgsProcessingUtils.stringToPythonLiteral(value)
+
+
+class RasterFiles(QgsProcessingParameterMultipleLayers):
+    """A multiple-raster parameter whose files given by path are neither
+    opened as layers to be checked nor to be logged (:func:`raster_files`)."""
 
     def checkValueIsAcceptable(self, value, context=None):  # noqa: N802 (QGIS API)
-        if value is None or value == "" or value == []:
-            return True
         if raster_files(value):
             return len(value) >= self.minimumNumberInputs() if isinstance(value, (list, tuple)) \
                 else self.minimumNumberInputs() <= 1
         return super().checkValueIsAcceptable(value, context)
 
+    def valueAsPythonString(self, value, context):  # noqa: N802 (QGIS API)
+        if raster_files(value):
+            return _file_literal(value)
+        return super().valueAsPythonString(value, context)
+
     def clone(self):
-        copy = ImageLayers(self.name(), self.description(), self.layerType(),
-                           self.defaultValue())
+        copy = type(self)(self.name(), self.description(), self.layerType(), self.defaultValue())
         copy.setMinimumNumberInputs(self.minimumNumberInputs())
-        return _with_settings_of(self, copy)
+        return with_settings_of(self, copy)
+
+
+class ImageLayers(RasterFiles):
+    """The images with RPCs: needed, but they may come from IMAGE_LIST
+    instead, so an empty value passes this parameter's own check and the
+    algorithm's check asks for one of the two (``inputs.image_sources``).
+    Declared optional, the dialog called the images "[optional]"."""
+
+    def checkValueIsAcceptable(self, value, context=None):  # noqa: N802 (QGIS API)
+        if value is None or value == "" or value == []:
+            return True
+        return super().checkValueIsAcceptable(value, context)
 
 
 class RasterFile(QgsProcessingParameterRasterLayer):
     """A raster layer parameter whose file given by path is not opened as a
-    layer to be checked (:func:`raster_files`)."""
+    layer to be checked (:func:`raster_files`; a model logs it through the
+    layer ``inputs.stand_in_layers`` made for it)."""
 
     def checkValueIsAcceptable(self, value, context=None):  # noqa: N802 (QGIS API)
         if raster_files(value):
@@ -115,7 +138,7 @@ class RasterFile(QgsProcessingParameterRasterLayer):
         return super().checkValueIsAcceptable(value, context)
 
     def clone(self):
-        return _with_settings_of(self, RasterFile(self.name(), self.description(),
+        return with_settings_of(self, RasterFile(self.name(), self.description(),
                                                   self.defaultValue(),
                                                   bool(self.flags() & FLAG_OPTIONAL)))
 

@@ -132,6 +132,37 @@ def test_shipped_models_are_valid_in_the_designer_and_keep_their_ids(provider):
             [(o.name(), o.description()) for o in outputs]
 
 
+def test_shipped_models_check_and_log_rasters_given_by_path_without_layers(provider,
+                                                                           nadir_block):
+    """A model's raster inputs given by path are checked and logged without
+    a layer of the file (a layer computes statistics that GDAL writes beside
+    the file or into a VRT): the log's literal is QGIS's own, and no images
+    are judged as QGIS's own parameter judges them."""
+    from qgis.core import (QgsApplication, QgsProcessingContext,
+                           QgsProcessingParameterMultipleLayers)
+    from rpcblock.algorithms.compat import SOURCE_RASTER
+    images, dem = nadir_block["images"], nadir_block["dem"]
+    qgis_literal = QgsProcessingParameterMultipleLayers(
+        "IMAGES", layerType=SOURCE_RASTER).valueAsPythonString(images, QgsProcessingContext())
+    for model_id in ("rpcblock_workflow", "rpcblock_matched_workflow",
+                     "rpcblock_reference_workflow"):
+        model = QgsApplication.processingRegistry().createAlgorithmById(f"rpcblock:{model_id}")
+        context = QgsProcessingContext()
+        rasters = [d for d in model.parameterDefinitions() if d.type() in ("raster", "multilayer")]
+        assert {d.name() for d in rasters} >= {"IMAGES", "DEM"}, model_id
+        for d in rasters:
+            value = images if d.type() == "multilayer" else dem
+            assert d.checkValueIsAcceptable(value, context), (model_id, d.name())
+            assert d.clone().checkValueIsAcceptable(value, context), (model_id, d.name())
+        images_definition = model.parameterDefinition("IMAGES")
+        assert images_definition.valueAsPythonString(images, context) == qgis_literal
+        assert context.temporaryLayerStore().count() == 0, model_id
+        for empty in (None, []):
+            assert images_definition.checkValueIsAcceptable(empty, context) == \
+                QgsProcessingParameterMultipleLayers("IMAGES", layerType=SOURCE_RASTER) \
+                .checkValueIsAcceptable(empty, context), (model_id, empty)
+
+
 def test_shipped_models_run_in_the_background_unless_a_child_cannot(provider):
     """QGIS 3.22 marks every model as needing the desktop's thread, which
     froze the desktop for the whole run; the shipped models run in a

@@ -1,6 +1,7 @@
 """The main job through qgis_process on a read-only copy of its inputs
 (issue 29, items 8 and 9): geoposition, exportrpc, orthorectify and
-matchtiepoints, and a run refused by its checks, leave every input file's
+matchtiepoints, each shipped model (whose inputs are QGIS's own raster
+parameters) and a run refused by its checks, leave every input file's
 bytes and every input folder's listing as they were (no ``.aux.xml``
 statistics, no VRT rewritten), and no run's stderr carries pyproj's "Valid
 PROJ data directory not found" when PROJ_DATA and PROJ_LIB are not set."""
@@ -60,6 +61,7 @@ def inputs(tmp_path_factory):
     for name in ("left_image.tif", "left_image.geom", "right_image.tif", "right_image.geom"):
         shutil.copy(shared("shareloc", "phr_ventoux_2013", name), ventoux / name)
     shutil.copy(shared("shareloc", "dem_srtm_N44E005", "N44E005.hgt"), ventoux / "N44E005.hgt")
+    gdal.Translate(str(ventoux / "N44E005.vrt"), str(ventoux / "N44E005.hgt"), format="VRT")
     _set_read_only(data, True)
     yield {"profile": profile, "data": data}
     _set_read_only(data, False)
@@ -71,6 +73,16 @@ def _run(inputs, alg, *args):
     out = qgis_process_run(inputs["profile"], "run", alg, "--", *args, unset=PROJ_VARIABLES)
     results = json.loads(out.stdout)["results"] if out.returncode == 0 else None
     return out.returncode, out.stderr, results
+
+
+def _model(inputs, model, out, *args):
+    """_run of the shipped model ``model`` with its adjusted points, image
+    parameters, refined RPCs and orthoimages written into ``out``."""
+    return _run(inputs, f"rpcblock:{model}", *args,
+                f"geoposition:ADJUSTED_POINTS={out / 'p.gpkg'}",
+                f"geoposition:IMAGE_PARAMETERS={out / 'i.csv'}",
+                f"exportrpc:REFINED_RPC_FOLDER={out / 'rpc'}",
+                f"orthorectify:ORTHOIMAGE_FOLDER={out / 'ortho'}")
 
 
 def _check_untouched(runs, before, data):
@@ -113,6 +125,39 @@ def test_geoposition_leaves_its_inputs_as_they_were(inputs, tmp_path):
     assert runs["geoposition"][2]["CONVERGED"] == 1 and runs["geoposition"][2]["N_CHECK"] == 18
 
 
+def test_the_main_model_leaves_its_inputs_as_they_were(inputs, tmp_path):
+    """rpcblock:rpcblock_workflow with a VRT DEM: a model makes a layer of
+    each raster input (to check it, to log it, to offer its extent to the
+    steps), which wrote srtm_like.tif.aux.xml and rewrote srtm_like.vrt
+    with its statistics before."""
+    data = inputs["data"]
+    block = data / "block"
+    before = _snapshot(data)
+    runs = {"model": _model(
+        inputs, "rpcblock_workflow", tmp_path, *_images(inputs),
+        f"MEASUREMENTS={block / 'measurements.csv'}", f"GCPS={block / 'gcps.gpkg'}",
+        f"CHECKPOINTS={block / 'checkpoints.gpkg'}", f"DEM={block / 'dems' / 'srtm_like.vrt'}",
+        "DEM_VERTICAL=0", "RESOLUTION=60")}
+    _check_untouched(runs, before, data)
+    assert len(list((tmp_path / "ortho").glob("*_ortho.tif"))) == 4
+
+
+@pytest.mark.slow
+def test_the_matched_model_leaves_its_inputs_as_they_were(inputs, tmp_path):
+    """rpcblock:rpcblock_matched_workflow on the Ventoux crops with a VRT
+    over their SRTM tile (N44E005.hgt.aux.xml appeared before); its merge
+    step is QGIS's own algorithm."""
+    data = inputs["data"]
+    ventoux = data / "ventoux"
+    before = _snapshot(data)
+    runs = {"model": _model(
+        inputs, "rpcblock_matched_workflow", tmp_path, f"IMAGES={ventoux / 'left_image.tif'}",
+        f"IMAGES={ventoux / 'right_image.tif'}", f"DEM={ventoux / 'N44E005.vrt'}",
+        "DEM_VERTICAL=1", "POINTS_PER_PAIR=40", "RESOLUTION=10")}
+    _check_untouched(runs, before, data)
+    assert len(list((tmp_path / "ortho").glob("*_ortho.tif"))) == 2
+
+
 @pytest.mark.slow
 def test_exportrpc_orthorectify_matchtiepoints_leave_their_inputs_as_they_were(inputs,
                                                                                 tmp_path):
@@ -141,8 +186,9 @@ def test_exportrpc_orthorectify_matchtiepoints_leave_their_inputs_as_they_were(i
 @pytest.mark.slow
 def test_referencegcps_leaves_its_inputs_as_they_were(inputs, tmp_path):
     """Ground control from a reference orthoimage (made here from the left
-    Ventoux crop) for the right crop: the reference, the image and the SRTM
-    tile given by path stay as they were."""
+    Ventoux crop) for the right crop, and the reference model on the pair:
+    the reference, the images and the SRTM tile given by path stay as they
+    were."""
     from osgeo import gdal
     from rpcblock.core.geometry.dem import VerticalReference
     from rpcblock.core.geometry.rpcformats import (crop_offset, read_rpc_file,
@@ -150,7 +196,7 @@ def test_referencegcps_leaves_its_inputs_as_they_were(inputs, tmp_path):
     from rpcblock.core.products.ortho import orthorectify
     data = tmp_path / "inputs"
     data.mkdir()
-    for name in ("right_image.tif", "right_image.geom"):
+    for name in ("left_image.tif", "left_image.geom", "right_image.tif", "right_image.geom"):
         shutil.copy(shared("shareloc", "phr_ventoux_2013", name), data / name)
     shutil.copy(shared("shareloc", "dem_srtm_N44E005", "N44E005.hgt"), data / "N44E005.hgt")
     left = shared("shareloc", "phr_ventoux_2013", "left_image.tif")
@@ -170,7 +216,17 @@ def test_referencegcps_leaves_its_inputs_as_they_were(inputs, tmp_path):
             f"REFERENCE={data / 'reference.tif'}", f"DEM={data / 'N44E005.hgt'}",
             "POINTS_PER_IMAGE=100", f"OUTPUT_GCPS={tmp_path / 'g.gpkg'}",
             f"OUTPUT_MEASUREMENTS={tmp_path / 'm.csv'}")}
+        # The reference model on the pair, the reference a raster input of
+        # the model too (reference.tif.aux.xml and N44E005.hgt.aux.xml
+        # appeared before).
+        runs["model"] = _model(
+            inputs, "rpcblock_reference_workflow", tmp_path, f"IMAGES={data / 'left_image.tif'}",
+            f"IMAGES={data / 'right_image.tif'}", "POINTS_PER_PAIR=40",
+            f"REFERENCE={data / 'reference.tif'}", f"DEM={data / 'N44E005.hgt'}",
+            "POINTS_PER_IMAGE=100", "RESOLUTION=10",
+            f"referencegcps:REFERENCE_GCPS={tmp_path / 'g2.gpkg'}")
         _check_untouched(runs, before, data)
         assert runs["referencegcps"][2]["N_GCPS"] >= 5
+        assert len(list((tmp_path / "ortho").glob("*_ortho.tif"))) == 2
     finally:
         _set_read_only(data, False)
