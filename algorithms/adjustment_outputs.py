@@ -126,7 +126,8 @@ def write_points(alg, parameters, context, feedback, block, result, acc, lost):
     none3 = [None, None, None]
     sig_rows = result.point_sigma[:, :3].tolist() if result.point_sigma is not None else None
     share_of = result.dem_share.tolist() if result.dem_share is not None else None
-    points = BatchWriter(sink, tr("the adjusted points"), fields, close_in_background=True)
+    points = BatchWriter(sink, tr("the adjusted points"), fields, close_in_background=True,
+                         destination=dest)
     del sink
     with points as writer:
         for k, (pid, n_k, rms_k) in enumerate(zip(problem.point_ids.tolist(), n_img.tolist(),
@@ -226,7 +227,7 @@ def write_residuals(alg, parameters, context, feedback, block, result):
                problem.line.tolist(), r[:, 0].tolist(), r[:, 1].tolist(),
                result.std_residual.tolist(), named.astype(int).tolist(),
                amb.astype(int).tolist(), status)
-    with BatchWriter(sink, tr("the residuals"), fields) as writer:
+    with BatchWriter(sink, tr("the residuals"), fields, destination=dest) as writer:
         for row in rows:
             f = writer.feature()
             f.setAttributes(list(row))

@@ -11,6 +11,7 @@ from qgis.core import QgsProcessingException
 from .compat import FILE_FOLDER, SOURCE_FILE, SOURCE_RASTER, SOURCE_VECTOR_POINT
 from .i18n import tr
 from .inputs import image_sources, raster_sources
+from .layers import write_probe_error
 from .outputs import destination_paths
 from .params import IMAGE_LIST, IMAGES
 
@@ -225,29 +226,15 @@ def _check_creatable(real, label, path):
     _check_writable(probe, label)
 
 
-#: Bytes written to a folder to see that it takes a file: one block of most
-#: file systems, so that a full disk refuses it.
-PROBE_BYTES = 4096
-
-
 def _check_writable(folder, label):
-    """Write, then remove, a small file in ``folder``: a read-only or full
-    disk or a refused permission stops the run before any work, naming the
-    output and the folder (``os.access`` tells neither a full disk nor, for
-    root, a read-only mode)."""
-    import tempfile
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".rpcblock-probe-", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(b"\0" * PROBE_BYTES)
-                f.flush()
-        finally:
-            os.remove(probe)
-    except OSError as exc:
+    """Stop the run before any work when ``folder`` does not take a small
+    file (a read-only or full disk, a refused permission), naming the
+    output and the folder."""
+    exc = write_probe_error(folder)
+    if exc is not None:
         raise QgsProcessingException(tr(
             "{}: the folder {} cannot be written: {}. Choose another folder.").format(
-                label, folder, exc.strerror or exc)) from None
+                label, folder, exc.strerror or exc))
 
 
 def check_before_run(alg, parameters, context, rpc_folders=()):

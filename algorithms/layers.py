@@ -259,6 +259,52 @@ def transform_to_wgs84(crs, context):
     return QgsCoordinateTransform(crs, wgs84(), context.transformContext())
 
 
+def file_of(destination):
+    """The local file of a sink's destination (its layer options after
+    ``|`` left out), None for a memory layer, a database or none."""
+    if not destination:
+        return None
+    path = str(destination).split("|")[0]
+    return path if os.path.isabs(path) or os.path.exists(path) else None
+
+
+#: Bytes written to a folder to see that it takes a file: one block of most
+#: file systems, so that a full disk refuses it.
+PROBE_BYTES = 4096
+
+
+#: Free bytes under which a disk on which a sink failed counts as full: a
+#: GeoPackage needs about a hundred kilobytes before its first row, and
+#: SQLite reports a full disk as the statement that failed next.
+FULL_BELOW_BYTES = 1024 * 1024
+
+
+def free_bytes(folder):
+    """Bytes that an unprivileged user may still write on the disk of
+    ``folder``."""
+    st = os.statvfs(folder)
+    return st.f_bavail * st.f_frsize
+
+
+def write_probe_error(folder):
+    """The OSError of writing, then removing, a small file in ``folder``
+    (a read-only or full disk, a refused permission), None when it takes
+    it (``os.access`` tells neither a full disk nor, for root, a read-only
+    mode)."""
+    import tempfile
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".rpcblock-probe-", dir=folder)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(b"\0" * PROBE_BYTES)
+                f.flush()
+        finally:
+            os.remove(probe)
+    except OSError as exc:
+        return exc
+    return None
+
+
 class BatchWriter:
     """Adds features to one sink in batches from a worker thread, so that
     building the next batch (Python) overlaps writing the last: QGIS's
@@ -273,13 +319,20 @@ class BatchWriter:
     the file closes in the worker, overlapping what comes next (a
     GeoPackage builds its spatial index on closing); ``wait_closed`` waits
     for it. A batch the sink refuses stops the output with an error naming
-    it (``what``), raised from ``add`` or on leaving; an error or a
-    cancellation inside the block drops the batches not yet written. Only
+    it (``what``) and its file (``destination``, the sink's), raised from
+    ``add`` or on leaving: an OSError of a full disk when the file's disk
+    has less than ``FULL_BELOW_BYTES`` free, or of a refused write when
+    its folder no longer takes a small file (the sink's own error then
+    only tells what its last statement failed on); an error or
+    a cancellation inside the block drops the batches not yet written. Only
     this writer may touch the sink until it is left."""
 
-    def __init__(self, sink, what, fields, size=20_000, close_in_background=False):
+    def __init__(self, sink, what, fields, size=20_000, close_in_background=False,
+                 destination=None):
         from qgis.core import QgsFeatureSink
         self.sink, self.what, self.fields, self.size = sink, what, fields, size
+        #: The file written (a sink's destination, without its layer options).
+        self.path = file_of(destination)
         self.close_in_background = close_in_background
         self.batch = []
         # Features the sink has written come back to be filled again: a
@@ -322,8 +375,18 @@ class BatchWriter:
         return self.spare.pop()
 
     def _raise_if_failed(self):
-        if self.error is not None:
+        if self.error is None:
+            return
+        if self.path is None:
             raise QgsProcessingException(f"Writing {self.what} failed: {self.error}")
+        import errno
+        folder = os.path.dirname(os.path.abspath(self.path))
+        cause = write_probe_error(folder)
+        if cause is not None:
+            raise OSError(cause.errno, cause.strerror, self.path)
+        if free_bytes(folder) < FULL_BELOW_BYTES:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), self.path)
+        raise QgsProcessingException(f"Writing {self.what} to {self.path} failed: {self.error}")
 
     def add(self, feature):
         """Queue one feature; returns True each time a full batch was handed

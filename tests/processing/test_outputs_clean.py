@@ -109,6 +109,24 @@ def test_a_disk_that_fills_during_the_run_leaves_nothing(block, tmp_path):
     assert not (tmp_path / "p.gpkg").exists()
 
 
+def test_a_disk_that_fills_during_a_geopackage_write_names_its_path(block, tmp_path):
+    """Room for the check's probe, not for the adjusted points' GeoPackage:
+    the message names the file, not the output's label, and says the disk
+    is full; nothing is left."""
+    import processing
+    from qgis.core import QgsProcessingException
+    disk = tmp_path / "disk"
+    with _tmpfs(disk, "64k"):
+        _fill(str(disk), 12 * 1024)
+        with pytest.raises(QgsProcessingException) as err:
+            processing.run("rpcblock:geoposition", _geo(
+                block, OUTPUT_POINTS=str(disk / "points.gpkg")))
+        message = str(err.value)
+        assert str(disk / "points.gpkg") in message, message
+        assert "No space left on device" in message and "Adjusted points" not in message, message
+        assert _listing(disk) == ["filler"]
+
+
 def test_a_failed_report_takes_the_refined_rpcs_with_it(block, tmp_path, monkeypatch):
     """The report is written last; when it fails (here a full disk the OS
     names no file for), the refined RPCs and tables written before go."""
