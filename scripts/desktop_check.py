@@ -231,21 +231,29 @@ def _run_real(shareloc, report, then):
     """The matched-tie-point model on a real pair, as a user runs it: the
     Ventoux Pleiades crops and their SRTM tile (``shareloc``: the folder
     of ../shared/data/shareloc) loaded as layers, no GCP, the run started
-    from the model's dialog. The report gets the run's outcome, the loaded
-    layers' names and the legend of the adjusted points; the map goes to
-    real_run.png."""
+    from the model's dialog. The layers are made from copies in OUT: a
+    layer in the desktop computes its raster's statistics, which GDAL keeps
+    in a .aux.xml beside the file, and the shared data stay as they are.
+    The report gets the run's outcome, the loaded layers' names and the
+    legend of the adjusted points; the map goes to real_run.png."""
+    import shutil
     import time
 
     from qgis.core import QgsProject, QgsRasterLayer
 
     out = os.path.join(OUT, "real_run")
+    data = os.path.join(OUT, "real_inputs")
     os.makedirs(out, exist_ok=True)
+    os.makedirs(data, exist_ok=True)
     project = QgsProject.instance()
     entry = report["real_run"] = {}
     try:
-        images = [QgsRasterLayer(os.path.join(shareloc, "phr_ventoux_2013", n + ".tif"), n)
+        for name in ("left_image.tif", "left_image.geom", "right_image.tif", "right_image.geom"):
+            shutil.copy(os.path.join(shareloc, "phr_ventoux_2013", name), data)
+        shutil.copy(os.path.join(shareloc, "dem_srtm_N44E005", "N44E005.hgt"), data)
+        images = [QgsRasterLayer(os.path.join(data, n + ".tif"), n)
                   for n in ("left_image", "right_image")]
-        dem = QgsRasterLayer(os.path.join(shareloc, "dem_srtm_N44E005", "N44E005.hgt"), "srtm")
+        dem = QgsRasterLayer(os.path.join(data, "N44E005.hgt"), "srtm")
         for layer in images + [dem]:
             if not layer.isValid():
                 raise RuntimeError(f"cannot open {layer.source()}")

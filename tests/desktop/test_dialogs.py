@@ -15,6 +15,13 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
+def _listing(folder):
+    """{path under ``folder``: (size, mtime in ns)} of every file."""
+    return {os.path.relpath(os.path.join(base, n), folder):
+            (os.stat(os.path.join(base, n)).st_size, os.stat(os.path.join(base, n)).st_mtime_ns)
+            for base, _, files in os.walk(folder) for n in files}
+
+
 @pytest.mark.slow
 def test_dialogs_and_models_in_the_desktop(tmp_path):
     if shutil.which("xvfb-run") is None and os.geteuid() != 0:
@@ -29,9 +36,13 @@ def test_dialogs_and_models_in_the_desktop(tmp_path):
     write_block(subset(block, cameras=("NAD",)), str(tmp_path / "block"))
     out = tmp_path / "desktop"
     from helpers import shared
+    before = _listing(shared("shareloc"))
     subprocess.run(["bash", os.path.join(ROOT, "scripts", "desktop_check.sh"), str(out), "",
                     str(tmp_path / "block"), shared("shareloc")], check=True,
                    capture_output=True, timeout=400)
+    # The real run's layers were made from copies: nothing appeared beside
+    # the shared data (N44E005.hgt.aux.xml did, from the SRTM tile's layer).
+    assert _listing(shared("shareloc")) == before
     report = json.loads((out / "report.json").read_text())
     assert report["provider_loaded"]
     dialogs = report["dialogs"]
