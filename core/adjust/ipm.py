@@ -19,12 +19,10 @@ in closed form and eliminated; the reduced camera system is sparse and
 factorised once per iteration. Time and memory of an iteration grow like one
 iteration of the planar adjustment. The camera-point blocks go through SciPy's
 block sparse (BSR) kernels, and up to two centrality correctors (Gondzio)
-follow each Mehrotra step: on the 1,000-image benchmark program, 38 iterations
-instead of 50, each of about 1.7 s instead of 2.1 s. Measured on one L1 step
-of the simulator's blocks (2 cores): 0.38 / 1.06 / 2.21 / 7.45 / 52 s at
-30 / 63 / 96 / 306 / 1,008 images, time growing as the 1.13th power of the
-number of measurements (96-306 images); HiGHS' interior point method (on the
-dual) 1.42 / 5.14 / 13.9 / 158 s, growing as the 2.06th power.
+follow each Mehrotra step: fewer iterations, each of them cheaper. Its time
+grows nearly linearly with the number of measurements, that of HiGHS'
+interior point method (on the dual) nearly quadratically (the growth exponents
+of docs/benchmarks.md, *Adjustment scaling*).
 
 Units are those of the program: weighted residuals (dimensionless), pixels for
 the bias corrections, metres for the point corrections.

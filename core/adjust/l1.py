@@ -80,8 +80,8 @@ class L1Settings:
     bound_plane, bound_height : float
         Initial trust region of the point corrections (metres). 20 m in
         planimetry: L1 moves some points well beyond a few metres from their
-        planar positions; measured on the 306-image block, 4 programs and
-        125 s with 5 m, 3 programs and 60 s with 20 m, same solution.
+        planar positions, and a tighter start costs the large blocks one
+        more program for the same solution.
     shrink : float
         Factor (between 0 and 1) applied to the trust region after an
         accepted step whose realised gain is below ``keep_region`` times the
@@ -100,9 +100,8 @@ class L1Settings:
         programs to the step thresholds, the objective equal to 1e-9 after
         the second. Also the accuracy asked of the linear model: a step
         inside the trust region whose realised objective is within
-        tol_objective of the program's ends the refinement (on the
-        1,000-image block this saves a last program of 26 s that only proved
-        it).
+        tol_objective of the program's ends the refinement (on the large
+        blocks this saves a last program that would only prove it).
     estimate_dem_bias : bool
         Estimate a DEM height offset from the GCP heights.
     estimate_dem_tilt : bool
@@ -290,8 +289,8 @@ def l1_refinement(problem: Problem, dem: Dem, start: State, settings: L1Settings
         agreement = (f_cur - f_new) / predicted if predicted > 0 else 0.0
         # A step inside the trust region whose gain the linear model predicted
         # to within tol_objective: the program at the new point would only
-        # repeat that model (the next program of the 1,000-image benchmark
-        # block, 26 s, proved no gain of 1e-6 and was rejected).
+        # repeat that model (on the large benchmark block the next program
+        # found no gain and was rejected).
         exact = (accepted and np.all(np.abs(z) < 0.999 * bounds)
                  and abs(f_new - lp.objective) <= settings.tol_objective * max(f_new, 1e-300))
         if accepted:

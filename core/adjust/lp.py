@@ -83,11 +83,10 @@ def _quiet_stdout():
 
 
 #: Programs with more rows than this go to the structured interior point
-#: method when their point columns are known (``points``). Measured on the
-#: simulator's large blocks (one L1 step, 2 cores): HiGHS 1.42 / 5.14 / 13.9 s,
-#: structured 0.38 / 1.06 / 2.21 s at 30 / 63 / 96 images (30k / 67k / 118k
-#: rows). Below this size both take seconds, and HiGHS, the well-kept solver,
-#: stays the reference.
+#: method when their point columns are known (``points``): above it the
+#: structured method is the faster, by a margin that grows with the block
+#: (docs/benchmarks.md, *Adjustment scaling*). Below it both are quick, and
+#: HiGHS, the well-kept solver, stays the reference.
 STRUCTURED_MIN_ROWS = 100_000
 
 
@@ -164,9 +163,9 @@ def _solve_highspy(G, b, lower, upper, time_limit, should_stop=None):
         subject to  G^T y + sl - su = 0,  -1 <= y <= 1,  su, sl >= 0
 
     whose rows are the Z unknowns instead of the R residuals; the corrections
-    are minus the duals of its rows. Measured on one L1 step of the
-    simulator's 96-image block: 13.5 s against 68 s for the primal program
-    (the interior point method factorises a matrix of the size of the rows).
+    are minus the duals of its rows. The dual is the faster form: on the
+    primal program the interior point method factorises a matrix of the size
+    of the rows.
     """
     import highspy
 
@@ -180,9 +179,9 @@ def _solve_highspy(G, b, lower, upper, time_limit, should_stop=None):
         h = highspy.Highs()
         h.setOptionValue("output_flag", False)
         h.setOptionValue("time_limit", float(time_limit))
-        # Interior point without crossover: measured 12x faster than dual
-        # simplex on a 20,000-row L1 program of the simulator (2.9 s vs 36.5 s),
-        # same objective to 1e-8; a vertex is not needed here.
+        # Interior point without crossover: an order of magnitude faster than
+        # dual simplex on the simulator's L1 programs, to the same objective;
+        # a vertex is not needed here.
         h.setOptionValue("solver", "ipm")
         h.setOptionValue("run_crossover", "off")
         lp = highspy.HighsLp()

@@ -204,8 +204,8 @@ def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
     Npp_prior, bpp_prior : ndarray, shapes (P, d, d), (P, d)
         Prior normal matrix and right-hand side of the points (GCPs, DEM).
     should_stop : callable() -> bool, optional
-        Polled between the stages of the solve (on a 1,000-image block one
-        step takes about 2 s); True raises CancelledError.
+        Polled between the stages of the solve (one step of a large block is
+        long enough to want it); True raises CancelledError.
     globals_ : tuple (Npg, Ngg, bg), optional
         A few global unknowns (g of them, e.g. a DEM correction) coupled
         with the points only: Npg (P, d, g), their normal matrix Ngg (g, g)
@@ -323,9 +323,8 @@ class BlockPattern:
     most once. Built once, then used with new block values (nblk, kb, d).
 
     Products of such matrices run on SciPy's block sparse (BSR) kernels,
-    which handle a block at a time: measured on the 1,000-image L1 program,
-    the reduced camera system K Ncp^T in 0.32 s against 1.42 s for the same
-    product in CSR (single thread), with identical values.
+    which handle a block at a time: several times faster than the same
+    product in CSR on the large L1 programs, with identical values.
     """
 
     def __init__(self, row, col, n_row, n_col, kb, d):
