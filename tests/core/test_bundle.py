@@ -333,3 +333,35 @@ def test_too_few_intersectable_points_are_refused_with_the_figures(scenario, mon
         "(Geo-position with Method \"Adaptive\", METHOD 3 in scripts: 3D points with DEM "
         "heights as observations), or the planar adjustment, which takes heights from the "
         "DEM.")
+
+
+def test_conditions_and_height_units_of_scripted_normal_blocks(thinned, monkeypatch):
+    """Each point's 3 x 3 normal block built from chosen eigenvalues and
+    axes: its condition is their ratio, its height unit the square root of
+    sum_k u_zk^2 / lambda_k (the up entry of the inverse), infinite where
+    the condition reaches 1e12 or the block is singular."""
+    problem, _, dem = thinned
+    state, _ = initial_state(problem, dem)
+    P = problem.n_points
+    rng = np.random.default_rng(11)
+    conds = np.array([10.0, 1e3, 5e11, 1.5e12, np.inf] * (P // 5 + 1))[:P]
+    scale = np.exp(rng.uniform(np.log(0.05), np.log(400.0), P))
+    lam = np.stack([scale / np.where(np.isinf(conds), np.inf, conds),
+                    scale * rng.uniform(0.2, 0.9, P), scale], axis=1)
+    U = np.linalg.qr(rng.normal(size=(P, 3, 3)))[0]
+    Npp = np.einsum("pik,pk,pjk->pij", U, lam, U)
+    monkeypatch.setattr(convergence_mod, "_normal_sum", lambda *a: Npp)
+    geo = point_geometry(problem, state)
+    finite = np.isfinite(conds)
+    assert np.allclose(geo.condition[finite], conds[finite], rtol=1e-3)
+    assert np.all(~np.isfinite(geo.condition[~finite]) | (geo.condition[~finite] > 1e14))
+    regular = conds < 1e12
+    with np.errstate(divide="ignore"):
+        unit = np.sqrt(np.sum(U[:, 2, :] ** 2 / lam, axis=1))
+    assert np.allclose(geo.height_unit[regular], unit[regular], rtol=1e-3)
+    assert np.all(np.isinf(geo.height_unit[~regular]))
+    # Units above and below a metre per pixel both occur.
+    assert np.any(unit[regular] < 0.5) and np.any(unit[regular] > 2.0)
+    # A geometry made without units has none (the DEM scatter then takes
+    # every height as unknown).
+    assert Geometry(np.zeros(1), np.zeros(1)).height_unit is None
