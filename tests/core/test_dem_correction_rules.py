@@ -124,13 +124,14 @@ def test_the_limits_are_those_documented():
         dc.DemCorrectionModel(0.0, 0.0, (0,), np.ones(3)).terms = (0, 1)
 
 
-@pytest.mark.parametrize("case", ["tilt_east", "offset_only", "noise", "no_frame"])
+@pytest.mark.parametrize("case", ["tilt_east", "tilt_both", "offset_only", "noise", "no_frame"])
 def test_the_gcp_fit_is_least_squares_with_the_left_out_choice_of_terms(case):
     """Estimate, sigma (scatter with PRIOR_DOF degrees of the a-priori
     sigma), the terms kept by leave-one-out and their shrunk values, from
     the normal equations of the differences GCP minus DEM."""
     sigma_dem = 4.0
-    kw = {"tilt_east": {}, "offset_only": {"tilt": (0.0, 0.0)},
+    kw = {"tilt_east": {}, "tilt_both": {"spread_north": 0.04, "tilt": (0.4, -0.6)},
+          "offset_only": {"tilt": (0.0, 0.0)},
           "noise": {"offset": 0.0, "tilt": (0.0, 0.0), "noise": 2.0},
           "no_frame": {}}[case]
     glon, glat, gh = _gcps(9, **kw)
@@ -147,10 +148,12 @@ def test_the_gcp_fit_is_least_squares_with_the_left_out_choice_of_terms(case):
     if frame is not None:
         ext_e, ext_n = _km(np.array([state.lon.min(), state.lon.max()]),
                            np.array([state.lat.min(), state.lat.max()]), lon0, lat0)
-        # The GCPs span the block east-west, a thin band north-south.
-        assert np.ptp(e) >= 0.5 * np.ptp(ext_e) and np.ptp(n) < 0.5 * np.ptp(ext_n)
-        cols.append(e)
-        which.append(1)
+        for c, x, ext in ((1, e, ext_e), (2, n, ext_n)):
+            if np.ptp(x) >= 0.5 * np.ptp(ext):
+                cols.append(x)
+                which.append(c)
+    # The GCPs span the block east-west; north-south in one case only.
+    assert which == {"no_frame": [0], "tilt_both": [0, 1, 2]}.get(case, [0, 1])
     X = np.stack(cols, axis=1)
     coef = np.linalg.solve(X.T @ X, X.T @ d)
     res = d - X @ coef
@@ -170,7 +173,8 @@ def test_the_gcp_fit_is_least_squares_with_the_left_out_choice_of_terms(case):
     assert np.allclose(fit.applied, applied, rtol=1e-9, atol=1e-12)
     after = d - X @ applied[which]
     assert fit.residual_rms == pytest.approx(np.sqrt(np.mean(after ** 2)), rel=1e-9)
-    expect_kept = {"tilt_east": (0, 1), "offset_only": (0,), "noise": (), "no_frame": (0,)}[case]
+    expect_kept = {"tilt_east": (0, 1), "tilt_both": (0, 1, 2), "offset_only": (0,),
+                   "noise": (), "no_frame": (0,)}[case]
     assert kept == expect_kept
 
 
