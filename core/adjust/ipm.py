@@ -20,9 +20,9 @@ factorised once per iteration. Time and memory of an iteration grow like one
 iteration of the planar adjustment. The camera-point blocks go through SciPy's
 block sparse (BSR) kernels, and up to two centrality correctors (Gondzio)
 follow each Mehrotra step: fewer iterations, each of them cheaper. Its time
-grows nearly linearly with the number of measurements, that of HiGHS'
-interior point method (on the dual) nearly quadratically (the growth exponents
-of docs/benchmarks.md, *Adjustment scaling*).
+grows about linearly with the number of measurements, that of HiGHS'
+interior point method (on the dual) faster (the growth exponents of
+docs/benchmarks.md, *Adjustment scaling*).
 
 Units are those of the program: weighted residuals (dimensionless), pixels for
 the bias corrections, metres for the point corrections.
