@@ -4,6 +4,8 @@
 #   RPCBLOCK_MUTATION_DIR=/tmp/m RPCBLOCK_MUTATION_RETEST=1 bash scripts/mutation.sh core/products/accuracy.py
 #     retests only the survivors (and the untested mutants) of the earlier
 #     run kept in /tmp/m, against the repository's current tests.
+#   RPCBLOCK_MUTATION_DIR=/tmp/m RPCBLOCK_MUTATION_LIST_ONLY=1 bash scripts/mutation.sh core/adjust/start.py
+#     lists the mutants in /tmp/m without testing them (for scripts/mutation_sample.sh).
 # Each mutant (mutmut 2: one-token changes of operators, numbers, keywords,
 # names, arguments) is applied to a copy of the working tree, never to the
 # repository, and the module's tests of scripts/mutation_targets.txt run
@@ -56,6 +58,18 @@ except sqlite3.Error:
 # stopped and resumed (the mutants already tested keep their results).
 STALL=${RPCBLOCK_MUTATION_STALL:-300}
 status=0
+if [ -n "${RPCBLOCK_MUTATION_LIST_ONLY:-}" ]; then
+  # Only list the mutants in WORK's database (a runner that passes, so each
+  # is applied and recorded at once, none tested): the run directory that
+  # scripts/mutation_sample.sh draws a sample from, without a full run.
+  "$ROOT/.venv/mutmut/bin/mutmut" run --paths-to-mutate "$MODULE" --runner true \
+      --tests-dir tests --simple-output --no-progress >/dev/null 2>&1 || true
+  n=$("$ROOT/.venv/bin/python" -c 'import sqlite3
+print(sqlite3.connect(".mutmut-cache").execute("SELECT count(*) FROM Mutant").fetchone()[0])')
+  echo "mutation: $n mutants of $MODULE listed in $WORK (none tested): score a sample with"
+  echo "  bash scripts/mutation_sample.sh $WORK $MODULE N COMMIT TESTS..."
+  exit 0
+fi
 if [ -n "${RPCBLOCK_MUTATION_RETEST:-}" ]; then
   source "$ROOT/scripts/mutation_lib.sh"
   # The mutants are those of the copy in WORK: a module changed since (even

@@ -2,7 +2,8 @@
 # Score a seeded sample of a module's mutants against the tests of an older
 # commit (how the "before" scores of bundle, export and l1 were measured):
 #   bash scripts/mutation_sample.sh RUN_DIR core/STAGE/MODULE.py N COMMIT PYTEST_ARGS...
-# RUN_DIR is a finished run of scripts/mutation.sh (its RPCBLOCK_MUTATION_DIR);
+# RUN_DIR is a run of scripts/mutation.sh (its RPCBLOCK_MUTATION_DIR), finished
+# or made with RPCBLOCK_MUTATION_LIST_ONLY=1 (the mutants listed, none tested);
 # it is copied, the copy's tests are replaced by COMMIT's, and N mutants
 # drawn with random.Random(2026) are applied one by one (mutmut apply) and
 # the tests run once against each. Prints each mutant's outcome and the count.
