@@ -50,6 +50,9 @@ class Block:
     warnings: tuple
     #: BIAS_MODEL is Auto: ``problem.bias_model`` is the richest candidate.
     auto_bias: bool = False
+    #: Ids of the GCPs from a reference image (the GCP layer's ``source``),
+    #: those the intake left out included.
+    reference: frozenset = frozenset()
 
 
 def read_block(alg, parameters, context, feedback, stages=None):
@@ -99,7 +102,8 @@ def read_block(alg, parameters, context, feedback, stages=None):
     parts = connectivity_warnings(run_core(connected_parts, problem)[0])
     for m in parts:
         feedback.pushWarning(m)
-    return Block(problem, dem, intake, tuple(warnings) + tuple(parts), auto)
+    return Block(problem, dem, intake, tuple(warnings) + tuple(parts), auto,
+                 frozenset(reference))
 
 
 def _model_and_warnings(alg, parameters, context, feedback, dem, control, survey_stated):

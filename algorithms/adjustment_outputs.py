@@ -142,18 +142,19 @@ def write_points(alg, parameters, context, feedback, block, result, acc, lost):
                      else ADJUSTED]
             if writer.add(point_feature(fields, lon[k], lat[k], h[k], vals, writer.feature())):
                 stop_if_cancelled(feedback, "writing the adjusted points")
-        for pid, role, xyz, status in left_out_points(block.intake):
+        for pid, role, xyz, status in left_out_points(block.intake, block.reference):
             vals = [pid, role] + [float(v) if np.isfinite(v) else None for v in xyz] + [0] \
                 + [None] * 9 + [status]
             writer.add(point_feature(fields, *xyz, vals, writer.feature()))
     return dest, points
 
 
-def left_out_points(intake):
+def left_out_points(intake, reference=frozenset()):
     """(point_id, role, (lon, lat, h), status) of the points the intake
     left out: surveyed points without a measurement (at their surveyed
-    position) and tie points seen in one image (no position)."""
-    out = [(p, role, xyz, status)
+    position; GCPs in ``reference`` as ``reference``) and tie points seen
+    in one image (no position)."""
+    out = [(p, "reference" if p in reference and role == "control" else role, xyz, status)
            for p, (role, xyz, status) in sorted(intake.ignored_points.items())]
     lonely = intake.source.point_id[intake.status == EXCLUDED_ONE_VIEW]
     nan = (float("nan"),) * 3
@@ -233,19 +234,21 @@ def write_residuals(alg, parameters, context, feedback, block, result):
             f.setAttributes(list(row))
             if writer.add(f):
                 stop_if_cancelled(feedback, "writing the residuals")
-        for row in _left_out_measurements(block.intake):
+        for row in _left_out_measurements(block.intake, block.reference):
             f = writer.feature()
             f.setAttributes(row)
             writer.add(f)
     return {OUTPUT_RESIDUALS: dest}
 
 
-def _left_out_measurements(intake):
+def _left_out_measurements(intake, reference=frozenset()):
     """The residual rows (no residuals) of the measurements the intake left
-    out, with their status."""
+    out, with their status; GCPs in ``reference`` (from a reference image)
+    as ``reference``, as the adjusted ones."""
     roles = {p: "control" for p in intake.control}
     roles.update({p: "check" for p in intake.check})
     roles.update({p: v[0] for p, v in intake.ignored_points.items()})
+    roles.update({p: "reference" for p, r in roles.items() if r == "control" and p in reference})
     src = intake.source
     for k in np.nonzero(~np.isin(intake.status, list(KEPT)))[0]:
         pid = str(src.point_id[k])

@@ -97,6 +97,40 @@ def test_geoposition_uses_reference_gcps_with_their_own_sigmas(provider, ref_blo
     assert target in flagged, (target, sorted(flagged)[:10])
 
 
+def test_reference_gcps_the_intake_leaves_out_are_listed_as_reference(provider, ref_block,
+                                                                       tmp_path):
+    """Reference GCPs keep their role where the intake leaves them out: a
+    GCP measured twice at different pixels in one image (both rows
+    excluded) in the residual table, and a GCP whose measurements are all
+    removed in the adjusted points (ignored, at its position); the tie
+    points' rows left out keep theirs."""
+    import csv
+
+    from qgis.core import QgsVectorLayer
+    r = _matched(ref_block, tmp_path)
+    with open(r["OUTPUT_MEASUREMENTS"], newline="") as f:
+        rows = list(csv.DictReader(f))
+    ref_ids = sorted({row["point_id"] for row in rows if row["point_id"].startswith("REF")})
+    twice, unmeasured = ref_ids[0], ref_ids[1]
+    first = next(row for row in rows if row["point_id"] == twice)
+    extra = dict(first, sample=str(float(first["sample"]) + 7.0))
+    rows = [row for row in rows if row["point_id"] != unmeasured] + [extra]
+    edited = str(tmp_path / "edited.csv")
+    with open(edited, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    out = _geoposition(ref_block, tmp_path, r["OUTPUT_GCPS"], edited, "left_out")
+    res = [f for f in QgsVectorLayer(out["OUTPUT_RESIDUALS"]).getFeatures()
+           if f["point_id"] == twice and f["image_id"] == first["image_id"]]
+    assert len(res) == 2 and {f["status"] for f in res} == {"excluded: conflicting duplicate"}
+    assert {f["role"] for f in res} == {"reference"}
+    points = {f["point_id"]: f for f in QgsVectorLayer(out["OUTPUT_POINTS"]).getFeatures()}
+    assert points[unmeasured]["role"] == "reference"
+    assert points[unmeasured]["status"] == "ignored: no measurement"
+    assert {points[p]["role"] for p in ref_ids if p in points} == {"reference"}
+
+
 def test_a_reference_without_crs_is_a_clear_error(provider, ref_block, tmp_path):
     import processing
     from osgeo import gdal
