@@ -347,13 +347,15 @@ def reference_errors(gcps, pixel_truth):
     return out
 
 
-def reference_vs_surveyed(block, gcps, n_reference=30, n_surveyed=8, seed=3):
-    """Check-point accuracy (core CheckAccuracy pair) of the adaptive
+def reference_vs_surveyed(block, gcps, n_reference=30, n_surveyed=8, seed=3, dem=None):
+    """Check-point accuracy (core CheckAccuracy triple) of the adaptive
     adjustment of ``block`` with ``n_surveyed`` of its surveyed GCPs (the
-    paper's layout), and with ``n_reference`` reference GCPs (``gcps``, a
+    paper's layout), with ``n_reference`` reference GCPs (``gcps``, a
     core ReferenceGcps; a seeded draw, their own sigmas) and none of the
-    surveyed ones (their measurements left out); the same check points,
-    tie points and DEM in both."""
+    surveyed ones (their measurements left out), and of the free network
+    (no GCP); the same check points, tie points and DEM in all three.
+    ``dem`` (core Dem) replaces the block's SRTM-like DEM, in the
+    adjustments and as the reference GCPs' heights."""
     from dataclasses import replace
 
     from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
@@ -363,9 +365,10 @@ def reference_vs_surveyed(block, gcps, n_reference=30, n_surveyed=8, seed=3):
     from rpcblock.core.products.accuracy import check_accuracy
     from rpcblock.core.simulate.scenario import make_scenario
     sc = make_scenario(block, n_surveyed, "srtm_like")
+    dem = sc.dem if dem is None else dem
     base = replace(sc.problem, bias_model=BiasModel.AFFINE)
     settings = AdaptiveSettings(IterationSettings(precision=False))
-    r = adaptive_adjustment(base, sc.dem, settings)
+    r = adaptive_adjustment(base, dem, settings)
     assert r.converged
     surveyed = check_accuracy(base, r.state)
     gcp_ids = set(base.point_ids[base.role == 0].tolist())
@@ -382,16 +385,24 @@ def reference_vs_surveyed(block, gcps, n_reference=30, n_surveyed=8, seed=3):
                         sample=np.r_[m.sample[keep], gcps.sample[ref]],
                         line=np.r_[m.line[keep], gcps.line[ref]], row=np.arange(1, n + 1))
     at = {p: k for k, p in enumerate(gcps.point_id.tolist())}
-    control = {p: (gcps.lon[at[p]], gcps.lat[at[p]], gcps.h[at[p]]) for p in chosen}
+    h = dem.sample(gcps.lon, gcps.lat)
+    control = {p: (gcps.lon[at[p]], gcps.lat[at[p]], h[at[p]]) for p in chosen}
     own = {p: (gcps.sigma_plane[at[p]], gcps.sigma_height[at[p]]) for p in chosen}
     chk = {p: tuple(base.survey[k]) for k, p in enumerate(base.point_ids.tolist())
            if base.role[k] == 1}
     problem = build_problem(block.rpcs_of(meas.images), meas, control, chk,
                             BiasModel.AFFINE, base.sigmas, control_sigma=own,
                             reference=chosen)
-    r = adaptive_adjustment(problem, sc.dem, settings)
+    r = adaptive_adjustment(problem, dem, settings)
     assert r.converged
-    return surveyed, check_accuracy(problem, r.state)
+    tie = ~np.isin(meas.point_id, sorted(chosen))
+    ties = Measurements(point_id=meas.point_id[tie], image_id=meas.image_id[tie],
+                        sample=meas.sample[tie], line=meas.line[tie], row=meas.row[tie])
+    free = build_problem(block.rpcs_of(ties.images), ties, {}, chk, BiasModel.AFFINE,
+                         base.sigmas)
+    f = adaptive_adjustment(free, dem, settings)
+    assert f.converged
+    return surveyed, check_accuracy(problem, r.state), check_accuracy(free, f.state)
 
 
 def preset_spec(preset, dems=("srtm_like", "aster_like"), **fields):

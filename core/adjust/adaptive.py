@@ -62,8 +62,8 @@ from .convergence import point_geometry
 from .dem_scatter import dem_scatter, free_network_datum
 from .dem_correction import (DemCorrectionMode, correction_model, dem_declustering,
                              dem_error_correlation_length, gcp_dem_heights)
-from .kernel import (FLAG_K, L1_FLAG_K, Hooks, IterationSettings, PointModel, iterate,
-                     standardised)
+from .kernel import (FLAG_K, L1_FLAG_K, Hooks, IterationSettings, PointModel, dem_weighted,
+                     iterate, standardised)
 from .result import AdjustmentResult
 from .start import FREE_NETWORK_NOTE, free_network, initial_state
 from .weights import step_components
@@ -299,16 +299,16 @@ def _cluster_note(cluster, radius):
             "intersected with their DEM heights at full weight: ")
 
 
-def _step4_weights(problem, final, dem, factor, dem_cluster):
+def _step4_weights(problem, final, dem, factor, dem_cluster, free):
     """Step 4's weight factors of the DEM heights (P,), the declustering
     part of them and its radius (metres), from the least-squares result
     ``final``: the correlation length of the DEM's error where the rays see
     heights (else ``dem_cluster``), and each height's share in its point's
     height. ``factor`` is the declustering at ``dem_cluster``, kept where
-    the shares are unknown."""
+    the shares are unknown; ``free`` (P,) the points with a DEM height
+    observation (``kernel.dem_weighted``)."""
     radius, cluster = dem_cluster, factor
     if dem_cluster > 0 and final.dem_share is not None:
-        free = problem.role != Role.CONTROL
         measured = dem_error_correlation_length(final.state, dem, free & (final.dem_share < 0.5))
         if measured is not None:
             radius = measured
@@ -471,7 +471,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         estimator = _VarianceEstimator(held, settings.tol_sigma, settings.max_rounds,
                                        gcp_group, work_dem) if settings.estimate_sigmas else None
         t_ls = time.perf_counter()
-        factor = dem_declustering(state, problem.role != Role.CONTROL, settings.dem_cluster)
+        factor = dem_declustering(state, dem_weighted(problem, models), settings.dem_cluster)
         last = 1.0 if factor.min() == 1.0 else 0.9
         final = stage(held, None, state, excl, iteration.precision and last == 1.0, 0.6, last,
                       reweigh=estimator)
@@ -490,7 +490,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     timings.update(final.timings)
     timings["least_squares_s"] = time.perf_counter() - t_ls
     factor, cluster, radius = _step4_weights(problem, final, work_dem, factor,
-                                             settings.dem_cluster)
+                                             settings.dem_cluster, dem_weighted(problem, models))
     if factor.min() < 1.0:
         # Step 4, with the sigmas the estimation settled on.
         t_dc = time.perf_counter()

@@ -17,7 +17,12 @@ observations.
   outweigh it and it only damps the weakest points.
 
 GCPs always have their surveyed coordinates as weighted observations (in the
-planimetric parametrisation their height is the surveyed one). The image
+planimetric parametrisation their height is the surveyed one). A GCP from a
+reference orthoimage (``Problem.is_reference``) has surveyed plane
+coordinates only: its height was read from the DEM, so where the method
+observes DEM heights (``DEM_WEIGHTED``) it is one of those observations,
+weighted, corrected and declustered as the DEM's other heights
+(:func:`dem_weighted`), and elsewhere its DEM height is its height prior. The image
 measurements have weights 1 / sigma_px^2 (``Problem.obs_sigma``), the bias
 parameters their priors (``Sigmas.bias_vector``).
 
@@ -259,7 +264,8 @@ def newton_ready(out, last):
 
 
 def robust_step(problem, state, lin, A, B, sigma, huber_k, it, last_out, exclude=None,
-                should_stop=None, min_inside=1, Npp_extra=None, bpp_extra=None, globals_=None):
+                should_stop=None, min_inside=1, Npp_extra=None, bpp_extra=None, globals_=None,
+                dem_heights=None):
     """Solve one step: weights, priors and the Schur-reduced normal equations
     (``solve_step``).
 
@@ -278,7 +284,8 @@ def robust_step(problem, state, lin, A, B, sigma, huber_k, it, last_out, exclude
     would have no curvature to stop it). ``exclude`` (M,) leaves
     measurements out; ``B`` has d = 2 or 3 point columns; ``Npp_extra``
     (P, d, d) and ``bpp_extra`` (P, d) are further point observations (the
-    DEM heights); ``globals_`` global unknowns (see ``solve_step``).
+    DEM heights), ``dem_heights`` (P,) the points they observe
+    (:func:`point_priors`); ``globals_`` global unknowns (see ``solve_step``).
 
     Returns
     -------
@@ -305,7 +312,7 @@ def robust_step(problem, state, lin, A, B, sigma, huber_k, it, last_out, exclude
     if exclude is not None:
         w[exclude] = 0.0
     Nee, bee = bias_priors(problem, state)
-    Npp, bpp = point_priors(problem, state, B.shape[2])
+    Npp, bpp = point_priors(problem, state, B.shape[2], dem_heights)
     if Npp_extra is not None:
         Npp = Npp + Npp_extra
         bpp = bpp + bpp_extra
@@ -326,11 +333,23 @@ def bias_priors(problem: Problem, state: State):
     return Nee, bee
 
 
-def point_priors(problem: Problem, state: State, dims: int):
+def dem_weighted(problem: Problem, models: np.ndarray) -> np.ndarray:
+    """Points with a DEM height observation, shape (P,) bool: those of
+    ``models`` (PointModel per point) ``DEM_WEIGHTED`` except the surveyed
+    GCPs. A reference GCP's height is the DEM's at its lon, lat: it is
+    observed as the DEM's other heights are, not held as a survey."""
+    ctl = problem.role == Role.CONTROL
+    return (np.asarray(models) == PointModel.DEM_WEIGHTED) & (~ctl | problem.is_reference())
+
+
+def point_priors(problem: Problem, state: State, dims: int,
+                 dem_heights: Optional[np.ndarray] = None):
     """Prior normal blocks and right-hand sides of the points, shapes (P, d, d)
     and (P, d), d = 2 (planimetry) or 3: the GCPs' surveyed coordinates as
     weighted observations, and a vanishing ridge that keeps a point whose
-    measurements are all excluded solvable (it then stays where it is)."""
+    measurements are all excluded solvable (it then stays where it is).
+    Reference GCPs in ``dem_heights`` (P,) bool, optional (points with a
+    DEM height observation, :func:`dem_weighted`) have no height prior."""
     P = problem.n_points
     Npp = np.tile(1e-9 * np.eye(dims)[None], (P, 1, 1))
     bpp = np.zeros((P, dims))
@@ -341,7 +360,11 @@ def point_priors(problem: Problem, state: State, dims: int):
                  (problem.survey[ctl, 1] - state.lat[ctl]) * my,
                  problem.survey[ctl, 2] - state.h[ctl]]
         plane, height = problem.control_sigmas()
-        w = [1 / plane[ctl] ** 2] * 2 + [1 / height[ctl] ** 2]
+        w_h = 1 / height[ctl] ** 2
+        if dem_heights is not None:
+            # Surveyed heights stay, whatever else observes them.
+            w_h = np.where(dem_heights[ctl] & problem.is_reference()[ctl], 0.0, w_h)
+        w = [1 / plane[ctl] ** 2] * 2 + [w_h]
         for d in range(dims):
             Npp[ctl, d, d] += w[d]
             bpp[ctl, d] += w[d] * resid[d]
@@ -424,7 +447,7 @@ def intersect_points(problem: Problem, dem: Dem, state: State, out: np.ndarray,
     state = state.copy()
     for _ in range(max_iterations):
         lin = linearise(problem, state)
-        Npp, bpp = point_priors(problem, state, 3)
+        Npp, bpp = point_priors(problem, state, 3, weighted)
         Nd, bd, _, _, _ = dem_observations(problem, dem, state, weighted, sigma_dem)
         Npp = Npp + Nd + _normal_sum(problem.obs_point, lin.B, w, lin.B, problem.n_points)
         bpp = bpp + bd + _accumulate(problem.obs_point, _vec_sum(lin.B, w, lin.r),
@@ -478,8 +501,10 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: IterationS
     models = np.asarray(models)
     ctl = problem.role == Role.CONTROL
     on_dem = (models == PointModel.ON_DEM) & ~ctl
-    weighted = (models == PointModel.DEM_WEIGHTED) & ~ctl
+    weighted = dem_weighted(problem, models)
     dims = 2 if np.all(on_dem | ctl) else 3
+    # In planimetry (every point a GCP or on the DEM) GCP heights are held.
+    weighted = weighted & (dims == 3)
     active = list(problem.bias_model.active)
     sigma = problem.obs_sigma()
     warn = list(warnings)
@@ -541,7 +566,7 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: IterationS
             glob = datum_constraints(state, datum, dims, on_dem | ctl, views < 2)
         sol, last_out = robust_step(problem, state, lin, lin.A[:, :, active], B, sigma,
                                     settings.huber_k, it, last_out, exclude, stop, min_inside,
-                                    Nx, bx, glob)
+                                    Nx, bx, glob, weighted)
         if not (np.all(np.isfinite(sol.d_point)) and np.all(np.isfinite(sol.d_bias))):
             raise ConvergenceError(
                 f"The {method} adjustment became singular (a point or an image without enough "
@@ -691,15 +716,19 @@ def finish(method, problem, dem, state, sol, history, status, reason, warnings, 
     ctl = problem.role == Role.CONTROL
     models = np.asarray(models)
     on_dem = (models == PointModel.ON_DEM) & ~ctl
-    weighted = (models == PointModel.DEM_WEIGHTED) & ~ctl
+    weighted = dem_weighted(problem, models)
     dims = 2 if np.all(on_dem | ctl) else 3
+    # In planimetry (every point a GCP or on the DEM) GCP heights are held.
+    weighted = weighted & (dims == 3)
     n_dem_obs = 0
     vtpv_dem = 0.0
     if weighted.any():
         _, _, v, g, ok = dem_observations(problem, dem, state, weighted, sigma_dem)
         n_dem_obs = int(ok.sum())
         vtpv_dem = float(np.sum((v[ok] / sigma_dem) ** 2))
-    n_eq = 2 * int(inl.sum()) + problem.n_images * k + dims * int(ctl.sum()) + n_dem_obs
+    # A reference GCP with a DEM height observation has no height prior.
+    n_eq = 2 * int(inl.sum()) + problem.n_images * k + dims * int(ctl.sum()) + n_dem_obs \
+        - int(np.sum(ctl & weighted))
     n_unk = problem.n_images * k + 3 * problem.n_points - int(on_dem.sum()) \
         - (int(ctl.sum()) if dims == 2 else 0)
     dof = max(n_eq - n_unk, 1)

@@ -76,7 +76,7 @@ def variance_components(problem, dem, state, sol, r, used, on_dem, weighted, sig
     surveyed = (problem.role[problem.obs_point] != Role.TIE) & used
     N_dem, _, v, g, ok = dem_observations(problem, dem, state, weighted, sigma_dem)
     omega_dem = float(np.sum((v[ok] / sigma_dem) ** 2))
-    Nprior, _ = point_priors(problem, state, 3)
+    Nprior, _ = point_priors(problem, state, 3, weighted)
     Nprior = Nprior + N_dem
     Nprior[on_dem, 2, 2] += 1.0
     active = list(problem.bias_model.active)

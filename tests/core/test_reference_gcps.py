@@ -212,18 +212,14 @@ def test_settings_are_checked_where_they_are_made():
         ReferenceSettings(points_per_image=0)
 
 
-def test_gcps_with_their_own_sigmas_are_weighted_by_them(tmp_path):
-    """build_problem keeps a GCP's own sigmas (the others take Sigmas'),
-    the kernel weights its coordinates by them, and a reference GCP (its
-    height read from the DEM) is left out of the GCPs against which the
-    DEM correction is fitted."""
+def _small_problem(tmp_path, control_sigma, reference):
+    """helpers.make_small_block with its first four points as GCPs (sigmas
+    0.1 m plane, 0.2 m height, or their own ``control_sigma``), those in
+    ``reference`` from a reference image: (block, models, measurements,
+    control, problem)."""
     from helpers import make_small_block
-    from rpcblock.core.adjust.dem_correction import gcp_dem_heights
-    from rpcblock.core.adjust.kernel import point_priors
-    from rpcblock.core.adjust.start import initial_state
     from rpcblock.core.data.block import Sigmas, build_problem
     from rpcblock.core.data.measurements import Measurements
-    from rpcblock.core.geometry.dem import Dem
     b = make_small_block(str(tmp_path))
     models = {os.path.splitext(os.path.basename(p))[0]: read_rpc(p) for p in b["images"]}
     rows = [r.strip().split(",") for r in open(b["measurements"]).readlines()[1:]]
@@ -232,9 +228,23 @@ def test_gcps_with_their_own_sigmas_are_weighted_by_them(tmp_path):
     control = {f"P{k + 1}": (b["lon"][k], b["lat"][k], b["h"][k]) for k in range(4)}
     problem = build_problem(models, meas, control, {}, sigmas=Sigmas(gcp_plane=0.1,
                                                                      gcp_height=0.2),
-                            allow_outside=True,
-                            control_sigma={"P1": (5.0, 7.0), "P2": (4.0, float("nan"))},
-                            reference={"P1", "P2"})
+                            allow_outside=True, control_sigma=control_sigma,
+                            reference=reference)
+    return b, models, meas, control, problem
+
+
+def test_gcps_with_their_own_sigmas_are_weighted_by_them(tmp_path):
+    """build_problem keeps a GCP's own sigmas (the others take Sigmas'),
+    the kernel weights its coordinates by them, and a reference GCP (its
+    height read from the DEM) is left out of the GCPs against which the
+    DEM correction is fitted."""
+    from rpcblock.core.adjust.dem_correction import gcp_dem_heights
+    from rpcblock.core.adjust.kernel import point_priors
+    from rpcblock.core.adjust.start import initial_state
+    from rpcblock.core.data.block import build_problem
+    from rpcblock.core.geometry.dem import Dem
+    b, models, meas, control, problem = _small_problem(
+        tmp_path, {"P1": (5.0, 7.0), "P2": (4.0, float("nan"))}, {"P1", "P2"})
     at = {p: k for k, p in enumerate(problem.point_ids.tolist())}
     plane, height = problem.control_sigmas()
     assert (plane[at["P1"]], height[at["P1"]]) == (5.0, 7.0)
@@ -253,6 +263,54 @@ def test_gcps_with_their_own_sigmas_are_weighted_by_them(tmp_path):
                       control_sigma={"P1": (-1.0, 2.0)})
 
 
+def test_a_reference_gcp_height_is_a_dem_observation_in_the_adaptive_method(tmp_path):
+    """In the adaptive method a reference GCP is plane control whose height
+    is one of the DEM's observations: no height prior (its plane weights
+    stay), a DEM share in its height like a tie point's (the block's two
+    images share one RPC, so the DEM holds the height: a share above one
+    half, 0.89 here); a surveyed GCP keeps its height prior and no DEM share. Raising
+    the DEM by 20 m (no DEM correction: the surveyed GCPs would fit it)
+    raises the reference GCP's adjusted height by its DEM share of 20 m,
+    its survey h unchanged, and not the surveyed GCP's."""
+    from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
+    from rpcblock.core.adjust.dem_correction import DemCorrectionMode
+    from rpcblock.core.adjust.kernel import (IterationSettings, PointModel, dem_weighted,
+                                             point_priors)
+    from rpcblock.core.adjust.start import initial_state
+    from rpcblock.core.geometry.dem import Dem
+    b, _, _, _, problem = _small_problem(tmp_path, {"P1": (5.0, 7.0)}, {"P1"})
+    at = {p: k for k, p in enumerate(problem.point_ids.tolist())}
+    ref, srv = at["P1"], at["P3"]
+    observed = dem_weighted(problem, np.full(problem.n_points, PointModel.DEM_WEIGHTED))
+    assert observed[ref] and not observed[srv] and observed.sum() == problem.n_points - 3
+    dem = Dem.open(b["dem"])
+    state, _ = initial_state(problem, dem)
+    Npp, _ = point_priors(problem, state, 3, observed)
+    np.testing.assert_allclose(np.diagonal(Npp[ref]), [1 / 25, 1 / 25, 0.0], atol=1e-8)
+    np.testing.assert_allclose(np.diagonal(Npp[srv]), [100, 100, 25], rtol=1e-6)
+    settings = AdaptiveSettings(IterationSettings(precision=False),
+                                dem_correction=DemCorrectionMode.NONE)
+    r = adaptive_adjustment(problem, dem, settings)
+    assert r.converged
+    assert r.dem_share[ref] > 0.5 and r.dem_share[srv] == 0.0
+    raised = Dem(heights=dem.heights + 20.0, geotransform=dem.geotransform,
+                 crs_wkt=dem.crs_wkt)
+    up = adaptive_adjustment(problem, raised, settings)
+    # By the DEM's share in its height (the rest is held by the rays).
+    assert up.state.h[ref] - r.state.h[ref] == pytest.approx(20.0 * r.dem_share[ref], abs=0.5)
+    assert abs(up.state.h[srv] - r.state.h[srv]) < 1.0
+
+
+def _dem_error_at_check_points(b, acc):
+    """RMS (metres) of the block's SRTM-like DEM minus the surveyed height
+    at the check points of ``acc`` (core CheckAccuracy)."""
+    blk = b["block"]
+    at = {p: k for k, p in enumerate(blk.point_id.tolist())}
+    k = np.array([at[p] for p in acc.point_ids.tolist()])
+    d = b["dem"].sample(blk.survey_lon[k], blk.survey_lat[k]) - blk.survey_h[k]
+    return float(np.sqrt(np.mean(d ** 2)))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("preset", ["th1", "zy3"])
 def test_both_presets_reference_gcps_and_the_adjustment_with_them(tmp_path, preset):
@@ -263,7 +321,8 @@ def test_both_presets_reference_gcps_and_the_adjustment_with_them(tmp_path, pres
     3.5 m, are matched at their own GSD when it is coarser: their errors
     are printed against both), at most half the vendor's; and with 30
     reference GCPs (1 x) the check points' plane RMS comes within 10 % of
-    the one with 8 surveyed GCPs (both printed with the heights)."""
+    the one with 8 surveyed GCPs, and their height RMS is below the DEM's
+    own error at the check points (printed with the free network's)."""
     from helpers import reference_vs_surveyed
     b = reference_block(str(tmp_path / "b"), preset, width=1000, factors=(1.0, 4.0),
                         cameras=("FWD", "NAD", "BWD"), scenes=2 if preset == "th1" else 3,
@@ -287,10 +346,16 @@ def test_both_presets_reference_gcps_and_the_adjustment_with_them(tmp_path, pres
         assert rms <= 0.3 * gsd and scaled <= 0.3
         assert np.sqrt(np.mean(err ** 2)) <= 0.5 * np.sqrt(np.mean(base ** 2))
         if factor == 1.0:
-            surveyed, reference = reference_vs_surveyed(b["block"], gcps)
+            surveyed, reference, free = reference_vs_surveyed(b["block"], gcps)
+            dem_rms = _dem_error_at_check_points(b, reference)
             print(f"{preset}: check points ({surveyed.n}) with 8 surveyed GCPs plane "
                   f"{surveyed.rms_plane:.2f} m, height {surveyed.rms_z:.2f} m; with 30 "
                   f"reference GCPs plane {reference.rms_plane:.2f} m, height "
-                  f"{reference.rms_z:.2f} m")
-            assert reference.n == surveyed.n
+                  f"{reference.rms_z:.2f} m; free network plane {free.rms_plane:.2f} m, "
+                  f"height {free.rms_z:.2f} m; the DEM's own error there {dem_rms:.2f} m")
+            assert reference.n == surveyed.n == free.n
             assert reference.rms_plane <= 1.1 * surveyed.rms_plane
+            # Reference GCPs carry no height of their own (theirs is the
+            # DEM's): the block's heights come from the rays on the DEM's
+            # datum, better than the DEM itself, not as good as a survey.
+            assert reference.rms_z < dem_rms
