@@ -56,33 +56,95 @@ class Texture:
         v01, v11 = _hash01(ix, iy + 1, sd), _hash01(ix + 1, iy + 1, sd)
         return (v00 * (1 - fx) + v10 * fx) * (1 - fy) + (v01 * (1 - fx) + v11 * fx) * fy - 0.5
 
-    def value(self, lon, lat):
-        x = (np.asarray(lon, dtype=float) - self.lon0) * self.mx
-        y = (np.asarray(lat, dtype=float) - self.lat0) * self.my
+    #: Objects: a rectangle in some cells of a lattice (metres).
+    CELL = 48.0
+    #: Roads: dark bands of ROAD_WIDTH metres along a lattice of ROAD metres.
+    ROAD = 400.0
+    ROAD_WIDTH = 8.0
+
+    def _local(self, lon, lat):
+        """Local metres (east, north) of lon, lat (degrees)."""
+        return ((np.asarray(lon, dtype=float) - self.lon0) * self.mx,
+                (np.asarray(lat, dtype=float) - self.lat0) * self.my)
+
+    def _fields(self, x, y):
+        """The smooth part of the texture (value noise in octaves, clipped to
+        0-255) at local metres x, y."""
         v = np.zeros(np.shape(x))
         norm = 0.0
         for k, d in enumerate(self.octaves):
             a = d ** 0.5
             v += a * self._noise(x, y, d, k)
             norm += a
-        v = 128.0 + 300.0 * v / norm
-        # Objects: a rectangle in some cells of a 48 m lattice.
-        cell = 48.0
-        cx, cy = np.floor(x / cell).astype(np.int64), np.floor(y / cell).astype(np.int64)
+        return np.clip(128.0 + 300.0 * v / norm, 0, 255)
+
+    def _object(self, cx, cy):
+        """The rectangle of lattice cell (cx, cy) (int64 arrays): whether the
+        cell has one, its centre, half sides (metres) and grey level."""
+        cell = self.CELL
         u = [_hash01(cx, cy, self.seed * 7 + j) for j in range(5)]
-        has = u[0] < 0.45
         half_w, half_h = 3.0 + 17.0 * u[1], 3.0 + 17.0 * u[2]
         ox = (cx + 0.5) * cell + (u[3] - 0.5) * (cell - 2 * half_w)
         oy = (cy + 0.5) * cell + (u[4] - 0.5) * (cell - 2 * half_h)
-        inside = has & (np.abs(x - ox) < half_w) & (np.abs(y - oy) < half_h)
         level = 40.0 + 180.0 * _hash01(cx, cy, self.seed * 7 + 9)
+        return u[0] < 0.45, ox, oy, half_w, half_h, level
+
+    def _road_offset(self, y):
+        """How far (metres) the roads of the band of rows holding y are moved
+        east."""
+        return 37.0 * _hash01(np.floor(y / self.ROAD).astype(np.int64),
+                              np.zeros(np.shape(y), dtype=np.int64), self.seed + 3)
+
+    def value(self, lon, lat):
+        """The texture (grey levels 0-255) at points lon, lat (degrees)."""
+        x, y = self._local(lon, lat)
+        v = self._fields(x, y)
+        cx = np.floor(x / self.CELL).astype(np.int64)
+        cy = np.floor(y / self.CELL).astype(np.int64)
+        has, ox, oy, half_w, half_h, level = self._object(cx, cy)
+        inside = has & (np.abs(x - ox) < half_w) & (np.abs(y - oy) < half_h)
         v = np.where(inside, level, v)
-        # Roads: dark lines along a 400 m lattice, offset per cell.
-        road = 400.0
-        rx = np.abs(((x + 37.0 * _hash01(np.floor(y / road).astype(np.int64), 0 * cx,
-                                         self.seed + 3)) % road) - road / 2)
-        v = np.where(rx > road / 2 - 4.0, 60.0, v)
-        return np.clip(v, 0, 255)
+        rx = np.abs(((x + self._road_offset(y)) % self.ROAD) - self.ROAD / 2)
+        return np.where(rx > self.ROAD / 2 - self.ROAD_WIDTH / 2, 60.0, v)
+
+    def mean(self, lon, lat, side):
+        """The mean of the texture (grey levels) over squares of ``side``
+        metres (at most a lattice cell) centred at lon, lat (degrees), sides
+        along east and north: what a sensor integrating the square records.
+
+        The objects' and roads' edges enter by the area they cover (exact
+        for a square that holds no road and object corner together: their
+        covers are combined as if independent), the smooth fields by their
+        value at the centre (their finest octave is several times larger
+        than the squares this is used for). Point samples of the edges
+        would put each edge on the sample grid, up to half a sample off.
+        """
+        if side > self.CELL:
+            raise ValueError(f"Texture.mean: side {side} m is larger than the object "
+                             f"lattice's {self.CELL} m.")
+        x, y = self._local(lon, lat)
+        half = 0.5 * side
+        area = side * side
+        fields = self._fields(x, y)
+        cover = np.zeros(np.shape(x))
+        objects = np.zeros(np.shape(x))
+        c0 = np.floor((x - half) / self.CELL).astype(np.int64)
+        r0 = np.floor((y - half) / self.CELL).astype(np.int64)
+        for dc in (0, 1):
+            for dr in (0, 1):
+                has, ox, oy, half_w, half_h, level = self._object(c0 + dc, r0 + dr)
+                wx = np.minimum(x + half, ox + half_w) - np.maximum(x - half, ox - half_w)
+                wy = np.minimum(y + half, oy + half_h) - np.maximum(y - half, oy - half_h)
+                f = np.where(has, np.clip(wx, 0, None) * np.clip(wy, 0, None), 0.0) / area
+                cover += f
+                objects += f * level
+        # The road nearest to the square's centre, in its band of rows.
+        xr = x + self._road_offset(y)
+        centre = np.round(xr / self.ROAD) * self.ROAD
+        w = self.ROAD_WIDTH / 2
+        road = np.clip(np.minimum(xr + half, centre + w) - np.maximum(xr - half, centre - w),
+                       0, None) / side
+        return road * 60.0 + (1.0 - road) * (objects + (1.0 - cover) * fields)
 
 
 def radiometry(image_id, pass_name, seed):
@@ -213,8 +275,8 @@ def render_orthoimage(texture, x0, y0, gsd, width, height, to_lonlat, gain=1.0, 
     """A true orthoimage of ``texture`` (uint8, shape (height, width)): pixel
     (c, r) covers the square of side ``gsd`` (metres of a projected CRS)
     whose top-left corner is (x0 + c gsd, y0 - r gsd), and holds the mean of
-    the texture over it (sub-samples at most 2.5 m apart, as a sensor
-    integrates its pixel), then the date's radiometry: a ``gamma`` curve,
+    the texture over it (:meth:`Texture.mean` over squares at most 2.5 m
+    wide, as a sensor integrates its pixel), then the date's radiometry: a ``gamma`` curve,
     ``gain`` and ``offset`` (grey levels) and seeded Gaussian ``noise``
     (grey levels, sigma). ``to_lonlat(x, y)`` gives degrees (WGS84)."""
     q = max(1, int(np.ceil(gsd / 2.5)))
@@ -228,7 +290,7 @@ def render_orthoimage(texture, x0, y0, gsd, width, height, to_lonlat, gain=1.0, 
             for b in sub:
                 X, Y = np.meshgrid(x0 + (np.arange(width) + a) * gsd, y0 - (rows + b) * gsd)
                 lon, lat = to_lonlat(X, Y)
-                acc += texture.value(lon, lat)
+                acc += texture.mean(lon, lat, gsd / q)
         v = 255.0 * (np.clip(acc / (q * q), 0, 255) / 255.0) ** gamma * gain + offset
         v += rng.normal(0.0, noise, v.shape) if noise > 0 else 0.0
         out[rows] = np.clip(np.round(v), 0, 255).astype(np.uint8)

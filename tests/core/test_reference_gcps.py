@@ -18,6 +18,48 @@ from rpcblock.core.geometry.rpcformats import read_rpc  # noqa: E402
 from rpcblock.core.matching.reference import ReferenceSettings, match_reference  # noqa: E402
 
 
+def _brute_mean(texture, lon, lat, side, q=16):
+    """The baseline: the mean of ``q`` x ``q`` point samples of ``texture``
+    over squares of ``side`` metres centred at lon, lat (degrees)."""
+    sub = ((np.arange(q) + 0.5) / q - 0.5) * side
+    acc = np.zeros(np.shape(lon))
+    for dx in sub:
+        for dy in sub:
+            acc += texture.value(lon + dx / texture.mx, lat + dy / texture.my)
+    return acc / (q * q)
+
+
+def test_the_simulated_reference_integrates_its_pixels():
+    """A reference pixel holds the mean of the texture over it, as a sensor
+    integrates: Texture.mean over squares of 2.1 m and 2.5 m (the widest
+    render_orthoimage averages) is within 0.5 grey levels RMS of the mean of
+    16 x 16 point samples (one point sample at the centre is 3-4 levels off:
+    every object edge put on the sample grid), and a 2.1 m orthoimage (no
+    radiometry) within 1 level of that baseline, uint8 rounding included
+    (point samples: 2.3)."""
+    from pyproj import Transformer
+
+    from rpcblock.core.geometry.geodesy import transform_arrays
+    from rpcblock.core.simulate.render import Texture, render_orthoimage
+    t = Texture(116.2, 38.6, 11)
+    rng = np.random.default_rng(4)
+    lon = 116.2 + rng.uniform(-0.02, 0.02, 400)
+    lat = 38.6 + rng.uniform(-0.02, 0.02, 400)
+    for side in (2.1, 2.5):
+        base = _brute_mean(t, lon, lat, side)
+        mean = float(np.sqrt(np.mean((t.mean(lon, lat, side) - base) ** 2)))
+        point = float(np.sqrt(np.mean((t.value(lon, lat) - base) ** 2)))
+        assert mean < 0.5 < 3.0 < point, (side, mean, point)
+    to_ll = Transformer.from_crs("EPSG:32650", "EPSG:4326", always_xy=True)
+    x0, y0 = Transformer.from_crs("EPSG:4326", "EPSG:32650", always_xy=True).transform(116.2,
+                                                                                       38.6)
+    img = render_orthoimage(t, x0, y0, 2.1, 60, 60, lambda x, y: transform_arrays(to_ll, x, y))
+    c, r = np.meshgrid(np.arange(60) + 0.5, np.arange(60) + 0.5)
+    clon, clat = transform_arrays(to_ll, x0 + c * 2.1, y0 - r * 2.1)
+    base = _brute_mean(t, clon, clat, 2.1)
+    assert float(np.sqrt(np.mean((img - base) ** 2))) < 1.0
+
+
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
     """Two consecutive TH-1-like nadir scenes of 400 x 400 pixels (5 m) and
@@ -316,10 +358,11 @@ def _dem_error_at_check_points(b, acc):
 def test_both_presets_reference_gcps_and_the_adjustment_with_them(tmp_path, preset):
     """Both presets, two passes, three views (scenes of 1,000 pixels and
     5 km, as the slow matching tests): at 1 x and 4 x the finest image GSD
-    the measurements' plane error is at most 0.3 x the reference's GSD in
-    the images matched at it (the ZY-3-like forward and backward views,
-    3.5 m, are matched at their own GSD when it is coarser: their errors
-    are printed against both), at most half the vendor's; and with 30
+    the measurements' plane error is at most 0.3 x the reference's GSD
+    (RMS over every measurement; the ZY-3-like forward and backward views,
+    3.5 m, are matched at their own GSD when it is coarser: the error of
+    the images matched at the reference's GSD and the error in units of the
+    matching GSD are printed too), at most half the vendor's; and with 30
     reference GCPs (1 x) the check points' plane RMS comes within 10 % of
     the one with 8 surveyed GCPs, and their height RMS is below the DEM's
     own error at the check points (printed with the free network's)."""
@@ -343,6 +386,7 @@ def test_both_presets_reference_gcps_and_the_adjustment_with_them(tmp_path, pres
               f"({int(at_ref.sum())} measurements); all {np.sqrt(np.mean(err ** 2)):.2f} m = "
               f"{np.sqrt(np.mean(err ** 2)) / gsd:.3f} x reference GSD, {scaled:.3f} x the "
               f"matching GSD; vendor {np.sqrt(np.mean(base ** 2)):.2f} m")
+        assert np.sqrt(np.mean(err ** 2)) <= 0.3 * gsd
         assert rms <= 0.3 * gsd and scaled <= 0.3
         assert np.sqrt(np.mean(err ** 2)) <= 0.5 * np.sqrt(np.mean(base ** 2))
         if factor == 1.0:
