@@ -67,8 +67,12 @@ class ReferenceGcpsAlgorithm(RpcBlockAlgorithm):
             "sigma; source: reference) and their image measurements (point_id, image_id, "
             "sample, line in the RPC pixel convention, score), with the rows of Tie point "
             "measurements appended when given. Give both to Geoposition as GCPs and "
-            "Measurements: it weights each reference GCP with its own sigmas and lists them "
-            "as 'reference'. Needs OpenCV (python3-opencv on Debian).")
+            "Measurements: it weights each reference GCP's plane position with its own sigma "
+            "and lists them as 'reference'. Their heights are the DEM's, not a survey: the "
+            "adaptive method observes them as it does every point's DEM height (with the "
+            "DEM's estimated sigma), so the block's heights stay on the DEM's datum; the "
+            "other methods keep them at their DEM height (weighted with sigma_height where "
+            "they estimate heights). Needs OpenCV (python3-opencv on Debian).")
 
     def initAlgorithm(self, config=None):  # noqa: N802 (QGIS API)
         self.add_parameters(image_parameters())
@@ -142,9 +146,9 @@ class ReferenceGcpsAlgorithm(RpcBlockAlgorithm):
         for r in gcps.reports:
             feedback.pushInfo(self.tr(
                 "{}: GSD {:.2f} m, matched at {:.2f} m; {} cells, {} on reference nodata, "
-                "{} without a match, {} matches, {} kept").format(
+                "{} without a match, {} matches, {} kept ({} with inverted contrast)").format(
                     r.image_id, r.gsd_image, r.gsd_work, r.cells, r.nodata, r.no_match,
-                    r.candidates, r.kept))
+                    r.candidates, r.kept, r.inverted))
         for w in gcps.warnings:
             feedback.pushWarning(w)
         if tie is not None:

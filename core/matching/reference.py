@@ -18,6 +18,9 @@ matched in every image that sees it:
    patches' gradients (offset and gain do not change it; seasonal and
    sensor differences change gradients less than grey levels), searched
    over the shift radius; it must stand out from the patch's second peak.
+   Where no peak does, the reference's contrast is taken as inverted (snow,
+   another band: the gradients' signs flip) and the lowest correlation is
+   searched the same way.
 3. Per image, the matches must follow one affine map from the predicted to
    the found pixels, each free to slide along the direction in which a
    height error of the DEM moves it (the pair matcher's geometric check,
@@ -110,9 +113,10 @@ class ImageReport:
     ``nodata``: of them, those where the reference has nodata;
     ``no_match``: those with no clear correlation peak (too little texture,
     changed ground, clouds); ``candidates``: the peaks kept; ``kept``: those
-    that passed the geometric check. ``gsd_image``, ``gsd_work``: the
-    image's GSD and the matching grid's (metres); ``tol_px``: the geometric
-    check's tolerance (pixels)."""
+    that passed the geometric check; ``inverted``: of these, those matched
+    with inverted contrast. ``gsd_image``, ``gsd_work``: the image's GSD
+    and the matching grid's (metres); ``tol_px``: the geometric check's
+    tolerance (pixels)."""
 
     image_id: str
     cells: int
@@ -123,6 +127,7 @@ class ImageReport:
     gsd_image: float
     gsd_work: float
     tol_px: float
+    inverted: int = 0
 
 
 @dataclass(frozen=True)
@@ -350,19 +355,20 @@ def _window_sums(mask, th, tw):
     return c[th:, tw:] - c[:-th, tw:] - c[th:, :-tw] + c[:-th, :-tw]
 
 
-def _correlate(cv2, search, inside, template):
+def _correlate(cv2, search, inside, template, sign=1.0):
     """Gradient correlation of ``template`` over ``search`` (both grey
     patches one cell larger than used on every side; ``inside``: the
-    search cells that hold image pixels): the peak's offset (cells, x right
-    and y down, sub-pixel), its score and the second peak's. Only offsets
-    whose window lies inside the image count; None when the peak lies on
-    the rim of those."""
+    search cells that hold image pixels), times ``sign`` (-1: the template's
+    contrast inverted): the peak's offset (cells, x right and y down,
+    sub-pixel), its score and the second peak's. Only offsets whose window
+    lies inside the image count; None when the peak lies on the rim of
+    those."""
     grey = np.where(inside, search, float(search[inside].mean())).astype(np.float32)
     # The gradients of a cell need its neighbours inside too.
     ok = cv2.erode(inside.astype(np.uint8), np.ones((3, 3), np.uint8),
                    borderType=cv2.BORDER_CONSTANT, borderValue=0)[1:-1, 1:-1]
     tg = _gradients(cv2, template)
-    score = cv2.matchTemplate(_gradients(cv2, grey), tg, cv2.TM_CCOEFF_NORMED)
+    score = sign * cv2.matchTemplate(_gradients(cv2, grey), tg, cv2.TM_CCOEFF_NORMED)
     score[_window_sums(ok == 0, tg.shape[0], tg.shape[1]) > 0] = -1.0
     y, x = np.unravel_index(int(np.argmax(score)), score.shape)
     if not (0 < y < score.shape[0] - 1 and 0 < x < score.shape[1] - 1) or \
@@ -506,9 +512,10 @@ def match_reference(models: Dict[str, RpcModel], sources: Dict[str, str], refere
             if hit is None:
                 counts[i]["no_match"] += 1
                 continue
-            du, dv, sc = hit
+            du, dv, sc, inverted = hit
             s, l = side.ground_to_pixel(np.array([X[k] + du * dx]), np.array([Y[k] - dv * dy]))
-            found[i].append((k, float(ps), float(pl), float(s[0]), float(l[0]), sc))
+            found[i].append((k, float(ps), float(pl), float(s[0]), float(l[0]), sc,
+                             float(inverted)))
     if progress is not None and progress(0.9):
         raise CancelledError("Matching against the reference cancelled.")
     return _assemble(models, sides, found, counts, lon, lat, h, ref, settings, warnings)
@@ -516,25 +523,27 @@ def match_reference(models: Dict[str, RpcModel], sources: Dict[str, str], refere
 
 def _match_node(cv2, side, search, tpl, x0, y0, dx, dy, n, settings):
     """Offset (cells: u east-ward along x, v south-ward along y) at which
-    the image shows the reference's patch ``tpl`` around node (x0, y0), and
-    its score; None without a clear peak. ``search``: the image on the
-    search grid around the node; the second pass correlates on a grid
-    re-centred on its peak."""
+    the image shows the reference's patch ``tpl`` around node (x0, y0), its
+    score and whether the contrast is inverted; None without a clear peak
+    of either sign. ``search``: the image on the search grid around the
+    node; the second pass correlates on a grid re-centred on its peak."""
     if float(np.std(tpl)) < 1e-3 or float(np.std(search[0][search[1]])) < 1e-3:
         return None
-    first = _correlate(cv2, search[0], search[1], tpl)
-    if first is None:
+    for sign in (1.0, -1.0):
+        first = _correlate(cv2, search[0], search[1], tpl, sign)
+        if first is not None and first[2] >= settings.min_score and \
+                first[2] - first[3] >= settings.min_margin:
+            break
+    else:
         return None
-    du, dv, sc, second = first
-    if sc < settings.min_score or sc - second < settings.min_margin:
-        return None
+    du, dv = first[0], first[1]
     near = side.patch(cv2, x0 + du * dx, y0 - dv * dy, dx, dy, n + 3)
     if near is None:
         return None
-    fine = _correlate(cv2, near[0], near[1], tpl)
+    fine = _correlate(cv2, near[0], near[1], tpl, sign)
     if fine is None or abs(fine[0]) > 1.0 or abs(fine[1]) > 1.0:
         return None
-    return du + fine[0], dv + fine[1], fine[2]
+    return du + fine[0], dv + fine[1], fine[2], sign < 0
 
 
 def _along_height(rpc, lon, lat, h, step=10.0):
@@ -550,7 +559,7 @@ def _assemble(models, sides, found, counts, lon, lat, h, ref, settings, warnings
     reports, kept = [], []
     few, poor = [], []
     for i, side in sides.items():
-        rows = np.array(found[i]) if found[i] else np.zeros((0, 6))
+        rows = np.array(found[i]) if found[i] else np.zeros((0, 7))
         tol = settings.ransac_cells * side.gsd_work / side.gsd_image
         inl = None
         if len(rows) >= 3:
@@ -564,7 +573,8 @@ def _assemble(models, sides, found, counts, lon, lat, h, ref, settings, warnings
             inl = np.zeros(len(rows), dtype=bool)
         c = counts[i]
         reports.append(ImageReport(i, c["cells"], c["nodata"], c["no_match"], len(rows),
-                                   int(inl.sum()), side.gsd_image, side.gsd_work, tol))
+                                   int(inl.sum()), side.gsd_image, side.gsd_work, tol,
+                                   int(rows[inl, 6].sum())))
         if c["cells"] - c["nodata"] > 0 and c["no_match"] > 0.5 * (c["cells"] - c["nodata"]):
             poor.append(f"{i} ({c['no_match']} of {c['cells'] - c['nodata']})")
         for row in rows[inl]:

@@ -168,6 +168,28 @@ def test_a_changed_patch_of_ground_is_rejected_by_the_affine_check(small, tmp_pa
     assert rejected >= 5 and err.max() <= 3.0, (rejected, err.max())
 
 
+def test_a_reference_with_inverted_contrast_matches_as_well(small, tmp_path):
+    """The 1 x reference with its grey levels inverted (255 - v: snow, or a
+    band in which the ground's contrast is reversed) turns every gradient
+    correlation's peak negative: its points are matched with inverted
+    contrast, about as many as with the reference as delivered (the
+    baseline, none of them inverted) and as accurate (plane error RMS
+    within 0.3 x the GSD and 10 % of the baseline's)."""
+    def invert(ds):
+        band = ds.GetRasterBand(1)
+        band.WriteArray(255 - band.ReadAsArray())
+    ref = _copy_reference(small["references"][1.0], str(tmp_path / "inverted.tif"), invert)
+    base = _run(small, small["references"][1.0])
+    gcps = _run(small, ref)
+    truth = small["paths"]["pixel_truth"]
+    rms0 = float(np.sqrt(np.mean(np.sum(reference_errors(base, truth) ** 2, axis=1))))
+    rms = float(np.sqrt(np.mean(np.sum(reference_errors(gcps, truth) ** 2, axis=1))))
+    assert sum(r.inverted for r in base.reports) == 0
+    assert sum(r.inverted for r in gcps.reports) == gcps.sample.size
+    assert gcps.sample.size >= 0.9 * base.sample.size, (gcps.sample.size, base.sample.size)
+    assert rms <= 0.3 * gcps.reference_gsd and rms <= 1.1 * rms0, (rms, rms0)
+
+
 def test_a_reference_without_crs_is_refused(small, tmp_path):
     ref = _copy_reference(small["references"][1.0], str(tmp_path / "nocrs.tif"),
                           lambda ds: ds.SetProjection(""))
