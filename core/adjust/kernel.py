@@ -742,6 +742,14 @@ def finish(method, problem, dem, state, sol, history, status, reason, warnings, 
             comp = components(Step(problem, dem, dem, state, sol, r, used, on_dem, weighted))
         infl = np.einsum("pi,pij,pj->p", g, sol.Npp_inv, g) / sigma_dem ** 2
         share = np.where(weighted & ok, np.clip(infl, 0.0, 1.0), share)
+    # A reference GCP held at its DEM height: the share of that prior.
+    held = problem.is_reference() & ~weighted
+    if held.any():
+        if dims == 2:
+            share = np.where(held, 1.0, share)
+        elif sol is not None:
+            prior = sol.Npp_inv[:, 2, 2] / problem.control_sigmas()[1] ** 2
+            share = np.where(held, np.clip(prior, 0.0, 1.0), share)
     bias_sigma = point_sigma = None
     t0 = time.perf_counter()
     if precision and sol is not None:

@@ -58,7 +58,8 @@ class AdjustmentResult:
         Share of each point's height that comes from the DEM: 1 for heights
         read from the DEM, 0 for heights from the rays or the survey, the
         influence of the DEM observation (1 minus its redundancy number)
-        for DEM-weighted points.
+        for DEM-weighted points, and that of the height prior (their DEM
+        height) for reference GCPs that are not.
     sigma_px : float or None
         Estimated sigma of the tie-point image measurements (pixels), when
         variance components were estimated.
@@ -118,8 +119,9 @@ class AdjustmentResult:
 
 def height_source(problem: Problem, result: AdjustmentResult) -> np.ndarray:
     """Where each point's height came from, shape (P,) of str: "survey"
-    (GCPs), "dem" (at least half of it from the DEM) or "rays"."""
+    (surveyed GCPs), "dem" (at least half of it from the DEM; a reference
+    GCP's own height is the DEM's) or "rays"."""
     share = result.dem_share if result.dem_share is not None else np.ones(problem.n_points)
     out = np.where(share >= 0.5, "dem", "rays").astype(object)
-    out[problem.role == Role.CONTROL] = "survey"
+    out[(problem.role == Role.CONTROL) & ~problem.is_reference()] = "survey"
     return out

@@ -335,11 +335,14 @@ def test_a_reference_gcp_height_is_a_dem_observation_in_the_adaptive_method(tmp_
     half, 0.89 here); a surveyed GCP keeps its height prior and no DEM share. Raising
     the DEM by 20 m (no DEM correction: the surveyed GCPs would fit it)
     raises the reference GCP's adjusted height by its DEM share of 20 m,
-    its survey h unchanged, and not the surveyed GCP's."""
+    its survey h unchanged, and not the surveyed GCP's. Its height source
+    is "dem", in the planar method too (share one), never "survey"."""
     from rpcblock.core.adjust.adaptive import AdaptiveSettings, adaptive_adjustment
     from rpcblock.core.adjust.dem_correction import DemCorrectionMode
     from rpcblock.core.adjust.kernel import (IterationSettings, PointModel, dem_weighted,
                                              point_priors)
+    from rpcblock.core.adjust.planar import planar_adjustment
+    from rpcblock.core.adjust.result import height_source
     from rpcblock.core.adjust.start import initial_state
     from rpcblock.core.geometry.dem import Dem
     b, _, _, _, problem = _small_problem(tmp_path, {"P1": (5.0, 7.0)}, {"P1"})
@@ -363,6 +366,11 @@ def test_a_reference_gcp_height_is_a_dem_observation_in_the_adaptive_method(tmp_
     # By the DEM's share in its height (the rest is held by the rays).
     assert up.state.h[ref] - r.state.h[ref] == pytest.approx(20.0 * r.dem_share[ref], abs=0.5)
     assert abs(up.state.h[srv] - r.state.h[srv]) < 1.0
+    source = height_source(problem, r)
+    assert source[ref] == "dem" and source[srv] == "survey"
+    # The planar method holds a reference GCP's DEM height: all of it the DEM's.
+    planar = planar_adjustment(problem, dem)
+    assert planar.dem_share[ref] == 1.0 and height_source(problem, planar)[ref] == "dem"
 
 
 def _dem_error_at_check_points(b, acc):

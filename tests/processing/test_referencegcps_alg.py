@@ -78,9 +78,15 @@ def test_geoposition_uses_reference_gcps_with_their_own_sigmas(provider, ref_blo
           f"{with_ref['RMS_PLANE']:.2f} / {with_ref['RMS_Z']:.2f}, surveyed GCPs "
           f"{surveyed['RMS_PLANE']:.2f} / {surveyed['RMS_Z']:.2f}")
     assert with_ref["RMS_PLANE"] <= 1.1 * surveyed["RMS_PLANE"]
-    roles = {f["point_id"]: f["role"] for f in QgsVectorLayer(with_ref["OUTPUT_POINTS"]).getFeatures()}
+    points = list(QgsVectorLayer(with_ref["OUTPUT_POINTS"]).getFeatures())
+    roles = {f["point_id"]: f["role"] for f in points}
     assert {roles[p] for p in roles if p.startswith("REF")} == {"reference"}
     assert "control" not in roles.values()
+    # One pass of nadir scenes: the rays see no heights, a reference GCP's
+    # comes from the DEM (no survey); the surveyed GCPs' from their survey.
+    assert {f["height_source"] for f in points if f["role"] == "reference"} == {"dem"}
+    by_survey = list(QgsVectorLayer(surveyed["OUTPUT_POINTS"]).getFeatures())
+    assert {f["height_source"] for f in by_survey if f["role"] == "control"} == {"survey"}
     # A blunder: one GCP 60 m east of where the reference puts it.
     layer = QgsVectorLayer(r["OUTPUT_GCPS"])
     target = sorted(f["point_id"] for f in layer.getFeatures())[len(roles) // 7]
