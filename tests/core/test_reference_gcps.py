@@ -69,6 +69,13 @@ def small(tmp_path_factory):
     return b
 
 
+@pytest.fixture(scope="module")
+def matched(small):
+    """The reference GCPs of the small block from its 1 x reference as
+    delivered (default settings): the baseline of the edited references."""
+    return _run(small, small["references"][1.0])
+
+
 def _run(b, reference, **kw):
     return match_reference(b["models"], b["paths"]["images"], reference, b["dem"],
                            ReferenceSettings(**kw))
@@ -168,7 +175,7 @@ def test_a_changed_patch_of_ground_is_rejected_by_the_affine_check(small, tmp_pa
     assert rejected >= 5 and err.max() <= 3.0, (rejected, err.max())
 
 
-def test_a_reference_with_inverted_contrast_matches_as_well(small, tmp_path):
+def test_a_reference_with_inverted_contrast_matches_as_well(small, matched, tmp_path):
     """The 1 x reference with its grey levels inverted (255 - v: snow, or a
     band in which the ground's contrast is reversed) turns every gradient
     correlation's peak negative: its points are matched with inverted
@@ -179,7 +186,7 @@ def test_a_reference_with_inverted_contrast_matches_as_well(small, tmp_path):
         band = ds.GetRasterBand(1)
         band.WriteArray(255 - band.ReadAsArray())
     ref = _copy_reference(small["references"][1.0], str(tmp_path / "inverted.tif"), invert)
-    base = _run(small, small["references"][1.0])
+    base = matched
     gcps = _run(small, ref)
     truth = small["paths"]["pixel_truth"]
     rms0 = float(np.sqrt(np.mean(np.sum(reference_errors(base, truth) ** 2, axis=1))))
@@ -217,13 +224,13 @@ def test_a_reference_of_nodata_only_is_refused(small, tmp_path):
         _run(small, ref)
 
 
-def test_a_reference_without_texture_is_warned_about_with_counts(small, tmp_path):
+def test_a_reference_without_texture_is_warned_about_with_counts(small, matched, tmp_path):
     """A reference whose ground is flat over the first scene's part (a
     uniform field, a lake): a warning counts that image's cells without a
     match, the other image still gets its points; a reference flat
     everywhere is an error that gives the count."""
     first = sorted(small["models"])[0]
-    gcps0 = _run(small, small["references"][1.0])
+    gcps0 = matched
     mine = gcps0.meas_image_id == first
     lon, lat = gcps0.lon, gcps0.lat
 
