@@ -75,9 +75,14 @@ def test_warnings_are_put_before_and_after_its_own():
 
 def test_the_height_source_follows_the_dem_share_and_the_role():
     from types import SimpleNamespace
-    problem = SimpleNamespace(n_points=5, role=np.array([Role.TIE, Role.TIE, Role.CHECK,
-                                                         Role.CONTROL, Role.TIE]))
-    r = _result(dem_share=np.array([0.5, 0.4999, 1.0, 1.0, 0.0]))
-    assert height_source(problem, r).tolist() == ["dem", "rays", "dem", "survey", "rays"]
+    role = np.array([Role.TIE, Role.TIE, Role.CHECK, Role.CONTROL, Role.TIE, Role.CONTROL,
+                     Role.CONTROL])
+    # The last two GCPs come from a reference image: their heights are the DEM's.
+    reference = np.array([False] * 5 + [True, True])
+    problem = SimpleNamespace(n_points=7, role=role, is_reference=lambda: reference)
+    r = _result(dem_share=np.array([0.5, 0.4999, 1.0, 1.0, 0.0, 1.0, 0.2]))
+    assert height_source(problem, r).tolist() == ["dem", "rays", "dem", "survey", "rays", "dem",
+                                                  "rays"]
     # Without a share every height came from the DEM (the planar methods).
-    assert height_source(problem, _result()).tolist() == ["dem", "dem", "dem", "survey", "dem"]
+    assert height_source(problem, _result()).tolist() == ["dem", "dem", "dem", "survey", "dem",
+                                                          "dem", "dem"]
