@@ -28,6 +28,15 @@ matched in every image that sees it:
 4. A second correlation on a grid re-centred on the first peak refines the
    offset to sub-pixel (parabola through the peak).
 
+A search radius of more than ``pyramid_cells`` cells is first searched on
+a coarser grid (cells ``f`` times larger, the radius ``pyramid_cells``
+coarse cells, both patches low-passed to it) at every node of the image:
+the median offset of the clear coarse peaks is the image's approximate
+shift, and each node is then searched as above within ``pyramid_cells`` / 4
+cells of it (the whole radius again where fewer than three coarse peaks
+are clear). The cost grows with the patch's area, not with the square of
+the radius.
+
 Pixels are in the RPC convention (centre of the first pixel = (0, 0));
 lon, lat in degrees (WGS84), heights in metres above the WGS84 ellipsoid;
 GSDs and sigmas in metres on the ground.
@@ -81,6 +90,9 @@ class ReferenceSettings:
         points' plane sigma is its combination with the reference's GSD.
     dem_sigma_m : float
         Height sigma (metres) of the DEM, the points' height sigma.
+    pyramid_cells : int
+        Largest search radius (cells) searched on the matching grid at
+        once; larger ones go through a coarser grid first.
     """
 
     max_shift_m: float = 50.0
@@ -92,6 +104,7 @@ class ReferenceSettings:
     dem_error_m: float = 30.0
     reference_accuracy_m: float = 0.0
     dem_sigma_m: float = 5.0
+    pyramid_cells: int = 64
 
     def __post_init__(self):
         checks.positive_number(self, "max_shift_m")
@@ -103,6 +116,7 @@ class ReferenceSettings:
         checks.non_negative_number(self, "dem_error_m")
         checks.non_negative_number(self, "reference_accuracy_m")
         checks.positive_number(self, "dem_sigma_m")
+        checks.positive_integer(self, "pyramid_cells")
 
 
 @dataclass(frozen=True)
@@ -315,10 +329,12 @@ class _ImageSide:
         h = np.where(np.isfinite(h), h, self.dem.fallback_height)
         return self.rpc.project(lon, lat, h)
 
-    def patch(self, cv2, x0, y0, dx, dy, n):
+    def patch(self, cv2, x0, y0, dx, dy, n, blur=None):
         """The image resampled on the grid x0 + u dx, y0 - v dy (u, v in
-        -n..n cells), and which of its cells fall inside the image (boolean,
-        same shape); None where none does."""
+        -n..n cells), low-passed by ``blur`` image pixels (default: to the
+        matching grid), and which of its cells fall inside the image
+        (boolean, same shape); None where none does."""
+        blur = self.blur if blur is None else blur
         from scipy.ndimage import map_coordinates
         k = np.unique(np.r_[np.arange(0, 2 * n + 1, LATTICE), 2 * n]).astype(float)
         U, V = np.meshgrid(k - n, k - n)
@@ -333,14 +349,14 @@ class _ImageSide:
             inside = (S >= 0) & (S <= w - 1) & (L >= 0) & (L <= h - 1)
         if not inside.any():
             return None
-        m = int(math.ceil(3 * self.blur)) + 2
+        m = int(math.ceil(3 * blur)) + 2
         c0 = max(0, int(math.floor(S[inside].min())) - m)
         r0 = max(0, int(math.floor(L[inside].min())) - m)
         c1 = min(w, int(math.ceil(S[inside].max())) + m + 1)
         r1 = min(h, int(math.ceil(L[inside].max())) + m + 1)
         a = self.pixels.band.ReadAsArray(c0, r0, c1 - c0, r1 - r0).astype(np.float32)
-        if self.blur > 0.3:
-            a = cv2.GaussianBlur(a, (0, 0), self.blur)
+        if blur > 0.3:
+            a = cv2.GaussianBlur(a, (0, 0), blur)
         S = np.where(inside, S, c0)
         L = np.where(inside, L, r0)
         out = cv2.remap(a, (S - c0).astype(np.float32), (L - r0).astype(np.float32),
@@ -482,8 +498,19 @@ def match_reference(models: Dict[str, RpcModel], sources: Dict[str, str], refere
     found: Dict[str, List[tuple]] = {i: [] for i in sides}
     counts = {i: dict(cells=0, nodata=0, no_match=0) for i in sides}
     template_cache: Dict[tuple, Optional[np.ndarray]] = {}
+    wide = [i for i, side in sides.items()
+            if math.ceil(settings.max_shift_m / side.gsd_work) + 1 > settings.pyramid_cells]
+    # With coarse searches first, they take the first third of the progress.
+    start = 0.3 if wide else 0.0
+    shifts = {}
+    for j, i in enumerate(wide):
+        def poll(k, j=j):
+            if progress is not None and progress(start * (j + k / X.size) / len(wide)):
+                raise CancelledError("Matching against the reference cancelled.")
+        shifts[i] = _image_shift(cv2, sides[i], ref, template_cache, X, Y, h, mx, my, n,
+                                 settings, poll)
     for k in range(X.size):
-        if progress is not None and progress(0.9 * k / X.size):
+        if progress is not None and progress(start + (0.9 - start) * k / X.size):
             raise CancelledError("Matching against the reference cancelled.")
         if not np.isfinite(h[k]):
             continue
@@ -491,29 +518,28 @@ def match_reference(models: Dict[str, RpcModel], sources: Dict[str, str], refere
             g = side.gsd_work
             dx, dy = g / mx, g / my
             r = int(math.ceil(settings.max_shift_m / g)) + 1
+            x0, y0 = X[k], Y[k]
+            if shifts.get(i) is not None:
+                r = max(1, settings.pyramid_cells // 4)
+                x0, y0 = x0 + shifts[i][0], y0 + shifts[i][1]
             ps, pl = side.rpc.project(lon[k], lat[k], h[k])
-            search = side.patch(cv2, X[k], Y[k], dx, dy, n + r + 1)
+            search = side.patch(cv2, x0, y0, dx, dy, n + r + 1)
             # A cell of the image: the node's own patch lies inside it (the
             # search area may not).
             if search is None or not search[1][r:-r, r:-r].all():
                 continue
             counts[i]["cells"] += 1
-            key = (k, round(g, 6))
-            if key not in template_cache:
-                u = np.arange(-(n + 1), n + 2, dtype=float)
-                U, V = np.meshgrid(u, u)
-                template_cache[key] = ref.patch(cv2, X[k] + U * dx, Y[k] - V * dy,
-                                                _box_blur_sigma(g / ref.gsd))
-            tpl = template_cache[key]
+            tpl = _template(cv2, ref, template_cache, k, X[k], Y[k], dx, dy, n,
+                            _box_blur_sigma(g / ref.gsd))
             if tpl is None:
                 counts[i]["nodata"] += 1
                 continue
-            hit = _match_node(cv2, side, search, tpl, X[k], Y[k], dx, dy, n, settings)
+            hit = _match_node(cv2, side, search, tpl, x0, y0, dx, dy, n, settings)
             if hit is None:
                 counts[i]["no_match"] += 1
                 continue
             du, dv, sc, inverted = hit
-            s, l = side.ground_to_pixel(np.array([X[k] + du * dx]), np.array([Y[k] - dv * dy]))
+            s, l = side.ground_to_pixel(np.array([x0 + du * dx]), np.array([y0 - dv * dy]))
             found[i].append((k, float(ps), float(pl), float(s[0]), float(l[0]), sc,
                              float(inverted)))
     if progress is not None and progress(0.9):
@@ -521,22 +547,74 @@ def match_reference(models: Dict[str, RpcModel], sources: Dict[str, str], refere
     return _assemble(models, sides, found, counts, lon, lat, h, ref, settings, warnings)
 
 
-def _match_node(cv2, side, search, tpl, x0, y0, dx, dy, n, settings):
-    """Offset (cells: u east-ward along x, v south-ward along y) at which
-    the image shows the reference's patch ``tpl`` around node (x0, y0), its
-    score and whether the contrast is inverted; None without a clear peak
-    of either sign. ``search``: the image on the search grid around the
-    node; the second pass correlates on a grid re-centred on its peak."""
+def _first_peak(cv2, search, tpl, settings):
+    """The clear peak of the gradient correlation of ``tpl`` over
+    ``search`` (patch, inside mask): its offset (cells) and sign (-1: the
+    contrast inverted, tried where no positive peak is clear), or None."""
     if float(np.std(tpl)) < 1e-3 or float(np.std(search[0][search[1]])) < 1e-3:
         return None
     for sign in (1.0, -1.0):
         first = _correlate(cv2, search[0], search[1], tpl, sign)
         if first is not None and first[2] >= settings.min_score and \
                 first[2] - first[3] >= settings.min_margin:
-            break
-    else:
+            return first[0], first[1], sign
+    return None
+
+
+def _template(cv2, ref, cache, k, x0, y0, dx, dy, n, blur):
+    """The reference's patch around node ``k`` at (x0, y0) on a grid of
+    steps ``dx``, ``dy`` (CRS units), low-passed by a Gaussian of ``blur``
+    reference pixels, one cell larger than used on every side; cached per
+    node, grid and blur."""
+    key = (k, round(dx, 12), round(blur, 6))
+    if key not in cache:
+        u = np.arange(-(n + 1), n + 2, dtype=float)
+        U, V = np.meshgrid(u, u)
+        cache[key] = ref.patch(cv2, x0 + U * dx, y0 - V * dy, blur)
+    return cache[key]
+
+
+def _image_shift(cv2, side, ref, cache, X, Y, h, mx, my, n, settings, poll):
+    """The approximate shift of an image whose search radius exceeds
+    ``settings.pyramid_cells`` cells: the median offset (x, y in CRS units)
+    of the clear peaks of the search at every node (``X``, ``Y``; ``h`` NaN:
+    skipped) on a grid ``f`` times coarser, or None with fewer than three.
+    ``poll(k)`` is called once per node."""
+    g = side.gsd_work
+    r = int(math.ceil(settings.max_shift_m / g)) + 1
+    f = int(math.ceil(r / settings.pyramid_cells))
+    gc = g * f
+    rc = int(math.ceil(settings.max_shift_m / gc)) + 1
+    offsets = []
+    for k in range(X.size):
+        poll(k)
+        if not np.isfinite(h[k]):
+            continue
+        search = side.patch(cv2, X[k], Y[k], gc / mx, gc / my, n + rc + 1,
+                            blur=_box_blur_sigma(gc / side.gsd_image))
+        tpl = _template(cv2, ref, cache, k, X[k], Y[k], gc / mx, gc / my, n,
+                        _box_blur_sigma(gc / ref.gsd))
+        if search is None or tpl is None:
+            continue
+        peak = _first_peak(cv2, search, tpl, settings)
+        if peak is not None:
+            offsets.append((peak[0] * gc / mx, -peak[1] * gc / my))
+    if len(offsets) < 3:
         return None
-    du, dv = first[0], first[1]
+    return tuple(np.median(np.array(offsets), axis=0).tolist())
+
+
+def _match_node(cv2, side, search, tpl, x0, y0, dx, dy, n, settings):
+    """Offset (cells: u east-ward along x, v south-ward along y) from
+    (x0, y0) at which the image shows the reference's patch ``tpl`` of the
+    node, its score and whether the contrast is inverted; None without a
+    clear peak of either sign. ``search``: the image on the search grid
+    around (x0, y0) (the node, or the node moved by the image's shift); the
+    second pass correlates on a grid re-centred on its peak."""
+    first = _first_peak(cv2, search, tpl, settings)
+    if first is None:
+        return None
+    du, dv, sign = first
     near = side.patch(cv2, x0 + du * dx, y0 - dv * dy, dx, dy, n + 3)
     if near is None:
         return None

@@ -197,6 +197,36 @@ def test_a_reference_with_inverted_contrast_matches_as_well(small, matched, tmp_
     assert rms <= 0.3 * gcps.reference_gsd and rms <= 1.1 * rms0, (rms, rms0)
 
 
+def test_a_large_search_radius_goes_through_a_coarser_grid_first(small):
+    """One image's RPC 24 pixels (120 m) off and a search radius of 150 m
+    (31 cells of 5 m) beyond pyramid_cells (16): the image's shift is found
+    on a grid 2 x coarser first and every node searched within 4 cells of
+    it; that image's points are found as with the search in one level (the
+    baseline, pyramid_cells 100): at least 90 % as many, plane error RMS
+    within 0.3 x the GSD and 10 % of the baseline's; the other image's
+    points too."""
+    import time
+    first = sorted(small["models"])[0]
+    models = dict(small["models"])
+    models[first] = replace(models[first], samp_off=models[first].samp_off + 24.0)
+    runs = {}
+    for cells in (16, 100):
+        t = time.perf_counter()
+        gcps = match_reference(models, small["paths"]["images"], small["references"][1.0],
+                               small["dem"], ReferenceSettings(max_shift_m=150.0,
+                                                               pyramid_cells=cells))
+        err = np.sum(reference_errors(gcps, small["paths"]["pixel_truth"]) ** 2, axis=1)
+        mine = gcps.meas_image_id == first
+        runs[cells] = (int(mine.sum()), float(np.sqrt(err[mine].mean())), int((~mine).sum()),
+                       time.perf_counter() - t)
+    print(f"coarse first: {runs[16]}, one level: {runs[100]} (measurements of the shifted "
+          "image, their plane error RMS in metres, the other image's measurements, seconds)")
+    (n, rms, other, _), (n0, rms0, other0, _) = runs[16], runs[100]
+    assert n >= 0.9 * n0 and n0 >= 20
+    assert rms <= 0.3 * gcps.reference_gsd and rms <= 1.1 * rms0
+    assert other >= 0.9 * other0
+
+
 def test_a_reference_without_crs_is_refused(small, tmp_path):
     ref = _copy_reference(small["references"][1.0], str(tmp_path / "nocrs.tif"),
                           lambda ds: ds.SetProjection(""))
