@@ -163,11 +163,15 @@ def test_the_candidates_stop_at_the_model_given_and_a_tie_keeps_the_simpler():
     assert list(choice.scores) == ["shift", "shift + drift"]
     assert choice.scores["shift"] == choice.scores["shift + drift"]
     assert choice.model == BiasModel.SHIFT
-    # A block of exactly MAX_CAMERA_UNKNOWNS camera unknowns is fitted.
-    big = _problem(5, n_images=100)
-    fit = ScriptedFit(big, scale={BiasModel.SHIFT: 3.0, BiasModel.SHIFT_DRIFT: 2.0,
-                                  BiasModel.AFFINE: 0.5})
-    assert bc.choose_bias_model(big, fit).model == BiasModel.AFFINE
+    # A block of exactly MAX_CAMERA_UNKNOWNS camera unknowns is fitted, and
+    # so is a block of exactly MIN_GCPS GCPs.
+    for n_gcp, n_images in ((5, 100), (3, 3)):
+        block = _problem(n_gcp, n_images=n_images)
+        fit = ScriptedFit(block, scale={BiasModel.SHIFT: 3.0, BiasModel.SHIFT_DRIFT: 0.5,
+                                        BiasModel.AFFINE: 2.0})
+        choice = bc.choose_bias_model(block, fit)
+        assert choice.model == BiasModel.SHIFT_DRIFT and len(choice.scores) == 3
+        assert len(fit.calls) == 3 * (min(n_gcp, 5) + 1)
 
 
 @pytest.mark.parametrize("at", [0, 5])

@@ -35,16 +35,20 @@ def _keep_one(problem, point):
                    obs_row=problem.obs_row[keep])
 
 
-def _missing(monkeypatch, points, fail_inversion=False):
-    """Ray tracing as it is, except that ``points`` (indices) get no DEM
-    height; with ``fail_inversion`` every later RPC inversion fails."""
+def _missing(monkeypatch, points, fail_inversion=False, height_only=()):
+    """Ray tracing as it is, except that ``points`` (ids) get no DEM
+    height: no position either, or, for those in ``height_only``, a
+    position without a height (the DEM has no value at their mean
+    position); with ``fail_inversion`` every later RPC inversion fails."""
     real = start_mod.trace_points
 
     def traced(models, point_id, *args, **kwargs):
         est = real(models, point_id, *args, **kwargs)
         lost = np.isin(est.point_id, points)
         lon, lat, h = est.lon.copy(), est.lat.copy(), est.h.copy()
-        lon[lost] = lat[lost] = h[lost] = np.nan
+        h[lost] = np.nan
+        lost &= ~np.isin(est.point_id, list(height_only))
+        lon[lost] = lat[lost] = np.nan
         if fail_inversion:
             def failing(self, sample, line, h, **kw):
                 n = np.asarray(sample).size
@@ -87,13 +91,14 @@ def test_gcps_start_at_their_survey_the_others_on_the_dem(case):
 
 def test_points_without_a_dem_height_start_on_their_rays_at_the_median(case, monkeypatch):
     """Seven tie and check points lose their DEM height, one of them with
-    a single measurement: each starts at the mean of its rays localised at
-    the DEM's median height, the note counts them and names the first five."""
+    a single measurement, two of them keeping a position: each starts at
+    the mean of its rays localised at the DEM's median height, the note
+    counts them and names the first five."""
     problem, dem, _ = case
     free = np.nonzero(problem.role != Role.CONTROL)[0]
     bad = free[:7]
     problem = _keep_one(problem, bad[2])
-    _missing(monkeypatch, problem.point_ids[bad])
+    _missing(monkeypatch, problem.point_ids[bad], height_only=problem.point_ids[bad[4:6]])
     state, est = initial_state(problem, dem)
     h0 = dem.fallback_height
     want = _by_hand(problem, bad, lambda j: h0)
@@ -135,7 +140,7 @@ def test_a_dem_without_a_fallback_height_takes_each_images_height_offset(case, m
     assert "(nan m)" in est.notes[0] and "sigma nan m" in est.notes[0]
 
 
-@pytest.mark.parametrize("n_bad", [3, 7])
+@pytest.mark.parametrize("n_bad", [3, 5, 6, 7])
 def test_points_that_cannot_be_placed_are_named(case, monkeypatch, n_bad):
     problem, dem, _ = case
     bad = np.nonzero(problem.role != Role.CONTROL)[0][:n_bad]
