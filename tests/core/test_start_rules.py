@@ -190,4 +190,8 @@ def test_the_vendor_datum_is_taken_for_free_networks_only(case, monkeypatch):
     ref = vendor_reference(free, dem, models, state, IterationSettings())
     assert np.array_equal(ref, np.stack([moved.lon, moved.lat, moved.h], axis=1))
     assert vendor_reference(free, dem, models, state, IterationSettings(datum=False)) is None
-    assert FREE_NETWORK_NOTE.startswith("No GCP: a free network.")
+    # The warning every free-network run gives, as the user reads it.
+    assert FREE_NETWORK_NOTE == (
+        "No GCP: a free network. The block keeps the vendor RPCs' absolute position (the "
+        "adjusted points keep the position, orientation, scale and shape of their intersection "
+        "with the vendor's RPCs); only the images' relative biases are adjusted.")
