@@ -6,6 +6,8 @@ the switches between the exact cofactors and the estimates, at their
 limits; the seeded estimate of the diagonal of S^-1 against the exact one.
 A few seconds."""
 
+from dataclasses import FrozenInstanceError
+
 import numpy as np
 import pytest
 import rpcblock.core.adjust.weights as wmod
@@ -13,14 +15,19 @@ from helpers import mixed_block_case
 from rpcblock.core.adjust.kernel import (Hooks, IterationSettings, PointModel, dem_observations,
                                          iterate, point_priors)
 from rpcblock.core.adjust.weights import VarianceComponents, variance_components
+from rpcblock.core.data.block import Role
 
 
-@pytest.fixture(scope="module")
-def step(simulated):
+@pytest.fixture(scope="module", params=["dem_weighted", "some_on_dem"])
+def step(simulated, request):
     """The last step the kernel hands its reweigh hook on the kernel
-    tests' block, every point DEM-weighted (GCPs keep their survey)."""
+    tests' block, every point DEM-weighted (GCPs keep their survey), or
+    every third tie and check point on the DEM and the others DEM-weighted."""
     problem, dem, state = mixed_block_case(simulated)
     models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
+    if request.param == "some_on_dem":
+        on = (problem.role != Role.CONTROL) & (np.arange(problem.n_points) % 3 == 0)
+        models[on] = PointModel.ON_DEM
     seen = []
 
     def spy(prob, st):
@@ -28,6 +35,7 @@ def step(simulated):
         return prob, True
     iterate(problem, dem, models, IterationSettings(max_iterations=4, precision=False), state,
             "dem_weighted", hooks=Hooks(reweigh=spy))
+    assert seen[-1].on_dem.any() == (request.param == "some_on_dem")
     return seen[-1]
 
 
@@ -108,6 +116,8 @@ def test_components_default_to_empty_groups():
         assert getattr(c, name) == 0.0 and isinstance(getattr(c, name), float), name
     for name in ("n_lin", "n_shift", "n_srv"):
         assert getattr(c, name) == 0 and isinstance(getattr(c, name), int), name
+    with pytest.raises(FrozenInstanceError):
+        c.r_img = 0.0
 
 
 def test_the_exact_cofactors_stop_at_their_limits(step, monkeypatch):
