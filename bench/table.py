@@ -68,10 +68,12 @@ def qgis_process_rows(records):
         rows.append([f"`{_args(rec)}`", f"{j['images']}, {_n(j['measurements'])}",
                      _s(j["qgis_process_s"]), _s(j["algorithm_s"]), _s(j["qgis_start_s"]),
                      f"{_s(j['core_s'])} ({j['ratio']:.2f})", stages, scipy,
-                     f"{j['rms_plane_qgis_m']:.4f} / {j['rms_z_qgis_m']:.4f} m"])
+                     f"{j['rms_plane_qgis_m']:.4f} / {j['rms_z_qgis_m']:.4f} m",
+                     f"{j['qgis_process_peak_mb']} MB"])
     return _md(["command", "images, measurements", "`qgis_process`", "algorithm's own",
                 "QGIS's start", "core only (ratio)", "stages in QGIS (s)",
-                "scipy `least_squares`", "check points plane / height"], rows)
+                "scipy `least_squares`", "check points plane / height",
+                "`qgis_process`'s own peak"], rows)
 
 
 def scaling_rows(records):
