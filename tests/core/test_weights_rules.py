@@ -95,6 +95,34 @@ def test_the_groups_without_jacobians_are_their_definitions(step):
     assert wmod.step_components(step, with_groups=False) == got
 
 
+def test_the_surveyed_group_from_the_points_own_blocks_when_s_is_large(step, monkeypatch):
+    """With the Jacobians but without the exact cofactors (a block too
+    large for them): the image group's redundancy as without Jacobians, and
+    the surveyed points' measurements a group of their own, their leverages
+    w b' Q_pp b with each point's own block, summed here row by row."""
+    from rpcblock.core.data.block import Role
+    monkeypatch.setattr(wmod, "EXACT_COFACTORS_MAX", 0)
+    p = step.problem
+    got = variance_components(p, step.observed_dem, step.state, step.sol, step.r, step.used,
+                              step.on_dem, step.weighted, p.sigmas.dem, step.B, None, step.A)
+    want = _expected(step)
+    for k, v in want.items():
+        assert getattr(got, k) == pytest.approx(v, rel=1e-9, abs=1e-9), k
+    sigma = p.obs_sigma()
+    surveyed = (p.role[p.obs_point] != Role.TIE) & step.used
+    lev = 0.0
+    for m in np.nonzero(surveyed)[0]:
+        Q = step.sol.Npp_inv[p.obs_point[m]]
+        for row in range(2):
+            b = step.B[m, row]
+            lev += b @ Q @ b / sigma[m] ** 2
+    n_srv = 2 * int(surveyed.sum())
+    assert n_srv > 0 and got.n_srv == n_srv
+    assert got.omega_srv == pytest.approx(float(np.sum((step.r[surveyed]
+                                                        / sigma[surveyed, None]) ** 2)), rel=1e-12)
+    assert got.r_srv == pytest.approx(n_srv - lev, rel=1e-9)
+
+
 def test_the_dem_correction_adds_its_gcp_differences_to_the_dem_group(step):
     rng = np.random.default_rng(2)
     d = rng.normal(0, 4, 6)
@@ -147,6 +175,8 @@ def test_the_seeded_estimate_of_the_diagonal_is_unbiased_and_repeatable(step, mo
     n = sol.S.shape[0]
     S = sol.S.toarray() if hasattr(sol.S, "toarray") else np.asarray(sol.S)
     exact = np.diag(np.linalg.inv(S))
+    assert np.allclose(wmod.bias_variances(sol), exact, rtol=1e-9)
+    monkeypatch.setattr(wmod, "EXACT_INVERSE_MAX", n)
     assert np.allclose(wmod.bias_variances(sol), exact, rtol=1e-9)
     monkeypatch.setattr(wmod, "EXACT_INVERSE_MAX", n - 1)
     est = wmod.bias_variances(sol)
