@@ -7,13 +7,16 @@ its pairs and tracks span more than two images), predicted in the second
 image through the RPCs and the DEM, and searched for there within
 ``max_bias_px`` of the prediction.
 
-A cell keeps one match, so SIFT runs by need, not by area: in a small
-window around the cell's centre, sized to hold the cell's candidate
-features on a textured image, and in windows twice as large, up to the
-whole cell, only where that one holds too few (too little texture). The
-second image is read around the prediction at about the first image's
-resolution (a decimated read where it is at least twice as fine), and each
-image's windows are detected once for all the pairs it leads.
+A cell keeps one match, so SIFT runs by need, not by area: its candidate
+features come from a small core at the cell's centre, sized to hold them
+on a textured image, and from cores twice as large, up to the whole cell,
+only where that one holds too few (too little texture). SIFT is given the
+core with a margin of ``SUPPORT_PX`` around it, so that the features near
+the core's edge are found and described as in the whole image, and keeps
+features in the core only. The second image is read around the prediction
+at about the first image's resolution (a decimated read where it is at
+least twice as fine), and each image's windows are detected once for all
+the pairs it leads.
 
 A match must pass Lowe's ratio test, be mutual, and agree with the pair's
 smooth bias: an affine map between the predicted and the found positions,
@@ -45,8 +48,14 @@ from ..geometry.rpc import RpcModel
 NARROW_AFTER = 12
 
 #: The strongest features of a cell searched for in the second image; a
-#: detection window that holds fewer makes way for a larger one.
+#: detection core that holds fewer makes way for a larger one.
 FEATURES_PER_CELL = 8
+
+#: Pixels that SIFT is given around a detection core on each side: the
+#: support of the orientation and most of the descriptor of its finest
+#: features (a few pixels across), so that those near the core's edge are
+#: as SIFT finds them in the whole image.
+SUPPORT_PX = 10
 
 #: Pixels of a raster above which, without overviews, its stretch comes from
 #: STRETCH_SAMPLES x STRETCH_SAMPLES windows of STRETCH_WINDOW pixels (about
@@ -69,12 +78,12 @@ class MatchSettings:
     min_track : int
         Images a track must have to be kept.
     window : int
-        Side (pixels) of the first image's first detection window, centred
-        on a cell's centre; features are kept in its part that lies inside
-        the cell and a correlation patch away from its edges. On textured
-        images it holds ``FEATURES_PER_CELL`` such features; where it holds
-        fewer, windows twice as large follow, up to the whole cell with a
-        patch's margin on each side (at least twice this side).
+        Side (pixels) of the first image's first detection core, centred
+        on a cell's centre and clipped to the cell: its features are the
+        cell's candidates, detected in the core with ``SUPPORT_PX`` around
+        it. On textured images it holds ``FEATURES_PER_CELL`` features;
+        where it holds fewer, cores twice as large follow, up to the whole
+        cell (at least twice this side).
     ratio : float
         Lowe's ratio test threshold.
     ransac_px : float
@@ -120,10 +129,10 @@ class PairReport:
         detected for it (those of cells an earlier pair detected are not
         counted again) and the second image's search windows.
     wider : int
-        Cells whose first detection window held fewer than
+        Cells whose first detection core held fewer than
         ``FEATURES_PER_CELL`` features, so that a larger one was read.
     textureless : int
-        Cells without any feature even in their largest window.
+        Cells without any feature even in their largest core.
     """
 
     first: str
@@ -393,11 +402,12 @@ class CellFeatures:
         Their rays on the DEM; None until traced, and where the cell has no
         feature.
     half : int
-        Half the side (pixels) of the window they were detected in.
+        Half the side (pixels) of the window they were detected in: their
+        core with ``SUPPORT_PX`` around it.
     detected_px : int
         Pixels given to SIFT for this cell, over all the windows it tried.
     wider : bool
-        Whether the first window held too few features, so that a larger
+        Whether the first core held too few features, so that a larger
         one was read.
     """
 
@@ -411,34 +421,37 @@ class CellFeatures:
 
 
 def window_sides(settings: MatchSettings, cw: float, ch: float) -> List[int]:
-    """Sides (pixels) of the detection windows that a cell of cw x ch
-    pixels tries in turn: ``settings.window``, then twice as large each
-    time, up to the whole cell with a correlation patch's margin on each
-    side (at least twice the first window)."""
+    """Sides (pixels) of the detection cores that a cell of cw x ch pixels
+    tries in turn: ``settings.window``, then twice as large each time, up
+    to the whole cell (at least twice the first core). Each is clipped to
+    the cell where it is used."""
     first = int(settings.window)
-    full = max(2 * first, int(max(cw, ch)) + 2 * settings.patch)
+    full = max(2 * first, int(math.ceil(max(cw, ch))))
     sides = [first]
     while sides[-1] < full:
         sides.append(min(2 * sides[-1], full))
     return sides
 
 
-def _detect_cell(sift, pa, x, y, cw, ch, sides, patch):
+def _detect_cell(sift, pa, x, y, cw, ch, sides):
     """SIFT features of A's cell of cw x ch pixels centred on pixel (x, y):
-    detected in the first of the windows of ``sides`` (pixels) that holds
-    ``FEATURES_PER_CELL`` features of the cell, or in the last. A
+    from the first of the cores of ``sides`` (pixels, clipped to the cell)
+    that holds ``FEATURES_PER_CELL`` features, or from the last, each
+    detected in its core with ``SUPPORT_PX`` around it. A
     :class:`CellFeatures` without its ground points."""
     px = 0
     for k, side in enumerate(sides):
-        half = side // 2
+        rx, ry = min(cw, side) / 2, min(ch, side) / 2
+        half = int(math.ceil(max(rx, ry))) + SUPPORT_PX
         a_img, (ox, oy) = pa.window(x - half, y - half, 2 * half, 2 * half)
         if a_img is None:
             return CellFeatures(np.zeros(0), np.zeros(0), None, None, half, px, k > 0)
         px += a_img.size
-        kp, des = sift.detectAndCompute(a_img, None)
-        # Only the features of this cell, and a patch away from the window's
-        # edges: their descriptors would see past it, those in B would not.
-        rx, ry = min(cw / 2, half - patch), min(ch / 2, half - patch)
+        # Keypoints in the core only (the mask); the margin is their support.
+        mask = np.zeros(a_img.shape, np.uint8)
+        mask[max(0, math.floor(y - ry - oy)):max(0, math.ceil(y + ry - oy) + 1),
+             max(0, math.floor(x - rx - ox)):max(0, math.ceil(x + rx - ox) + 1)] = 255
+        kp, des = sift.detectAndCompute(a_img, mask)
         own = [] if des is None else \
             [i for i, p in enumerate(kp)
              if abs(p.pt[0] + ox - x) <= rx and abs(p.pt[1] + oy - y) <= ry]
@@ -466,7 +479,7 @@ def _leading_cells(sift, ra, pa, dem, cells, cw, ch, settings, key, cache, shoul
             raise CancelledError("Matching cancelled.")
         if key(x, y) in cache:
             continue
-        c = _detect_cell(sift, pa, x, y, cw, ch, sides, settings.patch)
+        c = _detect_cell(sift, pa, x, y, cw, ch, sides)
         px += c.detected_px
         new.append((key(x, y), c))
     with_features = [c for _, c in new if c.sample.size]
@@ -571,7 +584,10 @@ def match_pair(a_id, b_id, models, pixels, dem, settings: MatchSettings = MatchS
                           ((by - b_org[1] + 0.5) / sy - 0.5).astype(np.float32),
                           cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         detected += b_img.size
-        kpb, desb = sift.detectAndCompute(b_img, None)
+        # B's keypoints where A's core can be found (its support around).
+        b_mask = np.zeros(b_img.shape, np.uint8)
+        b_mask[SUPPORT_PX:-SUPPORT_PX, SUPPORT_PX:-SUPPORT_PX] = 255
+        kpb, desb = sift.detectAndCompute(b_img, b_mask)
         if desb is None or len(kpb) < 2:
             continue
         fwd = matcher.knnMatch(desa, desb, k=2)

@@ -134,6 +134,41 @@ def test_rendered_blocks_of_both_presets(tmp_path, preset):
     assert len(imp.track_lengths) > 4
 
 
+@pytest.mark.slow
+def test_detection_by_need_is_as_accurate_as_detection_of_whole_cells(tmp_path):
+    """bench/matching.py's block (TH-1-like, 1,000-pixel images, its first
+    four), 100 points per pair: cells of 100 pixels, whose 64-pixel cores
+    give the candidates. The baseline is the same run with the whole cell as
+    the core (``window`` = cell), the area-based detection: the cores match
+    to its accuracy (RMS of the errors under 1 px within 5 %; measured
+    0.153 px against 0.151), with as many tracks right (to 0.5 %) and cells
+    covered (to 1 %). A core that kept its features a patch inside a 64-pixel
+    window (44 pixels) gave 0.177 px."""
+    spec = th1_like()
+    spec = replace(spec, cameras=tuple(replace(c, width=1000) for c in spec.cameras),
+                   scene_length=5000.0, passes=(PassSpec("P1", -4000.0), PassSpec("P2", 4000.0)),
+                   dems=tuple(d for d in spec.dems if d.name == "srtm_like"))
+    block = generate(spec)
+    block = subset(block, image_ids=sorted(im.image_id for im in block.images)[:4])
+    paths = write_block(block, str(tmp_path / "b"), render_pixels=True)["images"]
+    z, gt, _ = block.dems["srtm_like"]
+    dem = Dem(heights=z, geotransform=gt, crs_wkt="")
+    models = {i: read_rpc(p) for i, p in paths.items()}
+    figures = {}
+    for name, window in (("by need", 64), ("whole cells", 100)):
+        imp, _, reports = match_block(models, paths, dem,
+                                      MatchSettings(points_per_pair=100, window=window))
+        err, right = score(block, imp)
+        cover = sum(r.kept for r in reports) / sum(r.cells for r in reports)
+        figures[name] = (float(np.sqrt(np.mean(err[err <= 1.0] ** 2))), right, cover,
+                         sum(r.detected_px for r in reports))
+    print(figures)
+    (rms, right, cover, px), (base_rms, base_right, base_cover, base_px) = figures.values()
+    assert px < base_px / 1.5, (px, base_px)
+    assert rms <= 1.05 * base_rms, figures
+    assert right >= base_right - 0.005 and cover >= base_cover - 0.01, figures
+
+
 def simulated_at(block, imp, seed=11):
     """The simulator's own tie-point measurements at the matched tracks: each
     track's ground point from its first measurement (true camera and
@@ -378,28 +413,29 @@ def _recorded_match(monkeypatch, models, paths, dem, settings):
 
 def test_sift_sees_windows_sized_by_need_not_whole_cells(stereo_pair, monkeypatch):
     """With 16 points per pair on 1,000-pixel images a cell is 250 pixels
-    wide. SIFT is given the 64-pixel window around each cell's centre in the
-    leading image, and in the other image that window widened by the search
-    radius (50 px) and 4 px on each side: no image SIFT sees is as wide as a
-    whole cell with its margins (the detection of every cell's whole window
-    gives it 270 pixels and more), and the pairs' reports count exactly the
-    pixels SIFT was given. The baseline is the same run with the whole-cell
-    window as the first (``window`` = cell + 2 patches): the detection by
-    need reads under a third of its pixels, covers as many cells (to 5 %),
+    wide. SIFT is given the 64-pixel core at each cell's centre with
+    SUPPORT_PX around it in the leading image, and in the other image that
+    window widened by the search radius (50 px) and 4 px on each side: no
+    image SIFT sees is as wide as a whole cell with its margins (the
+    detection of every cell's whole core gives it 270 pixels and more), and
+    the pairs' reports count exactly the pixels SIFT was given. The baseline
+    is the same run with the whole cell as the first core (``window`` =
+    cell): the detection by need reads under a third of its pixels, covers
+    as many cells (to 5 %),
     and its matches are as close to the truth (RMS within 25 % or 0.05 px:
     sixteen matches), with as many tracks right (to 5 %)."""
-    from rpcblock.core.matching.tiepoints import window_sides
+    from rpcblock.core.matching.tiepoints import SUPPORT_PX, window_sides
     block, paths, dem = stereo_pair
     models = {i: read_rpc(p) for i, p in paths.items()}
     need = MatchSettings(points_per_pair=16)
     (imp, _, reports), sizes = _recorded_match(monkeypatch, models, paths, dem, need)
     cell = 1000 / 4
     assert sum(r.wider for r in reports) == 0 and sum(r.textureless for r in reports) == 0
-    reach = need.window // 2 + need.max_bias_px * 1.5 + 4       # |J^-1| row sums below 1.5
+    reach = need.window // 2 + SUPPORT_PX + need.max_bias_px * 1.5 + 4  # |J^-1| rows < 1.5
     assert max(max(s) for s in sizes) <= 2 * reach + 1 < cell + 2 * need.patch, max(sizes)
     assert sum(h * w for h, w in sizes) == sum(r.detected_px for r in reports)
-    whole = replace(need, window=int(cell) + 2 * need.patch)
-    assert window_sides(whole, cell, cell)[0] == int(cell) + 2 * need.patch
+    whole = replace(need, window=int(cell))
+    assert window_sides(whole, cell, cell)[0] == int(cell)
     (base, _, base_reports), base_sizes = _recorded_match(monkeypatch, models, paths, dem, whole)
     assert min(max(s) for s in base_sizes) >= cell          # clipped at the image edges
     px, base_px = (sum(h * w for h, w in s) for s in (sizes, base_sizes))
@@ -436,11 +472,12 @@ def _rpc_metadata(size, lon0=5.0, lat0=44.0, gsd=0.5):
 def test_a_cell_without_texture_at_its_centre_falls_back_to_a_wider_window(tmp_path):
     """Two 800-pixel images of one seeded texture, the second moved by
     (13, -9) pixels (a pure vendor bias; same RPCs, flat DEM), 16 points per
-    pair: cells of 200 pixels, windows of 64, 128 and 220 pixels. The cell
-    centred on (300, 300) is flat within 70 pixels of its centre: its first
-    two windows hold no feature, the third (the whole cell) does, and the
-    cell still gets its match. The cell centred on (500, 500) is flat over
-    the whole cell and its margins: it is reported without texture and has
+    pair: cells of 200 pixels, cores of 64, 128 and 200 pixels (each seen
+    with SUPPORT_PX around it). The cell centred on (300, 300) is flat
+    within 70 pixels of its centre: its first two cores hold no feature, the
+    third (the whole cell) does, and the cell still gets its match. The cell
+    centred on (500, 500) is flat over the whole cell and its margins: it is
+    reported without texture and has
     no match. Every other cell keeps one, and every match finds the
     shift to 0.1 px."""
     import cv2
@@ -470,7 +507,7 @@ def test_a_cell_without_texture_at_its_centre_falls_back_to_a_wider_window(tmp_p
     dem = Dem.open(str(tmp_path / "dem.tif"))
     models = {i: read_rpc(p) for i, p in paths.items()}
     settings = MatchSettings(points_per_pair=16)
-    assert window_sides(settings, 200, 200) == [64, 128, 220]
+    assert window_sides(settings, 200, 200) == [64, 128, 200]
     imp, _, reports = match_block(models, paths, dem, settings)
     (rep,) = reports
     assert rep.cells == 16 and rep.wider == 2 and rep.textureless == 1, rep

@@ -241,7 +241,11 @@ def test_ventoux_artificial_bias_is_recovered_from_a_reference_made_of_the_left_
     dem = Dem.open(dem_path, VerticalReference.AUTO)
     g = trace(read_rpc(left), pairs[:, 0], pairs[:, 1], dem)
     qs, ql = read_rpc(unbiased).project(g.lon, g.lat, g.h)
-    relative = np.mean(pairs[:, 2:] - np.stack([qs, ql], axis=1), axis=0)
+    # The pair's relative error drifts over the crop: an affine fit of the
+    # tie points' offsets over the right image, taken where the GCPs are.
+    design = np.column_stack([np.ones_like(qs), qs, ql])
+    fit = np.linalg.lstsq(design, pairs[:, 2:] - np.stack([qs, ql], axis=1), rcond=None)[0]
+    relative = np.mean(np.column_stack([np.ones(len(found)), found]) @ fit, axis=0)
     known = -_physical_bias()
     recovered = offset - relative
     print(f"Ventoux: {len(rows)} reference GCPs, offset from the biased RPC {offset.round(2)} px, "
