@@ -25,7 +25,9 @@ Steps:
    adjustment accepts the block), sigma_DEM starts from the DEM's scatter
    about the intersected heights when that is larger than the one given
    (:mod:`dem_scatter`), and a free network's datum is the vendor's
-   intersection as the bundle adjustment holds it.
+   intersection as the bundle adjustment holds it. With 3 GCPs or more
+   the rays measure the DEM's offset too, and it is taken from the GCPs
+   and the rays together (:func:`dem_correction.with_rays_offset`).
 2. A robust stage that finds blunders: Huber iterations (and, with
    ``robust=Robust.L1``, L1 programs from their result); measurements with
    standardised residuals above the flag threshold are left out.
@@ -61,6 +63,7 @@ from .bias_choice import choose_bias_model, quick_fit
 from .convergence import point_geometry
 from .dem_scatter import dem_scatter, free_network_datum
 from .dem_correction import (DemCorrectionMode, correction_model, dem_declustering,
+                             with_rays_offset,
                              dem_error_correlation_length, gcp_dem_heights)
 from .kernel import (FLAG_K, L1_FLAG_K, Hooks, IterationSettings, PointModel, dem_weighted,
                      iterate, standardised)
@@ -389,7 +392,16 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     from_rays = settings.sigma_dem_from_rays and settings.estimate_sigmas
     geo = point_geometry(problem, state) \
         if from_rays or (iteration.datum and free_network(problem)) else None
-    rays = dem_scatter(problem, work_dem, state, excl, geo=geo) if from_rays else None
+    rays = dem_scatter(problem, work_dem, state, excl, geo=geo, datum_sigma=fit is not None) \
+        if from_rays else None
+    rays_offset = None
+    if settings.dem_correction is DemCorrectionMode.GCPS and fit is not None:
+        # Where the rays see heights they measure the DEM's offset too.
+        fit, rays_offset = with_rays_offset(fit, problem, dem, rays)
+        if rays_offset is not None:
+            rays = replace(rays, offset=rays.offset + float(state.dem_bias[0] - fit.applied[0]))
+            state.dem_bias = fit.applied.copy()
+            work_dem = CorrectedDem(dem, fit.lon0, fit.lat0, fit.applied)
     given_dem = problem.sigmas.dem
     scatter = rays if rays is not None and rays.sigma > given_dem else None
     if scatter is not None:
@@ -534,6 +546,14 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
             f"priors' {ds.prior_sigma:.2f} m")
         reason += (f"; the free network's vertical datum moved by {ds.metres:+.2f} m from the "
                    f"vendor's towards the DEM (their sigmas {vendor} and {ds.dem_sigma:.2f} m)")
+    if rays_offset is not None:
+        ro = rays_offset
+        reason += (f"; DEM offset {fit.applied[0]:+.2f} m applied, from the GCPs' "
+                   f"{ro.gcps:+.2f} +- {ro.gcps_sigma:.2f} m and the rays' {ro.rays:+.2f} +- "
+                   f"{ro.rays_sigma:.2f} m together ({ro.combined:+.2f} +- {ro.sigma:.2f} m; "
+                   f"{ro.independent_gcps:.1f} and {ro.independent_rays:.1f} independent "
+                   f"locations at the DEM error's correlation length, "
+                   f"{ro.correlation_length:.0f} m)")
     if scatter is not None:
         reason += (f"; sigma_DEM started at {scatter.sigma:.2f} m ({given_dem:g} m given): the "
                    f"DEM's scatter about the heights the rays intersect at {scatter.n_points} "

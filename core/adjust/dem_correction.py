@@ -9,7 +9,7 @@ only as the global unknowns and the callbacks it is given."""
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Optional, Tuple
 
 import numpy as np
@@ -123,17 +123,23 @@ def dem_declustering(state: State, points: np.ndarray, radius: float) -> np.ndar
     observations: with these factors the points within one radius weigh,
     together, like one DEM height in the block's parameters.
     """
-    from scipy.spatial import cKDTree
     out = np.ones(state.lon.size)
     sel = np.nonzero(points)[0]
     if sel.size < 2 or radius <= 0:
         return out
-    mx, my = metres_per_degree(float(np.mean(state.lat[sel])))
-    xy = np.stack([state.lon[sel] * mx, state.lat[sel] * my], axis=1)
-    # Counts per point, independent of one another: in threads on every core.
-    n = cKDTree(xy).query_ball_point(xy, radius, return_length=True, workers=-1)
-    out[sel] = 1.0 / np.asarray(n, float)
+    out[sel] = 1.0 / neighbours(state.lon[sel], state.lat[sel], radius)
     return out
+
+
+def neighbours(lon: np.ndarray, lat: np.ndarray, radius: float) -> np.ndarray:
+    """(n,) float: for each location (lon, lat in degrees) the number of the
+    locations within ``radius`` metres of it, itself included."""
+    from scipy.spatial import cKDTree
+    mx, my = metres_per_degree(float(np.mean(lat)))
+    xy = np.stack([np.asarray(lon) * mx, np.asarray(lat) * my], axis=1)
+    # Counts per point, independent of one another: in threads on every core.
+    return np.asarray(cKDTree(xy).query_ball_point(xy, radius, return_length=True, workers=-1),
+                      float)
 
 
 def gcp_dem_heights(problem: Problem, dem: Dem):
@@ -266,10 +272,7 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
                 cols.append(x)
                 which.append(c)
     X = np.stack(cols, axis=1)
-    coef, *_ = np.linalg.lstsq(X, d, rcond=None)
-    res = d - X @ coef
-    dof = d.size - X.shape[1]
-    s2 = (float(np.sum(res ** 2)) + PRIOR_DOF * sigma_dem ** 2) / (dof + PRIOR_DOF)
+    coef, s2 = _gcp_fit(X, d, sigma_dem)
     cov = s2 * np.linalg.inv(X.T @ X)
     est = np.full(3, np.nan)
     sig = np.full(3, np.nan)
@@ -283,6 +286,17 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     after = d - X @ applied[which]
     return DemCorrection(lon0=lon0, lat0=lat0, estimate=est, sigma=sig, applied=applied,
                          n_gcp=int(d.size), residual_rms=float(np.sqrt(np.mean(after ** 2))))
+
+
+def _gcp_fit(X: np.ndarray, d: np.ndarray, sigma_dem: float):
+    """Least-squares coefficients of the GCP height differences ``d``
+    (metres) on the columns of ``X``, and the variance of one difference
+    (square metres): their scatter about the fit (n - p degrees of freedom)
+    combined with the a-priori ``sigma_dem`` (PRIOR_DOF degrees of freedom)."""
+    coef, *_ = np.linalg.lstsq(X, d, rcond=None)
+    res = d - X @ coef
+    dof = d.size - X.shape[1]
+    return coef, (float(np.sum(res ** 2)) + PRIOR_DOF * sigma_dem ** 2) / (dof + PRIOR_DOF)
 
 
 def _loo_terms(X: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -352,18 +366,29 @@ def dem_error_correlation_length(state: State, dem: Dem, seen: np.ndarray) -> Op
     gets a short length, and its heights weigh nearly as independent.
     """
     sel = np.nonzero(seen)[0]
-    hd = dem.sample(state.lon[sel], state.lat[sel])
+    return correlation_length(state.lon[sel], state.lat[sel], state.h[sel], dem)
+
+
+def correlation_length(lon: np.ndarray, lat: np.ndarray, h: np.ndarray, dem: Dem,
+                       centred: bool = False) -> Optional[float]:
+    """:func:`dem_error_correlation_length` over the points (lon, lat in
+    degrees, h in metres above the ellipsoid, shape (n,) each); with
+    ``centred``, of the differences about their median (the DEM's error
+    without its offset)."""
+    hd = dem.sample(lon, lat)
     ok = np.isfinite(hd)
-    sel, v = sel[ok], (hd - state.h[sel])[ok]
-    if sel.size < MIN_CORRELATION_POINTS:
+    lon, lat, v = lon[ok], lat[ok], (hd - h)[ok]
+    if v.size < MIN_CORRELATION_POINTS:
         return None
-    if sel.size > MAX_CORRELATION_POINTS:
-        pick = np.sort(np.random.default_rng(0).choice(sel.size, MAX_CORRELATION_POINTS,
+    if centred:
+        v = v - np.median(v)
+    if v.size > MAX_CORRELATION_POINTS:
+        pick = np.sort(np.random.default_rng(0).choice(v.size, MAX_CORRELATION_POINTS,
                                                        replace=False))
-        sel, v = sel[pick], v[pick]
-    mx, my = metres_per_degree(float(np.mean(state.lat[sel])))
-    x, y = state.lon[sel] * mx, state.lat[sel] * my
-    i, j = np.triu_indices(sel.size, k=1)
+        lon, lat, v = lon[pick], lat[pick], v[pick]
+    mx, my = metres_per_degree(float(np.mean(lat)))
+    x, y = lon * mx, lat * my
+    i, j = np.triu_indices(v.size, k=1)
     d = np.hypot(x[i] - x[j], y[i] - y[j])
     c0 = float(np.mean(v * v))
     if c0 <= 0 or not np.any(d > 0):
@@ -378,3 +403,114 @@ def dem_error_correlation_length(state: State, dem: Dem, seen: np.ndarray) -> Op
         if n[b] >= MIN_PAIRS and rho[b] < 0.5:
             return float(np.sqrt(edges[b] * edges[b + 1]))
     return d_max
+
+
+@dataclass(frozen=True)
+class RaysOffset:
+    """The DEM offset from the GCPs and the rays together (metres, height
+    minus DEM at the block centre, the GCPs' tilts removed).
+
+    Attributes
+    ----------
+    gcps, gcps_sigma : float
+        The GCPs' declustered mean difference and its sigma.
+    rays, rays_sigma : float
+        The rays' declustered mean difference and its sigma (their
+        vertical datum's included).
+    combined, sigma : float
+        The minimum-variance combination of the two, and its sigma.
+    independent_gcps, independent_rays : float
+        Independent locations of the GCPs and of the rays' points at the
+        DEM error's correlation length.
+    correlation_length : float
+        Metres.
+    """
+
+    gcps: float
+    gcps_sigma: float
+    rays: float
+    rays_sigma: float
+    combined: float
+    sigma: float
+    independent_gcps: float
+    independent_rays: float
+    correlation_length: float
+
+
+#: The rays' height differences to the DEM within this many robust sigmas of
+#: their median enter the offset (blunders apart).
+RAYS_CLIP = 3.0
+
+
+def with_rays_offset(fit: DemCorrection, problem: Problem, dem: Dem, rays
+                     ) -> Tuple[DemCorrection, Optional[RaysOffset]]:
+    """The DEM correction's offset from the GCPs and from the heights the
+    rays see, together.
+
+    Both see the DEM's error where they are: the block's offset plus a
+    local part correlated over the error's correlation length, so points
+    closer than it weigh together as one (1 / n each, n the points within
+    it): clustered GCPs on a flat DEM see the relief at one place. The GCPs'
+    differences scatter by the DEM's error; their own scatter (with the
+    sigma given, as in :func:`fit_dem_correction`) measures it where they
+    are independent, the rays' (``rays.sigma``) also where they are not, and
+    it counts by how far it exceeds the rays' datum sigma. The rays'
+    differences (``rays``, a :class:`dem_scatter.DemScatter` with heights
+    and a datum sigma, from a fit that leaves the DEM out) scatter by the
+    DEM's error and their own noise, and share their vertical datum's error.
+    The offset is the minimum-variance combination of the two declustered
+    means, applied shrunk by its significance as the GCP fit's is
+    (``c * c^2 / (c^2 + sigma^2)``); the GCPs' tilts stay as applied.
+    ``dem``: the DEM as given (metres above the ellipsoid). ``fit``
+    unchanged (and None) without the rays' heights or datum sigma, or
+    with too few rays' points to measure the correlation length.
+    """
+    if rays is None or rays.heights is None or rays.datum_sigma is None \
+            or not np.isfinite(fit.estimate[0]):
+        return fit, None
+    g_lon, g_lat, g_h, g_dem = gcp_dem_heights(problem, dem)
+    lon, lat, h = rays.heights.T
+    hd = dem.sample(lon, lat)
+    ok = np.isfinite(hd)
+    lon, lat, h, hd = lon[ok], lat[ok], h[ok], hd[ok]
+    d_r = h - hd
+    keep = np.abs(d_r - np.median(d_r)) <= RAYS_CLIP * max(rays.scatter, 1e-9)
+    lon, lat, h, d_r = lon[keep], lat[keep], h[keep], d_r[keep]
+    length = correlation_length(lon, lat, h, dem, centred=True)
+    if length is None:
+        return fit, None
+    tilt = np.r_[0.0, fit.applied[1:]]
+    d_g = g_h - g_dem - fit_design(fit, g_lon, g_lat) @ tilt
+    d_r = d_r - fit_design(fit, lon, lat) @ tilt
+    w_g = 1.0 / neighbours(g_lon, g_lat, length)
+    w_r = 1.0 / neighbours(lon, lat, length)
+    n_g, n_r = float(np.sum(w_g)), float(np.sum(w_r))
+    _, var_own = _gcp_fit(np.ones((d_g.size, 1)), d_g, problem.sigmas.dem)
+    var_e = max(rays.sigma ** 2, 1e-12)
+    trust = var_e / (var_e + rays.datum_sigma ** 2)
+    v_g = (trust * var_e + (1.0 - trust) * var_own) / n_g
+    v_r = (var_e + rays.ray_sigma ** 2) / n_r + rays.datum_sigma ** 2
+    m_g = float(np.sum(w_g * d_g)) / n_g
+    m_r = float(np.sum(w_r * d_r)) / n_r
+    var_c = 1.0 / (1.0 / v_g + 1.0 / v_r)
+    c = var_c * (m_g / v_g + m_r / v_r)
+    est, sig, applied = fit.estimate.copy(), fit.sigma.copy(), fit.applied.copy()
+    est[0], sig[0] = c, np.sqrt(var_c)
+    applied[0] = c ** 3 / max(c ** 2 + var_c, 1e-300)
+    after = g_h - g_dem - CorrectedDem(dem, fit.lon0, fit.lat0, applied).correction(g_lon, g_lat)
+    info = RaysOffset(gcps=m_g, gcps_sigma=float(np.sqrt(v_g)), rays=m_r,
+                      rays_sigma=float(np.sqrt(v_r)), combined=float(c),
+                      sigma=float(np.sqrt(var_c)), independent_gcps=n_g, independent_rays=n_r,
+                      correlation_length=float(length))
+    return replace(fit, estimate=est, sigma=sig, applied=applied,
+                   residual_rms=float(np.sqrt(np.mean(after ** 2)))), info
+
+
+def fit_design(fit: DemCorrection, lon, lat) -> np.ndarray:
+    """(n, 3): the correction's partials (1, east_km, north_km) about the
+    fit's centre at lon, lat (degrees)."""
+    mx, my = metres_per_degree(fit.lat0)
+    e = (np.asarray(lon, float) - fit.lon0) * mx / 1000.0
+    n = (np.asarray(lat, float) - fit.lat0) * my / 1000.0
+    return np.stack([np.ones_like(e), e, n], axis=1)
+

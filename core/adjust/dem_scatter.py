@@ -73,6 +73,14 @@ class DemScatter:
         Metres, for a free network: the median predicted height sigma of
         those points under the bias priors alone (no datum conditions), the
         precision of the vertical datum the vendor's RPCs give the block.
+    heights : ndarray, shape (n, 3) or None
+        lon, lat (degrees) and the intersected height (metres above the
+        ellipsoid) of those points.
+    datum_sigma : float or None
+        Metres, for a block with GCPs (when asked for): the median predicted
+        height sigma of those points in the fit, the precision of the
+        vertical datum the GCPs give the rays (each point's own noise
+        included, so it does not understate it).
     """
 
     sigma: float
@@ -82,6 +90,8 @@ class DemScatter:
     scatter: float
     ray_sigma: float
     vendor_sigma: Optional[float] = None
+    heights: Optional[np.ndarray] = None
+    datum_sigma: Optional[float] = None
 
 
 def sharp_points(problem: Problem, geo: Geometry,
@@ -100,7 +110,8 @@ def sharp_points(problem: Problem, geo: Geometry,
 def dem_scatter(problem: Problem, dem: Dem, state: State,
                 exclude: Optional[np.ndarray] = None,
                 settings: BundleSettings = BundleSettings(),
-                geo: Optional[Geometry] = None) -> Optional[DemScatter]:
+                geo: Optional[Geometry] = None, datum_sigma: bool = False
+                ) -> Optional[DemScatter]:
     """The DEM's scatter about the heights a bundle adjustment intersects,
     over the tie and check points whose rays intersect them (largest
     intersection angle at least ``settings.min_angle``, a well-conditioned
@@ -112,7 +123,9 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
     datum's height sigma (``vendor_sigma``). ``state`` is the
     start (lon, lat in degrees, h in metres above the ellipsoid); ``exclude``
     (M,) measurements left out; ``geo`` the points' geometry at ``state``
-    (:func:`convergence.point_geometry`), where the caller has it.
+    (:func:`convergence.point_geometry`), where the caller has it;
+    ``datum_sigma``: in a block with GCPs, also the precision of the
+    vertical datum they give the rays (``DemScatter.datum_sigma``).
     The fit is robust (Huber) and loosely converged."""
     free = problem.role != Role.CONTROL
     geo = point_geometry(problem, state) if geo is None else geo
@@ -153,9 +166,41 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
         free = bundle(replace(loose, datum=False, precision=True))
         if free.point_sigma is not None:
             vendor = float(np.median(free.point_sigma[idx, 2]))
+    heights = datum = None
+    if datum_sigma and not free_net:
+        heights, datum = _rays_datum(problem, dem, state, exclude, settings, geo, original, idx,
+                                     loose)
     return DemScatter(sigma=dem_sigma(d - offset, noise), offset=offset, n_points=int(d.size),
                       points=original[idx], scatter=scatter, ray_sigma=float(np.median(noise)),
-                      vendor_sigma=vendor)
+                      vendor_sigma=vendor, heights=heights, datum_sigma=datum)
+
+
+def _rays_datum(problem, dem, state, exclude, settings, geo, original, idx, loose):
+    """The heights the rays alone intersect at the points ``idx`` (of
+    ``problem``, the sample; ``original`` its indices in the block's problem,
+    ``geo`` the block's geometry), (n, 3) lon, lat in degrees and h in metres
+    above the ellipsoid, and their vertical datum's sigma (metres: the median
+    predicted height sigma, each point's own noise included, so it does not
+    understate it); (None, None) where the bundle refuses the fit.
+
+    The fit leaves out the points the rays do not intersect: on the DEM,
+    they would carry its offset into the images' biases and so into the
+    intersected heights, which are to measure it."""
+    weak = weak_points(problem, replace(geo, **{
+        f: getattr(geo, f)[original] for f in ("max_angle", "condition")}), settings)
+    sub, st, ex, _, kept = _subset(problem, state, exclude, np.zeros(problem.n_points, bool),
+                                   ~weak)
+    try:
+        fit = bundle_adjustment(sub, dem, replace(settings, iteration=replace(
+            loose, precision=True)), st, exclude=ex)
+    except IllConditionedError:
+        return None, None
+    if fit.point_sigma is None:
+        return None, None
+    at = np.searchsorted(kept, idx)
+    s = fit.state
+    return (np.stack([s.lon[at], s.lat[at], s.h[at]], axis=1),
+            float(np.median(fit.point_sigma[at, 2])))
 
 
 def dem_sigma(residual: np.ndarray, noise: np.ndarray) -> float:
@@ -200,6 +245,13 @@ def _sample(problem: Problem, state: State, exclude: Optional[np.ndarray], seen:
     keep = np.ones(problem.n_points, bool)
     keep[tie] = False
     keep[rng.choice(tie, n_keep, replace=False)] = True
+    return _subset(problem, state, exclude, seen, keep)
+
+
+def _subset(problem: Problem, state: State, exclude: Optional[np.ndarray], seen: np.ndarray,
+            keep: np.ndarray):
+    """The problem, state, exclusions and ``seen`` mask on the points
+    ``keep`` (bool (P,)), and their indices in ``problem``."""
     new_index = np.cumsum(keep) - 1
     obs = keep[problem.obs_point]
     sub = replace(problem, point_ids=problem.point_ids[keep], role=problem.role[keep],

@@ -460,3 +460,122 @@ def test_weak_intersections_do_not_pass_their_noise_for_the_dems_error(name):
     got = _rms(sc, adaptive_adjustment(sc.problem, sc.dem, state=state).state)
     assert got[1] <= 1.05 * planar[1], (got, planar)
     assert got[0] <= 1.05 * planar[0], (got, planar)
+
+
+class _PlaneDem:
+    """A stand-in DEM: height = a + b * lon (metres above the ellipsoid)."""
+
+    def __init__(self, a, b=0.0):
+        self.a, self.b = a, b
+
+    def sample(self, lon, lat):
+        return self.a + self.b * np.asarray(lon, float) + 0.0 * np.asarray(lat, float)
+
+
+def test_the_dem_offset_from_gcps_and_rays_is_their_declustered_combination(monkeypatch):
+    """The offset ``with_rays_offset`` applies, against the formula written
+    out: each side's mean with the points within the correlation length
+    weighing together (counted here with geodesic distances), the GCPs'
+    variance from their own scatter and the rays' DEM error mixed by how far
+    the latter exceeds the rays' datum sigma, the rays' mean carrying their
+    datum's variance, the minimum-variance combination shrunk by its
+    significance; the GCPs' tilt stays."""
+    import rpcblock.core.adjust.dem_correction as dc
+    from pyproj import Geod
+    from rpcblock.core.adjust.dem_scatter import DemScatter
+    rng = np.random.default_rng(3)
+    # Five GCPs: three within 200 m of one another (one location), two apart.
+    g_lon = np.array([10.0, 10.001, 10.0005, 10.05, 10.1])
+    g_lat = np.array([45.0, 45.0005, 45.001, 45.03, 44.96])
+    dem = _PlaneDem(100.0)
+    g_d = np.array([-20.0, -19.0, -21.0, -3.0, -5.0])
+    monkeypatch.setattr(dc, "gcp_dem_heights",
+                        lambda problem, d: (g_lon, g_lat, 100.0 + g_d, np.full(5, 100.0)))
+    length = 1000.0
+    monkeypatch.setattr(dc, "correlation_length", lambda *a, **k: length)
+    r_lon = 10.0 + rng.uniform(0, 0.1, 40)
+    r_lat = 44.95 + rng.uniform(0, 0.1, 40)
+    r_d = rng.normal(-2.0, 4.0, 40)
+    rays = DemScatter(sigma=6.0, offset=0.0, n_points=40, points=np.arange(40), scatter=6.0,
+                      ray_sigma=1.5, heights=np.stack([r_lon, r_lat, 100.0 + r_d], axis=1),
+                      datum_sigma=2.0)
+    tilt_n = 0.1
+    fit = dc.DemCorrection(lon0=10.05, lat0=45.0, estimate=np.array([-12.0, np.nan, 0.1]),
+                           sigma=np.array([3.0, np.nan, 0.05]),
+                           applied=np.array([-11.0, 0.0, tilt_n]), n_gcp=5, residual_rms=1.0)
+    from types import SimpleNamespace
+    from rpcblock.core.data.block import Sigmas
+    prob = SimpleNamespace(sigmas=Sigmas(dem=5.0))
+    out, info = dc.with_rays_offset(fit, prob, dem, rays)
+
+    geod = Geod(ellps="WGS84")
+    km_n = metres_per_degree(45.0)[1] / 1000.0
+
+    def declustered(lon, lat):
+        n = len(lon)
+        dist = np.array([[geod.inv(lon[i], lat[i], lon[j], lat[j])[2] for j in range(n)]
+                         for i in range(n)])
+        return 1.0 / np.sum(dist <= length, axis=1)
+    w_g, w_r = declustered(g_lon, g_lat), declustered(r_lon, r_lat)
+    dg = g_d - tilt_n * (g_lat - 45.0) * km_n
+    dr = r_d - tilt_n * (r_lat - 45.0) * km_n
+    own = (np.sum((dg - dg.mean()) ** 2) + 2.0 * 25.0) / (4 + 2.0)
+    trust = 36.0 / (36.0 + 4.0)
+    v_g = (trust * 36.0 + (1 - trust) * own) / w_g.sum()
+    v_r = (36.0 + 1.5 ** 2) / w_r.sum() + 4.0
+    m_g, m_r = np.sum(w_g * dg) / w_g.sum(), np.sum(w_r * dr) / w_r.sum()
+    var = 1.0 / (1.0 / v_g + 1.0 / v_r)
+    c = var * (m_g / v_g + m_r / v_r)
+    assert w_g.sum() == pytest.approx(3.0)
+    assert info.independent_gcps == pytest.approx(3.0)
+    assert info.independent_rays == pytest.approx(w_r.sum())
+    assert info.combined == pytest.approx(c, rel=1e-6)
+    assert info.sigma == pytest.approx(np.sqrt(var), rel=1e-6)
+    assert out.applied[0] == pytest.approx(c ** 3 / (c ** 2 + var), rel=1e-6)
+    assert out.applied[1:] == pytest.approx(fit.applied[1:])
+    # Without the rays' datum sigma nothing changes.
+    same, none = dc.with_rays_offset(fit, prob, dem, replace(rays, datum_sigma=None))
+    assert none is None and same is fit
+
+
+def test_the_rays_heights_for_the_dem_offset_leave_the_dem_out():
+    """Training draw 7 (mixed views, 8 GCPs): the heights the rays intersect
+    for the DEM's offset do not move with the DEM (a DEM 30 m higher moves
+    them by centimetres), while the scatter's own fit, whose weak points lie
+    on the DEM, carries part of the DEM's offset into them."""
+    from rpcblock.core.adjust.convergence import point_geometry
+    from rpcblock.core.adjust.dem_scatter import dem_scatter
+    from rpcblock.core.geometry.dem import CorrectedDem
+    sc, state = _family_case("train-007")
+    geo = point_geometry(sc.problem, state)
+    a = dem_scatter(sc.problem, sc.dem, state, geo=geo, datum_sigma=True)
+    up = CorrectedDem(sc.dem, 0.0, 0.0, np.array([30.0, 0.0, 0.0]))
+    b = dem_scatter(sc.problem, up, state, geo=geo, datum_sigma=True)
+    assert np.array_equal(a.points, b.points)
+    moved = b.heights[:, 2] - a.heights[:, 2]
+    assert np.max(np.abs(moved)) < 0.05, np.max(np.abs(moved))
+    # The scatter's fit: its offset from the DEM changes by less than 30 m.
+    assert abs((b.offset - a.offset) - 30.0) > 1.0, (a.offset, b.offset)
+    assert 0.0 < a.datum_sigma < a.sigma
+
+
+def test_clustered_gcps_on_a_dem_take_its_offset_from_the_rays_too():
+    """Training draw 6: two dates, three clustered GCPs, a Copernicus-like
+    DEM 3.4 m below the ground. The DEM offset applied with the rays is a
+    metre or more closer to the true one (the mean over the tie and check points, from the
+    simulator's truth) than the GCPs' own fit, and the heights beat the
+    bundle and the planar adjustment computed here."""
+    from rpcblock.core.adjust.dem_correction import fit_dem_correction
+    sc, state = _family_case("train-006")
+    prob, dem = sc.problem, sc.dem
+    free = prob.role != Role.CONTROL
+    true = float(np.nanmean(sc.truth[free, 2] - dem.sample(sc.truth[free, 0], sc.truth[free, 1])))
+    gcps_only = fit_dem_correction(prob, dem, prob.sigmas.dem, (state.lon, state.lat))
+    r = adaptive_adjustment(prob, dem, state=state)
+    assert abs(r.dem_correction.applied[0] - true) < abs(gcps_only.applied[0] - true) - 1.0, (
+        r.dem_correction.applied, gcps_only.applied, true)
+    assert "and the rays'" in r.reason
+    got = _rms(sc, r.state)
+    bundle = _rms(sc, bundle_adjustment(prob, dem, state=state).state)
+    planar = _rms(sc, planar_adjustment(prob, dem, state=state).state)
+    assert got[1] < min(bundle[1], planar[1]), (got, bundle, planar)
