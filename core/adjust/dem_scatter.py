@@ -24,7 +24,8 @@ from ..geometry.dem import Dem
 from .bundle import (BundleSettings, IllConditionedError, bundle_adjustment,
                      intersection_models, weak_points)
 from .convergence import Geometry, point_geometry
-from .kernel import HUBER_K, IterationSettings
+from .kernel import HUBER_K, Hooks, IterationSettings, PointModel, iterate
+from .normal import point_covariances
 from .start import free_network, vendor_reference
 
 #: Fewest intersected points for a scatter.
@@ -40,6 +41,10 @@ SAMPLE_PER_IMAGE = 5
 #: variance components.
 TOLERANCE = 10.0
 MAX_ITERATIONS = 10
+#: Points whose predicted height sigma gives the rays' datum sigma, at most
+#: (a seeded sample beyond): a median, and each costs solves with the
+#: reduced system's factor.
+DATUM_POINTS = 200
 #: MAD to standard deviation of a normal distribution.
 MAD_TO_SIGMA = 1.4826
 #: The DEM's offset from a free network's datum is the mean of the
@@ -168,7 +173,7 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
             vendor = float(np.median(free.point_sigma[idx, 2]))
     heights = datum = None
     if datum_sigma and not free_net:
-        heights, datum = _rays_datum(problem, dem, state, exclude, settings, geo, original, idx,
+        heights, datum = _rays_datum(problem, dem, s, exclude, settings, geo, original, idx,
                                      loose)
     return DemScatter(sigma=dem_sigma(d - offset, noise), offset=offset, n_points=int(d.size),
                       points=original[idx], scatter=scatter, ray_sigma=float(np.median(noise)),
@@ -177,11 +182,13 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
 
 def _rays_datum(problem, dem, state, exclude, settings, geo, original, idx, loose):
     """The heights the rays alone intersect at the points ``idx`` (of
-    ``problem``, the sample; ``original`` its indices in the block's problem,
-    ``geo`` the block's geometry), (n, 3) lon, lat in degrees and h in metres
-    above the ellipsoid, and their vertical datum's sigma (metres: the median
-    predicted height sigma, each point's own noise included, so it does not
-    understate it); (None, None) where the bundle refuses the fit.
+    ``problem``, the sample, from ``state``, the fit with every point;
+    ``original`` its indices in the block's problem, ``geo`` the block's
+    geometry), (n, 3) lon, lat in degrees and h in metres above the
+    ellipsoid, and their vertical datum's sigma (metres: the median
+    predicted height sigma of at most DATUM_POINTS of them, a seeded sample,
+    each point's own noise included, so it does not understate it); (None,
+    None) where the fit fails.
 
     The fit leaves out the points the rays do not intersect: on the DEM,
     they would carry its offset into the images' biases and so into the
@@ -190,17 +197,24 @@ def _rays_datum(problem, dem, state, exclude, settings, geo, original, idx, loos
         f: getattr(geo, f)[original] for f in ("max_angle", "condition")}), settings)
     sub, st, ex, _, kept = _subset(problem, state, exclude, np.zeros(problem.n_points, bool),
                                    ~weak)
-    try:
-        fit = bundle_adjustment(sub, dem, replace(settings, iteration=replace(
-            loose, precision=True)), st, exclude=ex)
-    except IllConditionedError:
-        return None, None
-    if fit.point_sigma is None:
-        return None, None
     at = np.searchsorted(kept, idx)
+    pick = at if at.size <= DATUM_POINTS else np.sort(
+        np.random.default_rng(0).choice(at, DATUM_POINTS, replace=False))
+    got = {}
+
+    def grab(sol, sigma0):
+        got["cov"] = point_covariances(sol, pick, sigma0 ** 2)
+    try:
+        fit = iterate(sub, dem, np.full(sub.n_points, PointModel.FREE),
+                      replace(loose, precision=False), st, "bundle", exclude=ex,
+                      hooks=Hooks(at_solution=grab))
+    except (IllConditionedError, np.linalg.LinAlgError, RuntimeError):
+        return None, None
+    if "cov" not in got:
+        return None, None
     s = fit.state
     return (np.stack([s.lon[at], s.lat[at], s.h[at]], axis=1),
-            float(np.median(fit.point_sigma[at, 2])))
+            float(np.median(np.sqrt(np.maximum(got["cov"][:, 2, 2], 0.0)))))
 
 
 def dem_sigma(residual: np.ndarray, noise: np.ndarray) -> float:

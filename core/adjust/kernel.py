@@ -244,12 +244,17 @@ class Hooks:
     components : callable(Step) -> object, optional
         Called at the solution when there are DEM-weighted points; what it
         returns is the result's ``components``.
+    at_solution : callable(SchurSolution, float), optional
+        Called at the solution with the last step's normal equations and
+        sigma0, for precisions the result does not carry (of chosen points,
+        say).
     """
 
     reweigh: Optional[Callable[[Problem, Step], Tuple[Problem, bool]]] = None
     global_terms: Optional[GlobalTerms] = None
     dem_factor: Optional[np.ndarray] = None
     components: Optional[Callable[[Step], Any]] = None
+    at_solution: Optional[Callable[[Any, float], None]] = None
 
 
 NO_HOOKS = Hooks()
@@ -636,6 +641,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: IterationS
     timings = {"iterations_s": t_it, "per_iteration_s": t_it / max(len(history), 1)}
     result = finish(method, problem, obs_dem, state, sol, history, status, reason, warn, timings,
                     settings.precision, models, problem.sigmas.dem, exclude, hooks.components)
+    if hooks.at_solution is not None and sol is not None:
+        hooks.at_solution(sol, result.sigma0)
     if Q is not None:
         # The share of the DEM in each intersected point's height, from its
         # own normals (the image parameters held).

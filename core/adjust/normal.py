@@ -456,6 +456,24 @@ def _dense_inverse(sol: SchurSolution) -> np.ndarray:
     return 0.5 * (Sinv + Sinv.T)
 
 
+def point_covariances(sol: SchurSolution, points: np.ndarray, sigma0_sq: float) -> np.ndarray:
+    """A-posteriori covariances (m, d, d) of the points ``points`` (indices,
+    shape (m,)), as :func:`covariances` gives them (metres^2), from solves
+    with the reduced system's factor instead of its inverse: for a few
+    points of a large block, where the dense inverse would cost the most."""
+    points = np.asarray(points, int)
+    P, d, _ = sol.Npp_inv.shape
+    inv = sol.Npp_inv[points]
+    if not sol.S.shape[0] or not points.size:
+        return sigma0_sq * inv
+    cols = (points[:, None] * d + np.arange(d)[None, :]).ravel()
+    Nep = sol.Nep.tocsc()[:, cols].toarray().reshape(-1, points.size, d)  # (n, m, d)
+    # G_p^T = Nep_p Npp_p^-1 (n x d) for each point, then S^-1 G_p^T.
+    Gt = np.einsum("nmi,mij->nmj", Nep, inv)
+    X = sol.lu.solve(Gt.reshape(Gt.shape[0], -1)).reshape(Gt.shape)
+    return sigma0_sq * (inv + np.einsum("nmi,nmj->mij", Gt, X))
+
+
 #: Entries of the gathered S^-1 blocks held at once (points x K x K).
 COV_CHUNK = 4_000_000
 

@@ -191,6 +191,27 @@ def test_covariances_equal_the_dense_inverse(monkeypatch):
             assert np.allclose(C_point[p], 2.5 * Q[s:s + d, s:s + d], rtol=1e-9, atol=1e-12), p
 
 
+def test_point_covariances_of_chosen_points_equal_the_dense_inverse():
+    """The covariances of a few chosen points, from solves with the reduced
+    system's factor, against the inverse of the dense normal matrix scaled
+    by sigma0^2 (points in any order, one repeated)."""
+    rng = np.random.default_rng(13)
+    args = _random_step(rng)
+    I, P, k, d = 4, 12, 6, 3
+    normal._measurement_cache.clear()
+    sol = normal.solve_step(**args)
+    _, N = dense_step(args["r"], args["w"], args["A"], args["B"], args["obs_image"],
+                       args["obs_point"], I, P, args["Nee_prior"], args["bee_prior"],
+                       args["Npp_prior"], args["bpp_prior"])
+    Q = np.linalg.inv(N)
+    pick = np.array([7, 0, 11, 7, 3])
+    C = normal.point_covariances(sol, pick, 2.5)
+    assert C.shape == (5, d, d)
+    for c, p in zip(C, pick):
+        s = I * k + p * d
+        assert np.allclose(c, 2.5 * Q[s:s + d, s:s + d], rtol=1e-9, atol=1e-12), p
+
+
 def test_dense_inverse_of_an_indefinite_system():
     """Where the reduced system is not positive definite (Cholesky fails),
     the LU factor gives its inverse."""
