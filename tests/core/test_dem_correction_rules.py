@@ -368,6 +368,7 @@ def test_the_correction_result_at_the_solution_by_hand():
     sol = _scripted_sol(problem.n_points, 2)
     out = corr.summary(problem, PlaneDem(), state, sol, 1.7)
     assert (out.lon0, out.lat0, out.n_gcp) == (LON0, LAT0, 6)
+    assert out.estimate.shape == out.sigma.shape == out.applied.shape == (3,)
     assert out.estimate[0] == 0.8 and np.isnan(out.estimate[1]) and out.estimate[2] == 0.2
     q = np.diag(sol.global_cofactor)
     assert np.allclose(out.sigma[[0, 2]], 1.7 * np.sqrt(q), rtol=1e-12)
@@ -426,10 +427,21 @@ def test_declustering_counts_the_points_within_the_radius():
     assert margin > 1e-3   # no pair on the radius, where rounding would decide
     assert np.array_equal(got, want)
     assert np.any(want < 0.5) and np.any((want < 1) & points)
-    assert np.array_equal(dc.dem_declustering(state, points, 0.0), np.ones(P))
+    # No radius, or one point: no declustering, even of points at one place.
+    twin = State(bias=np.zeros((0, 6)), lon=np.r_[lon[:5], lon[:5]], lat=np.r_[lat[:5], lat[:5]],
+                 h=np.zeros(10))
+    for r in (0.0, -1.0):
+        assert np.array_equal(dc.dem_declustering(twin, np.ones(10, bool), r), np.ones(10))
     one = np.zeros(P, bool)
     one[3] = True
     assert np.array_equal(dc.dem_declustering(state, one, radius), np.ones(P))
+    # Two points half a metre apart share their weight within a radius of
+    # one metre.
+    dlon = 0.5 / (1000.0 * (_km(LON0 + 1.0, LAT0, LON0, LAT0)[0]))
+    pair = State(bias=np.zeros((0, 6)), lon=np.array([LON0, LON0 + dlon, LON0 + 0.1]),
+                 lat=np.full(3, LAT0), h=np.zeros(3))
+    both = np.array([True, True, False])
+    assert dc.dem_declustering(pair, both, 1.0).tolist() == [0.5, 0.5, 1.0]
 
 
 def _correlation_length(lon, lat, v):
