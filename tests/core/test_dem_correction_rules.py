@@ -202,6 +202,23 @@ def test_tilts_need_five_gcps_and_half_the_extent():
         assert np.isfinite(fit.estimate[1]) == tilted, share
 
 
+def test_tilts_of_a_narrow_block_and_of_a_block_without_extent():
+    """A block 600 m wide still gets its tilt when the GCPs span it; a
+    block of no east-west extent (every point on one meridian) gets none."""
+    lon = LON0 + np.linspace(-0.0035, 0.0035, 6)
+    lat = LAT0 + np.array([0.003, -0.003, 0.001, -0.001, 0.002, -0.002])
+    e, n = _km(lon, lat, LON0, LAT0)
+    h = PlaneDem().sample(lon, lat) + 2.0 + 3.0 * e
+    problem, state = _problem(lon, lat, h, n_other=0)
+    assert np.ptp(_km(state.lon, state.lat, LON0, LAT0)[0]) < 1.0
+    fit = dc.fit_dem_correction(problem, PlaneDem(), 4.0, (state.lon, state.lat))
+    assert np.isfinite(fit.estimate[1]) and fit.estimate[1] == pytest.approx(3.0, abs=1e-6)
+    meridian = np.full(6, LON0)
+    problem, state = _problem(meridian, lat, PlaneDem().sample(meridian, lat) + 2.0, n_other=0)
+    fit = dc.fit_dem_correction(problem, PlaneDem(), 4.0, (state.lon, state.lat))
+    assert np.isnan(fit.estimate[1]) and np.isfinite(fit.estimate[2])
+
+
 def test_gcps_without_a_dem_height_or_from_the_dem_are_left_out():
     """A GCP on the DEM's nodata and a reference GCP (its height read from
     the DEM) say nothing of the DEM's error; with fewer than three left
@@ -405,6 +422,9 @@ def test_the_correction_model_takes_the_kept_terms_with_their_priors():
     flat = replace(state, lon=np.full(state.lon.size, LON0))
     _, model = dc.correction_model(problem, PlaneDem(), flat)
     assert model.prior_sigma[1] == pytest.approx(2.0 * problem.sigmas.dem / 1e-3)
+    parallel = replace(state, lat=np.full(state.lat.size, LAT0))
+    _, model = dc.correction_model(problem, PlaneDem(), parallel)
+    assert model.prior_sigma[2] == pytest.approx(2.0 * problem.sigmas.dem / 1e-3)
 
 
 def test_declustering_counts_the_points_within_the_radius():
@@ -477,6 +497,10 @@ def test_the_correlation_length_by_pairs_and_classes(scale):
     P = 90
     lon = LON0 + rng.uniform(-0.06, 0.06, P)
     lat = LAT0 + rng.uniform(-0.04, 0.04, P)
+    # Two points 3 m from others: the shortest pair below the classes'
+    # lower bound of 10 m.
+    lon[1], lat[1] = lon[0] + 3e-5, lat[0]
+    lon[3], lat[3] = lon[2], lat[2] + 2e-5
     e, n = _km(lon, lat, LON0, LAT0)
     if scale is None:
         v = rng.normal(0, 3, P)
@@ -506,6 +530,10 @@ def test_the_correlation_length_of_a_flat_error_is_the_block_and_too_few_points_
     e, n = _km(lon, lat, 0.0, lat.mean())
     dmax = max(np.hypot(e[i] - e[j], n[i] - n[j]) for i in range(P) for j in range(P)) * 1000
     assert dc.dem_error_correlation_length(state, PlaneDem(), seen) == pytest.approx(dmax,
+                                                                                     rel=1e-9)
+    # A flat error of half a metre is measured as well.
+    small = replace(state, h=hd - 0.5)
+    assert dc.dem_error_correlation_length(small, PlaneDem(), seen) == pytest.approx(dmax,
                                                                                      rel=1e-9)
     # No error at all, all points at one place, too few points: not measured.
     assert dc.dem_error_correlation_length(replace(state, h=hd), PlaneDem(), seen) is None
