@@ -6,7 +6,7 @@ the log of the result and its numbers, called in turn by
 import os
 
 import numpy as np
-from qgis.core import QgsFeature, QgsFeatureSink, QgsProcessingException
+from qgis.core import QgsFeature, QgsProcessingException
 
 from ..core.adjust.result import Status, height_source
 from ..core.data.block import PARAM_NAMES, Role, bias_frame, to_pixel_params
@@ -20,7 +20,7 @@ from .compat import WKB_POINTZ
 from .corecall import run_core, stop_if_cancelled
 from .i18n import tr
 from .inputs import raster_source
-from .layers import BatchWriter, make_fields, point_feature, wgs84
+from .layers import BatchWriter, add_feature, make_fields, point_feature, wgs84
 from .outputs import output_sink, set_post_processor, table_sink, write_refined
 from .params import DEM
 
@@ -190,7 +190,7 @@ def write_image_table(alg, parameters, context, problem, result, params):
         sig_px = _sigma_pixels(problem, j, bs) if bs is not None else [None] * 6
         f.setAttributes([iid] + [float(v) for v in params[j]] + sig_px
                         + [float(img_rms[j]), int(img_n[j]), int(result.converged)])
-        sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+        add_feature(sink, f, tr("the image parameters"), dest)
     return {OUTPUT_IMAGES: dest}
 
 

@@ -12,7 +12,7 @@ from .base import RpcBlockAlgorithm
 from .compat import WKB_NOGEOMETRY
 from .corecall import progress_callback, run_core
 from .i18n import tr
-from .layers import make_fields
+from .layers import add_feature, make_fields
 from .outputs import output_sink
 from .params import image_parameters, measurement_parameters
 
@@ -63,7 +63,7 @@ class IntersectionAnglesAlgorithm(RpcBlockAlgorithm):
         for a, b, ang, n in pairs:
             f = QgsFeature(fields)
             f.setAttributes([a, b, float(ang), int(n)])
-            sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+            add_feature(sink, f, tr("the intersection angles"), dest)
             feedback.pushInfo(f"{a} - {b}: {ang:.4f} degrees ({n} points)")
         angles = np.array([p[2] for p in pairs])
         finite = angles[np.isfinite(angles)]

@@ -14,7 +14,7 @@ from .base import RpcBlockAlgorithm
 from .compat import SOURCE_FILE, WKB_NOGEOMETRY
 from .corecall import run_core
 from .i18n import tr
-from .layers import make_fields
+from .layers import add_feature, make_fields
 from .outputs import output_sink
 from .params import PIXEL_HELP, advanced
 
@@ -120,7 +120,7 @@ class ImportMeasurementsAlgorithm(RpcBlockAlgorithm):
         for k in range(pid.size):
             f = QgsFeature(fields)
             f.setAttributes([str(pid[k]), str(iid[k]), float(s[k]), float(l[k])])
-            sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+            add_feature(sink, f, tr("the measurements"), dest)
         del sink
         hist = np.bincount(np.unique(pid, return_counts=True)[1])
         feedback.pushInfo(self.tr("Points by number of images: {}").format(

@@ -305,6 +305,35 @@ def write_probe_error(folder):
     return None
 
 
+def sink_failure(what, path, error):
+    """The exception of a sink of ``what`` writing the file ``path`` (None
+    for none) that refused features with ``error``: an OSError of a full
+    disk for ``path`` when its disk has less than ``FULL_BELOW_BYTES`` free,
+    or of a refused write when its folder no longer takes a small file (a
+    sink's own error then only tells what its last statement failed on);
+    else a Processing error naming the path and the sink's error."""
+    if path is None:
+        return QgsProcessingException(f"Writing {what} failed: {error}")
+    import errno
+    folder = os.path.dirname(os.path.abspath(path))
+    cause = write_probe_error(folder)
+    if cause is not None:
+        return OSError(cause.errno, cause.strerror, path)
+    if free_bytes(folder) < FULL_BELOW_BYTES:
+        return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), path)
+    return QgsProcessingException(f"Writing {what} to {path} failed: {error}")
+
+
+def add_feature(sink, feature, what, destination):
+    """Add ``feature`` to ``sink`` (the output of ``what`` at
+    ``destination``, the sink's), raising :func:`sink_failure` when the
+    sink refuses it: a refused feature otherwise leaves a run that ends
+    well with a table short of rows."""
+    from qgis.core import QgsFeatureSink
+    if not sink.addFeature(feature, QgsFeatureSink.Flag.FastInsert):
+        raise sink_failure(what, file_of(destination), sink.lastError())
+
+
 class BatchWriter:
     """Adds features to one sink in batches from a worker thread, so that
     building the next batch (Python) overlaps writing the last: QGIS's
@@ -320,10 +349,7 @@ class BatchWriter:
     GeoPackage builds its spatial index on closing); ``wait_closed`` waits
     for it. A batch the sink refuses stops the output with an error naming
     it (``what``) and its file (``destination``, the sink's), raised from
-    ``add`` or on leaving: an OSError of a full disk when the file's disk
-    has less than ``FULL_BELOW_BYTES`` free, or of a refused write when
-    its folder no longer takes a small file (the sink's own error then
-    only tells what its last statement failed on); an error or
+    ``add`` or on leaving (:func:`sink_failure`); an error or
     a cancellation inside the block drops the batches not yet written. Only
     this writer may touch the sink until it is left."""
 
@@ -375,18 +401,8 @@ class BatchWriter:
         return self.spare.pop()
 
     def _raise_if_failed(self):
-        if self.error is None:
-            return
-        if self.path is None:
-            raise QgsProcessingException(f"Writing {self.what} failed: {self.error}")
-        import errno
-        folder = os.path.dirname(os.path.abspath(self.path))
-        cause = write_probe_error(folder)
-        if cause is not None:
-            raise OSError(cause.errno, cause.strerror, self.path)
-        if free_bytes(folder) < FULL_BELOW_BYTES:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), self.path)
-        raise QgsProcessingException(f"Writing {self.what} to {self.path} failed: {self.error}")
+        if self.error is not None:
+            raise sink_failure(self.what, self.path, self.error)
 
     def add(self, feature):
         """Queue one feature; returns True each time a full batch was handed
@@ -415,9 +431,10 @@ class BatchWriter:
         self.batch = []
         self.spare = []
         self.queue.put(None)
-        if self.close_in_background:
+        if self.close_in_background and exc_type is None and self.error is None:
             self.all_written.wait()
         else:
+            # A failed output is removed next: its file must be closed first.
             self.thread.join()
         self.written = None
         if self.gc_was_enabled:

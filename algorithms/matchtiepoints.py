@@ -11,7 +11,7 @@ from . import inputs
 from .base import RpcBlockAlgorithm
 from .compat import NUMBER_DOUBLE, NUMBER_INTEGER, WKB_NOGEOMETRY, WKB_POINTZ
 from .corecall import progress_callback, run_core
-from .layers import make_fields, point_feature, wgs84
+from .layers import add_feature, make_fields, point_feature, wgs84
 from .outputs import output_sink
 from .params import dem_parameters, image_parameters
 
@@ -113,7 +113,7 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
             f = QgsFeature(fields)
             f.setAttributes([str(imp.point_id[k]), str(imp.image_id[k]), float(imp.sample[k]),
                              float(imp.line[k]), float(score[k])])
-            sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+            add_feature(sink, f, self.tr("the tie-point measurements"), dest)
         del sink
         out = {self.OUTPUT_MEASUREMENTS: dest, self.N_MEASUREMENTS: int(imp.point_id.size),
                self.N_POINTS: int(sum(hist))}
@@ -126,9 +126,9 @@ class MatchTiePointsAlgorithm(RpcBlockAlgorithm):
                                       fields, WKB_POINTZ, wgs84())
             n_img = dict(zip(*np.unique(imp.point_id, return_counts=True)))
             for k, pid in enumerate(est.point_id.tolist()):
-                sink.addFeature(point_feature(fields, est.lon[k], est.lat[k], est.h[k], [
+                add_feature(sink, point_feature(fields, est.lon[k], est.lat[k], est.h[k], [
                     pid, int(n_img[pid]), float(est.lon[k]), float(est.lat[k]),
-                    float(est.h[k])]), QgsFeatureSink.Flag.FastInsert)
+                    float(est.h[k])]), self.tr("the tie points on the ground"), tdest)
             del sink
             out[self.OUTPUT_TIE_POINTS] = tdest
         if feedback.isCanceled():

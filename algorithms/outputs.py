@@ -147,6 +147,10 @@ class OutputTransaction:
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is not None:
+            # The failed run's frames hold its sinks, whose files stay open
+            # (a full disk's space with them) while they live: let go first.
+            import traceback
+            traceback.clear_frames(tb)
             self.remove_files()
             self.remove_folder_contents()
             self.withdraw_layers()

@@ -1,6 +1,6 @@
 """rpcblock:raytrace — initial ground positions of measured points on a DEM."""
 
-from qgis.core import (QgsFeatureSink, QgsProcessingOutputNumber, QgsProcessingParameterFeatureSink,
+from qgis.core import (QgsProcessingOutputNumber, QgsProcessingParameterFeatureSink,
                        QgsProcessingParameterNumber)
 
 from ..core.geometry.raytrace import RayTraceSettings, TraceStatus, trace_points
@@ -8,7 +8,7 @@ from . import inputs
 from .base import RpcBlockAlgorithm
 from .compat import FLAG_ADVANCED, NUMBER_DOUBLE, WKB_POINTZ
 from .corecall import progress_callback, run_core
-from .layers import make_fields, point_feature, wgs84
+from .layers import add_feature, make_fields, point_feature, wgs84
 from .outputs import output_sink
 from .params import PIXEL_HELP, dem_parameters, image_parameters, measurement_parameters
 
@@ -87,9 +87,9 @@ class RayTraceAlgorithm(RpcBlockAlgorithm):
         for k, pid in enumerate(est.point_id):
             if est.n_images[k] == 0:
                 continue
-            sink.addFeature(point_feature(fields, est.lon[k], est.lat[k], est.h[k], [
+            add_feature(sink, point_feature(fields, est.lon[k], est.lat[k], est.h[k], [
                 str(pid), float(est.lon[k]), float(est.lat[k]), float(est.h[k]),
-                int(est.n_images[k]), float(est.spread[k])]), QgsFeatureSink.Flag.FastInsert)
+                int(est.n_images[k]), float(est.spread[k])]), self.tr("the points"), dest)
             written += 1
         feedback.setProgress(100)
         return {self.OUTPUT: dest, self.N_POINTS: written, self.N_FAILED: int(failed.sum())}

@@ -11,7 +11,7 @@ from . import inputs
 from .base import RpcBlockAlgorithm
 from .compat import NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_VECTOR_ANY, WKB_NOGEOMETRY, WKB_POINTZ
 from .corecall import progress_callback, run_core
-from .layers import make_fields, point_feature, read_measurements, wgs84
+from .layers import add_feature, make_fields, point_feature, read_measurements, wgs84
 from .matchtiepoints import MEASUREMENT_FIELDS
 from .outputs import output_sink
 from .params import RasterFile, advanced, dem_parameters, image_parameters
@@ -171,7 +171,7 @@ class ReferenceGcpsAlgorithm(RpcBlockAlgorithm):
             f = QgsFeature(fields)
             f.setAttributes([str(row[0]), str(row[1]), float(row[2]), float(row[3]),
                              None if row[4] is None else float(row[4])])
-            sink.addFeature(f, QgsFeatureSink.Flag.FastInsert)
+            add_feature(sink, f, self.tr("the reference GCPs' measurements"), dest)
         del sink
         if feedback.isCanceled():
             raise QgsProcessingException(self.tr("Cancelled."))
@@ -186,9 +186,9 @@ class ReferenceGcpsAlgorithm(RpcBlockAlgorithm):
                                  WKB_POINTZ, wgs84())
         for k, pid in enumerate(gcps.point_id.tolist()):
             lon, lat, h = float(gcps.lon[k]), float(gcps.lat[k]), float(gcps.h[k])
-            sink.addFeature(point_feature(fields, lon, lat, h, [
+            add_feature(sink, point_feature(fields, lon, lat, h, [
                 pid, lon, lat, h, float(gcps.score[k]), float(gcps.sigma_plane[k]),
                 float(gcps.sigma_height[k]), int(gcps.n_images[k]), "reference"]),
-                QgsFeatureSink.Flag.FastInsert)
+                self.tr("the reference GCPs"), dest)
         del sink
         return dest

@@ -127,6 +127,32 @@ def test_a_disk_that_fills_during_a_geopackage_write_names_its_path(block, tmp_p
         assert _listing(disk) == ["filler"]
 
 
+def test_matched_tie_points_on_a_full_disk_end_in_an_error_naming_the_file(provider, tmp_path):
+    """rpcblock:matchtiepoints with its tie points' GeoPackage on a disk
+    with room for the check's probe only: it ended well, with a GeoPackage
+    of no row; now one message names the file and the full disk, and
+    nothing of the run stays (the measurements' CSV, elsewhere, included)."""
+    pytest.importorskip("cv2", reason="OpenCV (python3-opencv) is not installed")
+    import processing
+    from helpers import shared
+    from qgis.core import QgsProcessingException
+    disk = tmp_path / "disk"
+    out = tmp_path / "out"
+    out.mkdir()
+    with _tmpfs(disk, "64k"):
+        _fill(str(disk), 12 * 1024)
+        with pytest.raises(QgsProcessingException) as err:
+            processing.run("rpcblock:matchtiepoints", {
+                "IMAGES": [shared("s2p_pair", "img_01.tif"), shared("s2p_pair", "img_02.tif")],
+                "DEM": shared("s2p_pair", "dsm.tif"), "POINTS_PER_PAIR": 100,
+                "OUTPUT_MEASUREMENTS": str(out / "tie.csv"),
+                "OUTPUT_TIE_POINTS": str(disk / "tie.gpkg")})
+        message = str(err.value)
+        assert f"Cannot write {disk / 'tie.gpkg'}: No space left on device" in message, message
+        assert _listing(disk) == ["filler"]
+    assert _listing(out) == []
+
+
 def test_a_failed_report_takes_the_refined_rpcs_with_it(block, tmp_path, monkeypatch):
     """The report is written last; when it fails (here a full disk the OS
     names no file for), the refined RPCs and tables written before go."""
