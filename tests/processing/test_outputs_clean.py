@@ -49,7 +49,22 @@ def _tmpfs(path, size, read_only=False):
     try:
         yield path
     finally:
-        subprocess.run(["umount", str(path)], check=True)
+        _umount(path)
+
+
+def _umount(path):
+    """Unmount ``path``; while a file there is still open (a sink of the
+    failed run that the cycle collector has not freed yet, another worker's
+    scan), collect and retry for up to 5 s, then detach it lazily: the
+    test's assertions were made on the listing before."""
+    import gc
+    import time
+    for _ in range(50):
+        if subprocess.run(["umount", str(path)], capture_output=True).returncode == 0:
+            return
+        gc.collect()
+        time.sleep(0.1)
+    subprocess.run(["umount", "-l", str(path)], check=True)
 
 
 def _fill(folder, leave):
