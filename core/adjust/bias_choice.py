@@ -7,7 +7,9 @@ scored by the RMS of their 3D errors to their surveyed coordinates: the
 error a GCP would have had, had it not been one. A model whose extra terms
 only pass through the GCPs (four GCPs on one image with an affine model, a
 cluster of GCPs in a corner of the block) predicts them badly and loses; one
-whose terms the GCPs support wins. (The left-out residuals from leverages,
+whose terms the GCPs support wins, where its gain exceeds the standard
+error of the paired differences of the GCPs' left-out errors (else the
+simpler model stays). (The left-out residuals from leverages,
 e / (1 - h), were tried first: they miss that a left-out point takes its
 height from the DEM, and favoured the affine model where it extrapolates.)
 
@@ -106,6 +108,13 @@ def loo_rms(problem: Problem, fit: Callable[..., AdjustmentResult],
     ``fit(problem, start)``, over at most MAX_FOLDS folds, each started from
     the fit with every GCP (it differs from it by one GCP's pull).
     ``stop()`` is called before every fit (it raises to cancel)."""
+    return float(np.sqrt(np.mean(loo_errors(problem, fit, stop))))
+
+
+def loo_errors(problem: Problem, fit: Callable[..., AdjustmentResult],
+               stop: Optional[Callable[[], None]] = None) -> np.ndarray:
+    """Each GCP's squared 3D error (square metres) when left out, as in
+    :func:`loo_rms`, in the order of the GCPs in ``problem``."""
     ctl = np.nonzero(problem.role == Role.CONTROL)[0]
     folds = min(ctl.size, MAX_FOLDS)
     sq = np.zeros(ctl.size)
@@ -123,7 +132,7 @@ def loo_rms(problem: Problem, fit: Callable[..., AdjustmentResult],
         sq[k::folds] = (((problem.survey[out, 0] - s.lon[out]) * mx) ** 2
                         + ((problem.survey[out, 1] - s.lat[out]) * my) ** 2
                         + (problem.survey[out, 2] - s.h[out]) ** 2)
-    return float(np.sqrt(np.mean(sq)))
+    return sq
 
 
 def choose_bias_model(problem: Problem, fit: Callable[..., AdjustmentResult],
@@ -150,10 +159,27 @@ def choose_bias_model(problem: Problem, fit: Callable[..., AdjustmentResult],
     def stop():
         if progress is not None and progress(0.0):
             raise CancelledError("Cancelled while choosing the bias model.")
+    sq_best = None
     for m in cands:
-        scores[NAMES[m]] = loo_rms(replace(problem, bias_model=m), fit, stop)
-        if best is None or scores[NAMES[m]] < scores[NAMES[best]]:
-            best = m
+        sq = loo_errors(replace(problem, bias_model=m), fit, stop)
+        scores[NAMES[m]] = float(np.sqrt(np.mean(sq)))
+        # A richer model is taken only where it predicts the left-out GCPs
+        # better by more than the standard error of the difference: with a
+        # few GCPs a smaller score is as often the folds' noise as the
+        # model's gain, and the richer model extrapolates.
+        if best is None or _clearly_better(sq, sq_best):
+            best, sq_best = m, sq
     listed = ", ".join(f"{k} {v:.2f} m" for k, v in scores.items())
-    return BiasChoice(best, f"{NAMES[best]}: the smallest leave-one-out error of the "
-                      f"{n_gcp} GCPs ({listed})", scores)
+    return BiasChoice(best, f"{NAMES[best]}: the leave-one-out errors of the {n_gcp} GCPs "
+                      f"({listed}; a richer model only where smaller by more than one "
+                      "standard error)", scores)
+
+
+def _clearly_better(sq: np.ndarray, sq_best: np.ndarray) -> bool:
+    """Whether the left-out squared errors ``sq`` (square metres, one per
+    GCP) are smaller on average than ``sq_best`` (the same GCPs) by more
+    than one standard error of their paired differences."""
+    diff = sq - sq_best
+    if diff.size < 2:
+        return False
+    return float(np.mean(diff)) < -float(np.std(diff, ddof=1)) / np.sqrt(diff.size)

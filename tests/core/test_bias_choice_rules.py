@@ -81,12 +81,35 @@ def _folds(gcps):
     return [gcps[i::k] for i in range(k)]
 
 
+def _loo_sq_by_hand(fit, model):
+    """Each GCP's left-out squared error, in the GCPs' order."""
+    sq = np.zeros(fit.gcps.size)
+    folds = min(fit.gcps.size, 5)
+    for k, out in enumerate(_folds(fit.gcps)):
+        sq[k::folds] = np.sum(fit.offsets(model, out) ** 2, axis=1)
+    return sq
+
+
 def _loo_by_hand(fit, model):
-    sq = []
-    for out in _folds(fit.gcps):
-        d = fit.offsets(model, out)
-        sq.extend(np.sum(d ** 2, axis=1))
-    return float(np.sqrt(np.mean(sq)))
+    return float(np.sqrt(np.mean(_loo_sq_by_hand(fit, model))))
+
+
+def _choice_by_hand(fit):
+    """The simplest candidate, replaced by each richer one whose mean
+    left-out squared error is lower by more than the standard error of the
+    paired differences (written out with a loop)."""
+    best, best_sq = None, None
+    for m in bc.CANDIDATES:
+        sq = _loo_sq_by_hand(fit, m)
+        if best is None:
+            best, best_sq = m, sq
+            continue
+        d = [a - b for a, b in zip(sq, best_sq)]
+        mean = sum(d) / len(d)
+        se = (sum((x - mean) ** 2 for x in d) / (len(d) - 1)) ** 0.5 / len(d) ** 0.5
+        if mean < -se:
+            best, best_sq = m, sq
+    return best
 
 
 def test_the_limits_are_those_documented():
@@ -144,15 +167,46 @@ def test_the_smallest_left_out_error_wins_and_the_reason_lists_them():
     want = {bc.NAMES[m]: _loo_by_hand(fit, m) for m in bc.CANDIDATES}
     assert choice.scores == pytest.approx(want, rel=1e-6)
     assert list(choice.scores) == ["shift", "shift + drift", "affine"]
-    best = min(bc.CANDIDATES, key=lambda m: want[bc.NAMES[m]])
+    best = _choice_by_hand(fit)
     assert best == BiasModel.SHIFT_DRIFT and choice.model == best
     listed = ", ".join(f"{k} {v:.2f} m" for k, v in choice.scores.items())
-    assert choice.reason == ("shift + drift: the smallest leave-one-out error of the 7 GCPs "
-                             f"({listed})")
+    assert choice.reason == ("shift + drift: the leave-one-out errors of the 7 GCPs "
+                             f"({listed}; a richer model only where smaller by more than one "
+                             "standard error)")
     # Polled with 0.0 before every fit: three candidates, six fits each.
     assert polls == [0.0] * 18 and len(fit.calls) == 18
     # Each candidate's fits were of that model.
     assert [c.model for c in fit.calls] == [m for m in bc.CANDIDATES for _ in range(6)]
+
+
+def test_a_richer_model_within_its_standard_error_is_not_taken():
+    """Affine errors slightly below the shift's at every GCP but one, where
+    they are far above: the mean is lower, by less than one standard error
+    of the paired differences, and the shift stays; the same affine errors
+    without that GCP's excess are clearly better, and win."""
+    problem = _problem(6, model=BiasModel.AFFINE)
+    fit = ScriptedFit(problem)
+    fit.error[BiasModel.SHIFT_DRIFT] = 10.0 * fit.error[BiasModel.SHIFT]
+    shift = fit.error[BiasModel.SHIFT]
+    fit.error[BiasModel.AFFINE] = 0.5 * shift
+    g = fit.gcps[0]
+    d_shift = _loo_sq_by_hand(fit, BiasModel.SHIFT)
+
+    def within_one_se():
+        diff = _loo_sq_by_hand(fit, BiasModel.AFFINE) - d_shift
+        return 0 > diff.mean() > -diff.std(ddof=1) / np.sqrt(diff.size)
+    # GCP g's affine error grown until the mean gain falls within one
+    # standard error.
+    for f in np.linspace(0.5, 10.0, 400):
+        fit.error[BiasModel.AFFINE][g] = f * shift[g]
+        if within_one_se():
+            break
+    sq_a = _loo_sq_by_hand(fit, BiasModel.AFFINE)
+    diff = sq_a - d_shift
+    assert diff.mean() < 0 and diff.mean() > -diff.std(ddof=1) / np.sqrt(diff.size)
+    assert bc.choose_bias_model(problem, fit).model == BiasModel.SHIFT == _choice_by_hand(fit)
+    fit.error[BiasModel.AFFINE][g] = 0.5 * shift[g]
+    assert bc.choose_bias_model(problem, fit).model == BiasModel.AFFINE == _choice_by_hand(fit)
 
 
 def test_the_candidates_stop_at_the_model_given_and_a_tie_keeps_the_simpler():

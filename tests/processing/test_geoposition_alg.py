@@ -608,7 +608,7 @@ def test_the_bias_model_chosen_by_default_is_reported(provider, nadir_block, tmp
         nadir_block, tmp_path, METHOD=method, OUTPUT_REPORT=str(tmp_path / "auto.html")))
     text = open(auto["OUTPUT_REPORT"], encoding="utf-8").read()
     row = text.split("Bias model</th><td>")[1].split("</td>")[0]
-    assert "leave-one-out error of the 8 GCPs" in row
+    assert "leave-one-out errors of the 8 GCPs" in row
     assert all(n in row for n in ("shift", "shift + drift", "affine"))
     (tmp_path / "b").mkdir()
     affine = processing.run("rpcblock:geoposition", _params(
