@@ -392,10 +392,11 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     from_rays = settings.sigma_dem_from_rays and settings.estimate_sigmas
     geo = point_geometry(problem, state) \
         if from_rays or (iteration.datum and free_network(problem)) else None
-    rays = dem_scatter(problem, work_dem, state, excl, geo=geo, datum_sigma=fit is not None) \
+    from_gcps = settings.dem_correction is DemCorrectionMode.GCPS and fit is not None
+    rays = dem_scatter(problem, work_dem, state, excl, geo=geo, datum_sigma=from_gcps) \
         if from_rays else None
     rays_offset = None
-    if settings.dem_correction is DemCorrectionMode.GCPS and fit is not None:
+    if from_gcps:
         # Where the rays see heights they measure the DEM's offset too.
         fit, rays_offset = with_rays_offset(fit, problem, dem, rays)
         if rays_offset is not None:

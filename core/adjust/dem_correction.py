@@ -479,9 +479,9 @@ def with_rays_offset(fit: DemCorrection, problem: Problem, dem: Dem, rays
     length = correlation_length(lon, lat, h, dem, centred=True)
     if length is None:
         return fit, None
-    tilt = np.r_[0.0, fit.applied[1:]]
-    d_g = g_h - g_dem - fit_design(fit, g_lon, g_lat) @ tilt
-    d_r = d_r - fit_design(fit, lon, lat) @ tilt
+    tilt = CorrectedDem(dem, fit.lon0, fit.lat0, np.r_[0.0, fit.applied[1:]])
+    d_g = g_h - g_dem - tilt.correction(g_lon, g_lat)
+    d_r = d_r - tilt.correction(lon, lat)
     w_g = 1.0 / neighbours(g_lon, g_lat, length)
     w_r = 1.0 / neighbours(lon, lat, length)
     n_g, n_r = float(np.sum(w_g)), float(np.sum(w_r))
@@ -504,13 +504,3 @@ def with_rays_offset(fit: DemCorrection, problem: Problem, dem: Dem, rays
                       correlation_length=float(length))
     return replace(fit, estimate=est, sigma=sig, applied=applied,
                    residual_rms=float(np.sqrt(np.mean(after ** 2)))), info
-
-
-def fit_design(fit: DemCorrection, lon, lat) -> np.ndarray:
-    """(n, 3): the correction's partials (1, east_km, north_km) about the
-    fit's centre at lon, lat (degrees)."""
-    mx, my = metres_per_degree(fit.lat0)
-    e = (np.asarray(lon, float) - fit.lon0) * mx / 1000.0
-    n = (np.asarray(lat, float) - fit.lat0) * my / 1000.0
-    return np.stack([np.ones_like(e), e, n], axis=1)
-

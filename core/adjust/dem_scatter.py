@@ -134,6 +134,7 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
     The fit is robust (Huber) and loosely converged."""
     free = problem.role != Role.CONTROL
     geo = point_geometry(problem, state) if geo is None else geo
+    weak = weak_points(problem, geo, settings)
     seen = free & sharp_points(problem, geo, settings)
     if int(seen.sum()) < MIN_POINTS:
         return None
@@ -173,18 +174,17 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
             vendor = float(np.median(free.point_sigma[idx, 2]))
     heights = datum = None
     if datum_sigma and not free_net:
-        heights, datum = _rays_datum(problem, dem, s, exclude, settings, geo, original, idx,
-                                     loose)
+        heights, datum = _rays_datum(problem, dem, s, exclude, weak[original], idx, loose)
     return DemScatter(sigma=dem_sigma(d - offset, noise), offset=offset, n_points=int(d.size),
                       points=original[idx], scatter=scatter, ray_sigma=float(np.median(noise)),
                       vendor_sigma=vendor, heights=heights, datum_sigma=datum)
 
 
-def _rays_datum(problem, dem, state, exclude, settings, geo, original, idx, loose):
+def _rays_datum(problem, dem, state, exclude, weak, idx, loose):
     """The heights the rays alone intersect at the points ``idx`` (of
     ``problem``, the sample, from ``state``, the fit with every point;
-    ``original`` its indices in the block's problem, ``geo`` the block's
-    geometry), (n, 3) lon, lat in degrees and h in metres above the
+    ``weak`` (P,) its points the rays do not intersect,
+    :func:`bundle.weak_points`), (n, 3) lon, lat in degrees and h in metres above the
     ellipsoid, and their vertical datum's sigma (metres: the median
     predicted height sigma of at most DATUM_POINTS of them, a seeded sample,
     each point's own noise included, so it does not understate it); (None,
@@ -193,8 +193,6 @@ def _rays_datum(problem, dem, state, exclude, settings, geo, original, idx, loos
     The fit leaves out the points the rays do not intersect: on the DEM,
     they would carry its offset into the images' biases and so into the
     intersected heights, which are to measure it."""
-    weak = weak_points(problem, replace(geo, **{
-        f: getattr(geo, f)[original] for f in ("max_angle", "condition")}), settings)
     sub, st, ex, _, kept = _subset(problem, state, exclude, np.zeros(problem.n_points, bool),
                                    ~weak)
     at = np.searchsorted(kept, idx)
@@ -208,7 +206,8 @@ def _rays_datum(problem, dem, state, exclude, settings, geo, original, idx, loos
         fit = iterate(sub, dem, np.full(sub.n_points, PointModel.FREE),
                       replace(loose, precision=False), st, "bundle", exclude=ex,
                       hooks=Hooks(at_solution=grab))
-    except (IllConditionedError, np.linalg.LinAlgError, RuntimeError):
+    except (np.linalg.LinAlgError, RuntimeError):
+        # A singular reduced system (SuperLU's RuntimeError): no datum sigma.
         return None, None
     if "cov" not in got:
         return None, None
