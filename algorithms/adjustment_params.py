@@ -148,7 +148,8 @@ def model_parameters():
                  tr("Auto: the one whose fit predicts left-out GCPs best")],
         defaultValue=BIAS_AUTO)
     model.setHelp(tr("Auto fits each model with every GCP left out in turn and keeps the "
-                     "one with the smallest error at the left-out GCPs; with one or two GCPs "
+                     "simplest unless a richer one has a smaller error at the left-out GCPs "
+                     "by more than one standard error; with one or two GCPs "
                      "the shift, without GCPs the affine model. The log and the report say "
                      "which and why."))
     out = [sigma, model]
