@@ -7,6 +7,9 @@
 # it is copied, the copy's tests are replaced by COMMIT's, and N mutants
 # drawn with random.Random(2026) are applied one by one (mutmut apply) and
 # the tests run once against each. Prints each mutant's outcome and the count.
+# RPCBLOCK_MUTATION_LINES=FROM-TO[,FROM-TO...] (line numbers of MODULE, 1-based,
+# inclusive: a function's def to its last line) draws only from the mutants on
+# those lines (N at least their count scores all of them).
 set -u
 RUN=${1:?usage: mutation_sample.sh RUN_DIR core/STAGE/MODULE.py N COMMIT PYTEST_ARGS...}
 MODULE=$2; N=$3; COMMIT=$4
@@ -21,9 +24,13 @@ source "$ROOT/scripts/env.sh"
 export PYTHONPATH="$WORK${PYTHONPATH:+:$PYTHONPATH}"
 export RPCBLOCK_SHARED_DATA=${RPCBLOCK_SHARED_DATA:-$(cd "$ROOT/.." && pwd)/shared/data}
 ids=$("$ROOT/.venv/bin/python" -c 'import sqlite3, random, sys
-ids = sorted(i for (i,) in sqlite3.connect(".mutmut-cache").execute("SELECT id FROM Mutant"))
+spans = [tuple(map(int, s.split("-"))) for s in sys.argv[2].split(",") if s]
+# mutmut numbers the lines from 0.
+rows = sqlite3.connect(".mutmut-cache").execute(
+    "SELECT Mutant.id, Line.line_number FROM Mutant JOIN Line ON Mutant.line = Line.id")
+ids = sorted(i for i, n in rows if not spans or any(a <= n + 1 <= b for a, b in spans))
 random.Random(2026).shuffle(ids)
-print(" ".join(map(str, sorted(ids[:int(sys.argv[1])]))))' "$N")
+print(" ".join(map(str, sorted(ids[:int(sys.argv[1])]))))' "$N" "${RPCBLOCK_MUTATION_LINES:-}")
 source "$ROOT/scripts/mutation_lib.sh"
 killed=0; tested=0
 for id in $ids; do
