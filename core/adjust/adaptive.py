@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import enum
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Callable, Optional
 
 import numpy as np
@@ -60,11 +60,11 @@ from ..data.block import Problem, Role, State
 from ..errors import SettingsError
 from ..geometry.dem import CorrectedDem, Dem
 from .bias_choice import choose_bias_model, quick_fit
-from .convergence import point_geometry
-from .dem_scatter import dem_scatter, free_network_datum
-from .dem_correction import (DemCorrectionMode, correction_model, dem_declustering,
-                             with_rays_offset,
-                             dem_error_correlation_length, gcp_dem_heights)
+from .convergence import Geometry, point_geometry
+from .dem_scatter import DemScatter, dem_scatter, free_network_datum
+from .dem_correction import (DemCorrection, DemCorrectionMode, DemCorrectionModel, RaysOffset,
+                             correction_model, dem_declustering, dem_error_correlation_length,
+                             gcp_dem_heights, with_rays_offset)
 from .kernel import (FLAG_K, L1_FLAG_K, Hooks, IterationSettings, PointModel, dem_weighted,
                      iterate, standardised)
 from .result import AdjustmentResult
@@ -343,6 +343,298 @@ def _estimator_warnings(estimator, problem):
     return out
 
 
+@dataclass
+class _DemStart:
+    """Step 1's findings, before any adjustment.
+
+    Attributes
+    ----------
+    fit : DemCorrection or None
+        The DEM correction fitted to the GCPs (offset in metres, tilts in
+        metres per km east and north about ``lon0, lat0`` in degrees), its
+        offset from the GCPs and the rays together where ``rays_offset``.
+    model : DemCorrectionModel or None
+        The correction's terms for the kernel when it is estimated with the
+        adjustment (``DemCorrectionMode.JOINT``).
+    work_dem : Dem
+        The DEM the stages observe: heights in metres above the WGS84
+        ellipsoid, the GCP-fitted correction applied.
+    geo : Geometry or None
+        The points' geometry (intersection angles, conditions) at the start.
+    rays : DemScatter or None
+        The DEM's scatter about the heights the rays intersect (metres).
+    rays_offset : RaysOffset or None
+        How the offset was taken from the GCPs and the rays together.
+    """
+
+    fit: Optional[DemCorrection]
+    model: Optional[DemCorrectionModel]
+    work_dem: Dem
+    geo: Optional[Geometry]
+    rays: Optional[DemScatter]
+    rays_offset: Optional[RaysOffset]
+
+
+def _dem_start(problem: Problem, dem: Dem, settings: AdaptiveSettings, state: State,
+               exclude: np.ndarray) -> _DemStart:
+    """Step 1: the DEM correction from the GCPs (``state.dem_bias`` set to
+    the applied one, in place: metres, metres per km east and north) and
+    what the rays see of the DEM at the start ``state`` (lon, lat in
+    degrees, h in metres above the WGS84 ellipsoid); ``dem`` as given,
+    ``exclude`` (M,) the measurements left out."""
+    iteration = settings.iteration
+    fit, model = correction_model(problem, dem, state) \
+        if settings.dem_correction is not DemCorrectionMode.NONE else (None, None)
+    work_dem = dem
+    if settings.dem_correction is DemCorrectionMode.GCPS:
+        model = None
+        if fit is not None:
+            state.dem_bias = fit.applied.copy()
+            work_dem = CorrectedDem(dem, fit.lon0, fit.lat0, fit.applied)
+    # The points' geometry (intersection angles, conditions) at the start,
+    # for the DEM's scatter and a free network's datum.
+    from_rays = settings.sigma_dem_from_rays and settings.estimate_sigmas
+    geo = point_geometry(problem, state) \
+        if from_rays or (iteration.datum and free_network(problem)) else None
+    from_gcps = settings.dem_correction is DemCorrectionMode.GCPS and fit is not None
+    rays = dem_scatter(problem, work_dem, state, exclude, geo=geo, datum_sigma=from_gcps) \
+        if from_rays else None
+    rays_offset = None
+    if from_gcps:
+        # Where the rays see heights they measure the DEM's offset too.
+        fit, rays_offset = with_rays_offset(fit, problem, dem, rays)
+        if rays_offset is not None:
+            rays = replace(rays, offset=rays.offset + float(state.dem_bias[0] - fit.applied[0]))
+            state.dem_bias = fit.applied.copy()
+            work_dem = CorrectedDem(dem, fit.lon0, fit.lat0, fit.applied)
+    return _DemStart(fit=fit, model=model, work_dem=work_dem, geo=geo, rays=rays,
+                     rays_offset=rays_offset)
+
+
+@dataclass
+class _Run:
+    """What the stages of one adaptive adjustment share.
+
+    ``dem`` is the DEM as given and ``work_dem`` the one the stages observe
+    (heights in metres above the WGS84 ellipsoid); ``model`` the jointly
+    estimated DEM correction's terms (or None); ``models`` (P,) the points'
+    :class:`kernel.PointModel`; ``datum`` a free network's datum (P, 3: lon,
+    lat in degrees, h in metres) or None; ``t0`` the start
+    (``time.perf_counter``, seconds). ``warnings``, ``history`` (the
+    kernel's iteration records, each with its stage) and ``timings``
+    (seconds) collect what the stages report.
+    """
+
+    settings: AdaptiveSettings
+    dem: Dem
+    work_dem: Dem
+    model: Optional[DemCorrectionModel]
+    models: np.ndarray
+    progress: Optional[Callable[[float], bool]]
+    t0: float
+    datum: Optional[np.ndarray] = None
+    warnings: list = field(default_factory=list)
+    history: list = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+
+    def stage(self, prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None,
+              max_iterations=None, dem_factor=None, hold_correction=False) -> AdjustmentResult:
+        """One run of the kernel on ``prob`` from ``st``, ``ex`` (M,) left
+        out: the iteration settings with their thresholds (metres, metres,
+        pixels) times ``tol``, Huber at ``huber_k`` (None: least squares),
+        progress reported from ``frac0`` to ``frac1``; ``reweigh`` the
+        variance components' hook, ``dem_factor`` (P,) the DEM heights'
+        weight factors, ``hold_correction`` to hold a jointly estimated DEM
+        correction."""
+        iteration = self.settings.iteration
+        ls = replace(iteration, max_iterations=iteration.max_iterations
+                     if max_iterations is None else max_iterations,
+                     tol_plane=iteration.tol_plane * tol, tol_height=iteration.tol_height * tol,
+                     tol_bias=iteration.tol_bias * tol, huber_k=huber_k, precision=precision)
+        progress = self.progress
+        cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
+        hooks = Hooks(reweigh=reweigh, global_terms=None if hold_correction else self.model,
+                      dem_factor=dem_factor,
+                      components=lambda step: step_components(step, with_groups=False))
+        return iterate(prob, self.work_dem, self.models, ls, st, "adaptive", cb, ex,
+                       datum=self.datum, hooks=hooks)
+
+
+def _robust_stage(run: _Run, prob: Problem, st: State, exclude: np.ndarray):
+    """Step 2: the state after the robust stage from ``st`` (lon, lat in
+    degrees, h in metres above the ellipsoid, biases in pixels) and its
+    flags (M,): the measurements it leaves out, beyond ``exclude``."""
+    settings, iteration = run.settings, run.settings.iteration
+    if settings.robust is Robust.NONE:
+        return st, np.zeros(prob.n_obs, bool)
+    # The robust stage only has to tell blunders from good measurements:
+    # a loose convergence (ROBUST_TOLERANCE times the thresholds) does.
+    rob = run.stage(prob, iteration.huber_k, st, exclude, False, 0.0, 0.3, ROBUST_TOLERANCE,
+                    max_iterations=min(iteration.max_iterations, ROBUST_MAX_ITERATIONS))
+    run.history.extend(dict(h, stage="huber") for h in rob.history)
+    st = rob.state
+    flags = rob.std_residual > FLAG_K
+    if settings.robust is Robust.L1:
+        from .l1 import L1_ITERATION, L1Settings, l1_refinement
+        l1_dem = run.work_dem if run.model is None else run.model.corrected(run.dem,
+                                                                            st.dem_bias)
+        progress = run.progress
+        # The least squares that follow hold a free network's datum.
+        l1 = l1_refinement(prob, l1_dem, st, L1Settings(
+            iteration=replace(L1_ITERATION, precision=False, datum=False), polish=False,
+            estimate_dem_bias=False, intersect=False),
+            progress=None if progress is None else (lambda f: progress(0.3 + 0.3 * f)),
+            exclude=exclude)
+        run.history.extend(dict(h, stage="l1") for h in l1.history)
+        dem_bias = st.dem_bias.copy()
+        st = l1.state.copy()
+        st.dem_bias = dem_bias
+        flags = standardised(prob, l1.residuals)[0] > L1_FLAG_K
+        run.warnings.extend(w for w in l1.warnings if w not in run.warnings)
+    run.timings["robust_s"] = time.perf_counter() - run.t0
+    return st, flags & ~exclude
+
+
+@dataclass
+class _LeastSquares:
+    """Steps 2 and 3's outcome: ``final`` the least-squares result,
+    ``estimator`` its variance components (None when not estimated),
+    ``robust_flags`` (M,) the measurements the robust stage left out,
+    ``exclude`` (M,) all those left out, ``factor`` (P,) the DEM heights'
+    declustering at ``dem_cluster`` and ``last`` the progress fraction where
+    step 4 starts."""
+
+    final: AdjustmentResult
+    estimator: Optional[_VarianceEstimator]
+    robust_flags: np.ndarray
+    exclude: np.ndarray
+    factor: np.ndarray
+    last: float
+
+
+def _least_squares(run: _Run, problem: Problem, start: State, exclude: np.ndarray,
+                   gcp_group) -> _LeastSquares:
+    """Steps 2 and 3 from the state ``start`` (degrees, metres above the
+    ellipsoid, pixels), ``exclude`` (M,) left out from the start;
+    ``gcp_group`` the GCP-fitted DEM correction whose GCP height
+    differences join the DEM group of the variance components (or None).
+
+    The robust stage weighs the DEM heights with the start sigma_DEM
+    (metres). Where the data show the DEM to be much worse than that (a
+    poor or absent DEM under rays that see heights, not found by the
+    scatter of step 1), it held the points to it and flagged the
+    measurements that disagreed with it: it is then made again with the
+    estimated sigmas and the least squares repeated."""
+    settings, iteration = run.settings, run.settings.iteration
+    held = problem
+    sigma_rounds = 0
+    while True:
+        state, robust_flags = _robust_stage(run, held, start, exclude)
+        excl = exclude | robust_flags
+        # Least squares on the accepted measurements; with the variance
+        # components re-estimated at every iteration (from the second on),
+        # and convergence only once they have settled.
+        estimator = _VarianceEstimator(held, settings.tol_sigma, settings.max_rounds,
+                                       gcp_group, run.work_dem) \
+            if settings.estimate_sigmas else None
+        t_ls = time.perf_counter()
+        factor = dem_declustering(state, dem_weighted(problem, run.models), settings.dem_cluster)
+        last = 1.0 if factor.min() == 1.0 else 0.9
+        final = run.stage(held, None, state, excl, iteration.precision and last == 1.0, 0.6,
+                          last, reweigh=estimator)
+        run.history += [dict(h, stage="least squares" if not sigma_rounds else
+                             "least squares, sigma_DEM again") for h in final.history]
+        if final.sigmas is None or sigma_rounds >= SIGMA_ROUNDS or \
+                final.sigmas.dem <= DEM_SIGMA_GROWTH * held.sigmas.dem:
+            break
+        sigma_rounds += 1
+        held = replace(problem, sigmas=final.sigmas)
+    if sigma_rounds:
+        run.warnings.append(
+            f"sigma_DEM estimated at {final.sigmas.dem:.2f} m, more than {DEM_SIGMA_GROWTH:g} "
+            f"times the {problem.sigmas.dem:g} m started from: the robust stage was made "
+            f"again with the estimate ({sigma_rounds} time(s)).")
+    run.timings.update(final.timings)
+    run.timings["least_squares_s"] = time.perf_counter() - t_ls
+    return _LeastSquares(final=final, estimator=estimator, robust_flags=robust_flags,
+                         exclude=excl, factor=factor, last=last)
+
+
+def _declustered_stage(run: _Run, problem: Problem, ls: _LeastSquares) -> AdjustmentResult:
+    """Step 4: least squares once more from ``ls.final`` with the sigmas it
+    settled on and the DEM heights weighing by their declustering and their
+    share in their points' heights (:func:`_step4_weights`; radius in
+    metres); ``ls.final`` itself where no weight is below one. The result
+    keeps the variance components and the DEM correction of ``ls.final``."""
+    settings = run.settings
+    final = ls.final
+    factor, cluster, radius = _step4_weights(problem, final, run.work_dem, ls.factor,
+                                             settings.dem_cluster,
+                                             dem_weighted(problem, run.models))
+    if not factor.min() < 1.0:
+        return final
+    t_dc = time.perf_counter()
+    held = problem if final.sigmas is None else replace(problem, sigmas=final.sigmas)
+    if run.model is not None:
+        # A jointly estimated DEM correction is held: the declustered
+        # weights are for the image parameters.
+        run.work_dem = run.model.corrected(run.dem, final.state.dem_bias)
+    clustered = run.stage(held, None, final.state, ls.exclude, settings.iteration.precision,
+                          ls.last, 1.0, dem_factor=factor, hold_correction=True)
+    run.history += [dict(h, stage="declustered DEM") for h in clustered.history]
+    run.timings["declustered_s"] = time.perf_counter() - t_dc
+    # A least-squares stage that did not converge is not hidden by the
+    # one after it.
+    status = clustered.status if final.converged else final.status
+    return replace(clustered, sigma_px=final.sigma_px, sigma_dem=final.sigma_dem,
+                   sigmas=final.sigmas, components=final.components,
+                   dem_correction=final.dem_correction, status=status,
+                   reason=final.reason + "; " + _cluster_note(cluster, radius)
+                   + clustered.reason,
+                   warnings=final.warnings + clustered.warnings)
+
+
+def _reason(final: AdjustmentResult, ls: _LeastSquares, start: _DemStart, choice, datum_shift,
+            scatter, given_dem: float) -> str:
+    """The result's reason: the last stage's, then the variance components
+    (pixels, metres), the robust stage's count, the bias model chosen, a
+    free network's vertical datum shift (metres), the DEM offset from the
+    GCPs and the rays (metres) and sigma_DEM's start from the rays' scatter
+    (``scatter``, metres; ``given_dem`` the sigma given)."""
+    estimator = ls.estimator
+    n_robust = int(ls.robust_flags.sum())
+    reason = final.reason
+    if estimator is not None:
+        reason += (f"; variance components after {estimator.rounds} estimate(s): sigma_px "
+                   f"{final.sigma_px:.3f} px, sigma_DEM {final.sigma_dem:.2f} m, linear bias "
+                   f"terms {final.sigmas.bias_linear:.3f} px")
+    if n_robust:
+        reason += f"; {n_robust} measurement(s) left out by the robust stage"
+    if choice is not None:
+        reason += f"; bias model {choice.reason}"
+    if datum_shift is not None and datum_shift.metres:
+        ds = datum_shift
+        vendor = f"{ds.vendor_sigma:.2f} m" if ds.vendor_sigma <= ds.prior_sigma else (
+            f"{ds.vendor_sigma:.2f} m as the DEM's offset of {ds.offset:+.2f} m shows, the bias "
+            f"priors' {ds.prior_sigma:.2f} m")
+        reason += (f"; the free network's vertical datum moved by {ds.metres:+.2f} m from the "
+                   f"vendor's towards the DEM (their sigmas {vendor} and {ds.dem_sigma:.2f} m)")
+    if start.rays_offset is not None:
+        ro = start.rays_offset
+        reason += (f"; DEM offset {start.fit.applied[0]:+.2f} m applied, from the GCPs' "
+                   f"{ro.gcps:+.2f} +- {ro.gcps_sigma:.2f} m and the rays' {ro.rays:+.2f} +- "
+                   f"{ro.rays_sigma:.2f} m together ({ro.combined:+.2f} +- {ro.sigma:.2f} m; "
+                   f"{ro.independent_gcps:.1f} and {ro.independent_rays:.1f} independent "
+                   f"locations at the DEM error's correlation length, "
+                   f"{ro.correlation_length:.0f} m)")
+    if scatter is not None:
+        reason += (f"; sigma_DEM started at {scatter.sigma:.2f} m ({given_dem:g} m given): the "
+                   f"DEM's scatter about the heights the rays intersect at {scatter.n_points} "
+                   f"points, {scatter.scatter:.2f} m, less their own noise (median "
+                   f"{scatter.ray_sigma:.2f} m)")
+    return reason
+
+
 def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings = AdaptiveSettings(),
                         state: Optional[State] = None,
                         progress: Optional[Callable[[float], bool]] = None,
@@ -375,191 +667,38 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
         state, _ = initial_state(problem, dem)
     state = state.copy()
     state.dem_bias = np.zeros(3)
-    warnings = []
-    iteration = settings.iteration
-    fit, model = correction_model(problem, dem, state) \
-        if settings.dem_correction is not DemCorrectionMode.NONE else (None, None)
-    work_dem = dem
-    if settings.dem_correction is DemCorrectionMode.GCPS:
-        model = None
-        if fit is not None:
-            state.dem_bias = fit.applied.copy()
-            work_dem = CorrectedDem(dem, fit.lon0, fit.lat0, fit.applied)
-    models = np.full(problem.n_points, PointModel.DEM_WEIGHTED)
-    excl = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
-    # The points' geometry (intersection angles, conditions) at the start,
-    # for the DEM's scatter and a free network's datum.
-    from_rays = settings.sigma_dem_from_rays and settings.estimate_sigmas
-    geo = point_geometry(problem, state) \
-        if from_rays or (iteration.datum and free_network(problem)) else None
-    from_gcps = settings.dem_correction is DemCorrectionMode.GCPS and fit is not None
-    rays = dem_scatter(problem, work_dem, state, excl, geo=geo, datum_sigma=from_gcps) \
-        if from_rays else None
-    rays_offset = None
-    if from_gcps:
-        # Where the rays see heights they measure the DEM's offset too.
-        fit, rays_offset = with_rays_offset(fit, problem, dem, rays)
-        if rays_offset is not None:
-            rays = replace(rays, offset=rays.offset + float(state.dem_bias[0] - fit.applied[0]))
-            state.dem_bias = fit.applied.copy()
-            work_dem = CorrectedDem(dem, fit.lon0, fit.lat0, fit.applied)
+    excl0 = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
+    start = _dem_start(problem, dem, settings, state, excl0)
     given_dem = problem.sigmas.dem
+    rays = start.rays
     scatter = rays if rays is not None and rays.sigma > given_dem else None
     if scatter is not None:
         problem = replace(problem, sigmas=replace(problem.sigmas, dem=scatter.sigma))
     choice = None
     if settings.choose_bias_model:
-        light_fit = quick_fit(work_dem, state, excl, iteration.max_iterations)
+        light_fit = quick_fit(start.work_dem, state, excl0, settings.iteration.max_iterations)
         choice = choose_bias_model(problem, light_fit, progress)
         problem = replace(problem, bias_model=choice.model)
-
-    def stage(prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None,
-              max_iterations=iteration.max_iterations, dem_factor=None, hold_correction=False):
-        ls = replace(iteration, max_iterations=max_iterations,
-                     tol_plane=iteration.tol_plane * tol, tol_height=iteration.tol_height * tol,
-                     tol_bias=iteration.tol_bias * tol, huber_k=huber_k, precision=precision)
-        cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
-        hooks = Hooks(reweigh=reweigh, global_terms=None if hold_correction else model,
-                      dem_factor=dem_factor,
-                      components=lambda step: step_components(step, with_groups=False))
-        return iterate(prob, work_dem, models, ls, st, "adaptive", cb, ex, datum=datum,
-                       hooks=hooks)
-
-    start_state = state
-    excl0 = excl
-    timings = {}
-    history = []
-
-    def robust(prob, st):
-        """Step 2: the state after the robust stage and its flags."""
-        if settings.robust is Robust.NONE:
-            return st, np.zeros(problem.n_obs, bool)
-        # The robust stage only has to tell blunders from good measurements:
-        # a loose convergence (ROBUST_TOLERANCE times the thresholds) does.
-        rob = stage(prob, iteration.huber_k, st, excl0, False, 0.0, 0.3, ROBUST_TOLERANCE,
-                    max_iterations=min(iteration.max_iterations, ROBUST_MAX_ITERATIONS))
-        history.extend(dict(h, stage="huber") for h in rob.history)
-        st = rob.state
-        flags = rob.std_residual > FLAG_K
-        if settings.robust is Robust.L1:
-            from .l1 import L1_ITERATION, L1Settings, l1_refinement
-            l1_dem = work_dem if model is None else model.corrected(dem, st.dem_bias)
-            # The least squares that follow hold a free network's datum.
-            l1 = l1_refinement(prob, l1_dem, st, L1Settings(
-                iteration=replace(L1_ITERATION, precision=False, datum=False), polish=False,
-                estimate_dem_bias=False, intersect=False),
-                progress=None if progress is None else (lambda f: progress(0.3 + 0.3 * f)),
-                exclude=excl0)
-            history.extend(dict(h, stage="l1") for h in l1.history)
-            dem_bias = st.dem_bias.copy()
-            st = l1.state.copy()
-            st.dem_bias = dem_bias
-            flags = standardised(prob, l1.residuals)[0] > L1_FLAG_K
-            warnings.extend(w for w in l1.warnings if w not in warnings)
-        timings["robust_s"] = time.perf_counter() - t0
-        return st, flags & ~excl0
-
+    run = _Run(settings=settings, dem=dem, work_dem=start.work_dem, model=start.model,
+               models=np.full(problem.n_points, PointModel.DEM_WEIGHTED), progress=progress,
+               t0=t0)
     # A free network's datum: the vendor's intersection, the points whose
     # rays see their heights at least as well as the DEM is said to
     # intersected, the others on the DEM; its heights moved towards the DEM
     # by the two datums' precisions, where the rays intersect.
-    gcp_group = fit if settings.dem_correction is DemCorrectionMode.GCPS else None
-    datum, datum_shift = free_network_datum(problem, work_dem, state, iteration, rays, geo)
-    if datum is not None:
-        warnings.append(FREE_NETWORK_NOTE)
-    # Steps 2 and 3. The robust stage weighs the DEM heights with the start
-    # sigma_DEM. Where the data show the DEM to be much worse than that (a
-    # poor or absent DEM under rays that see heights, not found by the
-    # scatter above), it held the points to it and flagged the measurements
-    # that disagreed with it: it is then made again with the estimated
-    # sigmas and the least squares repeated.
-    held = problem
-    sigma_rounds = 0
-    while True:
-        state, robust_flags = robust(held, start_state)
-        excl = excl0 | robust_flags
-        # Least squares on the accepted measurements; with the variance
-        # components re-estimated at every iteration (from the second on),
-        # and convergence only once they have settled.
-        estimator = _VarianceEstimator(held, settings.tol_sigma, settings.max_rounds,
-                                       gcp_group, work_dem) if settings.estimate_sigmas else None
-        t_ls = time.perf_counter()
-        factor = dem_declustering(state, dem_weighted(problem, models), settings.dem_cluster)
-        last = 1.0 if factor.min() == 1.0 else 0.9
-        final = stage(held, None, state, excl, iteration.precision and last == 1.0, 0.6, last,
-                      reweigh=estimator)
-        history += [dict(h, stage="least squares" if not sigma_rounds else
-                         "least squares, sigma_DEM again") for h in final.history]
-        if final.sigmas is None or sigma_rounds >= SIGMA_ROUNDS or \
-                final.sigmas.dem <= DEM_SIGMA_GROWTH * held.sigmas.dem:
-            break
-        sigma_rounds += 1
-        held = replace(problem, sigmas=final.sigmas)
-    if sigma_rounds:
-        warnings.append(
-            f"sigma_DEM estimated at {final.sigmas.dem:.2f} m, more than {DEM_SIGMA_GROWTH:g} "
-            f"times the {problem.sigmas.dem:g} m started from: the robust stage was made "
-            f"again with the estimate ({sigma_rounds} time(s)).")
-    timings.update(final.timings)
-    timings["least_squares_s"] = time.perf_counter() - t_ls
-    factor, cluster, radius = _step4_weights(problem, final, work_dem, factor,
-                                             settings.dem_cluster, dem_weighted(problem, models))
-    if factor.min() < 1.0:
-        # Step 4, with the sigmas the estimation settled on.
-        t_dc = time.perf_counter()
-        held = problem if final.sigmas is None else replace(problem, sigmas=final.sigmas)
-        if model is not None:
-            # A jointly estimated DEM correction is held: the declustered
-            # weights are for the image parameters.
-            work_dem = model.corrected(dem, final.state.dem_bias)
-        clustered = stage(held, None, final.state, excl, iteration.precision, last, 1.0,
-                          dem_factor=factor, hold_correction=True)
-        history += [dict(h, stage="declustered DEM") for h in clustered.history]
-        timings["declustered_s"] = time.perf_counter() - t_dc
-        # A least-squares stage that did not converge is not hidden by the
-        # one after it.
-        status = clustered.status if final.converged else final.status
-        final = replace(clustered, sigma_px=final.sigma_px, sigma_dem=final.sigma_dem,
-                        sigmas=final.sigmas, components=final.components,
-                        dem_correction=final.dem_correction, status=status,
-                        reason=final.reason + "; " + _cluster_note(cluster, radius)
-                        + clustered.reason,
-                        warnings=final.warnings + clustered.warnings)
-    timings["iterations_s"] = time.perf_counter() - t0
-    if estimator is not None:
-        warnings.extend(_estimator_warnings(estimator, problem))
-    n_robust = int(robust_flags.sum())
-    reason = final.reason
-    if estimator is not None:
-        reason += (f"; variance components after {estimator.rounds} estimate(s): sigma_px "
-                   f"{final.sigma_px:.3f} px, sigma_DEM {final.sigma_dem:.2f} m, linear bias "
-                   f"terms {final.sigmas.bias_linear:.3f} px")
-    if n_robust:
-        reason += f"; {n_robust} measurement(s) left out by the robust stage"
+    run.datum, datum_shift = free_network_datum(problem, start.work_dem, state,
+                                                settings.iteration, rays, start.geo)
+    if run.datum is not None:
+        run.warnings.append(FREE_NETWORK_NOTE)
+    gcp_group = start.fit if settings.dem_correction is DemCorrectionMode.GCPS else None
+    ls = _least_squares(run, problem, state, excl0, gcp_group)
+    final = _declustered_stage(run, problem, ls)
+    run.timings["iterations_s"] = time.perf_counter() - t0
+    if ls.estimator is not None:
+        run.warnings.extend(_estimator_warnings(ls.estimator, problem))
+    reason = _reason(final, ls, start, choice, datum_shift, scatter, given_dem)
     if settings.dem_correction is DemCorrectionMode.GCPS:
-        final = replace(final, dem_correction=fit)
-    if choice is not None:
-        reason += f"; bias model {choice.reason}"
-    if datum_shift is not None and datum_shift.metres:
-        ds = datum_shift
-        vendor = f"{ds.vendor_sigma:.2f} m" if ds.vendor_sigma <= ds.prior_sigma else (
-            f"{ds.vendor_sigma:.2f} m as the DEM's offset of {ds.offset:+.2f} m shows, the bias "
-            f"priors' {ds.prior_sigma:.2f} m")
-        reason += (f"; the free network's vertical datum moved by {ds.metres:+.2f} m from the "
-                   f"vendor's towards the DEM (their sigmas {vendor} and {ds.dem_sigma:.2f} m)")
-    if rays_offset is not None:
-        ro = rays_offset
-        reason += (f"; DEM offset {fit.applied[0]:+.2f} m applied, from the GCPs' "
-                   f"{ro.gcps:+.2f} +- {ro.gcps_sigma:.2f} m and the rays' {ro.rays:+.2f} +- "
-                   f"{ro.rays_sigma:.2f} m together ({ro.combined:+.2f} +- {ro.sigma:.2f} m; "
-                   f"{ro.independent_gcps:.1f} and {ro.independent_rays:.1f} independent "
-                   f"locations at the DEM error's correlation length, "
-                   f"{ro.correlation_length:.0f} m)")
-    if scatter is not None:
-        reason += (f"; sigma_DEM started at {scatter.sigma:.2f} m ({given_dem:g} m given): the "
-                   f"DEM's scatter about the heights the rays intersect at {scatter.n_points} "
-                   f"points, {scatter.scatter:.2f} m, less their own noise (median "
-                   f"{scatter.ray_sigma:.2f} m)")
-    return replace(final, reason=reason, warnings=tuple(warnings) + final.warnings,
-                   timings=timings, history=tuple(history), iterations=len(history),
+        final = replace(final, dem_correction=start.fit)
+    return replace(final, reason=reason, warnings=tuple(run.warnings) + final.warnings,
+                   timings=run.timings, history=tuple(run.history), iterations=len(run.history),
                    bias_choice=choice)
