@@ -8,6 +8,9 @@ from qgis.PyQt.QtGui import QIcon
 
 PROVIDER_ID = "rpcblock"
 PLUGIN_DIR = os.path.dirname(os.path.abspath(__file__))
+#: Metadata key of a shipped model's file input that is a single raster
+#: (scripts/build_model.py says why it is declared a file).
+RASTER_FILE_INPUT = "rpcblock_raster_file"
 
 
 def plugin_version() -> str:
@@ -42,14 +45,17 @@ class ShippedModel(QgsProcessingModelAlgorithm):
     def _declare_raster_files(self):
         """The model's raster inputs as the algorithms declare theirs
         (``params.RasterFile``, ``params.RasterFiles``): rasters given by
-        path are not opened as layers to be checked. The definitions are
-        replaced in their order, so the dialog's order stays."""
+        path are not opened as layers to be checked. The file's single
+        rasters are file inputs marked ``RASTER_FILE_INPUT``, raster layers
+        here. The definitions are replaced in their order, so the dialog's
+        order stays."""
         from .algorithms.compat import SOURCE_RASTER
         from .algorithms.params import RasterFile, RasterFiles, with_settings_of
 
         # Clones: each update deletes the definition it replaces.
         for definition in [d.clone() for d in self.parameterDefinitions() if not d.isDestination()]:
-            if definition.type() == "raster":
+            if definition.type() == "raster" or (
+                    definition.type() == "file" and definition.metadata().get(RASTER_FILE_INPUT)):
                 replacement = RasterFile(definition.name(), definition.description(),
                                          definition.defaultValue())
             elif definition.type() == "multilayer" and \

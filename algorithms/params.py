@@ -128,14 +128,19 @@ class ImageLayers(RasterFiles):
 
 
 class RasterFile(QgsProcessingParameterRasterLayer):
-    """A raster layer parameter whose file given by path is not opened as a
-    layer to be checked (:func:`raster_files`; a model logs it through the
-    layer ``inputs.stand_in_layers`` made for it)."""
+    """A raster layer parameter whose file given by path is neither opened
+    as a layer to be checked nor to be logged (:func:`raster_files`; a model
+    logs each step's parameters)."""
 
     def checkValueIsAcceptable(self, value, context=None):  # noqa: N802 (QGIS API)
         if raster_files(value):
             return True
         return super().checkValueIsAcceptable(value, context)
+
+    def valueAsPythonString(self, value, context):  # noqa: N802 (QGIS API)
+        if raster_files(value):
+            return _file_literal(value)
+        return super().valueAsPythonString(value, context)
 
     def clone(self):
         return with_settings_of(self, RasterFile(self.name(), self.description(),

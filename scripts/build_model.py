@@ -11,16 +11,38 @@ changing an algorithm's parameters:
 """
 
 import os
+import re
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def _raster_input(name, description):
+    """A single-raster input of a model, declared in the file as a file
+    (``provider.RASTER_FILE_INPUT`` in its metadata).
+
+    QGIS checks a raster layer input given by path by making a layer of the
+    file, which computes its statistics; GDAL keeps them beside the file
+    (``.aux.xml``) or rewrites a VRT with them. The provider's registered
+    model declares the input a raster layer again (layers of the project in
+    the dialog), whose paths its own parameter takes unopened; a file input
+    keeps a model run by its path (``qgis_process run models/x.model3``)
+    from opening the file too."""
+    from qgis.core import QgsProcessingParameterFile
+
+    from rpcblock.algorithms.compat import FILE_BEHAVIOR_FILE
+    from rpcblock.provider import RASTER_FILE_INPUT
+    parameter = QgsProcessingParameterFile(
+        name, description, behavior=FILE_BEHAVIOR_FILE,
+        fileFilter="Rasters (*.tif *.tiff *.vrt *.hgt *.img *.jp2 *.dt1 *.dt2);;All files (*)")
+    parameter.setMetadata({RASTER_FILE_INPUT: True})
+    return parameter
+
+
 def _inputs(with_measurements=True, with_matching=False, with_reference=False):
     """The model's inputs, in the order the dialog shows them."""
     from qgis.core import (QgsProcessingParameterEnum, QgsProcessingParameterFeatureSource,
-                           QgsProcessingParameterMultipleLayers, QgsProcessingParameterNumber,
-                           QgsProcessingParameterRasterLayer)
+                           QgsProcessingParameterMultipleLayers, QgsProcessingParameterNumber)
 
     from rpcblock.algorithms.compat import (NUMBER_DOUBLE, NUMBER_INTEGER, SOURCE_RASTER,
                                             SOURCE_VECTOR_ANY, SOURCE_VECTOR_POINT)
@@ -32,7 +54,7 @@ def _inputs(with_measurements=True, with_matching=False, with_reference=False):
             "MEASUREMENTS", "Image measurements (tie points, GCPs, check points)",
             types=[SOURCE_VECTOR_ANY]))
     if with_reference:
-        out += [QgsProcessingParameterRasterLayer("REFERENCE", "Reference orthoimage"),
+        out += [_raster_input("REFERENCE", "Reference orthoimage"),
                 QgsProcessingParameterNumber(
                     "MAX_SHIFT_M", "Search radius around the RPC prediction (metres)",
                     type=NUMBER_DOUBLE, defaultValue=50.0, minValue=1.0),
@@ -53,7 +75,7 @@ def _inputs(with_measurements=True, with_matching=False, with_reference=False):
                 QgsProcessingParameterFeatureSource("CHECKPOINTS", "Check points",
                                                     types=[SOURCE_VECTOR_POINT], optional=True)]
     out += [
-        QgsProcessingParameterRasterLayer("DEM", "DEM"),
+        _raster_input("DEM", "DEM"),
         QgsProcessingParameterEnum("DEM_VERTICAL", "DEM heights are referenced to",
                                    options=["WGS84 ellipsoid", "EGM96 geoid", "EGM2008 geoid",
                                             "Auto: the DEM's vertical CRS"],
@@ -201,7 +223,26 @@ def build(path, matching=False, reference=False):
         raise SystemExit(f"{path}: the model does not validate: {errors}")
     if not m.toFile(path):
         raise SystemExit(f"could not write {path}")
+    _stable_attribute_order(path)
     return path
+
+
+def _stable_attribute_order(path):
+    """Rewrite the model file with each element's attributes in one order
+    (name, value, type): Qt writes them in its hash order, which changes from
+    run to run, and a rebuilt model would differ in every line."""
+    rank = {"name": 0, "value": 1, "type": 2}
+
+    def ordered(match):
+        attributes = sorted(re.findall(r'(\w+)="([^"]*)"', match.group(2)),
+                            key=lambda kv: (rank.get(kv[0], 3), kv[0]))
+        return "<{} {}{}>".format(match.group(1), " ".join(f'{k}="{v}"' for k, v in attributes),
+                                  match.group(3))
+
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(re.sub(r"<(\w+) ([^<>]*?)(/?)>", ordered, text))
 
 
 def main():

@@ -1,7 +1,8 @@
 """The main job through qgis_process on a read-only copy of its inputs
 (issue 29, items 8 and 9): geoposition, exportrpc, orthorectify and
 matchtiepoints, each shipped model (whose inputs are QGIS's own raster
-parameters) and a run refused by its checks, leave every input file's
+parameters), run as the provider registers it and by its file's path, and
+a run refused by its checks, leave every input file's
 bytes and every input folder's listing as they were (no ``.aux.xml``
 statistics, no VRT rewritten), and no run's stderr carries pyproj's "Valid
 PROJ data directory not found" when PROJ_DATA and PROJ_LIB are not set."""
@@ -77,12 +78,23 @@ def _run(inputs, alg, *args):
 
 def _model(inputs, model, out, *args):
     """_run of the shipped model ``model`` with its adjusted points, image
-    parameters, refined RPCs and orthoimages written into ``out``."""
-    return _run(inputs, f"rpcblock:{model}", *args,
+    parameters, refined RPCs and orthoimages written into ``out``; the
+    model run as the provider registers it (``rpcblock:<model>``), or by its
+    file's path as a script would (``model`` a path ending in .model3)."""
+    alg = model if model.endswith(".model3") else f"rpcblock:{model}"
+    out.mkdir(parents=True, exist_ok=True)
+    return _run(inputs, alg, *args,
                 f"geoposition:ADJUSTED_POINTS={out / 'p.gpkg'}",
                 f"geoposition:IMAGE_PARAMETERS={out / 'i.csv'}",
                 f"exportrpc:REFINED_RPC_FOLDER={out / 'rpc'}",
                 f"orthorectify:ORTHOIMAGE_FOLDER={out / 'ortho'}")
+
+
+def _both_ways(model):
+    """The shipped model ``model`` by its provider id and by its file's path
+    (QGIS reads the file itself then: the provider's declarations of its
+    raster inputs are not used)."""
+    return [model, os.path.join(ROOT, "models", model + ".model3")]
 
 
 def _check_untouched(runs, before, data):
@@ -133,13 +145,15 @@ def test_the_main_model_leaves_its_inputs_as_they_were(inputs, tmp_path):
     data = inputs["data"]
     block = data / "block"
     before = _snapshot(data)
-    runs = {"model": _model(
-        inputs, "rpcblock_workflow", tmp_path, *_images(inputs),
+    runs = {model: _model(
+        inputs, model, tmp_path / str(k), *_images(inputs),
         f"MEASUREMENTS={block / 'measurements.csv'}", f"GCPS={block / 'gcps.gpkg'}",
         f"CHECKPOINTS={block / 'checkpoints.gpkg'}", f"DEM={block / 'dems' / 'srtm_like.vrt'}",
-        "DEM_VERTICAL=0", "RESOLUTION=60")}
+        "DEM_VERTICAL=0", "RESOLUTION=60")
+        for k, model in enumerate(_both_ways("rpcblock_workflow"))}
     _check_untouched(runs, before, data)
-    assert len(list((tmp_path / "ortho").glob("*_ortho.tif"))) == 4
+    for k in range(2):
+        assert len(list((tmp_path / str(k) / "ortho").glob("*_ortho.tif"))) == 4
 
 
 @pytest.mark.slow
@@ -150,12 +164,14 @@ def test_the_matched_model_leaves_its_inputs_as_they_were(inputs, tmp_path):
     data = inputs["data"]
     ventoux = data / "ventoux"
     before = _snapshot(data)
-    runs = {"model": _model(
-        inputs, "rpcblock_matched_workflow", tmp_path, f"IMAGES={ventoux / 'left_image.tif'}",
+    runs = {model: _model(
+        inputs, model, tmp_path / str(k), f"IMAGES={ventoux / 'left_image.tif'}",
         f"IMAGES={ventoux / 'right_image.tif'}", f"DEM={ventoux / 'N44E005.vrt'}",
-        "DEM_VERTICAL=1", "POINTS_PER_PAIR=40", "RESOLUTION=10")}
+        "DEM_VERTICAL=1", "POINTS_PER_PAIR=40", "RESOLUTION=10")
+        for k, model in enumerate(_both_ways("rpcblock_matched_workflow"))}
     _check_untouched(runs, before, data)
-    assert len(list((tmp_path / "ortho").glob("*_ortho.tif"))) == 2
+    for k in range(2):
+        assert len(list((tmp_path / str(k) / "ortho").glob("*_ortho.tif"))) == 2
 
 
 @pytest.mark.slow
@@ -206,6 +222,7 @@ def test_referencegcps_leaves_its_inputs_as_they_were(inputs, tmp_path):
     vrt = write_rpc_vrt(str(tmp_path / "left.vrt"), md, None, None, pixels=left)
     orthorectify(vrt, str(data / "N44E005.hgt"), str(data / "reference.tif"), 1.0, 32631,
                  VerticalReference.AUTO)
+    gdal.Translate(str(data / "N44E005.vrt"), str(data / "N44E005.hgt"), format="VRT")
     for aux in data.glob("*.aux.xml"):
         aux.unlink()       # the reference's making is not what is tested
     _set_read_only(data, True)
@@ -218,15 +235,19 @@ def test_referencegcps_leaves_its_inputs_as_they_were(inputs, tmp_path):
             f"OUTPUT_MEASUREMENTS={tmp_path / 'm.csv'}")}
         # The reference model on the pair, the reference a raster input of
         # the model too (reference.tif.aux.xml and N44E005.hgt.aux.xml
-        # appeared before).
-        runs["model"] = _model(
-            inputs, "rpcblock_reference_workflow", tmp_path, f"IMAGES={data / 'left_image.tif'}",
-            f"IMAGES={data / 'right_image.tif'}", "POINTS_PER_PAIR=40",
-            f"REFERENCE={data / 'reference.tif'}", f"DEM={data / 'N44E005.hgt'}",
-            "POINTS_PER_IMAGE=100", "RESOLUTION=10",
-            f"referencegcps:REFERENCE_GCPS={tmp_path / 'g2.gpkg'}")
+        # appeared before, by the provider's model and by the file's path),
+        # the DEM as the tile and as a VRT over it.
+        for k, model in enumerate(_both_ways("rpcblock_reference_workflow")):
+            for dem in ("N44E005.hgt", "N44E005.vrt"):
+                out = tmp_path / f"{k}{dem}"
+                runs[model, dem] = _model(
+                    inputs, model, out, f"IMAGES={data / 'left_image.tif'}",
+                    f"IMAGES={data / 'right_image.tif'}", "POINTS_PER_PAIR=40",
+                    f"REFERENCE={data / 'reference.tif'}", f"DEM={data / dem}",
+                    "POINTS_PER_IMAGE=100", "RESOLUTION=10",
+                    f"referencegcps:REFERENCE_GCPS={out / 'g2.gpkg'}")
+                assert len(list((out / "ortho").glob("*_ortho.tif"))) == 2, (model, dem)
         _check_untouched(runs, before, data)
         assert runs["referencegcps"][2]["N_GCPS"] >= 5
-        assert len(list((tmp_path / "ortho").glob("*_ortho.tif"))) == 2
     finally:
         _set_read_only(data, False)
