@@ -209,6 +209,34 @@ def test_a_richer_model_within_its_standard_error_is_not_taken():
     assert bc.choose_bias_model(problem, fit).model == BiasModel.AFFINE == _choice_by_hand(fit)
 
 
+@pytest.mark.parametrize("sq, best, want", [
+    # One GCP: no standard error, never clearly better.
+    ([0.0], [5.0], False),
+    # Two GCPs, both far better: mean -10.25 below minus 0.25.
+    ([0.0, 0.0], [10.0, 10.5], True),
+    # Three: mean -0.667 below minus the standard error with n - 1 (0.601),
+    # not below it with n - 2 (0.850).
+    ([1.5, 0.0, 0.5], [1.0, 1.0, 2.0], True),
+    # Three: better on average (-0.333) but within one standard error (0.882).
+    ([3.0, 0.0, 0.0], [1.0, 1.0, 2.0], False),
+])
+def test_clearly_better_is_the_one_standard_error_rule_written_out(sq, best, want):
+    """``_clearly_better`` against the rule written out with loops: the mean
+    of the paired differences (square metres) below minus its standard
+    error, the sample standard deviation (n - 1) over sqrt(n); false with
+    fewer than two GCPs (no standard error)."""
+    d = [a - b for a, b in zip(sq, best)]
+    n = len(d)
+    if n < 2:
+        by_hand = False
+    else:
+        m = sum(d) / n
+        s = (sum((x - m) ** 2 for x in d) / (n - 1)) ** 0.5
+        by_hand = m < -s / n ** 0.5
+    assert by_hand == want
+    assert bool(bc._clearly_better(np.array(sq), np.array(best))) == want
+
+
 def test_the_candidates_stop_at_the_model_given_and_a_tie_keeps_the_simpler():
     problem = _problem(5, model=BiasModel.SHIFT_DRIFT)
     fit = ScriptedFit(problem)
