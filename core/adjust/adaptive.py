@@ -344,7 +344,7 @@ def _estimator_warnings(estimator, problem):
 
 
 @dataclass
-class _DemStart:
+class _Step1:
     """Step 1's findings, before any adjustment.
 
     Attributes
@@ -375,8 +375,8 @@ class _DemStart:
     rays_offset: Optional[RaysOffset]
 
 
-def _dem_start(problem: Problem, dem: Dem, settings: AdaptiveSettings, state: State,
-               exclude: np.ndarray) -> _DemStart:
+def _step1_dem(problem: Problem, dem: Dem, settings: AdaptiveSettings, state: State,
+               exclude: np.ndarray) -> _Step1:
     """Step 1: the DEM correction from the GCPs (``state.dem_bias`` set to
     the applied one, in place: metres, metres per km east and north) and
     what the rays see of the DEM at the start ``state`` (lon, lat in
@@ -407,7 +407,7 @@ def _dem_start(problem: Problem, dem: Dem, settings: AdaptiveSettings, state: St
             rays = replace(rays, offset=rays.offset + float(state.dem_bias[0] - fit.applied[0]))
             state.dem_bias = fit.applied.copy()
             work_dem = CorrectedDem(dem, fit.lon0, fit.lat0, fit.applied)
-    return _DemStart(fit=fit, model=model, work_dem=work_dem, geo=geo, rays=rays,
+    return _Step1(fit=fit, model=model, work_dem=work_dem, geo=geo, rays=rays,
                      rays_offset=rays_offset)
 
 
@@ -460,7 +460,7 @@ class _Run:
                        datum=self.datum, hooks=hooks)
 
 
-def _robust_stage(run: _Run, prob: Problem, st: State, exclude: np.ndarray):
+def _step2_robust(run: _Run, prob: Problem, st: State, exclude: np.ndarray):
     """Step 2: the state after the robust stage from ``st`` (lon, lat in
     degrees, h in metres above the ellipsoid, biases in pixels) and its
     flags (M,): the measurements it leaves out, beyond ``exclude``."""
@@ -496,7 +496,7 @@ def _robust_stage(run: _Run, prob: Problem, st: State, exclude: np.ndarray):
 
 
 @dataclass
-class _LeastSquares:
+class _Steps23:
     """Steps 2 and 3's outcome: ``final`` the least-squares result,
     ``estimator`` its variance components (None when not estimated),
     ``robust_flags`` (M,) the measurements the robust stage left out,
@@ -512,8 +512,8 @@ class _LeastSquares:
     last: float
 
 
-def _least_squares(run: _Run, problem: Problem, start: State, exclude: np.ndarray,
-                   gcp_group) -> _LeastSquares:
+def _steps23_least_squares(run: _Run, problem: Problem, start: State, exclude: np.ndarray,
+                   gcp_group) -> _Steps23:
     """Steps 2 and 3 from the state ``start`` (degrees, metres above the
     ellipsoid, pixels), ``exclude`` (M,) left out from the start;
     ``gcp_group`` the GCP-fitted DEM correction whose GCP height
@@ -529,7 +529,7 @@ def _least_squares(run: _Run, problem: Problem, start: State, exclude: np.ndarra
     held = problem
     sigma_rounds = 0
     while True:
-        state, robust_flags = _robust_stage(run, held, start, exclude)
+        state, robust_flags = _step2_robust(run, held, start, exclude)
         excl = exclude | robust_flags
         # Least squares on the accepted measurements; with the variance
         # components re-estimated at every iteration (from the second on),
@@ -556,11 +556,11 @@ def _least_squares(run: _Run, problem: Problem, start: State, exclude: np.ndarra
             f"again with the estimate ({sigma_rounds} time(s)).")
     run.timings.update(final.timings)
     run.timings["least_squares_s"] = time.perf_counter() - t_ls
-    return _LeastSquares(final=final, estimator=estimator, robust_flags=robust_flags,
+    return _Steps23(final=final, estimator=estimator, robust_flags=robust_flags,
                          exclude=excl, factor=factor, last=last)
 
 
-def _declustered_stage(run: _Run, problem: Problem, ls: _LeastSquares) -> AdjustmentResult:
+def _step4_declustered(run: _Run, problem: Problem, ls: _Steps23) -> AdjustmentResult:
     """Step 4: least squares once more from ``ls.final`` with the sigmas it
     settled on and the DEM heights weighing by their declustering and their
     share in their points' heights (:func:`_step4_weights`; radius in
@@ -594,7 +594,7 @@ def _declustered_stage(run: _Run, problem: Problem, ls: _LeastSquares) -> Adjust
                    warnings=final.warnings + clustered.warnings)
 
 
-def _reason(final: AdjustmentResult, ls: _LeastSquares, start: _DemStart, choice, datum_shift,
+def _result_reason(final: AdjustmentResult, ls: _Steps23, start: _Step1, choice, datum_shift,
             scatter, given_dem: float) -> str:
     """The result's reason: the last stage's, then the variance components
     (pixels, metres), the robust stage's count, the bias model chosen, a
@@ -668,7 +668,7 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     state = state.copy()
     state.dem_bias = np.zeros(3)
     excl0 = np.zeros(problem.n_obs, bool) if exclude is None else exclude.copy()
-    start = _dem_start(problem, dem, settings, state, excl0)
+    start = _step1_dem(problem, dem, settings, state, excl0)
     given_dem = problem.sigmas.dem
     rays = start.rays
     scatter = rays if rays is not None and rays.sigma > given_dem else None
@@ -691,12 +691,12 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     if run.datum is not None:
         run.warnings.append(FREE_NETWORK_NOTE)
     gcp_group = start.fit if settings.dem_correction is DemCorrectionMode.GCPS else None
-    ls = _least_squares(run, problem, state, excl0, gcp_group)
-    final = _declustered_stage(run, problem, ls)
+    ls = _steps23_least_squares(run, problem, state, excl0, gcp_group)
+    final = _step4_declustered(run, problem, ls)
     run.timings["iterations_s"] = time.perf_counter() - t0
     if ls.estimator is not None:
         run.warnings.extend(_estimator_warnings(ls.estimator, problem))
-    reason = _reason(final, ls, start, choice, datum_shift, scatter, given_dem)
+    reason = _result_reason(final, ls, start, choice, datum_shift, scatter, given_dem)
     if settings.dem_correction is DemCorrectionMode.GCPS:
         final = replace(final, dem_correction=start.fit)
     return replace(final, reason=reason, warnings=tuple(run.warnings) + final.warnings,
