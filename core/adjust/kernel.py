@@ -466,6 +466,196 @@ def intersect_points(problem: Problem, dem: Dem, state: State, out: np.ndarray,
     return state, Q
 
 
+@dataclass(frozen=True)
+class PointLayout:
+    """How the points of a problem are parametrised for ``models`` (P,).
+
+    Attributes
+    ----------
+    ctl : ndarray of bool, shape (P,)
+        The GCPs.
+    on_dem : ndarray of bool, shape (P,)
+        The points other than GCPs whose height is read from the DEM
+        (``PointModel.ON_DEM``: two unknowns, east and north in metres).
+    weighted : ndarray of bool, shape (P,)
+        The points with a DEM height observation (:func:`dem_weighted`),
+        none in planimetry.
+    dims : int
+        2 where every point is a GCP or on the DEM (planimetry: GCP heights
+        held), else 3 (east, north, up in metres; a point on the DEM keeps
+        its third unknown at zero).
+    """
+
+    ctl: np.ndarray
+    on_dem: np.ndarray
+    weighted: np.ndarray
+    dims: int
+
+
+def point_layout(problem: Problem, models: np.ndarray) -> PointLayout:
+    """The :class:`PointLayout` of ``problem`` for ``models`` (PointModel
+    per point, shape (P,))."""
+    models = np.asarray(models)
+    ctl = problem.role == Role.CONTROL
+    on_dem = (models == PointModel.ON_DEM) & ~ctl
+    weighted = dem_weighted(problem, models)
+    dims = 2 if np.all(on_dem | ctl) else 3
+    # In planimetry (every point a GCP or on the DEM) GCP heights are held.
+    weighted = weighted & (dims == 3)
+    return PointLayout(ctl=ctl, on_dem=on_dem, weighted=weighted, dims=dims)
+
+
+def _point_partials(problem: Problem, dem: Dem, state: State, lin, lay: PointLayout):
+    """Partials (M, 2, dims) of the image measurements (pixels) by the
+    points' unknowns (east, north[, up], metres): ``lin.B`` with the DEM's
+    slope (metres per metre, at ``state``) folded into east and north for
+    the points on the DEM, whose third unknown (in 3D) has no partial."""
+    p = problem.obs_point
+    on_dem = lay.on_dem
+    if on_dem.any():
+        _, ge, gn = _dem_slopes(dem, state)
+        ge, gn = np.where(on_dem, ge, 0.0), np.where(on_dem, gn, 0.0)
+        slope = np.stack([ge[p], gn[p]], axis=1)[:, None, :]
+    else:
+        slope = np.zeros((problem.n_obs, 1, 2))
+    if lay.dims == 2:
+        return lin.B[:, :, :2] + lin.B[:, :, 2:3] * slope
+    # A point on the DEM keeps its third unknown at zero (unit ridge,
+    # no measurement sees it): its height follows the DEM instead.
+    B = lin.B.copy()
+    B[:, :, :2] += lin.B[:, :, 2:3] * slope
+    B[:, :, 2] = np.where(on_dem[p][:, None], 0.0, B[:, :, 2])
+    return B
+
+
+def _point_observations(problem: Problem, dem: Dem, obs_dem: Dem, state: State,
+                        lay: PointLayout, corr, datum, used, dem_factor):
+    """The observations of a step beyond the image measurements: the DEM
+    heights' normals of the points (P, 3, 3) and right-hand sides (P, 3)
+    (``obs_dem`` read at ``state``, sigma ``problem.sigmas.dem`` in metres,
+    weight factors ``dem_factor``; a unit ridge on the third unknown of the
+    points on the DEM), the global unknowns' normals (the DEM correction
+    ``corr``, or a free network's ``datum`` conditions), and the DEM
+    heights' residuals (metres). (None, None, None, None) in planimetry
+    without a datum."""
+    sigma_dem = problem.sigmas.dem
+    Nx = bx = glob = None
+    dem_v = None
+    if lay.dims == 3:
+        Nx, bx, v, _, ok = dem_observations(problem, obs_dem, state, lay.weighted, sigma_dem,
+                                            dem_factor)
+        dem_v = v[ok]
+        Nx[lay.on_dem, 2, 2] += 1.0
+        if corr is not None:
+            glob = corr.normals(problem, dem, state, v, ok, sigma_dem)
+    if datum is not None:
+        # Points seen by one accepted ray are soft along it: the
+        # conditions would move them instead of the block.
+        views = np.bincount(problem.obs_point[used], minlength=problem.n_points)
+        glob = datum_constraints(state, datum, lay.dims, lay.on_dem | lay.ctl, views < 2)
+    return Nx, bx, glob, dem_v
+
+
+def _apply_step(problem: Problem, dem: Dem, state: State, sol, lay: PointLayout, active,
+                corr, warn: list):
+    """Applies the step ``sol`` to ``state`` in place: the biases (pixels),
+    the DEM correction's terms, the points (metres east, north, up), the
+    heights of the points on the DEM read again (metres above the
+    ellipsoid; a point that moved off the DEM keeps its last height, with a
+    warning added to ``warn``). Returns the largest point correction in
+    plane, height change (the DEM correction's terms included) and bias
+    correction: metres, metres, pixels."""
+    on_dem = lay.on_dem
+    state.bias[:, active] += sol.d_bias
+    if corr is not None:
+        state.dem_bias[list(corr.terms)] += sol.d_global
+    d_up = sol.d_point[:, 2] if lay.dims == 3 else None
+    apply_point_step(state, sol.d_point[:, 0], sol.d_point[:, 1], d_up)
+    dh = np.zeros(problem.n_points)
+    if lay.dims == 3:
+        dh = np.where(on_dem, 0.0, sol.d_point[:, 2])
+    h_new = dem.sample(state.lon[on_dem], state.lat[on_dem])
+    off = ~np.isfinite(h_new)
+    if off.any():
+        names = problem.point_ids[on_dem][off]
+        msg = (f"Point(s) {', '.join(names[:5].tolist())} moved off the DEM; their last "
+               "height is kept.")
+        if msg not in warn:
+            warn.append(msg)
+        h_new = np.where(off, state.h[on_dem], h_new)
+    dh[on_dem] = h_new - state.h[on_dem]
+    state.h[on_dem] = h_new
+    step = float(np.max(dm.hypot(sol.d_point[:, 0], sol.d_point[:, 1])))
+    max_dh = float(np.max(np.abs(dh))) if dh.size else 0.0
+    if corr is not None and sol.d_global.size:
+        max_dh = max(max_dh, float(np.max(np.abs(sol.d_global))))
+    bias_step = float(np.max(np.abs(sol.d_bias))) if sol.d_bias.size else 0.0
+    return step, max_dh, bias_step
+
+
+def _stop_rule(settings: IterationSettings, history: list, stalled: int, settled: bool):
+    """``(status, reason)`` where the iteration ends after the last record
+    of ``history`` (its largest corrections: metres in plane, metres in
+    height, pixels of bias; the RMS residual in pixels), None where it goes
+    on. ``stalled``: the iterations in a row the objective hardly fell;
+    ``settled``: the re-weighting (if any) has settled."""
+    last = history[-1]
+    it, step, rms = last["iteration"], last["max_point_step_m"], last["rms_px"]
+    if step < settings.tol_plane and last["max_dh_m"] < settings.tol_height and \
+            last["max_bias_step_px"] < settings.tol_bias and settled:
+        return Status.CONVERGED, (
+            f"converged: point corrections below {settings.tol_plane:g} m, height "
+            f"changes below {settings.tol_height:g} m, bias corrections below "
+            f"{settings.tol_bias:g} px")
+    if stalled >= OBJECTIVE_STALL and settled and step < 1e3 * settings.tol_plane:
+        return Status.CONVERGED, (
+            f"converged: the objective fell by less than {OBJECTIVE_TOL:g} of its "
+            f"standard deviation in {OBJECTIVE_STALL} iterations; the largest point "
+            f"correction was still {step:.3g} m (single points creeping, e.g. "
+            "blunders)")
+    if it > DIVERGENCE_AFTER and rms > DIVERGENCE_FACTOR * history[0]["rms_px"]:
+        return Status.DIVERGED, \
+            "diverging: the residuals grow; check the measurements and the DEM"
+    return None
+
+
+def _conclude(method: str, problem: Problem, dem: Dem, state: State, sol, history, status,
+              reason, warn, settings: IterationSettings, models, lay: PointLayout, corr,
+              exclude, hooks: Hooks, t0: float) -> AdjustmentResult:
+    """The result at the end of the iterations (:func:`finish`), after each
+    point intersected again with the image parameters held where the DEM
+    heights had weight factors (their shares in the points' heights then
+    from those solutions); the hooks' ``at_solution`` called; the DEM
+    correction's summary and the re-weighted sigmas (pixels, metres) added.
+    ``dem`` as given to :func:`iterate` (metres above the ellipsoid);
+    ``t0`` its start (``time.perf_counter``, seconds)."""
+    used = np.ones(problem.n_obs, bool) if exclude is None else ~exclude
+    obs_dem = dem if corr is None else corr.corrected(dem, state.dem_bias)
+    Q = None
+    if hooks.dem_factor is not None and lay.dims == 3:
+        state, Q = intersect_points(problem, obs_dem, state, ~used, lay.weighted,
+                                    problem.sigmas.dem, settings.tol_plane, settings.tol_height)
+    t_it = time.perf_counter() - t0
+    timings = {"iterations_s": t_it, "per_iteration_s": t_it / max(len(history), 1)}
+    result = finish(method, problem, obs_dem, state, sol, history, status, reason, warn, timings,
+                    settings.precision, models, problem.sigmas.dem, exclude, hooks.components)
+    if hooks.at_solution is not None and sol is not None:
+        hooks.at_solution(sol, result.sigma0)
+    if Q is not None:
+        # The share of the DEM in each intersected point's height, from its
+        # own normals (the image parameters held).
+        ok = lay.weighted & np.isfinite(obs_dem.sample(state.lon, state.lat))
+        share = np.clip(Q[:, 2, 2] / problem.sigmas.dem ** 2, 0.0, 1.0)
+        result = replace(result, dem_share=np.where(ok, share, result.dem_share))
+    if corr is not None and sol is not None:
+        result = replace(result, dem_correction=corr.summary(problem, dem, state, sol,
+                                                             result.sigma0))
+    if hooks.reweigh is not None:
+        result = replace(result, sigma_px=float(problem.sigmas.image_tp),
+                         sigma_dem=float(problem.sigmas.dem), sigmas=problem.sigmas)
+    return result
+
+
 def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: IterationSettings,
             state: State, method: str, progress: Optional[Callable[[float], bool]] = None,
             exclude: Optional[np.ndarray] = None, warnings=(),
@@ -504,12 +694,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: IterationS
     t0 = time.perf_counter()
     state = state.copy()
     models = np.asarray(models)
-    ctl = problem.role == Role.CONTROL
-    on_dem = (models == PointModel.ON_DEM) & ~ctl
-    weighted = dem_weighted(problem, models)
-    dims = 2 if np.all(on_dem | ctl) else 3
-    # In planimetry (every point a GCP or on the DEM) GCP heights are held.
-    weighted = weighted & (dims == 3)
+    lay = point_layout(problem, models)
+    on_dem = lay.on_dem
     active = list(problem.bias_model.active)
     sigma = problem.obs_sigma()
     warn = list(warnings)
@@ -520,11 +706,10 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: IterationS
         f"iteration limit of {settings.max_iterations} reached"
     sol = None
     last_out = None
-    p = problem.obs_point
-    min_inside = 1 if dims == 2 else 2
-    reweigh, dem_factor = hooks.reweigh, hooks.dem_factor
+    min_inside = 1 if lay.dims == 2 else 2
+    reweigh = hooks.reweigh
     settled = reweigh is None
-    corr = hooks.global_terms if dims == 3 and weighted.any() else None
+    corr = hooks.global_terms if lay.dims == 3 and lay.weighted.any() else None
     used = np.ones(problem.n_obs, bool) if exclude is None else ~exclude
     stalled = 0
     if datum is not None and corr is not None:
@@ -535,76 +720,27 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: IterationS
         lin = linearise(problem, state)
         if stop is not None and stop():
             raise CancelledError(f"{method.capitalize()} adjustment cancelled.")
-        if on_dem.any():
-            _, ge, gn = _dem_slopes(dem, state)
-            ge, gn = np.where(on_dem, ge, 0.0), np.where(on_dem, gn, 0.0)
-            slope = np.stack([ge[p], gn[p]], axis=1)[:, None, :]
-        else:
-            slope = np.zeros((problem.n_obs, 1, 2))
-        if dims == 2:
-            B = lin.B[:, :, :2] + lin.B[:, :, 2:3] * slope
-        else:
-            # A point on the DEM keeps its third unknown at zero (unit ridge,
-            # no measurement sees it): its height follows the DEM instead.
-            B = lin.B.copy()
-            B[:, :, :2] += lin.B[:, :, 2:3] * slope
-            B[:, :, 2] = np.where(on_dem[p][:, None], 0.0, B[:, :, 2])
+        B = _point_partials(problem, dem, state, lin, lay)
         obs_dem = dem if corr is None else corr.corrected(dem, state.dem_bias)
         if reweigh is not None and sol is not None:
             problem, settled = reweigh(problem, Step(problem, dem, obs_dem, state, sol, lin.r,
-                                                     used, on_dem, weighted, B, lin.A, corr))
+                                                     used, on_dem, lay.weighted, B, lin.A, corr))
             sigma = problem.obs_sigma()
-        sigma_dem = problem.sigmas.dem
-        Nx = bx = glob = None
-        dem_v = None
-        if dims == 3:
-            Nx, bx, v, _, ok = dem_observations(problem, obs_dem, state, weighted, sigma_dem,
-                                                dem_factor)
-            dem_v = v[ok]
-            Nx[on_dem, 2, 2] += 1.0
-            if corr is not None:
-                glob = corr.normals(problem, dem, state, v, ok, sigma_dem)
-        if datum is not None:
-            # Points seen by one accepted ray are soft along it: the
-            # conditions would move them instead of the block.
-            views = np.bincount(p[used], minlength=problem.n_points)
-            glob = datum_constraints(state, datum, dims, on_dem | ctl, views < 2)
+        Nx, bx, glob, dem_v = _point_observations(problem, dem, obs_dem, state, lay, corr,
+                                                  datum, used, hooks.dem_factor)
         sol, last_out = robust_step(problem, state, lin, lin.A[:, :, active], B, sigma,
                                     settings.huber_k, it, last_out, exclude, stop, min_inside,
-                                    Nx, bx, glob, weighted)
+                                    Nx, bx, glob, lay.weighted)
         if not (np.all(np.isfinite(sol.d_point)) and np.all(np.isfinite(sol.d_bias))):
             raise ConvergenceError(
                 f"The {method} adjustment became singular (a point or an image without enough "
                 "observations to fix it); check the measurements.")
-        state.bias[:, active] += sol.d_bias
-        if corr is not None:
-            state.dem_bias[list(corr.terms)] += sol.d_global
-        d_up = sol.d_point[:, 2] if dims == 3 else None
-        apply_point_step(state, sol.d_point[:, 0], sol.d_point[:, 1], d_up)
-        dh = np.zeros(problem.n_points)
-        if dims == 3:
-            dh = np.where(on_dem, 0.0, sol.d_point[:, 2])
-        h_new = dem.sample(state.lon[on_dem], state.lat[on_dem])
-        off = ~np.isfinite(h_new)
-        if off.any():
-            names = problem.point_ids[on_dem][off]
-            msg = (f"Point(s) {', '.join(names[:5].tolist())} moved off the DEM; their last "
-                   "height is kept.")
-            if msg not in warn:
-                warn.append(msg)
-            h_new = np.where(off, state.h[on_dem], h_new)
-        dh[on_dem] = h_new - state.h[on_dem]
-        state.h[on_dem] = h_new
-        step = float(np.max(dm.hypot(sol.d_point[:, 0], sol.d_point[:, 1])))
-        max_dh = float(np.max(np.abs(dh))) if dh.size else 0.0
-        if corr is not None and sol.d_global.size:
-            max_dh = max(max_dh, float(np.max(np.abs(sol.d_global))))
-        bias_step = float(np.max(np.abs(sol.d_bias))) if sol.d_bias.size else 0.0
+        step, max_dh, bias_step = _apply_step(problem, dem, state, sol, lay, active, corr, warn)
         rms = float(np.sqrt(np.mean(lin.r ** 2)))
         # The loss the step was computed for: Huber from the second
         # iteration on, as in robust_step.
         f = objective(lin.r, sigma, used, settings.huber_k if it > 1 else None, dem_v,
-                      sigma_dem)
+                      problem.sigmas.dem)
         history.append({"iteration": it, "rms_px": rms, "max_point_step_m": step,
                         "max_dh_m": max_dh, "max_bias_step_px": bias_step, "objective": f})
         if len(history) >= 3 and \
@@ -614,48 +750,12 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: IterationS
             stalled = 0
         if progress is not None and progress(it / settings.max_iterations):
             raise CancelledError(f"{method.capitalize()} adjustment cancelled.")
-        if step < settings.tol_plane and max_dh < settings.tol_height and \
-                bias_step < settings.tol_bias and settled:
-            status = Status.CONVERGED
-            reason = (f"converged: point corrections below {settings.tol_plane:g} m, height "
-                      f"changes below {settings.tol_height:g} m, bias corrections below "
-                      f"{settings.tol_bias:g} px")
+        ended = _stop_rule(settings, history, stalled, settled)
+        if ended is not None:
+            status, reason = ended
             break
-        if stalled >= OBJECTIVE_STALL and settled and step < 1e3 * settings.tol_plane:
-            status = Status.CONVERGED
-            reason = (f"converged: the objective fell by less than {OBJECTIVE_TOL:g} of its "
-                      f"standard deviation in {OBJECTIVE_STALL} iterations; the largest point "
-                      f"correction was still {step:.3g} m (single points creeping, e.g. "
-                      "blunders)")
-            break
-        if it > DIVERGENCE_AFTER and rms > DIVERGENCE_FACTOR * history[0]["rms_px"]:
-            status = Status.DIVERGED
-            reason = "diverging: the residuals grow; check the measurements and the DEM"
-            break
-    obs_dem = dem if corr is None else corr.corrected(dem, state.dem_bias)
-    Q = None
-    if dem_factor is not None and dims == 3:
-        state, Q = intersect_points(problem, obs_dem, state, ~used, weighted, problem.sigmas.dem,
-                                    settings.tol_plane, settings.tol_height)
-    t_it = time.perf_counter() - t0
-    timings = {"iterations_s": t_it, "per_iteration_s": t_it / max(len(history), 1)}
-    result = finish(method, problem, obs_dem, state, sol, history, status, reason, warn, timings,
-                    settings.precision, models, problem.sigmas.dem, exclude, hooks.components)
-    if hooks.at_solution is not None and sol is not None:
-        hooks.at_solution(sol, result.sigma0)
-    if Q is not None:
-        # The share of the DEM in each intersected point's height, from its
-        # own normals (the image parameters held).
-        ok = weighted & np.isfinite(obs_dem.sample(state.lon, state.lat))
-        share = np.clip(Q[:, 2, 2] / problem.sigmas.dem ** 2, 0.0, 1.0)
-        result = replace(result, dem_share=np.where(ok, share, result.dem_share))
-    if corr is not None and sol is not None:
-        result = replace(result, dem_correction=corr.summary(problem, dem, state, sol,
-                                                             result.sigma0))
-    if reweigh is not None:
-        result = replace(result, sigma_px=float(problem.sigmas.image_tp),
-                         sigma_dem=float(problem.sigmas.dem), sigmas=problem.sigmas)
-    return result
+    return _conclude(method, problem, dem, state, sol, history, status, reason, warn, settings,
+                     models, lay, corr, exclude, hooks, t0)
 
 
 def datum_constraints(state: State, reference: np.ndarray, dims: int, fixed: np.ndarray,
@@ -720,13 +820,8 @@ def finish(method, problem, dem, state, sol, history, status, reason, warnings, 
     sigma = problem.obs_sigma()
     inl = ~flagged
     k = len(problem.bias_model.active)
-    ctl = problem.role == Role.CONTROL
-    models = np.asarray(models)
-    on_dem = (models == PointModel.ON_DEM) & ~ctl
-    weighted = dem_weighted(problem, models)
-    dims = 2 if np.all(on_dem | ctl) else 3
-    # In planimetry (every point a GCP or on the DEM) GCP heights are held.
-    weighted = weighted & (dims == 3)
+    lay = point_layout(problem, models)
+    ctl, on_dem, weighted, dims = lay.ctl, lay.on_dem, lay.weighted, lay.dims
     n_dem_obs = 0
     vtpv_dem = 0.0
     if weighted.any():
