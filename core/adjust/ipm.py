@@ -321,6 +321,163 @@ def _max_step(x, dx):
     return 1.0 if worst <= 1.0 else 1.0 / worst
 
 
+@dataclass
+class _PrimalDual:
+    """A point of the interior point method: ``z`` (Z,) the program's
+    unknowns (pixels for the bias corrections, metres for the points); ``p``
+    and ``n`` (R,) the positive and negative parts of the weighted residuals
+    b - G z (dimensionless); ``y`` (R,) the rows' duals, with ``lp`` = 1 - y
+    and ``ln`` = 1 + y kept as variables of their own; ``su`` = upper - z and
+    ``sl`` = z - lower the bound slacks (units of z), ``wu`` and ``wl``
+    their multipliers."""
+
+    z: np.ndarray
+    p: np.ndarray
+    n: np.ndarray
+    y: np.ndarray
+    lp: np.ndarray
+    ln: np.ndarray
+    su: np.ndarray
+    sl: np.ndarray
+    wu: np.ndarray
+    wl: np.ndarray
+
+
+def _start_point(b: np.ndarray, lo: np.ndarray, up: np.ndarray, R: int, Z: int) -> _PrimalDual:
+    """The starting point of a program of R rows and Z columns: z = 0,
+    p - n = b, y = 0, equal bound multipliers."""
+    z = np.zeros(Z)
+    r = b.copy()
+    delta = max(float(np.mean(np.abs(r))), 1.0) * 0.1
+    # The dual slacks 1 - y and 1 + y are kept as variables of their own and
+    # updated by their own steps, like the bound slacks: recomputed from y
+    # they lose every digit once |y| is within rounding of 1.
+    return _PrimalDual(z=z, p=np.maximum(r, 0.0) + delta, n=np.maximum(-r, 0.0) + delta,
+                       y=np.zeros(R), lp=np.ones(R), ln=np.ones(R), su=up - z, sl=z - lo,
+                       wu=np.ones(Z), wl=np.ones(Z))
+
+
+def _duality_gap(x: _PrimalDual, b, Gr, GT, lo, up):
+    """At ``x``: the residuals b - G z (R,), G^T y (Z,), the objective
+    ||b - G z||_1, its proven lower bound and their relative gap.
+
+    Both ends of the gap are exact, whatever the accuracy of the Newton
+    steps: z is inside the bounds, so the objective is that of a feasible
+    point; |y| <= 1, so for every z in the bounds ||b - G z||_1 >= y.(b - G
+    z) >= b.y - sum(max(upper c, lower c))."""
+    res = b - Gr @ x.z
+    c = GT @ x.y
+    primal = float(np.sum(np.abs(res)))
+    yb, cb = x.y, c
+    if np.any(np.abs(x.y) > 1.0):             # rounding drift of y + lp = 1
+        yb = np.clip(x.y, -1.0, 1.0)
+        cb = GT @ yb
+    bound = float(b @ yb - np.sum(np.maximum(up * cb, lo * cb)))
+    gap = (primal - bound) / (1.0 + abs(primal))
+    return res, c, primal, bound, gap
+
+
+class _Newton:
+    """The Newton system of one iteration at ``x``: ``solve`` (the
+    factorised (G^T D^-1 G + E), :meth:`_Structure.solve`) with D^-1 =
+    ``Wt`` (R,) and E (Z,), the primal residuals ``rp`` (R,) and the dual
+    residuals ``rd`` (Z,)."""
+
+    def __init__(self, x: _PrimalDual, Gr, GT, Wt, E, solve, rp, rd):
+        self.x, self.Gr, self.GT, self.Wt, self.E = x, Gr, GT, Wt, E
+        self.solve, self.rp, self.rd = solve, rp, rd
+
+    def direction(self, t1, t2, t3, t4, residuals=True):
+        """The Newton direction (dz, dy, dp, dn, dwu, dwl) for the
+        complementarity targets t1..t4 (of p lp, n ln, su wu, sl wl); without
+        ``residuals`` the primal and dual residuals are left out (a corrector
+        added to a direction that already carries them)."""
+        x, Gr, GT, Wt, E = self.x, self.Gr, self.GT, self.Wt, self.E
+        q = (self.rp if residuals else 0.0) - t1 / x.lp + t2 / x.ln
+        rhs = GT @ (q * Wt) - (self.rd if residuals else 0.0) - t3 / x.su + t4 / x.sl
+        dz = self.solve(rhs)
+        # Iterative refinement: near the optimum Wt spans tens of orders
+        # of magnitude, and one solve can leave a residual of the normal
+        # equations that becomes dual infeasibility (the lower bound then
+        # stalls while the objective is already optimal).
+        scale = float(np.linalg.norm(rhs))
+        for _ in range(REFINEMENTS):
+            resid = rhs - GT @ (Wt * (Gr @ dz)) - E * dz
+            if not np.linalg.norm(resid) > REFINE_BELOW * scale:
+                break
+            dz = dz + self.solve(resid)
+        dy = (q - Gr @ dz) * Wt
+        dp = (t1 + x.p * dy) / x.lp
+        dn = (t2 - x.n * dy) / x.ln
+        dwu = (t3 + x.wu * dz) / x.su
+        dwl = (t4 - x.wl * dz) / x.sl
+        return dz, dy, dp, dn, dwu, dwl
+
+    def steps(self, dz, dy, dp, dn, dwu, dwl):
+        """The largest primal and dual step lengths in (0, 1] that keep
+        every variable of ``x`` positive along the direction."""
+        x = self.x
+        ap = min(_max_step(x.p, dp), _max_step(x.n, dn), _max_step(x.su, -dz),
+                 _max_step(x.sl, dz))
+        ad = min(_max_step(x.lp, -dy), _max_step(x.ln, dy), _max_step(x.wu, dwu),
+                 _max_step(x.wl, dwl))
+        return ap, ad
+
+
+def _predictor_corrector(newton: _Newton, mu: float, R: int, Z: int):
+    """One step's direction and its primal and dual lengths: Mehrotra's
+    predictor (affine scaling) and corrector (centring at sigma mu plus the
+    predictor's second-order term), then at most CORRECTORS centrality
+    correctors; ``mu`` the mean complementarity product at ``newton.x``,
+    R rows and Z columns."""
+    x = newton.x
+    p, n, lp, ln, su, sl, wu, wl = x.p, x.n, x.lp, x.ln, x.su, x.sl, x.wu, x.wl
+    aff = newton.direction(-p * lp, -n * ln, -su * wu, -sl * wl)
+    ap, ad = newton.steps(*aff)
+    dz, dy, dp, dn, dwu, dwl = aff
+    mu_aff = ((p + ap * dp) @ (lp - ad * dy) + (n + ap * dn) @ (ln + ad * dy)
+              + (su - ap * dz) @ (wu + ad * dwu) + (sl + ap * dz) @ (wl + ad * dwl)) \
+        / (2 * R + 2 * Z)
+    sigma = min(1.0, (mu_aff / mu) ** 3)
+    # Corrector: centring plus the second-order term of the predictor.
+    t1 = sigma * mu - p * lp + dp * dy
+    t2 = sigma * mu - n * ln - dn * dy
+    t3 = sigma * mu - su * wu + dz * dwu
+    t4 = sigma * mu - sl * wl - dz * dwl
+    step = newton.direction(t1, t2, t3, t4)
+    ap, ad = newton.steps(*step)
+    # Multiple centrality correctors: aim the complementarity products
+    # of a longer trial step at a box around sigma mu; keep a corrector
+    # while it lengthens the step enough.
+    target_mu = sigma * mu
+    for _ in range(CORRECTORS):
+        if min(ap, ad) >= 1.0:
+            break
+        tp, td = min(1.0, 1.5 * ap + 0.2), min(1.0, 1.5 * ad + 0.2)
+        dz, dy, dp, dn, dwu, dwl = step
+        ts = [_centring(v, target_mu) for v in (
+            (p + tp * dp) * (lp - td * dy), (n + tp * dn) * (ln + td * dy),
+            (su - tp * dz) * (wu + td * dwu), (sl + tp * dz) * (wl + td * dwl))]
+        corr = newton.direction(*ts, residuals=False)
+        trial = tuple(a + c for a, c in zip(step, corr))
+        ap2, ad2 = newton.steps(*trial)
+        if min(ap2, ad2) < min(ap, ad) + 0.1 * (min(tp, td) - min(ap, ad)):
+            break
+        step, ap, ad = trial, ap2, ad2
+    return step, ap, ad
+
+
+def _advance(x: _PrimalDual, step, ap: float, ad: float) -> _PrimalDual:
+    """``x`` moved by ``ap`` along the primal and ``ad`` along the dual
+    parts of ``step`` (dz, dy, dp, dn, dwu, dwl)."""
+    dz, dy, dp, dn, dwu, dwl = step
+    # The bound slacks are updated by their own steps, not recomputed from
+    # z: near an active bound up - z would lose all its digits.
+    return _PrimalDual(z=x.z + ap * dz, p=x.p + ap * dp, n=x.n + ap * dn, y=x.y + ad * dy,
+                       lp=x.lp - ad * dy, ln=x.ln + ad * dy, su=x.su - ap * dz,
+                       sl=x.sl + ap * dz, wu=x.wu + ad * dwu, wl=x.wl + ad * dwl)
+
+
 def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1e-8,
                         max_iterations: int = 200, time_limit: float = 600.0,
                         should_stop: Optional[Callable[[], bool]] = None,
@@ -345,20 +502,7 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
     st = _Structure(G, points)
     GT = G.T.tocsr()
     Gr = G.tocsr()
-    # Starting point: z = 0, p - n = b, y = 0, equal bound multipliers.
-    z = np.zeros(Z)
-    r = b.copy()
-    delta = max(float(np.mean(np.abs(r))), 1.0) * 0.1
-    p = np.maximum(r, 0.0) + delta
-    n = np.maximum(-r, 0.0) + delta
-    y = np.zeros(R)
-    # The dual slacks 1 - y and 1 + y are kept as variables of their own and
-    # updated by their own steps, like the bound slacks: recomputed from y
-    # they lose every digit once |y| is within rounding of 1.
-    lp, ln = np.ones(R), np.ones(R)
-    su, sl = up - z, z - lo
-    wu = np.ones(Z)
-    wl = np.ones(Z)
+    x = _start_point(b, lo, up, R, Z)
     gap = np.inf
     last_primal = np.inf
 
@@ -369,28 +513,14 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         return IpmResult(z, float(np.sum(np.abs(b - Gr @ z))), iterations, gap,
                          trace=tuple(trace))
 
-    best = (z, np.inf)          # best iterate by its proven gap
+    best = (x.z, np.inf)          # best iterate by its proven gap
     it = 0
     for it in range(1, max_iterations + 1):
         if should_stop is not None and should_stop():
             raise CancelledError("The L1 linear program was interrupted (cancelled).")
         if time.perf_counter() - t0 > time_limit:
             break
-        res = b - Gr @ z
-        rp = res - p + n
-        c = GT @ y
-        rd = wu - wl - c
-        # Both ends of the gap are exact, whatever the accuracy of the
-        # Newton steps: z is inside the bounds, so primal is the objective
-        # of a feasible point; |y| <= 1, so for every z in the bounds
-        # ||b - G z||_1 >= y.(b - G z) >= b.y - sum(max(upper c, lower c)).
-        primal = float(np.sum(np.abs(res)))
-        yb, cb = y, c
-        if np.any(np.abs(y) > 1.0):             # rounding drift of y + lp = 1
-            yb = np.clip(y, -1.0, 1.0)
-            cb = GT @ yb
-        bound = float(b @ yb - np.sum(np.maximum(up * cb, lo * cb)))
-        gap = (primal - bound) / (1.0 + abs(primal))
+        res, c, primal, bound, gap = _duality_gap(x, b, Gr, GT, lo, up)
         if target is not None and bound >= target:
             return IpmResult(np.zeros(Z), bound, it - 1, gap, above_target=True,
                              trace=tuple(trace))
@@ -399,98 +529,24 @@ def solve_l1_structured(G, b, lower, upper, points: PointColumns, tol: float = 1
         # small gap is the precision limit, not a failure.
         stalled = gap < STALL_GAP and abs(primal - last_primal) <= 1e-12 * (1.0 + abs(primal))
         if gap < best[1]:
-            best = (z.copy(), gap)
+            best = (x.z.copy(), gap)
         if gap < tol or stalled:
-            return _result(z, it - 1, gap)
+            return _result(x.z, it - 1, gap)
         last_primal = primal
-        mu = (p @ lp + n @ ln + su @ wu + sl @ wl) / (2 * R + 2 * Z)
-        D = p / lp + n / ln
+        mu = (x.p @ x.lp + x.n @ x.ln + x.su @ x.wu + x.sl @ x.wl) / (2 * R + 2 * Z)
+        D = x.p / x.lp + x.n / x.ln
         Wt = 1.0 / D
-        E = wu / su + wl / sl
+        E = x.wu / x.su + x.wl / x.sl
         if not (np.all(np.isfinite(Wt)) and np.all(np.isfinite(E))):
             break
         try:
             solve = st.solve(Wt, E, should_stop)
         except RuntimeError:                      # singular reduced system
             break
-
-        def direction(t1, t2, t3, t4, residuals=True):
-            # Newton direction for complementarity targets t1..t4; without
-            # ``residuals`` the primal and dual residuals are left out (a
-            # corrector added to a direction that already carries them).
-            q = (rp if residuals else 0.0) - t1 / lp + t2 / ln
-            rhs = GT @ (q * Wt) - (rd if residuals else 0.0) - t3 / su + t4 / sl
-            dz = solve(rhs)
-            # Iterative refinement: near the optimum Wt spans tens of orders
-            # of magnitude, and one solve can leave a residual of the normal
-            # equations that becomes dual infeasibility (the lower bound then
-            # stalls while the objective is already optimal).
-            scale = float(np.linalg.norm(rhs))
-            for _ in range(REFINEMENTS):
-                resid = rhs - GT @ (Wt * (Gr @ dz)) - E * dz
-                if not np.linalg.norm(resid) > REFINE_BELOW * scale:
-                    break
-                dz = dz + solve(resid)
-            dy = (q - Gr @ dz) * Wt
-            dp = (t1 + p * dy) / lp
-            dn = (t2 - n * dy) / ln
-            dwu = (t3 + wu * dz) / su
-            dwl = (t4 - wl * dz) / sl
-            return dz, dy, dp, dn, dwu, dwl
-
-        def steps(dz, dy, dp, dn, dwu, dwl):
-            ap = min(_max_step(p, dp), _max_step(n, dn), _max_step(su, -dz), _max_step(sl, dz))
-            ad = min(_max_step(lp, -dy), _max_step(ln, dy), _max_step(wu, dwu), _max_step(wl, dwl))
-            return ap, ad
-
-        # Predictor (affine scaling).
-        aff = direction(-p * lp, -n * ln, -su * wu, -sl * wl)
-        ap, ad = steps(*aff)
-        dz, dy, dp, dn, dwu, dwl = aff
-        mu_aff = ((p + ap * dp) @ (lp - ad * dy) + (n + ap * dn) @ (ln + ad * dy)
-                  + (su - ap * dz) @ (wu + ad * dwu) + (sl + ap * dz) @ (wl + ad * dwl)) \
-            / (2 * R + 2 * Z)
-        sigma = min(1.0, (mu_aff / mu) ** 3)
-        # Corrector: centring plus the second-order term of the predictor.
-        t1 = sigma * mu - p * lp + dp * dy
-        t2 = sigma * mu - n * ln - dn * dy
-        t3 = sigma * mu - su * wu + dz * dwu
-        t4 = sigma * mu - sl * wl - dz * dwl
-        step = direction(t1, t2, t3, t4)
-        ap, ad = steps(*step)
-        # Multiple centrality correctors: aim the complementarity products
-        # of a longer trial step at a box around sigma mu; keep a corrector
-        # while it lengthens the step enough.
-        target_mu = sigma * mu
-        for _ in range(CORRECTORS):
-            if min(ap, ad) >= 1.0:
-                break
-            tp, td = min(1.0, 1.5 * ap + 0.2), min(1.0, 1.5 * ad + 0.2)
-            dz, dy, dp, dn, dwu, dwl = step
-            ts = [_centring(v, target_mu) for v in (
-                (p + tp * dp) * (lp - td * dy), (n + tp * dn) * (ln + td * dy),
-                (su - tp * dz) * (wu + td * dwu), (sl + tp * dz) * (wl + td * dwl))]
-            corr = direction(*ts, residuals=False)
-            trial = tuple(a + c for a, c in zip(step, corr))
-            ap2, ad2 = steps(*trial)
-            if min(ap2, ad2) < min(ap, ad) + 0.1 * (min(tp, td) - min(ap, ad)):
-                break
-            step, ap, ad = trial, ap2, ad2
-        dz, dy, dp, dn, dwu, dwl = step
+        newton = _Newton(x, Gr, GT, Wt, E, solve, rp=res - x.p + x.n, rd=x.wu - x.wl - c)
+        step, ap, ad = _predictor_corrector(newton, mu, R, Z)
         trace.append((gap, ap, ad))
-        ap, ad = 0.995 * ap, 0.995 * ad
-        z = z + ap * dz
-        p = p + ap * dp
-        n = n + ap * dn
-        # The bound slacks are updated by their own steps, not recomputed from
-        # z: near an active bound up - z would lose all its digits.
-        su = su - ap * dz
-        sl = sl + ap * dz
-        y = y + ad * dy
-        lp = lp - ad * dy
-        ln = ln + ad * dy
-        wu = wu + ad * dwu
-        wl = wl + ad * dwl
+        x = _advance(x, step, 0.995 * ap, 0.995 * ad)
     # Stopped by a breakdown of the Newton system at the limit of precision,
     # the iteration limit or the time limit: the best iterate if its proven
     # gap is small enough.
