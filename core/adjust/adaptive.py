@@ -61,10 +61,10 @@ from ..errors import SettingsError
 from ..geometry.dem import CorrectedDem, Dem
 from .bias_choice import choose_bias_model, quick_fit
 from .convergence import Geometry, point_geometry
-from .dem_scatter import DemScatter, dem_scatter, free_network_datum
+from .dem_scatter import DemScatter, dem_scatter, free_network_datum, unmeasured_note
 from .dem_correction import (DemCorrection, DemCorrectionMode, DemCorrectionModel, RaysOffset,
                              correction_model, dem_declustering, dem_error_correlation_length,
-                             gcp_dem_heights, with_rays_offset)
+                             gcp_dem_heights, missing_correction_note, with_rays_offset)
 from .kernel import (FLAG_K, L1_FLAG_K, Hooks, IterationSettings, PointModel, dem_weighted,
                      iterate, standardised)
 from .result import AdjustmentResult
@@ -422,7 +422,8 @@ class _Run:
     lat in degrees, h in metres) or None; ``t0`` the start
     (``time.perf_counter``, seconds). ``warnings``, ``history`` (the
     kernel's iteration records, each with its stage) and ``timings``
-    (seconds) collect what the stages report.
+    (seconds) collect what the stages report; ``robust_capped`` the
+    iterations of each robust stage that stopped unconverged.
     """
 
     settings: AdaptiveSettings
@@ -436,6 +437,7 @@ class _Run:
     warnings: list = field(default_factory=list)
     history: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
+    robust_capped: list = field(default_factory=list)
 
     def stage(self, prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None,
               max_iterations=None, dem_factor=None, hold_correction=False) -> AdjustmentResult:
@@ -472,6 +474,8 @@ def _step2_robust(run: _Run, prob: Problem, st: State, exclude: np.ndarray):
     rob = run.stage(prob, iteration.huber_k, st, exclude, False, 0.0, 0.3, ROBUST_TOLERANCE,
                     max_iterations=min(iteration.max_iterations, ROBUST_MAX_ITERATIONS))
     run.history.extend(dict(h, stage="huber") for h in rob.history)
+    if not rob.converged:
+        run.robust_capped.append(len(rob.history))
     st = rob.state
     flags = rob.std_residual > FLAG_K
     if settings.robust is Robust.L1:
@@ -550,10 +554,15 @@ def _steps23_least_squares(run: _Run, problem: Problem, start: State, exclude: n
         sigma_rounds += 1
         held = replace(problem, sigmas=final.sigmas)
     if sigma_rounds:
+        still = final.sigmas is not None and \
+            final.sigmas.dem > DEM_SIGMA_GROWTH * held.sigmas.dem
         run.warnings.append(
             f"sigma_DEM estimated at {final.sigmas.dem:.2f} m, more than {DEM_SIGMA_GROWTH:g} "
             f"times the {problem.sigmas.dem:g} m started from: the robust stage was made "
-            f"again with the estimate ({sigma_rounds} time(s)).")
+            f"again with the estimate ({sigma_rounds} time(s))"
+            + (f", and its last estimate was still more than {DEM_SIGMA_GROWTH:g} times the "
+               f"one before at the limit of {SIGMA_ROUNDS} rounds: check the DEM (datum, unit, "
+               "voids)." if still else "."))
     run.timings.update(final.timings)
     run.timings["least_squares_s"] = time.perf_counter() - t_ls
     return _Steps23(final=final, estimator=estimator, robust_flags=robust_flags,
@@ -635,6 +644,39 @@ def _result_reason(final: AdjustmentResult, ls: _Steps23, start: _Step1, choice,
     return reason
 
 
+def _limit_notes(problem: Problem, dem: Dem, settings: AdaptiveSettings, start: _Step1,
+                 run: _Run, ls: _Steps23, given_dem: float) -> list:
+    """The reason's words on the limits and rules that left a quantity
+    unestimated, each with its count and the limit: the DEM correction's
+    (its notes, or too few GCPs for one), the DEM's scatter from the rays
+    (too few points whose rays see heights, or the scatter not above
+    ``given_dem``, the DEM sigma given in metres), the linear bias terms'
+    sigma (too few GCPs), a robust stage stopped at its iteration limit."""
+    notes = []
+    if run.robust_capped:
+        notes.append(f"the robust stage stopped unconverged after {run.robust_capped[-1]} "
+                     f"iterations (at most {ROBUST_MAX_ITERATIONS}, to {ROBUST_TOLERANCE:g} "
+                     "times the thresholds): its flags were taken as they stood")
+    if start.fit is not None:
+        notes += start.fit.notes
+    elif settings.dem_correction is not DemCorrectionMode.NONE:
+        notes.append(missing_correction_note(problem, dem))
+    rays = start.rays
+    if settings.sigma_dem_from_rays and settings.estimate_sigmas and rays is None:
+        notes.append(unmeasured_note(problem, start.geo))
+    elif rays is not None and rays.sigma <= given_dem:
+        notes.append(f"sigma_DEM started at the {given_dem:.2f} m given: the DEM's scatter "
+                     f"about the rays' heights at {rays.n_points} points, less their noise, "
+                     f"is {rays.sigma:.2f} m, not larger")
+    n_ctl = int(np.sum(problem.role == Role.CONTROL))
+    if ls.estimator is not None and 0 < n_ctl and not ls.estimator.gcps_fix_datum and \
+            len(problem.bias_model.active) > 2:
+        notes.append(f"the linear bias terms' sigma held at its start "
+                     f"{problem.sigmas.bias_linear:g} px: {n_ctl} GCP(s), {MIN_GCPS_DATUM} "
+                     "needed to estimate it")
+    return [n for n in notes if n]
+
+
 def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings = AdaptiveSettings(),
                         state: Optional[State] = None,
                         progress: Optional[Callable[[float], bool]] = None,
@@ -697,6 +739,8 @@ def adaptive_adjustment(problem: Problem, dem: Dem, settings: AdaptiveSettings =
     if ls.estimator is not None:
         run.warnings.extend(_estimator_warnings(ls.estimator, problem))
     reason = _result_reason(final, ls, start, choice, datum_shift, scatter, given_dem)
+    reason += "".join("; " + n for n in _limit_notes(problem, dem, settings, start, run, ls,
+                                                     given_dem))
     if settings.dem_correction is DemCorrectionMode.GCPS:
         final = replace(final, dem_correction=start.fit)
     return replace(final, reason=reason, warnings=tuple(run.warnings) + final.warnings,

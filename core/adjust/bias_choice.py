@@ -153,7 +153,8 @@ def choose_bias_model(problem: Problem, fit: Callable[..., AdjustmentResult],
                           "terms", {})
     if problem.n_images * 6 > MAX_CAMERA_UNKNOWNS:
         return BiasChoice(given, f"{NAMES[given]}: the block is too large to fit every "
-                          "candidate", {})
+                          f"candidate ({problem.n_images} images, {problem.n_images * 6} camera "
+                          f"unknowns; at most {MAX_CAMERA_UNKNOWNS})", {})
     scores: Dict[str, float] = {}
     best: Optional[BiasModel] = None
     def stop():
@@ -170,8 +171,9 @@ def choose_bias_model(problem: Problem, fit: Callable[..., AdjustmentResult],
         if best is None or _clearly_better(sq, sq_best):
             best, sq_best = m, sq
     listed = ", ".join(f"{k} {v:.2f} m" for k, v in scores.items())
+    folds = f", left out in {MAX_FOLDS} folds" if n_gcp > MAX_FOLDS else ""
     return BiasChoice(best, f"{NAMES[best]}: the leave-one-out errors of the {n_gcp} GCPs "
-                      f"({listed}; a richer model only where smaller by more than one "
+                      f"({listed}{folds}; a richer model only where smaller by more than one "
                       "standard error)", scores)
 
 

@@ -22,6 +22,8 @@ from ..geometry.geodesy import metres_per_degree
 #: least this share of the block's extent along its axis (else the tilt is
 #: an extrapolation from a cluster).
 TILT_SPAN = 0.5
+#: GCPs needed for a DEM tilt.
+TILT_GCPS = 5
 #: Prior degrees of freedom of sigma_DEM in the scatter of the GCP height
 #: differences: with few GCPs their scatter alone is no estimate.
 PRIOR_DOF = 2.0
@@ -61,6 +63,10 @@ class DemCorrection:
     n_gcp : int
     residual_rms : float
         RMS of the GCP height minus corrected DEM (metres).
+    notes : tuple of str
+        What was not estimated, and why (a tilt the GCPs do not span, the
+        rays' heights that could not enter the offset), for the log and
+        the report.
     """
 
     lon0: float
@@ -70,6 +76,7 @@ class DemCorrection:
     applied: np.ndarray
     n_gcp: int
     residual_rms: float
+    notes: Tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -235,7 +242,7 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     The differences ``h_GCP - DEM(lon, lat)`` (metres, ellipsoidal heights)
     give an offset, and a tilt east and north (metres per km about the
     centre of ``frame_lonlat``, the points' lon, lat, or of the GCPs) where
-    at least 5 GCPs span TILT_SPAN of the block along that axis. Their sigma
+    at least TILT_GCPS GCPs span TILT_SPAN of the block along that axis. Their sigma
     combines the scatter of the differences (n - p degrees of freedom) with
     the a-priori ``sigma_dem`` (PRIOR_DOF degrees of freedom). Kept are the
     terms whose fit predicts the GCPs best when each is left out
@@ -266,11 +273,19 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     n = (g_lat - lat0) * my / 1000.0
     cols = [np.ones_like(d)]
     which = [0]
-    if d.size >= 5:
+    notes = []
+    if d.size < TILT_GCPS:
+        notes.append(f"no DEM tilt estimated: {d.size} GCPs with a DEM height, "
+                     f"{TILT_GCPS} needed")
+    else:
         for c, (x, ext) in enumerate(((e, ext_e), (n, ext_n)), start=1):
             if ext is not None and ext > 0 and np.ptp(x) >= TILT_SPAN * ext:
                 cols.append(x)
                 which.append(c)
+            elif ext is not None and ext > 0:
+                notes.append(f"no DEM tilt {('east', 'north')[c - 1]} estimated: the GCPs span "
+                             f"{100 * np.ptp(x) / ext:.0f} % of the block's extent along it, "
+                             f"{100 * TILT_SPAN:.0f} % needed")
     X = np.stack(cols, axis=1)
     coef, s2 = _gcp_fit(X, d, sigma_dem)
     cov = s2 * np.linalg.inv(X.T @ X)
@@ -285,7 +300,21 @@ def fit_dem_correction(problem: Problem, dem: Dem, sigma_dem: float,
     applied = np.where(keep, c * c ** 2 / np.maximum(c ** 2 + s2c, 1e-300), 0.0)
     after = d - X @ applied[which]
     return DemCorrection(lon0=lon0, lat0=lat0, estimate=est, sigma=sig, applied=applied,
-                         n_gcp=int(d.size), residual_rms=float(np.sqrt(np.mean(after ** 2))))
+                         n_gcp=int(d.size), residual_rms=float(np.sqrt(np.mean(after ** 2))),
+                         notes=tuple(notes))
+
+
+def missing_correction_note(problem: Problem, dem: Dem) -> str:
+    """Why a block with GCPs has no DEM correction (:func:`fit_dem_correction`
+    returned None): the count of GCPs with a DEM height against
+    MIN_GCPS_DEM_CORRECTION; "" without GCPs (the DEM is then the height
+    datum, as the free network's note says)."""
+    n_ctl = int(np.sum(problem.role == Role.CONTROL))
+    if n_ctl == 0:
+        return ""
+    n = gcp_dem_heights(problem, dem)[2].size
+    return (f"no DEM correction: {n} of the {n_ctl} GCPs with a DEM height, "
+            f"{MIN_GCPS_DEM_CORRECTION} needed (the DEM is the height datum)")
 
 
 def _gcp_fit(X: np.ndarray, d: np.ndarray, sigma_dem: float):
@@ -442,6 +471,11 @@ class RaysOffset:
 RAYS_CLIP = 3.0
 
 
+def _noted(fit: DemCorrection, note: str) -> DemCorrection:
+    """``fit`` with ``note`` added to its notes."""
+    return replace(fit, notes=fit.notes + (note,))
+
+
 def with_rays_offset(fit: DemCorrection, problem: Problem, dem: Dem, rays
                      ) -> Tuple[DemCorrection, Optional[RaysOffset]]:
     """The DEM correction's offset from the GCPs and from the heights the
@@ -462,12 +496,15 @@ def with_rays_offset(fit: DemCorrection, problem: Problem, dem: Dem, rays
     means, applied shrunk by its significance as the GCP fit's is
     (``c * c^2 / (c^2 + sigma^2)``); the GCPs' tilts stay as applied.
     ``dem``: the DEM as given (metres above the ellipsoid). ``fit``
-    unchanged (and None) without the rays' heights or datum sigma, or
-    with too few rays' points to measure the correlation length.
+    with a note of why (and None) without the rays' heights or datum sigma,
+    or with too few rays' points to measure the correlation length.
     """
-    if rays is None or rays.heights is None or rays.datum_sigma is None \
-            or not np.isfinite(fit.estimate[0]):
+    if not np.isfinite(fit.estimate[0]):
         return fit, None
+    if rays is None or rays.heights is None or rays.datum_sigma is None:
+        why = "no heights measured by the rays" if rays is None else \
+            "the rays' fit without the DEM failed"
+        return _noted(fit, f"the DEM offset from the GCPs alone: {why}"), None
     g_lon, g_lat, g_h, g_dem = gcp_dem_heights(problem, dem)
     lon, lat, h = rays.heights.T
     hd = dem.sample(lon, lat)
@@ -478,7 +515,12 @@ def with_rays_offset(fit: DemCorrection, problem: Problem, dem: Dem, rays
     lon, lat, h, d_r = lon[keep], lat[keep], h[keep], d_r[keep]
     length = correlation_length(lon, lat, h, dem, centred=True)
     if length is None:
-        return fit, None
+        n = lon.size
+        why = (f"{n} points the rays see heights at (on the DEM, within {RAYS_CLIP:g} sigmas "
+               f"of their median), {MIN_CORRELATION_POINTS} needed to measure the DEM error's "
+               "correlation length" if n < MIN_CORRELATION_POINTS else
+               "their differences to the DEM have no spread or no distance")
+        return _noted(fit, f"the DEM offset from the GCPs alone, not the rays: {why}"), None
     tilt = CorrectedDem(dem, fit.lon0, fit.lat0, np.r_[0.0, fit.applied[1:]])
     d_g = g_h - g_dem - tilt.correction(g_lon, g_lat)
     d_r = d_r - tilt.correction(lon, lat)

@@ -180,6 +180,22 @@ def dem_scatter(problem: Problem, dem: Dem, state: State,
                       vendor_sigma=vendor, heights=heights, datum_sigma=datum)
 
 
+def unmeasured_note(problem: Problem, geo: Geometry,
+                    settings: BundleSettings = BundleSettings()) -> str:
+    """Why :func:`dem_scatter` gave no scatter (it returned None), for the
+    log: the count of tie and check points whose rays see their heights
+    (:func:`sharp_points`) against MIN_POINTS, or the fit's failure;
+    ``geo`` the points' geometry at the start."""
+    n = int(np.sum((problem.role != Role.CONTROL) & sharp_points(problem, geo, settings)))
+    if n < MIN_POINTS:
+        why = (f"{n} tie or check points whose rays see their heights at least as well as the "
+               f"DEM sigma given, {MIN_POINTS} needed")
+    else:
+        why = (f"the bundle fit of the {n} points whose rays see their heights failed, or "
+               f"fewer than {MIN_POINTS} of them lie on the DEM")
+    return f"sigma_DEM not measured from the rays' intersections: {why}"
+
+
 def _rays_datum(problem, dem, state, exclude, weak, idx, loose):
     """The heights the rays alone intersect at the points ``idx`` (of
     ``problem``, the sample, from ``state``, the fit with every point;

@@ -96,6 +96,7 @@ def _estimates(result):
                           f"{c.estimate[k]:.2f} ± {c.sigma[k]:.2f}, {c.applied[k]:.2f}"),)
         rows += (("GCP height minus corrected DEM, RMS (m)", f"{c.residual_rms:.2f} "
                   f"({c.n_gcp} GCPs)"),)
+        rows += tuple(("DEM correction, not estimated", note) for note in c.notes)
     return rows
 
 

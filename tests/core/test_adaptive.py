@@ -331,3 +331,46 @@ def test_a_least_squares_stage_at_its_iteration_limit_is_not_hidden_by_the_declu
     stages = [h["stage"] for h in r.history]
     assert stages.count("least squares") == 4 and 0 < stages.count("declustered DEM") < 4
     assert not r.converged and "iteration limit" in r.reason
+
+
+def test_the_log_and_the_report_say_what_the_rays_could_not_measure(blocks, tmp_path):
+    """TH-1-like nadir scenes, 8 GCPs: the passes are 2.7 degrees apart, so
+    a tie point's intersected height has a sigma of about 0.3 px x 5 m /
+    tan(2.7 deg) = 32 m, far above the 4.6 m of the DEM: no point's rays see
+    heights. The DEM's scatter and the DEM offset then come from the GCPs
+    alone, and the run says so, with the count and the limit, in its reason
+    and in the report's DEM correction rows; the three-view block, whose
+    rays see heights, has neither note and its offset from the rays."""
+    from rpcblock.core.products.report import write_report
+    nadir = make_scenario(subset(blocks["th1"], cameras=("NAD",)), 8, "srtm_like")
+    r = adaptive_adjustment(nadir.problem, nadir.dem)
+    unmeasured = ("sigma_DEM not measured from the rays' intersections: 0 tie or check points "
+                  "whose rays see their heights at least as well as the DEM sigma given, 10 "
+                  "needed")
+    alone = "the DEM offset from the GCPs alone: no heights measured by the rays"
+    assert unmeasured in r.reason and alone in r.reason
+    assert r.dem_correction.notes == (alone,)
+    html = open(write_report(str(tmp_path / "r.html"), nadir.problem, r)).read()
+    assert "DEM correction, not estimated" in html and alone in html
+    three = make_scenario(blocks["th1"], 8, "srtm_like")
+    r3 = adaptive_adjustment(three.problem, three.dem)
+    assert "not measured from the rays" not in r3.reason
+    assert "GCPs alone" not in r3.reason and "and the rays'" in r3.reason
+
+
+def test_too_few_points_for_the_rays_scatter_are_counted(monkeypatch):
+    """The DEM's scatter needs MIN_POINTS tie or check points whose rays see
+    heights: the note counts them (GCPs apart) and names the limit; at the
+    limit it names the fit instead."""
+    import rpcblock.core.adjust.dem_scatter as ds
+    from types import SimpleNamespace
+    role = np.array([Role.CONTROL] * 3 + [Role.TIE] * 12 + [Role.CHECK] * 2)
+    problem = SimpleNamespace(role=role)
+    for n_seen, expected in ((9, "9 tie or check points"), (10, "the bundle fit of the 10")):
+        seen = np.zeros(role.size, bool)
+        seen[:3] = True                       # GCPs, not counted
+        seen[3:3 + n_seen] = True
+        monkeypatch.setattr(ds, "sharp_points", lambda p, g, s, seen=seen: seen)
+        note = ds.unmeasured_note(problem, None)
+        assert expected in note, note
+        assert ("10 needed" in note) == (n_seen < 10)

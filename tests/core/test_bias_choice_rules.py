@@ -148,7 +148,8 @@ def test_the_left_out_rms_sums_each_folds_errors(n_gcp):
      "shift + drift: a free network, no GCP to choose by"),
     (BiasModel.AFFINE, 2, 3, BiasModel.SHIFT, "shift: 2 GCP(s) cannot fix the linear terms"),
     (BiasModel.AFFINE, 8, 101, BiasModel.AFFINE,
-     "affine: the block is too large to fit every candidate"),
+     "affine: the block is too large to fit every candidate (101 images, 606 camera "
+     "unknowns; at most 600)"),
 ])
 def test_blocks_that_need_no_choice_keep_a_model_without_fitting(given, n_gcp, n_images, model,
                                                                  reason):
@@ -171,8 +172,8 @@ def test_the_smallest_left_out_error_wins_and_the_reason_lists_them():
     assert best == BiasModel.SHIFT_DRIFT and choice.model == best
     listed = ", ".join(f"{k} {v:.2f} m" for k, v in choice.scores.items())
     assert choice.reason == ("shift + drift: the leave-one-out errors of the 7 GCPs "
-                             f"({listed}; a richer model only where smaller by more than one "
-                             "standard error)")
+                             f"({listed}, left out in 5 folds; a richer model only where "
+                             "smaller by more than one standard error)")
     # Polled with 0.0 before every fit: three candidates, six fits each.
     assert polls == [0.0] * 18 and len(fit.calls) == 18
     # Each candidate's fits were of that model.
@@ -305,3 +306,12 @@ def test_the_quick_fit_hands_the_kernel_loose_settings(monkeypatch):
     assert calls[-1].settings.max_iterations == 1
     assert bc.quick_fit("dem", state0, max_iterations=50).__call__(problem) == "result"
     assert calls[-1].settings.max_iterations == 10
+
+
+def test_the_reason_says_when_the_gcps_are_left_out_in_folds():
+    """Up to MAX_FOLDS GCPs each is left out alone; beyond, several at once,
+    and the reason says so (it is then no longer leave-one-out)."""
+    for n_gcp, folded in ((5, False), (6, True)):
+        problem = _problem(n_gcp)
+        reason = bc.choose_bias_model(problem, ScriptedFit(problem)).reason
+        assert (", left out in 5 folds;" in reason) == folded, reason

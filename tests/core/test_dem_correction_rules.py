@@ -562,3 +562,82 @@ def test_many_points_are_sampled_with_a_fixed_seed(monkeypatch):
     pick = np.sort(np.random.default_rng(0).choice(P, 30, replace=False))
     assert got == pytest.approx(_correlation_length(lon[pick], lat[pick], v[pick]), rel=1e-9)
     assert got != pytest.approx(_correlation_length(lon, lat, v), rel=1e-6)
+
+
+def test_what_the_gcps_cannot_estimate_is_noted_with_the_count_and_the_limit():
+    """A tilt left out for too few GCPs or too narrow a spread, and no
+    correction at all with two GCPs, each said with the count and the limit
+    (a limit that binds is reported, not silent); a tilt estimated is not
+    noted."""
+    glon, glat, gh = _gcps(4)
+    problem, state = _problem(glon, glat, gh)
+    fit = dc.fit_dem_correction(problem, PlaneDem(), 4.0, (state.lon, state.lat))
+    assert fit.notes == ("no DEM tilt estimated: 4 GCPs with a DEM height, 5 needed",)
+    glon, glat, gh = _gcps(5)
+    problem, state = _problem(glon, glat, gh)
+    fit = dc.fit_dem_correction(problem, PlaneDem(), 4.0, (state.lon, state.lat))
+    share = 100 * np.ptp(glat) / np.ptp(state.lat)
+    assert share < 50
+    assert fit.notes == (f"no DEM tilt north estimated: the GCPs span {share:.0f} % of the "
+                         "block's extent along it, 50 % needed",)
+    glon, glat, gh = _gcps(6, spread_north=0.03)
+    problem, state = _problem(glon, glat, gh)
+    fit = dc.fit_dem_correction(problem, PlaneDem(), 4.0, (state.lon, state.lat))
+    assert np.all(np.isfinite(fit.estimate)) and fit.notes == ()
+    glon, glat, gh = _gcps(2)
+    problem, _ = _problem(glon, glat, gh)
+    assert dc.fit_dem_correction(problem, PlaneDem(), 4.0) is None
+    assert dc.missing_correction_note(problem, PlaneDem()) == (
+        "no DEM correction: 2 of the 2 GCPs with a DEM height, 3 needed (the DEM is the "
+        "height datum)")
+    # One of three GCPs off the DEM: two with a height.
+    glon, glat, gh = _gcps(3)
+    problem, _ = _problem(glon, glat, gh)
+    east = PlaneDem(nodata_east=glon[1] + 1e-6)
+    assert dc.fit_dem_correction(problem, east, 4.0) is None
+    assert dc.missing_correction_note(problem, east).startswith(
+        "no DEM correction: 2 of the 3 GCPs with a DEM height, 3 needed")
+    free, _ = _problem(glon[:0], glat[:0], gh[:0])
+    assert dc.missing_correction_note(free, PlaneDem()) == ""
+
+
+def _rays(n, blunder=False, seed=4):
+    """A DemScatter whose rays see heights at ``n`` points over the block
+    (DEM + 2 m + 1 m of noise), and one 500 m off with ``blunder``."""
+    from rpcblock.core.adjust.dem_scatter import DemScatter
+    rng = np.random.default_rng(seed)
+    lon = LON0 + rng.uniform(-0.07, 0.07, n + blunder)
+    lat = LAT0 + rng.uniform(-0.04, 0.04, n + blunder)
+    h = PlaneDem().sample(lon, lat) + 2.0 + rng.normal(0, 1.0, lon.size)
+    if blunder:
+        h[-1] += 500.0
+    return DemScatter(sigma=1.0, offset=-2.0, n_points=lon.size, points=np.arange(lon.size),
+                      scatter=1.0, ray_sigma=0.3, heights=np.stack([lon, lat, h], axis=1),
+                      datum_sigma=0.5)
+
+
+def test_the_rays_offset_below_its_points_limit_is_noted_with_the_count():
+    """The rays' heights enter the DEM offset from MIN_CORRELATION_POINTS
+    points on, counted after their blunders are clipped; below, the fit is
+    the GCPs' alone (its numbers unchanged) and its notes say so with the
+    count and the limit; without the rays' heights at all, too."""
+    glon, glat, gh = _gcps(6, spread_north=0.03)
+    problem, state = _problem(glon, glat, gh)
+    fit = dc.fit_dem_correction(problem, PlaneDem(), 4.0, (state.lon, state.lat))
+    for n, blunder in ((12, False), (12, True)):
+        out, info = dc.with_rays_offset(fit, problem, PlaneDem(), _rays(n, blunder))
+        assert info is not None and out.notes == fit.notes, (n, blunder)
+    for n, blunder in ((11, False), (11, True), (3, False)):
+        out, info = dc.with_rays_offset(fit, problem, PlaneDem(), _rays(n, blunder))
+        assert info is None, (n, blunder)
+        assert np.array_equal(out.applied, fit.applied) and np.array_equal(
+            out.estimate, fit.estimate, equal_nan=True)
+        assert out.notes == fit.notes + (
+            f"the DEM offset from the GCPs alone, not the rays: {n} points the rays see "
+            "heights at (on the DEM, within 3 sigmas of their median), 12 needed to measure "
+            "the DEM error's correlation length",)
+    out, info = dc.with_rays_offset(fit, problem, PlaneDem(), None)
+    assert info is None and out.notes == fit.notes + (
+        "the DEM offset from the GCPs alone: no heights measured by the rays",)
+    out, info = dc.with_rays_offset(fit, problem, PlaneDem(), replace(_rays(20), heights=None))
+    assert info is None and out.notes[-1].endswith("the rays' fit without the DEM failed")

@@ -533,9 +533,11 @@ def test_the_dem_offset_from_gcps_and_rays_is_their_declustered_combination(monk
     assert info.sigma == pytest.approx(np.sqrt(var), rel=1e-6)
     assert out.applied[0] == pytest.approx(c ** 3 / (c ** 2 + var), rel=1e-6)
     assert out.applied[1:] == pytest.approx(fit.applied[1:])
-    # Without the rays' datum sigma nothing changes.
+    # Without the rays' datum sigma nothing changes but the note that says so.
     same, none = dc.with_rays_offset(fit, prob, dem, replace(rays, datum_sigma=None))
-    assert none is None and same is fit
+    assert none is None and replace(same, notes=()) == replace(fit, notes=()) is not None
+    assert same.notes == ("the DEM offset from the GCPs alone: the rays' fit without the DEM "
+                          "failed",)
 
 
 def test_the_rays_heights_for_the_dem_offset_leave_the_dem_out():
