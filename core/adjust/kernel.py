@@ -52,8 +52,7 @@ from ..errors import CancelledError, ConvergenceError
 from ..geometry import detmath as dm
 from ..geometry.dem import Dem
 from ..geometry.geodesy import metres_per_degree
-from .normal import (SchurSolution, _accumulate, _normal_sum, _vec_sum, covariances,
-                     invert_small, solve_step)
+from .normal import SchurSolution, _Columns, covariances, invert_small, solve_step
 from .result import AdjustmentResult, Status
 
 #: Final blunder flags: standardised residual (robust sigma0) above this.
@@ -454,9 +453,9 @@ def intersect_points(problem: Problem, dem: Dem, state: State, out: np.ndarray,
         lin = linearise(problem, state)
         Npp, bpp = point_priors(problem, state, 3, weighted)
         Nd, bd, _, _, _ = dem_observations(problem, dem, state, weighted, sigma_dem)
-        Npp = Npp + Nd + _normal_sum(problem.obs_point, lin.B, w, lin.B, problem.n_points)
-        bpp = bpp + bd + _accumulate(problem.obs_point, _vec_sum(lin.B, w, lin.r),
-                                     problem.n_points)
+        cols = _Columns(w)
+        Npp = Npp + Nd + cols.normal_sum(problem.obs_point, lin.B, lin.B, problem.n_points)
+        bpp = bpp + bd + cols.vec_sum(problem.obs_point, lin.B, lin.r, problem.n_points)
         Q = invert_small(Npp)
         dp = np.einsum("pij,pj->pi", Q, bpp)
         apply_point_step(state, dp[:, 0], dp[:, 1], dp[:, 2])

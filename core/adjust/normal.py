@@ -33,28 +33,84 @@ def _outer_sum(X, w, Y):
     return out
 
 
-def _vec_sum(X, w, v):
-    """sum_r X[:, r, :] * w[:, r] * v[:, r] -> (M, a)."""
-    out = X[:, 0, :] * (w[:, 0] * v[:, 0])[:, None]
-    for r in range(1, X.shape[1]):
-        out = out + X[:, r, :] * (w[:, r] * v[:, r])[:, None]
-    return out
+def _columns(X):
+    """``X`` (M, ...) with the measurements last, contiguous: every column
+    of every row one contiguous (M,) array, which the elementwise products
+    below read several times faster than the strided columns of ``X``."""
+    return np.ascontiguousarray(np.moveaxis(X, 0, -1))
 
 
-def _products(X, w, Y):
-    """The terms of ``_outer_sum``: for every entry (i, j) the list of its
-    nonzero products X[:, r, i] * (w[:, r] * Y[:, r, j]) over r, each an (M,)
-    array. A product whose factor column is all zero (a bias parameter of
-    the other image axis) is left out: it adds an exact zero."""
-    rows = X.shape[1]
-    live_x = [[bool(X[:, r, i].any()) for i in range(X.shape[2])] for r in range(rows)]
-    live_y = [[bool(Y[:, r, j].any()) for j in range(Y.shape[2])] for r in range(rows)]
-    wy = [[w[:, r] * Y[:, r, j] if live_y[r][j] else None for j in range(Y.shape[2])]
-          for r in range(rows)]
+class _Columns:
+    """The measurements' weights (M, 2), and any of their Jacobians
+    (M, 2, a), in the layout of :func:`_columns`, each made once, with
+    which of their columns are not all zero (a bias parameter of the
+    other image axis is zero by structure: its products add exact
+    zeros and are not formed)."""
 
-    def entry(i, j):
-        return [(X[:, r, i], wy[r][j]) for r in range(rows) if live_x[r][i] and live_y[r][j]]
-    return entry
+    def __init__(self, w):
+        self.w = _columns(w)
+        self._made = {}
+
+    def of(self, X):
+        hit = self._made.get(id(X))
+        if hit is None or hit[0] is not X:
+            Xc = _columns(X)
+            hit = self._made[id(X)] = (X, Xc, Xc.any(axis=-1))
+        return hit[1], hit[2]
+
+    def products(self, X, Y):
+        """For every entry (i, j) the list of its nonzero products
+        X[:, r, i] * (w[:, r] * Y[:, r, j]) over r, each an (M,) array."""
+        Xc, live_x = self.of(X)
+        Yc, live_y = self.of(Y)
+        rows = Xc.shape[0]
+        wy = [[self.w[r] * Yc[r, j] if live_y[r, j] else None for j in range(Yc.shape[1])]
+              for r in range(rows)]
+
+        def entry(i, j):
+            return [(Xc[r, i], wy[r][j]) for r in range(rows) if live_x[r, i] and live_y[r, j]]
+        return entry
+
+    def normal_sum(self, index, X, Y, n):
+        """``_accumulate(index, _outer_sum(X, w, Y), n)`` (n, a, b): each
+        entry's products summed and accumulated on their own, in the same
+        order (the same values to the last bit)."""
+        entry = self.products(X, Y)
+        a, b = X.shape[2], Y.shape[2]
+        out = np.zeros((n, a, b))
+        tmp = np.empty(X.shape[0])
+        for i in range(a):
+            for j in range(b):
+                t = _sum_terms(entry(i, j), tmp)
+                if t is not None:
+                    out[:, i, j] = np.bincount(index, weights=t, minlength=n)
+        return out
+
+    def vec_sum(self, index, X, v, n):
+        """sum_r X[:, r, :] * (w[:, r] * v[:, r]) accumulated by ``index``
+        (n, a), ``v`` (M, rows)."""
+        Xc, live = self.of(X)
+        vc = _columns(v)
+        wv = [self.w[r] * vc[r] for r in range(Xc.shape[0])]
+        out = np.zeros((n, Xc.shape[1]))
+        tmp = np.empty(X.shape[0])
+        for i in range(Xc.shape[1]):
+            t = _sum_terms([(Xc[r, i], wv[r]) for r in range(Xc.shape[0]) if live[r, i]], tmp)
+            if t is not None:
+                out[:, i] = np.bincount(index, weights=t, minlength=n)
+        return out
+
+    def outer_terms(self, X, Y, order=None):
+        """``_outer_sum(X, w, Y)`` as columns (a, b, M), with ``order``
+        (M,) the measurements taken in that order."""
+        entry = self.products(X, Y)
+        a, b = X.shape[2], Y.shape[2]
+        out = np.empty((a, b, X.shape[0]))
+        for i in range(a):
+            for j in range(b):
+                if _sum_terms(entry(i, j), out[i, j]) is None:
+                    out[i, j] = 0.0
+        return out if order is None else np.take(out, order, axis=-1)
 
 
 def _sum_terms(terms, out=None):
@@ -72,39 +128,33 @@ def _normal_sum(index, X, w, Y, n):
     array of every measurement's products: each entry's products are summed
     and accumulated on their own, in the same order (the same values to the
     last bit), and products that are zero by structure are not formed."""
-    entry = _products(X, w, Y)
-    a, b = X.shape[2], Y.shape[2]
-    out = np.zeros((n, a, b))
-    tmp = np.empty(X.shape[0])
-    for i in range(a):
-        for j in range(b):
-            t = _sum_terms(entry(i, j), tmp)
-            if t is not None:
-                out[:, i, j] = np.bincount(index, weights=t, minlength=n)
-    return out
+    return _Columns(w).normal_sum(index, X, Y, n)
 
 
 def _outer_terms(X, w, Y):
     """``_outer_sum(X, w, Y)`` (M, a, b) without the products of the columns
     of X that are zero by structure (a bias parameter of the other image
     axis): the same values to the last bit."""
-    a = X.shape[2]
-    out = np.empty((X.shape[0], a, Y.shape[2]))
-    written = np.zeros(a, bool)
-    for r in range(X.shape[1]):
-        live = np.nonzero([X[:, r, i].any() for i in range(a)])[0]
-        if live.size == 0:
-            continue
-        cols = slice(live[0], live[-1] + 1)
-        term = X[:, r, cols, None] * (w[:, r, None, None] * Y[:, r, None, :])
-        if written[cols].any():
-            fresh = np.arange(a)[cols][~written[cols]]
-            out[:, fresh, :] = 0.0
-            out[:, cols, :] += term
-        else:
-            out[:, cols, :] = term
-        written[cols] = True
-    out[:, ~written, :] = 0.0
+    return _rows(_Columns(w).outer_terms(X, Y))
+
+
+def _rows(C):
+    """Columns (a, b, n) back to the stack (n, a, b), contiguous."""
+    return np.ascontiguousarray(np.moveaxis(C, -1, 0))
+
+
+def _column_times(X, Y):
+    """The products X[b] @ Y[b] of stacks given as columns, (a, c, n) and
+    (c, e, n), as columns (a, e, n): each entry's products summed in the
+    order of :func:`block_times` (the same values to the last bit)."""
+    a_, c_, n = X.shape
+    out = np.empty((a_, Y.shape[1], n))
+    tmp = np.empty(n)
+    for i in range(a_):
+        for j in range(Y.shape[1]):
+            acc = np.multiply(X[i, 0], Y[0, j], out=out[i, j])
+            for c in range(1, c_):
+                acc += np.multiply(X[i, c], Y[c, j], out=tmp)
     return out
 
 
@@ -216,17 +266,23 @@ def solve_step(r, w, A, B, obs_image, obs_point, n_images, n_points,
     k = A.shape[2]
     d = B.shape[2]
     _poll(should_stop)
-    Nee = _normal_sum(obs_image, A, w, A, n_images) + Nee_prior
-    be = _accumulate(obs_image, _vec_sum(A, w, r), n_images) + bee_prior
-    Npp = _normal_sum(obs_point, B, w, B, n_points) + Npp_prior
-    bp = _accumulate(obs_point, _vec_sum(B, w, r), n_points) + bpp_prior
+    cols = _Columns(w)
+    Nee = cols.normal_sum(obs_image, A, A, n_images) + Nee_prior
+    be = cols.vec_sum(obs_image, A, r, n_images) + bee_prior
+    Npp = cols.normal_sum(obs_point, B, B, n_points) + Npp_prior
+    bp = cols.vec_sum(obs_point, B, r, n_points) + bpp_prior
     _poll(should_stop)
-    Nab = _outer_terms(A, w, B)                                  # (M, k, d)
     Npp_inv = invert_small(Npp)
-    # One (k x d) block per (image, point) pair; K = Nep Npp^-1 block by block.
+    # One (k x d) block per (image, point) pair; K = Nep Npp^-1 block by block,
+    # formed as columns (each entry's products over contiguous arrays).
     pattern, order, inverse = measurement_blocks(obs_image, obs_point, n_images, n_points, k, d)
-    blocks = Nab[order] if inverse is None else _accumulate(inverse, Nab, pattern.row.size)
-    K = block_times(blocks, Npp_inv[pattern.col])
+    if inverse is None:
+        Nab = cols.outer_terms(A, B, order)                            # (k, d, blocks)
+    else:
+        Nab = _accumulate(inverse, _rows(cols.outer_terms(A, B)), pattern.row.size)
+        Nab = _columns(Nab)
+    blocks = _rows(Nab)
+    K = _rows(_column_times(Nab, np.take(_columns(Npp_inv), pattern.col, axis=-1)))
     NepT = pattern.transposed(blocks)
     Dinv = _block_diag(Npp_inv)
     Dee = _block_diag(Nee)

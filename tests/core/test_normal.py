@@ -302,3 +302,13 @@ def test_structured_normal_sums_are_the_plain_ones_to_the_last_bit(zero):
     assert np.array_equal(normal._outer_terms(X, w, Y), normal._outer_sum(X, w, Y))
     assert np.array_equal(normal._normal_sum(index, Y, w, Y, n),
                           normal._accumulate(index, normal._outer_sum(Y, w, Y), n))
+    v = rng.normal(size=(M, 2))
+    plain_vec = X[:, 0, :] * (w[:, 0] * v[:, 0])[:, None] + X[:, 1, :] * (w[:, 1] * v[:, 1])[:, None]
+    assert np.array_equal(normal._Columns(w).vec_sum(index, X, v, n),
+                          normal._accumulate(index, plain_vec, n))
+    order = rng.permutation(M)
+    cols = normal._Columns(w).outer_terms(X, Y, order)
+    assert np.array_equal(normal._rows(cols), normal._outer_sum(X, w, Y)[order])
+    Z = rng.normal(size=(M, 3, 3))
+    assert np.array_equal(normal._rows(normal._column_times(cols, normal._columns(Z[order]))),
+                          block_times(normal._outer_sum(X, w, Y)[order], Z[order]))
