@@ -217,7 +217,7 @@ def _rays_datum(problem, dem, state, exclude, weak, idx, loose):
     got = {}
 
     def grab(sol, sigma0):
-        got["cov"] = point_covariances(sol, pick, sigma0 ** 2)
+        got["var"] = point_covariances(sol, pick, sigma0 ** 2, axis=2)
     try:
         fit = iterate(sub, dem, np.full(sub.n_points, PointModel.FREE),
                       replace(loose, precision=False), st, "bundle", exclude=ex,
@@ -225,11 +225,11 @@ def _rays_datum(problem, dem, state, exclude, weak, idx, loose):
     except (np.linalg.LinAlgError, RuntimeError):
         # A singular reduced system (SuperLU's RuntimeError): no datum sigma.
         return None, None
-    if "cov" not in got:
+    if "var" not in got:
         return None, None
     s = fit.state
     return (np.stack([s.lon[at], s.lat[at], s.h[at]], axis=1),
-            float(np.median(np.sqrt(np.maximum(got["cov"][:, 2, 2], 0.0)))))
+            float(np.median(np.sqrt(np.maximum(got["var"], 0.0)))))
 
 
 def dem_sigma(residual: np.ndarray, noise: np.ndarray) -> float:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 import scipy.sparse as sp
@@ -512,20 +513,26 @@ def _dense_inverse(sol: SchurSolution) -> np.ndarray:
     return 0.5 * (Sinv + Sinv.T)
 
 
-def point_covariances(sol: SchurSolution, points: np.ndarray, sigma0_sq: float) -> np.ndarray:
+def point_covariances(sol: SchurSolution, points: np.ndarray, sigma0_sq: float,
+                      axis: Optional[int] = None) -> np.ndarray:
     """A-posteriori covariances (m, d, d) of the points ``points`` (indices,
     shape (m,)), as :func:`covariances` gives them (metres^2), from solves
     with the reduced system's factor instead of its inverse: for a few
-    points of a large block, where the dense inverse would cost the most."""
+    points of a large block, where the dense inverse would cost the most.
+    With ``axis`` (0 east, 1 north, 2 up) only the variances (m,) of that
+    coordinate, from one solve per point instead of d."""
     points = np.asarray(points, int)
     P, d, _ = sol.Npp_inv.shape
     inv = sol.Npp_inv[points]
     if not sol.S.shape[0] or not points.size:
-        return sigma0_sq * inv
+        return sigma0_sq * (inv if axis is None else inv[:, axis, axis])
     cols = (points[:, None] * d + np.arange(d)[None, :]).ravel()
     Nep = sol.Nep.tocsc()[:, cols].toarray().reshape(-1, points.size, d)  # (n, m, d)
     # G_p^T = Nep_p Npp_p^-1 (n x d) for each point, then S^-1 G_p^T.
     Gt = np.einsum("nmi,mij->nmj", Nep, inv)
+    if axis is not None:
+        g = np.ascontiguousarray(Gt[:, :, axis])
+        return sigma0_sq * (inv[:, axis, axis] + np.einsum("nm,nm->m", g, sol.lu.solve(g)))
     X = sol.lu.solve(Gt.reshape(Gt.shape[0], -1)).reshape(Gt.shape)
     return sigma0_sq * (inv + np.einsum("nmi,nmj->mij", Gt, X))
 

@@ -210,6 +210,9 @@ def test_point_covariances_of_chosen_points_equal_the_dense_inverse():
     for c, p in zip(C, pick):
         s = I * k + p * d
         assert np.allclose(c, 2.5 * Q[s:s + d, s:s + d], rtol=1e-9, atol=1e-12), p
+    for axis in range(d):
+        assert np.allclose(normal.point_covariances(sol, pick, 2.5, axis=axis), C[:, axis, axis],
+                           rtol=1e-12, atol=1e-15)
 
 
 def test_dense_inverse_of_an_indefinite_system():
