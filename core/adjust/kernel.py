@@ -516,9 +516,11 @@ def _point_partials(problem: Problem, dem: Dem, state: State, lin, lay: PointLay
         ge, gn = np.where(on_dem, ge, 0.0), np.where(on_dem, gn, 0.0)
         slope = np.stack([ge[p], gn[p]], axis=1)[:, None, :]
     else:
-        slope = np.zeros((problem.n_obs, 1, 2))
+        slope = np.zeros((1, 1, 2))
     if lay.dims == 2:
         return lin.B[:, :, :2] + lin.B[:, :, 2:3] * slope
+    if not on_dem.any():
+        return lin.B
     # A point on the DEM keeps its third unknown at zero (unit ridge,
     # no measurement sees it): its height follows the DEM instead.
     B = lin.B.copy()
@@ -727,7 +729,8 @@ def iterate(problem: Problem, dem: Dem, models: np.ndarray, settings: IterationS
             sigma = problem.obs_sigma()
         Nx, bx, glob, dem_v = _point_observations(problem, dem, obs_dem, state, lay, corr,
                                                   datum, used, hooks.dem_factor)
-        sol, last_out = robust_step(problem, state, lin, lin.A[:, :, active], B, sigma,
+        A = lin.A if active == list(range(lin.A.shape[2])) else lin.A[:, :, active]
+        sol, last_out = robust_step(problem, state, lin, A, B, sigma,
                                     settings.huber_k, it, last_out, exclude, stop, min_inside,
                                     Nx, bx, glob, lay.weighted)
         if not (np.all(np.isfinite(sol.d_point)) and np.all(np.isfinite(sol.d_bias))):

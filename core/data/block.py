@@ -205,8 +205,19 @@ class Problem:
 
     def measurement_frames(self):
         """The bias frame (:func:`bias_frame`: s_c, s_h, l_c, l_h in pixels)
-        of every measurement's image, shape (M, 4)."""
-        return np.array([bias_frame(r) for r in self.rpcs])[self.obs_image]
+        of every measurement's image, shape (M, 4); kept for the last
+        models and image indices asked for (every iteration asks again)."""
+        key = (tuple(map(id, self.rpcs)), id(self.obs_image))
+        hit = _frames_cache.get("key")
+        if hit == key and _frames_cache["obs_image"] is self.obs_image:
+            return _frames_cache["frames"]
+        frames = np.array([bias_frame(r) for r in self.rpcs])[self.obs_image]
+        frames.setflags(write=False)
+        _frames_cache.clear()
+        # The models and indices themselves are kept so that their ids stay theirs.
+        _frames_cache.update(key=key, models=list(self.rpcs), obs_image=self.obs_image,
+                             frames=frames)
+        return frames
 
     def normalised_image_coords(self, sample=None, line=None, frames=None):
         """(s - s_c) / s_h and (l - l_c) / l_h in the image's bias frame
@@ -223,6 +234,9 @@ class Problem:
     def images_of_point(self):
         """For every point, the number of images measuring it, shape (P,)."""
         return np.bincount(self.obs_point, minlength=self.n_points)
+
+
+_frames_cache: dict = {}
 
 
 def build_problem(models: Dict[str, RpcModel], meas: Measurements, control: Optional[dict] = None,
@@ -387,6 +401,11 @@ class Linearisation:
     B: np.ndarray
 
 
+#: The bias Jacobian's constant entries (the shifts' ones, the other axis'
+#: zeros); its linear terms are the normalised image coordinates.
+_A_CONSTANT = np.array([[1.0, 0, 0, 0, 0, 0], [0, 0, 0, 1.0, 0, 0]])
+
+
 def linearise(problem: Problem, state: State, jacobians: bool = True) -> Linearisation:
     """Residuals (and Jacobians) of every measurement, all images at once
     (:class:`geometry.rpcstack.RpcStack`)."""
@@ -398,11 +417,6 @@ def linearise(problem: Problem, state: State, jacobians: bool = True) -> Lineari
     if jacobians:
         s, l, J = stack.project_with_partials(problem.obs_image, state.lon[p], state.lat[p],
                                               state.h[p])
-        mx, my = metres_per_degree(state.lat[p])
-        B = np.empty((m, 2, 3))
-        B[:, :, 0] = J[:, :, 0] / mx[:, None]
-        B[:, :, 1] = J[:, :, 1] / my[:, None]
-        B[:, :, 2] = J[:, :, 2]
     else:
         s, l = stack.project(problem.obs_image, state.lon[p], state.lat[p], state.h[p])
     proj[:, 0], proj[:, 1] = s, l
@@ -415,23 +429,24 @@ def linearise(problem: Problem, state: State, jacobians: bool = True) -> Lineari
     A = None
     if jacobians:
         # The correction moves with the projection: d(model)/d(point) is
-        # (I + G) times the RPC's partials, G = d(correction)/d(s, l).
-        g = np.empty((m, 2, 2))
-        g[:, 0, 0] = 1.0 + b[:, 1] / frames[:, 1]
-        g[:, 0, 1] = b[:, 2] / frames[:, 3]
-        g[:, 1, 0] = b[:, 4] / frames[:, 1]
-        g[:, 1, 1] = 1.0 + b[:, 5] / frames[:, 3]
-        # Written out (two products and a sum per entry): the same values as
-        # the matrix product, without einsum's cost on 2 x 2 blocks.
-        Bg = np.empty_like(B)
-        for i in range(2):
-            Bg[:, i, :] = g[:, i, 0, None] * B[:, 0, :] + g[:, i, 1, None] * B[:, 1, :]
-        B = Bg
-        A = np.zeros((m, 2, 6))
-        A[:, 0, 0] = 1.0
+        # (I + G) times the RPC's partials (per degree made per metre), G =
+        # d(correction)/d(s, l); written out column by column (two products
+        # and a sum per entry, the same values as the matrix product).
+        mx, my = metres_per_degree(state.lat)
+        g00 = 1.0 + b[:, 1] / frames[:, 1]
+        g01 = b[:, 2] / frames[:, 3]
+        g10 = b[:, 4] / frames[:, 1]
+        g11 = 1.0 + b[:, 5] / frames[:, 3]
+        B = np.empty((m, 2, 3))
+        for c, per in enumerate((mx[p], my[p], None)):
+            j0 = J[:, 0, c] if per is None else J[:, 0, c] / per
+            j1 = J[:, 1, c] if per is None else J[:, 1, c] / per
+            B[:, 0, c] = g00 * j0 + g01 * j1
+            B[:, 1, c] = g10 * j0 + g11 * j1
+        A = np.empty((m, 2, 6))
+        A[:] = _A_CONSTANT
         A[:, 0, 1] = sn
         A[:, 0, 2] = ln
-        A[:, 1, 3] = 1.0
         A[:, 1, 4] = sn
         A[:, 1, 5] = ln
     return Linearisation(r=r, A=A, B=B)
