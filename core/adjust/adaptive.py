@@ -440,14 +440,16 @@ class _Run:
     robust_capped: list = field(default_factory=list)
 
     def stage(self, prob, huber_k, st, ex, precision, frac0, frac1, tol=1.0, reweigh=None,
-              max_iterations=None, dem_factor=None, hold_correction=False) -> AdjustmentResult:
+              max_iterations=None, dem_factor=None, hold_correction=False,
+              components=True) -> AdjustmentResult:
         """One run of the kernel on ``prob`` from ``st``, ``ex`` (M,) left
         out: the iteration settings with their thresholds (metres, metres,
         pixels) times ``tol``, Huber at ``huber_k`` (None: least squares),
         progress reported from ``frac0`` to ``frac1``; ``reweigh`` the
         variance components' hook, ``dem_factor`` (P,) the DEM heights'
         weight factors, ``hold_correction`` to hold a jointly estimated DEM
-        correction."""
+        correction; ``components``: the variance components at the solution
+        (the result's ``components``)."""
         iteration = self.settings.iteration
         ls = replace(iteration, max_iterations=iteration.max_iterations
                      if max_iterations is None else max_iterations,
@@ -457,7 +459,8 @@ class _Run:
         cb = None if progress is None else (lambda f: progress(frac0 + (frac1 - frac0) * f))
         hooks = Hooks(reweigh=reweigh, global_terms=None if hold_correction else self.model,
                       dem_factor=dem_factor,
-                      components=lambda step: step_components(step, with_groups=False))
+                      components=(lambda step: step_components(step, with_groups=False))
+                      if components else None)
         return iterate(prob, self.work_dem, self.models, ls, st, "adaptive", cb, ex,
                        datum=self.datum, hooks=hooks)
 
@@ -472,7 +475,8 @@ def _step2_robust(run: _Run, prob: Problem, st: State, exclude: np.ndarray):
     # The robust stage only has to tell blunders from good measurements:
     # a loose convergence (ROBUST_TOLERANCE times the thresholds) does.
     rob = run.stage(prob, iteration.huber_k, st, exclude, False, 0.0, 0.3, ROBUST_TOLERANCE,
-                    max_iterations=min(iteration.max_iterations, ROBUST_MAX_ITERATIONS))
+                    max_iterations=min(iteration.max_iterations, ROBUST_MAX_ITERATIONS),
+                    components=False)
     run.history.extend(dict(h, stage="huber") for h in rob.history)
     if not rob.converged:
         run.robust_capped.append(len(rob.history))
@@ -588,8 +592,11 @@ def _step4_declustered(run: _Run, problem: Problem, ls: _Steps23) -> AdjustmentR
         # A jointly estimated DEM correction is held: the declustered
         # weights are for the image parameters.
         run.work_dem = run.model.corrected(run.dem, final.state.dem_bias)
+    # Its variance components are not asked for: the result carries those
+    # the estimation settled on.
     clustered = run.stage(held, None, final.state, ls.exclude, settings.iteration.precision,
-                          ls.last, 1.0, dem_factor=factor, hold_correction=True)
+                          ls.last, 1.0, dem_factor=factor, hold_correction=True,
+                          components=False)
     run.history += [dict(h, stage="declustered DEM") for h in clustered.history]
     run.timings["declustered_s"] = time.perf_counter() - t_dc
     # A least-squares stage that did not converge is not hidden by the

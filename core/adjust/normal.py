@@ -432,10 +432,13 @@ class BlockPattern:
 def _block_diag(blocks):
     """Sparse block-diagonal matrix of a stack of square blocks (n, b, b)."""
     n, b, _ = blocks.shape
-    base = np.arange(n)[:, None, None] * b
-    rows = base + np.arange(b)[None, :, None] + np.zeros((1, 1, b), int)
-    cols = base + np.arange(b)[None, None, :] + np.zeros((1, b, 1), int)
-    return sp.csr_matrix((blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(n * b, n * b))
+    # Written as CSR directly: row i of block p holds blocks[p, i, :] at the
+    # block's b columns, which is the stack's own row-major order.
+    cols = (np.arange(n)[:, None, None] * b + np.arange(b)[None, None, :]
+            + np.zeros((1, b, 1), int)).ravel()
+    indptr = np.arange(0, n * b * b + 1, b)
+    return sp.csr_matrix((np.ascontiguousarray(blocks).ravel(), cols, indptr),
+                         shape=(n * b, n * b))
 
 
 def _lapack_without_gil(name):
