@@ -406,9 +406,38 @@ class Linearisation:
 _A_CONSTANT = np.array([[1.0, 0, 0, 0, 0, 0], [0, 0, 0, 1.0, 0, 0]])
 
 
+_linearised: dict = {}
+
+
 def linearise(problem: Problem, state: State, jacobians: bool = True) -> Linearisation:
     """Residuals (and Jacobians) of every measurement, all images at once
-    (:class:`geometry.rpcstack.RpcStack`)."""
+    (:class:`geometry.rpcstack.RpcStack`).
+
+    The last linearisation is kept, its arrays read-only: asked again for
+    the same measurements and models at a state of the same values (the
+    folds of the bias choice all start from one fit), it is given again."""
+    key = (tuple(map(id, problem.rpcs)), id(problem.obs_image), id(problem.obs_point),
+           id(problem.sample), id(problem.line))
+    hit = _linearised.get("key")
+    if hit == key and (_linearised["lin"].A is not None or not jacobians) and all(
+            np.array_equal(a, b) for a, b in zip(_linearised["state"], (
+                state.lon, state.lat, state.h, state.bias))):
+        lin = _linearised["lin"]
+        return lin if jacobians else Linearisation(r=lin.r, A=None, B=None)
+    lin = _linearise(problem, state, jacobians)
+    for a in (lin.r, lin.A, lin.B):
+        if a is not None:
+            a.setflags(write=False)
+    _linearised.clear()
+    # The arrays named by the key are kept so that their ids stay theirs.
+    _linearised.update(key=key, named=(list(problem.rpcs), problem.obs_image, problem.obs_point,
+                                       problem.sample, problem.line),
+                       state=(state.lon.copy(), state.lat.copy(), state.h.copy(),
+                              state.bias.copy()), lin=lin)
+    return lin
+
+
+def _linearise(problem: Problem, state: State, jacobians: bool) -> Linearisation:
     m = problem.n_obs
     proj = np.empty((m, 2))
     B = None
