@@ -252,3 +252,26 @@ def test_variance_components_equal_dense_redundancies(mixed, solved):
     assert c.omega_img == pytest.approx(float(np.sum(r ** 2)), rel=1e-3)
     b = result.state.bias[:, active][:, linear] / problem.sigmas.bias_vector()[active][linear]
     assert c.omega_lin == pytest.approx(float(np.sum(b ** 2)), rel=1e-3)
+
+
+def test_a_kept_linearisation_is_given_only_for_the_same_state(mixed):
+    """linearise gives its last evaluation again only at a state of the same
+    values (lon, lat, h, bias), against a fresh evaluation by the uncached
+    function, and its arrays cannot be changed by a caller."""
+    from rpcblock.core.data import block as block_mod
+    problem, dem, state = mixed
+    first = block_mod.linearise(problem, state)
+    assert block_mod.linearise(problem, state.copy()) is first
+    for name in ("lon", "lat", "h", "bias"):
+        moved = state.copy()
+        getattr(moved, name).flat[0] += 1e-7
+        lin = block_mod.linearise(problem, moved)
+        fresh = block_mod._linearise(problem, moved, True)
+        assert lin is not first, name
+        assert all(np.array_equal(a, b) for a, b in
+                   ((lin.r, fresh.r), (lin.A, fresh.A), (lin.B, fresh.B))), name
+        assert not np.array_equal(lin.r, first.r), name
+    again = block_mod.linearise(problem, state, jacobians=False)
+    assert again.A is None and np.array_equal(again.r, first.r)
+    with pytest.raises(ValueError):
+        again.r[0, 0] = 1.0
