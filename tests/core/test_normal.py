@@ -213,6 +213,9 @@ def test_point_covariances_of_chosen_points_equal_the_dense_inverse():
     for axis in range(d):
         assert np.allclose(normal.point_covariances(sol, pick, 2.5, axis=axis), C[:, axis, axis],
                            rtol=1e-12, atol=1e-15)
+    # No point chosen: an empty stack of d x d blocks.
+    assert normal.point_covariances(sol, np.zeros(0, int), 2.5).shape == (0, d, d)
+    assert normal.point_covariances(sol, np.zeros(0, int), 2.5, axis=2).shape == (0,)
 
 
 def test_dense_inverse_of_an_indefinite_system():
