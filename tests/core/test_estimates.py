@@ -540,6 +540,41 @@ def test_the_dem_offset_from_gcps_and_rays_is_their_declustered_combination(monk
                           "failed",)
 
 
+def test_the_rays_datum_sigma_is_the_median_height_sigma_of_a_sample(monkeypatch):
+    """Training draw 7: the rays' datum sigma (metres) against the dense
+    covariances of the rays' own fit, sigma0 times the square root of the
+    height entry of Npp^-1 + G S^-1 G^T (:func:`normal.covariances`, the
+    dense inverse of S) at the sampled points, their median; the sample,
+    with DATUM_POINTS one less than the points, of distinct points."""
+    import rpcblock.core.adjust.dem_scatter as ds
+    from rpcblock.core.adjust import normal
+    from rpcblock.core.adjust.convergence import point_geometry
+    sc, state = _family_case("train-007")
+    geo = point_geometry(sc.problem, state)
+    n = ds.dem_scatter(sc.problem, sc.dem, state, geo=geo, datum_sigma=True).n_points
+    monkeypatch.setattr(ds, "DATUM_POINTS", n - 1)
+    seen = {}
+    real_iterate, real_cov = ds.iterate, ds.point_covariances
+
+    def spy_iterate(*args, hooks, **kw):
+        def at_solution(sol, sigma0):
+            seen["sol"], seen["sigma0"] = sol, sigma0
+            hooks.at_solution(sol, sigma0)
+        return real_iterate(*args, hooks=replace(hooks, at_solution=at_solution), **kw)
+
+    def spy_cov(sol, points, sigma0_sq):
+        seen["pick"] = np.asarray(points)
+        return real_cov(sol, points, sigma0_sq)
+    monkeypatch.setattr(ds, "iterate", spy_iterate)
+    monkeypatch.setattr(ds, "point_covariances", spy_cov)
+    got = ds.dem_scatter(sc.problem, sc.dem, state, geo=geo, datum_sigma=True)
+    pick = seen["pick"]
+    assert pick.size == n - 1 and np.all(np.diff(pick) > 0), pick
+    _, C = normal.covariances(seen["sol"], 1.0)
+    want = float(np.median(seen["sigma0"] * np.sqrt(C[pick, 2, 2])))
+    assert got.datum_sigma == pytest.approx(want, rel=1e-9)
+
+
 def test_the_rays_heights_for_the_dem_offset_leave_the_dem_out():
     """Training draw 7 (mixed views, 8 GCPs): the heights the rays intersect
     for the DEM's offset do not move with the DEM (a DEM 30 m higher moves
