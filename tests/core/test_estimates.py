@@ -492,13 +492,19 @@ def test_the_dem_offset_from_gcps_and_rays_is_their_declustered_combination(monk
     monkeypatch.setattr(dc, "gcp_dem_heights",
                         lambda problem, d: (g_lon, g_lat, 100.0 + g_d, np.full(5, 100.0)))
     length = 1000.0
-    monkeypatch.setattr(dc, "correlation_length", lambda *a, **k: length)
-    r_lon = 10.0 + rng.uniform(0, 0.1, 40)
-    r_lat = 44.95 + rng.uniform(0, 0.1, 40)
+    asked = []
+    monkeypatch.setattr(dc, "correlation_length", lambda *a, **k: asked.append((a, k)) or length)
+    r_lon = 10.0 + rng.uniform(0, 0.1, 44)
+    r_lat = 44.95 + rng.uniform(0, 0.1, 44)
     r_d = rng.normal(-2.0, 4.0, 40)
-    rays = DemScatter(sigma=6.0, offset=0.0, n_points=40, points=np.arange(40), scatter=6.0,
+    # Pairs on either side of the median (which they leave as it is): two
+    # blunders 40 m off, one 21 m above it (beyond the clip of 3 x the
+    # scatter of 6 m, within 4 x), one 17.5 m below it (within).
+    m0 = np.median(r_d)
+    r_d = np.r_[r_d, m0 + 40.0, m0 - 40.0, m0 + 21.0, m0 - 17.5]
+    rays = DemScatter(sigma=6.0, offset=0.0, n_points=44, points=np.arange(44), scatter=6.0,
                       ray_sigma=1.5, heights=np.stack([r_lon, r_lat, 100.0 + r_d], axis=1),
-                      datum_sigma=2.0)
+                      datum_sigma=2.5)
     tilt_n = 0.1
     fit = dc.DemCorrection(lon0=10.05, lat0=45.0, estimate=np.array([-12.0, np.nan, 0.1]),
                            sigma=np.array([3.0, np.nan, 0.05]),
@@ -516,13 +522,22 @@ def test_the_dem_offset_from_gcps_and_rays_is_their_declustered_combination(monk
         dist = np.array([[geod.inv(lon[i], lat[i], lon[j], lat[j])[2] for j in range(n)]
                          for i in range(n)])
         return 1.0 / np.sum(dist <= length, axis=1)
+    # The rays' differences within 3 scatters (18 m) of their median enter.
+    keep = np.abs(r_d - np.median(r_d)) <= 3.0 * 6.0
+    assert np.median(r_d) == m0 and keep.sum() == 41 and keep[-1] and not keep[-2]
+    r_lon, r_lat, r_d = r_lon[keep], r_lat[keep], r_d[keep]
+    # The correlation length is asked of the kept rays' differences about
+    # their median (the DEM's error without its offset).
+    (a, k), = asked
+    assert k == {"centred": True}
+    assert np.array_equal(a[0], r_lon) and np.array_equal(a[2], 100.0 + r_d) and a[3] is dem
     w_g, w_r = declustered(g_lon, g_lat), declustered(r_lon, r_lat)
     dg = g_d - tilt_n * (g_lat - 45.0) * km_n
     dr = r_d - tilt_n * (r_lat - 45.0) * km_n
     own = (np.sum((dg - dg.mean()) ** 2) + 2.0 * 25.0) / (4 + 2.0)
-    trust = 36.0 / (36.0 + 4.0)
+    trust = 36.0 / (36.0 + 2.5 ** 2)
     v_g = (trust * 36.0 + (1 - trust) * own) / w_g.sum()
-    v_r = (36.0 + 1.5 ** 2) / w_r.sum() + 4.0
+    v_r = (36.0 + 1.5 ** 2) / w_r.sum() + 2.5 ** 2
     m_g, m_r = np.sum(w_g * dg) / w_g.sum(), np.sum(w_r * dr) / w_r.sum()
     var = 1.0 / (1.0 / v_g + 1.0 / v_r)
     c = var * (m_g / v_g + m_r / v_r)
@@ -533,6 +548,14 @@ def test_the_dem_offset_from_gcps_and_rays_is_their_declustered_combination(monk
     assert info.sigma == pytest.approx(np.sqrt(var), rel=1e-6)
     assert out.applied[0] == pytest.approx(c ** 3 / (c ** 2 + var), rel=1e-6)
     assert out.applied[1:] == pytest.approx(fit.applied[1:])
+    # The offset's estimate and sigma replace the GCP fit's; the tilts' stay.
+    assert out.estimate[0] == pytest.approx(c, rel=1e-6)
+    assert out.sigma[0] == pytest.approx(np.sqrt(var), rel=1e-6)
+    assert np.array_equal(out.estimate[1:], fit.estimate[1:], equal_nan=True)
+    assert np.array_equal(out.sigma[1:], fit.sigma[1:], equal_nan=True)
+    # The GCPs' residual RMS about the DEM with the correction applied.
+    after = dg - c ** 3 / (c ** 2 + var)
+    assert out.residual_rms == pytest.approx(np.sqrt(np.mean(after ** 2)), rel=1e-6)
     # Without the rays' datum sigma nothing changes but the note that says so.
     same, none = dc.with_rays_offset(fit, prob, dem, replace(rays, datum_sigma=None))
     assert none is None and replace(same, notes=()) == replace(fit, notes=()) is not None
