@@ -721,6 +721,29 @@ def dense_step(r, w, A, B, obs_image, obs_point, I, P, Nee0, bee0, Npp0, bpp0, g
     return np.linalg.solve(N, b), N
 
 
+def th1_srtm_block(simulated, cameras=("NAD",), **fields):
+    """The TH-1-like preset with its SRTM-like DEM only (``fields`` replace
+    the spec's: ``n_gcp``, ``n_tp``, ...), generated once per run
+    (``simulated``), cut to the scenes of ``cameras``."""
+    from rpcblock.core.simulate.block import subset, th1_like
+    return subset(simulated(preset_spec(th1_like, ("srtm_like",), **fields)), cameras=cameras)
+
+
+def point_models(problem, kind):
+    """The kernel tests' parametrisations (``PointModel`` per point): every
+    point on the DEM ("planar"), every point DEM-weighted
+    ("dem_weighted"), or the bundle's mixed configuration (any other kind):
+    every third tie or check point on the DEM, the others intersected."""
+    from rpcblock.core.adjust.kernel import PointModel
+    from rpcblock.core.data.block import Role
+    if kind == "planar":
+        return np.full(problem.n_points, PointModel.ON_DEM)
+    if kind == "dem_weighted":
+        return np.full(problem.n_points, PointModel.DEM_WEIGHTED)
+    on = (problem.role != Role.CONTROL) & (np.arange(problem.n_points) % 3 == 0)
+    return np.where(on, PointModel.ON_DEM, PointModel.FREE)
+
+
 def mixed_block_case(simulated, n_gcp=8):
     """The kernel tests' block: the TH-1-like preset's forward and nadir
     scenes, 14 surveyed and 16 tie points, the SRTM-like DEM, ``n_gcp``
@@ -728,11 +751,9 @@ def mixed_block_case(simulated, n_gcp=8):
     (weak), small enough for dense references. Returns the problem, the DEM
     and the ray-traced start state."""
     from rpcblock.core.adjust.start import initial_state
-    from rpcblock.core.simulate.block import subset, th1_like
     from rpcblock.core.simulate.scenario import make_scenario
 
-    block = subset(simulated(preset_spec(th1_like, ("srtm_like",), n_gcp=14, n_tp=16)),
-                   cameras=("NAD", "FWD"))
+    block = th1_srtm_block(simulated, ("NAD", "FWD"), n_gcp=14, n_tp=16)
     sc = make_scenario(block, n_gcp, "srtm_like")
     state, _ = initial_state(sc.problem, sc.dem)
     return sc.problem, sc.dem, state

@@ -2,19 +2,18 @@
 
 import numpy as np
 import pytest
-from helpers import preset_spec
+from helpers import th1_srtm_block
 from rpcblock.core.adjust.kernel import IterationSettings
 from rpcblock.core.adjust.planar import PlanarSettings, planar_adjustment
 from rpcblock.core.data.block import BiasModel, build_problem, supported_bias_model
 from rpcblock.core.data.measurements import Measurements
 from rpcblock.core.errors import MeasurementError
-from rpcblock.core.simulate.block import subset, th1_like
 from rpcblock.core.simulate.scenario import make_scenario
 
 
 @pytest.fixture(scope="module")
 def block(simulated):
-    return subset(simulated(preset_spec(th1_like, ("srtm_like",))), cameras=("NAD",))
+    return th1_srtm_block(simulated)
 
 
 def _meas(rows):
@@ -107,8 +106,7 @@ def test_adaptive_goes_on_over_missing_dem_cover(simulated, views):
     from rpcblock.core.adjust.adaptive import adaptive_adjustment
     from rpcblock.core.geometry.dem import Dem
     from rpcblock.core.products.accuracy import check_accuracy
-    th1 = simulated(preset_spec(th1_like, ("srtm_like",)))
-    sc = make_scenario(subset(th1, cameras=views), 8, "srtm_like")
+    sc = make_scenario(th1_srtm_block(simulated, views), 8, "srtm_like")
     z = sc.dem.heights.copy()
     z[:, : z.shape[1] // 2] = np.nan
     half = Dem(heights=z, geotransform=sc.dem.geotransform, crs_wkt="")

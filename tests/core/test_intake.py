@@ -3,7 +3,7 @@
 
 import numpy as np
 import pytest
-from helpers import preset_spec
+from helpers import preset_spec, th1_srtm_block
 from rpcblock.core.data import intake as it
 from rpcblock.core.data.block import build_problem
 from rpcblock.core.data.measurements import Measurements
@@ -13,7 +13,7 @@ from rpcblock.core.simulate.block import subset, th1_like
 
 @pytest.fixture(scope="module")
 def block(simulated):
-    return subset(simulated(preset_spec(th1_like, ("srtm_like",))), cameras=("NAD",))
+    return th1_srtm_block(simulated)
 
 
 def _with(m, pid=(), iid=(), s=(), l=()):

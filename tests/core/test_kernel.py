@@ -4,7 +4,7 @@ the same objective, and its covariances against a dense inverse."""
 
 import numpy as np
 import pytest
-from helpers import mixed_block_case, remembered
+from helpers import mixed_block_case, point_models, remembered
 from rpcblock.core.adjust.kernel import Hooks, IterationSettings, PointModel, iterate
 from rpcblock.core.adjust.weights import step_components
 from rpcblock.core.data.block import Role
@@ -131,18 +131,6 @@ def _compare(problem, result, ref):
     assert np.max(np.abs(result.state.bias - bias)) < 1e-6
 
 
-def _models(problem, kind):
-    free = problem.role != Role.CONTROL
-    if kind == "planar":
-        return np.full(problem.n_points, PointModel.ON_DEM)
-    if kind == "dem_weighted":
-        return np.full(problem.n_points, PointModel.DEM_WEIGHTED)
-    # The bundle's mixed configuration: every third tie or check point on
-    # the DEM, the others intersected.
-    on = free & (np.arange(problem.n_points) % 3 == 0)
-    return np.where(on, PointModel.ON_DEM, PointModel.FREE)
-
-
 @pytest.fixture(scope="module")
 def solved(mixed):
     """kind -> (models, kernel result, reference), each computed once: the
@@ -152,7 +140,7 @@ def solved(mixed):
 
     def get(kind):
         if kind not in cache:
-            models = _models(problem, kind)
+            models = point_models(problem, kind)
             result = iterate(problem, dem, models, TIGHT, state, kind)
             dem_at = np.stack([result.state.lon, result.state.lat], axis=1)
             cache[kind] = models, result, _reference(problem, dem, state, models, dem_at)
@@ -216,7 +204,7 @@ def test_variance_components_equal_dense_redundancies(mixed, solved):
     Jacobian at the same solution."""
     from rpcblock.core.data.block import linearise
     problem, dem, state = mixed
-    models = _models(problem, "dem_weighted")
+    models = point_models(problem, "dem_weighted")
     seen = []
 
     def spy(prob, step):

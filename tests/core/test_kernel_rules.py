@@ -10,7 +10,7 @@ from dataclasses import FrozenInstanceError, replace
 import numpy as np
 import pytest
 import rpcblock.core.adjust.kernel as kernel
-from helpers import mixed_block_case, with_blunders
+from helpers import mixed_block_case, point_models, with_blunders
 from rpcblock.core.adjust.kernel import IterationSettings, PointModel, iterate, objective
 from rpcblock.core.adjust.result import Status
 from rpcblock.core.data.block import Role, linearise
@@ -21,18 +21,6 @@ from scipy.stats import norm
 @pytest.fixture(scope="module")
 def mixed(simulated):
     return mixed_block_case(simulated)
-
-
-def _models(problem, kind):
-    """Every point on the DEM (planar), every third tie or check point on the
-    DEM and the others intersected (the bundle's mixed configuration), or
-    every point DEM-weighted."""
-    if kind == "planar":
-        return np.full(problem.n_points, PointModel.ON_DEM)
-    if kind == "dem_weighted":
-        return np.full(problem.n_points, PointModel.DEM_WEIGHTED)
-    on = (problem.role != Role.CONTROL) & (np.arange(problem.n_points) % 3 == 0)
-    return np.where(on, PointModel.ON_DEM, PointModel.FREE)
 
 
 def test_the_limits_are_those_documented():
@@ -85,7 +73,7 @@ def test_the_first_iteration_reports_the_start(mixed):
     from the DEM at the start positions; the later iterations' objectives
     fall."""
     problem, dem, state = mixed
-    models = _models(problem, "dem_weighted")
+    models = point_models(problem, "dem_weighted")
     r = iterate(problem, dem, models, IterationSettings(precision=False), state, "test")
     res = linearise(problem, state, jacobians=False).r
     z = res / problem.obs_sigma()[:, None]
@@ -143,7 +131,7 @@ def test_each_run_stops_where_the_rules_say(mixed, monkeypatch, kind, damping):
         sol, d_bias=damping * sol.d_bias, d_point=damping * sol.d_point,
         d_global=damping * sol.d_global))
     s = IterationSettings(max_iterations=60, precision=False)
-    r = iterate(problem, dem, _models(problem, kind), s, state, "test")
+    r = iterate(problem, dem, point_models(problem, kind), s, state, "test")
     it, reason = _replayed_stop(r.history, s, problem.n_obs)
     assert (r.iterations, r.status) == (it, Status.CONVERGED), (r.iterations, r.reason)
     assert r.reason.startswith(reason), r.reason
@@ -166,7 +154,7 @@ def test_a_run_whose_residuals_grow_is_stopped_as_diverging(mixed, monkeypatch, 
         return replace(sol, d_bias=np.zeros_like(sol.d_bias), d_point=d_point)
     _scripted_steps(monkeypatch, push)
     s = IterationSettings(max_iterations=60, precision=False)
-    r = iterate(problem, dem, _models(problem, "planar"), s, state, "test")
+    r = iterate(problem, dem, point_models(problem, "planar"), s, state, "test")
     it, reason = _replayed_stop(r.history, s, problem.n_obs)
     assert reason == "diverging" and (r.iterations, r.status) == (it, Status.DIVERGED)
     assert r.reason == "diverging: the residuals grow; check the measurements and the DEM"
@@ -185,7 +173,7 @@ def test_sigma0_and_the_flags_from_their_definitions(mixed, kind):
     absolute deviation, sigma0 at least 1) above 4, and the excluded
     measurements."""
     problem, dem, state = mixed
-    models = _models(problem, kind)
+    models = point_models(problem, kind)
     exclude = np.zeros(problem.n_obs, dtype=bool)
     exclude[[3, 10]] = True
     r = iterate(problem, dem, models, IterationSettings(precision=False), state, kind,
@@ -224,7 +212,7 @@ def test_a_free_network_keeps_its_datum(simulated, kind):
     points change the images' biases."""
     problem, dem, state = mixed_block_case(simulated, n_gcp=0)
     ref = np.stack([state.lon, state.lat, state.h], axis=1)
-    r = iterate(problem, dem, _models(problem, kind), IterationSettings(precision=False), state,
+    r = iterate(problem, dem, point_models(problem, kind), IterationSettings(precision=False), state,
                 kind, datum=ref)
     assert r.converged
     mx, my = metres_per_degree(ref[:, 1])
@@ -388,7 +376,7 @@ def test_points_pushed_off_the_dem_keep_their_last_height_and_are_named(mixed, m
             d_point[:, 0] = 1e5
         return replace(sol, d_bias=np.zeros_like(sol.d_bias), d_point=d_point)
     _scripted_steps(monkeypatch, push)
-    r = iterate(problem, dem, _models(problem, "planar"), IterationSettings(precision=False),
+    r = iterate(problem, dem, point_models(problem, "planar"), IterationSettings(precision=False),
                 state, "test")
     on = problem.role != Role.CONTROL
     assert np.all(np.isnan(dem.sample(r.state.lon[on], r.state.lat[on])))
@@ -413,7 +401,7 @@ def test_the_history_reports_the_loss_each_step_was_computed_for(mixed, monkeypa
         seen.append(lin.r.copy())
         return real(problem_, state_, lin, *args, **kwargs)
     monkeypatch.setattr(kernel, "robust_step", spy)
-    r = iterate(dirty, dem, _models(dirty, "planar"), IterationSettings(precision=False), state,
+    r = iterate(dirty, dem, point_models(dirty, "planar"), IterationSettings(precision=False), state,
                 "test")
     sigma = dirty.obs_sigma()
     assert len(seen) == r.iterations >= 3
@@ -433,7 +421,7 @@ def test_a_planar_gcp_height_has_its_survey_sigma(mixed):
     common ``gcp_height``), the planimetric sigmas come from the
     adjustment."""
     problem, dem, state = mixed
-    r = iterate(problem, dem, _models(problem, "planar"), IterationSettings(), state, "planar")
+    r = iterate(problem, dem, point_models(problem, "planar"), IterationSettings(), state, "planar")
     ctl = problem.role == Role.CONTROL
     assert np.all(r.point_sigma[ctl, 2] == problem.sigmas.gcp_height)
     assert np.all(np.isfinite(r.point_sigma[ctl, :2]))

@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import rpcblock.core.adjust.l1 as l1_mod
-from helpers import preset_spec
+from helpers import th1_srtm_block
 from rpcblock.core.adjust.kernel import HUBER_K
 from rpcblock.core.adjust.l1 import L1_ITERATION, l1_refinement
 from rpcblock.core.adjust.l1 import L1Settings as _L1Settings
@@ -23,7 +23,6 @@ from rpcblock.core.adjust.result import Status
 from rpcblock.core.data.block import Role, apply_point_step, linearise
 from rpcblock.core.errors import CancelledError, ConvergenceError
 from rpcblock.core.geometry.geodesy import metres_per_degree
-from rpcblock.core.simulate.block import subset, th1_like
 from rpcblock.core.simulate.scenario import make_scenario
 from scipy.optimize._numdiff import approx_derivative
 
@@ -44,8 +43,7 @@ FAST = replace(L1_ITERATION, precision=False)
 
 @pytest.fixture(scope="module")
 def block(simulated):
-    return subset(simulated(preset_spec(th1_like, ("srtm_like",), n_gcp=14, n_tp=16)),
-                  cameras=("NAD",))
+    return th1_srtm_block(simulated, n_gcp=14, n_tp=16)
 
 
 @pytest.fixture(scope="module")
