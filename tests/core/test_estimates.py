@@ -585,9 +585,9 @@ def test_the_rays_datum_sigma_is_the_median_height_sigma_of_a_sample(monkeypatch
             hooks.at_solution(sol, sigma0)
         return real_iterate(*args, hooks=replace(hooks, at_solution=at_solution), **kw)
 
-    def spy_cov(sol, points, sigma0_sq):
+    def spy_cov(sol, points, sigma0_sq, **kw):
         seen["pick"] = np.asarray(points)
-        return real_cov(sol, points, sigma0_sq)
+        return real_cov(sol, points, sigma0_sq, **kw)
     monkeypatch.setattr(ds, "iterate", spy_iterate)
     monkeypatch.setattr(ds, "point_covariances", spy_cov)
     got = ds.dem_scatter(sc.problem, sc.dem, state, geo=geo, datum_sigma=True)
