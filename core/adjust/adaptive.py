@@ -402,7 +402,7 @@ def _step1_dem(problem: Problem, dem: Dem, settings: AdaptiveSettings, state: St
     rays_offset = None
     if from_gcps:
         # Where the rays see heights they measure the DEM's offset too.
-        fit, rays_offset = with_rays_offset(fit, problem, dem, rays)
+        fit, rays_offset = with_rays_offset(fit, problem, dem, rays, (state.lon, state.lat))
         if rays_offset is not None:
             rays = replace(rays, offset=rays.offset + float(state.dem_bias[0] - fit.applied[0]))
             state.dem_bias = fit.applied.copy()

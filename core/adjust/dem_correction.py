@@ -476,8 +476,8 @@ def _noted(fit: DemCorrection, note: str) -> DemCorrection:
     return replace(fit, notes=fit.notes + (note,))
 
 
-def with_rays_offset(fit: DemCorrection, problem: Problem, dem: Dem, rays
-                     ) -> Tuple[DemCorrection, Optional[RaysOffset]]:
+def with_rays_offset(fit: DemCorrection, problem: Problem, dem: Dem, rays,
+                     block_lonlat=None) -> Tuple[DemCorrection, Optional[RaysOffset]]:
     """The DEM correction's offset from the GCPs and from the heights the
     rays see, together.
 
@@ -492,6 +492,13 @@ def with_rays_offset(fit: DemCorrection, problem: Problem, dem: Dem, rays
     differences (``rays``, a :class:`dem_scatter.DemScatter` with heights
     and a datum sigma, from a fit that leaves the DEM out) scatter by the
     DEM's error and their own noise, and share their vertical datum's error.
+    The offset the block needs is the DEM's error averaged over the block's
+    own points (``block_lonlat``: lon, lat in degrees of every point, (P,)
+    each; default: the rays' and the GCPs' points), not over the terrain at
+    large: a sample of them (the GCPs, the rays' points) misses that mean by
+    the local error's variance times 1 / n - 1 / N (n its independent
+    locations, N the block's), so rays that see heights over the whole block
+    measure it up to their own noise and datum.
     The offset is the minimum-variance combination of the two declustered
     means, applied shrunk by its significance as the GCP fit's is
     (``c * c^2 / (c^2 + sigma^2)``); the GCPs' tilts stay as applied.
@@ -527,11 +534,15 @@ def with_rays_offset(fit: DemCorrection, problem: Problem, dem: Dem, rays
     w_g = 1.0 / neighbours(g_lon, g_lat, length)
     w_r = 1.0 / neighbours(lon, lat, length)
     n_g, n_r = float(np.sum(w_g)), float(np.sum(w_r))
+    b_lon, b_lat = (np.r_[lon, g_lon], np.r_[lat, g_lat]) if block_lonlat is None \
+        else block_lonlat
+    n_b = max(float(np.sum(1.0 / neighbours(b_lon, b_lat, length))), n_g, n_r)
     _, var_own = _gcp_fit(np.ones((d_g.size, 1)), d_g, problem.sigmas.dem)
     var_e = max(rays.sigma ** 2, 1e-12)
     trust = var_e / (var_e + rays.datum_sigma ** 2)
-    v_g = (trust * var_e + (1.0 - trust) * var_own) / n_g
-    v_r = (var_e + rays.ray_sigma ** 2) / n_r + rays.datum_sigma ** 2
+    v_g = (trust * var_e + (1.0 - trust) * var_own) * (1.0 / n_g - 1.0 / n_b) \
+        + problem.sigmas.gcp_height ** 2 / d_g.size
+    v_r = var_e * (1.0 / n_r - 1.0 / n_b) + rays.ray_sigma ** 2 / n_r + rays.datum_sigma ** 2
     m_g = float(np.sum(w_g * d_g)) / n_g
     m_r = float(np.sum(w_r * d_r)) / n_r
     var_c = 1.0 / (1.0 / v_g + 1.0 / v_r)

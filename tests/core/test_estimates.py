@@ -511,8 +511,11 @@ def test_the_dem_offset_from_gcps_and_rays_is_their_declustered_combination(monk
                            applied=np.array([-11.0, 0.0, tilt_n]), n_gcp=5, residual_rms=1.0)
     from types import SimpleNamespace
     from rpcblock.core.data.block import Sigmas
-    prob = SimpleNamespace(sigmas=Sigmas(dem=5.0))
-    out, info = dc.with_rays_offset(fit, prob, dem, rays)
+    prob = SimpleNamespace(sigmas=Sigmas(dem=5.0, gcp_height=0.3))
+    # The block's points: the rays' and the GCPs', and 20 more east of them.
+    b_lon = np.r_[r_lon, g_lon, 10.1 + rng.uniform(0, 0.1, 20)]
+    b_lat = np.r_[r_lat, g_lat, 44.95 + rng.uniform(0, 0.1, 20)]
+    out, info = dc.with_rays_offset(fit, prob, dem, rays, (b_lon, b_lat))
 
     geod = Geod(ellps="WGS84")
     km_n = metres_per_degree(45.0)[1] / 1000.0
@@ -532,12 +535,15 @@ def test_the_dem_offset_from_gcps_and_rays_is_their_declustered_combination(monk
     assert k == {"centred": True}
     assert np.array_equal(a[0], r_lon) and np.array_equal(a[2], 100.0 + r_d) and a[3] is dem
     w_g, w_r = declustered(g_lon, g_lat), declustered(r_lon, r_lat)
+    n_b = declustered(b_lon, b_lat).sum()
     dg = g_d - tilt_n * (g_lat - 45.0) * km_n
     dr = r_d - tilt_n * (r_lat - 45.0) * km_n
     own = (np.sum((dg - dg.mean()) ** 2) + 2.0 * 25.0) / (4 + 2.0)
     trust = 36.0 / (36.0 + 2.5 ** 2)
-    v_g = (trust * 36.0 + (1 - trust) * own) / w_g.sum()
-    v_r = (36.0 + 1.5 ** 2) / w_r.sum() + 2.5 ** 2
+    # Each side misses the mean over the block's points by the DEM error's
+    # variance times 1 / n - 1 / N (a sample of the block's locations).
+    v_g = (trust * 36.0 + (1 - trust) * own) * (1 / w_g.sum() - 1 / n_b) + 0.09 / 5
+    v_r = 36.0 * (1 / w_r.sum() - 1 / n_b) + 1.5 ** 2 / w_r.sum() + 2.5 ** 2
     m_g, m_r = np.sum(w_g * dg) / w_g.sum(), np.sum(w_r * dr) / w_r.sum()
     var = 1.0 / (1.0 / v_g + 1.0 / v_r)
     c = var * (m_g / v_g + m_r / v_r)
@@ -556,6 +562,11 @@ def test_the_dem_offset_from_gcps_and_rays_is_their_declustered_combination(monk
     # The GCPs' residual RMS about the DEM with the correction applied.
     after = dg - c ** 3 / (c ** 2 + var)
     assert out.residual_rms == pytest.approx(np.sqrt(np.mean(after ** 2)), rel=1e-6)
+    assert n_b > w_r.sum() + 5
+    # Rays over every location of the block measure its mean up to their
+    # own noise and datum: the DEM's error no longer counts on their side.
+    _, whole = dc.with_rays_offset(fit, prob, dem, rays, (r_lon, r_lat))
+    assert whole.rays_sigma == pytest.approx(np.sqrt(1.5 ** 2 / w_r.sum() + 2.5 ** 2), rel=1e-6)
     # Without the rays' datum sigma nothing changes but the note that says so.
     same, none = dc.with_rays_offset(fit, prob, dem, replace(rays, datum_sigma=None))
     assert none is None and replace(same, notes=()) == replace(fit, notes=()) is not None
@@ -639,3 +650,22 @@ def test_clustered_gcps_on_a_dem_take_its_offset_from_the_rays_too():
     bundle = _rms(sc, bundle_adjustment(prob, dem, state=state).state)
     planar = _rms(sc, planar_adjustment(prob, dem, state=state).state)
     assert got[1] < min(bundle[1], planar[1]), (got, bundle, planar)
+
+
+def test_rays_over_the_whole_block_give_the_dems_offset_it_needs():
+    """Test draw 180 (two dates, three GCPs, an SRTM-like DEM whose error
+    averages -24.6 m over the block's points): the rays intersect nearly
+    every point of the block, so their mean difference to the DEM is the
+    offset the block needs, up to their own noise and datum, and the GCPs'
+    three locations are only a sample of it. Counted as a sample too, the
+    rays' side weighed like the GCPs' and the offset applied was -15.5 m,
+    the heights 30 % worse than the bundle's computed here."""
+    sc, state = _family_case("test-180")
+    prob, dem = sc.problem, sc.dem
+    free = prob.role != Role.CONTROL
+    true = float(np.nanmean(sc.truth[free, 2] - dem.sample(sc.truth[free, 0], sc.truth[free, 1])))
+    r = adaptive_adjustment(prob, dem, state=state)
+    assert abs(r.dem_correction.applied[0] - true) < 7.0, (r.dem_correction.applied, true)
+    got = _rms(sc, r.state)
+    bundle = _rms(sc, bundle_adjustment(prob, dem, state=state).state)
+    assert got[1] <= 1.05 * bundle[1], (got, bundle)
