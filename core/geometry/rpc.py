@@ -455,12 +455,7 @@ class RpcModel:
             s, l, J = self.project_with_partials(lon[idx], lat[idx], h[idx])
             rs = sample[idx] - s
             rl = line[idx] - l
-            a, b, c, d = J[:, 0, 0], J[:, 0, 1], J[:, 1, 0], J[:, 1, 1]
-            det = a * d - b * c
-            bad = ~np.isfinite(det) | (np.abs(det) < 1e-300)
-            det = np.where(bad, 1.0, det)
-            dlon = (d * rs - b * rl) / det
-            dlat = (-c * rs + a * rl) / det
+            dlon, dlat, bad = newton_step(J, rs, rl)
             # Keep each step within the RPC domain size so a poor start cannot
             # throw the iterate into the polynomial's wild extrapolation.
             dlon = np.clip(dlon, -abs(self.lon_scale), abs(self.lon_scale))
@@ -472,6 +467,19 @@ class RpcModel:
             converged[idx[done]] = True
             active[idx[done | bad | ~np.isfinite(step_px)]] = False
         return LocalizeResult(lon=lon, lat=lat, converged=converged, iterations=it)
+
+
+def newton_step(J: np.ndarray, rs: np.ndarray, rl: np.ndarray):
+    """The step (dlon, dlat), degrees, that solves J (dlon, dlat) = (rs, rl) by
+    Cramer's rule, for ``J`` (n, 2, 2) the partials of (sample, line) by
+    (lon, lat) in pixels per degree and ``rs``, ``rl`` (n,) the sample and
+    line residuals in pixels; and the mask (n,) of the Jacobians that cannot
+    be inverted (determinant zero or not finite), whose step is not a step."""
+    a, b, c, d = J[:, 0, 0], J[:, 0, 1], J[:, 1, 0], J[:, 1, 1]
+    det = a * d - b * c
+    bad = ~np.isfinite(det) | (np.abs(det) < 1e-300)
+    det = np.where(bad, 1.0, det)
+    return (d * rs - b * rl) / det, (-c * rs + a * rl) / det, bad
 
 
 def image_id_from_path(path: str) -> str:

@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 
 from . import detmath as dm
-from .rpc import LocalizeResult, RpcModel, _monomials, _poly_partials
+from .rpc import LocalizeResult, RpcModel, _monomials, _poly_partials, newton_step
 
 #: Elements evaluated at once: the temporaries of one chunk (a few hundred
 #: kilobytes each) stay in the cache.
@@ -146,12 +146,7 @@ class RpcStack:
             s, l, J = self._project(im, lon[sel], lat[sel], h[sel], True)
             rs = sample[sel] - s
             rl = line[sel] - l
-            a, b, c, d = J[:, 0, 0], J[:, 0, 1], J[:, 1, 0], J[:, 1, 1]
-            det = a * d - b * c
-            bad = ~np.isfinite(det) | (np.abs(det) < 1e-300)
-            det = np.where(bad, 1.0, det)
-            dlon = (d * rs - b * rl) / det
-            dlat = (-c * rs + a * rl) / det
+            dlon, dlat, bad = newton_step(J, rs, rl)
             dlon = np.clip(dlon, -lon_lim[im], lon_lim[im])
             dlat = np.clip(dlat, -lat_lim[im], lat_lim[im])
             lon[sel] += dlon
