@@ -87,8 +87,11 @@ def variance_components(problem, dem, state, sol, r, used, on_dem, weighted, sig
         q = np.diag(Sinv).copy()
     else:
         Qpp, q = sol.Npp_inv, bias_variances(sol)
-    t_points = float(np.einsum("pij,pji->", Qpp, Nprior))
-    t_dem = float(np.einsum("pij,pji->", Qpp, N_dem))
+    # A block whose points are all on the DEM or GCPs has east and north
+    # unknowns only (kernel.point_layout): the normals' first two axes.
+    dims = Qpp.shape[1]
+    t_points = float(np.einsum("pij,pji->", Qpp, Nprior[:, :dims, :dims]))
+    t_dem = float(np.einsum("pij,pji->", Qpp, N_dem[:, :dims, :dims]))
     sb = problem.sigmas.bias_vector()[active]
     wb = np.tile(1.0 / sb ** 2, problem.n_images)
     linear = np.tile(np.isin(active, (1, 2, 4, 5)), problem.n_images)
@@ -101,7 +104,7 @@ def variance_components(problem, dem, state, sol, r, used, on_dem, weighted, sig
     t_shift = float(np.sum((wb * q)[shift]))
     omega_shift = float(np.sum((b ** 2 * wb)[shift]))
     n_shift = int(shift.sum())
-    n_unknowns = sol.S.shape[0] + 3 * problem.n_points
+    n_unknowns = sol.S.shape[0] + dims * problem.n_points
     n_img = 2 * int(used.sum())
     n_dem = int(ok.sum())
     r_img = n_img - (n_unknowns - t_points - t_bias)

@@ -51,7 +51,7 @@ from typing import Callable, Dict, List, Optional, Tuple
 import numpy as np
 
 from .. import checks
-from ..errors import CancelledError, MeasurementError, ReferenceImageError
+from ..errors import CancelledError, MeasurementError, ReferenceImageError, SettingsError
 from ..geometry.geodesy import metres_per_degree, transform_arrays
 from ..geometry.raytrace import trace
 from ..geometry.rpc import RpcModel
@@ -194,6 +194,13 @@ class ReferenceRaster:
     """One band of a georeferenced raster, read through GDAL, with the
     transforms between its CRS and lon, lat (degrees, WGS84).
 
+    Its grey levels are the band's values, or for a band of palette indices
+    the palette's luminance; pixels that are the band's nodata, or masked by
+    an alpha band or a mask, are nodata. Metres per CRS unit are measured
+    on the ground at the raster's centre, so that a projection's scale
+    (Web Mercator's 1 / cos(lat)) and its unit (feet) are taken into
+    account.
+
     Raises :class:`ReferenceImageError` for a raster that cannot be read,
     has no CRS or no geotransform, is rotated, or holds only nodata."""
 
@@ -219,15 +226,22 @@ class ReferenceRaster:
             raise ReferenceImageError(f"Reference {path} has no band {band}.")
         self.gt = gt
         self.band = self.ds.GetRasterBand(band)
+        if self.band.GetColorInterpretation() == gdal.GCI_AlphaBand:
+            raise ReferenceImageError(
+                f"Reference {path}: band {band} is its alpha (transparency) band, not grey "
+                "levels: choose another band (REFERENCE_BAND).")
         self.nodata = self.band.GetNoDataValue()
+        self._lut = _palette_luminance(self.band)
+        flags = self.band.GetMaskFlags()
+        self._mask = self.band.GetMaskBand() \
+            if flags & (gdal.GMF_ALPHA | gdal.GMF_PER_DATASET) else None
         self.width, self.height = self.ds.RasterXSize, self.ds.RasterYSize
         crs = CRS.from_wkt(wkt)
         horizontal = crs.sub_crs_list[0] if crs.is_compound else crs
         self.geographic = horizontal.is_geographic
         self._to_xy = Transformer.from_crs("EPSG:4326", horizontal, always_xy=True)
         self._to_lonlat = Transformer.from_crs(horizontal, "EPSG:4326", always_xy=True)
-        self.unit = 1.0 if self.geographic else float(
-            horizontal.axis_info[0].unit_conversion_factor or 1.0)
+        self._scale = None if self.geographic else self._ground_scale()
         cols = np.r_[np.linspace(0, self.width, 21), np.full(21, self.width),
                      np.linspace(self.width, 0, 21), np.zeros(21)]
         rows = np.r_[np.zeros(21), np.linspace(0, self.height, 21),
@@ -239,18 +253,32 @@ class ReferenceRaster:
         #: Ground sampling distance (metres): the geometric mean of the axes'.
         self.gsd = float(math.sqrt(abs(gt[1]) * mx * abs(gt[5]) * my))
         scale = max(1, int(max(self.width, self.height) // 1024))
-        small = self.band.ReadAsArray(buf_xsize=max(1, self.width // scale),
-                                      buf_ysize=max(1, self.height // scale)).astype(float)
-        if not self._valid(small).any():
+        small = self._read(0, 0, self.width, self.height, max(1, self.width // scale),
+                           max(1, self.height // scale))
+        if not np.isfinite(small).any():
             raise ReferenceImageError(f"Reference {path} holds only nodata (band {band}).")
+
+    def _ground_scale(self):
+        """Metres on the ground per CRS unit along x and y at the raster's
+        centre, from the lon, lat of points one pixel either side of it."""
+        gt = self.gt
+        xc, yc = gt[0] + 0.5 * self.width * gt[1], gt[3] + 0.5 * self.height * gt[5]
+        dx, dy = abs(gt[1]), abs(gt[5])
+        lon, lat = self.lonlat(np.array([xc - dx, xc + dx, xc, xc]),
+                               np.array([yc, yc, yc - dy, yc + dy]))
+        mx, my = metres_per_degree(float(np.mean(lat)))
+        along_x = math.hypot((lon[1] - lon[0]) * mx, (lat[1] - lat[0]) * my) / (2 * dx)
+        along_y = math.hypot((lon[3] - lon[2]) * mx, (lat[3] - lat[2]) * my) / (2 * dy)
+        return float(along_x), float(along_y)
 
     def metres_per_unit(self, lat):
         """Metres on the ground per CRS unit along x and y at latitude
-        ``lat`` (degrees)."""
+        ``lat`` (degrees; a projected CRS's are those at the raster's
+        centre)."""
         if self.geographic:
             mx, my = metres_per_degree(np.asarray(lat, dtype=float))
             return float(mx), float(my)
-        return self.unit, self.unit
+        return self._scale
 
     def xy(self, lon, lat):
         """Reference CRS coordinates of lon, lat (degrees)."""
@@ -260,18 +288,27 @@ class ReferenceRaster:
         """lon, lat (degrees) of reference CRS coordinates."""
         return transform_arrays(self._to_lonlat, x, y)
 
-    def _valid(self, a):
-        ok = np.isfinite(a)
-        return ok if self.nodata is None else ok & (a != self.nodata)
+    def _read(self, c0, r0, w, h, buf_w=None, buf_h=None):
+        """Grey levels (float32) of the window, read into ``buf_w`` x
+        ``buf_h`` (default: its size); NaN at nodata and where masked."""
+        size = dict(buf_xsize=int(buf_w or w), buf_ysize=int(buf_h or h))
+        raw = self.band.ReadAsArray(int(c0), int(r0), int(w), int(h), **size)
+        ok = np.isfinite(raw) if raw.dtype.kind == "f" else np.ones(raw.shape, bool)
+        if self.nodata is not None:
+            ok &= raw != self.nodata
+        if self._mask is not None:
+            ok &= self._mask.ReadAsArray(int(c0), int(r0), int(w), int(h), **size) > 0
+        a = self._lut[np.clip(raw, 0, self._lut.size - 1).astype(int)] \
+            if self._lut is not None else raw.astype(np.float32)
+        a[~ok] = np.nan
+        return a
 
     def window(self, c0: int, r0: int, w: int, h: int):
         """Float pixels of the window (NaN at nodata) and its origin, or
         None where the window leaves the raster."""
         if c0 < 0 or r0 < 0 or c0 + w > self.width or r0 + h > self.height:
             return None
-        a = self.band.ReadAsArray(int(c0), int(r0), int(w), int(h)).astype(np.float32)
-        a[~self._valid(a)] = np.nan
-        return a
+        return self._read(c0, r0, w, h)
 
     def patch(self, cv2, x, y, blur):
         """The reference resampled at CRS coordinates ``x, y`` (2-D grids),
@@ -289,6 +326,18 @@ class ReferenceRaster:
             a = cv2.GaussianBlur(a, (0, 0), blur)
         return cv2.remap(a, (c - c0).astype(np.float32), (r - r0).astype(np.float32),
                          cv2.INTER_LINEAR)
+
+
+def _palette_luminance(band):
+    """Grey level (float32, indexed by palette entry) of a band of palette
+    indices: the luminance 0.299 R + 0.587 G + 0.114 B of each colour; None
+    for a band of values."""
+    from osgeo import gdal
+    table = band.GetColorTable()
+    if band.GetColorInterpretation() != gdal.GCI_PaletteIndex or table is None:
+        return None
+    rgb = np.array([table.GetColorEntry(k)[:3] for k in range(table.GetCount())], float)
+    return (rgb @ np.array([0.299, 0.587, 0.114])).astype(np.float32)
 
 
 def _box_blur_sigma(factor):
@@ -413,10 +462,12 @@ def _image_gsd(rpc: RpcModel, dem) -> float:
     return float(math.sqrt(abs(a[0] * b[1] - a[1] * b[0])))
 
 
-def _nodes(models, dem, ref: ReferenceRaster, gsds, points_per_image):
+def _nodes(models, dem, ref: ReferenceRaster, gsds, points_per_image, min_spacing=0.0):
     """Grid nodes (reference CRS x, y arrays) over the images' footprints on
     the reference, spaced so that an image holds about ``points_per_image``
-    of them; and the images whose footprint misses the reference."""
+    of them but no closer than ``min_spacing`` (metres); the images whose
+    footprint misses the reference; and the nodes per image that spacing
+    allows where it binds (else None)."""
     boxes, missing = [], []
     b = ref.bounds_lonlat
     for i, m in models.items():
@@ -428,10 +479,14 @@ def _nodes(models, dem, ref: ReferenceRaster, gsds, points_per_image):
         x, y = ref.xy(lon, lat)
         boxes.append((x.min(), y.min(), x.max(), y.max()))
     if not boxes:
-        return None, None, missing
+        return None, None, missing, None
     areas = [(m.width or 1) * (m.height or 1) * gsds[i] ** 2 for i, m in models.items()
              if i not in missing]
     spacing = math.sqrt(float(np.mean(areas)) / points_per_image)
+    allowed = None
+    if spacing < min_spacing:
+        spacing = min_spacing
+        allowed = max(1, int(float(np.mean(areas)) / spacing ** 2))
     box = np.array(boxes)
     lat_c = 0.5 * (b[1] + b[3])
     mx, my = ref.metres_per_unit(lat_c)
@@ -441,12 +496,12 @@ def _nodes(models, dem, ref: ReferenceRaster, gsds, points_per_image):
     x0, x1 = max(box[:, 0].min(), rx[0]), min(box[:, 2].max(), rx[1])
     y0, y1 = max(box[:, 1].min(), ry[0]), min(box[:, 3].max(), ry[1])
     if x1 <= x0 or y1 <= y0:
-        return None, None, missing
+        return None, None, missing, None
     sx, sy = spacing / mx, spacing / my
     xs = x0 + sx * (0.5 + np.arange(max(1, int((x1 - x0) / sx))))
     ys = y1 - sy * (0.5 + np.arange(max(1, int((y1 - y0) / sy))))
     X, Y = np.meshgrid(xs, ys)
-    return X.ravel(), Y.ravel(), missing
+    return X.ravel(), Y.ravel(), missing, allowed
 
 
 def match_reference(models: Dict[str, RpcModel], sources: Dict[str, str], reference: str, dem,
@@ -477,7 +532,19 @@ def match_reference(models: Dict[str, RpcModel], sources: Dict[str, str], refere
     cv2 = _cv2()
     ref = ReferenceRaster(reference, band)
     gsds = {i: _image_gsd(m, dem) for i, m in models.items()}
-    X, Y, missing = _nodes(models, dem, ref, gsds, settings.points_per_image)
+    sized = [max(m.width, m.height) * gsds[i] for i, m in models.items() if m.width and m.height]
+    extent = max(sized) if sized else math.inf
+    if settings.max_shift_m > extent:
+        raise SettingsError(
+            f"The search radius max_shift_m (MAX_SHIFT_M) of {settings.max_shift_m:g} m is "
+            f"larger than the largest image's ground extent ({extent:.0f} m): a bias that "
+            "large leaves the image's ground out of the image. Give the vendor's absolute "
+            "error (tens of metres for most sensors).")
+    # Nodes closer than half a correlation patch would share most of their
+    # pixels.
+    patch_m = settings.patch * max([ref.gsd] + list(gsds.values()))
+    X, Y, missing, allowed = _nodes(models, dem, ref, gsds, settings.points_per_image,
+                                    patch_m)
     if X is None:
         b = ref.bounds_lonlat
         raise ReferenceImageError(
@@ -485,6 +552,11 @@ def match_reference(models: Dict[str, RpcModel], sources: Dict[str, str], refere
             f"{b[3]:.4f}) overlaps none of the images {', '.join(sorted(models))}: choose a "
             "reference that covers them (and check its CRS).")
     warnings = []
+    if allowed is not None:
+        warnings.append(f"points_per_image (POINTS_PER_IMAGE) {settings.points_per_image} puts "
+                        f"the grid nodes closer than half a correlation patch ({patch_m:.0f} m), "
+                        f"whose pixels they would share: about {allowed} per image are "
+                        "matched, half a patch apart.")
     if missing:
         warnings.append(f"{len(missing)} image(s) lie outside the reference and get no "
                         f"reference GCP: {', '.join(sorted(missing)[:5])}.")
@@ -667,6 +739,12 @@ def _assemble(models, sides, found, counts, lon, lat, h, ref, settings, warnings
     if not kept:
         tried = sum(r.cells - r.nodata for r in reports)
         lost = sum(r.no_match for r in reports)
+        if not sum(r.cells for r in reports):
+            raise MeasurementError(
+                "No grid node's search area lies inside an image: the images' footprints on "
+                "the DEM and the reference's cover barely meet. Check that the DEM is the "
+                "area's elevation (DEM, DEM_VERTICAL) and that the reference covers the "
+                "images' inside, not only their edge.")
         raise MeasurementError(
             f"No reference GCP was matched in any image ({lost} of {tried} cells without a "
             "match): check that the reference shows the images' ground with some texture, "

@@ -15,7 +15,7 @@ from rpcblock.core.adjust.l1 import L1_ITERATION, L1Settings, l1_refinement
 from rpcblock.core.adjust.planar import planar_adjustment
 from rpcblock.core.adjust.result import height_source
 from rpcblock.core.adjust.start import initial_state
-from rpcblock.core.data.block import Role
+from rpcblock.core.data.block import BiasModel, Role
 from rpcblock.core.geometry.dem import Dem
 from rpcblock.core.products.accuracy import check_accuracy
 from rpcblock.core.simulate.block import stereo_beside_nadir, subset
@@ -374,3 +374,32 @@ def test_too_few_points_for_the_rays_scatter_are_counted(monkeypatch):
         note = ds.unmeasured_note(problem, None)
         assert expected in note, note
         assert ("10 needed" in note) == (n_seen < 10)
+
+
+def test_one_image_whose_points_are_all_gcps(blocks):
+    """One TH-1-like nadir image measured at surveyed points only, all of
+    them GCPs (as a geoposition run of one image whose check points and
+    tie points are measured in it alone: those are left out of the
+    adjustment): the kernel then has east and north unknowns alone
+    (kernel.point_layout), and the variance components must count them so
+    (they raised on (P, 2, 2) point blocks). Its image residuals at the
+    GCPs are then those of the planar adjustment of the same GCPs with the
+    bias model it chose (the baseline), within 10 %."""
+    from rpcblock.core.simulate.scenario import scenario_of
+    one = subset(blocks["th1"], cameras=("NAD",), image_ids=("P1_S01_NAD",))
+    seen = set(one.measurements.point_id.tolist())
+    xyz = {p: (one.survey_lon[k], one.survey_lat[k], one.survey_h[k])
+           for k, p in enumerate(one.point_id.tolist()) if one.role[k] == "surveyed" and p in seen}
+    assert len(xyz) >= 6
+    full = make_scenario(subset(blocks["th1"], cameras=("NAD",)), 8, "srtm_like")
+    sc = scenario_of(one, xyz, {}, full.dem, BiasModel.AFFINE, full.problem.sigmas)
+    assert np.all(sc.problem.role == Role.CONTROL)
+    start, _ = initial_state(sc.problem, sc.dem)
+    r = adaptive_adjustment(sc.problem, sc.dem, state=start)
+    assert r.converged, r.reason
+    same = replace(sc.problem, bias_model=r.bias_choice.model)
+    p = planar_adjustment(same, sc.dem, state=start)
+
+    def rms(res):
+        return float(np.sqrt(np.mean(np.square(res))))
+    assert rms(r.residuals) <= 1.1 * rms(p.residuals), (rms(r.residuals), rms(p.residuals))

@@ -13,7 +13,8 @@ from helpers import reference_block, reference_errors
 
 pytest.importorskip("cv2", reason="OpenCV (python3-opencv) is not installed")
 
-from rpcblock.core.errors import MeasurementError, ReferenceImageError  # noqa: E402
+from rpcblock.core.errors import (MeasurementError, ReferenceImageError,  # noqa: E402
+                                  SettingsError)
 from rpcblock.core.geometry.rpcformats import read_rpc  # noqa: E402
 from rpcblock.core.matching.reference import ReferenceSettings, match_reference  # noqa: E402
 
@@ -102,7 +103,9 @@ def test_reference_gcps_are_within_a_third_of_the_reference_gsd(small, factor):
     80 % of the grid cells give a point."""
     gcps = _run(small, small["references"][factor])
     gsd = gcps.reference_gsd
-    assert gsd == pytest.approx(5.0 * factor, rel=1e-6)
+    # Metres on the ground: the grid's 5 m per pixel divided by the
+    # projection's scale factor there (within 0.1 % of one inside a UTM zone).
+    assert gsd == pytest.approx(5.0 * factor, rel=1e-3)
     err = np.hypot(*reference_errors(gcps, small["paths"]["pixel_truth"]).T)
     base = np.hypot(*_vendor_errors(small, gcps).T)
     rms, rms0 = float(np.sqrt(np.mean(err ** 2))), float(np.sqrt(np.mean(base ** 2)))
@@ -140,7 +143,8 @@ def test_reference_gcps_take_their_height_from_the_dem_and_their_sigmas(small):
     DEM's; ids are unique and every measurement names a GCP."""
     gcps = _run(small, small["references"][1.0], reference_accuracy_m=12.0, dem_sigma_m=7.0)
     np.testing.assert_allclose(gcps.h, small["dem"].sample(gcps.lon, gcps.lat), atol=1e-9)
-    np.testing.assert_allclose(gcps.sigma_plane, 13.0, rtol=1e-6)   # hypot(5, 12)
+    np.testing.assert_allclose(gcps.sigma_plane, np.hypot(gcps.reference_gsd, 12.0), rtol=1e-9)
+    assert gcps.reference_gsd == pytest.approx(5.0, rel=1e-3)    # the grid's 5 m on the ground
     np.testing.assert_allclose(gcps.sigma_height, 7.0)
     assert len(set(gcps.point_id.tolist())) == gcps.point_id.size
     assert set(gcps.meas_point_id.tolist()) == set(gcps.point_id.tolist())
@@ -470,3 +474,107 @@ def test_both_presets_reference_gcps_and_the_adjustment_with_them(tmp_path, pres
             # DEM's): the block's heights come from the rays on the DEM's
             # datum, better than the DEM itself, not as good as a survey.
             assert reference.rms_z < dem_rms
+
+
+def _plane_rms(small, gcps):
+    err = np.hypot(*reference_errors(gcps, small["paths"]["pixel_truth"]).T)
+    return float(np.sqrt(np.mean(err ** 2)))
+
+
+def test_a_reference_in_web_mercator_has_its_ground_gsd(small, tmp_path):
+    """The 4 x reference (20 m) warped to EPSG:3857, whose metres are
+    1 / cos(lat) of the ground's: its GSD is the ground's (the UTM
+    reference's within 1 %), not the grid's (about 1.4 times more at 40 deg),
+    and the matches stay within 0.3 x of it."""
+    from osgeo import gdal
+    gdal.UseExceptions()
+    ref = str(tmp_path / "web.tif")
+    ds = gdal.Warp(ref, small["references"][4.0], dstSRS="EPSG:3857", resampleAlg="cubic")
+    grid = abs(ds.GetGeoTransform()[1])
+    ds = None
+    gcps = _run(small, ref)
+    assert gcps.reference_gsd == pytest.approx(20.0, rel=0.01)
+    assert grid > 1.2 * gcps.reference_gsd
+    assert _plane_rms(small, gcps) <= 0.3 * gcps.reference_gsd
+    assert gcps.sample.size >= 40
+
+
+def test_a_palette_reference_is_matched_by_its_colours_luminance(small, matched, tmp_path):
+    """The 1 x reference as palette indices in a shuffled order (a palette
+    GeoTIFF: the indices are not grey levels): matched on the palette's
+    luminance it gives the GCPs of the grey reference (the baseline) at
+    least 90 % as many, as accurate within 10 %."""
+    from osgeo import gdal
+    gdal.UseExceptions()
+    src = gdal.Open(small["references"][1.0])
+    a = src.GetRasterBand(1).ReadAsArray().astype(float)
+    grey = np.clip(np.round((a - a.min()) / (a.max() - a.min()) * 255), 0, 255).astype(int)
+    perm = np.random.default_rng(0).permutation(256)
+    index = np.argsort(perm)[grey].astype(np.uint8)      # index k shows grey perm[k]
+    ref = str(tmp_path / "palette.tif")
+    ds = gdal.GetDriverByName("GTiff").Create(ref, src.RasterXSize, src.RasterYSize, 1)
+    ds.SetGeoTransform(src.GetGeoTransform())
+    ds.SetProjection(src.GetProjection())
+    table = gdal.ColorTable()
+    for k in range(256):
+        table.SetColorEntry(k, (int(perm[k]),) * 3 + (255,))
+    band = ds.GetRasterBand(1)
+    band.WriteArray(index)
+    band.SetRasterColorTable(table)
+    band.SetRasterColorInterpretation(gdal.GCI_PaletteIndex)
+    ds = None
+    gcps = _run(small, ref)
+    assert gcps.sample.size >= 0.9 * matched.sample.size
+    assert _plane_rms(small, gcps) <= 1.1 * _plane_rms(small, matched)
+
+
+def test_an_alpha_band_masks_the_reference_and_is_not_matched(small, matched, tmp_path):
+    """The 1 x reference as RGBA with the first image's half transparent
+    (black under alpha 0, as a mosaic's edge): no grid cell there is matched
+    on the black (they count as nodata), and band 4, the alpha band, is
+    refused by name."""
+    from osgeo import gdal
+    gdal.UseExceptions()
+    src = gdal.Open(small["references"][1.0])
+    a = src.GetRasterBand(1).ReadAsArray()
+    grey = np.clip(np.round((a - a.min()) / (a.max() - a.min()) * 254) + 1, 1, 255)
+    alpha = np.full(a.shape, 255, np.uint8)
+    alpha[:, : a.shape[1] // 2] = 0
+    grey[alpha == 0] = 0
+    ref = str(tmp_path / "rgba.tif")
+    ds = gdal.GetDriverByName("GTiff").Create(ref, src.RasterXSize, src.RasterYSize, 4,
+                                              gdal.GDT_Byte, ["PHOTOMETRIC=RGB", "ALPHA=YES"])
+    ds.SetGeoTransform(src.GetGeoTransform())
+    ds.SetProjection(src.GetProjection())
+    for k, b in enumerate((grey, grey, grey, alpha)):
+        ds.GetRasterBand(k + 1).WriteArray(b.astype(np.uint8))
+    ds = None
+    gcps = _run(small, ref)
+    x_split = src.GetGeoTransform()[0] + 0.5 * a.shape[1] * src.GetGeoTransform()[1]
+    from pyproj import Transformer
+    to = Transformer.from_crs("EPSG:4326", src.GetProjection(), always_xy=True)
+    x, _ = to.transform(gcps.lon, gcps.lat)
+    assert np.all(x > x_split - 25 * 5.0)          # none on the transparent half
+    assert sum(r.nodata for r in gcps.reports) > sum(r.nodata for r in matched.reports)
+    assert _plane_rms(small, gcps) <= 0.3 * gcps.reference_gsd
+    with pytest.raises(ReferenceImageError, match="band 4 is its alpha"):
+        match_reference(small["models"], small["paths"]["images"], ref, small["dem"], band=4)
+
+
+def test_a_search_radius_beyond_the_images_and_a_grid_finer_than_a_patch(small, matched):
+    """A search radius larger than the largest image's ground (400 px x
+    5 m = 2,000 m) is refused by name; 100,000 points per image would put
+    the nodes 6 m apart in a 25-cell patch: they are set half a patch
+    apart (12 cells x 5 m = 60 m; 4,000,000 m^2 / 60^2 = 1,111 per image),
+    with a warning that says so."""
+    import re
+    with pytest.raises(SettingsError, match=r"MAX_SHIFT_M\) of 2050 m is larger than the "
+                                            r"largest image's ground extent \(200\d m\)"):
+        _run(small, small["references"][1.0], max_shift_m=2050.0)
+    dense = _run(small, small["references"][1.0], points_per_image=100_000)
+    warned = [w for w in dense.warnings if "POINTS_PER_IMAGE" in w]
+    assert len(warned) == 1, dense.warnings
+    spacing, per_image = re.search(r"\((\d+) m\).*about (\d+) per image", warned[0]).groups()
+    assert int(spacing) == 60
+    assert int(per_image) == pytest.approx(4.0e6 / 60.0 ** 2, rel=0.01)
+    assert 2 * matched.point_id.size < dense.point_id.size <= 2 * 1.1 * int(per_image)

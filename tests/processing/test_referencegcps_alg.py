@@ -53,7 +53,7 @@ def test_reference_gcps_layer_and_measurements(provider, ref_block, tmp_path):
         # The DEM's height at the point (metres; to the geometry's rounding).
         assert f["height"] == pytest.approx(float(dem.sample(np.array([p.x()]), np.array([p.y()]))[0]),
                                        abs=1e-3)
-        assert f["sigma_plane"] == pytest.approx(5.0, rel=1e-6) and f["sigma_height"] == 5.0
+        assert f["sigma_plane"] == pytest.approx(5.0, rel=1e-3) and f["sigma_height"] == 5.0
     rows = [(f["point_id"], f["score"]) for f in QgsVectorLayer(r["OUTPUT_MEASUREMENTS"]).getFeatures()]
     n_tie = sum(1 for _ in open(ref_block["paths"]["measurements"])) - 1
     assert len(rows) == r["N_MEASUREMENTS"] == sum(f["n_images"] for f in feats) + n_tie
