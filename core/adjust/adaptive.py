@@ -189,17 +189,21 @@ def _component(omega, r, sigma, start, bound=None, group="", prior=False):
     """New sigma of a group from its weighted square ``omega`` (at
     ``sigma``) and redundancy ``r``: sigma * sqrt(omega / r), within
     MAX_SIGMA_FACTOR of the start value; ``sigma`` where r < MIN_REDUNDANCY.
-    Where the limit binds, ``group`` is added to the set ``bound``: the
-    limit guards the iteration, and a group that reaches it has a wrong
-    model, which the run then names. A ``prior`` group (bias terms) at its
-    lower limit is not named: its terms are then simply not in the data,
-    and held near zero."""
+    Where the limit binds, ``group`` is added to the set ``bound`` (with
+    " above" or " below" after it): the limit guards the iteration, and a
+    group that reaches it from below has a wrong model, which the run then
+    names; one that reaches it from above fits the data far better than its
+    start value says (a DEM made from the same images), which the run says
+    too. A ``prior`` group (bias terms) at its lower limit is not named: its
+    terms are then simply not in the data, and held near zero."""
     if r < MIN_REDUNDANCY:
         return float(sigma)
     new = sigma * np.sqrt(omega / r)
     lo, hi = start / MAX_SIGMA_FACTOR, start * MAX_SIGMA_FACTOR
-    if bound is not None and (new > hi or (new < lo and not prior)):
-        bound.add(group)
+    if bound is not None and new > hi:
+        bound.add(group + " above")
+    if bound is not None and new < lo and not prior:
+        bound.add(group + " below")
     return float(np.clip(new, lo, hi))
 
 
@@ -334,12 +338,19 @@ def _estimator_warnings(estimator, problem):
     if not estimator.settled:
         out.append(f"Variance components not settled after {estimator.rounds} estimates; the "
                    "last ones are used.")
-    if estimator.bound:
-        out.append("The sigma of the " + " and of the ".join(sorted(estimator.bound))
-                   + f" reached its limit ({MAX_SIGMA_FACTOR:g} times, or for measurements a "
-                   f"{MAX_SIGMA_FACTOR:g}th of, its start value) and was held there: the data "
-                   "do not fit that group's model (blunders, a DEM in another datum or unit, "
-                   "biases beyond the bias model); check it.")
+    above = sorted(g[:-len(" above")] for g in estimator.bound if g.endswith(" above"))
+    below = sorted(g[:-len(" below")] for g in estimator.bound if g.endswith(" below"))
+    if above:
+        out.append("The sigma of the " + " and of the ".join(above)
+                   + f" reached its limit ({MAX_SIGMA_FACTOR:g} times its start value) and was "
+                   "held there: the data do not fit that group's model (blunders, a DEM in "
+                   "another datum or unit, biases beyond the bias model); check it.")
+    if below:
+        out.append("The sigma of the " + " and of the ".join(below)
+                   + f" reached its limit (a {MAX_SIGMA_FACTOR:g}th of its start value) and was "
+                   "held there: the data fit far better than the sigma given (a DEM made from "
+                   "these images, measurements finer than stated); a smaller sigma given lets "
+                   "them count as they are.")
     return out
 
 

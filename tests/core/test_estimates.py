@@ -329,8 +329,16 @@ def test_a_sigma_at_its_limit_is_named(stereo):
     r = adaptive_adjustment(prob, sc.dem, state=state)
     named = [w for w in r.warnings if "reached its limit" in w]
     assert named and "tie-point measurements" in named[0], r.warnings
+    assert "do not fit that group's model" in named[0], named
     plain = adaptive_adjustment(sc.problem, sc.dem, state=state)
     assert not any("reached its limit" in w for w in plain.warnings)
+    # A DEM said to be 100 times worse than it is: its sigma reaches the
+    # limit from above, and the run says the DEM fits better than stated.
+    loose = replace(sc.problem, sigmas=replace(sc.problem.sigmas, dem=400.0))
+    r = adaptive_adjustment(loose, sc.dem, state=state)
+    named = [w for w in r.warnings if "reached its limit" in w]
+    assert named and "DEM heights" in named[0] and "far better than" in named[0], r.warnings
+    assert not any("do not fit" in w for w in named), named
 
 
 def _family_case(name):
