@@ -561,16 +561,21 @@ def test_an_alpha_band_masks_the_reference_and_is_not_matched(small, matched, tm
         match_reference(small["models"], small["paths"]["images"], ref, small["dem"], band=4)
 
 
-def test_a_search_radius_beyond_the_images_and_a_grid_finer_than_a_patch(small, matched):
+def test_a_search_radius_beyond_the_images_is_refused(small):
     """A search radius larger than the largest image's ground (400 px x
-    5 m = 2,000 m) is refused by name; 100,000 points per image would put
-    the nodes 6 m apart in a 25-cell patch: they are set half a patch
-    apart (12 cells x 5 m = 60 m; 4,000,000 m^2 / 60^2 = 1,111 per image),
-    with a warning that says so."""
-    import re
+    5 m = 2,000 m) is refused by name."""
     with pytest.raises(SettingsError, match=r"MAX_SHIFT_M\) of 2050 m is larger than the "
                                             r"largest image's ground extent \(200\d m\)"):
         _run(small, small["references"][1.0], max_shift_m=2050.0)
+
+
+@pytest.mark.slow
+def test_a_grid_finer_than_a_patch_is_set_half_a_patch_apart(small, matched):
+    """100,000 points per image would put the nodes 6 m apart in a 25-cell
+    patch: they are set half a patch apart (12 cells x 5 m = 60 m;
+    4,000,000 m^2 / 60^2 = 1,111 per image), with a warning that says so
+    (slow: about 1,100 nodes matched per image)."""
+    import re
     dense = _run(small, small["references"][1.0], points_per_image=100_000)
     warned = [w for w in dense.warnings if "POINTS_PER_IMAGE" in w]
     assert len(warned) == 1, dense.warnings
