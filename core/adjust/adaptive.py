@@ -189,21 +189,21 @@ def _component(omega, r, sigma, start, bound=None, group="", prior=False):
     """New sigma of a group from its weighted square ``omega`` (at
     ``sigma``) and redundancy ``r``: sigma * sqrt(omega / r), within
     MAX_SIGMA_FACTOR of the start value; ``sigma`` where r < MIN_REDUNDANCY.
-    Where the limit binds, ``group`` is added to the set ``bound`` (with
-    " above" or " below" after it): the limit guards the iteration, and a
-    group that reaches it from below has a wrong model, which the run then
-    names; one that reaches it from above fits the data far better than its
-    start value says (a DEM made from the same images), which the run says
-    too. A ``prior`` group (bias terms) at its lower limit is not named: its
-    terms are then simply not in the data, and held near zero."""
+    Where the limit binds, ``(group, "above")`` or ``(group, "below")`` is
+    added to the set ``bound``: the limit guards the iteration, and a group
+    held at its upper limit has a wrong model, which the run then names; one
+    held at its lower limit fits the data far better than its start value
+    says (a DEM made from the same images), which the run says too. A
+    ``prior`` group (bias terms) at its lower limit is not named: its terms
+    are then simply not in the data, and held near zero."""
     if r < MIN_REDUNDANCY:
         return float(sigma)
     new = sigma * np.sqrt(omega / r)
     lo, hi = start / MAX_SIGMA_FACTOR, start * MAX_SIGMA_FACTOR
     if bound is not None and new > hi:
-        bound.add(group + " above")
+        bound.add((group, "above"))
     if bound is not None and new < lo and not prior:
-        bound.add(group + " below")
+        bound.add((group, "below"))
     return float(np.clip(new, lo, hi))
 
 
@@ -338,8 +338,8 @@ def _estimator_warnings(estimator, problem):
     if not estimator.settled:
         out.append(f"Variance components not settled after {estimator.rounds} estimates; the "
                    "last ones are used.")
-    above = sorted(g[:-len(" above")] for g in estimator.bound if g.endswith(" above"))
-    below = sorted(g[:-len(" below")] for g in estimator.bound if g.endswith(" below"))
+    above = sorted(g for g, side in estimator.bound if side == "above")
+    below = sorted(g for g, side in estimator.bound if side == "below")
     if above:
         out.append("The sigma of the " + " and of the ".join(above)
                    + f" reached its limit ({MAX_SIGMA_FACTOR:g} times its start value) and was "
